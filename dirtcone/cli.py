@@ -1,0 +1,53 @@
+"""The ``dirtcone`` command line: a thin layer over functions that the tests call.
+
+Each subcommand lives in a module of :mod:`dirtcone.commands` that defines
+``register(subparsers)``; the parser it adds sets ``func``, a callable taking the
+parsed namespace and returning an exit code. Errors that dirtcone raises on purpose are
+printed as one clear line (no traceback) and give exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from dirtcone import __version__
+from dirtcone.errors import DirtconeError
+
+#: Modules under dirtcone.commands, in the order ``dirtcone --help`` lists them.
+COMMAND_MODULES: tuple[str, ...] = (
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="dirtcone",
+        description="Dirt cones on glaciers: tracking, melt fits, cone model, simulation.",
+    )
+    parser.add_argument("--version", action="version", version=f"dirtcone {__version__}")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log more detail")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        importlib.import_module(f"dirtcone.commands.{name}").register(subparsers)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(levelname)s %(name)s: %(message)s")
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 1
+    try:
+        return int(args.func(args) or 0)
+    except (DirtconeError, FileNotFoundError) as exc:
+        print(f"dirtcone {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Subcommands of the ``dirtcone`` CLI: argument parsing only, calling library functions."""

@@ -1,0 +1,154 @@
+"""Configuration: frozen dataclasses loaded from TOML and validated on load.
+
+A configuration class is a frozen :func:`dataclasses.dataclass` whose fields carry
+types (``float``, ``int``, ``str``, ``bool``, ``tuple[...]``, ``X | None``, nested
+dataclasses). :func:`from_mapping` builds one from a parsed TOML table and names the
+offending key in every message: an unknown key (with the nearest valid one), a missing
+key, a value of the wrong type. Range checks live in the class's ``__post_init__`` and
+raise :class:`~dirtcone.errors.ConfigError` through :func:`require`; ``from_mapping``
+prefixes them with where the table came from (``site.toml [weather]``).
+
+There is no global configuration: every function takes the objects it needs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import os
+import tomllib
+import types
+import typing
+from pathlib import Path
+from typing import Any, TypeVar
+
+from dirtcone.errors import ConfigError, InputNotFoundError
+
+T = TypeVar("T")
+
+
+def load_toml(path: str | os.PathLike) -> dict[str, Any]:
+    """Parse a TOML file; errors name the file and (for syntax errors) the line."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputNotFoundError("configuration file", path)
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+
+
+def require(condition: bool, key: str, message: str) -> None:
+    """Raise ``ConfigError("key: message")`` unless ``condition`` holds."""
+    if not condition:
+        raise ConfigError(f"{key}: {message}")
+
+
+def nearest_key(key: str, valid: typing.Iterable[str]) -> str | None:
+    """The valid key closest to a misspelled one, or None when nothing is close."""
+    matches = difflib.get_close_matches(key, list(valid), n=1, cutoff=0.5)
+    return matches[0] if matches else None
+
+
+def from_mapping(cls: type[T], data: typing.Mapping[str, Any], *, where: str = "") -> T:
+    """Build the frozen dataclass ``cls`` from ``data`` (a parsed TOML table).
+
+    ``where`` names the source for messages, e.g. ``"site.toml [camera]"``.
+    """
+    prefix = f"{where}: " if where else ""
+    if not isinstance(data, typing.Mapping):
+        raise ConfigError(f"{prefix}expected a table, got {type(data).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    hints = typing.get_type_hints(cls)
+    for key in data:
+        if key not in fields:
+            hint = nearest_key(key, fields)
+            did_you_mean = f"; did you mean {hint!r}?" if hint else ""
+            raise ConfigError(f"{prefix}unknown key {key!r}{did_you_mean} "
+                              f"(valid keys: {', '.join(sorted(fields))})")
+    kwargs = {}
+    for name, field in fields.items():
+        if name in data:
+            kwargs[name] = _coerce(data[name], hints[name], f"{prefix}{name}", where, name)
+        elif (field.default is dataclasses.MISSING
+              and field.default_factory is dataclasses.MISSING):
+            raise ConfigError(f"{prefix}missing required key {name!r}")
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:
+        raise ConfigError(f"{prefix}{exc}") from None
+
+
+def _coerce(value: Any, hint: Any, label: str, where: str, key: str) -> Any:
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if hint is Any:
+        return value
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _coerce(value, arg, label, where, key)
+            except ConfigError as exc:
+                errors.append(str(exc))
+        raise ConfigError(errors[0] if len(errors) == 1 else f"{label}: value {value!r} "
+                          f"matches none of {hint}")
+    if dataclasses.is_dataclass(hint):
+        sub_where = f"{where} [{key}]" if where else f"[{key}]"
+        return from_mapping(hint, value, where=sub_where)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{label}: expected a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(v, args[0], f"{label}[{i}]", where, key)
+                         for i, v in enumerate(value))
+        if len(args) != len(value):
+            raise ConfigError(f"{label}: expected {len(args)} values, got {len(value)}")
+        return tuple(_coerce(v, a, f"{label}[{i}]", where, key)
+                     for i, (v, a) in enumerate(zip(value, args, strict=True)))
+    if origin is dict:
+        if not isinstance(value, typing.Mapping):
+            raise ConfigError(f"{label}: expected a table, got {value!r}")
+        return types.MappingProxyType(
+            {str(k): _coerce(v, args[1], f"{label}.{k}", where, key) for k, v in value.items()})
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{label}: expected a number, got {value!r}")
+        return float(value)
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{label}: expected an integer, got {value!r}")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{label}: expected true or false, got {value!r}")
+        return value
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{label}: expected a string, got {value!r}")
+        return value
+    if hint is Path:
+        if not isinstance(value, str):
+            raise ConfigError(f"{label}: expected a path string, got {value!r}")
+        return Path(value)
+    if isinstance(hint, type) and isinstance(value, hint):
+        return value
+    raise ConfigError(f"{label}: cannot read {value!r} as {hint}")
+
+
+def to_mapping(obj: Any) -> Any:
+    """The plain-data form of a configuration object (for provenance and JSON)."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: to_mapping(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, (tuple, list)):
+        return [to_mapping(v) for v in obj]
+    if isinstance(obj, typing.Mapping):
+        return {k: to_mapping(v) for k, v in obj.items()}
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj

@@ -1,0 +1,60 @@
+"""The package's exceptions and warnings.
+
+Every error says what was wrong, where (file, line, column, frame or key) and what to do.
+They subclass the built-in exception a caller would expect (``ValueError`` for bad values,
+``FileNotFoundError`` for missing inputs), so generic handlers keep working.
+"""
+
+from __future__ import annotations
+
+
+class DirtconeError(Exception):
+    """Base class of every error raised on purpose by dirtcone."""
+
+
+class ConfigError(DirtconeError, ValueError):
+    """A configuration file or mapping is invalid (unknown key, wrong type, bad value)."""
+
+
+class InputDataError(DirtconeError, ValueError):
+    """An input data file cannot be used as it is.
+
+    Parameters
+    ----------
+    message
+        What is wrong and what to do.
+    path, line, column
+        Where, as far as known (``line`` is 1-based, as an editor shows it).
+    """
+
+    def __init__(self, message: str, *, path=None, line: int | None = None,
+                 column: str | None = None):
+        self.path = None if path is None else str(path)
+        self.line = line
+        self.column = column
+        where = []
+        if self.path is not None:
+            where.append(self.path)
+        if line is not None:
+            where.append(f"line {line}")
+        if column is not None:
+            where.append(f"column {column!r}")
+        prefix = (", ".join(where) + ": ") if where else ""
+        super().__init__(prefix + message)
+
+
+class InputNotFoundError(DirtconeError, FileNotFoundError):
+    """A file or folder that the configuration names does not exist."""
+
+    def __init__(self, what: str, path):
+        self.path = str(path)
+        super().__init__(f"{what} not found: {self.path} (check the path; relative paths "
+                         f"are taken from the folder of the file that names them)")
+
+
+class ModelDomainError(DirtconeError, ValueError):
+    """The physical model has no answer for these parameters (and says why)."""
+
+
+class DirtconeWarning(UserWarning):
+    """Warnings issued by dirtcone (the test suite turns them into errors)."""

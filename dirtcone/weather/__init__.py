@@ -1,0 +1,1 @@
+"""Weather-station logs -> quality-controlled, site-corrected CF series (xarray)."""
