@@ -18,6 +18,7 @@ from dirtcone.errors import DirtconeError
 
 #: Modules under dirtcone.commands, in the order ``dirtcone --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
+    "cone",
 )
 
 
@@ -37,7 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     if not getattr(args, "func", None):
         parser.print_help()

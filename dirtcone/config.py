@@ -13,6 +13,7 @@ There is no global configuration: every function takes the objects it needs.
 
 from __future__ import annotations
 
+import collections.abc
 import dataclasses
 import difflib
 import os
@@ -111,7 +112,7 @@ def _coerce(value: Any, hint: Any, label: str, where: str, key: str) -> Any:
             raise ConfigError(f"{label}: expected {len(args)} values, got {len(value)}")
         return tuple(_coerce(v, a, f"{label}[{i}]", where, key)
                      for i, (v, a) in enumerate(zip(value, args, strict=True)))
-    if origin is dict:
+    if origin in (dict, typing.Mapping, collections.abc.Mapping):
         if not isinstance(value, typing.Mapping):
             raise ConfigError(f"{label}: expected a table, got {value!r}")
         return types.MappingProxyType(

@@ -1,0 +1,77 @@
+"""``dirtcone cone``: the paper's cone-growth model H(z_ice) for one pile or a file of piles."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from dirtcone.errors import ConfigError
+
+#: command-line option -> ConeEntry key
+OPTIONS = {
+    "geometry": "geometry", "R0": "R0_m", "e0": "e_t0_m", "V0": "V0_m3",
+    "theta0": "theta0_deg", "theta": "theta_deg", "A": "A", "delta": "delta_m",
+    "alpha_ice": "alpha_ice", "alpha_dirt": "alpha_dirt", "phi_tilde": "phi_tilde",
+    "f": "f", "zmax": "zmax_m", "n_points": "n_points",
+}
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "cone", help="predict H(z_ice) with the paper's cone model",
+        description="Predict a dirt cone's height H against the bare-ice lowering z_ice "
+                    "(Sec. IV of the paper). Lab model without the solar options; field "
+                    "model with --alpha-ice, --alpha-dirt and --phi-tilde. Units are SI, "
+                    "angles in degrees. Options override values from --params.")
+    p.add_argument("--params", metavar="FILE.toml",
+                   help="cone parameters: a [cone] table or [[cones]] entries, defaults "
+                        "in [model] (see docs/cone_model.md)")
+    p.add_argument("--cone", metavar="NAME", help="only this cone of a [[cones]] file")
+    p.add_argument("--geometry", choices=["2d", "3d"])
+    p.add_argument("--R0", type=float, metavar="M", help="base half-width/radius of the pile")
+    p.add_argument("--e0", type=float, metavar="M", help="initial thickness e_t0")
+    p.add_argument("--V0", type=float, metavar="M3",
+                   help="initial volume (m3; m2 per metre in 2D); default from R0, e0, theta0")
+    p.add_argument("--theta0", type=float, metavar="DEG", help="side angle of the pile")
+    p.add_argument("--theta", type=float, metavar="DEG", help="cone angle")
+    p.add_argument("--A", type=float, metavar="X", help="e_s/e_t (paper: 0.6)")
+    p.add_argument("--delta", type=float, metavar="M", help="thermal length lambda/h_eff")
+    p.add_argument("--alpha-ice", dest="alpha_ice", type=float, metavar="X")
+    p.add_argument("--alpha-dirt", dest="alpha_dirt", type=float, metavar="X")
+    p.add_argument("--phi-tilde", dest="phi_tilde", type=float, metavar="X")
+    p.add_argument("--f", type=float, metavar="X", help="decompaction factor V/V0")
+    p.add_argument("--zmax", type=float, metavar="M", help="largest z_ice of the curve")
+    p.add_argument("--n-points", dest="n_points", type=int, metavar="N")
+    p.add_argument("--out", required=True, metavar="FILE.csv")
+    p.add_argument("--summary", metavar="FILE.json")
+    p.add_argument("--plot", metavar="FILE.png")
+    p.add_argument("--seed", type=int, default=0, help="seed of the Monte Carlo band")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from dirtcone.pipeline.cone_job import entry_from_mapping, load_cone_file, run_cone_job
+
+    overrides = {key: getattr(args, opt) for opt, key in OPTIONS.items()
+                 if getattr(args, opt) is not None}
+    inputs = []
+    if args.params:
+        entries = load_cone_file(args.params, overrides)
+        inputs.append(args.params)
+        if args.cone:
+            entries = [e for e in entries if e.name == args.cone]
+            if not entries:
+                raise ConfigError(f"{args.params}: no cone named {args.cone!r}")
+    else:
+        if args.cone:
+            raise ConfigError("--cone selects a cone of a --params file; give --params")
+        entries = [entry_from_mapping(overrides)]
+    results = run_cone_job(entries, args.out, summary_json=args.summary, plot_png=args.plot,
+                           inputs=inputs, command=" ".join(["dirtcone", *sys.argv[1:]]),
+                           seed=args.seed)
+    for r in results:
+        st = r.curve.state
+        print(f"{r.name}: {st.outcome}; {st.note}")
+    print(f"wrote {args.out}" + (f", {args.summary}" if args.summary else "")
+          + (f", {args.plot}" if args.plot else ""))
+    return 0

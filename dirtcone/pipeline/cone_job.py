@@ -1,0 +1,242 @@
+"""The ``dirtcone cone`` job: cone parameters in (TOML or arguments), curves out.
+
+Outputs (each written atomically):
+
+- CSV with the columns ``z_ice_m,h_m,e_t_m,H_m,regime`` (a leading ``cone`` column when the
+  file describes several cones; trailing ``H_lower_m,H_upper_m`` when uncertainties are
+  given and a band is computed);
+- summary JSON with ``h1_m, z1_m, vt0_over_vice, e_t_inf_m, H_inf_m, z95_m, outcome, note``
+  (per cone under ``"cones"`` for several), the resolved parameters and provenance;
+- a PNG figure: H(z_ice) with the band and e_t(h), one colour per cone.
+
+Parameter files: a ``[cone]`` table (one cone) or ``[[cones]]`` entries (several, each with
+a ``name``), with defaults for every cone in ``[model]``. Keys are the fields of
+:class:`~dirtcone.model.cone.ConeParameters` (``geometry, e_t0_m, theta_deg, A, delta_m,
+R0_m, theta0_deg, V0_m3, alpha_ice, alpha_dirt, phi_tilde, f``) plus ``zmax_m`` and
+``n_points``; a ``sigma`` sub-table gives 1-sigma uncertainties for the band.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import logging
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+
+import numpy as np
+
+from dirtcone.config import from_mapping, load_toml, require, to_mapping
+from dirtcone.errors import ConfigError
+from dirtcone.io import atomic_path, atomic_write, write_json
+from dirtcone.model.cone import ConeCurve, ConeParameters, cone_curve
+from dirtcone.model.fitting import PredictionBand, prediction_band
+from dirtcone.provenance import provenance
+
+log = logging.getLogger(__name__)
+
+CSV_COLUMNS = ("z_ice_m", "h_m", "e_t_m", "H_m", "regime")
+SUMMARY_KEYS = ("h1_m", "z1_m", "vt0_over_vice", "e_t_inf_m", "H_inf_m", "z95_m")
+
+
+@dataclass(frozen=True)
+class ConeEntry:
+    """One cone of a parameter file (the TOML keys, validated)."""
+
+    geometry: str
+    e_t0_m: float
+    theta_deg: float
+    A: float
+    delta_m: float
+    name: str = "cone"
+    R0_m: float | None = None
+    theta0_deg: float | None = None
+    V0_m3: float | None = None
+    alpha_ice: float | None = None
+    alpha_dirt: float | None = None
+    phi_tilde: float | None = None
+    f: float = 1.0
+    zmax_m: float | None = None
+    n_points: int = 401
+    sigma: Mapping[str, float] = field(default_factory=lambda: MappingProxyType({}))
+
+    def __post_init__(self):
+        require(self.n_points >= 2, "n_points", f"must be at least 2, got {self.n_points}")
+        if self.zmax_m is not None:
+            require(self.zmax_m > 0, "zmax_m", f"must be positive, got {self.zmax_m}")
+        params = {f.name for f in dataclasses.fields(ConeParameters)}
+        for key, value in self.sigma.items():
+            require(key in params, f"sigma.{key}", f"not a cone parameter (one of "
+                                                    f"{', '.join(sorted(params))})")
+            require(value >= 0, f"sigma.{key}", f"must be >= 0, got {value}")
+        self.params()  # validate the physics parameters now, naming the key
+
+    def params(self) -> ConeParameters:
+        names = {f.name for f in dataclasses.fields(ConeParameters)}
+        return ConeParameters(**{k: getattr(self, k) for k in names})
+
+
+def load_cone_file(path: str | os.PathLike, overrides: Mapping | None = None
+                   ) -> list[ConeEntry]:
+    """Read a cone parameter file; ``overrides`` (from the command line) win over it."""
+    path = Path(path)
+    data = load_toml(path)
+    unknown = set(data) - {"model", "cone", "cones"}
+    if unknown:
+        from dirtcone.config import nearest_key
+        key = sorted(unknown)[0]
+        hint = nearest_key(key, ["model", "cone", "cones"])
+        raise ConfigError(f"{path}: unknown table [{key}]"
+                          + (f"; did you mean [{hint}]?" if hint else "")
+                          + " (valid: [model], [cone], [[cones]])")
+    defaults = dict(data.get("model", {}))
+    if "cone" in data and "cones" in data:
+        raise ConfigError(f"{path}: give either [cone] or [[cones]], not both")
+    tables = [data["cone"]] if "cone" in data else list(data.get("cones", [{}]))
+    if not tables:
+        raise ConfigError(f"{path}: [[cones]] is empty")
+    entries = []
+    for i, table in enumerate(tables):
+        merged = {**defaults, **table, **(overrides or {})}
+        if "sigma" in defaults and "sigma" in table:
+            merged["sigma"] = {**defaults["sigma"], **table["sigma"]}
+        where = f"{path} [cone]" if "cone" in data else f"{path} [[cones]] #{i + 1}"
+        entries.append(from_mapping(ConeEntry, merged, where=where))
+    names = [e.name for e in entries]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"{path}: cone names must be unique, got {names}")
+    return entries
+
+
+def entry_from_mapping(values: Mapping, where: str = "command line") -> ConeEntry:
+    """A ConeEntry from plain values (the command line's options)."""
+    return from_mapping(ConeEntry, {k: v for k, v in values.items() if v is not None},
+                        where=where)
+
+
+@dataclass(frozen=True)
+class ConeResult:
+    name: str
+    curve: ConeCurve
+    band: PredictionBand | None
+
+
+def compute_cones(entries: Sequence[ConeEntry], *, band_samples: int = 400,
+                  seed: int = 0) -> list[ConeResult]:
+    """Curves (and bands, where uncertainties are given) for each cone."""
+    results = []
+    for entry in entries:
+        p = entry.params()
+        curve = cone_curve(p, zmax_m=entry.zmax_m, n_points=entry.n_points)
+        band = None
+        if entry.sigma and any(v > 0 for v in entry.sigma.values()):
+            sig = {k: v for k, v in entry.sigma.items() if v > 0}
+            band = prediction_band(p, curve.z_ice_m, sig, n_samples=band_samples, seed=seed)
+        log.debug("%s: %s", entry.name, curve.state.note)
+        results.append(ConeResult(entry.name, curve, band))
+    return results
+
+
+def write_curves_csv(results: Sequence[ConeResult], path: str | os.PathLike) -> None:
+    multi = len(results) > 1
+    with_band = any(r.band is not None for r in results)
+    header = (["cone"] if multi else []) + list(CSV_COLUMNS)
+    if with_band:
+        header += ["H_lower_m", "H_upper_m"]
+    with atomic_write(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(header)
+        for r in results:
+            c = r.curve
+            for i in range(c.z_ice_m.size):
+                row = ([r.name] if multi else []) + [
+                    _fmt(c.z_ice_m[i]), _fmt(c.h_m[i]), _fmt(c.e_t_m[i]), _fmt(c.H_m[i]),
+                    c.regime[i]]
+                if with_band:
+                    row += ([_fmt(r.band.H_lower_m[i]), _fmt(r.band.H_upper_m[i])]
+                            if r.band is not None else ["", ""])
+                w.writerow(row)
+
+
+def _fmt(x: float) -> str:
+    return f"{float(x):.10g}"
+
+
+def summary_of(result: ConeResult) -> dict:
+    s = result.curve.summary()
+    s["params"] = to_mapping(result.curve.params)
+    s["V0_m3"] = result.curve.state.V0_m3
+    if result.band is not None:
+        s["band"] = {"method": result.band.method, "n_samples": result.band.n_samples,
+                     "n_rejected": result.band.n_rejected,
+                     "quantiles": list(result.band.quantiles),
+                     "H_at_zmax_lower_m": float(result.band.H_lower_m[-1]),
+                     "H_at_zmax_upper_m": float(result.band.H_upper_m[-1])}
+    return s
+
+
+def run_cone_job(entries: Sequence[ConeEntry], out_csv: str | os.PathLike, *,
+                 summary_json: str | os.PathLike | None = None,
+                 plot_png: str | os.PathLike | None = None, inputs: Sequence = (),
+                 command: str | None = None, seed: int = 0) -> list[ConeResult]:
+    """Compute every cone and write the CSV, the summary JSON and the figure."""
+    results = compute_cones(entries, seed=seed)
+    write_curves_csv(results, out_csv)
+    prov = provenance(config=[to_mapping(e) for e in entries], inputs=inputs,
+                      seeds={"band": seed}, command=command)
+    if summary_json is not None:
+        if len(results) == 1:
+            doc = summary_of(results[0]) | {"name": results[0].name}
+        else:
+            doc = {"cones": {r.name: summary_of(r) for r in results}}
+        doc["provenance"] = prov
+        write_json(summary_json, doc)
+    if plot_png is not None:
+        plot_cones(results, plot_png)
+    return results
+
+
+def plot_cones(results: Sequence[ConeResult], path: str | os.PathLike) -> None:
+    """H(z_ice) with bands and regime markers, and e_t(h), for each cone."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.4), constrained_layout=True)
+    for i, r in enumerate(results):
+        c, st = r.curve, r.curve.state
+        color = f"C{i}"
+        label = f"{r.name} ({st.outcome})"
+        if r.band is not None:
+            ax1.fill_between(c.z_ice_m, r.band.H_lower_m, r.band.H_upper_m, color=color,
+                             alpha=0.2, lw=0)
+        ax1.plot(c.z_ice_m, c.H_m, color=color, label=label)
+        if st.z1_m is not None and st.z1_m <= c.z_ice_m[-1]:
+            ax1.plot([st.z1_m], [st.h1_m + c.params.e_t0_m], "o", color=color, ms=4)
+        if st.H_inf_m is not None:
+            ax1.axhline(st.H_inf_m, color=color, ls=":", lw=1)
+        if st.z95_m is not None and st.z95_m <= c.z_ice_m[-1]:
+            ax1.axvline(st.z95_m, color=color, ls="--", lw=0.8)
+        ax2.plot(c.h_m, c.e_t_m, color=color, label=r.name)
+        if st.e_t_inf_m is not None:
+            ax2.axhline(st.e_t_inf_m, color=color, ls=":", lw=1)
+    ax1.set(xlabel="bare-ice lowering $z_{ice}$ (m)", ylabel="cone height $H$ (m)",
+            title="H(z_ice): dot = end of transition z1, dotted = H_inf, dashed = z95")
+    ax2.set(xlabel="ice-cone height $h$ (m)", ylabel="top dirt thickness $e_t$ (m)",
+            title="e_t(h): dotted = steady thickness e_t,inf")
+    ax1.legend(fontsize=8)
+    ax1.grid(alpha=0.3)
+    ax2.grid(alpha=0.3)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+
+
+def curves_as_arrays(results: Sequence[ConeResult]) -> dict[str, dict[str, np.ndarray]]:
+    """Per-cone arrays (for reports and tests)."""
+    return {r.name: {"z_ice_m": r.curve.z_ice_m, "H_m": r.curve.H_m, "h_m": r.curve.h_m,
+                     "e_t_m": r.curve.e_t_m} for r in results}
