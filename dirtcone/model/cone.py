@@ -241,6 +241,17 @@ def cone_state(p: ConeParameters) -> ConeState:
         note = (f"shrinks: the pile (e_t0 = {p.e_t0_m:.4g} m) is already thinner than its "
                 f"steady thickness e_t,inf = {e_inf:.4g} m, so after the transition the "
                 f"cone loses height down to H_inf while e_t thickens")
+    if h_inf is not None and h_inf <= 0.0:
+        # The volume-conservation curve reaches h = 0 before e_t = e_t,inf: the ice cone
+        # vanishes and the model's cone geometry no longer applies.
+        e_zero = float(geo.e_t_of_h(p.geometry, np.array([0.0]), k)[0])
+        st0 = ConeState(V0, V, Bi, ratio, K, k, h1, z1, e_inf, None, None, None, outcome, "")
+        z_zero = float(z_of_e_t(p, np.array([e_zero]), st0)[0])
+        note = (f"shrinks and vanishes: the pile (e_t0 = {p.e_t0_m:.4g} m) is far thinner "
+                f"than its steady thickness e_t,inf = {e_inf:.4g} m; the ice cone is gone "
+                f"(h = 0) at z_ice = {z_zero:.4g} m, before any steady state; beyond that "
+                f"the model's cone geometry does not apply (points labelled 'no-cone')")
+        h_inf = H_inf = None
     state = ConeState(V0, V, Bi, ratio, K, k, h1, z1, e_inf, h_inf, H_inf, None, outcome, note)
     if H_inf is not None:
         state = dataclasses.replace(state, z95_m=_z_within(p, state, 0.05))
@@ -269,7 +280,8 @@ def _psi(u):
     big = ~small
     if np.any(big):
         ub = u[big]
-        out[big] = (np.log(np.abs(1.0 + ub)) - ub) / (ub * ub)
+        with np.errstate(divide="ignore"):     # u = -1 is e_t = e_t,inf: z -> infinity
+            out[big] = (np.log(np.abs(1.0 + ub)) - ub) / (ub * ub)
     return out
 
 
@@ -291,7 +303,8 @@ def _chi(w):
     neg = (~small) & (w < 0)
     if np.any(neg):
         s = np.sqrt(-w[neg])
-        ath = 0.5 * np.log(np.abs((1.0 + s) / (1.0 - s)))
+        with np.errstate(divide="ignore"):     # s = 1 is e_t = e_t,inf: z -> infinity
+            ath = 0.5 * np.log(np.abs((1.0 + s) / (1.0 - s)))
         out[neg] = (ath / s - 1.0) / w[neg]
     return out
 
@@ -387,8 +400,8 @@ def e_t_of_z_exact(p: ConeParameters, z_ice_m, state: ConeState | None = None,
         # tighten the bracket: resid > 0 means y is too low (too far)
         lo = np.where(resid > 0, y, lo)
         hi = np.where(resid <= 0, y, hi)
-        dz_dy = _dz_de(geom, e, k, K, a, P) * (e - e_inf)
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore"):   # e = e_inf: bisect instead
+            dz_dy = _dz_de(geom, e, k, K, a, P) * (e - e_inf)
             y_new = y - resid / dz_dy
         bad = ~np.isfinite(y_new) | (y_new <= lo) | (y_new >= hi)
         y_new = np.where(bad, 0.5 * (lo + hi), y_new)
@@ -491,7 +504,7 @@ def cone_curve(p: ConeParameters, z_ice_m=None, *, zmax_m: float | None = None,
                 raise ModelDomainError(f"unknown method {method!r}: use 'exact' or 'ode'")
             e_t[cone] = e_c
             h[cone] = h_c
-            regime[cone] = "cone"
+            regime[cone] = np.where(h_c < 0.0, "no-cone", "cone")
             if st.H_inf_m is not None:
                 H_c = h_c + e_c
                 near = np.abs(H_c - st.H_inf_m) <= STEADY_LABEL_TOLERANCE * abs(st.H_inf_m)

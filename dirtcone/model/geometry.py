@@ -142,8 +142,8 @@ def e_t_of_h(geometry: str, h_m, k):
     3D: x = sqrt(e_t) is the one positive root of x^3 + 2 h x - 2 D = 0 (the cubic of the
     appendix; Descartes' rule gives exactly one positive root for every real h). For
     h > 0 the hyperbolic form x = 2 sqrt(2h/3) sinh(asinh(3 sqrt(3) D / (2 (2h)^1.5))/3)
-    is free of cancellation; for h <= 0 Cardano's or the trigonometric form is used. One
-    Newton step polishes the root to machine precision.
+    is free of cancellation; for h <= 0 Cardano's (in its stable form) or the trigonometric
+    form is used. Two Newton steps polish the root to machine precision.
     """
     g = _check_geometry(geometry)
     h = np.asarray(h_m, dtype=float)
@@ -179,8 +179,10 @@ def _positive_cubic_root(h, D):
         xn = np.empty_like(pn)
         one = disc >= 0
         if np.any(one):
-            sq = np.sqrt(disc[one])
-            xn[one] = np.cbrt(D + sq) + np.cbrt(D - sq)
+            # Cardano, with the second cube root written as -(p/3)/u to avoid the
+            # cancellation in cbrt(D - sqrt(disc)) when h is slightly negative
+            u = np.cbrt(D + np.sqrt(disc[one]))
+            xn[one] = u - (pn[one] / 3.0) / u
         three = ~one
         if np.any(three):
             m = np.sqrt(-pn[three] / 3.0)
@@ -188,9 +190,10 @@ def _positive_cubic_root(h, D):
             phi = np.arccos(np.clip(D / m**3, -1.0, 1.0))
             xn[three] = 2.0 * m * np.cos(phi / 3.0)
         x[neg] = xn
-    # One Newton step: f = x^3 + p x - 2D, f' = 3x^2 + p (> 0 at the positive root).
-    f = x**3 + p * x - 2.0 * D
-    fp = 3.0 * x * x + p
-    with np.errstate(divide="ignore", invalid="ignore"):
-        step = np.where(fp > 0, f / fp, 0.0)
-    return x - step
+    # Newton polish: f = x^3 + p x - 2D, f' = 3x^2 + p (> 0 at the positive root).
+    for _ in range(2):
+        f = x**3 + p * x - 2.0 * D
+        fp = 3.0 * x * x + p
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = x - np.where(fp > 0, f / fp, 0.0)
+    return x
