@@ -390,24 +390,33 @@ def e_t_of_z_exact(p: ConeParameters, z_ice_m, state: ConeState | None = None,
         lo_val *= 2.0
     lo = np.full_like(z_target, lo_val)
     hi = np.zeros_like(z_target)
-    # Initial guess: linear interpolation in y between the bracket ends.
-    z_lo = float(z_of_y(np.array([lo_val]))[0])
-    y = lo_val * (z_target - st.z1_m) / max(z_lo - st.z1_m, 1e-300)
+    # Initial guess: interpolate y(z) from a coarse table of the exact z(y); Newton
+    # then needs only two or three steps.
+    y_tab = np.linspace(lo_val, 0.0, 48)
+    z_tab = z_of_y(y_tab)
+    finite = np.isfinite(z_tab)
+    y = np.interp(z_target, z_tab[finite][::-1], y_tab[finite][::-1])
     scale = np.maximum(np.abs(z_target), 1e-300)
+    active = np.ones(z_target.shape, dtype=bool)
     for _ in range(max_iter):
-        e = _e_t_from_y(y, e0, e_inf)
-        resid = z_of_y(y) - z_target            # increasing as y decreases
-        # tighten the bracket: resid > 0 means y is too low (too far)
-        lo = np.where(resid > 0, y, lo)
-        hi = np.where(resid <= 0, y, hi)
+        ya = y[active]
+        e = _e_t_from_y(ya, e0, e_inf)
+        resid = z_of_y(ya) - z_target[active]        # z grows as y decreases
+        lo_a = np.where(resid > 0, ya, lo[active])    # resid > 0: y went too far down
+        hi_a = np.where(resid <= 0, ya, hi[active])
         with np.errstate(divide="ignore", invalid="ignore"):   # e = e_inf: bisect instead
             dz_dy = _dz_de(geom, e, k, K, a, P) * (e - e_inf)
-            y_new = y - resid / dz_dy
-        bad = ~np.isfinite(y_new) | (y_new <= lo) | (y_new >= hi)
-        y_new = np.where(bad, 0.5 * (lo + hi), y_new)
-        if np.all(np.abs(resid) <= rtol * scale):
+            y_new = ya - resid / dz_dy
+        bad = ~np.isfinite(y_new) | (y_new < lo_a) | (y_new > hi_a)
+        y_new = np.where(bad, 0.5 * (lo_a + hi_a), y_new)
+        done = (np.abs(resid) <= rtol * scale[active]) | (
+            np.abs(y_new - ya) <= 4 * np.finfo(float).eps * (1.0 + np.abs(ya)))
+        y[active] = np.where(done, ya, y_new)
+        lo[active], hi[active] = lo_a, hi_a
+        idx = np.flatnonzero(active)
+        active[idx[done]] = False
+        if not active.any():
             break
-        y = y_new
     return _e_t_from_y(y, e0, e_inf)
 
 
