@@ -19,6 +19,7 @@ from dirtcone.errors import DirtconeError
 #: Modules under dirtcone.commands, in the order ``dirtcone --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
     "cone",
+    "fit_cone",
     "reproduce",
 )
 

@@ -99,3 +99,44 @@ def test_bad_input_is_one_clear_line(tmp_path, capsys):
                str(tmp_path / "x.csv")])
     assert rc == 2 and "theta_deg" in capsys.readouterr().err
     assert not (tmp_path / "x.csv").exists()
+
+
+def test_fit_cone_recovers_theta_from_a_lab_series(tmp_path):
+    import numpy as np
+
+    from dirtcone.model.cone import ConeParameters, cone_curve
+
+    p = ConeParameters(geometry="2d", R0_m=0.055, e_t0_m=0.01, theta0_deg=36.0,
+                       theta_deg=23.5, A=0.6, delta_m=0.0108)
+    c = cone_curve(p, np.linspace(0, 0.15, 30))
+    rng = np.random.default_rng(0)
+    obs = tmp_path / "obs.csv"
+    with open(obs, "w") as fh:
+        fh.write("# lab run\nz_ice_m,H_m,h_m,e_t_m\n")
+        for z, H, h, e in zip(c.z_ice_m, c.H_m, c.h_m, c.e_t_m, strict=True):
+            fh.write(f"{z},{H + rng.normal(0, 3e-4)},{h},{e + rng.normal(0, 1e-4)}\n")
+    out = tmp_path / "fit.json"
+    rc = main(["fit-cone", "--obs", str(obs), "--fit", "theta", "--geometry", "2d",
+               "--R0", "0.055", "--e0", "0.01", "--theta0", "36", "--theta", "30", "--A",
+               "0.6", "--delta", "0.0108", "--out", str(out), "--plot",
+               str(tmp_path / "fit.png")])
+    assert rc == 0
+    doc = json.loads(out.read_text())
+    assert abs(doc["fit"]["value"] - 23.5) < 3 * doc["fit"]["stderr"] + 0.05
+    assert doc["cone"]["outcome"] == "grows" and (tmp_path / "fit.png").exists()
+
+
+def test_fit_cone_bad_observations_name_file_line_and_column(tmp_path, capsys):
+    obs = tmp_path / "obs.csv"
+    obs.write_text("z_ice_m,H_m\n0.0,0.01\n0.1,oops\n")
+    rc = main(["fit-cone", "--obs", str(obs), "--fit", "f", "--geometry", "3d", "--R0", "0.26",
+               "--e0", "0.1", "--theta0", "55", "--theta", "49", "--A", "0.6", "--delta",
+               "0.05", "--out", str(tmp_path / "f.json")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "obs.csv, line 3, column 'H_m'" in err and "'oops'" in err
+    obs.write_text("z,H\n0,1\n")
+    rc = main(["fit-cone", "--obs", str(obs), "--fit", "f", "--geometry", "3d", "--R0", "0.26",
+               "--e0", "0.1", "--theta0", "55", "--theta", "49", "--A", "0.6", "--delta",
+               "0.05", "--out", str(tmp_path / "f.json")])
+    assert rc == 2 and "missing column 'z_ice_m'" in capsys.readouterr().err
+    assert not (tmp_path / "f.json").exists()

@@ -1,0 +1,60 @@
+"""``dirtcone fit-cone``: fit theta, f or delta of the cone model to an observed H(z_ice)."""
+
+from __future__ import annotations
+
+import sys
+
+from dirtcone.commands.cone import OPTIONS
+from dirtcone.errors import ConfigError
+
+FIT_NAMES = {"theta": "theta_deg", "f": "f", "delta": "delta_m", "A": "A"}
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "fit-cone", help="fit the cone model's adjustable parameter to observations",
+        description="Fit theta (lab, simulations), f (field) or delta (the inverse use) to "
+                    "an observed H(z_ice) [and e_t(h)]. The cone's other parameters come "
+                    "from --params and/or the options of `dirtcone cone`.")
+    p.add_argument("--obs", required=True, metavar="OBS.csv",
+                   help="columns z_ice_m,H_m[,h_m,e_t_m]")
+    p.add_argument("--fit", required=True, choices=sorted(FIT_NAMES),
+                   help="the parameter to adjust")
+    p.add_argument("--params", metavar="FILE.toml")
+    p.add_argument("--cone", metavar="NAME")
+    for opt, key in OPTIONS.items():
+        if opt == "geometry":
+            p.add_argument("--geometry", choices=["2d", "3d"])
+        else:
+            p.add_argument("--" + opt.replace("_", "-"), dest=opt,
+                           type=int if key == "n_points" else float)
+    p.add_argument("--out", required=True, metavar="FIT.json")
+    p.add_argument("--plot", metavar="FILE.png")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from dirtcone.pipeline.cone_fit_job import run_fit_job
+    from dirtcone.pipeline.cone_job import entry_from_mapping, load_cone_file
+
+    overrides = {key: getattr(args, opt) for opt, key in OPTIONS.items()
+                 if getattr(args, opt, None) is not None}
+    inputs = []
+    if args.params:
+        entries = load_cone_file(args.params, overrides)
+        inputs.append(args.params)
+        if args.cone:
+            entries = [e for e in entries if e.name == args.cone]
+        if len(entries) != 1:
+            raise ConfigError(f"{args.params}: choose one cone with --cone NAME")
+        entry = entries[0]
+    else:
+        entry = entry_from_mapping(overrides)
+    fit = run_fit_job(entry, args.obs, FIT_NAMES[args.fit], args.out, plot_png=args.plot,
+                      inputs=inputs, command=" ".join(["dirtcone", *sys.argv[1:]]))
+    print(f"{fit.name} = {fit.value:.6g} ± {fit.stderr:.3g} (RMSE {fit.rmse_m:.3g} m, "
+          f"{fit.n_obs} observations)")
+    for w in fit.warnings:
+        print(f"warning: {w}")
+    print(f"wrote {args.out}" + (f", {args.plot}" if args.plot else ""))
+    return 0
