@@ -354,7 +354,11 @@ def z_of_e_t(p: ConeParameters, e_t_m, state: ConeState | None = None):
 
 
 def _e_t_from_y(y, e0, e_inf):
-    return e_inf + (e0 - e_inf) * np.exp(y)
+    """e_t = e_inf + (e0 - e_inf) exp(y), in the form that keeps its digits at both ends."""
+    y = np.asarray(y, dtype=float)
+    near_start = y > -0.6931471805599453              # exp(y) > 1/2: e_t close to e_t0
+    return np.where(near_start, e0 + (e_inf - e0) * -np.expm1(y),
+                    e_inf + (e0 - e_inf) * np.exp(y))
 
 
 def e_t_of_z_exact(p: ConeParameters, z_ice_m, state: ConeState | None = None,
@@ -405,7 +409,7 @@ def e_t_of_z_exact(p: ConeParameters, z_ice_m, state: ConeState | None = None,
         lo_a = np.where(resid > 0, ya, lo[active])    # resid > 0: y went too far down
         hi_a = np.where(resid <= 0, ya, hi[active])
         with np.errstate(divide="ignore", invalid="ignore"):   # e = e_inf: bisect instead
-            dz_dy = _dz_de(geom, e, k, K, a, P) * (e - e_inf)
+            dz_dy = _dz_de(geom, e, k, K, a, P) * (e0 - e_inf) * np.exp(ya)
             y_new = ya - resid / dz_dy
         bad = ~np.isfinite(y_new) | (y_new < lo_a) | (y_new > hi_a)
         y_new = np.where(bad, 0.5 * (lo_a + hi_a), y_new)
