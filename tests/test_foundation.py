@@ -118,3 +118,20 @@ def test_cli_help_runs():
     result = subprocess.run([sys.executable, "-m", "dirtcone.cli", "--help"],
                             capture_output=True, text=True)
     assert result.returncode == 0 and "dirtcone" in result.stdout
+
+
+def test_atomic_outputs_get_ordinary_permissions(tmp_path):
+    import os
+    import stat
+
+    from dirtcone.io import atomic_path
+
+    with atomic_write(tmp_path / "a.txt") as fh:
+        fh.write("x")
+    with atomic_path(tmp_path / "b.bin") as tmp:
+        tmp.write_bytes(b"x")
+    mask = os.umask(0)
+    os.umask(mask)
+    for name in ("a.txt", "b.bin"):
+        mode = stat.S_IMODE((tmp_path / name).stat().st_mode)
+        assert mode == 0o666 & ~mask
