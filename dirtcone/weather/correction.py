@@ -1,0 +1,113 @@
+"""Bring a station series to the site: lapse rate, radiation and wind factors; resampling.
+
+The corrections applied are recorded in the output (``site_correction`` attributes on
+the dataset and on each corrected variable), so a reader of the netCDF knows what was
+done.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import xarray as xr
+
+from dirtcone.weather.site import SiteConfig, WeatherConfig
+from dirtcone.weather.vocabulary import SHORTWAVE
+
+
+def lapse_rate_correction_K(station_altitude_m, site_altitude_m, lapse_rate_K_per_km=6.5):
+    """Temperature change from the station to the site, for a constant lapse rate. [K]
+
+    T_site = T_station + Gamma (z_station - z_site) / 1000: a site below the station is
+    warmer.
+
+    Parameters
+    ----------
+    station_altitude_m : Altitude of the station's sensor. [m]
+    site_altitude_m : Altitude of the site. [m]
+    lapse_rate_K_per_km : Gamma, the temperature decrease per km of altitude. [K km-1]
+    """
+    return (np.asarray(lapse_rate_K_per_km, dtype=float)
+            * (np.asarray(station_altitude_m, dtype=float)
+               - np.asarray(site_altitude_m, dtype=float)) / 1000.0)
+
+
+def site_correct(ds: xr.Dataset, site: SiteConfig, weather: WeatherConfig) -> xr.Dataset:
+    """Correct a (quality-controlled) station series to the site; see the module doc."""
+    out = ds.copy()
+    dT = float(lapse_rate_correction_K(weather.station_altitude_m, site.altitude_m,
+                                       weather.lapse_rate_K_per_km))
+    record = {
+        "station_altitude_m": weather.station_altitude_m,
+        "site_altitude_m": site.altitude_m,
+        "lapse_rate_K_per_km": weather.lapse_rate_K_per_km,
+        "air_temperature_offset_K": dT,
+        "shortwave_factor": weather.shortwave_factor,
+        "wind_factor": weather.wind_factor,
+    }
+    if "air_temperature" in out:
+        out["air_temperature"] = out["air_temperature"] + dT
+        out["air_temperature"].attrs = dict(ds["air_temperature"].attrs, site_correction=(
+            f"lapse rate {weather.lapse_rate_K_per_km} K/km from the station "
+            f"({weather.station_altitude_m} m) to the site ({site.altitude_m} m): "
+            f"{dT:+.3f} K"))
+    for name in SHORTWAVE:
+        if name in out and weather.shortwave_factor != 1.0:
+            out[name] = out[name] * weather.shortwave_factor
+            out[name].attrs = dict(ds[name].attrs,
+                                   site_correction=f"x {weather.shortwave_factor}")
+    if "wind_speed" in out and weather.wind_factor != 1.0:
+        out["wind_speed"] = out["wind_speed"] * weather.wind_factor
+        out["wind_speed"].attrs = dict(ds["wind_speed"].attrs,
+                                       site_correction=f"x {weather.wind_factor}")
+    out.attrs["site_correction"] = json.dumps(record)
+    out.attrs["site_altitude_m"] = site.altitude_m
+    out.attrs["station_altitude_m"] = weather.station_altitude_m
+    return out
+
+
+def daily_means(ds: xr.Dataset, *, min_coverage: float = 0.8) -> xr.Dataset:
+    """Daily (UTC) means of each physical variable, with the fraction of valid samples.
+
+    Days with less than ``min_coverage`` of valid samples get NaN for that variable rather
+    than a biased mean (a day missing its afternoon is not a day's mean).
+    """
+    names = [v for v in ds.data_vars if not v.endswith("_qc")]
+    frame = ds[names].to_dataframe()[names]
+    grouped = frame.resample("1D")
+    means = grouped.mean()
+    counts = grouped.count()
+    sizes = grouped.size()
+    expected = sizes.max() if len(sizes) else 0
+    out = xr.Dataset(coords={"time": means.index.values})
+    for name in names:
+        coverage = (counts[name] / max(expected, 1)).to_numpy()
+        mean = means[name].to_numpy().copy()
+        mean[coverage < min_coverage] = np.nan
+        attrs = dict(ds[name].attrs)
+        attrs.pop("ancillary_variables", None)
+        attrs["cell_methods"] = "time: mean (interval: 1 day)"
+        out[name] = ("time", mean, attrs)
+        out[f"{name}_coverage"] = ("time", coverage,
+                                   {"long_name": f"fraction of valid samples of {name}",
+                                    "units": "1"})
+    return out
+
+
+def resample_to_times(ds: xr.Dataset, times, name: str) -> np.ndarray:
+    """Mean of ``ds[name]`` over each interval (t_{k-1}, t_k] between ``times``.
+
+    The first entry is NaN (no interval ends there). Intervals without any valid sample
+    are NaN.
+    """
+    t = pd.DatetimeIndex(np.asarray(times, dtype="datetime64[ns]"))
+    s = ds[name].to_series()
+    bins = pd.cut(s.index, t, right=True, labels=False)
+    means = s.groupby(bins).mean()
+    out = np.full(t.size, np.nan)
+    idx = means.index.to_numpy(dtype=float)
+    ok = np.isfinite(idx)
+    out[idx[ok].astype(int) + 1] = means.to_numpy()[ok]
+    return out

@@ -1,0 +1,356 @@
+"""Readers of station logs: Campbell TOA5, CSV with a column map, and CF-netCDF.
+
+Each reader returns an :class:`xarray.Dataset` on a ``time`` axis in UTC (naive
+``datetime64``), one variable per CF standard name (``air_temperature``, ...) in the
+canonical unit of :mod:`dirtcone.weather.vocabulary`, with ``standard_name``, ``units``,
+``long_name``, ``source_column`` and ``source_units`` attributes, and the source's
+metadata in the global attributes. A ``source_line`` coordinate keeps each row's line in
+the file (1-based), so later checks can point at it.
+
+Readers check, where the data enter: every mapped column exists, every timestamp
+parses, every value is a number or a missing-value marker, every variable has a unit that
+converts to the canonical one, and temperatures declared in degC are not plainly kelvin.
+They do not judge the values otherwise: that is :mod:`dirtcone.weather.qc`'s job.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import xarray as xr
+
+from dirtcone.config import nearest_key
+from dirtcone.errors import InputDataError, InputNotFoundError
+from dirtcone.io import sha256_file
+from dirtcone.weather.vocabulary import QUANTITIES, canonical_unit, convert_to_canonical
+
+#: Campbell column names of common glacier-station programs -> CF standard names; used
+#: when a TOA5 file is read without a column map (only the columns present are taken).
+CAMPBELL_DEFAULT_COLUMNS: dict[str, str] = {
+    "time": "TIMESTAMP",
+    "air_temperature": "Tair_Avg",
+    "surface_downwelling_shortwave_flux_in_air": "SWin_Avg",
+    "surface_upwelling_shortwave_flux_in_air": "SWout_Avg",
+    "surface_downwelling_longwave_flux_in_air": "LWinCor_Avg",
+    "surface_upwelling_longwave_flux_in_air": "LWoutCor_Avg",
+    "wind_speed": "Wspeed",
+    "wind_from_direction": "Wdir",
+    "relative_humidity": "Hum_Avg",
+    "air_pressure": "Press_Avg",
+}
+
+_NA_VALUES = ["NAN", "NaN", "nan", "NA", "INF", "-INF", "inf", "-inf", ""]
+
+TOA5_HEADER_FIELDS = ("file_format", "station_name", "logger_model", "logger_serial",
+                      "logger_os", "logger_program", "program_signature", "table_name")
+
+
+def read_station(path: str | os.PathLike, *, format: str = "toa5",
+                 columns: Mapping[str, str] | None = None,
+                 units: Mapping[str, str] | None = None,
+                 timezone: str = "UTC", time_label: str = "end") -> xr.Dataset:
+    """Read a station log in ``format`` (``toa5``, ``csv`` or ``netcdf``); see module doc."""
+    readers = {"toa5": read_toa5, "csv": read_csv, "netcdf": read_netcdf}
+    if format not in readers:
+        raise InputDataError(f"unknown format {format!r} (use toa5, csv or netcdf)", path=path)
+    ds = readers[format](path, columns=columns, units=units, timezone=timezone)
+    ds.attrs["time_label"] = time_label
+    return ds
+
+
+def _check_file(path: Path, what: str) -> None:
+    if not path.is_file():
+        raise InputNotFoundError(what, path)
+    if path.stat().st_size == 0:
+        raise InputDataError("the file is empty (0 bytes): expected a station log; check "
+                             "that the logger download completed", path=path, line=1)
+
+
+def read_toa5(path: str | os.PathLike, *, columns: Mapping[str, str] | None = None,
+              units: Mapping[str, str] | None = None, timezone: str = "UTC") -> xr.Dataset:
+    """Read a Campbell Scientific TOA5 file (4 header lines, then comma-separated rows).
+
+    Header lines: (1) ``"TOA5"``, station, logger, serial, OS, program, signature, table;
+    (2) column names; (3) units; (4) processing (Avg, Smp, ...). Missing values are
+    ``"NAN"``. Units come from line 3; ``units`` fills in those left blank there.
+
+    Parameters
+    ----------
+    path : The .dat file.
+    columns : CF standard name -> column name; default :data:`CAMPBELL_DEFAULT_COLUMNS`
+        (the columns that exist).
+    units : CF standard name -> unit, for columns without a unit in the header.
+    timezone : Time zone of the timestamps (IANA name).
+    """
+    path = Path(path)
+    _check_file(path, "TOA5 station file")
+    with open(path, newline="", encoding="utf-8", errors="replace") as fh:
+        head = [next(csv.reader([fh.readline()]), []) for _ in range(4)]
+    if not head[0] or head[0][0] != "TOA5":
+        raise InputDataError(f"not a TOA5 file: line 1 should start with \"TOA5\", found "
+                             f"{(head[0][:1] or [''])[0]!r} (use format = \"csv\" for other "
+                             f"text logs)", path=path, line=1)
+    names, unit_row, proc_row = head[1], head[2], head[3]
+    if not names:
+        raise InputDataError("TOA5 header line 2 (column names) is missing", path=path, line=2)
+    meta = {f"source_{k}": v for k, v in zip(TOA5_HEADER_FIELDS, head[0], strict=False)}
+    if columns is None:
+        columns = {k: v for k, v in CAMPBELL_DEFAULT_COLUMNS.items() if v in names}
+    _require_columns(path, columns, names, header_line=2)
+    header_units = {n: u for n, u in zip(names, unit_row, strict=False)}
+    processing = {n: p for n, p in zip(names, proc_row, strict=False)}
+    frame = _read_table(path, names=names, usecols=list(dict.fromkeys(columns.values())),
+                        skiprows=4)
+    if len(frame) == 0:
+        raise InputDataError("the file has a TOA5 header but no data rows (expected rows "
+                             "from line 5 on)", path=path, line=5)
+    ds = _to_dataset(path, frame, columns, header_units, units or {}, timezone,
+                     first_data_line=5, processing=processing)
+    ds.attrs.update(meta)
+    ds.attrs["source_format"] = "toa5"
+    return ds
+
+
+def read_csv(path: str | os.PathLike, *, columns: Mapping[str, str] | None = None,
+             units: Mapping[str, str] | None = None, timezone: str = "UTC") -> xr.Dataset:
+    """Read a comma-separated log with one header line of column names.
+
+    Leading lines starting with ``#`` are comments (kept in the ``source_comments``
+    attribute). ``columns`` (CF name -> column, ``time`` required) and ``units`` (CF name ->
+    unit, required for every mapped variable) come from the site file.
+    """
+    path = Path(path)
+    _check_file(path, "CSV station file")
+    if not columns or "time" not in columns:
+        raise InputDataError("a CSV station file needs a column map with 'time' "
+                             "([weather.columns] in the site file)", path=path)
+    comments = []
+    with open(path, encoding="utf-8", errors="replace") as fh:
+        for raw in fh:
+            if raw.startswith("#"):
+                comments.append(raw[1:].strip())
+                continue
+            header_text = raw
+            break
+        else:
+            raise InputDataError("the file has no header line (only comments)", path=path,
+                                 line=len(comments) + 1)
+    header_line = len(comments) + 1
+    names = next(csv.reader([header_text]))
+    names = [n.strip() for n in names]
+    _require_columns(path, columns, names, header_line=header_line)
+    frame = _read_table(path, names=names, usecols=list(dict.fromkeys(columns.values())),
+                        skiprows=header_line)
+    if len(frame) == 0:
+        raise InputDataError("the file has a header but no data rows", path=path,
+                             line=header_line + 1)
+    ds = _to_dataset(path, frame, columns, {}, units or {}, timezone,
+                     first_data_line=header_line + 1, processing={})
+    ds.attrs["source_format"] = "csv"
+    if comments:
+        ds.attrs["source_comments"] = "\n".join(comments)
+    return ds
+
+
+def read_netcdf(path: str | os.PathLike, *, columns: Mapping[str, str] | None = None,
+                units: Mapping[str, str] | None = None, timezone: str = "UTC") -> xr.Dataset:
+    """Read a CF-netCDF station series (variables found by ``standard_name`` or ``columns``).
+
+    Times are decoded by xarray from their CF ``units``; they are taken as UTC (CF's
+    convention) unless ``timezone`` says otherwise.
+    """
+    path = Path(path)
+    _check_file(path, "netCDF station file")
+    try:
+        src = xr.open_dataset(path)
+    except (OSError, ValueError) as exc:
+        raise InputDataError(f"cannot open as netCDF: {exc}", path=path) from None
+    with src:
+        if columns is None:
+            columns = {"time": "time"}
+            for name, var in src.variables.items():
+                sn = var.attrs.get("standard_name")
+                if sn in QUANTITIES and sn not in columns:
+                    columns[sn] = name
+        columns = dict(columns)
+        columns.setdefault("time", "time")
+        names = list(src.variables)
+        missing = [c for c in columns.values() if c not in names]
+        if missing:
+            hint = nearest_key(missing[0], names)
+            did = f"; did you mean {hint!r}?" if hint else ""
+            raise InputDataError(f"variable not in the file{did} (variables: "
+                                 f"{', '.join(names)})", path=path, column=missing[0])
+        tname = columns["time"]
+        times = src[tname].values
+        if not np.issubdtype(times.dtype, np.datetime64):
+            raise InputDataError("the time variable could not be decoded as dates (it needs "
+                                 "CF units such as 'minutes since 2019-06-01 00:00')",
+                                 path=path, column=tname)
+        frame = pd.DataFrame({tname: pd.to_datetime(times)})
+        header_units = {}
+        for cf, name in columns.items():
+            if cf == "time":
+                continue
+            frame[name] = np.asarray(src[name].values, dtype=float).ravel()
+            header_units[name] = str(src[name].attrs.get("units", ""))
+        meta = {f"source_{k}": str(v) for k, v in src.attrs.items()
+                if isinstance(v, (str, int, float))}
+    if len(frame) == 0:
+        raise InputDataError("the file has no time steps", path=path)
+    ds = _to_dataset(path, frame, columns, header_units, units or {}, timezone,
+                     first_data_line=None, processing={})
+    ds.attrs.update(meta)
+    ds.attrs["source_format"] = "netcdf"
+    return ds
+
+
+def _require_columns(path: Path, columns: Mapping[str, str], names: list[str],
+                     header_line: int) -> None:
+    if "time" not in columns:
+        raise InputDataError("the column map has no 'time' entry (the timestamp column)",
+                             path=path, line=header_line)
+    for cf, name in columns.items():
+        if name not in names:
+            hint = nearest_key(name, names)
+            did = f"; did you mean {hint!r}?" if hint else ""
+            raise InputDataError(f"column for {cf} not in the header{did} (columns: "
+                                 f"{', '.join(names)}); fix [weather.columns] in the site "
+                                 f"file", path=path, line=header_line, column=name)
+
+
+def _read_table(path: Path, *, names: list[str], usecols: list[str],
+                skiprows: int) -> pd.DataFrame:
+    try:
+        frame = pd.read_csv(path, skiprows=skiprows, header=None, names=names,
+                            usecols=usecols, na_values=_NA_VALUES, keep_default_na=False,
+                            skip_blank_lines=False, dtype=str, engine="c",
+                            on_bad_lines="error")
+    except pd.errors.ParserError as exc:
+        raise InputDataError(f"cannot parse the rows as comma-separated values ({exc})",
+                             path=path) from None
+    except pd.errors.EmptyDataError:
+        return pd.DataFrame(columns=usecols)
+    # a blank line at the very end is harmless; drop trailing all-empty rows
+    empty = frame.isna().all(axis=1).to_numpy()
+    if empty.any() and empty[-1]:
+        keep = len(empty) - int(np.argmin(empty[::-1]))
+        if empty.all():
+            keep = 0
+        frame = frame.iloc[:keep]
+    return frame
+
+
+def _parse_times(path: Path, raw: pd.Series, column: str, timezone: str,
+                 first_data_line: int | None) -> np.ndarray:
+    if pd.api.types.is_datetime64_any_dtype(raw.dtype):
+        times = pd.DatetimeIndex(raw)
+    else:
+        text = raw.astype("string").str.strip()
+        times = pd.DatetimeIndex(pd.to_datetime(text, format="ISO8601", errors="coerce",
+                                                utc=False))
+        bad = np.flatnonzero(times.isna())
+        if bad.size:
+            i = int(bad[0])
+            value = text.iloc[i]
+            line = None if first_data_line is None else first_data_line + i
+            shown = "an empty value" if pd.isna(value) or value == "" else repr(str(value))
+            raise InputDataError(f"unparseable timestamp {shown} (expected ISO 8601, e.g. "
+                                 f"'2019-06-07 12:00:00'; {bad.size} such rows)", path=path,
+                                 line=line, column=column)
+    if times.tz is None:
+        try:
+            times = times.tz_localize(timezone, ambiguous="raise", nonexistent="raise")
+        except Exception as exc:  # pytz/zoneinfo raise several types for DST problems
+            raise InputDataError(f"timestamps cannot be placed in time zone {timezone!r}: "
+                                 f"{exc} (a log kept in local summer time needs a fixed-offset "
+                                 f"zone such as 'Etc/GMT-2')", path=path, column=column) from None
+    times = times.tz_convert("UTC").tz_localize(None)
+    return times.as_unit("ns").to_numpy()
+
+
+def _numeric(path: Path, raw: pd.Series, column: str,
+             first_data_line: int | None) -> np.ndarray:
+    if raw.dtype.kind == "f":
+        return raw.to_numpy(dtype=float)
+    values = pd.to_numeric(raw, errors="coerce")
+    bad = values.isna().to_numpy() & raw.notna().to_numpy()
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        line = None if first_data_line is None else first_data_line + i
+        raise InputDataError(f"not a number: {raw.iloc[i]!r} ({int(bad.sum())} such values; "
+                             f"missing values should be NAN or empty)", path=path, line=line,
+                             column=column)
+    return values.to_numpy(dtype=float)
+
+
+def _to_dataset(path: Path, frame: pd.DataFrame, columns: Mapping[str, str],
+                header_units: Mapping[str, str], declared_units: Mapping[str, str],
+                timezone: str, *, first_data_line: int | None,
+                processing: Mapping[str, str]) -> xr.Dataset:
+    tcol = columns["time"]
+    times = _parse_times(path, frame[tcol], tcol, timezone, first_data_line)
+    n = len(frame)
+    lines = (np.arange(n) + first_data_line) if first_data_line is not None else np.full(n, -1)
+    data_vars = {}
+    for cf, name in columns.items():
+        if cf == "time":
+            continue
+        values = _numeric(path, frame[name], name, first_data_line)
+        file_unit = str(header_units.get(name, "") or "").strip()
+        declared = str(declared_units.get(cf, "") or "").strip()
+        unit = _resolve_unit(path, cf, name, file_unit, declared)
+        spec = canonical_unit(unit)
+        if cf == "air_temperature" and spec is not None and spec[2] == 0.0:
+            _check_not_kelvin(path, values, name, unit, first_data_line)
+        try:
+            converted = convert_to_canonical(values, unit, cf)
+        except ValueError as exc:
+            raise InputDataError(f"{exc}; fix [weather.units] in the site file", path=path,
+                                 column=name) from None
+        q = QUANTITIES[cf]
+        attrs = {"standard_name": cf, "long_name": q.long_name, "units": q.units,
+                 "source_column": name, "source_units": unit}
+        if processing.get(name):
+            attrs["source_processing"] = processing[name]
+        data_vars[cf] = ("time", np.asarray(converted, dtype=float), attrs)
+    ds = xr.Dataset(data_vars, coords={
+        "time": ("time", times, {"standard_name": "time", "long_name": "time (UTC)"}),
+        "source_line": ("time", lines.astype(np.int64),
+                        {"long_name": "line of the row in the source file (1-based; -1: n/a)"}),
+    })
+    ds.attrs.update({"source_file": str(path), "source_sha256": sha256_file(path),
+                     "source_timezone": timezone, "Conventions": "CF-1.10"})
+    return ds
+
+
+def _resolve_unit(path: Path, cf: str, column: str, file_unit: str, declared: str) -> str:
+    if not file_unit and not declared:
+        raise InputDataError(f"no unit for {cf}: the file does not say; declare it in the site "
+                             f"file, e.g. [weather.units] {cf} = "
+                             f"\"{QUANTITIES[cf].units}\"", path=path, column=column)
+    if file_unit and declared:
+        a, b = canonical_unit(file_unit), canonical_unit(declared)
+        if a is not None and b is not None and a != b:
+            raise InputDataError(f"the header gives unit {file_unit!r} but the site file "
+                                 f"declares {declared!r} for {cf}; remove or correct "
+                                 f"[weather.units] {cf}", path=path, column=column)
+    return file_unit or declared
+
+
+def _check_not_kelvin(path: Path, values: np.ndarray, column: str, unit: str,
+                      first_data_line: int | None) -> None:
+    """Refuse air temperatures declared in degC whose values are plainly kelvin."""
+    finite = values[np.isfinite(values)]
+    if finite.size and np.median(finite) > 150.0:
+        i = int(np.flatnonzero(values > 150.0)[0])
+        line = None if first_data_line is None else first_data_line + i
+        raise InputDataError(f"air temperature values around {np.median(finite):.1f} are in "
+                             f"kelvin, but the unit is {unit!r}; declare the unit \"K\" "
+                             f"([weather.units] air_temperature = \"K\")", path=path,
+                             line=line, column=column)

@@ -1,0 +1,181 @@
+"""The site file's ``[site]`` and ``[weather]`` tables, as frozen configuration objects.
+
+A site file (TOML) also holds tables that other parts of dirtcone own (``[camera]``,
+``[[cones]]``, ``[model]``...): :func:`load_site` ignores those and validates its own
+strictly (unknown keys are errors, with the nearest valid key).
+
+Relative paths (``[weather] file``) are taken from the folder of the site file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import types
+import zoneinfo
+from collections.abc import Mapping
+from pathlib import Path
+
+from dirtcone.config import from_mapping, load_toml, nearest_key, require
+from dirtcone.errors import ConfigError
+from dirtcone.weather.vocabulary import QUANTITIES
+
+FORMATS = ("toa5", "csv", "netcdf")
+
+
+def _empty() -> Mapping[str, str]:
+    return types.MappingProxyType({})
+
+
+@dataclasses.dataclass(frozen=True)
+class SiteConfig:
+    """``[site]``: where the cones are.
+
+    Attributes
+    ----------
+    altitude_m : Altitude of the measurement site (the ice surface). [m a.s.l.]
+    name : A label for outputs.
+    latitude_deg, longitude_deg : Position, for the record. [degree]
+    """
+
+    altitude_m: float
+    name: str | None = None
+    latitude_deg: float | None = None
+    longitude_deg: float | None = None
+    timezone: str | None = None
+
+    def __post_init__(self):
+        require(-500.0 < self.altitude_m < 9000.0, "altitude_m",
+                f"must lie between -500 and 9000 m, got {self.altitude_m}")
+        if self.latitude_deg is not None:
+            require(-90.0 <= self.latitude_deg <= 90.0, "latitude_deg",
+                    f"must lie in [-90, 90], got {self.latitude_deg}")
+        if self.longitude_deg is not None:
+            require(-180.0 <= self.longitude_deg <= 360.0, "longitude_deg",
+                    f"must lie in [-180, 360], got {self.longitude_deg}")
+
+
+@dataclasses.dataclass(frozen=True)
+class QCConfig:
+    """``[weather.qc]``: thresholds of the quality control (all optional).
+
+    Attributes
+    ----------
+    night_shortwave_floor_W_m2 : Negative shortwave down to this value is a sensor offset
+        (set to 0 and flagged); below it the value is out of range. [W m-2]
+    spike_K : A temperature that departs from its running median (7 samples) by more than
+        this is a spike. [K]
+    stuck_samples : This many equal consecutive non-zero values are a stuck sensor. [-]
+    max_fill_gap_minutes : Gaps (missing or flagged samples) up to this long are bridged by
+        linear interpolation when the series drives a melt model (reported as a warning);
+        longer gaps inside the observed period are an error. [min]
+    """
+
+    night_shortwave_floor_W_m2: float = -20.0
+    spike_K: float = 5.0
+    stuck_samples: int = 36
+    max_fill_gap_minutes: float = 120.0
+
+    def __post_init__(self):
+        require(self.night_shortwave_floor_W_m2 <= 0.0, "night_shortwave_floor_W_m2",
+                f"must be <= 0, got {self.night_shortwave_floor_W_m2}")
+        require(self.spike_K > 0.0, "spike_K", f"must be positive, got {self.spike_K}")
+        require(self.stuck_samples >= 3, "stuck_samples",
+                f"must be at least 3, got {self.stuck_samples}")
+        require(self.max_fill_gap_minutes >= 0.0, "max_fill_gap_minutes",
+                f"must be >= 0, got {self.max_fill_gap_minutes}")
+
+
+@dataclasses.dataclass(frozen=True)
+class WeatherConfig:
+    """``[weather]``: the station log and how to bring it to the site.
+
+    Attributes
+    ----------
+    file : The station log (relative to the site file's folder).
+    format : ``toa5`` (Campbell), ``csv`` (with ``columns``) or ``netcdf`` (CF).
+    station_altitude_m : Altitude of the station's temperature sensor. [m a.s.l.]
+    timezone : Time zone of the file's timestamps (IANA name, e.g. ``Europe/Zurich``, or a
+        fixed offset as ``Etc/GMT-1`` = UTC+1); outputs are in UTC.
+    lapse_rate_K_per_km : Temperature decrease with altitude. [K km-1]
+    columns : CF standard name -> column name in the file (``time`` for the timestamps).
+    units : CF standard name -> unit, for columns whose header gives none.
+    shortwave_factor : Site/station ratio applied to both shortwave fluxes (shading,
+        sensor tilt). [-]
+    wind_factor : Site/station ratio of wind speed (exposure, sensor height). [-]
+    time_label : Whether a timestamp labels the ``end`` of its averaging interval
+        (Campbell's convention) or its ``start``.
+    qc : Quality-control thresholds.
+    """
+
+    file: Path
+    station_altitude_m: float
+    format: str = "toa5"
+    timezone: str = "UTC"
+    lapse_rate_K_per_km: float = 6.5
+    columns: dict[str, str] = dataclasses.field(default_factory=_empty)
+    units: dict[str, str] = dataclasses.field(default_factory=_empty)
+    shortwave_factor: float = 1.0
+    wind_factor: float = 1.0
+    time_label: str = "end"
+    qc: QCConfig = dataclasses.field(default_factory=QCConfig)
+
+    def __post_init__(self):
+        require(self.format in FORMATS, "format",
+                f"must be one of {', '.join(FORMATS)}, got {self.format!r}")
+        require(-500.0 < self.station_altitude_m < 9000.0, "station_altitude_m",
+                f"must lie between -500 and 9000 m, got {self.station_altitude_m}")
+        require(0.0 <= self.lapse_rate_K_per_km <= 12.0, "lapse_rate_K_per_km",
+                f"must lie in [0, 12] K/km (dry adiabatic is 9.8), got "
+                f"{self.lapse_rate_K_per_km}")
+        require(self.shortwave_factor > 0.0, "shortwave_factor",
+                f"must be positive, got {self.shortwave_factor}")
+        require(self.wind_factor > 0.0, "wind_factor",
+                f"must be positive, got {self.wind_factor}")
+        require(self.time_label in ("end", "start"), "time_label",
+                f"must be 'end' or 'start', got {self.time_label!r}")
+        try:
+            zoneinfo.ZoneInfo(self.timezone)
+        except (zoneinfo.ZoneInfoNotFoundError, ValueError):
+            raise ConfigError(f"timezone: unknown time zone {self.timezone!r} (use an IANA "
+                              f"name such as 'UTC', 'Europe/Zurich' or 'Etc/GMT-1')") from None
+        valid = ("time", *QUANTITIES)
+        for table, mapping in (("columns", self.columns), ("units", self.units)):
+            for key in mapping:
+                if key not in valid:
+                    hint = nearest_key(key, valid)
+                    did = f"; did you mean {hint!r}?" if hint else ""
+                    raise ConfigError(f"[{table}]: unknown variable {key!r}{did} (valid: "
+                                      f"{', '.join(valid)})")
+        if self.format == "csv":
+            require("time" in self.columns, "columns",
+                    "a csv station file needs columns.time (the timestamp column)")
+
+
+@dataclasses.dataclass(frozen=True)
+class Site:
+    """The parts of a site file that the weather and melt code use."""
+
+    path: Path
+    site: SiteConfig
+    weather: WeatherConfig
+
+    @property
+    def weather_file(self) -> Path:
+        """The station log's path, resolved against the site file's folder."""
+        f = self.weather.file
+        return f if f.is_absolute() else (self.path.parent / f)
+
+
+def load_site(path: str | os.PathLike) -> Site:
+    """Read ``[site]`` and ``[weather]`` from a site file (other tables are ignored)."""
+    path = Path(path)
+    data = load_toml(path)
+    name = path.name
+    for table in ("site", "weather"):
+        if table not in data:
+            raise ConfigError(f"{path}: missing table [{table}] (see docs/weather.md for the "
+                              f"site file's layout)")
+    site = from_mapping(SiteConfig, data["site"], where=f"{name} [site]")
+    weather = from_mapping(WeatherConfig, data["weather"], where=f"{name} [weather]")
+    return Site(path=path, site=site, weather=weather)

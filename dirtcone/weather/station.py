@@ -1,0 +1,62 @@
+"""The weather job: read the site's station log, check it, correct it to the site, write it.
+
+``dirtcone weather SITE.toml --out aws.nc`` calls :func:`write_weather`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from dirtcone.config import to_mapping
+from dirtcone.io import atomic_path
+from dirtcone.provenance import provenance
+from dirtcone.weather.correction import site_correct
+from dirtcone.weather.qc import quality_control
+from dirtcone.weather.readers import read_station
+from dirtcone.weather.site import Site, load_site
+
+
+def load_weather(site: Site | str | os.PathLike) -> xr.Dataset:
+    """The site's series: read (:mod:`.readers`), checked (:mod:`.qc`), corrected."""
+    if not isinstance(site, Site):
+        site = load_site(site)
+    w = site.weather
+    raw = read_station(site.weather_file, format=w.format,
+                       columns=dict(w.columns) if w.columns else None,
+                       units=dict(w.units), timezone=w.timezone, time_label=w.time_label)
+    checked = quality_control(raw, w.qc)
+    out = site_correct(checked, site.site, w)
+    if site.site.name:
+        out.attrs["site_name"] = site.site.name
+    return out
+
+
+def to_netcdf(ds: xr.Dataset, path: str | os.PathLike, *, record: dict) -> Path:
+    """Write ``ds`` as CF-netCDF (explicit time encoding, provenance), atomically."""
+    path = Path(path)
+    ds = ds.copy()
+    ds.attrs["provenance"] = json.dumps(record, default=str)
+    ds.attrs.setdefault("Conventions", "CF-1.10")
+    encoding = {"time": {"units": "seconds since 1970-01-01 00:00:00", "calendar": "standard",
+                         "dtype": "int64"}}
+    for name in ds.data_vars:
+        if ds[name].dtype == np.float64:
+            encoding[name] = {"zlib": True, "complevel": 4, "_FillValue": np.nan}
+    with atomic_path(path) as tmp:
+        ds.to_netcdf(tmp, encoding=encoding, engine="netcdf4")
+    return path
+
+
+def write_weather(site_path: str | os.PathLike, out: str | os.PathLike) -> Path:
+    """Run the weather job for a site file and write ``out`` (netCDF); return its path."""
+    site = load_site(site_path)
+    ds = load_weather(site)
+    record = provenance(config={"site": to_mapping(site.site), "weather": to_mapping(site.weather)},
+                        inputs=[site.path, site.weather_file],
+                        command=f"dirtcone weather {site_path} --out {out}")
+    return to_netcdf(ds, out, record=record)
