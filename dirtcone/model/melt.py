@@ -1,0 +1,668 @@
+"""Enhanced temperature-index melt of bare ice and its fit to an observed z_ice(t).
+
+The supplement ("Ice melting models, determination of alpha_ice and h_eff") writes the
+heat flux into the ice as
+
+    Q(t) = (1 - alpha_ice) Phi(t) + h_eff [<T_air> - T_ice]                 (Eq. S-Qice)
+
+(the paper's model: the air temperature replaced by its mean over the period), and a
+refined form with the time-dependent temperature and a wind-dependent exchange
+
+    Q(t) = (1 - alpha_ice) Phi(t) + h_eff(u(t)) [T_air(t) - T_ice],
+    h_eff(u) = h0 + beta u                                                  (Eq. S-Qice2)
+
+Models here: ``constant-T`` (Eq. S-Qice), ``time-T`` (Eq. S-Qice2 with beta = 0),
+``wind`` (Eq. S-Qice2). Each may add a constant flux ``offset_W_m2`` (``+offset``: e.g.
+a net longwave deficit) and may use the measured net shortwave Phi - Phi_up in place of
+(1 - alpha_ice) Phi where an upwelling sensor exists (``+measured-albedo``).
+
+Ice melts only while the net flux is positive; a negative flux (a cold night) does not
+refreeze or build ice, it only stops melt (the cold content is neglected):
+
+    dz_ice/dt = - max(Q(t), 0) / L_fus,   L_fus = 303e6 J m-3.
+
+The forcing is piecewise constant on intervals (a logger's averages); the lowering is
+integrated exactly on that grid and interpolated linearly to the observation times.
+
+Everything here is pure: SI floats and numpy arrays in, dataclasses out; no file I/O.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from dirtcone.errors import DirtconeWarning, ModelDomainError
+from dirtcone.model.constants import L_FUS_J_M3, SECONDS_PER_DAY, T_ICE_C
+from dirtcone.model.insulation import phi_tilde, temperature_factor_mm_we_per_day_K
+
+# ---------------------------------------------------------------------------- forcing
+
+
+@dataclass(frozen=True)
+class MeltForcing:
+    """Forcing on intervals [edges_s[i], edges_s[i+1]) (piecewise constant).
+
+    Attributes
+    ----------
+    edges_s : Interval edges, increasing, n + 1 values. [s, any origin]
+    shortwave_W_m2 : Incoming shortwave Phi on each interval (n). [W m-2]
+    air_temperature_C : Air temperature on each interval (n). [°C]
+    wind_speed_m_s : Wind speed (n), or None. [m s-1]
+    upwelling_shortwave_W_m2 : Reflected shortwave (n), or None. [W m-2]
+    """
+
+    edges_s: np.ndarray
+    shortwave_W_m2: np.ndarray
+    air_temperature_C: np.ndarray
+    wind_speed_m_s: np.ndarray | None = None
+    upwelling_shortwave_W_m2: np.ndarray | None = None
+
+    def __post_init__(self):
+        edges = np.asarray(self.edges_s, dtype=float)
+        object.__setattr__(self, "edges_s", edges)
+        n = edges.size - 1
+        if n < 1 or np.any(np.diff(edges) <= 0):
+            raise ModelDomainError("MeltForcing.edges_s must increase strictly (n + 1 >= 2 "
+                                   "values)")
+        for name in ("shortwave_W_m2", "air_temperature_C", "wind_speed_m_s",
+                     "upwelling_shortwave_W_m2"):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            arr = np.asarray(value, dtype=float)
+            if arr.shape != (n,):
+                raise ModelDomainError(f"MeltForcing.{name} must have {n} values (one per "
+                                       f"interval), got shape {arr.shape}")
+            if not np.all(np.isfinite(arr)):
+                bad = int(np.flatnonzero(~np.isfinite(arr))[0])
+                raise ModelDomainError(f"MeltForcing.{name} is not finite on interval {bad}: "
+                                       f"fill or reject gaps before modelling")
+            object.__setattr__(self, name, arr)
+
+    @property
+    def dt_s(self) -> np.ndarray:
+        return np.diff(self.edges_s)
+
+    def mean(self, values: np.ndarray, t0_s: float, t1_s: float) -> float:
+        """Time-weighted mean of an interval quantity over [t0_s, t1_s]."""
+        lo = np.clip(self.edges_s[:-1], t0_s, t1_s)
+        hi = np.clip(self.edges_s[1:], t0_s, t1_s)
+        w = hi - lo
+        if w.sum() <= 0:
+            raise ModelDomainError("the averaging window does not overlap the forcing")
+        return float(np.dot(w, values) / w.sum())
+
+
+# ---------------------------------------------------------------------------- models
+
+
+@dataclass(frozen=True)
+class MeltModel:
+    """Which melt model: temperature ``constant`` or ``time``; wind; offset; albedo."""
+
+    temperature: str = "constant"
+    wind: bool = False
+    offset: bool = False
+    measured_albedo: bool = False
+
+    def __post_init__(self):
+        if self.temperature not in ("constant", "time"):
+            raise ModelDomainError(f"temperature must be 'constant' or 'time', got "
+                                   f"{self.temperature!r}")
+        if self.wind and self.temperature != "time":
+            raise ModelDomainError("the wind model uses the time-dependent temperature")
+
+    @property
+    def name(self) -> str:
+        base = "wind" if self.wind else f"{self.temperature}-T"
+        return base + ("+offset" if self.offset else "") + (
+            "+measured-albedo" if self.measured_albedo else "")
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        names = [] if self.measured_albedo else ["alpha_ice"]
+        names += ["h0_W_m2K", "beta_J_m3K"] if self.wind else ["h_eff_W_m2K"]
+        if self.offset:
+            names.append("offset_W_m2")
+        return tuple(names)
+
+    @property
+    def complexity(self) -> tuple[int, int]:
+        """Sort key for 'simplest': number of parameters, then constant < time < wind."""
+        rank = 2 if self.wind else (1 if self.temperature == "time" else 0)
+        return (len(self.param_names), rank)
+
+
+#: The models that ``auto`` compares, simplest first.
+AUTO_CANDIDATES = ("constant-T", "time-T", "wind")
+MODEL_NAMES = ("constant-T", "time-T", "wind")
+
+_BOUNDS = {"alpha_ice": (0.0, 1.0), "h_eff_W_m2K": (0.0, 300.0), "h0_W_m2K": (-100.0, 300.0),
+           "beta_J_m3K": (-50.0, 100.0), "offset_W_m2": (-500.0, 500.0)}
+_START = {"alpha_ice": 0.4, "h_eff_W_m2K": 10.0, "h0_W_m2K": 5.0, "beta_J_m3K": 1.0,
+          "offset_W_m2": 0.0}
+
+
+def parse_model(name: str) -> MeltModel:
+    """``constant-T``, ``time-T`` or ``wind``, optionally ``+offset``, ``+measured-albedo``."""
+    parts = [p.strip() for p in name.split("+")]
+    base, extras = parts[0], set(parts[1:])
+    unknown = extras - {"offset", "measured-albedo"}
+    if base not in MODEL_NAMES or unknown:
+        raise ModelDomainError(f"unknown melt model {name!r}: use one of "
+                               f"{', '.join(MODEL_NAMES)} (or auto), optionally with "
+                               f"'+offset' and/or '+measured-albedo'")
+    return MeltModel(temperature="constant" if base == "constant-T" else "time",
+                     wind=base == "wind", offset="offset" in extras,
+                     measured_albedo="measured-albedo" in extras)
+
+
+def _absorbed_and_partials(model: MeltModel, forcing: MeltForcing, T_mean_C: float,
+                           params: np.ndarray, T_ice_C: float):
+    """Net flux Q on each interval and dQ/dparam (n x p)."""
+    phi = forcing.shortwave_W_m2
+    T = (np.full(phi.shape, T_mean_C) if model.temperature == "constant"
+         else forcing.air_temperature_C)
+    dT = T - T_ice_C
+    cols = []
+    i = 0
+    if model.measured_albedo:
+        if forcing.upwelling_shortwave_W_m2 is None:
+            raise ModelDomainError("the +measured-albedo model needs the upwelling shortwave "
+                                   "(surface_upwelling_shortwave_flux_in_air)")
+        q = phi - forcing.upwelling_shortwave_W_m2
+    else:
+        alpha = params[i]
+        i += 1
+        q = (1.0 - alpha) * phi
+        cols.append(-phi)
+    if model.wind:
+        if forcing.wind_speed_m_s is None:
+            raise ModelDomainError("the wind model needs wind_speed in the forcing")
+        u = forcing.wind_speed_m_s
+        h0, beta = params[i], params[i + 1]
+        i += 2
+        q = q + (h0 + beta * u) * dT
+        cols += [dT, u * dT]
+    else:
+        h = params[i]
+        i += 1
+        q = q + h * dT
+        cols.append(dT)
+    if model.offset:
+        q = q + params[i]
+        cols.append(np.ones_like(phi))
+    return q, np.column_stack(cols)
+
+
+def net_flux_W_m2(model: MeltModel, forcing: MeltForcing, params: Sequence[float], *,
+                  T_mean_C: float | None = None, T_ice_C: float = T_ICE_C) -> np.ndarray:
+    """Q on each forcing interval (Eqs. S-Qice / S-Qice2, + offset). [W m-2]
+
+    Parameters
+    ----------
+    model : The model.
+    forcing : The forcing.
+    params : Values in the order of ``model.param_names`` (alpha_ice [-], h_eff or h0
+        [W m-2 K-1], beta [J m-3 K-1], offset [W m-2]).
+    T_mean_C : <T_air> for the constant-T model (default: mean over the forcing). [°C]
+    T_ice_C : Ice temperature. [°C]
+    """
+    if T_mean_C is None:
+        T_mean_C = forcing.mean(forcing.air_temperature_C, forcing.edges_s[0],
+                                forcing.edges_s[-1])
+    q, _ = _absorbed_and_partials(model, forcing, T_mean_C, np.asarray(params, float),
+                                  T_ice_C)
+    return q
+
+
+def cumulative_melt_m(q_W_m2: np.ndarray, dt_s: np.ndarray,
+                      L_fus_J_m3: float = L_FUS_J_M3) -> np.ndarray:
+    """Ice lowered since the first edge, at each edge: sum of max(Q, 0) dt / L_fus. [m]"""
+    melt = np.maximum(q_W_m2, 0.0) * dt_s / L_fus_J_m3
+    out = np.empty(melt.size + 1)
+    out[0] = 0.0
+    np.cumsum(melt, out=out[1:])
+    return out
+
+
+def z_ice_m(model: MeltModel, forcing: MeltForcing, params: Sequence[float], t_obs_s,
+            *, z0_m: float = 0.0, T_mean_C: float | None = None,
+            T_ice_C: float = T_ICE_C, L_fus_J_m3: float = L_FUS_J_M3) -> np.ndarray:
+    """Ice-surface height at ``t_obs_s``: z0 - integral of max(Q, 0) / L_fus dt. [m]
+
+    ``z0_m`` is the height at the first forcing edge.
+    """
+    q = net_flux_W_m2(model, forcing, params, T_mean_C=T_mean_C, T_ice_C=T_ice_C)
+    cum = cumulative_melt_m(q, forcing.dt_s, L_fus_J_m3)
+    return z0_m - np.interp(np.asarray(t_obs_s, float), forcing.edges_s, cum)
+
+
+# ---------------------------------------------------------------------------- fitting
+
+
+@dataclass(frozen=True)
+class MeltFit:
+    """One model fitted to z_ice(t).
+
+    ``stderr`` is the uncertainty the fit reports: the block-bootstrap standard error when
+    the residuals are autocorrelated (lag-1 autocorrelation above 2/sqrt(n)), else the
+    covariance one. Both are kept. ``correlation`` is over ``param_names``.
+    """
+
+    model: MeltModel
+    param_names: tuple[str, ...]
+    values: np.ndarray
+    stderr: np.ndarray
+    stderr_covariance: np.ndarray
+    stderr_bootstrap: np.ndarray | None
+    stderr_method: str
+    correlation: np.ndarray
+    z0_m: float
+    z0_stderr_m: float
+    rmse_m: float
+    aic: float
+    bic: float
+    n_obs: int
+    residual_lag1_autocorrelation: float
+    block_length: int | None
+    T_mean_C: float
+    fitted_m: np.ndarray
+    residuals_m: np.ndarray
+    cv_rmse_m: float | None = None
+    cv_rmse_se_m: float | None = None
+    cv_days: int | None = None
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def n_params(self) -> int:
+        """Fitted parameters, the nuisance z0 included."""
+        return len(self.param_names) + 1
+
+    def param(self, name: str) -> tuple[float, float]:
+        i = self.param_names.index(name)
+        return float(self.values[i]), float(self.stderr[i])
+
+    def mean_h_eff_W_m2K(self, forcing: MeltForcing, t0_s: float, t1_s: float
+                         ) -> tuple[float, float]:
+        """<h_eff> over [t0, t1] and its standard error (h0 + beta <u> for the wind model)."""
+        if not self.model.wind:
+            return self.param("h_eff_W_m2K")
+        i0 = self.param_names.index("h0_W_m2K")
+        u_mean = forcing.mean(forcing.wind_speed_m_s, t0_s, t1_s)
+        g = np.zeros(len(self.param_names))
+        g[i0], g[i0 + 1] = 1.0, u_mean
+        cov = _cov_from(self.stderr, self.correlation)
+        return (float(self.values[i0] + self.values[i0 + 1] * u_mean),
+                float(math.sqrt(max(g @ cov @ g, 0.0))))
+
+
+def _cov_from(stderr, corr):
+    s = np.asarray(stderr, float)
+    return corr * np.outer(s, s)
+
+
+class _Problem:
+    """Precomputed pieces of one fit (interpolation weights of the observation times)."""
+
+    def __init__(self, model, forcing, t_obs_s, z_obs_m, T_mean_C, T_ice_C, L_fus_J_m3):
+        self.model, self.forcing = model, forcing
+        self.t, self.z = np.asarray(t_obs_s, float), np.asarray(z_obs_m, float)
+        self.T_mean, self.T_ice, self.L = T_mean_C, T_ice_C, L_fus_J_m3
+        edges = forcing.edges_s
+        idx = np.clip(np.searchsorted(edges, self.t, side="right") - 1, 0, edges.size - 2)
+        self.idx = idx
+        self.w = (self.t - edges[idx]) / (edges[idx + 1] - edges[idx])
+        self.dt = forcing.dt_s
+
+    def _cum(self, q, dq):
+        mask = q > 0.0
+        melt = np.where(mask, q, 0.0) * self.dt / self.L
+        g = dq * (mask * self.dt / self.L)[:, None]
+        c = np.concatenate(([0.0], np.cumsum(melt)))
+        cg = np.vstack((np.zeros((1, g.shape[1])), np.cumsum(g, axis=0)))
+        w = self.w
+        at = c[self.idx] * (1 - w) + c[self.idx + 1] * w
+        at_g = cg[self.idx] * (1 - w)[:, None] + cg[self.idx + 1] * w[:, None]
+        return at, at_g
+
+    def predict(self, p, rows=None):
+        q, dq = _absorbed_and_partials(self.model, self.forcing, self.T_mean, p[1:],
+                                       self.T_ice)
+        at, at_g = self._cum(q, dq)
+        z = p[0] - at
+        jac = np.column_stack((np.ones_like(z), -at_g))
+        if rows is not None:
+            return z[rows], jac[rows]
+        return z, jac
+
+
+def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
+             T_ice_C: float = T_ICE_C, L_fus_J_m3: float = L_FUS_J_M3,
+             cv_groups: np.ndarray | None = None, bootstrap: int = 200,
+             block_length: int | None = None, seed: int = 0,
+             uncertainty: str = "auto") -> MeltFit:
+    """Least-squares fit of a melt model to observed ice heights z_ice(t).
+
+    Fitted: the model's parameters and the nuisance z0 (the datum of the heights).
+    <T_air> of the constant-T model is the mean over the observed period.
+
+    Uncertainty: the covariance s^2 (J^T J)^-1 at the optimum (s^2 = RSS/(n - p)); a
+    moving-block bootstrap of the residuals (``bootstrap`` refits, blocks of
+    ``block_length`` observations, default max(n^(1/3), the lag where the residual
+    autocorrelation falls below 2/sqrt(n))), which keeps the residuals' autocorrelation.
+    ``uncertainty``: ``covariance``, ``bootstrap`` or ``auto`` (bootstrap when the
+    residuals' lag-1 autocorrelation exceeds 2/sqrt(n), else covariance).
+
+    ``cv_groups`` (one label per observation, e.g. its day) adds leave-one-group-out
+    cross-validation: each group is predicted from a fit to the others.
+
+    Warnings (in the result, and as :class:`DirtconeWarning` only for identifiability):
+    parameters that cannot be separated (|correlation| > 0.98 or a singular Jacobian),
+    parameters at a bound, a mean temperature not above T_ice.
+
+    Parameters
+    ----------
+    model : A :class:`MeltModel` or its name (``constant-T``, ``time-T``, ``wind``...).
+    forcing : The site-corrected forcing covering the observations.
+    t_obs_s : Observation times on the forcing's time axis. [s]
+    z_obs_m : Observed ice-surface heights (any datum). [m]
+    """
+    if isinstance(model, str):
+        model = parse_model(model)
+    if uncertainty not in ("auto", "covariance", "bootstrap"):
+        raise ModelDomainError(f"uncertainty must be auto, covariance or bootstrap, got "
+                               f"{uncertainty!r}")
+    t = np.asarray(t_obs_s, float)
+    z = np.asarray(z_obs_m, float)
+    if t.shape != z.shape or t.ndim != 1:
+        raise ModelDomainError("t_obs_s and z_obs_m must be 1D arrays of the same length")
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(z))):
+        raise ModelDomainError("observation times and heights must be finite")
+    if np.any(np.diff(t) <= 0):
+        raise ModelDomainError("observation times must increase strictly")
+    edges = forcing.edges_s
+    if t[0] < edges[0] or t[-1] > edges[-1]:
+        raise ModelDomainError(f"the observations ({t[0]:.0f}..{t[-1]:.0f} s) are not "
+                               f"covered by the forcing ({edges[0]:.0f}..{edges[-1]:.0f} s)")
+    n_par = len(model.param_names) + 1
+    if t.size < n_par + 2:
+        raise ModelDomainError(f"{model.name} has {n_par} parameters (with z0): it needs at "
+                               f"least {n_par + 2} observations, got {t.size}")
+    notes: list[str] = []
+    T_mean = forcing.mean(forcing.air_temperature_C, t[0], t[-1])
+    if model.temperature == "constant" and T_mean <= T_ice_C:
+        notes.append(f"<T_air> = {T_mean:.2f} °C is not above T_ice: the constant-T model "
+                     f"has no temperature-driven melt")
+    prob = _Problem(model, forcing, t, z, T_mean, T_ice_C, L_fus_J_m3)
+    lo = np.array([-np.inf] + [_BOUNDS[n][0] for n in model.param_names])
+    hi = np.array([np.inf] + [_BOUNDS[n][1] for n in model.param_names])
+    p0 = np.array([0.0] + [_START[n] for n in model.param_names])
+    z_start, _ = prob.predict(p0)
+    p0[0] = float(np.mean(z - (z_start - p0[0])))
+
+    p_hat = _solve(prob, p0, lo, hi, z, None)
+    z_fit, jac = prob.predict(p_hat)
+    resid = z - z_fit
+    n = z.size
+    rss = float(resid @ resid)
+    dof = n - n_par
+    s2 = rss / dof if dof > 0 else float("nan")
+
+    cov, singular = _covariance(jac, s2)
+    se_cov = np.sqrt(np.clip(np.diag(cov), 0, None))
+    if singular:
+        se_cov = np.full(n_par, np.inf)
+    corr = _correlation(cov, n_par)
+    names = model.param_names
+    ident = []
+    if singular:
+        ident.append(f"{model.name}: the parameters cannot be separated by these data (the "
+                     f"Jacobian is singular): fix one of them or use a simpler model")
+    else:
+        for i in range(1, n_par):
+            for j in range(i + 1, n_par):
+                if abs(corr[i, j]) > 0.98:
+                    ident.append(f"{model.name}: {names[i - 1]} and {names[j - 1]} are not "
+                                 f"identifiable separately (correlation {corr[i, j]:+.3f}); "
+                                 f"their standard errors are large and their values trade "
+                                 f"off: fix one or use a simpler model")
+    for k, name in enumerate(names, start=1):
+        span = hi[k] - lo[k]
+        if (p_hat[k] - lo[k]) < 1e-6 * span or (hi[k] - p_hat[k]) < 1e-6 * span:
+            notes.append(f"{model.name}: {name} = {p_hat[k]:.4g} sits at its bound "
+                         f"[{lo[k]}, {hi[k]}]: the data push it outside the physical range")
+    for msg in ident:
+        warnings.warn(msg, DirtconeWarning, stacklevel=2)
+
+    rho1 = _lag1(resid)
+    if block_length is None:
+        block_length = _block_length(resid)
+    se_boot = None
+    method = "covariance"
+    want_boot = uncertainty == "bootstrap" or (
+        uncertainty == "auto" and rho1 > 2.0 / math.sqrt(n))
+    if want_boot and bootstrap > 1 and not singular:
+        se_boot = _block_bootstrap(prob, p_hat, lo, hi, z_fit, resid, bootstrap,
+                                   block_length, seed)
+        method = f"block bootstrap ({bootstrap} refits, blocks of {block_length} obs)"
+    se = se_boot if se_boot is not None else se_cov
+
+    ll_term = n * math.log(rss / n) if rss > 0 else -np.inf
+    aic = ll_term + 2 * n_par
+    bic = ll_term + n_par * math.log(n)
+
+    cv_rmse = cv_se = None
+    cv_days = None
+    if cv_groups is not None:
+        cv_rmse, cv_se, cv_days = _cross_validate(prob, p_hat, lo, hi, z,
+                                                  np.asarray(cv_groups), n_par)
+        if cv_rmse is None:
+            notes.append(f"{model.name}: too few groups for cross-validation")
+
+    return MeltFit(
+        model=model, param_names=names, values=p_hat[1:].copy(), stderr=se[1:].copy(),
+        stderr_covariance=se_cov[1:].copy(),
+        stderr_bootstrap=None if se_boot is None else se_boot[1:].copy(),
+        stderr_method=method, correlation=corr[1:, 1:].copy(), z0_m=float(p_hat[0]),
+        z0_stderr_m=float(se[0]), rmse_m=math.sqrt(rss / n), aic=aic, bic=bic, n_obs=n,
+        residual_lag1_autocorrelation=rho1, block_length=block_length, T_mean_C=T_mean,
+        fitted_m=z_fit, residuals_m=resid, cv_rmse_m=cv_rmse, cv_rmse_se_m=cv_se,
+        cv_days=cv_days, warnings=tuple(ident + notes))
+
+
+def _solve(prob: _Problem, p0, lo, hi, z, rows):
+    zz = z if rows is None else z[rows]
+
+    def fun(p):
+        return prob.predict(p, rows)[0] - zz
+
+    def jac(p):
+        return prob.predict(p, rows)[1]
+
+    p0 = np.clip(p0, lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
+    p0 = np.where(np.isfinite(p0), p0, 0.0)
+    res = least_squares(fun, p0, jac=jac, bounds=(lo, hi), method="trf", x_scale="jac",
+                        xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=200)
+    return res.x
+
+
+def _covariance(jac, s2):
+    jtj = jac.T @ jac
+    scale = np.sqrt(np.diag(jtj))
+    scale[scale == 0] = 1.0
+    normed = jtj / np.outer(scale, scale)
+    try:
+        cond = np.linalg.cond(normed)
+    except np.linalg.LinAlgError:
+        cond = np.inf
+    singular = not np.isfinite(cond) or cond > 1e12
+    inv = np.linalg.pinv(normed) / np.outer(scale, scale)
+    return inv * s2, singular
+
+
+def _correlation(cov, n_par):
+    d = np.sqrt(np.clip(np.diag(cov), 0, None))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(d, d)
+    corr = np.where(np.isfinite(corr), corr, 0.0)
+    np.fill_diagonal(corr, 1.0)
+    return np.clip(corr, -1.0, 1.0).reshape(n_par, n_par)
+
+
+def _lag1(r):
+    r = r - r.mean()
+    denom = float(r @ r)
+    return float(r[1:] @ r[:-1] / denom) if denom > 0 else 0.0
+
+
+def _block_length(r):
+    n = r.size
+    r = r - r.mean()
+    denom = float(r @ r)
+    base = math.ceil(n ** (1.0 / 3.0))
+    if denom <= 0:
+        return base
+    limit = 2.0 / math.sqrt(n)
+    lag = 1
+    for lag in range(1, n // 4 + 1):
+        if float(r[lag:] @ r[:-lag]) / denom < limit:
+            break
+    return int(min(max(base, lag), max(n // 4, 1)))
+
+
+def _block_bootstrap(prob, p_hat, lo, hi, z_fit, resid, n_boot, block, seed):
+    """Moving-block (circular) bootstrap of the residuals: the spread of the refits."""
+    rng = np.random.default_rng(seed)
+    n = resid.size
+    centred = resid - resid.mean()
+    n_blocks = math.ceil(n / block)
+    ext = np.concatenate((centred, centred[:block]))
+    draws = []
+    for _ in range(n_boot):
+        starts = rng.integers(0, n, n_blocks)
+        sample = np.concatenate([ext[s:s + block] for s in starts])[:n]
+        z_star = z_fit + sample
+        draws.append(_solve(prob, p_hat, lo, hi, z_star, None))
+    return np.std(np.asarray(draws), axis=0, ddof=1)
+
+
+def _cross_validate(prob, p_hat, lo, hi, z, groups, n_par):
+    labels = np.unique(groups)
+    if labels.size < 3:
+        return None, None, None
+    sq_all = np.empty(z.size)
+    per_group = []
+    for g in labels:
+        test = groups == g
+        train = ~test
+        if train.sum() < n_par + 2:
+            return None, None, None
+        p = _solve(prob, p_hat, lo, hi, z, np.flatnonzero(train))
+        pred, _ = prob.predict(p)
+        err = (pred - z)[test] ** 2
+        sq_all[test] = err
+        per_group.append(err.mean())
+    mse = float(sq_all.mean())
+    rmse = math.sqrt(mse)
+    se_mse = float(np.std(per_group, ddof=1) / math.sqrt(len(per_group)))
+    se_rmse = se_mse / (2.0 * rmse) if rmse > 0 else 0.0
+    return rmse, se_rmse, int(labels.size)
+
+
+# ---------------------------------------------------------------------------- selection
+
+
+@dataclass(frozen=True)
+class MeltSelection:
+    """Result of :func:`select_melt_model`: the chosen fit, all candidates, and why."""
+
+    chosen: MeltFit
+    candidates: tuple[MeltFit, ...]
+    reason: str
+
+
+def select_melt_model(forcing: MeltForcing, t_obs_s, z_obs_m, cv_groups, *,
+                      candidates: Sequence[str] = AUTO_CANDIDATES, bootstrap: int = 200,
+                      seed: int = 0, **kwargs) -> MeltSelection:
+    """``auto``: the simplest model whose cross-validated RMSE is within one standard error
+    of the best (the one-standard-error rule): no more model than the data support.
+
+    Candidates whose forcing is missing (no wind) are skipped; "simplest" orders by the
+    number of parameters, then constant-T < time-T < wind.
+    """
+    fits = []
+    skipped = []
+    for name in candidates:
+        model = parse_model(name)
+        if model.wind and forcing.wind_speed_m_s is None:
+            skipped.append(name)
+            continue
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DirtconeWarning)
+            fits.append(fit_melt(model, forcing, t_obs_s, z_obs_m, cv_groups=cv_groups,
+                                 bootstrap=0, uncertainty="covariance", seed=seed, **kwargs))
+    scored = [f for f in fits if f.cv_rmse_m is not None]
+    if not scored:
+        raise ModelDomainError("auto needs leave-one-day-out cross-validation: the "
+                               "observations must span at least 3 days")
+    ok = [f for f in scored if not any("not identifiable" in w or "cannot be separated" in w
+                                       for w in f.warnings)] or scored
+    best = min(ok, key=lambda f: f.cv_rmse_m)
+    threshold = best.cv_rmse_m + (best.cv_rmse_se_m or 0.0)
+    eligible = sorted((f for f in ok if f.cv_rmse_m <= threshold),
+                      key=lambda f: f.model.complexity)
+    pick = eligible[0]
+    if pick is best:
+        reason = (f"{pick.model.name} has the lowest cross-validated RMSE "
+                  f"({pick.cv_rmse_m * 1e3:.2f} mm) and no simpler model is within one "
+                  f"standard error ({best.cv_rmse_se_m * 1e3:.2f} mm) of it")
+    else:
+        reason = (f"{pick.model.name} is the simplest model whose cross-validated RMSE "
+                  f"({pick.cv_rmse_m * 1e3:.2f} mm) is within one standard error of the best "
+                  f"({best.model.name}: {best.cv_rmse_m * 1e3:.2f} +- "
+                  f"{best.cv_rmse_se_m * 1e3:.2f} mm): the data do not support the extra "
+                  f"complexity")
+    if skipped:
+        reason += f"; skipped {', '.join(skipped)} (no wind speed in the forcing)"
+    chosen = fit_melt(pick.model, forcing, t_obs_s, z_obs_m, cv_groups=cv_groups,
+                      bootstrap=bootstrap, seed=seed, **kwargs)
+    cands = tuple(chosen if f.model == pick.model else f for f in fits)
+    return MeltSelection(chosen=chosen, candidates=cands, reason=reason)
+
+
+# ---------------------------------------------------------------------------- derived
+
+
+def temperature_factor(fit: MeltFit, forcing: MeltForcing, t0_s: float, t1_s: float
+                       ) -> tuple[float, float]:
+    """TF and its standard error from <h_eff> (insulation.temperature_factor...). [mm w.e. d-1 K-1]"""
+    h, h_se = fit.mean_h_eff_W_m2K(forcing, t0_s, t1_s)
+    tf = float(temperature_factor_mm_we_per_day_K(h))
+    return tf, float(tf / h * h_se) if h != 0 else float("nan")
+
+
+def mean_phi_tilde(fit: MeltFit, forcing: MeltForcing, t0_s: float, t1_s: float,
+                   T_ice_C: float = T_ICE_C) -> float:
+    """<Phi~> = <Phi> / (<h_eff> (<T_air> - T_ice)) over [t0, t1] (below Eq. 7). [-]"""
+    h, _ = fit.mean_h_eff_W_m2K(forcing, t0_s, t1_s)
+    phi_mean = forcing.mean(forcing.shortwave_W_m2, t0_s, t1_s)
+    T_mean = forcing.mean(forcing.air_temperature_C, t0_s, t1_s)
+    return float(phi_tilde(phi_mean, h, T_mean, T_ice_C))
+
+
+def day_groups(t_obs_s, day_origin_s: float = 0.0) -> np.ndarray:
+    """Day index of each observation time (for leave-one-day-out cross-validation)."""
+    return np.floor((np.asarray(t_obs_s, float) - day_origin_s) / SECONDS_PER_DAY).astype(int)
+
+
+def replace(fit: MeltFit, **changes) -> MeltFit:
+    """A copy of ``fit`` with fields changed (dataclasses.replace)."""
+    return dataclasses.replace(fit, **changes)
