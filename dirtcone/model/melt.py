@@ -144,6 +144,11 @@ class MeltModel:
 AUTO_CANDIDATES = ("constant-T", "time-T", "wind")
 MODEL_NAMES = ("constant-T", "time-T", "wind")
 
+#: |correlation| above which two parameters are reported as not identifiable (a
+#: DirtconeWarning; ``auto`` does not choose such a model) or as poorly separated (a note).
+_UNIDENTIFIABLE_CORR = 0.9999
+_POORLY_SEPARATED_CORR = 0.99
+
 _BOUNDS = {"alpha_ice": (0.0, 1.0), "h_eff_W_m2K": (0.0, 300.0), "h0_W_m2K": (-100.0, 300.0),
            "beta_J_m3K": (-50.0, 100.0), "offset_W_m2": (-500.0, 500.0)}
 _START = {"alpha_ice": 0.4, "h_eff_W_m2K": 10.0, "h0_W_m2K": 5.0, "beta_J_m3K": 1.0,
@@ -429,11 +434,15 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
     else:
         for i in range(1, n_par):
             for j in range(i + 1, n_par):
-                if abs(corr[i, j]) > 0.98:
-                    ident.append(f"{model.name}: {names[i - 1]} and {names[j - 1]} are not "
-                                 f"identifiable separately (correlation {corr[i, j]:+.3f}); "
-                                 f"their standard errors are large and their values trade "
-                                 f"off: fix one or use a simpler model")
+                r = corr[i, j]
+                if abs(r) > _UNIDENTIFIABLE_CORR:
+                    ident.append(f"{model.name}: {names[i - 1]} and {names[j - 1]} cannot be "
+                                 f"separated by these data (correlation {r:+.5f}): fix one "
+                                 f"or use a simpler model")
+                elif abs(r) > _POORLY_SEPARATED_CORR:
+                    notes.append(f"{model.name}: {names[i - 1]} and {names[j - 1]} are poorly "
+                                 f"separated (correlation {r:+.3f}): their values trade off "
+                                 f"and their standard errors are correspondingly large")
     for k, name in enumerate(names, start=1):
         span = hi[k] - lo[k]
         if (p_hat[k] - lo[k]) < 1e-6 * span or (hi[k] - p_hat[k]) < 1e-6 * span:
@@ -613,8 +622,8 @@ def select_melt_model(forcing: MeltForcing, t_obs_s, z_obs_m, cv_groups, *,
     if not scored:
         raise ModelDomainError("auto needs leave-one-day-out cross-validation: the "
                                "observations must span at least 3 days")
-    ok = [f for f in scored if not any("not identifiable" in w or "cannot be separated" in w
-                                       for w in f.warnings)] or scored
+    ok = [f for f in scored
+          if not any("cannot be separated" in w for w in f.warnings)] or scored
     best = min(ok, key=lambda f: f.cv_rmse_m)
     threshold = best.cv_rmse_m + (best.cv_rmse_se_m or 0.0)
     eligible = sorted((f for f in ok if f.cv_rmse_m <= threshold),

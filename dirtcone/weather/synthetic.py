@@ -86,7 +86,7 @@ def _ar1(rng, n, phi, sigma):
 
 def synthetic_station(start: str = "2019-06-07 00:10", days: float = 12.0, *,
                       step_s: float = 600.0, seed: int = 0, latitude_deg: float = 45.9,
-                      longitude_deg: float = 6.9, mean_temperature_C: float = 2.5,
+                      longitude_deg: float = 6.9, mean_temperature_C: float = 4.5,
                       diurnal_amplitude_K: float = 3.0, mean_wind_m_s: float = 3.0,
                       wind_variability: float = 1.0, station_albedo: float = 0.25,
                       gaps: bool = True) -> SyntheticStation:

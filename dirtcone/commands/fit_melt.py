@@ -1,0 +1,42 @@
+"""``dirtcone fit-melt SITE.toml --ablation OBS.csv [--model ...] --out fit.json``."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+
+log = logging.getLogger(__name__)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "fit-melt", help="fit a melt model to an observed ice-surface lowering",
+        description="Fit an enhanced temperature-index melt model (constant-T, time-T, wind; "
+                    "or auto: the simplest within one standard error of the best "
+                    "leave-one-day-out CV error) to z_ice(t), with the site's weather.")
+    p.add_argument("site", metavar="SITE.toml", help="site file with [site] and [weather]")
+    p.add_argument("--ablation", required=True, metavar="OBS.csv",
+                   help="observed ice heights: CSV with columns time,z_ice_m")
+    p.add_argument("--model", default="auto",
+                   help="constant-T | time-T | wind | auto (default), optionally with "
+                        "+offset and/or +measured-albedo")
+    p.add_argument("--out", required=True, metavar="fit.json", help="output JSON")
+    p.add_argument("--plot", default=None, metavar="FILE.png", help="also plot the fit")
+    p.add_argument("--bootstrap", type=int, default=200,
+                   help="block-bootstrap refits for autocorrelated residuals (default 200)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap")
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from dirtcone.pipeline.melt_job import run_fit_melt
+
+    result = run_fit_melt(args.site, args.ablation, out=args.out, model=args.model,
+                          plot=args.plot, bootstrap=args.bootstrap, seed=args.seed)
+    params = ", ".join(f"{k} = {v['value']:.4g} +- {v['stderr']:.2g}"
+                       for k, v in result["params"].items())
+    log.info("%s: %s (rmse %.2f mm, cv %.2f mm); wrote %s", result["model"], params,
+             result["rmse_m"] * 1e3, (result["cv_rmse_m"] or float("nan")) * 1e3, args.out)
+    for w in result["warnings"]:
+        log.warning("%s", w)
+    return 0

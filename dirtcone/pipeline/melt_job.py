@@ -1,0 +1,324 @@
+"""The melt-fit job: site weather + an observed z_ice(t) -> fit.json (and a plot).
+
+``dirtcone fit-melt SITE.toml --ablation OBS.csv [--model ...] --out fit.json`` calls
+:func:`run_fit_melt`. The weather comes from :func:`dirtcone.weather.station.load_weather`
+(read, checked, corrected to the site); the physics from :mod:`dirtcone.model.melt`.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import xarray as xr
+
+from dirtcone.config import to_mapping
+from dirtcone.errors import DirtconeWarning, InputDataError, InputNotFoundError, ModelDomainError
+from dirtcone.io import write_json
+from dirtcone.model.melt import (
+    MeltFit,
+    MeltForcing,
+    fit_melt,
+    mean_phi_tilde,
+    parse_model,
+    select_melt_model,
+    temperature_factor,
+)
+from dirtcone.provenance import provenance
+from dirtcone.weather.qc import qc_summary
+from dirtcone.weather.site import load_site
+from dirtcone.weather.station import load_weather
+
+SW_IN = "surface_downwelling_shortwave_flux_in_air"
+SW_OUT = "surface_upwelling_shortwave_flux_in_air"
+
+
+@dataclass(frozen=True)
+class Ablation:
+    """An observed ice-surface series: UTC times, heights and their lines in the file."""
+
+    path: Path
+    times: np.ndarray  # datetime64[ns], UTC
+    z_ice_m: np.ndarray
+    lines: np.ndarray
+
+
+def read_ablation(path: str | os.PathLike) -> Ablation:
+    """Read a ``time,z_ice_m`` CSV (``#`` comment lines allowed; times ISO 8601, UTC when no
+    offset is given; heights in metres, any datum, increasing upward)."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputNotFoundError("ablation file", path)
+    if path.stat().st_size == 0:
+        raise InputDataError("the file is empty (0 bytes): expected a header 'time,z_ice_m' "
+                             "and one row per observation", path=path, line=1)
+    n_comments = 0
+    with open(path, encoding="utf-8", errors="replace") as fh:
+        for raw in fh:
+            if not raw.startswith("#"):
+                break
+            n_comments += 1
+    header_line = n_comments + 1
+    try:
+        frame = pd.read_csv(path, skiprows=n_comments, dtype=str, keep_default_na=False,
+                            skip_blank_lines=False)
+    except pd.errors.EmptyDataError:
+        raise InputDataError("no header line (expected 'time,z_ice_m')", path=path,
+                             line=header_line) from None
+    except pd.errors.ParserError as exc:
+        raise InputDataError(f"cannot parse as CSV: {exc}", path=path) from None
+    frame.columns = [c.strip() for c in frame.columns]
+    for col in ("time", "z_ice_m"):
+        if col not in frame.columns:
+            raise InputDataError(f"missing column {col!r} (header has: "
+                                 f"{', '.join(frame.columns)}); the ablation file needs "
+                                 f"'time,z_ice_m'", path=path, line=header_line, column=col)
+    while len(frame) and (frame.iloc[-1] == "").all():
+        frame = frame.iloc[:-1]
+    if len(frame) == 0:
+        raise InputDataError("the file has a header but no observations", path=path,
+                             line=header_line + 1)
+    first = header_line + 1
+    lines = np.arange(len(frame)) + first
+    text = frame["time"].str.strip()
+    times = pd.to_datetime(text, format="ISO8601", errors="coerce", utc=True)
+    bad = np.flatnonzero(times.isna().to_numpy())
+    if bad.size:
+        i = int(bad[0])
+        raise InputDataError(f"unparseable timestamp {text.iloc[i]!r} (expected ISO 8601, "
+                             f"e.g. 2019-06-07T12:00:00Z)", path=path, line=int(lines[i]),
+                             column="time")
+    z = pd.to_numeric(frame["z_ice_m"].str.strip(), errors="coerce").to_numpy(dtype=float)
+    bad = np.flatnonzero(~np.isfinite(z))
+    if bad.size:
+        i = int(bad[0])
+        raise InputDataError(f"not a finite number: {frame['z_ice_m'].iloc[i]!r} (heights in "
+                             f"metres; drop rows without a measurement)", path=path,
+                             line=int(lines[i]), column="z_ice_m")
+    t = times.dt.tz_localize(None).to_numpy().astype("datetime64[ns]")
+    step = np.diff(t.astype(np.int64))
+    bad = np.flatnonzero(step <= 0)
+    if bad.size:
+        i = int(bad[0]) + 1
+        raise InputDataError(f"time {text.iloc[i]!r} does not come after the previous row's "
+                             f"(times must increase)", path=path, line=int(lines[i]),
+                             column="time")
+    if t.size < 5:
+        raise InputDataError(f"only {t.size} observations: a melt fit needs at least 5",
+                             path=path, line=first)
+    return Ablation(path=path, times=t, z_ice_m=z, lines=lines)
+
+
+def forcing_from_weather(ds: xr.Dataset, ablation: Ablation, *,
+                         max_fill_gap_minutes: float = 120.0
+                         ) -> tuple[MeltForcing, np.datetime64, list[str]]:
+    """The melt forcing over the observed period, on seconds since ``origin``.
+
+    Short gaps (missing or flagged values, up to ``max_fill_gap_minutes``) are bridged by
+    linear interpolation and reported; a longer gap in the shortwave or temperature inside
+    the observed period is an error. Wind and upwelling shortwave with long gaps are left
+    out (the models that need them are then not available), with a note.
+    """
+    weather_path = ds.attrs.get("source_file", "weather")
+    times = ds["time"].values.astype("datetime64[ns]")
+    if times.size < 2:
+        raise InputDataError("the weather series has fewer than 2 time steps",
+                             path=weather_path)
+    summary = qc_summary(ds) if "qc_summary" in ds.attrs else {}
+    step_s = summary.get("nominal_interval_s") or float(
+        np.median(np.diff(times.astype(np.int64))) / 1e9)
+    step = np.timedelta64(int(round(step_s * 1e9)), "ns")
+    label = ds.attrs.get("time_label", "end")
+    starts = times - step if label == "end" else times
+    ends = starts + step
+    w0, w1 = starts[0], ends[-1]
+    a0, a1 = ablation.times[0], ablation.times[-1]
+
+    def fmt(t):
+        return str(t)[:19].replace("T", " ")
+
+    if a1 < w0 or a0 > w1:
+        raise InputDataError(f"the ablation series ({fmt(a0)} to {fmt(a1)} UTC) does not "
+                             f"overlap the weather series of {weather_path} ({fmt(w0)} to "
+                             f"{fmt(w1)} UTC): check the dates and the time zones",
+                             path=ablation.path, line=int(ablation.lines[0]), column="time")
+    outside = np.flatnonzero((ablation.times < w0) | (ablation.times > w1))
+    if outside.size:
+        i = int(outside[0])
+        raise InputDataError(f"observation at {fmt(ablation.times[i])} UTC lies outside the "
+                             f"weather series of {weather_path} ({fmt(w0)} to {fmt(w1)} UTC; "
+                             f"{outside.size} such rows): trim the ablation file or extend "
+                             f"the weather", path=ablation.path, line=int(ablation.lines[i]),
+                             column="time")
+    sel = np.flatnonzero((ends > a0) & (starts < a1))
+    sel = np.arange(max(sel[0] - 1, 0), min(sel[-1] + 2, times.size))
+    notes: list[str] = []
+    arrays: dict[str, np.ndarray | None] = {}
+    max_gap = int(max_fill_gap_minutes * 60 // step_s)
+    needed = ("air_temperature", SW_IN)
+    for name in ("air_temperature", SW_IN, "wind_speed", SW_OUT):
+        if name not in ds:
+            if name in needed:
+                raise InputDataError(f"the weather has no {name}: map it in [weather.columns]",
+                                     path=weather_path)
+            arrays[name] = None
+            continue
+        x = ds[name].values[sel].astype(float)
+        bad = ~np.isfinite(x)
+        if bad.any():
+            run_start, run_len = _runs(bad)
+            longest = int(run_len.max())
+            if longest > max_gap:
+                k = int(np.argmax(run_len))
+                i0 = sel[run_start[k]]
+                i1 = sel[run_start[k] + run_len[k] - 1]
+                msg = (f"{name} has a gap of {longest * step_s / 60:.0f} min ({fmt(times[i0])} "
+                       f"to {fmt(times[i1])} UTC) inside the observed period, longer than "
+                       f"max_fill_gap_minutes = {max_fill_gap_minutes:g}")
+                if name in needed:
+                    line = int(ds["source_line"].values[i0]) if "source_line" in ds else -1
+                    raise InputDataError(msg + ": melt cannot be modelled across it; split the "
+                                         "ablation series or raise [weather.qc] "
+                                         "max_fill_gap_minutes",
+                                         path=weather_path, line=line if line > 0 else None,
+                                         column=ds[name].attrs.get("source_column", name))
+                notes.append(msg + f": {name} left out (models that need it are skipped)")
+                arrays[name] = None
+                continue
+            x = pd.Series(x).interpolate(limit_direction="both").to_numpy()
+            notes.append(f"filled {int(bad.sum())} samples of {name} by linear interpolation "
+                         f"(gaps up to {longest * step_s / 60:.0f} min)")
+        arrays[name] = x
+    origin = starts[sel[0]]
+    edges = np.concatenate(((starts[sel] - origin), [ends[sel[-1]] - origin]))
+    forcing = MeltForcing(edges_s=edges.astype("timedelta64[ns]").astype(np.int64) / 1e9,
+                          shortwave_W_m2=arrays[SW_IN],
+                          air_temperature_C=arrays["air_temperature"],
+                          wind_speed_m_s=arrays["wind_speed"],
+                          upwelling_shortwave_W_m2=arrays[SW_OUT])
+    return forcing, origin, notes
+
+
+def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    padded = np.concatenate(([False], mask, [False])).astype(np.int8)
+    d = np.diff(padded)
+    start = np.flatnonzero(d == 1)
+    end = np.flatnonzero(d == -1)
+    return start, end - start
+
+
+def obs_seconds(ablation: Ablation, origin: np.datetime64) -> np.ndarray:
+    return (ablation.times - origin).astype("timedelta64[ns]").astype(np.int64) / 1e9
+
+
+def fit_summary(fit: MeltFit) -> dict:
+    """The JSON form of one candidate fit."""
+    params = {}
+    for i, name in enumerate(fit.param_names):
+        entry = {"value": float(fit.values[i]), "stderr": float(fit.stderr[i]),
+                 "stderr_covariance": float(fit.stderr_covariance[i])}
+        if fit.stderr_bootstrap is not None:
+            entry["stderr_bootstrap"] = float(fit.stderr_bootstrap[i])
+        params[name] = entry
+    return {"model": fit.model.name, "params": params, "n_params": fit.n_params,
+            "rmse_m": fit.rmse_m, "cv_rmse_m": fit.cv_rmse_m, "cv_rmse_se_m": fit.cv_rmse_se_m,
+            "aic": fit.aic, "bic": fit.bic, "warnings": list(fit.warnings)}
+
+
+def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
+                    bootstrap: int = 200, seed: int = 0, max_fill_gap_minutes: float = 120.0,
+                    ) -> tuple[dict, dict]:
+    """Fit ``model`` (or ``auto``) to ``ablation`` with the forcing of ``ds``.
+
+    Returns (the fit.json content without provenance, plotting data).
+    """
+    forcing, origin, notes = forcing_from_weather(ds, ablation,
+                                                  max_fill_gap_minutes=max_fill_gap_minutes)
+    t = obs_seconds(ablation, origin)
+    # leave-one-day-out groups: the UTC day of each observation
+    groups = ablation.times.astype("datetime64[D]").astype(np.int64)
+    caught: list[str] = []
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always", DirtconeWarning)
+        if model == "auto":
+            sel = select_melt_model(forcing, t, ablation.z_ice_m, groups,
+                                    bootstrap=bootstrap, seed=seed)
+            chosen, candidates, reason = sel.chosen, sel.candidates, sel.reason
+        else:
+            spec = parse_model(model)
+            chosen = fit_melt(spec, forcing, t, ablation.z_ice_m, cv_groups=groups,
+                              bootstrap=bootstrap, seed=seed)
+            candidates, reason = (chosen,), f"{spec.name} was asked for (--model)"
+    caught = [str(w.message) for w in rec if issubclass(w.category, DirtconeWarning)]
+    t0, t1 = float(t[0]), float(t[-1])
+    tf, tf_se = temperature_factor(chosen, forcing, t0, t1)
+    h_mean, h_se = chosen.mean_h_eff_W_m2K(forcing, t0, t1)
+    all_warnings = list(dict.fromkeys([*notes, *chosen.warnings, *caught]))
+    try:
+        phi_t = mean_phi_tilde(chosen, forcing, t0, t1)
+    except ModelDomainError as exc:
+        phi_t = None
+        all_warnings.append(f"phi_tilde_mean undefined: {exc}")
+    result = {
+        "model": chosen.model.name,
+        "selection_reason": reason,
+        "params": fit_summary(chosen)["params"],
+        "stderr_method": chosen.stderr_method,
+        "correlation": {"names": list(chosen.param_names),
+                        "matrix": chosen.correlation.tolist()},
+        "rmse_m": chosen.rmse_m,
+        "cv_rmse_m": chosen.cv_rmse_m,
+        "cv_rmse_se_m": chosen.cv_rmse_se_m,
+        "cv_days": chosen.cv_days,
+        "aic": chosen.aic,
+        "bic": chosen.bic,
+        "n_obs": chosen.n_obs,
+        "h_eff_mean_W_m2K": {"value": h_mean, "stderr": h_se},
+        "TF_mm_we_per_day_K": tf,
+        "TF_stderr_mm_we_per_day_K": tf_se,
+        "phi_tilde_mean": phi_t,
+        "T_air_mean_C": forcing.mean(forcing.air_temperature_C, t0, t1),
+        "shortwave_mean_W_m2": forcing.mean(forcing.shortwave_W_m2, t0, t1),
+        "period_utc": [str(ablation.times[0])[:19], str(ablation.times[-1])[:19]],
+        "residual_lag1_autocorrelation": chosen.residual_lag1_autocorrelation,
+        "nuisance": {"z0_m": {"value": chosen.z0_m, "stderr": chosen.z0_stderr_m,
+                              "meaning": "ice height at the start of the forcing window"}},
+        "melt_rule": "ice melts only while the net flux Q is positive: dz/dt = -max(Q,0)/L_fus",
+        "L_fus_J_m3": 303e6,
+        "warnings": all_warnings,
+        "candidates": [fit_summary(f) for f in candidates],
+    }
+    plot_data = {"times": ablation.times, "z_obs": ablation.z_ice_m,
+                 "fits": {f.model.name: f.fitted_m for f in candidates},
+                 "chosen": chosen.model.name}
+    return result, plot_data
+
+
+def run_fit_melt(site_path: str | os.PathLike, ablation_path: str | os.PathLike, *,
+                 out: str | os.PathLike, model: str = "auto", plot: str | os.PathLike | None = None,
+                 bootstrap: int = 200, seed: int = 0) -> dict:
+    """The ``fit-melt`` command: load, fit, write ``out`` (JSON) and optionally a plot."""
+    if model != "auto":
+        parse_model(model)  # fail before reading anything
+    site = load_site(site_path)
+    ds = load_weather(site)
+    ablation = read_ablation(ablation_path)
+    result, plot_data = fit_melt_series(
+        ds, ablation, model=model, bootstrap=bootstrap, seed=seed,
+        max_fill_gap_minutes=site.weather.qc.max_fill_gap_minutes)
+    result["provenance"] = provenance(
+        config={"site": to_mapping(site.site), "weather": to_mapping(site.weather),
+                "model": model, "bootstrap": bootstrap},
+        inputs=[site.path, site.weather_file, ablation.path], seeds={"bootstrap": seed},
+        command=f"dirtcone fit-melt {site_path} --ablation {ablation_path} --model {model}")
+    write_json(out, result)
+    if plot is not None:
+        from dirtcone.pipeline.plots_melt import plot_melt_fit
+
+        plot_melt_fit(plot_data, plot, title=f"{site.site.name or site.path.stem}: "
+                      f"{result['model']}")
+    return result
