@@ -496,8 +496,8 @@ def _solve(prob: _Problem, p0, lo, hi, z, rows):
     def jac(p):
         return prob.predict(p, rows)[1]
 
-    p0 = np.clip(p0, lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
-    p0 = np.where(np.isfinite(p0), p0, 0.0)
+    margin = np.where(np.isfinite(hi - lo), 1e-9 * (hi - lo), 0.0)
+    p0 = np.clip(p0, lo + margin, hi - margin)
     res = least_squares(fun, p0, jac=jac, bounds=(lo, hi), method="trf", x_scale="jac",
                         xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=200)
     return res.x

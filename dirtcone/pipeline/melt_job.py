@@ -131,7 +131,7 @@ def forcing_from_weather(ds: xr.Dataset, ablation: Ablation, *,
     summary = qc_summary(ds) if "qc_summary" in ds.attrs else {}
     step_s = summary.get("nominal_interval_s") or float(
         np.median(np.diff(times.astype(np.int64))) / 1e9)
-    step = np.timedelta64(int(round(step_s * 1e9)), "ns")
+    step = np.timedelta64(round(step_s * 1e9), "ns")
     label = ds.attrs.get("time_label", "end")
     starts = times - step if label == "end" else times
     ends = starts + step

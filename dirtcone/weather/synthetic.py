@@ -109,13 +109,12 @@ def synthetic_station(start: str = "2019-06-07 00:10", days: float = 12.0, *,
     gaps : Whether to add missing values and dropped rows.
     """
     rng = np.random.default_rng(seed)
-    n = int(round(days * 86400.0 / step_s))
+    n = round(days * 86400.0 / step_s)
     stamps = pd.date_range(pd.Timestamp(start), periods=n, freq=pd.Timedelta(seconds=step_s))
     mid = stamps - pd.Timedelta(seconds=step_s / 2)
-    t_days = (mid - mid[0]).total_seconds().to_numpy() / 86400.0
     sin_el = np.clip(_solar_elevation_sin(mid, latitude_deg, longitude_deg), 0.0, None)
     clear = 1100.0 * sin_el ** 1.15
-    per_day = int(round(86400.0 / step_s))
+    per_day = round(86400.0 / step_s)
     # clouds: a slow weather factor and fast convective clouds in [0.25, 1]
     slow = _ar1(rng, n, np.exp(-1.0 / (1.5 * per_day)), 0.25)
     fast = _ar1(rng, n, np.exp(-1.0 / 6.0), 0.12)
