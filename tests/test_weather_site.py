@@ -1,0 +1,167 @@
+"""The site file, the site correction, daily means and the ``weather`` command."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from dirtcone.cli import main
+from dirtcone.errors import ConfigError
+from dirtcone.weather.correction import (
+    daily_means,
+    lapse_rate_correction_K,
+    resample_to_times,
+    site_correct,
+)
+from dirtcone.weather.site import SiteConfig, WeatherConfig, load_site
+from dirtcone.weather.station import load_weather, write_weather
+
+SITE = """
+[site]
+altitude_m = 2000.0
+[weather]
+file = "aws/station.dat"
+format = "toa5"
+station_altitude_m = 2600.0
+timezone = "UTC"
+lapse_rate_K_per_km = 6.5
+[weather.columns]
+time = "TIMESTAMP"
+air_temperature = "Tair_Avg"
+surface_downwelling_shortwave_flux_in_air = "SWin_Avg"
+wind_speed = "Wspeed"
+[weather.units]
+air_temperature = "degC"
+
+[camera]
+interval_s = 3600
+[[cones]]
+index = 1
+[model]
+theta_deg = 49.0
+"""
+
+
+def test_site_file_loads_and_ignores_other_tables(tmp_path):
+    path = tmp_path / "site.toml"
+    path.write_text(SITE)
+    site = load_site(path)
+    assert site.site.altitude_m == 2000.0
+    w = site.weather
+    assert (w.format, w.station_altitude_m, w.timezone, w.lapse_rate_K_per_km) == (
+        "toa5", 2600.0, "UTC", 6.5)
+    assert w.columns["air_temperature"] == "Tair_Avg"
+    assert w.units["air_temperature"] == "degC"
+    assert site.weather_file == tmp_path / "aws" / "station.dat"
+
+
+@pytest.mark.parametrize("edit, message", [
+    (("lapse_rate_K_per_km = 6.5", "lapse_rate_K_per_kn = 6.5"),
+     r"\[weather\]: unknown key 'lapse_rate_K_per_kn'; did you mean 'lapse_rate_K_per_km'"),
+    (('format = "toa5"', 'format = "xls"'), r"\[weather\]: format: must be one of"),
+    (('wind_speed = "Wspeed"', 'wind_sped = "Wspeed"'),
+     r"unknown variable 'wind_sped'; did you mean 'wind_speed'"),
+    (("station_altitude_m = 2600.0", "station_altitude_m = 'high'"),
+     r"station_altitude_m: expected a number"),
+    (('timezone = "UTC"', 'timezone = "Mars/Olympus"'), r"unknown time zone 'Mars/Olympus'"),
+    (("altitude_m = 2000.0\n", ""), r"\[site\]: missing required key 'altitude_m'"),
+])
+def test_site_file_errors_name_the_key(tmp_path, edit, message):
+    path = tmp_path / "site.toml"
+    path.write_text(SITE.replace(*edit, 1))
+    with pytest.raises(ConfigError, match=message):
+        load_site(path)
+
+
+def test_lapse_rate_arithmetic():
+    # 600 m below the station at 6.5 K/km: 3.9 K warmer
+    assert lapse_rate_correction_K(2600.0, 2000.0, 6.5) == pytest.approx(3.9)
+    # a site above the station is colder
+    assert lapse_rate_correction_K(2880.0, 3000.0, 6.5) == pytest.approx(-0.78)
+    assert lapse_rate_correction_K(2000.0, 2000.0, 9.8) == 0.0
+    np.testing.assert_allclose(lapse_rate_correction_K(3000.0, [2000.0, 2500.0], 5.0),
+                               [5.0, 2.5])
+
+
+def _series():
+    t = np.arange("2019-06-07T00:10", "2019-06-09T00:10", np.timedelta64(10, "m"),
+                  dtype="datetime64[ns]")
+    T = np.full(t.size, 1.0)
+    sw = np.linspace(0, 100, t.size)
+    return xr.Dataset({"air_temperature": ("time", T, {"units": "degC"}),
+                       "surface_downwelling_shortwave_flux_in_air": ("time", sw),
+                       "wind_speed": ("time", np.full(t.size, 2.0))}, coords={"time": t})
+
+
+def test_site_correct_applies_and_records_the_correction():
+    ds = _series()
+    site = SiteConfig(altitude_m=2000.0)
+    weather = WeatherConfig(file="x", station_altitude_m=2600.0, lapse_rate_K_per_km=6.5,
+                            shortwave_factor=0.9, wind_factor=0.5)
+    out = site_correct(ds, site, weather)
+    np.testing.assert_allclose(out.air_temperature.values, 1.0 + 3.9)
+    np.testing.assert_allclose(out.surface_downwelling_shortwave_flux_in_air.values,
+                               0.9 * ds.surface_downwelling_shortwave_flux_in_air.values)
+    np.testing.assert_allclose(out.wind_speed.values, 1.0)
+    record = json.loads(out.attrs["site_correction"])
+    assert record["air_temperature_offset_K"] == pytest.approx(3.9)
+    assert "6.5 K/km" in out.air_temperature.attrs["site_correction"]
+    assert out.air_temperature.attrs["units"] == "degC"
+
+
+def test_daily_means_and_resampling():
+    ds = _series()
+    ds["air_temperature"][:100] = np.nan  # most of day 1 missing
+    days = daily_means(ds)
+    assert days.sizes["time"] == 3  # the last sample (00:00 of day 3) makes a third day
+    assert np.isnan(days.air_temperature.values[0])  # coverage < 80 %: no biased mean
+    assert days.air_temperature.values[1] == pytest.approx(1.0)
+    assert days.air_temperature_coverage.values[0] == pytest.approx(43 / 144)  # 143 samples, 100 missing
+    obs = np.array(["2019-06-07T06:00", "2019-06-07T12:00"], dtype="datetime64[ns]")
+    sw = resample_to_times(ds, obs, "surface_downwelling_shortwave_flux_in_air")
+    x = ds.surface_downwelling_shortwave_flux_in_air.to_series()
+    expected = x[(x.index > obs[0]) & (x.index <= obs[1])].mean()
+    assert np.isnan(sw[0]) and sw[1] == pytest.approx(expected)
+
+
+def test_weather_command_writes_cf_netcdf(tmp_path, repo_dir):
+    out = tmp_path / "aws.nc"
+    site = repo_dir / "sample_data" / "aws_demo" / "site.toml"
+    assert main(["weather", str(site), "--out", str(out)]) == 0
+    with xr.open_dataset(out) as ds:
+        assert ds.air_temperature.attrs["standard_name"] == "air_temperature"
+        assert ds.air_temperature.attrs["ancillary_variables"] == "air_temperature_qc"
+        assert "flag_meanings" in ds.air_temperature_qc.attrs
+        prov = json.loads(ds.attrs["provenance"])
+        assert prov["config"]["weather"]["station_altitude_m"] == 2600.0
+        assert len(prov["inputs_sha256"]) == 2
+        record = json.loads(ds.attrs["site_correction"])
+        assert record["air_temperature_offset_K"] == pytest.approx(3.9)
+        direct = load_weather(site)
+        np.testing.assert_allclose(ds.air_temperature.values, direct.air_temperature.values)
+
+
+def test_weather_command_reports_bad_input_in_one_line(tmp_path, capsys):
+    (tmp_path / "aws").mkdir()
+    (tmp_path / "aws" / "station.dat").write_text("")
+    site = tmp_path / "site.toml"
+    site.write_text(SITE)
+    assert main(["weather", str(site), "--out", str(tmp_path / "o.nc")]) == 2
+    err = capsys.readouterr().err
+    assert "station.dat, line 1: the file is empty" in err
+    assert not (tmp_path / "o.nc").exists()
+
+
+@pytest.mark.shared
+def test_real_station_corrected_to_a_glacier_site(shared_dir, tmp_path):
+    path = tmp_path / "site.toml"
+    dat = shared_dir / "data/aws/hintereisferner_2018/008_station_hintereis_lf_toa5_cr3000_a_1.dat"
+    path.write_text(f'[site]\naltitude_m = 2500.0\n[weather]\nfile = "{dat}"\n'
+                    f'station_altitude_m = 2880.0\n')
+    ds = write_weather(path, tmp_path / "aws.nc")
+    with xr.open_dataset(ds) as out:
+        raw_T0 = 7.988
+        assert out.air_temperature.values[0] == pytest.approx(raw_T0 + 6.5 * 0.38)
