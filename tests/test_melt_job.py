@@ -1,0 +1,135 @@
+"""The fit-melt job: ablation input, weather overlap and gaps, fit.json, plots, the CLI."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from dirtcone.cli import main
+from dirtcone.errors import InputDataError
+from dirtcone.model.insulation import critical_thickness_m, vt0_over_vice_solar
+from dirtcone.pipeline.melt_job import read_ablation, run_fit_melt
+from dirtcone.pipeline.plots_melt import melt_ratio_curve, plot_melt_ratio
+
+FIT_KEYS = {"model", "params", "correlation", "rmse_m", "cv_rmse_m", "aic", "bic", "n_obs",
+            "TF_mm_we_per_day_K", "phi_tilde_mean", "warnings", "candidates"}
+
+
+@pytest.fixture()
+def demo(tmp_path, repo_dir):
+    src = repo_dir / "sample_data" / "aws_demo"
+    dst = tmp_path / "aws_demo"
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_fit_melt_command_on_the_demo_site(demo, tmp_path):
+    out = tmp_path / "fit.json"
+    png = tmp_path / "fit.png"
+    rc = main(["fit-melt", str(demo / "site.toml"), "--ablation", str(demo / "ablation.csv"),
+               "--out", str(out), "--plot", str(png)])
+    assert rc == 0
+    fit = json.loads(out.read_text())
+    assert FIT_KEYS <= set(fit)
+    truth = json.loads((demo / "truth.json").read_text())
+    assert truth["truth"]["model"] == "wind" and fit["model"] == "wind"
+    names = {"alpha_ice": "alpha_ice", "h0_W_m2K": "h0_W_m2K", "beta_J_m3K": "beta_J_m3K"}
+    for key, tkey in names.items():
+        p = fit["params"][key]
+        assert abs(p["value"] - truth["truth"][tkey]) < 2.5 * p["stderr"], (key, p)
+    assert fit["correlation"]["names"] == ["alpha_ice", "h0_W_m2K", "beta_J_m3K"]
+    assert np.allclose(np.diag(fit["correlation"]["matrix"]), 1.0)
+    assert [c["model"] for c in fit["candidates"]] == ["constant-T", "time-T", "wind"]
+    assert fit["n_obs"] == 204
+    assert fit["TF_mm_we_per_day_K"] == pytest.approx(
+        fit["h_eff_mean_W_m2K"]["value"] / 303e6 * 0.917 * 86400e3, rel=1e-6)
+    assert fit["phi_tilde_mean"] > 0
+    assert "provenance" in fit and fit["provenance"]["seeds"] == {"bootstrap": 0}
+    assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_a_named_model_is_fitted_alone(demo, tmp_path):
+    fit = run_fit_melt(demo / "site.toml", demo / "ablation.csv", out=tmp_path / "f.json",
+                       model="time-T+measured-albedo", bootstrap=0)
+    assert fit["model"] == "time-T+measured-albedo"
+    assert set(fit["params"]) == {"h_eff_W_m2K"}
+    assert len(fit["candidates"]) == 1 and fit["cv_rmse_m"] is not None
+
+
+def _ablation(tmp_path, text, name="obs.csv"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+ROWS = "".join(f"2019-06-{d:02d}T12:00:00Z,{-0.05 * d:.3f}\n" for d in range(8, 16))
+
+
+@pytest.mark.parametrize("text, match", [
+    ("", r"obs\.csv, line 1: the file is empty"),
+    ("time,z\n" + ROWS, r"obs\.csv, line 1, column 'z_ice_m': missing column 'z_ice_m'"),
+    ("# a comment\ntime,z_ice_m\n" + ROWS.replace("2019-06-10T12", "2019-06-10X12"),
+     r"obs\.csv, line 5, column 'time': unparseable timestamp '2019-06-10X12:00:00Z'"),
+    ("time,z_ice_m\n" + ROWS.replace("-0.500", "n/a"),
+     r"obs\.csv, line 4, column 'z_ice_m': not a finite number: 'n/a'"),
+    ("time,z_ice_m\n", r"obs\.csv, line 2: the file has a header but no observations"),
+])
+def test_bad_ablation_files_name_line_and_column(tmp_path, text, match):
+    with pytest.raises(InputDataError, match=match):
+        read_ablation(_ablation(tmp_path, text))
+
+
+def test_ablation_that_does_not_overlap_the_weather(demo, tmp_path, capsys):
+    obs = _ablation(tmp_path, "time,z_ice_m\n" + ROWS.replace("2019-06", "2020-06"))
+    with pytest.raises(InputDataError, match=r"obs\.csv, line 2, column 'time': the ablation "
+                                             r"series .* does not overlap the weather series"):
+        run_fit_melt(demo / "site.toml", obs, out=tmp_path / "f.json")
+    partial = _ablation(tmp_path, "time,z_ice_m\n" + ROWS + "2019-07-01T00:00:00Z,-1\n",
+                        name="partial.csv")
+    with pytest.raises(InputDataError, match=r"partial\.csv, line 10, column 'time': "
+                                             r"observation at 2019-07-01 00:00:00 UTC lies "
+                                             r"outside"):
+        run_fit_melt(demo / "site.toml", partial, out=tmp_path / "f.json")
+    rc = main(["fit-melt", str(demo / "site.toml"), "--ablation", str(obs), "--out",
+               str(tmp_path / "f.json")])
+    assert rc == 2 and "does not overlap" in capsys.readouterr().err
+    assert not (tmp_path / "f.json").exists()
+
+
+def test_a_long_weather_gap_inside_the_period_is_an_error(demo, tmp_path):
+    dat = demo / "station.dat"
+    lines = dat.read_text().splitlines(keepends=True)
+    # blank out the shortwave for 5 hours on 2019-06-10 (lines of the file, 1-based)
+    start = next(i for i, s in enumerate(lines) if s.startswith('"2019-06-10 10:00'))
+    for i in range(start, start + 30):
+        parts = lines[i].split(",")
+        parts[4] = '"NAN"'
+        lines[i] = ",".join(parts)
+    dat.write_text("".join(lines))
+    with pytest.raises(InputDataError, match=rf"station\.dat, line {start + 1}, column "
+                                             r"'SWin_Avg': surface_downwelling_shortwave_"
+                                             r"flux_in_air has a gap of 300 min"):
+        run_fit_melt(demo / "site.toml", demo / "ablation.csv", out=tmp_path / "f.json")
+
+
+def test_bad_model_name_is_refused_before_reading(demo, tmp_path, capsys):
+    rc = main(["fit-melt", str(demo / "site.toml"), "--ablation", "nonexistent.csv",
+               "--model", "linear", "--out", str(tmp_path / "f.json")])
+    assert rc == 2 and "unknown melt model 'linear'" in capsys.readouterr().err
+
+
+def test_melt_ratio_curve_and_plot(tmp_path):
+    e = np.linspace(0.0, 0.2, 50)
+    kw = dict(delta_m=4.9e-2, alpha_dirt=0.20, alpha_ice=0.32, phi_tilde=2.4)
+    ratio = melt_ratio_curve(e, **kw)
+    np.testing.assert_allclose(ratio, vt0_over_vice_solar(e, 4.9e-2, 0.20, 0.32, 2.4))
+    # bare dark dirt melts faster than ice: S = (1 + 0.8 * 2.4) / (1 + 0.68 * 2.4)
+    assert ratio[0] == pytest.approx(2.92 / 2.632, rel=1e-6)
+    e_c = float(critical_thickness_m(4.9e-2, 0.20, 0.32, 2.4))
+    assert float(melt_ratio_curve(e_c, **kw)) == pytest.approx(1.0)
+    assert np.all(np.diff(ratio) < 0)
+    png = plot_melt_ratio(tmp_path / "ratio.png")
+    assert png.read_bytes()[:4] == b"\x89PNG"
