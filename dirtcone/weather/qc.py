@@ -86,7 +86,8 @@ def quality_control(ds: xr.Dataset, qc: QCConfig | None = None) -> xr.Dataset:
         values, counts = np.unique(diffs, return_counts=True)
         step_ns = int(values[np.argmax(counts)])
         if step_ns > 0 and np.all((t_kept - t_kept[0]) % step_ns == 0):
-            full = np.arange(t_kept[0], t_kept[-1] + 1, step_ns)
+            # integer arithmetic: np.arange on ns epochs would round through float64
+            full = t_kept[0] + step_ns * np.arange((t_kept[-1] - t_kept[0]) // step_ns + 1)
             big = np.flatnonzero(diffs > step_ns)
             gaps = [(int(t_kept[i]), int(t_kept[i + 1])) for i in big]
             if full.size != t_kept.size:

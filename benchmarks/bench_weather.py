@@ -1,0 +1,176 @@
+"""Benchmark: read and check a year of 10-min station data, fit each melt model, and chart
+the parameter-uncertainty error against cost for the uncertainty methods.
+
+    python benchmarks/bench_weather.py [--quick]
+
+Prints its figures; writes docs/figures/weather_uncertainty_cost.png (and the Eq. 7 melt
+ratio figure docs/figures/melt_ratio_vs_thickness.png).
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from dirtcone.model.melt import fit_melt, select_melt_model
+from dirtcone.pipeline.melt_job import Ablation, forcing_from_weather
+from dirtcone.pipeline.plots_melt import plot_melt_ratio
+from dirtcone.weather.correction import site_correct
+from dirtcone.weather.qc import quality_control
+from dirtcone.weather.readers import read_toa5
+from dirtcone.weather.site import SiteConfig, WeatherConfig
+from dirtcone.weather.synthetic import (
+    Truth,
+    synthetic_ablation,
+    synthetic_station,
+    truth_forcing,
+    write_toa5,
+)
+
+FIGURES = Path(__file__).resolve().parents[1] / "docs" / "figures"
+
+
+def best_of(fn, repeat=3):
+    times, result = [], None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        result = fn()
+        times.append(time.perf_counter() - t0)
+    return min(times), result
+
+
+def bench_year(tmp: Path) -> None:
+    station = synthetic_station(start="2019-01-01 00:10", days=365.0, seed=1)
+    path = write_toa5(station.frame, tmp / "year.dat")
+    print(f"year of 10-min data: {len(station.frame)} rows, {path.stat().st_size / 1e6:.1f} MB")
+    t_read, raw = best_of(lambda: read_toa5(path))
+    t_qc, checked = best_of(lambda: quality_control(raw))
+    site, weather = SiteConfig(altitude_m=2000.0), WeatherConfig(file=path,
+                                                                 station_altitude_m=2600.0)
+    t_corr, ds = best_of(lambda: site_correct(checked, site, weather))
+    print(f"  read_toa5          {t_read * 1e3:8.1f} ms")
+    print(f"  quality_control    {t_qc * 1e3:8.1f} ms")
+    print(f"  site_correct       {t_corr * 1e3:8.1f} ms")
+    print(f"  read + check total {(t_read + t_qc + t_corr) * 1e3:8.1f} ms")
+
+    forcing_true, origin = truth_forcing(station, station_altitude_m=2600.0,
+                                         site_altitude_m=2000.0)
+    for label, first, days in (("12-day campaign from 1 June", "2019-06-01", 12),
+                               ("92-day season Jun-Aug", "2019-06-01", 92),
+                               ("full year", "2019-01-01", 366)):
+        bench_period(label, np.datetime64(first), days, ds, forcing_true, origin)
+
+
+def bench_period(label, first, days, ds, forcing_true, origin) -> None:
+    obs_all = synthetic_ablation(forcing_true, origin, Truth(model="wind"), seed=3)
+    when = obs_all["time"].to_numpy()
+    obs = obs_all[(when >= first) & (when < first + np.timedelta64(days, "D"))]
+    times = obs["time"].to_numpy().astype("datetime64[ns]")
+    z = obs["z_ice_m"].to_numpy()
+    abl = Ablation(path="bench", times=times, z_ice_m=z, lines=np.arange(times.size) + 2)
+    forcing, f_origin, _ = forcing_from_weather(ds, abl)
+    t = (times - f_origin).astype(np.int64) / 1e9
+    groups = times.astype("datetime64[D]").astype(np.int64)
+    print(f"{label}: {t.size} observations, {forcing.shortwave_W_m2.size} forcing intervals")
+    for name in ("constant-T", "time-T", "wind"):
+        t_fit, fit = best_of(lambda name=name: fit_melt(name, forcing, t, z,
+                                                        uncertainty="covariance"))
+        print(f"  {name:10s} fit {t_fit * 1e3:8.1f} ms   rmse {fit.rmse_m * 1e3:6.2f} mm   "
+              + ", ".join(f"{n}={v:.3f}+-{s:.3f}" for n, v, s in
+                          zip(fit.param_names, fit.values, fit.stderr, strict=True)))
+    if days <= 92:
+        t_auto, sel = best_of(lambda: select_melt_model(forcing, t, z, groups, bootstrap=200),
+                              repeat=1)
+        print(f"  auto (3 models x leave-one-day-out CV, 200-refit bootstrap of the "
+              f"chosen): {t_auto:.2f} s -> {sel.chosen.model.name}")
+
+
+def bench_uncertainty(n_seeds: int, sizes: tuple[int, ...]) -> None:
+    """Error of the reported standard errors against the true sampling spread."""
+    station = synthetic_station(days=12.0, seed=11)
+    forcing, origin = truth_forcing(station, station_altitude_m=2600.0, site_altitude_m=2000.0)
+    truth = Truth(model="time-T")
+    base = synthetic_ablation(forcing, origin, truth, seed=0, noise_m=0.0)
+    t = (base["time"] - origin).dt.total_seconds().to_numpy()
+    z_true = base["z_true_m"].to_numpy()
+    rho, sigma = 0.7, 0.005
+
+    def noise(rng):
+        e = np.empty(t.size)
+        e[0] = rng.normal(0, sigma)
+        shocks = rng.normal(0, sigma * np.sqrt(1 - rho ** 2), t.size)
+        for i in range(1, t.size):
+            e[i] = rho * e[i - 1] + shocks[i]
+        return e
+
+    rng = np.random.default_rng(99)
+    mc = np.array([fit_melt("time-T", forcing, t, z_true + noise(rng),
+                            uncertainty="covariance").values for _ in range(400)])
+    sd_true = mc.std(axis=0, ddof=1)
+    print(f"uncertainty methods (time-T, 12 days, AR(1) errors rho={rho}, sigma={sigma * 1e3} mm;"
+          f" true sampling sd from 400 Monte-Carlo fits: alpha {sd_true[0]:.4f}, "
+          f"h_eff {sd_true[1]:.3f})")
+    methods = [("covariance", 0)] + [(f"bootstrap B={b}", b) for b in sizes]
+    rows = []
+    rng = np.random.default_rng(5)
+    draws = [z_true + noise(rng) for _ in range(n_seeds)]
+    for label, b in methods:
+        ses, covered = [], np.zeros(2)
+        t0 = time.perf_counter()
+        for k, z in enumerate(draws):
+            fit = fit_melt("time-T", forcing, t, z, bootstrap=b, seed=k,
+                           uncertainty="covariance" if b == 0 else "bootstrap")
+            ses.append(fit.stderr)
+            covered += np.abs(fit.values - truth.params()) < fit.stderr
+        cost = (time.perf_counter() - t0) / n_seeds
+        ses = np.array(ses)
+        rel_err = np.sqrt(np.mean((ses / sd_true - 1.0) ** 2, axis=0))
+        rows.append((label, b, cost, rel_err, covered / n_seeds))
+        print(f"  {label:18s} {cost * 1e3:8.1f} ms/fit   rms rel. error of stderr: alpha "
+              f"{rel_err[0]:.2f}, h_eff {rel_err[1]:.2f}   1-sigma coverage: "
+              f"{covered[0] / n_seeds:.2f}, {covered[1] / n_seeds:.2f}")
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for j, pname in enumerate(("alpha_ice", "h_eff")):
+        ax.plot([r[2] * 1e3 for r in rows], [r[3][j] for r in rows], "o-", label=pname)
+        for r in rows:
+            ax.annotate(r[0].replace("bootstrap ", ""), (r[2] * 1e3, r[3][j]), fontsize=7,
+                        xytext=(3, 3), textcoords="offset points")
+    ax.set_xscale("log")
+    ax.set_xlabel("cost per fit [ms] (this machine)")
+    ax.set_ylabel("rms relative error of the stderr")
+    ax.set_title(f"stderr vs true spread, AR(1) errors rho={rho} ({n_seeds} draws)", fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    FIGURES.mkdir(parents=True, exist_ok=True)
+    out = FIGURES / "weather_uncertainty_cost.png"
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    print(f"wrote {out}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--quick", action="store_true", help="fewer draws and sizes")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        bench_year(Path(tmp))
+    if args.quick:
+        bench_uncertainty(10, (20, 50))
+    else:
+        bench_uncertainty(40, (20, 50, 100, 200))
+    out = plot_melt_ratio(FIGURES / "melt_ratio_vs_thickness.png")
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
