@@ -142,7 +142,7 @@ def bench_uncertainty(n_seeds: int, sizes: tuple[int, ...]) -> None:
     fig, ax = plt.subplots(figsize=(6, 4))
     for j, pname in enumerate(("alpha_ice", "h_eff")):
         ax.plot([r[2] * 1e3 for r in rows], [r[3][j] for r in rows], "o-", label=pname)
-        for r in rows:
+        for r in rows if j == 0 else ():
             ax.annotate(r[0].replace("bootstrap ", ""), (r[2] * 1e3, r[3][j]), fontsize=7,
                         xytext=(3, 3), textcoords="offset points")
     ax.set_xscale("log")

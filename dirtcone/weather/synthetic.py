@@ -15,7 +15,6 @@ parameters implies for the truth forcing corrected to the site, plus observation
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 from dataclasses import dataclass
@@ -286,7 +285,9 @@ def make_demo(folder: str | os.PathLike, *, seed: int = 2019, days: float = 12.0
         fh.write(SITE_TEMPLATE.format(folder=folder, seed=seed, site_altitude_m=site_altitude_m,
                                       station_altitude_m=station_altitude_m,
                                       lapse_rate=lapse_rate))
-    record = {"truth": dataclasses.asdict(truth), "seed": seed, "days": days,
+    names = parse_model(truth.model).param_names
+    record = {"truth": {"model": truth.model, **dict(zip(names, truth.params(), strict=True))},
+              "seed": seed, "days": days,
               "noise_m": 0.005, "site_altitude_m": site_altitude_m,
               "station_altitude_m": station_altitude_m, "lapse_rate_K_per_km": lapse_rate,
               "mean_h_eff_W_m2K": (truth.h0_W_m2K + truth.beta_J_m3K
