@@ -12,7 +12,9 @@ from dirtcone.cli import main
 from dirtcone.errors import ConfigError
 from dirtcone.weather.correction import (
     daily_means,
+    daily_phi_tilde,
     lapse_rate_correction_K,
+    pressure_altitude_m,
     resample_to_times,
     site_correct,
 )
@@ -165,3 +167,18 @@ def test_real_station_corrected_to_a_glacier_site(shared_dir, tmp_path):
     with xr.open_dataset(ds) as out:
         raw_T0 = 7.988
         assert out.air_temperature.values[0] == pytest.approx(raw_T0 + 6.5 * 0.38)
+        record = json.loads(out.attrs["site_correction"])
+    # the README's doubt: ~637 hPa is far above 2880 m in the standard atmosphere
+    assert record["station_pressure_altitude_m"] == pytest.approx(3748.0, abs=5.0)
+    assert "check the altitude" in record["warnings"][0]
+
+
+def test_pressure_altitude_and_daily_phi_tilde():
+    np.testing.assert_allclose(pressure_altitude_m([1013.25, 898.76, 701.12]),
+                               [0.0, 1000.0, 3000.0], atol=1.0)  # ICAO table
+    ds = _series()
+    ds["air_temperature"][:] = np.where(ds.time.values < np.datetime64("2019-06-08"), -1.0, 4.0)
+    phi = daily_phi_tilde(ds, 14.8)
+    sw = ds.surface_downwelling_shortwave_flux_in_air.to_series().resample("1D").mean()
+    assert np.isnan(phi.values[0])  # a day below 0 °C: undefined, not negative
+    assert phi.values[1] == pytest.approx(sw.iloc[1] / (14.8 * 4.0))

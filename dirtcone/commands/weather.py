@@ -30,6 +30,9 @@ def _run(args: argparse.Namespace) -> int:
     with xr.open_dataset(path) as ds:
         summary = qc_summary(ds)
         n = ds.sizes["time"]
+        notes = json.loads(ds.attrs.get("site_correction", "{}")).get("warnings", [])
     flagged = {k: v["fraction_flagged_bad"] for k, v in summary["variables"].items()}
     log.info("wrote %s: %d time steps; fraction flagged bad: %s", path, n, json.dumps(flagged))
+    for note in notes:
+        log.warning("%s", note)
     return 0

@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import warnings
 from dataclasses import dataclass
@@ -257,7 +258,8 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
     t0, t1 = float(t[0]), float(t[-1])
     tf, tf_se = temperature_factor(chosen, forcing, t0, t1)
     h_mean, h_se = chosen.mean_h_eff_W_m2K(forcing, t0, t1)
-    all_warnings = list(dict.fromkeys([*notes, *chosen.warnings, *caught]))
+    site_notes = json.loads(ds.attrs.get("site_correction", "{}")).get("warnings", [])
+    all_warnings = list(dict.fromkeys([*site_notes, *notes, *chosen.warnings, *caught]))
     try:
         phi_t = mean_phi_tilde(chosen, forcing, t0, t1)
     except ModelDomainError as exc:

@@ -34,6 +34,25 @@ def lapse_rate_correction_K(station_altitude_m, site_altitude_m, lapse_rate_K_pe
                - np.asarray(site_altitude_m, dtype=float)) / 1000.0)
 
 
+def pressure_altitude_m(air_pressure_hPa):
+    """Altitude of a pressure in the ICAO standard atmosphere. [m]
+
+    z = T0 / L (1 - (p / p0)^(R L / g)), T0 = 288.15 K, L = 6.5 K/km, p0 = 1013.25 hPa,
+    R L / g = 0.190263. Weather moves it by a few hundred metres (+-25 hPa of sea-level
+    pressure is +-250 m at 3000 m), so it checks a station's stated altitude only roughly.
+
+    Parameters
+    ----------
+    air_pressure_hPa : Station pressure. [hPa]
+    """
+    p = np.asarray(air_pressure_hPa, dtype=float)
+    return 288.15 / 0.0065 * (1.0 - (p / 1013.25) ** 0.190263)
+
+
+#: A stated station altitude further than this from the barometer's is reported. [m]
+PRESSURE_ALTITUDE_TOLERANCE_M = 500.0
+
+
 def site_correct(ds: xr.Dataset, site: SiteConfig, weather: WeatherConfig) -> xr.Dataset:
     """Correct a (quality-controlled) station series to the site; see the module doc."""
     out = ds.copy()
@@ -62,6 +81,18 @@ def site_correct(ds: xr.Dataset, site: SiteConfig, weather: WeatherConfig) -> xr
         out["wind_speed"] = out["wind_speed"] * weather.wind_factor
         out["wind_speed"].attrs = dict(ds["wind_speed"].attrs,
                                        site_correction=f"x {weather.wind_factor}")
+    notes = []
+    if "air_pressure" in ds and np.isfinite(ds["air_pressure"].values).any():
+        z_p = float(pressure_altitude_m(np.nanmedian(ds["air_pressure"].values)))
+        record["station_pressure_altitude_m"] = round(z_p, 1)
+        if abs(z_p - weather.station_altitude_m) > PRESSURE_ALTITUDE_TOLERANCE_M:
+            notes.append(
+                f"the station's barometer (median {np.nanmedian(ds['air_pressure'].values):.1f} "
+                f"hPa) puts it near {z_p:.0f} m in the standard atmosphere, "
+                f"{z_p - weather.station_altitude_m:+.0f} m from station_altitude_m = "
+                f"{weather.station_altitude_m:g}: check the altitude (the lapse-rate "
+                f"correction is {weather.lapse_rate_K_per_km:g} K per km of error)")
+    record["warnings"] = notes
     out.attrs["site_correction"] = json.dumps(record)
     out.attrs["site_altitude_m"] = site.altitude_m
     out.attrs["station_altitude_m"] = weather.station_altitude_m
@@ -94,6 +125,29 @@ def daily_means(ds: xr.Dataset, *, min_coverage: float = 0.8) -> xr.Dataset:
                                    {"long_name": f"fraction of valid samples of {name}",
                                     "units": "1"})
     return out
+
+
+def daily_phi_tilde(ds: xr.Dataset, h_eff_W_m2K: float, *, T_ice_C: float = 0.0,
+                    min_coverage: float = 0.8) -> xr.DataArray:
+    """Daily <Phi~> = <Phi> / (h_eff (<T_air> - T_ice)) (below Eq. 7 of the paper). [-]
+
+    Days whose mean air temperature is not above T_ice have no temperature-driven melt
+    and get NaN (the ratio is undefined there), as do days with too few valid samples.
+    """
+    from dirtcone.model.insulation import phi_tilde
+
+    days = daily_means(ds[["air_temperature", "surface_downwelling_shortwave_flux_in_air"]],
+                       min_coverage=min_coverage)
+    T = days["air_temperature"].values
+    phi = days["surface_downwelling_shortwave_flux_in_air"].values
+    out = np.full(T.shape, np.nan)
+    ok = np.isfinite(T) & np.isfinite(phi) & (T > T_ice_C)
+    if ok.any():
+        out[ok] = phi_tilde(phi[ok], h_eff_W_m2K, T[ok], T_ice_C)
+    return xr.DataArray(out, coords={"time": days["time"].values}, dims="time",
+                        name="phi_tilde", attrs={
+                            "long_name": "daily <Phi~> = <Phi>/(h_eff (<T_air> - T_ice))",
+                            "units": "1", "h_eff_W_m2K": h_eff_W_m2K})
 
 
 def resample_to_times(ds: xr.Dataset, times, name: str) -> np.ndarray:
