@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dirtcone.errors import InputDataError
 from dirtcone.weather.qc import FLAG, decode_flags, qc_summary, quality_control
@@ -256,3 +258,35 @@ def test_not_toa5(tmp_path):
     path.write_text("a,b\n1,2\n")
     with pytest.raises(InputDataError, match=r"x\.dat, line 1: not a TOA5 file"):
         read_toa5(path)
+
+
+def test_netcdf_missing_variable_is_named(tmp_path):
+    import xarray as xr
+
+    t = np.arange("2019-06-07", "2019-06-08", np.timedelta64(1, "h"), dtype="datetime64[ns]")
+    ds = xr.Dataset({"ta": ("time", np.zeros(t.size), {"units": "degC",
+                                                      "standard_name": "air_temperature"})},
+                    coords={"time": t})
+    path = tmp_path / "in.nc"
+    ds.to_netcdf(path)
+    back = read_netcdf(path)
+    assert list(back.data_vars) == ["air_temperature"]
+    with pytest.raises(InputDataError, match=r"in\.nc, column 'tas': variable not in the file; "
+                                             r"did you mean 'ta'"):
+        read_netcdf(path, columns={"time": "time", "air_temperature": "tas"})
+
+
+@settings(max_examples=25, deadline=None)
+@given(values=st.lists(st.floats(-40.0, 40.0, allow_nan=False), min_size=3, max_size=40))
+def test_toa5_round_trip_property(tmp_path_factory, values):
+    path = tmp_path_factory.mktemp("rt") / "rt.dat"
+    rows = [f'"{t:%Y-%m-%d %H:%M:%S}",{i},{v!r},0,1.0' for i, (t, v) in enumerate(
+        zip(pd.date_range("2019-01-01", periods=len(values), freq="10min"), values,
+            strict=True))]
+    path.write_text(HEADER + "\n".join(rows) + "\n")
+    ds = read_toa5(path)
+    np.testing.assert_array_equal(ds.air_temperature.values, np.array(values))
+    checked = quality_control(ds)
+    # QC never invents values: every finite output equals its input or was removed
+    out = checked.air_temperature.values
+    assert np.all(np.isnan(out) | (out == np.array(values)))

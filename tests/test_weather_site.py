@@ -182,3 +182,20 @@ def test_pressure_altitude_and_daily_phi_tilde():
     sw = ds.surface_downwelling_shortwave_flux_in_air.to_series().resample("1D").mean()
     assert np.isnan(phi.values[0])  # a day below 0 °C: undefined, not negative
     assert phi.values[1] == pytest.approx(sw.iloc[1] / (14.8 * 4.0))
+
+
+def test_csv_station_through_the_site_file(tmp_path):
+    (tmp_path / "log.csv").write_text(
+        "time,T,SW\n" + "".join(f"2019-06-07T{h:02d}:00:00,{h / 2:.1f},{100 * h}\n"
+                                 for h in range(12)))
+    (tmp_path / "site.toml").write_text(
+        '[site]\naltitude_m = 2100.0\n[weather]\nfile = "log.csv"\nformat = "csv"\n'
+        'station_altitude_m = 2000.0\ntimezone = "Etc/GMT-1"\n'
+        '[weather.columns]\ntime = "time"\nair_temperature = "T"\n'
+        'surface_downwelling_shortwave_flux_in_air = "SW"\n'
+        '[weather.units]\nair_temperature = "degC"\n'
+        'surface_downwelling_shortwave_flux_in_air = "W m-2"\n')
+    ds = load_weather(tmp_path / "site.toml")
+    assert str(ds.time.values[0])[:13] == "2019-06-06T23"  # UTC+1 -> UTC
+    np.testing.assert_allclose(ds.air_temperature.values[:3], np.array([0.0, 0.5, 1.0]) - 0.65)
+    assert ds.attrs["source_format"] == "csv"
