@@ -105,7 +105,7 @@ def read_toa5(path: str | os.PathLike, *, columns: Mapping[str, str] | None = No
     header_units = {n: u for n, u in zip(names, unit_row, strict=False)}
     processing = {n: p for n, p in zip(names, proc_row, strict=False)}
     frame = _read_table(path, names=names, usecols=list(dict.fromkeys(columns.values())),
-                        skiprows=4)
+                        skiprows=4, time_column=columns["time"])
     if len(frame) == 0:
         raise InputDataError("the file has a TOA5 header but no data rows (expected rows "
                              "from line 5 on)", path=path, line=5)
@@ -145,7 +145,7 @@ def read_csv(path: str | os.PathLike, *, columns: Mapping[str, str] | None = Non
     names = [n.strip() for n in names]
     _require_columns(path, columns, names, header_line=header_line)
     frame = _read_table(path, names=names, usecols=list(dict.fromkeys(columns.values())),
-                        skiprows=header_line)
+                        skiprows=header_line, time_column=columns["time"])
     if len(frame) == 0:
         raise InputDataError("the file has a header but no data rows", path=path,
                              line=header_line + 1)
@@ -224,12 +224,14 @@ def _require_columns(path: Path, columns: Mapping[str, str], names: list[str],
                                  f"file", path=path, line=header_line, column=name)
 
 
-def _read_table(path: Path, *, names: list[str], usecols: list[str],
-                skiprows: int) -> pd.DataFrame:
+def _read_table(path: Path, *, names: list[str], usecols: list[str], skiprows: int,
+                time_column: str) -> pd.DataFrame:
+    # numbers are parsed by the C parser; a column with text in it comes back as text and
+    # _numeric() then names the first bad value
     try:
         frame = pd.read_csv(path, skiprows=skiprows, header=None, names=names,
                             usecols=usecols, na_values=_NA_VALUES, keep_default_na=False,
-                            skip_blank_lines=False, dtype=str, engine="c",
+                            skip_blank_lines=False, dtype={time_column: str}, engine="c",
                             on_bad_lines="error")
     except pd.errors.ParserError as exc:
         raise InputDataError(f"cannot parse the rows as comma-separated values ({exc})",
@@ -276,7 +278,7 @@ def _parse_times(path: Path, raw: pd.Series, column: str, timezone: str,
 
 def _numeric(path: Path, raw: pd.Series, column: str,
              first_data_line: int | None) -> np.ndarray:
-    if raw.dtype.kind == "f":
+    if raw.dtype.kind in "fiu":
         return raw.to_numpy(dtype=float)
     values = pd.to_numeric(raw, errors="coerce")
     bad = values.isna().to_numpy() & raw.notna().to_numpy()
