@@ -339,11 +339,18 @@ class _Problem:
         return at, at_g
 
     def predict(self, p, rows=None):
-        q, dq = _absorbed_and_partials(self.model, self.forcing, self.T_mean, p[1:],
-                                       self.T_ice)
-        at, at_g = self._cum(q, dq)
-        z = p[0] - at
-        jac = np.column_stack((np.ones_like(z), -at_g))
+        # least_squares asks for the residuals and then the Jacobian at the same point:
+        # both come from one pass, so keep the last one
+        key = np.asarray(p, float).tobytes()
+        if getattr(self, "_last_key", None) == key:
+            z, jac = self._last
+        else:
+            q, dq = _absorbed_and_partials(self.model, self.forcing, self.T_mean, p[1:],
+                                           self.T_ice)
+            at, at_g = self._cum(q, dq)
+            z = p[0] - at
+            jac = np.column_stack((np.ones_like(z), -at_g))
+            self._last_key, self._last = key, (z, jac)
         if rows is not None:
             return z[rows], jac[rows]
         return z, jac
@@ -369,8 +376,9 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
     ``cv_groups`` (one label per observation, e.g. its day) adds leave-one-group-out
     cross-validation: each group is predicted from a fit to the others.
 
-    Warnings (in the result, and as :class:`DirtconeWarning` only for identifiability):
-    parameters that cannot be separated (|correlation| > 0.98 or a singular Jacobian),
+    Warnings (in ``MeltFit.warnings``): parameters that cannot be separated
+    (|correlation| > 0.9999 or a singular Jacobian; also issued as a
+    :class:`DirtconeWarning`), poorly separated parameters (|correlation| > 0.99),
     parameters at a bound, a mean temperature not above T_ice.
 
     Parameters
@@ -494,7 +502,7 @@ def _solve(prob: _Problem, p0, lo, hi, z, rows):
         return prob.predict(p, rows)[0] - zz
 
     def jac(p):
-        return prob.predict(p, rows)[1]
+        return np.array(prob.predict(p, rows)[1])  # a copy: the cached one stays intact
 
     margin = np.where(np.isfinite(hi - lo), 1e-9 * (hi - lo), 0.0)
     p0 = np.clip(p0, lo + margin, hi - margin)
