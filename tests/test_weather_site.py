@@ -199,3 +199,15 @@ def test_csv_station_through_the_site_file(tmp_path):
     assert str(ds.time.values[0])[:13] == "2019-06-06T23"  # UTC+1 -> UTC
     np.testing.assert_allclose(ds.air_temperature.values[:3], np.array([0.0, 0.5, 1.0]) - 0.65)
     assert ds.attrs["source_format"] == "csv"
+
+
+def test_weather_output_is_not_corrected_twice(tmp_path, repo_dir):
+    from dirtcone.errors import InputDataError
+
+    site = repo_dir / "sample_data" / "aws_demo" / "site.toml"
+    write_weather(site, tmp_path / "aws.nc")
+    again = tmp_path / "again.toml"
+    again.write_text('[site]\naltitude_m = 2000.0\n[weather]\nfile = "aws.nc"\n'
+                     'format = "netcdf"\nstation_altitude_m = 2600.0\n')
+    with pytest.raises(InputDataError, match="lapse rate twice"):
+        load_weather(again)

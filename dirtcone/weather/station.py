@@ -13,6 +13,7 @@ import numpy as np
 import xarray as xr
 
 from dirtcone.config import to_mapping
+from dirtcone.errors import InputDataError
 from dirtcone.io import atomic_path
 from dirtcone.provenance import provenance
 from dirtcone.weather.correction import site_correct
@@ -29,6 +30,11 @@ def load_weather(site: Site | str | os.PathLike) -> xr.Dataset:
     raw = read_station(site.weather_file, format=w.format,
                        columns=dict(w.columns) if w.columns else None,
                        units=dict(w.units), timezone=w.timezone, time_label=w.time_label)
+    if "source_site_correction" in raw.attrs:
+        raise InputDataError("this file is the output of `dirtcone weather` (already checked "
+                             "and corrected to a site): correcting it again would apply the "
+                             "lapse rate twice; point [weather] file at the station's own log",
+                             path=site.weather_file)
     checked = quality_control(raw, w.qc)
     out = site_correct(checked, site.site, w)
     if site.site.name:
