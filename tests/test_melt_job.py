@@ -133,3 +133,11 @@ def test_melt_ratio_curve_and_plot(tmp_path):
     assert np.all(np.diff(ratio) < 0)
     png = plot_melt_ratio(tmp_path / "ratio.png")
     assert png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_auto_without_wind_skips_the_wind_model(demo, tmp_path):
+    site = demo / "site.toml"
+    site.write_text(site.read_text().replace('wind_speed = "Wspeed"\n', ""))
+    fit = run_fit_melt(site, demo / "ablation.csv", out=tmp_path / "f.json", bootstrap=0)
+    assert [c["model"] for c in fit["candidates"]] == ["constant-T", "time-T"]
+    assert "skipped wind (no wind speed in the forcing)" in fit["selection_reason"]

@@ -256,3 +256,15 @@ def test_auto_picks_no_more_model_than_the_data_support(synth, truth, expected):
     assert expected in sel.reason
     assert [c.model.name for c in sel.candidates] == ["constant-T", "time-T", "wind"]
     assert all(c.cv_rmse_m is not None for c in sel.candidates)
+
+
+def test_measured_albedo_replaces_the_fitted_one(synth):
+    forcing, origin = synth
+    # the synthetic station's sensor sees albedo 0.25; a truth with the same ice albedo
+    t, _, z_true = _obs(forcing, origin, Truth(model="time-T", alpha_ice=0.25))
+    fit = fit_melt("time-T+measured-albedo", forcing, t, z_true)
+    assert fit.param_names == ("h_eff_W_m2K",)
+    assert fit.values[0] == pytest.approx(14.8, rel=1e-5)
+    with pytest.raises(ModelDomainError, match="needs the upwelling shortwave"):
+        fit_melt("time-T+measured-albedo", MeltForcing(
+            forcing.edges_s, forcing.shortwave_W_m2, forcing.air_temperature_C), t, z_true)
