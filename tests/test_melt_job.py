@@ -141,3 +141,13 @@ def test_auto_without_wind_skips_the_wind_model(demo, tmp_path):
     fit = run_fit_melt(site, demo / "ablation.csv", out=tmp_path / "f.json", bootstrap=0)
     assert [c["model"] for c in fit["candidates"]] == ["constant-T", "time-T"]
     assert "skipped wind (no wind speed in the forcing)" in fit["selection_reason"]
+
+
+def test_outputs_never_overwrite_inputs(demo, capsys):
+    before = (demo / "ablation.csv").read_bytes()
+    rc = main(["fit-melt", str(demo / "site.toml"), "--ablation", str(demo / "ablation.csv"),
+               "--out", str(demo / "ablation.csv")])
+    assert rc == 2 and "inputs are never overwritten" in capsys.readouterr().err
+    assert (demo / "ablation.csv").read_bytes() == before
+    rc = main(["weather", str(demo / "site.toml"), "--out", str(demo / "station.dat")])
+    assert rc == 2 and "inputs are never overwritten" in capsys.readouterr().err

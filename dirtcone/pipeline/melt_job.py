@@ -32,7 +32,7 @@ from dirtcone.model.melt import (
 from dirtcone.provenance import provenance
 from dirtcone.weather.qc import qc_summary
 from dirtcone.weather.site import load_site
-from dirtcone.weather.station import load_weather
+from dirtcone.weather.station import load_weather, refuse_overwriting_inputs
 
 SW_IN = "surface_downwelling_shortwave_flux_in_air"
 SW_OUT = "surface_upwelling_shortwave_flux_in_air"
@@ -307,6 +307,9 @@ def run_fit_melt(site_path: str | os.PathLike, ablation_path: str | os.PathLike,
     if model != "auto":
         parse_model(model)  # fail before reading anything
     site = load_site(site_path)
+    for target in (out, plot):
+        if target is not None:
+            refuse_overwriting_inputs(target, site.path, site.weather_file, ablation_path)
     ds = load_weather(site)
     ablation = read_ablation(ablation_path)
     result, plot_data = fit_melt_series(

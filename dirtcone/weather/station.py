@@ -13,7 +13,7 @@ import numpy as np
 import xarray as xr
 
 from dirtcone.config import to_mapping
-from dirtcone.errors import InputDataError
+from dirtcone.errors import ConfigError, InputDataError
 from dirtcone.io import atomic_path
 from dirtcone.provenance import provenance
 from dirtcone.weather.correction import site_correct
@@ -58,9 +58,19 @@ def to_netcdf(ds: xr.Dataset, path: str | os.PathLike, *, record: dict) -> Path:
     return path
 
 
+def refuse_overwriting_inputs(out: str | os.PathLike, *inputs: str | os.PathLike) -> None:
+    """Raise ConfigError when ``out`` is one of the inputs (inputs are never overwritten)."""
+    target = Path(out).resolve()
+    for p in inputs:
+        if Path(p).resolve() == target:
+            raise ConfigError(f"--out {out} is an input of this run ({p}); inputs are never "
+                              f"overwritten: choose another output path")
+
+
 def write_weather(site_path: str | os.PathLike, out: str | os.PathLike) -> Path:
     """Run the weather job for a site file and write ``out`` (netCDF); return its path."""
     site = load_site(site_path)
+    refuse_overwriting_inputs(out, site.path, site.weather_file)
     ds = load_weather(site)
     record = provenance(config={"site": to_mapping(site.site), "weather": to_mapping(site.weather)},
                         inputs=[site.path, site.weather_file],
