@@ -174,7 +174,8 @@ def _real_forcing(shared_dir, tmp_path):
 
 
 @pytest.mark.shared
-@pytest.mark.parametrize("truth", [Truth(model="constant-T"), Truth(model="wind")])
+@pytest.mark.parametrize("truth", [Truth(model="constant-T"), Truth(model="time-T"),
+                                   Truth(model="wind")])
 def test_fit_on_real_forcing_recovers_alpha_and_h_eff_within_2_sigma(shared_dir, tmp_path,
                                                                      truth):
     forcing, t, notes = _real_forcing(shared_dir, tmp_path)
