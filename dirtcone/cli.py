@@ -21,6 +21,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "cone",
     "fit_cone",
     "reproduce",
+    "weather",
+    "fit_melt",
 )
 
 
