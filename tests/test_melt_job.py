@@ -45,7 +45,7 @@ def test_fit_melt_command_on_the_demo_site(demo, tmp_path):
     assert [c["model"] for c in fit["candidates"]] == ["constant-T", "time-T", "wind"]
     assert fit["n_obs"] == 204
     assert fit["TF_mm_we_per_day_K"] == pytest.approx(
-        fit["h_eff_mean_W_m2K"]["value"] / 303e6 * 0.917 * 86400e3, rel=1e-6)
+        fit["h_eff_mean_W_m2K"]["value"] / 334e6 * 86400e3, rel=1e-6)
     assert fit["phi_tilde_mean"] > 0
     assert "provenance" in fit and fit["provenance"]["seeds"] == {"bootstrap": 0}
     assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"

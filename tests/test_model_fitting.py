@@ -140,7 +140,9 @@ def test_thermal_length_fit_recovers_delta():
 
 def test_temperature_factor_conversion():
     # 14.8 W m-2 K-1 melts 14.8/303e6 m of ice per second per K = 4.22 mm ice/day/K,
-    # i.e. 3.87 mm w.e./day/K with rho_ice = 917
+    # i.e. h_eff / (334 kJ/kg x 1000 kg/m3) = 3.83 mm w.e./day/K (rho_ice = 907 kg/m3, the
+    # density that the paper's L_fus implies)
     tf = float(temperature_factor_mm_we_per_day_K(14.8))
-    assert tf == pytest.approx(14.8 / 303e6 * 86400e3 * 0.917, rel=1e-12)
-    assert float(temperature_factor_as_printed(14.8)) == pytest.approx(tf / 0.917**2)
+    assert tf == pytest.approx(14.8 / (334e3 * 1000.0) * 86400e3, rel=1e-12)
+    assert tf == pytest.approx(3.83, abs=0.005)
+    assert float(temperature_factor_as_printed(14.8)) == pytest.approx(tf / 0.907**2, rel=1e-3)

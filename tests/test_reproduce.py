@@ -22,7 +22,7 @@ def test_every_stated_result_is_recomputed(shared_dir, tmp_path):
     assert by_name["field steady thickness e_t,inf (fixed point of Eq. 8)"].paper == 0.034
     assert by_name["cone 2 final height H_inf"].paper == 0.57
     assert by_name["temperature factor TF (mm w.e. d-1 K-1)"].computed == pytest.approx(
-        3.87, abs=0.01)
+        3.83, abs=0.01)
     assert by_name["2021 cone: final volume V"].paper == 0.030
     assert by_name["Table I: V0 of cone 1"].verdict == "agrees"
     assert all(r.reason for r in rows if r.verdict == "**differs**")

@@ -163,9 +163,10 @@ def reproduction_rows(values: dict) -> list[Row]:
                                                          rho_ice_kg_m3=900.0))
     rows.append(Row("temperature factor TF (mm w.e. d-1 K-1)", "suppl., ice melting models",
                     field["stated_TF_mm_we_per_day_K"], 0.2, tf, "-",
-                    f"TF = h_eff/L_fus x rho_ice/rho_water = {tf:.2f} (rho_ice = 917 kg m-3): "
-                    f"a metre of ice is 0.917 m of water. The supplement's formula has the "
-                    f"density ratio inverted (rho_water/rho_ice): {tf_printed:.2f} with 917, "
+                    f"TF = h_eff/L_fus x rho_ice/rho_water = {tf:.2f} (rho_ice = 907 kg m-3, the "
+                    f"density the paper's L_fus = 303 MJ m-3 = 334 kJ kg-1 x rho_ice implies): "
+                    f"a metre of ice is 0.907 m of water. The supplement's formula has the "
+                    f"density ratio inverted (rho_water/rho_ice): {tf_printed:.2f} with 907, "
                     f"{tf_printed_900:.2f} with 900 kg m-3, which matches the stated 4.7"))
     # Lab and simulation
     h_lab = lab["v_ice_m_s"] * values["constants"]["L_fus_J_m3"] / 24.6
@@ -226,7 +227,7 @@ NOTES = """\
 - **TF.** The supplement writes TF = h_eff rho_water/(L_fus rho_ice). Melt in water
   equivalent is the ice thickness times rho_ice/rho_water, so the factor is inverted; the
   stated 4.7 follows from the printed form with rho_ice = 900 kg m-3. The correct value is
-  3.9 mm w.e. d-1 K-1, below the 4.5-6.2 mm w.e. d-1 K-1 the paper quotes from the
+  3.8 mm w.e. d-1 K-1 (3.9 with pure ice's 917 kg m-3), below the 4.5-6.2 mm w.e. d-1 K-1 the paper quotes from the
   literature as compatible.
 """
 
