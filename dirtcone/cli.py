@@ -49,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     try:
         return int(args.func(args) or 0)
-    except (DirtconeError, FileNotFoundError) as exc:
+    except (DirtconeError, OSError) as exc:      # user-facing: one line, no traceback
         print(f"dirtcone {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

@@ -112,3 +112,81 @@ def sha256_json(obj: Any) -> str:
     """Hex SHA-256 of a JSON-serialisable object in canonical form (sorted keys)."""
     text = json.dumps(_json_safe(obj), sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
+
+
+class OutputSet:
+    """Write several output files as one set: all appear, or none is touched.
+
+    ``path(target)`` gives a temporary path beside ``target`` (same suffix) to write to;
+    :meth:`commit` renames every temporary file onto its target, and :meth:`discard` (or
+    leaving the ``with`` block with an exception) removes them all. Targets are checked
+    up front by :func:`check_output_path`.
+    """
+
+    def __init__(self):
+        self._pending: list[tuple[Path, Path]] = []
+
+    def path(self, target: str | os.PathLike) -> Path:
+        from dirtcone.errors import ConfigError
+
+        target = check_output_path(target)
+        try:
+            target.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ConfigError(f"cannot create the output folder {target.parent}: "
+                              f"{exc.strerror}") from None
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=target.suffix,
+                                   dir=target.parent)
+        os.close(fd)
+        self._pending.append((Path(tmp), target))
+        return Path(tmp)
+
+    def commit(self) -> None:
+        mode = _umask_mode()
+        for tmp, target in self._pending:
+            os.chmod(tmp, mode)
+            os.replace(tmp, target)
+        self._pending.clear()
+
+    def discard(self) -> None:
+        for tmp, _ in self._pending:
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+        self._pending.clear()
+
+    def __enter__(self) -> OutputSet:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.commit()
+        else:
+            self.discard()
+
+
+def check_output_path(path: str | os.PathLike, *, suffixes: tuple[str, ...] | None = None
+                      ) -> Path:
+    """Refuse an output path that is a folder, or whose suffix is not one of ``suffixes``."""
+    from dirtcone.errors import ConfigError
+
+    p = Path(path)
+    if p.is_dir() or str(path).endswith(os.sep):
+        raise ConfigError(f"output {path} is a folder: give a file name")
+    if suffixes is not None and p.suffix.lower() not in suffixes:
+        raise ConfigError(f"output {path}: the file name must end in "
+                          f"{' or '.join(suffixes)}")
+    if p.parent.exists() and not p.parent.is_dir():
+        raise ConfigError(f"output {path}: {p.parent} is not a folder")
+    return p
+
+
+def check_plot_path(path: str | os.PathLike) -> Path:
+    """An output path for a matplotlib figure: a format matplotlib can write."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    formats = tuple("." + f for f in FigureCanvasAgg(Figure()).get_supported_filetypes())
+    return check_output_path(path, suffixes=formats)

@@ -69,7 +69,7 @@ def test_params_file_with_several_cones_and_override(tmp_path, repo_dir):
     out, summ = tmp_path / "c.csv", tmp_path / "c.json"
     assert main(["cone", "--params", str(src), "--out", str(out), "--summary", str(summ)]) == 0
     rows = _read_csv(out)
-    assert list(rows[0])[:6] == ["cone", "z_ice_m", "h_m", "e_t_m", "H_m", "regime"]
+    assert list(rows[0])[:6] == ["z_ice_m", "h_m", "e_t_m", "H_m", "regime", "cone"]
     assert {r["cone"] for r in rows} == {"cone-1", "cone-2", "cone-3"}
     doc = json.loads(summ.read_text())
     assert set(doc["cones"]) == {"cone-1", "cone-2", "cone-3"}
@@ -97,8 +97,34 @@ def test_bad_input_is_one_clear_line(tmp_path, capsys):
     rc = main(["cone", "--geometry", "3d", "--R0", "0.3", "--e0", "0.1", "--theta0", "55",
                "--theta", "90", "--A", "0.6", "--delta", "0.05", "--out",
                str(tmp_path / "x.csv")])
-    assert rc == 2 and "theta_deg" in capsys.readouterr().err
+    assert rc == 2 and "--theta: the cone angle" in capsys.readouterr().err
     assert not (tmp_path / "x.csv").exists()
+    rc = main(["cone", "--geometry", "3d", "--R0", "0.3", "--e0", "0.1", "--theta0", "55",
+               "--A", "0.6", "--delta", "0.05", "--out", str(tmp_path / "x.csv")])
+    assert rc == 2 and "missing required option --theta" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("bad", ["plot.xyz", "folder", "nowhere"])
+def test_outputs_are_written_as_a_set_or_not_at_all(tmp_path, capsys, bad):
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "nowhere").write_text("a file, not a folder")
+    args = {"plot.xyz": ["--plot", str(tmp_path / "plot.xyz")],
+            "folder": ["--plot", str(tmp_path / "folder")],
+            "nowhere": ["--plot", str(tmp_path / "nowhere" / "p.png")]}[bad]
+    rc = main(["cone", "--geometry", "3d", "--R0", "0.3", "--e0", "0.1", "--theta0", "55",
+               "--theta", "45", "--A", "0.6", "--delta", "0.05", "--out",
+               str(tmp_path / "c.csv"), "--summary", str(tmp_path / "c.json"), *args])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "Traceback" not in err
+    assert not (tmp_path / "c.csv").exists() and not (tmp_path / "c.json").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["folder", "nowhere"]
+
+
+def test_n_points_is_capped(tmp_path, capsys):
+    rc = main(["cone", "--geometry", "3d", "--R0", "0.3", "--e0", "0.1", "--theta0", "55",
+               "--theta", "45", "--A", "0.6", "--delta", "0.05", "--n-points", "100000000",
+               "--out", str(tmp_path / "c.csv")])
+    assert rc == 2 and "--n-points: must lie between 2 and" in capsys.readouterr().err
 
 
 def test_fit_cone_recovers_theta_from_a_lab_series(tmp_path):

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from dirtcone.errors import ConfigError, DirtconeError, ModelDomainError
@@ -209,7 +209,8 @@ def test_pile_thinner_than_steady_state_shrinks():
     assert np.all(np.diff(c.H_m[after]) <= 1e-15)            # loses height after z1
     assert c.H_m[-1] == pytest.approx(s.H_inf_m, rel=1e-3)
     assert np.all(np.diff(c.e_t_m[after]) >= -1e-15)         # e_t thickens
-    assert cone_curve(p, np.array([s.z95_m])).H_m[0] == pytest.approx(1.05 * s.H_inf_m)
+    assert cone_curve(p, np.array([s.z_settle_m])).H_m[0] == pytest.approx(1.05 * s.H_inf_m)
+    assert cone_curve(p, np.array([s.z95_m])).H_m[0] == pytest.approx(0.95 * s.H_inf_m)
 
 
 @pytest.mark.parametrize("theta", [0.0, 90.0, -5.0, 120.0, math.nan])
@@ -285,7 +286,7 @@ def test_property_curve_is_sane_or_the_model_says_why(d):
         assert str(exc)                      # a clear message, never a crash or NaN
         return
     s = c.state
-    assume(s.outcome in ("grows", "shrinks", "no-cone"))
+    assert s.outcome in ("grows", "shrinks", "no-cone")
     for arr in (c.H_m, c.h_m, c.e_t_m):
         assert np.all(np.isfinite(arr))
     assert np.all(c.e_t_m > 0)
@@ -303,7 +304,11 @@ def test_property_curve_is_sane_or_the_model_says_why(d):
         assert np.all(sign * np.diff(c.e_t_m[cone]) <= tol)
         conelike = cone & (c.h_m > c.e_t_m)
         assert np.all(sign * np.diff(c.H_m[conelike]) >= -tol)
-        assert np.all((c.regime == "no-cone") == (cone & (c.h_m < 0)))
+        if s.z_vanish_m is not None:      # the flat layer is held once the ice cone is gone
+            gone = c.z_ice_m >= s.z_vanish_m
+            assert np.all((c.regime == "no-cone") == gone)
+            assert np.all(c.h_m[gone] == 0.0) and np.all(c.e_t_m[gone] == s.e_t_vanish_m)
+        assert np.all(c.h_m >= 0.0) or s.outcome == "no-cone"
     if s.H_inf_m is not None and s.z1_m is not None:
         # close to the steady state the inverse z -> e_t still lands on H_inf
         e_near = s.e_t_inf_m + 1e-9 * (p.e_t0_m - s.e_t_inf_m)
@@ -313,3 +318,76 @@ def test_property_curve_is_sane_or_the_model_says_why(d):
         H_near = float(geo.h_of_e_t(p.geometry, e_near, s.k_volume)) + e_near
         assert far.H_m[0] == pytest.approx(H_near, rel=1e-7, abs=1e-12)
         assert far.H_m[0] == pytest.approx(s.H_inf_m, rel=1e-4)
+
+
+# ---------------------------------------------------------------------------- review additions
+
+@pytest.mark.parametrize("geometry", ["2d", "3d"])
+@pytest.mark.parametrize("k_minus_1", [-1e-2, -1e-3, -1e-6, 0.0, 1e-6, 1e-3, 1e-2])
+def test_series_branch_near_k_equal_1_against_quadrature(geometry, k_minus_1):
+    """|p/(a e)| < 0.05 uses the series of psi/chi: check it against quadrature."""
+    from scipy.integrate import quad
+
+    # K = (1 + (1-ad) P c)/((1 + (1-ai) P) c); pick alpha_dirt to set K - 1
+    theta, ai, P = 30.0, 0.3, 2.0
+    c = math.cos(math.radians(theta))
+    K = 1.0 + k_minus_1
+    ad = 1.0 - (K * c * (1 + (1 - ai) * P) - 1) / (P * c)
+    p = ConeParameters(geometry=geometry, R0_m=0.5, e_t0_m=0.3, theta0_deg=40.0,
+                       theta_deg=theta, A=0.6, delta_m=0.01, alpha_ice=ai, alpha_dirt=ad,
+                       phi_tilde=P)
+    s = cone_state(p)
+    assert s.K == pytest.approx(K, abs=1e-12)
+    for e in (0.25, 0.1, 0.03):
+        if s.e_t_inf_m is not None and e <= s.e_t_inf_m:
+            continue
+        def dz_de(x):
+            dh = -s.k_volume / x**2 - 0.5 if geometry == "2d" else \
+                -s.k_volume / (2 * x**1.5) - 0.5
+            return dh / float(growth_rate(p, x, s))
+        ref = s.z1_m + quad(dz_de, p.e_t0_m, e, epsabs=0, epsrel=1e-13, limit=200)[0]
+        assert float(z_of_e_t(p, np.array([e]))[0]) == pytest.approx(ref, rel=1e-11)
+
+
+def test_z95_is_first_reach_and_z_settle_stays_within():
+    # a shrinking cone: H first passes 0.95 H_inf in the transition, settles much later
+    p = ConeParameters(geometry="3d", e_t0_m=0.01, theta_deg=45.0, A=0.6, delta_m=0.05,
+                       V0_m3=0.0005)
+    s = cone_state(p)
+    assert s.outcome == "shrinks" and s.z95_m < s.z1_m < s.z_settle_m
+    c = cone_curve(p, np.array([s.z95_m, s.z_settle_m]))
+    assert c.H_m[0] == pytest.approx(0.95 * s.H_inf_m, rel=1e-10)
+    assert c.H_m[1] == pytest.approx(1.05 * s.H_inf_m, rel=1e-10)
+    dense = cone_curve(p, zmax_m=20 * s.z_settle_m, n_points=20001)
+    after = dense.z_ice_m > s.z_settle_m
+    assert np.all(np.abs(dense.H_m[after] / s.H_inf_m - 1) <= 0.05 + 1e-12)
+    first = dense.z_ice_m[np.argmax(dense.H_m >= 0.95 * s.H_inf_m)]
+    assert first == pytest.approx(s.z95_m, abs=dense.z_ice_m[1])
+    # a growing cone: the two agree (the paper's "within 5 % at z_ice ~ ...")
+    g = cone_state(ConeParameters(**FIELD_CONE2))
+    assert g.z95_m == pytest.approx(g.z_settle_m, rel=1e-12)
+
+
+def test_no_cone_has_no_steady_state_values():
+    p = ConeParameters(**{**FIELD_CONE2, "e_t0_m": 0.002, "alpha_dirt": 0.0,
+                          "alpha_ice": 0.6, "phi_tilde": 5.0})
+    s = cone_state(p)
+    assert s.outcome == "no-cone"
+    assert s.e_t_inf_m is None and s.H_inf_m is None and s.z95_m is None
+    assert s.z_settle_m is None
+
+
+def test_vanishing_cone_holds_the_flat_layer():
+    p = ConeParameters(geometry="2d", e_t0_m=0.005, theta_deg=45.0, A=0.6, delta_m=0.05,
+                       V0_m3=0.0003)
+    s = cone_state(p)
+    assert s.outcome == "shrinks" and s.z_vanish_m is not None and s.H_inf_m is None
+    c = cone_curve(p)
+    assert c.z_ice_m[-1] == pytest.approx(1.2 * s.z_vanish_m)      # default range
+    assert np.all(c.h_m >= 0) and np.all(np.isfinite(c.H_m))
+    gone = c.z_ice_m >= s.z_vanish_m
+    assert np.all(c.regime[gone] == "no-cone") and np.all(c.regime[~gone] != "no-cone")
+    np.testing.assert_allclose(c.H_m[gone], s.e_t_vanish_m)
+    # continuous at the vanishing point
+    just = cone_curve(p, np.array([s.z_vanish_m * (1 - 1e-9)]))
+    assert just.H_m[0] == pytest.approx(s.e_t_vanish_m, rel=1e-6)

@@ -49,8 +49,24 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+def entry_from_options(values):
+    """A ConeEntry from command-line values; messages name the options, not TOML keys."""
+    import re
+
+    from dirtcone.pipeline.cone_job import entry_from_mapping
+
+    try:
+        return entry_from_mapping(values, where="command line")
+    except ConfigError as exc:
+        text = str(exc)
+        for opt, key in sorted(OPTIONS.items(), key=lambda kv: -len(kv[1])):
+            flag = "--" + opt.replace("_", "-")
+            text = re.sub(rf"'{re.escape(key)}'|\b{re.escape(key)}\b(?=:)", flag, text)
+        raise ConfigError(text.replace("required key --", "required option --")) from None
+
+
 def run(args: argparse.Namespace) -> int:
-    from dirtcone.pipeline.cone_job import entry_from_mapping, load_cone_file, run_cone_job
+    from dirtcone.pipeline.cone_job import load_cone_file, run_cone_job
 
     overrides = {key: getattr(args, opt) for opt, key in OPTIONS.items()
                  if getattr(args, opt) is not None}
@@ -65,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         if args.cone:
             raise ConfigError("--cone selects a cone of a --params file; give --params")
-        entries = [entry_from_mapping(overrides)]
+        entries = [entry_from_options(overrides)]
     results = run_cone_job(entries, args.out, summary_json=args.summary, plot_png=args.plot,
                            inputs=inputs, command=" ".join(["dirtcone", *sys.argv[1:]]),
                            seed=args.seed)

@@ -34,8 +34,9 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
+    from dirtcone.commands.cone import entry_from_options
     from dirtcone.pipeline.cone_fit_job import run_fit_job
-    from dirtcone.pipeline.cone_job import entry_from_mapping, load_cone_file
+    from dirtcone.pipeline.cone_job import load_cone_file
 
     overrides = {key: getattr(args, opt) for opt, key in OPTIONS.items()
                  if getattr(args, opt, None) is not None}
@@ -49,7 +50,7 @@ def run(args) -> int:
             raise ConfigError(f"{args.params}: choose one cone with --cone NAME")
         entry = entries[0]
     else:
-        entry = entry_from_mapping(overrides)
+        entry = entry_from_options(overrides)
     fit = run_fit_job(entry, args.obs, FIT_NAMES[args.fit], args.out, plot_png=args.plot,
                       inputs=inputs, command=" ".join(["dirtcone", *sys.argv[1:]]))
     print(f"{fit.name} = {fit.value:.6g} ± {fit.stderr:.3g} (RMSE {fit.rmse_m:.3g} m, "

@@ -36,6 +36,7 @@ as fast as bare ice: Bi -> 0, or a thin dark layer in the sun). Parameters with 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -160,9 +161,12 @@ class ConeState:
     e_t_inf_m: float | None  #: steady thickness delta (K-1)/A; None: no steady state
     h_inf_m: float | None
     H_inf_m: float | None
-    z95_m: float | None   #: z_ice beyond which H stays within 5 % of H_inf
+    z95_m: float | None   #: z_ice where H first reaches 95 % of H_inf
     outcome: str          #: "grows", "shrinks" or "no-cone"
     note: str             #: why, in words
+    z_settle_m: float | None = None   #: z_ice beyond which H stays within 5 % of H_inf
+    z_vanish_m: float | None = None   #: z_ice where a shrinking cone's ice reaches h = 0
+    e_t_vanish_m: float | None = None  #: e_t on the volume curve at h = 0
 
 
 def _cone_factor(p: ConeParameters) -> float:
@@ -221,7 +225,8 @@ def cone_state(p: ConeParameters) -> ConeState:
         else:
             note = (f"no cone: Bi = e_t0/delta = {Bi:.3g} is too small for the layer to "
                     f"insulate (v_t0/v_ice = {ratio:.12f}, Eq. 2/7)")
-        return ConeState(V0, V, Bi, ratio, K, k, h1, None, e_inf, h_inf, H_inf, None,
+        # No cone, hence no steady state of one: the 1D layer simply melts in (or sinks).
+        return ConeState(V0, V, Bi, ratio, K, k, h1, None, None, None, None, None,
                          "no-cone", note)
     z1 = h1 / rate
     if e_inf is None:
@@ -231,7 +236,8 @@ def cone_state(p: ConeParameters) -> ConeState:
                 f"bright dirt outweighs its insulation)")
     elif math.isclose(p.e_t0_m, e_inf, rel_tol=1e-12):
         outcome = "grows"
-        note = "the pile starts at its steady thickness: H stays at H(z1) in the cone regime"
+        note = ("the pile starts at its steady thickness: H grows in the transition and stays "
+                "at H(z1) in the cone regime")
     elif p.e_t0_m > e_inf:
         outcome = "grows"
         note = (f"grows to a steady state: e_t0 = {p.e_t0_m:.4g} m thins to "
@@ -241,6 +247,7 @@ def cone_state(p: ConeParameters) -> ConeState:
         note = (f"shrinks: the pile (e_t0 = {p.e_t0_m:.4g} m) is already thinner than its "
                 f"steady thickness e_t,inf = {e_inf:.4g} m, so after the transition the "
                 f"cone loses height down to H_inf while e_t thickens")
+    z_zero = e_zero = None
     if h_inf is not None and h_inf <= 0.0:
         # The volume-conservation curve reaches h = 0 before e_t = e_t,inf: the ice cone
         # vanishes and the model's cone geometry no longer applies.
@@ -249,12 +256,15 @@ def cone_state(p: ConeParameters) -> ConeState:
         z_zero = float(z_of_e_t(p, np.array([e_zero]), st0)[0])
         note = (f"shrinks and vanishes: the pile (e_t0 = {p.e_t0_m:.4g} m) is far thinner "
                 f"than its steady thickness e_t,inf = {e_inf:.4g} m; the ice cone is gone "
-                f"(h = 0) at z_ice = {z_zero:.4g} m, before any steady state; beyond that "
-                f"the model's cone geometry does not apply (points labelled 'no-cone')")
+                f"(h = 0) at z_ice = {z_zero:.4g} m, before any steady state. Beyond that "
+                f"the model's cone geometry does not apply: the curve holds the flat layer "
+                f"(h = 0, e_t = {e_zero:.4g} m) and labels it 'no-cone'")
         h_inf = H_inf = None
-    state = ConeState(V0, V, Bi, ratio, K, k, h1, z1, e_inf, h_inf, H_inf, None, outcome, note)
+    state = ConeState(V0, V, Bi, ratio, K, k, h1, z1, e_inf, h_inf, H_inf, None, outcome, note,
+                      z_vanish_m=z_zero, e_t_vanish_m=e_zero)
     if H_inf is not None:
-        state = dataclasses.replace(state, z95_m=_z_within(p, state, 0.05))
+        state = dataclasses.replace(state, z95_m=_z_first_reach(p, state, 0.95),
+                                    z_settle_m=_z_within(p, state, 0.05))
     return state
 
 
@@ -451,6 +461,8 @@ class ConeCurve:
             "e_t_inf_m": st.e_t_inf_m,
             "H_inf_m": st.H_inf_m,
             "z95_m": st.z95_m,
+            "z_settle_m": st.z_settle_m,
+            "z_vanish_m": st.z_vanish_m,
             "outcome": st.outcome,
             "note": st.note,
         }
@@ -470,6 +482,8 @@ def default_zmax_m(p: ConeParameters, state: ConeState | None = None) -> float:
     st = cone_state(p) if state is None else state
     if st.z1_m is None:
         return 1.0
+    if st.z_vanish_m is not None:
+        return 1.2 * st.z_vanish_m
     if st.e_t_inf_m is None or math.isclose(p.e_t0_m, st.e_t_inf_m, rel_tol=1e-12):
         return 5.0 * st.z1_m
     e99 = st.e_t_inf_m + 0.01 * (p.e_t0_m - st.e_t_inf_m)
@@ -515,9 +529,15 @@ def cone_curve(p: ConeParameters, z_ice_m=None, *, zmax_m: float | None = None,
                 h_c, e_c = _cone_regime_ode(p, st, z[cone], solver=solver, rtol=rtol)
             else:
                 raise ModelDomainError(f"unknown method {method!r}: use 'exact' or 'ode'")
+            if st.z_vanish_m is not None:
+                gone = z[cone] >= st.z_vanish_m
+                h_c = np.where(gone, 0.0, h_c)
+                e_c = np.where(gone, st.e_t_vanish_m, e_c)
             e_t[cone] = e_c
             h[cone] = h_c
-            regime[cone] = np.where(h_c < 0.0, "no-cone", "cone")
+            regime[cone] = "cone"
+            if st.z_vanish_m is not None:
+                regime[np.flatnonzero(cone)[z[cone] >= st.z_vanish_m]] = "no-cone"
             if st.H_inf_m is not None:
                 H_c = h_c + e_c
                 near = np.abs(H_c - st.H_inf_m) <= STEADY_LABEL_TOLERANCE * abs(st.H_inf_m)
@@ -549,40 +569,73 @@ def _cone_regime_ode(p, st, z, *, solver="DOP853", rtol=1e-10):
     return h, geo.e_t_of_h(geom, h, k)
 
 
-def _z_within(p: ConeParameters, st: ConeState, fraction: float) -> float | None:
-    """z_ice beyond which H stays within ``fraction`` of H_inf (the paper's "within 5 %").
+def _z_first_reach(p: ConeParameters, st: ConeState, fraction: float) -> float:
+    """z_ice where H first reaches ``fraction`` H_inf (the contract's z95 for 0.95).
 
-    For a growing cone H rises monotonically, so this is where H first reaches
-    (1 - fraction) H_inf (0 if H(0) = e_t0 already does). For a shrinking cone it is
-    where H falls back to (1 + fraction) H_inf after its peak at z1.
+    H rises linearly in the transition; in the cone regime of a growing cone it can first
+    dip (a low cone whose cover thins faster than its ice grows) and then rises
+    monotonically to H_inf, so the crossing is unique there.
     """
     from scipy.optimize import brentq
 
-    H_inf, e_inf = st.H_inf_m, st.e_t_inf_m
+    target = fraction * st.H_inf_m
     e0 = p.e_t0_m
+    if e0 >= target:
+        return 0.0
     H1 = st.h1_m + e0
-    if math.isclose(e0, e_inf, rel_tol=1e-12):
-        target = H1
-    elif e0 > e_inf:
-        target = (1.0 - fraction) * H_inf
-        if e0 >= target:
-            return 0.0
-        if H1 >= target:
-            return (target - e0) / (1.0 - st.vt0_over_vice)
-    else:
-        target = (1.0 + fraction) * H_inf
-        if H1 <= target:
-            return st.z1_m
-    if math.isclose(e0, e_inf, rel_tol=1e-12):
-        return st.z1_m
+    if H1 >= target:
+        return (target - e0) / (1.0 - st.vt0_over_vice)
+    e_inf = st.e_t_inf_m                 # growing cone that has not yet reached the target
 
     def H_minus_target(y):
         e = _e_t_from_y(np.array([y]), e0, e_inf)
         return float(geo.h_of_e_t(p.geometry, e, st.k_volume)[0] + e[0]) - target
 
     lo = -1.0
-    while H_minus_target(lo) * H_minus_target(0.0) > 0 and lo > -700:
+    while H_minus_target(lo) < 0 and lo > -700:
         lo *= 2.0
     y = brentq(H_minus_target, lo, 0.0, xtol=1e-14, rtol=1e-14)
-    e = _e_t_from_y(np.array([y]), e0, e_inf)
-    return float(z_of_e_t(p, e, st)[0])
+    return float(z_of_e_t(p, _e_t_from_y(np.array([y]), e0, e_inf), st)[0])
+
+
+def _z_within(p: ConeParameters, st: ConeState, fraction: float) -> float | None:
+    """z_ice beyond which H stays within ``fraction`` of H_inf (the paper's "within 5 %").
+
+    In the cone regime H(e_t) is monotone on each side of one turning point e* (where
+    h = 0 in 2D, h = e_t/2 in 3D), so the last crossing of (1 -+ fraction) H_inf is found
+    piece by piece; if the cone regime never leaves the band, the settling happens in
+    the transition, where H rises linearly from e_t0.
+    """
+    from scipy.optimize import brentq
+
+    H_inf, e_inf = st.H_inf_m, st.e_t_inf_m
+    e0 = p.e_t0_m
+    lo_band, hi_band = (1.0 - fraction) * H_inf, (1.0 + fraction) * H_inf
+    rate = 1.0 - st.vt0_over_vice
+    if not math.isclose(e0, e_inf, rel_tol=1e-12):
+        def H_of_y(y):
+            e = _e_t_from_y(np.array([y]), e0, e_inf)
+            return float(geo.h_of_e_t(p.geometry, e, st.k_volume)[0] + e[0])
+
+        e_star = (math.sqrt(2.0 * st.k_volume) if p.geometry == "2d"
+                  else st.k_volume ** (2.0 / 3.0))
+        lo = -1.0
+        while abs(H_of_y(lo) - H_inf) > 0.5 * fraction * abs(H_inf) and lo > -700:
+            lo *= 2.0
+        edges = [lo, 0.0]
+        if min(e0, e_inf) < e_star < max(e0, e_inf):
+            edges.insert(1, math.log((e_star - e_inf) / (e0 - e_inf)))
+        roots = []
+        for a, b in itertools.pairwise(edges):
+            for target in (lo_band, hi_band):
+                fa, fb = H_of_y(a) - target, H_of_y(b) - target
+                if fa * fb < 0:
+                    roots.append(brentq(lambda y, t=target: H_of_y(y) - t, a, b,
+                                        xtol=1e-14, rtol=1e-14))
+        if roots:
+            e = _e_t_from_y(np.array([min(roots)]), e0, e_inf)
+            return float(z_of_e_t(p, e, st)[0])
+    # the cone regime stays inside the band: settle in the transition
+    if e0 >= lo_band:
+        return 0.0
+    return (lo_band - e0) / rate

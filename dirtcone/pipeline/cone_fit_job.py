@@ -15,7 +15,7 @@ import numpy as np
 
 from dirtcone.config import to_mapping
 from dirtcone.errors import InputDataError, InputNotFoundError
-from dirtcone.io import atomic_path, write_json
+from dirtcone.io import OutputSet, check_output_path, check_plot_path, write_json
 from dirtcone.model.cone import cone_curve
 from dirtcone.model.fitting import FITTABLE, ParameterFit, fit_parameter
 from dirtcone.pipeline.cone_job import ConeEntry
@@ -77,6 +77,9 @@ def run_fit_job(entry: ConeEntry, observations: str | os.PathLike, name: str,
                 out_json: str | os.PathLike, *, plot_png: str | os.PathLike | None = None,
                 bounds: tuple[float, float] | None = None,
                 command: str | None = None, inputs=()) -> ParameterFit:
+    check_output_path(out_json)
+    if plot_png is not None:
+        check_plot_path(plot_png)
     obs = read_cone_observations(observations)
     fit = fit_parameter(entry.params(), name, obs["z_ice_m"], obs["H_m"], h_m=obs["h_m"],
                         e_t_m=obs["e_t_m"], bounds=bounds or FITTABLE.get(name))
@@ -85,9 +88,10 @@ def run_fit_job(entry: ConeEntry, observations: str | os.PathLike, name: str,
     doc = {"fit": fit.as_dict(), "cone": curve.summary(), "params": to_mapping(fit.params),
            "provenance": provenance(config=to_mapping(entry), command=command,
                                     inputs=[*inputs, observations])}
-    write_json(out_json, doc)
-    if plot_png is not None:
-        _plot_fit(obs, curve, fit, plot_png)
+    with OutputSet() as outputs:
+        write_json(outputs.path(out_json), doc)
+        if plot_png is not None:
+            _plot_fit(obs, curve, fit, outputs.path(plot_png))
     return fit
 
 
@@ -114,6 +118,7 @@ def _plot_fit(obs, curve, fit, path):
         ax2.plot(curve.h_m, curve.e_t_m, "C0-", label="model")
         ax2.set(xlabel="h (m)", ylabel="$e_t$ (m)")
         ax2.grid(alpha=0.3)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120)
-    plt.close(fig)
+    try:
+        fig.savefig(path, dpi=120)
+    finally:
+        plt.close(fig)

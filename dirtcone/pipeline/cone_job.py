@@ -1,13 +1,16 @@
 """The ``dirtcone cone`` job: cone parameters in (TOML or arguments), curves out.
 
-Outputs (each written atomically):
+Outputs (written together, atomically):
 
-- CSV with the columns ``z_ice_m,h_m,e_t_m,H_m,regime`` (a leading ``cone`` column when the
-  file describes several cones; trailing ``H_lower_m,H_upper_m`` when uncertainties are
-  given and a band is computed);
+- CSV with the columns ``z_ice_m,h_m,e_t_m,H_m,regime`` (then a ``cone`` column when the
+  file describes several cones, and ``H_lower_m,H_upper_m`` when uncertainties are given
+  and a band is computed);
 - summary JSON with ``h1_m, z1_m, vt0_over_vice, e_t_inf_m, H_inf_m, z95_m, outcome, note``
   (per cone under ``"cones"`` for several), the resolved parameters and provenance;
 - a PNG figure: H(z_ice) with the band and e_t(h), one colour per cone.
+
+The files are written as a set (:class:`~dirtcone.io.OutputSet`): every path is checked
+before anything is computed, and either all of them appear or none is touched.
 
 Parameter files: a ``[cone]`` table (one cone) or ``[[cones]]`` entries (several, each with
 a ``name``), with defaults for every cone in ``[model]``. Keys are the fields of
@@ -30,8 +33,8 @@ from types import MappingProxyType
 import numpy as np
 
 from dirtcone.config import from_mapping, load_toml, require, to_mapping
-from dirtcone.errors import ConfigError
-from dirtcone.io import atomic_path, atomic_write, write_json
+from dirtcone.errors import ConfigError, DirtconeError
+from dirtcone.io import OutputSet, check_output_path, check_plot_path, write_json
 from dirtcone.model.cone import ConeCurve, ConeParameters, cone_curve
 from dirtcone.model.fitting import PredictionBand, prediction_band
 from dirtcone.provenance import provenance
@@ -39,6 +42,8 @@ from dirtcone.provenance import provenance
 log = logging.getLogger(__name__)
 
 CSV_COLUMNS = ("z_ice_m", "h_m", "e_t_m", "H_m", "regime")
+#: Largest number of points of a curve (the exact solution is vectorised over them).
+MAX_POINTS = 1_000_000
 SUMMARY_KEYS = ("h1_m", "z1_m", "vt0_over_vice", "e_t_inf_m", "H_inf_m", "z95_m")
 
 
@@ -64,7 +69,8 @@ class ConeEntry:
     sigma: Mapping[str, float] = field(default_factory=lambda: MappingProxyType({}))
 
     def __post_init__(self):
-        require(self.n_points >= 2, "n_points", f"must be at least 2, got {self.n_points}")
+        require(2 <= self.n_points <= MAX_POINTS, "n_points",
+                f"must lie between 2 and {MAX_POINTS}, got {self.n_points}")
         if self.zmax_m is not None:
             require(self.zmax_m > 0, "zmax_m", f"must be positive, got {self.zmax_m}")
         params = {f.name for f in dataclasses.fields(ConeParameters)}
@@ -143,18 +149,17 @@ def compute_cones(entries: Sequence[ConeEntry], *, band_samples: int = 400,
 def write_curves_csv(results: Sequence[ConeResult], path: str | os.PathLike) -> None:
     multi = len(results) > 1
     with_band = any(r.band is not None for r in results)
-    header = (["cone"] if multi else []) + list(CSV_COLUMNS)
+    header = list(CSV_COLUMNS) + (["cone"] if multi else [])
     if with_band:
         header += ["H_lower_m", "H_upper_m"]
-    with atomic_write(path, "w", newline="", encoding="utf-8") as fh:
+    with open(path, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(header)
         for r in results:
             c = r.curve
             for i in range(c.z_ice_m.size):
-                row = ([r.name] if multi else []) + [
-                    _fmt(c.z_ice_m[i]), _fmt(c.h_m[i]), _fmt(c.e_t_m[i]), _fmt(c.H_m[i]),
-                    c.regime[i]]
+                row = [_fmt(c.z_ice_m[i]), _fmt(c.h_m[i]), _fmt(c.e_t_m[i]), _fmt(c.H_m[i]),
+                       c.regime[i]] + ([r.name] if multi else [])
                 if with_band:
                     row += ([_fmt(r.band.H_lower_m[i]), _fmt(r.band.H_upper_m[i])]
                             if r.band is not None else ["", ""])
@@ -169,6 +174,18 @@ def summary_of(result: ConeResult) -> dict:
     s = result.curve.summary()
     s["params"] = to_mapping(result.curve.params)
     s["V0_m3"] = result.curve.state.V0_m3
+    p = result.curve.params
+    if p.V0_m3 is not None and p.R0_m is not None and p.theta0_deg is not None:
+        from dirtcone.model.geometry import initial_volume
+        try:
+            v_geom = float(initial_volume(p.geometry, p.R0_m, p.e_t0_m,
+                                          np.radians(p.theta0_deg)))
+        except DirtconeError:
+            v_geom = None
+        s["V0_from_geometry_m3"] = v_geom
+        if v_geom is not None and abs(v_geom / p.V0_m3 - 1) > 0.05:
+            s["note"] += (f"; V0_m3 = {p.V0_m3:.4g} was given and used, while R0, e_t0 and "
+                          f"theta0 give {v_geom:.4g} (Eq. 16/17)")
     if result.band is not None:
         s["band"] = {"method": result.band.method, "n_samples": result.band.n_samples,
                      "n_rejected": result.band.n_rejected,
@@ -182,20 +199,26 @@ def run_cone_job(entries: Sequence[ConeEntry], out_csv: str | os.PathLike, *,
                  summary_json: str | os.PathLike | None = None,
                  plot_png: str | os.PathLike | None = None, inputs: Sequence = (),
                  command: str | None = None, seed: int = 0) -> list[ConeResult]:
-    """Compute every cone and write the CSV, the summary JSON and the figure."""
+    """Compute every cone and write the CSV, the summary JSON and the figure (as a set)."""
+    check_output_path(out_csv)
+    if summary_json is not None:
+        check_output_path(summary_json)
+    if plot_png is not None:
+        check_plot_path(plot_png)
     results = compute_cones(entries, seed=seed)
-    write_curves_csv(results, out_csv)
     prov = provenance(config=[to_mapping(e) for e in entries], inputs=inputs,
                       seeds={"band": seed}, command=command)
-    if summary_json is not None:
-        if len(results) == 1:
-            doc = summary_of(results[0]) | {"name": results[0].name}
-        else:
-            doc = {"cones": {r.name: summary_of(r) for r in results}}
-        doc["provenance"] = prov
-        write_json(summary_json, doc)
-    if plot_png is not None:
-        plot_cones(results, plot_png)
+    with OutputSet() as outputs:
+        write_curves_csv(results, outputs.path(out_csv))
+        if summary_json is not None:
+            if len(results) == 1:
+                doc = summary_of(results[0]) | {"name": results[0].name}
+            else:
+                doc = {"cones": {r.name: summary_of(r) for r in results}}
+            doc["provenance"] = prov
+            write_json(outputs.path(summary_json), doc)
+        if plot_png is not None:
+            plot_cones(results, outputs.path(plot_png))
     return results
 
 
@@ -231,9 +254,10 @@ def plot_cones(results: Sequence[ConeResult], path: str | os.PathLike) -> None:
     ax1.legend(fontsize=8)
     ax1.grid(alpha=0.3)
     ax2.grid(alpha=0.3)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120)
-    plt.close(fig)
+    try:
+        fig.savefig(path, dpi=120)
+    finally:
+        plt.close(fig)
 
 
 def curves_as_arrays(results: Sequence[ConeResult]) -> dict[str, dict[str, np.ndarray]]:

@@ -120,6 +120,7 @@ def reproduction_rows(values: dict) -> list[Row]:
     s2 = cone_state(p2)
     s2_geom = cone_state(p2.replace(V0_m3=None))
     need_theta = _solve_theta_for_e_inf(field["stated_e_t_inf_m"], base)
+    lab45 = delta_f * (1 / math.cos(math.radians(45.0)) - 1) / field["A"]
     lab_form = delta_f * (1 / math.cos(math.radians(field["theta_deg"])) - 1) / field["A"]
     rows.append(Row("field steady thickness e_t,inf (fixed point of Eq. 8)", "Sec. IV B",
                     field["stated_e_t_inf_m"], None, s2.e_t_inf_m, "cm",
@@ -128,15 +129,20 @@ def reproduction_rows(values: dict) -> list[Row]:
                     f"0.32/0.20 gives {s2.e_t_inf_m * 100:.2f} cm (without the solar factor: "
                     f"{lab_form * 100:.2f} cm). Diagnostic only, not used: 3.4 cm would need "
                     f"theta = {need_theta:.1f} deg (close to theta0 = 55 deg) with everything "
-                    f"else as stated"))
+                    f"else as stated; the lab form delta (1/cos theta - 1)/A with theta = 45 "
+                    f"deg gives {lab45 * 100:.2f} cm as well: the paper's inputs to this "
+                    f"number cannot be identified from the text"))
     e_pap = field["stated_e_t_inf_m"]
     h_pap = float(geo.h_of_e_t("3d", e_pap, s2_geom.k_volume))
+    h_pap19 = float(geo.h_of_e_t("3d", e_pap, s2.k_volume))
     rows.append(Row("cone 2 final height H_inf", "Sec. IV B", field["stated_H_inf_cone2_m"],
                     None, s2.H_inf_m, "cm",
                     f"with Table I's V0 = 19 L; with V0 from Eq. (17) ({s2_geom.V0_m3 * 1e3:.1f}"
                     f" L) H_inf = {s2_geom.H_inf_m * 100:.1f} cm. The stated 57 cm is what the "
-                    f"paper's own e_t,inf = 3.4 cm and the Eq. (17) volume give "
-                    f"({(h_pap + e_pap) * 100:.1f} cm): the difference comes from e_t,inf"))
+                    f"paper's own e_t,inf = 3.4 cm and the Eq. (17) volume give together "
+                    f"({(h_pap + e_pap) * 100:.1f} cm); with 3.4 cm and Table I's 19 L it "
+                    f"would be {(h_pap19 + e_pap) * 100:.1f} cm: both the steady thickness "
+                    f"and the volume differ from what the text states"))
     rows.append(Row("cone 2: z_ice at which H is within 5 % of H_inf", "Sec. IV B", 2.2, None,
                     s2.z95_m, "m", f"with V0 from Eq. (17): {s2_geom.z95_m:.2f} m; follows "
                                    f"the e_t,inf difference above"))
@@ -255,6 +261,8 @@ def write_reproduction(values_path: str | os.PathLike = DEFAULT_VALUES,
     ]
     for r in rows:
         rd = "-" if r.rel_diff is None else f"{r.rel_diff:+.1%}"
+        if r.comparison == "at_least":
+            rd = f"≥ {_fmt(r.paper, r.unit)} {r.unit} stated"
         paper = _fmt(r.paper, r.unit)
         if r.uncertainty is not None:
             paper += f" ± {_fmt(r.uncertainty, r.unit)}"
