@@ -248,9 +248,12 @@ def plot_cones(results: Sequence[ConeResult], path: str | os.PathLike) -> None:
         if st.e_t_inf_m is not None:
             ax2.axhline(st.e_t_inf_m, color=color, ls=":", lw=1)
     ax1.set(xlabel="bare-ice lowering $z_{ice}$ (m)", ylabel="cone height $H$ (m)",
-            title="H(z_ice): dot = end of transition z1, dotted = H_inf, dashed = z95")
+            title="Cone height against ice lowering")
+    ax1.text(0.99, 0.02, "dot: end of transition z1   dotted: H_inf   dashed: z95\n"
+             "shading: 16-84 % band from the input uncertainties", transform=ax1.transAxes,
+             ha="right", va="bottom", fontsize=7, color="0.3")
     ax2.set(xlabel="ice-cone height $h$ (m)", ylabel="top dirt thickness $e_t$ (m)",
-            title="e_t(h): dotted = steady thickness e_t,inf")
+            title="Top thickness against ice height (dotted: $e_{t,\\infty}$)")
     ax1.legend(fontsize=8)
     ax1.grid(alpha=0.3)
     ax2.grid(alpha=0.3)
