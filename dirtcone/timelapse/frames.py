@@ -1,0 +1,239 @@
+"""Frame discovery (times from EXIF or the file name) and per-frame quality checks.
+
+A frame that cannot be used is never an exception in the middle of a run: it gets a
+``flag`` that says why (``dark``, ``over_exposed``, ``blurred``, ``low_contrast``,
+``unreadable``, ``truncated``, ``size_changed``) and is skipped by what follows.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import logging
+import os
+import zoneinfo
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from dirtcone.errors import InputDataError
+
+log = logging.getLogger(__name__)
+
+FRAME_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff")
+
+
+@dataclasses.dataclass(frozen=True)
+class Frame:
+    """One image file and its time (timezone-aware, UTC)."""
+
+    path: Path
+    time: dt.datetime
+
+    @property
+    def name(self) -> str:
+        return self.path.name
+
+
+@dataclasses.dataclass(frozen=True)
+class FrameList:
+    """Frames sorted by time, with what discovery noticed."""
+
+    frames: tuple[Frame, ...]
+    duplicates: tuple[tuple[str, str], ...]  # (kept, dropped) file names with the same time
+    gaps: tuple[tuple[str, str, float], ...]  # (before, after, seconds) longer than expected
+    unusable: tuple[tuple[Path, str], ...] = ()  # files whose time cannot be read: (path, why)
+
+    def report(self) -> list[str]:
+        lines = [f"{len(self.frames)} frames from {self.frames[0].time.isoformat()} to "
+                 f"{self.frames[-1].time.isoformat()}"] if self.frames else ["no frames"]
+        lines += [f"duplicate time: {b} has the same time as {a} (skipped)"
+                  for a, b in self.duplicates]
+        lines += [f"gap of {s / 3600:.2f} h between {a} and {b}" for a, b, s in self.gaps]
+        lines += [f"{p.name}: {why} (skipped)" for p, why in self.unusable]
+        return lines
+
+
+class FrameUnusable(Exception):  # noqa: N818 - a signal, caught inside this package
+    """Raised by :func:`read_gray` for a file that cannot be used; ``flag`` says why."""
+
+    def __init__(self, flag: str, detail: str):
+        self.flag = flag
+        super().__init__(f"{flag}: {detail}")
+
+
+def exif_datetime_original(path: str | os.PathLike) -> dt.datetime | None:
+    """EXIF DateTimeOriginal (tag 36867, else DateTime 306) as a naive datetime, or None
+    when the image has none. Raises :class:`FrameUnusable` when it is not an image."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as img:
+            exif = img.getexif()
+            value = exif.get_ifd(0x8769).get(36867) or exif.get(306)
+    except (OSError, SyntaxError, ValueError, UnidentifiedImageError) as exc:
+        raise FrameUnusable("unreadable", f"{Path(path).name}: not an image ({exc})") from None
+    if not value:
+        return None
+    try:
+        return dt.datetime.strptime(str(value).strip("\x00 "), "%Y:%m:%d %H:%M:%S")
+    except ValueError:
+        return None
+
+
+def frame_time(path: Path, timestamp: str, tz: zoneinfo.ZoneInfo) -> dt.datetime:
+    """The UTC time of one frame, from EXIF (``timestamp="exif"``) or the file name."""
+    if timestamp == "exif":
+        local = exif_datetime_original(path)
+        if local is None:
+            raise InputDataError("no EXIF DateTimeOriginal in this image; set [camera] "
+                                 "timestamp to a strptime pattern of the file names "
+                                 "(e.g. 'IMG_%Y%m%d_%H%M%S')", path=path)
+    else:
+        try:
+            local = dt.datetime.strptime(path.stem, timestamp)
+        except ValueError as exc:
+            raise InputDataError(f"file name does not match [camera] timestamp pattern "
+                                 f"{timestamp!r} ({exc}); rename the file, move it out of "
+                                 f"the frames folder or fix the pattern", path=path) from None
+    if local.tzinfo is None:
+        local = local.replace(tzinfo=tz)
+    return local.astimezone(dt.UTC)
+
+
+def discover_frames(folder: str | os.PathLike, *, timestamp: str = "exif",
+                    timezone: str = "UTC",
+                    expected_interval_s: float | None = None) -> FrameList:
+    """All JPEG/PNG/TIFF files of ``folder``, with times, sorted; duplicates dropped.
+
+    A gap is an interval longer than 1.5 x ``expected_interval_s`` (default: the median
+    interval). Files whose time cannot be read raise :class:`InputDataError`.
+    """
+    folder = Path(folder)
+    tz = zoneinfo.ZoneInfo(timezone)
+    paths = sorted(p for p in folder.iterdir()
+                   if p.is_file() and p.suffix.lower() in FRAME_SUFFIXES)
+    if not paths:
+        raise InputDataError(f"no JPEG, PNG or TIFF frames in this folder "
+                             f"(suffixes {', '.join(FRAME_SUFFIXES)})", path=folder)
+    timed, unusable = [], []
+    for p in paths:
+        try:
+            timed.append((frame_time(p, timestamp, tz), p))
+        except FrameUnusable as exc:
+            unusable.append((p, str(exc)))
+    if not timed:
+        raise InputDataError("none of the frames in this folder can be read", path=folder)
+    timed.sort(key=lambda tp: (tp[0], tp[1].name))
+    frames: list[Frame] = []
+    duplicates = []
+    for time, path in timed:
+        if frames and frames[-1].time == time:
+            duplicates.append((frames[-1].name, path.name))
+            continue
+        frames.append(Frame(path=path, time=time))
+    gaps = []
+    if len(frames) > 2:
+        steps = np.array([(b.time - a.time).total_seconds()
+                          for a, b in zip(frames[:-1], frames[1:], strict=True)])
+        interval = expected_interval_s or float(np.median(steps))
+        gaps = [(a.name, b.name, float(s))
+                for a, b, s in zip(frames[:-1], frames[1:], steps, strict=True)
+                if s > 1.5 * interval]
+    return FrameList(frames=tuple(frames), duplicates=tuple(duplicates), gaps=tuple(gaps),
+                     unusable=tuple(unusable))
+
+
+# --------------------------------------------------------------------------- reading
+
+
+def _jpeg_is_truncated(path: Path) -> bool:
+    """A JPEG is complete when its End Of Image marker (FFD9) is in its last bytes."""
+    with open(path, "rb") as fh:
+        fh.seek(0, os.SEEK_END)
+        size = fh.tell()
+        fh.seek(max(0, size - 4096))
+        tail = fh.read()
+    return b"\xff\xd9" not in tail
+
+
+def read_gray(path: str | os.PathLike) -> np.ndarray:
+    """Decode a frame as 8-bit grey (luma only, which is what every later step uses).
+
+    Raises :class:`FrameUnusable` (``unreadable`` or ``truncated``) for a bad file.
+    """
+    path = Path(path)
+    if path.suffix.lower() in (".jpg", ".jpeg") and _jpeg_is_truncated(path):
+        raise FrameUnusable("truncated", f"{path.name}: JPEG end marker missing")
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE | cv2.IMREAD_IGNORE_ORIENTATION)
+    if img is None:
+        raise FrameUnusable("unreadable", f"{path.name}: OpenCV cannot decode this file")
+    if img.dtype != np.uint8:
+        img = cv2.normalize(img, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    return img
+
+
+# --------------------------------------------------------------------------- quality
+
+
+@dataclasses.dataclass(frozen=True)
+class QualityThresholds:
+    """Limits of the frame checks; the relative ones compare with the reference frame.
+
+    ``dark_median``: median grey level [0-255] below which a frame is dark (night).
+    ``saturated_fraction``: fraction of pixels at >= 250 above which it is over-exposed.
+    ``sharpness_ratio``: high-frequency energy (relative to the reference) below which
+    it is blurred. ``contrast_ratio``: Michelson contrast of the static region
+    (relative to the reference) below which it is foggy or low-contrast.
+    """
+
+    dark_median: float = 30.0
+    saturated_fraction: float = 0.25
+    sharpness_ratio: float = 0.45
+    contrast_ratio: float = 0.55
+
+
+@dataclasses.dataclass(frozen=True)
+class FrameStats:
+    median: float
+    saturated_fraction: float
+    sharpness: float
+    contrast: float
+
+
+def frame_stats(small: np.ndarray, mask: np.ndarray | None = None) -> FrameStats:
+    """Exposure, sharpness and contrast of a (downscaled) grey frame.
+
+    Sharpness is var(Laplacian) / var(image) on the static region: a ratio, so a change
+    of exposure (gain) leaves it unchanged while blur lowers it. Contrast is the
+    Michelson contrast (p95 - p5) / (p95 + p5): haze adds air light to both and lowers it.
+    """
+    img = small.astype(np.float32)
+    values = img[mask > 0] if mask is not None else img.ravel()
+    lap = cv2.Laplacian(img, cv2.CV_32F, ksize=3)
+    lap_values = lap[mask > 0] if mask is not None else lap.ravel()
+    p5, p50, p95 = np.percentile(values, [5, 50, 95])
+    var = float(values.var())
+    return FrameStats(median=float(p50),
+                      saturated_fraction=float(np.mean(img >= 250)),
+                      sharpness=float(lap_values.var() / var) if var > 1e-6 else 0.0,
+                      contrast=float((p95 - p5) / (p95 + p5)) if p95 + p5 > 0 else 0.0)
+
+
+def check_quality(stats: FrameStats, reference: FrameStats | None,
+                  thresholds: QualityThresholds = QualityThresholds()) -> str | None:
+    """The reason a frame is unusable (``dark``, ``over_exposed``, ``blurred``,
+    ``low_contrast``), or None when it passes."""
+    if stats.median < thresholds.dark_median:
+        return f"dark (median grey {stats.median:.0f} < {thresholds.dark_median:.0f})"
+    if stats.saturated_fraction > thresholds.saturated_fraction:
+        return f"over_exposed ({100 * stats.saturated_fraction:.0f}% saturated pixels)"
+    if reference is not None:
+        if stats.contrast < thresholds.contrast_ratio * reference.contrast:
+            return (f"low_contrast (fog or haze: contrast {stats.contrast:.2f} vs "
+                    f"{reference.contrast:.2f} on the reference)")
+        if stats.sharpness < thresholds.sharpness_ratio * reference.sharpness:
+            return (f"blurred (sharpness {stats.sharpness:.3f} vs {reference.sharpness:.3f} "
+                    f"on the reference)")
+    return None

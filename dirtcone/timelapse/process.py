@@ -1,0 +1,355 @@
+"""The time-lapse jobs: ``stabilize`` and ``track`` over a site's frames, streaming.
+
+Frames are decoded one at a time and forgotten (memory stays flat in the number of
+frames); each output row is written as soon as its frame is done, into temporary files
+renamed onto the outputs at the end (an interrupted run leaves no partial output).
+Stabilisation alone is independent frame by frame and runs in batches through
+:func:`dirtcone.executors.make_executor`; tracking follows the sequence in order.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import dataclasses
+import logging
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from dirtcone.errors import InputDataError
+from dirtcone.executors import make_executor
+from dirtcone.provenance import csv_header_lines, provenance
+from dirtcone.timelapse import qa
+from dirtcone.timelapse.frames import (
+    Frame,
+    FrameList,
+    FrameStats,
+    FrameUnusable,
+    QualityThresholds,
+    check_quality,
+    discover_frames,
+    frame_stats,
+    read_gray,
+)
+from dirtcone.timelapse.picks import PICK_COLUMNS, Picks, read_picks, write_picks_rows
+from dirtcone.timelapse.site import POINT_NAMES, TimelapseSite
+from dirtcone.timelapse.stabilize import (
+    Registration,
+    StabilizationOptions,
+    Stabilizer,
+    _coarse,
+    apply_matrix,
+    default_static_mask,
+    failed_registration,
+    polygon_mask,
+)
+from dirtcone.timelapse.track import ConeTracker, TrackingOptions, height_m, ice_level_m
+
+log = logging.getLogger(__name__)
+
+STABILIZATION_COLUMNS = ("time", "frame", "model", *[f"m{r}{c}" for r in range(3)
+                                                      for c in range(3)],
+                         "residual_px", "inliers", "flag")
+TRACK_COLUMNS = ("time", "frame", "cone", "top_x_px", "top_y_px", "left_x_px", "left_y_px",
+                 "right_x_px", "right_y_px", "H_m", "z_ice_m", "quality", "flag")
+POINT_QUALITY_COLUMNS = ("time", "frame", "cone", "point", "x_px", "y_px", "peak",
+                         "peak_ratio", "fb_error_px", "flag")
+
+
+@dataclasses.dataclass(frozen=True)
+class ProcessOptions:
+    """Options of the time-lapse jobs (defaults suit hourly frames of a fixed camera)."""
+
+    stabilization: StabilizationOptions = StabilizationOptions()
+    tracking: TrackingOptions = TrackingOptions()
+    quality: QualityThresholds = QualityThresholds()
+    contact_sheet_frames: int = 16
+    thumbnail_width_px: int = 320
+
+
+@dataclasses.dataclass(frozen=True)
+class FrameOutcome:
+    frame: Frame
+    registration: Registration
+    stats: FrameStats | None
+
+    @property
+    def flag(self) -> str:
+        return self.registration.flag
+
+
+class Context:
+    """What every frame is compared with: the reference frame, its static mask, its
+    statistics and the stabiliser built on it."""
+
+    def __init__(self, site: TimelapseSite, frames: FrameList, options: ProcessOptions):
+        self.site = site
+        self.options = options
+        self.reference_frame, self.reference = self._find_reference(frames)
+        shape = self.reference.shape
+        if site.camera.static_mask:
+            mask = polygon_mask(shape, site.camera.static_mask)
+            if not mask.any():
+                raise InputDataError("[camera] static_mask covers no pixel of the reference "
+                                     f"frame ({shape[1]}x{shape[0]} px)", path=site.source)
+        else:
+            mask = default_static_mask(shape, [c.top_px[1] for c in site.cones])
+        self.mask = mask
+        self.stabilizer = Stabilizer(self.reference, mask, options.stabilization)
+        if len(self.stabilizer.patches) < options.stabilization.min_inliers:
+            raise InputDataError(
+                f"the static region of the reference frame {self.reference_frame.name} has "
+                f"only {len(self.stabilizer.patches)} textured patches (at least "
+                f"{options.stabilization.min_inliers} needed): widen [camera] static_mask "
+                f"to cover more rock or mountain", path=site.source)
+        self.stats_mask = _coarse(mask, self.stabilizer.scale)
+        self.reference_stats = frame_stats(_coarse(self.reference, self.stabilizer.scale),
+                                           self.stats_mask)
+
+    def _find_reference(self, frames: FrameList) -> tuple[Frame, np.ndarray]:
+        wanted = self.site.camera.reference_frame
+        candidates = [f for f in frames.frames if wanted is None or f.name == wanted]
+        if wanted is not None and not candidates:
+            raise InputDataError(f"[camera] reference_frame {wanted!r} is not among the "
+                                 f"frames of {self.site.frames_dir}", path=self.site.source)
+        for frame in candidates:
+            try:
+                gray = read_gray(frame.path)
+            except FrameUnusable as exc:
+                if wanted is not None:
+                    raise InputDataError(f"[camera] reference_frame cannot be used: {exc}",
+                                         path=self.site.source) from None
+                continue
+            reason = check_quality(frame_stats(_coarse(gray, 0.25)), None,
+                                   self.options.quality)
+            if reason is None:
+                return frame, gray
+            if wanted is not None:
+                raise InputDataError(f"[camera] reference_frame cannot be used: {reason}",
+                                     path=self.site.source)
+        raise InputDataError("no frame can serve as the reference (all unreadable, dark or "
+                             "over-exposed)", path=self.site.frames_dir)
+
+    def process(self, frame: Frame, initial: np.ndarray | None
+                ) -> tuple[np.ndarray | None, FrameOutcome]:
+        """Decode, check and register one frame; the image is returned for tracking."""
+        try:
+            gray = read_gray(frame.path)
+        except FrameUnusable as exc:
+            return None, FrameOutcome(frame, failed_registration(str(exc)), None)
+        if gray.shape != self.reference.shape:
+            reg = failed_registration(
+                f"size_changed ({gray.shape[1]}x{gray.shape[0]} px, reference "
+                f"{self.reference.shape[1]}x{self.reference.shape[0]} px)")
+            return None, FrameOutcome(frame, reg, None)
+        stats = frame_stats(_coarse(gray, self.stabilizer.scale), self.stats_mask)
+        reason = check_quality(stats, self.reference_stats, self.options.quality)
+        if reason is not None:
+            return None, FrameOutcome(frame, failed_registration(reason), stats)
+        if frame.path == self.reference_frame.path:
+            reg = Registration(matrix=np.eye(3), model="reference", residual_px=0.0,
+                               inliers=len(self.stabilizer.patches))
+        else:
+            reg = self.stabilizer.register(gray, initial)
+        return gray, FrameOutcome(frame, reg, stats)
+
+
+def _stabilization_row(outcome: FrameOutcome) -> list:
+    reg = outcome.registration
+    return [outcome.frame.time.isoformat(), outcome.frame.name, reg.model,
+            *[f"{v:.10g}" for v in reg.matrix.ravel()],
+            f"{reg.residual_px:.4f}", reg.inliers, reg.flag]
+
+
+def _unusable_stabilization_rows(frames: FrameList) -> list[list]:
+    """Rows for files whose time could not be read (no time; flag says why)."""
+    return [["", path.name, "none", *["nan"] * 9, "nan", 0, why]
+            for path, why in frames.unusable]
+
+
+def _header(fh, record, columns) -> csv.writer:
+    for line in csv_header_lines(record):
+        fh.write(line + "\n")
+    writer = csv.writer(fh)
+    writer.writerow(columns)
+    return writer
+
+
+@contextlib.contextmanager
+def _csv_out(path: Path, record, columns):
+    from dirtcone.io import atomic_write
+
+    with atomic_write(path, "w", newline="", encoding="utf-8") as fh:
+        yield _header(fh, record, columns)
+
+
+def _record(site: TimelapseSite, options: ProcessOptions, command: str | None,
+            frames: FrameList, ref: Frame | None = None) -> dict:
+    extra = {"frames": len(frames.frames), "frames_dir": str(site.frames_dir),
+             "discovery": frames.report()}
+    if ref is not None:
+        extra["reference_frame"] = ref.name
+    return provenance(config={"site": site, "options": options},
+                      inputs=[site.source] if site.source else [], command=command,
+                      extra=extra)
+
+
+def _stabilize_batch(site: TimelapseSite, options: ProcessOptions,
+                     frames: FrameList, batch: tuple[Frame, ...]) -> list[list]:
+    ctx = Context(site, frames, options)
+    rows, initial = [], None
+    for frame in batch:
+        _, outcome = ctx.process(frame, initial)
+        if outcome.registration.ok:
+            initial = outcome.registration.matrix
+        rows.append(_stabilization_row(outcome))
+    return rows
+
+
+def run_stabilize(site: TimelapseSite, out_dir: str | os.PathLike, *,
+                  options: ProcessOptions = ProcessOptions(), workers: int | None = None,
+                  scheduler: str | None = None, command: str | None = None) -> Path:
+    """Register every frame to the reference; write ``OUT/stabilization.csv`` and the
+    residual plot ``OUT/qa/stabilization_residuals.png``."""
+    out = Path(out_dir)
+    frames = discover_frames(site.frames_dir, timestamp=site.camera.timestamp,
+                             timezone=site.camera.timezone,
+                             expected_interval_s=site.camera.expected_interval_s)
+    for line in frames.report():
+        log.info(line)
+    n_batches = max(1, workers or 1)
+    size = math.ceil(len(frames.frames) / n_batches)
+    batches = [frames.frames[i:i + size] for i in range(0, len(frames.frames), size)]
+    record = _record(site, options, command, frames)
+    path = out / "stabilization.csv"
+    with make_executor(workers=workers, scheduler=scheduler) as executor:
+        futures = [executor.submit(_stabilize_batch, site, options, frames, b) for b in batches]
+        with _csv_out(path, record, STABILIZATION_COLUMNS) as writer:
+            for fut in futures:
+                writer.writerows(fut.result())
+            writer.writerows(_unusable_stabilization_rows(frames))
+    qa.plot_stabilization(path, out / "qa" / "stabilization_residuals.png")
+    return path
+
+
+def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
+              options: ProcessOptions = ProcessOptions(), picks: str | os.PathLike | None = None,
+              picks_mode: str = "override", command: str | None = None) -> dict[str, Path]:
+    """Stabilise and track every frame in one streaming pass.
+
+    Writes ``stabilization.csv``, ``tracks.csv``, ``point_quality.csv``,
+    ``picks_export.csv`` (the tracked points in each frame's own pixels, for correction;
+    flagged points left empty) and ``qa/`` (contact sheet, residual and H, z_ice plots).
+    ``picks`` (``frame,cone,point,x_px,y_px``): picks on the reference frame seed the
+    tracker; on other frames they replace the tracked value (``picks_mode="override"``,
+    flag ``manual``) or are compared with it (``"validate"``, ``picks_validation.csv``).
+    """
+    if picks_mode not in ("override", "validate"):
+        raise InputDataError(f"picks mode must be 'override' or 'validate', got {picks_mode!r}")
+    out = Path(out_dir)
+    frames = discover_frames(site.frames_dir, timestamp=site.camera.timestamp,
+                             timezone=site.camera.timezone,
+                             expected_interval_s=site.camera.expected_interval_s)
+    for line in frames.report():
+        log.info(line)
+    ctx = Context(site, frames, options)
+    cone_names = tuple(c.name for c in site.cones)
+    manual: Picks = read_picks(picks, cones=cone_names) if picks is not None else {}
+    ref_name = ctx.reference_frame.name
+    trackers, ref_base_y = {}, {}
+    for cone in site.cones:
+        points = cone.points()
+        for p in POINT_NAMES:
+            points[p] = manual.get((ref_name, cone.name, p), points[p])
+        trackers[cone.name] = ConeTracker(cone.name, ctx.reference, points, options.tracking)
+        ref_base_y[cone.name] = 0.5 * (points["left_base"][1] + points["right_base"][1])
+    px_per_m = site.camera.scale.px_per_m
+    record = _record(site, options, command, frames, ctx.reference_frame)
+    record["px_per_m"] = px_per_m
+    n = len(frames.frames)
+    sheet_at = set(np.linspace(0, n - 1, min(n, options.contact_sheet_frames)).round()
+                   .astype(int).tolist())
+    thumbs, validation = [], []
+    paths = {k: out / f"{k}.csv" for k in ("stabilization", "tracks", "point_quality",
+                                            "picks_export")}
+    initial = None
+    with (_csv_out(paths["stabilization"], record, STABILIZATION_COLUMNS) as w_stab,
+          _csv_out(paths["tracks"], record, TRACK_COLUMNS) as w_track,
+          _csv_out(paths["point_quality"], record, POINT_QUALITY_COLUMNS) as w_point,
+          _csv_out(paths["picks_export"], record, PICK_COLUMNS) as w_picks):
+        for index, frame in enumerate(frames.frames):
+            gray, outcome = ctx.process(frame, initial)
+            reg = outcome.registration
+            w_stab.writerow(_stabilization_row(outcome))
+            drawn = []
+            for cone in site.cones:
+                if not reg.ok:
+                    w_track.writerow([frame.time.isoformat(), frame.name, cone.name,
+                                      *["nan"] * 9, reg.flag])
+                    continue
+                results = trackers[cone.name].update(gray, reg.matrix)
+                xy = {p: (r.x_px, r.y_px) for p, r in results.items()}
+                flags = {p: r.flag for p, r in results.items()}
+                for p in POINT_NAMES:
+                    pick = manual.get((frame.name, cone.name, p))
+                    if pick is None or frame.name == ref_name:
+                        continue
+                    pick_ref = tuple(apply_matrix(reg.matrix, np.array([pick]))[0])
+                    if picks_mode == "override":
+                        xy[p], flags[p] = pick_ref, "ok"
+                        trackers[cone.name].points[p].seed(gray, reg.matrix, *pick_ref)
+                    else:
+                        validation.append([frame.name, cone.name, p, *pick_ref, *xy[p]])
+                for p, r in results.items():
+                    w_point.writerow([frame.time.isoformat(), frame.name, cone.name, p,
+                                      f"{xy[p][0]:.4f}", f"{xy[p][1]:.4f}", f"{r.peak:.4f}",
+                                      f"{r.peak_ratio:.4f}", f"{r.fb_error_px:.4f}", flags[p]])
+                top, left, right = xy["top"], xy["left_base"], xy["right_base"]
+                h = float(height_m(top[1], left[1], right[1], px_per_m))
+                z = float(ice_level_m(left[1], right[1], ref_base_y[cone.name], px_per_m))
+                bad = [f"{p}: {f}" for p, f in flags.items() if f != "ok"]
+                manual_used = [p for p in POINT_NAMES
+                               if (frame.name, cone.name, p) in manual and picks_mode ==
+                               "override" and frame.name != ref_name]
+                flag = "; ".join(bad) if bad else ("manual" if manual_used else "ok")
+                quality = min(r.peak for r in results.values())
+                w_track.writerow([frame.time.isoformat(), frame.name, cone.name,
+                                  *[f"{v:.4f}" for v in (*top, *left, *right)],
+                                  f"{h:.5f}", f"{z:.5f}", f"{quality:.4f}", flag])
+                frame_xy = apply_matrix(np.linalg.inv(reg.matrix),
+                                        np.array([xy[p] for p in POINT_NAMES]))
+                write_picks_rows(w_picks, frame.name, cone.name,
+                                 {p: tuple(frame_xy[i]) for i, p in enumerate(POINT_NAMES)})
+                drawn += [(p, *xy[p]) for p in POINT_NAMES]
+            if reg.ok:
+                initial = reg.matrix
+            if index in sheet_at:
+                image = gray if gray is not None else _safe_read(frame)
+                if image is not None:
+                    label = f"{frame.name} {'ok' if reg.ok else reg.flag}"
+                    thumbs.append(qa.thumbnail(image, reg.matrix if reg.ok else None,
+                                               options.thumbnail_width_px, drawn, label,
+                                               reg.ok))
+        w_stab.writerows(_unusable_stabilization_rows(frames))
+        for path, why in frames.unusable:
+            w_track.writerows(["", path.name, cone.name, *["nan"] * 9, why]
+                              for cone in site.cones)
+    qa.contact_sheet(thumbs, out / "qa" / "contact_sheet.png")
+    qa.write_plots(out)
+    if validation:
+        paths["picks_validation"] = out / "picks_validation.csv"
+        with _csv_out(paths["picks_validation"], record,
+                      ("frame", "cone", "point", "pick_x_px", "pick_y_px", "tracked_x_px",
+                       "tracked_y_px")) as w:
+            w.writerows(validation)
+    return paths
+
+
+def _safe_read(frame: Frame) -> np.ndarray | None:
+    try:
+        return read_gray(frame.path)
+    except FrameUnusable:
+        return None

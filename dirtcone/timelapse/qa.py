@@ -1,0 +1,106 @@
+"""QA pictures: a contact sheet of stabilised frames with the tracked points and flags,
+and plots of the stabilisation residuals and of H(t), z_ice(t) (matplotlib, Agg)."""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from dirtcone.io import atomic_path
+
+POINT_COLOURS = {"top": (0, 0, 255), "left_base": (0, 200, 0), "right_base": (255, 128, 0)}
+
+
+def thumbnail(frame: np.ndarray, matrix: np.ndarray | None, width_px: int,
+              points: list[tuple[str, float, float]], label: str, ok: bool) -> np.ndarray:
+    """A stabilised, downscaled colour thumbnail with points and a label drawn."""
+    h, w = frame.shape[:2]
+    s = width_px / w
+    scale = np.diag([s, s, 1.0])
+    if matrix is not None and np.all(np.isfinite(matrix)):
+        small = cv2.warpPerspective(frame, scale @ matrix,
+                                    (width_px, round(h * s)), flags=cv2.INTER_LINEAR)
+    else:
+        small = cv2.resize(frame, (width_px, round(h * s)), interpolation=cv2.INTER_AREA)
+    img = cv2.cvtColor(small, cv2.COLOR_GRAY2BGR) if small.ndim == 2 else small
+    for name, x, y in points:
+        if math.isfinite(x) and math.isfinite(y):
+            cv2.drawMarker(img, (round(x * s), round(y * s)), POINT_COLOURS[name],
+                           cv2.MARKER_CROSS, 9, 1)
+    colour = (255, 255, 255) if ok else (0, 0, 255)
+    cv2.putText(img, label[:60], (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 3)
+    cv2.putText(img, label[:60], (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, 1)
+    return img
+
+
+def contact_sheet(thumbs: list[np.ndarray], path: str | os.PathLike, columns: int = 4) -> None:
+    """Tile thumbnails (same size) into one PNG."""
+    if not thumbs:
+        return
+    h, w = thumbs[0].shape[:2]
+    rows = math.ceil(len(thumbs) / columns)
+    sheet = np.zeros((rows * h, columns * w, 3), np.uint8)
+    for i, t in enumerate(thumbs):
+        r, c = divmod(i, columns)
+        sheet[r * h:(r + 1) * h, c * w:(c + 1) * w] = cv2.resize(t, (w, h))
+    with atomic_path(path) as tmp:
+        cv2.imwrite(str(tmp), sheet)
+
+
+def plot_stabilization(csv_path: str | os.PathLike, png_path: str | os.PathLike) -> None:
+    """Residual [px] and inlier count per frame; flagged frames marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    df = pd.read_csv(csv_path, comment="#", parse_dates=["time"]).dropna(subset=["time"])
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
+    ok = df["flag"] == "ok"
+    a1.plot(df["time"][ok], df["residual_px"][ok], "o-", ms=3, label="residual (ok)")
+    bad = df[~ok]
+    a1.plot(bad["time"], np.zeros(len(bad)), "rx", label="flagged frame")
+    a1.set_ylabel("RMS residual [px]")
+    a1.legend(loc="upper right", fontsize=8)
+    a2.plot(df["time"][ok], df["inliers"][ok], "o-", ms=3)
+    a2.set_ylabel("inlier static points")
+    fig.autofmt_xdate()
+    fig.tight_layout()
+    with atomic_path(png_path) as tmp:
+        fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+
+
+def plot_tracks(csv_path: str | os.PathLike, png_path: str | os.PathLike) -> None:
+    """H(t) and z_ice(t) per cone."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    df = pd.read_csv(csv_path, comment="#", parse_dates=["time"]).dropna(subset=["time"])
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
+    for cone, g in df.groupby("cone"):
+        a1.plot(g["time"], 100 * g["H_m"], "o-", ms=3, label=str(cone))
+        a2.plot(g["time"], 100 * g["z_ice_m"], "o-", ms=3, label=str(cone))
+    a1.set_ylabel("H [cm]")
+    a2.set_ylabel("z_ice - z_ice(ref) [cm]")
+    a1.legend(fontsize=8)
+    fig.autofmt_xdate()
+    fig.tight_layout()
+    with atomic_path(png_path) as tmp:
+        fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+
+
+def write_plots(out_dir: Path) -> None:
+    qa = out_dir / "qa"
+    if (out_dir / "stabilization.csv").is_file():
+        plot_stabilization(out_dir / "stabilization.csv", qa / "stabilization_residuals.png")
+    if (out_dir / "tracks.csv").is_file():
+        plot_tracks(out_dir / "tracks.csv", qa / "H_z_ice.png")

@@ -1,0 +1,152 @@
+"""The time-lapse part of a site file: ``[camera]``, ``[camera.scale]`` and ``[[cones]]``.
+
+The same site file also holds the tables of other parts of dirtcone (``[site]``,
+``[weather]``, ``[model]`` ...); :func:`load_timelapse_site` reads only the three tables
+named here and validates them strictly (unknown keys, types, ranges).
+
+Coordinates are pixels of the reference frame, ``x`` to the right and ``y`` down, with
+the origin at the top-left corner of the top-left pixel's centre (OpenCV's convention).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import zoneinfo
+from pathlib import Path
+
+from dirtcone.config import from_mapping, load_toml, require
+from dirtcone.errors import ConfigError, InputNotFoundError
+
+Point = tuple[float, float]
+
+#: Names of the three tracked points of a cone, in the order the CSV files use.
+POINT_NAMES: tuple[str, ...] = ("top", "left_base", "right_base")
+
+
+@dataclasses.dataclass(frozen=True)
+class ScaleConfig:
+    """A known length in the scene: two points [px] on the reference frame and their
+    distance [m] (e.g. the two ends of a 1.5 m rod)."""
+
+    points_px: tuple[Point, Point]
+    length_m: float
+
+    def __post_init__(self):
+        require(self.length_m > 0.0, "length_m", f"must be positive, got {self.length_m}")
+        require(self.distance_px > 1.0, "points_px",
+                f"the two points must be more than 1 px apart, got {self.points_px}")
+
+    @property
+    def distance_px(self) -> float:
+        (x0, y0), (x1, y1) = self.points_px
+        return math.hypot(x1 - x0, y1 - y0)
+
+    @property
+    def px_per_m(self) -> float:
+        """Image scale at the scale object [px/m]."""
+        return self.distance_px / self.length_m
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraConfig:
+    """``[camera]``: where the frames are and how to read their times.
+
+    ``timestamp`` is ``"exif"`` (EXIF DateTimeOriginal, local time in ``timezone``) or a
+    :func:`time.strptime` pattern applied to the file name without its suffix, e.g.
+    ``"IMG_%Y%m%d_%H%M%S"``. ``static_mask`` is a list of polygons [px] on the reference
+    frame that cover only the static scene (rock, mountains); when empty, the part of the
+    frame above the highest cone is used (see :func:`default_static_mask`).
+    """
+
+    frames: str
+    scale: ScaleConfig
+    timestamp: str = "exif"
+    timezone: str = "UTC"
+    reference_frame: str | None = None
+    static_mask: tuple[tuple[Point, ...], ...] = ()
+    expected_interval_s: float | None = None
+
+    def __post_init__(self):
+        try:
+            zoneinfo.ZoneInfo(self.timezone)
+        except (zoneinfo.ZoneInfoNotFoundError, ValueError):
+            raise ConfigError(f"timezone: unknown time zone {self.timezone!r} (use an IANA "
+                              f"name such as 'Europe/Paris' or 'UTC')") from None
+        require(self.timestamp == "exif" or "%" in self.timestamp, "timestamp",
+                f"must be 'exif' or a strptime pattern with % fields, got {self.timestamp!r}")
+        for i, polygon in enumerate(self.static_mask):
+            require(len(polygon) >= 3, f"static_mask[{i}]",
+                    f"a polygon needs at least 3 points, got {len(polygon)}")
+        require(self.expected_interval_s is None or self.expected_interval_s > 0,
+                "expected_interval_s", f"must be positive, got {self.expected_interval_s}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ConeConfig:
+    """``[[cones]]``: a cone's name and its three points [px] on the reference frame."""
+
+    name: str
+    top_px: Point
+    left_base_px: Point
+    right_base_px: Point
+
+    def __post_init__(self):
+        require(bool(self.name.strip()), "name", "must not be empty")
+        require(self.top_px[1] < min(self.left_base_px[1], self.right_base_px[1]), "top_px",
+                f"the top must lie above both base points (smaller y), got top y = "
+                f"{self.top_px[1]}, base y = {self.left_base_px[1]}, {self.right_base_px[1]}")
+        require(self.left_base_px[0] < self.right_base_px[0], "left_base_px",
+                "the left base point must lie left of the right base point (smaller x)")
+
+    def points(self) -> dict[str, Point]:
+        return {"top": self.top_px, "left_base": self.left_base_px,
+                "right_base": self.right_base_px}
+
+
+@dataclasses.dataclass(frozen=True)
+class TimelapseSite:
+    """The time-lapse tables of a site file, with the folder the paths are relative to."""
+
+    camera: CameraConfig
+    cones: tuple[ConeConfig, ...]
+    base_dir: Path
+    source: Path | None = None
+
+    @property
+    def frames_dir(self) -> Path:
+        return (self.base_dir / self.camera.frames).resolve()
+
+
+def load_timelapse_site(path: str | os.PathLike) -> TimelapseSite:
+    """Read ``[camera]``, ``[camera.scale]`` and ``[[cones]]`` from a site file."""
+    path = Path(path)
+    data = load_toml(path)
+    return timelapse_site_from_mapping(data, base_dir=path.parent, where=path.name,
+                                       source=path)
+
+
+def timelapse_site_from_mapping(data, *, base_dir: str | os.PathLike = ".",
+                                where: str = "site.toml", source=None) -> TimelapseSite:
+    """Build a :class:`TimelapseSite` from a parsed site file (other tables ignored)."""
+    if "camera" not in data:
+        raise ConfigError(f"{where}: missing table [camera] (with frames, timestamp, "
+                          f"[camera.scale])")
+    camera = from_mapping(CameraConfig, data["camera"], where=f"{where} [camera]")
+    cones_data = data.get("cones", [])
+    if not isinstance(cones_data, list) or not cones_data:
+        raise ConfigError(f"{where}: needs at least one [[cones]] table with name, top_px, "
+                          f"left_base_px and right_base_px")
+    cones = tuple(from_mapping(ConeConfig, c, where=f"{where} [[cones]] #{i + 1}")
+                  for i, c in enumerate(cones_data))
+    names = [c.name for c in cones]
+    duplicated = sorted({n for n in names if names.count(n) > 1})
+    if duplicated:
+        raise ConfigError(f"{where} [[cones]]: cone names must be unique, repeated: "
+                          f"{', '.join(duplicated)}")
+    site = TimelapseSite(camera=camera, cones=cones, base_dir=Path(base_dir),
+                         source=None if source is None else Path(source))
+    if not site.frames_dir.is_dir():
+        raise InputNotFoundError(f"{where} [camera] frames folder", site.frames_dir)
+    return site

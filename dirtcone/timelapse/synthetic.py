@@ -1,0 +1,440 @@
+"""A synthetic time-lapse camera with ground truth, for the sample site and the tests.
+
+The scene, in the reference frame's pixel coordinates: sky, a textured mountain ridge
+and rock band (static), ice that lowers by ``z_ice`` (its texture slides down), one or
+more dirt cones whose top and base follow GIVEN arrays ``H_m[t, cone]`` and
+``z_ice_m[t]`` (this module knows nothing of how a cone grows: the caller supplies the
+arrays), and a static scale rod of known length. Each frame is the scene seen by a
+camera that rotates a little (slow tilt drift, jitter, a sudden step when a pole
+settles: ``frame = K R K^-1 scene``), under a daylight cycle (exposure, moving cloud
+shadows, the cone's shadow and shading turning with the sun), with night frames, haze,
+rain drops, sensor noise and JPEG compression, plus deliberately bad frames (blurred,
+foggy, over-exposed, truncated, corrupt, a changed size) whose expected flag is in
+the truth CSV.
+
+Everything is drawn from one seed, so the output is deterministic.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import datetime as dt
+import math
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from dirtcone.io import atomic_path, atomic_write
+from dirtcone.provenance import csv_header_lines, provenance
+
+#: Image scale of the paper's field site at 4608 px width [px/m] (1.5 m rod ~ 1100 px).
+SITE_PX_PER_M_AT_4608 = 733.0
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneSpec:
+    """What to render. Times are local (``timezone``); one frame every ``interval_h``
+    hours from ``start``, except the hours outside ``[first_hour, last_hour]``.
+    Frames at ``night_hours`` are taken but dark. ``bad_frames`` maps a frame index to
+    a defect: ``blurred``, ``low_contrast``, ``over_exposed``, ``truncated``,
+    ``unreadable``, ``size_changed``; ``rain_frames`` get drops (still good frames)."""
+
+    width: int = 960
+    height: int = 720
+    n_frames: int = 48
+    seed: int = 0
+    start: str = "2019-06-07T04:00:00"
+    timezone: str = "Europe/Paris"
+    interval_h: float = 1.0
+    first_hour: int = 4
+    last_hour: int = 22
+    night_hours: tuple[int, ...] = (4, 22)
+    daylight: bool = True
+    n_cones: int = 2
+    cone_radius_m: float = 0.26
+    px_per_m: float | None = None
+    focal_px: float | None = None
+    tilt_drift_deg_per_day: float = 0.06
+    jitter_deg: float = 0.01
+    step_frame: int | None = -1  # -1: the middle frame; None: no step
+    step_deg: tuple[float, float, float] = (0.25, 0.15, 0.12)  # pitch, yaw, roll
+    noise_sigma: float = 2.0
+    jpeg_quality: int = 92
+    haze_frames: tuple[int, ...] = ()
+    rain_frames: tuple[int, ...] = ()
+    bad_frames: tuple[tuple[int, str], ...] = ()
+
+    @property
+    def scale_px_per_m(self) -> float:
+        return self.px_per_m or SITE_PX_PER_M_AT_4608 * self.width / 4608.0
+
+    @property
+    def f_px(self) -> float:
+        return self.focal_px or 1.1 * self.width
+
+
+def default_bad_frames(n_frames: int) -> tuple[tuple[int, str], ...]:
+    """One of each defect, spread over the sequence (indices that exist)."""
+    kinds = ("blurred", "low_contrast", "over_exposed", "truncated", "unreadable",
+             "size_changed")
+    picks = [round((i + 1.5) * n_frames / (len(kinds) + 1)) for i in range(len(kinds))]
+    return tuple((i, k) for i, k in zip(picks, kinds, strict=True) if 0 < i < n_frames)
+
+
+def frame_times(spec: SceneSpec) -> list[dt.datetime]:
+    """Local (naive) times of the frames: every interval, within the daily hours."""
+    t = dt.datetime.fromisoformat(spec.start)
+    out = []
+    while len(out) < spec.n_frames:
+        if spec.first_hour <= t.hour + t.minute / 60 <= spec.last_hour:
+            out.append(t)
+        t += dt.timedelta(hours=spec.interval_h)
+    return out
+
+
+def _noise_texture(rng, shape, octaves, base_px, persistence=0.55) -> np.ndarray:
+    """Multi-octave value noise in [-1, 1] (smooth random fields resized and summed)."""
+    h, w = shape
+    acc = np.zeros((h, w), np.float32)
+    amp, cell, norm = 1.0, float(base_px), 0.0
+    for _ in range(octaves):
+        gh, gw = max(2, int(h / cell) + 2), max(2, int(w / cell) + 2)
+        grid = rng.standard_normal((gh, gw)).astype(np.float32)
+        acc += amp * cv2.resize(grid, (w, h), interpolation=cv2.INTER_CUBIC)
+        norm += amp
+        amp *= persistence
+        cell /= 2.0
+        if cell < 1.0:
+            break
+    acc /= norm
+    return np.clip(acc / (3 * acc.std() + 1e-6), -1, 1)
+
+
+def rotation_homography(pitch_deg, yaw_deg, roll_deg, f_px, cx, cy) -> np.ndarray:
+    """K R K^-1 for a camera rotation [deg] (maps reference pixels to frame pixels)."""
+    p, y, r = np.radians([pitch_deg, yaw_deg, roll_deg])
+    rx = np.array([[1, 0, 0], [0, math.cos(p), -math.sin(p)], [0, math.sin(p), math.cos(p)]])
+    ry = np.array([[math.cos(y), 0, math.sin(y)], [0, 1, 0], [-math.sin(y), 0, math.cos(y)]])
+    rz = np.array([[math.cos(r), -math.sin(r), 0], [math.sin(r), math.cos(r), 0], [0, 0, 1]])
+    k = np.array([[f_px, 0, cx], [0, f_px, cy], [0, 0, 1.0]])
+    h = k @ rz @ ry @ rx @ np.linalg.inv(k)
+    return h / h[2, 2]
+
+
+@dataclasses.dataclass(frozen=True)
+class ConeLayout:
+    name: str
+    cx_px: float
+    base_y_px: float
+    radius_px: float
+
+
+class SceneRenderer:
+    """Renders frames of one scene (built once; ``render`` is called per frame)."""
+
+    def __init__(self, spec: SceneSpec):
+        self.spec = spec
+        w, h = spec.width, spec.height
+        rng = np.random.default_rng(spec.seed)
+        self.margin = m = int(0.06 * max(w, h)) + 8
+        self.cw, self.ch = w + 2 * m, h + 2 * m
+        yy, xx = np.mgrid[0:self.ch, 0:self.cw].astype(np.float32)
+        xs = xx[0] - m
+        ridge = (0.30 * h + 0.06 * h * _noise_texture(rng, (1, self.cw), 5, 0.25 * w)[0]
+                 + 0.04 * h * np.sin(2 * np.pi * xs / w * 1.3))
+        self.ice_top = 0.48 * h
+        y_ref = yy - m
+        sky = 200 - 40 * (y_ref / h) + 4 * _noise_texture(rng, (self.ch, self.cw), 3, 0.3 * w)
+        rock = (105 + 55 * _noise_texture(rng, (self.ch, self.cw), 7, 0.08 * w)
+                + 25 * _noise_texture(rng, (self.ch, self.cw), 4, 0.01 * w)
+                + 14 * _noise_texture(rng, (self.ch, self.cw), 2, 3.0))
+        snow = _noise_texture(rng, (self.ch, self.cw), 4, 0.05 * w) > 0.35
+        rock = np.where(snow, 215 + 10 * _noise_texture(rng, (self.ch, self.cw), 3, 0.02 * w),
+                        rock)
+        is_sky = y_ref < ridge[None, :]
+        self.background = np.where(is_sky, sky, rock).astype(np.float32)
+        self.static = (y_ref < self.ice_top).astype(np.float32)
+        # Ice: a tall texture, its own height plus room to slide down.
+        self.ice_tex = (190 + 22 * _noise_texture(rng, (self.ch * 2, self.cw), 6, 0.04 * w)
+                        + 10 * _noise_texture(rng, (self.ch * 2, self.cw), 3, 0.006 * w)
+                        + 6 * _noise_texture(rng, (self.ch * 2, self.cw), 2, 3.0))
+        self.ice_tex = self.ice_tex.astype(np.float32)
+        self.gravel = (70 + 28 * _noise_texture(rng, (self.ch, self.cw), 6, 0.012 * w)
+                       + 12 * _noise_texture(rng, (self.ch, self.cw), 2, 2.5)).astype(np.float32)
+        self.cloud = _noise_texture(rng, (64, 256), 3, 16)
+        self.tint = np.ones((self.ch, self.cw, 3), np.float32)
+        self.tint[..., 0] = np.where(y_ref < self.ice_top, 1.0, 1.06)  # OpenCV order: BGR
+        self.tint[..., 2] = np.where(y_ref < self.ice_top, 1.03, 0.95)
+        s = spec.scale_px_per_m
+        r = spec.cone_radius_m * s
+        self.cones = tuple(
+            ConeLayout(name=f"cone-{i + 1}", cx_px=w * (i + 1) / (spec.n_cones + 1),
+                       base_y_px=0.80 * h - 0.03 * h * (i % 2), radius_px=r)
+            for i in range(spec.n_cones))
+        rod_x = 0.93 * w if spec.n_cones > 1 else 0.8 * w
+        rod_bottom = 0.95 * h
+        self.scale_points = ((rod_x, rod_bottom), (rod_x, rod_bottom - 1.5 * s))
+        self.rod_width = max(3.0, 0.004 * w)
+
+    def cone_points(self, layout: ConeLayout, height_m: float, lowering_m: float):
+        """Top, left-base and right-base [reference px] for a height and ice lowering."""
+        s = self.spec.scale_px_per_m
+        base_y = layout.base_y_px + lowering_m * s
+        return ((layout.cx_px, base_y - height_m * s), (layout.cx_px - layout.radius_px, base_y),
+                (layout.cx_px + layout.radius_px, base_y))
+
+    def _sun(self, hour: float) -> tuple[float, float]:
+        """Sun height factor in [0, 1] and its side (-1 morning .. +1 evening)."""
+        if not self.spec.daylight:
+            return 0.8, 0.3
+        elevation = max(0.0, math.sin(math.pi * (hour - 4.5) / 17.0))
+        return elevation, math.cos(math.pi * (hour - 4.5) / 17.0) * -1.0
+
+    def scene(self, hour: float, heights_m, lowering_m: float, day_phase: float) -> np.ndarray:
+        """Grey scene (canvas, reference coordinates + margin) before the camera."""
+        spec, m = self.spec, self.margin
+        s = spec.scale_px_per_m
+        shift = lowering_m * s
+        ice = cv2.warpAffine(self.ice_tex, np.float32([[1, 0, 0], [0, 1, spec.height - shift]]),
+                             (self.cw, self.ch), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                             borderMode=cv2.BORDER_REFLECT)
+        img = self.static * self.background + (1 - self.static) * ice
+        sun, side = self._sun(hour)
+        for layout, h_m in zip(self.cones, heights_m, strict=True):
+            (tx, ty), (lx, by), (rx, _) = self.cone_points(layout, h_m, lowering_m)
+            tx, ty, lx, rx, by = tx + m, ty + m, lx + m, rx + m, by + m
+            if sun > 0.05:  # the cone's shadow on the ice, turning with the sun
+                tip = (tx + side * 1.6 * h_m * s + 0.5 * layout.radius_px * side,
+                       by - 0.35 * h_m * s)
+                shadow = np.zeros((self.ch, self.cw), np.float32)
+                pts = np.round(np.array([[lx, by], [rx, by], tip]) * 16).astype(np.int32)
+                cv2.fillPoly(shadow, [pts], 1.0, lineType=cv2.LINE_AA, shift=4)
+                shadow = cv2.GaussianBlur(shadow, (0, 0), 1.5)
+                img *= 1 - 0.25 * sun * shadow
+            x0, x1 = int(lx) - 2, int(rx) + 3
+            y0, y1 = int(ty) - 2, int(by) + 3
+            yy, xx = np.mgrid[y0:y1, x0:x1].astype(np.float32)
+            hgt = max(by - ty, 1e-3)
+            # Signed distances [px] to the two flanks and the base (positive inside).
+            nl = np.array([hgt, tx - lx]) / math.hypot(hgt, tx - lx)
+            d_left = (xx - lx) * nl[0] + (yy - by) * nl[1]
+            nr = np.array([-hgt, rx - tx]) / math.hypot(hgt, rx - tx)
+            d_right = (xx - rx) * nr[0] + (yy - by) * nr[1]
+            d_base = by - yy
+            cover = np.clip(0.5 + np.minimum(np.minimum(d_left, d_right), d_base), 0, 1)
+            v = np.clip((yy - ty) / hgt, 0, 1)
+            # The gravel texture is stretched with the cone: its top stays at the top.
+            map_y = (layout.base_y_px + m - 0.5 * s) + v * (0.5 * s)
+            gravel = cv2.remap(self.gravel, xx, map_y.astype(np.float32), cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_REFLECT)
+            shade = 1.0 + 0.12 * sun * side * np.sign(xx - tx)
+            region = img[y0:y1, x0:x1]
+            img[y0:y1, x0:x1] = region * (1 - cover) + gravel * shade * cover
+        # The static scale rod with white end markers.
+        (rx0, ry0), (_, ry1) = self.scale_points
+        rod = np.zeros((self.ch, self.cw), np.float32)
+        pts = np.round(np.array([[rx0 - self.rod_width / 2 + m, ry1 + m],
+                                 [rx0 + self.rod_width / 2 + m, ry1 + m],
+                                 [rx0 + self.rod_width / 2 + m, ry0 + m],
+                                 [rx0 - self.rod_width / 2 + m, ry0 + m]]) * 16).astype(np.int32)
+        cv2.fillPoly(rod, [pts], 1.0, lineType=cv2.LINE_AA, shift=4)
+        img = img * (1 - rod) + 45 * rod
+        for _x, y in self.scale_points:
+            cv2.circle(img, (round((rx0 + m) * 16), round((y + m) * 16)),
+                       round(self.rod_width * 16), 250, -1, cv2.LINE_AA, shift=4)
+        if spec.daylight:  # moving cloud shadows over the whole scene
+            cloud = cv2.resize(np.roll(self.cloud, int(day_phase * 40), axis=1),
+                               (self.cw, self.ch), interpolation=cv2.INTER_CUBIC)
+            img *= 1 - 0.18 * sun * np.clip(cloud, 0, 1)
+            light = 0.45 + 0.55 * sun
+            img *= light ** 0.35  # auto-exposure compensates most of the change
+        return img
+
+    def camera_image(self, scene: np.ndarray, frame_to_ref: np.ndarray) -> np.ndarray:
+        """The frame the camera records (colour, float) of a scene, for a camera whose
+        pixel coordinates map to the reference frame's by ``frame_to_ref``."""
+        m = self.margin
+        shift = np.array([[1, 0, m], [0, 1, m], [0, 0, 1.0]])
+        to_canvas = shift @ frame_to_ref
+        colour = scene[..., None] * self.tint
+        # Lanczos: a sub-pixel shift should not blur the frame the way bilinear would.
+        return cv2.warpPerspective(colour, to_canvas, (self.spec.width, self.spec.height),
+                                   flags=cv2.INTER_LANCZOS4 | cv2.WARP_INVERSE_MAP,
+                                   borderMode=cv2.BORDER_REPLICATE)
+
+
+def camera_motion(spec: SceneSpec, times: list[dt.datetime], ref_index: int) -> list[np.ndarray]:
+    """Truth frame-to-reference matrices: tilt drift + jitter + one step (rotations)."""
+    rng = np.random.default_rng(spec.seed + 1)
+    t0 = times[0]
+    days = np.array([(t - t0).total_seconds() / 86400 for t in times])
+    pitch = spec.tilt_drift_deg_per_day * days + spec.jitter_deg * rng.standard_normal(len(days))
+    yaw = 0.3 * spec.tilt_drift_deg_per_day * days + spec.jitter_deg * rng.standard_normal(
+        len(days))
+    roll = 0.02 * days + 0.5 * spec.jitter_deg * rng.standard_normal(len(days))
+    step = spec.n_frames // 2 if spec.step_frame == -1 else spec.step_frame
+    if step is not None:
+        pitch[step:] += spec.step_deg[0]
+        yaw[step:] += spec.step_deg[1]
+        roll[step:] += spec.step_deg[2]
+    pitch, yaw, roll = pitch - pitch[ref_index], yaw - yaw[ref_index], roll - roll[ref_index]
+    cx, cy = (spec.width - 1) / 2, (spec.height - 1) / 2
+    out = []
+    for p, y, r in zip(pitch, yaw, roll, strict=True):
+        ref_to_frame = rotation_homography(p, y, r, spec.f_px, cx, cy)
+        inv = np.linalg.inv(ref_to_frame)
+        out.append(inv / inv[2, 2])
+    return out
+
+
+def _add_rain(img: np.ndarray, rng) -> np.ndarray:
+    """Rain drops on the lens: small bright blurred discs."""
+    h, w = img.shape[:2]
+    out = img.copy()
+    for _ in range(8):
+        r = int(rng.uniform(0.01, 0.025) * w)
+        cx, cy = int(rng.uniform(r, w - r)), int(rng.uniform(r, h - r))
+        y0, y1, x0, x1 = cy - r, cy + r + 1, cx - r, cx + r + 1
+        patch = cv2.GaussianBlur(out[y0:y1, x0:x1], (0, 0), r / 2.5) * 1.08 + 6
+        disc = np.zeros((y1 - y0, x1 - x0), np.float32)
+        cv2.circle(disc, (r, r), r, 1.0, -1, cv2.LINE_AA)
+        disc = disc[..., None] if out.ndim == 3 else disc
+        out[y0:y1, x0:x1] = out[y0:y1, x0:x1] * (1 - disc) + patch * disc
+    return out
+
+
+def _write_jpeg(path: Path, img: np.ndarray, quality: int, exif_time: dt.datetime | None):
+    from PIL import Image
+
+    rgb = cv2.cvtColor(np.clip(img, 0, 255).astype(np.uint8), cv2.COLOR_BGR2RGB)
+    pil = Image.fromarray(rgb)
+    exif = Image.Exif()
+    if exif_time is not None:
+        exif.get_ifd(0x8769)[36867] = exif_time.strftime("%Y:%m:%d %H:%M:%S")
+    with atomic_path(path) as tmp:
+        pil.save(tmp, format="JPEG", quality=quality, exif=exif.tobytes())
+
+
+FRAME_PATTERN = "IMG_%Y%m%d_%H%M%S"
+
+
+def render_scene(out_dir: str | os.PathLike, spec: SceneSpec, *, z_ice_m, height_m,
+                 site_extra: dict | None = None, command: str | None = None) -> Path:
+    """Write frames, ``site.toml`` and ``truth.csv`` of a synthetic scene to ``out_dir``.
+
+    Parameters
+    ----------
+    z_ice_m
+        Ice surface level per frame [m] (any origin; the truth is relative to the
+        reference frame), shape (n_frames,).
+    height_m
+        Cone height per frame and cone [m], shape (n_frames, n_cones) or (n_frames,).
+    Returns the path of the site file.
+    """
+    out = Path(out_dir)
+    frames_dir = out / "frames"
+    frames_dir.mkdir(parents=True, exist_ok=True)
+    n = spec.n_frames
+    z_ice_m = np.asarray(z_ice_m, np.float64)
+    heights = np.asarray(height_m, np.float64)
+    if heights.ndim == 1:
+        heights = np.repeat(heights[:, None], spec.n_cones, axis=1)
+    if z_ice_m.shape != (n,) or heights.shape != (n, spec.n_cones):
+        raise ValueError(f"z_ice_m must have shape ({n},) and height_m ({n}, {spec.n_cones}), "
+                         f"got {z_ice_m.shape} and {heights.shape}")
+    times = frame_times(spec)
+    bad = dict(spec.bad_frames)
+    night = [t.hour in spec.night_hours and spec.daylight for t in times]
+    expected = ["dark" if night[i] else bad.get(i, "") for i in range(n)]
+    ref_index = next(i for i in range(n) if not expected[i])
+    motions = camera_motion(spec, times, ref_index)
+    renderer = SceneRenderer(spec)
+    rng = np.random.default_rng(spec.seed + 2)
+    rows = []
+    for i, t in enumerate(times):
+        lowering = -(z_ice_m[i] - z_ice_m[0])
+        hour = t.hour + t.minute / 60
+        scene = renderer.scene(hour, heights[i], lowering, day_phase=i / max(1, n - 1))
+        img = renderer.camera_image(scene, motions[i])
+        defect = expected[i]
+        if defect == "dark":
+            img = img * 0.06
+        elif defect == "blurred":
+            img = cv2.GaussianBlur(img, (0, 0), 0.006 * spec.width + 1.5)
+        elif defect == "low_contrast":
+            img = 0.25 * img + 0.75 * 215
+        elif defect == "over_exposed":
+            img = img * 2.6
+        if i in spec.haze_frames:
+            img = 0.8 * img + 0.2 * 215
+        if i in spec.rain_frames:
+            img = _add_rain(img, rng)
+        img = img + rng.normal(0, spec.noise_sigma, img.shape).astype(np.float32)
+        name = t.strftime(FRAME_PATTERN) + ".jpg"
+        path = frames_dir / name
+        if defect == "size_changed":
+            img = cv2.resize(img, (spec.width * 3 // 4, spec.height * 3 // 4))
+        _write_jpeg(path, img, spec.jpeg_quality, t)
+        if defect == "truncated":
+            data = path.read_bytes()
+            with atomic_write(path, "wb") as fh:
+                fh.write(data[: len(data) * 2 // 3])
+        elif defect == "unreadable":
+            with atomic_write(path, "wb") as fh:
+                fh.write(rng.integers(0, 256, 5000, dtype=np.uint8).tobytes())
+        base_level = z_ice_m[ref_index]
+        for layout, h_m in zip(renderer.cones, heights[i], strict=True):
+            top, left, right = renderer.cone_points(layout, h_m, lowering)
+            rows.append([t.isoformat(), name, layout.name, expected[i] or "ok",
+                         *np.round(motions[i].ravel(), 10),
+                         *top, *left, *right, h_m, z_ice_m[i] - base_level])
+    ref_name = times[ref_index].strftime(FRAME_PATTERN) + ".jpg"
+    _write_site(out / "site.toml", spec, renderer, heights[ref_index],
+                -(z_ice_m[ref_index] - z_ice_m[0]), ref_name, site_extra)
+    record = provenance(config=spec, seeds={"scene": spec.seed}, command=command)
+    with atomic_write(out / "truth.csv", "w", newline="") as fh:
+        for line in csv_header_lines(record):
+            fh.write(line + "\n")
+        writer = csv.writer(fh)
+        writer.writerow(["time", "frame", "cone", "expected_flag",
+                         *[f"m{r}{c}" for r in range(3) for c in range(3)],
+                         "top_x_px", "top_y_px", "left_x_px", "left_y_px", "right_x_px",
+                         "right_y_px", "H_m", "z_ice_m"])
+        for row in rows:
+            writer.writerow([f"{v:.10g}" if isinstance(v, float) else v for v in row])
+    return out / "site.toml"
+
+
+def _write_site(path: Path, spec: SceneSpec, renderer: SceneRenderer, ref_heights,
+                ref_lowering, ref_name: str, extra: dict | None) -> None:
+    w, h = spec.width, spec.height
+    mask_y = renderer.ice_top - 0.02 * h
+    (sx0, sy0), (sx1, sy1) = renderer.scale_points
+    lines = [
+        "# Synthetic scene written by `dirtcone synth-scene` (see docs/timelapse.md).",
+        f"# seed = {spec.seed}, {spec.n_frames} frames of {w}x{h} px",
+        "",
+        "[camera]",
+        'frames = "frames"',
+        'timestamp = "exif"',
+        f'timezone = "{spec.timezone}"',
+        f'reference_frame = "{ref_name}"',
+        f"static_mask = [[[0, 0], [{w}, 0], [{w}, {mask_y:.1f}], [0, {mask_y:.1f}]]]",
+        "",
+        "[camera.scale]",
+        f"points_px = [[{sx0:.2f}, {sy0:.2f}], [{sx1:.2f}, {sy1:.2f}]]",
+        "length_m = 1.5",
+    ]
+    for layout, h_m in zip(renderer.cones, ref_heights, strict=True):
+        top, left, right = renderer.cone_points(layout, h_m, ref_lowering)
+        lines += ["", "[[cones]]", f'name = "{layout.name}"',
+                  f"top_px = [{top[0]:.3f}, {top[1]:.3f}]",
+                  f"left_base_px = [{left[0]:.3f}, {left[1]:.3f}]",
+                  f"right_base_px = [{right[0]:.3f}, {right[1]:.3f}]"]
+    for table, values in (extra or {}).items():
+        lines += ["", f"[{table}]"] + [f"{k} = {v!r}" for k, v in values.items()]
+    with atomic_write(path, "w", encoding="utf-8") as fh:
+        fh.write("\n".join(lines) + "\n")

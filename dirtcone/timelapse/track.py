@@ -1,0 +1,239 @@
+"""Track a cone's top and base points in stabilised (reference-frame) coordinates.
+
+Each point is followed by normalised cross-correlation (NCC) of a small template on
+high-pass filtered grey levels (the image less its Gaussian blur: a smooth change of
+light, such as the sun moving or an exposure change, hardly alters it, and NCC ignores
+what remains of a gain and offset). The peak is refined to sub-pixel by a quadratic fit.
+
+Template policy (anchored key template): the reference frame's template is used as long
+as it still correlates well (peak >= ``anchor_peak``), so there is no drift while the
+cone looks like it did; when it no longer does (the cone's shape or the light has
+changed) the most recent *key* template is used, and the key is renewed from the current
+frame whenever its own peak falls below ``refresh_peak``. Each renewal can add a small
+error, so renewals are only made from frames whose match passed every check.
+
+Quality of each value: the correlation ``peak``, the ``peak_ratio`` (second-best peak
+outside the main one over the best: near 1 means ambiguous), the forward-backward error
+(the current frame's template matched back into the template's own frame must land where
+it started) [px], and the window-edge test (a peak at the border of the search window
+means the point may lie outside it). A value failing any check is NaN with its reason.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import cv2
+import numpy as np
+
+from dirtcone.config import require
+from dirtcone.timelapse.stabilize import subpixel_peak, warp_window
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackingOptions:
+    """Options of :class:`PointTracker` (sizes as fractions of the cone's base width,
+    bounded below by the ``min_*`` values [px])."""
+
+    template_fraction: float = 0.16
+    search_fraction: float = 0.12
+    min_template_half_px: int = 8
+    min_search_px: int = 6
+    highpass_sigma_px: float = 4.0
+    anchor_peak: float = 0.85
+    refresh_peak: float = 0.92
+    min_peak: float = 0.6
+    max_peak_ratio: float = 0.92
+    max_fb_error_px: float = 0.5
+    max_shape_change: float = 0.35
+    refresh_stretch: float = 0.12
+
+    def __post_init__(self):
+        require(0 < self.min_peak < self.refresh_peak <= 1.0, "min_peak",
+                "must satisfy 0 < min_peak < refresh_peak <= 1")
+        require(self.template_fraction > 0 and self.search_fraction > 0, "template_fraction",
+                "template_fraction and search_fraction must be positive")
+
+
+@dataclasses.dataclass(frozen=True)
+class PointResult:
+    """One tracked point in reference-frame pixels, with its quality and flag."""
+
+    x_px: float
+    y_px: float
+    peak: float
+    peak_ratio: float
+    fb_error_px: float
+    flag: str = "ok"
+
+    @property
+    def ok(self) -> bool:
+        return self.flag == "ok"
+
+
+def highpass(image: np.ndarray, sigma_px: float) -> np.ndarray:
+    img = image.astype(np.float32)
+    return img - cv2.GaussianBlur(img, (0, 0), sigma_px)
+
+
+@dataclasses.dataclass
+class _Key:
+    x: float
+    y: float
+    template: np.ndarray
+    window: np.ndarray   # high-passed stabilised window of the key frame
+    x0: float            # reference coordinates of the window's top-left pixel
+    y0: float
+
+
+class PointTracker:
+    """Follows one point through frames, given each frame's frame-to-reference matrix."""
+
+    def __init__(self, reference: np.ndarray, x_px: float, y_px: float, *,
+                 template_half_px: int, search_px: int, options: TrackingOptions):
+        self.options = options
+        self.th = template_half_px
+        self.search = search_px
+        self.x, self.y = float(x_px), float(y_px)
+        identity = np.eye(3)
+        self.anchor = self._make_key(reference, identity, self.x, self.y)
+        self.key = self.anchor
+
+    def _window(self, frame, matrix, x, y):
+        half = self.th + self.search + 2
+        x0, y0 = round(x) - half, round(y) - half
+        win = warp_window(frame, matrix, x0, y0, 2 * half + 1, 2 * half + 1)
+        return highpass(win, self.options.highpass_sigma_px), float(x0), float(y0)
+
+    def _make_key(self, frame, matrix, x, y) -> _Key:
+        win, x0, y0 = self._window(frame, matrix, x, y)
+        tpl = cv2.getRectSubPix(win, (2 * self.th + 1, 2 * self.th + 1), (x - x0, y - y0))
+        return _Key(x=x, y=y, template=tpl, window=win, x0=x0, y0=y0)
+
+    def _match(self, window, template):
+        score = cv2.matchTemplate(window, template, cv2.TM_CCOEFF_NORMED)
+        x, y, peak = subpixel_peak(score)
+        return score, x, y, peak
+
+    def _refine(self, window, template, x, y):
+        """Sub-pixel position of the template's centre in ``window`` (window pixels) by
+        ECC with an affine warp about the initial match (x, y = template's top-left):
+        the affine part absorbs a slow change of the cone's shape (a steeper flank, a
+        stretch), the centre's image gives the point. Returns (cx, cy, rho, stretch) or
+        None when ECC does not converge."""
+        warp = np.array([[1.0, 0.0, x], [0.0, 1.0, y]], np.float32)
+        try:
+            rho, warp = cv2.findTransformECC(template, window, warp, cv2.MOTION_AFFINE,
+                                             (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT,
+                                              60, 1e-5), None, 1)
+        except cv2.error:
+            return None
+        c = float(self.th)
+        cx = warp[0, 0] * c + warp[0, 1] * c + warp[0, 2]
+        cy = warp[1, 0] * c + warp[1, 1] * c + warp[1, 2]
+        stretch = float(np.abs(warp[:, :2] - np.eye(2)).max())
+        return float(cx), float(cy), float(rho), stretch
+
+    @staticmethod
+    def _peak_ratio(score, x, y, peak, exclude_px):
+        masked = score.copy()
+        ix, iy = round(x), round(y)
+        masked[max(0, iy - exclude_px):iy + exclude_px + 1,
+               max(0, ix - exclude_px):ix + exclude_px + 1] = -1.0
+        second = float(masked.max()) if masked.size else -1.0
+        return max(0.0, second) / peak if peak > 0 else math.inf
+
+    def seed(self, frame: np.ndarray, matrix: np.ndarray, x_px: float, y_px: float) -> None:
+        """Put the point at a known position (a manual pick) and take a key template there."""
+        self.x, self.y = float(x_px), float(y_px)
+        self.key = self._make_key(frame, matrix, self.x, self.y)
+
+    def update(self, frame: np.ndarray, matrix: np.ndarray) -> PointResult:
+        """Find the point in a frame (full-resolution grey, with its matrix to the
+        reference); on success the tracker moves there."""
+        o = self.options
+        win, x0, y0 = self._window(frame, matrix, self.x, self.y)
+        half_tpl = self.th
+        best = None
+        keys = [self.anchor] if self.key is self.anchor else [self.anchor, self.key]
+        for key in keys:
+            score, sx, sy, ncc_peak = self._match(win, key.template)
+            refined = self._refine(win, key.template, sx, sy)
+            if refined is None:
+                continue
+            candidate = (refined[2], key, score, sx, sy, ncc_peak, refined)
+            if key is self.anchor and refined[2] >= o.anchor_peak \
+                    and refined[3] <= o.refresh_stretch:
+                best = candidate  # the reference template still fits: no drift
+                break
+            if best is None or candidate[0] > best[0]:
+                best = candidate
+        if best is None:
+            return PointResult(math.nan, math.nan, math.nan, math.nan, math.nan,
+                               "refine_failed (ECC did not converge)")
+        _, key, score, sx, sy, ncc_peak, (cx, cy, rho, stretch) = best
+        ratio = self._peak_ratio(score, sx, sy, ncc_peak, max(2, half_tpl // 2))
+        x, y = x0 + cx, y0 + cy
+        # Forward-backward: this frame's template at the found point, refined back into
+        # the key's own frame, must return to the key's position.
+        back_tpl = cv2.getRectSubPix(win, (2 * half_tpl + 1,) * 2, (cx, cy))
+        bsx, bsy = key.x - key.x0 - half_tpl, key.y - key.y0 - half_tpl
+        back = self._refine(key.window, back_tpl, bsx, bsy)
+        fb = (math.inf if back is None else
+              math.hypot(key.x0 + back[0] - key.x, key.y0 + back[1] - key.y))
+        peak = rho  # the correlation after the affine refinement
+        flags = []
+        h, w = score.shape
+        if not (0.5 < sx < w - 1.5 and 0.5 < sy < h - 1.5):
+            flags.append("window_edge")
+        if stretch > o.max_shape_change:
+            flags.append(f"shape_change ({stretch:.2f})")
+        if peak < o.min_peak:
+            flags.append(f"low_correlation ({peak:.2f})")
+        if ratio > o.max_peak_ratio:
+            flags.append(f"ambiguous_peak (ratio {ratio:.2f})")
+        if fb > o.max_fb_error_px:
+            flags.append(f"forward_backward ({fb:.2f} px)")
+        if flags:
+            return PointResult(math.nan, math.nan, peak, ratio, fb, "; ".join(flags))
+        self.x, self.y = x, y
+        if key is self.anchor and peak >= o.anchor_peak and stretch <= o.refresh_stretch:
+            self.key = self.anchor
+        elif peak < o.refresh_peak or stretch > o.refresh_stretch:
+            self.key = self._make_key(frame, matrix, x, y)
+        return PointResult(x, y, peak, ratio, fb)
+
+
+class ConeTracker:
+    """The three points of one cone."""
+
+    def __init__(self, name: str, reference: np.ndarray, points: dict[str, tuple[float, float]],
+                 options: TrackingOptions = TrackingOptions()):
+        self.name = name
+        width = abs(points["right_base"][0] - points["left_base"][0])
+        th = max(options.min_template_half_px, round(options.template_fraction * width))
+        search = max(options.min_search_px, round(options.search_fraction * width))
+        self.points = {p: PointTracker(reference, x, y, template_half_px=th, search_px=search,
+                                       options=options)
+                       for p, (x, y) in points.items()}
+
+    def update(self, frame: np.ndarray, matrix: np.ndarray) -> dict[str, PointResult]:
+        return {p: t.update(frame, matrix) for p, t in self.points.items()}
+
+
+# --------------------------------------------------------------------------- metric
+
+
+def height_m(top_y_px, left_y_px, right_y_px, px_per_m: float):
+    """H = vertical distance from the top to the mean of the two base points [m]
+    (image y grows downwards), as in the paper (Sec. II and Supplementary)."""
+    return (0.5 * (np.asarray(left_y_px) + np.asarray(right_y_px))
+            - np.asarray(top_y_px)) / px_per_m
+
+
+def ice_level_m(left_y_px, right_y_px, reference_base_y_px: float, px_per_m: float):
+    """z_ice relative to the reference frame [m]: minus the lowering of the mean of the
+    two base points (their downward motion in the image), divided by the scale."""
+    base_y = 0.5 * (np.asarray(left_y_px) + np.asarray(right_y_px))
+    return -(base_y - reference_base_y_px) / px_per_m
