@@ -18,6 +18,9 @@ from dirtcone.errors import DirtconeError
 
 #: Modules under dirtcone.commands, in the order ``dirtcone --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
+    "stabilize",
+    "track",
+    "synth_scene",
 )
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as dt
+import itertools
 import logging
 import os
 import zoneinfo
@@ -55,7 +56,7 @@ class FrameList:
         return lines
 
 
-class FrameUnusable(Exception):  # noqa: N818 - a signal, caught inside this package
+class FrameUnusable(Exception):
     """Raised by :func:`read_gray` for a file that cannot be used; ``flag`` says why."""
 
     def __init__(self, flag: str, detail: str):
@@ -136,7 +137,7 @@ def discover_frames(folder: str | os.PathLike, *, timestamp: str = "exif",
     gaps = []
     if len(frames) > 2:
         steps = np.array([(b.time - a.time).total_seconds()
-                          for a, b in zip(frames[:-1], frames[1:], strict=True)])
+                          for a, b in itertools.pairwise(frames)])
         interval = expected_interval_s or float(np.median(steps))
         gaps = [(a.name, b.name, float(s))
                 for a, b, s in zip(frames[:-1], frames[1:], steps, strict=True)

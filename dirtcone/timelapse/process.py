@@ -63,9 +63,10 @@ POINT_QUALITY_COLUMNS = ("time", "frame", "cone", "point", "x_px", "y_px", "peak
 class ProcessOptions:
     """Options of the time-lapse jobs (defaults suit hourly frames of a fixed camera)."""
 
-    stabilization: StabilizationOptions = StabilizationOptions()
-    tracking: TrackingOptions = TrackingOptions()
-    quality: QualityThresholds = QualityThresholds()
+    stabilization: StabilizationOptions = dataclasses.field(
+        default_factory=StabilizationOptions)
+    tracking: TrackingOptions = dataclasses.field(default_factory=TrackingOptions)
+    quality: QualityThresholds = dataclasses.field(default_factory=QualityThresholds)
     contact_sheet_frames: int = 16
     thumbnail_width_px: int = 320
 

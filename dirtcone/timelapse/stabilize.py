@@ -106,11 +106,12 @@ def apply_matrix(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
 def warp_window(image: np.ndarray, frame_to_ref: np.ndarray, x0: float, y0: float,
                 width: int, height: int) -> np.ndarray:
     """The part of ``image`` that the transform puts at reference pixels
-    ``[x0, x0 + width) x [y0, y0 + height)``, resampled bilinearly (float32)."""
+    ``[x0, x0 + width) x [y0, y0 + height)``, resampled bicubically (float32; bilinear
+    resampling smooths by a sub-pixel-shift-dependent amount and biases the match)."""
     ref_to_frame = np.linalg.inv(frame_to_ref) @ np.array(
         [[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
     ref_to_frame /= ref_to_frame[2, 2]
-    flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+    flags = cv2.INTER_CUBIC | cv2.WARP_INVERSE_MAP
     if np.allclose(ref_to_frame[2, :2], 0.0, atol=1e-12):
         return cv2.warpAffine(image, ref_to_frame[:2], (width, height), flags=flags,
                               borderMode=cv2.BORDER_REPLICATE).astype(np.float32)

@@ -1,0 +1,34 @@
+"""``dirtcone track SITE.toml --out DIR``: stabilise, then track each cone's points."""
+
+from __future__ import annotations
+
+import sys
+
+from dirtcone.timelapse.process import run_track
+from dirtcone.timelapse.site import load_timelapse_site
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "track", help="stabilise frames and track each cone's top and base points",
+        description="Writes DIR/stabilization.csv, DIR/tracks.csv (points in reference-"
+                    "frame pixels, H_m, z_ice_m, quality, flag), DIR/point_quality.csv, "
+                    "DIR/picks_export.csv and DIR/qa/.")
+    p.add_argument("site", help="site file with [camera], [camera.scale] and [[cones]]")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--picks", default=None,
+                   help="CSV of manual picks (frame,cone,point,x_px,y_px in the frame's "
+                        "own pixels)")
+    p.add_argument("--picks-mode", choices=("override", "validate"), default="override",
+                   help="picks replace the tracked values (default) or are compared with "
+                        "them; picks on the reference frame always seed the tracker")
+    p.set_defaults(func=main)
+
+
+def main(args) -> int:
+    site = load_timelapse_site(args.site)
+    paths = run_track(site, args.out, picks=args.picks, picks_mode=args.picks_mode,
+                      command=" ".join(["dirtcone", *sys.argv[1:]]))
+    for path in paths.values():
+        print(f"wrote {path}")
+    return 0

@@ -1,0 +1,127 @@
+"""Frame discovery (times, order, duplicates, gaps) and the frame quality checks."""
+
+from __future__ import annotations
+
+import datetime as dt
+
+import cv2
+import numpy as np
+import pytest
+from PIL import Image
+
+from dirtcone.errors import InputDataError
+from dirtcone.timelapse.frames import (
+    FrameUnusable,
+    check_quality,
+    discover_frames,
+    frame_stats,
+    read_gray,
+)
+from dirtcone.timelapse.synthetic import SceneRenderer, SceneSpec
+
+
+def _textured(seed=0, shape=(240, 320)):
+    rng = np.random.default_rng(seed)
+    img = cv2.GaussianBlur(rng.uniform(0, 255, shape).astype(np.float32), (0, 0), 1.5)
+    return np.clip(60 + (img - img.mean()) * 4 + 60, 0, 255).astype(np.uint8)
+
+
+def _save(path, img, exif_time=None):
+    pil = Image.fromarray(img)
+    exif = Image.Exif()
+    if exif_time:
+        exif.get_ifd(0x8769)[36867] = exif_time
+    pil.save(path, exif=exif.tobytes()) if path.suffix == ".jpg" else pil.save(path)
+
+
+def test_file_name_times_sorted_with_duplicates_and_gaps(tmp_path):
+    img = _textured()
+    for name in ("IMG_20190607_070000.png", "IMG_20190607_050000.png",
+                 "IMG_20190607_060000.tif", "IMG_20190607_110000.jpg"):
+        _save(tmp_path / name, img)
+    _save(tmp_path / "IMG_20190607_060000.png", img)  # same time as the .tif
+    (tmp_path / "notes.txt").write_text("not a frame")
+    frames = discover_frames(tmp_path, timestamp="IMG_%Y%m%d_%H%M%S",
+                             timezone="Europe/Paris")
+    names = [f.name for f in frames.frames]
+    assert names == ["IMG_20190607_050000.png", "IMG_20190607_060000.png",
+                     "IMG_20190607_070000.png", "IMG_20190607_110000.jpg"]
+    assert frames.frames[0].time == dt.datetime(2019, 6, 7, 3, 0, tzinfo=dt.UTC)  # CEST
+    assert frames.duplicates == (("IMG_20190607_060000.png", "IMG_20190607_060000.tif"),)
+    assert frames.gaps == (("IMG_20190607_070000.png", "IMG_20190607_110000.jpg", 4 * 3600.0),)
+    assert any("gap of 4.00 h" in line for line in frames.report())
+
+
+def test_exif_times_in_the_configured_zone(tmp_path):
+    img = _textured()
+    _save(tmp_path / "b.jpg", img, "2019:06:07 06:00:00")
+    _save(tmp_path / "a.jpg", img, "2019:06:07 07:30:00")
+    frames = discover_frames(tmp_path, timestamp="exif", timezone="Europe/Paris")
+    assert [f.name for f in frames.frames] == ["b.jpg", "a.jpg"]
+    assert frames.frames[1].time == dt.datetime(2019, 6, 7, 5, 30, tzinfo=dt.UTC)
+    _save(tmp_path / "c.jpg", img)  # no EXIF time: a configuration problem, said so
+    with pytest.raises(InputDataError, match=r"c\.jpg.*no EXIF DateTimeOriginal"):
+        discover_frames(tmp_path, timestamp="exif")
+
+
+def test_bad_file_name_and_empty_folder_are_errors(tmp_path):
+    with pytest.raises(InputDataError, match="no JPEG, PNG or TIFF"):
+        discover_frames(tmp_path, timestamp="IMG_%Y%m%d")
+    _save(tmp_path / "holiday.png", _textured())
+    with pytest.raises(InputDataError, match=r"holiday\.png.*does not match"):
+        discover_frames(tmp_path, timestamp="IMG_%Y%m%d")
+
+
+def test_corrupt_and_truncated_files_are_flagged_not_raised(tmp_path):
+    good = tmp_path / "good.jpg"
+    _save(good, _textured())
+    assert read_gray(good).shape == (240, 320)
+    truncated = tmp_path / "truncated.jpg"
+    truncated.write_bytes(good.read_bytes()[:-600])
+    corrupt = tmp_path / "corrupt.png"
+    corrupt.write_bytes(b"\x89PNG garbage" * 50)
+    with pytest.raises(FrameUnusable) as exc:
+        read_gray(truncated)
+    assert exc.value.flag == "truncated"
+    with pytest.raises(FrameUnusable) as exc:
+        read_gray(corrupt)
+    assert exc.value.flag == "unreadable"
+    good.unlink()
+    truncated.unlink()
+    _save(tmp_path / "ok.jpg", _textured(), "2019:06:07 06:00:00")
+    frames = discover_frames(tmp_path, timestamp="exif")
+    assert [f.name for f in frames.frames] == ["ok.jpg"]
+    assert frames.unusable[0][0].name == "corrupt.png"
+    assert "unreadable" in frames.unusable[0][1]
+
+
+@pytest.fixture(scope="module")
+def scene_frame():
+    spec = SceneSpec(width=640, height=480, daylight=False)
+    r = SceneRenderer(spec)
+    img = r.camera_image(r.scene(12.0, [0.2, 0.2], 0.0, 0.5), np.eye(3))
+    return np.clip(img.mean(axis=2), 0, 255).astype(np.uint8)
+
+
+@pytest.mark.parametrize(("defect", "reason"), [
+    (lambda im: im * 0.08, "dark"),
+    (lambda im: im * 2.8, "over_exposed"),
+    (lambda im: cv2.GaussianBlur(im, (0, 0), 3.0), "blurred"),
+    (lambda im: 0.3 * im + 0.7 * 215, "low_contrast"),
+])
+def test_quality_checks_flag_each_defect(scene_frame, defect, reason):
+    ref = frame_stats(scene_frame)
+    bad = np.clip(defect(scene_frame.astype(np.float32)), 0, 255).astype(np.uint8)
+    assert check_quality(frame_stats(bad), ref).startswith(reason)
+
+
+@pytest.mark.parametrize("change", [
+    lambda im: im * 0.75,                       # evening light: darker, still good
+    lambda im: im * 1.2,                        # brighter exposure
+    lambda im: 0.85 * im + 0.15 * 215,          # light haze
+    lambda im: im + np.random.default_rng(1).normal(0, 3, im.shape),  # sensor noise
+])
+def test_quality_checks_accept_ordinary_changes(scene_frame, change):
+    ref = frame_stats(scene_frame)
+    img = np.clip(change(scene_frame.astype(np.float32)), 0, 255).astype(np.uint8)
+    assert check_quality(frame_stats(img), ref) is None

@@ -1,0 +1,77 @@
+"""The site-file loader of the time-lapse part: strict on its tables, blind to others."""
+
+from __future__ import annotations
+
+import pytest
+
+from dirtcone.errors import ConfigError, InputNotFoundError
+from dirtcone.timelapse.site import load_timelapse_site
+
+SITE = """
+[site]
+name = "Mer de Glace"
+altitude_m = 2000.0
+
+[weather]
+station = "Requin"
+
+[camera]
+frames = "frames"
+timestamp = "IMG_%Y%m%d_%H%M%S"
+timezone = "Europe/Paris"
+static_mask = [[[0, 0], [4608, 0], [4608, 900], [0, 900]]]
+
+[camera.scale]
+points_px = [[2100.0, 2500.0], [2100.0, 1400.0]]
+length_m = 1.5
+
+[[cones]]
+name = "cone-1"
+top_px = [2300.0, 1800.0]
+left_base_px = [2150.0, 2000.0]
+right_base_px = [2450.0, 2000.0]
+"""
+
+
+def _write(tmp_path, text):
+    (tmp_path / "frames").mkdir(exist_ok=True)
+    path = tmp_path / "site.toml"
+    path.write_text(text)
+    return path
+
+
+def test_loads_the_issue_example_and_ignores_other_tables(tmp_path):
+    site = load_timelapse_site(_write(tmp_path, SITE))
+    assert site.camera.scale.px_per_m == pytest.approx(1100.0 / 1.5)
+    assert site.cones[0].top_px == (2300.0, 1800.0)
+    assert site.frames_dir == (tmp_path / "frames").resolve()
+    assert site.camera.reference_frame is None
+    assert len(site.camera.static_mask[0]) == 4
+
+
+@pytest.mark.parametrize(("old", "new", "message"), [
+    ('length_m = 1.5', 'lenght_m = 1.5', r"\[camera\] \[scale\]: unknown key 'lenght_m'.*did "
+                                         r"you mean 'length_m'"),
+    ('timezone = "Europe/Paris"', 'timezone = "Europe/Pariss"', "unknown time zone"),
+    ('top_px = [2300.0, 1800.0]', 'top_px = [2300.0, 2100.0]', "top must lie above"),
+    ('length_m = 1.5', 'length_m = -1.5', "length_m: must be positive"),
+    ('timestamp = "IMG_%Y%m%d_%H%M%S"', 'timestamp = "file name"', "strptime pattern"),
+    ('left_base_px = [2150.0, 2000.0]', 'left_base_px = [2150.0]', "expected 2 values"),
+])
+def test_mistakes_are_named(tmp_path, old, new, message):
+    assert old in SITE
+    with pytest.raises(ConfigError, match=message):
+        load_timelapse_site(_write(tmp_path, SITE.replace(old, new)))
+
+
+def test_missing_frames_folder_and_cones(tmp_path):
+    path = tmp_path / "site.toml"
+    path.write_text(SITE)
+    with pytest.raises(InputNotFoundError, match="frames folder"):
+        load_timelapse_site(path)
+    no_cones = SITE.split("[[cones]]")[0]
+    with pytest.raises(ConfigError, match=r"at least one \[\[cones\]\]"):
+        load_timelapse_site(_write(tmp_path, no_cones))
+    twice = SITE + SITE.split("[camera.scale]")[1].split("length_m = 1.5")[1]
+    with pytest.raises(ConfigError, match="unique"):
+        load_timelapse_site(_write(tmp_path, twice))

@@ -1,0 +1,121 @@
+"""Stabilisation: known transforms recovered to sub-pixel, model chosen by evidence,
+failures flagged rather than wrong."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dirtcone.timelapse.stabilize import (
+    StabilizationOptions,
+    Stabilizer,
+    apply_matrix,
+    default_static_mask,
+    fit_model,
+    polygon_mask,
+    select_model,
+)
+from dirtcone.timelapse.synthetic import SceneRenderer, SceneSpec, rotation_homography
+
+W, H = 640, 480
+
+
+@pytest.fixture(scope="module")
+def scene():
+    spec = SceneSpec(width=W, height=H, daylight=False, seed=3)
+    renderer = SceneRenderer(spec)
+    canvas = renderer.scene(12.0, [0.2, 0.2], 0.0, 0.5)
+    mask = polygon_mask((H, W), [[(0, 0), (W, 0), (W, 0.45 * H), (0, 0.45 * H)]])
+
+    def frame(frame_to_ref, noise_seed=0):
+        img = renderer.camera_image(canvas, frame_to_ref).mean(axis=2)
+        img += np.random.default_rng(noise_seed).normal(0, 2.0, img.shape)
+        return np.clip(img, 0, 255).astype(np.uint8)
+
+    ref = frame(np.eye(3))
+    return frame, ref, mask, Stabilizer(ref, mask)
+
+
+# Where the static texture is (mountains; the sky above is featureless).
+GRID = np.array([(x, y) for x in np.linspace(30, W - 30, 8)
+                 for y in np.linspace(0.3 * H, 0.44 * H, 4)])
+
+
+def _error_px(m, truth):
+    d = apply_matrix(m, GRID) - apply_matrix(truth, GRID)
+    return float(np.sqrt((d**2).sum(axis=1).mean()))
+
+
+def test_subpixel_translation_recovered_and_translation_model_chosen(scene):
+    frame, _, _, stab = scene
+    truth = np.array([[1, 0, 2.37], [0, 1, -1.61], [0, 0, 1.0]])
+    reg = stab.register(frame(truth, 1))
+    assert reg.ok and reg.model == "translation"
+    assert _error_px(reg.matrix, truth) < 0.05
+    assert reg.residual_px < 0.1 and reg.inliers >= 20
+
+
+def test_rotation_and_camera_tilt_recovered(scene):
+    frame, _, _, stab = scene
+    roll = rotation_homography(0.0, 0.0, 0.3, 1.1 * W, (W - 1) / 2, (H - 1) / 2)
+    reg = stab.register(frame(np.linalg.inv(roll), 2))
+    assert reg.ok and reg.model == "rigid"
+    assert _error_px(reg.matrix, np.linalg.inv(roll)) < 0.05
+    tilt = np.linalg.inv(rotation_homography(0.4, -0.3, 0.1, 0.7 * W, (W - 1) / 2,
+                                             (H - 1) / 2))
+    reg = stab.register(frame(tilt / tilt[2, 2], 3))
+    assert reg.ok and reg.model in ("affine", "homography")
+    assert _error_px(reg.matrix, tilt / tilt[2, 2]) < 0.08
+
+
+def test_each_refinement_is_better_than_features_alone(scene):
+    frame, ref, mask, _ = scene
+    truth = np.array([[1, 0, -3.3], [0, 1, 0.45], [0, 0, 1.0]])
+    img = frame(truth, 4)
+    errors = {refine: _error_px(Stabilizer(ref, mask, StabilizationOptions(refine=refine))
+                                .register(img).matrix, truth)
+              for refine in ("none", "ncc", "ecc")}
+    assert errors["ecc"] < 0.05 < errors["none"]
+    assert errors["ncc"] < errors["none"]
+
+
+def test_uses_previous_transform_when_features_fail(scene):
+    frame, _, _, stab = scene
+    truth = np.array([[1, 0, 4.2], [0, 1, 3.1], [0, 0, 1.0]])
+    img = frame(truth, 5)
+    guess = np.array([[1, 0, 2.0], [0, 1, 1.5], [0, 0, 1.0]])
+    stab_no_orb = Stabilizer.__new__(Stabilizer)
+    stab_no_orb.__dict__.update(stab.__dict__)
+    stab_no_orb.coarse_transform = lambda _img: None
+    reg = stab_no_orb.register(img, initial=guess)
+    assert reg.ok and _error_px(reg.matrix, truth) < 0.05
+    assert not stab_no_orb.register(img).ok  # and no guess: flagged, not wrong
+
+
+def test_unrelated_or_resized_frames_are_flagged(scene):
+    _, ref, _, stab = scene
+    noise = np.random.default_rng(9).integers(0, 255, ref.shape, dtype=np.uint8)
+    reg = stab.register(noise)
+    assert not reg.ok and "stabilization_failed" in reg.flag
+    assert np.isnan(reg.matrix).all()
+    assert stab.register(ref[:400]).flag.startswith("size_changed")
+
+
+def test_model_fits_and_evidence():
+    rng = np.random.default_rng(0)
+    src = rng.uniform(0, 1000, (60, 2))
+    similarity = np.array([[0.999, -0.02, 3.0], [0.02, 0.999, -2.0], [0, 0, 1]])
+    dst = apply_matrix(similarity, src)
+    assert np.allclose(fit_model("similarity", src, dst), similarity, atol=1e-9)
+    assert np.allclose(fit_model("affine", src, dst), similarity, atol=1e-9)
+    noisy = dst + rng.normal(0, 0.05, dst.shape)
+    model, _, rms = select_model(src, noisy)
+    assert model == "similarity" and rms < 0.08
+    shifted = src + [1.5, -0.5] + rng.normal(0, 0.05, src.shape)
+    assert select_model(src, shifted)[0] == "translation"
+
+
+def test_default_mask_lies_above_the_cones():
+    mask = default_static_mask((480, 640), [300.0, 280.0])
+    rows = np.flatnonzero(mask.any(axis=1))
+    assert rows.min() == 0 and rows.max() < 280 - 0.05 * 480
