@@ -13,7 +13,7 @@ def register(subparsers) -> None:
         "stabilize", help="register a camera's frames to its reference frame",
         description="Writes DIR/stabilization.csv (one 3x3 frame-to-reference matrix, "
                     "model, residual and inlier count per frame) and DIR/qa/.")
-    p.add_argument("site", help="site file with [camera], [camera.scale] and [[cones]]")
+    p.add_argument("site", help="site file with [camera] and [camera.scale] ([[cones]] optional)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--workers", type=int, default=None, help="process-pool workers")
     p.add_argument("--scheduler", default=None, help="Dask scheduler address")
@@ -21,7 +21,7 @@ def register(subparsers) -> None:
 
 
 def main(args) -> int:
-    site = load_timelapse_site(args.site)
+    site = load_timelapse_site(args.site, require_cones=False)
     path = run_stabilize(site, args.out, workers=args.workers, scheduler=args.scheduler,
                          command=" ".join(["dirtcone", *sys.argv[1:]]))
     print(f"wrote {path}")

@@ -119,23 +119,26 @@ class TimelapseSite:
         return (self.base_dir / self.camera.frames).resolve()
 
 
-def load_timelapse_site(path: str | os.PathLike) -> TimelapseSite:
-    """Read ``[camera]``, ``[camera.scale]`` and ``[[cones]]`` from a site file."""
+def load_timelapse_site(path: str | os.PathLike, *, require_cones: bool = True
+                        ) -> TimelapseSite:
+    """Read ``[camera]``, ``[camera.scale]`` and ``[[cones]]`` from a site file
+    (``require_cones=False`` for stabilisation alone, which needs no cone)."""
     path = Path(path)
     data = load_toml(path)
     return timelapse_site_from_mapping(data, base_dir=path.parent, where=path.name,
-                                       source=path)
+                                       source=path, require_cones=require_cones)
 
 
 def timelapse_site_from_mapping(data, *, base_dir: str | os.PathLike = ".",
-                                where: str = "site.toml", source=None) -> TimelapseSite:
+                                where: str = "site.toml", source=None,
+                                require_cones: bool = True) -> TimelapseSite:
     """Build a :class:`TimelapseSite` from a parsed site file (other tables ignored)."""
     if "camera" not in data:
         raise ConfigError(f"{where}: missing table [camera] (with frames, timestamp, "
                           f"[camera.scale])")
     camera = from_mapping(CameraConfig, data["camera"], where=f"{where} [camera]")
     cones_data = data.get("cones", [])
-    if not isinstance(cones_data, list) or not cones_data:
+    if not isinstance(cones_data, list) or (require_cones and not cones_data):
         raise ConfigError(f"{where}: needs at least one [[cones]] table with name, top_px, "
                           f"left_base_px and right_base_px")
     cones = tuple(from_mapping(ConeConfig, c, where=f"{where} [[cones]] #{i + 1}")

@@ -1,0 +1,175 @@
+"""End to end on a synthetic scene with truth: stabilise, track, H and z_ice, flags, CLI,
+manual picks, QA pictures, and failures flagged rather than wrong."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+
+from dirtcone.cli import main as cli_main
+from dirtcone.commands.synth_scene import synth_scene
+from dirtcone.timelapse.evaluate import (
+    flag_scores,
+    read_csv,
+    stabilization_errors,
+    static_grid,
+    track_errors,
+)
+from dirtcone.timelapse.process import STABILIZATION_COLUMNS, TRACK_COLUMNS, run_stabilize, \
+    run_track
+from dirtcone.timelapse.site import load_timelapse_site
+
+W, H = 640, 480
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    out = tmp_path_factory.mktemp("scene")
+    site_path = synth_scene(out, n_frames=30, size=(W, H), seed=5)
+    return out, site_path, read_csv(out / "truth.csv")
+
+
+@pytest.fixture(scope="module")
+def tracked(scene, tmp_path_factory):
+    _, site_path, _ = scene
+    out = tmp_path_factory.mktemp("track")
+    assert cli_main(["track", str(site_path), "--out", str(out)]) == 0
+    return out
+
+
+def test_outputs_have_the_contract_columns_and_provenance(tracked):
+    stab = read_csv(tracked / "stabilization.csv")
+    tracks = read_csv(tracked / "tracks.csv")
+    assert tuple(stab.columns) == STABILIZATION_COLUMNS
+    assert tuple(tracks.columns) == TRACK_COLUMNS
+    head = (tracked / "tracks.csv").read_text().splitlines()[:12]
+    assert any(line.startswith("# version:") for line in head)
+    assert any(line.startswith("# inputs_sha256:") for line in head)
+    for png in ("contact_sheet.png", "stabilization_residuals.png", "H_z_ice.png"):
+        assert cv2.imread(str(tracked / "qa" / png)) is not None
+
+
+def test_stabilization_matches_truth_across_the_daylight_cycle(scene, tracked):
+    _, _, truth = scene
+    errors = stabilization_errors(truth, read_csv(tracked / "stabilization.csv"),
+                                  static_grid(W, H))
+    rms = math.sqrt(np.mean(np.square(list(errors.values()))))
+    assert len(errors) >= 18
+    assert rms < 0.3  # the issue's target across the daylight cycle
+    assert max(errors.values()) < 0.3
+
+
+def test_bad_frames_flagged_with_precision_and_recall(scene, tracked):
+    _, _, truth = scene
+    stab = read_csv(tracked / "stabilization.csv")
+    precision, recall = flag_scores(truth, stab)
+    assert precision >= 0.95 and recall >= 0.95
+    flags = dict(zip(stab["frame"], stab["flag"], strict=True))
+    expected = truth.drop_duplicates("frame").set_index("frame")["expected_flag"]
+    for frame, why in expected.items():
+        if why != "ok":
+            assert flags[frame].startswith(why), (frame, why, flags[frame])
+
+
+def test_H_and_z_ice_match_truth(scene, tracked):
+    _, _, truth = scene
+    errors = track_errors(truth, read_csv(tracked / "tracks.csv"))
+    assert errors["H_rms_m"] < 0.005 and errors["z_rms_m"] < 0.01
+    assert errors["n_ok"] >= 0.9 * errors["n_good_frames_rows"]
+    tracks = read_csv(tracked / "tracks.csv")
+    flagged = tracks[tracks["flag"] != "ok"]
+    assert flagged["H_m"].isna().all()  # a flagged value is NaN, never a guess
+
+
+def test_stabilize_in_parallel_batches_equals_serial(scene, tracked, tmp_path):
+    _, site_path, _ = scene
+    run_stabilize(load_timelapse_site(site_path), tmp_path, workers=2)
+    serial = read_csv(tracked / "stabilization.csv").set_index("frame")
+    batched = read_csv(tmp_path / "stabilization.csv").set_index("frame").loc[serial.index]
+    assert (batched["flag"] == serial["flag"]).all()
+    ok = serial["flag"] == "ok"
+    cols = [f"m{r}{c}" for r in range(3) for c in range(3)]
+    assert np.allclose(batched.loc[ok, cols], serial.loc[ok, cols], atol=1e-6)
+
+
+def test_manual_picks_override_validate_and_export(scene, tracked, tmp_path):
+    _, site_path, truth = scene
+    export = read_csv(tracked / "picks_export.csv")
+    assert tuple(export.columns) == ("frame", "cone", "point", "x_px", "y_px")
+    # Exported picks are in each frame's own pixels: a truth point mapped by the inverse
+    # of that frame's true matrix must agree with them.
+    stab = read_csv(tracked / "stabilization.csv").set_index("frame")
+    frame = stab.index[stab["flag"] == "ok"][5]
+    row = truth[(truth["frame"] == frame) & (truth["cone"] == "cone-1")].iloc[0]
+    m = row[[f"m{r}{c}" for r in range(3) for c in range(3)]].to_numpy(float).reshape(3, 3)
+    top = np.linalg.inv(m) @ [row["top_x_px"], row["top_y_px"], 1.0]
+    picked = export[(export["frame"] == frame) & (export["cone"] == "cone-1")
+                    & (export["point"] == "top")].iloc[0]
+    assert np.hypot(picked["x_px"] - top[0] / top[2], picked["y_px"] - top[1] / top[2]) < 0.5
+    # A person moves that top by 3 px: override uses it, validate reports it.
+    picks = tmp_path / "picks.csv"
+    picks.write_text("frame,cone,point,x_px,y_px\n"
+                     f"{frame},cone-1,top,{picked['x_px']},{picked['y_px'] - 3.0}\n")
+    site = load_timelapse_site(site_path)
+    run_track(site, tmp_path / "override", picks=picks)
+    tracks = read_csv(tmp_path / "override" / "tracks.csv")
+    over = tracks[(tracks["frame"] == frame) & (tracks["cone"] == "cone-1")].iloc[0]
+    assert over["flag"] == "manual"
+    assert over["top_y_px"] == pytest.approx(row["top_y_px"] - 3.0, abs=0.6)
+    paths = run_track(site, tmp_path / "validate", picks=picks, picks_mode="validate")
+    val = read_csv(paths["picks_validation"]).iloc[0]
+    assert val["tracked_y_px"] - val["pick_y_px"] == pytest.approx(3.0, abs=0.6)
+
+
+def test_occluded_point_is_flagged_not_wrong(scene, tmp_path):
+    src, _, truth = scene
+    work = tmp_path / "occluded"
+    (work / "frames").mkdir(parents=True)
+    for p in (src / "frames").iterdir():
+        (work / "frames" / p.name).write_bytes(p.read_bytes())
+    # OpenCV drops EXIF on writing: take the times from the file names instead.
+    (work / "site.toml").write_text((src / "site.toml").read_text().replace(
+        'timestamp = "exif"', 'timestamp = "IMG_%Y%m%d_%H%M%S"'))
+    site = load_timelapse_site(work / "site.toml")
+    good = truth[(truth["expected_flag"] == "ok") & (truth["cone"] == "cone-1")]
+    victim = good.iloc[len(good) // 2]
+    path = work / "frames" / victim["frame"]
+    img = cv2.imread(str(path))
+    cx, cy = round(victim["top_x_px"]), round(victim["top_y_px"])
+    cv2.circle(img, (cx, cy), 14, (40, 200, 240), -1)  # e.g. a bird or a glove
+    cv2.imwrite(str(path), img, [cv2.IMWRITE_JPEG_QUALITY, 92])
+    run_track(site, tmp_path / "out")
+    tracks = read_csv(tmp_path / "out" / "tracks.csv")
+    row = tracks[(tracks["frame"] == victim["frame"]) & (tracks["cone"] == "cone-1")].iloc[0]
+    assert row["flag"].startswith("top:")
+    assert math.isnan(row["top_y_px"]) and math.isnan(row["H_m"])
+    after = tracks[(tracks["cone"] == "cone-1") & (tracks["flag"] == "ok")]
+    later = pd.merge(after, good, on=["frame", "cone"], suffixes=("", "_t"))
+    later = later[later["time"] > row["time"]]
+    assert len(later) >= 3  # the tracker picks the point up again after the occlusion
+    assert np.abs(later["top_y_px"] - later["top_y_px_t"]).max() < 1.0
+
+
+def test_synthetic_scene_is_deterministic(scene, tmp_path):
+    src, _, truth = scene
+    again = synth_scene(tmp_path, n_frames=30, size=(W, H), seed=5)
+    t2 = read_csv(tmp_path / "truth.csv")
+    pd.testing.assert_frame_equal(truth, t2)
+    assert again.read_text() == (src / "site.toml").read_text()
+    name = truth["frame"].iloc[3]
+    assert (tmp_path / "frames" / name).read_bytes() == (src / "frames" / name).read_bytes()
+
+
+def test_cli_errors_are_one_line(tmp_path, capsys):
+    bad = tmp_path / "site.toml"
+    bad.write_text('[camera]\nframes = "nowhere"\n[camera.scale]\npoints_px = [[0, 0], '
+                   '[0, 100]]\nlength_m = 1.0\n[[cones]]\nname = "a"\ntop_px = [5, 5]\n'
+                   'left_base_px = [0, 10]\nright_base_px = [10, 10]\n')
+    assert cli_main(["track", str(bad), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "frames folder not found" in err and len(err.strip().splitlines()) == 1
+    assert cli_main(["synth-scene", "--out", str(tmp_path / "s"), "--size", "big"]) == 2

@@ -1,0 +1,82 @@
+"""Stabilisation on real frames (../shared Columbia Glacier AK10, 2009: fixed camera,
+moving glacier, static mountains). There is no truth for the drift: the tests check
+that every frame registers with a small residual on the static background, and that a
+frame warped by a known transform is recovered, alone and on top of its registration."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from dirtcone.timelapse.evaluate import read_csv
+from dirtcone.timelapse.frames import read_gray
+from dirtcone.timelapse.process import run_stabilize
+from dirtcone.timelapse.site import load_timelapse_site
+from dirtcone.timelapse.stabilize import Stabilizer, apply_matrix, polygon_mask
+
+pytestmark = pytest.mark.shared
+
+#: Mountains left, right and far (reference-frame px of the 3872x2592 frames).
+MASK = [[[0, 0], [1900, 0], [1900, 380], [1200, 390], [0, 360]],
+        [[2900, 190], [3872, 190], [3872, 470], [2900, 440]],
+        [[1800, 270], [3200, 270], [3200, 370], [1800, 370]]]
+
+
+@pytest.fixture(scope="module")
+def columbia(shared_dir):
+    folder = shared_dir / "data" / "timelapse" / "columbia_AK10_2009"
+    if not folder.is_dir():
+        pytest.skip("Columbia frames not in ../shared")
+    return sorted(folder.glob("*.JPG"))
+
+
+def test_stabilize_command_on_real_frames(columbia, tmp_path):
+    site = tmp_path / "site.toml"
+    site.write_text(f'[camera]\nframes = "{columbia[0].parent}"\ntimestamp = "exif"\n'
+                    f'timezone = "UTC"\nstatic_mask = {MASK}\n[camera.scale]\n'
+                    f'points_px = [[0.0, 0.0], [0.0, 100.0]]\nlength_m = 1.0\n')
+    run_stabilize(load_timelapse_site(site, require_cones=False), tmp_path / "out")
+    stab = read_csv(tmp_path / "out" / "stabilization.csv")
+    assert len(stab) == 8
+    assert stab["time"].iloc[0].startswith("2009-08-03T05:54:10")
+    # Two of these mornings are bad, seen by eye: 08-05 is hazy (contrast halved) and on
+    # 08-07 a low cloud hides the mountain tops. Both are flagged, the six others pass.
+    flags = dict(zip(stab["frame"], stab["flag"], strict=True))
+    assert flags.pop("AK10_20090805_053410.JPG").startswith("low_contrast")
+    assert not flags.pop("AK10_20090807_053410.JPG").startswith("ok")
+    assert set(flags.values()) == {"ok"}
+    others = stab[(stab["flag"] == "ok") & (stab["model"] != "reference")]
+    assert others["residual_px"].max() < 0.5  # measured 0.17-0.34 px (daily frames)
+    assert others["inliers"].min() >= 12
+    # The camera drifts by about a pixel between days: a real motion was found.
+    shift = np.hypot(others["m02"], others["m12"])
+    assert shift.max() > 0.3
+
+
+def test_known_warp_recovered_alone_and_on_top_of_registration(columbia):
+    ref = read_gray(columbia[0])
+    frame = read_gray(columbia[3])
+    mask = polygon_mask(ref.shape, MASK)
+    angle = math.radians(0.06)
+    warp = np.array([[math.cos(angle), -math.sin(angle), 3.3],
+                     [math.sin(angle), math.cos(angle), -2.7], [0, 0, 1.0]])
+    warped = cv2.warpAffine(frame, warp[:2], frame.shape[::-1], flags=cv2.INTER_LANCZOS4)
+    # Alone: the frame is its own reference; the known warp is recovered.
+    own = Stabilizer(frame, mask)
+    points = np.array([(x, y) for x, y, _ in own.patches])
+    reg = own.register(warped)
+    d = np.linalg.norm(apply_matrix(reg.matrix, apply_matrix(warp, points)) - points, axis=1)
+    assert reg.ok and d.max() < 0.1
+    # On top of its registration to the reference frame: M(warped) = M(frame) warp^-1.
+    stab = Stabilizer(ref, mask)
+    base, again = stab.register(frame), stab.register(warped)
+    assert base.ok and again.ok
+    pts = np.array([(x, y) for x, y, _ in stab.patches])
+    d = np.linalg.norm(apply_matrix(again.matrix, apply_matrix(warp, pts))
+                       - apply_matrix(base.matrix, pts), axis=1)
+    # Each registration of these daily frames is uncertain by ~0.1-0.2 px (residual
+    # 0.2-0.3 px over ~30 inliers): the two agree to that, not to 0.1 px.
+    assert math.sqrt((d**2).mean()) < 0.35
