@@ -19,8 +19,12 @@ from dirtcone.timelapse.evaluate import (
     static_grid,
     track_errors,
 )
-from dirtcone.timelapse.process import STABILIZATION_COLUMNS, TRACK_COLUMNS, run_stabilize, \
-    run_track
+from dirtcone.timelapse.process import (
+    STABILIZATION_COLUMNS,
+    TRACK_COLUMNS,
+    run_stabilize,
+    run_track,
+)
 from dirtcone.timelapse.site import load_timelapse_site
 
 W, H = 640, 480

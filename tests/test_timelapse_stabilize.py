@@ -111,7 +111,7 @@ def test_model_fits_and_evidence():
     noisy = dst + rng.normal(0, 0.05, dst.shape)
     model, _, rms = select_model(src, noisy)
     assert model == "similarity" and rms < 0.08
-    shifted = src + [1.5, -0.5] + rng.normal(0, 0.05, src.shape)
+    shifted = src + np.array([1.5, -0.5]) + rng.normal(0, 0.05, src.shape)
     assert select_model(src, shifted)[0] == "translation"
 
 
