@@ -40,11 +40,11 @@ from dirtcone.timelapse.stabilize import (
     Registration,
     StabilizationOptions,
     Stabilizer,
-    _coarse,
     apply_matrix,
     default_static_mask,
     failed_registration,
     polygon_mask,
+    pyramid_down,
 )
 from dirtcone.timelapse.track import ConeTracker, TrackingOptions, height_m, ice_level_m
 
@@ -106,8 +106,8 @@ class Context:
                 f"only {len(self.stabilizer.patches)} textured patches (at least "
                 f"{options.stabilization.min_inliers} needed): widen [camera] static_mask "
                 f"to cover more rock or mountain", path=site.source)
-        self.stats_mask = _coarse(mask, self.stabilizer.scale)
-        self.reference_stats = frame_stats(_coarse(self.reference, self.stabilizer.scale),
+        self.stats_mask = self.stabilizer.coarse_mask
+        self.reference_stats = frame_stats(self.stabilizer.coarse(self.reference),
                                            self.stats_mask)
 
     def _find_reference(self, frames: FrameList) -> tuple[Frame, np.ndarray]:
@@ -124,7 +124,7 @@ class Context:
                     raise InputDataError(f"[camera] reference_frame cannot be used: {exc}",
                                          path=self.site.source) from None
                 continue
-            reason = check_quality(frame_stats(_coarse(gray, 0.25)), None,
+            reason = check_quality(frame_stats(pyramid_down(gray, 2)), None,
                                    self.options.quality)
             if reason is None:
                 return frame, gray
@@ -146,7 +146,8 @@ class Context:
                 f"size_changed ({gray.shape[1]}x{gray.shape[0]} px, reference "
                 f"{self.reference.shape[1]}x{self.reference.shape[0]} px)")
             return None, FrameOutcome(frame, reg, None)
-        stats = frame_stats(_coarse(gray, self.stabilizer.scale), self.stats_mask)
+        small = self.stabilizer.coarse(gray)
+        stats = frame_stats(small, self.stats_mask)
         reason = check_quality(stats, self.reference_stats, self.options.quality)
         if reason is not None:
             return None, FrameOutcome(frame, failed_registration(reason), stats)
@@ -154,7 +155,7 @@ class Context:
             reg = Registration(matrix=np.eye(3), model="reference", residual_px=0.0,
                                inliers=len(self.stabilizer.patches))
         else:
-            reg = self.stabilizer.register(gray, initial)
+            reg = self.stabilizer.register(gray, initial, small=small)
         return gray, FrameOutcome(frame, reg, stats)
 
 

@@ -50,7 +50,7 @@ class StabilizationOptions:
     """
 
     coarse_size_px: int = 1280
-    n_features: int = 3000
+    n_features: int = 1500
     refine: str = "ecc"
     n_patches: int = 80
     patch_half_px: int = 20
@@ -204,10 +204,20 @@ def select_model(src: np.ndarray, dst: np.ndarray, models=MODELS,
 # --------------------------------------------------------------------------- stabiliser
 
 
-def _coarse(image: np.ndarray, scale: float) -> np.ndarray:
-    if scale == 1.0:
-        return image
-    return cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+def pyramid_levels(shape: tuple[int, int], coarse_size_px: int) -> int:
+    """Number of halvings that bring the longest side to at most 1.5 x coarse_size_px."""
+    levels, side = 0, max(shape[:2])
+    while side > 1.5 * coarse_size_px:
+        side /= 2
+        levels += 1
+    return levels
+
+
+def pyramid_down(image: np.ndarray, levels: int) -> np.ndarray:
+    """``levels`` Gaussian pyramid halvings (cv2.pyrDown: blur + decimate, fast)."""
+    for _ in range(levels):
+        image = cv2.pyrDown(image)
+    return image
 
 
 class Stabilizer:
@@ -227,13 +237,13 @@ class Stabilizer:
                  options: StabilizationOptions = StabilizationOptions()):
         self.options = options
         self.shape = reference.shape[:2]
-        h, w = self.shape
-        self.scale = min(1.0, options.coarse_size_px / max(h, w))
+        self.levels = pyramid_levels(self.shape, options.coarse_size_px)
+        self.scale = 0.5 ** self.levels
         self.mask = (static_mask > 0).astype(np.uint8) * 255
-        self.coarse_mask = _coarse(self.mask, self.scale)
+        self.coarse_mask = np.where(self.coarse(self.mask) >= 128, 255, 0).astype(np.uint8)
         self.orb = cv2.ORB_create(nfeatures=options.n_features, fastThreshold=10)
         self.matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
-        ref_small = _coarse(reference, self.scale)
+        ref_small = self.coarse(reference)
         self.ref_kp, self.ref_desc = self.orb.detectAndCompute(ref_small, self.coarse_mask)
         self.ref_pts = np.float32([k.pt for k in self.ref_kp]) / self.scale
         # The frame's static region moves with the camera: look a little beyond the mask.
@@ -241,14 +251,17 @@ class Stabilizer:
         self.frame_mask = cv2.dilate(self.coarse_mask, np.ones((2 * grow + 1,) * 2, np.uint8))
         self.patches = self._select_patches(reference)
 
+    def coarse(self, image: np.ndarray) -> np.ndarray:
+        """The pyramid level of a full-resolution image that feature matching uses."""
+        return pyramid_down(image, self.levels)
+
     def _select_patches(self, reference: np.ndarray) -> list[tuple[float, float, np.ndarray]]:
         o = self.options
         margin = o.patch_half_px + 3 * o.search_px + 2
         inner = cv2.erode(self.mask, np.ones((2 * margin + 1,) * 2, np.uint8))
         inner[:margin], inner[-margin:], inner[:, :margin], inner[:, -margin:] = 0, 0, 0, 0
-        small_inner = _coarse(inner, self.scale)
-        small_inner = np.where(small_inner >= 255, 255, 0).astype(np.uint8)
-        small_ref = _coarse(reference, self.scale)
+        small_inner = np.where(self.coarse(inner) >= 255, 255, 0).astype(np.uint8)
+        small_ref = self.coarse(reference)
         spacing = max(4, int(math.sqrt(small_inner.astype(bool).sum() / max(1, o.n_patches))
                              * 0.8))
         corners = cv2.goodFeaturesToTrack(small_ref, maxCorners=o.n_patches,
@@ -269,11 +282,11 @@ class Stabilizer:
 
     # ------------------------------------------------------------------ stages
 
-    def coarse_transform(self, frame: np.ndarray) -> np.ndarray | None:
-        """Similarity (3x3, full-resolution px) from ORB matches, or None."""
+    def coarse_transform(self, small: np.ndarray) -> np.ndarray | None:
+        """Similarity (3x3, full-resolution px) from ORB matches on the frame's pyramid
+        level ``small`` (:meth:`coarse`), or None."""
         if self.ref_desc is None or len(self.ref_kp) < 8:
             return None
-        small = _coarse(frame, self.scale)
         kp, desc = self.orb.detectAndCompute(small, self.frame_mask)
         if desc is None or len(kp) < 8:
             return None
@@ -291,12 +304,12 @@ class Stabilizer:
         return np.vstack([m, [0.0, 0.0, 1.0]])
 
     def _match_patch(self, frame: np.ndarray, m: np.ndarray, cx: float, cy: float,
-                     tpl: np.ndarray, search: int) -> tuple[float, float] | None:
+                     tpl: np.ndarray, search: int, refine: str) -> tuple[float, float] | None:
         """Offset (dx, dy) [reference px] of the patch at (cx, cy) in the warped frame."""
         ph = self.options.patch_half_px
         size = 2 * (ph + search) + 1
         window = warp_window(frame, m, cx - ph - search, cy - ph - search, size, size)
-        if self.options.refine == "ecc":
+        if refine == "ecc":
             score = cv2.matchTemplate(window, tpl, cv2.TM_CCOEFF_NORMED)
             _, peak, _, (ix, iy) = cv2.minMaxLoc(score)
             if peak < 0.5 or not (0 < ix < score.shape[1] - 1 and 0 < iy < score.shape[0] - 1):
@@ -318,13 +331,15 @@ class Stabilizer:
             return None
         return x - search, y - search
 
-    def register(self, frame: np.ndarray, initial: np.ndarray | None = None) -> Registration:
-        """Register one full-resolution grey frame to the reference frame."""
+    def register(self, frame: np.ndarray, initial: np.ndarray | None = None, *,
+                 small: np.ndarray | None = None) -> Registration:
+        """Register one full-resolution grey frame to the reference frame (``small``: its
+        pyramid level, when the caller already has it)."""
         o = self.options
         if frame.shape[:2] != self.shape:
             return failed_registration(f"size_changed ({frame.shape[1]}x{frame.shape[0]} "
                                        f"vs reference {self.shape[1]}x{self.shape[0]})")
-        m = self.coarse_transform(frame)
+        m = self.coarse_transform(self.coarse(frame) if small is None else small)
         search = o.search_px
         if m is None:
             if initial is None or not np.all(np.isfinite(initial)):
@@ -333,11 +348,13 @@ class Stabilizer:
             m, search = initial, 3 * o.search_px
         if o.refine == "none":
             return self._fit(m, None, None, coarse_only=True)
-        src, dst = None, None
-        for _ in range(2):
+        # Pass 1 brings the estimate to a fraction of a pixel with cheap NCC peaks; pass 2
+        # (and a third if it still moved) refines with the chosen method.
+        passes = ["ncc", o.refine, o.refine] if o.refine == "ecc" else ["ncc", "ncc"]
+        for refine in passes:
             ref_pts, frame_pts = [], []
             for cx, cy, tpl in self.patches:
-                off = self._match_patch(frame, m, cx, cy, tpl, search)
+                off = self._match_patch(frame, m, cx, cy, tpl, search, refine)
                 if off is None:
                     continue
                 ref_pts.append((cx, cy))
@@ -354,7 +371,7 @@ class Stabilizer:
                 return reg
             update = apply_matrix(reg.matrix, src) - apply_matrix(m, src)
             m, search = reg.matrix, o.search_px
-            if np.abs(update).max() < 0.3:
+            if refine == "ecc" and np.abs(update).max() < 0.3:
                 break
         return reg
 
