@@ -43,7 +43,8 @@ def test_stabilize_command_on_real_frames(columbia, tmp_path):
     assert len(stab) == 8
     assert stab["time"].iloc[0].startswith("2009-08-03T05:54:10")
     # Two of these mornings are bad, seen by eye: 08-05 is hazy (contrast halved) and on
-    # 08-07 a low cloud hides the mountain tops. Both are flagged, the six others pass.
+    # 08-07 a low cloud hides the mountain tops (too few static points agree). Both are
+    # flagged, the six others pass.
     flags = dict(zip(stab["frame"], stab["flag"], strict=True))
     assert flags.pop("AK10_20090805_053410.JPG").startswith("low_contrast")
     assert not flags.pop("AK10_20090807_053410.JPG").startswith("ok")

@@ -191,7 +191,7 @@ class QualityThresholds:
 
     dark_median: float = 30.0
     saturated_fraction: float = 0.25
-    sharpness_ratio: float = 0.45
+    sharpness_ratio: float = 0.25
     contrast_ratio: float = 0.55
 
 

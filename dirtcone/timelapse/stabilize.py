@@ -45,8 +45,9 @@ class StabilizationOptions:
     (coarse features only, upsampled). ``patch_half_px``, ``search_px``: half-size of
     the reference patches and the search radius around the predicted position
     [full-resolution px]. ``models``: the candidate motion models. A frame is flagged
-    when fewer than ``min_inliers`` static points agree or their RMS residual exceeds
-    ``max_residual_px``.
+    when fewer than ``min_inliers`` static points (or than ``min_inlier_fraction`` of the
+    reference patches: most of the static scene hidden by cloud or snow) agree, or their
+    RMS residual exceeds ``max_residual_px``.
     """
 
     coarse_size_px: int = 1280
@@ -58,6 +59,7 @@ class StabilizationOptions:
     models: tuple[str, ...] = MODELS
     ransac_threshold_px: float = 0.6
     min_inliers: int = 12
+    min_inlier_fraction: float = 0.4
     max_residual_px: float = 0.5
     residual_floor_px: float = 0.02
 
@@ -384,9 +386,10 @@ class Stabilizer:
                                     maxIters=2000, confidence=0.999)
         keep = inl.ravel().astype(bool) if inl is not None else np.zeros(len(src), bool)
         n_in = int(keep.sum())
-        if n_in < o.min_inliers:
-            return failed_registration(f"stabilization_failed (only {n_in} of {len(src)} "
-                                       f"static points agree on one motion)")
+        if n_in < max(o.min_inliers, o.min_inlier_fraction * len(self.patches)):
+            return failed_registration(f"stabilization_failed (only {n_in} of "
+                                       f"{len(self.patches)} static points agree on one "
+                                       f"motion)")
         model, matrix, rms = select_model(src[keep], dst[keep], o.models, o.residual_floor_px)
         flag = "ok"
         if rms > o.max_residual_px:

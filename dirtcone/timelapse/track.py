@@ -34,12 +34,15 @@ from dirtcone.timelapse.stabilize import subpixel_peak, warp_window
 @dataclasses.dataclass(frozen=True)
 class TrackingOptions:
     """Options of :class:`PointTracker` (sizes as fractions of the cone's base width,
-    bounded below by the ``min_*`` values [px])."""
+    bounded by the ``min_*`` and ``max_*`` values [px]: a larger template adds little
+    precision and costs time)."""
 
     template_fraction: float = 0.16
     search_fraction: float = 0.12
     min_template_half_px: int = 8
+    max_template_half_px: int = 32
     min_search_px: int = 6
+    max_search_px: int = 32
     highpass_sigma_px: float = 4.0
     anchor_peak: float = 0.85
     refresh_peak: float = 0.92
@@ -212,8 +215,10 @@ class ConeTracker:
                  options: TrackingOptions = TrackingOptions()):
         self.name = name
         width = abs(points["right_base"][0] - points["left_base"][0])
-        th = max(options.min_template_half_px, round(options.template_fraction * width))
-        search = max(options.min_search_px, round(options.search_fraction * width))
+        th = min(options.max_template_half_px,
+                 max(options.min_template_half_px, round(options.template_fraction * width)))
+        search = min(options.max_search_px,
+                     max(options.min_search_px, round(options.search_fraction * width)))
         self.points = {p: PointTracker(reference, x, y, template_half_px=th, search_px=search,
                                        options=options)
                        for p, (x, y) in points.items()}

@@ -1,0 +1,354 @@
+"""Time-lapse benchmark: accuracy on synthetic truth, speed at 4608x3456 beside the JPEG
+decode time, memory against the number of frames, speed against accuracy over methods
+and pyramid levels, and the failure envelope (shake, light, occlusion, blur).
+
+    python benchmarks/bench_timelapse.py [--quick] [--work benchmarks/out/timelapse]
+
+Prints every figure it measures and writes PNG charts to docs/figures/. The full-
+resolution frames take about a minute to render and are cached under --work.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from dirtcone.commands.synth_scene import synth_scene
+from dirtcone.timelapse.evaluate import (
+    MATRIX_COLUMNS,
+    flag_scores,
+    read_csv,
+    stabilization_errors,
+    static_grid,
+    track_errors,
+)
+from dirtcone.timelapse.frames import check_quality, discover_frames, frame_stats
+from dirtcone.timelapse.process import Context, ProcessOptions, run_track
+from dirtcone.timelapse.site import load_timelapse_site
+from dirtcone.timelapse.stabilize import (
+    StabilizationOptions,
+    Stabilizer,
+    apply_matrix,
+    polygon_mask,
+    pyramid_down,
+)
+from dirtcone.timelapse.synthetic import SceneRenderer, SceneSpec, render_scene
+from dirtcone.timelapse.track import ConeTracker
+
+REPO = Path(__file__).resolve().parents[1]
+FIGURES = REPO / "docs" / "figures"
+
+
+def accuracy(work: Path, n_frames: int) -> dict:
+    """Constant light and the daylight cycle, 960x720 (the sample site's scale)."""
+    results = {}
+    for label, daylight in (("constant light", False), ("daylight cycle", True)):
+        scene = work / f"scene_{'day' if daylight else 'const'}"
+        if scene.exists():
+            shutil.rmtree(scene)
+        synth_scene(scene, n_frames=n_frames, size=(960, 720), seed=11, daylight=daylight)
+        out = scene / "out"
+        t0 = time.perf_counter()
+        run_track(load_timelapse_site(scene / "site.toml"), out)
+        wall = time.perf_counter() - t0
+        truth = read_csv(scene / "truth.csv")
+        stab = read_csv(out / "stabilization.csv")
+        errs = stabilization_errors(truth, stab, static_grid(960, 720))
+        ok = stab[(stab["flag"] == "ok") & (stab["model"] != "reference")]
+        precision, recall = flag_scores(truth, stab)
+        tr = track_errors(truth, read_csv(out / "tracks.csv"))
+        results[label] = {
+            "frames": len(stab), "accepted_frames": len(errs),
+            "stab_error_rms_px": math.sqrt(np.mean(np.square(list(errs.values())))),
+            "stab_error_max_px": max(errs.values()),
+            "reported_residual_median_px": float(ok["residual_px"].median()),
+            "models": ok["model"].value_counts().to_dict(),
+            "flag_precision": precision, "flag_recall": recall,
+            "H_rms_cm": 100 * tr["H_rms_m"], "z_ice_rms_cm": 100 * tr["z_rms_m"],
+            "values_accepted": f"{tr['n_ok']}/{tr['n_good_frames_rows']}",
+            "px_per_m": load_timelapse_site(scene / "site.toml").camera.scale.px_per_m,
+            "track_wall_s": wall}
+    print("\n== Accuracy on synthetic truth (960x720, seed 11) ==")
+    for label, r in results.items():
+        print(f"{label:15s}: stabilisation error vs truth RMS {r['stab_error_rms_px']:.3f} px "
+              f"(max {r['stab_error_max_px']:.3f}), reported residual median "
+              f"{r['reported_residual_median_px']:.3f} px, models {r['models']}")
+        print(f"{'':15s}  H RMS {r['H_rms_cm']:.3f} cm, z_ice RMS {r['z_ice_rms_cm']:.3f} cm "
+              f"at {r['px_per_m']:.0f} px/m, values accepted {r['values_accepted']}, "
+              f"bad-frame flags precision {r['flag_precision']:.2f} recall "
+              f"{r['flag_recall']:.2f}, {r['frames']} frames in {r['track_wall_s']:.1f} s")
+    return results
+
+
+def full_resolution_scene(work: Path, n: int = 4) -> Path:
+    scene = work / "full_4608"
+    if (scene / "truth.csv").is_file() and len(list((scene / "frames").glob("*.jpg"))) == n:
+        return scene
+    spec = SceneSpec(width=4608, height=3456, n_frames=n, n_cones=3, seed=2,
+                     start="2019-06-07T09:00:00", step_frame=n // 2)
+    render_scene(scene, spec, z_ice_m=-0.002 * np.arange(n),
+                 height_m=0.2 + 0.001 * np.arange(n))
+    return scene
+
+
+def speed(scene: Path, repeats: int) -> dict:
+    site = load_timelapse_site(scene / "site.toml")
+    frames = discover_frames(site.frames_dir, timezone=site.camera.timezone)
+    ctx = Context(site, frames, ProcessOptions())
+    trackers = [ConeTracker(c.name, ctx.reference, c.points()) for c in site.cones]
+    t_grey, t_colour, t_work, t_stab, t_track = [], [], [], [], []
+    for _ in range(repeats):
+        for frame in frames.frames[1:]:
+            t0 = time.perf_counter()
+            cv2.imread(str(frame.path), cv2.IMREAD_GRAYSCALE)
+            t_grey.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            cv2.imread(str(frame.path))
+            t_colour.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            gray, outcome = ctx.process(frame, None)
+            t1 = time.perf_counter()
+            for tr in trackers:
+                tr.update(gray, outcome.registration.matrix)
+            t2 = time.perf_counter()
+            t_work.append(t2 - t0)
+            t_stab.append(t1 - t0)
+            t_track.append(t2 - t1)
+    med = {k: statistics.median(v) for k, v in (("decode_grey_s", t_grey),
+                                                 ("decode_colour_s", t_colour),
+                                                 ("per_frame_work_s", t_work),
+                                                 ("decode_checks_stabilise_s", t_stab),
+                                                 ("track_3_cones_s", t_track))}
+    med["ratio_to_grey_decode"] = med["per_frame_work_s"] / med["decode_grey_s"]
+    med["ratio_to_colour_decode"] = med["per_frame_work_s"] / med["decode_colour_s"]
+    print(f"\n== Speed at 4608x3456 (median of {len(t_work)} frame runs, 3 cones) ==")
+    print(f"JPEG decode, grey (luma only) : {med['decode_grey_s'] * 1000:7.1f} ms")
+    print(f"JPEG decode, colour (BGR)     : {med['decode_colour_s'] * 1000:7.1f} ms")
+    print(f"decode+checks+stabilise       : {med['decode_checks_stabilise_s'] * 1000:7.1f} ms")
+    print(f"track 3 cones (9 points)      : {med['track_3_cones_s'] * 1000:7.1f} ms")
+    print(f"whole per-frame work          : {med['per_frame_work_s'] * 1000:7.1f} ms = "
+          f"{med['ratio_to_grey_decode']:.2f}x the grey decode, "
+          f"{med['ratio_to_colour_decode']:.2f}x the colour decode (target <= 2x)")
+    return med
+
+
+def memory(work: Path, source: Path) -> dict:
+    """Peak RSS of `track` on the first 12 and on all frames of a scene (child process)."""
+    frames = sorted((source / "frames").iterdir())
+    out = {}
+    for n in (12, len(frames)):
+        scene = work / f"mem_{n}"
+        if scene.exists():
+            shutil.rmtree(scene)
+        (scene / "frames").mkdir(parents=True)
+        for p in frames[:n]:
+            shutil.copy(p, scene / "frames" / p.name)
+        shutil.copy(source / "site.toml", scene / "site.toml")
+        code = ("import resource, sys; from dirtcone.timelapse.process import run_track; "
+                "from dirtcone.timelapse.site import load_timelapse_site; "
+                f"run_track(load_timelapse_site('{scene}/site.toml'), '{scene}/out'); "
+                "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
+        rss = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
+                             text=True).stdout.split()[-1]
+        out[n] = int(rss) / 1024
+    print("\n== Memory (peak RSS of `track`, 960x720 frames) ==")
+    for n, mb in out.items():
+        print(f"{n:3d} frames: {mb:.0f} MiB")
+    return out
+
+
+def _truth_matrices(scene: Path) -> dict:
+    truth = read_csv(scene / "truth.csv").drop_duplicates("frame").set_index("frame")
+    return {f: truth.loc[f, MATRIX_COLUMNS].to_numpy(float).reshape(3, 3) for f in truth.index}
+
+
+def speed_vs_accuracy(scene: Path) -> list[dict]:
+    site = load_timelapse_site(scene / "site.toml")
+    frames = discover_frames(site.frames_dir, timezone=site.camera.timezone)
+    truth = _truth_matrices(scene)
+    ref = cv2.imread(str(frames.frames[0].path), cv2.IMREAD_GRAYSCALE)
+    mask = polygon_mask(ref.shape, site.camera.static_mask)
+    images = [(f.name, cv2.imread(str(f.path), cv2.IMREAD_GRAYSCALE)) for f in frames.frames[1:]]
+    grid = static_grid(4608, 3456)
+    rows = []
+    for refine in ("none", "ncc", "ecc"):
+        for coarse in (640, 1280, 2560):
+            st = Stabilizer(ref, mask, StabilizationOptions(refine=refine, coarse_size_px=coarse))
+            times, errs = [], []
+            for name, img in images:
+                t0 = time.perf_counter()
+                reg = st.register(img)
+                times.append(time.perf_counter() - t0)
+                d = apply_matrix(reg.matrix, grid) - apply_matrix(truth[name], grid)
+                errs.append(float(np.sqrt((d**2).sum(axis=1).mean())) if reg.ok else math.nan)
+            rows.append({"refine": refine, "coarse_px": max(st.coarse(ref).shape),
+                         "ms": 1000 * statistics.median(times),
+                         "error_px": math.sqrt(np.nanmean(np.square(errs)))})
+    print("\n== Stabilisation speed vs accuracy at 4608x3456 (3 frames, error vs truth) ==")
+    for r in rows:
+        print(f"refine={r['refine']:4s} pyramid level {r['coarse_px']:4d} px: "
+              f"{r['ms']:6.1f} ms/frame, error RMS {r['error_px']:.3f} px")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for refine, marker in (("none", "s"), ("ncc", "^"), ("ecc", "o")):
+        sel = [r for r in rows if r["refine"] == refine]
+        ax.plot([r["ms"] for r in sel], [r["error_px"] for r in sel], marker + "-",
+                label=f"refine={refine}")
+        for r in sel:
+            ax.annotate(f"{r['coarse_px']}", (r["ms"], r["error_px"]), fontsize=7,
+                        xytext=(3, 3), textcoords="offset points")
+    ax.set_xlabel("registration time per 4608x3456 frame [ms] (excl. decode)")
+    ax.set_ylabel("error vs truth at static points, RMS [px]")
+    ax.set_yscale("log")
+    ax.set_title("Stabilisation: speed vs accuracy (labels: pyramid level, px)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(FIGURES / "timelapse_speed_accuracy.png", dpi=110)
+    plt.close(fig)
+    return rows
+
+
+def failure_envelope() -> dict:
+    """Sweep one nuisance at a time on a 960x720 frame; a frame is either flagged or its
+    registration error vs truth is recorded."""
+    w, h = 960, 720
+    spec = SceneSpec(width=w, height=h, daylight=False, seed=4)
+    renderer = SceneRenderer(spec)
+    canvas = renderer.scene(12.0, [0.2, 0.2], 0.0, 0.5)
+    mask = polygon_mask((h, w), [[(0, 0), (w, 0), (w, 0.46 * h), (0, 0.46 * h)]])
+    grid = static_grid(w, h)
+    rng = np.random.default_rng(0)
+
+    def shoot(m, post=None):
+        img = renderer.camera_image(canvas, m).mean(axis=2)
+        if post is not None:
+            img = post(img)
+        img = img + rng.normal(0, 2.0, img.shape)
+        return np.clip(img, 0, 255).astype(np.uint8)
+
+    ref = shoot(np.eye(3))
+    ref_stats = None
+    sweeps = {
+        "shake [px]": [(a, lambda a=a: (np.array([[math.cos(math.radians(a / 40)),
+                                                    -math.sin(math.radians(a / 40)), 0.8 * a],
+                                                   [math.sin(math.radians(a / 40)),
+                                                    math.cos(math.radians(a / 40)), -0.6 * a],
+                                                   [0, 0, 1.0]]), None))
+                       for a in (0.5, 2, 5, 10, 20, 40, 80, 160)],
+        "light gain": [(g, lambda g=g: (np.array([[1, 0, 1.3], [0, 1, -0.7], [0, 0, 1.0]]),
+                                        lambda im: 255 * (np.clip(im, 0, 255) / 255) ** (1 / max(g, 0.3)) * g))
+                       for g in (1.0, 0.7, 0.5, 0.35, 0.25, 0.15, 0.08)],
+        "occluded fraction": [(f, lambda f=f: (np.array([[1, 0, 1.3], [0, 1, -0.7], [0, 0, 1]]),
+                                               lambda im: _occlude(im, f, 0.46 * h)))
+                              for f in (0.0, 0.2, 0.4, 0.6, 0.8, 0.9, 0.97)],
+        "blur sigma [px]": [(s, lambda s=s: (np.array([[1, 0, 1.3], [0, 1, -0.7], [0, 0, 1]]),
+                                             lambda im: cv2.GaussianBlur(im, (0, 0), s)
+                                             if s > 0 else im))
+                            for s in (0.0, 0.7, 1.5, 2.5, 4.0, 6.0)],
+    }
+    results = {}
+    stabilizers = {r: Stabilizer(ref, mask, StabilizationOptions(refine=r))
+                   for r in ("none", "ncc", "ecc")}
+    ref_stats = frame_stats(pyramid_down(ref, stabilizers["ecc"].levels), mask)
+    for name, cases in sweeps.items():
+        for refine, st in stabilizers.items():
+            rows = []
+            for value, make in cases:
+                m, post = make()
+                img = shoot(m, post)
+                reason = check_quality(frame_stats(img, mask), ref_stats)
+                reg = st.register(img)  # also when the checks flag it: what it would give
+                err = math.nan
+                if reg.ok:
+                    d = apply_matrix(reg.matrix, grid) - apply_matrix(m, grid)
+                    err = float(np.sqrt((d**2).sum(axis=1).mean()))
+                rows.append((value, err, reason or (None if reg.ok else reg.flag)))
+            results[(name, refine)] = rows
+    print("\n== Failure envelope (960x720; flagged frames show the flag, else the error) ==")
+    worst_accepted = 0.0
+    for (name, refine), rows in results.items():
+        cells = [f"{v:g}: " + (f"{e:.3f}px" if r is None else
+                               f"FLAG({r.split()[0]}; unchecked {e:.2f}px)")
+                 for v, e, r in rows]
+        print(f"{name:18s} {refine:4s} " + "  ".join(cells))
+        if refine == "ecc":
+            worst_accepted = max([worst_accepted] + [e for _, e, r in rows if r is None])
+    print(f"worst accepted error with ECC refinement over all sweeps: {worst_accepted:.3f} px")
+    _plot_envelope(results)
+    return {"worst_accepted_ecc_px": worst_accepted}
+
+
+def _occlude(img, fraction, band_bottom):
+    out = img.copy()
+    out[: int(band_bottom), : int(fraction * img.shape[1])] = 200.0
+    return out
+
+
+def _plot_envelope(results):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = sorted({k[0] for k in results})
+    fig, axes = plt.subplots(1, len(names), figsize=(4 * len(names), 3.6))
+    for ax, name in zip(axes, names, strict=True):
+        for refine, marker in (("none", "s"), ("ncc", "^"), ("ecc", "o")):
+            rows = results[(name, refine)]
+            x = [v for v, e, r in rows if r is None]
+            y = [e for v, e, r in rows if r is None]
+            ax.plot(x, y, marker + "-", label=f"{refine}: accepted")
+            xf = [v for v, e, r in rows if r is not None]
+            ax.plot(xf, [2.0] * len(xf), "rx", ms=9)
+            ax.plot(xf, [min(e, 2.5) if math.isfinite(e) else 2.5
+                         for v, e, r in rows if r is not None], marker, mfc="none",
+                    color="grey", ls="none")
+        ax.set_yscale("log")
+        ax.set_ylim(0.005, 3)
+        ax.axhline(0.3, color="grey", lw=0.8, ls="--")
+        ax.set_title(name + "\n(x: flagged; hollow: its error unflagged)", fontsize=9)
+        ax.set_xlabel(name)
+        if "shake" in name:
+            ax.set_xscale("log")
+    axes[0].set_ylabel("error vs truth of accepted frames [px]")
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(FIGURES / "timelapse_failure_envelope.png", dpi=100)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--work", default=str(REPO / "benchmarks" / "out" / "timelapse"))
+    parser.add_argument("--quick", action="store_true", help="fewer frames and repeats")
+    args = parser.parse_args(argv)
+    work = Path(args.work)
+    work.mkdir(parents=True, exist_ok=True)
+    FIGURES.mkdir(parents=True, exist_ok=True)
+    report = {"accuracy": accuracy(work, 24 if args.quick else 48)}
+    report["memory_MiB"] = memory(work, work / "scene_day")
+    report["failure_envelope"] = failure_envelope()
+    full = full_resolution_scene(work)
+    report["speed"] = speed(full, 1 if args.quick else 3)
+    report["speed_vs_accuracy"] = speed_vs_accuracy(full)
+    (work / "report.json").write_text(json.dumps(report, indent=2, default=str))
+    print(f"\nwrote {work / 'report.json'} and PNGs in {FIGURES}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
