@@ -172,7 +172,7 @@ def _truth_matrices(scene: Path) -> dict:
     return {f: truth.loc[f, MATRIX_COLUMNS].to_numpy(float).reshape(3, 3) for f in truth.index}
 
 
-def speed_vs_accuracy(scene: Path) -> list[dict]:
+def speed_vs_accuracy(scene: Path, repeats: int) -> list[dict]:
     site = load_timelapse_site(scene / "site.toml")
     frames = discover_frames(site.frames_dir, timezone=site.camera.timezone)
     truth = _truth_matrices(scene)
@@ -186,15 +186,19 @@ def speed_vs_accuracy(scene: Path) -> list[dict]:
             st = Stabilizer(ref, mask, StabilizationOptions(refine=refine, coarse_size_px=coarse))
             times, errs = [], []
             for name, img in images:
-                t0 = time.perf_counter()
-                reg = st.register(img)
-                times.append(time.perf_counter() - t0)
+                best = math.inf  # best of the repeats: the machine is shared
+                for _ in range(repeats):
+                    t0 = time.perf_counter()
+                    reg = st.register(img)
+                    best = min(best, time.perf_counter() - t0)
+                times.append(best)
                 d = apply_matrix(reg.matrix, grid) - apply_matrix(truth[name], grid)
                 errs.append(float(np.sqrt((d**2).sum(axis=1).mean())) if reg.ok else math.nan)
             rows.append({"refine": refine, "coarse_px": max(st.coarse(ref).shape),
                          "ms": 1000 * statistics.median(times),
                          "error_px": math.sqrt(np.nanmean(np.square(errs)))})
-    print("\n== Stabilisation speed vs accuracy at 4608x3456 (3 frames, error vs truth) ==")
+    print(f"\n== Stabilisation speed vs accuracy at 4608x3456 ({len(images)} frames, median "
+          f"of best-of-{repeats} times, error vs truth) ==")
     for r in rows:
         print(f"refine={r['refine']:4s} pyramid level {r['coarse_px']:4d} px: "
               f"{r['ms']:6.1f} ms/frame, error RMS {r['error_px']:.3f} px")
@@ -344,7 +348,7 @@ def main(argv=None) -> int:
     report["failure_envelope"] = failure_envelope()
     full = full_resolution_scene(work)
     report["speed"] = speed(full, 1 if args.quick else 3)
-    report["speed_vs_accuracy"] = speed_vs_accuracy(full)
+    report["speed_vs_accuracy"] = speed_vs_accuracy(full, 1 if args.quick else 3)
     (work / "report.json").write_text(json.dumps(report, indent=2, default=str))
     print(f"\nwrote {work / 'report.json'} and PNGs in {FIGURES}")
     return 0

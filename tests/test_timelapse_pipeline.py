@@ -87,6 +87,35 @@ def test_H_and_z_ice_match_truth(scene, tracked):
     tracks = read_csv(tracked / "tracks.csv")
     flagged = tracks[tracks["flag"] != "ok"]
     assert flagged["H_m"].isna().all()  # a flagged value is NaN, never a guess
+    assert flagged["z_ice_m"].isna().all()
+
+
+def test_camera_translation_is_caught_by_the_static_scale_object(tmp_path):
+    """A camera sinking 4 cm/day (its rods melting out): stabilisation on the far
+    background cannot see a translation, z_ice would be biased by the sink; the static
+    scale rod's apparent rise reveals it, and z_ice is flagged instead of wrong."""
+    site_path = synth_scene(tmp_path / "scene", n_frames=20, size=(W, H), seed=6,
+                            camera_sink_m_per_day=0.04, bad_frames=())
+    out = tmp_path / "out"
+    run_track(load_timelapse_site(site_path), out)
+    truth = read_csv(tmp_path / "scene" / "truth.csv")
+    tracks = read_csv(out / "tracks.csv").merge(truth, on=["frame", "cone"],
+                                                suffixes=("", "_t"))
+    check = read_csv(out / "scale_check.csv").merge(
+        truth.drop_duplicates("frame"), on="frame", suffixes=("", "_t"))
+    # The first checked frame is the reference (the night frame before it is skipped).
+    hours = pd.to_datetime(check["time"]) - pd.to_datetime(check["time"]).iloc[0]
+    sink_m = 0.04 * hours.dt.total_seconds() / 86400
+    ok = check["flag"].str.startswith(("ok", "near_field_shift"))
+    # The thin rod is tracked to about a pixel (6 mm at 153 px/m), within the 1 cm limit.
+    assert np.abs(check.loc[ok, "near_field_shift_m"] - sink_m[ok]).max() < 0.007
+    shifted = tracks[tracks["flag"].str.startswith("z_ice: near_field_shift")]
+    assert len(shifted) >= 4
+    assert shifted["z_ice_m"].isna().all() and shifted["H_m"].notna().all()
+    assert np.abs(shifted["H_m"] - shifted["H_m_t"]).max() < 0.005  # H is unaffected
+    kept = tracks[tracks["flag"] == "ok"]
+    # Below the 1 cm tolerance z_ice is kept, and off by no more than the sink.
+    assert np.abs(kept["z_ice_m"] - kept["z_ice_m_t"]).max() < 0.012
 
 
 def test_stabilize_in_parallel_batches_equals_serial(scene, tracked, tmp_path):

@@ -46,7 +46,13 @@ from dirtcone.timelapse.stabilize import (
     polygon_mask,
     pyramid_down,
 )
-from dirtcone.timelapse.track import ConeTracker, TrackingOptions, height_m, ice_level_m
+from dirtcone.timelapse.track import (
+    ConeTracker,
+    PointTracker,
+    TrackingOptions,
+    height_m,
+    ice_level_m,
+)
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +61,8 @@ STABILIZATION_COLUMNS = ("time", "frame", "model", *[f"m{r}{c}" for r in range(3
                          "residual_px", "inliers", "flag")
 TRACK_COLUMNS = ("time", "frame", "cone", "top_x_px", "top_y_px", "left_x_px", "left_y_px",
                  "right_x_px", "right_y_px", "H_m", "z_ice_m", "quality", "flag")
+SCALE_CHECK_COLUMNS = ("time", "frame", "p0_x_px", "p0_y_px", "p1_x_px", "p1_y_px",
+                       "near_field_shift_m", "flag")
 POINT_QUALITY_COLUMNS = ("time", "frame", "cone", "point", "x_px", "y_px", "peak",
                          "peak_ratio", "fb_error_px", "flag")
 
@@ -277,16 +285,31 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
     thumbs, validation = [], []
     paths = {k: out / f"{k}.csv" for k in ("stabilization", "tracks", "point_quality",
                                             "picks_export")}
+    near = (NearFieldCheck(site, ctx.reference, options.tracking)
+            if site.camera.scale.check_static else None)
     initial = None
-    with (_csv_out(paths["stabilization"], record, STABILIZATION_COLUMNS) as w_stab,
-          _csv_out(paths["tracks"], record, TRACK_COLUMNS) as w_track,
-          _csv_out(paths["point_quality"], record, POINT_QUALITY_COLUMNS) as w_point,
-          _csv_out(paths["picks_export"], record, PICK_COLUMNS) as w_picks):
+    if near is not None:
+        paths["scale_check"] = out / "scale_check.csv"
+    with contextlib.ExitStack() as stack:
+        w_stab, w_track, w_point, w_picks = (
+            stack.enter_context(_csv_out(paths[k], record, columns)) for k, columns in (
+                ("stabilization", STABILIZATION_COLUMNS), ("tracks", TRACK_COLUMNS),
+                ("point_quality", POINT_QUALITY_COLUMNS), ("picks_export", PICK_COLUMNS)))
+        w_scale = (stack.enter_context(_csv_out(paths["scale_check"], record,
+                                                SCALE_CHECK_COLUMNS))
+                   if near is not None else None)
         for index, frame in enumerate(frames.frames):
             gray, outcome = ctx.process(frame, initial)
             reg = outcome.registration
             w_stab.writerow(_stabilization_row(outcome))
             drawn = []
+            near_flag = None
+            if near is not None and reg.ok:
+                scale_results, shift_m, near_flag = near.update(gray, reg.matrix)
+                w_scale.writerow([frame.time.isoformat(), frame.name,
+                                  *[f"{v:.4f}" for r in scale_results
+                                    for v in (r.x_px, r.y_px)],
+                                  f"{shift_m:.5f}", near_flag])
             for cone in site.cones:
                 if not reg.ok:
                     w_track.writerow([frame.time.isoformat(), frame.name, cone.name,
@@ -313,6 +336,12 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                 h = float(height_m(top[1], left[1], right[1], px_per_m))
                 z = float(ice_level_m(left[1], right[1], ref_base_y[cone.name], px_per_m))
                 bad = [f"{p}: {f}" for p, f in flags.items() if f != "ok"]
+                if near_flag is not None and near_flag.startswith("near_field_shift") \
+                        and not bad:
+                    # H is a difference within the near field: a camera translation
+                    # leaves it (to first order); z_ice takes the whole shift.
+                    z = math.nan
+                    bad = [f"z_ice: {near_flag}"]
                 manual_used = [p for p in POINT_NAMES
                                if (frame.name, cone.name, p) in manual and picks_mode ==
                                "override" and frame.name != ref_name]
@@ -348,6 +377,37 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                        "tracked_y_px")) as w:
             w.writerows(validation)
     return paths
+
+
+class NearFieldCheck:
+    """Tracks the two scale points, which ``[camera.scale] check_static`` says stand
+    still, in stabilised coordinates. Stabilisation on the far static scene removes
+    camera rotation; a camera translation is left, and moves near objects by about its
+    own size in metres at their scale: the scale points' mean apparent vertical motion
+    [m] is that shift (positive: the near field appears to rise, as when the camera
+    sinks), and z_ice would be biased by as much."""
+
+    def __init__(self, site: TimelapseSite, reference: np.ndarray, options: TrackingOptions):
+        scale = site.camera.scale
+        half = min(options.max_template_half_px,
+                   max(options.min_template_half_px, round(0.04 * scale.distance_px)))
+        self.start = scale.points_px
+        self.limit_m = scale.max_near_field_shift_m
+        self.px_per_m = scale.px_per_m
+        self.trackers = [PointTracker(reference, x, y, template_half_px=half,
+                                      search_px=max(options.min_search_px, half),
+                                      options=options) for x, y in scale.points_px]
+
+    def update(self, gray: np.ndarray, matrix: np.ndarray) -> tuple[list, float, str]:
+        results = [t.update(gray, matrix) for t in self.trackers]
+        bad = [f"p{i}: {r.flag}" for i, r in enumerate(results) if not r.ok]
+        if bad:
+            return results, math.nan, "; ".join(bad)
+        dy = np.mean([r.y_px - y0 for r, (_, y0) in zip(results, self.start, strict=True)])
+        shift_m = float(-dy / self.px_per_m)
+        flag = "ok" if abs(shift_m) <= self.limit_m else (
+            f"near_field_shift ({100 * shift_m:+.1f} cm: camera translation?)")
+        return results, shift_m, flag
 
 
 def _safe_read(frame: Frame) -> np.ndarray | None:

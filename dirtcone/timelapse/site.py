@@ -28,15 +28,25 @@ POINT_NAMES: tuple[str, ...] = ("top", "left_base", "right_base")
 @dataclasses.dataclass(frozen=True)
 class ScaleConfig:
     """A known length in the scene: two points [px] on the reference frame and their
-    distance [m] (e.g. the two ends of a 1.5 m rod)."""
+    distance [m] (e.g. the two ends of a 1.5 m rod).
+
+    ``check_static = true`` says the scale object stands still (on rock, or a stake
+    fixed deep in the ice body): both points are then tracked after stabilisation, and
+    their apparent motion, which only a camera translation can cause, is reported; a
+    frame where it exceeds ``max_near_field_shift_m`` gets z_ice = NaN and a flag.
+    """
 
     points_px: tuple[Point, Point]
     length_m: float
+    check_static: bool = False
+    max_near_field_shift_m: float = 0.01
 
     def __post_init__(self):
         require(self.length_m > 0.0, "length_m", f"must be positive, got {self.length_m}")
         require(self.distance_px > 1.0, "points_px",
                 f"the two points must be more than 1 px apart, got {self.points_px}")
+        require(self.max_near_field_shift_m > 0, "max_near_field_shift_m",
+                f"must be positive, got {self.max_near_field_shift_m}")
 
     @property
     def distance_px(self) -> float:

@@ -61,6 +61,7 @@ class SceneSpec:
     jitter_deg: float = 0.01
     step_frame: int | None = -1  # -1: the middle frame; None: no step
     step_deg: tuple[float, float, float] = (0.25, 0.15, 0.12)  # pitch, yaw, roll
+    camera_sink_m_per_day: float = 0.0  # a camera TRANSLATION: the near field shifts
     noise_sigma: float = 2.0
     jpeg_quality: int = 92
     haze_frames: tuple[int, ...] = ()
@@ -193,8 +194,12 @@ class SceneRenderer:
         elevation = max(0.0, math.sin(math.pi * (hour - 4.5) / 17.0))
         return elevation, math.cos(math.pi * (hour - 4.5) / 17.0) * -1.0
 
-    def scene(self, hour: float, heights_m, lowering_m: float, day_phase: float) -> np.ndarray:
-        """Grey scene (canvas, reference coordinates + margin) before the camera."""
+    def scene(self, hour: float, heights_m, lowering_m: float, day_phase: float,
+              near_shift_px: float = 0.0) -> np.ndarray:
+        """Grey scene (canvas, reference coordinates + margin) before the camera.
+
+        ``near_shift_px``: apparent upward shift of the near field (ice, cones, rod) that
+        a camera sinking by a small distance causes; the far static scene stays put."""
         spec, m = self.spec, self.margin
         s = spec.scale_px_per_m
         shift = lowering_m * s
@@ -251,6 +256,11 @@ class SceneRenderer:
             img *= 1 - 0.18 * sun * np.clip(cloud, 0, 1)
             light = 0.45 + 0.55 * sun
             img *= light ** 0.35  # auto-exposure compensates most of the change
+        if near_shift_px:
+            shifted = cv2.warpAffine(img, np.float32([[1, 0, 0], [0, 1, -near_shift_px]]),
+                                     (self.cw, self.ch), flags=cv2.INTER_CUBIC,
+                                     borderMode=cv2.BORDER_REFLECT)
+            img = self.static * img + (1 - self.static) * shifted
         return img
 
     def camera_image(self, scene: np.ndarray, frame_to_ref: np.ndarray) -> np.ndarray:
@@ -357,7 +367,10 @@ def render_scene(out_dir: str | os.PathLike, spec: SceneSpec, *, z_ice_m, height
     for i, t in enumerate(times):
         lowering = -(z_ice_m[i] - z_ice_m[0])
         hour = t.hour + t.minute / 60
-        scene = renderer.scene(hour, heights[i], lowering, day_phase=i / max(1, n - 1))
+        sink_m = spec.camera_sink_m_per_day * (t - times[ref_index]).total_seconds() / 86400
+        near_shift = sink_m * spec.scale_px_per_m
+        scene = renderer.scene(hour, heights[i], lowering, day_phase=i / max(1, n - 1),
+                               near_shift_px=near_shift)
         img = renderer.camera_image(scene, motions[i])
         defect = expected[i]
         if defect == "dark":
@@ -388,6 +401,8 @@ def render_scene(out_dir: str | os.PathLike, spec: SceneSpec, *, z_ice_m, height
         base_level = z_ice_m[ref_index]
         for layout, h_m in zip(renderer.cones, heights[i], strict=True):
             top, left, right = renderer.cone_points(layout, h_m, lowering)
+            # Where the points appear (a camera translation moves them in the image).
+            top, left, right = ((x, y - near_shift) for x, y in (top, left, right))
             rows.append([t.isoformat(), name, layout.name, expected[i] or "ok",
                          *np.round(motions[i].ravel(), 10),
                          *top, *left, *right, h_m, z_ice_m[i] - base_level])
@@ -427,6 +442,7 @@ def _write_site(path: Path, spec: SceneSpec, renderer: SceneRenderer, ref_height
         "[camera.scale]",
         f"points_px = [[{sx0:.2f}, {sy0:.2f}], [{sx1:.2f}, {sy1:.2f}]]",
         "length_m = 1.5",
+        "check_static = true  # the synthetic rod stands still",
     ]
     for layout, h_m in zip(renderer.cones, ref_heights, strict=True):
         top, left, right = renderer.cone_points(layout, h_m, ref_lowering)
