@@ -252,7 +252,7 @@ def failure_envelope() -> dict:
                                                    [math.sin(math.radians(a / 40)),
                                                     math.cos(math.radians(a / 40)), -0.6 * a],
                                                    [0, 0, 1.0]]), None))
-                       for a in (0.5, 2, 5, 10, 20, 40, 80, 160)],
+                       for a in (0.5, 2, 5, 10, 20, 40, 80, 160, 320, 640)],
         "light gain": [(g, lambda g=g: (np.array([[1, 0, 1.3], [0, 1, -0.7], [0, 0, 1.0]]),
                                         lambda im: 255 * (np.clip(im, 0, 255) / 255) ** (1 / max(g, 0.3)) * g))
                        for g in (1.0, 0.7, 0.5, 0.35, 0.25, 0.15, 0.08)],
@@ -322,7 +322,7 @@ def _plot_envelope(results):
                          for v, e, r in rows if r is not None], marker, mfc="none",
                     color="grey", ls="none")
         ax.set_yscale("log")
-        ax.set_ylim(0.005, 3)
+        ax.set_ylim(0.0005, 3)
         ax.axhline(0.3, color="grey", lw=0.8, ls="--")
         ax.set_title(name + "\n(x: flagged; hollow: its error unflagged)", fontsize=9)
         ax.set_xlabel(name)
