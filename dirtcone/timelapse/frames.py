@@ -204,22 +204,26 @@ class FrameStats:
 
 
 def frame_stats(small: np.ndarray, mask: np.ndarray | None = None) -> FrameStats:
-    """Exposure, sharpness and contrast of a (downscaled) grey frame.
+    """Exposure, sharpness and contrast of a (downscaled) 8-bit grey frame; the median,
+    sharpness and contrast on the static region ``mask``, saturation on the whole frame.
 
     Sharpness is var(Laplacian) / var(image) on the static region: a ratio, so a change
     of exposure (gain) leaves it unchanged while blur lowers it. Contrast is the
     Michelson contrast (p95 - p5) / (p95 + p5): haze adds air light to both and lowers it.
     """
-    img = small.astype(np.float32)
-    values = img[mask > 0] if mask is not None else img.ravel()
-    lap = cv2.Laplacian(img, cv2.CV_32F, ksize=3)
-    lap_values = lap[mask > 0] if mask is not None else lap.ravel()
-    p5, p50, p95 = np.percentile(values, [5, 50, 95])
-    var = float(values.var())
-    return FrameStats(median=float(p50),
-                      saturated_fraction=float(np.mean(img >= 250)),
-                      sharpness=float(lap_values.var() / var) if var > 1e-6 else 0.0,
-                      contrast=float((p95 - p5) / (p95 + p5)) if p95 + p5 > 0 else 0.0)
+    hist_mask = None if mask is None else (mask > 0).astype(np.uint8)
+    # Percentiles from the 256-bin histogram (exact for 8-bit grey, and fast).
+    hist = cv2.calcHist([small], [0], hist_mask, [256], [0, 256]).ravel()
+    cdf = np.cumsum(hist) / max(1.0, hist.sum())
+    p5, p50, p95 = (float(np.searchsorted(cdf, q)) for q in (0.05, 0.5, 0.95))
+    _, std = cv2.meanStdDev(small, mask=hist_mask)
+    lap = cv2.Laplacian(small, cv2.CV_32F, ksize=3)
+    _, lap_std = cv2.meanStdDev(lap, mask=hist_mask)
+    var = float(std[0, 0]) ** 2
+    return FrameStats(median=p50,
+                      saturated_fraction=float(np.count_nonzero(small >= 250) / small.size),
+                      sharpness=float(lap_std[0, 0]) ** 2 / var if var > 1e-6 else 0.0,
+                      contrast=(p95 - p5) / (p95 + p5) if p95 + p5 > 0 else 0.0)
 
 
 def check_quality(stats: FrameStats, reference: FrameStats | None,

@@ -114,7 +114,7 @@ def warp_window(image: np.ndarray, frame_to_ref: np.ndarray, x0: float, y0: floa
         [[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
     ref_to_frame /= ref_to_frame[2, 2]
     flags = cv2.INTER_CUBIC | cv2.WARP_INVERSE_MAP
-    if np.allclose(ref_to_frame[2, :2], 0.0, atol=1e-12):
+    if abs(ref_to_frame[2, 0]) < 1e-12 and abs(ref_to_frame[2, 1]) < 1e-12:  # affine
         return cv2.warpAffine(image, ref_to_frame[:2], (width, height), flags=flags,
                               borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
     return cv2.warpPerspective(image, ref_to_frame, (width, height), flags=flags,
