@@ -42,7 +42,7 @@ class StabilizationOptions:
 
     ``coarse_size_px``: longest side of the pyramid level for feature matching [px].
     ``refine``: ``"ecc"`` (default), ``"ncc"`` (quadratic peak fit) or ``"none"``
-    (coarse features only, upsampled). ``patch_half_px``, ``search_px``: half-size of
+    (coarse features only, upsampled, and so without a residual check: for comparison). ``patch_half_px``, ``search_px``: half-size of
     the reference patches and the search radius around the predicted position
     [full-resolution px]. ``models``: the candidate motion models. A frame is flagged
     when fewer than ``min_inliers`` static points (or than ``min_inlier_fraction`` of the
@@ -311,27 +311,23 @@ class Stabilizer:
         ph = self.options.patch_half_px
         size = 2 * (ph + search) + 1
         window = warp_window(frame, m, cx - ph - search, cy - ph - search, size, size)
-        if refine == "ecc":
-            score = cv2.matchTemplate(window, tpl, cv2.TM_CCOEFF_NORMED)
-            _, peak, _, (ix, iy) = cv2.minMaxLoc(score)
-            if peak < 0.5 or not (0 < ix < score.shape[1] - 1 and 0 < iy < score.shape[0] - 1):
-                return None
-            warp = np.array([[1.0, 0.0, ix], [0.0, 1.0, iy]], np.float32)
+        score = cv2.matchTemplate(window, tpl, cv2.TM_CCOEFF_NORMED)
+        x, y, peak = subpixel_peak(score)
+        if peak < 0.5 or not (0 < x < score.shape[1] - 1 and 0 < y < score.shape[0] - 1):
+            return None
+        if refine == "ecc":  # from the integer peak: ECC needs no quadratic start
+            warp = np.array([[1.0, 0.0, round(x)], [0.0, 1.0, round(y)]], np.float32)
             try:
                 _, warp = cv2.findTransformECC(tpl, window, warp, cv2.MOTION_TRANSLATION,
                                                (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT,
                                                 50, 1e-4), None, 1)
             except cv2.error:
                 return None
-            dx, dy = float(warp[0, 2]) - search, float(warp[1, 2]) - search
-            if max(abs(dx), abs(dy)) > search:
-                return None
-            return dx, dy
-        score = cv2.matchTemplate(window, tpl, cv2.TM_CCOEFF_NORMED)
-        x, y, peak = subpixel_peak(score)
-        if peak < 0.5 or not (0 < x < score.shape[1] - 1 and 0 < y < score.shape[0] - 1):
+            x, y = float(warp[0, 2]), float(warp[1, 2])
+        dx, dy = x - search, y - search
+        if max(abs(dx), abs(dy)) > search:
             return None
-        return x - search, y - search
+        return dx, dy
 
     def register(self, frame: np.ndarray, initial: np.ndarray | None = None, *,
                  small: np.ndarray | None = None) -> Registration:
@@ -348,8 +344,9 @@ class Stabilizer:
                 return failed_registration("stabilization_failed (too few feature matches "
                                            "on the static region)")
             m, search = initial, 3 * o.search_px
-        if o.refine == "none":
-            return self._fit(m, None, None, coarse_only=True)
+        if o.refine == "none":  # features only: no static-point residual to check
+            return Registration(matrix=m, model="similarity", residual_px=math.nan,
+                                inliers=0)
         # Pass 1 brings the estimate to a fraction of a pixel with cheap NCC peaks; pass 2
         # (and a third if it still moved) refines with the chosen method.
         passes = ["ncc", o.refine, o.refine] if o.refine == "ecc" else ["ncc", "ncc"]
@@ -368,7 +365,7 @@ class Stabilizer:
             # map them back to frame pixels to get (frame, reference) correspondences.
             src = apply_matrix(np.linalg.inv(m), np.array(frame_pts))
             dst = np.array(ref_pts)
-            reg = self._fit(m, src, dst)
+            reg = self._fit(src, dst)
             if not reg.ok:
                 return reg
             update = apply_matrix(reg.matrix, src) - apply_matrix(m, src)
@@ -377,11 +374,10 @@ class Stabilizer:
                 break
         return reg
 
-    def _fit(self, m: np.ndarray, src, dst, coarse_only: bool = False) -> Registration:
+    def _fit(self, src: np.ndarray, dst: np.ndarray) -> Registration:
+        """RANSAC-cleaned correspondences (frame -> reference px), the model chosen by
+        evidence, and the checks on inliers and residual."""
         o = self.options
-        if coarse_only:
-            return Registration(matrix=m, model="similarity", residual_px=math.nan,
-                                inliers=0, flag="ok")
         _, inl = cv2.findHomography(src, dst, cv2.RANSAC, o.ransac_threshold_px,
                                     maxIters=2000, confidence=0.999)
         keep = inl.ravel().astype(bool) if inl is not None else np.zeros(len(src), bool)
