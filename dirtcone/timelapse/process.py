@@ -318,6 +318,7 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                 results = trackers[cone.name].update(gray, reg.matrix)
                 xy = {p: (r.x_px, r.y_px) for p, r in results.items()}
                 flags = {p: r.flag for p, r in results.items()}
+                manual_used = []
                 for p in POINT_NAMES:
                     pick = manual.get((frame.name, cone.name, p))
                     if pick is None or frame.name == ref_name:
@@ -326,6 +327,7 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                     if picks_mode == "override":
                         xy[p], flags[p] = pick_ref, "ok"
                         trackers[cone.name].points[p].seed(gray, reg.matrix, *pick_ref)
+                        manual_used.append(p)
                     else:
                         validation.append([frame.name, cone.name, p, *pick_ref, *xy[p]])
                 for p, r in results.items():
@@ -342,9 +344,6 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                     # leaves it (to first order); z_ice takes the whole shift.
                     z = math.nan
                     bad = [f"z_ice: {near_flag}"]
-                manual_used = [p for p in POINT_NAMES
-                               if (frame.name, cone.name, p) in manual and picks_mode ==
-                               "override" and frame.name != ref_name]
                 flag = "; ".join(bad) if bad else ("manual" if manual_used else "ok")
                 quality = min(r.peak for r in results.values())
                 w_track.writerow([frame.time.isoformat(), frame.name, cone.name,
