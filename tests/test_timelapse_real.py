@@ -57,27 +57,42 @@ def test_stabilize_command_on_real_frames(columbia, tmp_path):
     assert shift.max() > 0.3
 
 
+def _rigid(angle_deg, tx, ty):
+    a = math.radians(angle_deg)
+    return np.array([[math.cos(a), -math.sin(a), tx], [math.sin(a), math.cos(a), ty],
+                     [0, 0, 1.0]])
+
+
 def test_known_warp_recovered_alone_and_on_top_of_registration(columbia):
     ref = read_gray(columbia[0])
-    frame = read_gray(columbia[3])
     mask = polygon_mask(ref.shape, MASK)
-    angle = math.radians(0.06)
-    warp = np.array([[math.cos(angle), -math.sin(angle), 3.3],
-                     [math.sin(angle), math.cos(angle), -2.7], [0, 0, 1.0]])
+    stab = Stabilizer(ref, mask)
+    pts = np.array([(x, y) for x, y, _ in stab.patches])
+    # Alone: a frame is its own reference; a known rotation + shift is recovered.
+    frame = read_gray(columbia[3])
+    warp = _rigid(0.06, 3.3, -2.7)
     warped = cv2.warpAffine(frame, warp[:2], frame.shape[::-1], flags=cv2.INTER_LANCZOS4)
-    # Alone: the frame is its own reference; the known warp is recovered.
     own = Stabilizer(frame, mask)
     points = np.array([(x, y) for x, y, _ in own.patches])
     reg = own.register(warped)
     d = np.linalg.norm(apply_matrix(reg.matrix, apply_matrix(warp, points)) - points, axis=1)
     assert reg.ok and d.max() < 0.1
-    # On top of its registration to the reference frame: M(warped) = M(frame) warp^-1.
-    stab = Stabilizer(ref, mask)
-    base, again = stab.register(frame), stab.register(warped)
-    assert base.ok and again.ok
-    pts = np.array([(x, y) for x, y, _ in stab.patches])
-    d = np.linalg.norm(apply_matrix(again.matrix, apply_matrix(warp, pts))
-                       - apply_matrix(base.matrix, pts), axis=1)
-    # Each registration of these daily frames is uncertain by ~0.1-0.2 px (residual
-    # 0.2-0.3 px over ~30 inliers): the two agree to that, not to 0.1 px.
-    assert math.sqrt((d**2).mean()) < 0.35
+    # On top of its registration to the reference frame: M(warped) = M(frame) warp^-1,
+    # for the good frames and two warps each, RMS over the static points.
+    rms = []
+    for k in (1, 3, 5, 6, 7):
+        frame = read_gray(columbia[k])
+        base = stab.register(frame)
+        assert base.ok
+        for warp in (_rigid(0.06, 3.3, -2.7), _rigid(-0.1, -5.2, 1.9)):
+            warped = cv2.warpAffine(frame, warp[:2], frame.shape[::-1],
+                                    flags=cv2.INTER_LANCZOS4)
+            again = stab.register(warped)
+            assert again.ok
+            d = np.linalg.norm(apply_matrix(again.matrix, apply_matrix(warp, pts))
+                               - apply_matrix(base.matrix, pts), axis=1)
+            rms.append(math.sqrt((d**2).mean()))
+    # Measured: median 0.05 px, the worst 0.23 px (where the two registrations of these
+    # daily frames, each uncertain by 0.1-0.2 px, choose different models).
+    assert np.median(rms) < 0.1
+    assert max(rms) < 0.3

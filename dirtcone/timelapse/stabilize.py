@@ -203,6 +203,13 @@ def select_model(src: np.ndarray, dst: np.ndarray, models=MODELS,
     return best[1], best[2], best[3]
 
 
+def _hull_area(points: np.ndarray) -> float:
+    """Area of the convex hull of (N, 2) points [px^2] (0 for fewer than 3)."""
+    if len(points) < 3:
+        return 0.0
+    return float(cv2.contourArea(cv2.convexHull(np.asarray(points, np.float32))))
+
+
 # --------------------------------------------------------------------------- stabiliser
 
 
@@ -252,6 +259,7 @@ class Stabilizer:
         grow = max(3, int(0.03 * max(ref_small.shape)))
         self.frame_mask = cv2.dilate(self.coarse_mask, np.ones((2 * grow + 1,) * 2, np.uint8))
         self.patches = self._select_patches(reference)
+        self.patch_hull_area = _hull_area(np.array([(x, y) for x, y, _ in self.patches]))
 
     def coarse(self, image: np.ndarray) -> np.ndarray:
         """The pyramid level of a full-resolution image that feature matching uses."""
@@ -264,11 +272,23 @@ class Stabilizer:
         inner[:margin], inner[-margin:], inner[:, :margin], inner[:, -margin:] = 0, 0, 0, 0
         small_inner = np.where(self.coarse(inner) >= 255, 255, 0).astype(np.uint8)
         small_ref = self.coarse(reference)
-        spacing = max(4, int(math.sqrt(small_inner.astype(bool).sum() / max(1, o.n_patches))
-                             * 0.8))
-        corners = cv2.goodFeaturesToTrack(small_ref, maxCorners=o.n_patches,
-                                          qualityLevel=0.01, minDistance=spacing,
+        # Candidates of any strength, then the best one per cell of a grid over the
+        # static region: patches spread over all of it (a model fitted to a cluster
+        # extrapolates badly) rather than piled on its few strongest edges.
+        corners = cv2.goodFeaturesToTrack(small_ref, maxCorners=20 * o.n_patches,
+                                          qualityLevel=0.01, minDistance=3,
                                           mask=small_inner, blockSize=5)
+        if corners is not None:
+            ys, xs = np.nonzero(small_inner)
+            if len(xs):
+                cell = max(4.0, math.sqrt(len(xs) / o.n_patches))
+                seen, kept = set(), []
+                for cx, cy in corners.reshape(-1, 2):  # strongest first
+                    key = (int((cx - xs.min()) // cell), int((cy - ys.min()) // cell))
+                    if key not in seen:
+                        seen.add(key)
+                        kept.append((cx, cy))
+                corners = np.array(kept[: 2 * o.n_patches], np.float32)
         patches = []
         if corners is None:
             return patches
@@ -386,7 +406,13 @@ class Stabilizer:
             return failed_registration(f"stabilization_failed (only {n_in} of "
                                        f"{len(self.patches)} static points agree on one "
                                        f"motion)")
-        model, matrix, rms = select_model(src[keep], dst[keep], o.models, o.residual_floor_px)
+        # A model with more freedom than a similarity extrapolates wildly outside the
+        # points that pin it down: allow it only where the inliers span most of the
+        # static region (their convex hull >= half that of all reference patches).
+        models = o.models
+        if _hull_area(dst[keep]) < 0.5 * self.patch_hull_area:
+            models = tuple(m for m in o.models if MODEL_PARAMETERS[m] <= 4) or o.models
+        model, matrix, rms = select_model(src[keep], dst[keep], models, o.residual_floor_px)
         flag = "ok"
         if rms > o.max_residual_px:
             flag = f"stabilization_failed (residual {rms:.2f} px > {o.max_residual_px} px)"
