@@ -64,6 +64,10 @@ def accuracy(work: Path, n_frames: int) -> dict:
         truth = read_csv(scene / "truth.csv")
         stab = read_csv(out / "stabilization.csv")
         errs = stabilization_errors(truth, stab, static_grid(960, 720))
+        # Where the cones are: below the static band, so the model is extrapolated.
+        cone_grid = np.array([(x, y) for x in np.linspace(48, 912, 10)
+                              for y in np.linspace(0.55 * 720, 0.9 * 720, 5)])
+        cone_errs = stabilization_errors(truth, stab, cone_grid)
         ok = stab[(stab["flag"] == "ok") & (stab["model"] != "reference")]
         precision, recall = flag_scores(truth, stab)
         tr = track_errors(truth, read_csv(out / "tracks.csv"))
@@ -71,6 +75,8 @@ def accuracy(work: Path, n_frames: int) -> dict:
             "frames": len(stab), "accepted_frames": len(errs),
             "stab_error_rms_px": math.sqrt(np.mean(np.square(list(errs.values())))),
             "stab_error_max_px": max(errs.values()),
+            "stab_error_at_cones_rms_px": math.sqrt(np.mean(np.square(list(
+                cone_errs.values())))),
             "reported_residual_median_px": float(ok["residual_px"].median()),
             "models": ok["model"].value_counts().to_dict(),
             "flag_precision": precision, "flag_recall": recall,
@@ -81,7 +87,8 @@ def accuracy(work: Path, n_frames: int) -> dict:
     print("\n== Accuracy on synthetic truth (960x720, seed 11) ==")
     for label, r in results.items():
         print(f"{label:15s}: stabilisation error vs truth RMS {r['stab_error_rms_px']:.3f} px "
-              f"(max {r['stab_error_max_px']:.3f}), reported residual median "
+              f"(max {r['stab_error_max_px']:.3f}; extrapolated to the cones' region "
+              f"{r['stab_error_at_cones_rms_px']:.3f}), reported residual median "
               f"{r['reported_residual_median_px']:.3f} px, models {r['models']}")
         print(f"{'':15s}  H RMS {r['H_rms_cm']:.3f} cm, z_ice RMS {r['z_ice_rms_cm']:.3f} cm "
               f"at {r['px_per_m']:.0f} px/m, values accepted {r['values_accepted']}, "

@@ -3,6 +3,7 @@ failures flagged rather than wrong."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -119,3 +120,40 @@ def test_default_mask_lies_above_the_cones():
     mask = default_static_mask((480, 640), [300.0, 280.0])
     rows = np.flatnonzero(mask.any(axis=1))
     assert rows.min() == 0 and rows.max() < 280 - 0.05 * 480
+
+
+@pytest.mark.parametrize(("nuisance", "mild", "severe"), [
+    ("shake_px", 5.0, 320.0),
+    ("blur_sigma_px", 0.4, 6.0),
+    ("occluded_fraction", 0.3, 0.9),
+    ("light_gain", 0.5, 0.1),
+])
+def test_past_the_failure_point_frames_are_flagged_not_wrong(scene, nuisance, mild, severe):
+    """The failure envelope in small: a mild nuisance is registered within 0.1 px, a
+    severe one is flagged (by the frame checks or the stabiliser), never accepted wrong."""
+    from dirtcone.timelapse.frames import check_quality, frame_stats
+
+    frame, ref, mask, stab = scene
+    ref_stats = frame_stats(ref, mask)
+
+    def outcome(value):
+        shift = value if nuisance == "shake_px" else 1.3
+        truth = np.array([[1, 0, 0.8 * shift], [0, 1, -0.6 * shift], [0, 0, 1.0]])
+        img = frame(truth, 7).astype(np.float32)
+        if nuisance == "blur_sigma_px":
+            img = cv2.GaussianBlur(img, (0, 0), value)
+        elif nuisance == "occluded_fraction":
+            img[: int(0.45 * H), : int(value * W)] = 200.0
+        elif nuisance == "light_gain":
+            img = img * value
+        img = np.clip(img, 0, 255).astype(np.uint8)
+        reason = check_quality(frame_stats(img, mask), ref_stats)
+        reg = stab.register(img)
+        if reason is None and reg.ok:
+            return None, _error_px(reg.matrix, truth)
+        return reason or reg.flag, None
+
+    flag, error = outcome(mild)
+    assert flag is None and error < 0.1
+    flag, error = outcome(severe)
+    assert flag is not None and error is None
