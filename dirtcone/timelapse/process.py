@@ -207,6 +207,16 @@ def _record(site: TimelapseSite, options: ProcessOptions, command: str | None,
                       extra=extra)
 
 
+def _discover(site: TimelapseSite) -> FrameList:
+    """The site's frames, with what discovery noticed logged."""
+    frames = discover_frames(site.frames_dir, timestamp=site.camera.timestamp,
+                             timezone=site.camera.timezone,
+                             expected_interval_s=site.camera.expected_interval_s)
+    for line in frames.report():
+        log.info(line)
+    return frames
+
+
 def _stabilize_batch(site: TimelapseSite, options: ProcessOptions,
                      frames: FrameList, batch: tuple[Frame, ...]) -> list[list]:
     ctx = Context(site, frames, options)
@@ -225,11 +235,7 @@ def run_stabilize(site: TimelapseSite, out_dir: str | os.PathLike, *,
     """Register every frame to the reference; write ``OUT/stabilization.csv`` and the
     residual plot ``OUT/qa/stabilization_residuals.png``."""
     out = Path(out_dir)
-    frames = discover_frames(site.frames_dir, timestamp=site.camera.timestamp,
-                             timezone=site.camera.timezone,
-                             expected_interval_s=site.camera.expected_interval_s)
-    for line in frames.report():
-        log.info(line)
+    frames = _discover(site)
     n_batches = max(1, workers or 1)
     size = math.ceil(len(frames.frames) / n_batches)
     batches = [frames.frames[i:i + size] for i in range(0, len(frames.frames), size)]
@@ -260,11 +266,7 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
     if picks_mode not in ("override", "validate"):
         raise InputDataError(f"picks mode must be 'override' or 'validate', got {picks_mode!r}")
     out = Path(out_dir)
-    frames = discover_frames(site.frames_dir, timestamp=site.camera.timestamp,
-                             timezone=site.camera.timezone,
-                             expected_interval_s=site.camera.expected_interval_s)
-    for line in frames.report():
-        log.info(line)
+    frames = _discover(site)
     ctx = Context(site, frames, options)
     cone_names = tuple(c.name for c in site.cones)
     manual: Picks = read_picks(picks, cones=cone_names) if picks is not None else {}
