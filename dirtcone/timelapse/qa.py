@@ -33,8 +33,10 @@ def thumbnail(frame: np.ndarray, matrix: np.ndarray | None, width_px: int,
             cv2.drawMarker(img, (round(x * s), round(y * s)), POINT_COLOURS[name],
                            cv2.MARKER_CROSS, 9, 1)
     colour = (255, 255, 255) if ok else (0, 0, 255)
-    cv2.putText(img, label[:60], (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 3)
-    cv2.putText(img, label[:60], (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, 1)
+    text = label[:60]
+    (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.4, 1)
+    cv2.rectangle(img, (0, 0), (tw + 8, th + 8), (0, 0, 0), -1)
+    cv2.putText(img, text, (4, th + 3), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, 1, cv2.LINE_AA)
     return img
 
 
