@@ -84,6 +84,7 @@ def accuracy(work: Path, n_frames: int) -> dict:
             "values_accepted": f"{tr['n_ok']}/{tr['n_good_frames_rows']}",
             "px_per_m": load_timelapse_site(scene / "site.toml").camera.scale.px_per_m,
             "track_wall_s": wall}
+    _plot_accuracy(work / "scene_day")
     print("\n== Accuracy on synthetic truth (960x720, seed 11) ==")
     for label, r in results.items():
         print(f"{label:15s}: stabilisation error vs truth RMS {r['stab_error_rms_px']:.3f} px "
@@ -95,6 +96,35 @@ def accuracy(work: Path, n_frames: int) -> dict:
               f"bad-frame flags precision {r['flag_precision']:.2f} recall "
               f"{r['flag_recall']:.2f}, {r['frames']} frames in {r['track_wall_s']:.1f} s")
     return results
+
+
+def _plot_accuracy(scene: Path) -> None:
+    """H(t) and z_ice(t): tracked against truth, daylight scene."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    truth = read_csv(scene / "truth.csv")
+    tracks = read_csv(scene / "out" / "tracks.csv").merge(truth, on=["frame", "cone"],
+                                                          suffixes=("", "_t"))
+    tracks["t"] = pd.to_datetime(tracks["time_t"])
+    fig, axes = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
+    for cone, g in tracks.groupby("cone"):
+        for ax, col in zip(axes, ("H_m", "z_ice_m"), strict=True):
+            line, = ax.plot(g["t"], 100 * g[col + "_t"], "-", lw=1, label=f"{cone} truth")
+            ax.plot(g["t"], 100 * g[col], "o", ms=3, color=line.get_color(),
+                    label=f"{cone} tracked")
+    axes[0].set_ylabel("H [cm]")
+    axes[1].set_ylabel("z_ice - z_ice(ref) [cm]")
+    axes[0].legend(fontsize=7, ncol=2)
+    axes[0].set_title("Tracked vs true H and z_ice (synthetic daylight cycle, 960x720; gaps: "
+                      "night and flagged frames)", fontsize=9)
+    fig.autofmt_xdate()
+    fig.tight_layout()
+    fig.savefig(FIGURES / "timelapse_accuracy.png", dpi=100)
+    plt.close(fig)
 
 
 def full_resolution_scene(work: Path, n: int = 4) -> Path:
