@@ -23,6 +23,9 @@ COMMAND_MODULES: tuple[str, ...] = (
     "reproduce",
     "weather",
     "fit_melt",
+    "stabilize",
+    "track",
+    "synth_scene",
 )
 
 
