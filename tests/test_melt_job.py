@@ -151,3 +151,49 @@ def test_outputs_never_overwrite_inputs(demo, capsys):
     assert (demo / "ablation.csv").read_bytes() == before
     rc = main(["weather", str(demo / "site.toml"), "--out", str(demo / "station.dat")])
     assert rc == 2 and "inputs are never overwritten" in capsys.readouterr().err
+
+
+def test_an_off_grid_stamp_does_not_hide_a_gap(demo, tmp_path):
+    # 10:00-15:59 UTC of 2019-06-10 deleted and the 16:00 record stamped 16:05: the gap is
+    # still found (the grid is the most common step) and fit-melt refuses to bridge it
+    from dirtcone.weather.qc import qc_summary
+    from dirtcone.weather.station import load_weather
+
+    dat = demo / "station.dat"
+    lines = dat.read_text().splitlines(keepends=True)
+    first = next(i for i, s in enumerate(lines) if s.startswith('"2019-06-10 10:00'))
+    last = next(i for i, s in enumerate(lines) if s.startswith('"2019-06-10 16:00'))
+    lines[last] = lines[last].replace("16:00:00", "16:05:00", 1)
+    moved_line = last + 1 - (last - first)  # its line once the rows before it are deleted
+    del lines[first:last]
+    dat.write_text("".join(lines))
+    ds = load_weather(demo / "site.toml")
+    s = qc_summary(ds)
+    assert s["nominal_interval_s"] == 600.0
+    assert s["off_grid_lines_dropped"] == [moved_line]
+    assert ["2019-06-10T09:50:00", "2019-06-10T16:10:00"] in s["gaps_utc"]
+    t = ds.time.values
+    gap = (t > np.datetime64("2019-06-10T09:50")) & (t < np.datetime64("2019-06-10T16:10"))
+    assert gap.sum() == 37 and np.all(np.isnan(ds.air_temperature.values[gap]))
+    assert np.all(np.diff(t).astype("timedelta64[s]").astype(int) == 600)
+    with pytest.raises(InputDataError, match=rf"station\.dat, line {moved_line + 1}, column "
+                                             r"'Tair_Avg': air_temperature has a gap of "
+                                             r"370 min \(2019-06-10 10:00:00"):
+        run_fit_melt(demo / "site.toml", demo / "ablation.csv", out=tmp_path / "f.json")
+    assert not (tmp_path / "f.json").exists()
+
+
+def test_forcing_refuses_intervals_that_do_not_join_up(demo):
+    # a series that skipped quality control (irregular axis): no value is held across a hole
+    from dirtcone.pipeline.melt_job import forcing_from_weather
+    from dirtcone.weather.readers import read_toa5
+
+    ds = read_toa5(demo / "station.dat")
+    keep = np.ones(ds.sizes["time"], bool)
+    keep[300:336] = False
+    ds = ds.isel(time=keep)
+    abl = read_ablation(demo / "ablation.csv")
+    line = int(ds.source_line.values[300])
+    with pytest.raises(InputDataError, match=rf"station\.dat, line {line}, column 'TIMESTAMP': "
+                                             r"the weather's time steps do not join up"):
+        forcing_from_weather(ds, abl)

@@ -290,3 +290,25 @@ def test_toa5_round_trip_property(tmp_path_factory, values):
     # QC never invents values: every finite output equals its input or was removed
     out = checked.air_temperature.values
     assert np.all(np.isnan(out) | (out == np.array(values)))
+
+
+def test_qc_keeps_the_grid_when_one_stamp_is_off_it(tmp_path):
+    rows = _rows(60)
+    rows = rows[:20] + rows[30:]                          # a 100-min gap
+    rows[35] = rows[35].replace(":00:00", ":05:00", 1).replace(":10:00", ":15:00", 1) \
+        .replace(":20:00", ":25:00", 1).replace(":30:00", ":35:00", 1) \
+        .replace(":40:00", ":45:00", 1).replace(":50:00", ":55:00", 1)  # 5 min late
+    path = _toa5(tmp_path, rows)
+    ds = quality_control(read_toa5(path))
+    s = qc_summary(ds)
+    assert s["nominal_interval_s"] == 600.0
+    assert s["n_off_grid_rows_dropped"] == 1 and s["off_grid_lines_dropped"] == [5 + 35]
+    assert s["n_gaps"] == 2 and s["n_time_steps"] == 60
+    flags = decode_flags(ds["air_temperature_qc"].values)
+    assert [i for i, f in enumerate(flags) if "no_record" in f] == [*range(20, 30), 45]
+    # a clock reset (many rows off the grid) is an error that names the first one
+    clean = _rows(50)
+    shifted = clean[:40] + [r.replace("0:00\"", "2:00\"") for r in clean[40:]]
+    with pytest.raises(InputDataError, match=r"reset\.dat, line 45, column 'TIMESTAMP': 10 of 50 "
+                                             r"timestamps are not on the logger's 600-s grid"):
+        quality_control(read_toa5(_toa5(tmp_path, shifted, name="reset.dat")))

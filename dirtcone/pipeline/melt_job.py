@@ -157,6 +157,19 @@ def forcing_from_weather(ds: xr.Dataset, ablation: Ablation, *,
                              column="time")
     sel = np.flatnonzero((ends > a0) & (starts < a1))
     sel = np.arange(max(sel[0] - 1, 0), min(sel[-1] + 2, times.size))
+    # the intervals must join up: a record that is missing or off the logger's grid would
+    # otherwise stretch one value across the hole
+    broken = np.flatnonzero(starts[sel[1:]] != ends[sel[:-1]])
+    if broken.size:
+        i = sel[int(broken[0]) + 1]
+        line = int(ds["source_line"].values[i]) if "source_line" in ds.coords else -1
+        raise InputDataError(f"the weather's time steps do not join up at {fmt(times[i])} UTC "
+                             f"(the previous record is at {fmt(times[i - 1])}, the logger's "
+                             f"interval is {step_s:g} s): the series has a gap or an off-grid "
+                             f"timestamp that quality control did not regularise; load it with "
+                             f"dirtcone.weather.station.load_weather",
+                             path=weather_path, line=line if line > 0 else None,
+                             column=ds["time"].attrs.get("source_column", "time"))
     notes: list[str] = []
     arrays: dict[str, np.ndarray | None] = {}
     max_gap = int(max_fill_gap_minutes * 60 // step_s)
@@ -181,7 +194,12 @@ def forcing_from_weather(ds: xr.Dataset, ablation: Ablation, *,
                        f"to {fmt(times[i1])} UTC) inside the observed period, longer than "
                        f"max_fill_gap_minutes = {max_fill_gap_minutes:g}")
                 if name in needed:
-                    line = int(ds["source_line"].values[i0]) if "source_line" in ds else -1
+                    lines = (ds["source_line"].values if "source_line" in ds.coords
+                             else np.full(times.size, -1))
+                    # a gap of missing rows has no line of its own: name where the file
+                    # resumes
+                    line = int(lines[i0]) if lines[i0] > 0 else int(
+                        lines[min(i1 + 1, times.size - 1)])
                     raise InputDataError(msg + ": melt cannot be modelled across it; split the "
                                          "ablation series or raise [weather.qc] "
                                          "max_fill_gap_minutes",

@@ -5,8 +5,11 @@
 links it through ``X.attrs["ancillary_variables"]``. Values that fail a check are
 replaced by NaN (the raw value is gone from the output, its flag says why); the one
 correction made is small negative shortwave at night, a known sensor offset, which is
-set to 0 and flagged. Missing rows (gaps in the time axis) become NaN rows flagged
-``no_record`` so that the axis is regular.
+set to 0 and flagged. The time axis is made regular on the logger's grid (its most common
+step, at its most common phase): missing rows (gaps) become NaN rows flagged
+``no_record``; a row stamped between the grid's times (a clock hiccup) cannot be placed on
+it and is dropped, its line listed in the summary (its grid slot is then a flagged gap);
+more than :data:`OFF_GRID_MAX_FRACTION` of such rows is an error naming the first one.
 
 :func:`qc_summary` says how much of each variable was flagged, and why.
 """
@@ -19,6 +22,7 @@ import numpy as np
 import pandas as pd
 import xarray as xr
 
+from dirtcone.errors import InputDataError
 from dirtcone.weather.site import QCConfig
 from dirtcone.weather.vocabulary import QUANTITIES, SHORTWAVE
 
@@ -38,6 +42,10 @@ FLAG = {name: np.uint8(1 << i) for i, name in enumerate(FLAG_MEANINGS)}
 BAD = (FLAG["missing_in_file"] | FLAG["no_record"] | FLAG["out_of_range"] | FLAG["spike"]
        | FLAG["stuck_sensor"])
 
+#: More rows off the logger's time grid than this fraction is an error, not a defect to
+#: drop (a clock reset or a change of interval: the file needs splitting).
+OFF_GRID_MAX_FRACTION = 0.01
+
 #: Spike thresholds for variables other than temperature (canonical units).
 _SPIKE_LIMITS = {"air_pressure": 5.0, "relative_humidity": 40.0}
 
@@ -46,7 +54,8 @@ def quality_control(ds: xr.Dataset, qc: QCConfig | None = None) -> xr.Dataset:
     """Check a series from :mod:`~dirtcone.weather.readers`; return it with flags.
 
     Checks, in order: timestamp order and duplicates (sorted; a repeated time keeps its
-    first row), gaps (regular axis, ``no_record``), missing values, range
+    first row), the time grid (the most common step and phase; rows off it dropped and
+    listed), gaps (regular axis, ``no_record``), missing values, range
     (:data:`~dirtcone.weather.vocabulary.QUANTITIES`), small negative shortwave (set to 0),
     spikes (departure from the 7-sample running median; temperature by ``qc.spike_K``),
     stuck sensors (``qc.stuck_samples`` equal non-zero values in a row).
@@ -77,28 +86,50 @@ def quality_control(ds: xr.Dataset, qc: QCConfig | None = None) -> xr.Dataset:
     row_flags[out_of_order[keep]] |= FLAG["timestamp_out_of_order"]
     row_flags[had_dup[keep]] |= FLAG["duplicate_timestamp"]
 
-    # --- regular axis ---
+    # --- regular axis: the most common step, on the most common phase ---
     t_kept = t_int[keep]
+    lines_kept = lines[keep]
     step_ns = None
     gaps = []
+    off_grid_lines: list[int] = []
     if t_kept.size >= 3:
         diffs = np.diff(t_kept)
         values, counts = np.unique(diffs, return_counts=True)
         step_ns = int(values[np.argmax(counts)])
-        if step_ns > 0 and np.all((t_kept - t_kept[0]) % step_ns == 0):
-            # integer arithmetic: np.arange on ns epochs would round through float64
-            full = t_kept[0] + step_ns * np.arange((t_kept[-1] - t_kept[0]) // step_ns + 1)
-            big = np.flatnonzero(diffs > step_ns)
-            gaps = [(int(t_kept[i]), int(t_kept[i + 1])) for i in big]
-            if full.size != t_kept.size:
-                idx = np.searchsorted(full, t_kept)
-                flags_full = np.full(full.size, FLAG["no_record"], np.uint8)
-                flags_full[idx] = row_flags
-                ds = ds.reindex(time=full.astype("datetime64[ns]"))
-                ds["source_line"] = ds["source_line"].fillna(-1).astype(np.int64)
-                row_flags = flags_full
-        else:
-            step_ns = None
+        phases, counts = np.unique(t_kept % step_ns, return_counts=True)
+        on_grid = (t_kept % step_ns) == phases[np.argmax(counts)]
+        if not on_grid.all():
+            off = np.flatnonzero(~on_grid)
+            off_grid_lines = [int(x) for x in lines_kept[off]]
+            if off.size > max(1, OFF_GRID_MAX_FRACTION * t_kept.size):
+                raise InputDataError(
+                    f"{off.size} of {t_kept.size} timestamps are not on the logger's "
+                    f"{step_ns / 1e9:g}-s grid (the first: "
+                    f"{str(np.datetime64(int(t_kept[off[0]]), 'ns'))[:19].replace('T', ' ')}): "
+                    f"the clock was "
+                    f"reset or the interval changed; split the file at that line or "
+                    f"resample it to one interval",
+                    path=ds.attrs.get("source_file"),
+                    line=off_grid_lines[0] if off_grid_lines[0] > 0 else None,
+                    column=_time_column(ds))
+            # a row between the grid's times cannot be placed on the axis: it is dropped
+            # (listed in the summary), and its grid slot becomes a flagged gap
+            ds = ds.isel(time=np.flatnonzero(on_grid))
+            row_flags = row_flags[on_grid]
+            t_kept = t_kept[on_grid]
+    if t_kept.size >= 2 and step_ns:
+        diffs = np.diff(t_kept)
+        # integer arithmetic: np.arange on ns epochs would round through float64
+        full = t_kept[0] + step_ns * np.arange((t_kept[-1] - t_kept[0]) // step_ns + 1)
+        big = np.flatnonzero(diffs > step_ns)
+        gaps = [(int(t_kept[i]), int(t_kept[i + 1])) for i in big]
+        if full.size != t_kept.size:
+            idx = np.searchsorted(full, t_kept)
+            flags_full = np.full(full.size, FLAG["no_record"], np.uint8)
+            flags_full[idx] = row_flags
+            ds = ds.reindex(time=full.astype("datetime64[ns]"))
+            ds["source_line"] = ds["source_line"].fillna(-1).astype(np.int64)
+            row_flags = flags_full
     out = ds.copy()
     summary: dict = {
         "n_records_in_file": int(n_in),
@@ -107,6 +138,8 @@ def quality_control(ds: xr.Dataset, qc: QCConfig | None = None) -> xr.Dataset:
         "n_out_of_order": int(out_of_order.sum()),
         "n_duplicate_rows_dropped": int(dup_dropped.size),
         "duplicate_lines_dropped": [int(x) for x in lines[dup_dropped][:20]],
+        "n_off_grid_rows_dropped": len(off_grid_lines),
+        "off_grid_lines_dropped": off_grid_lines[:20],
         "n_gaps": len(gaps),
         "longest_gap_s": (max(b - a for a, b in gaps) / 1e9) if gaps else 0.0,
         "gaps_utc": [[str(np.datetime64(a, "ns"))[:19], str(np.datetime64(b, "ns"))[:19]]
@@ -166,6 +199,10 @@ def quality_control(ds: xr.Dataset, qc: QCConfig | None = None) -> xr.Dataset:
                                          "spike_K": qc.spike_K,
                                          "stuck_samples": qc.stuck_samples})
     return out
+
+
+def _time_column(ds: xr.Dataset) -> str | None:
+    return ds["time"].attrs.get("source_column") or None
 
 
 def qc_summary(ds: xr.Dataset) -> dict:

@@ -322,7 +322,8 @@ def _to_dataset(path: Path, frame: pd.DataFrame, columns: Mapping[str, str],
             attrs["source_processing"] = processing[name]
         data_vars[cf] = ("time", np.asarray(converted, dtype=float), attrs)
     ds = xr.Dataset(data_vars, coords={
-        "time": ("time", times, {"standard_name": "time", "long_name": "time (UTC)"}),
+        "time": ("time", times, {"standard_name": "time", "long_name": "time (UTC)",
+                                 "source_column": tcol}),
         "source_line": ("time", lines.astype(np.int64),
                         {"long_name": "line of the row in the source file (1-based; -1: n/a)"}),
     })
