@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 
 import numpy as np
@@ -197,3 +198,41 @@ def test_forcing_refuses_intervals_that_do_not_join_up(demo):
     with pytest.raises(InputDataError, match=rf"station\.dat, line {line}, column 'TIMESTAMP': "
                                              r"the weather's time steps do not join up"):
         forcing_from_weather(ds, abl)
+
+
+@pytest.mark.parametrize("plot, match", [
+    ("fit.xyz", r"--plot .*fit\.xyz: unknown figure format '\.xyz'; use one of .*\.png"),
+    ("fit", r"--plot .*fit: the file name has no suffix"),
+    ("adir/", r"--plot .*adir/: is a folder"),
+    ("fit.pgf", r"unknown figure format '\.pgf'"),
+])
+def test_a_bad_plot_path_is_refused_before_anything_is_written(demo, tmp_path, capsys, plot,
+                                                               match):
+    out = tmp_path / "fx.json"
+    (tmp_path / "adir").mkdir(exist_ok=True)
+    rc = main(["fit-melt", str(demo / "site.toml"), "--ablation", "nonexistent.csv",
+               "--out", str(out), "--plot", str(tmp_path) + "/" + plot])
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err
+    assert re.search(match, err), err
+    assert not out.exists() and list((tmp_path / "adir").iterdir()) == []
+
+
+def test_the_plot_suffix_picks_the_format(demo, tmp_path):
+    run_fit_melt(demo / "site.toml", demo / "ablation.csv", out=tmp_path / "f.json",
+                 model="constant-T", bootstrap=0, plot=tmp_path / "fit.svg")
+    assert (tmp_path / "fit.svg").read_text()[:200].count("<svg") == 1
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+
+def test_a_failed_plot_leaves_no_fit_json(demo, tmp_path, monkeypatch):
+    import dirtcone.pipeline.plots_melt as plots
+
+    def broken(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(plots, "plot_melt_fit", broken)
+    with pytest.raises(OSError, match="disk full"):
+        run_fit_melt(demo / "site.toml", demo / "ablation.csv", out=tmp_path / "f.json",
+                     model="constant-T", bootstrap=0, plot=tmp_path / "fit.png")
+    assert not (tmp_path / "f.json").exists()

@@ -324,6 +324,10 @@ def run_fit_melt(site_path: str | os.PathLike, ablation_path: str | os.PathLike,
     """The ``fit-melt`` command: load, fit, write ``out`` (JSON) and optionally a plot."""
     if model != "auto":
         parse_model(model)  # fail before reading anything
+    if plot is not None:
+        from dirtcone.pipeline.plots_melt import check_plot_path
+
+        check_plot_path(plot)
     site = load_site(site_path)
     for target in (out, plot):
         if target is not None:
@@ -338,10 +342,10 @@ def run_fit_melt(site_path: str | os.PathLike, ablation_path: str | os.PathLike,
                 "model": model, "bootstrap": bootstrap},
         inputs=[site.path, site.weather_file, ablation.path], seeds={"bootstrap": seed},
         command=f"dirtcone fit-melt {site_path} --ablation {ablation_path} --model {model}")
-    write_json(out, result)
-    if plot is not None:
+    if plot is not None:  # drawn first: a failure leaves no fit.json without its figure
         from dirtcone.pipeline.plots_melt import plot_melt_fit
 
         plot_melt_fit(plot_data, plot, title=f"{site.site.name or site.path.stem}: "
                       f"{result['model']}")
+    write_json(out, result)
     return result
