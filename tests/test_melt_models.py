@@ -269,3 +269,16 @@ def test_measured_albedo_replaces_the_fitted_one(synth):
     with pytest.raises(ModelDomainError, match="needs the upwelling shortwave"):
         fit_melt("time-T+measured-albedo", MeltForcing(
             forcing.edges_s, forcing.shortwave_W_m2, forcing.air_temperature_C), t, z_true)
+
+
+def test_auto_says_when_it_excludes_a_model_it_cannot_identify(synth):
+    forcing, origin = synth
+    t, z, _ = _obs(forcing, origin, Truth(model="time-T"), seed=3)
+    # a steady wind: h0 + beta u is one constant, the wind model's parameters collapse
+    steady = MeltForcing(forcing.edges_s, forcing.shortwave_W_m2, forcing.air_temperature_C,
+                         wind_speed_m_s=np.full(forcing.shortwave_W_m2.size, 3.0))
+    sel = select_melt_model(steady, t, z, (t // 86400).astype(int), bootstrap=0)
+    wind = next(c for c in sel.candidates if c.model.name == "wind")
+    assert any("cannot be separated" in w for w in wind.warnings)
+    assert sel.chosen.model.name != "wind"
+    assert "; excluded wind (parameters cannot be separated by these data)" in sel.reason

@@ -612,8 +612,10 @@ def select_melt_model(forcing: MeltForcing, t_obs_s, z_obs_m, cv_groups, *,
     """``auto``: the simplest model whose cross-validated RMSE is within one standard error
     of the best (the one-standard-error rule): no more model than the data support.
 
-    Candidates whose forcing is missing (no wind) are skipped; "simplest" orders by the
-    number of parameters, then constant-T < time-T < wind.
+    Candidates whose forcing is missing (no wind) are skipped; candidates whose parameters
+    cannot be separated (or that could not be cross-validated) are excluded before the
+    rule, and the reason says so; "simplest" orders by the number of parameters, then
+    constant-T < time-T < wind.
     """
     fits = []
     skipped = []
@@ -630,8 +632,11 @@ def select_melt_model(forcing: MeltForcing, t_obs_s, z_obs_m, cv_groups, *,
     if not scored:
         raise ModelDomainError("auto needs leave-one-day-out cross-validation: the "
                                "observations must span at least 3 days")
-    ok = [f for f in scored
-          if not any("cannot be separated" in w for w in f.warnings)] or scored
+    unscored = [f.model.name for f in fits if f.cv_rmse_m is None]
+    separable = [f for f in scored
+                 if not any("cannot be separated" in w for w in f.warnings)]
+    ok = separable or scored
+    inseparable = [f.model.name for f in scored if f not in ok]
     best = min(ok, key=lambda f: f.cv_rmse_m)
     threshold = best.cv_rmse_m + (best.cv_rmse_se_m or 0.0)
     eligible = sorted((f for f in ok if f.cv_rmse_m <= threshold),
@@ -647,6 +652,14 @@ def select_melt_model(forcing: MeltForcing, t_obs_s, z_obs_m, cv_groups, *,
                   f"({best.model.name}: {best.cv_rmse_m * 1e3:.2f} +- "
                   f"{best.cv_rmse_se_m * 1e3:.2f} mm): the data do not support the extra "
                   f"complexity")
+    if inseparable:
+        reason += (f"; excluded {', '.join(inseparable)} (parameters cannot be separated by "
+                   f"these data)")
+    if not separable:
+        reason += "; no candidate's parameters can be separated by these data: treat the " \
+                  "choice with caution"
+    if unscored:
+        reason += f"; excluded {', '.join(unscored)} (too few days to cross-validate)"
     if skipped:
         reason += f"; skipped {', '.join(skipped)} (no wind speed in the forcing)"
     chosen = fit_melt(pick.model, forcing, t_obs_s, z_obs_m, cv_groups=cv_groups,
