@@ -58,6 +58,22 @@ def test_a_named_model_is_fitted_alone(demo, tmp_path):
     assert fit["model"] == "time-T+measured-albedo"
     assert set(fit["params"]) == {"h_eff_W_m2K"}
     assert len(fit["candidates"]) == 1 and fit["cv_rmse_m"] is not None
+    # no alpha_ice is fitted: the station's own albedo over the period stands in for it
+    from dirtcone.weather.station import load_weather
+
+    ds = load_weather(demo / "site.toml")
+    t0, t1 = (np.datetime64(x) for x in fit["period_utc"])
+    stamp = ds.time.values
+    inside = (stamp > t0) & (stamp <= t1)  # end-labelled 10-min means inside the period
+    sw_in = np.nanmean(ds.surface_downwelling_shortwave_flux_in_air.values[inside])
+    sw_out = np.nanmean(ds.surface_upwelling_shortwave_flux_in_air.values[inside])
+    albedo = fit["effective_albedo"]
+    assert albedo["value"] == pytest.approx(sw_out / sw_in, abs=2e-3)
+    assert albedo["value"] == pytest.approx(0.25, abs=0.01)  # the synthetic station's 0.25
+    assert albedo["source"].startswith("station-measured")
+    assert "effective_albedo" not in run_fit_melt(demo / "site.toml", demo / "ablation.csv",
+                                                  out=tmp_path / "g.json", model="time-T",
+                                                  bootstrap=0)
 
 
 def _ablation(tmp_path, text, name="obs.csv"):

@@ -312,6 +312,15 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
         "warnings": all_warnings,
         "candidates": [fit_summary(f) for f in candidates],
     }
+    if chosen.model.measured_albedo:
+        # the cone model downstream needs an ice albedo: the one the station measured
+        sw_in = forcing.mean(forcing.shortwave_W_m2, t0, t1)
+        sw_out = forcing.mean(forcing.upwelling_shortwave_W_m2, t0, t1)
+        result["effective_albedo"] = {
+            "value": 1.0 - (sw_in - sw_out) / sw_in if sw_in > 0 else None,
+            "source": "station-measured: 1 - sum(SW_in - SW_out) / sum(SW_in) over the "
+                      "observed period (the surface under the station's upward-facing "
+                      "pyranometer, not fitted)"}
     plot_data = {"times": ablation.times, "z_obs": ablation.z_ice_m,
                  "fits": {f.model.name: f.fitted_m for f in candidates},
                  "chosen": chosen.model.name}
