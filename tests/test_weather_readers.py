@@ -312,3 +312,27 @@ def test_qc_keeps_the_grid_when_one_stamp_is_off_it(tmp_path):
     with pytest.raises(InputDataError, match=r"reset\.dat, line 45, column 'TIMESTAMP': 10 of 50 "
                                              r"timestamps are not on the logger's 600-s grid"):
         quality_control(read_toa5(_toa5(tmp_path, shifted, name="reset.dat")))
+
+
+def test_stuck_rules_per_variable(tmp_path):
+    header = ('"TOA5","st","CR1000","1","os","prog","0","tab"\n'
+              '"TIMESTAMP","RECORD","Tair_Avg","SWin_Avg","Wspeed","Hum_Avg"\n'
+              '"TS","RN","Celsius","W/m2","m/s","%"\n'
+              '"","","Avg","Avg","WVc","Avg"\n')
+    t = pd.date_range("2019-06-07 00:10", periods=60, freq="10min")
+    rows = []
+    for i, x in enumerate(t):
+        wind = 0.0 if 10 <= i < 30 else 2.0 + 0.1 * np.sin(i)   # frozen for 200 min
+        sw = 0.0 if i < 40 else 50.0 + i                         # a long night
+        rh = 100.0 if i < 25 else 90.0 + 0.1 * i                 # fog
+        rows.append(f'"{x:%Y-%m-%d %H:%M:%S}",{i},{5 + 0.01 * i:.2f},{sw},{wind:.3f},{rh:.2f}')
+    ds = quality_control(read_toa5(_toa5(tmp_path, rows, header=header)),
+                         QCConfig(stuck_samples=12))
+    stuck = {name: [i for i, f in enumerate(decode_flags(ds[f"{name}_qc"].values))
+                    if "stuck_sensor" in f]
+             for name in ("wind_speed", "surface_downwelling_shortwave_flux_in_air",
+                          "relative_humidity", "air_temperature")}
+    assert stuck["wind_speed"] == list(range(10, 30))
+    assert np.all(np.isnan(ds.wind_speed.values[10:30]))
+    assert stuck["surface_downwelling_shortwave_flux_in_air"] == []
+    assert stuck["relative_humidity"] == [] and stuck["air_temperature"] == []

@@ -58,7 +58,8 @@ def quality_control(ds: xr.Dataset, qc: QCConfig | None = None) -> xr.Dataset:
     listed), gaps (regular axis, ``no_record``), missing values, range
     (:data:`~dirtcone.weather.vocabulary.QUANTITIES`), small negative shortwave (set to 0),
     spikes (departure from the 7-sample running median; temperature by ``qc.spike_K``),
-    stuck sensors (``qc.stuck_samples`` equal non-zero values in a row).
+    stuck sensors (``qc.stuck_samples`` equal values in a row; shortwave at 0 and humidity at
+    100 % exempt, wind at exactly 0 not: see :func:`_stuck`).
     """
     qc = qc or QCConfig()
     variables = [v for v in ds.data_vars if v in QUANTITIES]
@@ -171,7 +172,7 @@ def quality_control(ds: xr.Dataset, qc: QCConfig | None = None) -> xr.Dataset:
                 spike = np.abs(x - med) > limit
             flags[spike] |= FLAG["spike"]
             x[spike] = np.nan
-        stuck = _stuck(x, qc.stuck_samples)
+        stuck = _stuck(x, qc.stuck_samples, _stuck_exempt(name, x))
         flags[stuck] |= FLAG["stuck_sensor"]
         x[stuck] = np.nan
 
@@ -212,8 +213,24 @@ def qc_summary(ds: xr.Dataset) -> dict:
     return json.loads(ds.attrs["qc_summary"])
 
 
-def _stuck(x: np.ndarray, min_run: int) -> np.ndarray:
-    """Mask of runs of >= ``min_run`` equal, finite, non-zero consecutive values."""
+def _stuck_exempt(name: str, x: np.ndarray) -> np.ndarray:
+    """Values that may legitimately repeat for hours, per variable (see :func:`_stuck`)."""
+    with np.errstate(invalid="ignore"):
+        if name in SHORTWAVE:
+            return x == 0.0       # night (and night offsets set to 0)
+        if name == "relative_humidity":
+            return x >= 100.0     # saturation: fog or cloud pins the sensor at 100 %
+    return np.zeros(x.shape, bool)  # wind: a run of exact zeros is a frozen anemometer
+
+
+def _stuck(x: np.ndarray, min_run: int, exempt: np.ndarray | None = None) -> np.ndarray:
+    """Mask of runs of >= ``min_run`` equal, finite consecutive values, except ``exempt``.
+
+    Rules (by :func:`_stuck_exempt`): shortwave exactly 0 is night, not a stuck sensor;
+    relative humidity at or above 100 % is saturation (fog); every other value, zero
+    included, counts: a wind speed of exactly 0 for hours is a frozen or iced anemometer
+    (a real calm still shows the sensor's noise and gusts).
+    """
     n = x.size
     if n < min_run:
         return np.zeros(n, bool)
@@ -222,7 +239,10 @@ def _stuck(x: np.ndarray, min_run: int) -> np.ndarray:
     run_id = np.cumsum(change) - 1
     run_len = np.bincount(run_id)
     long_run = run_len[run_id] >= min_run
-    return long_run & np.isfinite(x) & (x != 0.0)
+    out = long_run & np.isfinite(x)
+    if exempt is not None:
+        out &= ~exempt
+    return out
 
 
 def decode_flags(flags: np.ndarray) -> list[list[str]]:

@@ -65,7 +65,8 @@ class QCConfig:
         (set to 0 and flagged); below it the value is out of range. [W m-2]
     spike_K : A temperature that departs from its running median (7 samples) by more than
         this is a spike. [K]
-    stuck_samples : This many equal consecutive non-zero values are a stuck sensor. [-]
+    stuck_samples : This many equal consecutive values are a stuck sensor (shortwave at 0
+        and humidity at 100 % exempt; wind at exactly 0 is a frozen anemometer). [-]
     max_fill_gap_minutes : Gaps (missing or flagged samples) up to this long are bridged by
         linear interpolation when the series drives a melt model (reported as a warning);
         longer gaps inside the observed period are an error. [min]
