@@ -252,3 +252,23 @@ def test_a_failed_plot_leaves_no_fit_json(demo, tmp_path, monkeypatch):
         run_fit_melt(demo / "site.toml", demo / "ablation.csv", out=tmp_path / "f.json",
                      model="constant-T", bootstrap=0, plot=tmp_path / "fit.png")
     assert not (tmp_path / "f.json").exists()
+
+
+def test_an_ablation_depth_given_as_height_is_refused(demo, tmp_path):
+    text = (demo / "ablation.csv").read_text().splitlines()
+    flipped = []
+    for row in text:
+        if row[:1].isdigit():
+            time, z = row.split(",")
+            row = f"{time},{-float(z):.4f}"
+        flipped.append(row)
+    obs = _ablation(tmp_path, "\n".join(flipped) + "\n", name="depth.csv")
+    with pytest.raises(InputDataError, match=r"depth\.csv, line 3, column 'z_ice_m': the "
+                                             r"heights rise by .* did you give the ablation "
+                                             r"depth \(positive downward\)\?"):
+        run_fit_melt(demo / "site.toml", obs, out=tmp_path / "f.json")
+    # a flat, noisy series (no melt to speak of) is not mistaken for a flipped one
+    rng = np.random.default_rng(1)
+    flat = "time,z_ice_m\n" + "".join(f"2019-06-{8 + i // 10:02d}T{8 + i % 10:02d}:00:00Z,"
+                                      f"{rng.normal(0, 0.005):.4f}\n" for i in range(40))
+    assert read_ablation(_ablation(tmp_path, flat, name="flat.csv")).z_ice_m.size == 40

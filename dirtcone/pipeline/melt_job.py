@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import warnings
 from dataclasses import dataclass
@@ -50,7 +51,8 @@ class Ablation:
 
 def read_ablation(path: str | os.PathLike) -> Ablation:
     """Read a ``time,z_ice_m`` CSV (``#`` comment lines allowed; times ISO 8601, UTC when no
-    offset is given; heights in metres, any datum, increasing upward)."""
+    offset is given; heights in metres, any datum, increasing upward, so falling as the ice
+    melts: a series that rises significantly is refused as a flipped sign)."""
     path = Path(path)
     if not path.is_file():
         raise InputNotFoundError("ablation file", path)
@@ -111,7 +113,30 @@ def read_ablation(path: str | os.PathLike) -> Ablation:
     if t.size < 5:
         raise InputDataError(f"only {t.size} observations: a melt fit needs at least 5",
                              path=path, line=first)
+    _check_heights_fall(path, t, z, header_line)
     return Ablation(path=path, times=t, z_ice_m=z, lines=lines)
+
+
+def _check_heights_fall(path: Path, t: np.ndarray, z: np.ndarray, header_line: int) -> None:
+    """Refuse a series whose heights rise significantly: the sign convention is flipped.
+
+    The trend is a least-squares line; it counts as rising when its slope is positive by
+    more than two standard errors (a flat, noisy series is left to the fit).
+    """
+    x = (t - t[0]).astype("timedelta64[ns]").astype(np.int64) / 86400e9  # [d]
+    xc = x - x.mean()
+    sxx = float(xc @ xc)
+    if sxx <= 0:
+        return
+    slope = float(xc @ (z - z.mean())) / sxx  # [m d-1]
+    resid = z - z.mean() - slope * xc
+    se = math.sqrt(float(resid @ resid) / max(z.size - 2, 1) / sxx)
+    if slope > 0 and slope > 2.0 * se:
+        raise InputDataError(
+            f"the heights rise by {slope * 1e3:.1f} +- {se * 1e3:.1f} mm per day over the "
+            f"series: z_ice_m is the height of the ice surface (metres, up positive), which "
+            f"falls as the ice melts; did you give the ablation depth (positive downward)? "
+            f"Then negate the column", path=path, line=header_line, column="z_ice_m")
 
 
 def forcing_from_weather(ds: xr.Dataset, ablation: Ablation, *,
