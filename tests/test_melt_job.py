@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from dirtcone.cli import main
-from dirtcone.errors import InputDataError
+from dirtcone.errors import ConfigError, InputDataError
 from dirtcone.model.insulation import critical_thickness_m, vt0_over_vice_solar
 from dirtcone.pipeline.melt_job import read_ablation, run_fit_melt
 from dirtcone.pipeline.plots_melt import melt_ratio_curve, plot_melt_ratio
@@ -272,3 +272,38 @@ def test_an_ablation_depth_given_as_height_is_refused(demo, tmp_path):
     flat = "time,z_ice_m\n" + "".join(f"2019-06-{8 + i // 10:02d}T{8 + i % 10:02d}:00:00Z,"
                                       f"{rng.normal(0, 0.005):.4f}\n" for i in range(40))
     assert read_ablation(_ablation(tmp_path, flat, name="flat.csv")).z_ice_m.size == 40
+
+
+def test_naive_ablation_times_take_the_site_timezone(demo, tmp_path):
+    rows = [r for r in (demo / "ablation.csv").read_text().splitlines() if r[:1].isdigit()]
+    naive = "time,z_ice_m\n" + "".join(r.replace("Z,", ",") + "\n" for r in rows[24:120])
+    obs = _ablation(tmp_path, naive, name="naive.csv")
+    # without [site] timezone: UTC, and fit.json says so
+    fit = run_fit_melt(demo / "site.toml", obs, out=tmp_path / "f.json", model="constant-T",
+                       bootstrap=0)
+    assert fit["ablation_naive_timezone"] == "UTC"
+    assert fit["warnings"][0].startswith("naive.csv: times without a UTC offset were taken "
+                                         "as local time in 'UTC'")
+    assert read_ablation(obs).times[0] == np.datetime64(rows[24][:19])
+    # with it: local time, converted to UTC
+    site = demo / "site.toml"
+    site.write_text(site.read_text().replace('altitude_m = 2000.0',
+                                             'altitude_m = 2000.0\ntimezone = "Etc/GMT-1"'))
+    fit = run_fit_melt(site, obs, out=tmp_path / "f.json", model="constant-T", bootstrap=0)
+    assert fit["ablation_naive_timezone"] == "Etc/GMT-1"
+    assert fit["period_utc"][0] == str(np.datetime64(rows[24][:19]) - np.timedelta64(1, "h"))
+    # times with an offset are taken as written
+    assert read_ablation(demo / "ablation.csv", timezone="Etc/GMT-1").naive_timezone is None
+    site.write_text(site.read_text().replace("Etc/GMT-1", "Europe/Zurch"))
+    with pytest.raises(ConfigError, match=r"\[site\]: timezone: unknown time zone "
+                                          r"'Europe/Zurch'"):
+        run_fit_melt(site, obs, out=tmp_path / "f.json")
+
+
+def test_a_daylight_saving_time_change_is_named_by_line(tmp_path):
+    text = ("# stake readings, local clock\ntime,z_ice_m\n"
+            + "".join(f"2019-03-31T0{h}:30:00,{-0.01 * h:.3f}\n" for h in range(6)))
+    with pytest.raises(InputDataError, match=r"obs\.csv, line 5, column 'time': timestamp "
+                                             r"2019-03-31 02:30:00 does not exist .* in time "
+                                             r"zone 'Europe/Zurich'.*'Etc/GMT-1'"):
+        read_ablation(_ablation(tmp_path, text), timezone="Europe/Zurich")

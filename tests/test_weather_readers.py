@@ -111,6 +111,18 @@ def test_timezone_is_converted_to_utc(tmp_path):
     assert ds.attrs["source_timezone"] == "Etc/GMT-2"
 
 
+def test_a_daylight_saving_zone_names_the_line_it_cannot_place(tmp_path):
+    path = _toa5(tmp_path, _rows(20, start="2019-10-27 01:00:00"))  # clocks fall back at 3
+    with pytest.raises(InputDataError, match=r"st\.dat, line 11, column 'TIMESTAMP': timestamp "
+                                             r"2019-10-27 02:00:00 is ambiguous .*\(6 such "
+                                             r"rows\): loggers keep one fixed offset all year, "
+                                             r"so set the time zone to a fixed-offset zone "
+                                             r"such as 'Etc/GMT-1'"):
+        read_toa5(path, timezone="Europe/Zurich")
+    assert read_toa5(path, timezone="Etc/GMT-1").time.values[0] == np.datetime64(
+        "2019-10-27T00:00")
+
+
 def test_csv_with_column_map_and_units(tmp_path):
     path = tmp_path / "log.csv"
     path.write_text("# exported from a logger\n# second comment\n"

@@ -32,6 +32,7 @@ from dirtcone.model.melt import (
 )
 from dirtcone.provenance import provenance
 from dirtcone.weather.qc import qc_summary
+from dirtcone.weather.readers import localize
 from dirtcone.weather.site import load_site
 from dirtcone.weather.station import load_weather, refuse_overwriting_inputs
 
@@ -47,12 +48,19 @@ class Ablation:
     times: np.ndarray  # datetime64[ns], UTC
     z_ice_m: np.ndarray
     lines: np.ndarray
+    #: The zone applied to times written without a UTC offset (None: every time had one).
+    naive_timezone: str | None = None
 
 
-def read_ablation(path: str | os.PathLike) -> Ablation:
-    """Read a ``time,z_ice_m`` CSV (``#`` comment lines allowed; times ISO 8601, UTC when no
-    offset is given; heights in metres, any datum, increasing upward, so falling as the ice
-    melts: a series that rises significantly is refused as a flipped sign)."""
+def read_ablation(path: str | os.PathLike, *, timezone: str = "UTC") -> Ablation:
+    """Read a ``time,z_ice_m`` CSV (format: docs/weather.md, "The ablation file").
+
+    ``#`` comment lines may precede the header. Times are ISO 8601; one with a UTC offset
+    (``Z``, ``+01:00``) is taken as written, one without is local time in ``timezone``
+    (IANA name; ``[site] timezone`` in the site file, default UTC). Heights are in metres,
+    any datum, increasing upward, so falling as the ice melts: a series that rises
+    significantly is refused as a flipped sign.
+    """
     path = Path(path)
     if not path.is_file():
         raise InputNotFoundError("ablation file", path)
@@ -88,7 +96,17 @@ def read_ablation(path: str | os.PathLike) -> Ablation:
     first = header_line + 1
     lines = np.arange(len(frame)) + first
     text = frame["time"].str.strip()
-    times = pd.to_datetime(text, format="ISO8601", errors="coerce", utc=True)
+    naive = ~text.str.contains(r"(?:Z|[+-]\d\d(?::?\d\d)?)$", regex=True).to_numpy()
+    times = pd.Series(pd.NaT, index=text.index, dtype="datetime64[ns, UTC]")
+    if (~naive).any():
+        times[~naive] = pd.to_datetime(text[~naive], format="ISO8601", errors="coerce",
+                                       utc=True)
+    if naive.any():
+        local = pd.to_datetime(text[naive], format="ISO8601", errors="coerce")
+        ok = local.notna().to_numpy()
+        placed = localize(pd.DatetimeIndex(local[ok]), timezone, path=path, column="time",
+                          lines=lines[naive][ok]).tz_convert("UTC")
+        times[text.index[naive][ok]] = placed.as_unit("ns")
     bad = np.flatnonzero(times.isna().to_numpy())
     if bad.size:
         i = int(bad[0])
@@ -114,7 +132,8 @@ def read_ablation(path: str | os.PathLike) -> Ablation:
         raise InputDataError(f"only {t.size} observations: a melt fit needs at least 5",
                              path=path, line=first)
     _check_heights_fall(path, t, z, header_line)
-    return Ablation(path=path, times=t, z_ice_m=z, lines=lines)
+    return Ablation(path=path, times=t, z_ice_m=z, lines=lines,
+                    naive_timezone=timezone if naive.any() else None)
 
 
 def _check_heights_fall(path: Path, t: np.ndarray, z: np.ndarray, header_line: int) -> None:
@@ -302,6 +321,10 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
     tf, tf_se = temperature_factor(chosen, forcing, t0, t1)
     h_mean, h_se = chosen.mean_h_eff_W_m2K(forcing, t0, t1)
     site_notes = json.loads(ds.attrs.get("site_correction", "{}")).get("warnings", [])
+    if ablation.naive_timezone is not None:
+        notes.insert(0, f"{Path(ablation.path).name}: times without a UTC offset were taken "
+                        f"as local time in {ablation.naive_timezone!r} ([site] timezone; "
+                        f"default UTC)")
     all_warnings = list(dict.fromkeys([*site_notes, *notes, *chosen.warnings, *caught]))
     try:
         phi_t = mean_phi_tilde(chosen, forcing, t0, t1)
@@ -329,6 +352,7 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
         "T_air_mean_C": forcing.mean(forcing.air_temperature_C, t0, t1),
         "shortwave_mean_W_m2": forcing.mean(forcing.shortwave_W_m2, t0, t1),
         "period_utc": [str(ablation.times[0])[:19], str(ablation.times[-1])[:19]],
+        "ablation_naive_timezone": ablation.naive_timezone,
         "residual_lag1_autocorrelation": chosen.residual_lag1_autocorrelation,
         "nuisance": {"z0_m": {"value": chosen.z0_m, "stderr": chosen.z0_stderr_m,
                               "meaning": "ice height at the start of the forcing window"}},
@@ -367,7 +391,7 @@ def run_fit_melt(site_path: str | os.PathLike, ablation_path: str | os.PathLike,
         if target is not None:
             refuse_overwriting_inputs(target, site.path, site.weather_file, ablation_path)
     ds = load_weather(site)
-    ablation = read_ablation(ablation_path)
+    ablation = read_ablation(ablation_path, timezone=site.site.timezone or "UTC")
     result, plot_data = fit_melt_series(
         ds, ablation, model=model, bootstrap=bootstrap, seed=seed,
         max_fill_gap_minutes=site.weather.qc.max_fill_gap_minutes)

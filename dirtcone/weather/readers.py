@@ -266,14 +266,34 @@ def _parse_times(path: Path, raw: pd.Series, column: str, timezone: str,
                                  f"'2019-06-07 12:00:00'; {bad.size} such rows)", path=path,
                                  line=line, column=column)
     if times.tz is None:
-        try:
-            times = times.tz_localize(timezone, ambiguous="raise", nonexistent="raise")
-        except Exception as exc:  # pytz/zoneinfo raise several types for DST problems
-            raise InputDataError(f"timestamps cannot be placed in time zone {timezone!r}: "
-                                 f"{exc} (a log kept in local summer time needs a fixed-offset "
-                                 f"zone such as 'Etc/GMT-2')", path=path, column=column) from None
+        lines = None if first_data_line is None else np.arange(times.size) + first_data_line
+        times = localize(times, timezone, path=path, column=column, lines=lines)
     times = times.tz_convert("UTC").tz_localize(None)
     return times.as_unit("ns").to_numpy()
+
+
+def localize(times: pd.DatetimeIndex, timezone: str, *, path: str | os.PathLike | None,
+             column: str | None, lines: np.ndarray | None) -> pd.DatetimeIndex:
+    """Place naive local ``times`` in ``timezone``; a time that a daylight-saving change
+    skips or repeats there is an error naming its line (``lines``: each time's line)."""
+    try:
+        return times.tz_localize(timezone, ambiguous="raise", nonexistent="raise")
+    except Exception:  # pytz/zoneinfo raise several types for DST problems
+        pass
+    skipped = times.tz_localize(timezone, ambiguous="NaT", nonexistent="NaT").isna()
+    i = int(np.flatnonzero(skipped)[0]) if skipped.any() else 0
+    in_gap = times[i:i + 1].tz_localize(timezone, ambiguous=np.array([True]),
+                                        nonexistent="NaT").isna()[0]
+    what = ("does not exist (the clocks jump forward over it)" if in_gap
+            else "is ambiguous (the clocks fall back over it: it occurs twice)")
+    n = int(skipped.sum())
+    line = None if lines is None else int(lines[i])
+    raise InputDataError(
+        f"timestamp {times[i]:%Y-%m-%d %H:%M:%S} {what} in time zone {timezone!r}, a zone "
+        f"with daylight saving time ({n} such row{'s' if n != 1 else ''}): loggers keep one fixed "
+        f"offset all year, so set the time zone to a fixed-offset zone such as 'Etc/GMT-1' "
+        f"(UTC+1, central European winter time) or 'Etc/GMT-2' (UTC+2)", path=path, line=line,
+        column=column)
 
 
 def _numeric(path: Path, raw: pd.Series, column: str,

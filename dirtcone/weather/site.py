@@ -27,6 +27,14 @@ def _empty() -> Mapping[str, str]:
     return types.MappingProxyType({})
 
 
+def _check_zone(name: str) -> None:
+    try:
+        zoneinfo.ZoneInfo(name)
+    except (zoneinfo.ZoneInfoNotFoundError, ValueError):
+        raise ConfigError(f"timezone: unknown time zone {name!r} (use an IANA name such as "
+                          f"'UTC' or a fixed offset such as 'Etc/GMT-1' = UTC+1)") from None
+
+
 @dataclasses.dataclass(frozen=True)
 class SiteConfig:
     """``[site]``: where the cones are.
@@ -36,6 +44,9 @@ class SiteConfig:
     altitude_m : Altitude of the measurement site (the ice surface). [m a.s.l.]
     name : A label for outputs.
     latitude_deg, longitude_deg : Position, for the record. [degree]
+    timezone : Time zone of timestamps without a UTC offset in the site's own observation
+        files (the ablation CSV of ``fit-melt``); default UTC. IANA name; prefer a
+        fixed-offset zone (``Etc/GMT-1`` = UTC+1) to one with daylight saving time.
     """
 
     altitude_m: float
@@ -53,6 +64,8 @@ class SiteConfig:
         if self.longitude_deg is not None:
             require(-180.0 <= self.longitude_deg <= 360.0, "longitude_deg",
                     f"must lie in [-180, 360], got {self.longitude_deg}")
+        if self.timezone is not None:
+            _check_zone(self.timezone)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,8 +109,10 @@ class WeatherConfig:
     file : The station log (relative to the site file's folder).
     format : ``toa5`` (Campbell), ``csv`` (with ``columns``) or ``netcdf`` (CF).
     station_altitude_m : Altitude of the station's temperature sensor. [m a.s.l.]
-    timezone : Time zone of the file's timestamps (IANA name, e.g. ``Europe/Zurich``, or a
-        fixed offset as ``Etc/GMT-1`` = UTC+1); outputs are in UTC.
+    timezone : Time zone of the file's timestamps (IANA name); outputs are in UTC. Loggers
+        keep one fixed offset all year (usually winter time), so use a fixed-offset zone
+        such as ``Etc/GMT-1`` (= UTC+1; note the inverted sign): a zone with daylight
+        saving time (``Europe/Zurich``) would shift summer data by an hour.
     lapse_rate_K_per_km : Temperature decrease with altitude. [K km-1]
     columns : CF standard name -> column name in the file (``time`` for the timestamps).
     units : CF standard name -> unit, for columns whose header gives none.
@@ -135,11 +150,7 @@ class WeatherConfig:
                 f"must be positive, got {self.wind_factor}")
         require(self.time_label in ("end", "start"), "time_label",
                 f"must be 'end' or 'start', got {self.time_label!r}")
-        try:
-            zoneinfo.ZoneInfo(self.timezone)
-        except (zoneinfo.ZoneInfoNotFoundError, ValueError):
-            raise ConfigError(f"timezone: unknown time zone {self.timezone!r} (use an IANA "
-                              f"name such as 'UTC', 'Europe/Zurich' or 'Etc/GMT-1')") from None
+        _check_zone(self.timezone)
         valid = ("time", *QUANTITIES)
         for table, mapping in (("columns", self.columns), ("units", self.units)):
             for key in mapping:
