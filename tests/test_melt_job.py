@@ -307,3 +307,14 @@ def test_a_daylight_saving_time_change_is_named_by_line(tmp_path):
                                              r"2019-03-31 02:30:00 does not exist .* in time "
                                              r"zone 'Europe/Zurich'.*'Etc/GMT-1'"):
         read_ablation(_ablation(tmp_path, text), timezone="Europe/Zurich")
+
+
+def test_auto_on_too_few_days_names_the_ablation_file(demo, tmp_path):
+    rows = [r for r in (demo / "ablation.csv").read_text().splitlines() if r[:1].isdigit()]
+    two_days = _ablation(tmp_path, "time,z_ice_m\n" + "\n".join(rows[17:51]) + "\n",
+                         name="short.csv")
+    with pytest.raises(InputDataError, match=r"short\.csv, column 'time': --model auto "
+                                             r"chooses by leave-one-day-out cross-validation, "
+                                             r"which needs observations on at least 3 UTC "
+                                             r"days; these span 2"):
+        run_fit_melt(demo / "site.toml", two_days, out=tmp_path / "f.json")

@@ -348,3 +348,19 @@ def test_stuck_rules_per_variable(tmp_path):
     assert np.all(np.isnan(ds.wind_speed.values[10:30]))
     assert stuck["surface_downwelling_shortwave_flux_in_air"] == []
     assert stuck["relative_humidity"] == [] and stuck["air_temperature"] == []
+
+
+@pytest.mark.parametrize("edit, n", [(lambda r: r.rsplit(",", 1)[0], 4),
+                                     (lambda r: r + ",7.5", 6)])
+def test_a_row_with_the_wrong_number_of_fields_is_named(tmp_path, edit, n):
+    rows = _rows(10)
+    rows[6] = edit(rows[6])  # line 5 + 6
+    with pytest.raises(InputDataError, match=rf"st\.dat, line 11: the row has {n} fields but "
+                                             r"the header names 5 \(1 such row\)"):
+        read_toa5(_toa5(tmp_path, rows))
+    # a comma inside a quoted field is not a separator; CRLF and a last row without a
+    # newline are fine
+    path = tmp_path / "ok.dat"
+    path.write_bytes((HEADER.replace('"st"', '"st, north"') + "\r\n".join(_rows(10)))
+                     .encode())
+    assert read_toa5(path).sizes["time"] == 10

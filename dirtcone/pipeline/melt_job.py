@@ -308,8 +308,18 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
     with warnings.catch_warnings(record=True) as rec:
         warnings.simplefilter("always", DirtconeWarning)
         if model == "auto":
-            sel = select_melt_model(forcing, t, ablation.z_ice_m, groups,
-                                    bootstrap=bootstrap, seed=seed)
+            n_days = np.unique(groups).size
+            if n_days < 3:
+                raise InputDataError(f"--model auto chooses by leave-one-day-out "
+                                     f"cross-validation, which needs observations on at "
+                                     f"least 3 UTC days; these span {n_days}: give a longer "
+                                     f"series or name a model (--model constant-T)",
+                                     path=ablation.path, column="time")
+            try:
+                sel = select_melt_model(forcing, t, ablation.z_ice_m, groups,
+                                        bootstrap=bootstrap, seed=seed)
+            except ModelDomainError as exc:
+                raise InputDataError(f"--model auto: {exc}", path=ablation.path) from None
             chosen, candidates, reason = sel.chosen, sel.candidates, sel.reason
         else:
             spec = parse_model(model)

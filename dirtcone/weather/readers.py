@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import csv
 import os
+import re
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -226,6 +227,7 @@ def _require_columns(path: Path, columns: Mapping[str, str], names: list[str],
 
 def _read_table(path: Path, *, names: list[str], usecols: list[str], skiprows: int,
                 time_column: str) -> pd.DataFrame:
+    _check_field_counts(path, skiprows=skiprows, n_fields=len(names))
     # numbers are parsed by the C parser; a column with text in it comes back as text and
     # _numeric() then names the first bad value
     try:
@@ -246,6 +248,31 @@ def _read_table(path: Path, *, names: list[str], usecols: list[str], skiprows: i
             keep = 0
         frame = frame.iloc[:keep]
     return frame
+
+
+_QUOTED = re.compile(rb'"[^"\n]*"')
+
+
+def _check_field_counts(path: Path, *, skiprows: int, n_fields: int) -> None:
+    """Every data row has as many fields as the header names (a short row would otherwise
+    be padded with NaN, a cut-off download or a changed logger program unnoticed)."""
+    data = _QUOTED.sub(b"", path.read_bytes())  # commas inside quotes are not separators
+    arr = np.frombuffer(data, np.uint8)
+    ends = np.flatnonzero(arr == ord("\n"))
+    if ends.size == 0 or ends[-1] != arr.size - 1:
+        ends = np.append(ends, arr.size)
+    starts = np.concatenate(([0], ends[:-1] + 1))
+    commas = np.concatenate(([0], np.cumsum(arr == ord(","))))
+    n_sep = commas[ends] - commas[starts]
+    length = ends - starts - (arr[np.maximum(ends - 1, 0)] == ord("\r"))
+    n_sep, length = n_sep[skiprows:], length[skiprows:]
+    bad = np.flatnonzero((length > 0) & (n_sep != n_fields - 1))
+    if bad.size:
+        i = int(bad[0])
+        raise InputDataError(f"the row has {int(n_sep[i]) + 1} fields but the header names "
+                             f"{n_fields} ({bad.size} such row{'s' if bad.size > 1 else ''}): a cut-off row or a changed "
+                             f"logger program; repair or remove the row, or split the file "
+                             f"where the columns change", path=path, line=skiprows + i + 1)
 
 
 def _parse_times(path: Path, raw: pd.Series, column: str, timezone: str,
