@@ -224,7 +224,7 @@ def test_block_bootstrap_covers_the_truth_with_autocorrelated_errors(synth):
     truth = Truth(model="time-T")
     t, _, z_true = _obs(forcing, origin, truth)
     rng = np.random.default_rng(7)
-    n_seeds, hits_boot, hits_cov = 40, np.zeros(2), np.zeros(2)
+    n_seeds, hits_boot, hits_cov = 120, np.zeros(2), np.zeros(2)
     for seed in range(n_seeds):
         e = np.empty(t.size)
         e[0] = 0.0
@@ -237,7 +237,9 @@ def test_block_bootstrap_covers_the_truth_with_autocorrelated_errors(synth):
         hits_cov += np.abs(fit.values - truth.params()) < fit.stderr_covariance
     # the naive covariance intervals are too narrow; the bootstrap's are wider and cover more
     assert np.all(hits_boot >= hits_cov)
-    assert np.all(hits_boot / n_seeds > 0.45), hits_boot / n_seeds
+    # measured 0.58 (binomial sd 0.045; the covariance's 0.33); blocks chosen by the
+    # autocorrelation's decay alone gave 0.51 and fail here
+    assert np.all(hits_boot / n_seeds > 0.52), (hits_boot / n_seeds, hits_cov / n_seeds)
 
 
 @pytest.mark.parametrize("truth, expected", [
@@ -257,6 +259,21 @@ def test_auto_picks_no_more_model_than_the_data_support(synth, truth, expected):
     assert expected in sel.reason
     assert [c.model.name for c in sel.candidates] == ["constant-T", "time-T", "wind"]
     assert all(c.cv_rmse_m is not None for c in sel.candidates)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("truth, expected", [
+    (Truth(model="constant-T"), "constant-T"),
+    (Truth(model="wind", h0_W_m2K=3.2, beta_J_m3K=2.5), "wind"),
+])
+def test_auto_picks_the_truths_model_over_ten_noise_seeds(synth, truth, expected):
+    forcing, origin = synth
+    picks = []
+    for seed in range(10):
+        t, z, _ = _obs(forcing, origin, truth, seed=100 + seed)
+        sel = select_melt_model(forcing, t, z, (t // 86400).astype(int), bootstrap=0)
+        picks.append(sel.chosen.model.name)
+    assert picks == [expected] * 10, picks
 
 
 def test_measured_albedo_replaces_the_fitted_one(synth):

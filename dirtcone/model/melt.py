@@ -368,8 +368,9 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
 
     Uncertainty: the covariance s^2 (J^T J)^-1 at the optimum (s^2 = RSS/(n - p)); a
     moving-block bootstrap of the residuals (``bootstrap`` refits, blocks of
-    ``block_length`` observations, default max(n^(1/3), the lag where the residual
-    autocorrelation falls below 2/sqrt(n))), which keeps the residuals' autocorrelation.
+    ``block_length`` observations, default from :func:`_block_length`: the lag where the
+    residual autocorrelation falls below 2/sqrt(n) or the Politis-White AR(1) length,
+    whichever is longer), which keeps the residuals' autocorrelation.
     ``uncertainty``: ``covariance``, ``bootstrap`` or ``auto`` (bootstrap when the
     residuals' lag-1 autocorrelation exceeds 2/sqrt(n), else covariance).
 
@@ -541,6 +542,12 @@ def _lag1(r):
 
 
 def _block_length(r):
+    """Blocks of the residual bootstrap: the longer of the lag where the autocorrelation
+    falls below 2/sqrt(n) and n^(1/3) (2 rho / (1 - rho^2))^(2/3), the AR(1) form of the
+    Politis-White (2004) rule (rho: the lag-1 autocorrelation), at least n^(1/3) and at
+    most n/4. Blocks as short as the first alone cover the truth only ~50 % of the time
+    at rho = 0.8 (tests/test_melt_models.py); the second brings that to ~58 %.
+    """
     n = r.size
     r = r - r.mean()
     denom = float(r @ r)
@@ -552,7 +559,9 @@ def _block_length(r):
     for lag in range(1, n // 4 + 1):
         if float(r[lag:] @ r[:-lag]) / denom < limit:
             break
-    return int(min(max(base, lag), max(n // 4, 1)))
+    rho = min(max(float(r[1:] @ r[:-1]) / denom, 0.0), 0.95)
+    politis_white = math.ceil(n ** (1.0 / 3.0) * (2.0 * rho / (1.0 - rho ** 2)) ** (2.0 / 3.0))
+    return int(min(max(base, lag, politis_white), max(n // 4, 1)))
 
 
 def _block_bootstrap(prob, p_hat, lo, hi, z_fit, resid, n_boot, block, seed):
