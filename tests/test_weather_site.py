@@ -118,10 +118,19 @@ def test_daily_means_and_resampling():
     ds = _series()
     ds["air_temperature"][:100] = np.nan  # most of day 1 missing
     days = daily_means(ds)
-    assert days.sizes["time"] == 3  # the last sample (00:00 of day 3) makes a third day
+    # end-labelled 10-min means from 00:10 on day 1 to 00:00 on day 3: two whole days (the
+    # sample stamped 00:00 averages 23:50-00:00, the day before)
+    assert days.sizes["time"] == 2
+    assert days.time.values[1] == np.datetime64("2019-06-08")
     assert np.isnan(days.air_temperature.values[0])  # coverage < 80 %: no biased mean
     assert days.air_temperature.values[1] == pytest.approx(1.0)
-    assert days.air_temperature_coverage.values[0] == pytest.approx(43 / 144)  # 143 samples, 100 missing
+    assert days.air_temperature_coverage.values[0] == pytest.approx(44 / 144)
+    sw = ds.surface_downwelling_shortwave_flux_in_air.values
+    assert days.surface_downwelling_shortwave_flux_in_air.values[1] == pytest.approx(
+        sw[144:].mean())
+    # start-labelled stamps: the 00:00 sample opens its day
+    start = ds.assign_attrs(time_label="start")
+    assert daily_means(start).sizes["time"] == 3
     obs = np.array(["2019-06-07T06:00", "2019-06-07T12:00"], dtype="datetime64[ns]")
     sw = resample_to_times(ds, obs, "surface_downwelling_shortwave_flux_in_air")
     x = ds.surface_downwelling_shortwave_flux_in_air.to_series()
@@ -179,9 +188,21 @@ def test_pressure_altitude_and_daily_phi_tilde():
     ds = _series()
     ds["air_temperature"][:] = np.where(ds.time.values < np.datetime64("2019-06-08"), -1.0, 4.0)
     phi = daily_phi_tilde(ds, 14.8)
-    sw = ds.surface_downwelling_shortwave_flux_in_air.to_series().resample("1D").mean()
+    sw = ds.surface_downwelling_shortwave_flux_in_air.values[144:288].mean()  # day 2's
     assert np.isnan(phi.values[0])  # a day below 0 °C: undefined, not negative
-    assert phi.values[1] == pytest.approx(sw.iloc[1] / (14.8 * 4.0))
+    assert phi.values[1] == pytest.approx(sw / (14.8 * 4.0))
+
+
+def test_daily_wind_direction_is_a_vector_mean():
+    ds = _series()
+    n = ds.sizes["time"]
+    direction = np.where(np.arange(n) % 2 == 0, 350.0, 10.0)
+    direction[144:] = np.where(np.arange(n - 144) % 2 == 0, 90.0, 180.0)
+    ds["wind_from_direction"] = ("time", direction, {"units": "degree"})
+    days = daily_means(ds)
+    assert days.wind_from_direction.values[0] == pytest.approx(0.0, abs=1e-9)
+    assert days.wind_from_direction.values[1] == pytest.approx(135.0)
+    assert "vector mean" in days.wind_from_direction.attrs["cell_methods"]
 
 
 def test_csv_station_through_the_site_file(tmp_path):

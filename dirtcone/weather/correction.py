@@ -102,29 +102,64 @@ def site_correct(ds: xr.Dataset, site: SiteConfig, weather: WeatherConfig) -> xr
 def daily_means(ds: xr.Dataset, *, min_coverage: float = 0.8) -> xr.Dataset:
     """Daily (UTC) means of each physical variable, with the fraction of valid samples.
 
-    Days with less than ``min_coverage`` of valid samples get NaN for that variable rather
-    than a biased mean (a day missing its afternoon is not a day's mean).
+    A sample belongs to the UTC day that holds the middle of its averaging interval: with
+    Campbell's end-labelled stamps (``time_label = "end"``, the default) the sample stamped
+    00:00 averages 23:50-00:00 and counts for the day before. The output's ``time`` is
+    each day's 00:00 UTC. ``wind_from_direction`` is averaged as a vector (the direction of
+    the mean unit vector: 350 and 10 degrees give 0, not 180); NaN where the directions
+    cancel. Days with less than ``min_coverage`` of the day's samples valid get NaN for
+    that variable rather than a biased mean (a day missing its afternoon is not a day's
+    mean).
     """
     names = [v for v in ds.data_vars if not v.endswith("_qc")]
-    frame = ds[names].to_dataframe()[names]
-    grouped = frame.resample("1D")
+    times = ds["time"].values.astype("datetime64[ns]")
+    step_ns = _step_ns(ds)
+    label = ds.attrs.get("time_label", "end")
+    mid = times - step_ns // 2 if label == "end" else times + step_ns // 2
+    day = mid.astype("datetime64[D]")
+    frame = ds[names].to_dataframe()[names].reset_index(drop=True)
+    if "wind_from_direction" in names:
+        rad = np.deg2rad(frame.pop("wind_from_direction").to_numpy(dtype=float))
+        frame["_dir_sin"], frame["_dir_cos"] = np.sin(rad), np.cos(rad)
+    grouped = frame.groupby(day)
     means = grouped.mean()
     counts = grouped.count()
-    sizes = grouped.size()
-    expected = sizes.max() if len(sizes) else 0
-    out = xr.Dataset(coords={"time": means.index.values})
+    per_day = max(round(86400e9 / step_ns), 1) if step_ns > 0 else 1
+    out = xr.Dataset(coords={"time": means.index.values.astype("datetime64[ns]")})
     for name in names:
-        coverage = (counts[name] / max(expected, 1)).to_numpy()
-        mean = means[name].to_numpy().copy()
+        if name == "wind_from_direction":
+            s, c = means["_dir_sin"].to_numpy(), means["_dir_cos"].to_numpy()
+            with np.errstate(invalid="ignore"):
+                mean = np.where(np.hypot(s, c) > 1e-9,
+                                np.mod(np.rad2deg(np.arctan2(s, c)), 360.0), np.nan)
+            mean = np.where(mean >= 360.0, 0.0, mean)  # -1e-15 degree is north, not 360
+            valid = counts["_dir_sin"].to_numpy()
+            method = "time: mean (interval: 1 day) (vector mean of unit vectors)"
+        else:
+            mean = means[name].to_numpy().copy()
+            valid = counts[name].to_numpy()
+            method = "time: mean (interval: 1 day)"
+        coverage = np.minimum(valid / per_day, 1.0)
         mean[coverage < min_coverage] = np.nan
         attrs = dict(ds[name].attrs)
         attrs.pop("ancillary_variables", None)
-        attrs["cell_methods"] = "time: mean (interval: 1 day)"
+        attrs["cell_methods"] = method
         out[name] = ("time", mean, attrs)
         out[f"{name}_coverage"] = ("time", coverage,
                                    {"long_name": f"fraction of valid samples of {name}",
                                     "units": "1"})
+    out["time"].attrs["long_name"] = ("start (00:00 UTC) of the day holding each sample's "
+                                      "interval middle")
     return out
+
+
+def _step_ns(ds: xr.Dataset) -> int:
+    """The series' logging interval: the quality control's, else the median step. [ns]"""
+    summary = json.loads(ds.attrs.get("qc_summary", "{}"))
+    if summary.get("nominal_interval_s"):
+        return round(summary["nominal_interval_s"] * 1e9)
+    t = ds["time"].values.astype("datetime64[ns]").astype(np.int64)
+    return int(np.median(np.diff(t))) if t.size > 1 else 0
 
 
 def daily_phi_tilde(ds: xr.Dataset, h_eff_W_m2K: float, *, T_ice_C: float = 0.0,
