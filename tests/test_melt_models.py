@@ -299,3 +299,35 @@ def test_auto_says_when_it_excludes_a_model_it_cannot_identify(synth):
     assert any("cannot be separated" in w for w in wind.warnings)
     assert sel.chosen.model.name != "wind"
     assert "; excluded wind (parameters cannot be separated by these data)" in sel.reason
+
+
+def test_cv_error_and_its_standard_error_pool_the_same_observations(synth):
+    # days with very different numbers of observations: the RMSE weighs each observation
+    # equally, and so must its standard error (an independent re-computation)
+    forcing, origin = synth
+    t, z, _ = _obs(forcing, origin, Truth(model="time-T"), seed=4)
+    day = (t // 86400).astype(int)
+    keep = (day % 3 != 0) | (np.arange(t.size) % 4 == 0)  # every third day sparse
+    t, z, day = t[keep], z[keep], day[keep]
+    fit = fit_melt("time-T", forcing, t, z, cv_groups=day, uncertainty="covariance")
+    sums, counts = [], []
+    model = parse_model("time-T")
+    for d in np.unique(day):
+        test = day == d
+        f = fit_melt(model, forcing, t[~test], z[~test], uncertainty="covariance")
+        pred = z_ice_m(model, forcing, f.values, t[test], z0_m=f.z0_m)
+        sums.append(float(((pred - z[test]) ** 2).sum()))
+        counts.append(int(test.sum()))
+    sums, counts = np.array(sums), np.array(counts)
+    mse = sums.sum() / counts.sum()
+    assert fit.cv_rmse_m == pytest.approx(np.sqrt(mse), rel=1e-5)
+    w = counts / counts.sum()
+    g = sums.size
+    se_mse = np.sqrt(g / (g - 1) * np.sum((w * (sums / counts - mse)) ** 2))
+    assert fit.cv_rmse_se_m == pytest.approx(se_mse / (2 * np.sqrt(mse)), rel=1e-4)
+    # equal groups: the plain standard error of the per-group means
+    from dirtcone.model.melt import cv_rmse_and_se
+
+    per = np.array([1.0, 2.0, 4.0, 3.0])
+    _, se = cv_rmse_and_se(per * 5, np.full(4, 5))
+    assert se * 2 * np.sqrt(per.mean()) == pytest.approx(per.std(ddof=1) / 2)

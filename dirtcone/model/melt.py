@@ -584,23 +584,40 @@ def _cross_validate(prob, p_hat, lo, hi, z, groups, n_par):
     labels = np.unique(groups)
     if labels.size < 3:
         return None, None, None
-    sq_all = np.empty(z.size)
-    per_group = []
-    for g in labels:
+    sq_sum = np.empty(labels.size)
+    n_in = np.empty(labels.size)
+    for k, g in enumerate(labels):
         test = groups == g
         train = ~test
         if train.sum() < n_par + 2:
             return None, None, None
         p = _solve(prob, p_hat, lo, hi, z, np.flatnonzero(train))
         pred, _ = prob.predict(p)
-        err = (pred - z)[test] ** 2
-        sq_all[test] = err
-        per_group.append(err.mean())
-    mse = float(sq_all.mean())
-    rmse = math.sqrt(mse)
-    se_mse = float(np.std(per_group, ddof=1) / math.sqrt(len(per_group)))
-    se_rmse = se_mse / (2.0 * rmse) if rmse > 0 else 0.0
+        sq_sum[k] = float(((pred - z)[test] ** 2).sum())
+        n_in[k] = test.sum()
+    rmse, se_rmse = cv_rmse_and_se(sq_sum, n_in)
     return rmse, se_rmse, int(labels.size)
+
+
+def cv_rmse_and_se(sq_sum, n_obs) -> tuple[float, float]:
+    """Pooled cross-validated RMSE and its standard error from per-group sums. [m]
+
+    MSE = sum_g S_g / N (every observation weighs the same; S_g: group g's sum of squared
+    prediction errors, n_g its observations, N = sum n_g). Its standard error treats the G
+    groups as the independent units (the cluster, or ratio-estimator, form):
+    SE(MSE)^2 = G / (G - 1) sum_g (n_g / N)^2 (S_g / n_g - MSE)^2, which is the plain
+    standard error of the per-group means when all groups are the same size. The RMSE's
+    is SE(MSE) / (2 RMSE) (delta method).
+    """
+    sq_sum = np.asarray(sq_sum, float)
+    n_obs = np.asarray(n_obs, float)
+    total = n_obs.sum()
+    mse = float(sq_sum.sum() / total)
+    rmse = math.sqrt(mse)
+    g = sq_sum.size
+    dev = n_obs / total * (sq_sum / n_obs - mse)
+    se_mse = math.sqrt(g / (g - 1) * float(dev @ dev)) if g > 1 else float("nan")
+    return rmse, (se_mse / (2.0 * rmse) if rmse > 0 else 0.0)
 
 
 # ---------------------------------------------------------------------------- selection
