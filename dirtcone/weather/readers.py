@@ -262,8 +262,8 @@ def _check_field_counts(path: Path, *, skiprows: int, n_fields: int) -> None:
     if ends.size == 0 or ends[-1] != arr.size - 1:
         ends = np.append(ends, arr.size)
     starts = np.concatenate(([0], ends[:-1] + 1))
-    commas = np.concatenate(([0], np.cumsum(arr == ord(","))))
-    n_sep = commas[ends] - commas[starts]
+    line_of_comma = np.searchsorted(ends, np.flatnonzero(arr == ord(",")))
+    n_sep = np.bincount(line_of_comma, minlength=ends.size)[:ends.size]
     length = ends - starts - (arr[np.maximum(ends - 1, 0)] == ord("\r"))
     n_sep, length = n_sep[skiprows:], length[skiprows:]
     bad = np.flatnonzero((length > 0) & (n_sep != n_fields - 1))
