@@ -331,3 +331,37 @@ def test_cv_error_and_its_standard_error_pool_the_same_observations(synth):
     per = np.array([1.0, 2.0, 4.0, 3.0])
     _, se = cv_rmse_and_se(per * 5, np.full(4, 5))
     assert se * 2 * np.sqrt(per.mean()) == pytest.approx(per.std(ddof=1) / 2)
+
+
+@pytest.mark.parametrize("name", ["constant-T", "time-T", "wind", "time-T+offset"])
+def test_fast_refits_agree_with_the_trust_region_solver(synth, name):
+    from dirtcone.model.melt import _BOUNDS, _refit, _solve
+
+    forcing, origin = synth
+    t, z, _ = _obs(forcing, origin, Truth(model="wind"), seed=9)
+    model = parse_model(name)
+    fit = fit_melt(model, forcing, t, z, uncertainty="covariance")
+    prob = _Problem(model, forcing, t, z, fit.T_mean_C, 0.0, L_FUS_J_M3)
+    lo = np.array([-np.inf] + [_BOUNDS[n][0] for n in model.param_names])
+    hi = np.array([np.inf] + [_BOUNDS[n][1] for n in model.param_names])
+    p_hat = np.concatenate(([fit.z0_m], fit.values))
+    day = (t // 86400).astype(int)
+    rng = np.random.default_rng(0)
+    cases = [(z, np.flatnonzero(day != d)) for d in (0, 5, 11)]
+    cases += [(fit.fitted_m + rng.permutation(fit.residuals_m), None)]  # a bootstrap draw
+    for zz, rows in cases:
+        ref = _solve(prob, p_hat, lo, hi, zz, rows)
+        fast = _refit(prob, p_hat, lo, hi, zz, rows)
+        np.testing.assert_allclose(fast, ref, rtol=1e-6, atol=1e-9)
+
+    def cost(p, zz):
+        r = prob.predict(p)[0] - zz
+        return float(r @ r)
+
+    # far from the start (little melt: alpha near or at its bound, the melt set changes):
+    # never worse than the trust-region run (which can stall a hair short at a kink)
+    zz = 0.05 * z
+    ref = _solve(prob, p_hat, lo, hi, zz, None)
+    fast = _refit(prob, p_hat, lo, hi, zz, None)
+    assert cost(fast, zz) <= cost(ref, zz) * (1 + 1e-9)
+    np.testing.assert_allclose(fast, ref, rtol=0.01, atol=1e-4)

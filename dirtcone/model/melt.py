@@ -351,6 +351,7 @@ class _Problem:
             z = p[0] - at
             jac = np.column_stack((np.ones_like(z), -at_g))
             self._last_key, self._last = key, (z, jac)
+            self.last_melting = q > 0.0
         if rows is not None:
             return z[rows], jac[rows]
         return z, jac
@@ -512,6 +513,34 @@ def _solve(prob: _Problem, p0, lo, hi, z, rows):
     return res.x
 
 
+def _refit(prob: _Problem, p_start, lo, hi, z, rows):
+    """Refit from a nearby optimum (cross-validation folds, bootstrap draws).
+
+    For a fixed set of melting intervals (Q > 0) the heights are affine in the
+    parameters, so one Gauss-Newton step from ``p_start`` lands on the least-squares
+    optimum of that set; if the set does not change there, that is the answer (one linear
+    solve instead of a trust-region run). A step that changes the set is repeated (up to
+    5 times); one that leaves the bounds, or a rank-deficient Jacobian, falls back to
+    :func:`_solve`.
+    """
+    p = np.asarray(p_start, float)
+    zz = z if rows is None else z[rows]
+    z_p, jac = prob.predict(p, rows)
+    melting = prob.last_melting
+    for _ in range(5):
+        step, _, rank, _ = np.linalg.lstsq(jac, zz - z_p, rcond=None)
+        if rank < p.size:
+            break
+        p_new = p + step
+        if np.any(p_new <= lo) or np.any(p_new >= hi):
+            break
+        z_p, jac = prob.predict(p_new, rows)
+        if np.array_equal(prob.last_melting, melting):
+            return p_new
+        p, melting = p_new, prob.last_melting
+    return _solve(prob, p_start, lo, hi, z, rows)
+
+
 def _covariance(jac, s2):
     jtj = jac.T @ jac
     scale = np.sqrt(np.diag(jtj))
@@ -576,7 +605,7 @@ def _block_bootstrap(prob, p_hat, lo, hi, z_fit, resid, n_boot, block, seed):
         starts = rng.integers(0, n, n_blocks)
         sample = np.concatenate([ext[s:s + block] for s in starts])[:n]
         z_star = z_fit + sample
-        draws.append(_solve(prob, p_hat, lo, hi, z_star, None))
+        draws.append(_refit(prob, p_hat, lo, hi, z_star, None))
     return np.std(np.asarray(draws), axis=0, ddof=1)
 
 
@@ -591,7 +620,7 @@ def _cross_validate(prob, p_hat, lo, hi, z, groups, n_par):
         train = ~test
         if train.sum() < n_par + 2:
             return None, None, None
-        p = _solve(prob, p_hat, lo, hi, z, np.flatnonzero(train))
+        p = _refit(prob, p_hat, lo, hi, z, np.flatnonzero(train))
         pred, _ = prob.predict(p)
         sq_sum[k] = float(((pred - z)[test] ** 2).sum())
         n_in[k] = test.sum()
