@@ -318,3 +318,14 @@ def test_auto_on_too_few_days_names_the_ablation_file(demo, tmp_path):
                                              r"which needs observations on at least 3 UTC "
                                              r"days; these span 2"):
         run_fit_melt(demo / "site.toml", two_days, out=tmp_path / "f.json")
+
+
+def test_which_ablation_times_count_as_having_an_offset(tmp_path):
+    text = ("time,z_ice_m\n2019-06-08,0.0\n2019-06-09T00:00:00+02:00,-0.1\n"
+            "2019-06-10 00:00:00Z,-0.2\n2019-06-11T00:00:00.5-0130,-0.3\n"
+            "2019-06-12T00:00,-0.4\n")
+    abl = read_ablation(_ablation(tmp_path, text), timezone="Etc/GMT-1")
+    expected = ["2019-06-07T23:00:00", "2019-06-08T22:00:00", "2019-06-10T00:00:00",
+                "2019-06-11T01:30:00.5", "2019-06-11T23:00:00"]
+    assert list(abl.times) == [np.datetime64(x, "ns") for x in expected]
+    assert abl.naive_timezone == "Etc/GMT-1"

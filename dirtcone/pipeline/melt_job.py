@@ -96,7 +96,9 @@ def read_ablation(path: str | os.PathLike, *, timezone: str = "UTC") -> Ablation
     first = header_line + 1
     lines = np.arange(len(frame)) + first
     text = frame["time"].str.strip()
-    naive = ~text.str.contains(r"(?:Z|[+-]\d\d(?::?\d\d)?)$", regex=True).to_numpy()
+    # an offset follows a time of day ("2019-06-07" alone ends in "-07" but has none)
+    naive = ~text.str.contains(r"\d\d:\d\d(?::\d\d(?:\.\d+)?)?\s*(?:[Zz]|[+-]\d\d(?::?\d\d)?)$",
+                               regex=True).to_numpy()
     times = pd.Series(pd.NaT, index=text.index, dtype="datetime64[ns, UTC]")
     if (~naive).any():
         times[~naive] = pd.to_datetime(text[~naive], format="ISO8601", errors="coerce",
