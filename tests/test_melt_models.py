@@ -224,7 +224,7 @@ def test_block_bootstrap_covers_the_truth_with_autocorrelated_errors(synth):
     truth = Truth(model="time-T")
     t, _, z_true = _obs(forcing, origin, truth)
     rng = np.random.default_rng(7)
-    n_seeds, hits_boot, hits_cov = 40, np.zeros(2), np.zeros(2)
+    n_seeds, hits_boot, hits_cov = 120, np.zeros(2), np.zeros(2)
     for seed in range(n_seeds):
         e = np.empty(t.size)
         e[0] = 0.0
@@ -237,7 +237,9 @@ def test_block_bootstrap_covers_the_truth_with_autocorrelated_errors(synth):
         hits_cov += np.abs(fit.values - truth.params()) < fit.stderr_covariance
     # the naive covariance intervals are too narrow; the bootstrap's are wider and cover more
     assert np.all(hits_boot >= hits_cov)
-    assert np.all(hits_boot / n_seeds > 0.45), hits_boot / n_seeds
+    # measured 0.58 (binomial sd 0.045; the covariance's 0.33); blocks chosen by the
+    # autocorrelation's decay alone gave 0.51 and fail here
+    assert np.all(hits_boot / n_seeds > 0.52), (hits_boot / n_seeds, hits_cov / n_seeds)
 
 
 @pytest.mark.parametrize("truth, expected", [
@@ -259,6 +261,21 @@ def test_auto_picks_no_more_model_than_the_data_support(synth, truth, expected):
     assert all(c.cv_rmse_m is not None for c in sel.candidates)
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("truth, expected", [
+    (Truth(model="constant-T"), "constant-T"),
+    (Truth(model="wind", h0_W_m2K=3.2, beta_J_m3K=2.5), "wind"),
+])
+def test_auto_picks_the_truths_model_over_ten_noise_seeds(synth, truth, expected):
+    forcing, origin = synth
+    picks = []
+    for seed in range(10):
+        t, z, _ = _obs(forcing, origin, truth, seed=100 + seed)
+        sel = select_melt_model(forcing, t, z, (t // 86400).astype(int), bootstrap=0)
+        picks.append(sel.chosen.model.name)
+    assert picks == [expected] * 10, picks
+
+
 def test_measured_albedo_replaces_the_fitted_one(synth):
     forcing, origin = synth
     # the synthetic station's sensor sees albedo 0.25; a truth with the same ice albedo
@@ -269,3 +286,82 @@ def test_measured_albedo_replaces_the_fitted_one(synth):
     with pytest.raises(ModelDomainError, match="needs the upwelling shortwave"):
         fit_melt("time-T+measured-albedo", MeltForcing(
             forcing.edges_s, forcing.shortwave_W_m2, forcing.air_temperature_C), t, z_true)
+
+
+def test_auto_says_when_it_excludes_a_model_it_cannot_identify(synth):
+    forcing, origin = synth
+    t, z, _ = _obs(forcing, origin, Truth(model="time-T"), seed=3)
+    # a steady wind: h0 + beta u is one constant, the wind model's parameters collapse
+    steady = MeltForcing(forcing.edges_s, forcing.shortwave_W_m2, forcing.air_temperature_C,
+                         wind_speed_m_s=np.full(forcing.shortwave_W_m2.size, 3.0))
+    sel = select_melt_model(steady, t, z, (t // 86400).astype(int), bootstrap=0)
+    wind = next(c for c in sel.candidates if c.model.name == "wind")
+    assert any("cannot be separated" in w for w in wind.warnings)
+    assert sel.chosen.model.name != "wind"
+    assert "; excluded wind (parameters cannot be separated by these data)" in sel.reason
+
+
+def test_cv_error_and_its_standard_error_pool_the_same_observations(synth):
+    # days with very different numbers of observations: the RMSE weighs each observation
+    # equally, and so must its standard error (an independent re-computation)
+    forcing, origin = synth
+    t, z, _ = _obs(forcing, origin, Truth(model="time-T"), seed=4)
+    day = (t // 86400).astype(int)
+    keep = (day % 3 != 0) | (np.arange(t.size) % 4 == 0)  # every third day sparse
+    t, z, day = t[keep], z[keep], day[keep]
+    fit = fit_melt("time-T", forcing, t, z, cv_groups=day, uncertainty="covariance")
+    sums, counts = [], []
+    model = parse_model("time-T")
+    for d in np.unique(day):
+        test = day == d
+        f = fit_melt(model, forcing, t[~test], z[~test], uncertainty="covariance")
+        pred = z_ice_m(model, forcing, f.values, t[test], z0_m=f.z0_m)
+        sums.append(float(((pred - z[test]) ** 2).sum()))
+        counts.append(int(test.sum()))
+    sums, counts = np.array(sums), np.array(counts)
+    mse = sums.sum() / counts.sum()
+    assert fit.cv_rmse_m == pytest.approx(np.sqrt(mse), rel=1e-5)
+    w = counts / counts.sum()
+    g = sums.size
+    se_mse = np.sqrt(g / (g - 1) * np.sum((w * (sums / counts - mse)) ** 2))
+    assert fit.cv_rmse_se_m == pytest.approx(se_mse / (2 * np.sqrt(mse)), rel=1e-4)
+    # equal groups: the plain standard error of the per-group means
+    from dirtcone.model.melt import cv_rmse_and_se
+
+    per = np.array([1.0, 2.0, 4.0, 3.0])
+    _, se = cv_rmse_and_se(per * 5, np.full(4, 5))
+    assert se * 2 * np.sqrt(per.mean()) == pytest.approx(per.std(ddof=1) / 2)
+
+
+@pytest.mark.parametrize("name", ["constant-T", "time-T", "wind", "time-T+offset"])
+def test_fast_refits_agree_with_the_trust_region_solver(synth, name):
+    from dirtcone.model.melt import _BOUNDS, _refit, _solve
+
+    forcing, origin = synth
+    t, z, _ = _obs(forcing, origin, Truth(model="wind"), seed=9)
+    model = parse_model(name)
+    fit = fit_melt(model, forcing, t, z, uncertainty="covariance")
+    prob = _Problem(model, forcing, t, z, fit.T_mean_C, 0.0, L_FUS_J_M3)
+    lo = np.array([-np.inf] + [_BOUNDS[n][0] for n in model.param_names])
+    hi = np.array([np.inf] + [_BOUNDS[n][1] for n in model.param_names])
+    p_hat = np.concatenate(([fit.z0_m], fit.values))
+    day = (t // 86400).astype(int)
+    rng = np.random.default_rng(0)
+    cases = [(z, np.flatnonzero(day != d)) for d in (0, 5, 11)]
+    cases += [(fit.fitted_m + rng.permutation(fit.residuals_m), None)]  # a bootstrap draw
+    for zz, rows in cases:
+        ref = _solve(prob, p_hat, lo, hi, zz, rows)
+        fast = _refit(prob, p_hat, lo, hi, zz, rows)
+        np.testing.assert_allclose(fast, ref, rtol=1e-6, atol=1e-9)
+
+    def cost(p, zz):
+        r = prob.predict(p)[0] - zz
+        return float(r @ r)
+
+    # far from the start (little melt: alpha near or at its bound, the melt set changes):
+    # never worse than the trust-region run (which can stall a hair short at a kink)
+    zz = 0.05 * z
+    ref = _solve(prob, p_hat, lo, hi, zz, None)
+    fast = _refit(prob, p_hat, lo, hi, zz, None)
+    assert cost(fast, zz) <= cost(ref, zz) * (1 + 1e-9)
+    np.testing.assert_allclose(fast, ref, rtol=0.01, atol=1e-4)

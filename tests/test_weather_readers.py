@@ -111,6 +111,18 @@ def test_timezone_is_converted_to_utc(tmp_path):
     assert ds.attrs["source_timezone"] == "Etc/GMT-2"
 
 
+def test_a_daylight_saving_zone_names_the_line_it_cannot_place(tmp_path):
+    path = _toa5(tmp_path, _rows(20, start="2019-10-27 01:00:00"))  # clocks fall back at 3
+    with pytest.raises(InputDataError, match=r"st\.dat, line 11, column 'TIMESTAMP': timestamp "
+                                             r"2019-10-27 02:00:00 is ambiguous .*\(6 such "
+                                             r"rows\): loggers keep one fixed offset all year, "
+                                             r"so set the time zone to a fixed-offset zone "
+                                             r"such as 'Etc/GMT-1'"):
+        read_toa5(path, timezone="Europe/Zurich")
+    assert read_toa5(path, timezone="Etc/GMT-1").time.values[0] == np.datetime64(
+        "2019-10-27T00:00")
+
+
 def test_csv_with_column_map_and_units(tmp_path):
     path = tmp_path / "log.csv"
     path.write_text("# exported from a logger\n# second comment\n"
@@ -290,3 +302,65 @@ def test_toa5_round_trip_property(tmp_path_factory, values):
     # QC never invents values: every finite output equals its input or was removed
     out = checked.air_temperature.values
     assert np.all(np.isnan(out) | (out == np.array(values)))
+
+
+def test_qc_keeps_the_grid_when_one_stamp_is_off_it(tmp_path):
+    rows = _rows(60)
+    rows = rows[:20] + rows[30:]                          # a 100-min gap
+    rows[35] = rows[35].replace(":00:00", ":05:00", 1).replace(":10:00", ":15:00", 1) \
+        .replace(":20:00", ":25:00", 1).replace(":30:00", ":35:00", 1) \
+        .replace(":40:00", ":45:00", 1).replace(":50:00", ":55:00", 1)  # 5 min late
+    path = _toa5(tmp_path, rows)
+    ds = quality_control(read_toa5(path))
+    s = qc_summary(ds)
+    assert s["nominal_interval_s"] == 600.0
+    assert s["n_off_grid_rows_dropped"] == 1 and s["off_grid_lines_dropped"] == [5 + 35]
+    assert s["n_gaps"] == 2 and s["n_time_steps"] == 60
+    flags = decode_flags(ds["air_temperature_qc"].values)
+    assert [i for i, f in enumerate(flags) if "no_record" in f] == [*range(20, 30), 45]
+    # a clock reset (many rows off the grid) is an error that names the first one
+    clean = _rows(50)
+    shifted = clean[:40] + [r.replace("0:00\"", "2:00\"") for r in clean[40:]]
+    with pytest.raises(InputDataError, match=r"reset\.dat, line 45, column 'TIMESTAMP': 10 of 50 "
+                                             r"timestamps are not on the logger's 600-s grid"):
+        quality_control(read_toa5(_toa5(tmp_path, shifted, name="reset.dat")))
+
+
+def test_stuck_rules_per_variable(tmp_path):
+    header = ('"TOA5","st","CR1000","1","os","prog","0","tab"\n'
+              '"TIMESTAMP","RECORD","Tair_Avg","SWin_Avg","Wspeed","Hum_Avg"\n'
+              '"TS","RN","Celsius","W/m2","m/s","%"\n'
+              '"","","Avg","Avg","WVc","Avg"\n')
+    t = pd.date_range("2019-06-07 00:10", periods=60, freq="10min")
+    rows = []
+    for i, x in enumerate(t):
+        wind = 0.0 if 10 <= i < 30 else 2.0 + 0.1 * np.sin(i)   # frozen for 200 min
+        sw = 0.0 if i < 40 else 50.0 + i                         # a long night
+        rh = 100.0 if i < 25 else 90.0 + 0.1 * i                 # fog
+        rows.append(f'"{x:%Y-%m-%d %H:%M:%S}",{i},{5 + 0.01 * i:.2f},{sw},{wind:.3f},{rh:.2f}')
+    ds = quality_control(read_toa5(_toa5(tmp_path, rows, header=header)),
+                         QCConfig(stuck_samples=12))
+    stuck = {name: [i for i, f in enumerate(decode_flags(ds[f"{name}_qc"].values))
+                    if "stuck_sensor" in f]
+             for name in ("wind_speed", "surface_downwelling_shortwave_flux_in_air",
+                          "relative_humidity", "air_temperature")}
+    assert stuck["wind_speed"] == list(range(10, 30))
+    assert np.all(np.isnan(ds.wind_speed.values[10:30]))
+    assert stuck["surface_downwelling_shortwave_flux_in_air"] == []
+    assert stuck["relative_humidity"] == [] and stuck["air_temperature"] == []
+
+
+@pytest.mark.parametrize("edit, n", [(lambda r: r.rsplit(",", 1)[0], 4),
+                                     (lambda r: r + ",7.5", 6)])
+def test_a_row_with_the_wrong_number_of_fields_is_named(tmp_path, edit, n):
+    rows = _rows(10)
+    rows[6] = edit(rows[6])  # line 5 + 6
+    with pytest.raises(InputDataError, match=rf"st\.dat, line 11: the row has {n} fields but "
+                                             r"the header names 5 \(1 such row\)"):
+        read_toa5(_toa5(tmp_path, rows))
+    # a comma inside a quoted field is not a separator; CRLF and a last row without a
+    # newline are fine
+    path = tmp_path / "ok.dat"
+    path.write_bytes((HEADER.replace('"st"', '"st, north"') + "\r\n".join(_rows(10)))
+                     .encode())
+    assert read_toa5(path).sizes["time"] == 10

@@ -351,6 +351,7 @@ class _Problem:
             z = p[0] - at
             jac = np.column_stack((np.ones_like(z), -at_g))
             self._last_key, self._last = key, (z, jac)
+            self.last_melting = q > 0.0
         if rows is not None:
             return z[rows], jac[rows]
         return z, jac
@@ -368,8 +369,9 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
 
     Uncertainty: the covariance s^2 (J^T J)^-1 at the optimum (s^2 = RSS/(n - p)); a
     moving-block bootstrap of the residuals (``bootstrap`` refits, blocks of
-    ``block_length`` observations, default max(n^(1/3), the lag where the residual
-    autocorrelation falls below 2/sqrt(n))), which keeps the residuals' autocorrelation.
+    ``block_length`` observations, default from :func:`_block_length`: the lag where the
+    residual autocorrelation falls below 2/sqrt(n) or the Politis-White AR(1) length,
+    whichever is longer), which keeps the residuals' autocorrelation.
     ``uncertainty``: ``covariance``, ``bootstrap`` or ``auto`` (bootstrap when the
     residuals' lag-1 autocorrelation exceeds 2/sqrt(n), else covariance).
 
@@ -511,6 +513,34 @@ def _solve(prob: _Problem, p0, lo, hi, z, rows):
     return res.x
 
 
+def _refit(prob: _Problem, p_start, lo, hi, z, rows):
+    """Refit from a nearby optimum (cross-validation folds, bootstrap draws).
+
+    For a fixed set of melting intervals (Q > 0) the heights are affine in the
+    parameters, so one Gauss-Newton step from ``p_start`` lands on the least-squares
+    optimum of that set; if the set does not change there, that is the answer (one linear
+    solve instead of a trust-region run). A step that changes the set is repeated (up to
+    5 times); one that leaves the bounds, or a rank-deficient Jacobian, falls back to
+    :func:`_solve`.
+    """
+    p = np.asarray(p_start, float)
+    zz = z if rows is None else z[rows]
+    z_p, jac = prob.predict(p, rows)
+    melting = prob.last_melting
+    for _ in range(5):
+        step, _, rank, _ = np.linalg.lstsq(jac, zz - z_p, rcond=None)
+        if rank < p.size:
+            break
+        p_new = p + step
+        if np.any(p_new <= lo) or np.any(p_new >= hi):
+            break
+        z_p, jac = prob.predict(p_new, rows)
+        if np.array_equal(prob.last_melting, melting):
+            return p_new
+        p, melting = p_new, prob.last_melting
+    return _solve(prob, p_start, lo, hi, z, rows)
+
+
 def _covariance(jac, s2):
     jtj = jac.T @ jac
     scale = np.sqrt(np.diag(jtj))
@@ -541,6 +571,12 @@ def _lag1(r):
 
 
 def _block_length(r):
+    """Blocks of the residual bootstrap: the longer of the lag where the autocorrelation
+    falls below 2/sqrt(n) and n^(1/3) (2 rho / (1 - rho^2))^(2/3), the AR(1) form of the
+    Politis-White (2004) rule (rho: the lag-1 autocorrelation), at least n^(1/3) and at
+    most n/4. Blocks as short as the first alone cover the truth only ~50 % of the time
+    at rho = 0.8 (tests/test_melt_models.py); the second brings that to ~58 %.
+    """
     n = r.size
     r = r - r.mean()
     denom = float(r @ r)
@@ -552,7 +588,9 @@ def _block_length(r):
     for lag in range(1, n // 4 + 1):
         if float(r[lag:] @ r[:-lag]) / denom < limit:
             break
-    return int(min(max(base, lag), max(n // 4, 1)))
+    rho = min(max(float(r[1:] @ r[:-1]) / denom, 0.0), 0.95)
+    politis_white = math.ceil(n ** (1.0 / 3.0) * (2.0 * rho / (1.0 - rho ** 2)) ** (2.0 / 3.0))
+    return int(min(max(base, lag, politis_white), max(n // 4, 1)))
 
 
 def _block_bootstrap(prob, p_hat, lo, hi, z_fit, resid, n_boot, block, seed):
@@ -567,7 +605,7 @@ def _block_bootstrap(prob, p_hat, lo, hi, z_fit, resid, n_boot, block, seed):
         starts = rng.integers(0, n, n_blocks)
         sample = np.concatenate([ext[s:s + block] for s in starts])[:n]
         z_star = z_fit + sample
-        draws.append(_solve(prob, p_hat, lo, hi, z_star, None))
+        draws.append(_refit(prob, p_hat, lo, hi, z_star, None))
     return np.std(np.asarray(draws), axis=0, ddof=1)
 
 
@@ -575,23 +613,40 @@ def _cross_validate(prob, p_hat, lo, hi, z, groups, n_par):
     labels = np.unique(groups)
     if labels.size < 3:
         return None, None, None
-    sq_all = np.empty(z.size)
-    per_group = []
-    for g in labels:
+    sq_sum = np.empty(labels.size)
+    n_in = np.empty(labels.size)
+    for k, g in enumerate(labels):
         test = groups == g
         train = ~test
         if train.sum() < n_par + 2:
             return None, None, None
-        p = _solve(prob, p_hat, lo, hi, z, np.flatnonzero(train))
+        p = _refit(prob, p_hat, lo, hi, z, np.flatnonzero(train))
         pred, _ = prob.predict(p)
-        err = (pred - z)[test] ** 2
-        sq_all[test] = err
-        per_group.append(err.mean())
-    mse = float(sq_all.mean())
-    rmse = math.sqrt(mse)
-    se_mse = float(np.std(per_group, ddof=1) / math.sqrt(len(per_group)))
-    se_rmse = se_mse / (2.0 * rmse) if rmse > 0 else 0.0
+        sq_sum[k] = float(((pred - z)[test] ** 2).sum())
+        n_in[k] = test.sum()
+    rmse, se_rmse = cv_rmse_and_se(sq_sum, n_in)
     return rmse, se_rmse, int(labels.size)
+
+
+def cv_rmse_and_se(sq_sum, n_obs) -> tuple[float, float]:
+    """Pooled cross-validated RMSE and its standard error from per-group sums. [m]
+
+    MSE = sum_g S_g / N (every observation weighs the same; S_g: group g's sum of squared
+    prediction errors, n_g its observations, N = sum n_g). Its standard error treats the G
+    groups as the independent units (the cluster, or ratio-estimator, form):
+    SE(MSE)^2 = G / (G - 1) sum_g (n_g / N)^2 (S_g / n_g - MSE)^2, which is the plain
+    standard error of the per-group means when all groups are the same size. The RMSE's
+    is SE(MSE) / (2 RMSE) (delta method).
+    """
+    sq_sum = np.asarray(sq_sum, float)
+    n_obs = np.asarray(n_obs, float)
+    total = n_obs.sum()
+    mse = float(sq_sum.sum() / total)
+    rmse = math.sqrt(mse)
+    g = sq_sum.size
+    dev = n_obs / total * (sq_sum / n_obs - mse)
+    se_mse = math.sqrt(g / (g - 1) * float(dev @ dev)) if g > 1 else float("nan")
+    return rmse, (se_mse / (2.0 * rmse) if rmse > 0 else 0.0)
 
 
 # ---------------------------------------------------------------------------- selection
@@ -612,8 +667,10 @@ def select_melt_model(forcing: MeltForcing, t_obs_s, z_obs_m, cv_groups, *,
     """``auto``: the simplest model whose cross-validated RMSE is within one standard error
     of the best (the one-standard-error rule): no more model than the data support.
 
-    Candidates whose forcing is missing (no wind) are skipped; "simplest" orders by the
-    number of parameters, then constant-T < time-T < wind.
+    Candidates whose forcing is missing (no wind) are skipped; candidates whose parameters
+    cannot be separated (or that could not be cross-validated) are excluded before the
+    rule, and the reason says so; "simplest" orders by the number of parameters, then
+    constant-T < time-T < wind.
     """
     fits = []
     skipped = []
@@ -630,8 +687,11 @@ def select_melt_model(forcing: MeltForcing, t_obs_s, z_obs_m, cv_groups, *,
     if not scored:
         raise ModelDomainError("auto needs leave-one-day-out cross-validation: the "
                                "observations must span at least 3 days")
-    ok = [f for f in scored
-          if not any("cannot be separated" in w for w in f.warnings)] or scored
+    unscored = [f.model.name for f in fits if f.cv_rmse_m is None]
+    separable = [f for f in scored
+                 if not any("cannot be separated" in w for w in f.warnings)]
+    ok = separable or scored
+    inseparable = [f.model.name for f in scored if f not in ok]
     best = min(ok, key=lambda f: f.cv_rmse_m)
     threshold = best.cv_rmse_m + (best.cv_rmse_se_m or 0.0)
     eligible = sorted((f for f in ok if f.cv_rmse_m <= threshold),
@@ -647,6 +707,14 @@ def select_melt_model(forcing: MeltForcing, t_obs_s, z_obs_m, cv_groups, *,
                   f"({best.model.name}: {best.cv_rmse_m * 1e3:.2f} +- "
                   f"{best.cv_rmse_se_m * 1e3:.2f} mm): the data do not support the extra "
                   f"complexity")
+    if inseparable:
+        reason += (f"; excluded {', '.join(inseparable)} (parameters cannot be separated by "
+                   f"these data)")
+    if not separable:
+        reason += "; no candidate's parameters can be separated by these data: treat the " \
+                  "choice with caution"
+    if unscored:
+        reason += f"; excluded {', '.join(unscored)} (too few days to cross-validate)"
     if skipped:
         reason += f"; skipped {', '.join(skipped)} (no wind speed in the forcing)"
     chosen = fit_melt(pick.model, forcing, t_obs_s, z_obs_m, cv_groups=cv_groups,

@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import warnings
 from dataclasses import dataclass
@@ -31,6 +32,7 @@ from dirtcone.model.melt import (
 )
 from dirtcone.provenance import provenance
 from dirtcone.weather.qc import qc_summary
+from dirtcone.weather.readers import localize
 from dirtcone.weather.site import load_site
 from dirtcone.weather.station import load_weather, refuse_overwriting_inputs
 
@@ -46,11 +48,19 @@ class Ablation:
     times: np.ndarray  # datetime64[ns], UTC
     z_ice_m: np.ndarray
     lines: np.ndarray
+    #: The zone applied to times written without a UTC offset (None: every time had one).
+    naive_timezone: str | None = None
 
 
-def read_ablation(path: str | os.PathLike) -> Ablation:
-    """Read a ``time,z_ice_m`` CSV (``#`` comment lines allowed; times ISO 8601, UTC when no
-    offset is given; heights in metres, any datum, increasing upward)."""
+def read_ablation(path: str | os.PathLike, *, timezone: str = "UTC") -> Ablation:
+    """Read a ``time,z_ice_m`` CSV (format: docs/weather.md, "The ablation file").
+
+    ``#`` comment lines may precede the header. Times are ISO 8601; one with a UTC offset
+    (``Z``, ``+01:00``) is taken as written, one without is local time in ``timezone``
+    (IANA name; ``[site] timezone`` in the site file, default UTC). Heights are in metres,
+    any datum, increasing upward, so falling as the ice melts: a series that rises
+    significantly is refused as a flipped sign.
+    """
     path = Path(path)
     if not path.is_file():
         raise InputNotFoundError("ablation file", path)
@@ -86,7 +96,19 @@ def read_ablation(path: str | os.PathLike) -> Ablation:
     first = header_line + 1
     lines = np.arange(len(frame)) + first
     text = frame["time"].str.strip()
-    times = pd.to_datetime(text, format="ISO8601", errors="coerce", utc=True)
+    # an offset follows a time of day ("2019-06-07" alone ends in "-07" but has none)
+    naive = ~text.str.contains(r"\d\d:\d\d(?::\d\d(?:\.\d+)?)?\s*(?:[Zz]|[+-]\d\d(?::?\d\d)?)$",
+                               regex=True).to_numpy()
+    times = pd.Series(pd.NaT, index=text.index, dtype="datetime64[ns, UTC]")
+    if (~naive).any():
+        times[~naive] = pd.to_datetime(text[~naive], format="ISO8601", errors="coerce",
+                                       utc=True)
+    if naive.any():
+        local = pd.to_datetime(text[naive], format="ISO8601", errors="coerce")
+        ok = local.notna().to_numpy()
+        placed = localize(pd.DatetimeIndex(local[ok]), timezone, path=path, column="time",
+                          lines=lines[naive][ok]).tz_convert("UTC")
+        times[text.index[naive][ok]] = placed.as_unit("ns")
     bad = np.flatnonzero(times.isna().to_numpy())
     if bad.size:
         i = int(bad[0])
@@ -111,7 +133,31 @@ def read_ablation(path: str | os.PathLike) -> Ablation:
     if t.size < 5:
         raise InputDataError(f"only {t.size} observations: a melt fit needs at least 5",
                              path=path, line=first)
-    return Ablation(path=path, times=t, z_ice_m=z, lines=lines)
+    _check_heights_fall(path, t, z, header_line)
+    return Ablation(path=path, times=t, z_ice_m=z, lines=lines,
+                    naive_timezone=timezone if naive.any() else None)
+
+
+def _check_heights_fall(path: Path, t: np.ndarray, z: np.ndarray, header_line: int) -> None:
+    """Refuse a series whose heights rise significantly: the sign convention is flipped.
+
+    The trend is a least-squares line; it counts as rising when its slope is positive by
+    more than two standard errors (a flat, noisy series is left to the fit).
+    """
+    x = (t - t[0]).astype("timedelta64[ns]").astype(np.int64) / 86400e9  # [d]
+    xc = x - x.mean()
+    sxx = float(xc @ xc)
+    if sxx <= 0:
+        return
+    slope = float(xc @ (z - z.mean())) / sxx  # [m d-1]
+    resid = z - z.mean() - slope * xc
+    se = math.sqrt(float(resid @ resid) / max(z.size - 2, 1) / sxx)
+    if slope > 0 and slope > 2.0 * se:
+        raise InputDataError(
+            f"the heights rise by {slope * 1e3:.1f} +- {se * 1e3:.1f} mm per day over the "
+            f"series: z_ice_m is the height of the ice surface (metres, up positive), which "
+            f"falls as the ice melts; did you give the ablation depth (positive downward)? "
+            f"Then negate the column", path=path, line=header_line, column="z_ice_m")
 
 
 def forcing_from_weather(ds: xr.Dataset, ablation: Ablation, *,
@@ -157,6 +203,19 @@ def forcing_from_weather(ds: xr.Dataset, ablation: Ablation, *,
                              column="time")
     sel = np.flatnonzero((ends > a0) & (starts < a1))
     sel = np.arange(max(sel[0] - 1, 0), min(sel[-1] + 2, times.size))
+    # the intervals must join up: a record that is missing or off the logger's grid would
+    # otherwise stretch one value across the hole
+    broken = np.flatnonzero(starts[sel[1:]] != ends[sel[:-1]])
+    if broken.size:
+        i = sel[int(broken[0]) + 1]
+        line = int(ds["source_line"].values[i]) if "source_line" in ds.coords else -1
+        raise InputDataError(f"the weather's time steps do not join up at {fmt(times[i])} UTC "
+                             f"(the previous record is at {fmt(times[i - 1])}, the logger's "
+                             f"interval is {step_s:g} s): the series has a gap or an off-grid "
+                             f"timestamp that quality control did not regularise; load it with "
+                             f"dirtcone.weather.station.load_weather",
+                             path=weather_path, line=line if line > 0 else None,
+                             column=ds["time"].attrs.get("source_column", "time"))
     notes: list[str] = []
     arrays: dict[str, np.ndarray | None] = {}
     max_gap = int(max_fill_gap_minutes * 60 // step_s)
@@ -181,7 +240,12 @@ def forcing_from_weather(ds: xr.Dataset, ablation: Ablation, *,
                        f"to {fmt(times[i1])} UTC) inside the observed period, longer than "
                        f"max_fill_gap_minutes = {max_fill_gap_minutes:g}")
                 if name in needed:
-                    line = int(ds["source_line"].values[i0]) if "source_line" in ds else -1
+                    lines = (ds["source_line"].values if "source_line" in ds.coords
+                             else np.full(times.size, -1))
+                    # a gap of missing rows has no line of its own: name where the file
+                    # resumes
+                    line = int(lines[i0]) if lines[i0] > 0 else int(
+                        lines[min(i1 + 1, times.size - 1)])
                     raise InputDataError(msg + ": melt cannot be modelled across it; split the "
                                          "ablation series or raise [weather.qc] "
                                          "max_fill_gap_minutes",
@@ -246,8 +310,18 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
     with warnings.catch_warnings(record=True) as rec:
         warnings.simplefilter("always", DirtconeWarning)
         if model == "auto":
-            sel = select_melt_model(forcing, t, ablation.z_ice_m, groups,
-                                    bootstrap=bootstrap, seed=seed)
+            n_days = np.unique(groups).size
+            if n_days < 3:
+                raise InputDataError(f"--model auto chooses by leave-one-day-out "
+                                     f"cross-validation, which needs observations on at "
+                                     f"least 3 UTC days; these span {n_days}: give a longer "
+                                     f"series or name a model (--model constant-T)",
+                                     path=ablation.path, column="time")
+            try:
+                sel = select_melt_model(forcing, t, ablation.z_ice_m, groups,
+                                        bootstrap=bootstrap, seed=seed)
+            except ModelDomainError as exc:
+                raise InputDataError(f"--model auto: {exc}", path=ablation.path) from None
             chosen, candidates, reason = sel.chosen, sel.candidates, sel.reason
         else:
             spec = parse_model(model)
@@ -259,6 +333,10 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
     tf, tf_se = temperature_factor(chosen, forcing, t0, t1)
     h_mean, h_se = chosen.mean_h_eff_W_m2K(forcing, t0, t1)
     site_notes = json.loads(ds.attrs.get("site_correction", "{}")).get("warnings", [])
+    if ablation.naive_timezone is not None:
+        notes.insert(0, f"{Path(ablation.path).name}: times without a UTC offset were taken "
+                        f"as local time in {ablation.naive_timezone!r} ([site] timezone; "
+                        f"default UTC)")
     all_warnings = list(dict.fromkeys([*site_notes, *notes, *chosen.warnings, *caught]))
     try:
         phi_t = mean_phi_tilde(chosen, forcing, t0, t1)
@@ -286,6 +364,7 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
         "T_air_mean_C": forcing.mean(forcing.air_temperature_C, t0, t1),
         "shortwave_mean_W_m2": forcing.mean(forcing.shortwave_W_m2, t0, t1),
         "period_utc": [str(ablation.times[0])[:19], str(ablation.times[-1])[:19]],
+        "ablation_naive_timezone": ablation.naive_timezone,
         "residual_lag1_autocorrelation": chosen.residual_lag1_autocorrelation,
         "nuisance": {"z0_m": {"value": chosen.z0_m, "stderr": chosen.z0_stderr_m,
                               "meaning": "ice height at the start of the forcing window"}},
@@ -294,6 +373,15 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
         "warnings": all_warnings,
         "candidates": [fit_summary(f) for f in candidates],
     }
+    if chosen.model.measured_albedo:
+        # the cone model downstream needs an ice albedo: the one the station measured
+        sw_in = forcing.mean(forcing.shortwave_W_m2, t0, t1)
+        sw_out = forcing.mean(forcing.upwelling_shortwave_W_m2, t0, t1)
+        result["effective_albedo"] = {
+            "value": 1.0 - (sw_in - sw_out) / sw_in if sw_in > 0 else None,
+            "source": "station-measured: 1 - sum(SW_in - SW_out) / sum(SW_in) over the "
+                      "observed period (the surface under the station's upward-facing "
+                      "pyranometer, not fitted)"}
     plot_data = {"times": ablation.times, "z_obs": ablation.z_ice_m,
                  "fits": {f.model.name: f.fitted_m for f in candidates},
                  "chosen": chosen.model.name}
@@ -306,12 +394,16 @@ def run_fit_melt(site_path: str | os.PathLike, ablation_path: str | os.PathLike,
     """The ``fit-melt`` command: load, fit, write ``out`` (JSON) and optionally a plot."""
     if model != "auto":
         parse_model(model)  # fail before reading anything
+    if plot is not None:
+        from dirtcone.pipeline.plots_melt import check_plot_path
+
+        check_plot_path(plot)
     site = load_site(site_path)
     for target in (out, plot):
         if target is not None:
             refuse_overwriting_inputs(target, site.path, site.weather_file, ablation_path)
     ds = load_weather(site)
-    ablation = read_ablation(ablation_path)
+    ablation = read_ablation(ablation_path, timezone=site.site.timezone or "UTC")
     result, plot_data = fit_melt_series(
         ds, ablation, model=model, bootstrap=bootstrap, seed=seed,
         max_fill_gap_minutes=site.weather.qc.max_fill_gap_minutes)
@@ -320,10 +412,10 @@ def run_fit_melt(site_path: str | os.PathLike, ablation_path: str | os.PathLike,
                 "model": model, "bootstrap": bootstrap},
         inputs=[site.path, site.weather_file, ablation.path], seeds={"bootstrap": seed},
         command=f"dirtcone fit-melt {site_path} --ablation {ablation_path} --model {model}")
-    write_json(out, result)
-    if plot is not None:
+    if plot is not None:  # drawn first: a failure leaves no fit.json without its figure
         from dirtcone.pipeline.plots_melt import plot_melt_fit
 
         plot_melt_fit(plot_data, plot, title=f"{site.site.name or site.path.stem}: "
                       f"{result['model']}")
+    write_json(out, result)
     return result

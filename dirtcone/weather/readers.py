@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import csv
 import os
+import re
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -226,6 +227,7 @@ def _require_columns(path: Path, columns: Mapping[str, str], names: list[str],
 
 def _read_table(path: Path, *, names: list[str], usecols: list[str], skiprows: int,
                 time_column: str) -> pd.DataFrame:
+    _check_field_counts(path, skiprows=skiprows, n_fields=len(names))
     # numbers are parsed by the C parser; a column with text in it comes back as text and
     # _numeric() then names the first bad value
     try:
@@ -248,6 +250,31 @@ def _read_table(path: Path, *, names: list[str], usecols: list[str], skiprows: i
     return frame
 
 
+_QUOTED = re.compile(rb'"[^"\n]*"')
+
+
+def _check_field_counts(path: Path, *, skiprows: int, n_fields: int) -> None:
+    """Every data row has as many fields as the header names (a short row would otherwise
+    be padded with NaN, a cut-off download or a changed logger program unnoticed)."""
+    data = _QUOTED.sub(b"", path.read_bytes())  # commas inside quotes are not separators
+    arr = np.frombuffer(data, np.uint8)
+    ends = np.flatnonzero(arr == ord("\n"))
+    if ends.size == 0 or ends[-1] != arr.size - 1:
+        ends = np.append(ends, arr.size)
+    starts = np.concatenate(([0], ends[:-1] + 1))
+    line_of_comma = np.searchsorted(ends, np.flatnonzero(arr == ord(",")))
+    n_sep = np.bincount(line_of_comma, minlength=ends.size)[:ends.size]
+    length = ends - starts - (arr[np.maximum(ends - 1, 0)] == ord("\r"))
+    n_sep, length = n_sep[skiprows:], length[skiprows:]
+    bad = np.flatnonzero((length > 0) & (n_sep != n_fields - 1))
+    if bad.size:
+        i = int(bad[0])
+        raise InputDataError(f"the row has {int(n_sep[i]) + 1} fields but the header names "
+                             f"{n_fields} ({bad.size} such row{'s' if bad.size > 1 else ''}): a cut-off row or a changed "
+                             f"logger program; repair or remove the row, or split the file "
+                             f"where the columns change", path=path, line=skiprows + i + 1)
+
+
 def _parse_times(path: Path, raw: pd.Series, column: str, timezone: str,
                  first_data_line: int | None) -> np.ndarray:
     if pd.api.types.is_datetime64_any_dtype(raw.dtype):
@@ -266,14 +293,34 @@ def _parse_times(path: Path, raw: pd.Series, column: str, timezone: str,
                                  f"'2019-06-07 12:00:00'; {bad.size} such rows)", path=path,
                                  line=line, column=column)
     if times.tz is None:
-        try:
-            times = times.tz_localize(timezone, ambiguous="raise", nonexistent="raise")
-        except Exception as exc:  # pytz/zoneinfo raise several types for DST problems
-            raise InputDataError(f"timestamps cannot be placed in time zone {timezone!r}: "
-                                 f"{exc} (a log kept in local summer time needs a fixed-offset "
-                                 f"zone such as 'Etc/GMT-2')", path=path, column=column) from None
+        lines = None if first_data_line is None else np.arange(times.size) + first_data_line
+        times = localize(times, timezone, path=path, column=column, lines=lines)
     times = times.tz_convert("UTC").tz_localize(None)
     return times.as_unit("ns").to_numpy()
+
+
+def localize(times: pd.DatetimeIndex, timezone: str, *, path: str | os.PathLike | None,
+             column: str | None, lines: np.ndarray | None) -> pd.DatetimeIndex:
+    """Place naive local ``times`` in ``timezone``; a time that a daylight-saving change
+    skips or repeats there is an error naming its line (``lines``: each time's line)."""
+    try:
+        return times.tz_localize(timezone, ambiguous="raise", nonexistent="raise")
+    except Exception:  # pytz/zoneinfo raise several types for DST problems
+        pass
+    skipped = times.tz_localize(timezone, ambiguous="NaT", nonexistent="NaT").isna()
+    i = int(np.flatnonzero(skipped)[0]) if skipped.any() else 0
+    in_gap = times[i:i + 1].tz_localize(timezone, ambiguous=np.array([True]),
+                                        nonexistent="NaT").isna()[0]
+    what = ("does not exist (the clocks jump forward over it)" if in_gap
+            else "is ambiguous (the clocks fall back over it: it occurs twice)")
+    n = int(skipped.sum())
+    line = None if lines is None else int(lines[i])
+    raise InputDataError(
+        f"timestamp {times[i]:%Y-%m-%d %H:%M:%S} {what} in time zone {timezone!r}, a zone "
+        f"with daylight saving time ({n} such row{'s' if n != 1 else ''}): loggers keep one fixed "
+        f"offset all year, so set the time zone to a fixed-offset zone such as 'Etc/GMT-1' "
+        f"(UTC+1, central European winter time) or 'Etc/GMT-2' (UTC+2)", path=path, line=line,
+        column=column)
 
 
 def _numeric(path: Path, raw: pd.Series, column: str,
@@ -322,7 +369,8 @@ def _to_dataset(path: Path, frame: pd.DataFrame, columns: Mapping[str, str],
             attrs["source_processing"] = processing[name]
         data_vars[cf] = ("time", np.asarray(converted, dtype=float), attrs)
     ds = xr.Dataset(data_vars, coords={
-        "time": ("time", times, {"standard_name": "time", "long_name": "time (UTC)"}),
+        "time": ("time", times, {"standard_name": "time", "long_name": "time (UTC)",
+                                 "source_column": tcol}),
         "source_line": ("time", lines.astype(np.int64),
                         {"long_name": "line of the row in the source file (1-based; -1: n/a)"}),
     })
