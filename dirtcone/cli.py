@@ -26,6 +26,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "stabilize",
     "track",
     "synth_scene",
+    "run",
 )
 
 
@@ -45,8 +46,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
-                        format="%(levelname)s %(name)s: %(message)s")
+    level = logging.DEBUG if args.verbose else logging.WARNING
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    for handler in logging.getLogger().handlers:   # the console; log files take INFO
+        handler.setLevel(level)
     if not getattr(args, "func", None):
         parser.print_help()
         return 1

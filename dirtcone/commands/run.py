@@ -1,0 +1,40 @@
+"""``dirtcone run``: site folder(s) -> field report, on one machine or a Dask cluster."""
+
+from __future__ import annotations
+
+import sys
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "run", help="process site(s) end to end into a field report",
+        description="Frames -> stabilisation and tracks; station logs -> checked series; the "
+                    "melt fit; each cone's model with f fitted to its tracked H(z_ice); the "
+                    "HTML report. Outputs go to --out (one sub-folder per site when several "
+                    "are given).")
+    p.add_argument("sites", nargs="+", metavar="SITE.toml")
+    p.add_argument("--out", default="dirtcone-out", metavar="DIR")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, metavar="N", help="processes on this machine")
+    g.add_argument("--scheduler", metavar="ADDRESS",
+                   help='a Dask scheduler (pip install "dirtcone[distributed]")')
+    p.add_argument("--resume", action="store_true",
+                   help="skip stages whose inputs and options have not changed")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from dirtcone.pipeline.run import run_sites
+
+    result = run_sites(args.sites, args.out, workers=args.workers, scheduler=args.scheduler,
+                       resume=args.resume, quiet=args.quiet)
+    for name, folder in result.sites.items():
+        report = folder / "report.html"
+        print(f"{name}: {report if report.is_file() else 'no report'}")
+    for task, error in result.failed.items():
+        print(f"failed: {task}: {error}", file=sys.stderr)
+    cached = sum(r.status == "cached" for r in result.results)
+    print(f"{len(result.results)} tasks, {cached} current (skipped), "
+          f"{len(result.failed)} failed; provenance: {result.out_dir / 'provenance.json'}")
+    return 0 if result.ok else 1

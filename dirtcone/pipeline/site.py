@@ -1,0 +1,208 @@
+"""The site file of ``dirtcone run``: one TOML file for every area of a field or lab site.
+
+Tables (each validated by the area that owns it; unknown tables and keys are named with
+the nearest valid one):
+
+- ``[site]``, ``[weather]`` (+ ``.columns``, ``.units``, ``.qc``): the station
+  (:mod:`dirtcone.weather.site`).
+- ``[camera]`` (+ ``.scale``) and ``[[cones]]`` with ``name, top_px, left_base_px,
+  right_base_px``: the time-lapse (:mod:`dirtcone.timelapse.site`).
+- ``[cones.model]`` in each cone (``R0_m, e_t0_m, V0_m3, theta0_deg, theta_deg, f`` and a
+  ``sigma`` table of 1-sigma uncertainties), and ``[model]`` with the cone-model defaults for
+  the site (:class:`ModelDefaults`): the cone model.
+- ``[melt]``: the melt fit (:class:`MeltOptions`); ``[lab]``: a lab site without camera
+  (:class:`LabOptions`); ``[report]``: :class:`ReportOptions`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+
+from dirtcone.config import from_mapping, load_toml, nearest_key, require
+from dirtcone.errors import ConfigError, InputNotFoundError
+
+TABLES = ("site", "weather", "camera", "cones", "model", "melt", "lab", "report")
+FITS = {"f": "f", "theta": "theta_deg", "delta": "delta_m", "none": None}
+
+
+def _empty() -> Mapping[str, float]:
+    return MappingProxyType({})
+
+
+@dataclass(frozen=True)
+class ModelDefaults:
+    """``[model]``: the cone model's parameters shared by the site's cones."""
+
+    geometry: str = "3d"
+    theta_deg: float | None = None
+    theta0_deg: float | None = None
+    A: float = 0.6
+    alpha_dirt: float | None = None
+    #: conductivity of the dirt; with the fitted h_eff it gives delta = lambda / h_eff
+    lambda_W_mK: float | None = None
+    #: or the thermal length itself (lab sites, or to override the fit's)
+    delta_m: float | None = None
+    fit: str = "f"
+    f: float = 1.0
+    zmax_m: float | None = None
+    n_points: int = 301
+    band_samples: int = 300
+    sigma: Mapping[str, float] = field(default_factory=_empty)
+
+    def __post_init__(self):
+        require(self.geometry in ("2d", "3d"), "geometry", f"'2d' or '3d', got {self.geometry!r}")
+        require(self.fit in FITS, "fit", f"one of {', '.join(FITS)}, got {self.fit!r}")
+        require(self.lambda_W_mK is None or self.lambda_W_mK > 0, "lambda_W_mK",
+                f"must be positive, got {self.lambda_W_mK}")
+        require(10 <= self.n_points <= 100_000, "n_points", f"10 to 100000, got {self.n_points}")
+        require(0 <= self.band_samples <= 10_000, "band_samples",
+                f"0 to 10000, got {self.band_samples}")
+
+
+@dataclass(frozen=True)
+class ConeModel:
+    """``[cones.model]``: one cone's initial pile (and overrides of ``[model]``)."""
+
+    e_t0_m: float
+    R0_m: float | None = None
+    V0_m3: float | None = None
+    theta0_deg: float | None = None
+    theta_deg: float | None = None
+    f: float | None = None
+    sigma: Mapping[str, float] = field(default_factory=_empty)
+
+    def __post_init__(self):
+        require(self.e_t0_m > 0, "e_t0_m", f"must be positive, got {self.e_t0_m}")
+
+
+@dataclass(frozen=True)
+class MeltOptions:
+    """``[melt]``: which melt model to fit, and to what."""
+
+    model: str = "auto"
+    #: a stake or sonic-ranger series (``time,z_ice_m``) instead of the tracked z_ice
+    ablation: str | None = None
+    bootstrap: int = 200
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class LabOptions:
+    """``[lab]``: a lab experiment without camera: a CSV of measured z_ice, H (and h, e_t)."""
+
+    observations: str
+
+
+@dataclass(frozen=True)
+class ReportOptions:
+    title: str | None = None
+    contact_sheet_frames: int = 8
+
+
+@dataclass(frozen=True)
+class SiteFile:
+    """A parsed, checked site file: the raw tables and the pipeline's own options."""
+
+    path: Path
+    data: Mapping[str, Any]
+    name: str
+    kind: str                       #: "field" (camera and station) or "lab"
+    model: ModelDefaults
+    cone_models: Mapping[str, ConeModel]
+    melt: MeltOptions
+    lab: LabOptions | None
+    report: ReportOptions
+
+    @property
+    def base_dir(self) -> Path:
+        return self.path.parent
+
+    def timelapse_tables(self) -> dict[str, Any]:
+        """The tables for the time-lapse loader: the cones without their model sub-table."""
+        cones = [{k: v for k, v in c.items() if k != "model"} for c in self.data.get("cones", [])]
+        return {**self.data, "cones": cones}
+
+    def resolve(self, relative: str) -> Path:
+        return (self.base_dir / relative).resolve()
+
+
+def load_site_file(path: str | os.PathLike) -> SiteFile:
+    """Read and check a site file; every message names the file and the key."""
+    path = Path(path)
+    data = load_toml(path)
+    where = path.name
+    for key in data:
+        if key not in TABLES:
+            hint = nearest_key(key, TABLES)
+            raise ConfigError(f"{path}: unknown table [{key}]"
+                              + (f"; did you mean [{hint}]?" if hint else "")
+                              + f" (valid tables: {', '.join(TABLES)})")
+    model = from_mapping(ModelDefaults, data.get("model", {}), where=f"{where} [model]")
+    melt = from_mapping(MeltOptions, data.get("melt", {}), where=f"{where} [melt]")
+    report = from_mapping(ReportOptions, data.get("report", {}), where=f"{where} [report]")
+    lab = (from_mapping(LabOptions, data["lab"], where=f"{where} [lab]")
+           if "lab" in data else None)
+    cones = data.get("cones", [])
+    if not isinstance(cones, list):
+        raise ConfigError(f"{path}: [[cones]] must be an array of tables")
+    cone_models = {}
+    for i, cone in enumerate(cones):
+        name = cone.get("name", f"cone-{i + 1}")
+        if "model" in cone:
+            cone_models[name] = from_mapping(ConeModel, cone["model"],
+                                             where=f"{where} [[cones]] {name!r} [model]")
+    if lab is not None:
+        kind = "lab"
+        obs = (path.parent / lab.observations)
+        if not obs.is_file():
+            raise InputNotFoundError(f"{where} [lab] observations", obs)
+        if "camera" in data:
+            raise ConfigError(f"{path}: a site has either [lab] (no camera) or [camera]")
+    else:
+        kind = "field"
+        for table in ("camera", "weather", "site"):
+            if table not in data:
+                raise ConfigError(f"{path}: a field site needs [{table}] (or [lab] for a lab "
+                                  f"experiment without camera)")
+    if not cone_models:
+        raise ConfigError(f"{path}: no cone has a [cones.model] table with its initial pile "
+                          f"(e_t0_m and V0_m3 or R0_m): nothing to model")
+    name = str(data.get("site", {}).get("name") or path.parent.name)
+    return SiteFile(path, MappingProxyType(dict(data)), name, kind, model,
+                    MappingProxyType(cone_models), melt, lab, report)
+
+
+def cone_parameters(site: SiteFile, cone: str, **known: Any):
+    """ConeParameters for one cone: its [cones.model], the site's [model], and ``known``
+    values (alpha_ice, phi_tilde, delta_m from the melt fit)."""
+    from dirtcone.model.cone import ConeParameters
+
+    cm = site.cone_models[cone]
+    m = site.model
+    values = {
+        "geometry": m.geometry, "e_t0_m": cm.e_t0_m, "R0_m": cm.R0_m, "V0_m3": cm.V0_m3,
+        "theta0_deg": cm.theta0_deg if cm.theta0_deg is not None else m.theta0_deg,
+        "theta_deg": cm.theta_deg if cm.theta_deg is not None else m.theta_deg,
+        "A": m.A, "f": cm.f if cm.f is not None else m.f, "delta_m": m.delta_m,
+        "alpha_dirt": m.alpha_dirt,
+    }
+    values.update({k: v for k, v in known.items() if v is not None})
+    if values["theta_deg"] is None:
+        values["theta_deg"] = 30.0 if site.model.fit == "theta" else None
+    missing = [k for k in ("theta_deg", "delta_m") if values.get(k) is None]
+    if missing:
+        raise ConfigError(f"{site.path.name} cone {cone!r}: the cone model needs "
+                          f"{' and '.join(missing)} ([model] or [cones.model]; delta_m can "
+                          f"come from [model] lambda_W_mK and the melt fit's h_eff)")
+    names = {f.name for f in dataclasses.fields(ConeParameters)}
+    return ConeParameters(**{k: v for k, v in values.items() if k in names})
+
+
+def cone_sigmas(site: SiteFile, cone: str) -> dict[str, float]:
+    return {**site.model.sigma, **site.cone_models[cone].sigma}
