@@ -365,7 +365,8 @@ def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLik
     try:
         with make_executor(workers=workers, scheduler=scheduler) as ex:
             for stage in stages:
-                todo = [s for s in sites if s.name in alive and
+                # the report runs for every site: a failed one says what went wrong
+                todo = [s for s in sites if (s.name in alive or stage == "report") and
                         stage in (FIELD_STAGES if s.kind == "field" else LAB_STAGES)]
                 if not todo:
                     continue

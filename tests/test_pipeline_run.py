@@ -1,0 +1,208 @@
+"""`dirtcone run`: stages, outputs and their contracts, resume, failures, lab sites, Dask."""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dirtcone.cli import main
+from dirtcone.errors import ConfigError, InputNotFoundError
+from dirtcone.pipeline.run import run_sites
+from dirtcone.pipeline.site import load_site_file
+
+REPO = Path(__file__).resolve().parents[1]
+TL = REPO / "sample_data" / "timelapse_demo"
+AWS = REPO / "sample_data" / "aws_demo"
+
+MODEL = """
+[model]
+geometry = "3d"
+theta_deg = 49.0
+theta0_deg = 55.0
+A = 0.6
+alpha_dirt = 0.20
+lambda_W_mK = 0.73
+fit = "f"
+band_samples = 40
+
+[melt]
+model = "constant-T"
+bootstrap = 20
+"""
+
+
+def make_field_site(folder: Path, name: str = "demo", n_frames: int = 14,
+                    cone_model: str = 'R0_m = 0.24\ne_t0_m = 0.045\nV0_m3 = 0.007\n') -> Path:
+    """A small field site: demo frames, the demo station, and a cone model per cone."""
+    folder.mkdir(parents=True)
+    (folder / "frames").mkdir()
+    for p in sorted((TL / "frames").iterdir())[:n_frames]:
+        shutil.copy(p, folder / "frames" / p.name)
+    shutil.copy(AWS / "station.dat", folder / "station.dat")
+    aws = (AWS / "site.toml").read_text().replace('name = "aws_demo"', f'name = "{name}"')
+    tl = (TL / "site.toml").read_text()
+    tl = re.sub(r'(right_base_px = \[[^\]]*\]\n)',
+                r'\1[cones.model]\n' + cone_model.replace('\\', r'\\') +
+                '[cones.model.sigma]\nV0_m3 = 0.001\n', tl)
+    site = folder / "site.toml"
+    site.write_text(aws + "\n" + tl + MODEL)
+    return site
+
+
+@pytest.fixture(scope="module")
+def field_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("field")
+    site = make_field_site(root / "site")
+    out = root / "out"
+    return site, out, run_sites([site], out, quiet=True)
+
+
+def test_field_run_writes_every_output_with_its_contract(field_run):
+    site, out, result = field_run
+    assert result.ok, result.failed
+    for name in ("report.html", "tracks.csv", "stabilization.csv", "aws.nc", "melt_fit.json",
+                 "cones.csv", "cones_summary.json", "provenance.json"):
+        assert (out / name).is_file(), name
+    with open(out / "cones.csv") as fh:
+        header = next(csv.reader(fh))
+    assert header[:6] == ["z_ice_m", "h_m", "e_t_m", "H_m", "regime", "cone"]
+    tracks = [line for line in (out / "tracks.csv").read_text().splitlines()
+              if not line.startswith("#")]
+    assert tracks[0].split(",")[:3] == ["time", "frame", "cone"]
+    fit = json.loads((out / "melt_fit.json").read_text())
+    for key in ("model", "params", "correlation", "rmse_m", "cv_rmse_m", "aic", "bic",
+                "n_obs", "TF_mm_we_per_day_K", "phi_tilde_mean", "warnings", "candidates"):
+        assert key in fit
+    cones = json.loads((out / "cones_summary.json").read_text())
+    assert set(cones["cones"]) == {"cone-1", "cone-2"} and cones["errors"] == {}
+    assert cones["from_melt_fit"]["delta_m"] == pytest.approx(
+        0.73 / fit["h_eff_mean_W_m2K"]["value"])
+    prov = json.loads((out / "provenance.json").read_text())
+    assert prov["version"] and str(site) in prov["inputs_sha256"]
+    assert set(prov["timings_s"]["demo"]) == {"track", "weather", "melt", "cones", "report"}
+    html = (out / "report.html").read_text()
+    assert html.count("data:image/png;base64,") >= 5
+    for title in ("Cones: H against z_ice", "Ice lowering and the melt fit",
+                  "Station: radiation, temperature, wind", "Tracked points on frames",
+                  "Stabilisation residuals", "Why this model", "Time spent"):
+        assert title in html
+    assert list((out / "logs").glob("run-*.log"))
+
+
+def test_resume_skips_current_stages_and_keeps_outputs(field_run):
+    site, out, _ = field_run
+    before = (out / "cones.csv").read_bytes()
+    result = run_sites([site], out, resume=True, quiet=True)
+    status = {r.stage: r.status for r in result.results}
+    assert status == {"track": "cached", "weather": "cached", "melt": "cached",
+                      "cones": "cached", "report": "done"}
+    assert (out / "cones.csv").read_bytes() == before
+
+
+def test_a_failing_site_is_reported_and_the_other_goes_on(tmp_path):
+    good = make_field_site(tmp_path / "good", name="good", n_frames=8)
+    bad = make_field_site(tmp_path / "bad", name="bad", n_frames=8)
+    (tmp_path / "bad" / "station.dat").write_text("")           # an empty station log
+    result = run_sites([good, bad], tmp_path / "out", quiet=True)
+    assert "weather[bad]" in result.failed and "empty" in result.failed["weather[bad]"]
+    assert not any(k.endswith("[good]") for k in result.failed)
+    assert (tmp_path / "out" / "good" / "report.html").is_file()
+    html = (tmp_path / "out" / "bad" / "report.html").read_text()
+    assert "stage weather[bad]" in html                           # the report says so
+    assert not (tmp_path / "out" / "bad" / "melt_fit.json").exists()
+
+
+def test_a_failing_cone_is_reported_and_the_others_go_on(tmp_path):
+    site = make_field_site(tmp_path / "s", n_frames=8,
+                           cone_model='R0_m = 0.24\ne_t0_m = 0.045\nV0_m3 = 0.007\n')
+    text = site.read_text().replace("V0_m3 = 0.007\n", "V0_m3 = 1e-9\n", 1)
+    site.write_text(text)
+    result = run_sites([site], tmp_path / "out", quiet=True)
+    assert result.ok
+    cones = json.loads((tmp_path / "out" / "cones_summary.json").read_text())
+    assert re.search("too little dirt|no solution", cones["errors"]["cone-1"])
+    assert "cone-2" in cones["cones"]
+
+
+def test_site_file_errors_name_the_key_and_the_path(tmp_path):
+    site = make_field_site(tmp_path / "s", n_frames=2)
+    text = site.read_text()
+    site.write_text(text.replace("[melt]", "[melts]"))
+    with pytest.raises(ConfigError, match=r"unknown table \[melts\]; did you mean \[melt\]"):
+        load_site_file(site)
+    site.write_text(text.replace("lambda_W_mK", "lamda_W_mK"))
+    with pytest.raises(ConfigError, match="unknown key 'lamda_W_mK'; did you mean "
+                                          "'lambda_W_mK'"):
+        load_site_file(site)
+    site.write_text(text)
+    shutil.rmtree(tmp_path / "s" / "frames")
+    rc = main(["run", str(site), "--out", str(tmp_path / "o"), "--quiet"])
+    assert rc == 1
+    failed = json.loads((tmp_path / "o" / "provenance.json").read_text())["failed"]
+    assert "frames" in failed["track[demo]"]
+    with pytest.raises(InputNotFoundError, match=r"nope\.toml"):
+        run_sites([tmp_path / "nope.toml"], tmp_path / "o2")
+
+
+def test_lab_site_fits_theta(tmp_path):
+    from dirtcone.model.cone import ConeParameters, cone_curve
+
+    p = ConeParameters(geometry="3d", R0_m=0.064, e_t0_m=0.012, theta0_deg=36.0,
+                       theta_deg=23.5, A=0.6, delta_m=0.0108)
+    c = cone_curve(p, np.linspace(0, 0.08, 25))
+    rng = np.random.default_rng(3)
+    lines = ["z_ice_m,H_m,h_m,e_t_m"] + [
+        f"{z},{H + rng.normal(0, 3e-4)},{h},{e + rng.normal(0, 2e-4)}"
+        for z, H, h, e in zip(c.z_ice_m, c.H_m, c.h_m, c.e_t_m, strict=True)]
+    (tmp_path / "lab.csv").write_text("\n".join(lines) + "\n")
+    (tmp_path / "site.toml").write_text("""
+[site]
+name = "lab-3d"
+[lab]
+observations = "lab.csv"
+[model]
+geometry = "3d"
+theta0_deg = 36.0
+A = 0.6
+delta_m = 0.0108
+fit = "theta"
+[[cones]]
+name = "pile"
+[cones.model]
+R0_m = 0.064
+e_t0_m = 0.012
+""")
+    result = run_sites([tmp_path / "site.toml"], tmp_path / "out", quiet=True)
+    assert result.ok, result.failed
+    s = json.loads((tmp_path / "out" / "cones_summary.json").read_text())["cones"]["pile"]
+    assert abs(s["fit"]["value"] - 23.5) < 3 * s["fit"]["stderr"] + 0.05
+    assert "Lab report" in (tmp_path / "out" / "report.html").read_text()
+
+
+@pytest.mark.slow
+def test_two_sites_on_a_dask_local_cluster_equal_the_serial_run(tmp_path):
+    distributed = pytest.importorskip("dask.distributed")
+    a = make_field_site(tmp_path / "a", name="a", n_frames=8)
+    b = make_field_site(tmp_path / "b", name="b", n_frames=10)
+    serial = run_sites([a, b], tmp_path / "serial", quiet=True)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", dashboard_address=None) as cluster:
+        dask = run_sites([a, b], tmp_path / "dask", scheduler=cluster.scheduler_address,
+                         quiet=True)
+    assert serial.ok and dask.ok
+    for name in ("a", "b"):
+        for f in ("cones.csv", "tracks.csv"):
+            s = [line for line in (tmp_path / "serial" / name / f).read_text().splitlines()
+                 if not line.startswith("#")]
+            d = [line for line in (tmp_path / "dask" / name / f).read_text().splitlines()
+                 if not line.startswith("#")]
+            assert s == d, f"{name}/{f}"
+        js = json.loads((tmp_path / "serial" / name / "melt_fit.json").read_text())
+        jd = json.loads((tmp_path / "dask" / name / "melt_fit.json").read_text())
+        assert js["params"] == jd["params"]
