@@ -206,3 +206,18 @@ def test_two_sites_on_a_dask_local_cluster_equal_the_serial_run(tmp_path):
         js = json.loads((tmp_path / "serial" / name / "melt_fit.json").read_text())
         jd = json.loads((tmp_path / "dask" / name / "melt_fit.json").read_text())
         assert js["params"] == jd["params"]
+
+
+def test_an_interrupted_run_resumes_where_it_stopped(tmp_path):
+    site = make_field_site(tmp_path / "s", n_frames=8)
+    text = site.read_text()
+    site.write_text(text.replace("lambda_W_mK = 0.73\n", ""))        # the cones stage fails
+    first = run_sites([site], tmp_path / "out", quiet=True)
+    assert "cones[demo]" in first.failed and "lambda_W_mK" in first.failed["cones[demo]"]
+    assert (tmp_path / "out" / "melt_fit.json").is_file()            # nothing written is lost
+    site.write_text(text)                                            # the user fixes [model]
+    again = run_sites([site], tmp_path / "out", resume=True, quiet=True)
+    status = {r.stage: r.status for r in again.results}
+    assert status == {"track": "cached", "weather": "cached", "melt": "cached",
+                      "cones": "done", "report": "done"}
+    assert again.ok

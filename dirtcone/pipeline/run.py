@@ -47,7 +47,7 @@ LAB_STAGES = ("lab", "report")
 
 # ----------------------------------------------------------------------------- stages
 
-def stage_track(site_path: str, out: str) -> dict:
+def stage_track(site_path: str, out: str, config: dict | None = None) -> dict:
     """Frames -> stabilization.csv, tracks.csv and qa/ (the time-lapse tracker)."""
     from dirtcone.timelapse.process import run_track
     from dirtcone.timelapse.site import timelapse_site_from_mapping
@@ -63,7 +63,7 @@ def stage_track(site_path: str, out: str) -> dict:
             "outputs": sorted(str(p) for p in paths.values())}
 
 
-def stage_weather(site_path: str, out: str) -> dict:
+def stage_weather(site_path: str, out: str, config: dict | None = None) -> dict:
     """Station log -> checked, site-corrected series aws.nc."""
     from dirtcone.provenance import provenance
     from dirtcone.weather.site import load_site
@@ -97,7 +97,7 @@ def ablation_from_tracks(tracks_csv: Path):
                     lines=np.arange(len(mean)) + 1)
 
 
-def stage_melt(site_path: str, out: str) -> dict:
+def stage_melt(site_path: str, out: str, config: dict | None = None) -> dict:
     """The melt model fitted to z_ice(t): melt_fit.json and melt_fit.png."""
     import xarray as xr
 
@@ -164,7 +164,7 @@ def _melt_knowns(site: SiteFile, fit: dict) -> tuple[dict, dict, list[str]]:
     return known, sig, notes
 
 
-def stage_cones(site_path: str, out: str) -> dict:
+def stage_cones(site_path: str, out: str, config: dict | None = None) -> dict:
     """Each cone's model with f fitted to its tracked H(z_ice): cones.csv, cones_summary.json."""
     from dirtcone.model.fitting import fit_parameter, prediction_band
     from dirtcone.pipeline.cone_job import ConeResult, summary_of, write_curves_csv
@@ -225,7 +225,7 @@ def stage_cones(site_path: str, out: str) -> dict:
     return {"cones": sorted(summaries), "errors": errors}
 
 
-def stage_lab(site_path: str, out: str) -> dict:
+def stage_lab(site_path: str, out: str, config: dict | None = None) -> dict:
     """Lab site: the adjustable parameter fitted to measured z_ice, H (and h, e_t)."""
     from dirtcone.model.cone import cone_curve
     from dirtcone.model.fitting import fit_parameter
@@ -305,34 +305,49 @@ class RunResult:
         return not self.failed
 
 
+def _tables(site: SiteFile, *names: str) -> dict:
+    """The site-file tables a stage depends on (its cache key), so that editing one table
+    reruns only the stages that read it."""
+    data = site.data
+    out = {n: data.get(n) for n in names if n != "cones"}
+    if "cones" in names:
+        out["cones"] = data.get("cones", [])
+    return out
+
+
 def _stage_tasks(stage: str, site: SiteFile, out: Path, run_info: dict) -> Task:
     sp, o = str(site.path), str(out)
-    site_inputs = [site.path]
     if stage == "track":
-        return Task(stage, site.name, stage_track, {"site_path": sp, "out": o},
-                    inputs=site_inputs + _frame_files(site),
-                    outputs=[out / "tracks.csv", out / "stabilization.csv"])
+        return Task(stage, site.name, stage_track, {
+            "site_path": sp, "out": o,
+            "config": {**_tables(site, "camera"), "cones": site.timelapse_tables()["cones"]}},
+            inputs=_frame_files(site),
+            outputs=[out / "tracks.csv", out / "stabilization.csv"])
     if stage == "weather":
         wfile = site.resolve(site.data.get("weather", {}).get("file", ""))
-        return Task(stage, site.name, stage_weather, {"site_path": sp, "out": o},
-                    inputs=[*site_inputs, wfile], outputs=[out / "aws.nc"])
+        return Task(stage, site.name, stage_weather, {
+            "site_path": sp, "out": o, "config": _tables(site, "site", "weather")},
+            inputs=[wfile], outputs=[out / "aws.nc"])
     if stage == "melt":
         extra = [site.resolve(site.melt.ablation)] if site.melt.ablation else []
-        return Task(stage, site.name, stage_melt, {"site_path": sp, "out": o},
-                    inputs=[*site_inputs, out / "tracks.csv", out / "aws.nc", *extra],
-                    outputs=[out / "melt_fit.json", out / "melt_fit.png"])
+        return Task(stage, site.name, stage_melt, {
+            "site_path": sp, "out": o, "config": _tables(site, "site", "weather", "melt")},
+            inputs=[out / "tracks.csv", out / "aws.nc", *extra],
+            outputs=[out / "melt_fit.json", out / "melt_fit.png"])
     if stage == "cones":
-        return Task(stage, site.name, stage_cones, {"site_path": sp, "out": o},
-                    inputs=[*site_inputs, out / "melt_fit.json", out / "tracks.csv"],
-                    outputs=[out / "cones.csv", out / "cones_summary.json"])
+        return Task(stage, site.name, stage_cones, {
+            "site_path": sp, "out": o, "config": _tables(site, "model", "cones")},
+            inputs=[out / "melt_fit.json", out / "tracks.csv"],
+            outputs=[out / "cones.csv", out / "cones_summary.json"])
     if stage == "lab":
-        return Task(stage, site.name, stage_lab, {"site_path": sp, "out": o},
-                    inputs=[*site_inputs, site.resolve(site.lab.observations)],
-                    outputs=[out / "cones.csv", out / "cones_summary.json"])
+        return Task(stage, site.name, stage_lab, {
+            "site_path": sp, "out": o, "config": _tables(site, "lab", "model", "cones")},
+            inputs=[site.resolve(site.lab.observations)],
+            outputs=[out / "cones.csv", out / "cones_summary.json"])
     if stage == "report":
         return Task(stage, site.name, stage_report, {"site_path": sp, "out": o,
                                                     "run_info": run_info},
-                    inputs=[*site_inputs, *[out / n for n in (
+                    inputs=[site.path, *[out / n for n in (
                         "cones_summary.json", "melt_fit.json", "tracks.csv") if
                         (out / n).is_file()]],
                     outputs=[out / "report.html"])
