@@ -16,9 +16,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from test_pipeline_run import make_field_site  # noqa: E402
+from test_pipeline_run import make_field_site
 
-from dirtcone.pipeline.run import run_sites  # noqa: E402
+from dirtcone.pipeline.run import run_sites
 
 
 def main(argv=None):

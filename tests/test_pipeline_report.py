@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import re
-import shutil
-import subprocess
 
 import pytest
 
@@ -44,31 +42,10 @@ def test_report_is_self_contained_and_escaped(tmp_path):
     assert "site B failed" in html and html.count("fit at bound") == 2
 
 
-def _chromium():
-    for name in ("chromium", "chromium-browser", "google-chrome"):
-        exe = shutil.which(name)
-        if exe:
-            return exe
-    return None
-
-
 @pytest.mark.slow
 def test_report_in_headless_chromium(tmp_path):
-    exe = _chromium()
-    if exe is None:
-        pytest.skip("chromium is not installed (apt-get install chromium)")
+    from browser import images_loaded, screenshot
+
     path = _report(tmp_path)
-    probe = tmp_path / "probe.html"
-    probe.write_text(path.read_text().replace(
-        "</body>", "<script>document.title = [...document.images].every("
-                   "i => i.complete && i.naturalWidth > 0) && document.images.length === 2"
-                   " ? 'IMAGES_OK' : 'IMAGES_BROKEN';</script></body>"))
-    common = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
-              "--allow-file-access-from-files"]
-    dom = subprocess.run([*common, "--virtual-time-budget=5000", "--dump-dom",
-                          probe.as_uri()], capture_output=True, text=True, timeout=120)
-    assert "<title>IMAGES_OK</title>" in dom.stdout, dom.stderr[-2000:]
-    shot = tmp_path / "report.png"
-    subprocess.run([*common, f"--screenshot={shot}", "--window-size=1200,1600",
-                    path.as_uri()], capture_output=True, timeout=120)
-    assert shot.stat().st_size > 20_000
+    assert images_loaded(path, n_expected=2)
+    assert screenshot(path, tmp_path / "report.png").stat().st_size > 20_000

@@ -221,3 +221,14 @@ def test_an_interrupted_run_resumes_where_it_stopped(tmp_path):
     assert status == {"track": "cached", "weather": "cached", "melt": "cached",
                       "cones": "done", "report": "done"}
     assert again.ok
+
+
+@pytest.mark.slow
+def test_field_report_opens_in_a_real_browser(field_run, tmp_path):
+    from browser import images_loaded, screenshot
+
+    _, out, _ = field_run
+    html = (out / "report.html").read_text()
+    assert images_loaded(out / "report.html", n_expected=html.count("<img "))
+    shot = screenshot(out / "report.html", tmp_path / "report.png")
+    assert shot.stat().st_size > 50_000
