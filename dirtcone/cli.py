@@ -23,6 +23,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "reproduce",
     "weather",
     "fit_melt",
+    "sample_site",
     "stabilize",
     "track",
     "synth_scene",
