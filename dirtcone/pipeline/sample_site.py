@@ -159,7 +159,7 @@ def _utc(times_local: list[dt.datetime]) -> pd.DatetimeIndex:
                             ).tz_localize(None)
 
 
-def cone_parameters(cone: SampleCone, *, alpha_ice: float, phi_tilde_: float,
+def cone_parameters(cone: SampleCone, *, alpha_ice: float, phi_tilde_value: float,
                     h_eff_W_m2K: float, f: float = F_TRUE) -> ConeParameters:
     """The field model (Eqs. 5-8) of one sample cone with the truth's solar parameters."""
     return ConeParameters(
@@ -167,7 +167,7 @@ def cone_parameters(cone: SampleCone, *, alpha_ice: float, phi_tilde_: float,
         A=MODEL_TABLE["A"], delta_m=float(thermal_length_m(MODEL_TABLE["lambda_W_mK"],
                                                            h_eff_W_m2K)),
         R0_m=cone.R0_m, theta0_deg=MODEL_TABLE["theta0_deg"], V0_m3=cone.V0_m3,
-        alpha_ice=alpha_ice, alpha_dirt=MODEL_TABLE["alpha_dirt"], phi_tilde=phi_tilde_, f=f)
+        alpha_ice=alpha_ice, alpha_dirt=MODEL_TABLE["alpha_dirt"], phi_tilde=phi_tilde_value, f=f)
 
 
 def make_sample_site(out_dir: str | os.PathLike, *, seed: int = 1, days: int = 12,
@@ -221,7 +221,7 @@ def make_sample_site(out_dir: str | os.PathLike, *, seed: int = 1, days: int = 1
     z_rel = z - z[0]  # 0 at the first frame, when the piles were laid
     lowering = np.maximum(-z_rel, 0.0)
     phit = float(phi_tilde(phi_mean, MELT_TRUTH.h_eff_W_m2K, T_mean, T_ICE_C))
-    params = [cone_parameters(c, alpha_ice=MELT_TRUTH.alpha_ice, phi_tilde_=phit,
+    params = [cone_parameters(c, alpha_ice=MELT_TRUTH.alpha_ice, phi_tilde_value=phit,
                               h_eff_W_m2K=MELT_TRUTH.h_eff_W_m2K) for c in CONES]
     heights = np.stack([cone_curve(p, z_ice_m=lowering).H_m for p in params], axis=1)
 
