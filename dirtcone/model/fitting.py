@@ -47,11 +47,15 @@ class ParameterFit:
     params: ConeParameters
     residuals_m: np.ndarray = field(repr=False)
     warnings: tuple[str, ...] = ()
+    stderr_iid: float | None = None          #: the standard error for independent residuals
+    residual_lag1_autocorrelation: float | None = None
 
     def as_dict(self) -> dict:
         return {"name": self.name, "value": self.value, "stderr": self.stderr,
                 "rmse_m": self.rmse_m, "n_obs": self.n_obs, "bounds": list(self.bounds),
-                "at_bound": self.at_bound, "warnings": list(self.warnings)}
+                "at_bound": self.at_bound, "warnings": list(self.warnings),
+                "stderr_iid": self.stderr_iid,
+                "residual_lag1_autocorrelation": self.residual_lag1_autocorrelation}
 
 
 def model_e_t_of_h(p: ConeParameters, h_m) -> np.ndarray:
@@ -105,7 +109,8 @@ def fit_parameter(p: ConeParameters, name: str, z_ice_m, H_m, *, h_m=None, e_t_m
     with :func:`scipy.optimize.least_squares` inside the bounds where the model has an
     answer. Without sigmas both residuals are in metres with unit weight. The standard
     error is sqrt(s^2 / (J^T J)), s^2 the residual variance (or 1 when sigmas are given,
-    i.e. absolute weights).
+    i.e. absolute weights), inflated by sqrt((1 + rho)/(1 - rho)) when the H residuals,
+    ordered as given (in time), have a positive lag-1 autocorrelation rho.
 
     Parameters
     ----------
@@ -164,8 +169,21 @@ def fit_parameter(p: ConeParameters, name: str, z_ice_m, H_m, *, h_m=None, e_t_m
     dof = max(n_obs - 1, 1)
     s2 = 1.0 if (sigma_H_m or sigma_e_t_m) else float(np.dot(r, r) / dof)
     jtj = float(np.dot(sol.jac[:, 0], sol.jac[:, 0]))
-    stderr = math.sqrt(s2 / jtj) if jtj > 0 else math.inf
+    stderr_iid = math.sqrt(s2 / jtj) if jtj > 0 else math.inf
+    # Residuals of a time series (tracked heights) are often correlated: inflate the
+    # variance by the AR(1) factor (1 + rho)/(1 - rho), i.e. use the effective sample size.
+    rH = r[: z.size]
+    rho = 0.0
+    if rH.size > 3 and np.dot(rH, rH) > 0:
+        rho = float(np.dot(rH[1:], rH[:-1]) / np.dot(rH, rH))
+    inflation = math.sqrt((1 + rho) / (1 - rho)) if 0.0 < rho < 0.999 else (
+        math.sqrt(1999.0) if rho >= 0.999 else 1.0)
+    stderr = stderr_iid * inflation
     warnings = []
+    if inflation > 1.5:
+        warnings.append(f"the residuals are correlated in z_ice (lag-1 autocorrelation "
+                        f"{rho:.2f}): the standard error is inflated {inflation:.1f}x for it; "
+                        f"a systematic misfit (bias in the data) is not covered")
     span = hi - lo
     at_bound = bool(value - lo < 1e-6 * span or hi - value < 1e-6 * span)
     if at_bound:
@@ -176,7 +194,7 @@ def fit_parameter(p: ConeParameters, name: str, z_ice_m, H_m, *, h_m=None, e_t_m
     raw = residuals([value])
     rmse = float(np.sqrt(np.mean((raw[: z.size] / wH) ** 2)))
     return ParameterFit(name, value, stderr, rmse, int(n_obs), (lo, hi), at_bound,
-                        p.replace(**{name: value}), raw, tuple(warnings))
+                        p.replace(**{name: value}), raw, tuple(warnings), stderr_iid, rho)
 
 
 def fit_theta(p: ConeParameters, z_ice_m, H_m, **kwargs) -> ParameterFit:

@@ -183,7 +183,10 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
     if truth:
         sec.tables.append(Table(["parameter", "truth", "recovered", "(recovered - truth)/sigma"],
                                 truth, caption="Synthetic site: recovered against the truth "
-                                               "it was rendered from"))
+                                               "it was rendered from. The standard errors "
+                                               "cover the scatter of the data (inflated for "
+                                               "correlated residuals), not a systematic bias "
+                                               "of the tracked heights"))
     sections.append(sec)
     if cones and (out / "cones.csv").is_file():
         s = Section("Cones: H against z_ice", figures=[_cones_figure(cones, out / "cones.csv",
