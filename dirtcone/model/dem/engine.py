@@ -1,0 +1,305 @@
+"""The grain system: state arrays, contact law, stability guards, and the stepping call.
+
+:class:`GrainSystem` holds a 2D assembly of disks as float64 structure-of-arrays (the
+layout the numba kernels in :mod:`.kernels` work on), periodic in x, with optional fixed
+grains (prescribed vertical velocity: the ice layer), dimer bonds and a flat floor.
+:meth:`GrainSystem.run` advances it; the loop over steps runs inside the kernel.
+
+Stability guards (:meth:`GrainSystem.check_time_step`): the time step must not exceed
+``SAFE_FRACTION`` of the shortest oscillation period in the system, the contact period
+``2 pi sqrt(m_eff,min / k_n)`` or the dimer rotational spring's period
+``2 pi sqrt(I_min / (2 k_rot))``; past it the run is refused unless forced. During a run
+the kinetic energy is checked every ``check_every`` steps and the run stops with
+:class:`DEMBlowUpError` when it exceeds ten times the energy the system could release.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from dirtcone.errors import ModelDomainError
+from dirtcone.model.dem import kernels as K
+
+#: Largest allowed ``dt / T_min`` (T_min: shortest contact or dimer-spring period).
+SAFE_FRACTION = 1.0 / 20.0
+
+
+class DEMBlowUpError(ModelDomainError):
+    """The DEM integration became unstable (energy blow-up, escaped grain, overflow)."""
+
+
+class TimeStepError(ModelDomainError):
+    """The requested time step exceeds the safe fraction of the shortest period."""
+
+
+@dataclass(frozen=True)
+class ContactLaw:
+    """Linear spring-dashpot normal force and Cundall-Strack friction (Table S-I).
+
+    Damping is the sum of an absolute dashpot [N s m-1] (Table S-I's gamma) and one per
+    unit reduced mass [s-1] (LAMMPS' ``gran/hooke/history`` convention).
+    """
+
+    k_n_N_m: float
+    k_t_N_m: float
+    mu: float
+    gamma_n_N_s_m: float = 0.0
+    gamma_t_N_s_m: float = 0.0
+    gamma_n_per_mass_s: float = 0.0
+    gamma_t_per_mass_s: float = 0.0
+    clamp_normal: bool = False
+
+    def __post_init__(self):
+        for name in ("k_n_N_m", "k_t_N_m"):
+            if not getattr(self, name) > 0:
+                raise ModelDomainError(f"contact law: {name} must be > 0, got "
+                                       f"{getattr(self, name)}")
+        if self.mu < 0:
+            raise ModelDomainError(f"contact law: mu must be >= 0, got {self.mu}")
+
+
+@dataclass
+class RunInfo:
+    """What one call of :meth:`GrainSystem.run` did."""
+
+    steps: int
+    rebuilds: int
+    kinetic_energy_J: float
+    max_kinetic_energy_J: float
+
+
+def disk_mass_kg(radius_m, area_density_kg_m2):
+    """Mass of a disk of a 2D material of given area density: ``m = rho_A pi r^2``. [kg]"""
+    return area_density_kg_m2 * np.pi * np.asarray(radius_m) ** 2
+
+
+class GrainSystem:
+    """A periodic-in-x 2D disk assembly with its contact law and bonds.
+
+    Parameters
+    ----------
+    x_m, y_m, radius_m, mass_kg
+        Positions [m], radii [m] and masses [kg] (float arrays of one length).
+    law
+        The contact law.
+    box_width_m
+        Period in x. [m]
+    gravity_m_s2
+        Gravity vector (gx, gy). [m s-2]
+    mobile
+        False for fixed grains (they move only at their prescribed ``fixed_vy``).
+    floor_y_m
+        Height of a flat frictional floor (same contact law), or None.
+    dimers
+        (a, b) index arrays of bonded pairs, or None.
+    dimer_force_N, dimer_k_rot_N_m_rad
+        The constant attraction within a dimer [N] and its rotational spring [N m rad-1].
+    skin_m
+        Verlet-list skin. [m]
+    """
+
+    def __init__(self, x_m, y_m, radius_m, mass_kg, law: ContactLaw, *, box_width_m: float,
+                 gravity_m_s2=(0.0, -10.0), mobile=None, floor_y_m: float | None = None,
+                 dimers=None, dimer_force_N: float = 0.0, dimer_k_rot_N_m_rad: float = 0.0,
+                 skin_m: float | None = None, vx_m_s=None, vy_m_s=None, omega_rad_s=None):
+        self.x = np.ascontiguousarray(x_m, dtype=np.float64).copy()
+        n = self.x.size
+        self.y = np.ascontiguousarray(y_m, dtype=np.float64).copy()
+        self.r = np.ascontiguousarray(radius_m, dtype=np.float64).copy()
+        self.m = np.ascontiguousarray(mass_kg, dtype=np.float64).copy()
+        if not (self.y.size == self.r.size == self.m.size == n):
+            raise ModelDomainError("x, y, radius and mass must have the same length")
+        if n == 0 or np.any(self.r <= 0) or np.any(self.m <= 0):
+            raise ModelDomainError("radii and masses must be > 0 (and at least one grain)")
+        self.inertia = 0.5 * self.m * self.r ** 2
+        self.mobile = (np.ones(n, dtype=np.bool_) if mobile is None
+                       else np.ascontiguousarray(mobile, dtype=np.bool_).copy())
+        self.fixed_vy = np.zeros(n)
+        self.vx = np.zeros(n) if vx_m_s is None else np.asarray(vx_m_s, float).copy()
+        self.vy = np.zeros(n) if vy_m_s is None else np.asarray(vy_m_s, float).copy()
+        self.w = np.zeros(n) if omega_rad_s is None else np.asarray(omega_rad_s, float).copy()
+        self.phi = np.zeros(n)
+        self.law = law
+        self.box_width_m = float(box_width_m)
+        self.gravity = (float(gravity_m_s2[0]), float(gravity_m_s2[1]))
+        self.floor_y_m = floor_y_m
+        if dimers is None:
+            dimers = (np.zeros(0, np.int64), np.zeros(0, np.int64))
+        self.dim_a = np.ascontiguousarray(dimers[0], dtype=np.int64)
+        self.dim_b = np.ascontiguousarray(dimers[1], dtype=np.int64)
+        self.dimer_force_N = float(dimer_force_N)
+        self.dimer_k_rot = float(dimer_k_rot_N_m_rad)
+        dxb = K._min_image_np(self.x[self.dim_b] - self.x[self.dim_a], self.box_width_m) \
+            if self.dim_a.size else np.zeros(0)
+        beta = np.arctan2(self.y[self.dim_b] - self.y[self.dim_a], dxb)
+        self.dim_ca = -beta
+        self.dim_cb = -beta.copy()
+        self.skin_m = float(skin_m if skin_m is not None else 0.4 * np.mean(self.r))
+        if self.box_width_m < 2 * (2 * self.r.max() + self.skin_m):
+            raise ModelDomainError(f"box width {self.box_width_m} m is too small for grains "
+                                   f"of radius up to {self.r.max()} m")
+        self.x %= self.box_width_m
+        cap = K.MAX_NEIGHBOURS
+        self.nbr = np.zeros((n, cap), np.int64)
+        self.nn = np.zeros(n, np.int64)
+        self.hx = np.zeros((n, cap))
+        self.hy = np.zeros((n, cap))
+        self._nbr_old = np.zeros((n, cap), np.int64)
+        self._nn_old = np.zeros(n, np.int64)
+        self._hx_old = np.zeros((n, cap))
+        self._hy_old = np.zeros((n, cap))
+        self.x_ref = self.x.copy()
+        self.y_ref = self.y.copy()
+        self.whx = np.zeros(n)
+        self.why = np.zeros(n)
+        self.fx = np.zeros(n)
+        self.fy = np.zeros(n)
+        self.tq = np.zeros(n)
+        self._info = np.zeros(4)
+        self.steps_done = 0
+        self.time_s = 0.0
+
+    @property
+    def n(self) -> int:
+        return self.x.size
+
+    # -- stability -------------------------------------------------------------------
+    def contact_period_s(self) -> float:
+        """Shortest contact oscillation period ``2 pi sqrt(m_eff,min / k_n)``. [s]"""
+        mm = self.m[self.mobile]
+        if mm.size == 0:
+            return math.inf
+        smallest = np.sort(mm)[:2]
+        meff = smallest[0] * smallest[1] / smallest.sum() if smallest.size == 2 else smallest[0]
+        if (~self.mobile).any() or self.floor_y_m is not None:
+            meff = min(meff, mm.min())
+        return 2 * math.pi * math.sqrt(meff / max(self.law.k_n_N_m, self.law.k_t_N_m))
+
+    def dimer_period_s(self) -> float:
+        """Shortest rotational-spring period ``2 pi sqrt(I_min / (2 k_rot))`` of a dimer. [s]
+
+        The factor 2 covers the coupling through the bond (the exact mode lies between
+        ``k_rot/I`` and ``2 k_rot/I``).
+        """
+        if self.dim_a.size == 0 or self.dimer_k_rot == 0:
+            return math.inf
+        imin = min(self.inertia[self.dim_a].min(), self.inertia[self.dim_b].min())
+        return 2 * math.pi * math.sqrt(imin / (2 * self.dimer_k_rot))
+
+    def max_stable_dt_s(self) -> float:
+        """``SAFE_FRACTION`` times the shortest period. [s]"""
+        return SAFE_FRACTION * min(self.contact_period_s(), self.dimer_period_s())
+
+    def check_time_step(self, dt_s: float, *, force: bool = False) -> None:
+        """Refuse ``dt_s`` above :meth:`max_stable_dt_s` unless ``force``."""
+        if not dt_s > 0:
+            raise TimeStepError(f"time step must be > 0, got {dt_s}")
+        limit = self.max_stable_dt_s()
+        if dt_s > limit and not force:
+            raise TimeStepError(
+                f"time step {dt_s:.3g} s exceeds {SAFE_FRACTION:.3g} of the shortest period "
+                f"(contact {self.contact_period_s():.3g} s, dimer spring "
+                f"{self.dimer_period_s():.3g} s): use dt <= {limit:.3g} s, or force it "
+                f"(force_dt = true) knowing the integration may be inaccurate or unstable")
+
+    # -- energy ----------------------------------------------------------------------
+    def _par(self, ke_limit: float) -> np.ndarray:
+        law = self.law
+        par = np.zeros(K.N_PAR)
+        par[K.KN] = law.k_n_N_m
+        par[K.KT] = law.k_t_N_m
+        par[K.GN_ABS] = law.gamma_n_N_s_m
+        par[K.GN_RED] = law.gamma_n_per_mass_s
+        par[K.GT_ABS] = law.gamma_t_N_s_m
+        par[K.GT_RED] = law.gamma_t_per_mass_s
+        par[K.MU] = law.mu
+        par[K.CLAMP] = 1.0 if law.clamp_normal else 0.0
+        par[K.GX], par[K.GY] = self.gravity
+        par[K.LX] = self.box_width_m
+        par[K.FLOOR_ON] = 0.0 if self.floor_y_m is None else 1.0
+        par[K.Y_FLOOR] = 0.0 if self.floor_y_m is None else self.floor_y_m
+        par[K.F_COH] = self.dimer_force_N
+        par[K.K_ROT] = self.dimer_k_rot
+        par[K.SKIN] = self.skin_m
+        par[K.KE_LIMIT] = ke_limit
+        return par
+
+    def energies_J(self) -> dict[str, float]:
+        """Kinetic, gravitational, contact-elastic and dimer energies. [J]"""
+        ke, pg, pc, pd = K.energies(self.x, self.y, self.vx, self.vy, self.w, self.phi,
+                                    self.r, self.m, self.inertia, self.mobile,
+                                    self._par(math.inf), self.nbr, self.nn, self.hx,
+                                    self.hy, self.whx, self.why, self.dim_a, self.dim_b,
+                                    self.dim_ca, self.dim_cb)
+        return {"kinetic": ke, "gravity": pg, "contact": pc, "dimer": pd,
+                "total": ke + pg + pc + pd}
+
+    def kinetic_energy_J(self) -> float:
+        return float(K.kinetic_energy(self.vx, self.vy, self.w, self.m, self.inertia,
+                                      self.mobile))
+
+    def translational_kinetic_energy_J(self) -> float:
+        """Sum of m v^2 / 2 over mobile grains (what LAMMPS' ``compute ke`` reports). [J]"""
+        mob = self.mobile
+        return float(0.5 * (self.m[mob] * (self.vx[mob] ** 2 + self.vy[mob] ** 2)).sum())
+
+    def energy_scale_J(self) -> float:
+        """Energy the system could release: kinetic + gravity drop + dimer snaps. [J]"""
+        mob = self.mobile
+        g = math.hypot(*self.gravity)
+        drop = (self.m[mob] * g * (self.y[mob] - self.y[mob].min())).sum() if mob.any() else 0
+        snap = self.dim_a.size * self.dimer_force_N * self.r.mean()
+        floor = (self.m[mob] * g * self.r.mean()).sum() if mob.any() else 0.0
+        return self.kinetic_energy_J() + drop + snap + floor
+
+    def centre_of_mass_y_m(self) -> float:
+        mob = self.mobile
+        return float((self.m[mob] * self.y[mob]).sum() / self.m[mob].sum())
+
+    # -- stepping --------------------------------------------------------------------
+    def run(self, n_steps: int, dt_s: float, *, force_dt: bool = False,
+            check_every: int = 1000, blowup_factor: float = 10.0) -> RunInfo:
+        """Advance ``n_steps`` steps of ``dt_s``; raise on an unstable step or blow-up."""
+        self.check_time_step(dt_s, force=force_dt)
+        ke_limit = blowup_factor * self.energy_scale_J()
+        par = self._par(ke_limit)
+        rebuilds0 = self._info[0]
+        self._info[2] = 0.0
+        status, done = K.run_steps(
+            int(n_steps), float(dt_s), self.x, self.y, self.vx, self.vy, self.w, self.phi,
+            self.r, self.m, self.inertia, self.mobile, self.fixed_vy, par, self.nbr,
+            self.nn, self.hx, self.hy, self._nbr_old, self._nn_old, self._hx_old,
+            self._hy_old, self.x_ref, self.y_ref, self.whx, self.why, self.dim_a,
+            self.dim_b, self.dim_ca, self.dim_cb, self.fx, self.fy, self.tq,
+            max(1, int(check_every)), self._info)
+        self.steps_done += int(done)
+        self.time_s += int(done) * dt_s
+        if status == K.STATUS_BLOWUP:
+            raise DEMBlowUpError(
+                f"energy blow-up after {self.steps_done} steps (t = {self.time_s:.4g} s): "
+                f"kinetic energy {self._info[1]:.3g} J exceeds {ke_limit:.3g} J "
+                f"({blowup_factor:g} x the energy the grains could release). The time step "
+                f"{dt_s:.3g} s is too large for this contact law (safe limit "
+                f"{self.max_stable_dt_s():.3g} s): reduce dt")
+        if status == K.STATUS_ESCAPED:
+            raise DEMBlowUpError(
+                f"after {self.steps_done} steps a grain left the domain (non-finite or far "
+                f"away position): the integration is unstable; reduce dt")
+        if status == K.STATUS_OVERFLOW:
+            raise DEMBlowUpError(
+                f"after {self.steps_done} steps a grain has more than {K.MAX_NEIGHBOURS} "
+                f"neighbours: grains overlap massively (unstable integration?); reduce dt")
+        return RunInfo(int(done), int(self._info[0] - rebuilds0), float(self._info[1]),
+                       float(self._info[2]))
+
+    def snapshot(self) -> dict[str, np.ndarray]:
+        return {"x_m": self.x.copy(), "y_m": self.y.copy(), "radius_m": self.r.copy(),
+                "mobile": self.mobile.copy()}
+
+
+def replace_law(law: ContactLaw, **changes) -> ContactLaw:
+    return dataclasses.replace(law, **changes)

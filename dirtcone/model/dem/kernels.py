@@ -1,0 +1,450 @@
+"""Numba kernels of the 2D granular DEM (float64 structure-of-arrays, step loop inside).
+
+Everything here is unit-free SI: positions [m], velocities [m s-1], masses [kg], forces [N].
+The public entry points are :func:`run_steps` (advance N steps) and :func:`energies`
+(the energy budget of a state, for tests and diagnostics); :mod:`.engine` wraps them.
+
+Contact law (per pair, ``del = x_i - x_j``, overlap ``d = r_i + r_j - |del|``), the same
+algebra as LAMMPS' ``gran/hooke/history`` so that the two codes can be compared term by
+term:
+
+- normal: ``F_n = k_n d - g_n v_n`` with ``g_n = gamma_n_abs + m_eff gamma_n_red``
+  (absolute dashpot [N s m-1], as Table S-I, or per unit reduced mass [s-1], as LAMMPS);
+  optionally clamped at zero (no attraction at the end of a damped contact);
+- tangential (Cundall-Strack): an elastic displacement ``s`` accumulates the relative
+  tangential velocity of the contact points (rotation included), is projected back on the
+  tangent plane each step, and gives ``F_t = -(k_t s + g_t v_t)``; when
+  ``|F_t| > mu |F_n|`` it is rescaled to the Coulomb cap and ``s`` is shortened
+  consistently. ``s`` is the contact's history: carried across neighbour-list rebuilds
+  and reset when the contact opens.
+
+Dimers: the two disks of a pair attract each other with a constant force ``F_coh``
+along their line of centres (whatever their distance), on top of their ordinary contact,
+and a rotational spring acts on each disk's rotation angle relative to the bond direction
+``beta`` (the angle of the line of centres): ``U = k_rot/2 [(phi_a - beta - c_a)^2 +
+(phi_b - beta - c_b)^2]`` with ``c`` the angles at creation. It stops either disk from
+rolling on (or spinning against) its partner while leaving the dimer free to rotate as a
+whole; the reaction on ``beta`` is applied as a force couple on the two centres, so
+linear and angular momentum are conserved exactly.
+
+Status codes returned by :func:`run_steps`: 0 done, 2 energy blow-up (kinetic energy
+above the limit or not finite), 3 a grain left the domain (cell grid too large),
+4 neighbour-list overflow.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+MAX_NEIGHBOURS = 32
+
+# indices of the packed parameter vector ``par``
+KN, KT, GN_ABS, GN_RED, GT_ABS, GT_RED, MU, CLAMP, GX, GY, LX, FLOOR_ON, Y_FLOOR, \
+    F_COH, K_ROT, SKIN, KE_LIMIT, N_PAR = range(18)
+
+STATUS_OK, STATUS_BLOWUP, STATUS_ESCAPED, STATUS_OVERFLOW = 0, 2, 3, 4
+
+
+@njit(cache=True)
+def _min_image(dx, lx):
+    return dx - lx * math.floor(dx / lx + 0.5)
+
+
+@njit(cache=True)
+def build_neighbours(x, y, r, mobile, par, nbr, nn, hx, hy, nbr_old, nn_old, hx_old, hy_old,
+                     x_ref, y_ref):
+    """Half Verlet list (j > i, not both fixed) from a periodic-x cell list.
+
+    Tangential histories of pairs present in the old list are carried over. Returns a
+    status code.
+    """
+    n = x.shape[0]
+    lx = par[LX]
+    skin = par[SKIN]
+    # keep the old list and its histories
+    for i in range(n):
+        nn_old[i] = nn[i]
+        for k in range(nn[i]):
+            nbr_old[i, k] = nbr[i, k]
+            hx_old[i, k] = hx[i, k]
+            hy_old[i, k] = hy[i, k]
+    rmax = 0.0
+    ymin = 1e300
+    ymax = -1e300
+    for i in range(n):
+        if r[i] > rmax:
+            rmax = r[i]
+        if y[i] < ymin:
+            ymin = y[i]
+        if y[i] > ymax:
+            ymax = y[i]
+    cs = 2.0 * rmax + skin
+    ncx = max(int(lx / cs), 1)
+    csx = lx / ncx
+    ncy = int((ymax - ymin) / cs) + 1
+    if ncy * ncx > 64 * n + 4096 or not math.isfinite(ymax - ymin):
+        return STATUS_ESCAPED
+    head = -np.ones(ncx * ncy, dtype=np.int64)
+    nxt = -np.ones(n, dtype=np.int64)
+    cellx = np.empty(n, dtype=np.int64)
+    celly = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        cx = int((x[i] - lx * math.floor(x[i] / lx)) / csx)
+        if cx >= ncx:
+            cx = ncx - 1
+        cy = int((y[i] - ymin) / cs)
+        if cy >= ncy:
+            cy = ncy - 1
+        cellx[i] = cx
+        celly[i] = cy
+        c = cy * ncx + cx
+        nxt[i] = head[c]
+        head[c] = i
+    if ncx >= 3:
+        offs = np.array([-1, 0, 1])
+    elif ncx == 2:
+        offs = np.array([0, 1])
+    else:
+        offs = np.array([0])
+    for i in range(n):
+        nn[i] = 0
+    for i in range(n):
+        for oy in range(-1, 2):
+            cy = celly[i] + oy
+            if cy < 0 or cy >= ncy:
+                continue
+            for ox in offs:
+                cx = (cellx[i] + ox) % ncx
+                j = head[cy * ncx + cx]
+                while j >= 0:
+                    if j > i and (mobile[i] or mobile[j]):
+                        dx = _min_image(x[i] - x[j], lx)
+                        dy = y[i] - y[j]
+                        cut = r[i] + r[j] + skin
+                        if dx * dx + dy * dy < cut * cut:
+                            k = nn[i]
+                            if k >= nbr.shape[1]:
+                                return STATUS_OVERFLOW
+                            nbr[i, k] = j
+                            hx[i, k] = 0.0
+                            hy[i, k] = 0.0
+                            for q in range(nn_old[i]):
+                                if nbr_old[i, q] == j:
+                                    hx[i, k] = hx_old[i, q]
+                                    hy[i, k] = hy_old[i, q]
+                                    break
+                            nn[i] = k + 1
+                    j = nxt[j]
+    for i in range(n):
+        x_ref[i] = x[i]
+        y_ref[i] = y[i]
+    return STATUS_OK
+
+
+@njit(cache=True)
+def _wrap_angle(a):
+    return a - 2.0 * math.pi * math.floor(a / (2.0 * math.pi) + 0.5)
+
+
+@njit(cache=True)
+def compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx, why,
+                   dim_a, dim_b, dim_ca, dim_cb, fx, fy, tq, dt, update_history):
+    """Gravity, pair contacts, floor contacts and dimer bonds into ``fx, fy, tq``."""
+    n = x.shape[0]
+    kn = par[KN]
+    kt = par[KT]
+    mu = par[MU]
+    clamp = par[CLAMP] != 0.0
+    lx = par[LX]
+    gx = par[GX]
+    gy = par[GY]
+    for i in range(n):
+        if mobile[i]:
+            fx[i] = m[i] * gx
+            fy[i] = m[i] * gy
+        else:
+            fx[i] = 0.0
+            fy[i] = 0.0
+        tq[i] = 0.0
+    for i in range(n):
+        for k in range(nn[i]):
+            j = nbr[i, k]
+            dx = _min_image(x[i] - x[j], lx)
+            dy = y[i] - y[j]
+            rsq = dx * dx + dy * dy
+            radsum = r[i] + r[j]
+            if rsq >= radsum * radsum:
+                hx[i, k] = 0.0
+                hy[i, k] = 0.0
+                continue
+            rr = math.sqrt(rsq)
+            rinv = 1.0 / rr
+            rsqinv = rinv * rinv
+            if mobile[i] and mobile[j]:
+                meff = m[i] * m[j] / (m[i] + m[j])
+            elif mobile[i]:
+                meff = m[i]
+            else:
+                meff = m[j]
+            vrx = vx[i] - vx[j]
+            vry = vy[i] - vy[j]
+            vnnr = vrx * dx + vry * dy
+            vtx = vrx - dx * vnnr * rsqinv
+            vty = vry - dy * vnnr * rsqinv
+            wr = (r[i] * w[i] + r[j] * w[j]) * rinv
+            vtrx = vtx + dy * wr
+            vtry = vty - dx * wr
+            gn = par[GN_ABS] + meff * par[GN_RED]
+            ccel = kn * (radsum - rr) * rinv - gn * vnnr * rsqinv
+            if clamp and ccel < 0.0:
+                ccel = 0.0
+            sx = hx[i, k]
+            sy = hy[i, k]
+            if update_history:
+                sx += vtrx * dt
+                sy += vtry * dt
+            shrmag = math.sqrt(sx * sx + sy * sy)
+            rsht = (sx * dx + sy * dy) * rsqinv
+            if update_history:
+                sx -= rsht * dx
+                sy -= rsht * dy
+            gt = par[GT_ABS] + meff * par[GT_RED]
+            fsx = -(kt * sx + gt * vtrx)
+            fsy = -(kt * sy + gt * vtry)
+            fs = math.sqrt(fsx * fsx + fsy * fsy)
+            fnmax = mu * abs(ccel * rr)
+            if fs > fnmax:
+                if shrmag != 0.0:
+                    scale = fnmax / fs
+                    sx = scale * (sx + gt * vtrx / kt) - gt * vtrx / kt
+                    sy = scale * (sy + gt * vtry / kt) - gt * vtry / kt
+                    fsx *= scale
+                    fsy *= scale
+                else:
+                    fsx = 0.0
+                    fsy = 0.0
+            if update_history:
+                hx[i, k] = sx
+                hy[i, k] = sy
+            fpx = dx * ccel + fsx
+            fpy = dy * ccel + fsy
+            fx[i] += fpx
+            fy[i] += fpy
+            fx[j] -= fpx
+            fy[j] -= fpy
+            tor = rinv * (dx * fsy - dy * fsx)
+            tq[i] -= r[i] * tor
+            tq[j] -= r[j] * tor
+    if par[FLOOR_ON] != 0.0:
+        yf = par[Y_FLOOR]
+        for i in range(n):
+            dy = y[i] - yf
+            if not mobile[i] or dy >= r[i] or dy <= 0.0:
+                whx[i] = 0.0
+                why[i] = 0.0
+                continue
+            rr = dy
+            rinv = 1.0 / rr
+            rsqinv = rinv * rinv
+            meff = m[i]
+            vrx = vx[i]
+            vry = vy[i]
+            vnnr = vry * dy
+            vtx = vrx
+            vty = 0.0
+            wr = r[i] * w[i] * rinv
+            vtrx = vtx + dy * wr
+            vtry = vty
+            gn = par[GN_ABS] + meff * par[GN_RED]
+            ccel = kn * (r[i] - rr) * rinv - gn * vnnr * rsqinv
+            if clamp and ccel < 0.0:
+                ccel = 0.0
+            sx = whx[i]
+            sy = why[i]
+            if update_history:
+                sx += vtrx * dt
+                sy += vtry * dt
+            shrmag = math.sqrt(sx * sx + sy * sy)
+            rsht = sy * dy * rsqinv
+            if update_history:
+                sy -= rsht * dy
+            gt = par[GT_ABS] + meff * par[GT_RED]
+            fsx = -(kt * sx + gt * vtrx)
+            fsy = -(kt * sy + gt * vtry)
+            fs = math.sqrt(fsx * fsx + fsy * fsy)
+            fnmax = mu * abs(ccel * rr)
+            if fs > fnmax:
+                if shrmag != 0.0:
+                    scale = fnmax / fs
+                    sx = scale * (sx + gt * vtrx / kt) - gt * vtrx / kt
+                    sy = scale * (sy + gt * vtry / kt) - gt * vtry / kt
+                    fsx *= scale
+                    fsy *= scale
+                else:
+                    fsx = 0.0
+                    fsy = 0.0
+            if update_history:
+                whx[i] = sx
+                why[i] = sy
+            fx[i] += fsx
+            fy[i] += dy * ccel + fsy
+            tq[i] -= r[i] * rinv * (dy * (-fsx))
+    fcoh = par[F_COH]
+    krot = par[K_ROT]
+    for q in range(dim_a.shape[0]):
+        a = dim_a[q]
+        b = dim_b[q]
+        dx = _min_image(x[b] - x[a], lx)
+        dy = y[b] - y[a]
+        d2 = dx * dx + dy * dy
+        d = math.sqrt(d2)
+        ux = dx / d
+        uy = dy / d
+        fx[a] += fcoh * ux
+        fy[a] += fcoh * uy
+        fx[b] -= fcoh * ux
+        fy[b] -= fcoh * uy
+        if krot != 0.0:
+            beta = math.atan2(dy, dx)
+            ea = _wrap_angle(phi[a] - beta - dim_ca[q])
+            eb = _wrap_angle(phi[b] - beta - dim_cb[q])
+            tq[a] -= krot * ea
+            tq[b] -= krot * eb
+            s = krot * (ea + eb) / d2
+            fx[b] -= s * dy
+            fy[b] += s * dx
+            fx[a] += s * dy
+            fy[a] -= s * dx
+
+
+@njit(cache=True)
+def kinetic_energy(vx, vy, w, m, inertia, mobile):
+    ke = 0.0
+    for i in range(vx.shape[0]):
+        if mobile[i]:
+            ke += 0.5 * m[i] * (vx[i] * vx[i] + vy[i] * vy[i]) + 0.5 * inertia[i] * w[i] * w[i]
+    return ke
+
+
+@njit(cache=True)
+def run_steps(n_steps, dt, x, y, vx, vy, w, phi, r, m, inertia, mobile, fixed_vy, par,
+              nbr, nn, hx, hy, nbr_old, nn_old, hx_old, hy_old, x_ref, y_ref, whx, why,
+              dim_a, dim_b, dim_ca, dim_cb, fx, fy, tq, check_every, info):
+    """Advance ``n_steps`` velocity-Verlet steps; return ``(status, steps_done)``.
+
+    ``info`` (float64[4]) receives: neighbour rebuilds, last kinetic energy, max kinetic
+    energy seen, 0. Forces are recomputed at entry without updating histories (as LAMMPS'
+    setup), so a run split in chunks follows the same trajectory as one run.
+    """
+    n = x.shape[0]
+    lx = par[LX]
+    half_skin_sq = 0.25 * par[SKIN] * par[SKIN]
+    ke_limit = par[KE_LIMIT]
+    for i in range(n):
+        if not mobile[i]:
+            vx[i] = 0.0
+            vy[i] = fixed_vy[i]
+            w[i] = 0.0
+    if nn.shape[0] > 0 and info[3] == 0.0:
+        st = build_neighbours(x, y, r, mobile, par, nbr, nn, hx, hy, nbr_old, nn_old,
+                              hx_old, hy_old, x_ref, y_ref)
+        if st != STATUS_OK:
+            return st, 0
+        info[0] += 1.0
+        info[3] = 1.0
+    compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx, why,
+                   dim_a, dim_b, dim_ca, dim_cb, fx, fy, tq, dt, False)
+    hdt = 0.5 * dt
+    for step in range(n_steps):
+        for i in range(n):
+            if mobile[i]:
+                vx[i] += hdt * fx[i] / m[i]
+                vy[i] += hdt * fy[i] / m[i]
+                w[i] += hdt * tq[i] / inertia[i]
+                x[i] += dt * vx[i]
+                y[i] += dt * vy[i]
+                phi[i] += dt * w[i]
+            else:
+                y[i] += dt * fixed_vy[i]
+            if x[i] < 0.0 or x[i] >= lx:
+                x[i] -= lx * math.floor(x[i] / lx)
+        rebuild = False
+        for i in range(n):
+            ddx = _min_image(x[i] - x_ref[i], lx)
+            ddy = y[i] - y_ref[i]
+            if ddx * ddx + ddy * ddy > half_skin_sq:
+                rebuild = True
+                break
+        if rebuild:
+            st = build_neighbours(x, y, r, mobile, par, nbr, nn, hx, hy, nbr_old, nn_old,
+                                  hx_old, hy_old, x_ref, y_ref)
+            if st != STATUS_OK:
+                return st, step + 1
+            info[0] += 1.0
+        compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx, why,
+                       dim_a, dim_b, dim_ca, dim_cb, fx, fy, tq, dt, True)
+        for i in range(n):
+            if mobile[i]:
+                vx[i] += hdt * fx[i] / m[i]
+                vy[i] += hdt * fy[i] / m[i]
+                w[i] += hdt * tq[i] / inertia[i]
+        if (step + 1) % check_every == 0 or step == n_steps - 1:
+            ke = kinetic_energy(vx, vy, w, m, inertia, mobile)
+            info[1] = ke
+            if ke > info[2]:
+                info[2] = ke
+            if not (ke <= ke_limit):
+                return STATUS_BLOWUP, step + 1
+    return STATUS_OK, n_steps
+
+
+@njit(cache=True)
+def energies(x, y, vx, vy, w, phi, r, m, inertia, mobile, par, nbr, nn, hx, hy, whx, why,
+             dim_a, dim_b, dim_ca, dim_cb):
+    """(kinetic, gravity potential, contact elastic, dimer) energies [J].
+
+    Gravity potential is ``-m g . x``; contact elastic energy is ``k_n d^2/2 + k_t s^2/2``
+    over touching pairs and floor contacts; dimer energy is ``F_coh |x_b - x_a|`` plus the
+    rotational springs' ``k_rot e^2/2``.
+    """
+    n = x.shape[0]
+    lx = par[LX]
+    ke = kinetic_energy(vx, vy, w, m, inertia, mobile)
+    pg = 0.0
+    for i in range(n):
+        if mobile[i]:
+            pg -= m[i] * (par[GX] * x[i] + par[GY] * y[i])
+    pc = 0.0
+    for i in range(n):
+        for k in range(nn[i]):
+            j = nbr[i, k]
+            dx = _min_image(x[i] - x[j], lx)
+            dy = y[i] - y[j]
+            d = r[i] + r[j] - math.sqrt(dx * dx + dy * dy)
+            if d > 0.0:
+                pc += 0.5 * par[KN] * d * d + 0.5 * par[KT] * (hx[i, k] ** 2 + hy[i, k] ** 2)
+    if par[FLOOR_ON] != 0.0:
+        for i in range(n):
+            d = r[i] - (y[i] - par[Y_FLOOR])
+            if mobile[i] and d > 0.0:
+                pc += 0.5 * par[KN] * d * d + 0.5 * par[KT] * (whx[i] ** 2 + why[i] ** 2)
+    pd = 0.0
+    for q in range(dim_a.shape[0]):
+        a = dim_a[q]
+        b = dim_b[q]
+        dx = _min_image(x[b] - x[a], lx)
+        dy = y[b] - y[a]
+        pd += par[F_COH] * math.sqrt(dx * dx + dy * dy)
+        beta = math.atan2(dy, dx)
+        ea = _wrap_angle(phi[a] - beta - dim_ca[q])
+        eb = _wrap_angle(phi[b] - beta - dim_cb[q])
+        pd += 0.5 * par[K_ROT] * (ea * ea + eb * eb)
+    return ke, pg, pc, pd
+
+
+def _min_image_np(dx, lx):
+    """Minimum-image x separation for numpy arrays (non-kernel helper)."""
+    return dx - lx * np.floor(dx / lx + 0.5)
