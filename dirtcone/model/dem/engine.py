@@ -143,15 +143,15 @@ class GrainSystem:
             raise ModelDomainError(f"box width {self.box_width_m} m is too small for grains "
                                    f"of radius up to {self.r.max()} m")
         self.x %= self.box_width_m
-        cap = K.MAX_NEIGHBOURS
-        self.nbr = np.zeros((n, cap), np.int64)
-        self.nn = np.zeros(n, np.int64)
-        self.hx = np.zeros((n, cap))
-        self.hy = np.zeros((n, cap))
-        self._nbr_old = np.zeros((n, cap), np.int64)
-        self._nn_old = np.zeros(n, np.int64)
-        self._hx_old = np.zeros((n, cap))
-        self._hy_old = np.zeros((n, cap))
+        cap = K.MAX_NEIGHBOURS * n
+        self.nbr = np.zeros(cap, np.int32)
+        self.nn = np.zeros(n + 1, np.int64)
+        self.hx = np.zeros(cap)
+        self.hy = np.zeros(cap)
+        self._nbr_old = np.zeros(cap, np.int32)
+        self._nn_old = np.zeros(n + 1, np.int64)
+        self._hx_old = np.zeros(cap)
+        self._hy_old = np.zeros(cap)
         self.x_ref = self.x.copy()
         self.y_ref = self.y.copy()
         self.whx = np.zeros(n)
@@ -291,8 +291,8 @@ class GrainSystem:
                 f"away position): the integration is unstable; reduce dt")
         if status == K.STATUS_OVERFLOW:
             raise DEMBlowUpError(
-                f"after {self.steps_done} steps a grain has more than {K.MAX_NEIGHBOURS} "
-                f"neighbours: grains overlap massively (unstable integration?); reduce dt")
+                f"after {self.steps_done} steps the grains have more than {K.MAX_NEIGHBOURS} "
+                f"neighbours each on average: grains overlap massively (unstable integration?); reduce dt")
         return RunInfo(int(done), int(self._info[0] - rebuilds0), float(self._info[1]),
                        float(self._info[2]))
 

@@ -48,15 +48,21 @@ KN, KT, GN_ABS, GN_RED, GT_ABS, GT_RED, MU, CLAMP, GX, GY, LX, FLOOR_ON, Y_FLOOR
 STATUS_OK, STATUS_BLOWUP, STATUS_ESCAPED, STATUS_OVERFLOW = 0, 2, 3, 4
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath=True)
 def _min_image(dx, lx):
-    return dx - lx * math.floor(dx / lx + 0.5)
+    if dx > 0.5 * lx:
+        return dx - lx
+    if dx < -0.5 * lx:
+        return dx + lx
+    return dx
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath=True)
 def build_neighbours(x, y, r, mobile, par, nbr, nn, hx, hy, nbr_old, nn_old, hx_old, hy_old,
                      x_ref, y_ref):
-    """Half Verlet list (j > i, not both fixed) from a periodic-x cell list.
+    """Half Verlet list (j > i, not both fixed) from a periodic-x cell list, in CSR form.
+
+    Row ``i`` is ``nbr[nn[i]:nn[i + 1]]`` with histories ``hx, hy`` alongside.
 
     Tangential histories of pairs present in the old list are carried over. Returns a
     status code.
@@ -64,13 +70,13 @@ def build_neighbours(x, y, r, mobile, par, nbr, nn, hx, hy, nbr_old, nn_old, hx_
     n = x.shape[0]
     lx = par[LX]
     skin = par[SKIN]
-    # keep the old list and its histories
-    for i in range(n):
+    # keep the old list (CSR: row i is nbr[nn[i]:nn[i+1]]) and its histories
+    for i in range(n + 1):
         nn_old[i] = nn[i]
-        for k in range(nn[i]):
-            nbr_old[i, k] = nbr[i, k]
-            hx_old[i, k] = hx[i, k]
-            hy_old[i, k] = hy[i, k]
+    for p in range(nn[n]):
+        nbr_old[p] = nbr[p]
+        hx_old[p] = hx[p]
+        hy_old[p] = hy[p]
     rmax = 0.0
     ymin = 1e300
     ymax = -1e300
@@ -109,9 +115,10 @@ def build_neighbours(x, y, r, mobile, par, nbr, nn, hx, hy, nbr_old, nn_old, hx_
         offs = np.array([0, 1])
     else:
         offs = np.array([0])
+    cap = nbr.shape[0]
+    p = 0
     for i in range(n):
-        nn[i] = 0
-    for i in range(n):
+        nn[i] = p
         for oy in range(-1, 2):
             cy = celly[i] + oy
             if cy < 0 or cy >= ncy:
@@ -125,31 +132,31 @@ def build_neighbours(x, y, r, mobile, par, nbr, nn, hx, hy, nbr_old, nn_old, hx_
                         dy = y[i] - y[j]
                         cut = r[i] + r[j] + skin
                         if dx * dx + dy * dy < cut * cut:
-                            k = nn[i]
-                            if k >= nbr.shape[1]:
+                            if p >= cap:
                                 return STATUS_OVERFLOW
-                            nbr[i, k] = j
-                            hx[i, k] = 0.0
-                            hy[i, k] = 0.0
-                            for q in range(nn_old[i]):
-                                if nbr_old[i, q] == j:
-                                    hx[i, k] = hx_old[i, q]
-                                    hy[i, k] = hy_old[i, q]
+                            nbr[p] = j
+                            hx[p] = 0.0
+                            hy[p] = 0.0
+                            for q in range(nn_old[i], nn_old[i + 1]):
+                                if nbr_old[q] == j:
+                                    hx[p] = hx_old[q]
+                                    hy[p] = hy_old[q]
                                     break
-                            nn[i] = k + 1
+                            p += 1
                     j = nxt[j]
+    nn[n] = p
     for i in range(n):
         x_ref[i] = x[i]
         y_ref[i] = y[i]
     return STATUS_OK
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath=True)
 def _wrap_angle(a):
     return a - 2.0 * math.pi * math.floor(a / (2.0 * math.pi) + 0.5)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath=True)
 def compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx, why,
                    dim_a, dim_b, dim_ca, dim_cb, fx, fy, tq, dt, update_history):
     """Gravity, pair contacts, floor contacts and dimer bonds into ``fx, fy, tq``."""
@@ -170,15 +177,16 @@ def compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx
             fy[i] = 0.0
         tq[i] = 0.0
     for i in range(n):
-        for k in range(nn[i]):
-            j = nbr[i, k]
+        for k in range(nn[i], nn[i + 1]):
+            j = nbr[k]
             dx = _min_image(x[i] - x[j], lx)
             dy = y[i] - y[j]
             rsq = dx * dx + dy * dy
             radsum = r[i] + r[j]
             if rsq >= radsum * radsum:
-                hx[i, k] = 0.0
-                hy[i, k] = 0.0
+                if hx[k] != 0.0 or hy[k] != 0.0:
+                    hx[k] = 0.0
+                    hy[k] = 0.0
                 continue
             rr = math.sqrt(rsq)
             rinv = 1.0 / rr
@@ -201,12 +209,12 @@ def compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx
             ccel = kn * (radsum - rr) * rinv - gn * vnnr * rsqinv
             if clamp and ccel < 0.0:
                 ccel = 0.0
-            sx = hx[i, k]
-            sy = hy[i, k]
+            sx = hx[k]
+            sy = hy[k]
             if update_history:
                 sx += vtrx * dt
                 sy += vtry * dt
-            shrmag = math.sqrt(sx * sx + sy * sy)
+            shrsq = sx * sx + sy * sy
             rsht = (sx * dx + sy * dy) * rsqinv
             if update_history:
                 sx -= rsht * dx
@@ -217,7 +225,7 @@ def compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx
             fs = math.sqrt(fsx * fsx + fsy * fsy)
             fnmax = mu * abs(ccel * rr)
             if fs > fnmax:
-                if shrmag != 0.0:
+                if shrsq != 0.0:
                     scale = fnmax / fs
                     sx = scale * (sx + gt * vtrx / kt) - gt * vtrx / kt
                     sy = scale * (sy + gt * vtry / kt) - gt * vtry / kt
@@ -227,8 +235,8 @@ def compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx
                     fsx = 0.0
                     fsy = 0.0
             if update_history:
-                hx[i, k] = sx
-                hy[i, k] = sy
+                hx[k] = sx
+                hy[k] = sy
             fpx = dx * ccel + fsx
             fpy = dy * ccel + fsy
             fx[i] += fpx
@@ -267,7 +275,7 @@ def compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx
             if update_history:
                 sx += vtrx * dt
                 sy += vtry * dt
-            shrmag = math.sqrt(sx * sx + sy * sy)
+            shrsq = sx * sx + sy * sy
             rsht = sy * dy * rsqinv
             if update_history:
                 sy -= rsht * dy
@@ -277,7 +285,7 @@ def compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx
             fs = math.sqrt(fsx * fsx + fsy * fsy)
             fnmax = mu * abs(ccel * rr)
             if fs > fnmax:
-                if shrmag != 0.0:
+                if shrsq != 0.0:
                     scale = fnmax / fs
                     sx = scale * (sx + gt * vtrx / kt) - gt * vtrx / kt
                     sy = scale * (sy + gt * vtry / kt) - gt * vtry / kt
@@ -320,7 +328,7 @@ def compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx
             fy[a] -= s * dx
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath=True)
 def kinetic_energy(vx, vy, w, m, inertia, mobile):
     ke = 0.0
     for i in range(vx.shape[0]):
@@ -329,7 +337,7 @@ def kinetic_energy(vx, vy, w, m, inertia, mobile):
     return ke
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath=True)
 def run_steps(n_steps, dt, x, y, vx, vy, w, phi, r, m, inertia, mobile, fixed_vy, par,
               nbr, nn, hx, hy, nbr_old, nn_old, hx_old, hy_old, x_ref, y_ref, whx, why,
               dim_a, dim_b, dim_ca, dim_cb, fx, fy, tq, check_every, info):
@@ -348,7 +356,7 @@ def run_steps(n_steps, dt, x, y, vx, vy, w, phi, r, m, inertia, mobile, fixed_vy
             vx[i] = 0.0
             vy[i] = fixed_vy[i]
             w[i] = 0.0
-    if nn.shape[0] > 0 and info[3] == 0.0:
+    if info[3] == 0.0:
         st = build_neighbours(x, y, r, mobile, par, nbr, nn, hx, hy, nbr_old, nn_old,
                               hx_old, hy_old, x_ref, y_ref)
         if st != STATUS_OK:
@@ -358,26 +366,31 @@ def run_steps(n_steps, dt, x, y, vx, vy, w, phi, r, m, inertia, mobile, fixed_vy
     compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx, why,
                    dim_a, dim_b, dim_ca, dim_cb, fx, fy, tq, dt, False)
     hdt = 0.5 * dt
+    kick_v = np.empty(n)
+    kick_w = np.empty(n)
+    for i in range(n):
+        kick_v[i] = hdt / m[i]
+        kick_w[i] = hdt / inertia[i]
     for step in range(n_steps):
+        rebuild = False
         for i in range(n):
             if mobile[i]:
-                vx[i] += hdt * fx[i] / m[i]
-                vy[i] += hdt * fy[i] / m[i]
-                w[i] += hdt * tq[i] / inertia[i]
+                vx[i] += kick_v[i] * fx[i]
+                vy[i] += kick_v[i] * fy[i]
+                w[i] += kick_w[i] * tq[i]
                 x[i] += dt * vx[i]
                 y[i] += dt * vy[i]
                 phi[i] += dt * w[i]
             else:
                 y[i] += dt * fixed_vy[i]
-            if x[i] < 0.0 or x[i] >= lx:
-                x[i] -= lx * math.floor(x[i] / lx)
-        rebuild = False
-        for i in range(n):
+            if x[i] < 0.0:
+                x[i] += lx
+            elif x[i] >= lx:
+                x[i] -= lx
             ddx = _min_image(x[i] - x_ref[i], lx)
             ddy = y[i] - y_ref[i]
             if ddx * ddx + ddy * ddy > half_skin_sq:
                 rebuild = True
-                break
         if rebuild:
             st = build_neighbours(x, y, r, mobile, par, nbr, nn, hx, hy, nbr_old, nn_old,
                                   hx_old, hy_old, x_ref, y_ref)
@@ -388,9 +401,9 @@ def run_steps(n_steps, dt, x, y, vx, vy, w, phi, r, m, inertia, mobile, fixed_vy
                        dim_a, dim_b, dim_ca, dim_cb, fx, fy, tq, dt, True)
         for i in range(n):
             if mobile[i]:
-                vx[i] += hdt * fx[i] / m[i]
-                vy[i] += hdt * fy[i] / m[i]
-                w[i] += hdt * tq[i] / inertia[i]
+                vx[i] += kick_v[i] * fx[i]
+                vy[i] += kick_v[i] * fy[i]
+                w[i] += kick_w[i] * tq[i]
         if (step + 1) % check_every == 0 or step == n_steps - 1:
             ke = kinetic_energy(vx, vy, w, m, inertia, mobile)
             info[1] = ke
@@ -401,7 +414,7 @@ def run_steps(n_steps, dt, x, y, vx, vy, w, phi, r, m, inertia, mobile, fixed_vy
     return STATUS_OK, n_steps
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath=True)
 def energies(x, y, vx, vy, w, phi, r, m, inertia, mobile, par, nbr, nn, hx, hy, whx, why,
              dim_a, dim_b, dim_ca, dim_cb):
     """(kinetic, gravity potential, contact elastic, dimer) energies [J].
@@ -419,13 +432,13 @@ def energies(x, y, vx, vy, w, phi, r, m, inertia, mobile, par, nbr, nn, hx, hy, 
             pg -= m[i] * (par[GX] * x[i] + par[GY] * y[i])
     pc = 0.0
     for i in range(n):
-        for k in range(nn[i]):
-            j = nbr[i, k]
+        for k in range(nn[i], nn[i + 1]):
+            j = nbr[k]
             dx = _min_image(x[i] - x[j], lx)
             dy = y[i] - y[j]
             d = r[i] + r[j] - math.sqrt(dx * dx + dy * dy)
             if d > 0.0:
-                pc += 0.5 * par[KN] * d * d + 0.5 * par[KT] * (hx[i, k] ** 2 + hy[i, k] ** 2)
+                pc += 0.5 * par[KN] * d * d + 0.5 * par[KT] * (hx[k] ** 2 + hy[k] ** 2)
     if par[FLOOR_ON] != 0.0:
         for i in range(n):
             d = r[i] - (y[i] - par[Y_FLOOR])
