@@ -18,6 +18,8 @@ from dirtcone.errors import DirtconeError
 
 #: Modules under dirtcone.commands, in the order ``dirtcone --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
+    "simulate",
+    "sweep",
 )
 
 

@@ -131,6 +131,12 @@ class GrainSystem:
             dimers = (np.zeros(0, np.int64), np.zeros(0, np.int64))
         self.dim_a = np.ascontiguousarray(dimers[0], dtype=np.int64)
         self.dim_b = np.ascontiguousarray(dimers[1], dtype=np.int64)
+        self.partner = -np.ones(n, np.int64)
+        if np.intersect1d(self.dim_a, self.dim_b).size or np.unique(
+                np.concatenate([self.dim_a, self.dim_b])).size != 2 * self.dim_a.size:
+            raise ModelDomainError("a grain belongs to more than one dimer")
+        self.partner[self.dim_a] = self.dim_b
+        self.partner[self.dim_b] = self.dim_a
         self.dimer_force_N = float(dimer_force_N)
         self.dimer_k_rot = float(dimer_k_rot_N_m_rad)
         dxb = K._min_image_np(self.x[self.dim_b] - self.x[self.dim_a], self.box_width_m) \
@@ -248,13 +254,14 @@ class GrainSystem:
         return float(0.5 * (self.m[mob] * (self.vx[mob] ** 2 + self.vy[mob] ** 2)).sum())
 
     def energy_scale_J(self) -> float:
-        """Energy the system could release: kinetic + gravity drop + dimer snaps. [J]"""
+        """Energy the system could release: kinetic + elastic + gravity drop + dimer snaps. [J]"""
         mob = self.mobile
         g = math.hypot(*self.gravity)
         drop = (self.m[mob] * g * (self.y[mob] - self.y[mob].min())).sum() if mob.any() else 0
         snap = self.dim_a.size * self.dimer_force_N * self.r.mean()
         floor = (self.m[mob] * g * self.r.mean()).sum() if mob.any() else 0.0
-        return self.kinetic_energy_J() + drop + snap + floor
+        e = self.energies_J()
+        return e["kinetic"] + e["contact"] + drop + snap + floor
 
     def centre_of_mass_y_m(self) -> float:
         mob = self.mobile
@@ -271,7 +278,8 @@ class GrainSystem:
         self._info[2] = 0.0
         status, done = K.run_steps(
             int(n_steps), float(dt_s), self.x, self.y, self.vx, self.vy, self.w, self.phi,
-            self.r, self.m, self.inertia, self.mobile, self.fixed_vy, par, self.nbr,
+            self.r, self.m, self.inertia, self.mobile, self.partner, self.fixed_vy, par,
+            self.nbr,
             self.nn, self.hx, self.hy, self._nbr_old, self._nn_old, self._hx_old,
             self._hy_old, self.x_ref, self.y_ref, self.whx, self.why, self.dim_a,
             self.dim_b, self.dim_ca, self.dim_cb, self.fx, self.fy, self.tq,

@@ -19,8 +19,9 @@ term:
   and reset when the contact opens.
 
 Dimers: the two disks of a pair attract each other with a constant force ``F_coh``
-along their line of centres (whatever their distance), on top of their ordinary contact,
-and a rotational spring acts on each disk's rotation angle relative to the bond direction
+along their line of centres (whatever their distance), balanced by their normal contact
+force (spring-dashpot, as above; the partners have no tangential contact force, which
+with overlaps of ~0.3 r would break angular-momentum conservation), and a rotational spring acts on each disk's rotation angle relative to the bond direction
 ``beta`` (the angle of the line of centres): ``U = k_rot/2 [(phi_a - beta - c_a)^2 +
 (phi_b - beta - c_b)^2]`` with ``c`` the angles at creation. It stops either disk from
 rolling on (or spinning against) its partner while leaving the dimer free to rotate as a
@@ -58,8 +59,8 @@ def _min_image(dx, lx):
 
 
 @njit(cache=True, error_model="numpy", fastmath=True)
-def build_neighbours(x, y, r, mobile, par, nbr, nn, hx, hy, nbr_old, nn_old, hx_old, hy_old,
-                     x_ref, y_ref):
+def build_neighbours(x, y, r, mobile, partner, par, nbr, nn, hx, hy, nbr_old, nn_old, hx_old,
+                     hy_old, x_ref, y_ref):
     """Half Verlet list (j > i, not both fixed) from a periodic-x cell list, in CSR form.
 
     Row ``i`` is ``nbr[nn[i]:nn[i + 1]]`` with histories ``hx, hy`` alongside.
@@ -127,7 +128,7 @@ def build_neighbours(x, y, r, mobile, par, nbr, nn, hx, hy, nbr_old, nn_old, hx_
                 cx = (cellx[i] + ox) % ncx
                 j = head[cy * ncx + cx]
                 while j >= 0:
-                    if j > i and (mobile[i] or mobile[j]):
+                    if j > i and (mobile[i] or mobile[j]) and partner[i] != j:
                         dx = _min_image(x[i] - x[j], lx)
                         dy = y[i] - y[j]
                         cut = r[i] + r[j] + skin
@@ -311,10 +312,22 @@ def compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx
         d = math.sqrt(d2)
         ux = dx / d
         uy = dy / d
-        fx[a] += fcoh * ux
-        fy[a] += fcoh * uy
-        fx[b] -= fcoh * ux
-        fy[b] -= fcoh * uy
+        # normal contact of the partners (their only contact force: no friction, the
+        # rotational spring below carries the tangential coupling)
+        fn = fcoh
+        radsum = r[a] + r[b]
+        if d < radsum:
+            meff = m[a] * m[b] / (m[a] + m[b])
+            vnn = ((vx[b] - vx[a]) * dx + (vy[b] - vy[a]) * dy) / d
+            gn = par[GN_ABS] + meff * par[GN_RED]
+            frep = kn * (radsum - d) - gn * vnn
+            if clamp and frep < 0.0:
+                frep = 0.0
+            fn -= frep
+        fx[a] += fn * ux
+        fy[a] += fn * uy
+        fx[b] -= fn * ux
+        fy[b] -= fn * uy
         if krot != 0.0:
             beta = math.atan2(dy, dx)
             ea = _wrap_angle(phi[a] - beta - dim_ca[q])
@@ -338,7 +351,7 @@ def kinetic_energy(vx, vy, w, m, inertia, mobile):
 
 
 @njit(cache=True, error_model="numpy", fastmath=True)
-def run_steps(n_steps, dt, x, y, vx, vy, w, phi, r, m, inertia, mobile, fixed_vy, par,
+def run_steps(n_steps, dt, x, y, vx, vy, w, phi, r, m, inertia, mobile, partner, fixed_vy, par,
               nbr, nn, hx, hy, nbr_old, nn_old, hx_old, hy_old, x_ref, y_ref, whx, why,
               dim_a, dim_b, dim_ca, dim_cb, fx, fy, tq, check_every, info):
     """Advance ``n_steps`` velocity-Verlet steps; return ``(status, steps_done)``.
@@ -357,8 +370,8 @@ def run_steps(n_steps, dt, x, y, vx, vy, w, phi, r, m, inertia, mobile, fixed_vy
             vy[i] = fixed_vy[i]
             w[i] = 0.0
     if info[3] == 0.0:
-        st = build_neighbours(x, y, r, mobile, par, nbr, nn, hx, hy, nbr_old, nn_old,
-                              hx_old, hy_old, x_ref, y_ref)
+        st = build_neighbours(x, y, r, mobile, partner, par, nbr, nn, hx, hy, nbr_old,
+                              nn_old, hx_old, hy_old, x_ref, y_ref)
         if st != STATUS_OK:
             return st, 0
         info[0] += 1.0
@@ -392,8 +405,8 @@ def run_steps(n_steps, dt, x, y, vx, vy, w, phi, r, m, inertia, mobile, fixed_vy
             if ddx * ddx + ddy * ddy > half_skin_sq:
                 rebuild = True
         if rebuild:
-            st = build_neighbours(x, y, r, mobile, par, nbr, nn, hx, hy, nbr_old, nn_old,
-                                  hx_old, hy_old, x_ref, y_ref)
+            st = build_neighbours(x, y, r, mobile, partner, par, nbr, nn, hx, hy, nbr_old,
+                                  nn_old, hx_old, hy_old, x_ref, y_ref)
             if st != STATUS_OK:
                 return st, step + 1
             info[0] += 1.0
@@ -450,7 +463,11 @@ def energies(x, y, vx, vy, w, phi, r, m, inertia, mobile, par, nbr, nn, hx, hy, 
         b = dim_b[q]
         dx = _min_image(x[b] - x[a], lx)
         dy = y[b] - y[a]
-        pd += par[F_COH] * math.sqrt(dx * dx + dy * dy)
+        dd = math.sqrt(dx * dx + dy * dy)
+        pd += par[F_COH] * dd
+        ov = r[a] + r[b] - dd
+        if ov > 0.0:
+            pd += 0.5 * par[KN] * ov * ov
         beta = math.atan2(dy, dx)
         ea = _wrap_angle(phi[a] - beta - dim_ca[q])
         eb = _wrap_angle(phi[b] - beta - dim_cb[q])

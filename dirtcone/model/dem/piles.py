@@ -36,15 +36,15 @@ def ranmars_uniform(seed: int, n: int) -> np.ndarray:
     i = (ij // 177) % 177 + 2
     j = ij % 177 + 2
     k = (kl // 169) % 178 + 1
-    l = kl % 169
+    ll = kl % 169
     u = [0.0] * 98
     for ii in range(1, 98):
         s, t = 0.0, 0.5
         for _ in range(24):
             m = ((i * j) % 179) * k % 179
             i, j, k = j, k, m
-            l = (53 * l + 1) % 169
-            if (l * m) % 64 >= 32:
+            ll = (53 * ll + 1) % 169
+            if (ll * m) % 64 >= 32:
                 s += t
             t *= 0.5
         u[ii] = s
@@ -86,7 +86,7 @@ def lammps_pile_lattice(*, spacing_m=6e-4, nx=100, ny=40, d_min_m=4e-4, d_span_m
 
 def ice_layer(width_m: float, y_m: float, radius_m: float, spacing_m: float) -> Assembly:
     """A row of fixed grains (the ice surface) across the periodic width."""
-    n = max(int(round(width_m / spacing_m)), 3)
+    n = max(round(width_m / spacing_m), 3)
     x = (np.arange(n) + 0.5) * (width_m / n)
     empty = np.zeros(0, np.int64)
     return Assembly(x, np.full(n, y_m), np.full(n, radius_m), np.zeros(n, bool), empty,

@@ -1,9 +1,287 @@
-"""The coupled DEM-thermal run of a dirt cone, and the LAMMPS benchmark system."""
+"""The coupled DEM-thermal run of a dirt cone (paper Sec. II, Fig. 4, Table S-I).
+
+A trapezoidal pile of dimers rests on a row of fixed grains (the ice). After it settles
+(its side angle is the repose angle ``theta0``), the run alternates two steps:
+
+1. the steady heat solve in the layer (:mod:`.heat`) gives ``j_c(x)`` and the local melt
+   speed ``v_c = v_ice j_c / (h_eff (T_air - T_ice))``; bare ice melts at ``v_ice``;
+2. ``update_every_steps`` DEM steps (:mod:`.kernels`) during which every fixed grain
+   moves down at the melt speed under it and the pile creeps and flows.
+
+Diagnostics (:mod:`.profiles`) are taken every ``output_every_updates`` heat updates.
+Everything here is in-memory computation; :mod:`dirtcone.pipeline.simulate_job` reads the
+configuration and writes the files.
+"""
 
 from __future__ import annotations
 
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dirtcone.errors import ModelDomainError
 from dirtcone.model.dem.engine import ContactLaw, GrainSystem, disk_mass_kg
-from dirtcone.model.dem.piles import lammps_pile_lattice
+from dirtcone.model.dem.heat import HeatParams, melt_speed_m_s, solve_layer_heat
+from dirtcone.model.dem.piles import (
+    Assembly,
+    combine,
+    dimer_pile,
+    ice_layer,
+    lammps_pile_lattice,
+)
+from dirtcone.model.dem.profiles import (
+    cone_diagnostics,
+    grain_top,
+    grid_for,
+    ice_line,
+    pile_side_angle_deg,
+    smooth_periodic,
+)
+
+# --------------------------------------------------------------------------- parameters
+
+
+@dataclass(frozen=True)
+class GrainsConfig:
+    """Grains (Table S-I). Radii [m], area density [kg m-2]."""
+
+    mean_radius_m: float = 2.5e-4
+    polydispersity: float = 0.20
+    area_density_kg_m2: float = 2.0
+    fixed_grain_radius_over_mean: float = 0.6
+    #: centre spacing of the fixed grains over their diameter (< 1: they overlap, so no
+    #: mobile grain slips between them even on a 45 degree slope)
+    fixed_grain_spacing_over_diameter: float = 0.9
+
+    def __post_init__(self):
+        _req(self.mean_radius_m > 0, "grains.mean_radius_m", "must be > 0")
+        _req(0 <= self.polydispersity < 1, "grains.polydispersity", "must be in [0, 1)")
+        _req(self.area_density_kg_m2 > 0, "grains.area_density_kg_m2", "must be > 0")
+        _req(self.fixed_grain_radius_over_mean > 0, "grains.fixed_grain_radius_over_mean",
+             "must be > 0")
+        _req(0.3 <= self.fixed_grain_spacing_over_diameter <= 1.0,
+             "grains.fixed_grain_spacing_over_diameter", "must be in [0.3, 1]")
+
+
+@dataclass(frozen=True)
+class ContactConfig:
+    """Contact law and dimers (Table S-I). gamma_t is not in the table: LAMMPS' default
+    gamma_t = gamma_n / 2 is used."""
+
+    k_n_N_m: float = 1e3
+    k_t_over_k_n: float = 0.285
+    gamma_n_N_s_m: float = 0.01
+    gamma_t_N_s_m: float = 0.005
+    mu: float = 0.6
+    clamp_normal: bool = True
+    dimer_cohesion_N: float = 7e-2
+    dimer_rotational_spring_N_m_rad: float = 6.25e-4
+
+    def __post_init__(self):
+        _req(self.k_n_N_m > 0, "contact.k_n_N_m", "must be > 0")
+        _req(self.k_t_over_k_n > 0, "contact.k_t_over_k_n", "must be > 0")
+        _req(self.gamma_n_N_s_m >= 0 and self.gamma_t_N_s_m >= 0, "contact.gamma_*",
+             "must be >= 0")
+        _req(self.mu >= 0, "contact.mu", "must be >= 0")
+        _req(self.dimer_cohesion_N >= 0, "contact.dimer_cohesion_N", "must be >= 0")
+        _req(self.dimer_rotational_spring_N_m_rad >= 0,
+             "contact.dimer_rotational_spring_N_m_rad", "must be >= 0")
+
+    def law(self) -> ContactLaw:
+        return ContactLaw(k_n_N_m=self.k_n_N_m, k_t_N_m=self.k_t_over_k_n * self.k_n_N_m,
+                          mu=self.mu, gamma_n_N_s_m=self.gamma_n_N_s_m,
+                          gamma_t_N_s_m=self.gamma_t_N_s_m, clamp_normal=self.clamp_normal)
+
+
+@dataclass(frozen=True)
+class ThermalConfig:
+    """Heat problem (Table S-I) and how often it is solved."""
+
+    lambda_W_mK: float = 0.18
+    h_eff_W_m2K: float = 9.0
+    T_air_C: float = 21.5
+    T_ice_C: float = 0.0
+    update_every_steps: int = 50000
+    n_layers: int = 8
+    column_spacing_over_r: float = 0.5
+    #: radius of the probe disk rolled on the grains to define their top surface, over
+    #: <r>; the surface is then averaged over +- one probe radius. A probe of ~2 <r>
+    #: bridges the gaps between surface grains, which would otherwise open air-filled
+    #: slots down to the ice whose walls collect heat (a grain-scale artefact that feeds
+    #: back: the ice under a slot melts up to 5x faster).
+    probe_radius_over_r: float = 2.0
+
+    def __post_init__(self):
+        _req(self.lambda_W_mK > 0, "thermal.lambda_W_mK", "must be > 0")
+        _req(self.h_eff_W_m2K > 0, "thermal.h_eff_W_m2K", "must be > 0")
+        _req(self.T_air_C > self.T_ice_C, "thermal.T_air_C", "must exceed T_ice_C")
+        _req(self.update_every_steps >= 1, "thermal.update_every_steps", "must be >= 1")
+        _req(self.n_layers >= 1, "thermal.n_layers", "must be >= 1")
+        _req(self.column_spacing_over_r > 0, "thermal.column_spacing_over_r", "must be > 0")
+        _req(self.probe_radius_over_r > 0, "thermal.probe_radius_over_r", "must be > 0")
+
+    def heat(self) -> HeatParams:
+        return HeatParams(self.lambda_W_mK, self.h_eff_W_m2K, self.T_air_C, self.T_ice_C)
+
+
+@dataclass(frozen=True)
+class PileConfig:
+    """Initial pile, in units of the mean radius ``<r>`` (paper: e_t0/r in [40, 120],
+    R0/r in [80, 240])."""
+
+    e_t0_over_r: float = 80.0
+    R0_over_r: float = 160.0
+    #: side angle of the lattice the pile is built from; it slumps to the repose angle
+    build_side_angle_deg: float = 60.0
+    #: periodic domain width over R0 (bare ice on both sides of the pile)
+    domain_width_over_R0: float = 5.0
+
+    def __post_init__(self):
+        _req(self.e_t0_over_r >= 4, "pile.e_t0_over_r", "must be >= 4")
+        _req(self.R0_over_r > self.e_t0_over_r / 2, "pile.R0_over_r",
+             "must exceed e_t0_over_r / 2")
+        _req(10 <= self.build_side_angle_deg <= 90, "pile.build_side_angle_deg",
+             "must be in [10, 90]")
+        _req(self.domain_width_over_R0 >= 2.5, "pile.domain_width_over_R0", "must be >= 2.5")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Time stepping and duration."""
+
+    dt_s: float = 5e-7
+    v_ice_m_s: float = 1e-3
+    g_m_s2: float = 10.0
+    #: the run stops when the bare ice has ablated this much [m]
+    z_ice_end_m: float = 0.1
+    settle_max_steps: int = 400000
+    #: settling ends when the mean kinetic energy per grain falls below this fraction of
+    #: m g <r> (the energy of lifting a grain by one radius)
+    settle_ke_fraction: float = 1e-4
+    output_every_updates: int = 10
+    skin_over_r: float = 0.4
+    seed: int = 1
+    force_dt: bool = False
+    n_snapshots: int = 0
+
+    def __post_init__(self):
+        _req(self.dt_s > 0, "run.dt_s", "must be > 0")
+        _req(self.v_ice_m_s > 0, "run.v_ice_m_s", "must be > 0")
+        _req(self.g_m_s2 > 0, "run.g_m_s2", "must be > 0")
+        _req(self.z_ice_end_m >= 0, "run.z_ice_end_m", "must be >= 0")
+        _req(self.settle_max_steps >= 0, "run.settle_max_steps", "must be >= 0")
+        _req(self.output_every_updates >= 1, "run.output_every_updates", "must be >= 1")
+        _req(self.skin_over_r > 0, "run.skin_over_r", "must be > 0")
+        _req(self.n_snapshots >= 0, "run.n_snapshots", "must be >= 0")
+
+
+@dataclass(frozen=True)
+class SimulationConfig:
+    """A whole simulation. ``scenario`` is ``"cone"`` (the coupled run) or
+    ``"lammps-pile"`` (the LAMMPS benchmark pile; only ``run.z_ice_end_m`` is ignored and
+    ``lammps_steps`` counts)."""
+
+    scenario: str = "cone"
+    grains: GrainsConfig = field(default_factory=GrainsConfig)
+    contact: ContactConfig = field(default_factory=ContactConfig)
+    thermal: ThermalConfig = field(default_factory=ThermalConfig)
+    pile: PileConfig = field(default_factory=PileConfig)
+    run: RunConfig = field(default_factory=RunConfig)
+    lammps_steps: int = 100000
+
+    def __post_init__(self):
+        _req(self.scenario in ("cone", "lammps-pile"), "scenario",
+             f"must be 'cone' or 'lammps-pile', got {self.scenario!r}")
+        _req(self.lammps_steps >= 0, "lammps_steps", "must be >= 0")
+
+
+def _req(cond: bool, key: str, msg: str) -> None:
+    from dirtcone.config import require
+
+    require(cond, key, msg)
+
+
+# ------------------------------------------------------------------------------ presets
+
+
+def paper_preset(mu: float = 0.6) -> SimulationConfig:
+    """Table S-I and the friction study's pile (e_t0 = delta = 80 <r>, R0 = 2 delta).
+
+    At v_ice = 1e-3 m/s and dt = 5e-7 s, z_ice = 0.1 m needs 2e8 steps of ~4000
+    grains: days of CPU, like the paper's own runs.
+    """
+    return SimulationConfig(contact=ContactConfig(mu=mu))
+
+
+#: The demo's scalings relative to the paper (see :func:`demo_preset`).
+DEMO_SCALING = {
+    "length_scale": 0.25,   # e_t0, R0 and delta in grains: 20 <r> and 40 <r> (paper 80, 160)
+    "stiffness_scale": 0.1,  # k_n, k_t, F_coh, k_rot x 0.1; gamma x sqrt(0.1); dt x sqrt(10)
+    "v_ice_speedup": 10.0,   # v_ice = 0.01 m/s (paper 1e-3)
+}
+
+
+def demo_preset(mu: float = 0.6) -> SimulationConfig:
+    """A cone in minutes on two cores: the paper's problem at a quarter of its size in
+    grains, with softer (but still rigid-limit) contacts and a faster melt.
+
+    - length: e_t0 = 20 <r>, R0 = 40 <r> and delta = lambda/h_eff = 20 <r> (lambda scaled
+      by 1/4), so e_t0/delta = 1 and R0/delta = 2 as in the friction study. Cost: the layer
+      is 10 grains thick (40 in the paper) and e_t,inf ~ 4 <r>, so e_t, e_s and A carry
+      grain-scale noise of order <r>/e_t, and the steady state is barely resolved.
+    - stiffness: k_n, k_t, F_coh and k_rot x 0.1 (overlaps stay < 1e-3 <r> under the
+      pile's weight; dimer overlap F_coh/k_n unchanged), gamma x sqrt(0.1) (same
+      restitution), so the contact period and dt grow by sqrt(10). Cost: none measurable in
+      the quasi-static limit (the rigid-grain number k_n <r>/(m g) is still 6e3).
+    - melt: v_ice x 30 (z_ice per step 30 x larger), heat updated every 1000 steps (ice
+      moves 0.12 <r> between updates, as in the paper's 50000 steps). Cost: the inertial
+      number rises to ~1e-3 (reported as max_inertial_number), the edge of the
+      quasi-static regime; run benchmarks/bench_speed_accuracy.py for the measured effect.
+    """
+    s = DEMO_SCALING["stiffness_scale"]
+    ls = DEMO_SCALING["length_scale"]
+    base = paper_preset(mu)
+    contact = dataclasses.replace(
+        base.contact, k_n_N_m=base.contact.k_n_N_m * s,
+        gamma_n_N_s_m=base.contact.gamma_n_N_s_m * math.sqrt(s),
+        gamma_t_N_s_m=base.contact.gamma_t_N_s_m * math.sqrt(s),
+        dimer_cohesion_N=base.contact.dimer_cohesion_N * s,
+        dimer_rotational_spring_N_m_rad=base.contact.dimer_rotational_spring_N_m_rad * s)
+    thermal = dataclasses.replace(base.thermal, lambda_W_mK=base.thermal.lambda_W_mK * ls,
+                                  update_every_steps=1000, n_layers=6)
+    pile = dataclasses.replace(base.pile, e_t0_over_r=base.pile.e_t0_over_r * ls,
+                               R0_over_r=base.pile.R0_over_r * ls, domain_width_over_R0=6.0)
+    v_ice = base.run.v_ice_m_s * DEMO_SCALING["v_ice_speedup"]
+    run = dataclasses.replace(base.run, dt_s=base.run.dt_s / math.sqrt(s), v_ice_m_s=v_ice,
+                              z_ice_end_m=0.02, settle_max_steps=150000,
+                              output_every_updates=10)
+    return dataclasses.replace(base, contact=contact, thermal=thermal, pile=pile, run=run)
+
+
+def lammps_pile_preset() -> SimulationConfig:
+    """The settling pile of shared/bench/lammps_pile.in (see :func:`lammps_pile_system`)."""
+    return SimulationConfig(scenario="lammps-pile")
+
+
+PRESETS: dict[str, Callable[[], SimulationConfig]] = {
+    "paper": paper_preset,
+    "demo": demo_preset,
+    "lammps-pile": lammps_pile_preset,
+}
+
+
+def preset(name: str) -> SimulationConfig:
+    """The named preset (``paper``, ``demo``, ``lammps-pile``)."""
+    if name not in PRESETS:
+        raise ModelDomainError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
+    return PRESETS[name]()
+
+
+# ------------------------------------------------------------------------- LAMMPS pile
 
 
 def lammps_pile_law() -> ContactLaw:
@@ -28,3 +306,282 @@ def lammps_pile_system() -> GrainSystem:
     return GrainSystem(a.x_m, a.y_m, a.radius_m, disk_mass_kg(a.radius_m, 2.0),
                        lammps_pile_law(), box_width_m=0.06, gravity_m_s2=(0.0, -10.0),
                        floor_y_m=0.0, skin_m=1e-4)
+
+
+# ---------------------------------------------------------------------------- the run
+
+
+@dataclass
+class SimulationResult:
+    """Everything a run produced, in memory (SI units, angles in degrees)."""
+
+    config: SimulationConfig
+    x_m: np.ndarray                          # profile abscissae
+    series: dict[str, list] = field(default_factory=dict)   # scalar time series
+    y_ice_m: list = field(default_factory=list)             # profiles at output times
+    y_top_m: list = field(default_factory=list)
+    snapshots: list = field(default_factory=list)           # (time, x, y, r, mobile)
+    n_grains: int = 0
+    n_steps: int = 0
+    wall_s: float = 0.0
+    kernel_s: float = 0.0
+    heat_s: float = 0.0
+    theta0_deg: float = math.nan
+    e_t0_measured_m: float = math.nan
+    max_inertial_number: float = math.nan
+    final_com_height_m: float = math.nan
+    final_kinetic_energy_J: float = math.nan
+
+    @property
+    def particle_steps_per_s(self) -> float:
+        return self.n_grains * self.n_steps / self.kernel_s if self.kernel_s else math.nan
+
+
+ProgressFn = Callable[[float, str], None]
+
+
+def _make_system(cfg: SimulationConfig, a, width: float) -> GrainSystem:
+    g, c, run = cfg.grains, cfg.contact, cfg.run
+    return GrainSystem(a.x_m, a.y_m, a.radius_m,
+                       disk_mass_kg(a.radius_m, g.area_density_kg_m2), c.law(),
+                       box_width_m=width, gravity_m_s2=(0.0, -run.g_m_s2), mobile=a.mobile,
+                       dimers=(a.dimer_a, a.dimer_b), dimer_force_N=c.dimer_cohesion_N,
+                       dimer_k_rot_N_m_rad=c.dimer_rotational_spring_N_m_rad,
+                       skin_m=run.skin_over_r * g.mean_radius_m)
+
+
+def _settle(system: GrainSystem, cfg: SimulationConfig, max_steps: int) -> int:
+    """Run until the mean kinetic energy per grain is below ``settle_ke_fraction m g <r>``
+    (checked every 5000 steps, at least 20000 steps) or ``max_steps``; return steps."""
+    run = cfg.run
+    mob = system.mobile
+    target = (run.settle_ke_fraction * float(system.m[mob].mean()) * run.g_m_s2
+              * cfg.grains.mean_radius_m * mob.sum())
+    done = 0
+    while done < max_steps:
+        n = min(5000, max_steps - done)
+        info = system.run(n, run.dt_s, force_dt=run.force_dt)
+        done += n
+        if info.kinetic_energy_J < target and done >= 20000:
+            break
+    return done
+
+
+def build_cone_system(cfg: SimulationConfig) -> tuple[GrainSystem, float, int]:
+    """The initial pile on its ice layer; returns (system, domain width [m], steps spent).
+
+    Dimers on a loose lattice are first settled under gravity in a box of half-width R0
+    (walls of fixed grains) on the ice layer, to make a dense random packing; the bed is
+    then cut to a trapezoid of thickness e_t0 and sides at ``build_side_angle_deg`` (a
+    dimer is kept only if both its disks are inside), the walls are removed, and the pile
+    is settled again: sides steeper than the repose angle avalanche down to it.
+    """
+    g, c, p, run = cfg.grains, cfg.contact, cfg.pile, cfg.run
+    r = g.mean_radius_m
+    rng = np.random.default_rng(run.seed)
+    R0 = p.R0_over_r * r
+    e_t0 = p.e_t0_over_r * r
+    width = p.domain_width_over_R0 * R0
+    xc = 0.5 * width
+    r_fix = g.fixed_grain_radius_over_mean * r
+    spacing = 2 * r_fix * g.fixed_grain_spacing_over_diameter
+    ice = ice_layer(width, 0.0, r_fix, spacing)
+    fill = 1.6 * e_t0 + 4 * r
+    overlap = c.dimer_cohesion_N / c.k_n_N_m
+    bed = dimer_pile(centre_x_m=xc, base_y_m=r_fix, half_width_m=R0, thickness_m=fill,
+                     side_angle_deg=90.0, mean_radius_m=r, polydispersity=g.polydispersity,
+                     rng=rng, overlap_m=overlap)
+    wall_y = np.arange(r_fix + spacing, 1.3 * fill + 8 * r, spacing)
+    empty = np.zeros(0, np.int64)
+    walls = [Assembly(np.full(wall_y.size, xc + side * (R0 + r_fix)), wall_y,
+                      np.full(wall_y.size, r_fix), np.zeros(wall_y.size, bool), empty, empty)
+             for side in (-1.0, 1.0)]
+    n_ice = ice.x_m.size
+    box = _make_system(cfg, combine(ice, bed, *walls), width)
+    box.check_time_step(run.dt_s, force=run.force_dt)
+    steps = _settle(box, cfg, run.settle_max_steps // 2)
+    nb = bed.x_m.size
+    bx, by = box.x[n_ice:n_ice + nb], box.y[n_ice:n_ice + nb]
+    tan_side = math.tan(math.radians(p.build_side_angle_deg))
+    height = by - r_fix
+    keep = (height < e_t0) & (np.abs(bx - xc) < R0 - height / tan_side)
+    pair_ok = keep[bed.dimer_a] & keep[bed.dimer_b]
+    ka, kb = bed.dimer_a[pair_ok], bed.dimer_b[pair_ok]
+    kept = np.concatenate([ka, kb])
+    order = np.sort(kept)
+    new_index = -np.ones(nb, np.int64)
+    new_index[order] = np.arange(order.size)
+    pile = Assembly(bx[order], by[order], bed.radius_m[order], np.ones(order.size, bool),
+                    new_index[ka], new_index[kb])
+    system = _make_system(cfg, combine(ice, pile), width)
+    return system, width, steps
+
+
+def inertial_number(system: GrainSystem, thickness_m: float, g_m_s2: float,
+                    mean_radius_m: float, packing: float = 0.8) -> float:
+    """``I = gamma_dot d / sqrt(P / rho)`` estimated for the whole layer.
+
+    ``gamma_dot = v_rms / e`` (rms speed of the mobile grains over the layer thickness),
+    ``d = 2 <r>``, ``P / rho = phi g e`` (lithostatic pressure at the base of a layer of
+    packing fraction phi). Quasi-static flow needs I << 1e-2 (below ~1e-3 the friction
+    hardly depends on the rate).
+    """
+    mob = system.mobile
+    if thickness_m <= 0 or not mob.any():
+        return math.nan
+    v_rms = math.sqrt(float(np.mean(system.vx[mob] ** 2 + system.vy[mob] ** 2)))
+    return (v_rms / thickness_m) * 2 * mean_radius_m / math.sqrt(packing * g_m_s2
+                                                                 * thickness_m)
+
+
+def run_cone(cfg: SimulationConfig, *, progress: ProgressFn | None = None,
+             max_wall_s: float | None = None) -> SimulationResult:
+    """Settle the pile, then melt the ice under it until ``run.z_ice_end_m``.
+
+    ``progress(fraction, message)`` is called after each output; ``max_wall_s`` stops
+    the melt phase early (the result says how far it got: ``series["z_ice_m"]``).
+    """
+    if cfg.scenario != "cone":
+        raise ModelDomainError("run_cone needs scenario = 'cone'")
+    t_start = time.perf_counter()
+    g, run, th = cfg.grains, cfg.run, cfg.thermal
+    r = g.mean_radius_m
+    system, width, steps_box = build_cone_system(cfg)
+    system.check_time_step(run.dt_s, force=run.force_dt)
+    heat = th.heat()
+    xg = grid_for(width, th.column_spacing_over_r * r)
+    fixed = ~system.mobile
+    mob = system.mobile
+    res = SimulationResult(config=cfg, x_m=xg, n_grains=system.n)
+    probe = th.probe_radius_over_r * r
+    n_smooth = max(round(probe / (xg[1] - xg[0])), 0)
+
+    def profiles():
+        y_ice = ice_line(xg, system.x[fixed], system.y[fixed], width)
+        y_top = grain_top(xg, system.x, system.y, system.r, mob, probe_m=probe, width_m=width,
+                          y_ice_m=y_ice)
+        return y_ice, np.maximum(smooth_periodic(y_top, n_smooth), y_ice)
+
+    # -- settling of the cut pile: ice still
+    t0 = time.perf_counter()
+    settled = _settle(system, cfg, run.settle_max_steps // 2)
+    kernel_s = time.perf_counter() - t_start
+    y_ice, y_top = profiles()
+    res.theta0_deg = pile_side_angle_deg(xg, y_ice, y_top)
+    res.e_t0_measured_m = float((y_top - y_ice).max())
+    if progress:
+        progress(0.0, f"settled in {settled} steps: theta0 = {res.theta0_deg:.1f} deg, "
+                      f"e_t0 = {res.e_t0_measured_m / r:.1f} <r>")
+    steps_settle = settled + steps_box
+
+    # -- melting
+    z_ice = 0.0
+    base = float(np.median(y_ice))
+    keys = ("time_s", "z_ice_m", "h_m", "e_t_m", "H_m", "e_s_m", "A", "theta_deg",
+            "theta_top_deg", "kinetic_energy_J", "inertial_number", "heat_into_ice_W_m",
+            "com_height_m")
+    res.series = {k: [] for k in keys}
+    heat_s = 0.0
+    update = 0
+    max_inertial = 0.0
+    snap_every = None
+    n_updates_total = max(math.ceil(run.z_ice_end_m / (run.v_ice_m_s * run.dt_s
+                                                           * th.update_every_steps)), 0)
+    if run.n_snapshots:
+        snap_every = max(n_updates_total // run.n_snapshots, 1)
+
+    def record(t_melt):
+        y_i, y_t = profiles()
+        d = cone_diagnostics(xg, y_i, y_t, base_level_m=base - z_ice,
+                             min_height_m=4 * r, window_m=2 * r)
+        ke = system.kinetic_energy_J()
+        inert = inertial_number(system, float((y_t - y_i).max()), run.g_m_s2, r)
+        vals = (t_melt, z_ice, d.h_m, d.e_t_m, d.H_m, d.e_s_m, d.A, d.theta_deg,
+                d.theta_top_deg, ke, inert, last_total[0], system.centre_of_mass_y_m())
+        for k, v in zip(keys, vals, strict=True):
+            res.series[k].append(float(v))
+        res.y_ice_m.append(y_i)
+        res.y_top_m.append(y_t)
+        return inert
+
+    last_total = [math.nan]
+    record(0.0)
+    while update < n_updates_total:
+        y_ice, y_top = profiles()
+        t0 = time.perf_counter()
+        sol = solve_layer_heat(xg, y_ice, y_top, heat, n_layers=th.n_layers,
+                               min_thickness_m=0.05 * r)
+        heat_s += time.perf_counter() - t0
+        last_total[0] = sol.total_W_m
+        v_c = melt_speed_m_s(sol.j_c_W_m2, heat, run.v_ice_m_s)
+        system.fixed_vy[fixed] = -np.interp(system.x[fixed], xg, v_c, period=width)
+        t0 = time.perf_counter()
+        system.run(th.update_every_steps, run.dt_s, force_dt=run.force_dt)
+        kernel_s += time.perf_counter() - t0
+        update += 1
+        z_ice = run.v_ice_m_s * run.dt_s * th.update_every_steps * update
+        if snap_every and update % snap_every == 0:
+            res.snapshots.append((update * th.update_every_steps * run.dt_s,
+                                  *system.snapshot().values()))
+        if update % run.output_every_updates == 0 or update == n_updates_total:
+            inert = record(update * th.update_every_steps * run.dt_s)
+            if math.isfinite(inert):
+                max_inertial = max(max_inertial, inert)
+            if progress:
+                s = res.series
+                progress(update / n_updates_total,
+                         f"z_ice = {z_ice * 1e3:.2f} mm: H = {s['H_m'][-1] * 1e3:.2f} mm, "
+                         f"e_t = {s['e_t_m'][-1] * 1e3:.2f} mm, "
+                         f"theta = {s['theta_deg'][-1]:.1f} deg, I = {inert:.1e}")
+            if max_wall_s is not None and time.perf_counter() - t_start > max_wall_s:
+                break
+    res.n_steps = steps_settle + update * th.update_every_steps
+    res.kernel_s = kernel_s
+    res.heat_s = heat_s
+    res.max_inertial_number = max_inertial if res.series["time_s"][1:] else math.nan
+    res.final_com_height_m = system.centre_of_mass_y_m()
+    res.final_kinetic_energy_J = system.kinetic_energy_J()
+    res.wall_s = time.perf_counter() - t_start
+    return res
+
+
+def run_lammps_pile(cfg: SimulationConfig, *, progress: ProgressFn | None = None
+                    ) -> SimulationResult:
+    """The LAMMPS benchmark pile for ``cfg.lammps_steps`` steps at dt = 5e-7 s."""
+    t_start = time.perf_counter()
+    system = lammps_pile_system()
+    res = SimulationResult(config=cfg, x_m=np.zeros(0), n_grains=system.n)
+    keys = ("time_s", "kinetic_energy_J", "com_height_m")
+    res.series = {k: [] for k in keys}
+    steps, chunk, done, kernel_s = cfg.lammps_steps, 20000, 0, 0.0
+
+    def record():
+        res.series["time_s"].append(done * 5e-7)
+        res.series["kinetic_energy_J"].append(system.translational_kinetic_energy_J())
+        res.series["com_height_m"].append(system.centre_of_mass_y_m())
+
+    record()
+    while done < steps:
+        n = min(chunk, steps - done)
+        t0 = time.perf_counter()
+        system.run(n, 5e-7)
+        kernel_s += time.perf_counter() - t0
+        done += n
+        record()
+        if progress:
+            progress(done / steps, f"step {done}: KE = {res.series['kinetic_energy_J'][-1]:.3e}"
+                                   f" J, com_y = {res.series['com_height_m'][-1]:.5e} m")
+    res.n_steps = steps
+    res.kernel_s = kernel_s
+    res.final_com_height_m = system.centre_of_mass_y_m()
+    res.final_kinetic_energy_J = system.translational_kinetic_energy_J()
+    res.wall_s = time.perf_counter() - t_start
+    return res
+
+
+def run_simulation(cfg: SimulationConfig, *, progress: ProgressFn | None = None,
+                   max_wall_s: float | None = None) -> SimulationResult:
+    """Run the scenario ``cfg.scenario`` names."""
+    if cfg.scenario == "lammps-pile":
+        return run_lammps_pile(cfg, progress=progress)
+    return run_cone(cfg, progress=progress, max_wall_s=max_wall_s)

@@ -1,0 +1,430 @@
+"""The simulation job: configuration in, DIR/sim.nc + DIR/summary.json + DIR/profiles.png out.
+
+- :func:`load_simulation_config` reads a TOML file (optionally ``preset = "demo"`` at the
+  top, whose values the file's tables then override) into a frozen
+  :class:`~dirtcone.model.dem.simulation.SimulationConfig`;
+- :func:`resolve_config` applies a preset and the command line's ``--mu`` / ``--seed``;
+- :func:`run_simulation_job` runs it and writes the outputs atomically, with provenance;
+- :func:`run_sweep` runs a grid over ``mu``, ``e_t0_over_r`` and ``R0_over_r`` through
+  :func:`dirtcone.executors.make_executor` (serial, processes or Dask) and records each
+  run's summary or error.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+import logging
+import math
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dirtcone.config import from_mapping, load_toml, to_mapping
+from dirtcone.errors import ConfigError, DirtconeError
+from dirtcone.io import atomic_path, write_json
+from dirtcone.model.dem.simulation import (
+    PRESETS,
+    SimulationConfig,
+    SimulationResult,
+    preset,
+    run_simulation,
+)
+from dirtcone.provenance import provenance
+
+log = logging.getLogger(__name__)
+
+SUMMARY_KEYS = ("n_grains", "n_steps", "wall_s", "particle_steps_per_s", "theta0_deg",
+                "theta_cone_deg", "A", "e_t_final_m", "H_final_m", "z_ice_final_m",
+                "com_height_m", "kinetic_energy_J", "max_inertial_number")
+
+
+# ------------------------------------------------------------------------ configuration
+
+
+def _deep_merge(base: Mapping, override: Mapping) -> dict:
+    out = dict(base)
+    for k, v in override.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
+            out[k] = _deep_merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def _preset_mapping(name: str, where: str) -> dict:
+    if name not in PRESETS:
+        raise ConfigError(f"{where}: unknown preset {name!r}; choose one of "
+                          f"{', '.join(sorted(PRESETS))}")
+    return to_mapping(preset(name))
+
+
+def config_from_table(table: Mapping[str, Any], *, where: str = "") -> SimulationConfig:
+    """A :class:`SimulationConfig` from a parsed table (``preset`` key allowed on top)."""
+    table = dict(table)
+    name = table.pop("preset", None)
+    base = _preset_mapping(name, where or "config") if name is not None else {}
+    return from_mapping(SimulationConfig, _deep_merge(base, table), where=where)
+
+
+def load_simulation_config(path: str | os.PathLike) -> SimulationConfig:
+    """Read a simulation TOML file (see docs/simulator.md for its tables)."""
+    return config_from_table(load_toml(path), where=str(path))
+
+
+def resolve_config(config_path: str | os.PathLike | None = None, *,
+                   preset_name: str | None = None, mu: float | None = None,
+                   seed: int | None = None, force_dt: bool | None = None) -> SimulationConfig:
+    """The configuration a command line asks for: a file or a preset, then overrides."""
+    if (config_path is None) == (preset_name is None):
+        raise ConfigError("give either a CONFIG.toml or --preset NAME (not both)")
+    if config_path is not None:
+        cfg = load_simulation_config(config_path)
+    else:
+        cfg = config_from_table({"preset": preset_name}, where="--preset")
+    table = to_mapping(cfg)
+    if mu is not None:
+        table["contact"]["mu"] = mu
+    if seed is not None:
+        table["run"]["seed"] = seed
+    if force_dt is not None:
+        table["run"]["force_dt"] = force_dt
+    return from_mapping(SimulationConfig, table, where="command line")
+
+
+# ------------------------------------------------------------------------------ summary
+
+
+def _finite_or_none(v) -> float | None:
+    return float(v) if v is not None and math.isfinite(float(v)) else None
+
+
+def cone_regime_window(res: SimulationResult, fraction: float = 0.25) -> np.ndarray:
+    """Indices of the outputs in the last ``fraction`` of the ablated depth."""
+    z = np.asarray(res.series.get("z_ice_m", []))
+    if z.size < 2:
+        return np.zeros(0, int)
+    return np.flatnonzero(z >= (1 - fraction) * z[-1])
+
+
+def summarize(res: SimulationResult) -> dict[str, Any]:
+    """The summary.json record: :data:`SUMMARY_KEYS` (null where they do not apply).
+
+    ``theta_cone_deg`` is the median ice-flank angle over the last quarter of the ablated
+    depth, ``A`` the slope of ``e_s = A e_t`` (least squares through the origin, as the
+    paper's suppl. Fig. A) over the same window.
+    """
+    s = res.series
+    out: dict[str, Any] = {
+        "n_grains": res.n_grains,
+        "n_steps": res.n_steps,
+        "wall_s": res.wall_s,
+        "particle_steps_per_s": _finite_or_none(res.particle_steps_per_s),
+        "theta0_deg": None, "theta_cone_deg": None, "A": None, "e_t_final_m": None,
+        "H_final_m": None, "z_ice_final_m": None,
+        "com_height_m": _finite_or_none(res.final_com_height_m),
+        "kinetic_energy_J": _finite_or_none(res.final_kinetic_energy_J),
+        "max_inertial_number": _finite_or_none(res.max_inertial_number),
+    }
+    if res.config.scenario == "cone" and s.get("z_ice_m"):
+        win = cone_regime_window(res)
+        theta = np.asarray(s["theta_deg"])[win]
+        theta = theta[np.isfinite(theta)]
+        es = np.asarray(s["e_s_m"])[win]
+        et = np.asarray(s["e_t_m"])[win]
+        ok = np.isfinite(es) & np.isfinite(et)
+        out.update({
+            "theta0_deg": _finite_or_none(res.theta0_deg),
+            "theta_cone_deg": float(np.median(theta)) if theta.size else None,
+            "A": (float((es[ok] * et[ok]).sum() / (et[ok] ** 2).sum()) if ok.any()
+                  else None),
+            "e_t_final_m": _finite_or_none(s["e_t_m"][-1]),
+            "H_final_m": _finite_or_none(s["H_m"][-1]),
+            "z_ice_final_m": _finite_or_none(s["z_ice_m"][-1]),
+            "e_t0_measured_m": _finite_or_none(res.e_t0_measured_m),
+            "kernel_s": res.kernel_s,
+            "heat_s": res.heat_s,
+        })
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# LINK TO THE CONE MODEL (for the lead): dirtcone.model.fitting is not on this branch.
+# `cone_model_fit_inputs` gives what the fit needs (the simulated H(z_ice) and e_t(h) and
+# the pile's parameters); pass the fitted result to `attach_cone_model_fit` (and to
+# `plot_profiles(..., fitted=...)`) to store it in summary.json and draw it, as Fig. 7.
+# ---------------------------------------------------------------------------------------
+
+
+def cone_model_fit_inputs(res: SimulationResult) -> dict[str, Any]:
+    """Arrays and parameters for fitting theta of the cone model to this run (Fig. 7)."""
+    cfg = res.config
+    r = cfg.grains.mean_radius_m
+    th = cfg.thermal
+    return {
+        "z_ice_m": np.asarray(res.series.get("z_ice_m", [])),
+        "H_m": np.asarray(res.series.get("H_m", [])),
+        "h_m": np.asarray(res.series.get("h_m", [])),
+        "e_t_m": np.asarray(res.series.get("e_t_m", [])),
+        "theta0_deg": res.theta0_deg,
+        "e_t0_m": res.e_t0_measured_m,
+        "R0_m": cfg.pile.R0_over_r * r,
+        "delta_m": th.lambda_W_mK / th.h_eff_W_m2K,
+        "geometry": "2D",
+    }
+
+
+def attach_cone_model_fit(summary: dict[str, Any],
+                          fitted: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Store the cone model's fitted result (or null) under ``summary["cone_model_fit"]``.
+
+    ``fitted`` is what the lead's ``dirtcone.model.fitting`` returns, as a mapping
+    (e.g. ``{"theta_deg": ..., "A": ..., "z_ice_m": [...], "H_model_m": [...],
+    "h_model_m": [...], "e_t_model_m": [...]}``); arrays are stored as lists.
+    """
+    summary = dict(summary)
+    summary["cone_model_fit"] = None if fitted is None else {
+        k: (np.asarray(v).tolist() if isinstance(v, (list, tuple, np.ndarray)) else v)
+        for k, v in fitted.items()}
+    return summary
+
+
+# -------------------------------------------------------------------------------- files
+
+
+def to_dataset(res: SimulationResult, prov: Mapping[str, Any]):
+    """The run as an xarray Dataset (profiles on (time, x), scalars on time)."""
+    import xarray as xr
+
+    s = res.series
+    t = np.asarray(s.get("time_s", []), float)
+    units = {"time_s": "s", "z_ice_m": "m", "h_m": "m", "e_t_m": "m", "H_m": "m",
+             "e_s_m": "m", "A": "1", "theta_deg": "degree", "theta_top_deg": "degree",
+             "kinetic_energy_J": "J", "inertial_number": "1", "heat_into_ice_W_m": "W m-1",
+             "com_height_m": "m"}
+    names = {"z_ice_m": "ablated bare-ice thickness", "h_m": "ice dome height",
+             "e_t_m": "grain thickness at the summit", "H_m": "total height h + e_t",
+             "e_s_m": "grain thickness on the flanks (normal to them)",
+             "A": "e_s / e_t", "theta_deg": "ice cone flank angle",
+             "theta_top_deg": "grain-top flank angle",
+             "kinetic_energy_J": "kinetic energy of the mobile grains per metre of depth",
+             "inertial_number": "inertial number estimate",
+             "heat_into_ice_W_m": "heat into the ice under the layer per metre",
+             "com_height_m": "centre-of-mass height of the mobile grains"}
+    data = {}
+    for k, v in s.items():
+        if k == "time_s":
+            continue
+        data[k] = ("time", np.asarray(v, float), {"units": units.get(k, "1"),
+                                                   "long_name": names.get(k, k)})
+    coords = {"time": ("time", t, {"units": "s", "standard_name": "time",
+                                   "long_name": "time since the ice started melting"})}
+    if res.y_ice_m:
+        coords["x"] = ("x", res.x_m, {"units": "m", "long_name": "horizontal position"})
+        data["y_ice"] = (("time", "x"), np.asarray(res.y_ice_m),
+                         {"units": "m", "long_name": "ice line height (fixed grains)"})
+        data["y_top"] = (("time", "x"), np.asarray(res.y_top_m),
+                         {"units": "m", "long_name": "grain top surface height"})
+    ds = xr.Dataset(data, coords=coords)
+    ds.attrs.update({
+        "title": "dirtcone 2D DEM-thermal simulation",
+        "Conventions": "CF-1.8",
+        "scenario": res.config.scenario,
+        "theta0_deg": float(res.theta0_deg) if math.isfinite(res.theta0_deg) else np.nan,
+        "provenance": json.dumps(prov, default=str),
+    })
+    return ds
+
+
+def plot_profiles(res: SimulationResult, path: str | os.PathLike,
+                  fitted: Mapping[str, Any] | None = None) -> None:
+    """profiles.png: ice (blue) and grain top (red) profiles, H(z_ice) and e_t(h)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    s = res.series
+    with atomic_path(path) as tmp:
+        if res.config.scenario != "cone":
+            fig, axs = plt.subplots(1, 2, figsize=(10, 4))
+            t = np.asarray(s["time_s"])
+            axs[0].plot(t, s["com_height_m"])
+            axs[0].set(xlabel="t [s]", ylabel="centre-of-mass height [m]")
+            axs[1].semilogy(t[1:], np.asarray(s["kinetic_energy_J"])[1:])
+            axs[1].set(xlabel="t [s]", ylabel="kinetic energy [J/m]")
+            fig.suptitle("lammps-pile: settling bed")
+            fig.tight_layout()
+            fig.savefig(tmp, dpi=110)
+            plt.close(fig)
+            return
+        fig, axs = plt.subplots(1, 3, figsize=(15, 4.5),
+                                gridspec_kw={"width_ratios": [2, 1, 1]})
+        x = res.x_m * 1e3
+        n = len(res.y_ice_m)
+        for i in np.unique(np.linspace(0, n - 1, min(n, 6)).astype(int)):
+            axs[0].plot(x, res.y_ice_m[i] * 1e3, "b-", lw=1)
+            axs[0].plot(x, res.y_top_m[i] * 1e3, "r-", lw=1)
+        axs[0].set(xlabel="x [mm]", ylabel="y [mm]", title="ice (blue) and grain top (red)")
+        axs[0].set_aspect("equal", adjustable="datalim")
+        z = np.asarray(s["z_ice_m"]) * 1e3
+        axs[1].plot(z, np.asarray(s["H_m"]) * 1e3, "k.-", ms=3, label="simulation")
+        axs[2].plot(np.asarray(s["h_m"]) * 1e3, np.asarray(s["e_t_m"]) * 1e3, "k.-", ms=3,
+                    label="simulation")
+        if fitted is not None and "H_model_m" in fitted:
+            axs[1].plot(np.asarray(fitted["z_ice_m"]) * 1e3,
+                        np.asarray(fitted["H_model_m"]) * 1e3, "g--", label="cone model")
+            if "h_model_m" in fitted and "e_t_model_m" in fitted:
+                axs[2].plot(np.asarray(fitted["h_model_m"]) * 1e3,
+                            np.asarray(fitted["e_t_model_m"]) * 1e3, "g--",
+                            label="cone model")
+        axs[1].set(xlabel="z_ice [mm]", ylabel="H [mm]", title="H(z_ice)")
+        axs[2].set(xlabel="h [mm]", ylabel="e_t [mm]", title="e_t(h)")
+        axs[1].legend()
+        fig.tight_layout()
+        fig.savefig(tmp, dpi=110)
+        plt.close(fig)
+
+
+def plot_snapshots(res: SimulationResult, folder: str | os.PathLike) -> list[Path]:
+    """DIR/snapshots/snap_NNN.png: the grains (tan) and the ice grains (blue)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import EllipseCollection
+
+    folder = Path(folder)
+    paths = []
+    for k, (t, x, y, r, mobile) in enumerate(res.snapshots):
+        fig, ax = plt.subplots(figsize=(10, 3.5))
+        ec = EllipseCollection(2 * r, 2 * r, 0, units="xy", offsets=np.c_[x, y],
+                               offset_transform=ax.transData,
+                               facecolors=np.where(mobile, "tan", "tab:blue"))
+        ax.add_collection(ec)
+        ax.set_xlim(x.min(), x.max())
+        ax.set_ylim(y.min() - 2 * r.max(), y.max() + 2 * r.max())
+        ax.set_aspect("equal")
+        ax.set_title(f"t = {t:.3f} s")
+        path = folder / f"snap_{k:03d}.png"
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=90)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def run_simulation_job(cfg: SimulationConfig, out_dir: str | os.PathLike, *,
+                       command: str | None = None, inputs=(),
+                       max_wall_s: float | None = None,
+                       fitted: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Run ``cfg`` and write DIR/sim.nc, DIR/summary.json, DIR/profiles.png (and
+    DIR/snapshots/ when ``run.n_snapshots > 0``); return the summary."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+
+    def progress(fraction: float, message: str) -> None:
+        log.info("simulate %3.0f%%: %s", 100 * fraction, message)
+
+    log.info("simulate: scenario %s, writing to %s", cfg.scenario, out)
+    res = run_simulation(cfg, progress=progress, max_wall_s=max_wall_s)
+    prov = provenance(config=cfg, inputs=inputs, seeds={"run.seed": cfg.run.seed},
+                      command=command)
+    ds = to_dataset(res, prov)
+    with atomic_path(out / "sim.nc") as tmp:
+        ds.to_netcdf(tmp)
+    plot_profiles(res, out / "profiles.png", fitted=fitted)
+    if res.snapshots:
+        plot_snapshots(res, out / "snapshots")
+    summary = attach_cone_model_fit(summarize(res), fitted)
+    summary["provenance"] = prov
+    write_json(out / "summary.json", summary)
+    log.info("simulate: done in %.1f s (%.3g particle-steps/s)", res.wall_s,
+             res.particle_steps_per_s)
+    return summary
+
+
+# -------------------------------------------------------------------------------- sweep
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepSpec:
+    """The ``[sweep]`` table: lists of values; every combination is one run."""
+
+    mu: tuple[float, ...] = ()
+    e_t0_over_r: tuple[float, ...] = ()
+    R0_over_r: tuple[float, ...] = ()
+    stop_on_error: bool = False
+    max_wall_s: float | None = None
+
+
+def load_sweep(path: str | os.PathLike) -> tuple[SimulationConfig, SweepSpec]:
+    """A sweep file: a simulation config (``preset = ...`` and/or tables) plus ``[sweep]``."""
+    table = load_toml(path)
+    spec = from_mapping(SweepSpec, table.pop("sweep", {}), where=f"{path} [sweep]")
+    return config_from_table(table, where=str(path)), spec
+
+
+def sweep_configs(base: SimulationConfig, spec: SweepSpec) -> list[tuple[str, SimulationConfig]]:
+    """(name, config) for every combination of the sweep's values."""
+    mus = spec.mu or (base.contact.mu,)
+    ets = spec.e_t0_over_r or (base.pile.e_t0_over_r,)
+    rs = spec.R0_over_r or (base.pile.R0_over_r,)
+    runs = []
+    for k, (mu, et, r0) in enumerate(itertools.product(mus, ets, rs)):
+        table = to_mapping(base)
+        table["contact"]["mu"] = mu
+        table["pile"]["e_t0_over_r"] = et
+        table["pile"]["R0_over_r"] = r0
+        cfg = from_mapping(SimulationConfig, table, where=f"sweep run {k}")
+        runs.append((f"run_{k:03d}_mu{mu:g}_et{et:g}_R{r0:g}", cfg))
+    return runs
+
+
+def _sweep_task(name: str, cfg: SimulationConfig, out_dir: str, max_wall_s: float | None,
+                command: str | None) -> dict[str, Any]:
+    try:
+        summary = run_simulation_job(cfg, Path(out_dir) / name, command=command,
+                                     max_wall_s=max_wall_s)
+        return {"name": name, "ok": True,
+                **{k: summary.get(k) for k in SUMMARY_KEYS}}
+    except DirtconeError as exc:
+        return {"name": name, "ok": False, "error": str(exc)}
+
+
+def run_sweep(sweep_path: str | os.PathLike, out_dir: str | os.PathLike, *,
+              workers: int | None = None, scheduler: str | None = None,
+              command: str | None = None) -> list[dict[str, Any]]:
+    """Run every combination through the executor; write DIR/sweep.json and sweep.csv."""
+    from dirtcone.executors import make_executor
+
+    base, spec = load_sweep(sweep_path)
+    runs = sweep_configs(base, spec)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    results: list[dict[str, Any]] = []
+    with make_executor(workers=workers, scheduler=scheduler) as ex:
+        futures = [ex.submit(_sweep_task, name, cfg, str(out), spec.max_wall_s, command)
+                   for name, cfg in runs]
+        for (name, _), fut in zip(runs, futures, strict=True):
+            rec = fut.result()
+            results.append(rec)
+            log.info("sweep: %s %s", name, "ok" if rec["ok"] else f"FAILED: {rec['error']}")
+            if not rec["ok"] and spec.stop_on_error:
+                break
+    prov = provenance(config={"base": to_mapping(base), "sweep": to_mapping(spec)},
+                      inputs=[sweep_path], command=command)
+    write_json(out / "sweep.json", {"runs": results, "provenance": prov})
+    import pandas as pd
+
+    from dirtcone.io import atomic_write
+    from dirtcone.provenance import csv_header_lines
+
+    with atomic_write(out / "sweep.csv", "w", encoding="utf-8") as fh:
+        fh.write("\n".join(csv_header_lines(prov)) + "\n")
+        pd.DataFrame(results).to_csv(fh, index=False)
+    return results
