@@ -141,7 +141,7 @@ def test_energy_is_conserved_without_damping_and_blowup_guard_fires():
     big = 10 * s2.max_stable_dt_s()                     # omega dt ~ 3 > 2: unstable
     with pytest.raises(TimeStepError, match="exceeds"):
         s2.run(100, big)
-    with pytest.raises(DEMBlowUpError, match="blow-up|left the domain|overlap"):
+    with pytest.raises(DEMBlowUpError, match=r"blow-up|left the domain|overlap"):
         s2.run(200000, big, force_dt=True, check_every=100)
 
 

@@ -167,3 +167,20 @@ def smooth_periodic(values, half_width: int) -> np.ndarray:
         return v.copy()
     kernel = np.ones(2 * half_width + 1) / (2 * half_width + 1)
     return np.convolve(np.pad(v, half_width, mode="wrap"), kernel, mode="valid")
+
+
+def layer_profiles(xg, x_m, y_m, radius_m, mobile, *, width_m: float, mean_radius_m: float,
+                   probe_over_r: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+    """(ice line, grain top) at ``xg`` as the simulator uses them for the heat solve.
+
+    The grain top is the envelope of a probe of radius ``probe_over_r <r>`` averaged over
+    +- one probe radius (so the air does not reach into the gaps between surface grains).
+    """
+    mobile = np.asarray(mobile, bool)
+    fixed = ~mobile
+    y_ice = ice_line(xg, np.asarray(x_m)[fixed], np.asarray(y_m)[fixed], width_m)
+    probe = probe_over_r * mean_radius_m
+    y_top = grain_top(xg, x_m, y_m, radius_m, mobile, probe_m=probe, width_m=width_m,
+                      y_ice_m=y_ice)
+    n_smooth = max(round(probe / (xg[1] - xg[0])), 0)
+    return y_ice, np.maximum(smooth_periodic(y_top, n_smooth), y_ice)

@@ -35,11 +35,9 @@ from dirtcone.model.dem.piles import (
 )
 from dirtcone.model.dem.profiles import (
     cone_diagnostics,
-    grain_top,
     grid_for,
-    ice_line,
+    layer_profiles,
     pile_side_angle_deg,
-    smooth_periodic,
 )
 
 # --------------------------------------------------------------------------- parameters
@@ -257,7 +255,7 @@ def demo_preset(mu: float = 0.6) -> SimulationConfig:
                                R0_over_r=base.pile.R0_over_r * ls, domain_width_over_R0=6.0)
     v_ice = base.run.v_ice_m_s * DEMO_SCALING["v_ice_speedup"]
     run = dataclasses.replace(base.run, dt_s=base.run.dt_s / math.sqrt(s), v_ice_m_s=v_ice,
-                              z_ice_end_m=0.02, settle_max_steps=150000,
+                              z_ice_end_m=0.04, settle_max_steps=200000,
                               output_every_updates=10)
     return dataclasses.replace(base, contact=contact, thermal=thermal, pile=pile, run=run)
 
@@ -453,14 +451,9 @@ def run_cone(cfg: SimulationConfig, *, progress: ProgressFn | None = None,
     fixed = ~system.mobile
     mob = system.mobile
     res = SimulationResult(config=cfg, x_m=xg, n_grains=system.n)
-    probe = th.probe_radius_over_r * r
-    n_smooth = max(round(probe / (xg[1] - xg[0])), 0)
-
     def profiles():
-        y_ice = ice_line(xg, system.x[fixed], system.y[fixed], width)
-        y_top = grain_top(xg, system.x, system.y, system.r, mob, probe_m=probe, width_m=width,
-                          y_ice_m=y_ice)
-        return y_ice, np.maximum(smooth_periodic(y_top, n_smooth), y_ice)
+        return layer_profiles(xg, system.x, system.y, system.r, mob, width_m=width,
+                              mean_radius_m=r, probe_over_r=th.probe_radius_over_r)
 
     # -- settling of the cut pile: ice still
     t0 = time.perf_counter()

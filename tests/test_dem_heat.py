@@ -1,0 +1,113 @@
+"""The layer heat solve against analytic slabs, the FreeFem++ reference, its convergence
+and global heat balance, and the 1/(1 + e/delta) ablation of a flat covered ice."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from dirtcone.errors import ModelDomainError
+from dirtcone.model.dem.engine import ContactLaw, GrainSystem, disk_mass_kg
+from dirtcone.model.dem.heat import HeatParams, layer_mesh, melt_speed_m_s, solve_layer_heat
+from dirtcone.model.dem.profiles import grid_for, layer_profiles
+from dirtcone.model.insulation import vt0_over_vice_lab
+
+P = HeatParams(lambda_W_mK=0.18, h_eff_W_m2K=9.0, T_air_C=21.5)
+DELTA = P.thermal_length_m
+
+
+@pytest.mark.parametrize("e_m", [0.005, 0.02, 0.06])
+def test_flat_slab_flux_is_exact(e_m):
+    x = np.linspace(0, 0.3, 61)
+    sol = solve_layer_heat(x, np.zeros_like(x), np.full_like(x, e_m), P, n_layers=4)
+    expected = P.bare_flux_W_m2 / (1 + e_m / DELTA)
+    np.testing.assert_allclose(sol.j_c_W_m2, expected, rtol=1e-10)
+    # and the melt speed is the paper's 1D insulation law (Eq. 2)
+    v = melt_speed_m_s(sol.j_c_W_m2, P, 1e-3)
+    np.testing.assert_allclose(v / 1e-3, vt0_over_vice_lab(e_m, DELTA), rtol=1e-10)
+
+
+@pytest.mark.parametrize("slope_deg", [15.0, 30.0, 45.0])
+def test_tilted_slab_flux_per_horizontal_length(slope_deg):
+    a = math.radians(slope_deg)
+    e_n = 0.01                                           # thickness normal to the slab
+    x = np.linspace(0, 0.6, 601)
+    y_ice = math.tan(a) * x
+    y_top = y_ice + e_n / math.cos(a)
+    sol = solve_layer_heat(x, y_ice, y_top, P, n_layers=8)
+    q_normal = P.bare_flux_W_m2 / (1 + e_n / DELTA)
+    mid = (x > 0.2) & (x < 0.4)                          # far from the insulated ends
+    np.testing.assert_allclose(sol.j_c_W_m2[mid], q_normal / math.cos(a), rtol=1e-6)
+
+
+def _trapezoid(R0=0.06, e0=0.03, th0=36.0, n=80, n_layers=24):
+    a = R0 - e0 / math.tan(math.radians(th0))
+    x = np.union1d(np.linspace(-R0, R0, n + 1), [-a, a])
+    top = np.clip(np.minimum(e0, (R0 - np.abs(x)) * math.tan(math.radians(th0))), 0, None)
+    return solve_layer_heat(x, np.zeros_like(x), top, P, n_layers=n_layers)
+
+
+def test_trapezoid_matches_freefem_reference_with_second_order_convergence():
+    # FreeFem++ thermal_pile.edp -R0 0.06 -e0 0.03 -th0 36 (P2, converged): 14.2104 W/m
+    # into the ice, 84.850 W/m2 at the centre (the published reference numbers)
+    totals, centres = [], []
+    for k in range(4):
+        sol = _trapezoid(n=40 * 2 ** k, n_layers=6 * 2 ** k)
+        totals.append(sol.total_W_m)
+        centres.append(float(np.interp(0.0, sol.x_m, sol.j_c_W_m2)))
+        # global heat balance: what enters through the top leaves through the ice
+        assert sol.total_W_m == pytest.approx(sol.top_input_W_m, rel=1e-10)
+        assert np.all(sol.temperature_C >= P.T_ice_C - 1e-9)
+        assert np.all(sol.temperature_C <= P.T_air_C + 1e-9)
+    d = np.abs(np.diff(totals))
+    orders = np.log2(d[:-1] / d[1:])
+    assert np.all(orders > 1.7), orders                 # P1 on a mapped mesh: order 2
+    assert totals[-1] == pytest.approx(14.2104, abs=5e-4)
+    assert centres[-1] == pytest.approx(84.850, abs=5e-3)
+    assert sol.n_nodes > 15000
+
+
+def test_mesh_follows_the_layer_and_collapses_at_zero_thickness():
+    x = np.linspace(0, 1, 5)
+    mesh = layer_mesh(x, np.zeros(5), np.array([0, 0.1, 0.2, 0.1, 0]), n_layers=3)
+    assert mesh.nodes.shape[0] == 2 + 3 * 4              # two wedge tips of one node
+    assert np.allclose(mesh.nodes[mesh.top, 1], [0, 0.1, 0.2, 0.1, 0])
+    with pytest.raises(ModelDomainError, match="increase"):
+        layer_mesh(x[::-1], np.zeros(5), np.ones(5))
+
+
+def test_flat_grain_layer_ablates_at_one_over_one_plus_e_over_delta():
+    """Grains -> profiles -> heat solve -> the fixed grains sink at v_ice / (1 + e/delta)."""
+    r = 2.5e-4
+    width = 0.02
+    rng = np.random.default_rng(0)
+    r_fix = 0.6 * r
+    nx_fix = int(width / (1.8 * r_fix))
+    xf = (np.arange(nx_fix) + 0.5) * width / nx_fix
+    # a flat bed of grains over the whole periodic width: 8 rows
+    nx = int(width / (2.3 * r))
+    xs, ys = np.meshgrid((np.arange(nx) + 0.5) * width / nx, r_fix + 1.2 * r + np.arange(8) * 2.3 * r)
+    x = np.concatenate([xf, xs.ravel()])
+    y = np.concatenate([np.zeros(nx_fix), ys.ravel()])
+    rad = np.concatenate([np.full(nx_fix, r_fix), r * (1 + 0.1 * rng.uniform(-1, 1, xs.size))])
+    mobile = np.concatenate([np.zeros(nx_fix, bool), np.ones(xs.size, bool)])
+    law = ContactLaw(k_n_N_m=1e3, k_t_N_m=285.0, mu=0.6, gamma_n_N_s_m=0.01,
+                     gamma_t_N_s_m=0.005, clamp_normal=True)
+    s = GrainSystem(x, y, rad, disk_mass_kg(rad, 2.0), law, box_width_m=width,
+                    mobile=mobile)
+    s.run(20000, 5e-7)                                   # let it settle
+    xg = grid_for(width, r / 2)
+    yi, yt = layer_profiles(xg, s.x, s.y, s.r, mobile, width_m=width, mean_radius_m=r)
+    sol = solve_layer_heat(xg, yi, yt, P, n_layers=6)
+    v_ice = 1e-3
+    v_c = melt_speed_m_s(sol.j_c_W_m2, P, v_ice)
+    e_mean = float(np.mean(yt - yi))
+    # the layer is not perfectly flat (grain bumps): 1D law within 1 %
+    assert np.mean(v_c) == pytest.approx(v_ice / (1 + e_mean / DELTA), rel=1e-2)
+    s.fixed_vy[~mobile] = -np.interp(s.x[~mobile], xg, v_c, period=width)
+    y0 = s.y[~mobile].copy()
+    s.run(2000, 5e-7)
+    sink = (y0 - s.y[~mobile]).mean() / (2000 * 5e-7)
+    assert sink == pytest.approx(v_ice / (1 + e_mean / DELTA), rel=1e-2)

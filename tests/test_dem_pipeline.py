@@ -1,0 +1,115 @@
+"""The simulate job and CLI: configuration, outputs and their keys, guards, the sweep."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import xarray as xr
+
+from dirtcone.cli import main
+from dirtcone.errors import ConfigError
+from dirtcone.pipeline.simulate_job import (
+    SUMMARY_KEYS,
+    attach_cone_model_fit,
+    load_simulation_config,
+    resolve_config,
+    run_simulation_job,
+)
+
+TINY = """
+preset = "demo"
+[pile]
+e_t0_over_r = 8.0
+R0_over_r = 16.0
+[run]
+z_ice_end_m = 0.0015
+settle_max_steps = 40000
+output_every_updates = 2
+n_snapshots = 2
+[thermal]
+update_every_steps = 500
+"""
+
+
+def test_config_file_overrides_preset_and_names_bad_keys(tmp_path):
+    p = tmp_path / "sim.toml"
+    p.write_text(TINY)
+    cfg = load_simulation_config(p)
+    assert cfg.pile.e_t0_over_r == 8.0
+    assert cfg.contact.k_n_N_m == pytest.approx(100.0)   # from the demo preset
+    bad = tmp_path / "bad.toml"
+    bad.write_text('preset = "demo"\n[contact]\nmuu = 0.3\n')
+    with pytest.raises(ConfigError, match=r"did you mean 'mu'"):
+        load_simulation_config(bad)
+    bad.write_text('preset = "dmeo"\n')
+    with pytest.raises(ConfigError, match="unknown preset"):
+        load_simulation_config(bad)
+    bad.write_text('[run]\ndt_s = -1.0\n')
+    with pytest.raises(ConfigError, match=r"run.dt_s"):
+        load_simulation_config(bad)
+    with pytest.raises(ConfigError, match="either"):
+        resolve_config(None, preset_name=None)
+    cfg = resolve_config(preset_name="paper", mu=0.3, seed=5)
+    assert cfg.contact.mu == 0.3 and cfg.run.seed == 5
+    assert cfg.run.dt_s == 5e-7 and cfg.contact.gamma_n_N_s_m == 0.01   # Table S-I
+
+
+def test_simulate_cli_writes_outputs_with_summary_keys(tmp_path, capsys):
+    p = tmp_path / "sim.toml"
+    p.write_text(TINY)
+    out = tmp_path / "run"
+    assert main(["simulate", str(p), "--mu", "0.3", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    for key in SUMMARY_KEYS:
+        assert key in summary
+    assert summary["n_grains"] > 100 and summary["n_steps"] > 40000
+    assert summary["provenance"]["config"]["contact"]["mu"] == 0.3
+    assert 10 < summary["theta0_deg"] < 70
+    assert summary["z_ice_final_m"] == pytest.approx(0.0015, rel=0.05)
+    assert summary["max_inertial_number"] > 0
+    assert summary["cone_model_fit"] is None
+    ds = xr.open_dataset(out / "sim.nc")
+    assert ds["y_ice"].dims == ("time", "x")
+    assert ds["H_m"].attrs["units"] == "m"
+    assert "provenance" in ds.attrs
+    # the bare ice far away sank by z_ice
+    assert float(ds["y_ice"][-1, 0]) == pytest.approx(-summary["z_ice_final_m"], rel=0.02)
+    ds.close()
+    assert (out / "profiles.png").stat().st_size > 1000
+    assert len(list((out / "snapshots").glob("snap_*.png"))) == 2
+
+
+def test_simulate_refuses_unsafe_time_step_with_clear_error(tmp_path, capsys):
+    p = tmp_path / "sim.toml"
+    p.write_text(TINY.replace("[run]", "[run]\ndt_s = 2e-5"))
+    assert main(["simulate", str(p), "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert "exceeds" in err and "force_dt" in err
+
+
+def test_lammps_pile_preset_runs_and_reports(tmp_path):
+    cfg = resolve_config(preset_name="lammps-pile")
+    table_cfg = cfg.__class__(scenario="lammps-pile", lammps_steps=2000)
+    summary = run_simulation_job(table_cfg, tmp_path / "lp")
+    assert summary["n_grains"] == 4000 and summary["n_steps"] == 2000
+    assert summary["theta_cone_deg"] is None and summary["A"] is None
+    # 2000 steps = 1 ms of free fall from rest: the centre of mass dropped g t^2 / 2
+    assert summary["com_height_m"] == pytest.approx(0.01225723 - 0.5 * 10 * 1e-3 ** 2,
+                                                    abs=1e-8)
+
+
+def test_sweep_runs_each_combination_through_the_executor(tmp_path):
+    p = tmp_path / "sweep.toml"
+    p.write_text(TINY.replace("n_snapshots = 2", "n_snapshots = 0")
+                 + "[sweep]\nmu = [0.3, 0.6]\n")
+    assert main(["sweep", str(p), "--out", str(tmp_path / "sw")]) == 0
+    rec = json.loads((tmp_path / "sw" / "sweep.json").read_text())
+    assert [r["ok"] for r in rec["runs"]] == [True, True]
+    assert len(list((tmp_path / "sw").glob("run_*/summary.json"))) == 2
+    assert (tmp_path / "sw" / "sweep.csv").read_text().startswith("# ")
+
+
+def test_cone_model_link_stores_a_fit():
+    s = attach_cone_model_fit({"A": 0.6}, {"theta_deg": 26.0, "H_model_m": [0.0, 1e-3]})
+    assert s["cone_model_fit"] == {"theta_deg": 26.0, "H_model_m": [0.0, 1e-3]}
