@@ -105,7 +105,8 @@ def cone_diagnostics(xg, y_ice, y_top, *, base_level_m: float, min_height_m: flo
     # summit: highest point of the smoothed ice line under the grains
     kernel = np.ones(2 * nwin + 1) / (2 * nwin + 1)
     smooth = np.convolve(np.pad(y_ice, nwin, mode="wrap"), kernel, mode="valid")
-    cand = np.where(covered, smooth, -np.inf)
+    # ties (a flat ice line) go to the thickest column, so the summit starts at the centre
+    cand = np.where(covered, smooth + 1e-6 * thick, -np.inf)
     s = int(np.argmax(cand))
     h = float(smooth[s] - base_level_m)
     idx = np.arange(s - nwin, s + nwin + 1) % xg.size

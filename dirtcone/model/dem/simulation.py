@@ -252,7 +252,7 @@ def demo_preset(mu: float = 0.6) -> SimulationConfig:
     thermal = dataclasses.replace(base.thermal, lambda_W_mK=base.thermal.lambda_W_mK * ls,
                                   update_every_steps=1000, n_layers=6)
     pile = dataclasses.replace(base.pile, e_t0_over_r=base.pile.e_t0_over_r * ls,
-                               R0_over_r=base.pile.R0_over_r * ls, domain_width_over_R0=6.0)
+                               R0_over_r=base.pile.R0_over_r * ls, domain_width_over_R0=7.0)
     v_ice = base.run.v_ice_m_s * DEMO_SCALING["v_ice_speedup"]
     run = dataclasses.replace(base.run, dt_s=base.run.dt_s / math.sqrt(s), v_ice_m_s=v_ice,
                               z_ice_end_m=0.04, settle_max_steps=200000,
