@@ -235,10 +235,12 @@ def demo_preset(mu: float = 0.6) -> SimulationConfig:
       pile's weight; dimer overlap F_coh/k_n unchanged), gamma x sqrt(0.1) (same
       restitution), so the contact period and dt grow by sqrt(10). Cost: none measurable in
       the quasi-static limit (the rigid-grain number k_n <r>/(m g) is still 6e3).
-    - melt: v_ice x 30 (z_ice per step 30 x larger), heat updated every 1000 steps (ice
-      moves 0.12 <r> between updates, as in the paper's 50000 steps). Cost: the inertial
-      number rises to ~1e-3 (reported as max_inertial_number), the edge of the
-      quasi-static regime; run benchmarks/bench_speed_accuracy.py for the measured effect.
+    - melt: v_ice x 10 (z_ice per step 10 x larger), heat updated every 1500 steps (the
+      bare ice moves 0.095 <r> between updates, the paper's 50000 steps move it 0.1 <r>).
+      Cost: the inertial number of the creep rises from ~1e-4 to ~5e-3 (reported as
+      max_inertial_number; avalanches on the flanks reach ~2e-2), past the strictly
+      quasi-static limit of ~1e-3; benchmarks/bench_speed_accuracy.py measures the effect
+      on theta, A and H.
     """
     s = DEMO_SCALING["stiffness_scale"]
     ls = DEMO_SCALING["length_scale"]
@@ -250,7 +252,7 @@ def demo_preset(mu: float = 0.6) -> SimulationConfig:
         dimer_cohesion_N=base.contact.dimer_cohesion_N * s,
         dimer_rotational_spring_N_m_rad=base.contact.dimer_rotational_spring_N_m_rad * s)
     thermal = dataclasses.replace(base.thermal, lambda_W_mK=base.thermal.lambda_W_mK * ls,
-                                  update_every_steps=1000, n_layers=6)
+                                  update_every_steps=1500, n_layers=6)
     pile = dataclasses.replace(base.pile, e_t0_over_r=base.pile.e_t0_over_r * ls,
                                R0_over_r=base.pile.R0_over_r * ls, domain_width_over_R0=7.0)
     v_ice = base.run.v_ice_m_s * DEMO_SCALING["v_ice_speedup"]
