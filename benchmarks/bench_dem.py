@@ -98,7 +98,33 @@ def main(argv=None) -> int:
               f"{ref['com_y_m']:.6e} m, relative difference {dcom:+.3%}")
         print(f"final kinetic energy:        dirtcone {ours['ke_J']:.4e} J, LAMMPS "
               f"{ref['ke_J']:.4e} J, relative difference {dke:+.1%}")
+        chart(ours, ref, args.steps)
     return 0
+
+
+def chart(ours: dict, ref: dict, steps: int) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axs = plt.subplots(1, 3, figsize=(14, 4))
+    for data, name, style in ((ours, "dirtcone", "o-"), (ref, "LAMMPS", "x--")):
+        st = [t[0] for t in data["thermo"]]
+        axs[0].plot(st, [t[2] * 1e3 for t in data["thermo"]], style, label=name)
+        axs[1].semilogy(st[1:], [t[1] for t in data["thermo"]][1:], style, label=name)
+    axs[0].set(xlabel="step", ylabel="centre-of-mass height [mm]")
+    axs[1].set(xlabel="step", ylabel="translational kinetic energy [J/m]")
+    axs[2].bar(["dirtcone", "LAMMPS"], [ours["particle_steps_per_s"],
+                                        ref["particle_steps_per_s"]])
+    axs[2].set(ylabel="particle-steps per second (1 core)")
+    axs[0].legend()
+    fig.suptitle(f"lammps_pile.in, 4000 disks, {steps} steps, same machine")
+    fig.tight_layout()
+    out = REPO / "docs" / "figures" / "dem_lammps_pile.png"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100)
+    print(f"chart written to {out}")
 
 
 if __name__ == "__main__":

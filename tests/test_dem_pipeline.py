@@ -113,3 +113,35 @@ def test_sweep_runs_each_combination_through_the_executor(tmp_path):
 def test_cone_model_link_stores_a_fit():
     s = attach_cone_model_fit({"A": 0.6}, {"theta_deg": 26.0, "H_model_m": [0.0, 1e-3]})
     assert s["cone_model_fit"] == {"theta_deg": 26.0, "H_model_m": [0.0, 1e-3]}
+
+
+@pytest.mark.shared
+def test_paper_preset_is_table_s1(shared_dir):
+    import tomllib
+
+    from dirtcone.model.dem.simulation import paper_preset
+
+    sim = tomllib.loads((shared_dir / "reference" / "paper_values.toml").read_text())[
+        "simulation"]
+    cfg = paper_preset()
+    assert cfg.grains.mean_radius_m == sim["mean_radius_m"]
+    assert cfg.grains.polydispersity == sim["polydispersity"]
+    assert cfg.grains.area_density_kg_m2 == sim["area_density_kg_m2"]
+    assert cfg.grains.fixed_grain_radius_over_mean == sim["fixed_grain_radius_over_mean"]
+    assert cfg.run.dt_s == sim["dt_s"] and cfg.run.v_ice_m_s == sim["v_ice_m_s"]
+    assert cfg.run.g_m_s2 == sim["g_m_s2"]
+    assert cfg.contact.k_n_N_m == sim["k_n_N_m"]
+    assert cfg.contact.k_t_over_k_n == sim["k_t_over_k_n"]
+    assert cfg.contact.gamma_n_N_s_m == sim["gamma_N_s_m"]
+    assert cfg.contact.mu in sim["mu"]
+    assert cfg.contact.dimer_cohesion_N == sim["dimer_cohesion_N"]
+    assert cfg.contact.dimer_rotational_spring_N_m_rad == sim[
+        "dimer_rotational_spring_N_m_rad"]
+    assert cfg.thermal.update_every_steps == sim["thermal_update_every_steps"]
+    assert cfg.thermal.lambda_W_mK == sim["lambda_eff_W_mK"]
+    assert cfg.thermal.h_eff_W_m2K == sim["h_eff_W_m2K"]
+    assert cfg.thermal.T_air_C == sim["T_air_C"]
+    lo, hi = sim["e_t0_over_r"]
+    assert lo <= cfg.pile.e_t0_over_r <= hi
+    lo, hi = sim["R0_over_r"]
+    assert lo <= cfg.pile.R0_over_r <= hi
