@@ -2,8 +2,9 @@
 heat-update interval, each varied alone around the demo preset.
 
 For each setting it prints and charts (docs/figures/dem_speed_accuracy.png) the cone angle
-theta, the ratio A and H at the final z_ice, their differences from the finest setting of
-that family, and the wall time. The melt stops at ``--z-ice`` (default 25 mm).
+theta, the ratio A and H/delta at the final z_ice, their differences from the finest
+setting of that family, and the CPU time. The melt stops at ``--z-ice`` (default 25 mm,
+i.e. 5 delta; the resolution family keeps z_ice/delta, e_t0/delta = 1 and R0/delta = 2).
 
     python benchmarks/bench_speed_accuracy.py [--z-ice 0.025] [--mu 0.6]
 """
@@ -40,6 +41,7 @@ def variant(base, *, res=None, speedup=None, update=None, z_ice):
     if update is not None:
         cfg = dataclasses.replace(cfg, thermal=dataclasses.replace(
             cfg.thermal, update_every_steps=update))
+        z_ice = z_ice * res / (base.pile.e_t0_over_r)   # same z_ice / delta
     return dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, z_ice_end_m=z_ice))
 
 
@@ -47,6 +49,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--z-ice", type=float, default=0.025)
     ap.add_argument("--mu", type=float, default=0.6)
+    ap.add_argument("--only", help="run one family: res, speedup or update")
     ap.add_argument("--out", default=str(REPO / "docs" / "figures" / "dem_speed_accuracy.png"))
     args = ap.parse_args(argv)
     base = demo_preset(args.mu)
@@ -55,22 +58,25 @@ def main(argv=None) -> int:
         "v_ice speed-up": ("speedup", [20, 10, 5]),
         "heat update every N steps": ("update", [4000, 1000, 250]),
     }
+    if args.only:
+        families = {f: kv for f, kv in families.items() if kv[0] == args.only}
     rows = []
     for fam, (key, values) in families.items():
         for v in values:
             cfg = variant(base, z_ice=args.z_ice, **{key: v})
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             res = run_cone(cfg)
-            wall = time.perf_counter() - t0
+            cpu = time.process_time() - t0
             s = summarize(res)
-            row = {"family": fam, "value": v, "wall_s": wall, "theta_deg": s["theta_cone_deg"],
-                   "A": s["A"], "H_m": s["H_final_m"], "theta0_deg": s["theta0_deg"],
+            delta = cfg.thermal.lambda_W_mK / cfg.thermal.h_eff_W_m2K
+            row = {"family": fam, "value": v, "wall_s": cpu, "theta_deg": s["theta_cone_deg"],
+                   "A": s["A"], "H_m": s["H_final_m"] / delta, "theta0_deg": s["theta0_deg"],
                    "max_I": s["max_inertial_number"], "n_grains": s["n_grains"],
                    "n_steps": s["n_steps"]}
             rows.append(row)
             print(json.dumps(row), flush=True)
-    print(f"\n{'family':>26} {'value':>6} {'wall s':>7} {'theta':>6} {'dtheta':>7} {'A':>5} "
-          f"{'dA':>6} {'H mm':>6} {'dH %':>6} {'max I':>8}")
+    print(f"\n{'family':>26} {'value':>6} {'CPU s':>7} {'theta':>6} {'dtheta':>7} {'A':>5} "
+          f"{'dA':>6} {'H/delta':>7} {'dH %':>6} {'max I':>8}")
     for fam in families:
         fr = [r for r in rows if r["family"] == fam]
         ref = fr[-1]                                     # the finest of the family
@@ -80,7 +86,7 @@ def main(argv=None) -> int:
             dH = ((r["H_m"] or np.nan) - (ref["H_m"] or np.nan)) / (ref["H_m"] or np.nan) * 100
             print(f"{fam:>26} {r['value']:>6} {r['wall_s']:7.1f} {r['theta_deg'] or np.nan:6.1f}"
                   f" {dth:+7.1f} {r['A'] or np.nan:5.2f} {dA:+6.2f} "
-                  f"{(r['H_m'] or np.nan) * 1e3:6.2f} {dH:+6.1f} {r['max_I'] or np.nan:8.1e}")
+                  f"{(r['H_m'] or np.nan):7.3f} {dH:+6.1f} {r['max_I'] or np.nan:8.1e}")
     import matplotlib
 
     matplotlib.use("Agg")
@@ -100,7 +106,7 @@ def main(argv=None) -> int:
         for r, c in zip(fr, cost, strict=True):
             ax.annotate(str(r["value"]), (c, 0), textcoords="offset points", xytext=(0, 8))
         ax.axhline(0, color="k", lw=0.5)
-        ax.set(xlabel="wall time [s]", title=fam)
+        ax.set(xlabel="CPU time [s]", title=fam)
         ax.legend(fontsize=8)
     fig.suptitle(f"demo preset, mu = {args.mu}, errors relative to the finest setting "
                  f"(z_ice = {args.z_ice * 1e3:.0f} mm)")
