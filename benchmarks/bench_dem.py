@@ -78,6 +78,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=100000)
     parser.add_argument("--skip-lammps", action="store_true")
+    parser.add_argument("--sensitivity", action="store_true",
+                        help="also rerun dirtcone with one disk moved by +-1e-12 m, to show "
+                             "how much of the final state is chaotic")
     args = parser.parse_args(argv)
     ours = run_dirtcone(args.steps)
     print(f"dirtcone: {args.steps} steps of 4000 disks in {ours['loop_s']:.2f} s: "
@@ -99,6 +102,14 @@ def main(argv=None) -> int:
         print(f"final kinetic energy:        dirtcone {ours['ke_J']:.4e} J, LAMMPS "
               f"{ref['ke_J']:.4e} J, relative difference {dke:+.1%}")
         chart(ours, ref, args.steps)
+    if args.sensitivity:
+        for eps in (1e-12, -1e-12):
+            system = lammps_pile_system()
+            system.x[0] = (system.x[0] + eps) % 0.06
+            system.run(args.steps, 5e-7)
+            print(f"dirtcone with x[0] moved by {eps:+.0e} m: KE_trans "
+                  f"{system.translational_kinetic_energy_J():.4e} J, com_y "
+                  f"{system.centre_of_mass_y_m():.6e} m")
     return 0
 
 

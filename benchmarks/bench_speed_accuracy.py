@@ -33,6 +33,7 @@ def variant(base, *, res=None, speedup=None, update=None, z_ice):
         cfg = dataclasses.replace(
             cfg, pile=dataclasses.replace(cfg.pile, e_t0_over_r=res, R0_over_r=2 * res),
             thermal=dataclasses.replace(cfg.thermal, lambda_W_mK=lam))
+        z_ice = z_ice * res / base.pile.e_t0_over_r        # same z_ice / delta
     if speedup is not None:    # keep the ice displacement per heat update
         upd = cfg.thermal.update_every_steps * DEMO_SCALING["v_ice_speedup"] / speedup
         cfg = dataclasses.replace(
@@ -41,7 +42,6 @@ def variant(base, *, res=None, speedup=None, update=None, z_ice):
     if update is not None:
         cfg = dataclasses.replace(cfg, thermal=dataclasses.replace(
             cfg.thermal, update_every_steps=update))
-        z_ice = z_ice * res / (base.pile.e_t0_over_r)   # same z_ice / delta
     return dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, z_ice_end_m=z_ice))
 
 
