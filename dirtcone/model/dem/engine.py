@@ -98,6 +98,11 @@ class GrainSystem:
         (a, b) index arrays of bonded pairs, or None.
     dimer_force_N, dimer_k_rot_N_m_rad
         The constant attraction within a dimer [N] and its rotational spring [N m rad-1].
+    dimer_partner_friction
+        True: the partners of a dimer also touch through the ordinary contact law (normal
+        and Cundall-Strack tangential force); False: normal force only.
+    dimer_damping_ratio
+        Damping ratio of the rotational spring's dashpot (``c = 2 zeta sqrt(k_rot I)``).
     skin_m
         Verlet-list skin. [m]
     """
@@ -105,6 +110,7 @@ class GrainSystem:
     def __init__(self, x_m, y_m, radius_m, mass_kg, law: ContactLaw, *, box_width_m: float,
                  gravity_m_s2=(0.0, -10.0), mobile=None, floor_y_m: float | None = None,
                  dimers=None, dimer_force_N: float = 0.0, dimer_k_rot_N_m_rad: float = 0.0,
+                 dimer_damping_ratio: float = 0.0, dimer_partner_friction: bool = False,
                  skin_m: float | None = None, vx_m_s=None, vy_m_s=None, omega_rad_s=None):
         self.x = np.ascontiguousarray(x_m, dtype=np.float64).copy()
         n = self.x.size
@@ -139,6 +145,10 @@ class GrainSystem:
         self.partner[self.dim_b] = self.dim_a
         self.dimer_force_N = float(dimer_force_N)
         self.dimer_k_rot = float(dimer_k_rot_N_m_rad)
+        self.dimer_partner_friction = bool(dimer_partner_friction)
+        # dashpot of the rotational spring: c = 2 zeta sqrt(k_rot I) (I of the lighter disk)
+        i_min = np.minimum(self.inertia[self.dim_a], self.inertia[self.dim_b])
+        self.dim_damp = 2.0 * float(dimer_damping_ratio) * np.sqrt(self.dimer_k_rot * i_min)
         dxb = K._min_image_np(self.x[self.dim_b] - self.x[self.dim_a], self.box_width_m) \
             if self.dim_a.size else np.zeros(0)
         beta = np.arctan2(self.y[self.dim_b] - self.y[self.dim_a], dxb)
@@ -232,6 +242,7 @@ class GrainSystem:
         par[K.K_ROT] = self.dimer_k_rot
         par[K.SKIN] = self.skin_m
         par[K.KE_LIMIT] = ke_limit
+        par[K.PARTNER_FRICTION] = 1.0 if self.dimer_partner_friction else 0.0
         return par
 
     def energies_J(self) -> dict[str, float]:
@@ -282,7 +293,7 @@ class GrainSystem:
             self.nbr,
             self.nn, self.hx, self.hy, self._nbr_old, self._nn_old, self._hx_old,
             self._hy_old, self.x_ref, self.y_ref, self.whx, self.why, self.dim_a,
-            self.dim_b, self.dim_ca, self.dim_cb, self.fx, self.fy, self.tq,
+            self.dim_b, self.dim_ca, self.dim_cb, self.dim_damp, self.fx, self.fy, self.tq,
             max(1, int(check_every)), self._info)
         self.steps_done += int(done)
         self.time_s += int(done) * dt_s

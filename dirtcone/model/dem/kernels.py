@@ -25,8 +25,10 @@ with overlaps of ~0.3 r would break angular-momentum conservation), and a rotati
 ``beta`` (the angle of the line of centres): ``U = k_rot/2 [(phi_a - beta - c_a)^2 +
 (phi_b - beta - c_b)^2]`` with ``c`` the angles at creation. It stops either disk from
 rolling on (or spinning against) its partner while leaving the dimer free to rotate as a
-whole; the reaction on ``beta`` is applied as a force couple on the two centres, so
-linear and angular momentum are conserved exactly.
+whole; a dashpot ``c_rot`` acts on the rates of the same angles (``phi_dot - beta_dot``),
+so the dimer's internal counter-rotation mode is damped like a contact (without it that
+mode rings for ever and keeps the pile agitated). The reaction on ``beta`` is applied as
+a force couple on the two centres, so linear and angular momentum are conserved exactly.
 
 Status codes returned by :func:`run_steps`: 0 done, 2 energy blow-up (kinetic energy
 above the limit or not finite), 3 a grain left the domain (cell grid too large),
@@ -44,7 +46,7 @@ MAX_NEIGHBOURS = 32
 
 # indices of the packed parameter vector ``par``
 KN, KT, GN_ABS, GN_RED, GT_ABS, GT_RED, MU, CLAMP, GX, GY, LX, FLOOR_ON, Y_FLOOR, \
-    F_COH, K_ROT, SKIN, KE_LIMIT, N_PAR = range(18)
+    F_COH, K_ROT, SKIN, KE_LIMIT, PARTNER_FRICTION, N_PAR = range(19)
 
 STATUS_OK, STATUS_BLOWUP, STATUS_ESCAPED, STATUS_OVERFLOW = 0, 2, 3, 4
 
@@ -117,6 +119,7 @@ def build_neighbours(x, y, r, mobile, partner, par, nbr, nn, hx, hy, nbr_old, nn
     else:
         offs = np.array([0])
     cap = nbr.shape[0]
+    friction_partners = par[PARTNER_FRICTION] != 0.0
     p = 0
     for i in range(n):
         nn[i] = p
@@ -128,7 +131,8 @@ def build_neighbours(x, y, r, mobile, partner, par, nbr, nn, hx, hy, nbr_old, nn
                 cx = (cellx[i] + ox) % ncx
                 j = head[cy * ncx + cx]
                 while j >= 0:
-                    if j > i and (mobile[i] or mobile[j]) and partner[i] != j:
+                    if j > i and (mobile[i] or mobile[j]) and (partner[i] != j
+                                                                or friction_partners):
                         dx = _min_image(x[i] - x[j], lx)
                         dy = y[i] - y[j]
                         cut = r[i] + r[j] + skin
@@ -159,7 +163,7 @@ def _wrap_angle(a):
 
 @njit(cache=True, error_model="numpy", fastmath=True)
 def compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx, why,
-                   dim_a, dim_b, dim_ca, dim_cb, fx, fy, tq, dt, update_history):
+                   dim_a, dim_b, dim_ca, dim_cb, dim_damp, fx, fy, tq, dt, update_history):
     """Gravity, pair contacts, floor contacts and dimer bonds into ``fx, fy, tq``."""
     n = x.shape[0]
     kn = par[KN]
@@ -316,7 +320,7 @@ def compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx
         # rotational spring below carries the tangential coupling)
         fn = fcoh
         radsum = r[a] + r[b]
-        if d < radsum:
+        if d < radsum and par[PARTNER_FRICTION] == 0.0:
             meff = m[a] * m[b] / (m[a] + m[b])
             vnn = ((vx[b] - vx[a]) * dx + (vy[b] - vy[a]) * dy) / d
             gn = par[GN_ABS] + meff * par[GN_RED]
@@ -332,9 +336,13 @@ def compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx
             beta = math.atan2(dy, dx)
             ea = _wrap_angle(phi[a] - beta - dim_ca[q])
             eb = _wrap_angle(phi[b] - beta - dim_cb[q])
-            tq[a] -= krot * ea
-            tq[b] -= krot * eb
-            s = krot * (ea + eb) / d2
+            # the spring's dashpot acts on the same angles' rates
+            beta_dot = (dx * (vy[b] - vy[a]) - dy * (vx[b] - vx[a])) / d2
+            ta = krot * ea + dim_damp[q] * (w[a] - beta_dot)
+            tb = krot * eb + dim_damp[q] * (w[b] - beta_dot)
+            tq[a] -= ta
+            tq[b] -= tb
+            s = (ta + tb) / d2
             fx[b] -= s * dy
             fy[b] += s * dx
             fx[a] += s * dy
@@ -353,7 +361,7 @@ def kinetic_energy(vx, vy, w, m, inertia, mobile):
 @njit(cache=True, error_model="numpy", fastmath=True)
 def run_steps(n_steps, dt, x, y, vx, vy, w, phi, r, m, inertia, mobile, partner, fixed_vy, par,
               nbr, nn, hx, hy, nbr_old, nn_old, hx_old, hy_old, x_ref, y_ref, whx, why,
-              dim_a, dim_b, dim_ca, dim_cb, fx, fy, tq, check_every, info):
+              dim_a, dim_b, dim_ca, dim_cb, dim_damp, fx, fy, tq, check_every, info):
     """Advance ``n_steps`` velocity-Verlet steps; return ``(status, steps_done)``.
 
     ``info`` (float64[4]) receives: neighbour rebuilds, last kinetic energy, max kinetic
@@ -377,7 +385,7 @@ def run_steps(n_steps, dt, x, y, vx, vy, w, phi, r, m, inertia, mobile, partner,
         info[0] += 1.0
         info[3] = 1.0
     compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx, why,
-                   dim_a, dim_b, dim_ca, dim_cb, fx, fy, tq, dt, False)
+                   dim_a, dim_b, dim_ca, dim_cb, dim_damp, fx, fy, tq, dt, False)
     hdt = 0.5 * dt
     kick_v = np.empty(n)
     kick_w = np.empty(n)
@@ -411,7 +419,7 @@ def run_steps(n_steps, dt, x, y, vx, vy, w, phi, r, m, inertia, mobile, partner,
                 return st, step + 1
             info[0] += 1.0
         compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx, why,
-                       dim_a, dim_b, dim_ca, dim_cb, fx, fy, tq, dt, True)
+                       dim_a, dim_b, dim_ca, dim_cb, dim_damp, fx, fy, tq, dt, True)
         for i in range(n):
             if mobile[i]:
                 vx[i] += kick_v[i] * fx[i]

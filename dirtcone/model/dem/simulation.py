@@ -78,6 +78,12 @@ class ContactConfig:
     clamp_normal: bool = True
     dimer_cohesion_N: float = 7e-2
     dimer_rotational_spring_N_m_rad: float = 6.25e-4
+    #: damping ratio of the rotational spring's dashpot (not in Table S-I; 0.36 is the
+    #: damping ratio of the normal contact with Table S-I's k_n and gamma)
+    dimer_damping_ratio: float = 0.36
+    #: whether the two disks of a dimer also exert the tangential (friction) contact force
+    #: on each other (see docs/simulator.md: it changes the repose angle)
+    dimer_partner_friction: bool = False
 
     def __post_init__(self):
         _req(self.k_n_N_m > 0, "contact.k_n_N_m", "must be > 0")
@@ -86,6 +92,7 @@ class ContactConfig:
              "must be >= 0")
         _req(self.mu >= 0, "contact.mu", "must be >= 0")
         _req(self.dimer_cohesion_N >= 0, "contact.dimer_cohesion_N", "must be >= 0")
+        _req(self.dimer_damping_ratio >= 0, "contact.dimer_damping_ratio", "must be >= 0")
         _req(self.dimer_rotational_spring_N_m_rad >= 0,
              "contact.dimer_rotational_spring_N_m_rad", "must be >= 0")
 
@@ -347,6 +354,8 @@ def _make_system(cfg: SimulationConfig, a, width: float) -> GrainSystem:
                        box_width_m=width, gravity_m_s2=(0.0, -run.g_m_s2), mobile=a.mobile,
                        dimers=(a.dimer_a, a.dimer_b), dimer_force_N=c.dimer_cohesion_N,
                        dimer_k_rot_N_m_rad=c.dimer_rotational_spring_N_m_rad,
+                       dimer_damping_ratio=c.dimer_damping_ratio,
+                       dimer_partner_friction=c.dimer_partner_friction,
                        skin_m=run.skin_over_r * g.mean_radius_m)
 
 
