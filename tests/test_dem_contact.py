@@ -226,3 +226,19 @@ def test_lammps_random_diameters_reproduced():
     assert a.x_m.size == 4000
     assert a.y_m.min() == pytest.approx(6e-4) and a.y_m.max() == pytest.approx(0.024)
     assert a.x_m.max() == pytest.approx(0.0594)
+
+
+def test_dimer_dashpot_damps_the_internal_counter_rotation():
+    law = ContactLaw(k_n_N_m=1e2, k_t_N_m=28.5, mu=0.6, gamma_n_N_s_m=0.0032)
+    r = np.array([R, 0.9 * R])
+    d = r.sum() - 7e-3 / 1e2
+    spins = []
+    for zeta in (0.0, 0.36):
+        s = GrainSystem([0.01, 0.01 + d], [0.01, 0.01], r, disk_mass_kg(r, RHO_A), law,
+                        box_width_m=0.05, gravity_m_s2=(0, 0), dimers=([0], [1]),
+                        dimer_force_N=7e-3, dimer_k_rot_N_m_rad=6.25e-5,
+                        dimer_damping_ratio=zeta, omega_rad_s=[100.0, 0.0])
+        s.run(20000, 1.5e-6)
+        spins.append(abs(s.w[0] - s.w[1]))
+    assert spins[0] > 10.0                 # undamped: the disks counter-rotate for ever
+    assert spins[1] < 1e-6                 # damped: the dimer turns as one body
