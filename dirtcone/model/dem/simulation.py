@@ -246,8 +246,8 @@ def demo_preset(mu: float = 0.6) -> SimulationConfig:
       bare ice moves 0.095 <r> between updates, the paper's 50000 steps move it 0.1 <r>).
       Cost: the inertial number of the creep rises from ~1e-4 to ~5e-3 (reported as
       max_inertial_number; avalanches on the flanks reach ~2e-2), past the strictly
-      quasi-static limit of ~1e-3; benchmarks/bench_speed_accuracy.py measures the effect
-      on theta, A and H.
+      quasi-static limit of ~1e-3; benchmarks/bench_speed_accuracy.py measured theta, A
+      and H within one run's scatter of a 5x run (docs/simulator.md).
     """
     s = DEMO_SCALING["stiffness_scale"]
     ls = DEMO_SCALING["length_scale"]
