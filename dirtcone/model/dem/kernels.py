@@ -20,8 +20,9 @@ term:
 
 Dimers: the two disks of a pair attract each other with a constant force ``F_coh``
 along their line of centres (whatever their distance), balanced by their normal contact
-force (spring-dashpot, as above; the partners have no tangential contact force, which
-with overlaps of ~0.3 r would break angular-momentum conservation), and a rotational spring acts on each disk's rotation angle relative to the bond direction
+force (spring-dashpot, as above; by default the partners have no tangential contact
+force, which with overlaps of ~0.3 r breaks angular-momentum conservation; the
+``PARTNER_FRICTION`` flag gives them the full contact law instead), and a rotational spring acts on each disk's rotation angle relative to the bond direction
 ``beta`` (the angle of the line of centres): ``U = k_rot/2 [(phi_a - beta - c_a)^2 +
 (phi_b - beta - c_b)^2]`` with ``c`` the angles at creation. It stops either disk from
 rolling on (or spinning against) its partner while leaving the dimer free to rotate as a
