@@ -18,16 +18,18 @@ from dirtcone.errors import DirtconeError
 
 #: Modules under dirtcone.commands, in the order ``dirtcone --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
+    "run",
     "cone",
     "fit_cone",
     "reproduce",
     "weather",
     "fit_melt",
-    "sample_site",
     "stabilize",
     "track",
     "synth_scene",
-    "run",
+    "sample_site",
+    "simulate",
+    "sweep",
 )
 
 
