@@ -178,6 +178,43 @@ def cone_model_fit_inputs(res: SimulationResult) -> dict[str, Any]:
     }
 
 
+def fit_cone_model_to_simulation(res: SimulationResult, summary: Mapping[str, Any]
+                                 ) -> dict[str, Any] | None:
+    """Fit the cone model's theta to the simulated H(z_ice) and e_t(h), as the paper's Fig. 7.
+
+    The 2D model takes the pile's measured theta0, e_t0 and R0, delta = lambda/h_eff of the
+    run, and the run's measured A (0.6 when it could not be measured). Returns None (and
+    logs why) when the run is too short or the model has no answer for it.
+    """
+    from dirtcone.errors import DirtconeError
+    from dirtcone.model.cone import ConeParameters, cone_curve
+    from dirtcone.model.fitting import fit_theta
+
+    d = cone_model_fit_inputs(res)
+    z, H, h, e = (np.asarray(d[k], float) for k in ("z_ice_m", "H_m", "h_m", "e_t_m"))
+    ok = np.isfinite(z) & np.isfinite(H)
+    if ok.sum() < 4 or d["e_t0_m"] is None or d["theta0_deg"] is None:
+        log.info("cone-model fit skipped: too few samples or no measured pile")
+        return None
+    A = summary.get("A")
+    A = float(A) if A is not None and np.isfinite(A) and A > 0 else 0.6
+    try:
+        p = ConeParameters(geometry="2d", R0_m=float(d["R0_m"]), e_t0_m=float(d["e_t0_m"]),
+                           theta0_deg=float(d["theta0_deg"]),
+                           theta_deg=float(summary.get("theta_cone_deg") or 25.0), A=A,
+                           delta_m=float(d["delta_m"]))
+        both = np.isfinite(h) & np.isfinite(e)
+        fit = fit_theta(p, z[ok] - z[ok][0], H[ok], h_m=h[both], e_t_m=e[both])
+        curve = cone_curve(fit.params, np.linspace(0.0, float(z[ok][-1] - z[ok][0]), 200))
+    except DirtconeError as exc:
+        log.warning("cone-model fit not possible for this run: %s", exc)
+        return None
+    return {"theta_deg": fit.value, "theta_stderr_deg": fit.stderr, "A": A,
+            "rmse_m": fit.rmse_m, "warnings": list(fit.warnings),
+            "z_ice_m": curve.z_ice_m + float(z[ok][0]), "H_model_m": curve.H_m,
+            "h_model_m": curve.h_m, "e_t_model_m": curve.e_t_m}
+
+
 def attach_cone_model_fit(summary: dict[str, Any],
                           fitted: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Store the cone model's fitted result (or null) under ``summary["cone_model_fit"]``.
@@ -337,10 +374,13 @@ def run_simulation_job(cfg: SimulationConfig, out_dir: str | os.PathLike, *,
     ds = to_dataset(res, prov)
     with atomic_path(out / "sim.nc") as tmp:
         ds.to_netcdf(tmp)
+    summary = summarize(res)
+    if fitted is None:
+        fitted = fit_cone_model_to_simulation(res, summary)
     plot_profiles(res, out / "profiles.png", fitted=fitted)
     if res.snapshots:
         plot_snapshots(res, out / "snapshots")
-    summary = attach_cone_model_fit(summarize(res), fitted)
+    summary = attach_cone_model_fit(summary, fitted)
     summary["provenance"] = prov
     write_json(out / "summary.json", summary)
     log.info("simulate: done in %.1f s (%.3g particle-steps/s)", res.wall_s,
