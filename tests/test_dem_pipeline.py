@@ -68,7 +68,9 @@ def test_simulate_cli_writes_outputs_with_summary_keys(tmp_path, capsys):
     assert 10 < summary["theta0_deg"] < 70
     assert summary["z_ice_final_m"] == pytest.approx(0.0015, rel=0.05)
     assert summary["max_inertial_number"] > 0
-    assert summary["cone_model_fit"] is None
+    fit = summary["cone_model_fit"]          # theta of the cone model fitted to the run
+    assert fit is not None and 0.5 < fit["theta_deg"] < 85 and fit["theta_stderr_deg"] > 0
+    assert len(fit["H_model_m"]) == len(fit["z_ice_m"]) == 200
     ds = xr.open_dataset(out / "sim.nc")
     assert ds["y_ice"].dims == ("time", "x")
     assert ds["H_m"].attrs["units"] == "m"
