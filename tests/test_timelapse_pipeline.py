@@ -22,6 +22,7 @@ from dirtcone.timelapse.evaluate import (
 from dirtcone.timelapse.process import (
     STABILIZATION_COLUMNS,
     TRACK_COLUMNS,
+    cone_row_flag,
     run_stabilize,
     run_track,
 )
@@ -85,20 +86,49 @@ def test_H_and_z_ice_match_truth(scene, tracked):
     assert errors["H_rms_m"] < 0.005 and errors["z_rms_m"] < 0.01
     assert errors["n_ok"] >= 0.9 * errors["n_good_frames_rows"]
     tracks = read_csv(tracked / "tracks.csv")
+    # A flagged value is NaN, never a guess (the rule is per value: see cone_row_flag).
     flagged = tracks[tracks["flag"] != "ok"]
-    assert flagged["H_m"].isna().all()  # a flagged value is NaN, never a guess
-    assert flagged["z_ice_m"].isna().all()
+    assert flagged["H_m"].isna().all()
+    base_bad = flagged["flag"].str.contains("left_base:|right_base:|z_ice:")
+    assert flagged.loc[base_bad, "z_ice_m"].isna().all()
+    point_bad = tracks["flag"].str.contains("top:|left_base:|right_base:")
+    assert tracks.loc[point_bad, "H_m"].isna().all()
+    assert tracks.loc[tracks["flag"] == "ok", ["H_m", "z_ice_m"]].notna().all().all()
 
 
-def test_camera_translation_is_caught_by_the_static_scale_object(tmp_path):
-    """A camera sinking 4 cm/day (its rods melting out): stabilisation on the far
-    background cannot see a translation, z_ice would be biased by the sink; the static
-    scale rod's apparent rise reveals it, and z_ice is flagged instead of wrong."""
-    site_path = synth_scene(tmp_path / "scene", n_frames=20, size=(W, H), seed=6,
+@pytest.fixture(scope="module")
+def sinking_scene(tmp_path_factory):
+    """A camera sinking 4 cm/day (its rods melting out), tracked."""
+    root = tmp_path_factory.mktemp("sinking")
+    site_path = synth_scene(root / "scene", n_frames=20, size=(W, H), seed=6,
                             camera_sink_m_per_day=0.04, bad_frames=())
-    out = tmp_path / "out"
-    run_track(load_timelapse_site(site_path), out)
-    truth = read_csv(tmp_path / "scene" / "truth.csv")
+    run_track(load_timelapse_site(site_path), root / "out")
+    return root / "scene", root / "out"
+
+
+def _copy_with_name_times(src, work):
+    """A copy of a synthetic scene timed from its file names (OpenCV drops EXIF when a
+    test rewrites a frame)."""
+    (work / "frames").mkdir(parents=True)
+    for p in (src / "frames").iterdir():
+        (work / "frames" / p.name).write_bytes(p.read_bytes())
+    (work / "site.toml").write_text((src / "site.toml").read_text().replace(
+        'timestamp = "exif"', 'timestamp = "IMG_%Y%m%d_%H%M%S"'))
+    return work / "site.toml"
+
+
+def _paint_disc(path, x, y, radius=14):
+    img = cv2.imread(str(path))
+    cv2.circle(img, (round(x), round(y)), radius, (40, 200, 240), -1)  # a bird, a glove
+    cv2.imwrite(str(path), img, [cv2.IMWRITE_JPEG_QUALITY, 92])
+
+
+def test_camera_translation_is_caught_by_the_static_scale_object(sinking_scene):
+    """Stabilisation on the far background cannot see a translation, z_ice would be
+    biased by the sink; the static scale rod's apparent rise reveals it, and z_ice is
+    flagged instead of wrong."""
+    scene, out = sinking_scene
+    truth = read_csv(scene / "truth.csv")
     tracks = read_csv(out / "tracks.csv").merge(truth, on=["frame", "cone"],
                                                 suffixes=("", "_t"))
     check = read_csv(out / "scale_check.csv").merge(
@@ -116,6 +146,45 @@ def test_camera_translation_is_caught_by_the_static_scale_object(tmp_path):
     kept = tracks[tracks["flag"] == "ok"]
     # Below the 1 cm tolerance z_ice is kept, and off by no more than the sink.
     assert np.abs(kept["z_ice_m"] - kept["z_ice_m_t"]).max() < 0.012
+
+
+def test_near_field_shift_nans_z_ice_even_when_another_point_is_flagged(sinking_scene,
+                                                                         tmp_path):
+    """Review finding 1: with cone-1's top occluded on a frame whose camera has sunk
+    past the limit, z_ice (from the base points) must still be NaN and flagged."""
+    scene, _ = sinking_scene
+    truth = read_csv(scene / "truth.csv")
+    site_path = _copy_with_name_times(scene, tmp_path / "work")
+    victim = truth[(truth["cone"] == "cone-1") & truth["time"].str.contains("T20:00")
+                   & (truth["expected_flag"] == "ok")].iloc[0]
+    _paint_disc(site_path.parent / "frames" / victim["frame"], victim["top_x_px"],
+                victim["top_y_px"])
+    run_track(load_timelapse_site(site_path), tmp_path / "out")
+    tracks = read_csv(tmp_path / "out" / "tracks.csv")
+    check = read_csv(tmp_path / "out" / "scale_check.csv").set_index("frame")
+    assert check.loc[victim["frame"], "flag"].startswith("near_field_shift")
+    row = tracks[(tracks["frame"] == victim["frame"]) & (tracks["cone"] == "cone-1")].iloc[0]
+    assert row["flag"].startswith("top:")
+    assert "z_ice: near_field_shift" in row["flag"]
+    assert math.isnan(row["z_ice_m"]) and math.isnan(row["H_m"])
+
+
+def test_cone_row_flag_rule():
+    ok = {"top": "ok", "left_base": "ok", "right_base": "ok"}
+    assert cone_row_flag(ok, None) == ("ok", True)
+    assert cone_row_flag(ok, "ok", manual_used=True) == ("manual", True)
+    # A flagged top: H is NaN (its point is), z_ice from the base points is kept.
+    assert cone_row_flag({**ok, "top": "low_correlation (0.40)"}, "ok") == (
+        "top: low_correlation (0.40)", True)
+    assert cone_row_flag({**ok, "left_base": "window_edge"}, None) == (
+        "left_base: window_edge", False)
+    flag, z_ok = cone_row_flag({**ok, "top": "refine_failed"},
+                               "near_field_shift (+2.6 cm: camera translation?)")
+    assert not z_ok
+    assert flag == "top: refine_failed; z_ice: near_field_shift (+2.6 cm: camera translation?)"
+    # The scale points failed: the guard could not run, z_ice is not trusted.
+    flag, z_ok = cone_row_flag(ok, "p0: low_correlation (0.30)")
+    assert not z_ok and flag == "z_ice: near_field_unchecked (p0: low_correlation (0.30))"
 
 
 def test_stabilize_in_parallel_batches_equals_serial(scene, tracked, tmp_path):
@@ -160,21 +229,10 @@ def test_manual_picks_override_validate_and_export(scene, tracked, tmp_path):
 
 def test_occluded_point_is_flagged_not_wrong(scene, tmp_path):
     src, _, truth = scene
-    work = tmp_path / "occluded"
-    (work / "frames").mkdir(parents=True)
-    for p in (src / "frames").iterdir():
-        (work / "frames" / p.name).write_bytes(p.read_bytes())
-    # OpenCV drops EXIF on writing: take the times from the file names instead.
-    (work / "site.toml").write_text((src / "site.toml").read_text().replace(
-        'timestamp = "exif"', 'timestamp = "IMG_%Y%m%d_%H%M%S"'))
-    site = load_timelapse_site(work / "site.toml")
+    site = load_timelapse_site(_copy_with_name_times(src, tmp_path / "occluded"))
     good = truth[(truth["expected_flag"] == "ok") & (truth["cone"] == "cone-1")]
     victim = good.iloc[len(good) // 2]
-    path = work / "frames" / victim["frame"]
-    img = cv2.imread(str(path))
-    cx, cy = round(victim["top_x_px"]), round(victim["top_y_px"])
-    cv2.circle(img, (cx, cy), 14, (40, 200, 240), -1)  # e.g. a bird or a glove
-    cv2.imwrite(str(path), img, [cv2.IMWRITE_JPEG_QUALITY, 92])
+    _paint_disc(site.frames_dir / victim["frame"], victim["top_x_px"], victim["top_y_px"])
     run_track(site, tmp_path / "out")
     tracks = read_csv(tmp_path / "out" / "tracks.csv")
     row = tracks[(tracks["frame"] == victim["frame"]) & (tracks["cone"] == "cone-1")].iloc[0]

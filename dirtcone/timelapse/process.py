@@ -339,14 +339,9 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                 top, left, right = xy["top"], xy["left_base"], xy["right_base"]
                 h = float(height_m(top[1], left[1], right[1], px_per_m))
                 z = float(ice_level_m(left[1], right[1], ref_base_y[cone.name], px_per_m))
-                bad = [f"{p}: {f}" for p, f in flags.items() if f != "ok"]
-                if near_flag is not None and near_flag.startswith("near_field_shift") \
-                        and not bad:
-                    # H is a difference within the near field: a camera translation
-                    # leaves it (to first order); z_ice takes the whole shift.
+                flag, z_ok = cone_row_flag(flags, near_flag, manual_used=bool(manual_used))
+                if not z_ok:
                     z = math.nan
-                    bad = [f"z_ice: {near_flag}"]
-                flag = "; ".join(bad) if bad else ("manual" if manual_used else "ok")
                 quality = min(r.peak for r in results.values())
                 w_track.writerow([frame.time.isoformat(), frame.name, cone.name,
                                   *[f"{v:.4f}" for v in (*top, *left, *right)],
@@ -378,6 +373,30 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                        "tracked_y_px")) as w:
             w.writerows(validation)
     return paths
+
+
+def cone_row_flag(point_flags: dict[str, str], near_flag: str | None, *,
+                  manual_used: bool = False) -> tuple[str, bool]:
+    """The flag of one cone's row of ``tracks.csv`` and whether its z_ice may be kept.
+
+    The rule (per value): a flagged point (``top: ...``, ``left_base: ...``) is NaN, and
+    so is every value computed from it (H from all three points, z_ice from the two base
+    points); a value-level flag ``z_ice: ...`` makes z_ice NaN. So a row flagged only
+    ``top: ...`` keeps its z_ice. z_ice is flagged ``z_ice: near_field_shift`` when the
+    static scale object shows a camera translation over the limit, and
+    ``z_ice: near_field_unchecked`` when that check could not be made on this frame
+    (``near_flag`` is not ``ok``), whatever the points' own flags are: H is a
+    difference within the near field and a translation leaves it (to first order),
+    z_ice takes the whole shift. ``near_flag`` is None when no check is configured.
+    """
+    parts = [f"{p}: {f}" for p, f in point_flags.items() if f != "ok"]
+    z_ok = all(point_flags.get(p, "ok") == "ok" for p in ("left_base", "right_base"))
+    if near_flag is not None and near_flag != "ok":
+        z_ok = False
+        parts.append("z_ice: " + (near_flag if near_flag.startswith("near_field_shift")
+                                  else f"near_field_unchecked ({near_flag})"))
+    flag = "; ".join(parts) if parts else ("manual" if manual_used else "ok")
+    return flag, z_ok
 
 
 class NearFieldCheck:
