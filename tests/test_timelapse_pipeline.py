@@ -12,6 +12,7 @@ import pytest
 
 from dirtcone.cli import main as cli_main
 from dirtcone.commands.synth_scene import synth_scene
+from dirtcone.errors import ConfigError
 from dirtcone.timelapse.evaluate import (
     flag_scores,
     read_csv,
@@ -27,6 +28,13 @@ from dirtcone.timelapse.process import (
     run_track,
 )
 from dirtcone.timelapse.site import load_timelapse_site
+from dirtcone.timelapse.synthetic import (
+    DEFECTS,
+    SceneSpec,
+    default_bad_frames,
+    night_frames,
+    render_scene,
+)
 
 W, H = 640, 480
 
@@ -73,6 +81,8 @@ def test_bad_frames_flagged_with_precision_and_recall(scene, tracked):
     stab = read_csv(tracked / "stabilization.csv")
     precision, recall = flag_scores(truth, stab)
     assert precision >= 0.95 and recall >= 0.95
+    # Every default defect is in the scene (none lost on a night frame).
+    assert set(DEFECTS) <= set(truth["expected_flag"])
     flags = dict(zip(stab["frame"], stab["flag"], strict=True))
     expected = truth.drop_duplicates("frame").set_index("frame")["expected_flag"]
     for frame, why in expected.items():
@@ -253,6 +263,25 @@ def test_synthetic_scene_is_deterministic(scene, tmp_path):
     assert again.read_text() == (src / "site.toml").read_text()
     name = truth["frame"].iloc[3]
     assert (tmp_path / "frames" / name).read_bytes() == (src / "frames" / name).read_bytes()
+
+
+@pytest.mark.parametrize("n_frames", [20, 30, 40, 48])
+def test_default_defects_land_on_day_frames(n_frames):
+    spec = SceneSpec(n_frames=n_frames)
+    night = night_frames(spec)
+    bad = default_bad_frames(n_frames, night)
+    assert sorted(k for _, k in bad) == sorted(DEFECTS)
+    assert len({i for i, _ in bad}) == len(DEFECTS)
+    assert not any(night[i] for i, _ in bad)
+
+
+def test_a_defect_on_a_night_frame_is_refused(tmp_path):
+    spec = SceneSpec(width=320, height=240, n_frames=20, bad_frames=((0, "blurred"),))
+    assert night_frames(spec)[0]
+    z = np.zeros(20)
+    with pytest.raises(ConfigError, match="night frame"):
+        render_scene(tmp_path, spec, z_ice_m=z, height_m=z + 0.2)
+    assert not (tmp_path / "frames").exists()
 
 
 def test_cli_errors_are_one_line(tmp_path, capsys):

@@ -7,13 +7,20 @@ stand-in :func:`standin_cone_height_m`.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from collections.abc import Callable
 
 import numpy as np
 
 from dirtcone.errors import ConfigError
-from dirtcone.timelapse.synthetic import SceneSpec, default_bad_frames, render_scene
+from dirtcone.timelapse.synthetic import (
+    SceneSpec,
+    default_bad_frames,
+    frame_times,
+    night_frames,
+    render_scene,
+)
 
 
 def standin_cone_height_m(z_ice_m, *, H0_m: float = 0.12, H_max_m: float = 0.45,
@@ -28,9 +35,9 @@ def standin_cone_height_m(z_ice_m, *, H0_m: float = 0.12, H_max_m: float = 0.45,
     return H_max_m - (H_max_m - H0_m) * np.exp(np.asarray(z_ice_m) / L_m)
 
 
-def ice_level_m(n_frames: int, hours_since_start, melt_m_per_day: float = 0.05):
-    """Ice level [m] for the frames: steady melt (the tracker does not care about its
-    diurnal shape)."""
+def steady_melt_ice_level_m(hours_since_start, melt_m_per_day: float = 0.05):
+    """Ice level [m] relative to the start at the given times [h]: steady melt
+    [m/day] (the tracker does not care about its diurnal shape)."""
     return -melt_m_per_day * np.asarray(hours_since_start, float) / 24.0
 
 
@@ -42,17 +49,18 @@ def synth_scene(out_dir, *, n_frames: int = 48, size: tuple[int, int] = (960, 72
     defects (night, blurred, foggy, over-exposed, truncated, corrupt, resized frames),
     one rain frame and one hazy frame. ``cone_curve(z_ice_m) -> H_m`` gives the heights;
     cone i has (1 - 0.15 i) times that height."""
-    bad = spec_options.pop("bad_frames", default_bad_frames(n_frames))
+    bad = spec_options.pop("bad_frames", None)
     spec = SceneSpec(width=size[0], height=size[1], n_frames=n_frames, seed=seed,
-                     n_cones=n_cones, bad_frames=bad,
+                     n_cones=n_cones,
                      rain_frames=spec_options.pop("rain_frames", (min(n_frames - 1, 11),)),
                      haze_frames=spec_options.pop("haze_frames", (min(n_frames - 1, 8),)),
                      **spec_options)
-    from dirtcone.timelapse.synthetic import frame_times
-
+    if bad is None:
+        bad = default_bad_frames(n_frames, night_frames(spec))
+    spec = dataclasses.replace(spec, bad_frames=tuple(bad))
     times = frame_times(spec)
     hours = np.array([(t - times[0]).total_seconds() / 3600 for t in times])
-    z = ice_level_m(n_frames, hours)
+    z = steady_melt_ice_level_m(hours)
     h = np.asarray(cone_curve(z), float)
     heights = np.stack([h * (1 - 0.15 * i) for i in range(n_cones)], axis=1)
     return render_scene(out_dir, spec, z_ice_m=z, height_m=heights, command=command)

@@ -27,6 +27,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from dirtcone.errors import ConfigError
 from dirtcone.io import atomic_path, atomic_write
 from dirtcone.provenance import csv_header_lines, provenance
 
@@ -77,12 +78,34 @@ class SceneSpec:
         return self.focal_px or 1.1 * self.width
 
 
-def default_bad_frames(n_frames: int) -> tuple[tuple[int, str], ...]:
-    """One of each defect, spread over the sequence (indices that exist)."""
-    kinds = ("blurred", "low_contrast", "over_exposed", "truncated", "unreadable",
-             "size_changed")
-    picks = [round((i + 1.5) * n_frames / (len(kinds) + 1)) for i in range(len(kinds))]
-    return tuple((i, k) for i, k in zip(picks, kinds, strict=True) if 0 < i < n_frames)
+DEFECTS = ("blurred", "low_contrast", "over_exposed", "truncated", "unreadable",
+           "size_changed")
+
+
+def default_bad_frames(n_frames: int, night: list[bool] | None = None
+                       ) -> tuple[tuple[int, str], ...]:
+    """One of each defect, spread over the sequence: each on a day frame (``night[i]``
+    false) after the first, moved to the nearest free day frame when its even spacing
+    lands on a night frame or a taken one; a defect with no free frame is left out
+    (short sequences)."""
+    night = list(night) if night is not None else [False] * n_frames
+    taken: set[int] = set()
+    out = []
+    for j, kind in enumerate(DEFECTS):
+        want = round((j + 1.5) * n_frames / (len(DEFECTS) + 1))
+        for step in range(n_frames):
+            found = next((i for i in (want + step, want - step)
+                          if 0 < i < n_frames and not night[i] and i not in taken), None)
+            if found is not None:
+                taken.add(found)
+                out.append((found, kind))
+                break
+    return tuple(out)
+
+
+def night_frames(spec: SceneSpec) -> list[bool]:
+    """Which of the spec's frames are taken at night (rendered dark)."""
+    return [t.hour in spec.night_hours and spec.daylight for t in frame_times(spec)]
 
 
 def frame_times(spec: SceneSpec) -> list[dt.datetime]:
@@ -346,7 +369,6 @@ def render_scene(out_dir: str | os.PathLike, spec: SceneSpec, *, z_ice_m, height
     """
     out = Path(out_dir)
     frames_dir = out / "frames"
-    frames_dir.mkdir(parents=True, exist_ok=True)
     n = spec.n_frames
     z_ice_m = np.asarray(z_ice_m, np.float64)
     heights = np.asarray(height_m, np.float64)
@@ -357,8 +379,20 @@ def render_scene(out_dir: str | os.PathLike, spec: SceneSpec, *, z_ice_m, height
                          f"got {z_ice_m.shape} and {heights.shape}")
     times = frame_times(spec)
     bad = dict(spec.bad_frames)
-    night = [t.hour in spec.night_hours and spec.daylight for t in times]
+    night = night_frames(spec)
+    for i, defect in spec.bad_frames:
+        if defect not in DEFECTS:
+            raise ConfigError(f"bad_frames: unknown defect {defect!r} at index {i} "
+                             f"(known: {', '.join(DEFECTS)})")
+        if not 0 <= i < n:
+            raise ConfigError(f"bad_frames: index {i} ({defect}) is outside the "
+                             f"{n} frames")
+        if night[i]:
+            raise ConfigError(f"bad_frames: {defect} requested on frame {i} "
+                             f"({times[i]:%Y-%m-%d %H:%M}), a night frame that is rendered "
+                             f"dark: its defect would be lost; choose a day frame")
     expected = ["dark" if night[i] else bad.get(i, "") for i in range(n)]
+    frames_dir.mkdir(parents=True, exist_ok=True)
     ref_index = next(i for i in range(n) if not expected[i])
     motions = camera_motion(spec, times, ref_index)
     renderer = SceneRenderer(spec)
