@@ -12,7 +12,7 @@ import pytest
 
 from dirtcone.cli import main as cli_main
 from dirtcone.commands.synth_scene import synth_scene
-from dirtcone.errors import ConfigError
+from dirtcone.errors import ConfigError, InputDataError
 from dirtcone.timelapse.evaluate import (
     flag_scores,
     read_csv,
@@ -282,6 +282,19 @@ def test_a_defect_on_a_night_frame_is_refused(tmp_path):
     with pytest.raises(ConfigError, match="night frame"):
         render_scene(tmp_path, spec, z_ice_m=z, height_m=z + 0.2)
     assert not (tmp_path / "frames").exists()
+
+
+def test_cone_point_outside_the_frame_is_refused(scene, tmp_path):
+    src, _, _ = scene
+    text = (src / "site.toml").read_text()
+    start = text.index("top_px = [", text.index('name = "cone-2"'))
+    end = text.index("\n", start)
+    site_path = tmp_path / "site.toml"
+    site_path.write_text(text[:start] + f"top_px = [{W + 40}.0, 200.0]" + text[end:])
+    (tmp_path / "frames").symlink_to(src / "frames")
+    with pytest.raises(InputDataError, match=r"'cone-2' top_px .* outside the reference "
+                                             r"frame .* \(640x480 px"):
+        run_track(load_timelapse_site(site_path), tmp_path / "out")
 
 
 def test_cli_errors_are_one_line(tmp_path, capsys):

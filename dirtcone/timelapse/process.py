@@ -268,6 +268,7 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
     out = Path(out_dir)
     frames = _discover(site)
     ctx = Context(site, frames, options)
+    check_points_inside(site, ctx.reference.shape, ctx.reference_frame.name)
     cone_names = tuple(c.name for c in site.cones)
     manual: Picks = read_picks(picks, cones=cone_names) if picks is not None else {}
     ref_name = ctx.reference_frame.name
@@ -373,6 +374,25 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                        "tracked_y_px")) as w:
             w.writerows(validation)
     return paths
+
+
+def check_points_inside(site: TimelapseSite, shape: tuple[int, ...], frame_name: str) -> None:
+    """Refuse cone points (and, with ``check_static``, scale points) that lie outside
+    the reference frame: they cannot be tracked, and would give rows of NaN with
+    misleading reasons."""
+    h, w = shape[:2]
+    where = [(f"[[cones]] {c.name!r} {p}_px", xy) for c in site.cones
+             for p, xy in (("top", c.top_px), ("left_base", c.left_base_px),
+                           ("right_base", c.right_base_px))]
+    if site.camera.scale.check_static:
+        where += [(f"[camera.scale] points_px[{i}]", xy)
+                  for i, xy in enumerate(site.camera.scale.points_px)]
+    for what, (x, y) in where:
+        if not (0 <= x <= w - 1 and 0 <= y <= h - 1):
+            raise InputDataError(
+                f"{what} = [{x}, {y}] lies outside the reference frame {frame_name} "
+                f"({w}x{h} px: x in [0, {w - 1}], y in [0, {h - 1}]); give the point in "
+                f"the reference frame's pixels", path=site.source)
 
 
 def cone_row_flag(point_flags: dict[str, str], near_flag: str | None, *,

@@ -16,7 +16,9 @@ Quality of each value: the correlation ``peak``, the ``peak_ratio`` (second-best
 outside the main one over the best: near 1 means ambiguous), the forward-backward error
 (the current frame's template matched back into the template's own frame must land where
 it started) [px], and the window-edge test (a peak at the border of the search window
-means the point may lie outside it). A value failing any check is NaN with its reason.
+means the point may lie outside it). A value failing any check is NaN with its reason;
+so is a point whose search window, mapped into the frame, leaves the image
+(``near_image_edge``: the warp would pad it with replicated edge pixels).
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ import cv2
 import numpy as np
 
 from dirtcone.config import require
-from dirtcone.timelapse.stabilize import subpixel_peak, warp_window
+from dirtcone.timelapse.stabilize import apply_matrix, subpixel_peak, warp_window
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,6 +111,19 @@ class PointTracker:
         win = warp_window(frame, matrix, x0, y0, 2 * half + 1, 2 * half + 1)
         return highpass(win, self.options.highpass_sigma_px), float(x0), float(y0)
 
+    def _window_leaves_image(self, shape, matrix) -> bool:
+        """Whether the search window (template included), mapped into the frame's own
+        pixels, reaches outside the image: the warp would fill it with replicated edge
+        pixels, which the match would take for texture."""
+        half = self.th + self.search + 2
+        x0, y0 = round(self.x) - half, round(self.y) - half
+        x1, y1 = x0 + 2 * half, y0 + 2 * half
+        corners = apply_matrix(np.linalg.inv(matrix),
+                               np.array([(x0, y0), (x1, y0), (x0, y1), (x1, y1)], float))
+        h, w = shape[:2]
+        return bool((corners < 0).any() or (corners[:, 0] > w - 1).any()
+                    or (corners[:, 1] > h - 1).any())
+
     def _make_key(self, frame, matrix, x, y) -> _Key:
         win, x0, y0 = self._window(frame, matrix, x, y)
         tpl = cv2.getRectSubPix(win, (2 * self.th + 1, 2 * self.th + 1), (x - x0, y - y0))
@@ -156,6 +171,9 @@ class PointTracker:
         """Find the point in a frame (full-resolution grey, with its matrix to the
         reference); on success the tracker moves there."""
         o = self.options
+        if self._window_leaves_image(frame.shape, matrix):
+            return PointResult(math.nan, math.nan, math.nan, math.nan, math.nan,
+                               "near_image_edge (the search window leaves the frame)")
         win, x0, y0 = self._window(frame, matrix, self.x, self.y)
         half_tpl = self.th
         best = None
