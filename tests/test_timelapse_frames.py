@@ -59,17 +59,33 @@ def test_exif_times_in_the_configured_zone(tmp_path):
     frames = discover_frames(tmp_path, timestamp="exif", timezone="Europe/Paris")
     assert [f.name for f in frames.frames] == ["b.jpg", "a.jpg"]
     assert frames.frames[1].time == dt.datetime(2019, 6, 7, 5, 30, tzinfo=dt.UTC)
-    _save(tmp_path / "c.jpg", img)  # no EXIF time: a configuration problem, said so
-    with pytest.raises(InputDataError, match=r"c\.jpg.*no EXIF DateTimeOriginal"):
+    _save(tmp_path / "c.jpg", img)  # no EXIF time: skipped with the reason
+    frames = discover_frames(tmp_path, timestamp="exif", timezone="Europe/Paris")
+    assert [f.name for f in frames.frames] == ["b.jpg", "a.jpg"]
+    assert [(p.name, why.split(":")[0]) for p, why in frames.unusable] == [
+        ("c.jpg", "no_timestamp")]
+    assert "c.jpg: no EXIF DateTimeOriginal" in frames.unusable[0][1]
+    assert any(line.startswith("c.jpg: no_timestamp") for line in frames.report())
+
+
+def test_no_frame_with_a_time_is_an_error(tmp_path):
+    _save(tmp_path / "c.jpg", _textured())
+    with pytest.raises(InputDataError, match=r"no_timestamp.*c\.jpg.*no EXIF DateTimeOriginal"):
         discover_frames(tmp_path, timestamp="exif")
 
 
-def test_bad_file_name_and_empty_folder_are_errors(tmp_path):
+def test_bad_file_name_and_empty_folder(tmp_path):
     with pytest.raises(InputDataError, match="no JPEG, PNG or TIFF"):
         discover_frames(tmp_path, timestamp="IMG_%Y%m%d")
     _save(tmp_path / "holiday.png", _textured())
     with pytest.raises(InputDataError, match=r"holiday\.png.*does not match"):
         discover_frames(tmp_path, timestamp="IMG_%Y%m%d")
+    # One stray file among good frames is skipped, not fatal.
+    _save(tmp_path / "IMG_20190607.png", _textured())
+    frames = discover_frames(tmp_path, timestamp="IMG_%Y%m%d")
+    assert [f.name for f in frames.frames] == ["IMG_20190607.png"]
+    assert frames.unusable[0][0].name == "holiday.png"
+    assert frames.unusable[0][1].startswith("no_timestamp: holiday.png: file name does not")
 
 
 def test_corrupt_and_truncated_files_are_flagged_not_raised(tmp_path):

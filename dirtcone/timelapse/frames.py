@@ -84,20 +84,23 @@ def exif_datetime_original(path: str | os.PathLike) -> dt.datetime | None:
 
 
 def frame_time(path: Path, timestamp: str, tz: zoneinfo.ZoneInfo) -> dt.datetime:
-    """The UTC time of one frame, from EXIF (``timestamp="exif"``) or the file name."""
+    """The UTC time of one frame, from EXIF (``timestamp="exif"``) or the file name.
+    Raises :class:`FrameUnusable` (``no_timestamp``, or ``unreadable`` for a file that
+    is not an image) when it has none."""
     if timestamp == "exif":
         local = exif_datetime_original(path)
         if local is None:
-            raise InputDataError("no EXIF DateTimeOriginal in this image; set [camera] "
-                                 "timestamp to a strptime pattern of the file names "
-                                 "(e.g. 'IMG_%Y%m%d_%H%M%S')", path=path)
+            raise FrameUnusable("no_timestamp", f"{path.name}: no EXIF DateTimeOriginal in "
+                                "this image; set [camera] timestamp to a strptime pattern "
+                                "of the file names (e.g. 'IMG_%Y%m%d_%H%M%S')")
     else:
         try:
             local = dt.datetime.strptime(path.stem, timestamp)
         except ValueError as exc:
-            raise InputDataError(f"file name does not match [camera] timestamp pattern "
-                                 f"{timestamp!r} ({exc}); rename the file, move it out of "
-                                 f"the frames folder or fix the pattern", path=path) from None
+            raise FrameUnusable("no_timestamp", f"{path.name}: file name does not match "
+                                f"[camera] timestamp pattern {timestamp!r} ({exc}); rename "
+                                "the file, move it out of the frames folder or fix the "
+                                "pattern") from None
     if local.tzinfo is None:
         local = local.replace(tzinfo=tz)
     return local.astimezone(dt.UTC)
@@ -109,7 +112,9 @@ def discover_frames(folder: str | os.PathLike, *, timestamp: str = "exif",
     """All JPEG/PNG/TIFF files of ``folder``, with times, sorted; duplicates dropped.
 
     A gap is an interval longer than 1.5 x ``expected_interval_s`` (default: the median
-    interval). Files whose time cannot be read raise :class:`InputDataError`.
+    interval). Files whose time cannot be read (``no_timestamp``) or that are not images
+    (``unreadable``) are listed in ``unusable`` with the reason; only when no file has a
+    time is it an :class:`InputDataError`.
     """
     folder = Path(folder)
     tz = zoneinfo.ZoneInfo(timezone)
@@ -125,7 +130,10 @@ def discover_frames(folder: str | os.PathLike, *, timestamp: str = "exif",
         except FrameUnusable as exc:
             unusable.append((p, str(exc)))
     if not timed:
-        raise InputDataError("none of the frames in this folder can be read", path=folder)
+        reasons = sorted({why.split(":", 1)[0] for _, why in unusable})
+        raise InputDataError(f"none of the {len(paths)} frames in this folder has a readable "
+                             f"time ({', '.join(reasons)}); the first: {unusable[0][1]}",
+                             path=folder)
     timed.sort(key=lambda tp: (tp[0], tp[1].name))
     frames: list[Frame] = []
     duplicates = []
