@@ -88,6 +88,26 @@ def test_bad_file_name_and_empty_folder(tmp_path):
     assert frames.unusable[0][1].startswith("no_timestamp: holiday.png: file name does not")
 
 
+def test_jpeg_decoded_strictly(tmp_path):
+    """A JPEG cut in half with an end marker appended decodes half grey in OpenCV: it
+    must be flagged; a valid JPEG with bytes after its end marker must not be."""
+    good = tmp_path / "good.jpg"
+    _save(good, _textured())
+    data = good.read_bytes()
+    half = tmp_path / "half.jpg"
+    half.write_bytes(data[: len(data) // 2] + b"\xff\xd9")
+    assert cv2.imread(str(half), cv2.IMREAD_GRAYSCALE) is not None  # OpenCV takes it
+    with pytest.raises(FrameUnusable) as exc:
+        read_gray(half)
+    assert exc.value.flag == "truncated" and "half.jpg" in str(exc.value)
+    trailing = tmp_path / "trailing.jpg"
+    trailing.write_bytes(data + np.random.default_rng(0).integers(0, 256, 6000, np.uint8)
+                         .tobytes())
+    np.testing.assert_array_equal(read_gray(trailing), read_gray(good))
+    np.testing.assert_array_equal(read_gray(good),
+                                  cv2.imread(str(good), cv2.IMREAD_GRAYSCALE))
+
+
 def test_corrupt_and_truncated_files_are_flagged_not_raised(tmp_path):
     good = tmp_path / "good.jpg"
     _save(good, _textured())

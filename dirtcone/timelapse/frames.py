@@ -157,30 +157,44 @@ def discover_frames(folder: str | os.PathLike, *, timestamp: str = "exif",
 # --------------------------------------------------------------------------- reading
 
 
-def _jpeg_is_truncated(path: Path) -> bool:
-    """A JPEG is complete when its End Of Image marker (FFD9) is in its last bytes."""
-    with open(path, "rb") as fh:
-        fh.seek(0, os.SEEK_END)
-        size = fh.tell()
-        fh.seek(max(0, size - 4096))
-        tail = fh.read()
-    return b"\xff\xd9" not in tail
+def _decode_jpeg_gray(path: Path) -> np.ndarray | None:
+    """Decode a JPEG strictly as 8-bit grey with libjpeg-turbo (simplejpeg): a warning
+    of the decoder (a file cut short, a corrupt or prematurely ended data segment, which
+    OpenCV would decode as grey filler) raises :class:`FrameUnusable`. Returns None when
+    the header is not one libjpeg-turbo's simple API reads (the caller falls back)."""
+    import simplejpeg
+
+    data = path.read_bytes()
+    try:
+        return simplejpeg.decode_jpeg(data, colorspace="GRAY", strict=True)[..., 0]
+    except ValueError as exc:
+        message = str(exc)
+        if "tjDecompressHeader" in message:
+            return None
+        if "premature end" in message.lower():
+            raise FrameUnusable("truncated", f"{path.name}: {message}") from None
+        raise FrameUnusable("unreadable", f"{path.name}: corrupt JPEG data ({message})"
+                            ) from None
 
 
 def read_gray(path: str | os.PathLike) -> np.ndarray:
     """Decode a frame as 8-bit grey (luma only, which is what every later step uses).
 
+    JPEGs are decoded strictly (any decoder warning makes the frame unusable: a file
+    cut short decodes with grey filler otherwise); other formats by OpenCV.
     Raises :class:`FrameUnusable` (``unreadable`` or ``truncated``) for a bad file.
     """
     path = Path(path)
-    if path.suffix.lower() in (".jpg", ".jpeg") and _jpeg_is_truncated(path):
-        raise FrameUnusable("truncated", f"{path.name}: JPEG end marker missing")
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE | cv2.IMREAD_IGNORE_ORIENTATION)
+    img = None
+    if path.suffix.lower() in (".jpg", ".jpeg"):
+        img = _decode_jpeg_gray(path)
+    if img is None:
+        img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE | cv2.IMREAD_IGNORE_ORIENTATION)
     if img is None:
         raise FrameUnusable("unreadable", f"{path.name}: OpenCV cannot decode this file")
     if img.dtype != np.uint8:
         img = cv2.normalize(img, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
-    return img
+    return np.ascontiguousarray(img)
 
 
 # --------------------------------------------------------------------------- quality
