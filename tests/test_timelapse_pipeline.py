@@ -227,14 +227,33 @@ def test_manual_picks_override_validate_and_export(scene, tracked, tmp_path):
     picks.write_text("frame,cone,point,x_px,y_px\n"
                      f"{frame},cone-1,top,{picked['x_px']},{picked['y_px'] - 3.0}\n")
     site = load_timelapse_site(site_path)
-    run_track(site, tmp_path / "override", picks=picks)
+    paths = run_track(site, tmp_path / "override", picks=picks)
     tracks = read_csv(tmp_path / "override" / "tracks.csv")
     over = tracks[(tracks["frame"] == frame) & (tracks["cone"] == "cone-1")].iloc[0]
     assert over["flag"] == "manual"
     assert over["top_y_px"] == pytest.approx(row["top_y_px"] - 3.0, abs=0.6)
+    assert "picks_unused" not in paths
     paths = run_track(site, tmp_path / "validate", picks=picks, picks_mode="validate")
     val = read_csv(paths["picks_validation"]).iloc[0]
     assert val["tracked_y_px"] - val["pick_y_px"] == pytest.approx(3.0, abs=0.6)
+
+
+def test_picks_that_match_no_frame_are_reported(scene, tracked, tmp_path, caplog):
+    _, site_path, _ = scene
+    stab = read_csv(tracked / "stabilization.csv")
+    flagged = stab.loc[stab["flag"].str.startswith("blurred"), "frame"].iloc[0]
+    picks = tmp_path / "picks.csv"
+    picks.write_text("frame,cone,point,x_px,y_px\n"
+                     "IMG_2019O607_120000.jpg,cone-1,top,300.0,200.0\n"  # a typo
+                     f"{flagged},cone-2,left_base,310.0,330.0\n")
+    with caplog.at_level("WARNING", logger="dirtcone.timelapse.process"):
+        paths = run_track(load_timelapse_site(site_path), tmp_path / "out", picks=picks)
+    assert "2 manual pick(s) matched no tracked frame" in caplog.text
+    unused = read_csv(paths["picks_unused"])
+    assert tuple(unused.columns) == ("frame", "cone", "point", "x_px", "y_px", "reason")
+    reasons = dict(zip(unused["frame"], unused["reason"], strict=True))
+    assert reasons["IMG_2019O607_120000.jpg"] == "no frame of that name"
+    assert reasons[flagged].startswith("frame not tracked (blurred")
 
 
 def test_occluded_point_is_flagged_not_wrong(scene, tmp_path):

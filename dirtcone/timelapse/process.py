@@ -262,6 +262,8 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
     ``picks`` (``frame,cone,point,x_px,y_px``): picks on the reference frame seed the
     tracker; on other frames they replace the tracked value (``picks_mode="override"``,
     flag ``manual``) or are compared with it (``"validate"``, ``picks_validation.csv``).
+    Picks that match no tracked frame are logged as a warning and listed with the
+    reason in ``picks_unused.csv``.
     """
     if picks_mode not in ("override", "validate"):
         raise InputDataError(f"picks mode must be 'override' or 'validate', got {picks_mode!r}")
@@ -272,6 +274,8 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
     cone_names = tuple(c.name for c in site.cones)
     manual: Picks = read_picks(picks, cones=cone_names) if picks is not None else {}
     ref_name = ctx.reference_frame.name
+    used_picks = {k for k in manual if k[0] == ref_name}  # they seed the trackers
+    frame_flags: dict[str, str] = {}
     trackers, ref_base_y = {}, {}
     for cone in site.cones:
         points = cone.points()
@@ -304,6 +308,7 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
         for index, frame in enumerate(frames.frames):
             gray, outcome = ctx.process(frame, initial)
             reg = outcome.registration
+            frame_flags[frame.name] = reg.flag
             w_stab.writerow(_stabilization_row(outcome))
             drawn = []
             near_flag = None
@@ -327,6 +332,7 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                     if pick is None or frame.name == ref_name:
                         continue
                     pick_ref = tuple(apply_matrix(reg.matrix, np.array([pick]))[0])
+                    used_picks.add((frame.name, cone.name, p))
                     if picks_mode == "override":
                         xy[p], flags[p] = pick_ref, "ok"
                         trackers[cone.name].points[p].seed(gray, reg.matrix, *pick_ref)
@@ -367,6 +373,15 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                               for cone in site.cones)
     qa.contact_sheet(thumbs, out / "qa" / "contact_sheet.png")
     qa.write_plots(out)
+    unused = _unused_picks(manual, used_picks, frame_flags, frames)
+    if unused:
+        log.warning("%d manual pick(s) matched no tracked frame and were not used (see "
+                    "picks_unused.csv): %s", len(unused),
+                    "; ".join(f"{f} {c} {p}: {why}" for f, c, p, _, _, why in unused[:5])
+                    + (" ..." if len(unused) > 5 else ""))
+        paths["picks_unused"] = out / "picks_unused.csv"
+        with _csv_out(paths["picks_unused"], record, (*PICK_COLUMNS, "reason")) as w:
+            w.writerows(unused)
     if validation:
         paths["picks_validation"] = out / "picks_validation.csv"
         with _csv_out(paths["picks_validation"], record,
@@ -374,6 +389,24 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                        "tracked_y_px")) as w:
             w.writerows(validation)
     return paths
+
+
+def _unused_picks(manual: Picks, used: set, frame_flags: dict[str, str],
+                  frames: FrameList) -> list[list]:
+    """Picks that matched no tracked frame, each with the reason (a misspelt frame
+    name, a frame that was flagged and not tracked)."""
+    unusable = {path.name: why for path, why in frames.unusable}
+    rows = []
+    for key in sorted(set(manual) - used):
+        name = key[0]
+        if name in unusable:
+            why = f"frame not used ({unusable[name]})"
+        elif name in frame_flags:
+            why = f"frame not tracked ({frame_flags[name]})"
+        else:
+            why = "no frame of that name"
+        rows.append([*key, *manual[key], why])
+    return rows
 
 
 def check_points_inside(site: TimelapseSite, shape: tuple[int, ...], frame_name: str) -> None:
