@@ -32,15 +32,19 @@ from dirtcone.timelapse.evaluate import (
     static_grid,
     track_errors,
 )
-from dirtcone.timelapse.frames import check_quality, discover_frames, frame_stats
-from dirtcone.timelapse.process import Context, ProcessOptions, run_track
+from dirtcone.timelapse.frames import (
+    QualityThresholds,
+    discover_frames,
+    frame_stats,
+    read_gray,
+)
+from dirtcone.timelapse.process import Context, ProcessOptions, check_frame, run_track
 from dirtcone.timelapse.site import load_timelapse_site
 from dirtcone.timelapse.stabilize import (
     StabilizationOptions,
     Stabilizer,
     apply_matrix,
     polygon_mask,
-    pyramid_down,
 )
 from dirtcone.timelapse.synthetic import SceneRenderer, SceneSpec, render_scene
 from dirtcone.timelapse.track import ConeTracker
@@ -98,6 +102,30 @@ def accuracy(work: Path, n_frames: int) -> dict:
     return results
 
 
+def demo(work: Path) -> dict:
+    """The bundled demo site (sample_data/timelapse_demo), tracked against its truth."""
+    source = REPO / "sample_data" / "timelapse_demo"
+    out = work / "demo_out"
+    run_track(load_timelapse_site(source / "site.toml"), out)
+    truth = read_csv(source / "truth.csv")
+    stab = read_csv(out / "stabilization.csv")
+    errs = stabilization_errors(truth, stab, static_grid(960, 720))
+    tr = track_errors(truth, read_csv(out / "tracks.csv"))
+    precision, recall = flag_scores(truth, stab)
+    r = {"frames": len(stab), "accepted_frames": len(errs),
+         "stab_error_rms_px": math.sqrt(np.mean(np.square(list(errs.values())))),
+         "stab_error_max_px": max(errs.values()), "H_rms_cm": 100 * tr["H_rms_m"],
+         "z_ice_rms_cm": 100 * tr["z_rms_m"], "flag_precision": precision,
+         "flag_recall": recall,
+         "defects": sorted(set(truth["expected_flag"]) - {"ok"})}
+    print("\n== Demo site (sample_data/timelapse_demo, 960x720) ==")
+    print(f"{r['frames']} frames, {r['accepted_frames']} accepted; stabilisation error vs "
+          f"truth RMS {r['stab_error_rms_px']:.4f} px (max {r['stab_error_max_px']:.3f}); "
+          f"H RMS {r['H_rms_cm']:.3f} cm, z_ice RMS {r['z_ice_rms_cm']:.3f} cm; flags "
+          f"precision {precision:.2f} recall {recall:.2f}; defects {', '.join(r['defects'])}")
+    return r
+
+
 def _plot_accuracy(scene: Path) -> None:
     """H(t) and z_ice(t): tracked against truth, daylight scene."""
     import matplotlib
@@ -143,12 +171,15 @@ def speed(scene: Path, repeats: int) -> dict:
     frames = discover_frames(site.frames_dir, timezone=site.camera.timezone)
     ctx = Context(site, frames, ProcessOptions())
     trackers = [ConeTracker(c.name, ctx.reference, c.points()) for c in site.cones]
-    t_grey, t_colour, t_work, t_stab, t_track = [], [], [], [], []
+    t_grey, t_colour, t_work, t_stab, t_track, t_strict = [], [], [], [], [], []
     for _ in range(repeats):
         for frame in frames.frames[1:]:
             t0 = time.perf_counter()
             cv2.imread(str(frame.path), cv2.IMREAD_GRAYSCALE)
             t_grey.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            read_gray(frame.path)
+            t_strict.append(time.perf_counter() - t0)
             t0 = time.perf_counter()
             cv2.imread(str(frame.path))
             t_colour.append(time.perf_counter() - t0)
@@ -162,6 +193,7 @@ def speed(scene: Path, repeats: int) -> dict:
             t_stab.append(t1 - t0)
             t_track.append(t2 - t1)
     med = {k: statistics.median(v) for k, v in (("decode_grey_s", t_grey),
+                                                 ("decode_grey_strict_s", t_strict),
                                                  ("decode_colour_s", t_colour),
                                                  ("per_frame_work_s", t_work),
                                                  ("decode_checks_stabilise_s", t_stab),
@@ -170,12 +202,15 @@ def speed(scene: Path, repeats: int) -> dict:
     med["ratio_to_colour_decode"] = med["per_frame_work_s"] / med["decode_colour_s"]
     print(f"\n== Speed at 4608x3456 (median of {len(t_work)} frame runs, 3 cones) ==")
     print(f"JPEG decode, grey (luma only) : {med['decode_grey_s'] * 1000:7.1f} ms")
+    print(f"JPEG decode, grey, strict (the tool's read_gray, simplejpeg): "
+          f"{med['decode_grey_strict_s'] * 1000:7.1f} ms")
     print(f"JPEG decode, colour (BGR)     : {med['decode_colour_s'] * 1000:7.1f} ms")
     print(f"decode+checks+stabilise       : {med['decode_checks_stabilise_s'] * 1000:7.1f} ms")
     print(f"track 3 cones (9 points)      : {med['track_3_cones_s'] * 1000:7.1f} ms")
     print(f"whole per-frame work          : {med['per_frame_work_s'] * 1000:7.1f} ms = "
           f"{med['ratio_to_grey_decode']:.2f}x the grey decode, "
-          f"{med['ratio_to_colour_decode']:.2f}x the colour decode (target <= 2x)")
+          f"{med['ratio_to_colour_decode']:.2f}x the colour decode (target <= 2x the "
+          f"decode: like for like, the grey one)")
     return med
 
 
@@ -304,15 +339,17 @@ def failure_envelope() -> dict:
     results = {}
     stabilizers = {r: Stabilizer(ref, mask, StabilizationOptions(refine=r))
                    for r in ("none", "ncc", "ecc")}
-    ref_stats = frame_stats(pyramid_down(ref, stabilizers["ecc"].levels), mask)
+    ref_stats = frame_stats(stabilizers["ecc"].coarse(ref), stabilizers["ecc"].coarse_mask)
     for name, cases in sweeps.items():
         for refine, st in stabilizers.items():
             rows = []
             for value, make in cases:
                 m, post = make()
                 img = shoot(m, post)
-                reason = check_quality(frame_stats(img, mask), ref_stats)
-                reg = st.register(img)  # also when the checks flag it: what it would give
+                small = st.coarse(img)  # the checks as the tool makes them
+                reason, _, coarse_m = check_frame(st, small, ref_stats, QualityThresholds())
+                # Registered also when the checks flag it: what it would give.
+                reg = st.register(img, small=small, coarse_matrix=coarse_m)
                 err = math.nan
                 if reg.ok:
                     d = apply_matrix(reg.matrix, grid) - apply_matrix(m, grid)
@@ -380,7 +417,7 @@ def main(argv=None) -> int:
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
     FIGURES.mkdir(parents=True, exist_ok=True)
-    report = {"accuracy": accuracy(work, 24 if args.quick else 48)}
+    report = {"demo": demo(work), "accuracy": accuracy(work, 24 if args.quick else 48)}
     report["memory_MiB"] = memory(work, work / "scene_day")
     report["failure_envelope"] = failure_envelope()
     full = full_resolution_scene(work)

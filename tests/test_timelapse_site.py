@@ -57,6 +57,8 @@ def test_loads_the_issue_example_and_ignores_other_tables(tmp_path):
     ('length_m = 1.5', 'length_m = -1.5', "length_m: must be positive"),
     ('timestamp = "IMG_%Y%m%d_%H%M%S"', 'timestamp = "file name"', "strptime pattern"),
     ('left_base_px = [2150.0, 2000.0]', 'left_base_px = [2150.0]', "expected 2 values"),
+    ('[camera]\n', '[cameras]\n', r"did you mean \[camera\] instead of \[cameras\]"),
+    ('[[cones]]', '[[cone]]', r"did you mean \[\[cones\]\] instead of \[cone\]"),
 ])
 def test_mistakes_are_named(tmp_path, old, new, message):
     assert old in SITE

@@ -124,6 +124,7 @@ def test_default_mask_lies_above_the_cones():
 
 @pytest.mark.parametrize(("nuisance", "mild", "severe"), [
     ("shake_px", 5.0, 320.0),
+    ("shake_px", 100.0, 320.0),  # the checks must follow the static band (review 9)
     ("blur_sigma_px", 0.4, 6.0),
     ("occluded_fraction", 0.3, 0.9),
     ("light_gain", 0.5, 0.1),
@@ -131,10 +132,11 @@ def test_default_mask_lies_above_the_cones():
 def test_past_the_failure_point_frames_are_flagged_not_wrong(scene, nuisance, mild, severe):
     """The failure envelope in small: a mild nuisance is registered within 0.1 px, a
     severe one is flagged (by the frame checks or the stabiliser), never accepted wrong."""
-    from dirtcone.timelapse.frames import check_quality, frame_stats
+    from dirtcone.timelapse.frames import QualityThresholds, frame_stats
+    from dirtcone.timelapse.process import check_frame
 
-    frame, ref, mask, stab = scene
-    ref_stats = frame_stats(ref, mask)
+    frame, ref, _, stab = scene
+    ref_stats = frame_stats(stab.coarse(ref), stab.coarse_mask)
 
     def outcome(value):
         shift = value if nuisance == "shake_px" else 1.3
@@ -147,8 +149,9 @@ def test_past_the_failure_point_frames_are_flagged_not_wrong(scene, nuisance, mi
         elif nuisance == "light_gain":
             img = img * value
         img = np.clip(img, 0, 255).astype(np.uint8)
-        reason = check_quality(frame_stats(img, mask), ref_stats)
-        reg = stab.register(img)
+        small = stab.coarse(img)
+        reason, _, coarse_m = check_frame(stab, small, ref_stats, QualityThresholds())
+        reg = stab.register(img, small=small, coarse_matrix=coarse_m)
         if reason is None and reg.ok:
             return None, _error_px(reg.matrix, truth)
         return reason or reg.flag, None

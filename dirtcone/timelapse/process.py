@@ -155,16 +155,34 @@ class Context:
                 f"{self.reference.shape[1]}x{self.reference.shape[0]} px)")
             return None, FrameOutcome(frame, reg, None)
         small = self.stabilizer.coarse(gray)
-        stats = frame_stats(small, self.stats_mask)
-        reason = check_quality(stats, self.reference_stats, self.options.quality)
+        is_reference = frame.path == self.reference_frame.path
+        reason, stats, coarse_m = check_frame(self.stabilizer, small, self.reference_stats,
+                                              self.options.quality, initial=initial,
+                                              is_reference=is_reference)
         if reason is not None:
             return None, FrameOutcome(frame, failed_registration(reason), stats)
-        if frame.path == self.reference_frame.path:
+        if is_reference:
             reg = Registration(matrix=np.eye(3), model="reference", residual_px=0.0,
                                inliers=len(self.stabilizer.patches))
         else:
-            reg = self.stabilizer.register(gray, initial, small=small)
+            reg = self.stabilizer.register(gray, initial, small=small, coarse_matrix=coarse_m)
         return gray, FrameOutcome(frame, reg, stats)
+
+
+def check_frame(stabilizer: Stabilizer, small: np.ndarray, reference_stats: FrameStats,
+                thresholds: QualityThresholds, *, initial: np.ndarray | None = None,
+                is_reference: bool = False
+                ) -> tuple[str | None, FrameStats, np.ndarray | None]:
+    """The quality checks of one frame at its pyramid level ``small``: (reason or None,
+    its statistics, the coarse frame-to-reference estimate or None).
+
+    The checks look at the static region where this frame sees it, moved by the coarse
+    feature estimate (else by ``initial``, the previous frame's matrix): after a large
+    shake the reference's mask would cover sky or ice and fake a low contrast."""
+    coarse_m = None if is_reference else stabilizer.coarse_transform(small)
+    estimate = coarse_m if coarse_m is not None else initial
+    stats = frame_stats(small, stabilizer.coarse_mask_in_frame(estimate))
+    return check_quality(stats, reference_stats, thresholds), stats, coarse_m
 
 
 def _stabilization_row(outcome: FrameOutcome) -> list:

@@ -11,6 +11,7 @@ the origin at the top-left corner of the top-left pixel's centre (OpenCV's conve
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 import os
 import zoneinfo
@@ -129,6 +130,13 @@ class TimelapseSite:
         return (self.base_dir / self.camera.frames).resolve()
 
 
+def _did_you_mean(data, name: str, spelled: str) -> str:
+    """``"; did you mean [camera] instead of [cameras]?"`` when a top-level table of the
+    file is a near miss of ``name``, else ``""``."""
+    close = difflib.get_close_matches(name, [k for k in data if k != name], n=1, cutoff=0.75)
+    return f"; did you mean {spelled} instead of [{close[0]}]?" if close else ""
+
+
 def load_timelapse_site(path: str | os.PathLike, *, require_cones: bool = True
                         ) -> TimelapseSite:
     """Read ``[camera]``, ``[camera.scale]`` and ``[[cones]]`` from a site file
@@ -143,14 +151,18 @@ def timelapse_site_from_mapping(data, *, base_dir: str | os.PathLike = ".",
                                 where: str = "site.toml", source=None,
                                 require_cones: bool = True) -> TimelapseSite:
     """Build a :class:`TimelapseSite` from a parsed site file (other tables ignored)."""
+    hint = _did_you_mean(data, "camera", "[camera]")
     if "camera" not in data:
         raise ConfigError(f"{where}: missing table [camera] (with frames, timestamp, "
-                          f"[camera.scale])")
+                          f"[camera.scale]){hint}")
+    if hint and "frames" not in data["camera"]:  # e.g. [cameras] beside [camera.scale]
+        raise ConfigError(f"{where} [camera]: missing required key 'frames'{hint}")
     camera = from_mapping(CameraConfig, data["camera"], where=f"{where} [camera]")
     cones_data = data.get("cones", [])
     if not isinstance(cones_data, list) or (require_cones and not cones_data):
         raise ConfigError(f"{where}: needs at least one [[cones]] table with name, top_px, "
-                          f"left_base_px and right_base_px")
+                          f"left_base_px and right_base_px"
+                          f"{_did_you_mean(data, 'cones', '[[cones]]')}")
     cones = tuple(from_mapping(ConeConfig, c, where=f"{where} [[cones]] #{i + 1}")
                   for i, c in enumerate(cones_data))
     names = [c.name for c in cones]

@@ -265,6 +265,20 @@ class Stabilizer:
         """The pyramid level of a full-resolution image that feature matching uses."""
         return pyramid_down(image, self.levels)
 
+    def coarse_mask_in_frame(self, matrix: np.ndarray | None) -> np.ndarray:
+        """The static mask at the pyramid level, moved into a frame's own pixels by its
+        frame-to-reference ``matrix`` [full-resolution px] (None: where it lies on the
+        reference), so that the frame checks look at the static scene where this frame
+        sees it, not where the reference did."""
+        if matrix is None:
+            return self.coarse_mask
+        s = np.diag([self.scale, self.scale, 1.0])
+        small_matrix = s @ np.asarray(matrix, np.float64) @ np.linalg.inv(s)
+        h, w = self.coarse_mask.shape
+        return cv2.warpPerspective(self.coarse_mask, small_matrix, (w, h),
+                                   flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                                   borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
     def _select_patches(self, reference: np.ndarray) -> list[tuple[float, float, np.ndarray]]:
         o = self.options
         margin = o.patch_half_px + 3 * o.search_px + 2
@@ -350,14 +364,17 @@ class Stabilizer:
         return dx, dy
 
     def register(self, frame: np.ndarray, initial: np.ndarray | None = None, *,
-                 small: np.ndarray | None = None) -> Registration:
+                 small: np.ndarray | None = None,
+                 coarse_matrix: np.ndarray | None = None) -> Registration:
         """Register one full-resolution grey frame to the reference frame (``small``: its
-        pyramid level, when the caller already has it)."""
+        pyramid level, and ``coarse_matrix``: :meth:`coarse_transform` of it, when the
+        caller already has them)."""
         o = self.options
         if frame.shape[:2] != self.shape:
             return failed_registration(f"size_changed ({frame.shape[1]}x{frame.shape[0]} "
                                        f"vs reference {self.shape[1]}x{self.shape[0]})")
-        m = self.coarse_transform(self.coarse(frame) if small is None else small)
+        m = coarse_matrix if coarse_matrix is not None else self.coarse_transform(
+            self.coarse(frame) if small is None else small)
         search = o.search_px
         if m is None:
             if initial is None or not np.all(np.isfinite(initial)):
