@@ -241,7 +241,7 @@ def memory(work: Path, source: Path) -> dict:
 
 def _truth_matrices(scene: Path) -> dict:
     truth = read_csv(scene / "truth.csv").drop_duplicates("frame").set_index("frame")
-    return {f: truth.loc[f, MATRIX_COLUMNS].to_numpy(float).reshape(3, 3) for f in truth.index}
+    return {f: truth.loc[f, list(MATRIX_COLUMNS)].to_numpy(float).reshape(3, 3) for f in truth.index}
 
 
 def speed_vs_accuracy(scene: Path, repeats: int) -> list[dict]:

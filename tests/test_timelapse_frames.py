@@ -129,6 +129,7 @@ def test_corrupt_and_truncated_files_are_flagged_not_raised(tmp_path):
     assert [f.name for f in frames.frames] == ["ok.jpg"]
     assert frames.unusable[0][0].name == "corrupt.png"
     assert "unreadable" in frames.unusable[0][1]
+    assert str(tmp_path) not in frames.unusable[0][1]  # the file's name, not its path
 
 
 @pytest.fixture(scope="module")

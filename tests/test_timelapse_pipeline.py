@@ -14,6 +14,7 @@ from dirtcone.cli import main as cli_main
 from dirtcone.commands.synth_scene import synth_scene
 from dirtcone.errors import ConfigError, InputDataError
 from dirtcone.timelapse.evaluate import (
+    MATRIX_COLUMNS,
     flag_scores,
     read_csv,
     stabilization_errors,
@@ -204,7 +205,7 @@ def test_stabilize_in_parallel_batches_equals_serial(scene, tracked, tmp_path):
     batched = read_csv(tmp_path / "stabilization.csv").set_index("frame").loc[serial.index]
     assert (batched["flag"] == serial["flag"]).all()
     ok = serial["flag"] == "ok"
-    cols = [f"m{r}{c}" for r in range(3) for c in range(3)]
+    cols = list(MATRIX_COLUMNS)
     assert np.allclose(batched.loc[ok, cols], serial.loc[ok, cols], atol=1e-6)
 
 
@@ -217,7 +218,7 @@ def test_manual_picks_override_validate_and_export(scene, tracked, tmp_path):
     stab = read_csv(tracked / "stabilization.csv").set_index("frame")
     frame = stab.index[stab["flag"] == "ok"][5]
     row = truth[(truth["frame"] == frame) & (truth["cone"] == "cone-1")].iloc[0]
-    m = row[[f"m{r}{c}" for r in range(3) for c in range(3)]].to_numpy(float).reshape(3, 3)
+    m = row[list(MATRIX_COLUMNS)].to_numpy(float).reshape(3, 3)
     top = np.linalg.inv(m) @ [row["top_x_px"], row["top_y_px"], 1.0]
     picked = export[(export["frame"] == frame) & (export["cone"] == "cone-1")
                     & (export["point"] == "top")].iloc[0]

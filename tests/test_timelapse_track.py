@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from dirtcone.timelapse.track import PointTracker, TrackingOptions
+from dirtcone.timelapse.track import PointTracker, TrackingOptions, window_sizes_px
 
 
 @pytest.fixture(scope="module")
@@ -43,3 +43,13 @@ def test_window_mapped_into_the_frame_is_checked(texture):
     shifted[:, :-130] = texture[:, 130:]
     tracker = _tracker(texture, 150.0, 120.0)
     assert tracker.update(shifted, frame_to_ref).flag.startswith("near_image_edge")
+
+
+def test_window_sizes_follow_the_object_within_bounds():
+    o = TrackingOptions()
+    assert window_sizes_px(100.0, o, template_fraction=0.16, search_fraction=0.12) == (16, 12)
+    assert window_sizes_px(10.0, o, template_fraction=0.16, search_fraction=0.12) == (
+        o.min_template_half_px, o.min_search_px)
+    assert window_sizes_px(1e4, o, template_fraction=0.16, search_fraction=0.12) == (
+        o.max_template_half_px, o.max_search_px)
+    assert window_sizes_px(400.0, o, template_fraction=0.04, search_fraction=None) == (16, 16)

@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from dirtcone.timelapse.stabilize import apply_matrix
+from dirtcone.timelapse.stabilize import MATRIX_COLUMNS, apply_matrix
 
-MATRIX_COLUMNS = [f"m{r}{c}" for r in range(3) for c in range(3)]
+__all__ = ["MATRIX_COLUMNS", "flag_scores", "read_csv", "stabilization_errors", "static_grid",
+           "track_errors"]
 
 
 def read_csv(path) -> pd.DataFrame:
@@ -26,8 +27,8 @@ def stabilization_errors(truth: pd.DataFrame, stab: pd.DataFrame, grid: np.ndarr
     truth = truth.drop_duplicates("frame").set_index("frame")
     out = {}
     for _, row in stab[stab["flag"] == "ok"].iterrows():
-        m = row[MATRIX_COLUMNS].to_numpy(float).reshape(3, 3)
-        mt = truth.loc[row["frame"], MATRIX_COLUMNS].to_numpy(float).reshape(3, 3)
+        m = row[list(MATRIX_COLUMNS)].to_numpy(float).reshape(3, 3)
+        mt = truth.loc[row["frame"], list(MATRIX_COLUMNS)].to_numpy(float).reshape(3, 3)
         d = apply_matrix(m, grid) - apply_matrix(mt, grid)
         out[row["frame"]] = float(np.sqrt((d**2).sum(axis=1).mean()))
     return out

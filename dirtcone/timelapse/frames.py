@@ -74,7 +74,10 @@ def exif_datetime_original(path: str | os.PathLike) -> dt.datetime | None:
             exif = img.getexif()
             value = exif.get_ifd(0x8769).get(36867) or exif.get(306)
     except (OSError, SyntaxError, ValueError, UnidentifiedImageError) as exc:
-        raise FrameUnusable("unreadable", f"{Path(path).name}: not an image ({exc})") from None
+        # Flags carry the file's name, not where the folder happens to be.
+        detail = str(exc).replace(str(path), Path(path).name)
+        raise FrameUnusable("unreadable", f"{Path(path).name}: not an image ({detail})"
+                            ) from None
     if not value:
         return None
     try:

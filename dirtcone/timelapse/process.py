@@ -37,6 +37,7 @@ from dirtcone.timelapse.frames import (
 from dirtcone.timelapse.picks import PICK_COLUMNS, Picks, read_picks, write_picks_rows
 from dirtcone.timelapse.site import POINT_NAMES, TimelapseSite
 from dirtcone.timelapse.stabilize import (
+    MATRIX_COLUMNS,
     Registration,
     StabilizationOptions,
     Stabilizer,
@@ -45,6 +46,7 @@ from dirtcone.timelapse.stabilize import (
     failed_registration,
     polygon_mask,
     pyramid_down,
+    pyramid_levels,
 )
 from dirtcone.timelapse.track import (
     ConeTracker,
@@ -52,13 +54,13 @@ from dirtcone.timelapse.track import (
     TrackingOptions,
     height_m,
     ice_level_m,
+    window_sizes_px,
 )
 
 log = logging.getLogger(__name__)
 
-STABILIZATION_COLUMNS = ("time", "frame", "model", *[f"m{r}{c}" for r in range(3)
-                                                      for c in range(3)],
-                         "residual_px", "inliers", "flag")
+STABILIZATION_COLUMNS = ("time", "frame", "model", *MATRIX_COLUMNS, "residual_px", "inliers",
+                         "flag")
 TRACK_COLUMNS = ("time", "frame", "cone", "top_x_px", "top_y_px", "left_x_px", "left_y_px",
                  "right_x_px", "right_y_px", "H_m", "z_ice_m", "quality", "flag")
 SCALE_CHECK_COLUMNS = ("time", "frame", "p0_x_px", "p0_y_px", "p1_x_px", "p1_y_px",
@@ -98,15 +100,7 @@ class Context:
         self.site = site
         self.options = options
         self.reference_frame, self.reference = self._find_reference(frames)
-        shape = self.reference.shape
-        if site.camera.static_mask:
-            mask = polygon_mask(shape, site.camera.static_mask)
-            if not mask.any():
-                raise InputDataError("[camera] static_mask covers no pixel of the reference "
-                                     f"frame ({shape[1]}x{shape[0]} px)", path=site.source)
-        else:
-            mask = default_static_mask(shape, [c.top_px[1] for c in site.cones])
-        self.mask = mask
+        self.mask = mask = self._static_mask(self.reference.shape)
         self.stabilizer = Stabilizer(self.reference, mask, options.stabilization)
         if len(self.stabilizer.patches) < options.stabilization.min_inliers:
             raise InputDataError(
@@ -117,6 +111,24 @@ class Context:
         self.stats_mask = self.stabilizer.coarse_mask
         self.reference_stats = frame_stats(self.stabilizer.coarse(self.reference),
                                            self.stats_mask)
+
+    def _static_mask(self, shape: tuple[int, ...]) -> np.ndarray:
+        site = self.site
+        if not site.camera.static_mask:
+            return default_static_mask(shape, [c.top_px[1] for c in site.cones])
+        mask = polygon_mask(shape, site.camera.static_mask)
+        if not mask.any():
+            raise InputDataError("[camera] static_mask covers no pixel of the reference "
+                                 f"frame ({shape[1]}x{shape[0]} px)", path=site.source)
+        return mask
+
+    def _reference_check(self, gray: np.ndarray) -> str | None:
+        """The absolute frame checks (dark, over-exposed) of a candidate reference, made
+        as every frame's are: on the stabiliser's pyramid level and static region."""
+        levels = pyramid_levels(gray.shape, self.options.stabilization.coarse_size_px)
+        small_mask = pyramid_down(self._static_mask(gray.shape), levels)
+        return check_quality(frame_stats(pyramid_down(gray, levels), small_mask >= 128), None,
+                             self.options.quality)
 
     def _find_reference(self, frames: FrameList) -> tuple[Frame, np.ndarray]:
         wanted = self.site.camera.reference_frame
@@ -132,8 +144,7 @@ class Context:
                     raise InputDataError(f"[camera] reference_frame cannot be used: {exc}",
                                          path=self.site.source) from None
                 continue
-            reason = check_quality(frame_stats(pyramid_down(gray, 2)), None,
-                                   self.options.quality)
+            reason = self._reference_check(gray)
             if reason is None:
                 return frame, gray
             if wanted is not None:
@@ -480,13 +491,13 @@ class NearFieldCheck:
 
     def __init__(self, site: TimelapseSite, reference: np.ndarray, options: TrackingOptions):
         scale = site.camera.scale
-        half = min(options.max_template_half_px,
-                   max(options.min_template_half_px, round(0.04 * scale.distance_px)))
+        # A thin rod: a template of a small fraction of its length, searched as far.
+        half, search = window_sizes_px(scale.distance_px, options, template_fraction=0.04,
+                                       search_fraction=None)
         self.start = scale.points_px
         self.limit_m = scale.max_near_field_shift_m
         self.px_per_m = scale.px_per_m
-        self.trackers = [PointTracker(reference, x, y, template_half_px=half,
-                                      search_px=max(options.min_search_px, half),
+        self.trackers = [PointTracker(reference, x, y, template_half_px=half, search_px=search,
                                       options=options) for x, y in scale.points_px]
 
     def update(self, gray: np.ndarray, matrix: np.ndarray) -> tuple[list, float, str]:

@@ -98,6 +98,10 @@ def failed_registration(flag: str) -> Registration:
                         inliers=0, flag=flag)
 
 
+#: Column names of a 3x3 matrix written row-major in the CSV files (m00 ... m22).
+MATRIX_COLUMNS: tuple[str, ...] = tuple(f"m{r}{c}" for r in range(3) for c in range(3))
+
+
 def apply_matrix(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Map an (N, 2) array of points [px] by a 3x3 homogeneous matrix."""
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)

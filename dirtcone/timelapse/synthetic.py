@@ -30,6 +30,7 @@ import numpy as np
 from dirtcone.errors import ConfigError
 from dirtcone.io import atomic_path, atomic_write
 from dirtcone.provenance import csv_header_lines, provenance
+from dirtcone.timelapse.stabilize import MATRIX_COLUMNS
 
 #: Image scale of the paper's field site at 4608 px width [px/m] (1.5 m rod ~ 1100 px).
 SITE_PX_PER_M_AT_4608 = 733.0
@@ -449,7 +450,7 @@ def render_scene(out_dir: str | os.PathLike, spec: SceneSpec, *, z_ice_m, height
             fh.write(line + "\n")
         writer = csv.writer(fh)
         writer.writerow(["time", "frame", "cone", "expected_flag",
-                         *[f"m{r}{c}" for r in range(3) for c in range(3)],
+                         *MATRIX_COLUMNS,
                          "top_x_px", "top_y_px", "left_x_px", "left_y_px", "right_x_px",
                          "right_y_px", "H_m", "z_ice_m"])
         for row in rows:

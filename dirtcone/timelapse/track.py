@@ -226,6 +226,21 @@ class PointTracker:
         return PointResult(x, y, peak, ratio, fb)
 
 
+def window_sizes_px(length_px: float, options: TrackingOptions, *,
+                    template_fraction: float, search_fraction: float | None
+                    ) -> tuple[int, int]:
+    """Template half-size and search radius [px] for an object ``length_px`` long (a
+    cone's base width, a scale rod), as fractions of it within the options' bounds;
+    ``search_fraction=None``: search as far as the template's half-size."""
+    th = min(options.max_template_half_px,
+             max(options.min_template_half_px, round(template_fraction * length_px)))
+    if search_fraction is None:
+        return th, max(options.min_search_px, th)
+    search = min(options.max_search_px,
+                 max(options.min_search_px, round(search_fraction * length_px)))
+    return th, search
+
+
 class ConeTracker:
     """The three points of one cone."""
 
@@ -233,10 +248,8 @@ class ConeTracker:
                  options: TrackingOptions = TrackingOptions()):
         self.name = name
         width = abs(points["right_base"][0] - points["left_base"][0])
-        th = min(options.max_template_half_px,
-                 max(options.min_template_half_px, round(options.template_fraction * width)))
-        search = min(options.max_search_px,
-                     max(options.min_search_px, round(options.search_fraction * width)))
+        th, search = window_sizes_px(width, options, template_fraction=options.template_fraction,
+                                     search_fraction=options.search_fraction)
         self.points = {p: PointTracker(reference, x, y, template_half_px=th, search_px=search,
                                        options=options)
                        for p, (x, y) in points.items()}
