@@ -74,7 +74,10 @@ def exif_datetime_original(path: str | os.PathLike) -> dt.datetime | None:
             exif = img.getexif()
             value = exif.get_ifd(0x8769).get(36867) or exif.get(306)
     except (OSError, SyntaxError, ValueError, UnidentifiedImageError) as exc:
-        raise FrameUnusable("unreadable", f"{Path(path).name}: not an image ({exc})") from None
+        # Flags carry the file's name, not where the folder happens to be.
+        detail = str(exc).replace(str(path), Path(path).name)
+        raise FrameUnusable("unreadable", f"{Path(path).name}: not an image ({detail})"
+                            ) from None
     if not value:
         return None
     try:
@@ -84,20 +87,23 @@ def exif_datetime_original(path: str | os.PathLike) -> dt.datetime | None:
 
 
 def frame_time(path: Path, timestamp: str, tz: zoneinfo.ZoneInfo) -> dt.datetime:
-    """The UTC time of one frame, from EXIF (``timestamp="exif"``) or the file name."""
+    """The UTC time of one frame, from EXIF (``timestamp="exif"``) or the file name.
+    Raises :class:`FrameUnusable` (``no_timestamp``, or ``unreadable`` for a file that
+    is not an image) when it has none."""
     if timestamp == "exif":
         local = exif_datetime_original(path)
         if local is None:
-            raise InputDataError("no EXIF DateTimeOriginal in this image; set [camera] "
-                                 "timestamp to a strptime pattern of the file names "
-                                 "(e.g. 'IMG_%Y%m%d_%H%M%S')", path=path)
+            raise FrameUnusable("no_timestamp", f"{path.name}: no EXIF DateTimeOriginal in "
+                                "this image; set [camera] timestamp to a strptime pattern "
+                                "of the file names (e.g. 'IMG_%Y%m%d_%H%M%S')")
     else:
         try:
             local = dt.datetime.strptime(path.stem, timestamp)
         except ValueError as exc:
-            raise InputDataError(f"file name does not match [camera] timestamp pattern "
-                                 f"{timestamp!r} ({exc}); rename the file, move it out of "
-                                 f"the frames folder or fix the pattern", path=path) from None
+            raise FrameUnusable("no_timestamp", f"{path.name}: file name does not match "
+                                f"[camera] timestamp pattern {timestamp!r} ({exc}); rename "
+                                "the file, move it out of the frames folder or fix the "
+                                "pattern") from None
     if local.tzinfo is None:
         local = local.replace(tzinfo=tz)
     return local.astimezone(dt.UTC)
@@ -109,7 +115,9 @@ def discover_frames(folder: str | os.PathLike, *, timestamp: str = "exif",
     """All JPEG/PNG/TIFF files of ``folder``, with times, sorted; duplicates dropped.
 
     A gap is an interval longer than 1.5 x ``expected_interval_s`` (default: the median
-    interval). Files whose time cannot be read raise :class:`InputDataError`.
+    interval). Files whose time cannot be read (``no_timestamp``) or that are not images
+    (``unreadable``) are listed in ``unusable`` with the reason; only when no file has a
+    time is it an :class:`InputDataError`.
     """
     folder = Path(folder)
     tz = zoneinfo.ZoneInfo(timezone)
@@ -125,7 +133,10 @@ def discover_frames(folder: str | os.PathLike, *, timestamp: str = "exif",
         except FrameUnusable as exc:
             unusable.append((p, str(exc)))
     if not timed:
-        raise InputDataError("none of the frames in this folder can be read", path=folder)
+        reasons = sorted({why.split(":", 1)[0] for _, why in unusable})
+        raise InputDataError(f"none of the {len(paths)} frames in this folder has a readable "
+                             f"time ({', '.join(reasons)}); the first: {unusable[0][1]}",
+                             path=folder)
     timed.sort(key=lambda tp: (tp[0], tp[1].name))
     frames: list[Frame] = []
     duplicates = []
@@ -149,30 +160,44 @@ def discover_frames(folder: str | os.PathLike, *, timestamp: str = "exif",
 # --------------------------------------------------------------------------- reading
 
 
-def _jpeg_is_truncated(path: Path) -> bool:
-    """A JPEG is complete when its End Of Image marker (FFD9) is in its last bytes."""
-    with open(path, "rb") as fh:
-        fh.seek(0, os.SEEK_END)
-        size = fh.tell()
-        fh.seek(max(0, size - 4096))
-        tail = fh.read()
-    return b"\xff\xd9" not in tail
+def _decode_jpeg_gray(path: Path) -> np.ndarray | None:
+    """Decode a JPEG strictly as 8-bit grey with libjpeg-turbo (simplejpeg): a warning
+    of the decoder (a file cut short, a corrupt or prematurely ended data segment, which
+    OpenCV would decode as grey filler) raises :class:`FrameUnusable`. Returns None when
+    the header is not one libjpeg-turbo's simple API reads (the caller falls back)."""
+    import simplejpeg
+
+    data = path.read_bytes()
+    try:
+        return simplejpeg.decode_jpeg(data, colorspace="GRAY", strict=True)[..., 0]
+    except ValueError as exc:
+        message = str(exc)
+        if "tjDecompressHeader" in message:
+            return None
+        if "premature end" in message.lower():
+            raise FrameUnusable("truncated", f"{path.name}: {message}") from None
+        raise FrameUnusable("unreadable", f"{path.name}: corrupt JPEG data ({message})"
+                            ) from None
 
 
 def read_gray(path: str | os.PathLike) -> np.ndarray:
     """Decode a frame as 8-bit grey (luma only, which is what every later step uses).
 
+    JPEGs are decoded strictly (any decoder warning makes the frame unusable: a file
+    cut short decodes with grey filler otherwise); other formats by OpenCV.
     Raises :class:`FrameUnusable` (``unreadable`` or ``truncated``) for a bad file.
     """
     path = Path(path)
-    if path.suffix.lower() in (".jpg", ".jpeg") and _jpeg_is_truncated(path):
-        raise FrameUnusable("truncated", f"{path.name}: JPEG end marker missing")
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE | cv2.IMREAD_IGNORE_ORIENTATION)
+    img = None
+    if path.suffix.lower() in (".jpg", ".jpeg"):
+        img = _decode_jpeg_gray(path)
+    if img is None:
+        img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE | cv2.IMREAD_IGNORE_ORIENTATION)
     if img is None:
         raise FrameUnusable("unreadable", f"{path.name}: OpenCV cannot decode this file")
     if img.dtype != np.uint8:
         img = cv2.normalize(img, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
-    return img
+    return np.ascontiguousarray(img)
 
 
 # --------------------------------------------------------------------------- quality

@@ -37,6 +37,7 @@ from dirtcone.timelapse.frames import (
 from dirtcone.timelapse.picks import PICK_COLUMNS, Picks, read_picks, write_picks_rows
 from dirtcone.timelapse.site import POINT_NAMES, TimelapseSite
 from dirtcone.timelapse.stabilize import (
+    MATRIX_COLUMNS,
     Registration,
     StabilizationOptions,
     Stabilizer,
@@ -45,6 +46,7 @@ from dirtcone.timelapse.stabilize import (
     failed_registration,
     polygon_mask,
     pyramid_down,
+    pyramid_levels,
 )
 from dirtcone.timelapse.track import (
     ConeTracker,
@@ -52,13 +54,13 @@ from dirtcone.timelapse.track import (
     TrackingOptions,
     height_m,
     ice_level_m,
+    window_sizes_px,
 )
 
 log = logging.getLogger(__name__)
 
-STABILIZATION_COLUMNS = ("time", "frame", "model", *[f"m{r}{c}" for r in range(3)
-                                                      for c in range(3)],
-                         "residual_px", "inliers", "flag")
+STABILIZATION_COLUMNS = ("time", "frame", "model", *MATRIX_COLUMNS, "residual_px", "inliers",
+                         "flag")
 TRACK_COLUMNS = ("time", "frame", "cone", "top_x_px", "top_y_px", "left_x_px", "left_y_px",
                  "right_x_px", "right_y_px", "H_m", "z_ice_m", "quality", "flag")
 SCALE_CHECK_COLUMNS = ("time", "frame", "p0_x_px", "p0_y_px", "p1_x_px", "p1_y_px",
@@ -98,15 +100,7 @@ class Context:
         self.site = site
         self.options = options
         self.reference_frame, self.reference = self._find_reference(frames)
-        shape = self.reference.shape
-        if site.camera.static_mask:
-            mask = polygon_mask(shape, site.camera.static_mask)
-            if not mask.any():
-                raise InputDataError("[camera] static_mask covers no pixel of the reference "
-                                     f"frame ({shape[1]}x{shape[0]} px)", path=site.source)
-        else:
-            mask = default_static_mask(shape, [c.top_px[1] for c in site.cones])
-        self.mask = mask
+        self.mask = mask = self._static_mask(self.reference.shape)
         self.stabilizer = Stabilizer(self.reference, mask, options.stabilization)
         if len(self.stabilizer.patches) < options.stabilization.min_inliers:
             raise InputDataError(
@@ -117,6 +111,24 @@ class Context:
         self.stats_mask = self.stabilizer.coarse_mask
         self.reference_stats = frame_stats(self.stabilizer.coarse(self.reference),
                                            self.stats_mask)
+
+    def _static_mask(self, shape: tuple[int, ...]) -> np.ndarray:
+        site = self.site
+        if not site.camera.static_mask:
+            return default_static_mask(shape, [c.top_px[1] for c in site.cones])
+        mask = polygon_mask(shape, site.camera.static_mask)
+        if not mask.any():
+            raise InputDataError("[camera] static_mask covers no pixel of the reference "
+                                 f"frame ({shape[1]}x{shape[0]} px)", path=site.source)
+        return mask
+
+    def _reference_check(self, gray: np.ndarray) -> str | None:
+        """The absolute frame checks (dark, over-exposed) of a candidate reference, made
+        as every frame's are: on the stabiliser's pyramid level and static region."""
+        levels = pyramid_levels(gray.shape, self.options.stabilization.coarse_size_px)
+        small_mask = pyramid_down(self._static_mask(gray.shape), levels)
+        return check_quality(frame_stats(pyramid_down(gray, levels), small_mask >= 128), None,
+                             self.options.quality)
 
     def _find_reference(self, frames: FrameList) -> tuple[Frame, np.ndarray]:
         wanted = self.site.camera.reference_frame
@@ -132,8 +144,7 @@ class Context:
                     raise InputDataError(f"[camera] reference_frame cannot be used: {exc}",
                                          path=self.site.source) from None
                 continue
-            reason = check_quality(frame_stats(pyramid_down(gray, 2)), None,
-                                   self.options.quality)
+            reason = self._reference_check(gray)
             if reason is None:
                 return frame, gray
             if wanted is not None:
@@ -155,16 +166,34 @@ class Context:
                 f"{self.reference.shape[1]}x{self.reference.shape[0]} px)")
             return None, FrameOutcome(frame, reg, None)
         small = self.stabilizer.coarse(gray)
-        stats = frame_stats(small, self.stats_mask)
-        reason = check_quality(stats, self.reference_stats, self.options.quality)
+        is_reference = frame.path == self.reference_frame.path
+        reason, stats, coarse_m = check_frame(self.stabilizer, small, self.reference_stats,
+                                              self.options.quality, initial=initial,
+                                              is_reference=is_reference)
         if reason is not None:
             return None, FrameOutcome(frame, failed_registration(reason), stats)
-        if frame.path == self.reference_frame.path:
+        if is_reference:
             reg = Registration(matrix=np.eye(3), model="reference", residual_px=0.0,
                                inliers=len(self.stabilizer.patches))
         else:
-            reg = self.stabilizer.register(gray, initial, small=small)
+            reg = self.stabilizer.register(gray, initial, small=small, coarse_matrix=coarse_m)
         return gray, FrameOutcome(frame, reg, stats)
+
+
+def check_frame(stabilizer: Stabilizer, small: np.ndarray, reference_stats: FrameStats,
+                thresholds: QualityThresholds, *, initial: np.ndarray | None = None,
+                is_reference: bool = False
+                ) -> tuple[str | None, FrameStats, np.ndarray | None]:
+    """The quality checks of one frame at its pyramid level ``small``: (reason or None,
+    its statistics, the coarse frame-to-reference estimate or None).
+
+    The checks look at the static region where this frame sees it, moved by the coarse
+    feature estimate (else by ``initial``, the previous frame's matrix): after a large
+    shake the reference's mask would cover sky or ice and fake a low contrast."""
+    coarse_m = None if is_reference else stabilizer.coarse_transform(small)
+    estimate = coarse_m if coarse_m is not None else initial
+    stats = frame_stats(small, stabilizer.coarse_mask_in_frame(estimate))
+    return check_quality(stats, reference_stats, thresholds), stats, coarse_m
 
 
 def _stabilization_row(outcome: FrameOutcome) -> list:
@@ -262,15 +291,20 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
     ``picks`` (``frame,cone,point,x_px,y_px``): picks on the reference frame seed the
     tracker; on other frames they replace the tracked value (``picks_mode="override"``,
     flag ``manual``) or are compared with it (``"validate"``, ``picks_validation.csv``).
+    Picks that match no tracked frame are logged as a warning and listed with the
+    reason in ``picks_unused.csv``.
     """
     if picks_mode not in ("override", "validate"):
         raise InputDataError(f"picks mode must be 'override' or 'validate', got {picks_mode!r}")
     out = Path(out_dir)
     frames = _discover(site)
     ctx = Context(site, frames, options)
+    check_points_inside(site, ctx.reference.shape, ctx.reference_frame.name)
     cone_names = tuple(c.name for c in site.cones)
     manual: Picks = read_picks(picks, cones=cone_names) if picks is not None else {}
     ref_name = ctx.reference_frame.name
+    used_picks = {k for k in manual if k[0] == ref_name}  # they seed the trackers
+    frame_flags: dict[str, str] = {}
     trackers, ref_base_y = {}, {}
     for cone in site.cones:
         points = cone.points()
@@ -303,6 +337,7 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
         for index, frame in enumerate(frames.frames):
             gray, outcome = ctx.process(frame, initial)
             reg = outcome.registration
+            frame_flags[frame.name] = reg.flag
             w_stab.writerow(_stabilization_row(outcome))
             drawn = []
             near_flag = None
@@ -326,6 +361,7 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                     if pick is None or frame.name == ref_name:
                         continue
                     pick_ref = tuple(apply_matrix(reg.matrix, np.array([pick]))[0])
+                    used_picks.add((frame.name, cone.name, p))
                     if picks_mode == "override":
                         xy[p], flags[p] = pick_ref, "ok"
                         trackers[cone.name].points[p].seed(gray, reg.matrix, *pick_ref)
@@ -339,14 +375,9 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                 top, left, right = xy["top"], xy["left_base"], xy["right_base"]
                 h = float(height_m(top[1], left[1], right[1], px_per_m))
                 z = float(ice_level_m(left[1], right[1], ref_base_y[cone.name], px_per_m))
-                bad = [f"{p}: {f}" for p, f in flags.items() if f != "ok"]
-                if near_flag is not None and near_flag.startswith("near_field_shift") \
-                        and not bad:
-                    # H is a difference within the near field: a camera translation
-                    # leaves it (to first order); z_ice takes the whole shift.
+                flag, z_ok = cone_row_flag(flags, near_flag, manual_used=bool(manual_used))
+                if not z_ok:
                     z = math.nan
-                    bad = [f"z_ice: {near_flag}"]
-                flag = "; ".join(bad) if bad else ("manual" if manual_used else "ok")
                 quality = min(r.peak for r in results.values())
                 w_track.writerow([frame.time.isoformat(), frame.name, cone.name,
                                   *[f"{v:.4f}" for v in (*top, *left, *right)],
@@ -371,6 +402,15 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                               for cone in site.cones)
     qa.contact_sheet(thumbs, out / "qa" / "contact_sheet.png")
     qa.write_plots(out)
+    unused = _unused_picks(manual, used_picks, frame_flags, frames)
+    if unused:
+        log.warning("%d manual pick(s) matched no tracked frame and were not used (see "
+                    "picks_unused.csv): %s", len(unused),
+                    "; ".join(f"{f} {c} {p}: {why}" for f, c, p, _, _, why in unused[:5])
+                    + (" ..." if len(unused) > 5 else ""))
+        paths["picks_unused"] = out / "picks_unused.csv"
+        with _csv_out(paths["picks_unused"], record, (*PICK_COLUMNS, "reason")) as w:
+            w.writerows(unused)
     if validation:
         paths["picks_validation"] = out / "picks_validation.csv"
         with _csv_out(paths["picks_validation"], record,
@@ -378,6 +418,67 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                        "tracked_y_px")) as w:
             w.writerows(validation)
     return paths
+
+
+def _unused_picks(manual: Picks, used: set, frame_flags: dict[str, str],
+                  frames: FrameList) -> list[list]:
+    """Picks that matched no tracked frame, each with the reason (a misspelt frame
+    name, a frame that was flagged and not tracked)."""
+    unusable = {path.name: why for path, why in frames.unusable}
+    rows = []
+    for key in sorted(set(manual) - used):
+        name = key[0]
+        if name in unusable:
+            why = f"frame not used ({unusable[name]})"
+        elif name in frame_flags:
+            why = f"frame not tracked ({frame_flags[name]})"
+        else:
+            why = "no frame of that name"
+        rows.append([*key, *manual[key], why])
+    return rows
+
+
+def check_points_inside(site: TimelapseSite, shape: tuple[int, ...], frame_name: str) -> None:
+    """Refuse cone points (and, with ``check_static``, scale points) that lie outside
+    the reference frame: they cannot be tracked, and would give rows of NaN with
+    misleading reasons."""
+    h, w = shape[:2]
+    where = [(f"[[cones]] {c.name!r} {p}_px", xy) for c in site.cones
+             for p, xy in (("top", c.top_px), ("left_base", c.left_base_px),
+                           ("right_base", c.right_base_px))]
+    if site.camera.scale.check_static:
+        where += [(f"[camera.scale] points_px[{i}]", xy)
+                  for i, xy in enumerate(site.camera.scale.points_px)]
+    for what, (x, y) in where:
+        if not (0 <= x <= w - 1 and 0 <= y <= h - 1):
+            raise InputDataError(
+                f"{what} = [{x}, {y}] lies outside the reference frame {frame_name} "
+                f"({w}x{h} px: x in [0, {w - 1}], y in [0, {h - 1}]); give the point in "
+                f"the reference frame's pixels", path=site.source)
+
+
+def cone_row_flag(point_flags: dict[str, str], near_flag: str | None, *,
+                  manual_used: bool = False) -> tuple[str, bool]:
+    """The flag of one cone's row of ``tracks.csv`` and whether its z_ice may be kept.
+
+    The rule (per value): a flagged point (``top: ...``, ``left_base: ...``) is NaN, and
+    so is every value computed from it (H from all three points, z_ice from the two base
+    points); a value-level flag ``z_ice: ...`` makes z_ice NaN. So a row flagged only
+    ``top: ...`` keeps its z_ice. z_ice is flagged ``z_ice: near_field_shift`` when the
+    static scale object shows a camera translation over the limit, and
+    ``z_ice: near_field_unchecked`` when that check could not be made on this frame
+    (``near_flag`` is not ``ok``), whatever the points' own flags are: H is a
+    difference within the near field and a translation leaves it (to first order),
+    z_ice takes the whole shift. ``near_flag`` is None when no check is configured.
+    """
+    parts = [f"{p}: {f}" for p, f in point_flags.items() if f != "ok"]
+    z_ok = all(point_flags.get(p, "ok") == "ok" for p in ("left_base", "right_base"))
+    if near_flag is not None and near_flag != "ok":
+        z_ok = False
+        parts.append("z_ice: " + (near_flag if near_flag.startswith("near_field_shift")
+                                  else f"near_field_unchecked ({near_flag})"))
+    flag = "; ".join(parts) if parts else ("manual" if manual_used else "ok")
+    return flag, z_ok
 
 
 class NearFieldCheck:
@@ -390,13 +491,13 @@ class NearFieldCheck:
 
     def __init__(self, site: TimelapseSite, reference: np.ndarray, options: TrackingOptions):
         scale = site.camera.scale
-        half = min(options.max_template_half_px,
-                   max(options.min_template_half_px, round(0.04 * scale.distance_px)))
+        # A thin rod: a template of a small fraction of its length, searched as far.
+        half, search = window_sizes_px(scale.distance_px, options, template_fraction=0.04,
+                                       search_fraction=None)
         self.start = scale.points_px
         self.limit_m = scale.max_near_field_shift_m
         self.px_per_m = scale.px_per_m
-        self.trackers = [PointTracker(reference, x, y, template_half_px=half,
-                                      search_px=max(options.min_search_px, half),
+        self.trackers = [PointTracker(reference, x, y, template_half_px=half, search_px=search,
                                       options=options) for x, y in scale.points_px]
 
     def update(self, gray: np.ndarray, matrix: np.ndarray) -> tuple[list, float, str]:
