@@ -65,23 +65,28 @@ def entry_from_options(values):
         raise ConfigError(text.replace("required key --", "required option --")) from None
 
 
-def run(args: argparse.Namespace) -> int:
-    from dirtcone.pipeline.cone_job import load_cone_file, run_cone_job
+def entries_from_args(args) -> tuple[list, list[str]]:
+    """The cones the options describe: a --params file (with --cone) and/or options."""
+    from dirtcone.pipeline.cone_job import load_cone_file
 
     overrides = {key: getattr(args, opt) for opt, key in OPTIONS.items()
-                 if getattr(args, opt) is not None}
-    inputs = []
-    if args.params:
-        entries = load_cone_file(args.params, overrides)
-        inputs.append(args.params)
-        if args.cone:
-            entries = [e for e in entries if e.name == args.cone]
-            if not entries:
-                raise ConfigError(f"{args.params}: no cone named {args.cone!r}")
-    else:
+                 if getattr(args, opt, None) is not None}
+    if not args.params:
         if args.cone:
             raise ConfigError("--cone selects a cone of a --params file; give --params")
-        entries = [entry_from_options(overrides)]
+        return [entry_from_options(overrides)], []
+    entries = load_cone_file(args.params, overrides)
+    if args.cone:
+        entries = [e for e in entries if e.name == args.cone]
+        if not entries:
+            raise ConfigError(f"{args.params}: no cone named {args.cone!r}")
+    return entries, [args.params]
+
+
+def run(args: argparse.Namespace) -> int:
+    from dirtcone.pipeline.cone_job import run_cone_job
+
+    entries, inputs = entries_from_args(args)
     results = run_cone_job(entries, args.out, summary_json=args.summary, plot_png=args.plot,
                            inputs=inputs, command=" ".join(["dirtcone", *sys.argv[1:]]),
                            seed=args.seed)

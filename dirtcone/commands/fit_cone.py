@@ -34,23 +34,13 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from dirtcone.commands.cone import entry_from_options
+    from dirtcone.commands.cone import entries_from_args
     from dirtcone.pipeline.cone_fit_job import run_fit_job
-    from dirtcone.pipeline.cone_job import load_cone_file
 
-    overrides = {key: getattr(args, opt) for opt, key in OPTIONS.items()
-                 if getattr(args, opt, None) is not None}
-    inputs = []
-    if args.params:
-        entries = load_cone_file(args.params, overrides)
-        inputs.append(args.params)
-        if args.cone:
-            entries = [e for e in entries if e.name == args.cone]
-        if len(entries) != 1:
-            raise ConfigError(f"{args.params}: choose one cone with --cone NAME")
-        entry = entries[0]
-    else:
-        entry = entry_from_options(overrides)
+    entries, inputs = entries_from_args(args)
+    if len(entries) != 1:
+        raise ConfigError(f"{args.params}: choose one cone with --cone NAME")
+    entry = entries[0]
     fit = run_fit_job(entry, args.obs, FIT_NAMES[args.fit], args.out, plot_png=args.plot,
                       inputs=inputs, command=" ".join(["dirtcone", *sys.argv[1:]]))
     print(f"{fit.name} = {fit.value:.6g} ± {fit.stderr:.3g} (RMSE {fit.rmse_m:.3g} m, "
