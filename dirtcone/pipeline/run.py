@@ -47,7 +47,8 @@ LAB_STAGES = ("lab", "report")
 
 # ----------------------------------------------------------------------------- stages
 
-def stage_track(site_path: str, out: str, config: dict | None = None) -> dict:
+def stage_track(site_path: str, out: str, config: dict | None = None,
+                progress: bool = False) -> dict:
     """Frames -> stabilization.csv, tracks.csv and qa/ (the time-lapse tracker)."""
     from dirtcone.timelapse.process import run_track
     from dirtcone.timelapse.site import timelapse_site_from_mapping
@@ -55,7 +56,7 @@ def stage_track(site_path: str, out: str, config: dict | None = None) -> dict:
     site = load_site_file(site_path)
     tl = timelapse_site_from_mapping(site.timelapse_tables(), base_dir=site.base_dir,
                                      where=site.path.name, source=site.path)
-    paths = run_track(tl, out, command=f"dirtcone run {site_path}")
+    paths = run_track(tl, out, command=f"dirtcone run {site_path}", progress=progress)
     tracks = _read_tracks(Path(out) / "tracks.csv")
     good = np.isfinite(tracks["H_m"])
     return {"n_frames": int(tracks["frame"].nunique()),
@@ -315,14 +316,16 @@ def _tables(site: SiteFile, *names: str) -> dict:
     return out
 
 
-def _stage_tasks(stage: str, site: SiteFile, out: Path, run_info: dict) -> Task:
+def _stage_tasks(stage: str, site: SiteFile, out: Path, run_info: dict,
+                 progress: bool = False) -> Task:
     sp, o = str(site.path), str(out)
     if stage == "track":
         return Task(stage, site.name, stage_track, {
             "site_path": sp, "out": o,
             "config": {**_tables(site, "camera"), "cones": site.timelapse_tables()["cones"]}},
             inputs=_frame_files(site),
-            outputs=[out / "tracks.csv", out / "stabilization.csv"])
+            outputs=[out / "tracks.csv", out / "stabilization.csv"],
+            options={"progress": progress})
     if stage == "weather":
         wfile = site.resolve(site.data.get("weather", {}).get("file", ""))
         return Task(stage, site.name, stage_weather, {
@@ -374,6 +377,11 @@ def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLik
     timings: dict[str, dict[str, float]] = {s.name: {} for s in sites}
     warnings: dict[str, list[str]] = {s.name: [] for s in sites}
     alive = {s.name for s in sites}
+    # per-frame bars only where they can be read: a terminal, one site at a time
+    import sys
+
+    show_progress = (not quiet and sys.stderr.isatty() and workers in (None, 1)
+                     and scheduler is None)
     stages = [st for st in FIELD_STAGES if any(s.kind == "field" for s in sites)] + \
         [st for st in LAB_STAGES if any(s.kind == "lab" for s in sites)]
     stages = [*dict.fromkeys(s for s in stages if s != "report"), "report"]
@@ -390,7 +398,8 @@ def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLik
                     info = {"timings_s": timings[s.name], "failed": {
                         k: v for k, v in result.failed.items() if k.endswith(f"[{s.name}]")},
                         "log": str(log_path), "version": __version__}
-                    tasks.append(_stage_tasks(stage, s, out_of[s.name], info))
+                    tasks.append(_stage_tasks(stage, s, out_of[s.name], info,
+                                              progress=show_progress))
                 res = run_tasks(tasks, ex, cache_dir=out_dir / ".dirtcone" / "cache",
                                 resume=resume, progress=not quiet, description=stage)
                 for r in res:

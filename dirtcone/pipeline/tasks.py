@@ -44,6 +44,8 @@ class Task:
     kwargs: Mapping[str, Any] = field(default_factory=dict)
     inputs: Sequence[str | os.PathLike] = ()     #: files whose contents enter the key
     outputs: Sequence[str | os.PathLike] = ()    #: files the task writes
+    #: keyword arguments that do not change the result (progress display): not in the key
+    options: Mapping[str, Any] = field(default_factory=dict)
 
     @property
     def label(self) -> str:
@@ -136,7 +138,7 @@ def run_tasks(tasks: Iterable[Task], executor: Executor, *, cache_dir: str | os.
                 log.info("%s is current: skipped", task.label)
                 results[i] = TaskResult(task.stage, task.entity, "cached", 0.0, value)
                 continue
-        futures[executor.submit(_call, task.func, dict(task.kwargs))] = i
+        futures[executor.submit(_call, task.func, {**task.kwargs, **task.options})] = i
     show = (sys.stderr.isatty() if progress is None else progress) and bool(futures)
     bar = None
     if show:

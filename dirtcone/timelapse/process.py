@@ -282,8 +282,9 @@ def run_stabilize(site: TimelapseSite, out_dir: str | os.PathLike, *,
 
 def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
               options: ProcessOptions = ProcessOptions(), picks: str | os.PathLike | None = None,
-              picks_mode: str = "override", command: str | None = None) -> dict[str, Path]:
-    """Stabilise and track every frame in one streaming pass.
+              picks_mode: str = "override", command: str | None = None,
+              progress: bool = False) -> dict[str, Path]:
+    """Stabilise and track every frame in one streaming pass (``progress``: a bar on stderr).
 
     Writes ``stabilization.csv``, ``tracks.csv``, ``point_quality.csv``,
     ``picks_export.csv`` (the tracked points in each frame's own pixels, for correction;
@@ -334,7 +335,13 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
         w_scale = (stack.enter_context(_csv_out(paths["scale_check"], record,
                                                 SCALE_CHECK_COLUMNS))
                    if near is not None else None)
-        for index, frame in enumerate(frames.frames):
+        frame_iter = enumerate(frames.frames)
+        if progress:
+            from tqdm import tqdm
+
+            frame_iter = tqdm(frame_iter, total=len(frames.frames), desc="frames",
+                              unit="frame", leave=False)
+        for index, frame in frame_iter:
             gray, outcome = ctx.process(frame, initial)
             reg = outcome.registration
             frame_flags[frame.name] = reg.flag
