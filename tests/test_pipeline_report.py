@@ -49,3 +49,12 @@ def test_report_in_headless_chromium(tmp_path):
     path = _report(tmp_path)
     assert images_loaded(path, n_expected=2)
     assert screenshot(path, tmp_path / "report.png").stat().st_size > 20_000
+
+
+def test_heat_evidence_2d_against_1d():
+    from dirtcone.pipeline.field_report import centre_flux_2d_over_1d
+
+    wide = centre_flux_2d_over_1d(1.0, 0.02, 40.0, 0.02)     # R0 = 50 e_t0: 1D holds
+    narrow = centre_flux_2d_over_1d(0.06, 0.03, 36.0, 0.02)  # the FreeFem case: it does not
+    assert wide == pytest.approx(1.0, abs=2e-3)
+    assert narrow > 1.05

@@ -90,7 +90,8 @@ def test_field_run_writes_every_output_with_its_contract(field_run):
     assert html.count("data:image/png;base64,") >= 5
     for title in ("Cones: H against z_ice", "Ice lowering and the melt fit",
                   "Station: radiation, temperature, wind", "Tracked points on frames",
-                  "Stabilisation residuals", "Why this model", "Time spent"):
+                  "Stabilisation residuals", "Why this model", "Time spent",
+                  "2D/1D flux at centre"):
         assert title in html
     assert list((out / "logs").glob("run-*.log"))
 

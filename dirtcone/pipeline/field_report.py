@@ -241,14 +241,24 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
         why.text.append("Camera motion model per frame, the simplest that the static points "
                         "support (chosen by BIC): " + ", ".join(
                             f"{k}: {v} frames" for k, v in counts.items()) + ".")
+    heat_rows = []
     for name, c in cones.items():
         p = c.get("params", {})
-        if p.get("R0_m") and p.get("e_t0_m"):
-            why.text.append(
-                f"{name}: heat treated as 1D through the layer (Eqs. 2, 7, 8): e_t0/R0 = "
-                f"{p['e_t0_m'] / p['R0_m']:.2f}, e_t0/delta = {p['e_t0_m'] / p['delta_m']:.2f}"
-                f"; the 1D form holds where the pile is wide against its thickness "
-                f"(R0 >> e_t0) and, in the cone regime, where e_s << h/tan(theta).")
+        if p.get("R0_m") and p.get("e_t0_m") and p.get("theta0_deg"):
+            ratio = centre_flux_2d_over_1d(p["R0_m"], p["e_t0_m"], p["theta0_deg"],
+                                           p["delta_m"])
+            heat_rows.append([name, round(p["e_t0_m"] / p["R0_m"], 3),
+                              round(p["e_t0_m"] / p["delta_m"], 3),
+                              None if ratio is None else round(ratio, 4)])
+    if heat_rows:
+        why.text.append(
+            "Heat: the cone model treats conduction through the dirt as 1D (Eqs. 2, 7, 8). "
+            "The evidence: a 2D finite-element solve of each initial pile's cross-section "
+            "(the simulator's mesh-following heat solver) against the 1D flux "
+            "h_eff dT/(1 + Bi) at the pile's centre. A ratio near 1 says 1D suffices for the "
+            "transition; in the cone regime the 1D form needs e_s << h/tan(theta).")
+        why.tables.append(Table(["cone", "e_t0/R0", "e_t0/delta", "2D/1D flux at centre"],
+                                heat_rows))
     if why.text or why.tables:
         sections.append(why)
     timing_rows = [[k, v] for k, v in run_info.get("timings_s", {}).items()]
@@ -262,6 +272,24 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
         else (site.report.title or f"Lab report: {site.name}")
     return write_report(out / "report.html", sections, title=title, warnings=warnings,
                         errors=errors)
+
+
+def centre_flux_2d_over_1d(R0_m: float, e_t0_m: float, theta0_deg: float,
+                           delta_m: float) -> float | None:
+    """2D (cross-section) over 1D heat flux into the ice at the centre of a flat pile."""
+    from dirtcone.errors import DirtconeError
+    from dirtcone.model.dem.heat import HeatParams, solve_layer_heat
+
+    try:
+        hp = HeatParams(lambda_W_mK=delta_m * 10.0, h_eff_W_m2K=10.0, T_air_C=10.0)
+        x = np.linspace(-1.5 * R0_m, 1.5 * R0_m, 601)
+        top = np.clip(np.minimum(e_t0_m, (R0_m - np.abs(x)) *
+                                 math.tan(math.radians(theta0_deg))), 0.0, None)
+        sol = solve_layer_heat(x, np.zeros_like(x), top, hp, n_layers=24)
+    except DirtconeError:
+        return None
+    j_1d = hp.bare_flux_W_m2 / (1.0 + e_t0_m / delta_m)
+    return float(np.interp(0.0, sol.x_m, sol.j_c_W_m2) / j_1d)
 
 
 def _cm(v):
