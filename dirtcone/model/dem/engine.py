@@ -176,6 +176,7 @@ class GrainSystem:
         self.fy = np.zeros(n)
         self.tq = np.zeros(n)
         self._info = np.zeros(4)
+        self._left = None          # the state (and parameters) the last run left behind
         self.steps_done = 0
         self.time_s = 0.0
 
@@ -279,12 +280,39 @@ class GrainSystem:
         return float((self.m[mob] * self.y[mob]).sum() / self.m[mob].sum())
 
     # -- stepping --------------------------------------------------------------------
+    def _state_arrays(self, par: np.ndarray) -> tuple[np.ndarray, ...]:
+        """What the forces depend on (``fixed_vy`` excepted, see :meth:`run`)."""
+        p = par.copy()
+        p[K.KE_LIMIT] = 0.0
+        return (self.x, self.y, self.vx, self.vy, self.w, self.phi, self.r, self.m,
+                self.mobile, self.hx, self.hy, self.whx, self.why, self.dim_ca, self.dim_cb,
+                self.dim_damp, p)
+
+    def _unchanged_since_last_run(self, par: np.ndarray) -> bool:
+        if self._left is None:
+            return False
+        now = self._state_arrays(par)
+        return len(now) == len(self._left) and all(
+            a.shape == b.shape and np.array_equal(a, b) for a, b in zip(now, self._left,
+                                                                        strict=True))
+
     def run(self, n_steps: int, dt_s: float, *, force_dt: bool = False,
             check_every: int = 1000, blowup_factor: float = 10.0) -> RunInfo:
-        """Advance ``n_steps`` steps of ``dt_s``; raise on an unstable step or blow-up."""
+        """Advance ``n_steps`` steps of ``dt_s``; raise on an unstable step or blow-up.
+
+        Consecutive calls continue one trajectory exactly (the forces of the last step are
+        kept) as long as nothing but ``fixed_vy`` was changed in between; a change of
+        positions, velocities, histories, grains or contact law is detected (the state is
+        compared with the one the last call left) and the neighbour list and forces are
+        then rebuilt at entry. A new ``fixed_vy`` acts from the next force evaluation on,
+        as a speed change at the step boundary would.
+        """
         self.check_time_step(dt_s, force=force_dt)
         ke_limit = blowup_factor * self.energy_scale_J()
         par = self._par(ke_limit)
+        recompute = not self._unchanged_since_last_run(par)
+        if recompute:
+            self._info[3] = 0.0            # rebuild the list (histories are carried over)
         rebuilds0 = self._info[0]
         self._info[2] = 0.0
         status, done = K.run_steps(
@@ -294,7 +322,9 @@ class GrainSystem:
             self.nn, self.hx, self.hy, self._nbr_old, self._nn_old, self._hx_old,
             self._hy_old, self.x_ref, self.y_ref, self.whx, self.why, self.dim_a,
             self.dim_b, self.dim_ca, self.dim_cb, self.dim_damp, self.fx, self.fy, self.tq,
-            max(1, int(check_every)), self._info)
+            max(1, int(check_every)), self._info, recompute)
+        self._left = (tuple(a.copy() for a in self._state_arrays(par))
+                      if status == K.STATUS_OK else None)
         self.steps_done += int(done)
         self.time_s += int(done) * dt_s
         if status == K.STATUS_BLOWUP:

@@ -362,12 +362,19 @@ def kinetic_energy(vx, vy, w, m, inertia, mobile):
 @njit(cache=True, error_model="numpy", fastmath=True)
 def run_steps(n_steps, dt, x, y, vx, vy, w, phi, r, m, inertia, mobile, partner, fixed_vy, par,
               nbr, nn, hx, hy, nbr_old, nn_old, hx_old, hy_old, x_ref, y_ref, whx, why,
-              dim_a, dim_b, dim_ca, dim_cb, dim_damp, fx, fy, tq, check_every, info):
+              dim_a, dim_b, dim_ca, dim_cb, dim_damp, fx, fy, tq, check_every, info,
+              recompute):
     """Advance ``n_steps`` velocity-Verlet steps; return ``(status, steps_done)``.
 
     ``info`` (float64[4]) receives: neighbour rebuilds, last kinetic energy, max kinetic
-    energy seen, 0. Forces are recomputed at entry without updating histories (as LAMMPS'
-    setup), so a run split in chunks follows the same trajectory as one run.
+    energy seen, and 1 once the neighbour list is built (set it to 0 to force a rebuild).
+
+    ``recompute``: recompute ``fx, fy, tq`` at entry (without updating histories, as
+    LAMMPS' setup) from the full-step velocities. Pass False when the state is exactly
+    the one the previous call left: its forces (computed, as every step's, from the
+    half-step velocities in the dashpots) are then reused, and a run split in chunks
+    follows the one-call trajectory bit for bit. Recomputing them instead gives every call
+    boundary a different damping kick (with dashpots, a visibly different trajectory).
     """
     n = x.shape[0]
     lx = par[LX]
@@ -385,8 +392,9 @@ def run_steps(n_steps, dt, x, y, vx, vy, w, phi, r, m, inertia, mobile, partner,
             return st, 0
         info[0] += 1.0
         info[3] = 1.0
-    compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx, why,
-                   dim_a, dim_b, dim_ca, dim_cb, dim_damp, fx, fy, tq, dt, False)
+    if recompute:
+        compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx, why,
+                       dim_a, dim_b, dim_ca, dim_cb, dim_damp, fx, fy, tq, dt, False)
     hdt = 0.5 * dt
     kick_v = np.empty(n)
     kick_w = np.empty(n)
