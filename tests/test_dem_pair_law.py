@@ -3,7 +3,10 @@ disk-on-disk rolling) and the continuity of a run split in chunks."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
+import pytest
 
 from dirtcone.model.dem.engine import ContactLaw, GrainSystem, disk_mass_kg
 
@@ -60,3 +63,116 @@ def test_an_outside_change_of_the_state_is_seen_by_the_next_call():
     a.run(1, 5e-7)
     b.run(1, 5e-7)
     assert abs(b.vx[0] - a.vx[0]) > 1e-6       # the new overlaps acted in the first step
+
+
+LAW_SLIDE = ContactLaw(k_n_N_m=1e3, k_t_N_m=285.0, mu=0.1, gamma_n_N_s_m=0.01,
+                       gamma_t_N_s_m=0.005, clamp_normal=True)
+
+
+def _angular_momentum(s):
+    m = s.m
+    xc, yc = (m * s.x).sum() / m.sum(), (m * s.y).sum() / m.sum()
+    return float((m * ((s.x - xc) * s.vy - (s.y - yc) * s.vx)).sum()
+                 + (s.inertia * s.w).sum())
+
+
+def test_oblique_two_disk_collision_gives_the_coulomb_impulse_and_spin():
+    """Gross sliding all through the contact (v_t / v_n = 2 > 3 mu (1 + e) = 0.42 for equal
+    disks): tangential impulse = mu x normal impulse, each disk spins at J_t r / I (both
+    the same way, against the sliding), and angular momentum is conserved."""
+    r = np.array([R, R])
+    m = disk_mass_kg(r, RHO_A)
+    vn, vt = 0.05, 0.1
+    s = GrainSystem([0.01, 0.01 + 2 * R + 1e-7], [0.01, 0.01], r, m, LAW_SLIDE,
+                    box_width_m=0.05, gravity_m_s2=(0.0, 0.0), vx_m_s=[vn, 0.0],
+                    vy_m_s=[vt, 0.0])
+    l0 = _angular_momentum(s)
+    dt = 2e-8
+    jn = jt = 0.0
+    touched = False
+    for _ in range(20000):
+        s.run(1, dt, check_every=1)
+        dx, dy = s.x[1] - s.x[0], s.y[1] - s.y[0]
+        d = np.hypot(dx, dy)
+        nx, ny = dx / d, dy / d
+        f = (s.fx[1] * nx + s.fy[1] * ny, s.fy[1] * nx - s.fx[1] * ny)  # on disk 1
+        jn += f[0] * dt
+        jt += f[1] * dt
+        touched |= d < 2 * R
+        if touched and d > 2 * R + 1e-7:
+            break
+    assert touched and d > 2 * R
+    assert jn > 0.6 * m[0] * vn                # J_n = (1 + e) m v_n / 2, e ~ 0.4
+    assert jt == pytest.approx(LAW_SLIDE.mu * jn, rel=5e-3)   # disk 1 dragged along +t
+    omega = jt * R / s.inertia[0]
+    np.testing.assert_allclose(s.w, [-omega, -omega], rtol=5e-3)
+    # to the torque arm r_i (not r_i - overlap / 2): ~1e-3 here; a flipped torque gives 4
+    assert abs(_angular_momentum(s) - l0) < 1e-2 * s.inertia[0] * omega
+
+
+@pytest.mark.parametrize("fixed_first", [True, False])
+@pytest.mark.parametrize("spin,sliding", [(4000.0, True), (-4000.0, True), (0.5, False)])
+def test_spinning_disk_on_a_fixed_grain_feels_mu_F_n_when_sliding(fixed_first, spin,
+                                                                 sliding):
+    """A disk pressed on a fixed grain below it, spinning: the friction at the contact is
+    ``mu F_n`` against the contact point's motion (``omega r`` along x) while it slides,
+    and less while the spring holds it; its torque opposes the spin."""
+    law = dataclasses.replace(LAW_SLIDE, mu=0.3)
+    overlap = 2e-6
+    xs = [0.01, 0.01]
+    ys = [0.01, 0.01 + 2 * R - overlap]
+    mobile = [False, True]
+    if not fixed_first:
+        xs, ys, mobile = xs[::-1], ys[::-1], mobile[::-1]
+    r = np.array([R, R])
+    s = GrainSystem(xs, ys, r, disk_mass_kg(r, RHO_A), law, box_width_m=0.05,
+                    gravity_m_s2=(0.0, 0.0), mobile=mobile,
+                    omega_rad_s=[spin if mob else 0.0 for mob in mobile])
+    i = int(np.flatnonzero(mobile)[0])
+    j = 1 - i
+    s.run(3, 1e-8)
+    dx, dy = s.x[i] - s.x[j], s.y[i] - s.y[j]
+    d = np.hypot(dx, dy)
+    nx, ny = dx / d, dy / d
+    fn = s.fx[i] * nx + s.fy[i] * ny
+    ft = s.fy[i] * nx - s.fx[i] * ny          # along t = (-ny, nx), i.e. -x here
+    assert fn == pytest.approx(law.k_n_N_m * (2 * R - d), rel=1e-2)
+    if sliding:
+        assert abs(ft) == pytest.approx(law.mu * fn, rel=1e-9)
+        # the contact point (bottom of the disk) moves at +omega r along x: friction -x
+        assert np.sign(-ft) == -np.sign(spin)
+        assert s.tq[i] == pytest.approx(-np.sign(spin) * law.mu * fn * R, rel=1e-6)
+    else:
+        assert 0 < abs(ft) < 0.5 * law.mu * fn
+        assert np.sign(s.tq[i]) == -np.sign(spin)
+
+
+def test_disk_rolls_off_a_fixed_disk_without_slipping():
+    """A disk released near the top of a fixed disk of the same size rolls down it:
+    ``v^2 = 4/3 g (R_i + R_j) (1 - cos theta)`` (rolling disk, I = m r^2 / 2) and its
+    contact point is at rest, ``omega r = v`` (here clockwise), until theta ~ 35 deg."""
+    law = ContactLaw(k_n_N_m=1e3, k_t_N_m=285.0, mu=0.9, gamma_n_N_s_m=0.01,
+                     gamma_t_N_s_m=0.005, clamp_normal=True)
+    g = 10.0
+    r = np.array([R, R])
+    m = disk_mass_kg(r, RHO_A)
+    lever = 2 * R - m[1] * g / law.k_n_N_m
+    th0 = 0.03
+    s = GrainSystem([0.01, 0.01 + lever * np.sin(th0)], [0.01, 0.01 + lever * np.cos(th0)],
+                    r, m, law, box_width_m=0.05, gravity_m_s2=(0.0, -g),
+                    mobile=[False, True])
+    checked = 0
+    for _ in range(400):
+        s.run(500, 5e-7)
+        th = np.arctan2(s.x[1] - s.x[0], s.y[1] - s.y[0])
+        if th < 0.15:
+            continue
+        if th > 0.6:
+            break
+        v2 = s.vx[1] ** 2 + s.vy[1] ** 2
+        lev = np.hypot(s.x[1] - s.x[0], s.y[1] - s.y[0])
+        expected = 4 / 3 * g * lev * (np.cos(th0) - np.cos(th))
+        assert v2 == pytest.approx(expected, rel=1e-2)
+        assert -s.w[1] * R == pytest.approx(np.sqrt(v2), rel=1e-2)
+        checked += 1
+    assert checked >= 3
