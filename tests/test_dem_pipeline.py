@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import json
+import warnings
 
 import pytest
 import xarray as xr
 
 from dirtcone.cli import main
-from dirtcone.errors import ConfigError
+from dirtcone.errors import ConfigError, DirtconeWarning
 from dirtcone.pipeline.simulate_job import (
     SUMMARY_KEYS,
     attach_cone_model_fit,
@@ -53,6 +54,21 @@ def test_config_file_overrides_preset_and_names_bad_keys(tmp_path):
     cfg = resolve_config(preset_name="paper", mu=0.3, seed=5)
     assert cfg.contact.mu == 0.3 and cfg.run.seed == 5
     assert cfg.run.dt_s == 5e-7 and cfg.contact.gamma_n_N_s_m == 0.01   # Table S-I
+
+
+def test_implausible_friction_is_warned_about_and_non_finite_refused(tmp_path):
+    p = tmp_path / "mu.toml"
+    p.write_text('preset = "demo"\n[contact]\nmu = 7.0\n')
+    with pytest.warns(DirtconeWarning, match=r"mu = 7 .*contact\.mu"):
+        load_simulation_config(p)
+    with pytest.warns(DirtconeWarning, match="mu = 2"):
+        resolve_config(preset_name="demo", mu=2.0)
+    p.write_text('preset = "demo"\n[contact]\nmu = nan\n')
+    with pytest.raises(ConfigError, match=r"contact\.mu"):
+        load_simulation_config(p)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DirtconeWarning)
+        resolve_config(preset_name="demo", mu=1.0)          # plausible: silent
 
 
 def test_simulate_cli_writes_outputs_with_summary_keys(tmp_path, capsys):

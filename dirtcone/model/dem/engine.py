@@ -17,15 +17,20 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
-from dirtcone.errors import ModelDomainError
+from dirtcone.errors import DirtconeWarning, ModelDomainError
 from dirtcone.model.dem import kernels as K
 
 #: Largest allowed ``dt / T_min`` (T_min: shortest contact or dimer-spring period).
 SAFE_FRACTION = 1.0 / 20.0
+
+#: Friction coefficients above this get a :class:`DirtconeWarning` (granular materials
+#: lie in 0.1-1; the paper studies 0.3 and 0.6).
+MU_WARN_ABOVE = 1.5
 
 
 class DEMBlowUpError(ModelDomainError):
@@ -58,8 +63,15 @@ class ContactLaw:
             if not getattr(self, name) > 0:
                 raise ModelDomainError(f"contact law: {name} must be > 0, got "
                                        f"{getattr(self, name)}")
-        if self.mu < 0:
-            raise ModelDomainError(f"contact law: mu must be >= 0, got {self.mu}")
+        if not (math.isfinite(self.mu) and self.mu >= 0):
+            raise ModelDomainError(f"contact law: mu must be a finite number >= 0, got "
+                                   f"{self.mu}")
+        if self.mu > MU_WARN_ABOVE:
+            warnings.warn(
+                f"contact law: mu = {self.mu:g} is above {MU_WARN_ABOVE:g}; granular friction "
+                f"coefficients lie in 0.1-1 (the paper studies 0.3 and 0.6) and at such mu "
+                f"every contact sticks: check the friction coefficient (contact.mu)",
+                DirtconeWarning, stacklevel=3)
 
 
 @dataclass

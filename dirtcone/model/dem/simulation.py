@@ -90,11 +90,13 @@ class ContactConfig:
         _req(self.k_t_over_k_n > 0, "contact.k_t_over_k_n", "must be > 0")
         _req(self.gamma_n_N_s_m >= 0 and self.gamma_t_N_s_m >= 0, "contact.gamma_*",
              "must be >= 0")
-        _req(self.mu >= 0, "contact.mu", "must be >= 0")
+        _req(math.isfinite(self.mu) and self.mu >= 0, "contact.mu", "must be a finite "
+             "number >= 0 (above 1.5 a DirtconeWarning says it is implausible)")
         _req(self.dimer_cohesion_N >= 0, "contact.dimer_cohesion_N", "must be >= 0")
         _req(self.dimer_damping_ratio >= 0, "contact.dimer_damping_ratio", "must be >= 0")
         _req(self.dimer_rotational_spring_N_m_rad >= 0,
              "contact.dimer_rotational_spring_N_m_rad", "must be >= 0")
+        self.law()                  # the contact law's own checks (and its mu warning)
 
     def law(self) -> ContactLaw:
         return ContactLaw(k_n_N_m=self.k_n_N_m, k_t_N_m=self.k_t_over_k_n * self.k_n_N_m,
