@@ -334,6 +334,9 @@ class SimulationResult:
     n_steps: int = 0
     wall_s: float = 0.0
     kernel_s: float = 0.0
+    #: steps of the final system timed in ``kernel_s`` (``n_steps`` also counts the
+    #: untimed settling in the walled box, a different grain count)
+    kernel_steps: int = 0
     heat_s: float = 0.0
     theta0_deg: float = math.nan
     e_t0_measured_m: float = math.nan
@@ -343,7 +346,9 @@ class SimulationResult:
 
     @property
     def particle_steps_per_s(self) -> float:
-        return self.n_grains * self.n_steps / self.kernel_s if self.kernel_s else math.nan
+        """Grain-steps of the DEM kernel per second of its calls (the heat solves, the
+        profiles and the building of the pile excluded)."""
+        return self.n_grains * self.kernel_steps / self.kernel_s if self.kernel_s else math.nan
 
 
 ProgressFn = Callable[[float, str], None]
@@ -471,7 +476,7 @@ def run_cone(cfg: SimulationConfig, *, progress: ProgressFn | None = None,
     # -- settling of the cut pile: ice still
     t0 = time.perf_counter()
     settled = _settle(system, cfg, run.settle_max_steps // 2)
-    kernel_s = time.perf_counter() - t_start
+    kernel_s = time.perf_counter() - t0
     y_ice, y_top = profiles()
     res.theta0_deg = pile_side_angle_deg(xg, y_ice, y_top)
     res.e_t0_measured_m = float((y_top - y_ice).max())
@@ -543,6 +548,7 @@ def run_cone(cfg: SimulationConfig, *, progress: ProgressFn | None = None,
                 break
     res.n_steps = steps_settle + update * th.update_every_steps
     res.kernel_s = kernel_s
+    res.kernel_steps = settled + update * th.update_every_steps
     res.heat_s = heat_s
     res.max_inertial_number = max_inertial if res.series["time_s"][1:] else math.nan
     res.final_com_height_m = system.centre_of_mass_y_m()
@@ -577,7 +583,7 @@ def run_lammps_pile(cfg: SimulationConfig, *, progress: ProgressFn | None = None
         if progress:
             progress(done / steps, f"step {done}: KE = {res.series['kinetic_energy_J'][-1]:.3e}"
                                    f" J, com_y = {res.series['com_height_m'][-1]:.5e} m")
-    res.n_steps = steps
+    res.n_steps = res.kernel_steps = steps
     res.kernel_s = kernel_s
     res.final_com_height_m = system.centre_of_mass_y_m()
     res.final_kinetic_energy_J = system.translational_kinetic_energy_J()
