@@ -128,6 +128,36 @@ def test_sweep_runs_each_combination_through_the_executor(tmp_path):
     assert (tmp_path / "sw" / "sweep.csv").read_text().startswith("# ")
 
 
+@pytest.mark.parametrize("stop", [False, True])
+def test_sweep_records_any_failure_and_stop_on_error_stops_submitting(tmp_path, monkeypatch,
+                                                                       stop):
+    import dirtcone.pipeline.simulate_job as job
+
+    calls = []
+
+    def fake_job(cfg, out, **kw):
+        calls.append(cfg.contact.mu)
+        if cfg.contact.mu == 0.3:
+            raise RuntimeError("a bug in the run")
+        return {"n_grains": 1}
+
+    monkeypatch.setattr(job, "run_simulation_job", fake_job)
+    p = tmp_path / "sweep.toml"
+    p.write_text('preset = "demo"\n[sweep]\nmu = [0.3, 0.6, 0.9]\n'
+                 f"stop_on_error = {'true' if stop else 'false'}\n")
+    res = job.run_sweep(p, tmp_path / "sw")
+    rec = json.loads((tmp_path / "sw" / "sweep.json").read_text())["runs"]
+    assert [r["name"] for r in rec] == [r["name"] for r in res] and len(rec) == 3
+    assert not rec[0]["ok"] and "RuntimeError: a bug in the run" in rec[0]["error"]
+    if stop:
+        assert calls == [0.3]                        # the serial executor ran no other
+        assert [r["ok"] for r in rec[1:]] == [False, False]
+        assert all("not run: stop_on_error" in r["error"] for r in rec[1:])
+    else:
+        assert calls == [0.3, 0.6, 0.9]
+        assert [r["ok"] for r in rec[1:]] == [True, True]
+
+
 def test_cone_model_link_stores_a_fit():
     s = attach_cone_model_fit({"A": 0.6}, {"theta_deg": 26.0, "H_model_m": [0.0, 1e-3]})
     assert s["cone_model_fit"] == {"theta_deg": 26.0, "H_model_m": [0.0, 1e-3]}

@@ -427,6 +427,8 @@ def sweep_configs(base: SimulationConfig, spec: SweepSpec) -> list[tuple[str, Si
 
 def _sweep_task(name: str, cfg: SimulationConfig, out_dir: str, max_wall_s: float | None,
                 command: str | None) -> dict[str, Any]:
+    """One run of a sweep; a failure of any kind is recorded, not raised (so that the
+    sweep still writes sweep.json for the others)."""
     try:
         summary = run_simulation_job(cfg, Path(out_dir) / name, command=command,
                                      max_wall_s=max_wall_s)
@@ -434,12 +436,28 @@ def _sweep_task(name: str, cfg: SimulationConfig, out_dir: str, max_wall_s: floa
                 **{k: summary.get(k) for k in SUMMARY_KEYS}}
     except DirtconeError as exc:
         return {"name": name, "ok": False, "error": str(exc)}
+    except Exception as exc:  # a bug in one run must not lose the whole sweep
+        log.exception("sweep: %s raised", name)
+        return {"name": name, "ok": False, "error": f"{type(exc).__name__}: {exc}"}
+
+
+def _collect(fut, name: str) -> dict[str, Any]:
+    try:
+        return fut.result()
+    except Exception as exc:  # e.g. a worker process that died
+        return {"name": name, "ok": False, "error": f"{type(exc).__name__}: {exc}"}
 
 
 def run_sweep(sweep_path: str | os.PathLike, out_dir: str | os.PathLike, *,
               workers: int | None = None, scheduler: str | None = None,
               command: str | None = None) -> list[dict[str, Any]]:
-    """Run every combination through the executor; write DIR/sweep.json and sweep.csv."""
+    """Run every combination through the executor; write DIR/sweep.json and sweep.csv.
+
+    With ``stop_on_error`` the runs are submitted only as workers free up (one at a time
+    with the serial executor; all at once on a Dask cluster, whose size is not known
+    here), and after the first failure the runs not yet started are cancelled. Every run
+    has a record in sweep.json: its summary keys, its error, or why it was not run.
+    """
     from dirtcone.executors import make_executor
 
     base, spec = load_sweep(sweep_path)
@@ -447,14 +465,27 @@ def run_sweep(sweep_path: str | os.PathLike, out_dir: str | os.PathLike, *,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     results: list[dict[str, Any]] = []
+    window = len(runs)
+    if spec.stop_on_error and scheduler is None:
+        window = max(1, workers or 1)
     with make_executor(workers=workers, scheduler=scheduler) as ex:
-        futures = [ex.submit(_sweep_task, name, cfg, str(out), spec.max_wall_s, command)
-                   for name, cfg in runs]
-        for (name, _), fut in zip(runs, futures, strict=True):
-            rec = fut.result()
+        futures: dict[int, Any] = {}
+        for i, (name, _) in enumerate(runs):
+            for j in range(len(futures) + len(results), min(i + window, len(runs))):
+                futures[j] = ex.submit(_sweep_task, runs[j][0], runs[j][1], str(out),
+                                       spec.max_wall_s, command)
+            rec = _collect(futures.pop(i), name)
             results.append(rec)
             log.info("sweep: %s %s", name, "ok" if rec["ok"] else f"FAILED: {rec['error']}")
             if not rec["ok"] and spec.stop_on_error:
+                for j in range(i + 1, len(runs)):
+                    fut = futures.get(j)
+                    if fut is None or fut.cancel():
+                        why = f"not run: stop_on_error after {name} failed"
+                    else:
+                        why = (f"already running when {name} failed (stop_on_error): its "
+                               f"result was not collected")
+                    results.append({"name": runs[j][0], "ok": False, "error": why})
                 break
     prov = provenance(config={"base": to_mapping(base), "sweep": to_mapping(spec)},
                       inputs=[sweep_path], command=command)
