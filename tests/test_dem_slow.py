@@ -3,10 +3,13 @@
 The paper's numbers (suppl., friction study): theta0 = 31 +- 2 deg at mu = 0.3 and
 36 +- 2 deg at mu = 0.6; cone angle 19 +- 2 and 26 +- 2 deg; A = 0.6 +- 0.1. Measured here
 (see docs/simulator.md for the discussion): the repose angle of our dimer piles, built by
-cutting a dense bed at 60 deg and letting it avalanche, is about 21 and 27 deg at
-e_t0 = 40 <r> (lower than the paper's by ~10 deg; the paper does not give its protocol or
-the dimers' exact geometry), and it grows with mu as it should. The tests assert that
-ordering, a broad band, and the cone-regime behaviour, and print the numbers.
+cutting a dense bed at 60 deg and letting it avalanche, is 21.4 and 26.6 deg at
+e_t0 = 40 <r> for seed 1 (seeds 1-3: 21.2-24.3 and 25.1-26.7 deg; lower than the paper's
+by ~10 deg; the paper does not give its protocol or the dimers' exact geometry), and it
+grows with mu as it should. The demo cone at mu = 0.6 (seeds 1-3): theta = 28.7, 32.9,
+29.9 deg, A = 0.67, 0.64, 0.66, H / delta = 2.78, 2.82, 2.71 at z_ice = 40 mm. The tests
+assert these measured values within their seed scatter (so that a regression shows), the
+ordering, the cone-regime behaviour, and print the numbers.
 """
 
 from __future__ import annotations
@@ -41,7 +44,8 @@ def test_repose_angle_grows_with_friction():
     low, high = _repose(0.3), _repose(0.6)
     print(f"\nrepose angle: mu 0.3 -> {low:.1f} deg (paper 31 +- 2), "
           f"mu 0.6 -> {high:.1f} deg (paper 36 +- 2)")
-    assert 15 < low < 40 and 15 < high < 45
+    assert low == pytest.approx(21.4, abs=3.0)       # seed scatter 21.2-24.3 deg
+    assert high == pytest.approx(26.6, abs=2.0)      # seed scatter 25.1-26.7 deg
     assert high > low + 2
 
 
@@ -65,7 +69,12 @@ def test_demo_preset_grows_a_cone():
     assert late < early
     # the cover thins at the top, and the flank angle is a cone's
     assert et[-1] < 0.9 * et[1]
-    assert math.isfinite(s["theta_cone_deg"]) and 12 < s["theta_cone_deg"] < 40
-    assert 0.3 < s["A"] < 1.0
+    # seed 1 within the scatter of seeds 1-3 (theta 28.7-32.9 deg, A 0.64-0.67,
+    # H / delta 2.71-2.82)
+    assert math.isfinite(s["theta_cone_deg"])
+    assert s["theta_cone_deg"] == pytest.approx(30.5, abs=2.5)
+    assert s["A"] == pytest.approx(0.66, abs=0.05)
+    delta = cfg.thermal.lambda_W_mK / cfg.thermal.h_eff_W_m2K
+    assert H[-1] / delta == pytest.approx(2.77, rel=0.05)
     # the run stayed numerically sane
     assert s["kinetic_energy_J"] < 1e-6
