@@ -176,3 +176,34 @@ def test_disk_rolls_off_a_fixed_disk_without_slipping():
         assert -s.w[1] * R == pytest.approx(np.sqrt(v2), rel=1e-2)
         checked += 1
     assert checked >= 3
+
+
+def test_mixed_state_follows_lammps_disk_for_disk():
+    """400 disks from a staggered lattice with random velocities and spins (colliding
+    off-centre: friction, rotation and histories at work), 10000 steps of lammps_pile.in's
+    law: positions, spins and kinetic energy against LAMMPS 20220623's own
+    (tests/data/lammps_mixed.json, from benchmarks/bench_dem_mixed.py --write). The two
+    codes agree to 5e-16 m here; the tolerances leave room for other compilers' round-off
+    (chaos amplifies it: 4e-13 m by step 20000)."""
+    import json
+    from pathlib import Path
+
+    data = json.loads((Path(__file__).parent / "data" / "lammps_mixed.json").read_text())
+    ini = data["initial"]
+    r = np.asarray(ini["r"])
+    from dirtcone.model.dem.simulation import lammps_pile_law
+
+    s = GrainSystem(ini["x"], ini["y"], r, disk_mass_kg(r, 2.0), lammps_pile_law(),
+                    box_width_m=data["width_m"], gravity_m_s2=(0.0, -10.0), floor_y_m=0.0,
+                    skin_m=1e-4, vx_m_s=ini["vx"], vy_m_s=ini["vy"], omega_rad_s=ini["w"])
+    done = 0
+    for step in (2000, 10000):
+        s.run(step - done, data["dt_s"])
+        done = step
+        ref = data["lammps"][str(step)]
+        w = data["width_m"]
+        dx = (s.x - np.asarray(ref["x"]) + w / 2) % w - w / 2
+        assert np.abs(dx).max() < 1e-10 and np.abs(s.y - ref["y"]).max() < 1e-10
+        np.testing.assert_allclose(s.w, ref["w"], rtol=0, atol=1e-4)
+        assert s.translational_kinetic_energy_J() == pytest.approx(ref["ke"], rel=1e-8)
+    assert np.abs(s.w).max() > 100.0                 # the spins are not trivial
