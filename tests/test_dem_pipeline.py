@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import json
+import warnings
 
 import pytest
 import xarray as xr
 
 from dirtcone.cli import main
-from dirtcone.errors import ConfigError
+from dirtcone.errors import ConfigError, DirtconeWarning
 from dirtcone.pipeline.simulate_job import (
     SUMMARY_KEYS,
     attach_cone_model_fit,
@@ -53,6 +54,21 @@ def test_config_file_overrides_preset_and_names_bad_keys(tmp_path):
     cfg = resolve_config(preset_name="paper", mu=0.3, seed=5)
     assert cfg.contact.mu == 0.3 and cfg.run.seed == 5
     assert cfg.run.dt_s == 5e-7 and cfg.contact.gamma_n_N_s_m == 0.01   # Table S-I
+
+
+def test_implausible_friction_is_warned_about_and_non_finite_refused(tmp_path):
+    p = tmp_path / "mu.toml"
+    p.write_text('preset = "demo"\n[contact]\nmu = 7.0\n')
+    with pytest.warns(DirtconeWarning, match=r"mu = 7 .*contact\.mu"):
+        load_simulation_config(p)
+    with pytest.warns(DirtconeWarning, match="mu = 2"):
+        resolve_config(preset_name="demo", mu=2.0)
+    p.write_text('preset = "demo"\n[contact]\nmu = nan\n')
+    with pytest.raises(ConfigError, match=r"contact\.mu"):
+        load_simulation_config(p)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DirtconeWarning)
+        resolve_config(preset_name="demo", mu=1.0)          # plausible: silent
 
 
 def test_simulate_cli_writes_outputs_with_summary_keys(tmp_path, capsys):
@@ -110,6 +126,36 @@ def test_sweep_runs_each_combination_through_the_executor(tmp_path):
     assert [r["ok"] for r in rec["runs"]] == [True, True]
     assert len(list((tmp_path / "sw").glob("run_*/summary.json"))) == 2
     assert (tmp_path / "sw" / "sweep.csv").read_text().startswith("# ")
+
+
+@pytest.mark.parametrize("stop", [False, True])
+def test_sweep_records_any_failure_and_stop_on_error_stops_submitting(tmp_path, monkeypatch,
+                                                                       stop):
+    import dirtcone.pipeline.simulate_job as job
+
+    calls = []
+
+    def fake_job(cfg, out, **kw):
+        calls.append(cfg.contact.mu)
+        if cfg.contact.mu == 0.3:
+            raise RuntimeError("a bug in the run")
+        return {"n_grains": 1}
+
+    monkeypatch.setattr(job, "run_simulation_job", fake_job)
+    p = tmp_path / "sweep.toml"
+    p.write_text('preset = "demo"\n[sweep]\nmu = [0.3, 0.6, 0.9]\n'
+                 f"stop_on_error = {'true' if stop else 'false'}\n")
+    res = job.run_sweep(p, tmp_path / "sw")
+    rec = json.loads((tmp_path / "sw" / "sweep.json").read_text())["runs"]
+    assert [r["name"] for r in rec] == [r["name"] for r in res] and len(rec) == 3
+    assert not rec[0]["ok"] and "RuntimeError: a bug in the run" in rec[0]["error"]
+    if stop:
+        assert calls == [0.3]                        # the serial executor ran no other
+        assert [r["ok"] for r in rec[1:]] == [False, False]
+        assert all("not run: stop_on_error" in r["error"] for r in rec[1:])
+    else:
+        assert calls == [0.3, 0.6, 0.9]
+        assert [r["ok"] for r in rec[1:]] == [True, True]
 
 
 def test_cone_model_link_stores_a_fit():

@@ -90,11 +90,13 @@ class ContactConfig:
         _req(self.k_t_over_k_n > 0, "contact.k_t_over_k_n", "must be > 0")
         _req(self.gamma_n_N_s_m >= 0 and self.gamma_t_N_s_m >= 0, "contact.gamma_*",
              "must be >= 0")
-        _req(self.mu >= 0, "contact.mu", "must be >= 0")
+        _req(math.isfinite(self.mu) and self.mu >= 0, "contact.mu", "must be a finite "
+             "number >= 0 (above 1.5 a DirtconeWarning says it is implausible)")
         _req(self.dimer_cohesion_N >= 0, "contact.dimer_cohesion_N", "must be >= 0")
         _req(self.dimer_damping_ratio >= 0, "contact.dimer_damping_ratio", "must be >= 0")
         _req(self.dimer_rotational_spring_N_m_rad >= 0,
              "contact.dimer_rotational_spring_N_m_rad", "must be >= 0")
+        self.law()                  # the contact law's own checks (and its mu warning)
 
     def law(self) -> ContactLaw:
         return ContactLaw(k_n_N_m=self.k_n_N_m, k_t_N_m=self.k_t_over_k_n * self.k_n_N_m,
@@ -332,6 +334,9 @@ class SimulationResult:
     n_steps: int = 0
     wall_s: float = 0.0
     kernel_s: float = 0.0
+    #: steps of the final system timed in ``kernel_s`` (``n_steps`` also counts the
+    #: untimed settling in the walled box, a different grain count)
+    kernel_steps: int = 0
     heat_s: float = 0.0
     theta0_deg: float = math.nan
     e_t0_measured_m: float = math.nan
@@ -341,7 +346,9 @@ class SimulationResult:
 
     @property
     def particle_steps_per_s(self) -> float:
-        return self.n_grains * self.n_steps / self.kernel_s if self.kernel_s else math.nan
+        """Grain-steps of the DEM kernel per second of its calls (the heat solves, the
+        profiles and the building of the pile excluded)."""
+        return self.n_grains * self.kernel_steps / self.kernel_s if self.kernel_s else math.nan
 
 
 ProgressFn = Callable[[float, str], None]
@@ -469,7 +476,7 @@ def run_cone(cfg: SimulationConfig, *, progress: ProgressFn | None = None,
     # -- settling of the cut pile: ice still
     t0 = time.perf_counter()
     settled = _settle(system, cfg, run.settle_max_steps // 2)
-    kernel_s = time.perf_counter() - t_start
+    kernel_s = time.perf_counter() - t0
     y_ice, y_top = profiles()
     res.theta0_deg = pile_side_angle_deg(xg, y_ice, y_top)
     res.e_t0_measured_m = float((y_top - y_ice).max())
@@ -541,6 +548,7 @@ def run_cone(cfg: SimulationConfig, *, progress: ProgressFn | None = None,
                 break
     res.n_steps = steps_settle + update * th.update_every_steps
     res.kernel_s = kernel_s
+    res.kernel_steps = settled + update * th.update_every_steps
     res.heat_s = heat_s
     res.max_inertial_number = max_inertial if res.series["time_s"][1:] else math.nan
     res.final_com_height_m = system.centre_of_mass_y_m()
@@ -575,7 +583,7 @@ def run_lammps_pile(cfg: SimulationConfig, *, progress: ProgressFn | None = None
         if progress:
             progress(done / steps, f"step {done}: KE = {res.series['kinetic_energy_J'][-1]:.3e}"
                                    f" J, com_y = {res.series['com_height_m'][-1]:.5e} m")
-    res.n_steps = steps
+    res.n_steps = res.kernel_steps = steps
     res.kernel_s = kernel_s
     res.final_com_height_m = system.centre_of_mass_y_m()
     res.final_kinetic_energy_J = system.translational_kinetic_energy_J()
