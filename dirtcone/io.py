@@ -180,13 +180,34 @@ def check_output_path(path: str | os.PathLike, *, suffixes: tuple[str, ...] | No
     return p
 
 
-def check_plot_path(path: str | os.PathLike) -> Path:
-    """An output path for a matplotlib figure: a format matplotlib can write."""
-    import matplotlib
+#: matplotlib formats that need outside tools (LaTeX for pgf; a Pillow built with avif).
+_NEEDS_MORE = ("pgf", "avif")
 
-    matplotlib.use("Agg")
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
 
-    formats = tuple("." + f for f in FigureCanvasAgg(Figure()).get_supported_filetypes())
-    return check_output_path(path, suffixes=formats)
+def plot_formats() -> tuple[str, ...]:
+    """The figure suffixes accepted (matplotlib's, less those needing outside tools)."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    return tuple(sorted(f for f in FigureCanvasBase.get_supported_filetypes()
+                        if f not in _NEEDS_MORE))
+
+
+def check_plot_path(path: str | os.PathLike, *, option: str = "--plot") -> Path:
+    """Refuse a figure path that cannot be written: a folder, no suffix, an unknown format.
+
+    Called before any input is read, so that a typo costs nothing.
+    """
+    from dirtcone.errors import ConfigError
+
+    text = os.fspath(path)
+    p = Path(text)
+    if text.endswith(("/", os.sep)) or p.is_dir():
+        raise ConfigError(f"{option} {text}: is a folder; give a file name such as "
+                          f"{Path(text) / 'figure.png'}")
+    fmt = p.suffix.lstrip(".").lower()
+    formats = plot_formats()
+    if fmt not in formats:
+        what = f"unknown figure format {p.suffix!r}" if fmt else "the file name has no suffix"
+        raise ConfigError(f"{option} {text}: {what}; use one of "
+                          f"{', '.join('.' + f for f in formats)} (e.g. figure.png)")
+    return check_output_path(p)

@@ -7,40 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
-from dirtcone.errors import ConfigError
-from dirtcone.io import atomic_path
+from dirtcone.io import atomic_path, check_plot_path, plot_formats
 from dirtcone.model.insulation import critical_thickness_m, vt0_over_vice_solar
 
-#: Formats matplotlib writes that need nothing outside Python (pgf needs LaTeX; avif a
-#: Pillow built with it).
-_NEEDS_MORE = ("pgf", "avif")
-
-
-def plot_formats() -> tuple[str, ...]:
-    """The figure suffixes accepted (matplotlib's, less those needing outside tools)."""
-    from matplotlib.backend_bases import FigureCanvasBase
-
-    return tuple(sorted(f for f in FigureCanvasBase.get_supported_filetypes()
-                        if f not in _NEEDS_MORE))
-
-
-def check_plot_path(path: str | os.PathLike, *, option: str = "--plot") -> Path:
-    """Refuse a figure path that cannot be written: a folder, no suffix, an unknown format.
-
-    Called before any input is read, so that a typo costs nothing.
-    """
-    text = os.fspath(path)
-    p = Path(text)
-    if text.endswith(("/", os.sep)) or p.is_dir():
-        raise ConfigError(f"{option} {text}: is a folder; give a file name such as "
-                          f"{Path(text) / 'fit.png'}")
-    fmt = p.suffix.lstrip(".").lower()
-    formats = plot_formats()
-    if fmt not in formats:
-        what = f"unknown figure format {p.suffix!r}" if fmt else "the file name has no suffix"
-        raise ConfigError(f"{option} {text}: {what}; use one of "
-                          f"{', '.join('.' + f for f in formats)} (e.g. fit.png)")
-    return p
+__all__ = ["check_plot_path", "plot_formats", "plot_melt_fit", "plot_melt_ratio"]
 
 
 def plot_melt_fit(data: dict, path: str | os.PathLike, *, title: str = "") -> Path:
