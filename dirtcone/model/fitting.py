@@ -13,7 +13,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -344,7 +344,3 @@ def delta_from_steady_state(e_t_inf_m: float, theta_deg: float, A: float, *,
         h_sd = h_eff * math.sqrt(rel)
     return DeltaEstimate(delta, sd, h_eff, h_sd)
 
-
-def sample_names(sigmas: Mapping[str, float]) -> Sequence[str]:
-    """The parameter names of an uncertainty mapping, sorted (for reports)."""
-    return sorted(sigmas)

@@ -262,8 +262,3 @@ def plot_cones(results: Sequence[ConeResult], path: str | os.PathLike) -> None:
     finally:
         plt.close(fig)
 
-
-def curves_as_arrays(results: Sequence[ConeResult]) -> dict[str, dict[str, np.ndarray]]:
-    """Per-cone arrays (for reports and tests)."""
-    return {r.name: {"z_ice_m": r.curve.z_ice_m, "H_m": r.curve.H_m, "h_m": r.curve.h_m,
-                     "e_t_m": r.curve.e_t_m} for r in results}
