@@ -221,8 +221,23 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
             ("H_z_ice.png", "Tracked H(t) and z_ice(t)", "Per cone, from the tracker.")):
         if (qa / fname).is_file():
             tl_figs.append(Figure.from_file(qa / fname, title, cap))
-    if tl_figs:
-        sections.append(Section("Time-lapse tracking", figures=tl_figs))
+    tracks_csv = out / "tracks.csv"
+    if tl_figs or tracks_csv.is_file():
+        tl = Section("Time-lapse tracking", figures=tl_figs)
+        if tracks_csv.is_file():
+            import pandas as pd
+
+            from dirtcone.pipeline.tracking_summary import summarize_tracks, tracking_warnings
+
+            summaries = summarize_tracks(pd.read_csv(tracks_csv, comment="#"))
+            tl.tables.append(Table(
+                ["cone", "frames", "good frames", "with H", "lost", "main reasons lost"],
+                [s.as_row() for s in summaries.values()],
+                caption="Per cone: frames that passed the frame checks (light, blur, fog, "
+                        "file), and of those the frames where the tracker gave H; a flagged "
+                        "point gives no value rather than a guess"))
+            tl.warnings.extend(tracking_warnings(summaries))
+        sections.append(tl)
     # why this model
     why = Section("Why this model")
     if melt:

@@ -38,6 +38,7 @@ from dirtcone.executors import make_executor
 from dirtcone.io import sha256_file, write_json
 from dirtcone.pipeline.site import SiteFile, cone_parameters, cone_sigmas, load_site_file
 from dirtcone.pipeline.tasks import Task, TaskResult, run_tasks
+from dirtcone.pipeline.tracking_summary import summarize_tracks, tracking_warnings
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +62,7 @@ def stage_track(site_path: str, out: str, config: dict | None = None,
     good = np.isfinite(tracks["H_m"])
     return {"n_frames": int(tracks["frame"].nunique()),
             "n_values": len(tracks), "n_good_values": int(good.sum()),
+            "warnings": tracking_warnings(summarize_tracks(tracks)),
             "outputs": sorted(str(p) for p in paths.values())}
 
 
@@ -412,6 +414,11 @@ def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLik
                         if stage != "report":
                             alive.discard(r.entity)
                             warnings[r.entity].append(f"stage {stage} failed: {first}")
+                    elif isinstance(r.value, dict):
+                        # stages run in workers: their warnings reach this log through
+                        # the result (a cached stage's too, so a resumed run says it again)
+                        for w in r.value.get("warnings", []):
+                            log.warning("site %s, stage %s: %s", r.entity, stage, w)
     finally:
         _write_provenance(out_dir, sites, result, timings, time.perf_counter() - t_start)
         _stop_log()

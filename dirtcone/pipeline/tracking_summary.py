@@ -1,0 +1,98 @@
+"""What the tracker lost, per cone, in words a field user can act on.
+
+``tracks.csv`` carries a flag on every (frame, cone) row: ``ok``, a frame-level reason
+(``dark``, ``unreadable``, ``truncated``, ``foggy`` ...: the whole frame was skipped), or
+point-level reasons (``top: ambiguous_peak (ratio 0.95); left_base: ...``: the frame was
+good but that cone's value was not). This module tallies them and turns the cases a user
+must know about into warnings for the run's log and the report: a cone whose values are
+lost in many good frames, and a cone whose points leave the image.
+"""
+
+from __future__ import annotations
+
+import re
+from collections import Counter
+from dataclasses import dataclass, field
+
+#: the point names of tracks.csv's point-level flags
+POINTS = ("top", "left_base", "right_base")
+
+#: a cone whose value is missing in more than this fraction of its good frames is reported
+LOST_WARNING_FRACTION = 0.2
+
+
+@dataclass
+class ConeTrackingSummary:
+    """One cone's tally over the sequence."""
+
+    cone: str
+    n_frames: int = 0
+    n_good_frames: int = 0          #: frames that passed the frame checks
+    n_values: int = 0               #: good frames with a finite H
+    reasons: Counter = field(default_factory=Counter)   #: point-level reasons, by name
+    near_edge_frames: int = 0       #: good frames where a point's window left the image
+
+    @property
+    def n_lost(self) -> int:
+        return self.n_good_frames - self.n_values
+
+    def as_row(self) -> list:
+        top = ", ".join(f"{k} {v}" for k, v in self.reasons.most_common(3))
+        return [self.cone, self.n_frames, self.n_good_frames, self.n_values, self.n_lost,
+                top or "-"]
+
+
+def _reason_names(flag: str) -> list[str]:
+    """``'top: ambiguous_peak (ratio 0.95); left_base: window_edge'`` ->
+    ``['top: ambiguous_peak', 'left_base: window_edge']``."""
+    names = []
+    for part in flag.split(";"):
+        part = part.strip()
+        m = re.match(r"(\w+): (\w+)", part)
+        if m and m.group(1) in POINTS:
+            names.append(f"{m.group(1)}: {m.group(2)}")
+    return names
+
+
+def summarize_tracks(tracks) -> dict[str, ConeTrackingSummary]:
+    """Tally a tracks table (a pandas DataFrame of tracks.csv) per cone."""
+    import numpy as np
+
+    out: dict[str, ConeTrackingSummary] = {}
+    for row in tracks.itertuples(index=False):
+        s = out.setdefault(row.cone, ConeTrackingSummary(row.cone))
+        s.n_frames += 1
+        flag = str(row.flag) if isinstance(row.flag, str) else "ok"
+        names = _reason_names(flag)
+        frame_level = flag != "ok" and not names and not np.isfinite(row.H_m)
+        if frame_level:
+            continue
+        s.n_good_frames += 1
+        if np.isfinite(row.H_m):
+            s.n_values += 1
+        s.reasons.update(names)
+        if "near_image_edge" in flag:
+            s.near_edge_frames += 1
+    return out
+
+
+def tracking_warnings(summaries: dict[str, ConeTrackingSummary]) -> list[str]:
+    """The warnings a user must see: points that leave the image, and cones whose values
+    are lost in more than :data:`LOST_WARNING_FRACTION` of their good frames."""
+    warnings = []
+    for s in summaries.values():
+        if s.near_edge_frames:
+            warnings.append(
+                f"{s.cone}: its points leave the image in {s.near_edge_frames} of "
+                f"{s.n_good_frames} good frames (near_image_edge), so H and z_ice are "
+                f"missing there: the ice lowering or the camera's motion carried the cone "
+                f"out of the frame. Aim the camera lower, or give a later reference frame "
+                f"([camera] reference_frame) and pick the points there")
+        if s.n_good_frames and s.n_lost > LOST_WARNING_FRACTION * s.n_good_frames:
+            reasons = ", ".join(f"{k} ({v})" for k, v in s.reasons.most_common(3))
+            warnings.append(
+                f"{s.cone}: H is missing in {s.n_lost} of {s.n_good_frames} good frames "
+                f"(the tracker flagged the points: {reasons or 'no reason recorded'}); "
+                f"check the contact sheet (qa/), and correct picks_export.csv where the "
+                f"tracker lost the points, for `dirtcone track --picks` (docs/timelapse.md)")
+    return warnings
