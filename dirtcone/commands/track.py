@@ -19,15 +19,18 @@ def register(subparsers) -> None:
     p.add_argument("--picks", default=None,
                    help="CSV of manual picks (frame,cone,point,x_px,y_px in the frame's "
                         "own pixels)")
-    p.add_argument("--picks-mode", choices=("override", "validate"), default="override",
+    p.add_argument("--picks-mode", choices=("override", "validate"), default=None,
                    help="picks replace the tracked values (default) or are compared with "
-                        "them; picks on the reference frame always seed the tracker")
+                        "them; picks on the reference frame always seed the tracker "
+                        "(default: the site file's [camera] picks_mode)")
     p.set_defaults(func=main)
 
 
 def main(args) -> int:
     site = load_timelapse_site(args.site)
-    paths = run_track(site, args.out, picks=args.picks, picks_mode=args.picks_mode,
+    picks = args.picks if args.picks is not None else site.picks_path
+    mode = args.picks_mode or site.camera.picks_mode
+    paths = run_track(site, args.out, picks=picks, picks_mode=mode,
                       command=" ".join(["dirtcone", *sys.argv[1:]]))
     for path in paths.values():
         print(f"wrote {path}")

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from dirtcone import __version__
-from dirtcone.errors import ConfigError, DirtconeError, InputDataError
+from dirtcone.errors import ConfigError, DirtconeError, InputDataError, InputNotFoundError
 from dirtcone.executors import make_executor
 from dirtcone.io import sha256_file, write_json
 from dirtcone.pipeline.site import SiteFile, cone_parameters, cone_sigmas, load_site_file
@@ -57,7 +57,10 @@ def stage_track(site_path: str, out: str, config: dict | None = None,
     site = load_site_file(site_path)
     tl = timelapse_site_from_mapping(site.timelapse_tables(), base_dir=site.base_dir,
                                      where=site.path.name, source=site.path)
-    paths = run_track(tl, out, command=f"dirtcone run {site_path}", progress=progress)
+    if tl.picks_path is not None and not tl.picks_path.is_file():
+        raise InputNotFoundError(f"{site.path.name} [camera] picks", tl.picks_path)
+    paths = run_track(tl, out, picks=tl.picks_path, picks_mode=tl.camera.picks_mode,
+                      command=f"dirtcone run {site_path}", progress=progress)
     tracks = _read_tracks(Path(out) / "tracks.csv")
     good = np.isfinite(tracks["H_m"])
     return {"n_frames": int(tracks["frame"].nunique()),
@@ -291,7 +294,10 @@ def _frame_files(site: SiteFile) -> list[Path]:
     folder = site.resolve(cam.get("frames", "frames"))
     if not folder.is_dir():
         return []
-    return sorted(p for p in folder.iterdir() if p.is_file())
+    files = sorted(p for p in folder.iterdir() if p.is_file())
+    if cam.get("picks"):
+        files.append(site.resolve(cam["picks"]))    # a changed pick re-runs the tracker
+    return files
 
 
 # ----------------------------------------------------------------------------- the run

@@ -68,7 +68,9 @@ class CameraConfig:
     :func:`time.strptime` pattern applied to the file name without its suffix, e.g.
     ``"IMG_%Y%m%d_%H%M%S"``. ``static_mask`` is a list of polygons [px] on the reference
     frame that cover only the static scene (rock, mountains); when empty, the part of the
-    frame above the highest cone is used (see :func:`default_static_mask`).
+    frame above the highest cone is used (see :func:`default_static_mask`). ``picks``: a
+    CSV of manual picks (``frame,cone,point,x_px,y_px``, relative to the site file) that
+    seed, override (``picks_mode = "override"``) or validate (``"validate"``) the tracker.
     """
 
     frames: str
@@ -78,8 +80,12 @@ class CameraConfig:
     reference_frame: str | None = None
     static_mask: tuple[tuple[Point, ...], ...] = ()
     expected_interval_s: float | None = None
+    picks: str | None = None
+    picks_mode: str = "override"
 
     def __post_init__(self):
+        require(self.picks_mode in ("override", "validate"), "picks_mode",
+                f"must be 'override' or 'validate', got {self.picks_mode!r}")
         try:
             zoneinfo.ZoneInfo(self.timezone)
         except (zoneinfo.ZoneInfoNotFoundError, ValueError):
@@ -128,6 +134,12 @@ class TimelapseSite:
     @property
     def frames_dir(self) -> Path:
         return (self.base_dir / self.camera.frames).resolve()
+
+    @property
+    def picks_path(self) -> Path | None:
+        """The ``[camera] picks`` file, resolved against the site file's folder."""
+        return None if self.camera.picks is None else \
+            (self.base_dir / self.camera.picks).resolve()
 
 
 def _did_you_mean(data, name: str, spelled: str) -> str:
