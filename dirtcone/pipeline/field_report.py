@@ -148,6 +148,45 @@ def _truth_rows(site: SiteFile, melt: dict | None, cones: dict | None) -> list[l
     return rows
 
 
+#: (summary key, label, scale, unit) of the simulation table
+_SIM_ROWS = (("n_grains", "grains", 1, ""), ("n_steps", "time steps", 1, ""),
+             ("wall_s", "wall time", 1, "s"),
+             ("particle_steps_per_s", "particle-steps per second", 1, ""),
+             ("theta0_deg", "initial pile's side angle theta0", 1, "deg"),
+             ("theta_cone_deg", "cone angle theta", 1, "deg"), ("A", "A = e_s/e_t", 1, ""),
+             ("H_final_m", "final H", 1e3, "mm"), ("e_t_final_m", "final e_t", 1e3, "mm"),
+             ("z_ice_final_m", "final z_ice", 1e3, "mm"),
+             ("max_inertial_number", "largest inertial number", 1, ""))
+
+
+def _simulation_section(folder: Path) -> Section | None:
+    """The site's ``[simulation]`` run: its profiles, measured angles and the cone model's
+    theta fitted to it (docs/simulator.md)."""
+    summary = _load(folder / "summary.json")
+    if summary is None:
+        return None
+    rows = []
+    for key, label, scale, unit in _SIM_ROWS:
+        v = summary.get(key)
+        rows.append([label, None if v is None else float(f"{v * scale:.4g}"), unit])
+    fit = summary.get("cone_model_fit") or {}
+    text = ["A run of the bundled 2D DEM-thermal simulator (the site file's [simulation]): "
+            "grains on melting ice, the heat flux solved through the grain layer. Its cone "
+            "angle and A = e_s/e_t are measured on the profiles; the cone model's theta is "
+            "fitted to its H(z_ice) and e_t(h), as the paper's Fig. 7 does."]
+    if fit.get("theta_deg") is not None:
+        rows.append(["cone model's theta fitted to the run", _pm(
+            {"value": fit["theta_deg"], "stderr": fit.get("theta_stderr_deg")}), "deg"])
+    figures = []
+    if (folder / "profiles.png").is_file():
+        figures.append(Figure.from_file(folder / "profiles.png", "Simulated profiles",
+                                        "Ice line and grain-top profiles at the output "
+                                        "times, and H(z_ice), e_t(h) with the fitted model."))
+    return Section("Simulation", text=text, figures=figures,
+                   tables=[Table(["quantity", "value", "unit"], rows)],
+                   warnings=[f"simulation: {w}" for w in fit.get("warnings", [])])
+
+
 def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
     melt = _load(out / "melt_fit.json")
     summary = _load(out / "cones_summary.json") or {}
@@ -238,6 +277,9 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
                         "point gives no value rather than a guess"))
             tl.warnings.extend(tracking_warnings(summaries))
         sections.append(tl)
+    sim = _simulation_section(out / "simulation")
+    if sim is not None:
+        sections.append(sim)
     # why this model
     why = Section("Why this model")
     if melt:

@@ -14,6 +14,10 @@ cones.csv, cones_summary.json) -> ``report`` (report.html).
 lab site: ``lab`` (theta, or the site's ``[model] fit``, fitted to measured H, e_t, z_ice)
 -> ``report``.
 
+Either kind, when the site file has ``[simulation]``: ``simulate`` (the 2D DEM-thermal
+simulator -> simulation/sim.nc, summary.json, profiles.png), independent of the site's
+data, so it runs (and may fail) on its own; the report shows it.
+
 A failing stage of one site is reported (in the log, the report and the return value)
 and the other sites go on; the later stages of that site are skipped.
 """
@@ -42,8 +46,10 @@ from dirtcone.pipeline.tracking_summary import summarize_tracks, tracking_warnin
 
 log = logging.getLogger(__name__)
 
-FIELD_STAGES = ("track", "weather", "melt", "cones", "report")
-LAB_STAGES = ("lab", "report")
+FIELD_STAGES = ("track", "weather", "melt", "cones", "simulate", "report")
+LAB_STAGES = ("lab", "simulate", "report")
+#: stages that do not need the site's earlier stages (they run even after a failure)
+INDEPENDENT_STAGES = ("simulate", "report")
 
 
 # ----------------------------------------------------------------------------- stages
@@ -263,6 +269,19 @@ def stage_lab(site_path: str, out: str, config: dict | None = None) -> dict:
     return {"cones": [name], "fit": s["fit"]}
 
 
+def stage_simulate(site_path: str, out: str, config: dict | None = None) -> dict:
+    """The site's ``[simulation]``: the 2D DEM-thermal simulator -> out/simulation/."""
+    from dirtcone.pipeline.simulate_job import SUMMARY_KEYS, run_simulation_job
+    from dirtcone.pipeline.site import simulation_config
+
+    site = load_site_file(site_path)
+    cfg, max_wall_s, path = simulation_config(site)
+    summary = run_simulation_job(cfg, Path(out) / "simulation",
+                                 command=f"dirtcone run {site_path}",
+                                 inputs=[path] if path else (), max_wall_s=max_wall_s)
+    return {k: summary.get(k) for k in SUMMARY_KEYS}
+
+
 def stage_report(site_path: str, out: str, run_info: dict) -> dict:
     from dirtcone.pipeline.field_report import build_report
 
@@ -355,11 +374,19 @@ def _stage_tasks(stage: str, site: SiteFile, out: Path, run_info: dict,
             "site_path": sp, "out": o, "config": _tables(site, "lab", "model", "cones")},
             inputs=[site.resolve(site.lab.observations)],
             outputs=[out / "cones.csv", out / "cones_summary.json"])
+    if stage == "simulate":
+        cfg = site.data.get("simulation", {})
+        extra = [site.resolve(cfg["config"])] if "config" in cfg else []
+        sim = out / "simulation"
+        return Task(stage, site.name, stage_simulate, {
+            "site_path": sp, "out": o, "config": _tables(site, "simulation")},
+            inputs=extra, outputs=[sim / "sim.nc", sim / "summary.json", sim / "profiles.png"])
     if stage == "report":
         return Task(stage, site.name, stage_report, {"site_path": sp, "out": o,
                                                     "run_info": run_info},
                     inputs=[site.path, *[out / n for n in (
-                        "cones_summary.json", "melt_fit.json", "tracks.csv") if
+                        "cones_summary.json", "melt_fit.json", "tracks.csv",
+                        "simulation/summary.json") if
                         (out / n).is_file()]],
                     outputs=[out / "report.html"])
     raise ValueError(stage)
@@ -397,8 +424,10 @@ def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLik
         with make_executor(workers=workers, scheduler=scheduler) as ex:
             for stage in stages:
                 # the report runs for every site: a failed one says what went wrong
-                todo = [s for s in sites if (s.name in alive or stage == "report") and
-                        stage in (FIELD_STAGES if s.kind == "field" else LAB_STAGES)]
+                todo = [s for s in sites
+                        if (s.name in alive or stage in INDEPENDENT_STAGES)
+                        and stage in (FIELD_STAGES if s.kind == "field" else LAB_STAGES)
+                        and (stage != "simulate" or s.has_simulation)]
                 if not todo:
                     continue
                 tasks = []
@@ -417,7 +446,7 @@ def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLik
                         first = r.error.splitlines()[0]
                         result.failed[f"{stage}[{r.entity}]"] = first
                         log.error("site %s, stage %s failed: %s", r.entity, stage, first)
-                        if stage != "report":
+                        if stage not in INDEPENDENT_STAGES:
                             alive.discard(r.entity)
                             warnings[r.entity].append(f"stage {stage} failed: {first}")
                     elif isinstance(r.value, dict):

@@ -12,6 +12,10 @@ the nearest valid one):
   the site (:class:`ModelDefaults`): the cone model.
 - ``[melt]``: the melt fit (:class:`MeltOptions`); ``[lab]``: a lab site without camera
   (:class:`LabOptions`); ``[report]``: :class:`ReportOptions`.
+- ``[simulation]`` (optional): a run of the 2D DEM-thermal simulator beside the site's data,
+  either ``config = "sim.toml"`` (a simulation file, docs/simulator.md) or ``preset =
+  "demo"`` with the simulator's tables inline (``[simulation.contact] mu = 0.3`` ...), and
+  ``max_wall_s`` to cap its melt phase (:func:`simulation_config`).
 """
 
 from __future__ import annotations
@@ -27,7 +31,8 @@ from typing import Any
 from dirtcone.config import from_mapping, load_toml, nearest_key, require
 from dirtcone.errors import ConfigError, InputNotFoundError
 
-TABLES = ("site", "weather", "camera", "cones", "model", "melt", "lab", "report")
+TABLES = ("site", "weather", "camera", "cones", "model", "melt", "lab", "report",
+          "simulation")
 FITS = {"f": "f", "theta": "theta_deg", "delta": "delta_m", "none": None}
 
 
@@ -123,6 +128,10 @@ class SiteFile:
     def base_dir(self) -> Path:
         return self.path.parent
 
+    @property
+    def has_simulation(self) -> bool:
+        return "simulation" in self.data
+
     def timelapse_tables(self) -> dict[str, Any]:
         """The tables for the time-lapse loader: the cones without their model sub-table."""
         cones = [{k: v for k, v in c.items() if k != "model"} for c in self.data.get("cones", [])]
@@ -174,8 +183,11 @@ def load_site_file(path: str | os.PathLike) -> SiteFile:
         raise ConfigError(f"{path}: no cone has a [cones.model] table with its initial pile "
                           f"(e_t0_m and V0_m3 or R0_m): nothing to model")
     name = str(data.get("site", {}).get("name") or path.parent.name)
-    return SiteFile(path, MappingProxyType(dict(data)), name, kind, model,
+    site = SiteFile(path, MappingProxyType(dict(data)), name, kind, model,
                     MappingProxyType(cone_models), melt, lab, report)
+    if site.has_simulation:
+        simulation_config(site)          # checked now: a typo fails before hours of work
+    return site
 
 
 def cone_parameters(site: SiteFile, cone: str, **known: Any):
@@ -206,3 +218,35 @@ def cone_parameters(site: SiteFile, cone: str, **known: Any):
 
 def cone_sigmas(site: SiteFile, cone: str) -> dict[str, float]:
     return {**site.model.sigma, **site.cone_models[cone].sigma}
+
+
+#: the keys of ``[simulation]`` that are the pipeline's, not the simulator's
+SIMULATION_KEYS = ("config", "max_wall_s")
+
+
+def simulation_config(site: SiteFile):
+    """The site's ``[simulation]`` as (SimulationConfig, max_wall_s, config file or None);
+    every key is checked by the simulator's own loader, named with the table."""
+    from dirtcone.pipeline.simulate_job import config_from_table, load_simulation_config
+
+    table = dict(site.data["simulation"])
+    where = f"{site.path.name} [simulation]"
+    max_wall_s = table.pop("max_wall_s", None)
+    if max_wall_s is not None and not (isinstance(max_wall_s, (int, float))
+                                       and max_wall_s > 0):
+        raise ConfigError(f"{where}: max_wall_s must be a positive number of seconds, got "
+                          f"{max_wall_s!r}")
+    config = table.pop("config", None)
+    if config is not None:
+        if table:
+            raise ConfigError(f"{where}: give either config = FILE or the simulator's "
+                              f"tables (preset = ..., [simulation.contact] ...), not both "
+                              f"(found {', '.join(sorted(table))} beside config)")
+        path = site.resolve(config)
+        if not path.is_file():
+            raise InputNotFoundError(f"{where} config", path)
+        return load_simulation_config(path), max_wall_s, path
+    if not table:
+        raise ConfigError(f"{where}: empty; give config = \"sim.toml\" or preset = "
+                          f"\"demo\" (docs/simulator.md)")
+    return config_from_table(table, where=where), max_wall_s, None
