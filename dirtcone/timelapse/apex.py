@@ -1,0 +1,341 @@
+"""A cone's top and base points measured from its silhouette (a dark pile on bright ice).
+
+A template (:mod:`dirtcone.timelapse.track`) follows texture; a cone's top is a point of
+its *outline*, the highest point of the silhouette, and the outline changes as a flat pile
+sharpens into a tall cone, so a template of the reference frame's flat apex no longer
+matches a sharp one and renewed templates drift. Here the outline is measured instead, in
+a window of the stabilised frame around the cone (image coordinates: x to the right, y
+downwards; grey levels, any range):
+
+1. The window is smoothed (Gaussian, ``smooth_sigma_px``) and split into a dark and a
+   bright class by Otsu's threshold; the pile is the connected dark component that
+   covers most of the expected cone (the previous frame's outline). Its threshold is
+   moved towards the dark class (``threshold_fraction`` of the way from the dark to the
+   bright mean) so that a cast shadow on the ice, darker than the ice but lighter than
+   the debris, is not taken for the pile.
+2. Sub-pixel edge points: along the normal of each upper flank (between ``flank_from``
+   and ``flank_to`` of the way from the apex to the base, clear of the rounded apex and
+   of the shadowed foot) and along the vertical in the middle of the base (the pile's
+   lower edge on the ice), the grey-level profile's steepest rise from dark to bright,
+   refined by a parabola through the three samples around it. The edge of a blurred step
+   is where its gradient peaks, whatever the two levels are (a shadow beside the flank
+   lowers one level, not the position).
+3. A straight line through each set of edge points (total least squares, one pass that
+   drops outliers). The top is where the two flank lines meet; each base point is where
+   its flank line meets the base line. These are the paper's points: the top, and the
+   two points where the flanks meet the ice (Sec. II, Supplementary).
+
+The measurement is refused (a flag with its reason; the caller makes the points NaN)
+when the silhouette is not clean: too little contrast between pile and ice (fog, haze,
+a dark frame: ``low_contrast``), Otsu's classes poorly separated (``no_silhouette``), the
+pile's component touching the window's border (something dark joins the cone, or the
+cone has left the window: ``silhouette_at_window_edge``), a component much smaller or
+larger than the expected cone (``silhouette_size``), too few edge points or a flank or
+base that is not straight (``flank_fit``, ``base_fit``), an apex outside its base
+(``apex_outside_base``), or a silhouette whose highest point lies well below the flanks'
+meeting point (``rounded_top``: a rounded top, or a top hidden by something bright; with
+``rounded_top="topmost"`` the topmost sub-pixel silhouette point is taken instead).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import cv2
+import numpy as np
+from scipy import ndimage
+
+from dirtcone.config import require
+
+Point = tuple[float, float]
+
+
+@dataclasses.dataclass(frozen=True)
+class SilhouetteOptions:
+    """Options of :func:`measure_silhouette` (lengths [px], fractions unit-free)."""
+
+    margin_fraction: float = 0.5      # window margin around the expected cone / base width
+    min_margin_px: int = 10
+    smooth_sigma_px: float = 0.7
+    threshold_fraction: float = 0.4   # pile mask: dark mean + this x (bright - dark)
+    min_contrast: float = 0.25        # (bright - dark) / bright of the two classes
+    min_separability: float = 0.5     # Otsu: between-class / total variance
+    min_area_ratio: float = 0.4       # component area / expected cone area
+    max_area_ratio: float = 2.5
+    flank_from: float = 0.15          # flank samples, fraction of the way apex -> base
+    flank_to: float = 0.65
+    base_from: float = 0.25           # base samples, fraction of the way left -> right
+    base_to: float = 0.75
+    profile_half_px: float = 3.0
+    min_edge_points: int = 6
+    max_flank_rms_px: float = 0.35
+    max_base_rms_px: float = 0.5
+    rounded_top: str = "flag"         # or "topmost": take the silhouette's highest point
+    max_rounding_px: float = 1.0      # beyond the blunting a sharp apex shows
+
+    def __post_init__(self):
+        require(0 < self.threshold_fraction < 1, "threshold_fraction", "must be in (0, 1)")
+        require(0 <= self.flank_from < self.flank_to <= 1, "flank_from",
+                "must satisfy 0 <= flank_from < flank_to <= 1")
+        require(0 < self.base_from < self.base_to < 1, "base_from",
+                "must satisfy 0 < base_from < base_to < 1")
+        require(self.rounded_top in ("flag", "topmost"), "rounded_top",
+                "must be 'flag' or 'topmost'")
+
+
+@dataclasses.dataclass(frozen=True)
+class Silhouette:
+    """The three points [window px] measured from a silhouette, with its quality:
+    ``contrast`` (bright - dark) / bright, ``flank_rms_px`` the worse flank's RMS
+    distance of its edge points to its line, ``base_rms_px`` the same for the base."""
+
+    top: Point
+    left_base: Point
+    right_base: Point
+    contrast: float
+    flank_rms_px: float
+    base_rms_px: float
+    flag: str = "ok"
+
+    @property
+    def ok(self) -> bool:
+        return self.flag == "ok"
+
+
+_NAN2 = (math.nan, math.nan)
+
+
+def _failed(reason: str, contrast: float = math.nan) -> Silhouette:
+    return Silhouette(_NAN2, _NAN2, _NAN2, contrast, math.nan, math.nan, reason)
+
+
+def window_box(top: Point, left_base: Point, right_base: Point,
+               options: SilhouetteOptions) -> tuple[int, int, int, int]:
+    """The window (x0, y0, width, height) [px] around an expected cone: its bounding box
+    grown by the margin on every side (the top may have grown, the ice lowered)."""
+    width = abs(right_base[0] - left_base[0])
+    m = max(options.min_margin_px, options.margin_fraction * width)
+    x0 = math.floor(min(left_base[0], top[0]) - m)
+    x1 = math.ceil(max(right_base[0], top[0]) + m)
+    y0 = math.floor(top[1] - m)
+    y1 = math.ceil(max(left_base[1], right_base[1]) + m)
+    return x0, y0, x1 - x0 + 1, y1 - y0 + 1
+
+
+def _profiles(image: np.ndarray, points: np.ndarray, normals: np.ndarray,
+              half_px: float, step_px: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
+    """Grey levels sampled (bicubic) along ``normals`` through ``points``:
+    (s [px], values of shape (n_points, n_s))."""
+    s = np.arange(-half_px, half_px + 1e-9, step_px)
+    xs = points[:, None, 0] + s[None, :] * normals[:, None, 0]
+    ys = points[:, None, 1] + s[None, :] * normals[:, None, 1]
+    # Bicubic: a bilinear profile is piecewise linear between pixels and its
+    # derivative's peak would snap to whole pixels.
+    vals = cv2.remap(image, xs.astype(np.float32), ys.astype(np.float32), cv2.INTER_CUBIC,
+                     borderMode=cv2.BORDER_REPLICATE)
+    return s, vals
+
+
+def edge_offsets(profiles: np.ndarray, s: np.ndarray, min_step: float) -> np.ndarray:
+    """Where each profile rises most steeply [same unit as ``s``]: the centroid of its
+    derivative's peak (the part above half the maximum, within 1.5 px of it); NaN where
+    the maximum is at the profile's end or weaker than ``min_step`` per unit of ``s``."""
+    ds = s[1] - s[0]
+    d = np.diff(profiles, axis=1) / ds          # at the midpoints
+    mid = 0.5 * (s[1:] + s[:-1])
+    reach = max(1, round(1.5 / ds))
+    out = np.full(len(profiles), np.nan)
+    for k, j in enumerate(np.argmax(d, axis=1)):
+        peak = d[k, j]
+        if j == 0 or j == d.shape[1] - 1 or peak < min_step:
+            continue
+        a, b = max(0, j - reach), min(d.shape[1], j + reach + 1)
+        wgt = np.clip(d[k, a:b] - 0.5 * peak, 0.0, None)
+        out[k] = float((wgt * mid[a:b]).sum() / wgt.sum())
+    return out
+
+
+def fit_line(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, int]:
+    """Total-least-squares line through ``points`` (n, 2): (centroid, unit direction,
+    RMS distance of the kept points [px], number kept), after one pass that drops points
+    farther than 3 robust sigmas (at least 0.3 px) from the first fit."""
+    keep = np.ones(len(points), bool)
+    for _ in range(2):
+        p = points[keep]
+        c = p.mean(axis=0)
+        _, _, vt = np.linalg.svd(p - c, full_matrices=False)
+        direction, normal = vt[0], vt[1]
+        res = (points - c) @ normal
+        sigma = 1.4826 * np.median(np.abs(res[keep]))
+        keep = np.abs(res) <= max(3.0 * sigma, 0.3)
+        if keep.sum() < 2:
+            keep[:] = True
+            break
+    p = points[keep]
+    c = p.mean(axis=0)
+    _, _, vt = np.linalg.svd(p - c, full_matrices=False)
+    rms = float(np.sqrt(np.mean(((p - c) @ vt[1]) ** 2)))
+    return c, vt[0], rms, int(keep.sum())
+
+
+def intersect(c1, d1, c2, d2) -> np.ndarray | None:
+    """Where the lines c1 + t d1 and c2 + u d2 meet (None when nearly parallel)."""
+    a = np.array([[d1[0], -d2[0]], [d1[1], -d2[1]]])
+    if abs(np.linalg.det(a)) < 1e-6:
+        return None
+    t, _ = np.linalg.solve(a, np.asarray(c2) - np.asarray(c1))
+    return np.asarray(c1) + t * np.asarray(d1)
+
+
+def _flank_points(image, apex, foot, inside, options, min_step):
+    """Sub-pixel edge points of the flank from ``apex`` to ``foot`` [window px]."""
+    apex, foot = np.asarray(apex, float), np.asarray(foot, float)
+    length = float(np.hypot(*(foot - apex)))
+    d = (foot - apex) / max(length, 1e-9)
+    n = np.array([d[1], -d[0]])
+    if np.dot(n, apex - np.asarray(inside)) + np.dot(n, foot - np.asarray(inside)) < 0:
+        n = -n  # outwards: from the dark pile to the bright ice
+    count = max(8, int(2 * length * (options.flank_to - options.flank_from)))
+    t = np.linspace(options.flank_from, options.flank_to, count) * length
+    pts = apex[None, :] + t[:, None] * d[None, :]
+    s, prof = _profiles(image, pts, np.repeat(n[None, :], len(pts), axis=0),
+                        options.profile_half_px)
+    off = edge_offsets(prof, s, min_step)
+    good = np.isfinite(off)
+    return pts[good] + off[good, None] * n[None, :]
+
+
+def _base_points(image, left, right, options, min_step):
+    """Sub-pixel points of the pile's lower edge between its two base corners."""
+    left, right = np.asarray(left, float), np.asarray(right, float)
+    width = float(right[0] - left[0])
+    count = max(6, int(width * (options.base_to - options.base_from)))
+    t = np.linspace(options.base_from, options.base_to, count)
+    pts = left[None, :] + t[:, None] * (right - left)[None, :]
+    normals = np.repeat(np.array([[0.0, 1.0]]), len(pts), axis=0)  # downwards, onto ice
+    s, prof = _profiles(image, pts, normals, options.profile_half_px)
+    off = edge_offsets(prof, s, min_step)
+    good = np.isfinite(off)
+    return pts[good] + off[good, None] * normals[good]
+
+
+def _topmost(image, apex, dark, bright, half_px):
+    """The silhouette's highest point on the column through ``apex``: where the grey
+    level, going down from above the apex, first falls to the middle of the two
+    classes [window px, sub-pixel by linear interpolation], or None."""
+    x, y = float(apex[0]), float(apex[1])
+    s = np.arange(-half_px, 4 * half_px + 1e-9, 0.25)
+    vals = cv2.remap(image, np.full((1, len(s)), x, np.float32),
+                     (y + s)[None, :].astype(np.float32), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE)[0]
+    level = 0.5 * (dark + bright)
+    below = np.nonzero(vals <= level)[0]
+    if len(below) == 0 or below[0] == 0:
+        return None
+    j = below[0]
+    frac = (vals[j - 1] - level) / max(vals[j - 1] - vals[j], 1e-9)
+    return x, y + s[j - 1] + frac * (s[j] - s[j - 1])
+
+
+def measure_silhouette(window: np.ndarray, expected_top: Point, expected_left: Point,
+                       expected_right: Point, options: SilhouetteOptions = SilhouetteOptions()
+                       ) -> Silhouette:
+    """Measure a dark cone's top and base points in ``window`` (grey, 2-D, any range;
+    the cone dark on brighter ice), given where the cone is expected (e.g. the previous
+    frame's outline) [window px]. See the module's docstring for the method and flags."""
+    o = options
+    img = cv2.GaussianBlur(window.astype(np.float32), (0, 0), o.smooth_sigma_px)
+    lo, hi = float(img.min()), float(img.max())
+    if hi - lo < 1e-6:
+        return _failed("no_silhouette (flat window)")
+    u8 = np.round(255 * (img - lo) / (hi - lo)).astype(np.uint8)
+    t_otsu, _ = cv2.threshold(u8, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    dark_px = img[u8 <= t_otsu]
+    bright_px = img[u8 > t_otsu]
+    if len(dark_px) == 0 or len(bright_px) == 0:
+        return _failed("no_silhouette (one grey class)")
+    dark, bright = float(np.median(dark_px)), float(np.median(bright_px))
+    contrast = (bright - dark) / max(abs(bright), 1e-9)
+    w0, w1 = len(dark_px) / img.size, len(bright_px) / img.size
+    separability = w0 * w1 * (dark_px.mean() - bright_px.mean()) ** 2 / max(img.var(), 1e-12)
+    if contrast < o.min_contrast:
+        return _failed(f"low_contrast ({contrast:.2f} < {o.min_contrast})", contrast)
+    if separability < o.min_separability:
+        return _failed(f"no_silhouette (separability {separability:.2f})", contrast)
+    mask = img <= dark + o.threshold_fraction * (bright - dark)
+    labels, n_labels = ndimage.label(mask)
+    if n_labels == 0:
+        return _failed("no_silhouette (no dark pile)", contrast)
+    expected = np.zeros(mask.shape, np.uint8)
+    tri = np.round(np.array([expected_top, expected_left, expected_right]) * 16).astype(np.int32)
+    cv2.fillPoly(expected, [tri], 1, lineType=cv2.LINE_8, shift=4)
+    overlap = np.bincount(labels[expected > 0], minlength=n_labels + 1)
+    overlap[0] = 0
+    label = int(np.argmax(overlap))
+    if overlap[label] == 0:
+        return _failed("no_silhouette (no dark pile where the cone is expected)", contrast)
+    comp = ndimage.binary_fill_holes(labels == label)
+    ys, xs = np.nonzero(comp)
+    h, w = comp.shape
+    if ys.min() == 0 or xs.min() == 0 or ys.max() == h - 1 or xs.max() == w - 1:
+        return _failed("silhouette_at_window_edge (something dark joins the cone, or "
+                       "the cone left its window)", contrast)
+    area_ratio = len(ys) / max(float(expected.sum()), 1.0)
+    if not o.min_area_ratio <= area_ratio <= o.max_area_ratio:
+        return _failed(f"silhouette_size ({area_ratio:.2f} x the expected cone)", contrast)
+    # Coarse outline from the component: apex, lower edge, the two feet.
+    top_row = ys.min()
+    apex = (float(xs[ys == top_row].mean()), float(top_row) - 0.5)
+    cols = np.arange(xs.min(), xs.max() + 1)
+    bottoms = np.array([ys[xs == c].max() for c in cols])
+    base_y = float(np.median(bottoms)) + 0.5
+    foot_rows = ys >= base_y - 1.5
+    left = (float(xs[foot_rows].min()) - 0.5, base_y)
+    right = (float(xs[foot_rows].max()) + 0.5, base_y)
+    min_step = 0.15 * (bright - dark)  # per px: a real edge rises far faster than that
+    inside = ((apex[0] + left[0] + right[0]) / 3, (apex[1] + 2 * base_y) / 3)
+    lines = {}
+    base_line = None
+    for _ in range(2):  # refit once from the fitted outline
+        fits = {}
+        for side, foot in (("left", left), ("right", right)):
+            pts = _flank_points(img, apex, foot, inside, o, min_step)
+            if len(pts) < o.min_edge_points:
+                return _failed(f"flank_fit ({side} flank: {len(pts)} edge points)", contrast)
+            fits[side] = fit_line(pts)
+        bpts = _base_points(img, left, right, o, min_step)
+        if len(bpts) < o.min_edge_points:
+            return _failed(f"base_fit ({len(bpts)} edge points)", contrast)
+        base_line = fit_line(bpts)
+        lines = fits
+        top = intersect(fits["left"][0], fits["left"][1], fits["right"][0], fits["right"][1])
+        lb = intersect(fits["left"][0], fits["left"][1], base_line[0], base_line[1])
+        rb = intersect(fits["right"][0], fits["right"][1], base_line[0], base_line[1])
+        if top is None or lb is None or rb is None:
+            return _failed("flank_fit (parallel lines)", contrast)
+        apex, left, right = tuple(top), tuple(lb), tuple(rb)
+    flank_rms = max(lines["left"][2], lines["right"][2])
+    if flank_rms > o.max_flank_rms_px:
+        return _failed(f"flank_fit ({flank_rms:.2f} px RMS)", contrast)
+    if base_line[2] > o.max_base_rms_px:
+        return _failed(f"base_fit ({base_line[2]:.2f} px RMS)", contrast)
+    if not (left[0] < apex[0] < right[0]) or apex[1] >= min(left[1], right[1]):
+        return _failed("apex_outside_base", contrast)
+    # A sharp apex looks blunted by about the height where the cone is ~2 px wide.
+    spread = abs(lines["left"][1][0] / lines["left"][1][1]) \
+        + abs(lines["right"][1][0] / lines["right"][1][1])
+    topmost = _topmost(img, apex, dark, bright, o.profile_half_px)
+    if topmost is None:
+        return _failed("rounded_top (no silhouette on the apex's column)", contrast)
+    rounding = topmost[1] - apex[1]
+    allowed = 2.0 / max(spread, 1e-3) + o.max_rounding_px
+    if rounding > allowed:
+        if o.rounded_top == "flag":
+            return _failed(f"rounded_top (silhouette {rounding:.1f} px below the flanks' "
+                           f"meeting point)", contrast)
+        apex = topmost
+    return Silhouette(top=(float(apex[0]), float(apex[1])),
+                      left_base=(float(left[0]), float(left[1])),
+                      right_base=(float(right[0]), float(right[1])),
+                      contrast=contrast, flank_rms_px=flank_rms, base_rms_px=base_line[2])
