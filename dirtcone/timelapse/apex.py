@@ -65,9 +65,12 @@ class SilhouetteOptions:
     max_area_ratio: float = 2.5
     flank_from: float = 0.15          # flank samples, fraction of the way apex -> base
     flank_to: float = 0.65
+    retry_flank_from: float = 0.4     # when the upper flanks are not straight (rounded top)
+    retry_flank_to: float = 0.8
     base_from: float = 0.25           # base samples, fraction of the way left -> right
     base_to: float = 0.75
     profile_half_px: float = 3.0
+    min_depth_px: float = 3.0         # flank samples: pile at least this thick beneath
     min_edge_points: int = 6
     max_flank_rms_px: float = 0.35
     max_base_rms_px: float = 0.5
@@ -145,14 +148,17 @@ def edge_offsets(profiles: np.ndarray, s: np.ndarray, min_step: float) -> np.nda
     d = np.diff(profiles, axis=1) / ds          # at the midpoints
     mid = 0.5 * (s[1:] + s[:-1])
     reach = max(1, round(1.5 / ds))
-    out = np.full(len(profiles), np.nan)
-    for k, j in enumerate(np.argmax(d, axis=1)):
-        peak = d[k, j]
-        if j == 0 or j == d.shape[1] - 1 or peak < min_step:
-            continue
-        a, b = max(0, j - reach), min(d.shape[1], j + reach + 1)
-        wgt = np.clip(d[k, a:b] - 0.5 * peak, 0.0, None)
-        out[k] = float((wgt * mid[a:b]).sum() / wgt.sum())
+    j = np.argmax(d, axis=1)
+    rows = np.arange(len(d))
+    peak = d[rows, j]
+    idx = j[:, None] + np.arange(-reach, reach + 1)[None, :]
+    inside = (idx >= 0) & (idx < d.shape[1])
+    idx = np.clip(idx, 0, d.shape[1] - 1)
+    wgt = np.where(inside, np.clip(d[rows[:, None], idx] - 0.5 * peak[:, None], 0.0, None), 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = (wgt * mid[idx]).sum(axis=1) / wgt.sum(axis=1)
+    bad = (j == 0) | (j == d.shape[1] - 1) | (peak < min_step)
+    out[bad] = np.nan
     return out
 
 
@@ -165,7 +171,7 @@ def fit_line(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, int]:
         p = points[keep]
         c = p.mean(axis=0)
         _, _, vt = np.linalg.svd(p - c, full_matrices=False)
-        direction, normal = vt[0], vt[1]
+        normal = vt[1]
         res = (points - c) @ normal
         sigma = 1.4826 * np.median(np.abs(res[keep]))
         keep = np.abs(res) <= max(3.0 * sigma, 0.3)
@@ -188,17 +194,24 @@ def intersect(c1, d1, c2, d2) -> np.ndarray | None:
     return np.asarray(c1) + t * np.asarray(d1)
 
 
-def _flank_points(image, apex, foot, inside, options, min_step):
-    """Sub-pixel edge points of the flank from ``apex`` to ``foot`` [window px]."""
+def _flank_points(image, apex, foot, inside, options, min_step, span):
+    """Sub-pixel edge points of the flank from ``apex`` to ``foot`` [window px], between
+    the fractions ``span`` of the way."""
     apex, foot = np.asarray(apex, float), np.asarray(foot, float)
     length = float(np.hypot(*(foot - apex)))
     d = (foot - apex) / max(length, 1e-9)
     n = np.array([d[1], -d[0]])
     if np.dot(n, apex - np.asarray(inside)) + np.dot(n, foot - np.asarray(inside)) < 0:
         n = -n  # outwards: from the dark pile to the bright ice
-    count = max(8, int(2 * length * (options.flank_to - options.flank_from)))
-    t = np.linspace(options.flank_from, options.flank_to, count) * length
+    count = min(96, max(8, int(2 * length * (span[1] - span[0]))))
+    t = np.linspace(span[0], span[1], count) * length
     pts = apex[None, :] + t[:, None] * d[None, :]
+    # Only where the pile is thick enough under the flank (measured along the inward
+    # normal down to the base): near a flat pile's feet the thin dark layer's blurred
+    # profile moves the steepest rise.
+    if -n[1] > 1e-6:
+        depth = (max(apex[1], foot[1]) - pts[:, 1]) / -n[1]
+        pts = pts[depth >= options.min_depth_px]
     s, prof = _profiles(image, pts, np.repeat(n[None, :], len(pts), axis=0),
                         options.profile_half_px)
     off = edge_offsets(prof, s, min_step)
@@ -206,13 +219,16 @@ def _flank_points(image, apex, foot, inside, options, min_step):
     return pts[good] + off[good, None] * n[None, :]
 
 
-def _base_points(image, left, right, options, min_step):
-    """Sub-pixel points of the pile's lower edge between its two base corners."""
-    left, right = np.asarray(left, float), np.asarray(right, float)
+def _base_points(image, apex, left, right, options, min_step):
+    """Sub-pixel points of the pile's lower edge between its two base corners, where
+    the pile above is at least ``min_depth_px`` thick."""
+    apex, left, right = (np.asarray(p, float) for p in (apex, left, right))
     width = float(right[0] - left[0])
-    count = max(6, int(width * (options.base_to - options.base_from)))
+    count = min(96, max(6, int(width * (options.base_to - options.base_from))))
     t = np.linspace(options.base_from, options.base_to, count)
     pts = left[None, :] + t[:, None] * (right - left)[None, :]
+    flank_y = np.interp(pts[:, 0], [left[0], apex[0], right[0]], [left[1], apex[1], right[1]])
+    pts = pts[pts[:, 1] - flank_y >= options.min_depth_px]
     normals = np.repeat(np.array([[0.0, 1.0]]), len(pts), axis=0)  # downwards, onto ice
     s, prof = _profiles(image, pts, normals, options.profile_half_px)
     off = edge_offsets(prof, s, min_step)
@@ -220,12 +236,12 @@ def _base_points(image, left, right, options, min_step):
     return pts[good] + off[good, None] * normals[good]
 
 
-def _topmost(image, apex, dark, bright, half_px):
+def _topmost(image, apex, base_y, dark, bright, half_px):
     """The silhouette's highest point on the column through ``apex``: where the grey
     level, going down from above the apex, first falls to the middle of the two
     classes [window px, sub-pixel by linear interpolation], or None."""
     x, y = float(apex[0]), float(apex[1])
-    s = np.arange(-half_px, 4 * half_px + 1e-9, 0.25)
+    s = np.arange(-half_px, max(base_y - y, half_px) + 1e-9, 0.25)
     vals = cv2.remap(image, np.full((1, len(s)), x, np.float32),
                      (y + s)[None, :].astype(np.float32), cv2.INTER_LINEAR,
                      borderMode=cv2.BORDER_REPLICATE)[0]
@@ -236,6 +252,36 @@ def _topmost(image, apex, dark, bright, half_px):
     j = below[0]
     frac = (vals[j - 1] - level) / max(vals[j - 1] - vals[j], 1e-9)
     return x, y + s[j - 1] + frac * (s[j] - s[j - 1])
+
+
+def _fit_outline(img, apex, left, right, inside, o, min_step, span):
+    """Flank and base lines from the coarse outline, refitted once from the fitted one:
+    (apex, left foot, right foot, flank fits, base fit) or the reason it failed."""
+    lines, base_line = {}, None
+    for _ in range(2):
+        fits = {}
+        for side, foot in (("left", left), ("right", right)):
+            pts = _flank_points(img, apex, foot, inside, o, min_step, span)
+            if len(pts) < o.min_edge_points:
+                return f"flank_fit ({side} flank: {len(pts)} edge points)"
+            fits[side] = fit_line(pts)
+        bpts = _base_points(img, apex, left, right, o, min_step)
+        if len(bpts) < o.min_edge_points:
+            return f"base_fit ({len(bpts)} edge points)"
+        base_line = fit_line(bpts)
+        lines = fits
+        top = intersect(fits["left"][0], fits["left"][1], fits["right"][0], fits["right"][1])
+        lb = intersect(fits["left"][0], fits["left"][1], base_line[0], base_line[1])
+        rb = intersect(fits["right"][0], fits["right"][1], base_line[0], base_line[1])
+        if top is None or lb is None or rb is None:
+            return "flank_fit (parallel lines)"
+        apex, left, right = tuple(top), tuple(lb), tuple(rb)
+    flank_rms = max(lines["left"][2], lines["right"][2])
+    if flank_rms > o.max_flank_rms_px:
+        return f"flank_fit ({flank_rms:.2f} px RMS)"
+    if base_line[2] > o.max_base_rms_px:
+        return f"base_fit ({base_line[2]:.2f} px RMS)"
+    return apex, left, right, lines, base_line
 
 
 def measure_silhouette(window: np.ndarray, expected_top: Point, expected_left: Point,
@@ -287,45 +333,30 @@ def measure_silhouette(window: np.ndarray, expected_top: Point, expected_left: P
     # Coarse outline from the component: apex, lower edge, the two feet.
     top_row = ys.min()
     apex = (float(xs[ys == top_row].mean()), float(top_row) - 0.5)
-    cols = np.arange(xs.min(), xs.max() + 1)
-    bottoms = np.array([ys[xs == c].max() for c in cols])
+    has = comp.any(axis=0)
+    bottoms = (h - 1 - np.argmax(comp[::-1], axis=0))[has]
     base_y = float(np.median(bottoms)) + 0.5
     foot_rows = ys >= base_y - 1.5
     left = (float(xs[foot_rows].min()) - 0.5, base_y)
     right = (float(xs[foot_rows].max()) + 0.5, base_y)
     min_step = 0.15 * (bright - dark)  # per px: a real edge rises far faster than that
     inside = ((apex[0] + left[0] + right[0]) / 3, (apex[1] + 2 * base_y) / 3)
-    lines = {}
-    base_line = None
-    for _ in range(2):  # refit once from the fitted outline
-        fits = {}
-        for side, foot in (("left", left), ("right", right)):
-            pts = _flank_points(img, apex, foot, inside, o, min_step)
-            if len(pts) < o.min_edge_points:
-                return _failed(f"flank_fit ({side} flank: {len(pts)} edge points)", contrast)
-            fits[side] = fit_line(pts)
-        bpts = _base_points(img, left, right, o, min_step)
-        if len(bpts) < o.min_edge_points:
-            return _failed(f"base_fit ({len(bpts)} edge points)", contrast)
-        base_line = fit_line(bpts)
-        lines = fits
-        top = intersect(fits["left"][0], fits["left"][1], fits["right"][0], fits["right"][1])
-        lb = intersect(fits["left"][0], fits["left"][1], base_line[0], base_line[1])
-        rb = intersect(fits["right"][0], fits["right"][1], base_line[0], base_line[1])
-        if top is None or lb is None or rb is None:
-            return _failed("flank_fit (parallel lines)", contrast)
-        apex, left, right = tuple(top), tuple(lb), tuple(rb)
-    flank_rms = max(lines["left"][2], lines["right"][2])
-    if flank_rms > o.max_flank_rms_px:
-        return _failed(f"flank_fit ({flank_rms:.2f} px RMS)", contrast)
-    if base_line[2] > o.max_base_rms_px:
-        return _failed(f"base_fit ({base_line[2]:.2f} px RMS)", contrast)
+    fit = _fit_outline(img, apex, left, right, inside, o, min_step,
+                       (o.flank_from, o.flank_to))
+    if isinstance(fit, str) and fit.startswith("flank_fit"):
+        # A rounded top bends the upper flanks: fit them lower down.
+        fit = _fit_outline(img, apex, left, right, inside, o, min_step,
+                           (o.retry_flank_from, o.retry_flank_to))
+    if isinstance(fit, str):
+        return _failed(fit, contrast)
+    apex, left, right, lines, base_line = fit
     if not (left[0] < apex[0] < right[0]) or apex[1] >= min(left[1], right[1]):
         return _failed("apex_outside_base", contrast)
     # A sharp apex looks blunted by about the height where the cone is ~2 px wide.
     spread = abs(lines["left"][1][0] / lines["left"][1][1]) \
         + abs(lines["right"][1][0] / lines["right"][1][1])
-    topmost = _topmost(img, apex, dark, bright, o.profile_half_px)
+    topmost = _topmost(img, apex, 0.5 * (left[1] + right[1]), dark, bright,
+                       o.profile_half_px)
     if topmost is None:
         return _failed("rounded_top (no silhouette on the apex's column)", contrast)
     rounding = topmost[1] - apex[1]
@@ -338,4 +369,6 @@ def measure_silhouette(window: np.ndarray, expected_top: Point, expected_left: P
     return Silhouette(top=(float(apex[0]), float(apex[1])),
                       left_base=(float(left[0]), float(left[1])),
                       right_base=(float(right[0]), float(right[1])),
-                      contrast=contrast, flank_rms_px=flank_rms, base_rms_px=base_line[2])
+                      contrast=contrast,
+                      flank_rms_px=max(lines["left"][2], lines["right"][2]),
+                      base_rms_px=base_line[2])

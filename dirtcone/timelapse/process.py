@@ -312,7 +312,8 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
         for p in POINT_NAMES:
             points[p] = manual.get((ref_name, cone.name, p), points[p])
         trackers[cone.name] = ConeTracker(cone.name, ctx.reference, points, options.tracking)
-        ref_base_y[cone.name] = 0.5 * (points["left_base"][1] + points["right_base"][1])
+        ref = trackers[cone.name].reference_points  # the silhouette's, where it is used
+        ref_base_y[cone.name] = 0.5 * (ref["left_base"][1] + ref["right_base"][1])
     px_per_m = site.camera.scale.px_per_m
     record = _record(site, options, command, frames, ctx.reference_frame)
     record["px_per_m"] = px_per_m

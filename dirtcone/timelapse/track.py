@@ -19,18 +19,34 @@ it started) [px], and the window-edge test (a peak at the border of the search w
 means the point may lie outside it). A value failing any check is NaN with its reason;
 so is a point whose search window, mapped into the frame, leaves the image
 (``near_image_edge``: the warp would pad it with replicated edge pixels).
+
+Silhouette (:mod:`dirtcone.timelapse.apex`): a cone's top is the highest point of its
+outline, which a template of a changing shape does not follow (a flat pile's apex does
+not look like a sharp cone's). Where the cone is a dark pile on brighter ice (the
+field's debris cones), :class:`ConeTracker` measures all three points from the
+silhouette in a window of the stabilised frame around where the cone was last seen: the
+top where the two fitted flank lines meet, the base points where they meet the base
+line. ``silhouette="auto"`` (the default) uses it for a cone whose silhouette is clean on
+the reference frame and close to the site file's points, else templates alone (logged);
+``"on"`` always, ``"off"`` never. With it, a frame whose silhouette is not clean gives a
+NaN top with the reason (``silhouette: ...``), never the template's top, and the base
+points fall back to their templates (so z_ice may still be known).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 
 import cv2
 import numpy as np
 
 from dirtcone.config import require
+from dirtcone.timelapse.apex import SilhouetteOptions, measure_silhouette, window_box
 from dirtcone.timelapse.stabilize import apply_matrix, subpixel_peak, warp_window
+
+log = logging.getLogger(__name__)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,8 +69,14 @@ class TrackingOptions:
     max_fb_error_px: float = 0.5
     max_shape_change: float = 0.35
     refresh_stretch: float = 0.12
+    silhouette: str = "auto"
+    silhouette_options: SilhouetteOptions = dataclasses.field(
+        default_factory=SilhouetteOptions)
+    max_silhouette_offset: float = 0.25  # "auto": reference outline vs site points / width
 
     def __post_init__(self):
+        require(self.silhouette in ("auto", "on", "off"), "silhouette",
+                "must be 'auto', 'on' or 'off'")
         require(0 < self.min_peak < self.refresh_peak <= 1.0, "min_peak",
                 "must satisfy 0 < min_peak < refresh_peak <= 1")
         require(self.template_fraction > 0 and self.search_fraction > 0, "template_fraction",
@@ -188,7 +210,11 @@ class PointTracker:
                     and refined[3] <= o.refresh_stretch:
                 best = candidate  # the reference template still fits: no drift
                 break
-            if best is None or candidate[0] > best[0]:
+            # A template deformed past the limit loses to one within it, whatever its
+            # correlation: a stale anchor stretched to fit a changed cone would be
+            # flagged, where the key renewed since then matches undeformed.
+            if best is None or (refined[3] <= o.max_shape_change,
+                                refined[2]) > (best[6][3] <= o.max_shape_change, best[0]):
                 best = candidate
         if best is None:
             return PointResult(math.nan, math.nan, math.nan, math.nan, math.nan,
@@ -241,21 +267,111 @@ def window_sizes_px(length_px: float, options: TrackingOptions, *,
     return th, search
 
 
+def _window_leaves_frame(shape, matrix, x0, y0, width, height) -> bool:
+    """Whether reference pixels [x0, x0 + width) x [y0, y0 + height), mapped into the
+    frame by the inverse of ``matrix``, reach outside the frame's image."""
+    corners = apply_matrix(np.linalg.inv(matrix), np.array(
+        [(x0, y0), (x0 + width - 1, y0), (x0, y0 + height - 1),
+         (x0 + width - 1, y0 + height - 1)], float))
+    h, w = shape[:2]
+    return bool((corners < 0).any() or (corners[:, 0] > w - 1).any()
+                or (corners[:, 1] > h - 1).any())
+
+
+_POINTS = ("top", "left_base", "right_base")
+
+
 class ConeTracker:
-    """The three points of one cone."""
+    """The three points of one cone: templates for each, and, where the cone is a dark
+    pile on brighter ice, its silhouette for all three (see the module docstring)."""
 
     def __init__(self, name: str, reference: np.ndarray, points: dict[str, tuple[float, float]],
                  options: TrackingOptions = TrackingOptions()):
         self.name = name
+        self.options = options
         width = abs(points["right_base"][0] - points["left_base"][0])
         th, search = window_sizes_px(width, options, template_fraction=options.template_fraction,
                                      search_fraction=options.search_fraction)
         self.points = {p: PointTracker(reference, x, y, template_half_px=th, search_px=search,
                                        options=options)
                        for p, (x, y) in points.items()}
+        #: The points on the reference frame (z_ice is measured from their base).
+        self.reference_points = {p: tuple(map(float, xy)) for p, xy in points.items()}
+        self.use_silhouette = False
+        self.silhouette_note = "off"
+        if options.silhouette != "off" and set(_POINTS) <= set(points):
+            sil = self._measure(reference, np.eye(3), self.reference_points)
+            if sil is not None and sil.ok:
+                offset = max(math.hypot(sil_xy[0] - points[p][0], sil_xy[1] - points[p][1])
+                             for p, sil_xy in zip(_POINTS, self._as_points(sil), strict=True))
+                if options.silhouette == "on" or offset <= options.max_silhouette_offset * width:
+                    self.use_silhouette = True
+                    self.silhouette_note = "on"
+                    self.reference_points = dict(zip(_POINTS, self._as_points(sil),
+                                                     strict=True))
+                else:
+                    self.silhouette_note = (f"off (the outline on the reference frame is "
+                                            f"{offset:.1f} px from the site file's points)")
+            elif options.silhouette == "on":
+                self.use_silhouette = True
+                self.silhouette_note = "on (not clean on the reference frame: " + (
+                    "window leaves the frame" if sil is None else sil.flag) + ")"
+            else:
+                self.silhouette_note = "off (no clean silhouette on the reference frame: " + (
+                    "window leaves the frame" if sil is None else sil.flag) + ")"
+            log.info("cone %s: silhouette %s", name, self.silhouette_note)
+        self.last = dict(self.reference_points)  # where the cone was last seen
+
+    def _measure(self, frame, matrix, expected: dict):
+        """The silhouette in the stabilised window around ``expected`` points [reference
+        px], with its points in reference px; None when the window leaves the frame."""
+        so = self.options.silhouette_options
+        x0, y0, w, h = window_box(expected["top"], expected["left_base"],
+                                  expected["right_base"], so)
+        if _window_leaves_frame(frame.shape, matrix, x0, y0, w, h):
+            return None
+        win = warp_window(frame, matrix, x0, y0, w, h)
+        local = [(expected[p][0] - x0, expected[p][1] - y0) for p in _POINTS]
+        sil = measure_silhouette(win, *local, so)
+        if not sil.ok:
+            return sil
+        return dataclasses.replace(sil, **{p: (xy[0] + x0, xy[1] + y0) for p, xy in zip(
+            _POINTS, (sil.top, sil.left_base, sil.right_base), strict=True)})
+
+    @staticmethod
+    def _as_points(sil):
+        return sil.top, sil.left_base, sil.right_base
+
+    def _guide(self, results: dict[str, PointResult]) -> dict:
+        """Where the cone is expected: the base points from their templates when those
+        passed, else where the outline was last seen; the top moved with the base."""
+        guide = {}
+        for p in ("left_base", "right_base"):
+            r = results.get(p)
+            guide[p] = (r.x_px, r.y_px) if r is not None and r.ok else self.last[p]
+        dy = 0.5 * (guide["left_base"][1] + guide["right_base"][1]
+                    - self.last["left_base"][1] - self.last["right_base"][1])
+        guide["top"] = (self.last["top"][0], self.last["top"][1] + dy)
+        return guide
 
     def update(self, frame: np.ndarray, matrix: np.ndarray) -> dict[str, PointResult]:
-        return {p: t.update(frame, matrix) for p, t in self.points.items()}
+        if not self.use_silhouette:
+            return {p: t.update(frame, matrix) for p, t in self.points.items()}
+        results = {p: t.update(frame, matrix) for p, t in self.points.items() if p != "top"}
+        sil = self._measure(frame, matrix, self._guide(results))
+        if sil is None or not sil.ok:
+            why = "near_image_edge (the window leaves the frame)" if sil is None else sil.flag
+            nan = math.nan
+            return {"top": PointResult(nan, nan, nan, nan, nan, f"silhouette: {why}"),
+                    **results}
+        self.last = dict(zip(_POINTS, self._as_points(sil), strict=True))
+        out = {"top": PointResult(*sil.top, math.nan, math.nan, math.nan)}
+        for p in ("left_base", "right_base"):
+            r = results[p]
+            out[p] = PointResult(*self.last[p], r.peak, r.peak_ratio, r.fb_error_px)
+            if not r.ok:  # keep the template's search where the base is
+                self.points[p].x, self.points[p].y = self.last[p]
+        return {p: out[p] for p in self.points}
 
 
 # --------------------------------------------------------------------------- metric
