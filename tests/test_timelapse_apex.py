@@ -261,3 +261,23 @@ def test_sample_site_tracking_meets_the_issue_targets(repo_dir, tmp_path):
         dz = (g["z_ice_m"] - g["z_ice_m_t"])[has_z]
         assert math.sqrt(np.mean(dh**2)) <= 0.005, cone
         assert math.sqrt(np.mean(dz**2)) <= 0.01, cone
+
+
+def test_large_cone_is_measured_in_a_reduced_window():
+    """A cone 240 px wide (k = 3 at the default 64 px) in a frame shifted by a known
+    sub-pixel translation: its points come back in reference pixels, the top within
+    0.15 px and the base within 0.5 px (0.15 px of the reduced window, times k)."""
+    apex, left, right = (300.3, 200.2), (180.1, 430.0), (420.6, 430.0)
+    ref = _draw((620, 600), _triangle(apex, left, right), ss=4)
+    frame = cv2.warpAffine(ref, np.float32([[1, 0, 3.4], [0, 1, -2.2]]), (600, 620),
+                           flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+    frame_to_ref = np.array([[1, 0, -3.4], [0, 1, 2.2], [0, 0, 1.0]])
+    guess = {"top": (301.0, 203.0), "left_base": (182.0, 429.0), "right_base": (418.0, 429.0)}
+    tracker = ConeTracker("c", np.clip(ref, 0, 255).astype(np.uint8), guess)
+    assert tracker.use_silhouette
+    res = tracker.update(np.clip(frame, 0, 255).astype(np.uint8), frame_to_ref)
+    assert all(r.ok for r in res.values())
+    assert res["top"].x_px == pytest.approx(apex[0], abs=0.15)
+    assert res["top"].y_px == pytest.approx(apex[1], abs=0.15)
+    for p, true in (("left_base", left), ("right_base", right)):
+        assert res[p].y_px == pytest.approx(true[1], abs=0.5)

@@ -73,6 +73,7 @@ class TrackingOptions:
     silhouette_options: SilhouetteOptions = dataclasses.field(
         default_factory=SilhouetteOptions)
     max_silhouette_offset: float = 0.25  # "auto": reference outline vs site points / width
+    silhouette_base_px: float = 64.0  # wider cones are measured in a reduced window
 
     def __post_init__(self):
         require(self.silhouette in ("auto", "on", "off"), "silhouette",
@@ -281,6 +282,33 @@ def _window_leaves_frame(shape, matrix, x0, y0, width, height) -> bool:
 _POINTS = ("top", "left_base", "right_base")
 
 
+def _reduced_window(frame, frame_to_ref, x0, y0, width, height, k: int) -> np.ndarray:
+    """The stabilised window whose pixel (a, b) is reference point (x0 + k a, y0 + k b),
+    from the frame averaged over k x k blocks (``cv2.INTER_AREA``) before the warp, so
+    that the reduction does not alias (float32)."""
+    ref_corners = np.array([(x0, y0), (x0 + k * width, y0), (x0, y0 + k * height),
+                            (x0 + k * width, y0 + k * height)], float)
+    fc = apply_matrix(np.linalg.inv(frame_to_ref), ref_corners)
+    fh, fw = frame.shape[:2]
+    fx0 = max(0, int(np.floor(fc[:, 0].min())) - 2 * k)
+    fy0 = max(0, int(np.floor(fc[:, 1].min())) - 2 * k)
+    fx1 = min(fw, int(np.ceil(fc[:, 0].max())) + 2 * k)
+    fy1 = min(fh, int(np.ceil(fc[:, 1].max())) + 2 * k)
+    fx1, fy1 = fx0 + (fx1 - fx0) // k * k, fy0 + (fy1 - fy0) // k * k
+    small = cv2.resize(frame[fy0:fy1, fx0:fx1].astype(np.float32),
+                       ((fx1 - fx0) // k, (fy1 - fy0) // k), interpolation=cv2.INTER_AREA)
+    # window -> reference -> frame -> reduced frame (whose pixel u averages frame
+    # pixels fx0 + k u ... fx0 + k u + k - 1, centred at fx0 + k u + (k - 1) / 2)
+    s_ref = np.array([[k, 0.0, x0], [0.0, k, y0], [0.0, 0.0, 1.0]])
+    c = (k - 1) / 2
+    s_frame = np.array([[k, 0.0, fx0 + c], [0.0, k, fy0 + c], [0.0, 0.0, 1.0]])
+    win_to_small = np.linalg.inv(s_frame) @ np.linalg.inv(frame_to_ref) @ s_ref
+    win_to_small /= win_to_small[2, 2]
+    return cv2.warpPerspective(small, win_to_small, (width, height),
+                               flags=cv2.INTER_CUBIC | cv2.WARP_INVERSE_MAP,
+                               borderMode=cv2.BORDER_REPLICATE)
+
+
 class ConeTracker:
     """The three points of one cone: templates for each, and, where the cone is a dark
     pile on brighter ice, its silhouette for all three (see the module docstring)."""
@@ -324,18 +352,29 @@ class ConeTracker:
 
     def _measure(self, frame, matrix, expected: dict):
         """The silhouette in the stabilised window around ``expected`` points [reference
-        px], with its points in reference px; None when the window leaves the frame."""
+        px], with its points in reference px; None when the window leaves the frame.
+
+        A cone wider than ``silhouette_base_px`` is measured in a window reduced by an
+        integer factor k (area-averaged, then warped): a sub-pixel edge of that window is
+        then k times coarser in pixels, but the cone is k times larger on the sensor, so
+        the error in metres is that of a cone of ``silhouette_base_px``, and the work
+        does not grow with the image's resolution."""
         so = self.options.silhouette_options
         x0, y0, w, h = window_box(expected["top"], expected["left_base"],
                                   expected["right_base"], so)
         if _window_leaves_frame(frame.shape, matrix, x0, y0, w, h):
             return None
-        win = warp_window(frame, matrix, x0, y0, w, h)
-        local = [(expected[p][0] - x0, expected[p][1] - y0) for p in _POINTS]
+        width = abs(expected["right_base"][0] - expected["left_base"][0])
+        k = max(1, int(width // self.options.silhouette_base_px))
+        if k == 1:
+            win = warp_window(frame, matrix, x0, y0, w, h)
+        else:
+            win = _reduced_window(frame, matrix, x0, y0, -(-w // k), -(-h // k), k)
+        local = [((expected[p][0] - x0) / k, (expected[p][1] - y0) / k) for p in _POINTS]
         sil = measure_silhouette(win, *local, so)
         if not sil.ok:
             return sil
-        return dataclasses.replace(sil, **{p: (xy[0] + x0, xy[1] + y0) for p, xy in zip(
+        return dataclasses.replace(sil, **{p: (x0 + k * xy[0], y0 + k * xy[1]) for p, xy in zip(
             _POINTS, (sil.top, sil.left_base, sil.right_base), strict=True)})
 
     @staticmethod
