@@ -120,7 +120,7 @@ class _Scene:
                               cone_radius_m=0.12, seed=3)
         self.renderer = SceneRenderer(self.spec)
         self.layout = self.renderer.cones[0]
-        self.heights_m = np.linspace(0.045, 0.40, self.n) ** 1.0
+        self.heights_m = np.linspace(0.045, 0.40, self.n)
         self.lowering_m = np.linspace(0.0, 0.25, self.n)
         self.hours = 6 + (np.arange(self.n) * 5) % 15
         self.rng = np.random.default_rng(4)
