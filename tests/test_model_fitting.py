@@ -146,3 +146,38 @@ def test_temperature_factor_conversion():
     assert tf == pytest.approx(14.8 / (334e3 * 1000.0) * 86400e3, rel=1e-12)
     assert tf == pytest.approx(3.83, abs=0.005)
     assert float(temperature_factor_as_printed(14.8)) == pytest.approx(tf / 0.907**2, rel=1e-3)
+
+
+def test_input_uncertainty_of_f_follows_its_inverse_scaling_with_V0():
+    # the model uses the volume only as f * V0, so the fitted f scales as 1/V0 exactly:
+    # moving V0 by +-sigma moves f by f V0 sigma / (V0^2 - sigma^2)
+    from dirtcone.model.fitting import propagate_input_uncertainty
+
+    p = ConeParameters(geometry="3d", R0_m=0.26, e_t0_m=0.10, V0_m3=0.019, theta0_deg=55,
+                       theta_deg=49, A=0.6, delta_m=0.0493, alpha_ice=0.32, alpha_dirt=0.20,
+                       phi_tilde=2.4, f=1.4)
+    z = np.linspace(0.0, 0.8, 40)
+    H = cone_curve(p, z).H_m + np.random.default_rng(1).normal(0.0, 1e-3, z.size)
+    fit = fit_f(p.replace(f=1.0), z, H)
+    prop = propagate_input_uncertainty(fit, z, H, {"V0_m3": 0.004, "delta_m": 0.002,
+                                                   "f": 0.3})
+    V0, s = 0.019, 0.004
+    assert prop.contributions["V0_m3"] == pytest.approx(fit.value * V0 * s / (V0**2 - s**2),
+                                                        rel=1e-6)
+    assert "f" not in prop.contributions                 # the fitted one is not an input
+    assert 0 < prop.contributions["delta_m"] < prop.contributions["V0_m3"]
+    assert prop.stderr_total == pytest.approx(np.sqrt(
+        fit.stderr**2 + sum(c**2 for c in prop.contributions.values())))
+    assert prop.stderr_fit == fit.stderr and not prop.failed
+
+
+def test_input_uncertainty_records_a_side_where_the_model_has_no_answer():
+    from dirtcone.model.fitting import propagate_input_uncertainty
+
+    p = ConeParameters(geometry="2d", R0_m=0.055, e_t0_m=0.01, theta0_deg=36.0,
+                       theta_deg=23.5, A=0.6, delta_m=0.0108)
+    z = np.linspace(0.0, 0.05, 30)
+    fit = fit_theta(p.replace(theta_deg=30.0), z, cone_curve(p, z).H_m)
+    prop = propagate_input_uncertainty(fit, z, cone_curve(p, z).H_m, {"A": 0.6})
+    assert "A-sigma" in prop.failed                      # A = 0: no cone model
+    assert prop.contributions["A"] > 0                   # the other side still counts

@@ -177,3 +177,31 @@ def test_bundled_sample_site(repo_dir, tmp_path):
     shutil.copy(folder / "site.toml", tmp_path / "site.toml")  # a copy elsewhere fails
     with pytest.raises(InputNotFoundError, match="frames"):
         timelapse_site_from_mapping(_without_model(data), base_dir=tmp_path)
+
+
+@pytest.mark.slow
+def test_dirtcone_run_on_the_bundled_sample_site_recovers_the_truth(repo_dir, tmp_path):
+    """README line 1's job: the recovered melt parameters and each cone's f against the
+    truth the site was rendered from."""
+    from dirtcone.pipeline.run import run_sites
+
+    folder = repo_dir / "sample_data" / "mer_de_glace"
+    if not (folder / "site.toml").is_file():
+        pytest.skip("sample_data/mer_de_glace not generated")
+    truth = json.loads((folder / "truth" / "truth.json").read_text())
+    result = run_sites([folder / "site.toml"], tmp_path / "results", quiet=True)
+    assert result.ok, result.failed
+    melt = json.loads((tmp_path / "results" / "melt_fit.json").read_text())["params"]
+    for key, tol in (("alpha_ice", 0.01), ("h_eff_W_m2K", 0.5)):
+        est = melt[key]
+        assert abs(est["value"] - truth[key]) < min(3 * est["stderr"], tol) + 1e-9, key
+    cones = json.loads((tmp_path / "results" / "cones_summary.json").read_text())["cones"]
+    assert set(cones) == {c["name"] for c in truth["cones"]}
+    for name, c in cones.items():
+        fit = c["fit"]
+        # f within 5 % of the truth, and the truth within the total standard error
+        assert abs(fit["value"] - truth["f"]) < 0.05 * truth["f"], name
+        assert abs(fit["value"] - truth["f"]) < fit["stderr"], name
+        assert fit["stderr"] > fit["stderr_fit"] > 0
+    report = (tmp_path / "results" / "report.html").read_text()
+    assert "recovered against the truth" in report

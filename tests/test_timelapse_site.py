@@ -77,3 +77,13 @@ def test_missing_frames_folder_and_cones(tmp_path):
     twice = SITE + SITE.split("[camera.scale]")[1].split("length_m = 1.5")[1]
     with pytest.raises(ConfigError, match="unique"):
         load_timelapse_site(_write(tmp_path, twice))
+
+
+def test_a_combined_site_file_with_cone_models_loads(tmp_path):
+    # dirtcone run's site file keeps each cone's model inputs in [cones.model]: the
+    # tracker leaves them to the pipeline, and stays strict on its own keys
+    text = SITE + "[cones.model]\ne_t0_m = 0.045\nR0_m = 0.24\n"
+    site = load_timelapse_site(_write(tmp_path, text))
+    assert site.cones[0].name == "cone-1"
+    with pytest.raises(ConfigError, match="unknown key 'top_pix'"):
+        load_timelapse_site(_write(tmp_path, text.replace("top_px", "top_pix")))

@@ -197,6 +197,61 @@ def fit_parameter(p: ConeParameters, name: str, z_ice_m, H_m, *, h_m=None, e_t_m
                         p.replace(**{name: value}), raw, tuple(warnings), stderr_iid, rho)
 
 
+@dataclass(frozen=True)
+class InputPropagation:
+    """A fit's standard error with the uncertainty of its fixed inputs added."""
+
+    stderr_total: float                  #: sqrt(stderr_fit^2 + sum of contributions^2)
+    stderr_fit: float                    #: the fit's own (conditional on the inputs)
+    contributions: dict[str, float]      #: |d value / d input| * sigma_input, per input
+    failed: dict[str, str]               #: inputs that could not be varied, and why
+
+    def as_dict(self) -> dict:
+        return {"stderr_total": self.stderr_total, "stderr_fit": self.stderr_fit,
+                "contributions": dict(self.contributions), "failed": dict(self.failed)}
+
+
+def propagate_input_uncertainty(fit: ParameterFit, z_ice_m, H_m,
+                                sigmas: Mapping[str, float], **fit_kwargs) -> InputPropagation:
+    """Add the 1-sigma uncertainties of the inputs held fixed in a fit to its standard error.
+
+    A fit's ``stderr`` is conditional on the other parameters (for f in the field: delta
+    and alpha_ice from the melt fit, the pile's V0, e_t0, R0). Each input k is moved by
+    +-sigma_k, the fit is repeated from the fitted value, and the change of the fitted value
+    gives c_k = |x(p_k + sigma_k) - x(p_k - sigma_k)| / 2 (one-sided where the model has no
+    answer on one side). The inputs are taken as independent (a linear, first-order
+    propagation): ``stderr_total = sqrt(stderr^2 + sum c_k^2)``.
+
+    Parameters
+    ----------
+    fit : The fit, from :func:`fit_parameter` (its ``params`` hold the fitted value).
+    z_ice_m, H_m : The observations it was fitted to. [m]
+    sigmas : 1-sigma uncertainty of each fixed input, by ``ConeParameters`` field name
+        (the fitted parameter itself, if present, is ignored).
+    fit_kwargs : Passed on to :func:`fit_parameter` (``h_m``, ``e_t_m`` ...).
+    """
+    contributions, failed = {}, {}
+    for key, sigma in sigmas.items():
+        if key == fit.name or not sigma or getattr(fit.params, key, None) is None:
+            continue
+        base = float(getattr(fit.params, key))
+        values = []
+        for sign in (+1.0, -1.0):
+            try:
+                q = fit.params.replace(**{key: base + sign * float(sigma)})
+                values.append((sign, fit_parameter(q, fit.name, z_ice_m, H_m,
+                                                   **fit_kwargs).value))
+            except (ModelDomainError, ConfigError) as exc:
+                failed[f"{key}{'+' if sign > 0 else '-'}sigma"] = str(exc)
+        if len(values) == 2:
+            contributions[key] = abs(values[0][1] - values[1][1]) / 2.0
+        elif len(values) == 1:
+            contributions[key] = abs(values[0][1] - fit.value)
+    total = math.sqrt(fit.stderr ** 2 + sum(c * c for c in contributions.values())) \
+        if math.isfinite(fit.stderr) else math.inf
+    return InputPropagation(total, fit.stderr, contributions, failed)
+
+
 def fit_theta(p: ConeParameters, z_ice_m, H_m, **kwargs) -> ParameterFit:
     """Fit the cone angle theta (the paper's adjustable parameter in the lab and simulations)."""
     return fit_parameter(p, "theta_deg", z_ice_m, H_m, **kwargs)

@@ -81,7 +81,8 @@ def _cones_figure(cones: dict, curves_csv: Path, lab: bool) -> Figure:
                                   "lowering; line: the cone model with the fitted parameter; "
                                   "shading: the band that the input uncertainties (initial "
                                   "volume and thickness, delta, the fitted parameter) put "
-                                  "around it.")
+                                  "around it (a forward band: each input drawn on its own, "
+                                  "the fitted parameter with its error given the inputs).")
 
 
 def _weather_figure(aws: Path) -> Figure | None:
@@ -231,9 +232,19 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
         s = Section("Cones: H against z_ice", figures=[_cones_figure(cones, out / "cones.csv",
                                                                      site.kind == "lab")])
         for name, c in cones.items():
-            for w in (c.get("fit") or {}).get("warnings", []):
+            fit = c.get("fit") or {}
+            for w in fit.get("warnings", []):
                 s.warnings.append(f"{name}: {w}")
             s.text.append(f"{name}: {c.get('note', '')}.")
+            if fit.get("stderr_inputs") and fit.get("stderr") is not None \
+                    and fit.get("stderr_fit") is not None:
+                parts = ", ".join(f"{k} {v:.2g}" for k, v in sorted(
+                    fit["stderr_inputs"].items(), key=lambda kv: -kv[1]) if v > 0)
+                s.text.append(
+                    f"{name}: {fit['name']} = {fit['value']:.4g} ± {fit['stderr']:.2g}: the "
+                    f"fit alone gives ± {fit['stderr_fit']:.2g}; the uncertainty of the inputs "
+                    f"it holds fixed adds (each moved by its 1 sigma, the fit repeated) "
+                    f"{parts}.")
         sections.append(s)
     if melt and (out / "melt_fit.png").is_file():
         sections.append(Section("Ice lowering and the melt fit", text=[

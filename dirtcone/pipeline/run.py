@@ -178,7 +178,11 @@ def _melt_knowns(site: SiteFile, fit: dict) -> tuple[dict, dict, list[str]]:
 
 def stage_cones(site_path: str, out: str, config: dict | None = None) -> dict:
     """Each cone's model with f fitted to its tracked H(z_ice): cones.csv, cones_summary.json."""
-    from dirtcone.model.fitting import fit_parameter, prediction_band
+    from dirtcone.model.fitting import (
+        fit_parameter,
+        prediction_band,
+        propagate_input_uncertainty,
+    )
     from dirtcone.pipeline.cone_job import ConeResult, summary_of, write_curves_csv
     from dirtcone.provenance import provenance
 
@@ -211,14 +215,25 @@ def stage_cones(site_path: str, out: str, config: dict | None = None) -> dict:
             curve = cone_curve(p, zmax_m=zmax, n_points=site.model.n_points)
             sig = {k: v for k, v in {**fit_sig, **cone_sigmas(site, name)}.items()
                    if v and getattr(p, k, None) is not None}
+            fit_record = fitted.as_dict() if fitted is not None else None
+            if fitted is not None:
+                # the fit's error given its inputs, plus what their own 1-sigma adds
+                # (the melt fit's alpha_ice and delta, the pile's V0, e_t0, R0)
+                prop = propagate_input_uncertainty(fitted, z_obs, H_obs, sig)
+                fit_record.update(stderr=prop.stderr_total, stderr_fit=prop.stderr_fit,
+                                  stderr_inputs=prop.contributions)
+                if prop.failed:
+                    fit_record["warnings"].append(
+                        "input uncertainty not propagated for " + ", ".join(prop.failed))
             if fitted is not None and math.isfinite(fitted.stderr):
+                # the band samples the inputs itself: the fit's conditional error here
                 sig[fit_name] = fitted.stderr
             band = (prediction_band(p, curve.z_ice_m, sig, n_samples=site.model.band_samples,
                                     seed=0) if sig and site.model.band_samples else None)
             res = ConeResult(name, curve, band)
             results.append(res)
             s = summary_of(res)
-            s["fit"] = fitted.as_dict() if fitted is not None else None
+            s["fit"] = fit_record
             s["band_sigmas"] = sig
             s["observed"] = {"n": int(z_obs.size), "z_ice_m": z_obs.tolist(),
                              "H_m": H_obs.tolist()}

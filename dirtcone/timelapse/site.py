@@ -142,6 +142,10 @@ class TimelapseSite:
             (self.base_dir / self.camera.picks).resolve()
 
 
+#: sub-tables of a ``[[cones]]`` entry that other parts of dirtcone read (not validated here)
+OTHER_AREAS_CONE_KEYS = ("model",)
+
+
 def _did_you_mean(data, name: str, spelled: str) -> str:
     """``"; did you mean [camera] instead of [cameras]?"`` when a top-level table of the
     file is a near miss of ``name``, else ``""``."""
@@ -175,7 +179,11 @@ def timelapse_site_from_mapping(data, *, base_dir: str | os.PathLike = ".",
         raise ConfigError(f"{where}: needs at least one [[cones]] table with name, top_px, "
                           f"left_base_px and right_base_px"
                           f"{_did_you_mean(data, 'cones', '[[cones]]')}")
-    cones = tuple(from_mapping(ConeConfig, c, where=f"{where} [[cones]] #{i + 1}")
+    # a combined site file (docs/pipeline.md) keeps each cone's model inputs in a
+    # [cones.model] sub-table: not the tracker's, and checked by the pipeline's loader
+    cones = tuple(from_mapping(ConeConfig, {k: v for k, v in c.items() if k not in
+                                            OTHER_AREAS_CONE_KEYS},
+                               where=f"{where} [[cones]] #{i + 1}")
                   for i, c in enumerate(cones_data))
     names = [c.name for c in cones]
     duplicated = sorted({n for n in names if names.count(n) > 1})
