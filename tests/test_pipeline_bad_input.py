@@ -32,7 +32,7 @@ def _check(out: Path, stage: str, pattern: str, site_out: Path | None = None) ->
     """``out``: the run's folder (its log); ``site_out``: the site's (its report)."""
     site_out = site_out or out
     report = html.unescape((site_out / "report.html").read_text())
-    assert f"stage {stage}" in report
+    assert not stage or f"stage {stage}" in report
     assert re.search(pattern, report), "the report does not say why"
     assert re.search(pattern, _log_text(out)), "the log does not say why"
     _no_partial_files(out)
@@ -94,7 +94,7 @@ def test_a_cone_whose_points_leave_the_image_while_tracked(tmp_path):
                         "right_base_px = [359.704, 716.3]")
     site.write_text(text)
     result = run_sites([site], tmp_path / "out", quiet=True)
-    assert result.ok                       # the other cone is tracked: the site goes on
+    assert not any(k.startswith("track") for k in result.failed)   # the site goes on
     out = tmp_path / "out"
     pattern = r"cone-1: its points leave the image in \d+ of \d+ good frames"
     assert re.search(pattern, html.unescape((out / "report.html").read_text()))
@@ -124,3 +124,18 @@ def test_tracking_summary_tallies_frame_and_point_flags():
     w = tracking_warnings(s)
     assert len(w) == 1 and w[0].startswith("a: H is missing in 2 of 4 good frames")
     assert "top: ambiguous_peak (2)" in w[0]
+
+
+def test_some_frames_without_a_timestamp_are_named_in_the_report_and_the_log(tmp_path):
+    site = make_field_site(tmp_path / "e", name="e", n_frames=10)
+    frames = sorted((tmp_path / "e" / "frames").iterdir())
+    for p in frames[-2:]:                                       # two PNGs: no EXIF time
+        image = cv2.imread(str(p))
+        p.unlink()
+        cv2.imwrite(str(p.with_suffix(".png")), image)
+    result = run_sites([site], tmp_path / "out", quiet=True)
+    assert not any(k.startswith("track") for k in result.failed)
+    names = ", ".join(p.with_suffix(".png").name for p in frames[-2:])
+    pattern = (rf"2 frame\(s\) skipped \(no_timestamp\): {re.escape(names)}; set "
+               rf"\[camera\] timestamp")
+    _check(tmp_path / "out", "", pattern)

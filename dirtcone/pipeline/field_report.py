@@ -105,18 +105,32 @@ def _weather_figure(aws: Path) -> Figure | None:
             ax.plot(t, v, lw=0.7, color="C0")
             qc = ds.get(n + "_qc")
             if qc is not None:
-                flagged = qc.values != 0
+                from dirtcone.weather.qc import BAD
+
+                flags = qc.values.astype(np.uint8)
                 raw_name = n + "_raw"
                 yv = ds[raw_name].values if raw_name in ds else v
-                ax.plot(t[flagged], np.where(np.isfinite(yv[flagged]), yv[flagged],
-                                             np.nanmin(v)), "r|", ms=6,
-                        label=f"QC flag ({int(flagged.sum())})")
-                ax.legend(fontsize=7, loc="upper right")
+                floor = np.nanmin(v) if np.isfinite(v).any() else 0.0
+                removed = (flags & BAD) != 0
+                kept = (flags != 0) & ~removed    # corrected, still used (e.g. set to 0)
+                for mask, color, label in (
+                        (removed, "red", f"removed by QC ({int(removed.sum())})"),
+                        (kept, "orange", f"corrected by QC, used ({int(kept.sum())})")):
+                    if mask.any():
+                        ax.plot(t[mask], np.where(np.isfinite(yv[mask]), yv[mask], floor),
+                                marker="|", linestyle="none", ms=6, color=color,
+                                label=label)
+                if (flags != 0).any():
+                    ax.legend(fontsize=7, loc="upper right")
             ax.set_ylabel(lab, fontsize=8)
             ax.grid(alpha=0.3)
     return Figure.from_matplotlib(fig, "Station series at the site",
-                                  "Checked and site-corrected series; red ticks mark values "
-                                  "that quality control flagged (those values are not used).")
+                                  "Checked and site-corrected series. Red ticks: values that "
+                                  "quality control removed (missing, out of range, spike, "
+                                  "stuck sensor: not used, the melt fit bridges or skips "
+                                  "them); orange ticks: values it corrected and kept (a small "
+                                  "negative night-time shortwave set to 0). The flags per "
+                                  "value are in aws.nc (*_qc, CF flag_masks).")
 
 
 def _truth_rows(site: SiteFile, melt: dict | None, cones: dict | None) -> list[list]:
@@ -277,9 +291,22 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
         if tracks_csv.is_file():
             import pandas as pd
 
-            from dirtcone.pipeline.tracking_summary import summarize_tracks, tracking_warnings
+            from dirtcone.pipeline.tracking_summary import (
+                frame_warnings,
+                summarize_frames,
+                summarize_tracks,
+                tracking_warnings,
+            )
 
             summaries = summarize_tracks(pd.read_csv(tracks_csv, comment="#"))
+            stab_csv = out / "stabilization.csv"
+            if stab_csv.is_file():
+                stab_df = pd.read_csv(stab_csv, comment="#")
+                counts, _ = summarize_frames(stab_df)
+                tl.text.append("Frames: " + ", ".join(
+                    f"{k} {v}" for k, v in counts.most_common()) + " (each file's reason "
+                    "is in stabilization.csv).")
+                tl.warnings.extend(frame_warnings(stab_df))
             tl.tables.append(Table(
                 ["cone", "frames", "good frames", "with H", "lost", "main reasons lost"],
                 [s.as_row() for s in summaries.values()],

@@ -42,7 +42,11 @@ from dirtcone.executors import make_executor
 from dirtcone.io import sha256_file, write_json
 from dirtcone.pipeline.site import SiteFile, cone_parameters, cone_sigmas, load_site_file
 from dirtcone.pipeline.tasks import Task, TaskResult, run_tasks
-from dirtcone.pipeline.tracking_summary import summarize_tracks, tracking_warnings
+from dirtcone.pipeline.tracking_summary import (
+    frame_warnings,
+    summarize_tracks,
+    tracking_warnings,
+)
 
 log = logging.getLogger(__name__)
 
@@ -71,7 +75,8 @@ def stage_track(site_path: str, out: str, config: dict | None = None,
     good = np.isfinite(tracks["H_m"])
     return {"n_frames": int(tracks["frame"].nunique()),
             "n_values": len(tracks), "n_good_values": int(good.sum()),
-            "warnings": tracking_warnings(summarize_tracks(tracks)),
+            "warnings": frame_warnings(_read_tracks(Path(out) / "stabilization.csv"))
+            + tracking_warnings(summarize_tracks(tracks)),
             "outputs": sorted(str(p) for p in paths.values())}
 
 

@@ -3,9 +3,13 @@
 ``tracks.csv`` carries a flag on every (frame, cone) row: ``ok``, a frame-level reason
 (``dark``, ``unreadable``, ``truncated``, ``foggy`` ...: the whole frame was skipped), or
 point-level reasons (``top: ambiguous_peak (ratio 0.95); left_base: ...``: the frame was
-good but that cone's value was not). This module tallies them and turns the cases a user
-must know about into warnings for the run's log and the report: a cone whose values are
-lost in many good frames, and a cone whose points leave the image.
+good but that cone's value was not). ``stabilization.csv`` has a row for every file,
+including those without a usable time (``no_timestamp``), which tracks.csv cannot hold.
+This module tallies both and turns the cases a user must know about into warnings for the
+run's log and the report: files skipped for a reason the user can fix (no timestamp,
+unreadable or truncated, another frame size), a cone whose values are lost in many good
+frames, and a cone whose points leave the image. Night, glare, blur and fog frames are
+expected in a season and only counted.
 """
 
 from __future__ import annotations
@@ -19,6 +23,16 @@ POINTS = ("top", "left_base", "right_base")
 
 #: a cone whose value is missing in more than this fraction of its good frames is reported
 LOST_WARNING_FRACTION = 0.2
+
+#: frame-level reasons that a user can fix, with what to do
+FIXABLE_FRAME_REASONS = {
+    "no_timestamp": "set [camera] timestamp to a strptime pattern of the file names, or "
+                    "restore the files' EXIF DateTimeOriginal",
+    "unreadable": "the files are not images or are damaged: copy them again from the card",
+    "truncated": "the files end early (an interrupted copy): copy them again from the card",
+    "size_changed": "the frame size changed (another camera or setting): split the sequence "
+                    "into two sites with their own reference frame and points",
+}
 
 
 @dataclass
@@ -96,3 +110,35 @@ def tracking_warnings(summaries: dict[str, ConeTrackingSummary]) -> list[str]:
                 f"check the contact sheet (qa/), and correct picks_export.csv where the "
                 f"tracker lost the points, and name it in [camera] picks (docs/timelapse.md)")
     return warnings
+
+
+def frame_reason(flag: str) -> str:
+    """``'dark (median grey 8 < 30)'`` -> ``'dark'``; ``'unreadable: x.jpg: ...'`` ->
+    ``'unreadable'``."""
+    m = re.match(r"\s*([a-z_]+)", flag or "")
+    return m.group(1) if m else "unknown"
+
+
+def summarize_frames(stabilization) -> tuple[Counter, dict[str, list[str]]]:
+    """Frame-level reasons in a stabilization table (a DataFrame of stabilization.csv):
+    the count per reason (``ok`` included) and the frame names per reason."""
+    counts: Counter = Counter()
+    names: dict[str, list[str]] = {}
+    for frame, flag in zip(stabilization["frame"], stabilization["flag"], strict=True):
+        reason = frame_reason(str(flag))
+        counts[reason] += 1
+        names.setdefault(reason, []).append(str(frame))
+    return counts, names
+
+
+def frame_warnings(stabilization, *, show: int = 3) -> list[str]:
+    """One warning per fixable frame-level reason, naming the first frames and the fix."""
+    counts, names = summarize_frames(stabilization)
+    out = []
+    for reason, advice in FIXABLE_FRAME_REASONS.items():
+        if counts.get(reason):
+            first = ", ".join(names[reason][:show])
+            more = f" and {counts[reason] - show} more" if counts[reason] > show else ""
+            out.append(f"{counts[reason]} frame(s) skipped ({reason}): {first}{more}; "
+                       f"{advice} (stabilization.csv lists every file with its reason)")
+    return out
