@@ -207,3 +207,65 @@ def test_mixed_state_follows_lammps_disk_for_disk():
         np.testing.assert_allclose(s.w, ref["w"], rtol=0, atol=1e-4)
         assert s.translational_kinetic_energy_J() == pytest.approx(ref["ke"], rel=1e-8)
     assert np.abs(s.w).max() > 100.0                 # the spins are not trivial
+
+
+def _free_dimer(partner_friction, spring, k_rot=6.25e-4, omega=20.0):
+    """A dimer spinning as one body at ``omega`` in zero gravity (Table S-I law)."""
+    ov = 0.07 / 1e3
+    x = np.array([0.01, 0.01 + 2 * R - ov])
+    y = np.array([0.01, 0.01])
+    r = np.array([R, R])
+    law = ContactLaw(k_n_N_m=1e3, k_t_N_m=285.0, mu=0.6, gamma_n_N_s_m=0.01,
+                     gamma_t_N_s_m=0.005)
+    return GrainSystem(x, y, r, disk_mass_kg(r, RHO_A), law, box_width_m=0.05,
+                       gravity_m_s2=(0.0, 0.0), dimers=([0], [1]), dimer_force_N=0.07,
+                       dimer_k_rot_N_m_rad=k_rot, dimer_damping_ratio=0.36,
+                       dimer_partner_friction=partner_friction, dimer_spring=spring,
+                       vy_m_s=omega * (x - x.mean()), omega_rad_s=[omega, omega])
+
+
+def _angular_momentum(s):
+    xc, yc = s.x.mean(), s.y.mean()
+    return float((s.m * ((s.x - xc) * s.vy - (s.y - yc) * s.vx)).sum() + (s.inertia * s.w).sum())
+
+
+@pytest.mark.parametrize("spring", ["bond", "relative"])
+def test_free_dimer_keeps_spinning_as_one_body(spring):
+    s = _free_dimer(False, spring)
+    L0 = _angular_momentum(s)
+    s.run(100000, 5e-7)            # 0.05 s: the bond turns by 57 deg
+    assert _angular_momentum(s) == pytest.approx(L0, rel=1e-9)
+    np.testing.assert_allclose(s.w, 20.0, rtol=1e-6)
+    beta = np.arctan2(s.y[1] - s.y[0], s.x[1] - s.x[0])
+    assert beta == pytest.approx(20.0 * 0.05, rel=1e-4)
+
+
+def test_partner_friction_with_the_bond_spring_stops_a_free_dimer():
+    """The documented artefact (docs/simulator.md): Cundall-Strack friction between two
+    partners that overlap by 0.28 <r>, with LAMMPS's lever arms r_a + r_b > |x_b - x_a|,
+    sees a rigid rotation as sliding; with the bond spring it brakes the free body to rest."""
+    s = _free_dimer(True, "bond")
+    L0 = _angular_momentum(s)
+    s.run(100000, 5e-7)
+    assert abs(_angular_momentum(s)) < 1e-3 * abs(L0)
+
+
+def test_relative_spring_rings_at_its_analytic_period():
+    """Spring on phi_a - phi_b: counter-rotation at omega^2 = k_rot (1/I_a + 1/I_b)."""
+    s = _free_dimer(False, "relative", omega=0.0)
+    s.dim_damp[:] = 0.0
+    s.w[:] = [1.0, -1.0]
+    inertia = s.inertia[0]
+    period = 2 * np.pi / np.sqrt(6.25e-4 * 2 / inertia)
+    dt = period / 400
+    ws = []
+    for _ in range(800):
+        s.run(1, dt)
+        ws.append(s.w[0])
+    ws = np.array(ws)
+    crossings = np.where(np.diff(np.sign(ws)) != 0)[0]
+    measured = 2 * np.mean(np.diff(crossings)) * dt
+    assert measured == pytest.approx(period, rel=0.01)
+    # undamped: the counter-rotation keeps its amplitude, the pair does not turn
+    assert np.abs(ws[-400:]).max() == pytest.approx(1.0, rel=2e-3)
+    assert abs(_angular_momentum(s)) < 1e-12

@@ -28,6 +28,9 @@ from dirtcone.model.dem import kernels as K
 #: Largest allowed ``dt / T_min`` (T_min: shortest contact or dimer-spring period).
 SAFE_FRACTION = 1.0 / 20.0
 
+#: what a dimer's rotational spring acts on (see :mod:`.kernels`)
+DIMER_SPRINGS = {"bond": K.SPRING_BOND, "relative": K.SPRING_RELATIVE}
+
 #: Friction coefficients above this get a :class:`DirtconeWarning` (granular materials
 #: lie in 0.1-1; the paper studies 0.3 and 0.6).
 MU_WARN_ABOVE = 1.5
@@ -113,6 +116,10 @@ class GrainSystem:
     dimer_partner_friction
         True: the partners of a dimer also touch through the ordinary contact law (normal
         and Cundall-Strack tangential force); False: normal force only.
+    dimer_spring
+        What the rotational spring acts on: ``"bond"`` (each disk's rotation relative to
+        the line of centres: neither disk rolls on nor spins against its partner) or
+        ``"relative"`` (``phi_a - phi_b`` only: the partners may roll on each other).
     dimer_damping_ratio
         Damping ratio of the rotational spring's dashpot (``c = 2 zeta sqrt(k_rot I)``).
     skin_m
@@ -123,6 +130,7 @@ class GrainSystem:
                  gravity_m_s2=(0.0, -10.0), mobile=None, floor_y_m: float | None = None,
                  dimers=None, dimer_force_N: float = 0.0, dimer_k_rot_N_m_rad: float = 0.0,
                  dimer_damping_ratio: float = 0.0, dimer_partner_friction: bool = False,
+                 dimer_spring: str = "bond",
                  skin_m: float | None = None, vx_m_s=None, vy_m_s=None, omega_rad_s=None):
         self.x = np.ascontiguousarray(x_m, dtype=np.float64).copy()
         n = self.x.size
@@ -158,6 +166,10 @@ class GrainSystem:
         self.dimer_force_N = float(dimer_force_N)
         self.dimer_k_rot = float(dimer_k_rot_N_m_rad)
         self.dimer_partner_friction = bool(dimer_partner_friction)
+        if dimer_spring not in DIMER_SPRINGS:
+            raise ModelDomainError(f"dimer_spring must be one of {sorted(DIMER_SPRINGS)}, "
+                                   f"got {dimer_spring!r}")
+        self.dimer_spring = dimer_spring
         # dashpot of the rotational spring: c = 2 zeta sqrt(k_rot I) (I of the lighter disk)
         i_min = np.minimum(self.inertia[self.dim_a], self.inertia[self.dim_b])
         self.dim_damp = 2.0 * float(dimer_damping_ratio) * np.sqrt(self.dimer_k_rot * i_min)
@@ -256,6 +268,7 @@ class GrainSystem:
         par[K.SKIN] = self.skin_m
         par[K.KE_LIMIT] = ke_limit
         par[K.PARTNER_FRICTION] = 1.0 if self.dimer_partner_friction else 0.0
+        par[K.DIMER_SPRING] = DIMER_SPRINGS[self.dimer_spring]
         return par
 
     def energies_J(self) -> dict[str, float]:

@@ -22,9 +22,14 @@ Dimers: the two disks of a pair attract each other with a constant force ``F_coh
 along their line of centres (whatever their distance), balanced by their normal contact
 force (spring-dashpot, as above; by default the partners have no tangential contact
 force, which with overlaps of ~0.3 r breaks angular-momentum conservation; the
-``PARTNER_FRICTION`` flag gives them the full contact law instead), and a rotational spring acts on each disk's rotation angle relative to the bond direction
-``beta`` (the angle of the line of centres): ``U = k_rot/2 [(phi_a - beta - c_a)^2 +
-(phi_b - beta - c_b)^2]`` with ``c`` the angles at creation. It stops either disk from
+``PARTNER_FRICTION`` flag gives them the full contact law instead), and a rotational
+spring. By default (``DIMER_SPRING = SPRING_BOND``) it acts on each disk's rotation angle
+relative to the bond direction ``beta`` (the angle of the line of centres):
+``U = k_rot/2 [(phi_a - beta - c_a)^2 + (phi_b - beta - c_b)^2]`` with ``c`` the angles
+at creation; ``SPRING_RELATIVE`` puts it on the relative rotation only,
+``U = k_rot/2 (phi_a - phi_b - c_a + c_b)^2`` (the partners may roll on each other, the
+bond turning, but not spin against each other; no force on the centres). The bond
+spring: It stops either disk from
 rolling on (or spinning against) its partner while leaving the dimer free to rotate as a
 whole; a dashpot ``c_rot`` acts on the rates of the same angles (``phi_dot - beta_dot``),
 so the dimer's internal counter-rotation mode is damped like a contact (without it that
@@ -47,7 +52,10 @@ MAX_NEIGHBOURS = 32
 
 # indices of the packed parameter vector ``par``
 KN, KT, GN_ABS, GN_RED, GT_ABS, GT_RED, MU, CLAMP, GX, GY, LX, FLOOR_ON, Y_FLOOR, \
-    F_COH, K_ROT, SKIN, KE_LIMIT, PARTNER_FRICTION, N_PAR = range(19)
+    F_COH, K_ROT, SKIN, KE_LIMIT, PARTNER_FRICTION, DIMER_SPRING, N_PAR = range(20)
+
+#: values of ``par[DIMER_SPRING]``: what the dimers' rotational spring acts on
+SPRING_BOND, SPRING_RELATIVE = 0.0, 1.0
 
 STATUS_OK, STATUS_BLOWUP, STATUS_ESCAPED, STATUS_OVERFLOW = 0, 2, 3, 4
 
@@ -333,7 +341,14 @@ def compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx
         fy[a] += fn * uy
         fx[b] -= fn * ux
         fy[b] -= fn * uy
-        if krot != 0.0:
+        if krot != 0.0 and par[DIMER_SPRING] == SPRING_RELATIVE:
+            # on the relative rotation phi_a - phi_b only: the partners may roll on each
+            # other (with the bond turning) but not spin against each other
+            e = _wrap_angle(phi[a] - phi[b] - dim_ca[q] + dim_cb[q])
+            t = krot * e + dim_damp[q] * (w[a] - w[b])
+            tq[a] -= t
+            tq[b] += t
+        elif krot != 0.0:
             beta = math.atan2(dy, dx)
             ea = _wrap_angle(phi[a] - beta - dim_ca[q])
             eb = _wrap_angle(phi[b] - beta - dim_cb[q])
@@ -485,10 +500,14 @@ def energies(x, y, vx, vy, w, phi, r, m, inertia, mobile, par, nbr, nn, hx, hy, 
         ov = r[a] + r[b] - dd
         if ov > 0.0:
             pd += 0.5 * par[KN] * ov * ov
-        beta = math.atan2(dy, dx)
-        ea = _wrap_angle(phi[a] - beta - dim_ca[q])
-        eb = _wrap_angle(phi[b] - beta - dim_cb[q])
-        pd += 0.5 * par[K_ROT] * (ea * ea + eb * eb)
+        if par[DIMER_SPRING] == SPRING_RELATIVE:
+            e = _wrap_angle(phi[a] - phi[b] - dim_ca[q] + dim_cb[q])
+            pd += 0.5 * par[K_ROT] * e * e
+        else:
+            beta = math.atan2(dy, dx)
+            ea = _wrap_angle(phi[a] - beta - dim_ca[q])
+            eb = _wrap_angle(phi[b] - beta - dim_cb[q])
+            pd += 0.5 * par[K_ROT] * (ea * ea + eb * eb)
     return ke, pg, pc, pd
 
 

@@ -143,22 +143,34 @@ def cone_diagnostics(xg, y_ice, y_top, *, base_level_m: float, min_height_m: flo
                            base_level_m)
 
 
-def pile_side_angle_deg(xg, y_ice, y_top) -> float:
-    """Side angle of a pile (mean of both sides): slope of the grain top where the layer
-    is between 20 % and 80 % of its maximum thickness, on each side of its centre."""
+def pile_side_angles_deg(xg, y_ice, y_top, band=(0.2, 0.8)) -> tuple[float, float]:
+    """(left, right) side angles of a pile: slope of the grain top fitted (least squares)
+    where the layer is between ``band[0]`` and ``band[1]`` of its maximum thickness, on
+    each side of its flat top; NaN for a side with fewer than 3 samples. [deg]"""
     thick = y_top - y_ice
     emax = thick.max()
     if emax <= 0:
-        return math.nan
+        return math.nan, math.nan
     c = int(np.argmax(thick >= 0.99 * emax))
     c2 = len(thick) - 1 - int(np.argmax(thick[::-1] >= 0.99 * emax))
-    band = (thick > 0.2 * emax) & (thick < 0.8 * emax)
-    angles = []
-    for sel in (band & (np.arange(thick.size) < c), band & (np.arange(thick.size) > c2)):
+    sel_band = (thick > band[0] * emax) & (thick < band[1] * emax)
+    out = []
+    for sel in (sel_band & (np.arange(thick.size) < c),
+                sel_band & (np.arange(thick.size) > c2)):
         if sel.sum() >= 3:
             m = np.polyfit(xg[sel], y_top[sel], 1)[0]
-            angles.append(math.atan(abs(m)))
-    return math.degrees(float(np.mean(angles))) if angles else math.nan
+            out.append(math.degrees(math.atan(abs(m))))
+        else:
+            out.append(math.nan)
+    return out[0], out[1]
+
+
+def pile_side_angle_deg(xg, y_ice, y_top, band=(0.2, 0.8)) -> float:
+    """Side angle of a pile (mean of both sides): slope of the grain top where the layer
+    is between 20 % and 80 % of its maximum thickness (``band``), on each side of its
+    centre (see :func:`pile_side_angles_deg`). [deg]"""
+    angles = [a for a in pile_side_angles_deg(xg, y_ice, y_top, band) if math.isfinite(a)]
+    return float(np.mean(angles)) if angles else math.nan
 
 
 def smooth_periodic(values, half_width: int) -> np.ndarray:

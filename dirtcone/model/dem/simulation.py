@@ -84,6 +84,9 @@ class ContactConfig:
     #: whether the two disks of a dimer also exert the tangential (friction) contact force
     #: on each other (see docs/simulator.md: it changes the repose angle)
     dimer_partner_friction: bool = False
+    #: what the rotational spring acts on: "bond" (each disk's rotation relative to the
+    #: line of centres) or "relative" (phi_a - phi_b only); see docs/simulator.md
+    dimer_spring: str = "bond"
 
     def __post_init__(self):
         _req(self.k_n_N_m > 0, "contact.k_n_N_m", "must be > 0")
@@ -94,6 +97,8 @@ class ContactConfig:
              "number >= 0 (above 1.5 a DirtconeWarning says it is implausible)")
         _req(self.dimer_cohesion_N >= 0, "contact.dimer_cohesion_N", "must be >= 0")
         _req(self.dimer_damping_ratio >= 0, "contact.dimer_damping_ratio", "must be >= 0")
+        _req(self.dimer_spring in ("bond", "relative"), "contact.dimer_spring",
+             f"must be 'bond' or 'relative', got {self.dimer_spring!r}")
         _req(self.dimer_rotational_spring_N_m_rad >= 0,
              "contact.dimer_rotational_spring_N_m_rad", "must be >= 0")
         self.law()                  # the contact law's own checks (and its mu warning)
@@ -363,6 +368,7 @@ def _make_system(cfg: SimulationConfig, a, width: float) -> GrainSystem:
                        dimer_k_rot_N_m_rad=c.dimer_rotational_spring_N_m_rad,
                        dimer_damping_ratio=c.dimer_damping_ratio,
                        dimer_partner_friction=c.dimer_partner_friction,
+                       dimer_spring=c.dimer_spring,
                        skin_m=run.skin_over_r * g.mean_radius_m)
 
 
