@@ -67,7 +67,6 @@ def creep(system, cfg, theta_deg: float, steps: int = 100000) -> float:
     system.gravity = (g * math.sin(th), -g * math.cos(th))
     mob = system.mobile
     system.run(steps // 2, cfg.run.dt_s)
-    x0 = system.x[mob].copy()
     moved = np.zeros(mob.sum())
     chunk = steps // 20
     for _ in range(10):          # unwrap the periodic x
@@ -76,7 +75,6 @@ def creep(system, cfg, theta_deg: float, steps: int = 100000) -> float:
         d = system.x[mob] - before
         d -= system.box_width_m * np.round(d / system.box_width_m)
         moved += d
-    del x0
     return float(moved.mean() / cfg.grains.mean_radius_m)
 
 

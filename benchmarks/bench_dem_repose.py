@@ -25,10 +25,7 @@ import argparse
 import dataclasses
 import itertools
 import json
-import math
 import time
-
-import numpy as np
 
 from dirtcone.model.dem.profiles import grid_for, layer_profiles, pile_side_angles_deg
 from dirtcone.model.dem.simulation import _settle, build_cone_system, demo_preset

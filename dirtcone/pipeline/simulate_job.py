@@ -32,6 +32,7 @@ from dirtcone.model.dem.simulation import (
     SimulationConfig,
     SimulationResult,
     preset,
+    projected_wall_s,
     run_simulation,
 )
 from dirtcone.provenance import provenance
@@ -148,6 +149,13 @@ def summarize(res: SimulationResult) -> dict[str, Any]:
             "e_t0_measured_m": _finite_or_none(res.e_t0_measured_m),
             "kernel_s": res.kernel_s,
             "heat_s": res.heat_s,
+            "setup_wall_s": res.setup_wall_s,
+            "melt_wall_s": res.melt_wall_s,
+            # reached z_ice / run.z_ice_end_m (< 1 when --max-wall-s stopped the run) and
+            # the wall time the whole run would take at this run's speed
+            "completed_fraction": (float(s["z_ice_m"][-1] / res.config.run.z_ice_end_m)
+                                   if res.config.run.z_ice_end_m > 0 else 1.0),
+            "projected_full_run_wall_s": _finite_or_none(projected_wall_s(res)),
         })
     return out
 

@@ -343,6 +343,9 @@ class SimulationResult:
     #: untimed settling in the walled box, a different grain count)
     kernel_steps: int = 0
     heat_s: float = 0.0
+    #: wall time of building and settling the pile, and of the melt phase [s]
+    setup_wall_s: float = 0.0
+    melt_wall_s: float = 0.0
     theta0_deg: float = math.nan
     e_t0_measured_m: float = math.nan
     max_inertial_number: float = math.nan
@@ -492,6 +495,8 @@ def run_cone(cfg: SimulationConfig, *, progress: ProgressFn | None = None,
     steps_settle = settled + steps_box
 
     # -- melting
+    t_melt_start = time.perf_counter()
+    res.setup_wall_s = t_melt_start - t_start
     z_ice = 0.0
     base = float(np.median(y_ice))
     keys = ("time_s", "z_ice_m", "h_m", "e_t_m", "H_m", "e_s_m", "A", "theta_deg",
@@ -560,7 +565,18 @@ def run_cone(cfg: SimulationConfig, *, progress: ProgressFn | None = None,
     res.final_com_height_m = system.centre_of_mass_y_m()
     res.final_kinetic_energy_J = system.kinetic_energy_J()
     res.wall_s = time.perf_counter() - t_start
+    res.melt_wall_s = time.perf_counter() - t_melt_start
     return res
+
+
+def projected_wall_s(res: SimulationResult) -> float:
+    """Wall time a cone run stopped early (``max_wall_s``) would need to reach
+    ``run.z_ice_end_m``: its setup plus its melt phase scaled by the depth left; NaN for a
+    run that did not melt at all. [s]"""
+    z = res.series.get("z_ice_m", [])
+    if res.config.scenario != "cone" or len(z) < 2 or z[-1] <= 0:
+        return math.nan
+    return res.setup_wall_s + res.melt_wall_s * res.config.run.z_ice_end_m / z[-1]
 
 
 def run_lammps_pile(cfg: SimulationConfig, *, progress: ProgressFn | None = None
