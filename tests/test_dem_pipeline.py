@@ -193,3 +193,25 @@ def test_paper_preset_is_table_s1(shared_dir):
     assert lo <= cfg.pile.e_t0_over_r <= hi
     lo, hi = sim["R0_over_r"]
     assert lo <= cfg.pile.R0_over_r <= hi
+
+
+def test_cone_model_gets_the_settled_piles_measured_volume():
+    """The fit's V0 is the area between the ice line and the grain top after settling (a
+    trapezoid here: base 2 R, top 2 (R - e/tan 30 deg)), and its foot the measured one."""
+    import math
+
+    import numpy as np
+
+    from dirtcone.model.dem.simulation import SimulationResult, demo_preset
+    from dirtcone.pipeline.simulate_job import cone_model_fit_inputs
+
+    x = np.linspace(-0.03, 0.03, 6001)
+    R, e = 0.012, 0.005
+    top = np.clip(np.minimum(e, (R - np.abs(x)) * math.tan(math.radians(30))), 0, None)
+    res = SimulationResult(config=demo_preset(), x_m=x, y_ice_m=[np.zeros_like(x)],
+                           y_top_m=[top])
+    d = cone_model_fit_inputs(res)
+    assert d["V0_m2"] == pytest.approx((2 * R - e / math.tan(math.radians(30))) * e, rel=1e-4)
+    # the foot where the layer is thicker than 5 % of e: R - 0.05 e / tan 30
+    assert d["R0_measured_m"] == pytest.approx(R - 0.05 * e / math.tan(math.radians(30)),
+                                               abs=2e-5)

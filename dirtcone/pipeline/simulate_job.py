@@ -169,11 +169,27 @@ def summarize(res: SimulationResult) -> dict[str, Any]:
 
 
 def cone_model_fit_inputs(res: SimulationResult) -> dict[str, Any]:
-    """Arrays and parameters for fitting theta of the cone model to this run (Fig. 7)."""
+    """Arrays and parameters for fitting theta of the cone model to this run (Fig. 7).
+
+    ``V0_m2`` is the settled pile's measured cross-section (the area between the ice line
+    and the grain top at the first output, the bulk volume the model conserves) and
+    ``R0_measured_m`` its measured foot half-width (where the layer is thicker than 5 % of
+    its maximum); ``R0_m`` is the configured half-width of the cut, before the sides
+    slumped.
+    """
     cfg = res.config
     r = cfg.grains.mean_radius_m
     th = cfg.thermal
+    V0 = R0_meas = None
+    if res.y_ice_m:
+        thick = np.asarray(res.y_top_m[0]) - np.asarray(res.y_ice_m[0])
+        if thick.max() > 0:
+            V0 = float(np.trapezoid(thick, res.x_m))
+            covered = res.x_m[thick > 0.05 * thick.max()]
+            R0_meas = 0.5 * float(covered.max() - covered.min())
     return {
+        "V0_m2": V0,
+        "R0_measured_m": R0_meas,
         "z_ice_m": np.asarray(res.series.get("z_ice_m", [])),
         "H_m": np.asarray(res.series.get("H_m", [])),
         "h_m": np.asarray(res.series.get("h_m", [])),
@@ -190,9 +206,14 @@ def fit_cone_model_to_simulation(res: SimulationResult, summary: Mapping[str, An
                                  ) -> dict[str, Any] | None:
     """Fit the cone model's theta to the simulated H(z_ice) and e_t(h), as the paper's Fig. 7.
 
-    The 2D model takes the pile's measured theta0, e_t0 and R0, delta = lambda/h_eff of the
-    run, and the run's measured A (0.6 when it could not be measured). Returns None (and
-    logs why) when the run is too short or the model has no answer for it.
+    The 2D model takes the settled pile's measured cross-section V0 (the volume it
+    conserves; :func:`cone_model_fit_inputs`), its measured e_t0, delta = lambda/h_eff of
+    the run, and the run's measured A (0.6 when it could not be measured); the measured
+    theta0 and R0 are passed along but, with V0 given, the model does not use them. (The
+    configured R0 with the slumped theta0 gave the model the wrong volume when the cut
+    sides avalanched: 56 instead of 90 mm2 in the demo with a 60 deg cut, and a fitted
+    theta of 40 +- 27 deg for a measured 28.7; docs/simulator.md.) Returns None (and logs
+    why) when the run is too short or the model has no answer for it.
     """
     from dirtcone.errors import DirtconeError
     from dirtcone.model.cone import ConeParameters, cone_curve
@@ -207,8 +228,11 @@ def fit_cone_model_to_simulation(res: SimulationResult, summary: Mapping[str, An
     A = summary.get("A")
     A = float(A) if A is not None and np.isfinite(A) and A > 0 else 0.6
     try:
-        p = ConeParameters(geometry="2d", R0_m=float(d["R0_m"]), e_t0_m=float(d["e_t0_m"]),
+        V0 = d["V0_m2"]
+        R0 = d["R0_measured_m"] if V0 is not None else d["R0_m"]
+        p = ConeParameters(geometry="2d", R0_m=float(R0), e_t0_m=float(d["e_t0_m"]),
                            theta0_deg=float(d["theta0_deg"]),
+                           V0_m3=None if V0 is None else float(V0),
                            theta_deg=float(summary.get("theta_cone_deg") or 25.0), A=A,
                            delta_m=float(d["delta_m"]))
         both = np.isfinite(h) & np.isfinite(e)
@@ -218,6 +242,7 @@ def fit_cone_model_to_simulation(res: SimulationResult, summary: Mapping[str, An
         log.warning("cone-model fit not possible for this run: %s", exc)
         return None
     return {"theta_deg": fit.value, "theta_stderr_deg": fit.stderr, "A": A,
+            "V0_m2": p.V0_m3,
             "rmse_m": fit.rmse_m, "warnings": list(fit.warnings),
             "z_ice_m": curve.z_ice_m + float(z[ok][0]), "H_model_m": curve.H_m,
             "h_model_m": curve.h_m, "e_t_model_m": curve.e_t_m}
