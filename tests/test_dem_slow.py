@@ -2,14 +2,14 @@
 
 The paper's numbers (suppl., friction study): theta0 = 31 +- 2 deg at mu = 0.3 and
 36 +- 2 deg at mu = 0.6; cone angle 19 +- 2 and 26 +- 2 deg; A = 0.6 +- 0.1. Measured here
-(see docs/simulator.md for the discussion): the repose angle of our dimer piles, built by
-cutting a dense bed at 60 deg and letting it avalanche, is 21.4 and 26.6 deg at
-e_t0 = 40 <r> for seed 1 (seeds 1-3: 21.2-24.3 and 25.1-26.7 deg; lower than the paper's
-by ~10 deg; the paper does not give its protocol or the dimers' exact geometry), and it
-grows with mu as it should. The demo cone at mu = 0.6 (seeds 1-3): theta = 28.7, 32.9,
-29.9 deg, A = 0.67, 0.64, 0.66, H / delta = 2.78, 2.82, 2.71 at z_ice = 40 mm. The tests
-assert these measured values within their seed scatter (so that a regression shows), the
-ordering, the cone-regime behaviour, and print the numbers.
+(docs/simulator.md, benchmarks/bench_dem_repose.py): a 40 <r> pile of our dimers cut at
+35 deg (the default) holds its sides near the angle it was cut at, 30.1 deg at mu = 0.3
+(seeds 1-3: 27.5-30.1) and 32.9 deg at 0.6 (seeds 1-3: 30.2-32.9); cut at 60 deg it
+avalanches down to a run-out angle 8-10 deg lower, 21.4 and 26.6 deg (seed 1). The demo
+cone at mu = 0.6 (seeds 1-3, 35 deg cut): theta = 29.7, 27.8, 25.0 deg, A = 0.64, 0.72,
+0.53, H / delta = 2.46, 2.27, 2.45 at z_ice = 40 mm, below its theta0 (33.5, 36.1, 32.1
+deg). The tests assert these measured values within their seed scatter (so that a
+regression shows), the ordering, the cone-regime behaviour, and print the numbers.
 """
 
 from __future__ import annotations
@@ -22,15 +22,16 @@ import pytest
 
 from dirtcone.model.dem.profiles import grid_for, layer_profiles, pile_side_angle_deg
 from dirtcone.model.dem.simulation import _settle, build_cone_system, demo_preset, run_cone
-from dirtcone.pipeline.simulate_job import summarize
+from dirtcone.pipeline.simulate_job import fit_cone_model_to_simulation, summarize
 
 pytestmark = pytest.mark.slow
 
 
-def _repose(mu: float, size_r: float = 40.0) -> float:
+def _repose(mu: float, size_r: float = 40.0, cut_deg: float = 35.0) -> float:
     cfg = demo_preset(mu)
     cfg = dataclasses.replace(cfg, pile=dataclasses.replace(
-        cfg.pile, e_t0_over_r=size_r, R0_over_r=2 * size_r, domain_width_over_R0=3.0))
+        cfg.pile, e_t0_over_r=size_r, R0_over_r=2 * size_r, domain_width_over_R0=3.0,
+        build_side_angle_deg=cut_deg))
     system, width, _ = build_cone_system(cfg)
     _settle(system, cfg, 200000)
     r = cfg.grains.mean_radius_m
@@ -41,12 +42,18 @@ def _repose(mu: float, size_r: float = 40.0) -> float:
 
 
 def test_repose_angle_grows_with_friction():
-    low, high = _repose(0.3), _repose(0.6)
-    print(f"\nrepose angle: mu 0.3 -> {low:.1f} deg (paper 31 +- 2), "
-          f"mu 0.6 -> {high:.1f} deg (paper 36 +- 2)")
-    assert low == pytest.approx(21.4, abs=3.0)       # seed scatter 21.2-24.3 deg
-    assert high == pytest.approx(26.6, abs=2.0)      # seed scatter 25.1-26.7 deg
-    assert high > low + 2
+    held = {mu: _repose(mu) for mu in (0.3, 0.6)}
+    runout = {mu: _repose(mu, cut_deg=60.0) for mu in (0.3, 0.6)}
+    print(f"\nside angle of a 40 <r> pile cut at 35 deg: mu 0.3 -> {held[0.3]:.1f} deg "
+          f"(paper 31 +- 2), mu 0.6 -> {held[0.6]:.1f} deg (paper 36 +- 2); cut at 60 deg "
+          f"(avalanche run-out): {runout[0.3]:.1f} and {runout[0.6]:.1f} deg")
+    assert held[0.3] == pytest.approx(29.1, abs=2.5)     # seeds 27.5-30.1 deg
+    assert held[0.6] == pytest.approx(31.7, abs=2.5)     # seeds 30.2-32.9 deg
+    assert runout[0.3] == pytest.approx(21.4, abs=3.0)   # seeds 21.2-24.3 deg
+    assert runout[0.6] == pytest.approx(26.6, abs=2.0)   # seeds 25.1-26.7 deg
+    for mu in (0.3, 0.6):                                # an avalanche overshoots
+        assert runout[mu] < held[mu] - 4
+    assert runout[0.6] > runout[0.3] + 2
 
 
 def test_demo_preset_grows_a_cone():
@@ -69,12 +76,19 @@ def test_demo_preset_grows_a_cone():
     assert late < early
     # the cover thins at the top, and the flank angle is a cone's
     assert et[-1] < 0.9 * et[1]
-    # seed 1 within the scatter of seeds 1-3 (theta 28.7-32.9 deg, A 0.64-0.67,
-    # H / delta 2.71-2.82)
+    # seed 1 within the scatter of seeds 1-3 (theta 25.0-29.7 deg, A 0.53-0.72,
+    # H / delta 2.27-2.46), and the cone angle below the pile's side angle (paper: 5-10
+    # deg below; seeds 1-3: 3.8, 8.3, 7.1 deg)
     assert math.isfinite(s["theta_cone_deg"])
-    assert s["theta_cone_deg"] == pytest.approx(30.5, abs=2.5)
-    assert s["A"] == pytest.approx(0.66, abs=0.05)
+    assert s["theta_cone_deg"] == pytest.approx(27.5, abs=3.5)
+    assert s["A"] == pytest.approx(0.63, abs=0.1)
     delta = cfg.thermal.lambda_W_mK / cfg.thermal.h_eff_W_m2K
-    assert H[-1] / delta == pytest.approx(2.77, rel=0.05)
+    assert H[-1] / delta == pytest.approx(2.39, rel=0.06)
+    assert s["theta_cone_deg"] < s["theta0_deg"] - 2
+    # the cone model fitted to H(z_ice) and e_t(h) with the measured V0 recovers the
+    # measured cone angle (seed 1: 29.2 against 29.7 deg)
+    fit = fit_cone_model_to_simulation(res, s)
+    print(f"cone model fit: theta {fit['theta_deg']:.1f} +- {fit['theta_stderr_deg']:.1f} deg")
+    assert fit["theta_deg"] == pytest.approx(s["theta_cone_deg"], abs=3.0)
     # the run stayed numerically sane
     assert s["kinetic_energy_J"] < 1e-6

@@ -147,8 +147,12 @@ class PileConfig:
 
     e_t0_over_r: float = 80.0
     R0_over_r: float = 160.0
-    #: side angle of the lattice the pile is built from; it slumps to the repose angle
-    build_side_angle_deg: float = 60.0
+    #: side angle of the cut that makes the trapezoid from the settled bed. The paper's
+    #: initial pile has its foot at R0 and sides "close to the angle of repose": a cut at
+    #: 35 deg is held at mu = 0.3 and 0.6 (the sides relax to ~30 and ~34 deg), while a
+    #: steeper cut avalanches, spreads the foot beyond R0 and ends at a run-out angle
+    #: 8-10 deg lower that depends on the pile size (docs/simulator.md, repose angle)
+    build_side_angle_deg: float = 35.0
     #: periodic domain width over R0 (bare ice on both sides of the pile)
     domain_width_over_R0: float = 5.0
 
@@ -399,7 +403,8 @@ def build_cone_system(cfg: SimulationConfig) -> tuple[GrainSystem, float, int]:
     (walls of fixed grains) on the ice layer, to make a dense random packing; the bed is
     then cut to a trapezoid of thickness e_t0 and sides at ``build_side_angle_deg`` (a
     dimer is kept only if both its disks are inside), the walls are removed, and the pile
-    is settled again: sides steeper than the repose angle avalanche down to it.
+    is settled again: sides the pile can hold relax by a few degrees, steeper ones
+    avalanche (and spread the foot beyond R0).
     """
     g, c, p, run = cfg.grains, cfg.contact, cfg.pile, cfg.run
     r = g.mean_radius_m
