@@ -227,8 +227,9 @@ def _req(cond: bool, key: str, msg: str) -> None:
 def paper_preset(mu: float = 0.6) -> SimulationConfig:
     """Table S-I and the friction study's pile (e_t0 = delta = 80 <r>, R0 = 2 delta).
 
-    At v_ice = 1e-3 m/s and dt = 5e-7 s, z_ice = 0.1 m needs 2e8 steps of ~4000
-    grains: days of CPU, like the paper's own runs.
+    At v_ice = 1e-3 m/s and dt = 5e-7 s, z_ice = 0.1 m needs 2e8 steps of ~4900
+    grains: measured 2e7 particle-steps/s on a shared core, i.e. ~14 h for the whole run
+    (``summary.json`` gives ``projected_full_run_wall_s`` of a run stopped early).
     """
     return SimulationConfig(contact=ContactConfig(mu=mu))
 
