@@ -23,6 +23,7 @@ preset = "demo"
 [pile]
 e_t0_over_r = 8.0
 R0_over_r = 16.0
+build_side_angle_deg = 25.0   # an 8 <r> pile cut at 35 deg avalanches at mu = 0.3
 [run]
 z_ice_end_m = 0.0015
 settle_max_steps = 40000
@@ -215,3 +216,18 @@ def test_cone_model_gets_the_settled_piles_measured_volume():
     # the foot where the layer is thicker than 5 % of e: R - 0.05 e / tan 30
     assert d["R0_measured_m"] == pytest.approx(R - 0.05 * e / math.tan(math.radians(30)),
                                                abs=2e-5)
+
+
+def test_a_cut_that_avalanches_is_flagged_and_warned_about():
+    import dataclasses
+
+    from dirtcone.model.dem.simulation import demo_preset, run_cone
+
+    cfg = demo_preset(0.3)
+    cfg = dataclasses.replace(
+        cfg, pile=dataclasses.replace(cfg.pile, e_t0_over_r=12.0, R0_over_r=24.0,
+                                      build_side_angle_deg=80.0),
+        run=dataclasses.replace(cfg.run, z_ice_end_m=0.0, settle_max_steps=100000))
+    with pytest.warns(DirtconeWarning, match="cut at 80 deg, avalanched to theta0"):
+        res = run_cone(cfg)
+    assert res.pile_avalanched and res.theta0_deg < 75.0

@@ -147,6 +147,7 @@ def summarize(res: SimulationResult) -> dict[str, Any]:
             "H_final_m": _finite_or_none(s["H_m"][-1]),
             "z_ice_final_m": _finite_or_none(s["z_ice_m"][-1]),
             "e_t0_measured_m": _finite_or_none(res.e_t0_measured_m),
+            "pile_avalanched": res.pile_avalanched,
             "kernel_s": res.kernel_s,
             "heat_s": res.heat_s,
             "setup_wall_s": res.setup_wall_s,

@@ -18,12 +18,13 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from dirtcone.errors import ModelDomainError
+from dirtcone.errors import DirtconeWarning, ModelDomainError
 from dirtcone.model.dem.engine import ContactLaw, GrainSystem, disk_mass_kg
 from dirtcone.model.dem.heat import HeatParams, melt_speed_m_s, solve_layer_heat
 from dirtcone.model.dem.piles import (
@@ -149,9 +150,10 @@ class PileConfig:
     R0_over_r: float = 160.0
     #: side angle of the cut that makes the trapezoid from the settled bed. The paper's
     #: initial pile has its foot at R0 and sides "close to the angle of repose": a cut at
-    #: 35 deg is held at mu = 0.3 and 0.6 (the sides relax to ~30 and ~34 deg), while a
-    #: steeper cut avalanches, spreads the foot beyond R0 and ends at a run-out angle
-    #: 8-10 deg lower that depends on the pile size (docs/simulator.md, repose angle)
+    #: 35 deg is held by 20-40 <r> piles at mu = 0.3 and 0.6 (the sides relax to ~29 and
+    #: ~32 deg; an 80 <r> pile at mu = 0.3 needs 30 deg), while a steeper cut avalanches,
+    #: spreads the foot beyond R0 and ends at a run-out angle 8-10 deg lower that depends
+    #: on the pile size (docs/simulator.md, repose angle; a run warns when it happens)
     build_side_angle_deg: float = 35.0
     #: periodic domain width over R0 (bare ice on both sides of the pile)
     domain_width_over_R0: float = 5.0
@@ -329,6 +331,9 @@ def lammps_pile_system() -> GrainSystem:
 
 # ---------------------------------------------------------------------------- the run
 
+#: a settled side angle this far below the cut means the sides avalanched [deg]
+AVALANCHE_MARGIN_DEG = 5.0
+
 
 @dataclass
 class SimulationResult:
@@ -352,6 +357,8 @@ class SimulationResult:
     setup_wall_s: float = 0.0
     melt_wall_s: float = 0.0
     theta0_deg: float = math.nan
+    #: the settled sides lie more than AVALANCHE_MARGIN_DEG below the cut: they avalanched
+    pile_avalanched: bool = False
     e_t0_measured_m: float = math.nan
     max_inertial_number: float = math.nan
     final_com_height_m: float = math.nan
@@ -495,6 +502,15 @@ def run_cone(cfg: SimulationConfig, *, progress: ProgressFn | None = None,
     y_ice, y_top = profiles()
     res.theta0_deg = pile_side_angle_deg(xg, y_ice, y_top)
     res.e_t0_measured_m = float((y_top - y_ice).max())
+    cut = cfg.pile.build_side_angle_deg
+    res.pile_avalanched = bool(math.isfinite(res.theta0_deg)
+                               and res.theta0_deg < cut - AVALANCHE_MARGIN_DEG)
+    if res.pile_avalanched:
+        warnings.warn(DirtconeWarning(
+            f"the pile's sides, cut at {cut:g} deg, avalanched to theta0 = "
+            f"{res.theta0_deg:.1f} deg: its foot spread beyond R0 and theta0 is an "
+            f"avalanche's run-out angle, not the angle the pile can hold; cut at a lower "
+            f"angle (pile.build_side_angle_deg) for the paper's initial pile"), stacklevel=2)
     if progress:
         progress(0.0, f"settled in {settled} steps: theta0 = {res.theta0_deg:.1f} deg, "
                       f"e_t0 = {res.e_t0_measured_m / r:.1f} <r>")
