@@ -119,7 +119,8 @@ class GrainSystem:
     dimer_spring
         What the rotational spring acts on: ``"bond"`` (each disk's rotation relative to
         the line of centres: neither disk rolls on nor spins against its partner) or
-        ``"relative"`` (``phi_a - phi_b`` only: the partners may roll on each other).
+        ``"relative"`` (``phi_a - phi_b`` only: the two disks may turn together by the
+        same angle whatever the bond does, not against each other).
     dimer_damping_ratio
         Damping ratio of the rotational spring's dashpot (``c = 2 zeta sqrt(k_rot I)``).
     skin_m

@@ -27,11 +27,11 @@ spring. By default (``DIMER_SPRING = SPRING_BOND``) it acts on each disk's rotat
 relative to the bond direction ``beta`` (the angle of the line of centres):
 ``U = k_rot/2 [(phi_a - beta - c_a)^2 + (phi_b - beta - c_b)^2]`` with ``c`` the angles
 at creation; ``SPRING_RELATIVE`` puts it on the relative rotation only,
-``U = k_rot/2 (phi_a - phi_b - c_a + c_b)^2`` (the partners may roll on each other, the
-bond turning, but not spin against each other; no force on the centres). The bond
-spring: It stops either disk from
-rolling on (or spinning against) its partner while leaving the dimer free to rotate as a
-whole; a dashpot ``c_rot`` acts on the rates of the same angles (``phi_dot - beta_dot``),
+``U = k_rot/2 (phi_a - phi_b - c_a + c_b)^2`` (the two disks may turn together by the
+same angle whatever the bond does, e.g. both spin the same way while the bond stays
+still, but not against each other; no force on the centres). The bond spring stops
+either disk from rolling on (or spinning against) its partner while leaving the dimer
+free to rotate as a whole; a dashpot ``c_rot`` acts on the rates of the same angles (``phi_dot - beta_dot``),
 so the dimer's internal counter-rotation mode is damped like a contact (without it that
 mode rings for ever and keeps the pile agitated). The reaction on ``beta`` is applied as
 a force couple on the two centres, so linear and angular momentum are conserved exactly.
