@@ -15,67 +15,19 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 import time
 
-import numpy as np
-
-from dirtcone.model.dem.piles import Assembly, combine, dimer_pile, ice_layer
-from dirtcone.model.dem.simulation import _make_system, _settle, demo_preset
+from dirtcone.model.dem.protocols import downslope_creep_over_r, layer_on_ice, with_seed
+from dirtcone.model.dem.simulation import demo_preset
 
 
-def layer_system(mu: float, thickness_r: float, width_r: float = 60.0, seed: int = 1,
-                 variant: str = "bond"):
-    """A settled layer ``thickness_r`` <r> thick on the ice row, gravity still vertical."""
-    cfg = demo_preset(mu)
+def layer_system(mu: float, thickness_r: float, seed: int = 1, variant: str = "bond"):
+    """A settled layer ``thickness_r`` <r> thick on the ice row (demo contact law)."""
+    cfg = with_seed(demo_preset(mu), seed)
     if variant == "bond+friction":
         cfg = dataclasses.replace(cfg, contact=dataclasses.replace(
             cfg.contact, dimer_partner_friction=True))
-    cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, seed=seed))
-    g, c = cfg.grains, cfg.contact
-    r = g.mean_radius_m
-    width = width_r * r
-    r_fix = g.fixed_grain_radius_over_mean * r
-    spacing = 2 * r_fix * g.fixed_grain_spacing_over_diameter
-    ice = ice_layer(width, 0.0, r_fix, spacing)
-    rng = np.random.default_rng(seed)
-    bed = dimer_pile(centre_x_m=0.5 * width, base_y_m=r_fix, half_width_m=0.5 * width,
-                     thickness_m=1.6 * thickness_r * r + 4 * r, side_angle_deg=90.0,
-                     mean_radius_m=r, polydispersity=g.polydispersity, rng=rng,
-                     overlap_m=c.dimer_cohesion_N / c.k_n_N_m)
-    box = _make_system(cfg, combine(ice, bed), width)
-    _settle(box, cfg, 100000)
-    n_ice = ice.x_m.size
-    by = box.y[n_ice:]
-    keep = by - r_fix < thickness_r * r
-    ok = keep[bed.dimer_a] & keep[bed.dimer_b]
-    ka, kb = bed.dimer_a[ok], bed.dimer_b[ok]
-    order = np.sort(np.concatenate([ka, kb]))
-    new = -np.ones(by.size, np.int64)
-    new[order] = np.arange(order.size)
-    layer = Assembly(box.x[n_ice:][order], by[order], bed.radius_m[order],
-                     np.ones(order.size, bool), new[ka], new[kb])
-    system = _make_system(cfg, combine(ice, layer), width)
-    _settle(system, cfg, 60000)
-    return system, cfg
-
-
-def creep(system, cfg, theta_deg: float, steps: int = 100000) -> float:
-    """Mean downslope displacement [<r>] over the second half of ``steps`` at theta."""
-    g = cfg.run.g_m_s2
-    th = math.radians(theta_deg)
-    system.gravity = (g * math.sin(th), -g * math.cos(th))
-    mob = system.mobile
-    system.run(steps // 2, cfg.run.dt_s)
-    moved = np.zeros(mob.sum())
-    chunk = steps // 20
-    for _ in range(10):          # unwrap the periodic x
-        before = system.x[mob].copy()
-        system.run(chunk, cfg.run.dt_s)
-        d = system.x[mob] - before
-        d -= system.box_width_m * np.round(d / system.box_width_m)
-        moved += d
-    return float(moved.mean() / cfg.grains.mean_radius_m)
+    return layer_on_ice(cfg, thickness_r), cfg
 
 
 def main(argv=None) -> int:
@@ -98,7 +50,7 @@ def main(argv=None) -> int:
             for a in args.angle:      # a fresh layer per angle (no history of the last)
                 system, cfg = layer_system(mu, e, seed=args.seed, variant=args.variant)
                 n = int(system.mobile.sum())
-                d = creep(system, cfg, a, args.steps)
+                d = downslope_creep_over_r(system, cfg, a, args.steps)
                 cells.append(f"{d:7.2f}{'*' if d > 0.05 else ' '}")
             print(f"{mu:4.2f} {e:5.0f} {n:6d} " + " ".join(cells)
                   + f"   {time.process_time() - t0:.0f} CPU s", flush=True)

@@ -27,8 +27,8 @@ import itertools
 import json
 import time
 
-from dirtcone.model.dem.profiles import grid_for, layer_profiles, pile_side_angles_deg
-from dirtcone.model.dem.simulation import _settle, build_cone_system, demo_preset
+from dirtcone.model.dem.protocols import settled_pile_side_angles_deg
+from dirtcone.model.dem.simulation import demo_preset
 
 VARIANTS = ("bond", "relative", "free", "bond+friction", "relative+friction",
             "free+friction", "disks")
@@ -63,18 +63,11 @@ def variant_config(mu: float, variant: str, size_r: float, seed: int, build_deg:
 def measure(cfg, settle_steps: int = 200000) -> dict:
     """Build, settle and measure one pile (side angles per band, both sides)."""
     t0 = time.process_time()
-    system, width, _ = build_cone_system(cfg)
-    steps = _settle(system, cfg, settle_steps)
-    r = cfg.grains.mean_radius_m
-    xg = grid_for(width, r / 2)
-    yi, yt = layer_profiles(xg, system.x, system.y, system.r, system.mobile, width_m=width,
-                            mean_radius_m=r)
-    out = {"n_grains": int(system.mobile.sum()), "settle_steps": steps,
-           "height_over_r": float((yt - yi).max() / r),
-           "cpu_s": time.process_time() - t0}
+    res = settled_pile_side_angles_deg(cfg, settle_steps, BANDS)
+    out = {k: v for k, v in res.items() if isinstance(k, str)}
     for lo, hi in BANDS:
-        left, right = pile_side_angles_deg(xg, yi, yt, (lo, hi))
-        out[f"{lo:.1f}-{hi:.1f}"] = (left, right)
+        out[f"{lo:.1f}-{hi:.1f}"] = res[(lo, hi)]
+    out["cpu_s"] = time.process_time() - t0
     return out
 
 
