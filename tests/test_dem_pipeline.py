@@ -23,6 +23,7 @@ preset = "demo"
 [pile]
 e_t0_over_r = 8.0
 R0_over_r = 16.0
+build_side_angle_deg = 25.0   # an 8 <r> pile cut at 35 deg avalanches at mu = 0.3
 [run]
 z_ice_end_m = 0.0015
 settle_max_steps = 40000
@@ -193,3 +194,40 @@ def test_paper_preset_is_table_s1(shared_dir):
     assert lo <= cfg.pile.e_t0_over_r <= hi
     lo, hi = sim["R0_over_r"]
     assert lo <= cfg.pile.R0_over_r <= hi
+
+
+def test_cone_model_gets_the_settled_piles_measured_volume():
+    """The fit's V0 is the area between the ice line and the grain top after settling (a
+    trapezoid here: base 2 R, top 2 (R - e/tan 30 deg)), and its foot the measured one."""
+    import math
+
+    import numpy as np
+
+    from dirtcone.model.dem.simulation import SimulationResult, demo_preset
+    from dirtcone.pipeline.simulate_job import cone_model_fit_inputs
+
+    x = np.linspace(-0.03, 0.03, 6001)
+    R, e = 0.012, 0.005
+    top = np.clip(np.minimum(e, (R - np.abs(x)) * math.tan(math.radians(30))), 0, None)
+    res = SimulationResult(config=demo_preset(), x_m=x, y_ice_m=[np.zeros_like(x)],
+                           y_top_m=[top])
+    d = cone_model_fit_inputs(res)
+    assert d["V0_m2"] == pytest.approx((2 * R - e / math.tan(math.radians(30))) * e, rel=1e-4)
+    # the foot where the layer is thicker than 5 % of e: R - 0.05 e / tan 30
+    assert d["R0_measured_m"] == pytest.approx(R - 0.05 * e / math.tan(math.radians(30)),
+                                               abs=2e-5)
+
+
+def test_a_cut_that_avalanches_is_flagged_and_warned_about():
+    import dataclasses
+
+    from dirtcone.model.dem.simulation import demo_preset, run_cone
+
+    cfg = demo_preset(0.3)
+    cfg = dataclasses.replace(
+        cfg, pile=dataclasses.replace(cfg.pile, e_t0_over_r=12.0, R0_over_r=24.0,
+                                      build_side_angle_deg=80.0),
+        run=dataclasses.replace(cfg.run, z_ice_end_m=0.0, settle_max_steps=100000))
+    with pytest.warns(DirtconeWarning, match="cut at 80 deg, avalanched to theta0"):
+        res = run_cone(cfg)
+    assert res.pile_avalanched and res.theta0_deg < 75.0

@@ -18,12 +18,13 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from dirtcone.errors import ModelDomainError
+from dirtcone.errors import DirtconeWarning, ModelDomainError
 from dirtcone.model.dem.engine import ContactLaw, GrainSystem, disk_mass_kg
 from dirtcone.model.dem.heat import HeatParams, melt_speed_m_s, solve_layer_heat
 from dirtcone.model.dem.piles import (
@@ -84,6 +85,9 @@ class ContactConfig:
     #: whether the two disks of a dimer also exert the tangential (friction) contact force
     #: on each other (see docs/simulator.md: it changes the repose angle)
     dimer_partner_friction: bool = False
+    #: what the rotational spring acts on: "bond" (each disk's rotation relative to the
+    #: line of centres) or "relative" (phi_a - phi_b only); see docs/simulator.md
+    dimer_spring: str = "bond"
 
     def __post_init__(self):
         _req(self.k_n_N_m > 0, "contact.k_n_N_m", "must be > 0")
@@ -94,6 +98,8 @@ class ContactConfig:
              "number >= 0 (above 1.5 a DirtconeWarning says it is implausible)")
         _req(self.dimer_cohesion_N >= 0, "contact.dimer_cohesion_N", "must be >= 0")
         _req(self.dimer_damping_ratio >= 0, "contact.dimer_damping_ratio", "must be >= 0")
+        _req(self.dimer_spring in ("bond", "relative"), "contact.dimer_spring",
+             f"must be 'bond' or 'relative', got {self.dimer_spring!r}")
         _req(self.dimer_rotational_spring_N_m_rad >= 0,
              "contact.dimer_rotational_spring_N_m_rad", "must be >= 0")
         self.law()                  # the contact law's own checks (and its mu warning)
@@ -142,8 +148,13 @@ class PileConfig:
 
     e_t0_over_r: float = 80.0
     R0_over_r: float = 160.0
-    #: side angle of the lattice the pile is built from; it slumps to the repose angle
-    build_side_angle_deg: float = 60.0
+    #: side angle of the cut that makes the trapezoid from the settled bed. The paper's
+    #: initial pile has its foot at R0 and sides "close to the angle of repose": a cut at
+    #: 35 deg is held by 20-40 <r> piles at mu = 0.3 and 0.6 (the sides relax to ~29 and
+    #: ~32 deg; an 80 <r> pile at mu = 0.3 needs 30 deg), while a steeper cut avalanches,
+    #: spreads the foot beyond R0 and ends at a run-out angle 8-10 deg lower that depends
+    #: on the pile size (docs/simulator.md, repose angle; a run warns when it happens)
+    build_side_angle_deg: float = 35.0
     #: periodic domain width over R0 (bare ice on both sides of the pile)
     domain_width_over_R0: float = 5.0
 
@@ -218,8 +229,9 @@ def _req(cond: bool, key: str, msg: str) -> None:
 def paper_preset(mu: float = 0.6) -> SimulationConfig:
     """Table S-I and the friction study's pile (e_t0 = delta = 80 <r>, R0 = 2 delta).
 
-    At v_ice = 1e-3 m/s and dt = 5e-7 s, z_ice = 0.1 m needs 2e8 steps of ~4000
-    grains: days of CPU, like the paper's own runs.
+    At v_ice = 1e-3 m/s and dt = 5e-7 s, z_ice = 0.1 m needs 2e8 steps of ~4900
+    grains: measured 2e7 particle-steps/s on a shared core, i.e. ~14 h for the whole run
+    (``summary.json`` gives ``projected_full_run_wall_s`` of a run stopped early).
     """
     return SimulationConfig(contact=ContactConfig(mu=mu))
 
@@ -319,6 +331,9 @@ def lammps_pile_system() -> GrainSystem:
 
 # ---------------------------------------------------------------------------- the run
 
+#: a settled side angle this far below the cut means the sides avalanched [deg]
+AVALANCHE_MARGIN_DEG = 5.0
+
 
 @dataclass
 class SimulationResult:
@@ -338,7 +353,12 @@ class SimulationResult:
     #: untimed settling in the walled box, a different grain count)
     kernel_steps: int = 0
     heat_s: float = 0.0
+    #: wall time of building and settling the pile, and of the melt phase [s]
+    setup_wall_s: float = 0.0
+    melt_wall_s: float = 0.0
     theta0_deg: float = math.nan
+    #: the settled sides lie more than AVALANCHE_MARGIN_DEG below the cut: they avalanched
+    pile_avalanched: bool = False
     e_t0_measured_m: float = math.nan
     max_inertial_number: float = math.nan
     final_com_height_m: float = math.nan
@@ -363,6 +383,7 @@ def _make_system(cfg: SimulationConfig, a, width: float) -> GrainSystem:
                        dimer_k_rot_N_m_rad=c.dimer_rotational_spring_N_m_rad,
                        dimer_damping_ratio=c.dimer_damping_ratio,
                        dimer_partner_friction=c.dimer_partner_friction,
+                       dimer_spring=c.dimer_spring,
                        skin_m=run.skin_over_r * g.mean_radius_m)
 
 
@@ -390,7 +411,8 @@ def build_cone_system(cfg: SimulationConfig) -> tuple[GrainSystem, float, int]:
     (walls of fixed grains) on the ice layer, to make a dense random packing; the bed is
     then cut to a trapezoid of thickness e_t0 and sides at ``build_side_angle_deg`` (a
     dimer is kept only if both its disks are inside), the walls are removed, and the pile
-    is settled again: sides steeper than the repose angle avalanche down to it.
+    is settled again: sides the pile can hold relax by a few degrees, steeper ones
+    avalanche (and spread the foot beyond R0).
     """
     g, c, p, run = cfg.grains, cfg.contact, cfg.pile, cfg.run
     r = g.mean_radius_m
@@ -480,12 +502,23 @@ def run_cone(cfg: SimulationConfig, *, progress: ProgressFn | None = None,
     y_ice, y_top = profiles()
     res.theta0_deg = pile_side_angle_deg(xg, y_ice, y_top)
     res.e_t0_measured_m = float((y_top - y_ice).max())
+    cut = cfg.pile.build_side_angle_deg
+    res.pile_avalanched = bool(math.isfinite(res.theta0_deg)
+                               and res.theta0_deg < cut - AVALANCHE_MARGIN_DEG)
+    if res.pile_avalanched:
+        warnings.warn(DirtconeWarning(
+            f"the pile's sides, cut at {cut:g} deg, avalanched to theta0 = "
+            f"{res.theta0_deg:.1f} deg: its foot spread beyond R0 and theta0 is an "
+            f"avalanche's run-out angle, not the angle the pile can hold; cut at a lower "
+            f"angle (pile.build_side_angle_deg) for the paper's initial pile"), stacklevel=2)
     if progress:
         progress(0.0, f"settled in {settled} steps: theta0 = {res.theta0_deg:.1f} deg, "
                       f"e_t0 = {res.e_t0_measured_m / r:.1f} <r>")
     steps_settle = settled + steps_box
 
     # -- melting
+    t_melt_start = time.perf_counter()
+    res.setup_wall_s = t_melt_start - t_start
     z_ice = 0.0
     base = float(np.median(y_ice))
     keys = ("time_s", "z_ice_m", "h_m", "e_t_m", "H_m", "e_s_m", "A", "theta_deg",
@@ -554,7 +587,18 @@ def run_cone(cfg: SimulationConfig, *, progress: ProgressFn | None = None,
     res.final_com_height_m = system.centre_of_mass_y_m()
     res.final_kinetic_energy_J = system.kinetic_energy_J()
     res.wall_s = time.perf_counter() - t_start
+    res.melt_wall_s = time.perf_counter() - t_melt_start
     return res
+
+
+def projected_wall_s(res: SimulationResult) -> float:
+    """Wall time a cone run stopped early (``max_wall_s``) would need to reach
+    ``run.z_ice_end_m``: its setup plus its melt phase scaled by the depth left; NaN for a
+    run that did not melt at all. [s]"""
+    z = res.series.get("z_ice_m", [])
+    if res.config.scenario != "cone" or len(z) < 2 or z[-1] <= 0:
+        return math.nan
+    return res.setup_wall_s + res.melt_wall_s * res.config.run.z_ice_end_m / z[-1]
 
 
 def run_lammps_pile(cfg: SimulationConfig, *, progress: ProgressFn | None = None
