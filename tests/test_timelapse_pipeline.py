@@ -29,6 +29,7 @@ from dirtcone.timelapse.process import (
     run_track,
 )
 from dirtcone.timelapse.site import load_timelapse_site
+from dirtcone.timelapse.stabilize import apply_matrix
 from dirtcone.timelapse.synthetic import (
     DEFECTS,
     SceneSpec,
@@ -206,7 +207,18 @@ def test_stabilize_in_parallel_batches_equals_serial(scene, tracked, tmp_path):
     assert (batched["flag"] == serial["flag"]).all()
     ok = serial["flag"] == "ok"
     cols = list(MATRIX_COLUMNS)
-    assert np.allclose(batched.loc[ok, cols], serial.loc[ok, cols], atol=1e-6)
+    # A batch's first frame starts from feature matching, the serial run's from the
+    # previous frame's transform, and ECC converges to within its tolerance of the
+    # same point, where RANSAC may keep other patches. Measured: 20 of 21 frames
+    # within 0.005 px, one 0.086 px (the constant-light target is 0.1 px).
+    grid = static_grid(W, H)
+    diffs = {}
+    for name in serial.index[ok]:
+        a = batched.loc[name, cols].to_numpy(float).reshape(3, 3)
+        b = serial.loc[name, cols].to_numpy(float).reshape(3, 3)
+        diffs[name] = float(np.abs(apply_matrix(a, grid) - apply_matrix(b, grid)).max())
+    assert np.median(list(diffs.values())) < 0.01
+    assert max(diffs.values()) < 0.1
 
 
 def test_manual_picks_override_validate_and_export(scene, tracked, tmp_path):

@@ -165,33 +165,44 @@ class Context:
                 f"size_changed ({gray.shape[1]}x{gray.shape[0]} px, reference "
                 f"{self.reference.shape[1]}x{self.reference.shape[0]} px)")
             return None, FrameOutcome(frame, reg, None)
-        small = self.stabilizer.coarse(gray)
+        stab = self.stabilizer
+        mid, small = stab.pyramid(gray)
         is_reference = frame.path == self.reference_frame.path
-        reason, stats, coarse_m = check_frame(self.stabilizer, small, self.reference_stats,
-                                              self.options.quality, initial=initial,
-                                              is_reference=is_reference)
+        reg = None
+        if not is_reference and initial is not None and stab.options.predict:
+            # The previous frame's transform, refined: when it holds, no feature
+            # matching is needed, and the checks below use the refined matrix.
+            reg = stab.refine(gray, initial, mid=mid)
+            reg = dataclasses.replace(reg, start="previous") if reg.ok else None
+        reason, stats, coarse_m = check_frame(
+            stab, small, self.reference_stats, self.options.quality, initial=initial,
+            is_reference=is_reference, estimate=None if reg is None else reg.matrix)
         if reason is not None:
             return None, FrameOutcome(frame, failed_registration(reason), stats)
         if is_reference:
             reg = Registration(matrix=np.eye(3), model="reference", residual_px=0.0,
-                               inliers=len(self.stabilizer.patches))
-        else:
-            reg = self.stabilizer.register(gray, initial, small=small, coarse_matrix=coarse_m)
+                               inliers=len(stab.patches))
+        elif reg is None:
+            reg = stab.register(gray, initial, mid=mid, small=small, coarse_matrix=coarse_m,
+                                predict=False)
         return gray, FrameOutcome(frame, reg, stats)
 
 
 def check_frame(stabilizer: Stabilizer, small: np.ndarray, reference_stats: FrameStats,
                 thresholds: QualityThresholds, *, initial: np.ndarray | None = None,
-                is_reference: bool = False
+                is_reference: bool = False, estimate: np.ndarray | None = None
                 ) -> tuple[str | None, FrameStats, np.ndarray | None]:
     """The quality checks of one frame at its pyramid level ``small``: (reason or None,
     its statistics, the coarse frame-to-reference estimate or None).
 
-    The checks look at the static region where this frame sees it, moved by the coarse
-    feature estimate (else by ``initial``, the previous frame's matrix): after a large
-    shake the reference's mask would cover sky or ice and fake a low contrast."""
-    coarse_m = None if is_reference else stabilizer.coarse_transform(small)
-    estimate = coarse_m if coarse_m is not None else initial
+    The checks look at the static region where this frame sees it, moved by
+    ``estimate`` (the frame's registration, when it is already known), else by the
+    coarse feature estimate, else by ``initial`` (the previous frame's matrix): after a
+    large shake the reference's mask would cover sky or ice and fake a low contrast."""
+    coarse_m = None
+    if estimate is None and not is_reference:
+        coarse_m = stabilizer.coarse_transform(small)
+        estimate = coarse_m if coarse_m is not None else initial
     stats = frame_stats(small, stabilizer.coarse_mask_in_frame(estimate))
     return check_quality(stats, reference_stats, thresholds), stats, coarse_m
 

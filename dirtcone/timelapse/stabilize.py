@@ -1,16 +1,19 @@
 """Register each frame to the reference frame on the static part of the scene.
 
-Two stages, both against the reference frame (never chained frame to frame, so errors do
-not accumulate; the previous frame's transform is only a starting guess when feature
-matching fails):
+Every frame is registered to the reference frame, never chained frame to frame, so errors
+do not accumulate: the previous frame's transform is only a starting guess.
 
-1. Coarse, on a pyramid level (the longest side near ``coarse_size_px``): ORB features in
-   the static mask, ratio-test matching and RANSAC (similarity) -> a transform good to
-   about a pixel of the full-resolution frame.
-2. Fine, at full resolution: small patches of the reference frame's static region are
-   matched in the frame, each warped into reference coordinates by the current
-   transform, to sub-pixel precision (ECC, which is invariant to a gain and offset of the
-   grey levels inside each patch and so to a change of light; or an NCC peak with a
+1. Start: the previous accepted frame's transform (``initial``), when there is one and
+   it holds (stage 2 below succeeds from it: the camera has not jumped); otherwise ORB
+   features of the static mask on a coarse pyramid level (the longest side near
+   ``coarse_size_px``), ratio-test matching and RANSAC (similarity), good to about a
+   pixel of the full-resolution frame.
+2. Patches of the reference frame's static region, each warped into reference
+   coordinates by the current transform: first on the mid pyramid level (half
+   resolution) by NCC peaks with a quadratic fit (cheap, a wide search), then at full
+   resolution by ECC on the patches that agreed (``cv2.findTransformECC``, translation,
+   from the mid-level position: no search; invariant to a gain and offset of the grey
+   levels inside each patch and so to a change of light; or an NCC peak with a
    quadratic fit). The patch correspondences, cleaned by RANSAC, give the motion model.
 
 The model is chosen by evidence among translation, rotation+translation (rigid),
@@ -42,9 +45,14 @@ class StabilizationOptions:
 
     ``coarse_size_px``: longest side of the pyramid level for feature matching [px].
     ``refine``: ``"ecc"`` (default), ``"ncc"`` (quadratic peak fit) or ``"none"``
-    (coarse features only, upsampled, and so without a residual check: for comparison). ``patch_half_px``, ``search_px``: half-size of
-    the reference patches and the search radius around the predicted position
-    [full-resolution px]. ``models``: the candidate motion models. A frame is flagged
+    (coarse features only, upsampled, and so without a residual check: for
+    comparison). ``patch_half_px``: half-size of the reference patches [full-resolution
+    px]; ``search_px``: the search radius of the mid-level NCC pass around the
+    predicted position [mid-level px, i.e. 2x as many full-resolution px when the mid
+    level is half resolution]; ``fine_margin_px``: the margin of the full-resolution
+    window that the refinement may move in [px]. ``predict``: start from the previous
+    frame's transform when it holds, and run feature matching only when it does not.
+    ``models``: the candidate motion models. A frame is flagged
     when fewer than ``min_inliers`` static points (or than ``min_inlier_fraction`` of the
     reference patches: most of the static scene hidden by cloud or snow) agree, or their
     RMS residual exceeds ``max_residual_px``.
@@ -56,6 +64,8 @@ class StabilizationOptions:
     n_patches: int = 80
     patch_half_px: int = 20
     search_px: int = 6
+    fine_margin_px: int = 2
+    predict: bool = True
     models: tuple[str, ...] = MODELS
     ransac_threshold_px: float = 0.6
     min_inliers: int = 12
@@ -66,6 +76,8 @@ class StabilizationOptions:
     def __post_init__(self):
         require(self.refine in ("ecc", "ncc", "none"), "refine",
                 f"must be 'ecc', 'ncc' or 'none', got {self.refine!r}")
+        require(self.fine_margin_px >= 1, "fine_margin_px",
+                f"must be at least 1, got {self.fine_margin_px}")
         require(self.coarse_size_px >= 200, "coarse_size_px",
                 f"must be at least 200, got {self.coarse_size_px}")
         unknown = [m for m in self.models if m not in MODELS]
@@ -79,7 +91,10 @@ class Registration:
 
     ``matrix`` maps the frame's pixel coordinates to the reference frame's (3x3,
     homogeneous). ``residual_px`` is the RMS distance of the inlier static points after
-    the fit [px]; ``flag`` is ``"ok"`` or the reason the frame is not usable.
+    the fit [px]; ``flag`` is ``"ok"`` or the reason the frame is not usable. ``start``
+    says where the refinement started: ``"previous"`` (the previous frame's transform
+    held), ``"features"`` (ORB matching), ``"previous, wide"`` (features failed, the
+    previous transform with a 3x wider search) or ``""``.
     """
 
     matrix: np.ndarray
@@ -87,6 +102,7 @@ class Registration:
     residual_px: float
     inliers: int
     flag: str = "ok"
+    start: str = ""
 
     @property
     def ok(self) -> bool:
@@ -114,8 +130,15 @@ def warp_window(image: np.ndarray, frame_to_ref: np.ndarray, x0: float, y0: floa
     """The part of ``image`` that the transform puts at reference pixels
     ``[x0, x0 + width) x [y0, y0 + height)``, resampled bicubically (float32; bilinear
     resampling smooths by a sub-pixel-shift-dependent amount and biases the match)."""
-    ref_to_frame = np.linalg.inv(frame_to_ref) @ np.array(
-        [[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
+    return warp_window_inverse(image, np.linalg.inv(frame_to_ref), x0, y0, width, height)
+
+
+def warp_window_inverse(image: np.ndarray, ref_to_frame: np.ndarray, x0: float, y0: float,
+                        width: int, height: int) -> np.ndarray:
+    """:func:`warp_window` given the inverse matrix (reference px -> frame px), for loops
+    over many windows of one frame (one inversion per frame, not per window)."""
+    ref_to_frame = ref_to_frame @ np.array([[1.0, 0.0, x0], [0.0, 1.0, y0],
+                                            [0.0, 0.0, 1.0]])
     ref_to_frame /= ref_to_frame[2, 2]
     flags = cv2.INTER_CUBIC | cv2.WARP_INVERSE_MAP
     if abs(ref_to_frame[2, 0]) < 1e-12 and abs(ref_to_frame[2, 1]) < 1e-12:  # affine
@@ -227,10 +250,21 @@ def pyramid_levels(shape: tuple[int, int], coarse_size_px: int) -> int:
 
 
 def pyramid_down(image: np.ndarray, levels: int) -> np.ndarray:
-    """``levels`` Gaussian pyramid halvings (cv2.pyrDown: blur + decimate, fast)."""
+    """``levels`` halvings by 2x2 block means (``cv2.resize`` with ``INTER_AREA``, whose
+    exact-halving path is about 3x faster than ``cv2.pyrDown`` at 4608x3456). Pixel i of
+    a level covers pixels 2i and 2i+1 of the level below: see :func:`level_matrix`."""
     for _ in range(levels):
-        image = cv2.pyrDown(image)
+        h, w = image.shape[:2]
+        image = cv2.resize(image, ((w + 1) // 2, (h + 1) // 2), interpolation=cv2.INTER_AREA)
     return image
+
+
+def level_matrix(levels: int) -> np.ndarray:
+    """3x3 matrix from full-resolution pixel coordinates to those of pyramid level
+    ``levels`` (:func:`pyramid_down`): x_l = s x + (s - 1) / 2 with s = 2^-levels (pixel
+    centres: level pixel 0 is the mean of full pixels 0 .. 2^levels - 1)."""
+    s = 0.5**levels
+    return np.array([[s, 0.0, (s - 1) / 2], [0.0, s, (s - 1) / 2], [0.0, 0.0, 1.0]])
 
 
 class Stabilizer:
@@ -252,22 +286,39 @@ class Stabilizer:
         self.shape = reference.shape[:2]
         self.levels = pyramid_levels(self.shape, options.coarse_size_px)
         self.scale = 0.5 ** self.levels
+        self.to_coarse = level_matrix(self.levels)
+        # The NCC pass runs on the half-resolution level (full resolution for frames
+        # that need no pyramid): 4x fewer pixels, and the ECC pass corrects it.
+        self.mid_levels = min(1, self.levels)
+        self.to_mid = level_matrix(self.mid_levels)
         self.mask = (static_mask > 0).astype(np.uint8) * 255
         self.coarse_mask = np.where(self.coarse(self.mask) >= 128, 255, 0).astype(np.uint8)
         self.orb = cv2.ORB_create(nfeatures=options.n_features, fastThreshold=10)
         self.matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
-        ref_small = self.coarse(reference)
+        mid_ref = pyramid_down(reference, self.mid_levels)
+        ref_small = pyramid_down(mid_ref, self.levels - self.mid_levels)
         self.ref_kp, self.ref_desc = self.orb.detectAndCompute(ref_small, self.coarse_mask)
-        self.ref_pts = np.float32([k.pt for k in self.ref_kp]) / self.scale
+        self.ref_pts = self._coarse_to_full(np.float32([k.pt for k in self.ref_kp]))
         # The frame's static region moves with the camera: look a little beyond the mask.
         grow = max(3, int(0.03 * max(ref_small.shape)))
         self.frame_mask = cv2.dilate(self.coarse_mask, np.ones((2 * grow + 1,) * 2, np.uint8))
-        self.patches = self._select_patches(reference)
+        self.patches = self._select_patches(reference, ref_small)
         self.patch_hull_area = _hull_area(np.array([(x, y) for x, y, _ in self.patches]))
+        self.mid_half_px = max(5, round(options.patch_half_px * 0.5**self.mid_levels))
+        self.mid_patches = self._mid_templates(mid_ref)
+
+    def _coarse_to_full(self, points: np.ndarray) -> np.ndarray:
+        return apply_matrix(np.linalg.inv(self.to_coarse), points).reshape(-1, 2)
 
     def coarse(self, image: np.ndarray) -> np.ndarray:
         """The pyramid level of a full-resolution image that feature matching uses."""
         return pyramid_down(image, self.levels)
+
+    def pyramid(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(mid level, coarse level) of a full-resolution image: the NCC pass's level
+        and feature matching's (and the frame checks'), the second made from the first."""
+        mid = pyramid_down(image, self.mid_levels)
+        return mid, pyramid_down(mid, self.levels - self.mid_levels)
 
     def coarse_mask_in_frame(self, matrix: np.ndarray | None) -> np.ndarray:
         """The static mask at the pyramid level, moved into a frame's own pixels by its
@@ -276,20 +327,23 @@ class Stabilizer:
         sees it, not where the reference did."""
         if matrix is None:
             return self.coarse_mask
-        s = np.diag([self.scale, self.scale, 1.0])
+        s = self.to_coarse
         small_matrix = s @ np.asarray(matrix, np.float64) @ np.linalg.inv(s)
         h, w = self.coarse_mask.shape
         return cv2.warpPerspective(self.coarse_mask, small_matrix, (w, h),
                                    flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
                                    borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
-    def _select_patches(self, reference: np.ndarray) -> list[tuple[float, float, np.ndarray]]:
+    def _select_patches(self, reference: np.ndarray, small_ref: np.ndarray
+                        ) -> list[tuple[float, float, np.ndarray]]:
         o = self.options
-        margin = o.patch_half_px + 3 * o.search_px + 2
+        # Room for the mid-level search (2^mid_levels full px per mid px) and the fine
+        # margin around each patch.
+        reach = max(3 * o.search_px, o.fine_margin_px)
+        margin = o.patch_half_px + reach + 2
         inner = cv2.erode(self.mask, np.ones((2 * margin + 1,) * 2, np.uint8))
         inner[:margin], inner[-margin:], inner[:, :margin], inner[:, -margin:] = 0, 0, 0, 0
         small_inner = np.where(self.coarse(inner) >= 255, 255, 0).astype(np.uint8)
-        small_ref = self.coarse(reference)
         # Candidates of any strength, then the best one per cell of a grid over the
         # static region: patches spread over all of it (a model fitted to a cluster
         # extrapolates badly) rather than piled on its few strongest edges.
@@ -308,17 +362,28 @@ class Stabilizer:
                         kept.append((cx, cy))
                 corners = np.array(kept[: 2 * o.n_patches], np.float32)
         patches = []
-        if corners is None:
+        if corners is None or not len(corners):
             return patches
         ph = o.patch_half_px
-        for cx, cy in corners.reshape(-1, 2) / self.scale:
+        for cx, cy in self._coarse_to_full(corners.reshape(-1, 2)):
             ix, iy = round(cx), round(cy)
-            if not inner[min(iy, self.shape[0] - 1), min(ix, self.shape[1] - 1)]:
+            if not (0 <= iy < self.shape[0] and 0 <= ix < self.shape[1] and inner[iy, ix]):
                 continue
             tpl = reference[iy - ph:iy + ph + 1, ix - ph:ix + ph + 1].astype(np.float32)
             if tpl.shape == (2 * ph + 1, 2 * ph + 1) and tpl.std() > 2.0:
                 patches.append((float(ix), float(iy), tpl))
         return patches
+
+    def _mid_templates(self, mid_ref: np.ndarray) -> list[tuple[float, float, np.ndarray]]:
+        """Each patch's template on the mid level, centred on the patch centre's image
+        there (x_mid, y_mid, template)."""
+        hm = self.mid_half_px
+        out = []
+        centres = apply_matrix(self.to_mid, np.array([(x, y) for x, y, _ in self.patches]))
+        for mx, my in centres.reshape(-1, 2):
+            tpl = warp_window(mid_ref, np.eye(3), mx - hm, my - hm, 2 * hm + 1, 2 * hm + 1)
+            out.append((float(mx), float(my), tpl))
+        return out
 
     # ------------------------------------------------------------------ stages
 
@@ -334,7 +399,7 @@ class Stabilizer:
         good = [p[0] for p in pairs if len(p) == 2 and p[0].distance < 0.8 * p[1].distance]
         if len(good) < 8:
             return None
-        src = np.float32([kp[g.queryIdx].pt for g in good]) / self.scale
+        src = self._coarse_to_full(np.float32([kp[g.queryIdx].pt for g in good]))
         dst = self.ref_pts[[g.trainIdx for g in good]]
         m, inl = cv2.estimateAffinePartial2D(src, dst, method=cv2.RANSAC,
                                              ransacReprojThreshold=3.0 / self.scale,
@@ -343,90 +408,159 @@ class Stabilizer:
             return None
         return np.vstack([m, [0.0, 0.0, 1.0]])
 
-    def _match_patch(self, frame: np.ndarray, m: np.ndarray, cx: float, cy: float,
-                     tpl: np.ndarray, search: int, refine: str) -> tuple[float, float] | None:
-        """Offset (dx, dy) [reference px] of the patch at (cx, cy) in the warped frame."""
-        ph = self.options.patch_half_px
-        size = 2 * (ph + search) + 1
-        window = warp_window(frame, m, cx - ph - search, cy - ph - search, size, size)
-        score = cv2.matchTemplate(window, tpl, cv2.TM_CCOEFF_NORMED)
-        x, y, peak = subpixel_peak(score)
-        if peak < 0.5 or not (0 < x < score.shape[1] - 1 and 0 < y < score.shape[0] - 1):
-            return None
-        if refine == "ecc":  # from the integer peak: ECC needs no quadratic start
-            warp = np.array([[1.0, 0.0, round(x)], [0.0, 1.0, round(y)]], np.float32)
-            try:
-                _, warp = cv2.findTransformECC(tpl, window, warp, cv2.MOTION_TRANSLATION,
-                                               (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT,
-                                                50, 1e-4), None, 1)
-            except cv2.error:
-                return None
-            x, y = float(warp[0, 2]), float(warp[1, 2])
-        dx, dy = x - search, y - search
-        if max(abs(dx), abs(dy)) > search:
-            return None
-        return dx, dy
+    def _mid_pass(self, mid: np.ndarray, m: np.ndarray, search: int
+                  ) -> tuple[list[int], np.ndarray]:
+        """NCC peaks of the mid-level templates in the frame's mid level, warped by the
+        estimate ``m``: (indices of the patches found, their offsets [full px])."""
+        hm = self.mid_half_px
+        size = 2 * (hm + search) + 1
+        ref_to_frame = self.to_mid @ np.linalg.inv(m) @ np.linalg.inv(self.to_mid)
+        to_full = 2.0**self.mid_levels
+        found, offsets = [], []
+        for i, (mx, my, tpl) in enumerate(self.mid_patches):
+            window = warp_window_inverse(mid, ref_to_frame, mx - hm - search, my - hm - search,
+                                         size, size)
+            score = cv2.matchTemplate(window, tpl, cv2.TM_CCOEFF_NORMED)
+            x, y, peak = subpixel_peak(score)
+            if peak < 0.5 or not (0 < x < score.shape[1] - 1 and 0 < y < score.shape[0] - 1):
+                continue
+            found.append(i)
+            offsets.append(((x - search) * to_full, (y - search) * to_full))
+        return found, np.array(offsets, np.float64).reshape(-1, 2)
+
+    def _fine_pass(self, frame: np.ndarray, m: np.ndarray, indices, refine: str
+                   ) -> tuple[list[int], np.ndarray]:
+        """The full-resolution refinement of the patches ``indices`` from the estimate
+        ``m`` (already good to a fraction of a pixel: no search, a window of the patch
+        plus ``fine_margin_px``): ECC (translation) or an NCC peak with a quadratic fit.
+        Returns the patches refined and their offsets [px]."""
+        ph, e = self.options.patch_half_px, self.options.fine_margin_px
+        size = 2 * (ph + e) + 1
+        ref_to_frame = np.linalg.inv(m)
+        criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-4)
+        found, offsets = [], []
+        for i in indices:
+            cx, cy, tpl = self.patches[i]
+            window = warp_window_inverse(frame, ref_to_frame, cx - ph - e, cy - ph - e,
+                                         size, size)
+            if refine == "ecc":
+                warp = np.array([[1.0, 0.0, e], [0.0, 1.0, e]], np.float32)
+                try:
+                    rho, warp = cv2.findTransformECC(tpl, window, warp,
+                                                     cv2.MOTION_TRANSLATION, criteria, None, 1)
+                except cv2.error:
+                    continue
+                x, y = float(warp[0, 2]), float(warp[1, 2])
+            else:
+                score = cv2.matchTemplate(window, tpl, cv2.TM_CCOEFF_NORMED)
+                x, y, rho = subpixel_peak(score)
+                if not (0 < x < score.shape[1] - 1 and 0 < y < score.shape[0] - 1):
+                    continue
+            dx, dy = x - e, y - e
+            if rho < 0.5 or max(abs(dx), abs(dy)) > e:
+                continue
+            found.append(i)
+            offsets.append((dx, dy))
+        return found, np.array(offsets, np.float64).reshape(-1, 2)
+
+    def _correspondences(self, m: np.ndarray, indices: list[int], offsets: np.ndarray
+                         ) -> tuple[np.ndarray, np.ndarray]:
+        """(frame px, reference px) of the patches found at ``offsets`` [reference px]
+        from their centres in the frame warped by ``m``."""
+        dst = np.array([self.patches[i][:2] for i in indices], np.float64).reshape(-1, 2)
+        return apply_matrix(np.linalg.inv(m), dst + offsets), dst
+
+    def refine(self, frame: np.ndarray, estimate: np.ndarray, *,
+               mid: np.ndarray | None = None, search_px: int | None = None) -> Registration:
+        """The patch refinement from a frame-to-reference ``estimate`` (``mid``: the
+        frame's mid level, :meth:`pyramid`, when the caller has it). The mid-level NCC
+        pass searches ``search_px`` mid-level px (default the options') around it."""
+        o = self.options
+        if mid is None:
+            mid = pyramid_down(frame, self.mid_levels)
+        m = np.asarray(estimate, np.float64)
+        search = o.search_px if search_px is None else search_px
+        found, offsets = self._mid_pass(mid, m, search)
+        if len(found) < o.min_inliers:
+            return failed_registration(f"stabilization_failed (only {len(found)} static "
+                                       f"patches matched)")
+        src, dst = self._correspondences(m, found, offsets)
+        # The mid level's pixels are 2^mid_levels full ones: so are its tolerances.
+        reg, _ = self._fit(src, dst, tolerance=2.0**self.mid_levels)
+        # Then at full resolution, every patch again (RANSAC picks the inliers afresh:
+        # on real frames, a set narrowed by the mid level's looser fit is less
+        # repeatable); a second time when the first still moved the estimate by 0.3 px
+        # or more somewhere.
+        for _ in range(2):
+            if not reg.ok:
+                return reg
+            m = reg.matrix
+            found, offsets = self._fine_pass(frame, m, range(len(self.patches)), o.refine)
+            if len(found) < o.min_inliers:
+                return failed_registration(f"stabilization_failed (only {len(found)} static "
+                                           f"patches refined)")
+            src, dst = self._correspondences(m, found, offsets)
+            reg, _ = self._fit(src, dst)
+            if reg.ok and np.abs(apply_matrix(reg.matrix, src) - apply_matrix(m, src)
+                                 ).max() < 0.3:
+                break
+        return reg
 
     def register(self, frame: np.ndarray, initial: np.ndarray | None = None, *,
-                 small: np.ndarray | None = None,
-                 coarse_matrix: np.ndarray | None = None) -> Registration:
-        """Register one full-resolution grey frame to the reference frame (``small``: its
-        pyramid level, and ``coarse_matrix``: :meth:`coarse_transform` of it, when the
-        caller already has them)."""
+                 small: np.ndarray | None = None, mid: np.ndarray | None = None,
+                 coarse_matrix: np.ndarray | None = None,
+                 predict: bool | None = None) -> Registration:
+        """Register one full-resolution grey frame to the reference frame.
+
+        ``initial``: the previous accepted frame's matrix; with ``options.predict`` the
+        refinement starts from it, and feature matching runs only when that fails (the
+        camera jumped, the frame is bad). ``small``, ``mid``: the frame's pyramid levels
+        (:meth:`pyramid`) and ``coarse_matrix``: :meth:`coarse_transform` of it, when the
+        caller already has them (a given ``coarse_matrix`` skips the prediction).
+        ``predict``: overrides ``options.predict``."""
         o = self.options
         if frame.shape[:2] != self.shape:
             return failed_registration(f"size_changed ({frame.shape[1]}x{frame.shape[0]} "
                                        f"vs reference {self.shape[1]}x{self.shape[0]})")
-        m = coarse_matrix if coarse_matrix is not None else self.coarse_transform(
-            self.coarse(frame) if small is None else small)
-        search = o.search_px
+        has_initial = initial is not None and bool(np.all(np.isfinite(initial)))
+        if mid is None and o.refine != "none":
+            mid = pyramid_down(frame, self.mid_levels)
+        predict = o.predict if predict is None else predict
+        if predict and has_initial and coarse_matrix is None and o.refine != "none":
+            reg = self.refine(frame, initial, mid=mid)
+            if reg.ok:
+                return dataclasses.replace(reg, start="previous")
+        if coarse_matrix is None:
+            if small is None:
+                small = (self.coarse(frame) if mid is None else
+                         pyramid_down(mid, self.levels - self.mid_levels))
+            coarse_matrix = self.coarse_transform(small)
+        m, search, start = coarse_matrix, o.search_px, "features"
         if m is None:
-            if initial is None or not np.all(np.isfinite(initial)):
+            if not has_initial:
                 return failed_registration("stabilization_failed (too few feature matches "
                                            "on the static region)")
-            m, search = initial, 3 * o.search_px
+            m, search, start = initial, 3 * o.search_px, "previous, wide"
         if o.refine == "none":  # features only: no static-point residual to check
             return Registration(matrix=m, model="similarity", residual_px=math.nan,
-                                inliers=0)
-        # Pass 1 brings the estimate to a fraction of a pixel with cheap NCC peaks; pass 2
-        # (and a third if it still moved) refines with the chosen method.
-        passes = ["ncc", o.refine, o.refine] if o.refine == "ecc" else ["ncc", "ncc"]
-        for refine in passes:
-            ref_pts, frame_pts = [], []
-            for cx, cy, tpl in self.patches:
-                off = self._match_patch(frame, m, cx, cy, tpl, search, refine)
-                if off is None:
-                    continue
-                ref_pts.append((cx, cy))
-                frame_pts.append((cx + off[0], cy + off[1]))
-            if len(ref_pts) < o.min_inliers:
-                return failed_registration(f"stabilization_failed (only {len(ref_pts)} "
-                                           f"static patches matched)")
-            # Matched positions are in reference coordinates of the current estimate:
-            # map them back to frame pixels to get (frame, reference) correspondences.
-            src = apply_matrix(np.linalg.inv(m), np.array(frame_pts))
-            dst = np.array(ref_pts)
-            reg = self._fit(src, dst)
-            if not reg.ok:
-                return reg
-            update = apply_matrix(reg.matrix, src) - apply_matrix(m, src)
-            m, search = reg.matrix, o.search_px
-            if refine == "ecc" and np.abs(update).max() < 0.3:
-                break
-        return reg
+                                inliers=0, start=start)
+        return dataclasses.replace(self.refine(frame, m, mid=mid, search_px=search),
+                                   start=start)
 
-    def _fit(self, src: np.ndarray, dst: np.ndarray) -> Registration:
+    def _fit(self, src: np.ndarray, dst: np.ndarray, *, tolerance: float = 1.0
+             ) -> tuple[Registration, np.ndarray]:
         """RANSAC-cleaned correspondences (frame -> reference px), the model chosen by
-        evidence, and the checks on inliers and residual."""
+        evidence, and the checks on inliers and residual (their thresholds times
+        ``tolerance``): (registration, the inlier mask of the correspondences)."""
         o = self.options
-        _, inl = cv2.findHomography(src, dst, cv2.RANSAC, o.ransac_threshold_px,
+        _, inl = cv2.findHomography(src, dst, cv2.RANSAC, tolerance * o.ransac_threshold_px,
                                     maxIters=2000, confidence=0.999)
         keep = inl.ravel().astype(bool) if inl is not None else np.zeros(len(src), bool)
         n_in = int(keep.sum())
         if n_in < max(o.min_inliers, o.min_inlier_fraction * len(self.patches)):
             return failed_registration(f"stabilization_failed (only {n_in} of "
                                        f"{len(self.patches)} static points agree on one "
-                                       f"motion)")
+                                       f"motion)"), keep
         # A model with more freedom than a similarity extrapolates wildly outside the
         # points that pin it down: allow it only where the inliers span most of the
         # static region (their convex hull >= half that of all reference patches).
@@ -435,10 +569,11 @@ class Stabilizer:
             models = tuple(m for m in o.models if MODEL_PARAMETERS[m] <= 4) or o.models
         model, matrix, rms = select_model(src[keep], dst[keep], models, o.residual_floor_px)
         flag = "ok"
-        if rms > o.max_residual_px:
-            flag = f"stabilization_failed (residual {rms:.2f} px > {o.max_residual_px} px)"
+        if rms > tolerance * o.max_residual_px:
+            flag = (f"stabilization_failed (residual {rms:.2f} px > "
+                    f"{tolerance * o.max_residual_px} px)")
         return Registration(matrix=matrix, model=model, residual_px=rms, inliers=n_in,
-                            flag=flag)
+                            flag=flag), keep
 
 
 # --------------------------------------------------------------------------- masks
