@@ -11,6 +11,7 @@ resolution frames take about a minute to render and are cached under --work.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import math
 import shutil
@@ -34,11 +35,17 @@ from dirtcone.timelapse.evaluate import (
 )
 from dirtcone.timelapse.frames import (
     QualityThresholds,
+    check_quality,
     discover_frames,
     frame_stats,
     read_gray,
 )
-from dirtcone.timelapse.process import Context, ProcessOptions, check_frame, run_track
+from dirtcone.timelapse.process import (
+    Context,
+    ProcessOptions,
+    check_and_register,
+    run_track,
+)
 from dirtcone.timelapse.site import load_timelapse_site
 from dirtcone.timelapse.stabilize import (
     StabilizationOptions,
@@ -155,10 +162,12 @@ def _plot_accuracy(scene: Path) -> None:
     plt.close(fig)
 
 
-def full_resolution_scene(work: Path, n: int = 4) -> Path:
+def full_resolution_scene(work: Path, n: int = 8) -> Path:
     scene = work / "full_4608"
     if (scene / "truth.csv").is_file() and len(list((scene / "frames").glob("*.jpg"))) == n:
         return scene
+    if scene.exists():
+        shutil.rmtree(scene)
     spec = SceneSpec(width=4608, height=3456, n_frames=n, n_cones=3, seed=2,
                      start="2019-06-07T09:00:00", step_frame=n // 2)
     render_scene(scene, spec, z_ice_m=-0.002 * np.arange(n),
@@ -166,51 +175,106 @@ def full_resolution_scene(work: Path, n: int = 4) -> Path:
     return scene
 
 
+def _best_ms(fn, repeats: int) -> tuple[float, object]:
+    best, out = math.inf, None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return 1000 * best, out
+
+
 def speed(scene: Path, repeats: int) -> dict:
+    """The whole per-frame work at 4608x3456 (decode, checks, stabilisation, three cones)
+    beside the JPEG decode, single-threaded (OpenCV limited to one thread, like the
+    decoders), frames in sequence as `track` runs them (each starts from the previous
+    frame's transform); best of ``repeats`` per frame (the machine is shared), then the
+    median over frames. Then where the time goes, stage by stage."""
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        return _speed(scene, repeats)
+    finally:
+        cv2.setNumThreads(threads)
+
+
+def _speed(scene: Path, repeats: int) -> dict:
     site = load_timelapse_site(scene / "site.toml")
     frames = discover_frames(site.frames_dir, timezone=site.camera.timezone)
     ctx = Context(site, frames, ProcessOptions())
+    st = ctx.stabilizer
     trackers = [ConeTracker(c.name, ctx.reference, c.points()) for c in site.cones]
-    t_grey, t_colour, t_work, t_stab, t_track, t_strict = [], [], [], [], [], []
-    for _ in range(repeats):
-        for frame in frames.frames[1:]:
+    rows = []
+    initial = None
+    for frame in frames.frames[1:]:
+        t_grey, _ = _best_ms(lambda f=frame: cv2.imread(str(f.path), cv2.IMREAD_GRAYSCALE),
+                             repeats)
+        t_strict, _ = _best_ms(lambda f=frame: read_gray(f.path), repeats)
+        t_colour, _ = _best_ms(lambda f=frame: cv2.imread(str(f.path)), repeats)
+        t_stab, (gray, outcome) = _best_ms(lambda f=frame, i=initial: ctx.process(f, i),
+                                           repeats)
+        reg = outcome.registration
+        # The trackers carry state: time each repeat from the same state.
+        states = [copy.deepcopy(tr) for tr in trackers]
+        t_track = math.inf
+        for _ in range(repeats):
+            trial = [copy.deepcopy(s_) for s_ in states]
             t0 = time.perf_counter()
-            cv2.imread(str(frame.path), cv2.IMREAD_GRAYSCALE)
-            t_grey.append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            read_gray(frame.path)
-            t_strict.append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            cv2.imread(str(frame.path))
-            t_colour.append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            gray, outcome = ctx.process(frame, None)
-            t1 = time.perf_counter()
-            for tr in trackers:
-                tr.update(gray, outcome.registration.matrix)
-            t2 = time.perf_counter()
-            t_work.append(t2 - t0)
-            t_stab.append(t1 - t0)
-            t_track.append(t2 - t1)
-    med = {k: statistics.median(v) for k, v in (("decode_grey_s", t_grey),
-                                                 ("decode_grey_strict_s", t_strict),
-                                                 ("decode_colour_s", t_colour),
-                                                 ("per_frame_work_s", t_work),
-                                                 ("decode_checks_stabilise_s", t_stab),
-                                                 ("track_3_cones_s", t_track))}
-    med["ratio_to_grey_decode"] = med["per_frame_work_s"] / med["decode_grey_s"]
-    med["ratio_to_colour_decode"] = med["per_frame_work_s"] / med["decode_colour_s"]
-    print(f"\n== Speed at 4608x3456 (median of {len(t_work)} frame runs, 3 cones) ==")
-    print(f"JPEG decode, grey (luma only) : {med['decode_grey_s'] * 1000:7.1f} ms")
+            for tr in trial:
+                tr.update(gray, reg.matrix)
+            t_track = min(t_track, 1000 * (time.perf_counter() - t0))
+        trackers = trial
+        # Stage by stage, on the same frame and start.
+        t_dec, g = _best_ms(lambda f=frame: read_gray(f.path), repeats)
+        t_pyr, (mid, small) = _best_ms(lambda g=g: st.pyramid(g), repeats)
+        t_feat, coarse_m = _best_ms(lambda s_=small: st.coarse_transform(s_), repeats)
+        start = initial if reg.start == "previous" else coarse_m
+        t_mid, _ = _best_ms(lambda m=mid, s_=start: st._mid_pass(m, s_, st.options.search_px),
+                            repeats)
+        t_refine, _ = _best_ms(lambda g=g, m=mid, s_=start: st.refine(g, s_, mid=m), repeats)
+        est = reg.matrix if reg.ok else coarse_m
+        t_checks, _ = _best_ms(lambda s_=small, e=est: check_quality(
+            frame_stats(s_, st.coarse_mask_in_frame(e)), ctx.reference_stats), repeats)
+        rows.append({"frame": frame.name, "start": reg.start, "flag": reg.flag,
+                     "decode_grey_ms": t_grey, "decode_strict_ms": t_strict,
+                     "decode_colour_ms": t_colour, "decode_checks_stabilise_ms": t_stab,
+                     "track_3_cones_ms": t_track, "work_ms": t_stab + t_track,
+                     "stage_decode_ms": t_dec, "stage_pyramid_ms": t_pyr,
+                     "stage_features_ms": t_feat, "stage_mid_ncc_ms": t_mid,
+                     "stage_full_res_ecc_and_fits_ms": t_refine - t_mid,
+                     "stage_checks_ms": t_checks})
+        if reg.ok:
+            initial = reg.matrix
+    med = {k: statistics.median(r[k] for r in rows) for k in rows[0] if k.endswith("_ms")}
+    held = [r for r in rows if r["start"] == "previous"]
+    other = [r for r in rows if r["start"] != "previous"]
+    med["ratio_to_grey_decode"] = med["work_ms"] / med["decode_grey_ms"]
+    med["ratio_to_strict_decode"] = med["work_ms"] / med["decode_strict_ms"]
+    med["ratio_to_colour_decode"] = med["work_ms"] / med["decode_colour_ms"]
+    med["frames"] = [(r["frame"], r["start"], r["flag"], round(r["work_ms"], 1)) for r in rows]
+    print(f"\n== Speed at 4608x3456, single-threaded ({len(rows)} frames in sequence, 3 "
+          f"cones; best of {repeats} per frame, median over frames) ==")
+    print(f"JPEG decode, grey (OpenCV, luma only)      : {med['decode_grey_ms']:6.1f} ms")
     print(f"JPEG decode, grey, strict (the tool's read_gray, simplejpeg): "
-          f"{med['decode_grey_strict_s'] * 1000:7.1f} ms")
-    print(f"JPEG decode, colour (BGR)     : {med['decode_colour_s'] * 1000:7.1f} ms")
-    print(f"decode+checks+stabilise       : {med['decode_checks_stabilise_s'] * 1000:7.1f} ms")
-    print(f"track 3 cones (9 points)      : {med['track_3_cones_s'] * 1000:7.1f} ms")
-    print(f"whole per-frame work          : {med['per_frame_work_s'] * 1000:7.1f} ms = "
-          f"{med['ratio_to_grey_decode']:.2f}x the grey decode, "
-          f"{med['ratio_to_colour_decode']:.2f}x the colour decode (target <= 2x the "
-          f"decode: like for like, the grey one)")
+          f"{med['decode_strict_ms']:6.1f} ms")
+    print(f"JPEG decode, colour (OpenCV, BGR)          : {med['decode_colour_ms']:6.1f} ms")
+    print(f"decode+checks+stabilise (Context.process)  : "
+          f"{med['decode_checks_stabilise_ms']:6.1f} ms")
+    print(f"track 3 cones (9 points)                   : {med['track_3_cones_ms']:6.1f} ms")
+    print(f"whole per-frame work                       : {med['work_ms']:6.1f} ms = "
+          f"{med['ratio_to_grey_decode']:.2f}x the grey decode "
+          f"({med['ratio_to_strict_decode']:.2f}x the strict one, "
+          f"{med['ratio_to_colour_decode']:.2f}x the colour one); target <= 2x the decode")
+    for label, sel in (("previous transform held", held),
+                       ("feature matching (first frame, the step)", other)):
+        if sel:
+            print(f"  frames whose start was {label}: {len(sel)}, whole work "
+                  + ", ".join(f"{r['work_ms']:.1f}" for r in sel) + " ms")
+    print("where the time goes (median over frames; features: what a frame pays when the "
+          "previous transform does not hold):")
+    for k in ("stage_decode_ms", "stage_pyramid_ms", "stage_checks_ms", "stage_mid_ncc_ms",
+              "stage_full_res_ecc_and_fits_ms", "track_3_cones_ms", "stage_features_ms"):
+        print(f"  {k[:-3].removeprefix('stage_'):28s} {med[k]:6.1f} ms")
     return med
 
 
@@ -245,6 +309,18 @@ def _truth_matrices(scene: Path) -> dict:
 
 
 def speed_vs_accuracy(scene: Path, repeats: int) -> list[dict]:
+    """Registration time (single-threaded, decode excluded) against the error vs truth,
+    over the refinement methods, the pyramid level of feature matching, and the start:
+    features on every frame, or the previous frame's transform (as `track` runs)."""
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        return _speed_vs_accuracy(scene, repeats)
+    finally:
+        cv2.setNumThreads(threads)
+
+
+def _speed_vs_accuracy(scene: Path, repeats: int) -> list[dict]:
     site = load_timelapse_site(scene / "site.toml")
     frames = discover_frames(site.frames_dir, timezone=site.camera.timezone)
     truth = _truth_matrices(scene)
@@ -252,46 +328,51 @@ def speed_vs_accuracy(scene: Path, repeats: int) -> list[dict]:
     mask = polygon_mask(ref.shape, site.camera.static_mask)
     images = [(f.name, cv2.imread(str(f.path), cv2.IMREAD_GRAYSCALE)) for f in frames.frames[1:]]
     grid = static_grid(4608, 3456)
+    configs = [(refine, coarse, "features") for refine in ("none", "ncc", "ecc")
+               for coarse in (640, 1280, 2560)]
+    configs += [(refine, 1280, "previous") for refine in ("ncc", "ecc")]
     rows = []
-    for refine in ("none", "ncc", "ecc"):
-        for coarse in (640, 1280, 2560):
-            st = Stabilizer(ref, mask, StabilizationOptions(refine=refine, coarse_size_px=coarse))
-            times, errs = [], []
-            for name, img in images:
-                best = math.inf  # best of the repeats: the machine is shared
-                for _ in range(repeats):
-                    t0 = time.perf_counter()
-                    reg = st.register(img)
-                    best = min(best, time.perf_counter() - t0)
-                times.append(best)
-                d = apply_matrix(reg.matrix, grid) - apply_matrix(truth[name], grid)
-                errs.append(float(np.sqrt((d**2).sum(axis=1).mean())) if reg.ok else math.nan)
-            rows.append({"refine": refine, "coarse_px": max(st.coarse(ref).shape),
-                         "ms": 1000 * statistics.median(times),
-                         "error_px": math.sqrt(np.nanmean(np.square(errs)))})
-    print(f"\n== Stabilisation speed vs accuracy at 4608x3456 ({len(images)} frames, median "
-          f"of best-of-{repeats} times, error vs truth) ==")
+    for refine, coarse, start in configs:
+        st = Stabilizer(ref, mask, StabilizationOptions(refine=refine, coarse_size_px=coarse))
+        times, errs, initial = [], [], np.eye(3)
+        for name, img in images:
+            prev = initial if start == "previous" else None
+            ms, reg = _best_ms(lambda st=st, img=img, prev=prev: st.register(img, prev),
+                               repeats)
+            times.append(ms)
+            d = apply_matrix(reg.matrix, grid) - apply_matrix(truth[name], grid)
+            errs.append(float(np.sqrt((d**2).sum(axis=1).mean())) if reg.ok else math.nan)
+            if reg.ok:
+                initial = reg.matrix
+        rows.append({"refine": refine, "coarse_px": max(st.coarse(ref).shape), "start": start,
+                     "ms": statistics.median(times), "error_px": math.sqrt(np.nanmean(
+                         np.square(errs))), "failed": int(np.isnan(errs).sum())})
+    print(f"\n== Stabilisation speed vs accuracy at 4608x3456 ({len(images)} frames, "
+          f"single-threaded, median of best-of-{repeats} times, error vs truth) ==")
     for r in rows:
-        print(f"refine={r['refine']:4s} pyramid level {r['coarse_px']:4d} px: "
-              f"{r['ms']:6.1f} ms/frame, error RMS {r['error_px']:.3f} px")
+        print(f"refine={r['refine']:4s} features at {r['coarse_px']:4d} px, start "
+              f"{r['start']:8s}: {r['ms']:6.1f} ms/frame, error RMS {r['error_px']:.3f} px"
+              + (f" ({r['failed']} frames failed)" if r["failed"] else ""))
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    for refine, marker in (("none", "s"), ("ncc", "^"), ("ecc", "o")):
-        sel = [r for r in rows if r["refine"] == refine]
+    for (refine, start), marker in ((("none", "features"), "s"), (("ncc", "features"), "^"),
+                                    (("ecc", "features"), "o"), (("ncc", "previous"), "v"),
+                                    (("ecc", "previous"), "D")):
+        sel = [r for r in rows if r["refine"] == refine and r["start"] == start]
         ax.plot([r["ms"] for r in sel], [r["error_px"] for r in sel], marker + "-",
-                label=f"refine={refine}")
+                label=f"refine={refine}, start: {start}")
         for r in sel:
             ax.annotate(f"{r['coarse_px']}", (r["ms"], r["error_px"]), fontsize=7,
                         xytext=(3, 3), textcoords="offset points")
-    ax.set_xlabel("registration time per 4608x3456 frame [ms] (excl. decode)")
+    ax.set_xlabel("registration time per 4608x3456 frame [ms], one thread (excl. decode)")
     ax.set_ylabel("error vs truth at static points, RMS [px]")
     ax.set_yscale("log")
-    ax.set_title("Stabilisation: speed vs accuracy (labels: pyramid level, px)")
-    ax.legend()
+    ax.set_title("Stabilisation: speed vs accuracy (labels: feature level, px)", fontsize=10)
+    ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(FIGURES / "timelapse_speed_accuracy.png", dpi=110)
     plt.close(fig)
@@ -340,32 +421,37 @@ def failure_envelope() -> dict:
     stabilizers = {r: Stabilizer(ref, mask, StabilizationOptions(refine=r))
                    for r in ("none", "ncc", "ecc")}
     ref_stats = frame_stats(stabilizers["ecc"].coarse(ref), stabilizers["ecc"].coarse_mask)
+    # "ecc+prev": as `track` runs, the previous (unshaken) frame's transform as the start.
+    methods = {"none": ("none", None), "ncc": ("ncc", None), "ecc": ("ecc", None),
+               "ecc+prev": ("ecc", np.eye(3))}
     for name, cases in sweeps.items():
-        for refine, st in stabilizers.items():
+        for label, (refine, initial) in methods.items():
+            st = stabilizers[refine]
             rows = []
             for value, make in cases:
                 m, post = make()
                 img = shoot(m, post)
-                small = st.coarse(img)  # the checks as the tool makes them
-                reason, _, coarse_m = check_frame(st, small, ref_stats, QualityThresholds())
-                # Registered also when the checks flag it: what it would give.
-                reg = st.register(img, small=small, coarse_matrix=coarse_m)
+                reason, _, reg = check_and_register(st, img, ref_stats, QualityThresholds(),
+                                                    initial=initial)
+                if reg is None:  # flagged by the checks: what it would have given
+                    reg = st.register(img, initial)
                 err = math.nan
                 if reg.ok:
                     d = apply_matrix(reg.matrix, grid) - apply_matrix(m, grid)
                     err = float(np.sqrt((d**2).sum(axis=1).mean()))
                 rows.append((value, err, reason or (None if reg.ok else reg.flag)))
-            results[(name, refine)] = rows
+            results[(name, label)] = rows
     print("\n== Failure envelope (960x720; flagged frames show the flag, else the error) ==")
     worst_accepted = 0.0
     for (name, refine), rows in results.items():
         cells = [f"{v:g}: " + (f"{e:.3f}px" if r is None else
                                f"FLAG({r.split()[0]}; unchecked {e:.2f}px)")
                  for v, e, r in rows]
-        print(f"{name:18s} {refine:4s} " + "  ".join(cells))
-        if refine == "ecc":
+        print(f"{name:18s} {refine:8s} " + "  ".join(cells))
+        if refine.startswith("ecc"):
             worst_accepted = max([worst_accepted] + [e for _, e, r in rows if r is None])
-    print(f"worst accepted error with ECC refinement over all sweeps: {worst_accepted:.3f} px")
+    print(f"worst accepted error with ECC refinement (either start) over all sweeps: "
+          f"{worst_accepted:.3f} px")
     _plot_envelope(results)
     return {"worst_accepted_ecc_px": worst_accepted}
 
@@ -385,7 +471,7 @@ def _plot_envelope(results):
     names = sorted({k[0] for k in results})
     fig, axes = plt.subplots(1, len(names), figsize=(4 * len(names), 3.6))
     for ax, name in zip(axes, names, strict=True):
-        for refine, marker in (("none", "s"), ("ncc", "^"), ("ecc", "o")):
+        for refine, marker in (("none", "s"), ("ncc", "^"), ("ecc", "o"), ("ecc+prev", "D")):
             rows = results[(name, refine)]
             x = [v for v, e, r in rows if r is None]
             y = [e for v, e, r in rows if r is None]

@@ -3,6 +3,8 @@ failures flagged rather than wrong."""
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 import pytest
@@ -160,3 +162,93 @@ def test_past_the_failure_point_frames_are_flagged_not_wrong(scene, nuisance, mi
     assert flag is None and error < 0.1
     flag, error = outcome(severe)
     assert flag is not None and error is None
+
+
+def test_pyramid_level_coordinates_follow_level_matrix():
+    """A bright dot keeps its position through the INTER_AREA halvings, as level_matrix
+    says (x_l = s x + (s - 1) / 2), so full-resolution and level coordinates agree."""
+    from dirtcone.timelapse.stabilize import level_matrix, pyramid_down
+
+    img = np.zeros((256, 320), np.float32)
+    x, y = 121.0, 87.0
+    img[int(y) - 1:int(y) + 3, int(x) - 1:int(x) + 3] = 255.0  # 4x4 block, centre +0.5
+    for levels in (1, 2):
+        small = pyramid_down(img, levels)
+        ys, xs = np.mgrid[: small.shape[0], : small.shape[1]]
+        cx, cy = (small * xs).sum() / small.sum(), (small * ys).sum() / small.sum()
+        expected = apply_matrix(level_matrix(levels), np.array([[x + 0.5, y + 0.5]]))[0]
+        assert abs(cx - expected[0]) < 1e-6 and abs(cy - expected[1]) < 1e-6
+
+
+def test_warp_window_inverse_is_warp_window():
+    from dirtcone.timelapse.stabilize import warp_window, warp_window_inverse
+
+    img = np.random.default_rng(1).integers(0, 255, (120, 160), dtype=np.uint8)
+    m = np.array([[1.01, 0.02, 3.3], [-0.015, 0.99, -2.1], [1e-5, -2e-5, 1.0]])
+    a = warp_window(img, m, 40.5, 30.0, 31, 25)
+    b = warp_window_inverse(img, np.linalg.inv(m), 40.5, 30.0, 31, 25)
+    assert a.dtype == np.float32 and np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("coarse_size_px", [1280, 320])  # mid level = full res, half res
+def test_refinement_from_an_estimate_recovers_a_known_warp(scene, coarse_size_px):
+    """The patch refinement alone (mid-level NCC, then full-resolution ECC), started
+    from an estimate a few pixels and a rotation off, recovers a known homography."""
+    frame, ref, mask, _ = scene
+    stab = Stabilizer(ref, mask, StabilizationOptions(coarse_size_px=coarse_size_px))
+    assert stab.mid_levels == (0 if coarse_size_px == 1280 else 1)
+    truth = np.linalg.inv(rotation_homography(0.15, -0.1, 0.2, 1.1 * W, (W - 1) / 2,
+                                              (H - 1) / 2))
+    truth /= truth[2, 2]
+    img = frame(truth, 11)
+    a = math.radians(0.1)
+    off = np.array([[math.cos(a), -math.sin(a), 3.4], [math.sin(a), math.cos(a), -2.6],
+                    [0, 0, 1.0]])
+    reg = stab.refine(img, off @ truth)
+    assert reg.ok and reg.inliers >= 20
+    assert _error_px(reg.matrix, truth) < 0.05
+
+
+def test_previous_transform_is_the_start_and_a_jump_falls_back_to_features(scene):
+    frame, _, _, stab = scene
+    previous = np.array([[1, 0, 1.2], [0, 1, -0.8], [0, 0, 1.0]])
+    truth = np.array([[1, 0, 2.9], [0, 1, -2.2], [0, 0, 1.0]])  # moved 2 px since
+    reg = stab.register(frame(truth, 12), previous)
+    assert reg.ok and reg.start == "previous" and _error_px(reg.matrix, truth) < 0.05
+    # A pole settles: 40 px from the previous frame, far beyond the patch search.
+    jump = np.array([[1, 0, 33.0], [0, 1, 24.0], [0, 0, 1.0]])
+    reg = stab.register(frame(jump, 13), previous)
+    assert reg.ok and reg.start == "features" and _error_px(reg.matrix, jump) < 0.05
+
+
+@pytest.mark.parametrize("defect", ["occluded", "fog"])
+def test_hidden_or_foggy_static_patches_are_flagged_from_the_previous_start(scene, defect):
+    """As `track` runs (from the previous frame's transform): a frame whose static
+    patches are hidden (by a textured occluder, which keeps the contrast and sharpness
+    the frame checks look at: the stabiliser must catch it) or fogged (the checks
+    catch it) is flagged, never registered wrong."""
+    from dirtcone.timelapse.frames import QualityThresholds, frame_stats
+    from dirtcone.timelapse.process import check_and_register
+
+    frame, ref, _, stab = scene
+    ref_stats = frame_stats(stab.coarse(ref), stab.coarse_mask)
+    truth = np.array([[1, 0, 1.5], [0, 1, -1.0], [0, 0, 1.0]])
+    img = frame(truth, 14).astype(np.float32)
+    if defect == "occluded":
+        clutter = np.random.default_rng(15).uniform(0, 255, (int(0.45 * H), int(0.9 * W)))
+        img[: int(0.45 * H), : int(0.9 * W)] = cv2.GaussianBlur(clutter, (0, 0), 1.5)
+    else:
+        img = 0.3 * img + 0.7 * 230.0
+    img = np.clip(img, 0, 255).astype(np.uint8)
+    reason, _, reg = check_and_register(stab, img, ref_stats, QualityThresholds(),
+                                        initial=np.eye(3))
+    if defect == "occluded":
+        assert reason is None and not reg.ok and "stabilization_failed" in reg.flag
+        assert np.isnan(reg.matrix).all()
+    else:
+        assert reason.startswith("low_contrast") and reg is None
+    # and the same frame without the defect is accepted from that start
+    reason, _, reg = check_and_register(stab, frame(truth, 14), ref_stats,
+                                        QualityThresholds(), initial=np.eye(3))
+    assert reason is None and reg.ok and reg.start == "previous"
+    assert _error_px(reg.matrix, truth) < 0.05

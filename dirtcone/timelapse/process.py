@@ -165,27 +165,47 @@ class Context:
                 f"size_changed ({gray.shape[1]}x{gray.shape[0]} px, reference "
                 f"{self.reference.shape[1]}x{self.reference.shape[0]} px)")
             return None, FrameOutcome(frame, reg, None)
-        stab = self.stabilizer
-        mid, small = stab.pyramid(gray)
         is_reference = frame.path == self.reference_frame.path
-        reg = None
-        if not is_reference and initial is not None and stab.options.predict:
-            # The previous frame's transform, refined: when it holds, no feature
-            # matching is needed, and the checks below use the refined matrix.
-            reg = stab.refine(gray, initial, mid=mid)
-            reg = dataclasses.replace(reg, start="previous") if reg.ok else None
-        reason, stats, coarse_m = check_frame(
-            stab, small, self.reference_stats, self.options.quality, initial=initial,
-            is_reference=is_reference, estimate=None if reg is None else reg.matrix)
+        reason, stats, reg = check_and_register(self.stabilizer, gray, self.reference_stats,
+                                                self.options.quality, initial=initial,
+                                                is_reference=is_reference)
         if reason is not None:
             return None, FrameOutcome(frame, failed_registration(reason), stats)
-        if is_reference:
-            reg = Registration(matrix=np.eye(3), model="reference", residual_px=0.0,
-                               inliers=len(stab.patches))
-        elif reg is None:
-            reg = stab.register(gray, initial, mid=mid, small=small, coarse_matrix=coarse_m,
-                                predict=False)
         return gray, FrameOutcome(frame, reg, stats)
+
+
+def check_and_register(stabilizer: Stabilizer, gray: np.ndarray, reference_stats: FrameStats,
+                       thresholds: QualityThresholds, *, initial: np.ndarray | None = None,
+                       is_reference: bool = False
+                       ) -> tuple[str | None, FrameStats, Registration | None]:
+    """The frame checks and the registration of one decoded full-resolution frame, as
+    `track` and `stabilize` make them: (the reason it is flagged or None, its
+    statistics, its registration, None when flagged by the checks).
+
+    With a previous frame's matrix ``initial`` the refinement starts from it; when that
+    holds, feature matching is skipped and the checks read the static region where the
+    refined matrix puts it. Otherwise the checks run first (on the feature estimate)
+    and the frame is registered from the features (else ``initial``, searched wider).
+    """
+    stab = stabilizer
+    mid, small = stab.pyramid(gray)
+    reg = None
+    if (not is_reference and stab.options.predict and stab.options.refine != "none"
+            and initial is not None and np.all(np.isfinite(initial))):
+        reg = stab.refine(gray, initial, mid=mid)
+        reg = dataclasses.replace(reg, start="previous") if reg.ok else None
+    reason, stats, coarse_m = check_frame(
+        stab, small, reference_stats, thresholds, initial=initial, is_reference=is_reference,
+        estimate=None if reg is None else reg.matrix)
+    if reason is not None:
+        return reason, stats, None
+    if is_reference:
+        reg = Registration(matrix=np.eye(3), model="reference", residual_px=0.0,
+                           inliers=len(stab.patches))
+    elif reg is None:
+        reg = stab.register(gray, initial, mid=mid, small=small, coarse_matrix=coarse_m,
+                            predict=False)
+    return None, stats, reg
 
 
 def check_frame(stabilizer: Stabilizer, small: np.ndarray, reference_stats: FrameStats,
