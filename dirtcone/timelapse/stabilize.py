@@ -35,6 +35,13 @@ import numpy as np
 from dirtcone.config import require
 
 MODELS: tuple[str, ...] = ("translation", "rigid", "similarity", "affine", "homography")
+#: The full-resolution refinement stops when a pass moves the estimate by less than
+#: this at every patch [px], after at most FINE_PASSES passes.
+FINE_CONVERGED_PX = 0.05
+FINE_PASSES = 2
+#: Inliers farther than max(4 x the median, this) from the RANSAC homography are
+#: dropped before the model is chosen [px].
+TRIM_FLOOR_PX = 0.15
 MODEL_PARAMETERS = {"translation": 2, "rigid": 3, "similarity": 4, "affine": 6,
                     "homography": 8}
 
@@ -489,9 +496,12 @@ class Stabilizer:
         reg, _ = self._fit(src, dst, tolerance=2.0**self.mid_levels)
         # Then at full resolution, every patch again (RANSAC picks the inliers afresh:
         # on real frames, a set narrowed by the mid level's looser fit is less
-        # repeatable); a second time when the first still moved the estimate by 0.3 px
-        # or more somewhere.
-        for _ in range(2):
+        # repeatable), until a pass moves the estimate by less than FINE_CONVERGED_PX
+        # everywhere: a window resampled at a sub-pixel offset is smoothed by an
+        # offset-dependent amount, which biases the measured shift (by up to 0.2 px
+        # over a whole frame, measured), so only a pass that finds (almost) no shift
+        # is unbiased.
+        for _ in range(FINE_PASSES):
             if not reg.ok:
                 return reg
             m = reg.matrix
@@ -502,7 +512,7 @@ class Stabilizer:
             src, dst = self._correspondences(m, found, offsets)
             reg, _ = self._fit(src, dst)
             if reg.ok and np.abs(apply_matrix(reg.matrix, src) - apply_matrix(m, src)
-                                 ).max() < 0.3:
+                                 ).max() < FINE_CONVERGED_PX:
                 break
         return reg
 
@@ -553,9 +563,18 @@ class Stabilizer:
         evidence, and the checks on inliers and residual (their thresholds times
         ``tolerance``): (registration, the inlier mask of the correspondences)."""
         o = self.options
-        _, inl = cv2.findHomography(src, dst, cv2.RANSAC, tolerance * o.ransac_threshold_px,
+        h, inl = cv2.findHomography(src, dst, cv2.RANSAC, tolerance * o.ransac_threshold_px,
                                     maxIters=2000, confidence=0.999)
         keep = inl.ravel().astype(bool) if inl is not None else np.zeros(len(src), bool)
+        if h is not None and keep.any():
+            # A patch half hidden (by an occluder fixed in the frame, a cloud edge) is
+            # biased by a few tenths of a pixel: inside RANSAC's threshold, but enough
+            # to tip the model selection towards a wrong, bent model. Drop inliers far
+            # beyond the others' spread (4x their median distance, at least
+            # TRIM_FLOOR_PX x tolerance).
+            r = np.linalg.norm(apply_matrix(h, src) - dst, axis=1)
+            limit = max(4.0 * float(np.median(r[keep])), TRIM_FLOOR_PX * tolerance)
+            keep &= r <= limit
         n_in = int(keep.sum())
         if n_in < max(o.min_inliers, o.min_inlier_fraction * len(self.patches)):
             return failed_registration(f"stabilization_failed (only {n_in} of "
