@@ -35,10 +35,11 @@ import numpy as np
 from dirtcone.config import require
 
 MODELS: tuple[str, ...] = ("translation", "rigid", "similarity", "affine", "homography")
-#: The full-resolution refinement stops when a pass moves the estimate by less than
-#: this at every patch [px], after at most FINE_PASSES passes.
-FINE_CONVERGED_PX = 0.05
+#: The full-resolution refinement stops when the median shift a pass measures at the
+#: patches is below this [px], after at most FINE_PASSES passes of the chosen method.
+FINE_CONVERGED_PX = 0.1
 FINE_PASSES = 2
+NCC_FIRST = False
 #: Inliers farther than max(4 x the median, this) from the RANSAC homography are
 #: dropped before the model is chosen [px].
 TRIM_FLOOR_PX = 0.15
@@ -496,23 +497,24 @@ class Stabilizer:
         reg, _ = self._fit(src, dst, tolerance=2.0**self.mid_levels)
         # Then at full resolution, every patch again (RANSAC picks the inliers afresh:
         # on real frames, a set narrowed by the mid level's looser fit is less
-        # repeatable), until a pass moves the estimate by less than FINE_CONVERGED_PX
-        # everywhere: a window resampled at a sub-pixel offset is smoothed by an
-        # offset-dependent amount, which biases the measured shift (by up to 0.2 px
-        # over a whole frame, measured), so only a pass that finds (almost) no shift
-        # is unbiased.
-        for _ in range(FINE_PASSES):
+        # repeatable): NCC peaks in a window of +-fine_margin_px, then ECC, repeated
+        # when the patches' median shift exceeded FINE_CONVERGED_PX: a shift measured
+        # in a resampled window is biased by the resampling's offset-dependent
+        # smoothing (up to 0.2 px over a frame, measured), so only a pass that finds
+        # (almost) no shift is unbiased.
+        passes = ["ncc"] * FINE_PASSES if o.refine == "ncc" else ["ncc"] + ["ecc"] * FINE_PASSES
+        for refine in passes:
             if not reg.ok:
                 return reg
             m = reg.matrix
-            found, offsets = self._fine_pass(frame, m, range(len(self.patches)), o.refine)
+            found, offsets = self._fine_pass(frame, m, range(len(self.patches)), refine)
             if len(found) < o.min_inliers:
                 return failed_registration(f"stabilization_failed (only {len(found)} static "
                                            f"patches refined)")
             src, dst = self._correspondences(m, found, offsets)
             reg, _ = self._fit(src, dst)
-            if reg.ok and np.abs(apply_matrix(reg.matrix, src) - apply_matrix(m, src)
-                                 ).max() < FINE_CONVERGED_PX:
+            if refine == o.refine and reg.ok and float(np.median(np.hypot(
+                    offsets[:, 0], offsets[:, 1]))) < FINE_CONVERGED_PX:
                 break
         return reg
 
