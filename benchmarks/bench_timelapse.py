@@ -241,7 +241,7 @@ def _speed(scene: Path, repeats: int) -> dict:
                      "track_3_cones_ms": t_track, "work_ms": t_stab + t_track,
                      "stage_decode_ms": t_dec, "stage_pyramid_ms": t_pyr,
                      "stage_features_ms": t_feat, "stage_mid_ncc_ms": t_mid,
-                     "stage_full_res_ecc_and_fits_ms": t_refine - t_mid,
+                     "stage_full_res_ncc_ecc_fits_ms": t_refine - t_mid,
                      "stage_checks_ms": t_checks})
         if reg.ok:
             initial = reg.matrix
@@ -273,7 +273,7 @@ def _speed(scene: Path, repeats: int) -> dict:
     print("where the time goes (median over frames; features: what a frame pays when the "
           "previous transform does not hold):")
     for k in ("stage_decode_ms", "stage_pyramid_ms", "stage_checks_ms", "stage_mid_ncc_ms",
-              "stage_full_res_ecc_and_fits_ms", "track_3_cones_ms", "stage_features_ms"):
+              "stage_full_res_ncc_ecc_fits_ms", "track_3_cones_ms", "stage_features_ms"):
         print(f"  {k[:-3].removeprefix('stage_'):28s} {med[k]:6.1f} ms")
     return med
 

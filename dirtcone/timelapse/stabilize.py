@@ -11,10 +11,13 @@ do not accumulate: the previous frame's transform is only a starting guess.
 2. Patches of the reference frame's static region, each warped into reference
    coordinates by the current transform: first on the mid pyramid level (half
    resolution) by NCC peaks with a quadratic fit (cheap, a wide search), then at full
-   resolution by ECC on the patches that agreed (``cv2.findTransformECC``, translation,
-   from the mid-level position: no search; invariant to a gain and offset of the grey
-   levels inside each patch and so to a change of light; or an NCC peak with a
-   quadratic fit). The patch correspondences, cleaned by RANSAC, give the motion model.
+   resolution by NCC peaks in a window of +-``fine_margin_px`` and by ECC
+   (``cv2.findTransformECC``, translation, from where the transform puts the patch: no
+   search; invariant to a gain and offset of the grey levels inside each patch and so
+   to a change of light), run again while the patches' median shift exceeds
+   ``FINE_CONVERGED_PX`` (a shift measured in a resampled window is biased). Or, with
+   ``refine="ncc"``, NCC peaks only. The patch correspondences, cleaned by RANSAC,
+   give the motion model.
 
 The model is chosen by evidence among translation, rotation+translation (rigid),
 similarity, affine and homography: the one with the smallest Bayesian information
@@ -345,8 +348,10 @@ class Stabilizer:
     def _select_patches(self, reference: np.ndarray, small_ref: np.ndarray
                         ) -> list[tuple[float, float, np.ndarray]]:
         o = self.options
-        # Room for the mid-level search (2^mid_levels full px per mid px) and the fine
-        # margin around each patch.
+        # Room around each patch for the search (as before the mid-level pass: a
+        # wider margin would drop patches near the mask's edges, which real frames
+        # need; a mid-level window that reaches beyond the static region only
+        # matches worse there, and RANSAC rejects it).
         reach = max(3 * o.search_px, o.fine_margin_px)
         margin = o.patch_half_px + reach + 2
         inner = cv2.erode(self.mask, np.ones((2 * margin + 1,) * 2, np.uint8))
