@@ -38,9 +38,10 @@ import numpy as np
 from dirtcone.config import require
 
 MODELS: tuple[str, ...] = ("translation", "rigid", "similarity", "affine", "homography")
-#: The full-resolution refinement stops when the median shift a pass measures at the
-#: patches is below this [px], after at most FINE_PASSES passes of the chosen method.
-FINE_CONVERGED_PX = 0.1
+#: A patch whose full-resolution shift (measured in a window warped by the current
+#: estimate) is below this [px] is settled; the others are measured again from the
+#: updated estimate, in at most FINE_PASSES passes of the chosen method.
+FINE_CONVERGED_PX = 0.05
 FINE_PASSES = 2
 NCC_FIRST = False
 #: Inliers farther than max(4 x the median, this) from the RANSAC homography are
@@ -508,18 +509,28 @@ class Stabilizer:
         # smoothing (up to 0.2 px over a frame, measured), so only a pass that finds
         # (almost) no shift is unbiased.
         passes = ["ncc"] * FINE_PASSES if o.refine == "ncc" else ["ncc"] + ["ecc"] * FINE_PASSES
+        settled: dict[int, np.ndarray] = {}  # frame positions of patches that barely moved
+        pending = list(range(len(self.patches)))
         for refine in passes:
             if not reg.ok:
                 return reg
             m = reg.matrix
-            found, offsets = self._fine_pass(frame, m, range(len(self.patches)), refine)
-            if len(found) < o.min_inliers:
-                return failed_registration(f"stabilization_failed (only {len(found)} static "
-                                           f"patches refined)")
-            src, dst = self._correspondences(m, found, offsets)
-            reg, _ = self._fit(src, dst)
-            if refine == o.refine and reg.ok and float(np.median(np.hypot(
-                    offsets[:, 0], offsets[:, 1]))) < FINE_CONVERGED_PX:
+            found, offsets = self._fine_pass(frame, m, pending, refine)
+            src, _ = self._correspondences(m, found, offsets)
+            measured = dict(zip(found, src, strict=True))
+            if refine == o.refine:
+                moved = np.hypot(offsets[:, 0], offsets[:, 1]) >= FINE_CONVERGED_PX
+                settled.update((i, p) for i, p, mv in zip(found, src, moved, strict=True)
+                               if not mv)
+                pending = [i for i, mv in zip(found, moved, strict=True) if mv]
+            measured.update(settled)
+            if len(measured) < o.min_inliers:
+                return failed_registration(f"stabilization_failed (only {len(measured)} "
+                                           f"static patches refined)")
+            order = sorted(measured)
+            reg, _ = self._fit(np.array([measured[i] for i in order]),
+                               np.array([self.patches[i][:2] for i in order], np.float64))
+            if not pending:
                 break
         return reg
 
