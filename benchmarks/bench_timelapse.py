@@ -207,23 +207,28 @@ def _speed(scene: Path, repeats: int) -> dict:
     rows = []
     initial = None
     for frame in frames.frames[1:]:
-        t_grey, _ = _best_ms(lambda f=frame: cv2.imread(str(f.path), cv2.IMREAD_GRAYSCALE),
-                             repeats)
-        t_strict, _ = _best_ms(lambda f=frame: read_gray(f.path), repeats)
-        t_colour, _ = _best_ms(lambda f=frame: cv2.imread(str(f.path)), repeats)
-        t_stab, (gray, outcome) = _best_ms(lambda f=frame, i=initial: ctx.process(f, i),
-                                           repeats)
-        reg = outcome.registration
-        # The trackers carry state: time each repeat from the same state.
+        # Interleaved (decodes, the work, the decodes again ...), best of the repeats
+        # each: a busy spell of the shared machine slows both alike.
         states = [copy.deepcopy(tr) for tr in trackers]
-        t_track = math.inf
+        best = dict.fromkeys(("grey", "strict", "colour", "stab", "track"), math.inf)
         for _ in range(repeats):
-            trial = [copy.deepcopy(s_) for s_ in states]
+            for key, fn in (("grey", lambda f=frame: cv2.imread(str(f.path),
+                                                                 cv2.IMREAD_GRAYSCALE)),
+                            ("strict", lambda f=frame: read_gray(f.path)),
+                            ("colour", lambda f=frame: cv2.imread(str(f.path)))):
+                ms, _ = _best_ms(fn, 1)
+                best[key] = min(best[key], ms)
+            ms, (gray, outcome) = _best_ms(lambda f=frame, i=initial: ctx.process(f, i), 1)
+            best["stab"] = min(best["stab"], ms)
+            reg = outcome.registration
+            trial = [copy.deepcopy(s_) for s_ in states]  # the trackers carry state
             t0 = time.perf_counter()
             for tr in trial:
                 tr.update(gray, reg.matrix)
-            t_track = min(t_track, 1000 * (time.perf_counter() - t0))
+            best["track"] = min(best["track"], 1000 * (time.perf_counter() - t0))
         trackers = trial
+        t_grey, t_strict, t_colour = best["grey"], best["strict"], best["colour"]
+        t_stab, t_track = best["stab"], best["track"]
         # Stage by stage, on the same frame and start.
         t_dec, g = _best_ms(lambda f=frame: read_gray(f.path), repeats)
         t_pyr, (mid, small) = _best_ms(lambda g=g: st.pyramid(g), repeats)

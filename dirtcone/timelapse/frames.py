@@ -236,17 +236,27 @@ def frame_stats(small: np.ndarray, mask: np.ndarray | None = None) -> FrameStats
     of exposure (gain) leaves it unchanged while blur lowers it. Contrast is the
     Michelson contrast (p95 - p5) / (p95 + p5): haze adds air light to both and lowers it.
     """
-    hist_mask = None if mask is None else (mask > 0).astype(np.uint8)
+    saturated = float(cv2.calcHist([small], [0], None, [256], [0, 256]).ravel()[250:].sum())
+    if mask is not None:
+        # Only the static region's bounding box (and a pixel around it, for the
+        # Laplacian) is read: the same statistics, a fraction of the work.
+        x, y, w, h = cv2.boundingRect((mask > 0).astype(np.uint8))
+        w, h = max(w, 1), max(h, 1)  # an empty mask: as before, statistics of nothing
+        x0, y0 = max(0, x - 1), max(0, y - 1)
+        x1, y1 = min(small.shape[1], x + w + 1), min(small.shape[0], y + h + 1)
+        region = small[y0:y1, x0:x1]
+        region_mask = (mask[y0:y1, x0:x1] > 0).astype(np.uint8)
+    else:
+        region, region_mask = small, None
     # Percentiles from the 256-bin histogram (exact for 8-bit grey, and fast).
-    hist = cv2.calcHist([small], [0], hist_mask, [256], [0, 256]).ravel()
+    hist = cv2.calcHist([region], [0], region_mask, [256], [0, 256]).ravel()
     cdf = np.cumsum(hist) / max(1.0, hist.sum())
     p5, p50, p95 = (float(np.searchsorted(cdf, q)) for q in (0.05, 0.5, 0.95))
-    _, std = cv2.meanStdDev(small, mask=hist_mask)
-    lap = cv2.Laplacian(small, cv2.CV_32F, ksize=3)
-    _, lap_std = cv2.meanStdDev(lap, mask=hist_mask)
+    _, std = cv2.meanStdDev(region, mask=region_mask)
+    lap = cv2.Laplacian(region, cv2.CV_32F, ksize=3)
+    _, lap_std = cv2.meanStdDev(lap, mask=region_mask)
     var = float(std[0, 0]) ** 2
-    return FrameStats(median=p50,
-                      saturated_fraction=float(np.count_nonzero(small >= 250) / small.size),
+    return FrameStats(median=p50, saturated_fraction=saturated / small.size,
                       sharpness=float(lap_std[0, 0]) ** 2 / var if var > 1e-6 else 0.0,
                       contrast=(p95 - p5) / (p95 + p5) if p95 + p5 > 0 else 0.0)
 
