@@ -92,7 +92,7 @@ def test_known_warp_recovered_alone_and_on_top_of_registration(columbia):
             d = np.linalg.norm(apply_matrix(again.matrix, apply_matrix(warp, pts))
                                - apply_matrix(base.matrix, pts), axis=1)
             rms.append(math.sqrt((d**2).mean()))
-    # Measured: median 0.05 px, the worst 0.23 px (where the two registrations of these
+    # Measured: median 0.06 px, the worst 0.28 px (where the two registrations of these
     # daily frames, each uncertain by 0.1-0.2 px, choose different models).
     assert np.median(rms) < 0.1
     assert max(rms) < 0.3
