@@ -41,7 +41,7 @@ MODELS: tuple[str, ...] = ("translation", "rigid", "similarity", "affine", "homo
 #: A patch whose full-resolution shift (measured in a window warped by the current
 #: estimate) is below this [px] is settled; the others are measured again from the
 #: updated estimate, in at most FINE_PASSES passes of the chosen method.
-FINE_CONVERGED_PX = 0.05
+FINE_CONVERGED_PX = 0.08
 FINE_PASSES = 2
 NCC_FIRST = False
 #: Inliers farther than max(4 x the median, this) from the RANSAC homography are
