@@ -14,8 +14,9 @@ do not accumulate: the previous frame's transform is only a starting guess.
    resolution by NCC peaks in a window of +-``fine_margin_px`` and by ECC
    (``cv2.findTransformECC``, translation, from where the transform puts the patch: no
    search; invariant to a gain and offset of the grey levels inside each patch and so
-   to a change of light), run again while the patches' median shift exceeds
-   ``FINE_CONVERGED_PX`` (a shift measured in a resampled window is biased). Or, with
+   to a change of light); a patch whose shift was ``FINE_CONVERGED_PX`` or more is
+   measured again from the updated transform (a shift measured in a resampled window
+   is biased). Or, with
    ``refine="ncc"``, NCC peaks only. The patch correspondences, cleaned by RANSAC,
    give the motion model.
 
@@ -503,11 +504,11 @@ class Stabilizer:
         reg, _ = self._fit(src, dst, tolerance=2.0**self.mid_levels)
         # Then at full resolution, every patch again (RANSAC picks the inliers afresh:
         # on real frames, a set narrowed by the mid level's looser fit is less
-        # repeatable): NCC peaks in a window of +-fine_margin_px, then ECC, repeated
-        # when the patches' median shift exceeded FINE_CONVERGED_PX: a shift measured
-        # in a resampled window is biased by the resampling's offset-dependent
-        # smoothing (up to 0.2 px over a frame, measured), so only a pass that finds
-        # (almost) no shift is unbiased.
+        # repeatable): NCC peaks in a window of +-fine_margin_px, then ECC; a patch
+        # whose ECC shift was FINE_CONVERGED_PX or more is measured again from the
+        # updated estimate: a shift measured in a resampled window is biased by the
+        # resampling's offset-dependent smoothing (up to 0.2 px over a frame,
+        # measured), so only a measurement that finds (almost) no shift is unbiased.
         passes = ["ncc"] * FINE_PASSES if o.refine == "ncc" else ["ncc"] + ["ecc"] * FINE_PASSES
         settled: dict[int, np.ndarray] = {}  # frame positions of patches that barely moved
         pending = list(range(len(self.patches)))
