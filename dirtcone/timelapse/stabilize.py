@@ -134,7 +134,8 @@ MATRIX_COLUMNS: tuple[str, ...] = tuple(f"m{r}{c}" for r in range(3) for c in ra
 def apply_matrix(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Map an (N, 2) array of points [px] by a 3x3 homogeneous matrix."""
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-    h = np.c_[pts, np.ones(len(pts))] @ np.asarray(matrix, dtype=np.float64).T
+    m = np.asarray(matrix, dtype=np.float64)
+    h = pts @ m[:, :2].T + m[:, 2]  # (no stacking of a column of ones: this is hot)
     return h[:, :2] / h[:, 2:3]
 
 
@@ -150,8 +151,9 @@ def warp_window_inverse(image: np.ndarray, ref_to_frame: np.ndarray, x0: float, 
                         width: int, height: int) -> np.ndarray:
     """:func:`warp_window` given the inverse matrix (reference px -> frame px), for loops
     over many windows of one frame (one inversion per frame, not per window)."""
-    ref_to_frame = ref_to_frame @ np.array([[1.0, 0.0, x0], [0.0, 1.0, y0],
-                                            [0.0, 0.0, 1.0]])
+    # ref_to_frame @ [[1, 0, x0], [0, 1, y0], [0, 0, 1]], written out (a hot loop)
+    ref_to_frame = np.array(ref_to_frame, dtype=np.float64)
+    ref_to_frame[:, 2] += ref_to_frame[:, 0] * x0 + ref_to_frame[:, 1] * y0
     ref_to_frame /= ref_to_frame[2, 2]
     flags = cv2.INTER_CUBIC | cv2.WARP_INVERSE_MAP
     if abs(ref_to_frame[2, 0]) < 1e-12 and abs(ref_to_frame[2, 1]) < 1e-12:  # affine
