@@ -165,33 +165,64 @@ class Context:
                 f"size_changed ({gray.shape[1]}x{gray.shape[0]} px, reference "
                 f"{self.reference.shape[1]}x{self.reference.shape[0]} px)")
             return None, FrameOutcome(frame, reg, None)
-        small = self.stabilizer.coarse(gray)
         is_reference = frame.path == self.reference_frame.path
-        reason, stats, coarse_m = check_frame(self.stabilizer, small, self.reference_stats,
-                                              self.options.quality, initial=initial,
-                                              is_reference=is_reference)
+        reason, stats, reg = check_and_register(self.stabilizer, gray, self.reference_stats,
+                                                self.options.quality, initial=initial,
+                                                is_reference=is_reference)
         if reason is not None:
             return None, FrameOutcome(frame, failed_registration(reason), stats)
-        if is_reference:
-            reg = Registration(matrix=np.eye(3), model="reference", residual_px=0.0,
-                               inliers=len(self.stabilizer.patches))
-        else:
-            reg = self.stabilizer.register(gray, initial, small=small, coarse_matrix=coarse_m)
         return gray, FrameOutcome(frame, reg, stats)
+
+
+def check_and_register(stabilizer: Stabilizer, gray: np.ndarray, reference_stats: FrameStats,
+                       thresholds: QualityThresholds, *, initial: np.ndarray | None = None,
+                       is_reference: bool = False
+                       ) -> tuple[str | None, FrameStats, Registration | None]:
+    """The frame checks and the registration of one decoded full-resolution frame, as
+    `track` and `stabilize` make them: (the reason it is flagged or None, its
+    statistics, its registration, None when flagged by the checks).
+
+    With a previous frame's matrix ``initial`` the refinement starts from it; when that
+    holds, feature matching is skipped and the checks read the static region where the
+    refined matrix puts it. Otherwise the checks run first (on the feature estimate)
+    and the frame is registered from the features (else ``initial``, searched wider).
+    """
+    stab = stabilizer
+    mid, small = stab.pyramid(gray)
+    reg = None
+    if (not is_reference and stab.options.predict and stab.options.refine != "none"
+            and initial is not None and np.all(np.isfinite(initial))):
+        reg = stab.refine(gray, initial, mid=mid)
+        reg = dataclasses.replace(reg, start="previous") if reg.ok else None
+    reason, stats, coarse_m = check_frame(
+        stab, small, reference_stats, thresholds, initial=initial, is_reference=is_reference,
+        estimate=None if reg is None else reg.matrix)
+    if reason is not None:
+        return reason, stats, None
+    if is_reference:
+        reg = Registration(matrix=np.eye(3), model="reference", residual_px=0.0,
+                           inliers=len(stab.patches))
+    elif reg is None:
+        reg = stab.register(gray, initial, mid=mid, small=small, coarse_matrix=coarse_m,
+                            predict=False)
+    return None, stats, reg
 
 
 def check_frame(stabilizer: Stabilizer, small: np.ndarray, reference_stats: FrameStats,
                 thresholds: QualityThresholds, *, initial: np.ndarray | None = None,
-                is_reference: bool = False
+                is_reference: bool = False, estimate: np.ndarray | None = None
                 ) -> tuple[str | None, FrameStats, np.ndarray | None]:
     """The quality checks of one frame at its pyramid level ``small``: (reason or None,
     its statistics, the coarse frame-to-reference estimate or None).
 
-    The checks look at the static region where this frame sees it, moved by the coarse
-    feature estimate (else by ``initial``, the previous frame's matrix): after a large
-    shake the reference's mask would cover sky or ice and fake a low contrast."""
-    coarse_m = None if is_reference else stabilizer.coarse_transform(small)
-    estimate = coarse_m if coarse_m is not None else initial
+    The checks look at the static region where this frame sees it, moved by
+    ``estimate`` (the frame's registration, when it is already known), else by the
+    coarse feature estimate, else by ``initial`` (the previous frame's matrix): after a
+    large shake the reference's mask would cover sky or ice and fake a low contrast."""
+    coarse_m = None
+    if estimate is None and not is_reference:
+        coarse_m = stabilizer.coarse_transform(small)
+        estimate = coarse_m if coarse_m is not None else initial
     stats = frame_stats(small, stabilizer.coarse_mask_in_frame(estimate))
     return check_quality(stats, reference_stats, thresholds), stats, coarse_m
 
