@@ -36,6 +36,7 @@ preset = "demo"
 [simulation.pile]
 e_t0_over_r = 8.0
 R0_over_r = 16.0
+build_side_angle_deg = 25.0   # an 8 <r> pile cut at 35 deg avalanches
 [simulation.run]
 z_ice_end_m = 0.0015
 settle_max_steps = 40000
