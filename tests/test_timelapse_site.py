@@ -87,3 +87,34 @@ def test_a_combined_site_file_with_cone_models_loads(tmp_path):
     assert site.cones[0].name == "cone-1"
     with pytest.raises(ConfigError, match="unknown key 'top_pix'"):
         load_timelapse_site(_write(tmp_path, text.replace("top_px", "top_pix")))
+
+
+def test_processing_options_come_from_the_site_file(tmp_path, caplog):
+    import logging
+    import shutil
+    from pathlib import Path
+
+    from dirtcone.timelapse.process import run_track
+
+    text = SITE.replace("[camera.scale]", "[camera.processing.tracking]\nsilhouette = \"off\"\n"
+                        "[camera.processing.quality]\ndark_median = 30\n\n[camera.scale]")
+    site = load_timelapse_site(_write(tmp_path, text))
+    assert site.camera.processing.tracking.silhouette == "off"
+    with pytest.raises(ConfigError, match=r"\[camera\] \[processing\] \[tracking\]: unknown "
+                                          r"key 'silhouete'; did you mean 'silhouette'"):
+        load_timelapse_site(_write(tmp_path, text.replace("silhouette =", "silhouete =")))
+    # the jobs take them when no options are passed
+    demo = Path(__file__).resolve().parents[1] / "sample_data" / "timelapse_demo"
+    (tmp_path / "demo" / "frames").mkdir(parents=True)
+    for p in sorted((demo / "frames").iterdir())[:3]:
+        shutil.copy(p, tmp_path / "demo" / "frames" / p.name)
+    demo_text = (demo / "site.toml").read_text()
+    for mode in ("off", "auto"):
+        (tmp_path / "demo" / "site.toml").write_text(demo_text.replace(
+            "[camera.scale]", f"[camera.processing.tracking]\nsilhouette = \"{mode}\"\n\n"
+                              f"[camera.scale]"))
+        caplog.clear()
+        with caplog.at_level(logging.INFO, logger="dirtcone.timelapse"):
+            run_track(load_timelapse_site(tmp_path / "demo" / "site.toml"), tmp_path / mode)
+        notes = [r.getMessage() for r in caplog.records if "silhouette" in r.getMessage()]
+        assert (not notes) if mode == "off" else any("silhouette on" in n for n in notes), notes

@@ -34,12 +34,12 @@ from dirtcone.timelapse.frames import (
     frame_stats,
     read_gray,
 )
+from dirtcone.timelapse.options import ProcessOptions
 from dirtcone.timelapse.picks import PICK_COLUMNS, Picks, read_picks, write_picks_rows
 from dirtcone.timelapse.site import POINT_NAMES, TimelapseSite
 from dirtcone.timelapse.stabilize import (
     MATRIX_COLUMNS,
     Registration,
-    StabilizationOptions,
     Stabilizer,
     apply_matrix,
     default_static_mask,
@@ -67,18 +67,6 @@ SCALE_CHECK_COLUMNS = ("time", "frame", "p0_x_px", "p0_y_px", "p1_x_px", "p1_y_p
                        "near_field_shift_m", "flag")
 POINT_QUALITY_COLUMNS = ("time", "frame", "cone", "point", "x_px", "y_px", "peak",
                          "peak_ratio", "fb_error_px", "flag")
-
-
-@dataclasses.dataclass(frozen=True)
-class ProcessOptions:
-    """Options of the time-lapse jobs (defaults suit hourly frames of a fixed camera)."""
-
-    stabilization: StabilizationOptions = dataclasses.field(
-        default_factory=StabilizationOptions)
-    tracking: TrackingOptions = dataclasses.field(default_factory=TrackingOptions)
-    quality: QualityThresholds = dataclasses.field(default_factory=QualityThresholds)
-    contact_sheet_frames: int = 16
-    thumbnail_width_px: int = 320
 
 
 @dataclasses.dataclass(frozen=True)
@@ -290,10 +278,12 @@ def _stabilize_batch(site: TimelapseSite, options: ProcessOptions,
 
 
 def run_stabilize(site: TimelapseSite, out_dir: str | os.PathLike, *,
-                  options: ProcessOptions = ProcessOptions(), workers: int | None = None,
+                  options: ProcessOptions | None = None, workers: int | None = None,
                   scheduler: str | None = None, command: str | None = None) -> Path:
     """Register every frame to the reference; write ``OUT/stabilization.csv`` and the
-    residual plot ``OUT/qa/stabilization_residuals.png``."""
+    residual plot ``OUT/qa/stabilization_residuals.png``. ``options``: default the site
+    file's ``[camera.processing]``."""
+    options = options or site.camera.processing
     out = Path(out_dir)
     frames = _discover(site)
     n_batches = max(1, workers or 1)
@@ -312,7 +302,7 @@ def run_stabilize(site: TimelapseSite, out_dir: str | os.PathLike, *,
 
 
 def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
-              options: ProcessOptions = ProcessOptions(), picks: str | os.PathLike | None = None,
+              options: ProcessOptions | None = None, picks: str | os.PathLike | None = None,
               picks_mode: str = "override", command: str | None = None,
               progress: bool = False) -> dict[str, Path]:
     """Stabilise and track every frame in one streaming pass (``progress``: a bar on stderr).
@@ -324,8 +314,10 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
     tracker; on other frames they replace the tracked value (``picks_mode="override"``,
     flag ``manual``) or are compared with it (``"validate"``, ``picks_validation.csv``).
     Picks that match no tracked frame are logged as a warning and listed with the
-    reason in ``picks_unused.csv``.
+    reason in ``picks_unused.csv``. ``options``: default the site file's
+    ``[camera.processing]``.
     """
+    options = options or site.camera.processing
     if picks_mode not in ("override", "validate"):
         raise InputDataError(f"picks mode must be 'override' or 'validate', got {picks_mode!r}")
     out = Path(out_dir)

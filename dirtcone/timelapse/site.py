@@ -19,6 +19,7 @@ from pathlib import Path
 
 from dirtcone.config import from_mapping, load_toml, require
 from dirtcone.errors import ConfigError, InputNotFoundError
+from dirtcone.timelapse.options import ProcessOptions
 
 Point = tuple[float, float]
 
@@ -82,6 +83,8 @@ class CameraConfig:
     expected_interval_s: float | None = None
     picks: str | None = None
     picks_mode: str = "override"
+    #: ``[camera.processing]``: the stabilisation, tracking and frame-check options
+    processing: ProcessOptions = dataclasses.field(default_factory=ProcessOptions)
 
     def __post_init__(self):
         require(self.picks_mode in ("override", "validate"), "picks_mode",
