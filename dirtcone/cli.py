@@ -3,7 +3,8 @@
 Each subcommand lives in a module of :mod:`dirtcone.commands` that defines
 ``register(subparsers)``; the parser it adds sets ``func``, a callable taking the
 parsed namespace and returning an exit code. Errors that dirtcone raises on purpose are
-printed as one clear line (no traceback) and give exit code 2.
+printed as one clear line (no traceback) and give exit code 2; Ctrl-C prints
+"interrupted; rerun with --resume" (no traceback) and gives 130.
 """
 
 from __future__ import annotations
@@ -61,6 +62,10 @@ def main(argv: list[str] | None = None) -> int:
     except (DirtconeError, OSError) as exc:      # user-facing: one line, no traceback
         print(f"dirtcone {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:                    # Ctrl-C: what is written stays written
+        logging.getLogger("dirtcone").warning("%s interrupted (Ctrl-C)", args.command)
+        print(f"dirtcone {args.command}: interrupted; rerun with --resume", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -70,7 +70,10 @@ def test_field_run_writes_every_output_with_its_contract(field_run):
                  "cones.csv", "cones_summary.json", "provenance.json"):
         assert (out / name).is_file(), name
     with open(out / "cones.csv") as fh:
-        header = next(csv.reader(fh))
+        lines = fh.read().splitlines()
+    comments = [line for line in lines if line.startswith("# ")]
+    assert any(c.startswith("# inputs_sha256") for c in comments)       # provenance lines
+    header = next(csv.reader([lines[len(comments)]]))
     assert header[:6] == ["z_ice_m", "h_m", "e_t_m", "H_m", "regime", "cone"]
     tracks = [line for line in (out / "tracks.csv").read_text().splitlines()
               if not line.startswith("#")]
@@ -83,9 +86,25 @@ def test_field_run_writes_every_output_with_its_contract(field_run):
     assert set(cones["cones"]) == {"cone-1", "cone-2"} and cones["errors"] == {}
     assert cones["from_melt_fit"]["delta_m"] == pytest.approx(
         0.73 / fit["h_eff_mean_W_m2K"]["value"])
+    summary_inputs = cones["provenance"]["inputs_sha256"]
+    assert {Path(p).name for p in summary_inputs} == {"site.toml", "melt_fit.json",
+                                                      "tracks.csv"}
+    assert "aws.nc" in {Path(p).name for p in fit["provenance"]["inputs_sha256"]}
     prov = json.loads((out / "provenance.json").read_text())
     assert prov["version"] and str(site) in prov["inputs_sha256"]
     assert set(prov["timings_s"]["demo"]) == {"track", "weather", "melt", "cones", "report"}
+    # every input hashed, the frames included, per stage and for the run
+    frames = sorted(p.name for p in (site.parent / "frames").iterdir())
+    track_inputs = prov["stages"]["track[demo]"]["inputs_sha256"]
+    assert sorted(Path(p).name for p in track_inputs) == frames
+    assert {"station.dat", frames[0]} <= {Path(p).name for p in prov["inputs_sha256"]}
+    # the resolved configuration: defaults included
+    resolved = prov["sites"]["demo"]["resolved_config"]
+    assert resolved["melt"] == {"model": "constant-T", "ablation": None, "bootstrap": 20,
+                                "seed": 0}
+    assert resolved["model"]["n_points"] == 301 and resolved["model"]["band_samples"] == 40
+    assert "max_fill_gap_minutes" in resolved["weather"]["qc"]
+    assert prov["interrupted"] is False and prov["failed"] == {}
     html = (out / "report.html").read_text()
     assert html.count("data:image/png;base64,") >= 5
     for title in ("Cones: H against z_ice", "Ice lowering and the melt fit",
@@ -104,6 +123,29 @@ def test_resume_skips_current_stages_and_keeps_outputs(field_run):
     assert status == {"track": "cached", "weather": "cached", "melt": "cached",
                       "cones": "cached", "report": "done"}
     assert (out / "cones.csv").read_bytes() == before
+    # a cached stage keeps the seconds of the run that made it, and says so
+    track = next(r for r in result.results if r.stage == "track")
+    assert track.seconds > 0.1
+    html = (out / "report.html").read_text()
+    assert re.search(r"<td>track</td>\s*<td>[0-9.]+ \(cached\)</td>", html)
+
+
+def test_resume_notices_a_lost_qa_figure(field_run, tmp_path):
+    site, out, _ = field_run
+    copy = tmp_path / "out"
+    shutil.copytree(out, copy)
+    _retarget(copy, out)
+    (copy / "qa" / "contact_sheet.png").unlink()
+    result = run_sites([site], copy, resume=True, quiet=True)
+    status = {r.stage: r.status for r in result.results}
+    assert status["track"] == "done" and (copy / "qa" / "contact_sheet.png").is_file()
+    assert "Tracked points on frames" in (copy / "report.html").read_text()
+
+
+def _retarget(copy: Path, original: Path) -> None:
+    """A copied DIR's manifests name the original's files: point them at the copy."""
+    for m in (copy / ".dirtcone" / "cache").glob("*.json"):
+        m.write_text(m.read_text().replace(str(original), str(copy)))
 
 
 def test_a_failing_site_is_reported_and_the_other_goes_on(tmp_path):
@@ -124,11 +166,17 @@ def test_a_failing_cone_is_reported_and_the_others_go_on(tmp_path):
                            cone_model='R0_m = 0.24\ne_t0_m = 0.045\nV0_m3 = 0.007\n')
     text = site.read_text().replace("V0_m3 = 0.007\n", "V0_m3 = 1e-9\n", 1)
     site.write_text(text)
-    result = run_sites([site], tmp_path / "out", quiet=True)
-    assert result.ok
+    rc = main(["run", str(site), "--out", str(tmp_path / "out"), "--quiet"])
+    assert rc == 1                                      # something failed: exit code 1
     cones = json.loads((tmp_path / "out" / "cones_summary.json").read_text())
     assert re.search("too little dirt|no solution", cones["errors"]["cone-1"])
+    assert "V0_m3 = 1e-09" in cones["errors"]["cone-1"]       # the input to check
     assert "cone-2" in cones["cones"]
+    prov = json.loads((tmp_path / "out" / "provenance.json").read_text())
+    assert list(prov["failed"]) == ["cones[demo/cone-1]"]
+    assert "V0_m3" in prov["failed"]["cones[demo/cone-1]"]
+    again = run_sites([site], tmp_path / "out", resume=True, quiet=True)
+    assert not again.ok and list(again.failed) == ["cones[demo/cone-1]"]   # cached, too
 
 
 def test_site_file_errors_name_the_key_and_the_path(tmp_path):
@@ -141,14 +189,22 @@ def test_site_file_errors_name_the_key_and_the_path(tmp_path):
     with pytest.raises(ConfigError, match="unknown key 'lamda_W_mK'; did you mean "
                                           "'lambda_W_mK'"):
         load_site_file(site)
+    # [weather] and [camera] are checked on load, before any stage runs
+    site.write_text(text.replace("lapse_rate_K_per_km", "lapse_rate_K_per_kmm"))
+    with pytest.raises(ConfigError, match=r"\[weather\].*lapse_rate_K_per_kmm.*did you mean"):
+        load_site_file(site)
     site.write_text(text)
+    (tmp_path / "s" / "station.dat").rename(tmp_path / "s" / "station.bak")
+    with pytest.raises(InputNotFoundError, match=r"\[weather\] file.*station\.dat"):
+        load_site_file(site)
+    (tmp_path / "s" / "station.bak").rename(tmp_path / "s" / "station.dat")
     shutil.rmtree(tmp_path / "s" / "frames")
     rc = main(["run", str(site), "--out", str(tmp_path / "o"), "--quiet"])
-    assert rc == 1
-    failed = json.loads((tmp_path / "o" / "provenance.json").read_text())["failed"]
-    assert "frames" in failed["track[demo]"]
+    assert rc == 2 and not (tmp_path / "o").exists()      # refused before any work
     with pytest.raises(InputNotFoundError, match=r"nope\.toml"):
         run_sites([tmp_path / "nope.toml"], tmp_path / "o2")
+    with pytest.raises(ConfigError, match="is a folder: give its site file"):
+        load_site_file(tmp_path / "s")
 
 
 def test_lab_site_fits_theta(tmp_path):
@@ -173,17 +229,31 @@ theta0_deg = 36.0
 A = 0.6
 delta_m = 0.0108
 fit = "theta"
+band_samples = 40
 [[cones]]
 name = "pile"
 [cones.model]
 R0_m = 0.064
 e_t0_m = 0.012
+[cones.model.sigma]
+e_t0_m = 0.001
 """)
     result = run_sites([tmp_path / "site.toml"], tmp_path / "out", quiet=True)
     assert result.ok, result.failed
     s = json.loads((tmp_path / "out" / "cones_summary.json").read_text())["cones"]["pile"]
     assert abs(s["fit"]["value"] - 23.5) < 3 * s["fit"]["stderr"] + 0.05
     assert "Lab report" in (tmp_path / "out" / "report.html").read_text()
+    # the band from [cones.model.sigma] (and the fit's error)
+    assert set(s["band_sigmas"]) == {"e_t0_m", "theta_deg"} and s["band"]["n_samples"] == 40
+    header = next(line for line in (tmp_path / "out" / "cones.csv").read_text().splitlines()
+                  if not line.startswith("#"))
+    assert header.endswith("H_lower_m,H_upper_m")
+    # a second pile in a lab site is refused, not dropped
+    text = (tmp_path / "site.toml").read_text()
+    (tmp_path / "site.toml").write_text(text + text[text.index("[[cones]]"):].replace(
+        '"pile"', '"pile-2"'))
+    with pytest.raises(ConfigError, match=r"a lab site models one pile.*pile, pile-2"):
+        load_site_file(tmp_path / "site.toml")
 
 
 @pytest.mark.slow
@@ -207,6 +277,9 @@ def test_two_sites_on_a_dask_local_cluster_equal_the_serial_run(tmp_path):
         js = json.loads((tmp_path / "serial" / name / "melt_fit.json").read_text())
         jd = json.loads((tmp_path / "dask" / name / "melt_fit.json").read_text())
         assert js["params"] == jd["params"]
+    # the workers' log records reach the run's log file
+    log = next((tmp_path / "dask" / "logs").glob("run-*.log")).read_text()
+    assert "[worker]" in log and "frames from 2019-06-07" in log
 
 
 def test_an_interrupted_run_resumes_where_it_stopped(tmp_path):

@@ -20,7 +20,11 @@ def register(subparsers) -> None:
                    help='a Dask scheduler (pip install "dirtcone[distributed]")')
     p.add_argument("--resume", action="store_true",
                    help="skip stages whose inputs and options have not changed")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bars (there are none when stderr is not a terminal)")
+    p.add_argument("--force", action="store_true",
+                   help="run into a DIR that holds the results of other sites (they are "
+                        "moved to DIR/.dirtcone/stale/)")
     p.set_defaults(func=run)
 
 
@@ -28,12 +32,12 @@ def run(args) -> int:
     from dirtcone.pipeline.run import run_sites
 
     result = run_sites(args.sites, args.out, workers=args.workers, scheduler=args.scheduler,
-                       resume=args.resume, quiet=args.quiet)
+                       resume=args.resume, quiet=args.quiet, force=args.force)
     for name, folder in result.sites.items():
         report = folder / "report.html"
         print(f"{name}: {report if report.is_file() else 'no report'}")
     for task, error in result.failed.items():
-        print(f"failed: {task}: {error}", file=sys.stderr)
+        print(f"failed: {task}: {error.splitlines()[0]}", file=sys.stderr)
     cached = sum(r.status == "cached" for r in result.results)
     print(f"{len(result.results)} tasks, {cached} current (skipped), "
           f"{len(result.failed)} failed; provenance: {result.out_dir / 'provenance.json'}")

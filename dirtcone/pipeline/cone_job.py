@@ -146,13 +146,23 @@ def compute_cones(entries: Sequence[ConeEntry], *, band_samples: int = 400,
     return results
 
 
-def write_curves_csv(results: Sequence[ConeResult], path: str | os.PathLike) -> None:
-    multi = len(results) > 1
+def write_curves_csv(results: Sequence[ConeResult], path: str | os.PathLike, *,
+                     header_lines: Sequence[str] = (), cone_column: bool | None = None
+                     ) -> None:
+    """Write the curves to ``path`` atomically (a temporary file renamed when complete).
+
+    ``header_lines``: ``# ...`` provenance lines written first; ``cone_column``: always
+    (True) or never (False) a ``cone`` column (None: only for several cones)."""
+    from dirtcone.io import atomic_write
+
+    multi = len(results) > 1 if cone_column is None else cone_column
     with_band = any(r.band is not None for r in results)
     header = list(CSV_COLUMNS) + (["cone"] if multi else [])
     if with_band:
         header += ["H_lower_m", "H_upper_m"]
-    with open(path, "w", newline="", encoding="utf-8") as fh:
+    with atomic_write(path, newline="", encoding="utf-8") as fh:
+        for line in header_lines:
+            fh.write(line.rstrip("\n") + "\n")
         w = csv.writer(fh)
         w.writerow(header)
         for r in results:

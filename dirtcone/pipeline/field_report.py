@@ -48,7 +48,7 @@ def _cones_figure(cones: dict, curves_csv: Path, lab: bool) -> Figure:
     import pandas as pd
 
     plt = _plt()
-    df = pd.read_csv(curves_csv)
+    df = pd.read_csv(curves_csv, comment="#")
     names = list(cones)
     fig, axes = plt.subplots(1, 2 if lab else len(names), figsize=(
         10 if lab else 4.2 * len(names), 3.8), squeeze=False, constrained_layout=True)
@@ -329,10 +329,17 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
                                 heat_rows))
     if why.text or why.tables:
         sections.append(why)
-    timing_rows = [[k, v] for k, v in run_info.get("timings_s", {}).items()]
-    sections.append(Section("Time spent", tables=[Table(["stage", "seconds"], timing_rows)],
-                            text=[f"dirtcone {run_info.get('version', '')}; log: "
-                                  f"{run_info.get('log', '')}."]))
+    cached = set(run_info.get("cached", []))
+    timings = run_info.get("timings_s", {})
+    timing_rows = [[k, f"{v:.2f}" + (" (cached)" if k in cached else "")]
+                   for k, v in timings.items()]
+    if timings:
+        timing_rows.append(["total before the report", f"{sum(timings.values()):.2f}"])
+    sections.append(Section("Time spent", tables=[Table(
+        ["stage", "seconds"], timing_rows,
+        caption="(cached): current from an earlier run (--resume), which took that long; "
+                "the report itself is rebuilt on every run")],
+        text=[f"dirtcone {run_info.get('version', '')}; log: {run_info.get('log', '')}."]))
     for s in sections:
         warnings.extend(s.warnings)
     warnings.extend(summary.get("notes", []))

@@ -40,8 +40,17 @@ from dirtcone import __version__
 from dirtcone.errors import ConfigError, DirtconeError, InputDataError, InputNotFoundError
 from dirtcone.executors import make_executor
 from dirtcone.io import sha256_file, write_json
-from dirtcone.pipeline.site import SiteFile, cone_parameters, cone_sigmas, load_site_file
-from dirtcone.pipeline.tasks import Task, TaskResult, run_tasks
+from dirtcone.pipeline.site import (
+    SiteFile,
+    cone_parameters,
+    cone_sigmas,
+    load_site_file,
+    resolved_config,
+    site_from_tables,
+    timelapse_site,
+    weather_site,
+)
+from dirtcone.pipeline.tasks import Task, TaskResult, retire, run_tasks
 from dirtcone.pipeline.tracking_summary import summarize_tracks, tracking_warnings
 
 log = logging.getLogger(__name__)
@@ -53,37 +62,45 @@ INDEPENDENT_STAGES = ("simulate", "report")
 
 
 # ----------------------------------------------------------------------------- stages
+#
+# Each stage gets the site-file tables its cache key was computed from (``config``) and
+# builds its configuration from them: it never reads the site file again, so an edit made
+# while a long stage runs cannot give a later stage other settings than its key records.
 
-def stage_track(site_path: str, out: str, config: dict | None = None,
-                progress: bool = False) -> dict:
+def _site(site_path: str, config: dict) -> SiteFile:
+    return site_from_tables(site_path, config, complete=False)
+
+
+def stage_track(site_path: str, out: str, config: dict, progress: bool = False) -> dict:
     """Frames -> stabilization.csv, tracks.csv and qa/ (the time-lapse tracker)."""
     from dirtcone.timelapse.process import run_track
-    from dirtcone.timelapse.site import timelapse_site_from_mapping
 
-    site = load_site_file(site_path)
-    tl = timelapse_site_from_mapping(site.timelapse_tables(), base_dir=site.base_dir,
-                                     where=site.path.name, source=site.path)
+    tl = timelapse_site(_site(site_path, config))
     if tl.picks_path is not None and not tl.picks_path.is_file():
-        raise InputNotFoundError(f"{site.path.name} [camera] picks", tl.picks_path)
+        raise InputNotFoundError(f"{Path(site_path).name} [camera] picks", tl.picks_path)
     paths = run_track(tl, out, picks=tl.picks_path, picks_mode=tl.camera.picks_mode,
                       command=f"dirtcone run {site_path}", progress=progress)
     tracks = _read_tracks(Path(out) / "tracks.csv")
     good = np.isfinite(tracks["H_m"])
+    # every file the tracker wrote (its QA figures too): a lost one reruns the stage
+    written = {str(p) for p in paths.values()} | {
+        str(p) for p in (Path(out) / "qa").glob("*.png")}
     return {"n_frames": int(tracks["frame"].nunique()),
             "n_values": len(tracks), "n_good_values": int(good.sum()),
             "warnings": tracking_warnings(summarize_tracks(tracks)),
-            "outputs": sorted(str(p) for p in paths.values())}
+            "outputs": sorted(written)}
 
 
-def stage_weather(site_path: str, out: str, config: dict | None = None) -> dict:
+def stage_weather(site_path: str, out: str, config: dict) -> dict:
     """Station log -> checked, site-corrected series aws.nc."""
+    from dirtcone.config import to_mapping
     from dirtcone.provenance import provenance
-    from dirtcone.weather.site import load_site
     from dirtcone.weather.station import load_weather, to_netcdf
 
-    wsite = load_site(site_path)
+    wsite = weather_site(_site(site_path, config))
     ds = load_weather(wsite)
     to_netcdf(ds, Path(out) / "aws.nc", record=provenance(
+        config={"site": to_mapping(wsite.site), "weather": to_mapping(wsite.weather)},
         inputs=[site_path, wsite.weather_file], command=f"dirtcone run {site_path}"))
     return {"n_times": int(ds.sizes["time"]), "variables": sorted(map(str, ds.data_vars)),
             "period_utc": [str(ds["time"].values[0])[:19], str(ds["time"].values[-1])[:19]]}
@@ -91,55 +108,122 @@ def stage_weather(site_path: str, out: str, config: dict | None = None) -> dict:
 
 def ablation_from_tracks(tracks_csv: Path):
     """The ice-surface series the melt fit uses: z_ice averaged over the cones per frame
-    (as the paper averaged its three cones' base points)."""
+    (as the paper averaged its three cones' base points); ``lines`` are each frame's first
+    line in tracks.csv."""
+    import pandas as pd
+
     from dirtcone.pipeline.melt_job import Ablation
 
     t = _read_tracks(tracks_csv)
+    t["line"] = _data_lines(tracks_csv, len(t))
     t = t[np.isfinite(t["z_ice_m"])]
     if t.empty:
         raise InputDataError("no frame has a usable z_ice: the tracker flagged every base "
                              "point (see qa/contact_sheet.png)", path=tracks_csv,
                              column="z_ice_m")
-    mean = t.groupby("time", sort=True)["z_ice_m"].mean()
-    import pandas as pd
-
+    g = t.groupby("time", sort=True)
+    mean, line = g["z_ice_m"].mean(), g["line"].min()
     times = pd.to_datetime(mean.index, utc=True).tz_convert("UTC").tz_localize(None)
     return Ablation(path=tracks_csv, times=times.to_numpy(dtype="datetime64[ns]"),
                     z_ice_m=mean.to_numpy(dtype=float),
-                    lines=np.arange(len(mean)) + 1)
+                    lines=line.to_numpy(dtype=int))
 
 
-def stage_melt(site_path: str, out: str, config: dict | None = None) -> dict:
-    """The melt model fitted to z_ice(t): melt_fit.json and melt_fit.png."""
+def _data_lines(path: Path, n: int) -> np.ndarray:
+    """File line numbers (1-based) of the ``n`` data rows of a CSV with ``#`` comments."""
+    lines = []
+    with open(path, encoding="utf-8") as fh:
+        header_seen = False
+        for number, text in enumerate(fh, start=1):
+            if text.startswith("#") or not text.strip():
+                continue
+            if not header_seen:
+                header_seen = True
+                continue
+            lines.append(number)
+    return np.asarray(lines[:n], dtype=int)
+
+
+def _weather_window(ds) -> tuple[np.datetime64, np.datetime64]:
+    """The period the weather series covers (the start of its first averaging interval to
+    the end of its last), as the melt fit reads it."""
+    times = ds["time"].values.astype("datetime64[ns]")
+    step = np.median(np.diff(times)) if times.size > 1 else np.timedelta64(0, "ns")
+    label = ds.attrs.get("time_label", "end")
+    return (times[0] - step, times[-1]) if label == "end" else (times[0], times[-1] + step)
+
+
+def trim_to_weather(ablation, ds) -> tuple[object, str | None]:
+    """The tracked series restricted to the weather's period, and a warning naming what was
+    dropped (None when nothing was). No overlap at all is left to the fit's own error."""
+    import dataclasses
+
+    w0, w1 = _weather_window(ds)
+    inside = (ablation.times >= w0) & (ablation.times <= w1)
+    if inside.all() or not inside.any() or inside.sum() < 2:
+        return ablation, None
+    dropped = ablation.times[~inside]
+
+    def fmt(t):
+        return str(t)[:16].replace("T", " ")
+
+    periods = []
+    if (ablation.times < w0).any():
+        periods.append(f"{fmt(dropped.min())} to {fmt(ablation.times[ablation.times < w0][-1])}")
+    if (ablation.times > w1).any():
+        periods.append(f"{fmt(ablation.times[ablation.times > w1][0])} to {fmt(dropped.max())}")
+    message = (f"the weather covers only part of the tracked period: the melt fit uses the "
+               f"{int(inside.sum())} frames from {fmt(ablation.times[inside][0])} to "
+               f"{fmt(ablation.times[inside][-1])} UTC and leaves out {dropped.size} frames "
+               f"({' and '.join(periods)} UTC, outside the station series {fmt(w0)} to "
+               f"{fmt(w1)} UTC); extend the station log to use them")
+    return dataclasses.replace(ablation, times=ablation.times[inside],
+                               z_ice_m=ablation.z_ice_m[inside],
+                               lines=ablation.lines[inside]), message
+
+
+def stage_melt(site_path: str, out: str, config: dict) -> dict:
+    """The melt model fitted to z_ice(t): melt_fit.json and melt_fit.png (as one set)."""
+    import warnings as _warnings
+
     import xarray as xr
 
+    from dirtcone.config import to_mapping
+    from dirtcone.errors import DirtconeWarning
+    from dirtcone.io import OutputSet
     from dirtcone.pipeline.melt_job import fit_melt_series, read_ablation
     from dirtcone.pipeline.plots_melt import plot_melt_fit
     from dirtcone.provenance import provenance
-    from dirtcone.weather.site import load_site
 
-    site = load_site_file(site_path)
-    wsite = load_site(site_path)
+    site = _site(site_path, config)
+    wsite = weather_site(site)
     out = Path(out)
+    notes = []
+    with xr.open_dataset(out / "aws.nc") as ds:
+        ds = ds.load()
     if site.melt.ablation:
         source = site.resolve(site.melt.ablation)
         ablation = read_ablation(source, timezone=wsite.site.timezone or "UTC")
     else:
         source = out / "tracks.csv"
-        ablation = ablation_from_tracks(source)
-    with xr.open_dataset(out / "aws.nc") as ds:
-        ds = ds.load()
+        ablation, note = trim_to_weather(ablation_from_tracks(source), ds)
+        if note:
+            _warnings.warn(note, DirtconeWarning, stacklevel=1)
+            log.warning("%s", note)
+            notes.append(note)
     result, plot_data = fit_melt_series(ds, ablation, model=site.melt.model,
                                         bootstrap=site.melt.bootstrap, seed=site.melt.seed,
                                         max_fill_gap_minutes=wsite.weather.qc.max_fill_gap_minutes)
+    result["warnings"] = [*notes, *result.get("warnings", [])]
     result["ablation_source"] = str(source)
-    result["provenance"] = provenance(config={"melt": site.melt.__dict__},
-                                      inputs=[site_path, source], seeds={"bootstrap":
-                                                                         site.melt.seed})
-    plot_melt_fit(plot_data, out / "melt_fit.png",
-                  title=f"{site.name}: z_ice(t) and the melt fit ({result['model']})")
-    write_json(out / "melt_fit.json", result)
-    return {"model": result["model"], "rmse_m": result["rmse_m"]}
+    result["provenance"] = provenance(
+        config={"melt": to_mapping(site.melt), "weather_qc": to_mapping(wsite.weather.qc)},
+        inputs=[site_path, source, out / "aws.nc"], seeds={"bootstrap": site.melt.seed})
+    with OutputSet() as outputs:
+        plot_melt_fit(plot_data, outputs.path(out / "melt_fit.png"),
+                      title=f"{site.name}: z_ice(t) and the melt fit ({result['model']})")
+        write_json(outputs.path(out / "melt_fit.json"), result)
+    return {"model": result["model"], "rmse_m": result["rmse_m"], "warnings": notes}
 
 
 def _melt_knowns(site: SiteFile, fit: dict) -> tuple[dict, dict, list[str]]:
@@ -176,17 +260,41 @@ def _melt_knowns(site: SiteFile, fit: dict) -> tuple[dict, dict, list[str]]:
     return known, sig, notes
 
 
-def stage_cones(site_path: str, out: str, config: dict | None = None) -> dict:
+def _cone_advice(site: SiteFile, name: str) -> str:
+    """What to check when a cone's model has no answer: its initial pile, with the numbers."""
+    cm = site.cone_models[name]
+    given = ", ".join(f"{k} = {v:g}" for k, v in (("V0_m3", cm.V0_m3), ("e_t0_m", cm.e_t0_m),
+                                                 ("R0_m", cm.R0_m)) if v is not None)
+    text = (f"check its initial pile in [[cones]] {name!r} [cones.model] ({given}) and "
+            f"[model] theta_deg, theta0_deg")
+    theta0 = cm.theta0_deg if cm.theta0_deg is not None else site.model.theta0_deg
+    if cm.V0_m3 is not None and cm.R0_m is not None and theta0 is not None:
+        from dirtcone.model.geometry import initial_volume
+
+        try:
+            v = float(initial_volume(site.model.geometry, cm.R0_m, cm.e_t0_m,
+                                     np.radians(theta0)))
+            text += (f": R0, e_t0 and theta0 give V0 = {v:.3g} m3 (Eq. 16/17), against "
+                     f"V0_m3 = {cm.V0_m3:g} given")
+        except DirtconeError:
+            pass
+    return text
+
+
+def stage_cones(site_path: str, out: str, config: dict) -> dict:
     """Each cone's model with f fitted to its tracked H(z_ice): cones.csv, cones_summary.json."""
+    from dirtcone.config import to_mapping
+    from dirtcone.io import OutputSet
+    from dirtcone.model.cone import cone_curve
     from dirtcone.model.fitting import (
         fit_parameter,
         prediction_band,
         propagate_input_uncertainty,
     )
     from dirtcone.pipeline.cone_job import ConeResult, summary_of, write_curves_csv
-    from dirtcone.provenance import provenance
+    from dirtcone.provenance import csv_header_lines, provenance
 
-    site = load_site_file(site_path)
+    site = _site(site_path, config)
     out = Path(out)
     fit = json.loads((out / "melt_fit.json").read_text())
     known, fit_sig, notes = _melt_knowns(site, fit)
@@ -210,8 +318,6 @@ def stage_cones(site_path: str, out: str, config: dict | None = None) -> dict:
                 fitted = fit_parameter(p, fit_name, z_obs, H_obs)
                 p = fitted.params
             zmax = site.model.zmax_m or max(1.1 * float(np.max(z_obs, initial=0.0)), 0.05)
-            from dirtcone.model.cone import cone_curve
-
             curve = cone_curve(p, zmax_m=zmax, n_points=site.model.n_points)
             sig = {k: v for k, v in {**fit_sig, **cone_sigmas(site, name)}.items()
                    if v and getattr(p, k, None) is not None}
@@ -239,31 +345,43 @@ def stage_cones(site_path: str, out: str, config: dict | None = None) -> dict:
                              "H_m": H_obs.tolist()}
             summaries[name] = s
         except DirtconeError as exc:
-            log.error("cone %s: %s", name, exc)
-            errors[name] = f"{type(exc).__name__}: {exc}"
+            message = f"{type(exc).__name__}: {exc}; {_cone_advice(site, name)}"
+            log.error("cone %s: %s", name, message)
+            errors[name] = message
     if not results:
         raise DirtconeError("no cone could be modelled: " + "; ".join(
             f"{k}: {v}" for k, v in errors.items()))
-    write_curves_csv(results, out / "cones.csv")
-    write_json(out / "cones_summary.json", {
-        "cones": summaries, "errors": errors, "from_melt_fit": known, "notes": notes,
-        "provenance": provenance(config={"model": site.model.__dict__},
-                                 inputs=[site_path], seeds={"band": 0})})
+    record = provenance(config={"model": to_mapping(site.model),
+                                "cones": {k: to_mapping(v) for k, v in site.cone_models.items()},
+                                "from_melt_fit": known},
+                        inputs=[site_path, out / "melt_fit.json", out / "tracks.csv"],
+                        seeds={"band": 0}, command=f"dirtcone run {site_path}")
+    with OutputSet() as outputs:
+        write_curves_csv(results, outputs.path(out / "cones.csv"),
+                         header_lines=csv_header_lines(record), cone_column=True)
+        write_json(outputs.path(out / "cones_summary.json"), {
+            "cones": summaries, "errors": errors, "from_melt_fit": known, "notes": notes,
+            "provenance": record})
     return {"cones": sorted(summaries), "errors": errors}
 
 
-def stage_lab(site_path: str, out: str, config: dict | None = None) -> dict:
-    """Lab site: the adjustable parameter fitted to measured z_ice, H (and h, e_t)."""
+def stage_lab(site_path: str, out: str, config: dict) -> dict:
+    """Lab site: the adjustable parameter fitted to measured z_ice, H (and h, e_t), with the
+    band that ``[cones.model.sigma]`` (and the fit's error) put around the model."""
+    from dirtcone.config import to_mapping
+    from dirtcone.io import OutputSet
     from dirtcone.model.cone import cone_curve
-    from dirtcone.model.fitting import fit_parameter
+    from dirtcone.model.fitting import fit_parameter, prediction_band
     from dirtcone.pipeline.cone_fit_job import read_cone_observations
     from dirtcone.pipeline.cone_job import ConeResult, summary_of, write_curves_csv
-    from dirtcone.provenance import provenance
+    from dirtcone.provenance import csv_header_lines, provenance
 
-    site = load_site_file(site_path)
+    site = _site(site_path, config)
     out = Path(out)
     obs_path = site.resolve(site.lab.observations)
     obs = read_cone_observations(obs_path)
+    if len(site.cone_models) != 1:          # load_site_file refuses this already
+        raise ConfigError(f"{Path(site_path).name}: a lab site models exactly one pile")
     name = next(iter(site.cone_models))
     p = cone_parameters(site, name)
     fit_name = {"f": "f", "theta": "theta_deg", "delta": "delta_m"}.get(site.model.fit)
@@ -272,35 +390,47 @@ def stage_lab(site_path: str, out: str, config: dict | None = None) -> dict:
     if fitted is not None:
         p = fitted.params
     zmax = site.model.zmax_m or 1.1 * float(np.nanmax(obs["z_ice_m"]))
-    res = ConeResult(name, cone_curve(p, zmax_m=zmax, n_points=site.model.n_points), None)
-    write_curves_csv([res], out / "cones.csv")
+    curve = cone_curve(p, zmax_m=zmax, n_points=site.model.n_points)
+    sig = {k: v for k, v in cone_sigmas(site, name).items()
+           if v and getattr(p, k, None) is not None}
+    if fitted is not None and math.isfinite(fitted.stderr) and fitted.stderr > 0:
+        sig[fit_name] = fitted.stderr
+    band = (prediction_band(p, curve.z_ice_m, sig, n_samples=site.model.band_samples, seed=0)
+            if sig and site.model.band_samples else None)
+    res = ConeResult(name, curve, band)
     s = summary_of(res)
     s["fit"] = fitted.as_dict() if fitted else None
+    s["band_sigmas"] = sig
     s["observed"] = {k: (None if v is None else v.tolist()) for k, v in obs.items()}
-    write_json(out / "cones_summary.json", {
-        "cones": {name: s}, "errors": {}, "notes": [f"lab site: {site.lab.observations}"],
-        "provenance": provenance(config={"model": site.model.__dict__},
-                                 inputs=[site_path, obs_path])})
+    record = provenance(config={"model": to_mapping(site.model),
+                                "cones": {name: to_mapping(site.cone_models[name])}},
+                        inputs=[site_path, obs_path], seeds={"band": 0},
+                        command=f"dirtcone run {site_path}")
+    with OutputSet() as outputs:
+        write_curves_csv([res], outputs.path(out / "cones.csv"),
+                         header_lines=csv_header_lines(record), cone_column=True)
+        write_json(outputs.path(out / "cones_summary.json"), {
+            "cones": {name: s}, "errors": {}, "notes": [f"lab site: {site.lab.observations}"],
+            "provenance": record})
     return {"cones": [name], "fit": s["fit"]}
 
 
-def stage_simulate(site_path: str, out: str, config: dict | None = None) -> dict:
+def stage_simulate(site_path: str, out: str, config: dict) -> dict:
     """The site's ``[simulation]``: the 2D DEM-thermal simulator -> out/simulation/."""
     from dirtcone.pipeline.simulate_job import SUMMARY_KEYS, run_simulation_job
     from dirtcone.pipeline.site import simulation_config
 
-    site = load_site_file(site_path)
-    cfg, max_wall_s, path = simulation_config(site)
+    cfg, max_wall_s, path = simulation_config(_site(site_path, config))
     summary = run_simulation_job(cfg, Path(out) / "simulation",
                                  command=f"dirtcone run {site_path}",
                                  inputs=[path] if path else (), max_wall_s=max_wall_s)
     return {k: summary.get(k) for k in SUMMARY_KEYS}
 
 
-def stage_report(site_path: str, out: str, run_info: dict) -> dict:
+def stage_report(site_path: str, out: str, config: dict, run_info: dict) -> dict:
     from dirtcone.pipeline.field_report import build_report
 
-    path = build_report(load_site_file(site_path), Path(out), run_info)
+    path = build_report(_site(site_path, config), Path(out), run_info)
     return {"report": str(path)}
 
 
@@ -336,23 +466,36 @@ def _frame_files(site: SiteFile) -> list[Path]:
 
 # ----------------------------------------------------------------------------- the run
 
+#: the files a site's stages write in its output folder, and the folders they fill
+SITE_OUTPUT_FILES = ("tracks.csv", "stabilization.csv", "point_quality.csv",
+                     "picks_export.csv", "scale_check.csv", "picks_unused.csv",
+                     "picks_validation.csv", "aws.nc", "melt_fit.json", "melt_fit.png",
+                     "cones.csv", "cones_summary.json", "report.html")
+SITE_OUTPUT_DIRS = ("qa", "simulation")
+#: what the run writes at the top of DIR
+RUN_OUTPUT_FILES = ("provenance.json",)
+RUN_OUTPUT_DIRS = ("logs", ".dirtcone")
+
+
 @dataclass
 class RunResult:
     out_dir: Path
     sites: dict[str, Path]                 #: site name -> its output folder
     results: list[TaskResult] = field(default_factory=list)
-    failed: dict[str, str] = field(default_factory=dict)    #: "stage[site]" -> error
+    #: "stage[site]" (or "cones[site/cone]" for one cone) -> error
+    failed: dict[str, str] = field(default_factory=dict)
+    interrupted: bool = False
 
     @property
     def ok(self) -> bool:
-        return not self.failed
+        return not self.failed and not self.interrupted
 
 
 def _tables(site: SiteFile, *names: str) -> dict:
     """The site-file tables a stage depends on (its cache key), so that editing one table
     reruns only the stages that read it."""
     data = site.data
-    out = {n: data.get(n) for n in names if n != "cones"}
+    out = {n: data[n] for n in names if n != "cones" and n in data}
     if "cones" in names:
         out["cones"] = data.get("cones", [])
     return out
@@ -362,14 +505,18 @@ def _stage_tasks(stage: str, site: SiteFile, out: Path, run_info: dict,
                  progress: bool = False) -> Task:
     sp, o = str(site.path), str(out)
     if stage == "track":
+        tl = site.timelapse_tables()
         return Task(stage, site.name, stage_track, {
             "site_path": sp, "out": o,
-            "config": {**_tables(site, "camera"), "cones": site.timelapse_tables()["cones"]}},
+            "config": {**_tables(site, "camera"), "cones": tl["cones"]}},
             inputs=_frame_files(site),
-            outputs=[out / "tracks.csv", out / "stabilization.csv"],
+            outputs=[out / n for n in ("tracks.csv", "stabilization.csv", "point_quality.csv",
+                                       "picks_export.csv", "scale_check.csv",
+                                       "picks_unused.csv", "picks_validation.csv")]
+            + sorted((out / "qa").glob("*.png")),
             options={"progress": progress})
     if stage == "weather":
-        wfile = site.resolve(site.data.get("weather", {}).get("file", ""))
+        wfile = weather_site(site).weather_file
         return Task(stage, site.name, stage_weather, {
             "site_path": sp, "out": o, "config": _tables(site, "site", "weather")},
             inputs=[wfile], outputs=[out / "aws.nc"])
@@ -397,125 +544,356 @@ def _stage_tasks(stage: str, site: SiteFile, out: Path, run_info: dict,
             "site_path": sp, "out": o, "config": _tables(site, "simulation")},
             inputs=extra, outputs=[sim / "sim.nc", sim / "summary.json", sim / "profiles.png"])
     if stage == "report":
-        return Task(stage, site.name, stage_report, {"site_path": sp, "out": o,
-                                                    "run_info": run_info},
-                    inputs=[site.path, *[out / n for n in (
-                        "cones_summary.json", "melt_fit.json", "tracks.csv",
-                        "simulation/summary.json") if
-                        (out / n).is_file()]],
-                    outputs=[out / "report.html"])
+        # run_info holds this run's timings: the report is rebuilt on every run
+        return Task(stage, site.name, stage_report, {
+            "site_path": sp, "out": o, "config": dict(site.data), "run_info": run_info},
+            inputs=[site.path, *[out / n for n in (
+                "cones_summary.json", "melt_fit.json", "tracks.csv",
+                "simulation/summary.json") if (out / n).is_file()]],
+            outputs=[out / "report.html"])
     raise ValueError(stage)
+
+
+def check_run_options(workers: int | None, scheduler: str | None,
+                      timeout_s: float = 5.0) -> None:
+    """Refuse bad executor options before anything is written: ``workers`` below 1, both
+    options at once, or a scheduler that does not answer within ``timeout_s``."""
+    import socket
+    from urllib.parse import urlparse
+
+    if workers is not None and scheduler is not None:
+        raise ConfigError("give either --workers or --scheduler, not both")
+    if workers is not None and (not isinstance(workers, int) or workers < 1):
+        raise ConfigError(f"--workers must be at least 1, got {workers}")
+    if scheduler is None:
+        return
+    url = urlparse(scheduler if "://" in scheduler else f"tcp://{scheduler}")
+    if url.scheme not in ("tcp", "tls") or not url.hostname:
+        return          # inproc://, ucx://...: left to Dask to check
+    port = url.port or 8786
+    try:
+        with socket.create_connection((url.hostname, port), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        raise ConfigError(f"--scheduler {scheduler}: no Dask scheduler answers at "
+                          f"{url.hostname}:{port} within {timeout_s:g} s ({exc.strerror or exc}); "
+                          f"start one (dask scheduler) or check the address") from None
+
+
+def _load_sites(site_paths) -> list[SiteFile]:
+    """Every site file read and checked (each path once), before any work."""
+    seen, sites = set(), []
+    for p in site_paths:
+        key = Path(p).resolve()
+        if key in seen:
+            log.warning("site file %s given twice: run once", p)
+            continue
+        seen.add(key)
+        sites.append(load_site_file(p))
+    by_name: dict[str, list[str]] = {}
+    for s in sites:
+        by_name.setdefault(s.name, []).append(str(s.path))
+    shared = {k: v for k, v in by_name.items() if len(v) > 1}
+    if shared:
+        name, files = next(iter(shared.items()))
+        raise ConfigError(f"the site files {' and '.join(files)} share the [site] name "
+                          f"{name!r} (their outputs would mix): give each [site] name a "
+                          f"different value")
+    return sites
+
+
+def _check_out_dir(out_dir: Path) -> None:
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ConfigError(f"--out {out_dir} is a file: give a folder (it is created if "
+                          f"needed)")
+    parent = next((p for p in [out_dir, *out_dir.parents] if p.exists()), None)
+    if parent is not None and not os.access(parent, os.W_OK):
+        raise ConfigError(f"--out {out_dir}: cannot create or write it ({parent} is not "
+                          f"writable): give another folder")
+
+
+def _site_inputs(site: SiteFile) -> dict[Path, str]:
+    """Every file a site's run reads, with what it is."""
+    inputs = {site.path.resolve(): "the site file"}
+    if site.kind == "field":
+        tl = timelapse_site(site)
+        if tl.frames_dir.is_dir():
+            for p in tl.frames_dir.iterdir():
+                if p.is_file():
+                    inputs[p.resolve()] = "a frame ([camera] frames)"
+        if tl.picks_path is not None:
+            inputs[tl.picks_path.resolve()] = "[camera] picks"
+        inputs[weather_site(site).weather_file.resolve()] = "the station log ([weather] file)"
+        if site.melt.ablation:
+            inputs[site.resolve(site.melt.ablation)] = "[melt] ablation"
+    if site.lab is not None:
+        inputs[site.resolve(site.lab.observations)] = "[lab] observations"
+    if site.has_simulation and "config" in site.data["simulation"]:
+        inputs[site.resolve(site.data["simulation"]["config"])] = "[simulation] config"
+    return inputs
+
+
+def refuse_overwriting_inputs(sites: Sequence[SiteFile], out_of: dict[str, Path],
+                              out_dir: Path) -> None:
+    """ConfigError naming both paths when a file the run reads is one it would write (or
+    lies in a folder it writes), or when outputs would land in a frames folder."""
+    files: dict[Path, str] = {}
+    folders: dict[Path, str] = {}
+    for name, o in out_of.items():
+        o = o.resolve()
+        files.update({o / n: f"the output {n} of site {name}" for n in SITE_OUTPUT_FILES})
+        folders.update({o / n: f"the output folder {n}/ of site {name}"
+                        for n in SITE_OUTPUT_DIRS})
+    root = out_dir.resolve()
+    files.update({root / n: f"the run's {n}" for n in RUN_OUTPUT_FILES})
+    folders.update({root / n: f"the run's folder {n}/" for n in RUN_OUTPUT_DIRS})
+    advice = ("inputs are never overwritten: give another --out, or keep the input outside "
+              "it (to correct the tracker's points, copy picks_export.csv next to the site "
+              "file, correct it, and name the copy in [camera] picks)")
+    for s in sites:
+        for path, what in _site_inputs(s).items():
+            if path in files:
+                raise ConfigError(f"{path} is {what} of {s.path.name} and also "
+                                  f"{files[path]} in {out_of[s.name]}: {advice}")
+            for folder, fwhat in folders.items():
+                if folder == path or folder in path.parents:
+                    raise ConfigError(f"{path} is {what} of {s.path.name} and lies in "
+                                      f"{fwhat} ({folder}), which the run writes: {advice}")
+        if s.kind == "field":
+            frames = timelapse_site(s).frames_dir.resolve()
+            for name, o in out_of.items():
+                if o.resolve() == frames:
+                    raise ConfigError(f"--out {out_dir}: the outputs of site {name} would go "
+                                      f"into the frames folder {frames} of {s.path.name} "
+                                      f"(and be read as frames next time): give another "
+                                      f"--out")
+
+
+def _previous_record(out_dir: Path) -> dict | None:
+    path = out_dir / "provenance.json"
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _site_set(record: dict) -> dict[str, str]:
+    return {name: str(Path(s.get("site_file", "")).resolve())
+            for name, s in record.get("sites", {}).items()}
+
+
+def _refuse_other_sites(out_dir: Path, sites: Sequence[SiteFile], force: bool) -> dict | None:
+    """The previous record of DIR when it is of the same sites; a ConfigError when it names
+    other sites (unless ``force``)."""
+    prev = _previous_record(out_dir)
+    if prev is None:
+        return None
+    now = {s.name: str(s.path.resolve()) for s in sites}
+    before = _site_set(prev)
+    if before == now:
+        return prev
+    if not force:
+        listed = ", ".join(f"{k} ({v})" for k, v in sorted(before.items())) or "none"
+        raise ConfigError(f"--out {out_dir} holds the results of other sites: {listed}; "
+                          f"give another --out, or --force to run there (the earlier "
+                          f"outputs are then moved to {out_dir / '.dirtcone' / 'stale'})")
+    log.warning("--force: %s held the results of %s; they are replaced", out_dir, before)
+    return None
 
 
 def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike, *,
               workers: int | None = None, scheduler: str | None = None, resume: bool = False,
-              quiet: bool = False) -> RunResult:
-    """Run every stage for every site; see the module docstring."""
+              quiet: bool = False, force: bool = False) -> RunResult:
+    """Run every stage for every site; see the module docstring.
+
+    Before anything is written: the options are checked (``workers`` >= 1, the scheduler
+    answers), every site file and the files it names are checked, no input may be an
+    output, and a DIR that holds another set of sites is refused unless ``force``. Before
+    a stage runs again, the outputs of its previous run are moved to DIR/.dirtcone/stale/;
+    so are those of stages that do not run this time (an earlier stage of the site failed):
+    whatever sits in DIR after the run is current.
+    """
     t_start = time.perf_counter()
+    check_run_options(workers, scheduler)
     out_dir = Path(out_dir)
-    sites = [load_site_file(p) for p in site_paths]     # every site checked before any work
-    names = [s.name for s in sites]
-    if len(set(names)) != len(names):
-        raise ConfigError(f"two sites share a name: {names}; give each [site] name a "
-                          f"different value")
+    _check_out_dir(out_dir)
+    sites = _load_sites(site_paths)
     multi = len(sites) > 1
     out_of = {s.name: (out_dir / s.name if multi else out_dir) for s in sites}
+    refuse_overwriting_inputs(sites, out_of, out_dir)
+    previous = _refuse_other_sites(out_dir, sites, force)
     for o in out_of.values():
         o.mkdir(parents=True, exist_ok=True)
-    log_path = _start_log(out_dir)
+    handler, log_path, saved_level = _start_log(out_dir)
+    cache_dir, stale_dir = out_dir / ".dirtcone" / "cache", out_dir / ".dirtcone" / "stale"
     result = RunResult(out_dir, out_of)
     timings: dict[str, dict[str, float]] = {s.name: {} for s in sites}
+    cached: dict[str, list[str]] = {s.name: [] for s in sites}
     warnings: dict[str, list[str]] = {s.name: [] for s in sites}
     alive = {s.name for s in sites}
-    # per-frame bars only where they can be read: a terminal, one site at a time
     import sys
 
-    show_progress = (not quiet and sys.stderr.isatty() and workers in (None, 1)
-                     and scheduler is None)
+    on_terminal = not quiet and sys.stderr.isatty()
+    # per-frame bars only where they can be read: a terminal, one site at a time
+    show_progress = on_terminal and workers in (None, 1) and scheduler is None
     stages = [st for st in FIELD_STAGES if any(s.kind == "field" for s in sites)] + \
         [st for st in LAB_STAGES if any(s.kind == "lab" for s in sites)]
     stages = [*dict.fromkeys(s for s in stages if s != "report"), "report"]
+    error = None
+    log.info("dirtcone %s run of %s into %s (workers=%s, scheduler=%s, resume=%s)",
+             __version__, ", ".join(str(s.path) for s in sites), out_dir, workers, scheduler,
+             resume)
     try:
         with make_executor(workers=workers, scheduler=scheduler) as ex:
             for stage in stages:
+                applies = [s for s in sites
+                           if stage in (FIELD_STAGES if s.kind == "field" else LAB_STAGES)
+                           and (stage != "simulate" or s.has_simulation)]
                 # the report runs for every site: a failed one says what went wrong
-                todo = [s for s in sites
-                        if (s.name in alive or stage in INDEPENDENT_STAGES)
-                        and stage in (FIELD_STAGES if s.kind == "field" else LAB_STAGES)
-                        and (stage != "simulate" or s.has_simulation)]
+                todo = [s for s in applies if s.name in alive or stage in INDEPENDENT_STAGES]
+                for s in applies:
+                    if s not in todo:       # an earlier stage failed: its old outputs go
+                        retire(_stage_tasks(stage, s, out_of[s.name], {}), cache_dir,
+                               stale_dir)
                 if not todo:
                     continue
                 tasks = []
                 for s in todo:
-                    info = {"timings_s": timings[s.name], "failed": {
-                        k: v for k, v in result.failed.items() if k.endswith(f"[{s.name}]")},
-                        "log": str(log_path), "version": __version__}
+                    info = {"timings_s": timings[s.name], "cached": cached[s.name],
+                            # (a failed cone is in cones_summary.json, which the report reads)
+                            "failed": {k: v for k, v in result.failed.items()
+                                       if k.endswith(f"[{s.name}]")},
+                            "log": str(log_path), "version": __version__}
                     tasks.append(_stage_tasks(stage, s, out_of[s.name], info,
                                               progress=show_progress))
-                res = run_tasks(tasks, ex, cache_dir=out_dir / ".dirtcone" / "cache",
-                                resume=resume, progress=not quiet, description=stage)
+                res = run_tasks(tasks, ex, cache_dir=cache_dir, resume=resume,
+                                progress=on_terminal, description=stage,
+                                stale_dir=stale_dir)
                 for r in res:
                     result.results.append(r)
                     timings[r.entity][stage] = r.seconds
+                    if r.status == "cached":
+                        cached[r.entity].append(stage)
                     if r.status == "failed":
                         first = r.error.splitlines()[0]
                         result.failed[f"{stage}[{r.entity}]"] = first
-                        log.error("site %s, stage %s failed: %s", r.entity, stage, first)
                         if stage not in INDEPENDENT_STAGES:
                             alive.discard(r.entity)
                             warnings[r.entity].append(f"stage {stage} failed: {first}")
                     elif isinstance(r.value, dict):
+                        # a cone that failed while the others went on
+                        for cone, message in (r.value.get("errors") or {}).items():
+                            result.failed[f"{stage}[{r.entity}/{cone}]"] = message
+                            if r.status == "cached":
+                                log.error("%s[%s/%s] failed: %s", stage, r.entity, cone,
+                                          message)
                         # stages run in workers: their warnings reach this log through
                         # the result (a cached stage's too, so a resumed run says it again)
                         for w in r.value.get("warnings", []):
                             log.warning("site %s, stage %s: %s", r.entity, stage, w)
+    except KeyboardInterrupt:
+        result.interrupted = True
+        log.error("interrupted (Ctrl-C) after %d task(s); the stages finished are kept: "
+                  "rerun with --resume", len(result.results))
+        raise
+    except BaseException as exc:
+        error = f"{type(exc).__name__}: {exc}"
+        log.error("the run stopped: %s", error)
+        raise
     finally:
-        _write_provenance(out_dir, sites, result, timings, time.perf_counter() - t_start)
-        _stop_log()
+        try:
+            _write_provenance(out_dir, sites, result, timings, cached,
+                              time.perf_counter() - t_start, previous, error)
+        finally:
+            _stop_log(handler, saved_level)
     return result
 
 
-def _write_provenance(out_dir, sites, result, timings, wall_s) -> None:
-    from dirtcone.config import to_mapping
-
+def _write_provenance(out_dir, sites, result, timings, cached, wall_s, previous,
+                      error) -> None:
+    """DIR/provenance.json: written when a task ran (merged with the previous record of the
+    same sites for the stages not run again); otherwise only the previous record's
+    ``last_run`` says what happened."""
+    now = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+    last_run = {"created_utc": now, "interrupted": result.interrupted, "error": error,
+                "n_tasks": len(result.results)}
+    if not result.results:
+        if previous is not None:
+            write_json(out_dir / "provenance.json", {**previous, "last_run": last_run})
+        return
+    # the previous record's entries for stages still current (their record is there)
+    stages = {}
+    for name, entry in (previous or {}).get("stages", {}).items():
+        stage, _, entity = name.partition("[")
+        if entry.get("status") != "failed" and _manifest_exists(out_dir, stage,
+                                                                 entity.rstrip("]")):
+            stages[name] = entry
+    for r in result.results:
+        stages[f"{r.stage}[{r.entity}]"] = {
+            "status": r.status, "seconds": r.seconds, "key": r.key,
+            "inputs_sha256": r.inputs_sha256,
+            "error": r.error.splitlines()[0] if r.error else None}
     inputs = {}
     for s in sites:
         inputs[str(s.path)] = sha256_file(s.path)
+    for entry in stages.values():
+        inputs.update(entry.get("inputs_sha256") or {})
+    resolved = {}
+    for s in sites:
+        try:
+            resolved[s.name] = resolved_config(s)
+        except DirtconeError as exc:        # a file vanished since the start
+            resolved[s.name] = {"error": str(exc)}
     write_json(out_dir / "provenance.json", {
-        "software": "dirtcone", "version": __version__,
-        "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "software": "dirtcone", "version": __version__, "created_utc": now,
         "sites": {s.name: {"site_file": str(s.path), "kind": s.kind,
-                           "config": to_mapping(dict(s.data)),
+                           "config": to_mapping_plain(s.data),
+                           "resolved_config": resolved[s.name],
                            "output": str(result.sites[s.name])} for s in sites},
         "inputs_sha256": inputs,
+        "stages": stages,
         "seeds": {s.name: {"melt_bootstrap": s.melt.seed, "band": 0} for s in sites},
-        "timings_s": timings, "wall_s": wall_s,
+        "timings_s": timings, "cached": cached, "wall_s": wall_s,
         "tasks": [{"stage": r.stage, "site": r.entity, "status": r.status,
                    "seconds": r.seconds} for r in result.results],
-        "failed": result.failed,
+        "failed": result.failed, "interrupted": result.interrupted, "error": error,
+        "last_run": last_run,
     })
 
 
-_LOG_HANDLERS: list[logging.Handler] = []
+def _manifest_exists(out_dir: Path, stage: str, entity: str) -> bool:
+    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in entity)
+    return (out_dir / ".dirtcone" / "cache" / f"{stage}-{safe}.json").is_file()
 
 
-def _start_log(out_dir: Path) -> Path:
+def to_mapping_plain(data) -> dict:
+    from dirtcone.config import to_mapping
+
+    return to_mapping(dict(data))
+
+
+def _start_log(out_dir: Path) -> tuple[logging.Handler, Path, int]:
+    """A log file for this run (its own name: time to the microsecond and the pid) on the
+    "dirtcone" logger at INFO; returns the handler, the path and the logger's old level."""
     logs = out_dir / "logs"
     logs.mkdir(parents=True, exist_ok=True)
-    path = logs / f"run-{_dt.datetime.now(_dt.UTC).strftime('%Y%m%dT%H%M%S')}.log"
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%S.%f")
+    path = logs / f"run-{stamp}-{os.getpid()}.log"
     handler = logging.FileHandler(path, encoding="utf-8")
+    handler.setLevel(logging.INFO)
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
     root = logging.getLogger("dirtcone")
+    saved = root.level
     root.addHandler(handler)
     if root.level == logging.NOTSET or root.level > logging.INFO:
         root.setLevel(logging.INFO)
-    _LOG_HANDLERS.append(handler)
-    return path
+    return handler, path, saved
 
 
-def _stop_log() -> None:
+def _stop_log(handler: logging.Handler, saved_level: int) -> None:
     root = logging.getLogger("dirtcone")
-    while _LOG_HANDLERS:
-        h = _LOG_HANDLERS.pop()
-        root.removeHandler(h)
-        h.close()
+    root.removeHandler(handler)
+    handler.close()
+    root.setLevel(saved_level)

@@ -28,7 +28,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-from dirtcone.config import from_mapping, load_toml, nearest_key, require
+from dirtcone.config import from_mapping, load_toml, nearest_key, require, to_mapping
 from dirtcone.errors import ConfigError, InputNotFoundError
 
 TABLES = ("site", "weather", "camera", "cones", "model", "melt", "lab", "report",
@@ -142,9 +142,28 @@ class SiteFile:
 
 
 def load_site_file(path: str | os.PathLike) -> SiteFile:
-    """Read and check a site file; every message names the file and the key."""
+    """Read and check a site file; every message names the file and the key.
+
+    Every table is checked now, before any stage runs: the pipeline's own, ``[camera]`` and
+    ``[[cones]]`` (the time-lapse loader), ``[site]`` and ``[weather]`` (the weather
+    loader), ``[simulation]``; and the files they name (frames folder, station log, picks,
+    stake series, lab observations, simulation file) must exist.
+    """
     path = Path(path)
-    data = load_toml(path)
+    if path.is_dir():
+        raise ConfigError(f"{path} is a folder: give its site file (e.g. {path / 'site.toml'})")
+    return site_from_tables(path, load_toml(path))
+
+
+def site_from_tables(path: str | os.PathLike, data: Mapping[str, Any], *,
+                     complete: bool = True) -> SiteFile:
+    """A :class:`SiteFile` from parsed tables (``load_site_file`` without the reading).
+
+    ``complete=False`` builds it from a subset of the tables (what one stage's cache key
+    holds, so that the stage uses exactly the configuration its key was computed from):
+    the checks that need the other tables are skipped.
+    """
+    path = Path(path)
     where = path.name
     for key in data:
         if key not in TABLES:
@@ -173,21 +192,88 @@ def load_site_file(path: str | os.PathLike) -> SiteFile:
             raise InputNotFoundError(f"{where} [lab] observations", obs)
         if "camera" in data:
             raise ConfigError(f"{path}: a site has either [lab] (no camera) or [camera]")
+        if len(cone_models) > 1:
+            raise ConfigError(f"{path}: a lab site models one pile, from one observation "
+                              f"file; found {len(cone_models)} cones with [cones.model] "
+                              f"({', '.join(cone_models)}): give each its own site file")
     else:
         kind = "field"
         for table in ("camera", "weather", "site"):
-            if table not in data:
+            if complete and table not in data:
                 raise ConfigError(f"{path}: a field site needs [{table}] (or [lab] for a lab "
                                   f"experiment without camera)")
-    if not cone_models:
+    if complete and not cone_models:
         raise ConfigError(f"{path}: no cone has a [cones.model] table with its initial pile "
                           f"(e_t0_m and V0_m3 or R0_m): nothing to model")
     name = str(data.get("site", {}).get("name") or path.parent.name)
     site = SiteFile(path, MappingProxyType(dict(data)), name, kind, model,
                     MappingProxyType(cone_models), melt, lab, report)
-    if site.has_simulation:
-        simulation_config(site)          # checked now: a typo fails before hours of work
+    if complete:
+        if kind == "field":
+            _check_field_tables(site)
+        if site.has_simulation:
+            simulation_config(site)      # checked now: a typo fails before hours of work
     return site
+
+
+def _check_field_tables(site: SiteFile) -> None:
+    """[camera], [[cones]], [site], [weather] and the files they name, checked on load (cheap),
+    so that a typo in the station's table does not wait for hours of tracking."""
+    where = site.path.name
+    tl = timelapse_site(site)
+    if tl.picks_path is not None and not tl.picks_path.is_file():
+        raise InputNotFoundError(f"{where} [camera] picks", tl.picks_path)
+    ws = weather_site(site)
+    if not ws.weather_file.is_file():
+        raise InputNotFoundError(f"{where} [weather] file (the station log)", ws.weather_file)
+    if site.melt.ablation and not site.resolve(site.melt.ablation).is_file():
+        raise InputNotFoundError(f"{where} [melt] ablation", site.resolve(site.melt.ablation))
+
+
+def timelapse_site(site: SiteFile):
+    """The site's time-lapse configuration (:class:`dirtcone.timelapse.site.TimelapseSite`)."""
+    from dirtcone.timelapse.site import timelapse_site_from_mapping
+
+    return timelapse_site_from_mapping(site.timelapse_tables(), base_dir=site.base_dir,
+                                       where=site.path.name, source=site.path)
+
+
+def weather_site(site: SiteFile):
+    """The site's station configuration (:class:`dirtcone.weather.site.Site`), from the
+    tables already read (the same checks as :func:`dirtcone.weather.site.load_site`)."""
+    from dirtcone.weather.site import Site, SiteConfig, WeatherConfig
+
+    for table in ("site", "weather"):
+        if table not in site.data:
+            raise ConfigError(f"{site.path}: missing table [{table}] (see docs/weather.md "
+                              f"for the site file's layout)")
+    where = site.path.name
+    return Site(path=site.path,
+                site=from_mapping(SiteConfig, site.data["site"], where=f"{where} [site]"),
+                weather=from_mapping(WeatherConfig, site.data["weather"],
+                                     where=f"{where} [weather]"))
+
+
+def resolved_config(site: SiteFile) -> dict[str, Any]:
+    """The site's configuration as the stages use it, defaults included (for provenance)."""
+    out: dict[str, Any] = {
+        "model": to_mapping(site.model), "melt": to_mapping(site.melt),
+        "report": to_mapping(site.report),
+        "cones": {k: to_mapping(v) for k, v in site.cone_models.items()}}
+    if site.lab is not None:
+        out["lab"] = to_mapping(site.lab)
+    if site.kind == "field":
+        tl = timelapse_site(site)
+        ws = weather_site(site)
+        out["camera"] = to_mapping(tl.camera)
+        out["tracked_cones"] = [to_mapping(c) for c in tl.cones]
+        out["site"] = to_mapping(ws.site)
+        out["weather"] = to_mapping(ws.weather)
+    if site.has_simulation:
+        cfg, max_wall_s, path = simulation_config(site)
+        out["simulation"] = {"config": to_mapping(cfg), "max_wall_s": max_wall_s,
+                             "file": None if path is None else str(path)}
+    return out
 
 
 def cone_parameters(site: SiteFile, cone: str, **known: Any):

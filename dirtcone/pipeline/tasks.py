@@ -11,7 +11,15 @@ A task is a plain, picklable, top-level function of one entity that writes its o
 - records a **failure per entity** instead of stopping the batch (unless
   ``stop_on_error``), with the error message;
 - writes the manifest only after the task succeeded, so an interrupted run loses nothing
-  already written and redoes only what was not finished.
+  already written and redoes only what was not finished;
+- before a task runs again, moves the outputs of its previous run aside (to
+  ``stale_dir``), so that no file of an earlier run sits beside the new ones as if it were
+  current when the task fails or is interrupted (:func:`retire`).
+
+A task's value may list, under ``"outputs"``, files it wrote beyond the declared
+``outputs`` (a tracker's QA figures): they enter the manifest too. Log records that a task
+emits in another process (a process pool, a Dask worker) come back with its result and are
+logged again here, so that the run's log file has them.
 """
 
 from __future__ import annotations
@@ -51,12 +59,16 @@ class Task:
     def label(self) -> str:
         return f"{self.stage}[{self.entity}]"
 
-    def key(self) -> str:
+    def input_digests(self) -> dict[str, str]:
+        """SHA-256 of each input file that exists."""
+        return {str(p): sha256_file(p) for p in self.inputs if Path(p).is_file()}
+
+    def key(self, digests: Mapping[str, str] | None = None) -> str:
         return sha256_json({
             "stage": self.stage, "entity": self.entity, "version": __version__,
             "func": f"{self.func.__module__}.{self.func.__qualname__}",
             "kwargs": _plain(self.kwargs),
-            "inputs": {str(p): sha256_file(p) for p in self.inputs if Path(p).is_file()},
+            "inputs": dict(self.input_digests() if digests is None else digests),
         })
 
 
@@ -65,9 +77,11 @@ class TaskResult:
     stage: str
     entity: str
     status: str              #: "done", "cached" or "failed"
-    seconds: float
+    seconds: float           #: a cached task's: the seconds of the run that made it
     value: Any = None
     error: str | None = None
+    inputs_sha256: dict[str, str] = field(default_factory=dict)
+    key: str | None = None
 
 
 def _plain(obj: Any) -> Any:
@@ -88,58 +102,135 @@ def _manifest_path(cache_dir: Path, task: Task) -> Path:
     return cache_dir / f"{task.stage}-{safe}.json"
 
 
-def _is_current(task: Task, key: str, cache_dir: Path) -> tuple[bool, Any]:
+def _read_manifest(cache_dir: Path, task: Task) -> dict | None:
     import json
 
     path = _manifest_path(cache_dir, task)
     if not path.is_file():
-        return False, None
+        return None
     try:
-        manifest = json.loads(path.read_text())
+        return json.loads(path.read_text())
     except (OSError, ValueError):
-        return False, None
-    if manifest.get("key") != key:
+        return None
+
+
+def _is_current(task: Task, key: str, cache_dir: Path) -> tuple[bool, dict | None]:
+    manifest = _read_manifest(cache_dir, task)
+    if manifest is None or manifest.get("key") != key:
         return False, None
     for out, digest in manifest.get("outputs", {}).items():
         if not Path(out).is_file() or sha256_file(out) != digest:
             return False, None
-    return True, manifest.get("value")
+    return True, manifest
 
 
-def _call(func, kwargs):
-    """Run in the worker: time it, and turn an exception into a message (picklable)."""
+def retire(task: Task, cache_dir: str | os.PathLike,
+           stale_dir: str | os.PathLike | None = None) -> list[Path]:
+    """Move the outputs of the task's previous run (its declared outputs and those its
+    manifest lists) to ``stale_dir``/STAGE-ENTITY/ (or delete them when ``stale_dir`` is
+    None) and remove its manifest: nothing of an earlier run is left to look current.
+    Returns the files moved."""
+    cache_dir = Path(cache_dir)
+    manifest = _read_manifest(cache_dir, task) or {}
+    paths = {Path(p) for p in task.outputs} | {Path(p) for p in manifest.get("outputs", {})}
+    moved = []
+    target = None
+    if stale_dir is not None:
+        target = Path(stale_dir) / _manifest_path(Path(), task).stem
+    for p in sorted(paths):
+        if not p.is_file():
+            continue
+        if target is None:
+            p.unlink()
+        else:
+            dest = target / p.parent.name / p.name
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(p, dest)
+        moved.append(p)
+    _manifest_path(cache_dir, task).unlink(missing_ok=True)
+    if moved:
+        log.info("%s: %d earlier output(s) moved aside to %s", task.label, len(moved),
+                 target or "(deleted)")
+    return moved
+
+
+class _Capture(logging.Handler):
+    def __init__(self):
+        super().__init__(logging.INFO)
+        self.records: list[tuple[str, int, str]] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.records.append((record.name, record.levelno, record.getMessage()))
+
+
+def _call(func, kwargs, parent_pid: int | None = None):
+    """Run in the worker: time it, and turn an exception into a message (picklable).
+
+    In another process than ``parent_pid``, the "dirtcone" loggers' records are captured
+    (and not written by handlers the worker may have inherited) and returned."""
     t0 = time.perf_counter()
+    capture = None
+    root = logging.getLogger("dirtcone")
+    saved = (list(root.handlers), root.level, root.propagate)
+    if parent_pid is not None and os.getpid() != parent_pid:
+        capture = _Capture()
+        root.handlers = [capture]
+        root.propagate = False
+        if root.level == logging.NOTSET or root.level > logging.INFO:
+            root.setLevel(logging.INFO)
     try:
         value = func(**kwargs)
-        return "done", value, None, time.perf_counter() - t0
+        out = "done", value, None
     except DirtconeError as exc:             # a user-facing problem: its message suffices
-        return "failed", None, f"{type(exc).__name__}: {exc}", time.perf_counter() - t0
+        out = "failed", None, f"{type(exc).__name__}: {exc}"
     except Exception as exc:                 # a bug: keep the traceback for the log
-        return ("failed", None, f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}",
-                time.perf_counter() - t0)
+        out = ("failed", None, f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}")
+    finally:
+        if capture is not None:
+            root.handlers, _, root.propagate = saved
+            root.setLevel(saved[1])
+    return (*out, time.perf_counter() - t0, capture.records if capture else [])
+
+
+def _outputs_of(task: Task, value: Any) -> list[Path]:
+    paths = [Path(p) for p in task.outputs]
+    if isinstance(value, Mapping):
+        paths += [Path(p) for p in value.get("outputs", [])]
+    return sorted({p for p in paths if p.is_file()})
 
 
 def run_tasks(tasks: Iterable[Task], executor: Executor, *, cache_dir: str | os.PathLike,
               resume: bool = True, stop_on_error: bool = False, progress: bool | None = None,
-              description: str = "tasks") -> list[TaskResult]:
-    """Run tasks through ``executor``; see the module docstring. Results keep task order."""
+              description: str = "tasks", stale_dir: str | os.PathLike | None = None
+              ) -> list[TaskResult]:
+    """Run tasks through ``executor``; see the module docstring. Results keep task order.
+
+    ``progress``: a bar on stderr (None: when stderr is a terminal; never for fewer than two
+    tasks to run). ``stale_dir``: where the outputs of a task's previous run go before it
+    runs again (None: they are deleted)."""
     tasks = list(tasks)
     cache_dir = Path(cache_dir)
     cache_dir.mkdir(parents=True, exist_ok=True)
     results: list[TaskResult | None] = [None] * len(tasks)
-    keys = {}
+    keys, digests = {}, {}
     futures = {}
     for i, task in enumerate(tasks):
-        key = task.key()
+        digests[i] = task.input_digests()
+        key = task.key(digests[i])
         keys[i] = key
         if resume:
-            current, value = _is_current(task, key, cache_dir)
+            current, manifest = _is_current(task, key, cache_dir)
             if current:
                 log.info("%s is current: skipped", task.label)
-                results[i] = TaskResult(task.stage, task.entity, "cached", 0.0, value)
+                results[i] = TaskResult(task.stage, task.entity, "cached",
+                                        float(manifest.get("seconds", 0.0)),
+                                        manifest.get("value"), None,
+                                        manifest.get("inputs_sha256", digests[i]), key)
                 continue
-        futures[executor.submit(_call, task.func, {**task.kwargs, **task.options})] = i
-    show = (sys.stderr.isatty() if progress is None else progress) and bool(futures)
+        retire(task, cache_dir, stale_dir)
+        futures[executor.submit(_call, task.func, {**task.kwargs, **task.options},
+                                os.getpid())] = i
+    show = (sys.stderr.isatty() if progress is None else progress) and len(futures) >= 2
     bar = None
     if show:
         from tqdm import tqdm
@@ -148,14 +239,16 @@ def run_tasks(tasks: Iterable[Task], executor: Executor, *, cache_dir: str | os.
         for fut in as_completed(futures):
             i = futures[fut]
             task = tasks[i]
-            status, value, error, seconds = fut.result()
-            results[i] = TaskResult(task.stage, task.entity, status, seconds, value, error)
+            status, value, error, seconds, records = fut.result()
+            for name, level, message in records:
+                logging.getLogger(name).log(level, "[worker] %s", message)
+            results[i] = TaskResult(task.stage, task.entity, status, seconds, value, error,
+                                    digests[i], keys[i])
             if status == "done":
                 write_json(_manifest_path(cache_dir, task), {
                     "key": keys[i], "stage": task.stage, "entity": task.entity,
-                    "seconds": seconds, "value": value,
-                    "outputs": {str(p): sha256_file(p) for p in task.outputs
-                                if Path(p).is_file()}})
+                    "seconds": seconds, "value": value, "inputs_sha256": digests[i],
+                    "outputs": {str(p): sha256_file(p) for p in _outputs_of(task, value)}})
                 log.info("%s done in %.2f s", task.label, seconds)
             else:
                 log.error("%s failed: %s", task.label, error)
@@ -163,6 +256,10 @@ def run_tasks(tasks: Iterable[Task], executor: Executor, *, cache_dir: str | os.
                     raise DirtconeTaskError(f"{task.label} failed: {error.splitlines()[0]}")
             if bar is not None:
                 bar.update(1)
+    except BaseException:
+        for fut in futures:
+            fut.cancel()
+        raise
     finally:
         if bar is not None:
             bar.close()

@@ -93,6 +93,6 @@ def tracking_warnings(summaries: dict[str, ConeTrackingSummary]) -> list[str]:
             warnings.append(
                 f"{s.cone}: H is missing in {s.n_lost} of {s.n_good_frames} good frames "
                 f"(the tracker flagged the points: {reasons or 'no reason recorded'}); "
-                f"check the contact sheet (qa/), and correct picks_export.csv where the "
-                f"tracker lost the points, and name it in [camera] picks (docs/timelapse.md)")
+                f"check the contact sheet (qa/); copy picks_export.csv next to the site "
+                f"file, correct it, and name the copy in [camera] picks (docs/timelapse.md)")
     return warnings
