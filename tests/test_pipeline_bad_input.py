@@ -94,7 +94,9 @@ def test_a_cone_whose_points_leave_the_image_while_tracked(tmp_path):
                         "right_base_px = [359.704, 716.3]")
     site.write_text(text)
     result = run_sites([site], tmp_path / "out", quiet=True)
-    assert result.ok                       # the other cone is tracked: the site goes on
+    # the other cone is tracked and modelled: the site goes on; the lost one is a failure
+    assert set(result.failed) == {"cones[d/cone-1]"}, result.failed
+    assert (tmp_path / "out" / "cones.csv").is_file()
     out = tmp_path / "out"
     pattern = r"cone-1: its points leave the image in \d+ of \d+ good frames"
     assert re.search(pattern, html.unescape((out / "report.html").read_text()))

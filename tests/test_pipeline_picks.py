@@ -6,6 +6,7 @@ import pandas as pd
 import pytest
 from test_pipeline_run import make_field_site
 
+from dirtcone.errors import InputNotFoundError
 from dirtcone.pipeline.run import run_sites
 
 
@@ -41,7 +42,7 @@ def test_site_file_picks_override_the_tracker_and_a_change_reruns_it(tmp_path):
 def test_a_missing_picks_file_is_named(tmp_path):
     site = make_field_site(tmp_path / "s", n_frames=4)
     site.write_text(site.read_text().replace("[camera]\n", '[camera]\npicks = "nope.csv"\n', 1))
-    result = run_sites([site], tmp_path / "out", quiet=True)
-    assert "track[demo]" in result.failed
-    assert "[camera] picks not found" in result.failed["track[demo]"]
-    assert "nope.csv" in result.failed["track[demo]"]
+    # checked when the site file is read, before any stage runs
+    with pytest.raises(InputNotFoundError, match=r"\[camera\] picks not found: .*nope\.csv"):
+        run_sites([site], tmp_path / "out", quiet=True)
+    assert not (tmp_path / "out").exists()

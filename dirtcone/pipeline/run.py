@@ -334,13 +334,22 @@ def stage_cones(site_path: str, out: str, config: dict) -> dict:
             if fitted is not None and math.isfinite(fitted.stderr):
                 # the band samples the inputs itself: the fit's conditional error here
                 sig[fit_name] = fitted.stderr
-            band = (prediction_band(p, curve.z_ice_m, sig, n_samples=site.model.band_samples,
-                                    seed=0) if sig and site.model.band_samples else None)
+            band, band_note = None, None
+            if sig and site.model.band_samples:
+                try:
+                    band = prediction_band(p, curve.z_ice_m, sig,
+                                           n_samples=site.model.band_samples, seed=0)
+                except DirtconeError as exc:      # the fit stands; the band is left out
+                    band_note = f"no uncertainty band drawn: {exc}"
+                    log.warning("cone %s: %s", name, band_note)
+                    notes.append(f"{name}: {band_note}")
             res = ConeResult(name, curve, band)
             results.append(res)
             s = summary_of(res)
             s["fit"] = fit_record
             s["band_sigmas"] = sig
+            if band_note and fit_record is not None:
+                fit_record.setdefault("warnings", []).append(band_note)
             s["observed"] = {"n": int(z_obs.size), "z_ice_m": z_obs.tolist(),
                              "H_m": H_obs.tolist()}
             summaries[name] = s
