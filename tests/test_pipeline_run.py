@@ -92,7 +92,8 @@ def test_field_run_writes_every_output_with_its_contract(field_run):
     assert "aws.nc" in {Path(p).name for p in fit["provenance"]["inputs_sha256"]}
     prov = json.loads((out / "provenance.json").read_text())
     assert prov["version"] and str(site) in prov["inputs_sha256"]
-    assert set(prov["timings_s"]["demo"]) == {"track", "weather", "melt", "cones", "report"}
+    assert set(prov["timings_s"]["demo"]) == {"track", "weather", "melt", "cone cone-1",
+                                              "cone cone-2", "cones", "report"}
     # every input hashed, the frames included, per stage and for the run
     frames = sorted(p.name for p in (site.parent / "frames").iterdir())
     track_inputs = prov["stages"]["track[demo]"]["inputs_sha256"]
@@ -119,9 +120,11 @@ def test_resume_skips_current_stages_and_keeps_outputs(field_run):
     site, out, _ = field_run
     before = (out / "cones.csv").read_bytes()
     result = run_sites([site], out, resume=True, quiet=True)
-    status = {r.stage: r.status for r in result.results}
-    assert status == {"track": "cached", "weather": "cached", "melt": "cached",
-                      "cones": "cached", "report": "done"}
+    status = {f"{r.stage}[{r.entity}]": r.status for r in result.results}
+    assert status == {"track[demo]": "cached", "weather[demo]": "cached",
+                      "melt[demo]": "cached", "cone[demo/cone-1]": "cached",
+                      "cone[demo/cone-2]": "cached", "cones[demo]": "cached",
+                      "report[demo]": "done"}
     assert (out / "cones.csv").read_bytes() == before
     # a cached stage keeps the seconds of the run that made it, and says so
     track = next(r for r in result.results if r.stage == "track")
@@ -287,14 +290,33 @@ def test_an_interrupted_run_resumes_where_it_stopped(tmp_path):
     text = site.read_text()
     site.write_text(text.replace("lambda_W_mK = 0.73\n", ""))        # the cones stage fails
     first = run_sites([site], tmp_path / "out", quiet=True)
-    assert "cones[demo]" in first.failed and "lambda_W_mK" in first.failed["cones[demo]"]
+    assert set(first.failed) == {"cones[demo/cone-1]", "cones[demo/cone-2]"}
+    assert "lambda_W_mK" in first.failed["cones[demo/cone-1]"]
     assert (tmp_path / "out" / "melt_fit.json").is_file()            # nothing written is lost
     site.write_text(text)                                            # the user fixes [model]
     again = run_sites([site], tmp_path / "out", resume=True, quiet=True)
     status = {r.stage: r.status for r in again.results}
     assert status == {"track": "cached", "weather": "cached", "melt": "cached",
-                      "cones": "done", "report": "done"}
+                      "cone": "done", "cones": "done", "report": "done"}
     assert again.ok
+
+
+def test_a_task_per_cone_editing_one_cone_reruns_only_it(tmp_path):
+    site = make_field_site(tmp_path / "s", n_frames=8)
+    first = run_sites([site], tmp_path / "out", quiet=True)
+    assert first.ok, first.failed
+    summary = json.loads((tmp_path / "out" / "cones_summary.json").read_text())["cones"]
+    text = site.read_text()
+    i = text.rindex("V0_m3 = 0.007")                          # cone-2's pile
+    site.write_text(text[:i] + "V0_m3 = 0.0075" + text[i + len("V0_m3 = 0.007"):])
+    again = run_sites([site], tmp_path / "out", resume=True, quiet=True)
+    status = {f"{r.stage}[{r.entity}]": r.status for r in again.results}
+    assert status["cone[demo/cone-1]"] == "cached" and status["cone[demo/cone-2]"] == "done"
+    assert status["cones[demo]"] == "done" and status["melt[demo]"] == "cached"
+    new = json.loads((tmp_path / "out" / "cones_summary.json").read_text())["cones"]
+    assert new["cone-1"] == summary["cone-1"]
+    assert new["cone-2"]["params"]["V0_m3"] == 0.0075
+    assert summary["cone-2"]["params"]["V0_m3"] == 0.007
 
 
 @pytest.mark.slow

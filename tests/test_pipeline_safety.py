@@ -181,7 +181,8 @@ def test_cones_csv_is_never_left_partial(done, tmp_path, monkeypatch):
 
     tables = {k: v for k, v in load_site_file(site).data.items() if k in ("model", "cones")}
     with pytest.raises(KeyboardInterrupt):
-        stage_cones(str(site), str(copy), tables)
+        stage_cones(str(site), str(copy), tables, errors={}, works={
+            c: str(copy / ".dirtcone" / "cones" / f"{c}.json") for c in ("cone-1", "cone-2")})
     assert (copy / "cones.csv").read_bytes() == before        # the good file stands
     assert (copy / "cones_summary.json").read_bytes() == summary   # and its pair
     _no_partial_files(copy)

@@ -31,6 +31,7 @@ import math
 import os
 import time
 from collections.abc import Sequence
+from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -50,7 +51,7 @@ from dirtcone.pipeline.site import (
     timelapse_site,
     weather_site,
 )
-from dirtcone.pipeline.tasks import Task, TaskResult, retire, run_tasks
+from dirtcone.pipeline.tasks import Task, TaskResult, TaskRunner, retire
 from dirtcone.pipeline.tracking_summary import summarize_tracks, tracking_warnings
 
 log = logging.getLogger(__name__)
@@ -281,85 +282,118 @@ def _cone_advice(site: SiteFile, name: str) -> str:
     return text
 
 
-def stage_cones(site_path: str, out: str, config: dict) -> dict:
-    """Each cone's model with f fitted to its tracked H(z_ice): cones.csv, cones_summary.json."""
+def stage_cone(site_path: str, out: str, config: dict, cone: str, work: str) -> dict:
+    """One cone's model with f fitted to its tracked H(z_ice), the band: ``work`` (JSON:
+    the curve, the band, the summary), which the ``cones`` stage gathers."""
     from dirtcone.config import to_mapping
-    from dirtcone.io import OutputSet
     from dirtcone.model.cone import cone_curve
     from dirtcone.model.fitting import (
         fit_parameter,
         prediction_band,
         propagate_input_uncertainty,
     )
-    from dirtcone.pipeline.cone_job import ConeResult, summary_of, write_curves_csv
-    from dirtcone.provenance import csv_header_lines, provenance
+    from dirtcone.pipeline.cone_job import ConeResult, summary_of
 
     site = _site(site_path, config)
     out = Path(out)
     fit = json.loads((out / "melt_fit.json").read_text())
-    known, fit_sig, notes = _melt_knowns(site, fit)
+    known, fit_sig, _ = _melt_knowns(site, fit)
     tracks = _read_tracks(out / "tracks.csv")
     ab = ablation_from_tracks(out / "tracks.csv")
     z0 = float(ab.z_ice_m[0])
     lowering = {t: z0 - z for t, z in zip(_iso_utc(ab.times), ab.z_ice_m, strict=True)}
-    results, summaries, errors = [], {}, {}
-    for name in site.cone_models:
+    notes = []
+    try:
+        p = cone_parameters(site, cone, **known)
+        obs = tracks[(tracks["cone"] == cone) & np.isfinite(tracks["H_m"])]
+        keys = _iso_utc(_to_utc64(obs["time"]))
+        z_obs = np.array([lowering.get(k, np.nan) for k in keys])
+        H_obs = obs["H_m"].to_numpy(dtype=float)
+        ok = np.isfinite(z_obs) & (z_obs >= 0)
+        z_obs, H_obs = z_obs[ok], H_obs[ok]
+        fit_name = {"f": "f", "theta": "theta_deg", "delta": "delta_m"}.get(site.model.fit)
+        fitted = None
+        if fit_name is not None:
+            fitted = fit_parameter(p, fit_name, z_obs, H_obs)
+            p = fitted.params
+        zmax = site.model.zmax_m or max(1.1 * float(np.max(z_obs, initial=0.0)), 0.05)
+        curve = cone_curve(p, zmax_m=zmax, n_points=site.model.n_points)
+    except DirtconeError as exc:
+        message = f"cone {cone!r}: {exc}; {_cone_advice(site, cone)}"
         try:
-            p = cone_parameters(site, name, **known)
-            obs = tracks[(tracks["cone"] == name) & np.isfinite(tracks["H_m"])]
-            keys = _iso_utc(_to_utc64(obs["time"]))
-            z_obs = np.array([lowering.get(k, np.nan) for k in keys])
-            H_obs = obs["H_m"].to_numpy(dtype=float)
-            ok = np.isfinite(z_obs) & (z_obs >= 0)
-            z_obs, H_obs = z_obs[ok], H_obs[ok]
-            fit_name = {"f": "f", "theta": "theta_deg", "delta": "delta_m"}.get(site.model.fit)
-            fitted = None
-            if fit_name is not None:
-                fitted = fit_parameter(p, fit_name, z_obs, H_obs)
-                p = fitted.params
-            zmax = site.model.zmax_m or max(1.1 * float(np.max(z_obs, initial=0.0)), 0.05)
-            curve = cone_curve(p, zmax_m=zmax, n_points=site.model.n_points)
-            sig = {k: v for k, v in {**fit_sig, **cone_sigmas(site, name)}.items()
-                   if v and getattr(p, k, None) is not None}
-            fit_record = fitted.as_dict() if fitted is not None else None
-            if fitted is not None:
-                # the fit's error given its inputs, plus what their own 1-sigma adds
-                # (the melt fit's alpha_ice and delta, the pile's V0, e_t0, R0)
-                prop = propagate_input_uncertainty(fitted, z_obs, H_obs, sig)
-                fit_record.update(stderr=prop.stderr_total, stderr_fit=prop.stderr_fit,
-                                  stderr_inputs=prop.contributions)
-                if prop.failed:
-                    fit_record["warnings"].append(
-                        "input uncertainty not propagated for " + ", ".join(prop.failed))
-            if fitted is not None and math.isfinite(fitted.stderr):
-                # the band samples the inputs itself: the fit's conditional error here
-                sig[fit_name] = fitted.stderr
-            band, band_note = None, None
-            if sig and site.model.band_samples:
-                try:
-                    band = prediction_band(p, curve.z_ice_m, sig,
-                                           n_samples=site.model.band_samples, seed=0)
-                except DirtconeError as exc:      # the fit stands; the band is left out
-                    band_note = f"no uncertainty band drawn: {exc}"
-                    log.warning("cone %s: %s", name, band_note)
-                    notes.append(f"{name}: {band_note}")
-            res = ConeResult(name, curve, band)
-            results.append(res)
-            s = summary_of(res)
-            s["fit"] = fit_record
-            s["band_sigmas"] = sig
-            if band_note and fit_record is not None:
-                fit_record.setdefault("warnings", []).append(band_note)
-            s["observed"] = {"n": int(z_obs.size), "z_ice_m": z_obs.tolist(),
-                             "H_m": H_obs.tolist()}
-            summaries[name] = s
-        except DirtconeError as exc:
-            message = f"{type(exc).__name__}: {exc}; {_cone_advice(site, name)}"
-            log.error("cone %s: %s", name, message)
-            errors[name] = message
-    if not results:
+            error = type(exc)(message)
+        except TypeError:                   # an error class with other arguments
+            error = DirtconeError(message)
+        raise error from None
+    sig = {k: v for k, v in {**fit_sig, **cone_sigmas(site, cone)}.items()
+           if v and getattr(p, k, None) is not None}
+    fit_record = fitted.as_dict() if fitted is not None else None
+    if fitted is not None:
+        # the fit's error given its inputs, plus what their own 1-sigma adds
+        # (the melt fit's alpha_ice and delta, the pile's V0, e_t0, R0)
+        prop = propagate_input_uncertainty(fitted, z_obs, H_obs, sig)
+        fit_record.update(stderr=prop.stderr_total, stderr_fit=prop.stderr_fit,
+                          stderr_inputs=prop.contributions)
+        if prop.failed:
+            fit_record["warnings"].append(
+                "input uncertainty not propagated for " + ", ".join(prop.failed))
+    if fitted is not None and math.isfinite(fitted.stderr):
+        # the band samples the inputs itself: the fit's conditional error here
+        sig[fit_name] = fitted.stderr
+    band = None
+    if sig and site.model.band_samples:
+        try:
+            band = prediction_band(p, curve.z_ice_m, sig, n_samples=site.model.band_samples,
+                                   seed=0)
+        except DirtconeError as exc:      # the fit stands; the band is left out
+            note = f"no uncertainty band drawn: {exc}"
+            log.warning("cone %s: %s", cone, note)
+            notes.append(f"{cone}: {note}")
+            if fit_record is not None:
+                fit_record.setdefault("warnings", []).append(note)
+    s = summary_of(ConeResult(cone, curve, band))
+    s["fit"] = fit_record
+    s["band_sigmas"] = sig
+    s["observed"] = {"n": int(z_obs.size), "z_ice_m": z_obs.tolist(), "H_m": H_obs.tolist()}
+    write_json(work, {
+        "cone": cone, "summary": s, "notes": notes,
+        "config": {"model": to_mapping(site.model), "cone": to_mapping(site.cone_models[cone])},
+        "curve": {"z_ice_m": curve.z_ice_m.tolist(), "h_m": curve.h_m.tolist(),
+                  "e_t_m": curve.e_t_m.tolist(), "H_m": curve.H_m.tolist(),
+                  "regime": [str(r) for r in curve.regime]},
+        "band": None if band is None else {"H_lower_m": band.H_lower_m.tolist(),
+                                           "H_upper_m": band.H_upper_m.tolist()}})
+    return {"cone": cone, "outcome": s.get("outcome"), "warnings": notes}
+
+
+def stage_cones(site_path: str, out: str, config: dict, works: dict[str, str],
+                errors: dict[str, str]) -> dict:
+    """The cones' results (``works``: cone -> its stage_cone file) gathered into cones.csv
+    and cones_summary.json, written as one set; ``errors``: the cones that failed."""
+    from types import SimpleNamespace
+
+    from dirtcone.config import to_mapping
+    from dirtcone.io import OutputSet
+    from dirtcone.pipeline.cone_job import write_curves_csv
+    from dirtcone.provenance import csv_header_lines, provenance
+
+    if not works:
         raise DirtconeError("no cone could be modelled: " + "; ".join(
             f"{k}: {v}" for k, v in errors.items()))
+    site = _site(site_path, config)
+    out = Path(out)
+    known, _, notes = _melt_knowns(site, json.loads((out / "melt_fit.json").read_text()))
+    results, summaries = [], {}
+    for name in site.cone_models:           # in the site file's order
+        if name not in works:
+            continue
+        doc = json.loads(Path(works[name]).read_text())
+        c = {k: np.asarray(v) for k, v in doc["curve"].items()}
+        band = None if doc["band"] is None else SimpleNamespace(
+            **{k: np.asarray(v, dtype=float) for k, v in doc["band"].items()})
+        results.append(SimpleNamespace(name=name, curve=SimpleNamespace(**c), band=band))
+        summaries[name] = doc["summary"]
+        notes.extend(doc.get("notes", []))
     record = provenance(config={"model": to_mapping(site.model),
                                 "cones": {k: to_mapping(v) for k, v in site.cone_models.items()},
                                 "from_melt_fit": known},
@@ -535,10 +569,20 @@ def _stage_tasks(stage: str, site: SiteFile, out: Path, run_info: dict,
             "site_path": sp, "out": o, "config": _tables(site, "site", "weather", "melt")},
             inputs=[out / "tracks.csv", out / "aws.nc", *extra],
             outputs=[out / "melt_fit.json", out / "melt_fit.png"])
-    if stage == "cones":
-        return Task(stage, site.name, stage_cones, {
-            "site_path": sp, "out": o, "config": _tables(site, "model", "cones")},
+    if stage == "cone":
+        cone = run_info["cone"]
+        table = [c for c in site.data.get("cones", []) if c.get("name") == cone]
+        return Task(stage, f"{site.name}/{cone}", stage_cone, {
+            "site_path": sp, "out": o, "config": {**_tables(site, "model"), "cones": table},
+            "cone": cone, "work": str(_cone_work(out, cone))},
             inputs=[out / "melt_fit.json", out / "tracks.csv"],
+            outputs=[_cone_work(out, cone)])
+    if stage == "cones":
+        works = {c: str(_cone_work(out, c)) for c in run_info.get("ok", [])}
+        return Task(stage, site.name, stage_cones, {
+            "site_path": sp, "out": o, "config": _tables(site, "model", "cones"),
+            "works": works, "errors": run_info.get("errors", {})},
+            inputs=[out / "melt_fit.json", out / "tracks.csv", *works.values()],
             outputs=[out / "cones.csv", out / "cones_summary.json"])
     if stage == "lab":
         return Task(stage, site.name, stage_lab, {
@@ -561,6 +605,47 @@ def _stage_tasks(stage: str, site: SiteFile, out: Path, run_info: dict,
                 "simulation/summary.json") if (out / n).is_file()]],
             outputs=[out / "report.html"])
     raise ValueError(stage)
+
+
+def _cone_work(out: Path, cone: str) -> Path:
+    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in cone)
+    return out / ".dirtcone" / "cones" / f"{safe}.json"
+
+
+@dataclass
+class _Node:
+    """One task of the run's graph: a stage of a site (or of one of its cones)."""
+
+    site: SiteFile
+    stage: str
+    label: str
+    deps: tuple[str, ...]
+    #: "all": runs when every dependency succeeded; "any": when one did (a site's cones
+    #: gathered); "none": whatever they did (simulate, report)
+    needs: str = "all"
+    extra: dict = field(default_factory=dict)
+    state: str = "pending"      # running, done, cached, failed, skipped
+
+
+def _site_nodes(site: SiteFile) -> list[_Node]:
+    n = site.name
+    nodes = []
+    if site.kind == "field":
+        cones = [_Node(site, "cone", f"cone[{n}/{c}]", (f"melt[{n}]",), extra={"cone": c})
+                 for c in site.cone_models]
+        nodes += [_Node(site, "track", f"track[{n}]", ()),
+                  _Node(site, "weather", f"weather[{n}]", ()),
+                  _Node(site, "melt", f"melt[{n}]", (f"track[{n}]", f"weather[{n}]")),
+                  *cones,
+                  _Node(site, "cones", f"cones[{n}]", tuple(c.label for c in cones),
+                        needs="any")]
+    else:
+        nodes.append(_Node(site, "lab", f"lab[{n}]", ()))
+    if site.has_simulation:
+        nodes.append(_Node(site, "simulate", f"simulate[{n}]", (), needs="none"))
+    nodes.append(_Node(site, "report", f"report[{n}]", tuple(x.label for x in nodes),
+                       needs="none"))
+    return nodes
 
 
 def check_run_options(workers: int | None, scheduler: str | None,
@@ -712,6 +797,44 @@ def _refuse_other_sites(out_dir: Path, sites: Sequence[SiteFile], force: bool) -
     return None
 
 
+def _run_graph(nodes: list[_Node], by_label: dict[str, _Node], runner: TaskRunner,
+               running: dict, make_task, record, retire_skipped, bar) -> None:
+    """Start every task whose dependencies have finished, wait for one to complete, repeat
+    (no barrier per stage: one site's weather runs beside another's track)."""
+    while True:
+        started = True
+        while started:
+            started = False
+            for node in nodes:
+                if node.state != "pending" or any(
+                        by_label[d].state in ("pending", "running") for d in node.deps):
+                    continue
+                ok = [by_label[d].state in ("done", "cached") for d in node.deps]
+                started = True
+                if (node.needs == "all" and not all(ok)) or (
+                        node.needs == "any" and not any(ok)):
+                    node.state = "skipped"      # an earlier stage failed: its old outputs go
+                    retire_skipped(node)
+                    if bar is not None:
+                        bar.update(1)
+                    continue
+                out = runner.start(make_task(node))
+                if isinstance(out, TaskResult):
+                    record(node, out)
+                    if bar is not None:
+                        bar.update(1)
+                else:
+                    node.state = "running"
+                    running[out] = node
+        if not running:
+            return
+        finished, _ = wait(list(running), return_when=FIRST_COMPLETED)
+        for fut in finished:
+            record(running.pop(fut), runner.finish(fut))
+            if bar is not None:
+                bar.update(1)
+
+
 def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike, *,
               workers: int | None = None, scheduler: str | None = None, resume: bool = False,
               quiet: bool = False, force: bool = False) -> RunResult:
@@ -740,68 +863,72 @@ def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLik
     result = RunResult(out_dir, out_of)
     timings: dict[str, dict[str, float]] = {s.name: {} for s in sites}
     cached: dict[str, list[str]] = {s.name: [] for s in sites}
-    warnings: dict[str, list[str]] = {s.name: [] for s in sites}
-    alive = {s.name for s in sites}
     import sys
 
     on_terminal = not quiet and sys.stderr.isatty()
     # per-frame bars only where they can be read: a terminal, one site at a time
     show_progress = on_terminal and workers in (None, 1) and scheduler is None
-    stages = [st for st in FIELD_STAGES if any(s.kind == "field" for s in sites)] + \
-        [st for st in LAB_STAGES if any(s.kind == "lab" for s in sites)]
-    stages = [*dict.fromkeys(s for s in stages if s != "report"), "report"]
+    nodes = [n for s in sites for n in _site_nodes(s)]
+    by_label = {n.label: n for n in nodes}
     error = None
     log.info("dirtcone %s run of %s into %s (workers=%s, scheduler=%s, resume=%s)",
              __version__, ", ".join(str(s.path) for s in sites), out_dir, workers, scheduler,
              resume)
+
+    def make_task(node: _Node) -> Task:
+        s = node.site
+        info = dict(node.extra)
+        if node.stage == "cones":
+            info["ok"] = [by_label[d].extra["cone"] for d in node.deps
+                          if by_label[d].state in ("done", "cached")]
+            info["errors"] = {by_label[d].extra["cone"]: result.failed.get(
+                f"cones[{s.name}/{by_label[d].extra['cone']}]", "not run")
+                for d in node.deps if by_label[d].state not in ("done", "cached")}
+        if node.stage == "report":
+            info = {"timings_s": timings[s.name], "cached": cached[s.name],
+                    # (a failed cone is in cones_summary.json, which the report reads)
+                    "failed": {k: v for k, v in result.failed.items()
+                               if k.endswith(f"[{s.name}]")},
+                    "log": str(log_path), "version": __version__}
+        return _stage_tasks(node.stage, s, out_of[s.name], info, progress=show_progress)
+
+    def record(node: _Node, r: TaskResult) -> None:
+        node.state = r.status
+        result.results.append(r)
+        name = node.stage if node.stage != "cone" else f"cone {node.extra['cone']}"
+        timings[node.site.name][name] = r.seconds
+        if r.status == "cached":
+            cached[node.site.name].append(name)
+        if r.status == "failed":
+            first = r.error.splitlines()[0]
+            key = (f"cones[{node.site.name}/{node.extra['cone']}]" if node.stage == "cone"
+                   else node.label)
+            result.failed[key] = first
+        elif isinstance(r.value, dict):
+            # stages run in workers: their warnings reach this log through the result
+            # (a cached stage's too, so a resumed run says it again)
+            for w in r.value.get("warnings", []):
+                log.warning("site %s, stage %s: %s", node.site.name, node.stage, w)
+
+    def retire_skipped(node: _Node) -> None:
+        retire(make_task(node), cache_dir, stale_dir)
+        log.info("%s skipped: an earlier stage failed", node.label)
+
+    bar = None
     try:
         with make_executor(workers=workers, scheduler=scheduler) as ex:
-            for stage in stages:
-                applies = [s for s in sites
-                           if stage in (FIELD_STAGES if s.kind == "field" else LAB_STAGES)
-                           and (stage != "simulate" or s.has_simulation)]
-                # the report runs for every site: a failed one says what went wrong
-                todo = [s for s in applies if s.name in alive or stage in INDEPENDENT_STAGES]
-                for s in applies:
-                    if s not in todo:       # an earlier stage failed: its old outputs go
-                        retire(_stage_tasks(stage, s, out_of[s.name], {}), cache_dir,
-                               stale_dir)
-                if not todo:
-                    continue
-                tasks = []
-                for s in todo:
-                    info = {"timings_s": timings[s.name], "cached": cached[s.name],
-                            # (a failed cone is in cones_summary.json, which the report reads)
-                            "failed": {k: v for k, v in result.failed.items()
-                                       if k.endswith(f"[{s.name}]")},
-                            "log": str(log_path), "version": __version__}
-                    tasks.append(_stage_tasks(stage, s, out_of[s.name], info,
-                                              progress=show_progress))
-                res = run_tasks(tasks, ex, cache_dir=cache_dir, resume=resume,
-                                progress=on_terminal, description=stage,
-                                stale_dir=stale_dir)
-                for r in res:
-                    result.results.append(r)
-                    timings[r.entity][stage] = r.seconds
-                    if r.status == "cached":
-                        cached[r.entity].append(stage)
-                    if r.status == "failed":
-                        first = r.error.splitlines()[0]
-                        result.failed[f"{stage}[{r.entity}]"] = first
-                        if stage not in INDEPENDENT_STAGES:
-                            alive.discard(r.entity)
-                            warnings[r.entity].append(f"stage {stage} failed: {first}")
-                    elif isinstance(r.value, dict):
-                        # a cone that failed while the others went on
-                        for cone, message in (r.value.get("errors") or {}).items():
-                            result.failed[f"{stage}[{r.entity}/{cone}]"] = message
-                            if r.status == "cached":
-                                log.error("%s[%s/%s] failed: %s", stage, r.entity, cone,
-                                          message)
-                        # stages run in workers: their warnings reach this log through
-                        # the result (a cached stage's too, so a resumed run says it again)
-                        for w in r.value.get("warnings", []):
-                            log.warning("site %s, stage %s: %s", r.entity, stage, w)
+            runner = TaskRunner(ex, cache_dir=cache_dir, resume=resume, stale_dir=stale_dir)
+            if on_terminal and not show_progress and len(nodes) >= 2:
+                from tqdm import tqdm
+
+                bar = tqdm(total=len(nodes), desc="tasks", unit="task", leave=False)
+            running: dict = {}
+            try:
+                _run_graph(nodes, by_label, runner, running, make_task, record,
+                           retire_skipped, bar)
+            except BaseException:
+                runner.cancel()             # what has not started is not started
+                raise
     except KeyboardInterrupt:
         result.interrupted = True
         log.error("interrupted (Ctrl-C) after %d task(s); the stages finished are kept: "
@@ -812,6 +939,8 @@ def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLik
         log.error("the run stopped: %s", error)
         raise
     finally:
+        if bar is not None:
+            bar.close()
         try:
             _write_provenance(out_dir, sites, result, timings, cached,
                               time.perf_counter() - t_start, previous, error)

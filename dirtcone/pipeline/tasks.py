@@ -199,6 +199,61 @@ def _outputs_of(task: Task, value: Any) -> list[Path]:
     return sorted({p for p in paths if p.is_file()})
 
 
+class TaskRunner:
+    """Start tasks on an executor one by one, as their inputs become ready (a pipeline's
+    chain), and finish them as they complete; :func:`run_tasks` runs a batch with it.
+
+    :meth:`start` returns a :class:`TaskResult` for a task that is current (``resume``) or
+    the future of its run; :meth:`finish` turns a completed future into its TaskResult
+    (the manifest written, the worker's log records logged here)."""
+
+    def __init__(self, executor: Executor, *, cache_dir: str | os.PathLike,
+                 resume: bool = True, stale_dir: str | os.PathLike | None = None):
+        self.executor = executor
+        self.cache_dir = Path(cache_dir)
+        self.cache_dir.mkdir(parents=True, exist_ok=True)
+        self.resume = resume
+        self.stale_dir = stale_dir
+        self._started: dict[Any, tuple[Task, dict[str, str], str]] = {}
+
+    def start(self, task: Task):
+        digests = task.input_digests()
+        key = task.key(digests)
+        if self.resume:
+            current, manifest = _is_current(task, key, self.cache_dir)
+            if current:
+                log.info("%s is current: skipped", task.label)
+                return TaskResult(task.stage, task.entity, "cached",
+                                  float(manifest.get("seconds", 0.0)), manifest.get("value"),
+                                  None, manifest.get("inputs_sha256", digests), key)
+        retire(task, self.cache_dir, self.stale_dir)
+        fut = self.executor.submit(_call, task.func, {**task.kwargs, **task.options},
+                                   os.getpid())
+        self._started[fut] = (task, digests, key)
+        return fut
+
+    def finish(self, fut) -> TaskResult:
+        task, digests, key = self._started.pop(fut)
+        status, value, error, seconds, records = fut.result()
+        for name, level, message in records:
+            logging.getLogger(name).log(level, "[worker] %s", message)
+        result = TaskResult(task.stage, task.entity, status, seconds, value, error, digests,
+                            key)
+        if status == "done":
+            write_json(_manifest_path(self.cache_dir, task), {
+                "key": key, "stage": task.stage, "entity": task.entity,
+                "seconds": seconds, "value": value, "inputs_sha256": digests,
+                "outputs": {str(p): sha256_file(p) for p in _outputs_of(task, value)}})
+            log.info("%s done in %.2f s", task.label, seconds)
+        else:
+            log.error("%s failed: %s", task.label, error)
+        return result
+
+    def cancel(self) -> None:
+        for fut in list(self._started):
+            fut.cancel()
+
+
 def run_tasks(tasks: Iterable[Task], executor: Executor, *, cache_dir: str | os.PathLike,
               resume: bool = True, stop_on_error: bool = False, progress: bool | None = None,
               description: str = "tasks", stale_dir: str | os.PathLike | None = None
@@ -209,27 +264,15 @@ def run_tasks(tasks: Iterable[Task], executor: Executor, *, cache_dir: str | os.
     tasks to run). ``stale_dir``: where the outputs of a task's previous run go before it
     runs again (None: they are deleted)."""
     tasks = list(tasks)
-    cache_dir = Path(cache_dir)
-    cache_dir.mkdir(parents=True, exist_ok=True)
+    runner = TaskRunner(executor, cache_dir=cache_dir, resume=resume, stale_dir=stale_dir)
     results: list[TaskResult | None] = [None] * len(tasks)
-    keys, digests = {}, {}
     futures = {}
     for i, task in enumerate(tasks):
-        digests[i] = task.input_digests()
-        key = task.key(digests[i])
-        keys[i] = key
-        if resume:
-            current, manifest = _is_current(task, key, cache_dir)
-            if current:
-                log.info("%s is current: skipped", task.label)
-                results[i] = TaskResult(task.stage, task.entity, "cached",
-                                        float(manifest.get("seconds", 0.0)),
-                                        manifest.get("value"), None,
-                                        manifest.get("inputs_sha256", digests[i]), key)
-                continue
-        retire(task, cache_dir, stale_dir)
-        futures[executor.submit(_call, task.func, {**task.kwargs, **task.options},
-                                os.getpid())] = i
+        started = runner.start(task)
+        if isinstance(started, TaskResult):
+            results[i] = started
+        else:
+            futures[started] = i
     show = (sys.stderr.isatty() if progress is None else progress) and len(futures) >= 2
     bar = None
     if show:
@@ -238,27 +281,14 @@ def run_tasks(tasks: Iterable[Task], executor: Executor, *, cache_dir: str | os.
     try:
         for fut in as_completed(futures):
             i = futures[fut]
-            task = tasks[i]
-            status, value, error, seconds, records = fut.result()
-            for name, level, message in records:
-                logging.getLogger(name).log(level, "[worker] %s", message)
-            results[i] = TaskResult(task.stage, task.entity, status, seconds, value, error,
-                                    digests[i], keys[i])
-            if status == "done":
-                write_json(_manifest_path(cache_dir, task), {
-                    "key": keys[i], "stage": task.stage, "entity": task.entity,
-                    "seconds": seconds, "value": value, "inputs_sha256": digests[i],
-                    "outputs": {str(p): sha256_file(p) for p in _outputs_of(task, value)}})
-                log.info("%s done in %.2f s", task.label, seconds)
-            else:
-                log.error("%s failed: %s", task.label, error)
-                if stop_on_error:
-                    raise DirtconeTaskError(f"{task.label} failed: {error.splitlines()[0]}")
+            results[i] = runner.finish(fut)
+            if results[i].status == "failed" and stop_on_error:
+                raise DirtconeTaskError(f"{tasks[i].label} failed: "
+                                        f"{results[i].error.splitlines()[0]}")
             if bar is not None:
                 bar.update(1)
     except BaseException:
-        for fut in futures:
-            fut.cancel()
+        runner.cancel()
         raise
     finally:
         if bar is not None:
