@@ -2,7 +2,9 @@
 
 Each site is a copy of the bundled sample site (sample_data/mer_de_glace) keeping every
 K-th frame (so the 12 days stay covered), under its own name. Prints one line per
-scheduler with the speed-up over serial, and the time of a resumed run with nothing to do.
+scheduler with the speed-up over serial, the time of a resumed run with nothing to do,
+and one site alone serial and with --workers 2 (a site's track and weather, and its cones,
+are separate tasks). Also prints the machine's load average before and after.
 
     python benchmarks/bench_pipeline.py [--sites 4] [--every 8]
 """
@@ -10,6 +12,7 @@ scheduler with the speed-up over serial, and the time of a resumed run with noth
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import shutil
 import tempfile
@@ -40,6 +43,7 @@ def main(argv=None):
     ap.add_argument("--sites", type=int, default=4)
     ap.add_argument("--every", type=int, default=8, help="keep every K-th frame")
     args = ap.parse_args(argv)
+    load0 = ", ".join(f"{x:.2f}" for x in os.getloadavg())
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         sites = [copy_site(tmp / f"s{i}", f"site-{i}", args.every) for i in range(args.sites)]
@@ -61,10 +65,21 @@ def main(argv=None):
             timed("Dask LocalCluster (2 workers)", out="dask",
                   scheduler=cluster.scheduler_address)
         timed("serial, --resume (all current)", out="serial", resume=True)
+        one = {}
+        for label, kw in (("1 site, serial", {}), ("1 site, --workers 2", {"workers": 2})):
+            t0 = time.perf_counter()
+            r = run_sites(sites[:1], tmp / label.replace(" ", "_").replace(",", ""),
+                          quiet=True, **kw)
+            one[label] = time.perf_counter() - t0
+            assert r.ok, r.failed
+    print(f"{os.cpu_count()} CPUs; load average before {load0}, after "
+          f"{', '.join(f'{x:.2f}' for x in os.getloadavg())}")
     print(f"{args.sites} sites x {n_frames} frames (every {args.every}th frame of the sample "
           f"site)")
     for k, v in times.items():
         print(f"  {k:32s} {v:7.2f} s   speed-up {times['serial'] / v:4.2f}x")
+    for k, v in one.items():
+        print(f"  {k:32s} {v:7.2f} s   speed-up {one['1 site, serial'] / v:4.2f}x")
 
 
 if __name__ == "__main__":

@@ -1,15 +1,15 @@
 """``dirtcone run``: one command from a site folder to a field report.
 
-Stages, each a task on one site (:mod:`dirtcone.pipeline.tasks`), run through a
+Tasks (:mod:`dirtcone.pipeline.tasks`), each a stage of one site or one cone, run through a
 ``concurrent.futures.Executor`` (serial, ``--workers N`` processes, or ``--scheduler``
-Dask), cached by a hash of their inputs and options so that ``--resume`` skips what is
-current:
+Dask), each submitted as soon as the tasks it needs have finished, cached by a hash of
+their inputs and options so that ``--resume`` skips what is current:
 
-field site: ``track`` (frames -> stabilisation.csv, tracks.csv, qa/) ->
-``weather`` (station log -> aws.nc) -> ``melt`` (melt model fitted to the tracked z_ice, or
-to a stake series -> melt_fit.json) -> ``cones`` (each cone's solar cone model with delta
-and <Phi~> from the melt fit, f fitted to the tracked H(z_ice), the uncertainty band ->
-cones.csv, cones_summary.json) -> ``report`` (report.html).
+field site: ``track`` (frames -> stabilisation.csv, tracks.csv, qa/) and ``weather``
+(station log -> aws.nc) -> ``melt`` (melt model fitted to the tracked z_ice, or to a stake
+series -> melt_fit.json) -> ``cone`` for each cone (its solar cone model with delta and
+<Phi~> from the melt fit, f fitted to its tracked H(z_ice), the uncertainty band) ->
+``cones`` (cones.csv, cones_summary.json) -> ``report`` (report.html).
 
 lab site: ``lab`` (theta, or the site's ``[model] fit``, fitted to measured H, e_t, z_ice)
 -> ``report``.
@@ -19,7 +19,9 @@ simulator -> simulation/sim.nc, summary.json, profiles.png), independent of the 
 data, so it runs (and may fail) on its own; the report shows it.
 
 A failing stage of one site is reported (in the log, the report and the return value)
-and the other sites go on; the later stages of that site are skipped.
+and the other sites go on; the later stages of that site are skipped and their earlier
+outputs moved aside (DIR/.dirtcone/stale/), so that the report shows nothing stale. A
+failing cone is reported as ``cones[SITE/CONE]`` and the site's other cones go on.
 """
 
 from __future__ import annotations
@@ -56,7 +58,8 @@ from dirtcone.pipeline.tracking_summary import summarize_tracks, tracking_warnin
 
 log = logging.getLogger(__name__)
 
-FIELD_STAGES = ("track", "weather", "melt", "cones", "simulate", "report")
+#: the stages of each kind of site (the graph: :func:`_site_nodes`)
+FIELD_STAGES = ("track", "weather", "melt", "cone", "cones", "simulate", "report")
 LAB_STAGES = ("lab", "simulate", "report")
 #: stages that do not need the site's earlier stages (they run even after a failure)
 INDEPENDENT_STAGES = ("simulate", "report")
@@ -514,7 +517,7 @@ SITE_OUTPUT_FILES = ("tracks.csv", "stabilization.csv", "point_quality.csv",
                      "picks_export.csv", "scale_check.csv", "picks_unused.csv",
                      "picks_validation.csv", "aws.nc", "melt_fit.json", "melt_fit.png",
                      "cones.csv", "cones_summary.json", "report.html")
-SITE_OUTPUT_DIRS = ("qa", "simulation")
+SITE_OUTPUT_DIRS = ("qa", "simulation", ".dirtcone")
 #: what the run writes at the top of DIR
 RUN_OUTPUT_FILES = ("provenance.json",)
 RUN_OUTPUT_DIRS = ("logs", ".dirtcone")
