@@ -86,6 +86,8 @@ def test_field_run_writes_every_output_with_its_contract(field_run):
     assert set(cones["cones"]) == {"cone-1", "cone-2"} and cones["errors"] == {}
     assert cones["from_melt_fit"]["delta_m"] == pytest.approx(
         0.73 / fit["h_eff_mean_W_m2K"]["value"])
+    # the 1D-heat evidence is computed (and cached) by the cones stage, not the report
+    assert all(0.5 < c["heat_2d_over_1d_centre"] < 1.5 for c in cones["cones"].values())
     summary_inputs = cones["provenance"]["inputs_sha256"]
     assert {Path(p).name for p in summary_inputs} == {"site.toml", "melt_fit.json",
                                                       "tracks.csv"}

@@ -272,3 +272,23 @@ def plot_cones(results: Sequence[ConeResult], path: str | os.PathLike) -> None:
     finally:
         plt.close(fig)
 
+
+def centre_flux_2d_over_1d(R0_m: float, e_t0_m: float, theta0_deg: float,
+                           delta_m: float) -> float | None:
+    """2D (cross-section) over 1D heat flux into the ice at the centre of a flat pile: the
+    evidence for the cone model's 1D conduction (Eqs. 2, 7, 8) that the report shows; None
+    when the 2D solve has no answer."""
+    import math
+
+    from dirtcone.model.dem.heat import HeatParams, solve_layer_heat
+
+    try:
+        hp = HeatParams(lambda_W_mK=delta_m * 10.0, h_eff_W_m2K=10.0, T_air_C=10.0)
+        x = np.linspace(-1.5 * R0_m, 1.5 * R0_m, 601)
+        top = np.clip(np.minimum(e_t0_m, (R0_m - np.abs(x)) *
+                                 math.tan(math.radians(theta0_deg))), 0.0, None)
+        sol = solve_layer_heat(x, np.zeros_like(x), top, hp, n_layers=24)
+    except DirtconeError:
+        return None
+    j_1d = hp.bare_flux_W_m2 / (1.0 + e_t0_m / delta_m)
+    return float(np.interp(0.0, sol.x_m, sol.j_c_W_m2) / j_1d)

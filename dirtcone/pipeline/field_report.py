@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dirtcone.pipeline.cone_job import centre_flux_2d_over_1d  # noqa: F401 (re-export)
 from dirtcone.pipeline.report import Figure, Section, Table, write_report
 from dirtcone.pipeline.site import SiteFile
 
@@ -313,8 +314,7 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
     for name, c in cones.items():
         p = c.get("params", {})
         if p.get("R0_m") and p.get("e_t0_m") and p.get("theta0_deg"):
-            ratio = centre_flux_2d_over_1d(p["R0_m"], p["e_t0_m"], p["theta0_deg"],
-                                           p["delta_m"])
+            ratio = c.get("heat_2d_over_1d_centre")     # computed by the cones stage
             heat_rows.append([name, round(p["e_t0_m"] / p["R0_m"], 3),
                               round(p["e_t0_m"] / p["delta_m"], 3),
                               None if ratio is None else round(ratio, 4)])
@@ -347,24 +347,6 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
         else (site.report.title or f"Lab report: {site.name}")
     return write_report(out / "report.html", sections, title=title, warnings=warnings,
                         errors=errors)
-
-
-def centre_flux_2d_over_1d(R0_m: float, e_t0_m: float, theta0_deg: float,
-                           delta_m: float) -> float | None:
-    """2D (cross-section) over 1D heat flux into the ice at the centre of a flat pile."""
-    from dirtcone.errors import DirtconeError
-    from dirtcone.model.dem.heat import HeatParams, solve_layer_heat
-
-    try:
-        hp = HeatParams(lambda_W_mK=delta_m * 10.0, h_eff_W_m2K=10.0, T_air_C=10.0)
-        x = np.linspace(-1.5 * R0_m, 1.5 * R0_m, 601)
-        top = np.clip(np.minimum(e_t0_m, (R0_m - np.abs(x)) *
-                                 math.tan(math.radians(theta0_deg))), 0.0, None)
-        sol = solve_layer_heat(x, np.zeros_like(x), top, hp, n_layers=24)
-    except DirtconeError:
-        return None
-    j_1d = hp.bare_flux_W_m2 / (1.0 + e_t0_m / delta_m)
-    return float(np.interp(0.0, sol.x_m, sol.j_c_W_m2) / j_1d)
 
 
 def _cm(v):

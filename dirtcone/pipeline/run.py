@@ -285,6 +285,15 @@ def _cone_advice(site: SiteFile, name: str) -> str:
     return text
 
 
+def _heat_evidence(p) -> float | None:
+    """The 2D/1D flux ratio at the centre of the initial pile (the report's "why 1D heat")."""
+    from dirtcone.pipeline.cone_job import centre_flux_2d_over_1d
+
+    if not (p.R0_m and p.e_t0_m and p.theta0_deg and p.delta_m):
+        return None
+    return centre_flux_2d_over_1d(p.R0_m, p.e_t0_m, p.theta0_deg, p.delta_m)
+
+
 def stage_cone(site_path: str, out: str, config: dict, cone: str, work: str) -> dict:
     """One cone's model with f fitted to its tracked H(z_ice), the band: ``work`` (JSON:
     the curve, the band, the summary), which the ``cones`` stage gathers."""
@@ -355,6 +364,7 @@ def stage_cone(site_path: str, out: str, config: dict, cone: str, work: str) -> 
             if fit_record is not None:
                 fit_record.setdefault("warnings", []).append(note)
     s = summary_of(ConeResult(cone, curve, band))
+    s["heat_2d_over_1d_centre"] = _heat_evidence(p)
     s["fit"] = fit_record
     s["band_sigmas"] = sig
     s["observed"] = {"n": int(z_obs.size), "z_ice_m": z_obs.tolist(), "H_m": H_obs.tolist()}
@@ -445,6 +455,7 @@ def stage_lab(site_path: str, out: str, config: dict) -> dict:
             if sig and site.model.band_samples else None)
     res = ConeResult(name, curve, band)
     s = summary_of(res)
+    s["heat_2d_over_1d_centre"] = _heat_evidence(p)
     s["fit"] = fitted.as_dict() if fitted else None
     s["band_sigmas"] = sig
     s["observed"] = {k: (None if v is None else v.tolist()) for k, v in obs.items()}
