@@ -147,6 +147,9 @@ def test_bad_options_leave_dir_and_its_provenance_alone(done, tmp_path):
     afile.write_text("x")
     with pytest.raises(ConfigError, match=r"--out .*afile is a file: give a folder"):
         run_sites([site], afile)
+    if Path("/proc/self").is_dir():                  # a folder that cannot be created
+        with pytest.raises(ConfigError, match=r"--out /proc/x/y: cannot create"):
+            run_sites([site], "/proc/x/y")
 
 
 def test_sites_sharing_a_name_are_named_by_file_and_a_repeated_file_runs_once(tmp_path):

@@ -871,7 +871,11 @@ def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLik
     refuse_overwriting_inputs(sites, out_of, out_dir)
     previous = _refuse_other_sites(out_dir, sites, force)
     for o in out_of.values():
-        o.mkdir(parents=True, exist_ok=True)
+        try:
+            o.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ConfigError(f"--out {out_dir}: cannot create {o} ({exc.strerror}): give "
+                              f"another folder") from None
     handler, log_path, saved_level = _start_log(out_dir)
     cache_dir, stale_dir = out_dir / ".dirtcone" / "cache", out_dir / ".dirtcone" / "stale"
     result = RunResult(out_dir, out_of)
