@@ -61,8 +61,6 @@ log = logging.getLogger(__name__)
 #: the stages of each kind of site (the graph: :func:`_site_nodes`)
 FIELD_STAGES = ("track", "weather", "melt", "cone", "cones", "simulate", "report")
 LAB_STAGES = ("lab", "simulate", "report")
-#: stages that do not need the site's earlier stages (they run even after a failure)
-INDEPENDENT_STAGES = ("simulate", "report")
 
 
 # ----------------------------------------------------------------------------- stages
@@ -1005,7 +1003,7 @@ def _write_provenance(out_dir, sites, result, timings, cached, wall_s, previous,
     write_json(out_dir / "provenance.json", {
         "software": "dirtcone", "version": __version__, "created_utc": now,
         "sites": {s.name: {"site_file": str(s.path), "kind": s.kind,
-                           "config": to_mapping_plain(s.data),
+                           "config": _plain_config(s.data),
                            "resolved_config": resolved[s.name],
                            "output": str(result.sites[s.name])} for s in sites},
         "inputs_sha256": inputs,
@@ -1024,7 +1022,7 @@ def _manifest_exists(out_dir: Path, stage: str, entity: str) -> bool:
     return (out_dir / ".dirtcone" / "cache" / f"{stage}-{safe}.json").is_file()
 
 
-def to_mapping_plain(data) -> dict:
+def _plain_config(data) -> dict:
     from dirtcone.config import to_mapping
 
     return to_mapping(dict(data))
