@@ -146,13 +146,23 @@ def compute_cones(entries: Sequence[ConeEntry], *, band_samples: int = 400,
     return results
 
 
-def write_curves_csv(results: Sequence[ConeResult], path: str | os.PathLike) -> None:
-    multi = len(results) > 1
+def write_curves_csv(results: Sequence[ConeResult], path: str | os.PathLike, *,
+                     header_lines: Sequence[str] = (), cone_column: bool | None = None
+                     ) -> None:
+    """Write the curves to ``path`` atomically (a temporary file renamed when complete).
+
+    ``header_lines``: ``# ...`` provenance lines written first; ``cone_column``: always
+    (True) or never (False) a ``cone`` column (None: only for several cones)."""
+    from dirtcone.io import atomic_write
+
+    multi = len(results) > 1 if cone_column is None else cone_column
     with_band = any(r.band is not None for r in results)
     header = list(CSV_COLUMNS) + (["cone"] if multi else [])
     if with_band:
         header += ["H_lower_m", "H_upper_m"]
-    with open(path, "w", newline="", encoding="utf-8") as fh:
+    with atomic_write(path, newline="", encoding="utf-8") as fh:
+        for line in header_lines:
+            fh.write(line.rstrip("\n") + "\n")
         w = csv.writer(fh)
         w.writerow(header)
         for r in results:
@@ -262,3 +272,23 @@ def plot_cones(results: Sequence[ConeResult], path: str | os.PathLike) -> None:
     finally:
         plt.close(fig)
 
+
+def centre_flux_2d_over_1d(R0_m: float, e_t0_m: float, theta0_deg: float,
+                           delta_m: float) -> float | None:
+    """2D (cross-section) over 1D heat flux into the ice at the centre of a flat pile: the
+    evidence for the cone model's 1D conduction (Eqs. 2, 7, 8) that the report shows; None
+    when the 2D solve has no answer."""
+    import math
+
+    from dirtcone.model.dem.heat import HeatParams, solve_layer_heat
+
+    try:
+        hp = HeatParams(lambda_W_mK=delta_m * 10.0, h_eff_W_m2K=10.0, T_air_C=10.0)
+        x = np.linspace(-1.5 * R0_m, 1.5 * R0_m, 601)
+        top = np.clip(np.minimum(e_t0_m, (R0_m - np.abs(x)) *
+                                 math.tan(math.radians(theta0_deg))), 0.0, None)
+        sol = solve_layer_heat(x, np.zeros_like(x), top, hp, n_layers=24)
+    except DirtconeError:
+        return None
+    j_1d = hp.bare_flux_W_m2 / (1.0 + e_t0_m / delta_m)
+    return float(np.interp(0.0, sol.x_m, sol.j_c_W_m2) / j_1d)

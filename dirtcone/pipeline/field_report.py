@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dirtcone.pipeline.cone_job import centre_flux_2d_over_1d  # noqa: F401 (re-export)
 from dirtcone.pipeline.report import Figure, Section, Table, write_report
 from dirtcone.pipeline.site import SiteFile
 
@@ -48,7 +49,7 @@ def _cones_figure(cones: dict, curves_csv: Path, lab: bool) -> Figure:
     import pandas as pd
 
     plt = _plt()
-    df = pd.read_csv(curves_csv)
+    df = pd.read_csv(curves_csv, comment="#")
     names = list(cones)
     fig, axes = plt.subplots(1, 2 if lab else len(names), figsize=(
         10 if lab else 4.2 * len(names), 3.8), squeeze=False, constrained_layout=True)
@@ -340,8 +341,7 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
     for name, c in cones.items():
         p = c.get("params", {})
         if p.get("R0_m") and p.get("e_t0_m") and p.get("theta0_deg"):
-            ratio = centre_flux_2d_over_1d(p["R0_m"], p["e_t0_m"], p["theta0_deg"],
-                                           p["delta_m"])
+            ratio = c.get("heat_2d_over_1d_centre")     # computed by the cones stage
             heat_rows.append([name, round(p["e_t0_m"] / p["R0_m"], 3),
                               round(p["e_t0_m"] / p["delta_m"], 3),
                               None if ratio is None else round(ratio, 4)])
@@ -356,10 +356,17 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
                                 heat_rows))
     if why.text or why.tables:
         sections.append(why)
-    timing_rows = [[k, v] for k, v in run_info.get("timings_s", {}).items()]
-    sections.append(Section("Time spent", tables=[Table(["stage", "seconds"], timing_rows)],
-                            text=[f"dirtcone {run_info.get('version', '')}; log: "
-                                  f"{run_info.get('log', '')}."]))
+    cached = set(run_info.get("cached", []))
+    timings = run_info.get("timings_s", {})
+    timing_rows = [[k, f"{v:.2f}" + (" (cached)" if k in cached else "")]
+                   for k, v in timings.items()]
+    if timings:
+        timing_rows.append(["total before the report", f"{sum(timings.values()):.2f}"])
+    sections.append(Section("Time spent", tables=[Table(
+        ["stage", "seconds"], timing_rows,
+        caption="(cached): current from an earlier run (--resume), which took that long; "
+                "the report itself is rebuilt on every run")],
+        text=[f"dirtcone {run_info.get('version', '')}; log: {run_info.get('log', '')}."]))
     for s in sections:
         warnings.extend(s.warnings)
     warnings.extend(summary.get("notes", []))
@@ -367,24 +374,6 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
         else (site.report.title or f"Lab report: {site.name}")
     return write_report(out / "report.html", sections, title=title, warnings=warnings,
                         errors=errors)
-
-
-def centre_flux_2d_over_1d(R0_m: float, e_t0_m: float, theta0_deg: float,
-                           delta_m: float) -> float | None:
-    """2D (cross-section) over 1D heat flux into the ice at the centre of a flat pile."""
-    from dirtcone.errors import DirtconeError
-    from dirtcone.model.dem.heat import HeatParams, solve_layer_heat
-
-    try:
-        hp = HeatParams(lambda_W_mK=delta_m * 10.0, h_eff_W_m2K=10.0, T_air_C=10.0)
-        x = np.linspace(-1.5 * R0_m, 1.5 * R0_m, 601)
-        top = np.clip(np.minimum(e_t0_m, (R0_m - np.abs(x)) *
-                                 math.tan(math.radians(theta0_deg))), 0.0, None)
-        sol = solve_layer_heat(x, np.zeros_like(x), top, hp, n_layers=24)
-    except DirtconeError:
-        return None
-    j_1d = hp.bare_flux_W_m2 / (1.0 + e_t0_m / delta_m)
-    return float(np.interp(0.0, sol.x_m, sol.j_c_W_m2) / j_1d)
 
 
 def _cm(v):
