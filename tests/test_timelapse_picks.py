@@ -46,3 +46,21 @@ def test_bad_picks_name_the_line(tmp_path, text, message):
     path.write_text(text)
     with pytest.raises(InputDataError, match=message):
         read_picks(path, cones=("cone-1",))
+
+
+def test_track_refuses_to_overwrite_the_picks_it_reads(tmp_path, capsys):
+    import shutil
+    from pathlib import Path
+
+    from dirtcone.cli import main
+
+    demo = Path(__file__).resolve().parents[1] / "sample_data" / "timelapse_demo"
+    shutil.copytree(demo, tmp_path / "site")
+    out = tmp_path / "site" / "out"
+    out.mkdir()
+    picks = out / "picks_export.csv"
+    picks.write_text("frame,cone,point,x_px,y_px\n")
+    rc = main(["track", str(tmp_path / "site" / "site.toml"), "--out", str(out),
+               "--picks", str(picks)])
+    assert rc == 2 and "is the picks_export.csv this run writes" in capsys.readouterr().err
+    assert picks.read_text() == "frame,cone,point,x_px,y_px\n"

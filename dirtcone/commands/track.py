@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
+from dirtcone.errors import ConfigError
 from dirtcone.timelapse.process import run_track
 from dirtcone.timelapse.site import load_timelapse_site
 
@@ -29,6 +31,10 @@ def register(subparsers) -> None:
 def main(args) -> int:
     site = load_timelapse_site(args.site)
     picks = args.picks if args.picks is not None else site.picks_path
+    if picks is not None and Path(picks).resolve() == (Path(args.out) /
+                                                        "picks_export.csv").resolve():
+        raise ConfigError(f"the picks file {picks} is the picks_export.csv this run writes: "
+                          f"copy it next to the site file, correct the copy and name that")
     mode = args.picks_mode or site.camera.picks_mode
     paths = run_track(site, args.out, picks=picks, picks_mode=mode,
                       command=" ".join(["dirtcone", *sys.argv[1:]]))
