@@ -162,27 +162,56 @@ def edge_offsets(profiles: np.ndarray, s: np.ndarray, min_step: float) -> np.nda
     return out
 
 
+def _tls(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centroid, unit direction and unit normal of the total-least-squares line through
+    ``points`` (n, 2): the principal axis of their 2x2 scatter matrix, in closed form
+    (the same line as an SVD of the centred points, without its cost)."""
+    c = points.mean(axis=0)
+    d = points - c
+    sxx, syy, sxy = float(d[:, 0] @ d[:, 0]), float(d[:, 1] @ d[:, 1]), float(d[:, 0] @ d[:, 1])
+    theta = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
+    direction = np.array([math.cos(theta), math.sin(theta)])
+    return c, direction, np.array([-direction[1], direction[0]])
+
+
+def _median(values: np.ndarray) -> float:
+    """The median of a 1-D array (``np.median`` without its overhead on short arrays)."""
+    n = len(values)
+    half = n // 2
+    if n % 2:
+        return float(np.partition(values, half)[half])
+    part = np.partition(values, (half - 1, half))
+    return 0.5 * float(part[half - 1] + part[half])
+
+
 def fit_line(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, int]:
     """Total-least-squares line through ``points`` (n, 2): (centroid, unit direction,
     RMS distance of the kept points [px], number kept), after one pass that drops points
     farther than 3 robust sigmas (at least 0.3 px) from the first fit."""
     keep = np.ones(len(points), bool)
     for _ in range(2):
-        p = points[keep]
-        c = p.mean(axis=0)
-        _, _, vt = np.linalg.svd(p - c, full_matrices=False)
-        normal = vt[1]
-        res = (points - c) @ normal
-        sigma = 1.4826 * np.median(np.abs(res[keep]))
-        keep = np.abs(res) <= max(3.0 * sigma, 0.3)
+        c, _, normal = _tls(points[keep])
+        res = np.abs((points - c) @ normal)
+        sigma = 1.4826 * _median(res[keep])
+        keep = res <= max(3.0 * sigma, 0.3)
         if keep.sum() < 2:
             keep[:] = True
             break
     p = points[keep]
-    c = p.mean(axis=0)
-    _, _, vt = np.linalg.svd(p - c, full_matrices=False)
-    rms = float(np.sqrt(np.mean(((p - c) @ vt[1]) ** 2)))
-    return c, vt[0], rms, int(keep.sum())
+    c, direction, normal = _tls(p)
+    rms = float(np.sqrt(np.mean(((p - c) @ normal) ** 2)))
+    return c, direction, rms, int(keep.sum())
+
+
+def fill_holes(mask: np.ndarray) -> np.ndarray:
+    """``mask`` (bool) with its holes filled: every pixel not reached from outside the
+    image through 4-connected background (as ``scipy.ndimage.binary_fill_holes`` with
+    its default structure), by one flood fill."""
+    h, w = mask.shape
+    padded = np.zeros((h + 2, w + 2), np.uint8)
+    padded[1:-1, 1:-1] = mask
+    cv2.floodFill(padded, None, (0, 0), 2, flags=4)
+    return padded[1:-1, 1:-1] != 2
 
 
 def intersect(c1, d1, c2, d2) -> np.ndarray | None:
@@ -321,7 +350,7 @@ def measure_silhouette(window: np.ndarray, expected_top: Point, expected_left: P
     label = int(np.argmax(overlap))
     if overlap[label] == 0:
         return _failed("no_silhouette (no dark pile where the cone is expected)", contrast)
-    comp = ndimage.binary_fill_holes(labels == label)
+    comp = fill_holes(labels == label)
     ys, xs = np.nonzero(comp)
     h, w = comp.shape
     if ys.min() == 0 or xs.min() == 0 or ys.max() == h - 1 or xs.max() == w - 1:

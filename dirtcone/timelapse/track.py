@@ -67,6 +67,8 @@ class TrackingOptions:
     min_peak: float = 0.6
     max_peak_ratio: float = 0.92
     max_fb_error_px: float = 0.5
+    ecc_max_iterations: int = 60  # ECC stops after so many iterations ...
+    ecc_eps: float = 1e-4         # ... or when the correlation changes by less than this
     max_shape_change: float = 0.35
     refresh_stretch: float = 0.12
     silhouette: str = "auto"
@@ -82,6 +84,8 @@ class TrackingOptions:
                 "must satisfy 0 < min_peak < refresh_peak <= 1")
         require(self.template_fraction > 0 and self.search_fraction > 0, "template_fraction",
                 "template_fraction and search_fraction must be positive")
+        require(self.ecc_max_iterations >= 1, "ecc_max_iterations", "must be at least 1")
+        require(self.ecc_eps > 0, "ecc_eps", "must be positive")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -157,24 +161,28 @@ class PointTracker:
         x, y, peak = subpixel_peak(score)
         return score, x, y, peak
 
-    def _refine(self, window, template, x, y):
+    def _refine(self, window, template, x, y, linear=None):
         """Sub-pixel position of the template's centre in ``window`` (window pixels) by
-        ECC with an affine warp about the initial match (x, y = template's top-left):
-        the affine part absorbs a slow change of the cone's shape (a steeper flank, a
-        stretch), the centre's image gives the point. Returns (cx, cy, rho, stretch) or
-        None when ECC does not converge."""
-        warp = np.array([[1.0, 0.0, x], [0.0, 1.0, y]], np.float32)
+        ECC with an affine warp about the initial match (x, y = template's top-left;
+        ``linear``: the warp's initial 2x2 part, default the identity): the affine part
+        absorbs a slow change of the cone's shape (a steeper flank, a stretch), the
+        centre's image gives the point. Returns (cx, cy, rho, stretch, warp) or None
+        when ECC does not converge."""
+        warp = np.empty((2, 3), np.float32)
+        warp[:, :2] = np.eye(2) if linear is None else linear
+        warp[:, 2] = x, y
+        o = self.options
         try:
             rho, warp = cv2.findTransformECC(template, window, warp, cv2.MOTION_AFFINE,
                                              (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT,
-                                              60, 1e-5), None, 1)
+                                              o.ecc_max_iterations, o.ecc_eps), None, 1)
         except cv2.error:
             return None
         c = float(self.th)
         cx = warp[0, 0] * c + warp[0, 1] * c + warp[0, 2]
         cy = warp[1, 0] * c + warp[1, 1] * c + warp[1, 2]
         stretch = float(np.abs(warp[:, :2] - np.eye(2)).max())
-        return float(cx), float(cy), float(rho), stretch
+        return float(cx), float(cy), float(rho), stretch, warp
 
     @staticmethod
     def _peak_ratio(score, x, y, peak, exclude_px):
@@ -220,14 +228,20 @@ class PointTracker:
         if best is None:
             return PointResult(math.nan, math.nan, math.nan, math.nan, math.nan,
                                "refine_failed (ECC did not converge)")
-        _, key, score, sx, sy, ncc_peak, (cx, cy, rho, stretch) = best
+        _, key, score, sx, sy, ncc_peak, (cx, cy, rho, stretch, warp) = best
         ratio = self._peak_ratio(score, sx, sy, ncc_peak, max(2, half_tpl // 2))
         x, y = x0 + cx, y0 + cy
         # Forward-backward: this frame's template at the found point, refined back into
-        # the key's own frame, must return to the key's position.
+        # the key's own frame, must return to the key's position. It starts there, with
+        # the inverse of the forward warp's shape (what a consistent match gives back:
+        # fewer ECC iterations than from no shape change, the same end point).
         back_tpl = cv2.getRectSubPix(win, (2 * half_tpl + 1,) * 2, (cx, cy))
-        bsx, bsy = key.x - key.x0 - half_tpl, key.y - key.y0 - half_tpl
-        back = self._refine(key.window, back_tpl, bsx, bsy)
+        try:
+            inverse = np.linalg.inv(warp[:, :2].astype(np.float64))
+        except np.linalg.LinAlgError:
+            inverse = np.eye(2)
+        start = (key.x - key.x0, key.y - key.y0) - inverse @ (half_tpl, half_tpl)
+        back = self._refine(key.window, back_tpl, *start, linear=inverse)
         fb = (math.inf if back is None else
               math.hypot(key.x0 + back[0] - key.x, key.y0 + back[1] - key.y))
         peak = rho  # the correlation after the affine refinement
