@@ -281,3 +281,46 @@ def test_large_cone_is_measured_in_a_reduced_window():
     assert res["top"].y_px == pytest.approx(apex[1], abs=0.15)
     for p, true in (("left_base", left), ("right_base", right)):
         assert res[p].y_px == pytest.approx(true[1], abs=0.5)
+
+
+def _fit_line_svd(points):
+    """fit_line as it was written first (SVDs, np.median): the reference."""
+    keep = np.ones(len(points), bool)
+    for _ in range(2):
+        p = points[keep]
+        c = p.mean(axis=0)
+        _, _, vt = np.linalg.svd(p - c, full_matrices=False)
+        res = (points - c) @ vt[1]
+        sigma = 1.4826 * np.median(np.abs(res[keep]))
+        keep = np.abs(res) <= max(3.0 * sigma, 0.3)
+        if keep.sum() < 2:
+            keep[:] = True
+            break
+    p = points[keep]
+    c = p.mean(axis=0)
+    _, _, vt = np.linalg.svd(p - c, full_matrices=False)
+    return c, vt[0], float(np.sqrt(np.mean(((p - c) @ vt[1]) ** 2))), int(keep.sum())
+
+
+def test_closed_form_line_fit_and_hole_filling_match_their_references():
+    from scipy import ndimage
+
+    from dirtcone.timelapse.apex import fill_holes, fit_line
+
+    rng = np.random.default_rng(4)
+    for i in range(300):
+        n = int(rng.integers(6, 80))
+        angle = rng.uniform(0, np.pi)
+        t = rng.uniform(-30, 30, n)
+        pts = np.c_[t * np.cos(angle), t * np.sin(angle)] + rng.normal(0, 0.2, (n, 2))
+        if i % 3 == 0:
+            pts[:3] += rng.normal(0, 5, (3, 2))  # outliers for the second pass
+        c, d, rms, kept = fit_line(pts)
+        c_ref, d_ref, rms_ref, kept_ref = _fit_line_svd(pts)
+        assert kept == kept_ref
+        assert c == pytest.approx(c_ref, abs=1e-9)
+        assert abs(abs(float(d @ d_ref)) - 1.0) < 1e-9  # the same line, either sense
+        assert rms == pytest.approx(rms_ref, abs=1e-9)
+    for _ in range(100):
+        mask = rng.random((40, 50)) < rng.uniform(0.2, 0.8)
+        assert (fill_holes(mask) == ndimage.binary_fill_holes(mask)).all()

@@ -53,3 +53,40 @@ def test_window_sizes_follow_the_object_within_bounds():
     assert window_sizes_px(1e4, o, template_fraction=0.16, search_fraction=0.12) == (
         o.max_template_half_px, o.max_search_px)
     assert window_sizes_px(400.0, o, template_fraction=0.04, search_fraction=None) == (16, 16)
+
+
+@pytest.mark.parametrize("scale", [0.6, 1.6])
+def test_bad_match_is_flagged_by_the_forward_backward_check(texture, scale):
+    # The scene around the point magnified or shrunk: the template no longer fits, and
+    # this frame's template refined back into the reference does not return.
+    frame = cv2.warpAffine(texture, cv2.getRotationMatrix2D((160.0, 120.0), 0.0, scale),
+                           texture.shape[::-1])
+    result = _tracker(texture, 160.0, 120.0).update(frame, np.eye(3))
+    assert "forward_backward" in result.flag
+    assert result.fb_error_px > TrackingOptions().max_fb_error_px
+    assert np.isnan(result.x_px) and np.isnan(result.y_px)
+
+
+def test_looser_ecc_termination_keeps_the_sub_pixel_position(texture):
+    # A known sub-pixel shift: the default stop (correlation change 1e-4) lands where
+    # the old, tighter one (1e-5) does, and on the truth.
+    shift = np.float32([[1.0, 0.0, 0.37], [0.0, 1.0, -0.61]])
+    frame = cv2.warpAffine(texture, shift, texture.shape[::-1], flags=cv2.INTER_CUBIC)
+    found = {}
+    for eps in (1e-5, 1e-4):
+        o = TrackingOptions(ecc_eps=eps)
+        r = PointTracker(texture, 160.0, 120.0, template_half_px=12, search_px=10,
+                         options=o).update(frame, np.eye(3))
+        assert r.ok
+        found[eps] = (r.x_px, r.y_px)
+    assert found[1e-4] == pytest.approx(found[1e-5], abs=0.01)
+    assert found[1e-4] == pytest.approx((160.37, 119.39), abs=0.05)
+
+
+def test_ecc_termination_options_are_checked():
+    from dirtcone.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="ecc_eps"):
+        TrackingOptions(ecc_eps=0.0)
+    with pytest.raises(ConfigError, match="ecc_max_iterations"):
+        TrackingOptions(ecc_max_iterations=0)

@@ -161,16 +161,15 @@ class PointTracker:
         x, y, peak = subpixel_peak(score)
         return score, x, y, peak
 
-    def _refine(self, window, template, x, y, linear=None):
+    def _refine(self, window, template, x, y):
         """Sub-pixel position of the template's centre in ``window`` (window pixels) by
-        ECC with an affine warp about the initial match (x, y = template's top-left;
-        ``linear``: the warp's initial 2x2 part, default the identity): the affine part
-        absorbs a slow change of the cone's shape (a steeper flank, a stretch), the
-        centre's image gives the point. Returns (cx, cy, rho, stretch, warp) or None
-        when ECC does not converge."""
-        warp = np.empty((2, 3), np.float32)
-        warp[:, :2] = np.eye(2) if linear is None else linear
-        warp[:, 2] = x, y
+        ECC with an affine warp about the initial match (x, y = template's top-left):
+        the affine part absorbs a slow change of the cone's shape (a steeper flank, a
+        stretch), the centre's image gives the point. Returns (cx, cy, rho, stretch) or
+        None when ECC does not converge. ECC stops when the correlation changes by less
+        than ``ecc_eps`` (1e-4: 3-6 iterations here; 1e-5 took 4-11 for the same point
+        within 0.002 px)."""
+        warp = np.array([[1.0, 0.0, x], [0.0, 1.0, y]], np.float32)
         o = self.options
         try:
             rho, warp = cv2.findTransformECC(template, window, warp, cv2.MOTION_AFFINE,
@@ -182,7 +181,7 @@ class PointTracker:
         cx = warp[0, 0] * c + warp[0, 1] * c + warp[0, 2]
         cy = warp[1, 0] * c + warp[1, 1] * c + warp[1, 2]
         stretch = float(np.abs(warp[:, :2] - np.eye(2)).max())
-        return float(cx), float(cy), float(rho), stretch, warp
+        return float(cx), float(cy), float(rho), stretch
 
     @staticmethod
     def _peak_ratio(score, x, y, peak, exclude_px):
@@ -228,20 +227,17 @@ class PointTracker:
         if best is None:
             return PointResult(math.nan, math.nan, math.nan, math.nan, math.nan,
                                "refine_failed (ECC did not converge)")
-        _, key, score, sx, sy, ncc_peak, (cx, cy, rho, stretch, warp) = best
+        _, key, score, sx, sy, ncc_peak, (cx, cy, rho, stretch) = best
         ratio = self._peak_ratio(score, sx, sy, ncc_peak, max(2, half_tpl // 2))
         x, y = x0 + cx, y0 + cy
         # Forward-backward: this frame's template at the found point, refined back into
-        # the key's own frame, must return to the key's position. It starts there, with
-        # the inverse of the forward warp's shape (what a consistent match gives back:
-        # fewer ECC iterations than from no shape change, the same end point).
+        # the key's own frame, must return to the key's position. It starts there with
+        # no change of shape, independently of the forward warp (starting from that
+        # warp's inverse saves ECC iterations but lets a bad forward fit confirm itself:
+        # 0.07-0.6 px where this start gives 2-3 px, see docs/timelapse.md).
         back_tpl = cv2.getRectSubPix(win, (2 * half_tpl + 1,) * 2, (cx, cy))
-        try:
-            inverse = np.linalg.inv(warp[:, :2].astype(np.float64))
-        except np.linalg.LinAlgError:
-            inverse = np.eye(2)
-        start = (key.x - key.x0, key.y - key.y0) - inverse @ (half_tpl, half_tpl)
-        back = self._refine(key.window, back_tpl, *start, linear=inverse)
+        back = self._refine(key.window, back_tpl, key.x - key.x0 - half_tpl,
+                            key.y - key.y0 - half_tpl)
         fb = (math.inf if back is None else
               math.hypot(key.x0 + back[0] - key.x, key.y0 + back[1] - key.y))
         peak = rho  # the correlation after the affine refinement
