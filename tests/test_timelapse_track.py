@@ -68,19 +68,20 @@ def test_bad_match_is_flagged_by_the_forward_backward_check(texture, scale):
 
 
 def test_looser_ecc_termination_keeps_the_sub_pixel_position(texture):
-    # A known sub-pixel shift: the default stop (correlation change 1e-4) lands where
+    # A known sub-pixel shift: the default stop (correlation change 1e-3) lands where
     # the old, tighter one (1e-5) does, and on the truth.
+    default = TrackingOptions().ecc_eps
     shift = np.float32([[1.0, 0.0, 0.37], [0.0, 1.0, -0.61]])
     frame = cv2.warpAffine(texture, shift, texture.shape[::-1], flags=cv2.INTER_CUBIC)
     found = {}
-    for eps in (1e-5, 1e-4):
-        o = TrackingOptions(ecc_eps=eps)
+    for eps in (1e-5, default):
+        o = TrackingOptions(ecc_eps=eps, fb_ecc_eps=min(eps, 1e-4))
         r = PointTracker(texture, 160.0, 120.0, template_half_px=12, search_px=10,
                          options=o).update(frame, np.eye(3))
         assert r.ok
         found[eps] = (r.x_px, r.y_px)
-    assert found[1e-4] == pytest.approx(found[1e-5], abs=0.01)
-    assert found[1e-4] == pytest.approx((160.37, 119.39), abs=0.05)
+    assert found[default] == pytest.approx(found[1e-5], abs=0.01)
+    assert found[default] == pytest.approx((160.37, 119.39), abs=0.05)
 
 
 def test_ecc_termination_options_are_checked():
@@ -88,5 +89,7 @@ def test_ecc_termination_options_are_checked():
 
     with pytest.raises(ConfigError, match="ecc_eps"):
         TrackingOptions(ecc_eps=0.0)
+    with pytest.raises(ConfigError, match="fb_ecc_eps"):
+        TrackingOptions(fb_ecc_eps=-1e-4)
     with pytest.raises(ConfigError, match="ecc_max_iterations"):
         TrackingOptions(ecc_max_iterations=0)

@@ -68,7 +68,8 @@ class TrackingOptions:
     max_peak_ratio: float = 0.92
     max_fb_error_px: float = 0.5
     ecc_max_iterations: int = 60  # ECC stops after so many iterations ...
-    ecc_eps: float = 1e-4         # ... or when the correlation changes by less than this
+    ecc_eps: float = 1e-3         # ... or when the correlation changes by less than this
+    fb_ecc_eps: float = 1e-4      # the same for the forward-backward check's ECC
     max_shape_change: float = 0.35
     refresh_stretch: float = 0.12
     silhouette: str = "auto"
@@ -85,7 +86,8 @@ class TrackingOptions:
         require(self.template_fraction > 0 and self.search_fraction > 0, "template_fraction",
                 "template_fraction and search_fraction must be positive")
         require(self.ecc_max_iterations >= 1, "ecc_max_iterations", "must be at least 1")
-        require(self.ecc_eps > 0, "ecc_eps", "must be positive")
+        require(self.ecc_eps > 0 and self.fb_ecc_eps > 0, "ecc_eps",
+                "ecc_eps and fb_ecc_eps must be positive")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -161,20 +163,21 @@ class PointTracker:
         x, y, peak = subpixel_peak(score)
         return score, x, y, peak
 
-    def _refine(self, window, template, x, y):
+    def _refine(self, window, template, x, y, eps=None):
         """Sub-pixel position of the template's centre in ``window`` (window pixels) by
         ECC with an affine warp about the initial match (x, y = template's top-left):
         the affine part absorbs a slow change of the cone's shape (a steeper flank, a
         stretch), the centre's image gives the point. Returns (cx, cy, rho, stretch) or
         None when ECC does not converge. ECC stops when the correlation changes by less
-        than ``ecc_eps`` (1e-4: 3-6 iterations here; 1e-5 took 4-11 for the same point
-        within 0.002 px)."""
+        than ``eps`` (default ``ecc_eps``, 1e-3: 3-5 iterations on the benchmark's
+        points where 1e-5 took 4-11, for positions within 0.002 px)."""
         warp = np.array([[1.0, 0.0, x], [0.0, 1.0, y]], np.float32)
         o = self.options
         try:
             rho, warp = cv2.findTransformECC(template, window, warp, cv2.MOTION_AFFINE,
                                              (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT,
-                                              o.ecc_max_iterations, o.ecc_eps), None, 1)
+                                              o.ecc_max_iterations,
+                                              o.ecc_eps if eps is None else eps), None, 1)
         except cv2.error:
             return None
         c = float(self.th)
@@ -237,7 +240,7 @@ class PointTracker:
         # 0.07-0.6 px where this start gives 2-3 px, see docs/timelapse.md).
         back_tpl = cv2.getRectSubPix(win, (2 * half_tpl + 1,) * 2, (cx, cy))
         back = self._refine(key.window, back_tpl, key.x - key.x0 - half_tpl,
-                            key.y - key.y0 - half_tpl)
+                            key.y - key.y0 - half_tpl, eps=self.options.fb_ecc_eps)
         fb = (math.inf if back is None else
               math.hypot(key.x0 + back[0] - key.x, key.y0 + back[1] - key.y))
         peak = rho  # the correlation after the affine refinement
