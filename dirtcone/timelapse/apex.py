@@ -223,9 +223,9 @@ def intersect(c1, d1, c2, d2) -> np.ndarray | None:
     return np.asarray(c1) + t * np.asarray(d1)
 
 
-def _flank_points(image, apex, foot, inside, options, min_step, span):
-    """Sub-pixel edge points of the flank from ``apex`` to ``foot`` [window px], between
-    the fractions ``span`` of the way."""
+def _flank_samples(apex, foot, inside, options, span):
+    """Where the flank from ``apex`` to ``foot`` [window px] is sampled, between the
+    fractions ``span`` of the way, and its outward normals: (points, normals)."""
     apex, foot = np.asarray(apex, float), np.asarray(foot, float)
     length = float(np.hypot(*(foot - apex)))
     d = (foot - apex) / max(length, 1e-9)
@@ -241,16 +241,12 @@ def _flank_points(image, apex, foot, inside, options, min_step, span):
     if -n[1] > 1e-6:
         depth = (max(apex[1], foot[1]) - pts[:, 1]) / -n[1]
         pts = pts[depth >= options.min_depth_px]
-    s, prof = _profiles(image, pts, np.repeat(n[None, :], len(pts), axis=0),
-                        options.profile_half_px)
-    off = edge_offsets(prof, s, min_step)
-    good = np.isfinite(off)
-    return pts[good] + off[good, None] * n[None, :]
+    return pts, np.repeat(n[None, :], len(pts), axis=0)
 
 
-def _base_points(image, apex, left, right, options, min_step):
-    """Sub-pixel points of the pile's lower edge between its two base corners, where
-    the pile above is at least ``min_depth_px`` thick."""
+def _base_samples(apex, left, right, options):
+    """Where the pile's lower edge is sampled between its two base corners (where the
+    pile above is at least ``min_depth_px`` thick), normals downwards: (points, normals)."""
     apex, left, right = (np.asarray(p, float) for p in (apex, left, right))
     width = float(right[0] - left[0])
     count = min(96, max(6, int(width * (options.base_to - options.base_from))))
@@ -258,11 +254,25 @@ def _base_points(image, apex, left, right, options, min_step):
     pts = left[None, :] + t[:, None] * (right - left)[None, :]
     flank_y = np.interp(pts[:, 0], [left[0], apex[0], right[0]], [left[1], apex[1], right[1]])
     pts = pts[pts[:, 1] - flank_y >= options.min_depth_px]
-    normals = np.repeat(np.array([[0.0, 1.0]]), len(pts), axis=0)  # downwards, onto ice
+    return pts, np.repeat(np.array([[0.0, 1.0]]), len(pts), axis=0)  # onto the ice
+
+
+def _edge_points(image, samples, options, min_step) -> list[np.ndarray]:
+    """Sub-pixel edge points along each set of (points, normals) [window px]: the
+    profiles of all sets sampled in one call, each point moved along its normal to
+    where its profile rises most steeply (points without a clear edge dropped)."""
+    pts = np.concatenate([p for p, _ in samples])
+    normals = np.concatenate([n for _, n in samples])
     s, prof = _profiles(image, pts, normals, options.profile_half_px)
     off = edge_offsets(prof, s, min_step)
     good = np.isfinite(off)
-    return pts[good] + off[good, None] * normals[good]
+    moved = pts + np.where(good, off, 0.0)[:, None] * normals
+    out, start = [], 0
+    for p, _ in samples:
+        stop = start + len(p)
+        out.append(moved[start:stop][good[start:stop]])
+        start = stop
+    return out
 
 
 def _topmost(image, apex, base_y, dark, bright, half_px):
@@ -289,12 +299,14 @@ def _fit_outline(img, apex, left, right, inside, o, min_step, span):
     lines, base_line = {}, None
     for _ in range(2):
         fits = {}
-        for side, foot in (("left", left), ("right", right)):
-            pts = _flank_points(img, apex, foot, inside, o, min_step, span)
+        left_pts, right_pts, bpts = _edge_points(img, (
+            _flank_samples(apex, left, inside, o, span),
+            _flank_samples(apex, right, inside, o, span),
+            _base_samples(apex, left, right, o)), o, min_step)
+        for side, pts in (("left", left_pts), ("right", right_pts)):
             if len(pts) < o.min_edge_points:
                 return f"flank_fit ({side} flank: {len(pts)} edge points)"
             fits[side] = fit_line(pts)
-        bpts = _base_points(img, apex, left, right, o, min_step)
         if len(bpts) < o.min_edge_points:
             return f"base_fit ({len(bpts)} edge points)"
         base_line = fit_line(bpts)
