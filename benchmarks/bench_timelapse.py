@@ -204,6 +204,7 @@ def _speed(scene: Path, repeats: int) -> dict:
     ctx = Context(site, frames, ProcessOptions())
     st = ctx.stabilizer
     trackers = [ConeTracker(c.name, ctx.reference, c.points()) for c in site.cones]
+    start_trackers = copy.deepcopy(trackers)
     rows = []
     initial = None
     for frame in frames.frames[1:]:
@@ -280,7 +281,45 @@ def _speed(scene: Path, repeats: int) -> dict:
     for k in ("stage_decode_ms", "stage_pyramid_ms", "stage_checks_ms", "stage_mid_ncc_ms",
               "stage_full_res_ncc_ecc_fits_ms", "track_3_cones_ms", "stage_features_ms"):
         print(f"  {k[:-3].removeprefix('stage_'):28s} {med[k]:6.1f} ms")
+    serial, pipelined = (_end_to_end_ms(ctx, start_trackers, frames.frames[1:], repeats,
+                                        threads=n) for n in (1, 2))
+    med["end_to_end_serial_ms"], med["end_to_end_pipelined_ms"] = serial, pipelined
+    print(f"end to end over the {len(rows)} frames (mean per frame, best of {repeats}; the "
+          f"first frame and the step included):\n"
+          f"  single thread                                    : {serial:6.1f} ms\n"
+          f"  2 threads, frame n+1 decoded while n is processed: {pipelined:6.1f} ms "
+          f"(not the headline: a second core)")
     return med
+
+
+def _end_to_end_ms(ctx: Context, trackers: list, frames: list, repeats: int, *,
+                   threads: int) -> float:
+    """Decode, check, register and track ``frames`` in sequence [ms per frame, best of
+    ``repeats``]; with ``threads=2`` the next frame is decoded in a second thread while
+    this one is processed (OpenCV itself single-threaded in both)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    best = math.inf
+    for _ in range(repeats):
+        trial, initial = copy.deepcopy(trackers), None
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            t0 = time.perf_counter()
+            ahead = pool.submit(read_gray, frames[0].path) if threads == 2 else None
+            for i, frame in enumerate(frames):
+                if ahead is None:
+                    gray = read_gray(frame.path)
+                else:
+                    gray = ahead.result()
+                    if i + 1 < len(frames):
+                        ahead = pool.submit(read_gray, frames[i + 1].path)
+                reason, _, reg = check_and_register(ctx.stabilizer, gray, ctx.reference_stats,
+                                                    ctx.options.quality, initial=initial)
+                if reason is None and reg.ok:
+                    for tr in trial:
+                        tr.update(gray, reg.matrix)
+                    initial = reg.matrix
+            best = min(best, time.perf_counter() - t0)
+    return 1000 * best / len(frames)
 
 
 def memory(work: Path, source: Path) -> dict:
