@@ -78,6 +78,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=100000)
     parser.add_argument("--skip-lammps", action="store_true")
+    parser.add_argument("--out", help="write the chart here (default: a temporary folder; "
+                                      "docs/figures/dem_lammps_pile.png is the docs' copy)")
     parser.add_argument("--sensitivity", action="store_true",
                         help="also rerun dirtcone with one disk moved by +-1e-12 m, to show "
                              "how much of the final state is chaotic")
@@ -101,7 +103,7 @@ def main(argv=None) -> int:
               f"{ref['com_y_m']:.6e} m, relative difference {dcom:+.3%}")
         print(f"final kinetic energy:        dirtcone {ours['ke_J']:.4e} J, LAMMPS "
               f"{ref['ke_J']:.4e} J, relative difference {dke:+.1%}")
-        chart(ours, ref, args.steps)
+        chart(ours, ref, args.steps, args.out)
     if args.sensitivity:
         for eps in (1e-12, -1e-12):
             system = lammps_pile_system()
@@ -113,7 +115,7 @@ def main(argv=None) -> int:
     return 0
 
 
-def chart(ours: dict, ref: dict, steps: int) -> None:
+def chart(ours: dict, ref: dict, steps: int, out: str | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -132,7 +134,9 @@ def chart(ours: dict, ref: dict, steps: int) -> None:
     axs[0].legend()
     fig.suptitle(f"lammps_pile.in, 4000 disks, {steps} steps, same machine")
     fig.tight_layout()
-    out = REPO / "docs" / "figures" / "dem_lammps_pile.png"
+    if out is None:                 # never rewrite the tracked docs figure unasked
+        out = Path(tempfile.mkdtemp(prefix="bench_dem_")) / "dem_lammps_pile.png"
+    out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=100)
     print(f"chart written to {out}")

@@ -77,7 +77,8 @@ def main(argv=None) -> int:
     ap.add_argument("--variant", nargs="+", default=["bond"], choices=VARIANTS)
     ap.add_argument("--size", type=float, nargs="+", default=[40.0], help="e_t0 / <r>")
     ap.add_argument("--seed", type=int, nargs="+", default=[1])
-    ap.add_argument("--build-angle", type=float, nargs="+", default=[60.0])
+    ap.add_argument("--build-angle", type=float, nargs="+", default=[35.0],
+                    help="cut angle(s) [deg]; 35 is the simulator's default")
     ap.add_argument("--stiffness", choices=("demo", "paper"), default="demo")
     ap.add_argument("--settle-steps", type=int, default=200000)
     ap.add_argument("--json", help="append each result as a JSON line to this file")

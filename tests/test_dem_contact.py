@@ -86,7 +86,8 @@ def test_sliding_disk_ends_rolling_at_two_thirds_of_its_speed():
     assert -s.w[0] * R == pytest.approx(s.vx[0], rel=5e-3)   # rolling: v = -omega r
 
 
-@pytest.mark.parametrize("tan_slope,rolls", [(0.45, True), (0.75, False)])
+@pytest.mark.parametrize("tan_slope,rolls", [(0.45, True), (0.57, True), (0.63, False),
+                                             (0.75, False)])
 def test_disk_on_incline_rolls_without_slipping_only_below_3_mu(tan_slope, rolls):
     mu = 0.2                                                 # 3 mu = 0.6
     law = ContactLaw(k_n_N_m=1e3, k_t_N_m=285.0, mu=mu, gamma_n_N_s_m=0.01,
@@ -108,7 +109,9 @@ def test_disk_on_incline_rolls_without_slipping_only_below_3_mu(tan_slope, rolls
         assert abs(slip) < 1e-3 * s.vx[0]
     else:
         assert accel == pytest.approx(g * (math.sin(a) - mu * math.cos(a)), rel=1e-2)
-        assert slip > 0.1 * s.vx[0]
+        # sliding from rest: slip / v = (tan - 3 mu) / (tan - mu) (a uniform disk)
+        assert slip / s.vx[0] == pytest.approx((tan_slope - 3 * mu) / (tan_slope - mu),
+                                               rel=0.05)
 
 
 def _box_of_disks(law, n_side=6, seed=3):
@@ -143,6 +146,48 @@ def test_energy_is_conserved_without_damping_and_blowup_guard_fires():
         s2.run(100, big)
     with pytest.raises(DEMBlowUpError, match=r"blow-up|left the domain|overlap"):
         s2.run(200000, big, force_dt=True, check_every=100)
+
+
+def _box_of_dimers(law, seed=3):
+    """36 disks of radius 0.8 <r> paired into 18 dimers (overlap F_coh / k_n), tossed
+    sideways in a periodic box on a frictional floor; no dimer dashpot."""
+    rng = np.random.default_rng(seed)
+    ii, jj = np.meshgrid(np.arange(6), np.arange(6))
+    x = 1e-3 + ii.ravel() * 0.7e-3
+    y = 0.5e-3 + jj.ravel() * 0.7e-3 + rng.uniform(0, 1e-5, ii.size)
+    a = np.arange(0, x.size, 2)
+    x[a + 1] = x[a] + 1.6 * R - 7e-5
+    r = np.full(x.size, 0.8 * R)
+    return GrainSystem(x, y, r, disk_mass_kg(r, RHO_A), law, box_width_m=6 * 0.7e-3,
+                       gravity_m_s2=(0.0, -10.0), floor_y_m=0.0,
+                       vx_m_s=rng.uniform(-0.05, 0.05, x.size), dimers=(a, a + 1),
+                       dimer_force_N=7e-2, dimer_k_rot_N_m_rad=6.25e-4,
+                       dimer_damping_ratio=0.0)
+
+
+def _energy_trace(s, n_chunks=20, steps=2500):
+    dt = s.max_stable_dt_s()
+    e0 = s.energies_J()["total"]
+    return e0, np.array([(s.run(steps, dt), s.energies_J()["total"])[1]
+                         for _ in range(n_chunks)])
+
+
+def test_dimers_without_damping_conserve_energy_and_friction_only_dissipates():
+    # mu = 0, no dashpots: contacts, the dimer bond and its rotational spring are
+    # conservative (the dimer spring sets dt here)
+    s = _box_of_dimers(ContactLaw(k_n_N_m=1e3, k_t_N_m=285.0, mu=0.0))
+    # the energy the grains can exchange: their kinetic energy and the drop to the floor
+    scale = s.energies_J()["kinetic"] + s.energies_J()["gravity"] - float(
+        (s.m * 10.0 * s.r).sum())
+    e0, tot = _energy_trace(s)
+    assert s.energies_J()["kinetic"] > 0.1 * scale       # still moving
+    assert np.abs(tot - e0).max() < 5e-4 * scale          # measured 1.3e-4
+    # mu = 0.6, tangential spring and friction on, no dashpots: the energy never rises
+    # above E0 (beyond the integration's own error) and friction takes some of it
+    s = _box_of_dimers(ContactLaw(k_n_N_m=1e3, k_t_N_m=285.0, mu=0.6))
+    e0, tot = _energy_trace(s)
+    assert tot.max() - e0 < 1e-4 * scale                 # measured 1e-5
+    assert tot[-1] < e0 - 0.05 * scale                   # measured -0.55
 
 
 def test_paper_time_step_passes_the_guard_with_dimers():
@@ -215,6 +260,28 @@ def test_settled_bed_stays_still():
     disp = np.hypot((s.x - x0 + 0.006) % 0.012 - 0.006, s.y - y0)
     assert disp.max() < 1e-3 * R
     assert info.kinetic_energy_J < 1e-12
+
+
+def test_settled_random_dimer_layer_on_the_ice_row_stays_still():
+    """A frictional random packing (8 <r> of demo dimers at mu = 0.6 on the fixed ice row,
+    with tangential history and spins) must not drift once settled."""
+    from dirtcone.model.dem.protocols import layer_on_ice
+    from dirtcone.model.dem.simulation import demo_preset
+
+    cfg = demo_preset(0.6)
+    s = layer_on_ice(cfg, 8.0, width_r=40.0)
+    s.run(40000, cfg.run.dt_s)
+    mob = s.mobile
+    x0, y0 = s.x.copy(), s.y.copy()
+    info = s.run(40000, cfg.run.dt_s)
+    w = s.box_width_m
+    disp = np.hypot((s.x - x0 + w / 2) % w - w / 2, s.y - y0)[mob]
+    r = cfg.grains.mean_radius_m
+    # measured: median 8e-6 <r>, max 1.8e-3 <r>, KE 1.2e-7 m g <r> per grain
+    assert np.median(disp) < 1e-4 * r
+    assert disp.max() < 1e-2 * r
+    assert info.kinetic_energy_J < 1e-5 * float(s.m[mob].mean()) * cfg.run.g_m_s2 * r \
+        * mob.sum()
 
 
 def test_lammps_random_diameters_reproduced():

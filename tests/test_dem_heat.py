@@ -106,8 +106,52 @@ def test_flat_grain_layer_ablates_at_one_over_one_plus_e_over_delta():
     e_mean = float(np.mean(yt - yi))
     # the layer is not perfectly flat (grain bumps): 1D law within 1 %
     assert np.mean(v_c) == pytest.approx(v_ice / (1 + e_mean / DELTA), rel=1e-2)
-    s.fixed_vy[~mobile] = -np.interp(s.x[~mobile], xg, v_c, period=width)
-    y0 = s.y[~mobile].copy()
-    s.run(2000, 5e-7)
-    sink = (y0 - s.y[~mobile]).mean() / (2000 * 5e-7)
-    assert sink == pytest.approx(v_ice / (1 + e_mean / DELTA), rel=1e-2)
+
+
+def _flat_layer_run(thickness_r: float):
+    """A flat periodic layer of demo dimers (mu = 0.6) through run_cone's update loop
+    (heat solve, ice moved, DEM steps, repeated) for 1 mm of bare-ice melt."""
+    import dataclasses
+
+    from dirtcone.model.dem.protocols import layer_on_ice
+    from dirtcone.model.dem.simulation import demo_preset, run_cone
+
+    cfg = demo_preset(0.6)
+    width_r = 40.0
+    cfg = dataclasses.replace(
+        cfg, pile=dataclasses.replace(cfg.pile, e_t0_over_r=thickness_r,
+                                      R0_over_r=width_r / 2),
+        run=dataclasses.replace(cfg.run, z_ice_end_m=1e-3, settle_max_steps=40000,
+                                output_every_updates=7))
+    r = cfg.grains.mean_radius_m
+    built = []
+
+    def build(c):
+        built.append(layer_on_ice(c, thickness_r, width_r=width_r))
+        return built[0], width_r * r, 0
+
+    return cfg, run_cone(cfg, build=build), built[0]
+
+
+@pytest.mark.parametrize("thickness_r", [6.0, 12.0])
+def test_flat_layer_in_the_coupled_loop_ablates_at_one_over_one_plus_e_over_delta(
+        thickness_r):
+    """The ice line under a flat layer, followed through repeated heat updates, descends
+    at v_ice / (1 + e/delta), with e measured independently of the surface the heat solve
+    uses: a layer of uniform density from the ice line up has its centre of mass at e/2."""
+    cfg, res, system = _flat_layer_run(thickness_r)
+    r = cfg.grains.mean_radius_m
+    delta = cfg.thermal.lambda_W_mK / cfg.thermal.h_eff_W_m2K
+    mob = system.mobile
+    y_ice_end = float(np.mean(res.y_ice_m[-1]))
+    e_ind = 2 * (float(np.average(system.y[mob], weights=system.m[mob])) - y_ice_end)
+    z = res.series["z_ice_m"][-1]
+    descent = float(np.mean(res.y_ice_m[0])) - y_ice_end
+    law = 1 / (1 + e_ind / delta)
+    print(f"\n{thickness_r} <r>: e = {e_ind / r:.2f} <r> (probe surface "
+          f"{np.mean(res.y_top_m[-1] - res.y_ice_m[-1]) / r:.2f} <r>), descent / z_ice = "
+          f"{descent / z:.4f}, 1/(1+e/delta) = {law:.4f}")
+    assert z == pytest.approx(1e-3, rel=0.03)
+    # the layer's top is defined to within ~1 <r> (of 20 <r> = delta): 3-4 % in the law
+    assert descent / z == pytest.approx(law, rel=0.04)
+    assert not res.pile_avalanched

@@ -104,7 +104,8 @@ def test_simulate_refuses_unsafe_time_step_with_clear_error(tmp_path, capsys):
     p.write_text(TINY.replace("[run]", "[run]\ndt_s = 2e-5"))
     assert main(["simulate", str(p), "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err
-    assert "exceeds" in err and "force_dt" in err
+    assert "exceeds" in err and "force_dt" in err and "--force-dt" in err
+    assert not (tmp_path / "x").exists()          # a failed run leaves no empty --out
 
 
 def test_lammps_pile_preset_runs_and_reports(tmp_path):
@@ -127,6 +128,45 @@ def test_sweep_runs_each_combination_through_the_executor(tmp_path):
     assert [r["ok"] for r in rec["runs"]] == [True, True]
     assert len(list((tmp_path / "sw").glob("run_*/summary.json"))) == 2
     assert (tmp_path / "sw" / "sweep.csv").read_text().startswith("# ")
+
+
+def _sweep_file(tmp_path):
+    p = tmp_path / "sweep.toml"
+    p.write_text(TINY.replace("n_snapshots = 2", "n_snapshots = 0")
+                 + "[sweep]\nmu = [0.3, 0.6]\n")
+    return p
+
+
+def _sweep_records(out):
+    return {r["name"]: r for r in json.loads((out / "sweep.json").read_text())["runs"]}
+
+
+def test_sweep_with_two_worker_processes_matches_the_serial_sweep(tmp_path):
+    p = _sweep_file(tmp_path)
+    assert main(["sweep", str(p), "--out", str(tmp_path / "serial")]) == 0
+    assert main(["sweep", str(p), "--out", str(tmp_path / "w2"), "--workers", "2"]) == 0
+    serial, par = _sweep_records(tmp_path / "serial"), _sweep_records(tmp_path / "w2")
+    assert sorted(par) == sorted(serial) and len(par) == 2
+    for name, rec in par.items():                 # deterministic: the same numbers
+        assert rec["ok"]
+        assert rec["theta0_deg"] == serial[name]["theta0_deg"]
+        assert rec["com_height_m"] == serial[name]["com_height_m"]
+    assert len(list((tmp_path / "w2").glob("run_*/summary.json"))) == 2
+    assert (tmp_path / "w2" / "sweep.csv").read_text().startswith("# ")
+
+
+def test_sweep_on_a_dask_cluster(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    p = _sweep_file(tmp_path)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
+                                  dashboard_address=None) as cluster:
+        assert main(["sweep", str(p), "--out", str(tmp_path / "dask"), "--scheduler",
+                     cluster.scheduler_address]) == 0
+    recs = _sweep_records(tmp_path / "dask")
+    assert len(recs) == 2 and all(r["ok"] for r in recs.values())
+    assert {round(r["theta0_deg"], 6) for r in recs.values()} == {
+        round(json.loads(f.read_text())["theta0_deg"], 6)
+        for f in (tmp_path / "dask").glob("run_*/summary.json")}
 
 
 @pytest.mark.parametrize("stop", [False, True])
@@ -196,6 +236,14 @@ def test_paper_preset_is_table_s1(shared_dir):
     assert lo <= cfg.pile.R0_over_r <= hi
 
 
+def test_paper_preset_at_low_friction_is_cut_at_an_angle_its_pile_holds():
+    assert resolve_config(preset_name="paper").pile.build_side_angle_deg == 35.0
+    low = resolve_config(preset_name="paper", mu=0.3)
+    assert low.contact.mu == 0.3 and low.pile.build_side_angle_deg == 30.0
+    # the demo's 20 <r> pile holds 35 deg at both mu
+    assert resolve_config(preset_name="demo", mu=0.3).pile.build_side_angle_deg == 35.0
+
+
 def test_cone_model_gets_the_settled_piles_measured_volume():
     """The fit's V0 is the area between the ice line and the grain top after settling (a
     trapezoid here: base 2 R, top 2 (R - e/tan 30 deg)), and its foot the measured one."""
@@ -231,3 +279,52 @@ def test_a_cut_that_avalanches_is_flagged_and_warned_about():
     with pytest.warns(DirtconeWarning, match="cut at 80 deg, avalanched to theta0"):
         res = run_cone(cfg)
     assert res.pile_avalanched and res.theta0_deg < 75.0
+
+
+def test_inertial_number_is_the_shear_rate_relative_to_the_sinking_ice():
+    import math
+
+    import numpy as np
+
+    from dirtcone.model.dem.engine import ContactLaw, GrainSystem, disk_mass_kg
+    from dirtcone.model.dem.simulation import inertial_number
+
+    r, e, g, width = 2.5e-4, 5e-3, 10.0, 0.02
+    rng = np.random.default_rng(0)
+    n = 400
+    x, y = rng.uniform(0, width, n), rng.uniform(0, e, n)
+    rad = np.full(n, r)
+    s = GrainSystem(x, y, rad, disk_mass_kg(rad, 2.0), ContactLaw(k_n_N_m=1e3,
+                    k_t_N_m=285.0, mu=0.6), box_width_m=width)
+    xg = np.linspace(0, width, 41)[:-1]
+    v_c = 5e-3 * (1 + 0.5 * np.sin(2 * np.pi * xg / width))   # the ice melts unevenly
+    sink = -np.interp(x, xg, v_c, period=width)
+    scale = 2 * r / math.sqrt(0.8 * g * e)
+    # the cover sinking rigidly with the ice under it does not shear: I = 0
+    s.vy[:] = sink
+    s.vx[:] = 0.0
+    assert inertial_number(s, e, g, r, ice_line=(xg, v_c, width)) < 1e-12
+    assert inertial_number(s, e, g, r) > 0.5 * 5e-3 / e * scale      # the old estimate
+    # a simple shear vx = gdot (y - y_base) on top of the sinking: rms = gdot e / sqrt 3
+    gdot = 0.2
+    s.vx[:] = gdot * y
+    expect = gdot * math.sqrt(np.mean(y ** 2)) / e * scale
+    assert inertial_number(s, e, g, r, ice_line=(xg, v_c, width)) == pytest.approx(
+        expect, rel=1e-9)
+    assert expect == pytest.approx(gdot / math.sqrt(3) * scale, rel=0.1)
+
+
+def test_inertial_number_above_the_limit_warns_and_is_flagged(tmp_path, monkeypatch):
+    import dirtcone.model.dem.simulation as sim
+
+    p = tmp_path / "tiny.toml"
+    p.write_text(TINY)
+    cfg = load_simulation_config(p)
+    res = sim.run_cone(cfg)
+    assert res.max_inertial_number >= max(res.series["inertial_number"][1:])          # tracked between outputs too
+    assert not res.inertial_number_exceeded
+    monkeypatch.setattr(sim, "MAX_QUASI_STATIC_INERTIAL", 0.5 * res.max_inertial_number)
+    with pytest.warns(DirtconeWarning, match="inertial number reached"):
+        res2 = sim.run_cone(cfg)
+    assert res2.inertial_number_exceeded
+    assert res2.max_inertial_number == res.max_inertial_number   # deterministic

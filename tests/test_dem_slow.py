@@ -90,5 +90,31 @@ def test_demo_preset_grows_a_cone():
     fit = fit_cone_model_to_simulation(res, s)
     print(f"cone model fit: theta {fit['theta_deg']:.1f} +- {fit['theta_stderr_deg']:.1f} deg")
     assert fit["theta_deg"] == pytest.approx(s["theta_cone_deg"], abs=3.0)
-    # the run stayed numerically sane
+    # the run stayed numerically sane; the 35 deg cut held (foot within 10 % of R0)
     assert s["kinetic_energy_J"] < 1e-6
+    assert not s["pile_avalanched"]
+    assert s["R0_measured_m"] == pytest.approx(cfg.pile.R0_over_r * cfg.grains.mean_radius_m,
+                                               rel=0.05)   # seed 1: 40.5 <r> of 40
+
+
+def test_demo_preset_at_low_friction_grows_a_lower_cone():
+    """mu = 0.3, seed 1 (measured: theta0 28.1 deg, foot 41.7 <r> of R0 = 40 <r>, cone
+    23.0 deg, A 0.39, H / delta 2.39; seeds 1-3: cone 21.7-23.5, A 0.39-0.55, H / delta
+    2.39-2.44; paper: cone 19 +- 2, A 0.6 +- 0.1)."""
+    cfg = demo_preset(0.3)
+    res = run_cone(cfg)
+    s = summarize(res)
+    delta = cfg.thermal.lambda_W_mK / cfg.thermal.h_eff_W_m2K
+    r = cfg.grains.mean_radius_m
+    print(f"\ndemo mu 0.3: theta0 {s['theta0_deg']:.1f} deg, foot {res.R0_measured_m / r:.1f} "
+          f"<r>, cone {s['theta_cone_deg']:.1f} deg (paper 19 +- 2), A {s['A']:.2f} (paper "
+          f"0.6 +- 0.1), H / delta {s['H_final_m'] / delta:.2f}, max I "
+          f"{s['max_inertial_number']:.1e}, {s['wall_s']:.0f} s")
+    assert not s["pile_avalanched"]
+    assert s["theta0_deg"] == pytest.approx(28.6, abs=2.0)       # seeds 27.9-29.9
+    assert s["theta_cone_deg"] == pytest.approx(22.7, abs=1.5)   # seeds 21.7-23.5
+    assert s["A"] == pytest.approx(0.45, abs=0.1)                # seeds 0.39-0.55
+    assert s["H_final_m"] / delta == pytest.approx(2.41, rel=0.03)
+    assert s["theta_cone_deg"] < s["theta0_deg"] - 2
+    # lower friction, lower cone than the mu = 0.6 demo's seeds (25.0-29.7 deg)
+    assert s["theta_cone_deg"] < 25.0

@@ -19,7 +19,9 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, help="random seed of the pile")
     p.add_argument("--force-dt", action="store_true", default=None,
                    help="run even if dt exceeds the stability guard")
-    p.add_argument("--max-wall-s", type=float, help="stop the melt phase after this long")
+    p.add_argument("--max-wall-s", type=float,
+                   help="stop the melt phase once the total wall time passes this many "
+                        "seconds (setup included; the setup is not interrupted)")
     p.add_argument("--out", required=True, help="output folder DIR")
     p.set_defaults(func=main)
 

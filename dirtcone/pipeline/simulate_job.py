@@ -87,6 +87,8 @@ def resolve_config(config_path: str | os.PathLike | None = None, *,
         cfg = load_simulation_config(config_path)
     else:
         cfg = config_from_table({"preset": preset_name}, where="--preset")
+        if mu is not None and preset_name == "paper":
+            cfg = PRESETS["paper"](mu)       # it picks the pile's cut from mu
     table = to_mapping(cfg)
     if mu is not None:
         table["contact"]["mu"] = mu
@@ -148,6 +150,9 @@ def summarize(res: SimulationResult) -> dict[str, Any]:
             "z_ice_final_m": _finite_or_none(s["z_ice_m"][-1]),
             "e_t0_measured_m": _finite_or_none(res.e_t0_measured_m),
             "pile_avalanched": res.pile_avalanched,
+            "R0_measured_m": _finite_or_none(res.R0_measured_m),
+            "inertial_number_exceeded": res.inertial_number_exceeded,
+            "max_inertial_z_ice_m": _finite_or_none(res.max_inertial_z_ice_m),
             "kernel_s": res.kernel_s,
             "heat_s": res.heat_s,
             "setup_wall_s": res.setup_wall_s,
@@ -292,7 +297,9 @@ def to_dataset(res: SimulationResult, prov: Mapping[str, Any]):
             continue
         data[k] = ("time", np.asarray(v, float), {"units": units.get(k, "1"),
                                                    "long_name": names.get(k, k)})
-    coords = {"time": ("time", t, {"units": "s", "standard_name": "time",
+    # no CF standard_name "time": that needs "units = seconds since <date>", and a
+    # simulation has no calendar date
+    coords = {"time": ("time", t, {"units": "s",
                                    "long_name": "time since the ice started melting"})}
     if res.y_ice_m:
         coords["x"] = ("x", res.x_m, {"units": "m", "long_name": "horizontal position"})
@@ -396,8 +403,18 @@ def run_simulation_job(cfg: SimulationConfig, out_dir: str | os.PathLike, *,
     """Run ``cfg`` and write DIR/sim.nc, DIR/summary.json, DIR/profiles.png (and
     DIR/snapshots/ when ``run.n_snapshots > 0``); return the summary."""
     out = Path(out_dir)
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
+    try:
+        return _run_simulation_job(cfg, out, command=command, inputs=inputs,
+                                   max_wall_s=max_wall_s, fitted=fitted)
+    except BaseException:
+        if created and not any(out.iterdir()):   # leave no empty --out behind
+            out.rmdir()
+        raise
 
+
+def _run_simulation_job(cfg, out: Path, *, command, inputs, max_wall_s, fitted):
     def progress(fraction: float, message: str) -> None:
         log.info("simulate %3.0f%%: %s", 100 * fraction, message)
 

@@ -246,7 +246,8 @@ class GrainSystem:
                 f"time step {dt_s:.3g} s exceeds {SAFE_FRACTION:.3g} of the shortest period "
                 f"(contact {self.contact_period_s():.3g} s, dimer spring "
                 f"{self.dimer_period_s():.3g} s): use dt <= {limit:.3g} s, or force it "
-                f"(force_dt = true) knowing the integration may be inaccurate or unstable")
+                f"(force_dt = true in [run], or --force-dt on the command line) knowing the "
+                f"integration may be inaccurate or unstable")
 
     # -- energy ----------------------------------------------------------------------
     def _par(self, ke_limit: float) -> np.ndarray:
@@ -363,11 +364,14 @@ class GrainSystem:
         if status == K.STATUS_ESCAPED:
             raise DEMBlowUpError(
                 f"after {self.steps_done} steps a grain left the domain (non-finite or far "
-                f"away position): the integration is unstable; reduce dt")
+                f"away position): the integration is unstable; reduce dt (time step "
+                f"{dt_s:.3g} s, safe limit {self.max_stable_dt_s():.3g} s)")
         if status == K.STATUS_OVERFLOW:
             raise DEMBlowUpError(
                 f"after {self.steps_done} steps the grains have more than {K.MAX_NEIGHBOURS} "
-                f"neighbours each on average: grains overlap massively (unstable integration?); reduce dt")
+                f"neighbours each on average: grains overlap massively (unstable "
+                f"integration?); reduce dt (time step {dt_s:.3g} s, safe limit "
+                f"{self.max_stable_dt_s():.3g} s)")
         return RunInfo(int(done), int(self._info[0] - rebuilds0), float(self._info[1]),
                        float(self._info[2]))
 

@@ -232,8 +232,14 @@ def paper_preset(mu: float = 0.6) -> SimulationConfig:
     At v_ice = 1e-3 m/s and dt = 5e-7 s, z_ice = 0.1 m needs 2e8 steps of ~4900
     grains: measured 2e7 particle-steps/s on a shared core, i.e. ~14 h for the whole run
     (``summary.json`` gives ``projected_full_run_wall_s`` of a run stopped early).
+
+    The pile is cut at 35 deg, except at mu <= 0.3, where an 80 <r> pile avalanches from
+    a 35 deg cut and holds a 30 deg one (measured with the demo's stiffness, seed 1:
+    docs/simulator.md, the repose angle).
     """
-    return SimulationConfig(contact=ContactConfig(mu=mu))
+    cut = 30.0 if mu <= 0.3 else 35.0
+    return SimulationConfig(contact=ContactConfig(mu=mu),
+                            pile=PileConfig(build_side_angle_deg=cut))
 
 
 #: The demo's scalings relative to the paper (see :func:`demo_preset`).
@@ -274,8 +280,10 @@ def demo_preset(mu: float = 0.6) -> SimulationConfig:
         dimer_rotational_spring_N_m_rad=base.contact.dimer_rotational_spring_N_m_rad * s)
     thermal = dataclasses.replace(base.thermal, lambda_W_mK=base.thermal.lambda_W_mK * ls,
                                   update_every_steps=1500, n_layers=6)
+    # a 20 <r> pile holds the 35 deg cut at mu = 0.3 too (its foot spreads 4 %)
     pile = dataclasses.replace(base.pile, e_t0_over_r=base.pile.e_t0_over_r * ls,
-                               R0_over_r=base.pile.R0_over_r * ls, domain_width_over_R0=7.0)
+                               R0_over_r=base.pile.R0_over_r * ls, domain_width_over_R0=7.0,
+                               build_side_angle_deg=35.0)
     v_ice = base.run.v_ice_m_s * DEMO_SCALING["v_ice_speedup"]
     run = dataclasses.replace(base.run, dt_s=base.run.dt_s / math.sqrt(s), v_ice_m_s=v_ice,
                               z_ice_end_m=0.04, settle_max_steps=200000,
@@ -331,8 +339,12 @@ def lammps_pile_system() -> GrainSystem:
 
 # ---------------------------------------------------------------------------- the run
 
-#: a settled side angle this far below the cut means the sides avalanched [deg]
-AVALANCHE_MARGIN_DEG = 5.0
+#: the settled pile's foot (:func:`foot_half_width_m`) this far beyond the configured R0
+#: (relative) means its sides avalanched
+AVALANCHE_SPREAD = 0.10
+#: a max inertial number above this is past the quasi-static regime: a warning and
+#: ``SimulationResult.inertial_number_exceeded``
+MAX_QUASI_STATIC_INERTIAL = 1e-2
 
 
 @dataclass
@@ -357,10 +369,17 @@ class SimulationResult:
     setup_wall_s: float = 0.0
     melt_wall_s: float = 0.0
     theta0_deg: float = math.nan
-    #: the settled sides lie more than AVALANCHE_MARGIN_DEG below the cut: they avalanched
+    #: the settled foot spread more than AVALANCHE_SPREAD beyond R0: the sides avalanched
     pile_avalanched: bool = False
+    #: measured foot half-width of the settled pile [m] (configured: pile.R0_over_r <r>)
+    R0_measured_m: float = math.nan
     e_t0_measured_m: float = math.nan
+    #: max over every kernel call (every heat update) of :func:`inertial_number`
     max_inertial_number: float = math.nan
+    #: max_inertial_number > MAX_QUASI_STATIC_INERTIAL (a DirtconeWarning was issued)
+    inertial_number_exceeded: bool = False
+    #: bare-ice ablation z_ice at which the maximum was reached [m]
+    max_inertial_z_ice_m: float = math.nan
     final_com_height_m: float = math.nan
     final_kinetic_energy_J: float = math.nan
 
@@ -456,35 +475,68 @@ def build_cone_system(cfg: SimulationConfig) -> tuple[GrainSystem, float, int]:
 
 
 def inertial_number(system: GrainSystem, thickness_m: float, g_m_s2: float,
-                    mean_radius_m: float, packing: float = 0.8) -> float:
+                    mean_radius_m: float, packing: float = 0.8, *,
+                    ice_line: tuple[np.ndarray, np.ndarray, float] | None = None) -> float:
     """``I = gamma_dot d / sqrt(P / rho)`` estimated for the whole layer.
 
-    ``gamma_dot = v_rms / e`` (rms speed of the mobile grains over the layer thickness),
-    ``d = 2 <r>``, ``P / rho = phi g e`` (lithostatic pressure at the base of a layer of
-    packing fraction phi). Quasi-static flow needs I << 1e-2 (below ~1e-3 the friction
-    hardly depends on the rate).
+    ``gamma_dot = v_rms / e``, with ``v_rms`` the rms speed of the mobile grains
+    *relative to the ice line under them* (the whole cover sinks with the melting ice; that
+    rigid motion is not shear), ``d = 2 <r>``, ``P / rho = phi g e`` (lithostatic pressure
+    at the base of a layer of packing fraction phi). ``ice_line = (x_grid [m], v_c [m s-1],
+    width [m])`` gives the ice's local melt speed (the ice moves at ``-v_c``); without it
+    the ice is taken as still. Quasi-static flow needs I << 1e-2 (below ~1e-3 the
+    friction hardly depends on the rate).
     """
     mob = system.mobile
     if thickness_m <= 0 or not mob.any():
         return math.nan
-    v_rms = math.sqrt(float(np.mean(system.vx[mob] ** 2 + system.vy[mob] ** 2)))
+    vy = system.vy[mob]
+    if ice_line is not None:
+        xg, v_c, width = ice_line
+        vy = vy + np.interp(system.x[mob], xg, v_c, period=width)
+    v_rms = math.sqrt(float(np.mean(system.vx[mob] ** 2 + vy ** 2)))
     return (v_rms / thickness_m) * 2 * mean_radius_m / math.sqrt(packing * g_m_s2
                                                                  * thickness_m)
 
 
+def foot_half_width_m(x_m: np.ndarray, y_ice_m: np.ndarray, y_top_m: np.ndarray,
+                      fraction: float = 0.05) -> float:
+    """Half-width of the pile's foot: half the extent of the contiguous stretch, around
+    the thickest column, where the layer is thicker than ``fraction`` of its maximum
+    (grains that rolled away alone do not count) [m]; NaN without a layer."""
+    thick = np.asarray(y_top_m) - np.asarray(y_ice_m)
+    if not thick.size or not thick.max() > 0:
+        return math.nan
+    covered = thick > fraction * thick.max()
+    i = int(np.argmax(thick))
+    lo, hi = i, i
+    while lo > 0 and covered[lo - 1]:
+        lo -= 1
+    while hi < covered.size - 1 and covered[hi + 1]:
+        hi += 1
+    return 0.5 * float(x_m[hi] - x_m[lo])
+
+
+BuildFn = Callable[[SimulationConfig], tuple[GrainSystem, float, int]]
+
+
 def run_cone(cfg: SimulationConfig, *, progress: ProgressFn | None = None,
-             max_wall_s: float | None = None) -> SimulationResult:
+             max_wall_s: float | None = None,
+             build: BuildFn | None = None) -> SimulationResult:
     """Settle the pile, then melt the ice under it until ``run.z_ice_end_m``.
 
-    ``progress(fraction, message)`` is called after each output; ``max_wall_s`` stops
-    the melt phase early (the result says how far it got: ``series["z_ice_m"]``).
+    ``progress(fraction, message)`` is called after each output; ``max_wall_s`` (total
+    wall time, setup included, checked after every heat update; the setup itself is not
+    interrupted) stops the melt phase early (the result says how far it got:
+    ``series["z_ice_m"]``). ``build(cfg) -> (system, width [m], steps)`` replaces
+    :func:`build_cone_system` (e.g. a flat periodic layer, to test the coupled loop).
     """
     if cfg.scenario != "cone":
         raise ModelDomainError("run_cone needs scenario = 'cone'")
     t_start = time.perf_counter()
     g, run, th = cfg.grains, cfg.run, cfg.thermal
     r = g.mean_radius_m
-    system, width, steps_box = build_cone_system(cfg)
+    system, width, steps_box = (build or build_cone_system)(cfg)
     system.check_time_step(run.dt_s, force=run.force_dt)
     heat = th.heat()
     xg = grid_for(width, th.column_spacing_over_r * r)
@@ -503,13 +555,16 @@ def run_cone(cfg: SimulationConfig, *, progress: ProgressFn | None = None,
     res.theta0_deg = pile_side_angle_deg(xg, y_ice, y_top)
     res.e_t0_measured_m = float((y_top - y_ice).max())
     cut = cfg.pile.build_side_angle_deg
-    res.pile_avalanched = bool(math.isfinite(res.theta0_deg)
-                               and res.theta0_deg < cut - AVALANCHE_MARGIN_DEG)
+    R0 = cfg.pile.R0_over_r * r
+    res.R0_measured_m = foot_half_width_m(xg, y_ice, y_top)
+    spread = res.R0_measured_m / R0 - 1
+    res.pile_avalanched = bool(math.isfinite(spread) and spread > AVALANCHE_SPREAD)
     if res.pile_avalanched:
         warnings.warn(DirtconeWarning(
             f"the pile's sides, cut at {cut:g} deg, avalanched to theta0 = "
-            f"{res.theta0_deg:.1f} deg: its foot spread beyond R0 and theta0 is an "
-            f"avalanche's run-out angle, not the angle the pile can hold; cut at a lower "
+            f"{res.theta0_deg:.1f} deg: its foot spread to {res.R0_measured_m / r:.1f} <r>, "
+            f"{100 * spread:.0f} % beyond R0 = {cfg.pile.R0_over_r:g} <r>, and theta0 is "
+            f"an avalanche's run-out angle, not the angle the pile can hold; cut at a lower "
             f"angle (pile.build_side_angle_deg) for the paper's initial pile"), stacklevel=2)
     if progress:
         progress(0.0, f"settled in {settled} steps: theta0 = {res.theta0_deg:.1f} deg, "
@@ -539,7 +594,8 @@ def run_cone(cfg: SimulationConfig, *, progress: ProgressFn | None = None,
         d = cone_diagnostics(xg, y_i, y_t, base_level_m=base - z_ice,
                              min_height_m=4 * r, window_m=2 * r)
         ke = system.kinetic_energy_J()
-        inert = inertial_number(system, float((y_t - y_i).max()), run.g_m_s2, r)
+        inert = inertial_number(system, float((y_t - y_i).max()), run.g_m_s2, r,
+                                ice_line=ice_line[0])
         vals = (t_melt, z_ice, d.h_m, d.e_t_m, d.H_m, d.e_s_m, d.A, d.theta_deg,
                 d.theta_top_deg, ke, inert, last_total[0], system.centre_of_mass_y_m())
         for k, v in zip(keys, vals, strict=True):
@@ -549,6 +605,7 @@ def run_cone(cfg: SimulationConfig, *, progress: ProgressFn | None = None,
         return inert
 
     last_total = [math.nan]
+    ice_line = [None]
     record(0.0)
     while update < n_updates_total:
         y_ice, y_top = profiles()
@@ -559,31 +616,45 @@ def run_cone(cfg: SimulationConfig, *, progress: ProgressFn | None = None,
         last_total[0] = sol.total_W_m
         v_c = melt_speed_m_s(sol.j_c_W_m2, heat, run.v_ice_m_s)
         system.fixed_vy[fixed] = -np.interp(system.x[fixed], xg, v_c, period=width)
+        ice_line[0] = (xg, v_c, width)
         t0 = time.perf_counter()
         system.run(th.update_every_steps, run.dt_s, force_dt=run.force_dt)
         kernel_s += time.perf_counter() - t0
+        inert = inertial_number(system, float((y_top - y_ice).max()), run.g_m_s2, r,
+                                ice_line=ice_line[0])
         update += 1
         z_ice = run.v_ice_m_s * run.dt_s * th.update_every_steps * update
+        if math.isfinite(inert) and inert > max_inertial:
+            max_inertial, res.max_inertial_z_ice_m = inert, z_ice
         if snap_every and update % snap_every == 0:
             res.snapshots.append((update * th.update_every_steps * run.dt_s,
                                   *system.snapshot().values()))
-        if update % run.output_every_updates == 0 or update == n_updates_total:
+        # checked after every update (the setup before the melt is never interrupted)
+        stop = max_wall_s is not None and time.perf_counter() - t_start > max_wall_s
+        if update % run.output_every_updates == 0 or update == n_updates_total or stop:
             inert = record(update * th.update_every_steps * run.dt_s)
-            if math.isfinite(inert):
-                max_inertial = max(max_inertial, inert)
             if progress:
                 s = res.series
                 progress(update / n_updates_total,
                          f"z_ice = {z_ice * 1e3:.2f} mm: H = {s['H_m'][-1] * 1e3:.2f} mm, "
                          f"e_t = {s['e_t_m'][-1] * 1e3:.2f} mm, "
                          f"theta = {s['theta_deg'][-1]:.1f} deg, I = {inert:.1e}")
-            if max_wall_s is not None and time.perf_counter() - t_start > max_wall_s:
-                break
+        if stop:
+            break
     res.n_steps = steps_settle + update * th.update_every_steps
     res.kernel_s = kernel_s
     res.kernel_steps = settled + update * th.update_every_steps
     res.heat_s = heat_s
-    res.max_inertial_number = max_inertial if res.series["time_s"][1:] else math.nan
+    res.max_inertial_number = max_inertial if update else math.nan
+    res.inertial_number_exceeded = bool(max_inertial > MAX_QUASI_STATIC_INERTIAL)
+    if res.inertial_number_exceeded:
+        warnings.warn(DirtconeWarning(
+            f"the inertial number reached {max_inertial:.2g} (> "
+            f"{MAX_QUASI_STATIC_INERTIAL:g}) at z_ice = {res.max_inertial_z_ice_m * 1e3:.2f} "
+            f"mm: the grains flowed faster than quasi-statically for part of the run, so "
+            f"the friction there depends on the rate; lower run.v_ice_m_s (the series "
+            f"inertial_number in sim.nc says when)"),
+            stacklevel=2)
     res.final_com_height_m = system.centre_of_mass_y_m()
     res.final_kinetic_energy_J = system.kinetic_energy_J()
     res.wall_s = time.perf_counter() - t_start
