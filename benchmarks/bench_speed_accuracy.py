@@ -56,7 +56,7 @@ def main(argv=None) -> int:
     families = {
         "e_t0 / <r>": ("res", [12, 20, 28]),
         "v_ice speed-up": ("speedup", [20, 10, 5]),
-        "heat update every N steps": ("update", [4000, 1000, 250]),
+        "heat update every N steps": ("update", [4000, 1500, 1000, 250]),
     }
     if args.only:
         families = {f: kv for f, kv in families.items() if kv[0] == args.only}
@@ -71,12 +71,15 @@ def main(argv=None) -> int:
             delta = cfg.thermal.lambda_W_mK / cfg.thermal.h_eff_W_m2K
             row = {"family": fam, "value": v, "wall_s": cpu, "theta_deg": s["theta_cone_deg"],
                    "A": s["A"], "H_m": s["H_final_m"] / delta, "theta0_deg": s["theta0_deg"],
-                   "max_I": s["max_inertial_number"], "n_grains": s["n_grains"],
+                   "max_I": s["max_inertial_number"],
+                   # the creep's level: the median over the melt's outputs
+                   "median_I": float(np.nanmedian(res.series["inertial_number"][1:])),
+                   "n_grains": s["n_grains"],
                    "n_steps": s["n_steps"]}
             rows.append(row)
             print(json.dumps(row), flush=True)
     print(f"\n{'family':>26} {'value':>6} {'CPU s':>7} {'theta':>6} {'dtheta':>7} {'A':>5} "
-          f"{'dA':>6} {'H/delta':>7} {'dH %':>6} {'max I':>8}")
+          f"{'dA':>6} {'H/delta':>7} {'dH %':>6} {'max I':>8} {'med I':>8}")
     for fam in families:
         fr = [r for r in rows if r["family"] == fam]
         ref = fr[-1]                                     # the finest of the family
@@ -86,7 +89,8 @@ def main(argv=None) -> int:
             dH = ((r["H_m"] or np.nan) - (ref["H_m"] or np.nan)) / (ref["H_m"] or np.nan) * 100
             print(f"{fam:>26} {r['value']:>6} {r['wall_s']:7.1f} {r['theta_deg'] or np.nan:6.1f}"
                   f" {dth:+7.1f} {r['A'] or np.nan:5.2f} {dA:+6.2f} "
-                  f"{(r['H_m'] or np.nan):7.3f} {dH:+6.1f} {r['max_I'] or np.nan:8.1e}")
+                  f"{(r['H_m'] or np.nan):7.3f} {dH:+6.1f} {r['max_I'] or np.nan:8.1e} "
+                  f"{r['median_I']:8.1e}")
     import matplotlib
 
     matplotlib.use("Agg")

@@ -264,10 +264,13 @@ def demo_preset(mu: float = 0.6) -> SimulationConfig:
       the quasi-static limit (the rigid-grain number k_n <r>/(m g) is still 6e3).
     - melt: v_ice x 10 (z_ice per step 10 x larger), heat updated every 1500 steps (the
       bare ice moves 0.095 <r> between updates, the paper's 50000 steps move it 0.1 <r>).
-      Cost: the inertial number of the creep rises from ~1e-4 to ~5e-3 (reported as
-      max_inertial_number; avalanches on the flanks reach ~2e-2), past the strictly
-      quasi-static limit of ~1e-3; benchmarks/bench_speed_accuracy.py measured theta, A
-      and H within one run's scatter of a 5x run (docs/simulator.md).
+      Cost: the grains' inertial number relative to the sinking ice has a median of
+      4e-4 (mu = 0.6) to 3e-3 (mu = 0.3) over a run but reaches 1.5-3e-2 in flank
+      avalanches (max_inertial_number; the run warns above 1e-2); the 1500-step heat
+      interval biases the cone angle by +2.5 deg (mu = 0.6) and -0.8 deg (mu = 0.3)
+      against 250 steps (paired seeds; docs/simulator.md, speed against accuracy).
+    - also: domain_width_over_R0 = 7, thermal.n_layers = 6, settle_max_steps = 200000
+      (docs/simulator.md lists why and what each costs).
     """
     s = DEMO_SCALING["stiffness_scale"]
     ls = DEMO_SCALING["length_scale"]
