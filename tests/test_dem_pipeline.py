@@ -18,6 +18,10 @@ from dirtcone.pipeline.simulate_job import (
     run_simulation_job,
 )
 
+# the tiny piles' flank avalanches pass I = 1e-2 (its own test below checks the warning)
+pytestmark = pytest.mark.filterwarnings(
+    "ignore:the inertial number reached:dirtcone.errors.DirtconeWarning")
+
 TINY = """
 preset = "demo"
 [pile]
@@ -320,9 +324,14 @@ def test_inertial_number_above_the_limit_warns_and_is_flagged(tmp_path, monkeypa
     p = tmp_path / "tiny.toml"
     p.write_text(TINY)
     cfg = load_simulation_config(p)
-    res = sim.run_cone(cfg)
-    assert res.max_inertial_number >= max(res.series["inertial_number"][1:])          # tracked between outputs too
+    monkeypatch.setattr(sim, "MAX_QUASI_STATIC_INERTIAL", 1.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DirtconeWarning)
+        res = sim.run_cone(cfg)                                  # below the limit: silent
     assert not res.inertial_number_exceeded
+    # tracked after every heat update, not only at the outputs (every 2nd update here)
+    assert res.max_inertial_number >= max(res.series["inertial_number"][1:])
+    assert 0 < res.max_inertial_z_ice_m <= res.series["z_ice_m"][-1]
     monkeypatch.setattr(sim, "MAX_QUASI_STATIC_INERTIAL", 0.5 * res.max_inertial_number)
     with pytest.warns(DirtconeWarning, match="inertial number reached"):
         res2 = sim.run_cone(cfg)

@@ -20,6 +20,7 @@ import math
 import numpy as np
 import pytest
 
+from dirtcone.errors import DirtconeWarning
 from dirtcone.model.dem.profiles import grid_for, layer_profiles, pile_side_angle_deg
 from dirtcone.model.dem.simulation import _settle, build_cone_system, demo_preset, run_cone
 from dirtcone.pipeline.simulate_job import fit_cone_model_to_simulation, summarize
@@ -58,8 +59,14 @@ def test_repose_angle_grows_with_friction():
 
 def test_demo_preset_grows_a_cone():
     cfg = demo_preset(0.6)
-    res = run_cone(cfg)
+    # flank avalanches pass I = 1e-2 (seed 1: 2.4e-2 at z_ice = 8.75 mm): the run says so
+    with pytest.warns(DirtconeWarning, match="inertial number reached"):
+        res = run_cone(cfg)
     s = summarize(res)
+    assert s["inertial_number_exceeded"]
+    assert s["max_inertial_number"] == pytest.approx(2.4e-2, rel=0.1)
+    # the creep between avalanches is quasi-static (seed 1: median 4.4e-4)
+    assert np.median(res.series["inertial_number"][1:]) < 2e-3
     z = np.asarray(res.series["z_ice_m"])
     H = np.asarray(res.series["H_m"])
     et = np.asarray(res.series["e_t_m"])
@@ -102,8 +109,10 @@ def test_demo_preset_at_low_friction_grows_a_lower_cone():
     23.0 deg, A 0.39, H / delta 2.39; seeds 1-3: cone 21.7-23.5, A 0.39-0.55, H / delta
     2.39-2.44; paper: cone 19 +- 2, A 0.6 +- 0.1)."""
     cfg = demo_preset(0.3)
-    res = run_cone(cfg)
+    with pytest.warns(DirtconeWarning, match="inertial number reached"):   # seed 1: 1.5e-2
+        res = run_cone(cfg)
     s = summarize(res)
+    assert np.median(res.series["inertial_number"][1:]) < 1e-2    # seed 1: 2.6e-3
     delta = cfg.thermal.lambda_W_mK / cfg.thermal.h_eff_W_m2K
     r = cfg.grains.mean_radius_m
     print(f"\ndemo mu 0.3: theta0 {s['theta0_deg']:.1f} deg, foot {res.R0_measured_m / r:.1f} "

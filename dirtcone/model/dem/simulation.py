@@ -636,6 +636,8 @@ def run_cone(cfg: SimulationConfig, *, progress: ProgressFn | None = None,
         stop = max_wall_s is not None and time.perf_counter() - t_start > max_wall_s
         if update % run.output_every_updates == 0 or update == n_updates_total or stop:
             inert = record(update * th.update_every_steps * run.dt_s)
+            if math.isfinite(inert) and inert > max_inertial:   # (its thickness is newer)
+                max_inertial, res.max_inertial_z_ice_m = inert, z_ice
             if progress:
                 s = res.series
                 progress(update / n_updates_total,
