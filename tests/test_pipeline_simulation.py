@@ -12,6 +12,11 @@ from dirtcone.errors import ConfigError
 from dirtcone.pipeline.run import run_sites
 from dirtcone.pipeline.site import load_site_file
 
+# the tiny pile passes the simulator's inertial-number limit (a DirtconeWarning since the
+# DEM review's finding 1; tests/test_dem_pipeline.py checks that warning)
+pytestmark = pytest.mark.filterwarnings(
+    "ignore:the inertial number reached:dirtcone.errors.DirtconeWarning")
+
 LAB = """
 [site]
 name = "lab-sim"
