@@ -244,8 +244,8 @@ def test_paper_preset_at_low_friction_is_cut_at_an_angle_its_pile_holds():
     assert resolve_config(preset_name="paper").pile.build_side_angle_deg == 35.0
     low = resolve_config(preset_name="paper", mu=0.3)
     assert low.contact.mu == 0.3 and low.pile.build_side_angle_deg == 30.0
-    # the demo's 20 <r> pile holds 35 deg at both mu
-    assert resolve_config(preset_name="demo", mu=0.3).pile.build_side_angle_deg == 35.0
+    assert resolve_config(preset_name="demo").pile.build_side_angle_deg == 35.0
+    assert resolve_config(preset_name="demo", mu=0.3).pile.build_side_angle_deg == 30.0
 
 
 def test_cone_model_gets_the_settled_piles_measured_volume():

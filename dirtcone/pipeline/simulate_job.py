@@ -87,8 +87,8 @@ def resolve_config(config_path: str | os.PathLike | None = None, *,
         cfg = load_simulation_config(config_path)
     else:
         cfg = config_from_table({"preset": preset_name}, where="--preset")
-        if mu is not None and preset_name == "paper":
-            cfg = PRESETS["paper"](mu)       # it picks the pile's cut from mu
+        if mu is not None and preset_name in ("paper", "demo"):
+            cfg = PRESETS[preset_name](mu)   # it picks the pile's cut from mu
     table = to_mapping(cfg)
     if mu is not None:
         table["contact"]["mu"] = mu

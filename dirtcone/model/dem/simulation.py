@@ -150,10 +150,12 @@ class PileConfig:
     R0_over_r: float = 160.0
     #: side angle of the cut that makes the trapezoid from the settled bed. The paper's
     #: initial pile has its foot at R0 and sides "close to the angle of repose": a cut at
-    #: 35 deg is held by 20-40 <r> piles at mu = 0.3 and 0.6 (the sides relax to ~29 and
-    #: ~32 deg; an 80 <r> pile at mu = 0.3 needs 30 deg), while a steeper cut avalanches,
-    #: spreads the foot beyond R0 and ends at a run-out angle 8-10 deg lower that depends
-    #: on the pile size (docs/simulator.md, repose angle; a run warns when it happens)
+    #: 35 deg is held at mu = 0.6 (the sides relax to ~32 deg, the foot stays within 8 %
+    #: of R0), at mu = 0.3 the feet spread 5-19 % from 35 deg and stay within 2.5 % from
+    #: 30 deg (the presets cut at 30 deg for mu <= 0.3); a steeper cut avalanches, spreads
+    #: the foot ~50 % beyond R0 and ends at a run-out angle 8-10 deg lower that depends on
+    #: the pile size (docs/simulator.md, the initial pile; a run warns when the foot
+    #: spreads more than 10 %)
     build_side_angle_deg: float = 35.0
     #: periodic domain width over R0 (bare ice on both sides of the pile)
     domain_width_over_R0: float = 5.0
@@ -233,9 +235,9 @@ def paper_preset(mu: float = 0.6) -> SimulationConfig:
     grains: measured 2e7 particle-steps/s on a shared core, i.e. ~14 h for the whole run
     (``summary.json`` gives ``projected_full_run_wall_s`` of a run stopped early).
 
-    The pile is cut at 35 deg, except at mu <= 0.3, where an 80 <r> pile avalanches from
-    a 35 deg cut and holds a 30 deg one (measured with the demo's stiffness, seed 1:
-    docs/simulator.md, the repose angle).
+    The pile is cut at 35 deg, except at mu <= 0.3, where the piles' feet spread beyond
+    R0 from a 35 deg cut (80 <r>: 18 %, seed 1; 20 <r> demo piles: 4-19 %) and a 30 deg
+    cut is held (demo piles: feet within 2.5 %; docs/simulator.md, the initial pile).
     """
     cut = 30.0 if mu <= 0.3 else 35.0
     return SimulationConfig(contact=ContactConfig(mu=mu),
@@ -283,10 +285,10 @@ def demo_preset(mu: float = 0.6) -> SimulationConfig:
         dimer_rotational_spring_N_m_rad=base.contact.dimer_rotational_spring_N_m_rad * s)
     thermal = dataclasses.replace(base.thermal, lambda_W_mK=base.thermal.lambda_W_mK * ls,
                                   update_every_steps=1500, n_layers=6)
-    # a 20 <r> pile holds the 35 deg cut at mu = 0.3 too (its foot spreads 4 %)
+    # the cut as the paper preset's: at mu = 0.3 the 20 <r> piles' feet spread 4-19 % from
+    # a 35 deg cut (seeds 1-3) and -2.5 to +2.5 % from a 30 deg one
     pile = dataclasses.replace(base.pile, e_t0_over_r=base.pile.e_t0_over_r * ls,
-                               R0_over_r=base.pile.R0_over_r * ls, domain_width_over_R0=7.0,
-                               build_side_angle_deg=35.0)
+                               R0_over_r=base.pile.R0_over_r * ls, domain_width_over_R0=7.0)
     v_ice = base.run.v_ice_m_s * DEMO_SCALING["v_ice_speedup"]
     run = dataclasses.replace(base.run, dt_s=base.run.dt_s / math.sqrt(s), v_ice_m_s=v_ice,
                               z_ice_end_m=0.04, settle_max_steps=200000,
