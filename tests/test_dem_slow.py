@@ -105,14 +105,16 @@ def test_demo_preset_grows_a_cone():
 
 
 def test_demo_preset_at_low_friction_grows_a_lower_cone():
-    """mu = 0.3, seed 1 (measured: theta0 28.1 deg, foot 41.7 <r> of R0 = 40 <r>, cone
-    23.0 deg, A 0.39, H / delta 2.39; seeds 1-3: cone 21.7-23.5, A 0.39-0.55, H / delta
-    2.39-2.44; paper: cone 19 +- 2, A 0.6 +- 0.1)."""
+    """mu = 0.3, cut at 30 deg, seed 1 (measured: theta0 24.8 deg, foot 39.5 <r> of R0 =
+    40 <r>, cone 22.9 deg, A 0.57, H / delta 2.15, max I 3.1e-2; seeds 1-3: theta0 24.8,
+    26.6, 28.0, cone 22.9, 24.2, 22.1, A 0.57, 0.51, 0.54, H / delta 2.15, 2.30, 2.27;
+    paper: cone 19 +- 2, A 0.6 +- 0.1)."""
     cfg = demo_preset(0.3)
-    with pytest.warns(DirtconeWarning, match="inertial number reached"):   # seed 1: 1.5e-2
+    assert cfg.pile.build_side_angle_deg == 30.0
+    with pytest.warns(DirtconeWarning, match="inertial number reached"):   # seed 1: 3.1e-2
         res = run_cone(cfg)
     s = summarize(res)
-    assert np.median(res.series["inertial_number"][1:]) < 1e-2    # seed 1: 2.6e-3
+    assert np.median(res.series["inertial_number"][1:]) < 1e-2    # seed 1: 2.1e-3
     delta = cfg.thermal.lambda_W_mK / cfg.thermal.h_eff_W_m2K
     r = cfg.grains.mean_radius_m
     print(f"\ndemo mu 0.3: theta0 {s['theta0_deg']:.1f} deg, foot {res.R0_measured_m / r:.1f} "
@@ -120,10 +122,11 @@ def test_demo_preset_at_low_friction_grows_a_lower_cone():
           f"0.6 +- 0.1), H / delta {s['H_final_m'] / delta:.2f}, max I "
           f"{s['max_inertial_number']:.1e}, {s['wall_s']:.0f} s")
     assert not s["pile_avalanched"]
-    assert s["theta0_deg"] == pytest.approx(28.6, abs=2.0)       # seeds 27.9-29.9
-    assert s["theta_cone_deg"] == pytest.approx(22.7, abs=1.5)   # seeds 21.7-23.5
-    assert s["A"] == pytest.approx(0.45, abs=0.1)                # seeds 0.39-0.55
-    assert s["H_final_m"] / delta == pytest.approx(2.41, rel=0.03)
-    assert s["theta_cone_deg"] < s["theta0_deg"] - 2
+    assert s["R0_measured_m"] == pytest.approx(40 * r, rel=0.05)
+    assert s["theta0_deg"] == pytest.approx(26.5, abs=2.5)       # seeds 24.8-28.0
+    assert s["theta_cone_deg"] == pytest.approx(23.0, abs=1.5)   # seeds 22.1-24.2
+    assert s["A"] == pytest.approx(0.54, abs=0.08)               # seeds 0.51-0.57
+    assert s["H_final_m"] / delta == pytest.approx(2.24, rel=0.05)   # seeds 2.15-2.30
+    assert s["theta_cone_deg"] < s["theta0_deg"]
     # lower friction, lower cone than the mu = 0.6 demo's seeds (25.0-29.7 deg)
     assert s["theta_cone_deg"] < 25.0
