@@ -8,7 +8,8 @@ The paper's numbers (suppl., friction study): theta0 = 31 +- 2 deg at mu = 0.3 a
 avalanches down to a run-out angle 8-10 deg lower, 21.4 and 26.6 deg (seed 1). The demo
 cone at mu = 0.6 (seeds 1-3, 35 deg cut): theta = 29.7, 27.8, 25.0 deg, A = 0.64, 0.72,
 0.53, H / delta = 2.46, 2.27, 2.45 at z_ice = 40 mm, below its theta0 (33.5, 36.1, 32.1
-deg). The tests assert these measured values within their seed scatter (so that a
+deg); at mu = 0.3 (30 deg cut, seeds 1-3): theta = 22.9, 24.2, 22.1 deg, A = 0.57,
+0.51, 0.54. The tests assert these measured values within their seed scatter (so that a
 regression shows), the ordering, the cone-regime behaviour, and print the numbers.
 """
 
