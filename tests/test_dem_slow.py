@@ -8,7 +8,8 @@ The paper's numbers (suppl., friction study): theta0 = 31 +- 2 deg at mu = 0.3 a
 avalanches down to a run-out angle 8-10 deg lower, 21.4 and 26.6 deg (seed 1). The demo
 cone at mu = 0.6 (seeds 1-3, 35 deg cut): theta = 29.7, 27.8, 25.0 deg, A = 0.64, 0.72,
 0.53, H / delta = 2.46, 2.27, 2.45 at z_ice = 40 mm, below its theta0 (33.5, 36.1, 32.1
-deg). The tests assert these measured values within their seed scatter (so that a
+deg); at mu = 0.3 (30 deg cut, seeds 1-3): theta = 22.9, 24.2, 22.1 deg, A = 0.57,
+0.51, 0.54. The tests assert these measured values within their seed scatter (so that a
 regression shows), the ordering, the cone-regime behaviour, and print the numbers.
 """
 
@@ -20,6 +21,7 @@ import math
 import numpy as np
 import pytest
 
+from dirtcone.errors import DirtconeWarning
 from dirtcone.model.dem.profiles import grid_for, layer_profiles, pile_side_angle_deg
 from dirtcone.model.dem.simulation import _settle, build_cone_system, demo_preset, run_cone
 from dirtcone.pipeline.simulate_job import fit_cone_model_to_simulation, summarize
@@ -58,8 +60,14 @@ def test_repose_angle_grows_with_friction():
 
 def test_demo_preset_grows_a_cone():
     cfg = demo_preset(0.6)
-    res = run_cone(cfg)
+    # flank avalanches pass I = 1e-2 (seed 1: 2.4e-2 at z_ice = 8.75 mm): the run says so
+    with pytest.warns(DirtconeWarning, match="inertial number reached"):
+        res = run_cone(cfg)
     s = summarize(res)
+    assert s["inertial_number_exceeded"]
+    assert s["max_inertial_number"] == pytest.approx(2.4e-2, rel=0.1)
+    # the creep between avalanches is quasi-static (seed 1: median 4.4e-4)
+    assert np.median(res.series["inertial_number"][1:]) < 2e-3
     z = np.asarray(res.series["z_ice_m"])
     H = np.asarray(res.series["H_m"])
     et = np.asarray(res.series["e_t_m"])
@@ -90,5 +98,36 @@ def test_demo_preset_grows_a_cone():
     fit = fit_cone_model_to_simulation(res, s)
     print(f"cone model fit: theta {fit['theta_deg']:.1f} +- {fit['theta_stderr_deg']:.1f} deg")
     assert fit["theta_deg"] == pytest.approx(s["theta_cone_deg"], abs=3.0)
-    # the run stayed numerically sane
+    # the run stayed numerically sane; the 35 deg cut held (foot within 10 % of R0)
     assert s["kinetic_energy_J"] < 1e-6
+    assert not s["pile_avalanched"]
+    assert s["R0_measured_m"] == pytest.approx(cfg.pile.R0_over_r * cfg.grains.mean_radius_m,
+                                               rel=0.05)   # seed 1: 40.5 <r> of 40
+
+
+def test_demo_preset_at_low_friction_grows_a_lower_cone():
+    """mu = 0.3, cut at 30 deg, seed 1 (measured: theta0 24.8 deg, foot 39.5 <r> of R0 =
+    40 <r>, cone 22.9 deg, A 0.57, H / delta 2.15, max I 3.1e-2; seeds 1-3: theta0 24.8,
+    26.6, 28.0, cone 22.9, 24.2, 22.1, A 0.57, 0.51, 0.54, H / delta 2.15, 2.30, 2.27;
+    paper: cone 19 +- 2, A 0.6 +- 0.1)."""
+    cfg = demo_preset(0.3)
+    assert cfg.pile.build_side_angle_deg == 30.0
+    with pytest.warns(DirtconeWarning, match="inertial number reached"):   # seed 1: 3.1e-2
+        res = run_cone(cfg)
+    s = summarize(res)
+    assert np.median(res.series["inertial_number"][1:]) < 1e-2    # seed 1: 2.1e-3
+    delta = cfg.thermal.lambda_W_mK / cfg.thermal.h_eff_W_m2K
+    r = cfg.grains.mean_radius_m
+    print(f"\ndemo mu 0.3: theta0 {s['theta0_deg']:.1f} deg, foot {res.R0_measured_m / r:.1f} "
+          f"<r>, cone {s['theta_cone_deg']:.1f} deg (paper 19 +- 2), A {s['A']:.2f} (paper "
+          f"0.6 +- 0.1), H / delta {s['H_final_m'] / delta:.2f}, max I "
+          f"{s['max_inertial_number']:.1e}, {s['wall_s']:.0f} s")
+    assert not s["pile_avalanched"]
+    assert s["R0_measured_m"] == pytest.approx(40 * r, rel=0.05)
+    assert s["theta0_deg"] == pytest.approx(26.5, abs=2.5)       # seeds 24.8-28.0
+    assert s["theta_cone_deg"] == pytest.approx(23.0, abs=1.5)   # seeds 22.1-24.2
+    assert s["A"] == pytest.approx(0.54, abs=0.08)               # seeds 0.51-0.57
+    assert s["H_final_m"] / delta == pytest.approx(2.24, rel=0.05)   # seeds 2.15-2.30
+    assert s["theta_cone_deg"] < s["theta0_deg"]
+    # lower friction, lower cone than the mu = 0.6 demo's seeds (25.0-29.7 deg)
+    assert s["theta_cone_deg"] < 25.0
