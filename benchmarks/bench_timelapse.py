@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses
 import json
 import math
 import shutil
@@ -423,9 +424,13 @@ def _speed_vs_accuracy(scene: Path, repeats: int) -> list[dict]:
     return rows
 
 
-def failure_envelope() -> dict:
+def failure_envelope(options: StabilizationOptions | None = None, *,
+                     methods: tuple[str, ...] = ("none", "ncc", "ecc", "ecc+prev"),
+                     plot: bool = True) -> dict:
     """Sweep one nuisance at a time on a 960x720 frame; a frame is either flagged or its
-    registration error vs truth is recorded."""
+    registration error vs truth is recorded. ``options``: the stabilisation options
+    (default the tool's; ``refine`` is set per method)."""
+    options = options or StabilizationOptions()
     w, h = 960, 720
     spec = SceneSpec(width=w, height=h, daylight=False, seed=4)
     renderer = SceneRenderer(spec)
@@ -462,12 +467,13 @@ def failure_envelope() -> dict:
                             for s in (0.0, 0.7, 1.5, 2.5, 4.0, 6.0)],
     }
     results = {}
-    stabilizers = {r: Stabilizer(ref, mask, StabilizationOptions(refine=r))
+    stabilizers = {r: Stabilizer(ref, mask, dataclasses.replace(options, refine=r))
                    for r in ("none", "ncc", "ecc")}
     ref_stats = frame_stats(stabilizers["ecc"].coarse(ref), stabilizers["ecc"].coarse_mask)
     # "ecc+prev": as `track` runs, the previous (unshaken) frame's transform as the start.
-    methods = {"none": ("none", None), "ncc": ("ncc", None), "ecc": ("ecc", None),
-               "ecc+prev": ("ecc", np.eye(3))}
+    methods = {k: v for k, v in {"none": ("none", None), "ncc": ("ncc", None),
+                                 "ecc": ("ecc", None), "ecc+prev": ("ecc", np.eye(3))}.items()
+               if k in methods}
     for name, cases in sweeps.items():
         for label, (refine, initial) in methods.items():
             st = stabilizers[refine]
@@ -496,8 +502,15 @@ def failure_envelope() -> dict:
             worst_accepted = max([worst_accepted] + [e for _, e, r in rows if r is None])
     print(f"worst accepted error with ECC refinement (either start) over all sweeps: "
           f"{worst_accepted:.3f} px")
-    _plot_envelope(results)
-    return {"worst_accepted_ecc_px": worst_accepted}
+    if plot:
+        _plot_envelope(results)
+    # Per sweep and method: the first value flagged, and the worst accepted error.
+    summary = {f"{name} / {label}": {
+        "first_flagged": next((v for v, _, r in rows if r is not None), None),
+        "worst_accepted_px": max([e for _, e, r in rows if r is None], default=math.nan),
+        "flags": [r.split()[0] if r else "ok" for _, _, r in rows]}
+        for (name, label), rows in results.items()}
+    return {"worst_accepted_ecc_px": worst_accepted, "sweeps": summary}
 
 
 def _occlude(img, fraction, band_bottom):

@@ -74,8 +74,8 @@ class StabilizationOptions:
     coarse_size_px: int = 1280
     n_features: int = 1500
     refine: str = "ecc"
-    n_patches: int = 80
-    patch_half_px: int = 20
+    n_patches: int = 40
+    patch_half_px: int = 12
     search_px: int = 6
     fine_margin_px: int = 2
     predict: bool = True
@@ -89,6 +89,10 @@ class StabilizationOptions:
     def __post_init__(self):
         require(self.refine in ("ecc", "ncc", "none"), "refine",
                 f"must be 'ecc', 'ncc' or 'none', got {self.refine!r}")
+        require(self.n_patches >= self.min_inliers, "n_patches",
+                f"must be at least min_inliers ({self.min_inliers}), got {self.n_patches}")
+        require(self.patch_half_px >= 4, "patch_half_px",
+                f"must be at least 4 px (9x9 patches), got {self.patch_half_px}")
         require(self.fine_margin_px >= 1, "fine_margin_px",
                 f"must be at least 1, got {self.fine_margin_px}")
         require(self.coarse_size_px >= 200, "coarse_size_px",

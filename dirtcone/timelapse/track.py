@@ -58,7 +58,7 @@ class TrackingOptions:
     template_fraction: float = 0.16
     search_fraction: float = 0.12
     min_template_half_px: int = 8
-    max_template_half_px: int = 32
+    max_template_half_px: int = 24
     min_search_px: int = 6
     max_search_px: int = 32
     highpass_sigma_px: float = 4.0
@@ -85,6 +85,10 @@ class TrackingOptions:
                 "must satisfy 0 < min_peak < refresh_peak <= 1")
         require(self.template_fraction > 0 and self.search_fraction > 0, "template_fraction",
                 "template_fraction and search_fraction must be positive")
+        require(1 <= self.min_template_half_px <= self.max_template_half_px,
+                "max_template_half_px", "must satisfy 1 <= min_template_half_px <= "
+                f"max_template_half_px, got {self.min_template_half_px} and "
+                f"{self.max_template_half_px}")
         require(self.ecc_max_iterations >= 1, "ecc_max_iterations", "must be at least 1")
         require(self.ecc_eps > 0 and self.fb_ecc_eps > 0, "ecc_eps",
                 "ecc_eps and fb_ecc_eps must be positive")

@@ -1,0 +1,287 @@
+"""Time-lapse defaults: speed against accuracy over the stabilisation patches
+(``n_patches``, ``patch_half_px``) and the tracking template (``max_template_half_px``).
+
+    python benchmarks/bench_timelapse_defaults.py [--repeats 3] [--work benchmarks/out/timelapse]
+
+One family at a time from the old defaults (80 patches, 41x41, templates <= 65x65), then
+the chosen combination. For each setting: at 4608x3456 (bench_timelapse's cached scene, 7
+frames in sequence, single-threaded) the stabilisation time (``Context.process`` less the
+tool's own decode of the same frame, best of ``--repeats`` per frame, median over frames),
+the tracking time of the 3 cones, the registration error and the tracked points' error
+against the truth; on the 960x720 accuracy scenes (48 frames, seed 11, constant light and
+daylight) the stabilisation RMS, H and z_ice RMS, values accepted and flag
+precision/recall; and the failure envelope (shake, light, occlusion, blur: the first value
+flagged and the worst accepted error, ECC from features and from the previous frame).
+Prints a table and draws the Pareto chart docs/figures/timelapse_defaults_pareto.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import json
+import math
+import shutil
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_timelapse as bt  # noqa: E402
+
+from dirtcone.commands.synth_scene import synth_scene  # noqa: E402
+from dirtcone.timelapse.evaluate import (  # noqa: E402
+    flag_scores,
+    read_csv,
+    stabilization_errors,
+    static_grid,
+    track_errors,
+)
+from dirtcone.timelapse.frames import discover_frames, read_gray  # noqa: E402
+from dirtcone.timelapse.process import Context, ProcessOptions, run_track  # noqa: E402
+from dirtcone.timelapse.site import load_timelapse_site  # noqa: E402
+from dirtcone.timelapse.stabilize import StabilizationOptions, apply_matrix  # noqa: E402
+from dirtcone.timelapse.track import ConeTracker, TrackingOptions  # noqa: E402
+
+OLD = {"n_patches": 80, "patch_half_px": 20, "max_template_half_px": 32}
+TARGETS = {"stab_const_px": 0.05, "stab_day_px": 0.15, "H_cm": 0.25, "z_cm": 0.5,
+           "flags": 0.95}
+
+
+def settings(chosen: list[dict]) -> list[dict]:
+    rows = [dict(OLD)]
+    rows += [dict(OLD, n_patches=n) for n in (24, 32, 40, 56)]
+    rows += [dict(OLD, patch_half_px=h) for h in (12, 16)]
+    rows += [dict(OLD, max_template_half_px=t) for t in (16, 24)]
+    return rows + [c for c in chosen if c not in rows]
+
+
+def options(s: dict) -> ProcessOptions:
+    return ProcessOptions(
+        stabilization=StabilizationOptions(n_patches=s["n_patches"],
+                                           patch_half_px=s["patch_half_px"]),
+        tracking=TrackingOptions(max_template_half_px=s["max_template_half_px"]))
+
+
+def full_resolution(scene: Path, opts: ProcessOptions, repeats: int) -> dict:
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        return _full_resolution(scene, opts, repeats)
+    finally:
+        cv2.setNumThreads(threads)
+
+
+def _full_resolution(scene: Path, opts: ProcessOptions, repeats: int) -> dict:
+    site = load_timelapse_site(scene / "site.toml")
+    frames = discover_frames(site.frames_dir, timezone=site.camera.timezone)
+    ctx = Context(site, frames, opts)
+    truth = read_csv(scene / "truth.csv")
+    mats = bt._truth_matrices(scene)
+    grid = static_grid(4608, 3456)
+    px_per_m = site.camera.scale.px_per_m
+    trackers = [ConeTracker(c.name, ctx.reference, c.points(), opts.tracking)
+                for c in site.cones]
+    initial, rows = None, []
+    for frame in frames.frames[1:]:
+        best = dict.fromkeys(("decode", "process", "track"), math.inf)
+        states = trackers
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            read_gray(frame.path)
+            best["decode"] = min(best["decode"], time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            gray, outcome = ctx.process(frame, initial)
+            best["process"] = min(best["process"], time.perf_counter() - t0)
+            reg = outcome.registration
+            trial = [copy.deepcopy(s_) for s_ in states]
+            t0 = time.perf_counter()
+            results = [tr.update(gray, reg.matrix) for tr in trial]
+            best["track"] = min(best["track"], time.perf_counter() - t0)
+        trackers = trial
+        d = apply_matrix(reg.matrix, grid) - apply_matrix(mats[frame.name], grid)
+        row = {"stab_ms": 1000 * (best["process"] - best["decode"]),
+               "decode_ms": 1000 * best["decode"], "track_ms": 1000 * best["track"],
+               "stab_err_px": float(np.sqrt((d**2).sum(axis=1).mean())) if reg.ok else math.nan,
+               "point_errs_px": [], "H_errs_cm": []}
+        t = truth[truth["frame"] == frame.name].set_index("cone")
+        for cone, res in zip(site.cones, results, strict=True):
+            tc = t.loc[cone.name]
+            for p, key in (("top", "top"), ("left_base", "left"), ("right_base", "right")):
+                r = res[p]
+                if r.flag == "ok":
+                    row["point_errs_px"].append(math.hypot(r.x_px - tc[f"{key}_x_px"],
+                                                           r.y_px - tc[f"{key}_y_px"]))
+            if all(res[p].flag == "ok" for p in ("top", "left_base", "right_base")):
+                h = (0.5 * (res["left_base"].y_px + res["right_base"].y_px) - res["top"].y_px)
+                row["H_errs_cm"].append(100 * (h / px_per_m - tc["H_m"]))
+        rows.append(row)
+        if reg.ok:
+            initial = reg.matrix
+    pts = [e for r in rows for e in r["point_errs_px"]]
+    hs = [e for r in rows for e in r["H_errs_cm"]]
+    return {"stab_ms": statistics.median(r["stab_ms"] for r in rows),
+            "decode_ms": statistics.median(r["decode_ms"] for r in rows),
+            "track_ms": statistics.median(r["track_ms"] for r in rows),
+            "n_patches_found": len(ctx.stabilizer.patches),
+            "full_stab_rms_px": math.sqrt(np.nanmean(np.square([r["stab_err_px"]
+                                                                for r in rows]))),
+            "full_point_rms_px": math.sqrt(np.mean(np.square(pts))) if pts else math.nan,
+            "full_points_ok": f"{len(pts)}/{9 * len(rows)}",
+            "full_H_rms_cm": math.sqrt(np.mean(np.square(hs))) if hs else math.nan}
+
+
+def accuracy(work: Path, opts: ProcessOptions) -> dict:
+    out = {}
+    for key in ("const", "day"):
+        scene = work / f"sweep_{key}"
+        if not (scene / "truth.csv").is_file():
+            synth_scene(scene, n_frames=48, size=(960, 720), seed=11, daylight=key == "day")
+        res = scene / "out"
+        if res.exists():
+            shutil.rmtree(res)
+        site = load_timelapse_site(scene / "site.toml")
+        run_track(site, res, options=opts)
+        truth = read_csv(scene / "truth.csv")
+        stab = read_csv(res / "stabilization.csv")
+        errs = stabilization_errors(truth, stab, static_grid(960, 720))
+        precision, recall = flag_scores(truth, stab)
+        tr = track_errors(truth, read_csv(res / "tracks.csv"))
+        out[f"stab_{key}_px"] = math.sqrt(np.mean(np.square(list(errs.values()))))
+        out[f"H_{key}_cm"] = 100 * tr["H_rms_m"]
+        out[f"z_{key}_cm"] = 100 * tr["z_rms_m"]
+        out[f"values_{key}"] = f"{tr['n_ok']}/{tr['n_good_frames_rows']}"
+        out[f"flags_{key}"] = (precision, recall)
+        out[f"patches_{key}"] = None
+    return out
+
+
+def envelope(opts: ProcessOptions) -> dict:
+    env = bt.failure_envelope(opts.stabilization, methods=("ecc", "ecc+prev"), plot=False)
+    first = {}
+    for k, v in env["sweeps"].items():
+        name, method = k.split(" / ")
+        first.setdefault(name.split(" ")[0], []).append(v["first_flagged"])
+    return {"env_worst_px": env["worst_accepted_ecc_px"], "env_first_flagged": first,
+            "env_sweeps": env["sweeps"]}
+
+
+def passes(r: dict) -> bool:
+    return (r["stab_const_px"] <= TARGETS["stab_const_px"]
+            and r["stab_day_px"] <= TARGETS["stab_day_px"]
+            and max(r["H_const_cm"], r["H_day_cm"]) <= TARGETS["H_cm"]
+            and max(r["z_const_cm"], r["z_day_cm"]) <= TARGETS["z_cm"]
+            and min(min(r["flags_const"]), min(r["flags_day"])) >= TARGETS["flags"])
+
+
+def label(s: dict) -> str:
+    return f"{s['n_patches']}p/{2 * s['patch_half_px'] + 1}px/T{s['max_template_half_px']}"
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--work", default=str(bt.REPO / "benchmarks" / "out" / "timelapse"))
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--chosen", default="", help="n_patches,patch_half_px,template[;...]: "
+                        "more settings to measure (combinations, the chosen one)")
+    parser.add_argument("--only-chosen", action="store_true",
+                        help="measure the old defaults and --chosen only")
+    args = parser.parse_args(argv)
+    work = Path(args.work)
+    work.mkdir(parents=True, exist_ok=True)
+    chosen = [dict(zip(OLD, (int(v) for v in c.split(",")), strict=True))
+              for c in args.chosen.split(";") if c]
+    todo = settings(chosen)
+    if args.only_chosen:
+        todo = [dict(OLD)] + [c for c in chosen if c != OLD]
+    scene = bt.full_resolution_scene(work)
+    rows = []
+    for s in todo:
+        opts = options(s)
+        r = dict(s, label=label(s))
+        r.update(full_resolution(scene, opts, args.repeats))
+        r.update(accuracy(work, opts))
+        r.update(envelope(opts))
+        r["passes"] = passes(r)
+        rows.append(r)
+        print(f"measured {r['label']}: stab {r['stab_ms']:.1f} ms, track {r['track_ms']:.1f} ms",
+              flush=True)
+    print("\n== Time-lapse defaults: speed vs accuracy (stab/track ms at 4608x3456, one "
+          f"thread, best of {args.repeats}, median of 7 frames; accuracy on 960x720, 48 "
+          "frames; envelope: first flagged value, ECC from features / previous) ==")
+    head = (f"{'setting':16s} {'pat':>4s} {'stab':>6s} {'track':>6s} {'work/dec':>8s} "
+            f"{'stabC':>6s} {'stabD':>6s} {'H C/D cm':>11s} {'z C/D cm':>11s} "
+            f"{'P/R C':>9s} {'P/R D':>9s} {'vals C/D':>11s} {'full stab':>9s} "
+            f"{'full pts':>8s} {'full H':>7s} {'env worst':>9s}  first flagged  ok")
+    print(head)
+    for r in rows:
+        work_ms = r["decode_ms"] + r["stab_ms"] + r["track_ms"]
+        r["work_over_decode"] = work_ms / r["decode_ms"]
+        ff = " ".join(f"{k}:{'/'.join(str(v) for v in vs)}"
+                      for k, vs in r["env_first_flagged"].items())
+        print(f"{r['label']:16s} {r['n_patches_found']:4d} {r['stab_ms']:6.1f} "
+              f"{r['track_ms']:6.1f} {r['work_over_decode']:8.2f} "
+              f"{r['stab_const_px']:6.3f} {r['stab_day_px']:6.3f} "
+              f"{r['H_const_cm']:5.3f}/{r['H_day_cm']:5.3f} "
+              f"{r['z_const_cm']:5.3f}/{r['z_day_cm']:5.3f} "
+              f"{r['flags_const'][0]:.2f}/{r['flags_const'][1]:.2f} "
+              f"{r['flags_day'][0]:.2f}/{r['flags_day'][1]:.2f} "
+              f"{r['values_const']:>5s}/{r['values_day']:>5s} "
+              f"{r['full_stab_rms_px']:9.3f} {r['full_point_rms_px']:8.3f} "
+              f"{r['full_H_rms_cm']:7.3f} {r['env_worst_px']:9.3f}  {ff}  "
+              f"{'yes' if r['passes'] else 'NO'}")
+    print("targets with 2x margin: stabilisation <= 0.05 / 0.15 px, H <= 0.25 cm, "
+          "z_ice <= 0.5 cm, flags P/R >= 0.95; decode (the tool's own) median "
+          f"{statistics.median(r['decode_ms'] for r in rows):.1f} ms")
+    (work / "defaults_report.json").write_text(json.dumps(rows, indent=2, default=str))
+    if not args.only_chosen:
+        _plot(rows)
+    return 0
+
+
+def _plot(rows: list[dict]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.3))
+    families = (("n_patches", "o"), ("patch_half_px", "s"), ("max_template_half_px", "^"))
+    for key, marker in families:
+        sel = [r for r in rows if all(r[k] == OLD[k] for k in OLD if k != key)]
+        sel.sort(key=lambda r: r[key])
+        ax = axes[1] if key == "max_template_half_px" else axes[0]
+        xs = [r["track_ms"] if ax is axes[1] else r["stab_ms"] for r in sel]
+        ys = ([r["full_point_rms_px"] for r in sel] if ax is axes[1]
+              else [max(r["stab_const_px"], r["stab_day_px"] / 3) for r in sel])
+        ax.plot(xs, ys, marker + "-", label=key)
+        for x, y, r in zip(xs, ys, sel, strict=True):
+            ax.annotate(f"{r[key]}", (x, y), fontsize=7, xytext=(3, 3),
+                        textcoords="offset points")
+    others = [r for r in rows if sum(r[k] != OLD[k] for k in OLD) > 1]
+    for r in others:
+        axes[0].plot(r["stab_ms"], max(r["stab_const_px"], r["stab_day_px"] / 3), "r*",
+                     ms=12, label=f"chosen {r['label']}")
+        axes[1].plot(r["track_ms"], r["full_point_rms_px"], "r*", ms=12,
+                     label=f"chosen {r['label']}")
+    axes[0].axhline(TARGETS["stab_const_px"], color="grey", ls="--", lw=0.8)
+    axes[0].set_xlabel("stabilisation per 4608x3456 frame [ms], one thread, excl. decode")
+    axes[0].set_ylabel("max(const RMS, daylight RMS / 3) [px]\n(dashed: 2x margin)")
+    axes[0].set_title("Stabilisation patches (labels: the value)", fontsize=9)
+    axes[1].set_xlabel("tracking 3 cones per 4608x3456 frame [ms], one thread")
+    axes[1].set_ylabel("tracked points vs truth, RMS [px]")
+    axes[1].set_title("Tracking template half-size cap (labels: px)", fontsize=9)
+    for ax in axes:
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(bt.FIGURES / "timelapse_defaults_pareto.png", dpi=100)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
