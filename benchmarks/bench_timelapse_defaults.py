@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import dataclasses
 import json
 import math
 import shutil
@@ -32,21 +31,26 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import bench_timelapse as bt  # noqa: E402
+import bench_timelapse as bt
 
-from dirtcone.commands.synth_scene import synth_scene  # noqa: E402
-from dirtcone.timelapse.evaluate import (  # noqa: E402
+from dirtcone.commands.synth_scene import synth_scene
+from dirtcone.timelapse.evaluate import (
     flag_scores,
     read_csv,
     stabilization_errors,
     static_grid,
     track_errors,
 )
-from dirtcone.timelapse.frames import discover_frames, read_gray  # noqa: E402
-from dirtcone.timelapse.process import Context, ProcessOptions, run_track  # noqa: E402
-from dirtcone.timelapse.site import load_timelapse_site  # noqa: E402
-from dirtcone.timelapse.stabilize import StabilizationOptions, apply_matrix  # noqa: E402
-from dirtcone.timelapse.track import ConeTracker, TrackingOptions  # noqa: E402
+from dirtcone.timelapse.frames import discover_frames, read_gray
+from dirtcone.timelapse.process import Context, ProcessOptions, run_track
+from dirtcone.timelapse.site import load_timelapse_site
+from dirtcone.timelapse.stabilize import (
+    StabilizationOptions,
+    Stabilizer,
+    apply_matrix,
+    polygon_mask,
+)
+from dirtcone.timelapse.track import ConeTracker, TrackingOptions
 
 OLD = {"n_patches": 80, "patch_half_px": 20, "max_template_half_px": 32}
 TARGETS = {"stab_const_px": 0.05, "stab_day_px": 0.15, "H_cm": 0.25, "z_cm": 0.5,
@@ -161,11 +165,50 @@ def accuracy(work: Path, opts: ProcessOptions) -> dict:
     return out
 
 
+#: The static mountains of the real Columbia Glacier frames (as tests/test_timelapse_real.py).
+COLUMBIA_MASK = [[[0, 0], [1900, 0], [1900, 380], [1200, 390], [0, 360]],
+                 [[2900, 190], [3872, 190], [3872, 470], [2900, 440]],
+                 [[1800, 270], [3200, 270], [3200, 370], [1800, 370]]]
+
+
+def real_frames(opts: ProcessOptions) -> dict:
+    """Real frames (../shared Columbia AK10, 3872x2592, no truth): each good frame is
+    registered, then again after a known rigid warp; the two registrations must agree
+    (RMS over the static points; the check of tests/test_timelapse_real.py: median
+    < 0.1 px, max < 0.3 px). Frames that fail either registration are counted."""
+    folder = bt.REPO.parent / "shared" / "data" / "timelapse" / "columbia_AK10_2009"
+    files = sorted(folder.glob("*.JPG"))
+    if not files:
+        return {"real_median_px": math.nan, "real_max_px": math.nan, "real_failed": -1}
+    ref = read_gray(files[0])
+    st = Stabilizer(ref, polygon_mask(ref.shape, COLUMBIA_MASK), opts.stabilization)
+    pts = np.array([(x, y) for x, y, _ in st.patches])
+    rms, failed = [], 0
+    for k in (1, 3, 5, 6, 7):
+        frame = read_gray(files[k])
+        base = st.register(frame)
+        for a, tx, ty in ((0.06, 3.3, -2.7), (-0.1, -5.2, 1.9)):
+            c, s_ = math.cos(math.radians(a)), math.sin(math.radians(a))
+            warp = np.array([[c, -s_, tx], [s_, c, ty], [0, 0, 1.0]])
+            warped = cv2.warpAffine(frame, warp[:2], frame.shape[::-1],
+                                    flags=cv2.INTER_LANCZOS4)
+            again = st.register(warped)
+            if not (base.ok and again.ok):
+                failed += 1
+                continue
+            d = np.linalg.norm(apply_matrix(again.matrix, apply_matrix(warp, pts))
+                               - apply_matrix(base.matrix, pts), axis=1)
+            rms.append(math.sqrt((d**2).mean()))
+    return {"real_median_px": float(np.median(rms)) if rms else math.nan,
+            "real_max_px": max(rms, default=math.nan), "real_failed": failed,
+            "real_patches": len(st.patches)}
+
+
 def envelope(opts: ProcessOptions) -> dict:
     env = bt.failure_envelope(opts.stabilization, methods=("ecc", "ecc+prev"), plot=False)
     first = {}
     for k, v in env["sweeps"].items():
-        name, method = k.split(" / ")
+        name = k.split(" / ")[0]
         first.setdefault(name.split(" ")[0], []).append(v["first_flagged"])
     return {"env_worst_px": env["worst_accepted_ecc_px"], "env_first_flagged": first,
             "env_sweeps": env["sweeps"]}
@@ -176,7 +219,10 @@ def passes(r: dict) -> bool:
             and r["stab_day_px"] <= TARGETS["stab_day_px"]
             and max(r["H_const_cm"], r["H_day_cm"]) <= TARGETS["H_cm"]
             and max(r["z_const_cm"], r["z_day_cm"]) <= TARGETS["z_cm"]
-            and min(min(r["flags_const"]), min(r["flags_day"])) >= TARGETS["flags"])
+            and min(min(r["flags_const"]), min(r["flags_day"])) >= TARGETS["flags"]
+            and r["env_worst_px"] <= 0.15
+            and (r["real_failed"] == -1 or (r["real_failed"] == 0 and r["real_median_px"] < 0.1
+                                            and r["real_max_px"] < 0.3)))
 
 
 def label(s: dict) -> str:
@@ -207,6 +253,7 @@ def main(argv=None) -> int:
         r.update(full_resolution(scene, opts, args.repeats))
         r.update(accuracy(work, opts))
         r.update(envelope(opts))
+        r.update(real_frames(opts))
         r["passes"] = passes(r)
         rows.append(r)
         print(f"measured {r['label']}: stab {r['stab_ms']:.1f} ms, track {r['track_ms']:.1f} ms",
@@ -217,7 +264,8 @@ def main(argv=None) -> int:
     head = (f"{'setting':16s} {'pat':>4s} {'stab':>6s} {'track':>6s} {'work/dec':>8s} "
             f"{'stabC':>6s} {'stabD':>6s} {'H C/D cm':>11s} {'z C/D cm':>11s} "
             f"{'P/R C':>9s} {'P/R D':>9s} {'vals C/D':>11s} {'full stab':>9s} "
-            f"{'full pts':>8s} {'full H':>7s} {'env worst':>9s}  first flagged  ok")
+            f"{'full pts':>8s} {'full H':>7s} {'env worst':>9s} {'real med/max/fail':>17s}  "
+            "first flagged  ok")
     print(head)
     for r in rows:
         work_ms = r["decode_ms"] + r["stab_ms"] + r["track_ms"]
@@ -233,10 +281,13 @@ def main(argv=None) -> int:
               f"{r['flags_day'][0]:.2f}/{r['flags_day'][1]:.2f} "
               f"{r['values_const']:>5s}/{r['values_day']:>5s} "
               f"{r['full_stab_rms_px']:9.3f} {r['full_point_rms_px']:8.3f} "
-              f"{r['full_H_rms_cm']:7.3f} {r['env_worst_px']:9.3f}  {ff}  "
+              f"{r['full_H_rms_cm']:7.3f} {r['env_worst_px']:9.3f} "
+              f"{r['real_median_px']:6.3f}/{r['real_max_px']:5.3f}/{r['real_failed']:2d}   "
+              f"{ff}  "
               f"{'yes' if r['passes'] else 'NO'}")
-    print("targets with 2x margin: stabilisation <= 0.05 / 0.15 px, H <= 0.25 cm, "
-          "z_ice <= 0.5 cm, flags P/R >= 0.95; decode (the tool's own) median "
+    print("ok = targets with 2x margin: stabilisation <= 0.05 / 0.15 px, H <= 0.25 cm, "
+          "z_ice <= 0.5 cm, flags P/R >= 0.95, worst accepted envelope error <= 0.15 px, "
+          "real frames: none failed, agreement median < 0.1, max < 0.3 px; decode (the tool's own) median "
           f"{statistics.median(r['decode_ms'] for r in rows):.1f} ms")
     (work / "defaults_report.json").write_text(json.dumps(rows, indent=2, default=str))
     if not args.only_chosen:

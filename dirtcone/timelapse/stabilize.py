@@ -74,8 +74,8 @@ class StabilizationOptions:
     coarse_size_px: int = 1280
     n_features: int = 1500
     refine: str = "ecc"
-    n_patches: int = 40
-    patch_half_px: int = 12
+    n_patches: int = 80
+    patch_half_px: int = 20
     search_px: int = 6
     fine_margin_px: int = 2
     predict: bool = True
