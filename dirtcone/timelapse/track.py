@@ -58,7 +58,7 @@ class TrackingOptions:
     template_fraction: float = 0.16
     search_fraction: float = 0.12
     min_template_half_px: int = 8
-    max_template_half_px: int = 24
+    max_template_half_px: int = 16
     min_search_px: int = 6
     max_search_px: int = 32
     highpass_sigma_px: float = 4.0
