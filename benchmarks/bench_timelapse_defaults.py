@@ -53,6 +53,7 @@ from dirtcone.timelapse.stabilize import (
 from dirtcone.timelapse.track import ConeTracker, TrackingOptions
 
 OLD = {"n_patches": 80, "patch_half_px": 20, "max_template_half_px": 32}
+NEW = {"n_patches": 80, "patch_half_px": 20, "max_template_half_px": 16}
 TARGETS = {"stab_const_px": 0.05, "stab_day_px": 0.15, "H_cm": 0.25, "z_cm": 0.5,
            "flags": 0.95}
 
@@ -235,11 +236,16 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--chosen", default="", help="n_patches,patch_half_px,template[;...]: "
                         "more settings to measure (combinations, the chosen one)")
+    parser.add_argument("--plot-only", action="store_true",
+                        help="redraw the chart from the last run's defaults_report.json")
     parser.add_argument("--only-chosen", action="store_true",
                         help="measure the old defaults and --chosen only")
     args = parser.parse_args(argv)
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
+    if args.plot_only:
+        _plot(json.loads((work / "defaults_report.json").read_text()))
+        return 0
     chosen = [dict(zip(OLD, (int(v) for v in c.split(",")), strict=True))
               for c in args.chosen.split(";") if c]
     todo = settings(chosen)
@@ -301,32 +307,55 @@ def _plot(rows: list[dict]) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.3))
-    families = (("n_patches", "o"), ("patch_half_px", "s"), ("max_template_half_px", "^"))
-    for key, marker in families:
-        sel = [r for r in rows if all(r[k] == OLD[k] for k in OLD if k != key)]
-        sel.sort(key=lambda r: r[key])
-        ax = axes[1] if key == "max_template_half_px" else axes[0]
-        xs = [r["track_ms"] if ax is axes[1] else r["stab_ms"] for r in sel]
-        ys = ([r["full_point_rms_px"] for r in sel] if ax is axes[1]
-              else [max(r["stab_const_px"], r["stab_day_px"] / 3) for r in sel])
-        ax.plot(xs, ys, marker + "-", label=key)
-        for x, y, r in zip(xs, ys, sel, strict=True):
-            ax.annotate(f"{r[key]}", (x, y), fontsize=7, xytext=(3, 3),
-                        textcoords="offset points")
-    others = [r for r in rows if sum(r[k] != OLD[k] for k in OLD) > 1]
-    for r in others:
-        axes[0].plot(r["stab_ms"], max(r["stab_const_px"], r["stab_day_px"] / 3), "r*",
-                     ms=12, label=f"chosen {r['label']}")
-        axes[1].plot(r["track_ms"], r["full_point_rms_px"], "r*", ms=12,
-                     label=f"chosen {r['label']}")
-    axes[0].axhline(TARGETS["stab_const_px"], color="grey", ls="--", lw=0.8)
-    axes[0].set_xlabel("stabilisation per 4608x3456 frame [ms], one thread, excl. decode")
-    axes[0].set_ylabel("max(const RMS, daylight RMS / 3) [px]\n(dashed: 2x margin)")
-    axes[0].set_title("Stabilisation patches (labels: the value)", fontsize=9)
-    axes[1].set_xlabel("tracking 3 cones per 4608x3456 frame [ms], one thread")
-    axes[1].set_ylabel("tracked points vs truth, RMS [px]")
-    axes[1].set_title("Tracking template half-size cap (labels: px)", fontsize=9)
+    def stab_y(r):  # the worse of the synthetic scenes, each over its 2x-margin target
+        return max(r["stab_const_px"] / TARGETS["stab_const_px"],
+                   r["stab_day_px"] / TARGETS["stab_day_px"])
+
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.4))
+    families = (("n_patches", "o"), ("patch_half_px", "s"))
+    for ax, yof, ylabel in (
+            (axes[0], stab_y, "synthetic stabilisation RMS / its 2x-margin target"),
+            (axes[1], lambda r: r["real_median_px"],
+             "real frames: two registrations' agreement,\nmedian RMS [px]")):
+        for key, marker in families:
+            sel = sorted((r for r in rows if all(r[k] == OLD[k] for k in OLD if k != key)
+                          and r["max_template_half_px"] == OLD["max_template_half_px"]),
+                         key=lambda r: r[key])
+            ax.plot([r["stab_ms"] for r in sel], [yof(r) for r in sel], marker + "-",
+                    label=key)
+            for r in sel:
+                ax.annotate(f"{r[key]}", (r["stab_ms"], yof(r)), fontsize=7, xytext=(3, 3),
+                            textcoords="offset points")
+        for r in rows:
+            if sum(r[k] != OLD[k] for k in ("n_patches", "patch_half_px")) == 2:
+                ax.plot(r["stab_ms"], yof(r), "kx", ms=7)
+                ax.annotate(r["label"].rsplit("/", 1)[0], (r["stab_ms"], yof(r)), fontsize=6,
+                            xytext=(3, -8), textcoords="offset points")
+            if not r["passes"]:
+                ax.plot(r["stab_ms"], yof(r), "o", mfc="none", mec="red", ms=11)
+        ax.set_xlabel("stabilisation per 4608x3456 frame [ms], one thread, excl. decode")
+        ax.set_ylabel(ylabel)
+    axes[0].axhline(1.0, color="grey", ls="--", lw=0.8)
+    axes[1].axhline(0.1, color="grey", ls="--", lw=0.8)
+    axes[0].set_title("Synthetic 960x720 scenes (labels: the value; x: combinations;\n"
+                      "red circle: fails a target)", fontsize=9)
+    axes[1].set_title("Real Columbia frames (dashed: the test's 0.1 px; the old default\n"
+                      "80 patches of 41x41 is the only stabilisation setting that passes)",
+                      fontsize=9)
+    sel = sorted((r for r in rows if r["n_patches"] == OLD["n_patches"]
+                  and r["patch_half_px"] == OLD["patch_half_px"]),
+                 key=lambda r: r["max_template_half_px"])
+    axes[2].plot([r["track_ms"] for r in sel], [r["full_point_rms_px"] for r in sel], "^-",
+                 label="max_template_half_px")
+    for r in sel:
+        axes[2].annotate(f"{r['max_template_half_px']}", (r["track_ms"], r["full_point_rms_px"]),
+                         fontsize=7, xytext=(3, 3), textcoords="offset points")
+        if all(r[k] == NEW[k] for k in NEW):
+            axes[2].plot(r["track_ms"], r["full_point_rms_px"], "r*", ms=13,
+                         label="new default")
+    axes[2].set_xlabel("tracking 3 cones per 4608x3456 frame [ms], one thread")
+    axes[2].set_ylabel("tracked points vs truth at 4608x3456, RMS [px]")
+    axes[2].set_title("Tracking template half-size cap (labels: px)", fontsize=9)
     for ax in axes:
         ax.legend(fontsize=7)
     fig.tight_layout()
