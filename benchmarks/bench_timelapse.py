@@ -185,26 +185,28 @@ def _best_ms(fn, repeats: int) -> tuple[float, object]:
     return 1000 * best, out
 
 
-def speed(scene: Path, repeats: int) -> dict:
+def speed(scene: Path, repeats: int, options: ProcessOptions | None = None) -> dict:
     """The whole per-frame work at 4608x3456 (decode, checks, stabilisation, three cones)
     beside the JPEG decode, single-threaded (OpenCV limited to one thread, like the
     decoders), frames in sequence as `track` runs them (each starts from the previous
     frame's transform); best of ``repeats`` per frame (the machine is shared), then the
-    median over frames. Then where the time goes, stage by stage."""
+    median over frames. Then where the time goes, stage by stage. ``options``: default
+    the tool's defaults (another setting for an A/B comparison)."""
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
     try:
-        return _speed(scene, repeats)
+        return _speed(scene, repeats, options or ProcessOptions())
     finally:
         cv2.setNumThreads(threads)
 
 
-def _speed(scene: Path, repeats: int) -> dict:
+def _speed(scene: Path, repeats: int, options: ProcessOptions) -> dict:
     site = load_timelapse_site(scene / "site.toml")
     frames = discover_frames(site.frames_dir, timezone=site.camera.timezone)
-    ctx = Context(site, frames, ProcessOptions())
+    ctx = Context(site, frames, options)
     st = ctx.stabilizer
-    trackers = [ConeTracker(c.name, ctx.reference, c.points()) for c in site.cones]
+    trackers = [ConeTracker(c.name, ctx.reference, c.points(), options.tracking)
+                for c in site.cones]
     start_trackers = copy.deepcopy(trackers)
     rows = []
     initial = None

@@ -252,3 +252,13 @@ def test_hidden_or_foggy_static_patches_are_flagged_from_the_previous_start(scen
                                         QualityThresholds(), initial=np.eye(3))
     assert reason is None and reg.ok and reg.start == "previous"
     assert _error_px(reg.matrix, truth) < 0.05
+
+
+def test_patch_options_are_checked():
+    from dirtcone.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="n_patches"):
+        StabilizationOptions(n_patches=8)  # fewer than min_inliers = 12 could never pass
+    with pytest.raises(ConfigError, match="patch_half_px"):
+        StabilizationOptions(patch_half_px=3)
+    assert StabilizationOptions(n_patches=12, min_inliers=12).n_patches == 12

@@ -93,3 +93,18 @@ def test_ecc_termination_options_are_checked():
         TrackingOptions(fb_ecc_eps=-1e-4)
     with pytest.raises(ConfigError, match="ecc_max_iterations"):
         TrackingOptions(ecc_max_iterations=0)
+
+
+def test_template_bounds_are_checked():
+    from dirtcone.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="max_template_half_px"):
+        TrackingOptions(min_template_half_px=20, max_template_half_px=16)
+    with pytest.raises(ConfigError, match="max_template_half_px"):
+        TrackingOptions(min_template_half_px=0)
+    # The default cap (33x33) binds only for cones wider than 100 px.
+    o = TrackingOptions()
+    assert window_sizes_px(380.0, o, template_fraction=o.template_fraction,
+                           search_fraction=o.search_fraction)[0] == 16
+    assert window_sizes_px(60.0, o, template_fraction=o.template_fraction,
+                           search_fraction=o.search_fraction)[0] == 10

@@ -69,6 +69,12 @@ class StabilizationOptions:
     when fewer than ``min_inliers`` static points (or than ``min_inlier_fraction`` of the
     reference patches: most of the static scene hidden by cloud or snow) agree, or their
     RMS residual exceeds ``max_residual_px``.
+
+    ``n_patches = 80`` (about 41 selected on a 4608x3456 static band) and 41x41 patches
+    (``patch_half_px = 20``) were kept by the sweep of benchmarks/bench_timelapse_defaults.py:
+    fewer or smaller patches save up to 7 ms per 4608x3456 frame and keep the synthetic
+    targets, but on the real Columbia frames the registration of a frame and of the same
+    frame shifted disagree by 0.11-0.30 px (median; 0.06 px with these) or fail.
     """
 
     coarse_size_px: int = 1280

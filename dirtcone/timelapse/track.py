@@ -53,7 +53,10 @@ log = logging.getLogger(__name__)
 class TrackingOptions:
     """Options of :class:`PointTracker` (sizes as fractions of the cone's base width,
     bounded by the ``min_*`` and ``max_*`` values [px]: a larger template adds little
-    precision and costs time)."""
+    precision and costs time). ``max_template_half_px = 16`` (templates at most 33x33):
+    on a 4608x3456 scene with 380 px wide cones it tracks 4.4 ms per frame faster than 32
+    with the same H error (benchmarks/bench_timelapse_defaults.py); smaller cones use
+    ``template_fraction`` of their base width and are not affected."""
 
     template_fraction: float = 0.16
     search_fraction: float = 0.12
