@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses
 import json
 import math
 import shutil
@@ -184,26 +185,28 @@ def _best_ms(fn, repeats: int) -> tuple[float, object]:
     return 1000 * best, out
 
 
-def speed(scene: Path, repeats: int) -> dict:
+def speed(scene: Path, repeats: int, options: ProcessOptions | None = None) -> dict:
     """The whole per-frame work at 4608x3456 (decode, checks, stabilisation, three cones)
     beside the JPEG decode, single-threaded (OpenCV limited to one thread, like the
     decoders), frames in sequence as `track` runs them (each starts from the previous
     frame's transform); best of ``repeats`` per frame (the machine is shared), then the
-    median over frames. Then where the time goes, stage by stage."""
+    median over frames. Then where the time goes, stage by stage. ``options``: default
+    the tool's defaults (another setting for an A/B comparison)."""
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
     try:
-        return _speed(scene, repeats)
+        return _speed(scene, repeats, options or ProcessOptions())
     finally:
         cv2.setNumThreads(threads)
 
 
-def _speed(scene: Path, repeats: int) -> dict:
+def _speed(scene: Path, repeats: int, options: ProcessOptions) -> dict:
     site = load_timelapse_site(scene / "site.toml")
     frames = discover_frames(site.frames_dir, timezone=site.camera.timezone)
-    ctx = Context(site, frames, ProcessOptions())
+    ctx = Context(site, frames, options)
     st = ctx.stabilizer
-    trackers = [ConeTracker(c.name, ctx.reference, c.points()) for c in site.cones]
+    trackers = [ConeTracker(c.name, ctx.reference, c.points(), options.tracking)
+                for c in site.cones]
     start_trackers = copy.deepcopy(trackers)
     rows = []
     initial = None
@@ -423,9 +426,13 @@ def _speed_vs_accuracy(scene: Path, repeats: int) -> list[dict]:
     return rows
 
 
-def failure_envelope() -> dict:
+def failure_envelope(options: StabilizationOptions | None = None, *,
+                     methods: tuple[str, ...] = ("none", "ncc", "ecc", "ecc+prev"),
+                     plot: bool = True) -> dict:
     """Sweep one nuisance at a time on a 960x720 frame; a frame is either flagged or its
-    registration error vs truth is recorded."""
+    registration error vs truth is recorded. ``options``: the stabilisation options
+    (default the tool's; ``refine`` is set per method)."""
+    options = options or StabilizationOptions()
     w, h = 960, 720
     spec = SceneSpec(width=w, height=h, daylight=False, seed=4)
     renderer = SceneRenderer(spec)
@@ -462,12 +469,13 @@ def failure_envelope() -> dict:
                             for s in (0.0, 0.7, 1.5, 2.5, 4.0, 6.0)],
     }
     results = {}
-    stabilizers = {r: Stabilizer(ref, mask, StabilizationOptions(refine=r))
+    stabilizers = {r: Stabilizer(ref, mask, dataclasses.replace(options, refine=r))
                    for r in ("none", "ncc", "ecc")}
     ref_stats = frame_stats(stabilizers["ecc"].coarse(ref), stabilizers["ecc"].coarse_mask)
     # "ecc+prev": as `track` runs, the previous (unshaken) frame's transform as the start.
-    methods = {"none": ("none", None), "ncc": ("ncc", None), "ecc": ("ecc", None),
-               "ecc+prev": ("ecc", np.eye(3))}
+    methods = {k: v for k, v in {"none": ("none", None), "ncc": ("ncc", None),
+                                 "ecc": ("ecc", None), "ecc+prev": ("ecc", np.eye(3))}.items()
+               if k in methods}
     for name, cases in sweeps.items():
         for label, (refine, initial) in methods.items():
             st = stabilizers[refine]
@@ -496,8 +504,15 @@ def failure_envelope() -> dict:
             worst_accepted = max([worst_accepted] + [e for _, e, r in rows if r is None])
     print(f"worst accepted error with ECC refinement (either start) over all sweeps: "
           f"{worst_accepted:.3f} px")
-    _plot_envelope(results)
-    return {"worst_accepted_ecc_px": worst_accepted}
+    if plot:
+        _plot_envelope(results)
+    # Per sweep and method: the first value flagged, and the worst accepted error.
+    summary = {f"{name} / {label}": {
+        "first_flagged": next((v for v, _, r in rows if r is not None), None),
+        "worst_accepted_px": max([e for _, e, r in rows if r is None], default=math.nan),
+        "flags": [r.split()[0] if r else "ok" for _, _, r in rows]}
+        for (name, label), rows in results.items()}
+    return {"worst_accepted_ecc_px": worst_accepted, "sweeps": summary}
 
 
 def _occlude(img, fraction, band_bottom):

@@ -69,6 +69,12 @@ class StabilizationOptions:
     when fewer than ``min_inliers`` static points (or than ``min_inlier_fraction`` of the
     reference patches: most of the static scene hidden by cloud or snow) agree, or their
     RMS residual exceeds ``max_residual_px``.
+
+    ``n_patches = 80`` (about 41 selected on a 4608x3456 static band) and 41x41 patches
+    (``patch_half_px = 20``) were kept by the sweep of benchmarks/bench_timelapse_defaults.py:
+    fewer or smaller patches save up to 7 ms per 4608x3456 frame and keep the synthetic
+    targets, but on the real Columbia frames the registration of a frame and of the same
+    frame shifted disagree by 0.11-0.30 px (median; 0.06 px with these) or fail.
     """
 
     coarse_size_px: int = 1280
@@ -89,6 +95,10 @@ class StabilizationOptions:
     def __post_init__(self):
         require(self.refine in ("ecc", "ncc", "none"), "refine",
                 f"must be 'ecc', 'ncc' or 'none', got {self.refine!r}")
+        require(self.n_patches >= self.min_inliers, "n_patches",
+                f"must be at least min_inliers ({self.min_inliers}), got {self.n_patches}")
+        require(self.patch_half_px >= 4, "patch_half_px",
+                f"must be at least 4 px (9x9 patches), got {self.patch_half_px}")
         require(self.fine_margin_px >= 1, "fine_margin_px",
                 f"must be at least 1, got {self.fine_margin_px}")
         require(self.coarse_size_px >= 200, "coarse_size_px",
