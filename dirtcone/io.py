@@ -12,9 +12,16 @@ import hashlib
 import json
 import os
 import tempfile
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
+
+#: The netCDF-C and HDF5 libraries are not thread-safe: two threads of one process (a Dask
+#: worker with several threads, a thread pool) writing or reading netCDF files at the same
+#: time corrupt each other ("NetCDF: Can't open HDF5 attribute"). Every netCDF read and
+#: write in dirtcone holds this lock; it serialises only netCDF I/O, not the work around it.
+NETCDF_LOCK = threading.RLock()
 
 
 def _umask_mode() -> int:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dirtcone.io import NETCDF_LOCK
 from dirtcone.pipeline.cone_job import centre_flux_2d_over_1d  # noqa: F401 (re-export)
 from dirtcone.pipeline.report import Figure, Section, Table, write_report
 from dirtcone.pipeline.site import SiteFile
@@ -94,7 +95,7 @@ def _weather_figure(aws: Path) -> Figure | None:
     plt = _plt()
     names = [("surface_downwelling_shortwave_flux_in_air", "shortwave in (W m$^{-2}$)"),
              ("air_temperature", "air temperature (°C)"), ("wind_speed", "wind (m s$^{-1}$)")]
-    with xr.open_dataset(aws) as ds:
+    with NETCDF_LOCK, xr.open_dataset(aws) as ds:
         present = [(n, lab) for n, lab in names if n in ds]
         if not present:
             return None

@@ -42,7 +42,7 @@ import numpy as np
 from dirtcone import __version__
 from dirtcone.errors import ConfigError, DirtconeError, InputDataError, InputNotFoundError
 from dirtcone.executors import make_executor
-from dirtcone.io import sha256_file, write_json
+from dirtcone.io import NETCDF_LOCK, sha256_file, write_json
 from dirtcone.pipeline.site import (
     SiteFile,
     cone_parameters,
@@ -206,7 +206,7 @@ def stage_melt(site_path: str, out: str, config: dict) -> dict:
     wsite = weather_site(site)
     out = Path(out)
     notes = []
-    with xr.open_dataset(out / "aws.nc") as ds:
+    with NETCDF_LOCK, xr.open_dataset(out / "aws.nc") as ds:
         ds = ds.load()
     if site.melt.ablation:
         source = site.resolve(site.melt.ablation)

@@ -26,7 +26,7 @@ import numpy as np
 
 from dirtcone.config import from_mapping, load_toml, to_mapping
 from dirtcone.errors import ConfigError, DirtconeError
-from dirtcone.io import atomic_path, write_json
+from dirtcone.io import NETCDF_LOCK, atomic_path, write_json
 from dirtcone.model.dem.simulation import (
     PRESETS,
     SimulationConfig,
@@ -423,7 +423,7 @@ def _run_simulation_job(cfg, out: Path, *, command, inputs, max_wall_s, fitted):
     prov = provenance(config=cfg, inputs=inputs, seeds={"run.seed": cfg.run.seed},
                       command=command)
     ds = to_dataset(res, prov)
-    with atomic_path(out / "sim.nc") as tmp:
+    with NETCDF_LOCK, atomic_path(out / "sim.nc") as tmp:
         ds.to_netcdf(tmp)
     summary = summarize(res)
     if fitted is None:

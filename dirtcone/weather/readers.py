@@ -165,7 +165,13 @@ def read_netcdf(path: str | os.PathLike, *, columns: Mapping[str, str] | None = 
     Times are decoded by xarray from their CF ``units``; they are taken as UTC (CF's
     convention) unless ``timezone`` says otherwise.
     """
-    path = Path(path)
+    from dirtcone.io import NETCDF_LOCK
+
+    with NETCDF_LOCK:                    # netCDF-C is not thread-safe (dirtcone.io)
+        return _read_netcdf(Path(path), columns=columns, units=units, timezone=timezone)
+
+
+def _read_netcdf(path: Path, *, columns, units, timezone) -> xr.Dataset:
     _check_file(path, "netCDF station file")
     try:
         src = xr.open_dataset(path)

@@ -14,7 +14,7 @@ import xarray as xr
 
 from dirtcone.config import to_mapping
 from dirtcone.errors import ConfigError, InputDataError
-from dirtcone.io import atomic_path
+from dirtcone.io import NETCDF_LOCK, atomic_path
 from dirtcone.provenance import provenance
 from dirtcone.weather.correction import site_correct
 from dirtcone.weather.qc import quality_control
@@ -53,7 +53,7 @@ def to_netcdf(ds: xr.Dataset, path: str | os.PathLike, *, record: dict) -> Path:
     for name in ds.data_vars:
         if ds[name].dtype == np.float64:
             encoding[name] = {"zlib": True, "complevel": 4, "_FillValue": np.nan}
-    with atomic_path(path) as tmp:
+    with NETCDF_LOCK, atomic_path(path) as tmp:
         ds.to_netcdf(tmp, encoding=encoding, engine="netcdf4")
     return path
 
