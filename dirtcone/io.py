@@ -76,6 +76,28 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         raise
 
 
+def save_figure(fig, path: str | os.PathLike, *, dpi: int = 100) -> Path:
+    """Write a matplotlib figure to ``path`` atomically (its suffix picks the format) and
+    close it, also when writing fails."""
+    import matplotlib.pyplot as plt
+
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=dpi)
+    finally:
+        plt.close(fig)
+    return Path(path)
+
+
+def read_json_if_present(path: str | os.PathLike) -> Any | None:
+    """The JSON in ``path``, or None when the file is missing or unreadable (a record
+    that may not exist yet: a cache manifest, an earlier run's provenance)."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+
+
 def write_json(path: str | os.PathLike, obj: Any) -> None:
     """Write ``obj`` as pretty JSON, atomically. NaN and infinities become ``null``."""
     with atomic_write(path, "w", encoding="utf-8") as fh:

@@ -10,13 +10,12 @@ every warning.
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import numpy as np
 
-from dirtcone.io import NETCDF_LOCK
+from dirtcone.io import NETCDF_LOCK, read_json_if_present
 from dirtcone.pipeline.cone_job import centre_flux_2d_over_1d  # noqa: F401 (re-export)
 from dirtcone.pipeline.report import Figure, Section, Table, write_report
 from dirtcone.pipeline.site import SiteFile
@@ -31,8 +30,7 @@ def _plt():
     return plt
 
 
-def _load(path: Path):
-    return json.loads(path.read_text()) if path.is_file() else None
+_load = read_json_if_present
 
 
 def _pm(entry) -> str:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dirtcone.io import atomic_path, check_plot_path, plot_formats
+from dirtcone.io import check_plot_path, plot_formats, save_figure
 from dirtcone.model.insulation import critical_thickness_m, vt0_over_vice_solar
 
 __all__ = ["check_plot_path", "plot_formats", "plot_melt_fit", "plot_melt_ratio"]
@@ -41,10 +41,7 @@ def plot_melt_fit(data: dict, path: str | os.PathLike, *, title: str = "") -> Pa
     axr.set_ylabel("residual [mm]")
     fig.autofmt_xdate()
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, path, dpi=120)
 
 
 def melt_ratio_curve(e_m, *, delta_m: float, alpha_dirt: float, alpha_ice: float,
@@ -88,7 +85,4 @@ def plot_melt_ratio(path: str | os.PathLike, *, delta_m: float = 4.9e-2,
                  f"<Phi~> = {phi_tilde}", fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, path, dpi=120)

@@ -40,9 +40,9 @@ from pathlib import Path
 import numpy as np
 
 from dirtcone import __version__
-from dirtcone.errors import ConfigError, DirtconeError, InputDataError, InputNotFoundError
+from dirtcone.errors import ConfigError, DirtconeError, InputDataError
 from dirtcone.executors import make_executor
-from dirtcone.io import NETCDF_LOCK, sha256_file, write_json
+from dirtcone.io import NETCDF_LOCK, read_json_if_present, sha256_file, write_json
 from dirtcone.pipeline.site import (
     SiteFile,
     cone_parameters,
@@ -82,8 +82,6 @@ def stage_track(site_path: str, out: str, config: dict, progress: bool = False) 
     from dirtcone.timelapse.process import run_track
 
     tl = timelapse_site(_site(site_path, config))
-    if tl.picks_path is not None and not tl.picks_path.is_file():
-        raise InputNotFoundError(f"{Path(site_path).name} [camera] picks", tl.picks_path)
     paths = run_track(tl, out, picks=tl.picks_path, picks_mode=tl.camera.picks_mode,
                       command=f"dirtcone run {site_path}", progress=progress)
     tracks = _read_tracks(Path(out) / "tracks.csv")
@@ -781,13 +779,7 @@ def refuse_overwriting_inputs(sites: Sequence[SiteFile], out_of: dict[str, Path]
 
 
 def _previous_record(out_dir: Path) -> dict | None:
-    path = out_dir / "provenance.json"
-    if not path.is_file():
-        return None
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
+    return read_json_if_present(out_dir / "provenance.json")
 
 
 def _site_set(record: dict) -> dict[str, str]:

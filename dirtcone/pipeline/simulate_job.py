@@ -26,7 +26,7 @@ import numpy as np
 
 from dirtcone.config import from_mapping, load_toml, to_mapping
 from dirtcone.errors import ConfigError, DirtconeError
-from dirtcone.io import NETCDF_LOCK, atomic_path, write_json
+from dirtcone.io import NETCDF_LOCK, atomic_path, save_figure, write_json
 from dirtcone.model.dem.simulation import (
     PRESETS,
     SimulationConfig,
@@ -327,45 +327,42 @@ def plot_profiles(res: SimulationResult, path: str | os.PathLike,
     import matplotlib.pyplot as plt
 
     s = res.series
-    with atomic_path(path) as tmp:
-        if res.config.scenario != "cone":
-            fig, axs = plt.subplots(1, 2, figsize=(10, 4))
-            t = np.asarray(s["time_s"])
-            axs[0].plot(t, s["com_height_m"])
-            axs[0].set(xlabel="t [s]", ylabel="centre-of-mass height [m]")
-            axs[1].semilogy(t[1:], np.asarray(s["kinetic_energy_J"])[1:])
-            axs[1].set(xlabel="t [s]", ylabel="kinetic energy [J/m]")
-            fig.suptitle("lammps-pile: settling bed")
-            fig.tight_layout()
-            fig.savefig(tmp, dpi=110)
-            plt.close(fig)
-            return
-        fig, axs = plt.subplots(1, 3, figsize=(15, 4.5),
-                                gridspec_kw={"width_ratios": [2, 1, 1]})
-        x = res.x_m * 1e3
-        n = len(res.y_ice_m)
-        for i in np.unique(np.linspace(0, n - 1, min(n, 6)).astype(int)):
-            axs[0].plot(x, res.y_ice_m[i] * 1e3, "b-", lw=1)
-            axs[0].plot(x, res.y_top_m[i] * 1e3, "r-", lw=1)
-        axs[0].set(xlabel="x [mm]", ylabel="y [mm]", title="ice (blue) and grain top (red)")
-        axs[0].set_aspect("equal", adjustable="datalim")
-        z = np.asarray(s["z_ice_m"]) * 1e3
-        axs[1].plot(z, np.asarray(s["H_m"]) * 1e3, "k.-", ms=3, label="simulation")
-        axs[2].plot(np.asarray(s["h_m"]) * 1e3, np.asarray(s["e_t_m"]) * 1e3, "k.-", ms=3,
-                    label="simulation")
-        if fitted is not None and "H_model_m" in fitted:
-            axs[1].plot(np.asarray(fitted["z_ice_m"]) * 1e3,
-                        np.asarray(fitted["H_model_m"]) * 1e3, "g--", label="cone model")
-            if "h_model_m" in fitted and "e_t_model_m" in fitted:
-                axs[2].plot(np.asarray(fitted["h_model_m"]) * 1e3,
-                            np.asarray(fitted["e_t_model_m"]) * 1e3, "g--",
-                            label="cone model")
-        axs[1].set(xlabel="z_ice [mm]", ylabel="H [mm]", title="H(z_ice)")
-        axs[2].set(xlabel="h [mm]", ylabel="e_t [mm]", title="e_t(h)")
-        axs[1].legend()
+    if res.config.scenario != "cone":
+        fig, axs = plt.subplots(1, 2, figsize=(10, 4))
+        t = np.asarray(s["time_s"])
+        axs[0].plot(t, s["com_height_m"])
+        axs[0].set(xlabel="t [s]", ylabel="centre-of-mass height [m]")
+        axs[1].semilogy(t[1:], np.asarray(s["kinetic_energy_J"])[1:])
+        axs[1].set(xlabel="t [s]", ylabel="kinetic energy [J/m]")
+        fig.suptitle("lammps-pile: settling bed")
         fig.tight_layout()
-        fig.savefig(tmp, dpi=110)
-        plt.close(fig)
+        save_figure(fig, path, dpi=110)
+        return
+    fig, axs = plt.subplots(1, 3, figsize=(15, 4.5),
+                            gridspec_kw={"width_ratios": [2, 1, 1]})
+    x = res.x_m * 1e3
+    n = len(res.y_ice_m)
+    for i in np.unique(np.linspace(0, n - 1, min(n, 6)).astype(int)):
+        axs[0].plot(x, res.y_ice_m[i] * 1e3, "b-", lw=1)
+        axs[0].plot(x, res.y_top_m[i] * 1e3, "r-", lw=1)
+    axs[0].set(xlabel="x [mm]", ylabel="y [mm]", title="ice (blue) and grain top (red)")
+    axs[0].set_aspect("equal", adjustable="datalim")
+    z = np.asarray(s["z_ice_m"]) * 1e3
+    axs[1].plot(z, np.asarray(s["H_m"]) * 1e3, "k.-", ms=3, label="simulation")
+    axs[2].plot(np.asarray(s["h_m"]) * 1e3, np.asarray(s["e_t_m"]) * 1e3, "k.-", ms=3,
+                label="simulation")
+    if fitted is not None and "H_model_m" in fitted:
+        axs[1].plot(np.asarray(fitted["z_ice_m"]) * 1e3,
+                    np.asarray(fitted["H_model_m"]) * 1e3, "g--", label="cone model")
+        if "h_model_m" in fitted and "e_t_model_m" in fitted:
+            axs[2].plot(np.asarray(fitted["h_model_m"]) * 1e3,
+                        np.asarray(fitted["e_t_model_m"]) * 1e3, "g--",
+                        label="cone model")
+    axs[1].set(xlabel="z_ice [mm]", ylabel="H [mm]", title="H(z_ice)")
+    axs[2].set(xlabel="h [mm]", ylabel="e_t [mm]", title="e_t(h)")
+    axs[1].legend()
+    fig.tight_layout()
+    save_figure(fig, path, dpi=110)
 
 
 def plot_snapshots(res: SimulationResult, folder: str | os.PathLike) -> list[Path]:
@@ -389,10 +386,7 @@ def plot_snapshots(res: SimulationResult, folder: str | os.PathLike) -> list[Pat
         ax.set_aspect("equal")
         ax.set_title(f"t = {t:.3f} s")
         path = folder / f"snap_{k:03d}.png"
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, dpi=90)
-        plt.close(fig)
-        paths.append(path)
+        paths.append(save_figure(fig, path, dpi=90))
     return paths
 
 

@@ -37,7 +37,7 @@ from typing import Any
 
 from dirtcone import __version__
 from dirtcone.errors import DirtconeError
-from dirtcone.io import sha256_file, sha256_json, write_json
+from dirtcone.io import read_json_if_present, sha256_file, sha256_json, write_json
 
 log = logging.getLogger(__name__)
 
@@ -103,15 +103,7 @@ def _manifest_path(cache_dir: Path, task: Task) -> Path:
 
 
 def _read_manifest(cache_dir: Path, task: Task) -> dict | None:
-    import json
-
-    path = _manifest_path(cache_dir, task)
-    if not path.is_file():
-        return None
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
+    return read_json_if_present(_manifest_path(cache_dir, task))
 
 
 def _is_current(task: Task, key: str, cache_dir: Path) -> tuple[bool, dict | None]:

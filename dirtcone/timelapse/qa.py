@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from dirtcone.io import atomic_path
+from dirtcone.io import atomic_path, save_figure
 
 POINT_COLOURS = {"top": (0, 0, 255), "left_base": (0, 200, 0), "right_base": (255, 128, 0)}
 
@@ -73,9 +73,7 @@ def plot_stabilization(csv_path: str | os.PathLike, png_path: str | os.PathLike)
     a2.set_ylabel("inlier static points")
     fig.autofmt_xdate()
     fig.tight_layout()
-    with atomic_path(png_path) as tmp:
-        fig.savefig(tmp, dpi=100)
-    plt.close(fig)
+    save_figure(fig, png_path, dpi=100)
 
 
 def plot_tracks(csv_path: str | os.PathLike, png_path: str | os.PathLike) -> None:
@@ -95,9 +93,7 @@ def plot_tracks(csv_path: str | os.PathLike, png_path: str | os.PathLike) -> Non
     a1.legend(fontsize=8)
     fig.autofmt_xdate()
     fig.tight_layout()
-    with atomic_path(png_path) as tmp:
-        fig.savefig(tmp, dpi=100)
-    plt.close(fig)
+    save_figure(fig, png_path, dpi=100)
 
 
 def write_plots(out_dir: Path) -> None:

@@ -171,6 +171,30 @@ def _wrap_angle(a):
 
 
 @njit(cache=True, error_model="numpy", fastmath=True)
+def _tangential_force(sx, sy, vtrx, vtry, kt, gt, fnmax, shrsq):
+    """Cundall-Strack tangential force of one contact, capped by Coulomb friction.
+
+    ``sx, sy``: the tangential displacement (history); ``vtrx, vtry``: the relative
+    tangential velocity; ``kt``, ``gt``: tangential spring and dashpot; ``fnmax``: mu |F_n|.
+    Above the cap the force is scaled onto it and the history rescaled to match (the
+    LAMMPS ``granular`` convention, dashpot included). Returns (sx, sy, fsx, fsy)."""
+    fsx = -(kt * sx + gt * vtrx)
+    fsy = -(kt * sy + gt * vtry)
+    fs = math.sqrt(fsx * fsx + fsy * fsy)
+    if fs > fnmax:
+        if shrsq != 0.0:
+            scale = fnmax / fs
+            sx = scale * (sx + gt * vtrx / kt) - gt * vtrx / kt
+            sy = scale * (sy + gt * vtry / kt) - gt * vtry / kt
+            fsx *= scale
+            fsy *= scale
+        else:
+            fsx = 0.0
+            fsy = 0.0
+    return sx, sy, fsx, fsy
+
+
+@njit(cache=True, error_model="numpy", fastmath=True)
 def compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx, why,
                    dim_a, dim_b, dim_ca, dim_cb, dim_damp, fx, fy, tq, dt, update_history):
     """Gravity, pair contacts, floor contacts and dimer bonds into ``fx, fy, tq``."""
@@ -234,20 +258,8 @@ def compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx
                 sx -= rsht * dx
                 sy -= rsht * dy
             gt = par[GT_ABS] + meff * par[GT_RED]
-            fsx = -(kt * sx + gt * vtrx)
-            fsy = -(kt * sy + gt * vtry)
-            fs = math.sqrt(fsx * fsx + fsy * fsy)
-            fnmax = mu * abs(ccel * rr)
-            if fs > fnmax:
-                if shrsq != 0.0:
-                    scale = fnmax / fs
-                    sx = scale * (sx + gt * vtrx / kt) - gt * vtrx / kt
-                    sy = scale * (sy + gt * vtry / kt) - gt * vtry / kt
-                    fsx *= scale
-                    fsy *= scale
-                else:
-                    fsx = 0.0
-                    fsy = 0.0
+            sx, sy, fsx, fsy = _tangential_force(sx, sy, vtrx, vtry, kt, gt,
+                                                 mu * abs(ccel * rr), shrsq)
             if update_history:
                 hx[k] = sx
                 hy[k] = sy
@@ -294,20 +306,8 @@ def compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx
             if update_history:
                 sy -= rsht * dy
             gt = par[GT_ABS] + meff * par[GT_RED]
-            fsx = -(kt * sx + gt * vtrx)
-            fsy = -(kt * sy + gt * vtry)
-            fs = math.sqrt(fsx * fsx + fsy * fsy)
-            fnmax = mu * abs(ccel * rr)
-            if fs > fnmax:
-                if shrsq != 0.0:
-                    scale = fnmax / fs
-                    sx = scale * (sx + gt * vtrx / kt) - gt * vtrx / kt
-                    sy = scale * (sy + gt * vtry / kt) - gt * vtry / kt
-                    fsx *= scale
-                    fsy *= scale
-                else:
-                    fsx = 0.0
-                    fsy = 0.0
+            sx, sy, fsx, fsy = _tangential_force(sx, sy, vtrx, vtry, kt, gt,
+                                                 mu * abs(ccel * rr), shrsq)
             if update_history:
                 whx[i] = sx
                 why[i] = sy
