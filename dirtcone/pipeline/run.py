@@ -84,14 +84,14 @@ def stage_track(site_path: str, out: str, config: dict, progress: bool = False) 
     tl = timelapse_site(_site(site_path, config))
     paths = run_track(tl, out, picks=tl.picks_path, picks_mode=tl.camera.picks_mode,
                       command=f"dirtcone run {site_path}", progress=progress)
-    tracks = _read_tracks(Path(out) / "tracks.csv")
+    tracks = _read_csv(Path(out) / "tracks.csv")
     good = np.isfinite(tracks["H_m"])
     # every file the tracker wrote (its QA figures too): a lost one reruns the stage
     written = {str(p) for p in paths.values()} | {
         str(p) for p in (Path(out) / "qa").glob("*.png")}
     return {"n_frames": int(tracks["frame"].nunique()),
             "n_values": len(tracks), "n_good_values": int(good.sum()),
-            "warnings": frame_warnings(_read_tracks(Path(out) / "stabilization.csv"))
+            "warnings": frame_warnings(_read_csv(Path(out) / "stabilization.csv"))
             + tracking_warnings(summarize_tracks(tracks)),
             "outputs": sorted(written)}
 
@@ -119,7 +119,7 @@ def ablation_from_tracks(tracks_csv: Path):
 
     from dirtcone.pipeline.melt_job import Ablation
 
-    t = _read_tracks(tracks_csv)
+    t = _read_csv(tracks_csv)
     t["line"] = _data_lines(tracks_csv, len(t))
     t = t[np.isfinite(t["z_ice_m"])]
     if t.empty:
@@ -311,7 +311,7 @@ def stage_cone(site_path: str, out: str, config: dict, cone: str, work: str) -> 
     out = Path(out)
     fit = json.loads((out / "melt_fit.json").read_text())
     known, fit_sig, _ = _melt_knowns(site, fit)
-    tracks = _read_tracks(out / "tracks.csv")
+    tracks = _read_csv(out / "tracks.csv")
     ab = ablation_from_tracks(out / "tracks.csv")
     z0 = float(ab.z_ice_m[0])
     lowering = {t: z0 - z for t, z in zip(_iso_utc(ab.times), ab.z_ice_m, strict=True)}
@@ -494,7 +494,8 @@ def stage_report(site_path: str, out: str, config: dict, run_info: dict) -> dict
 
 # ----------------------------------------------------------------------------- helpers
 
-def _read_tracks(path: Path):
+def _read_csv(path: Path):
+    """A CSV written by dirtcone (its provenance in `#` lines)."""
     import pandas as pd
 
     return pd.read_csv(path, comment="#")
