@@ -1,0 +1,648 @@
+"""Camera geometry: a pinhole camera, its pose from ground-control points, a cone's H and
+z_ice measured along the true vertical at the cone, and their standard errors.
+
+Frames and units (SI, unit-free floats):
+
+- the *local frame* [m]: x, y horizontal, z up (the true vertical), any origin (e.g. a
+  stake); ground-control points (GCPs) and cone positions are given in it;
+- the *camera frame* [m]: OpenCV's, x to the right of the image, y down, z along the
+  optical axis; ``x_cam = R x_local + t`` (``R`` the rotation, ``t`` the translation);
+- *pixels*: x to the right, y down, origin at the centre of the top-left pixel.
+
+The camera model is OpenCV's pinhole with two radial distortion terms: a point with
+normalised coordinates ``(x, y) = (X/Z, Y/Z)`` is imaged at
+
+    u = f x (1 + k1 r^2 + k2 r^4) + c_x,   v = f y (1 + k1 r^2 + k2 r^4) + c_y,
+
+``r^2 = x^2 + y^2`` (focal length ``f`` [px], principal point ``(c_x, c_y)`` [px]).
+
+A cone is measured in the *vertical plane at the cone*: the plane through the cone's
+foot (the middle of its base on the ice) that contains the true vertical and faces the
+camera (its normal is the horizontal direction from the camera to the foot). The top
+and the two base points, seen along their rays, are intersected with that plane; H is
+the difference of their heights along the true vertical (not along the image's y axis,
+which a tilted camera and a cone off the image centre turn away from the vertical), and
+z_ice is the change of the base's height since the reference frame. The paper's H is
+this vertical distance from the top to the base (Sec. II and Supplementary).
+
+Three ways give the foot's position (see :mod:`dirtcone.timelapse.scales` for the site
+file): (a) a vertical scale rod beside the cone (no camera model: its image gives the
+vertical's direction and the px/m at the cone); (b) the cone's distance from the camera
+with the focal length and the camera's tilt; (c) the camera's pose from GCPs, the foot
+then where the base points' rays meet the ice surface (``ground_z_m``). ``single`` is
+the former behaviour: one px/m from the scale object, along the image's y axis.
+
+Errors are propagated to first order: ``sigma^2 = J C J^T``, with ``J`` the derivatives
+of (H, z_ice) by every input (the points, the frame's stabilisation error, the scale's
+parameters) and ``C`` their covariance (:func:`propagate`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
+
+import cv2
+import numpy as np
+from scipy import optimize
+
+from dirtcone.errors import ConfigError
+
+UP = np.array([0.0, 0.0, 1.0])
+
+#: The methods of a cone's scale, in :attr:`ConeScale.method` and tracks.csv's
+#: ``scale_method`` column.
+METHODS = ("single", "scale", "distance", "pose")
+
+
+# --------------------------------------------------------------------------- camera
+
+
+def rotation_from_angles(tilt_deg: float, roll_deg: float = 0.0,
+                         heading_deg: float = 0.0) -> np.ndarray:
+    """The local-to-camera rotation ``R`` of a camera whose optical axis points towards
+    ``heading_deg`` (from +y towards +x) and ``tilt_deg`` below the horizontal, rolled by
+    ``roll_deg`` about the optical axis (positive: the camera's right side down)
+    [deg]. Rows of ``R``: the camera's x (right), y (down) and
+    z (forward) axes in the local frame."""
+    h, t, r = (math.radians(a) for a in (heading_deg, tilt_deg, roll_deg))
+    forward = np.array([math.sin(h) * math.cos(t), math.cos(h) * math.cos(t), -math.sin(t)])
+    right = np.array([math.cos(h), -math.sin(h), 0.0])
+    down = np.cross(forward, right)
+    right, down = (math.cos(r) * right + math.sin(r) * down,
+                   -math.sin(r) * right + math.cos(r) * down)
+    return np.array([right, down, forward])
+
+
+def _distort(xy: np.ndarray, k1: float, k2: float) -> np.ndarray:
+    r2 = np.sum(xy * xy, axis=-1, keepdims=True)
+    return xy * (1.0 + k1 * r2 + k2 * r2 * r2)
+
+
+def _undistort(xy_d: np.ndarray, k1: float, k2: float) -> np.ndarray:
+    """Inverse of :func:`_distort` by Newton's method on the radius (exact to 1e-12 for
+    |k1|, |k2| < 0.5 within the image)."""
+    if k1 == 0.0 and k2 == 0.0:
+        return xy_d
+    rd = np.sqrt(np.sum(xy_d * xy_d, axis=-1))
+    ru = rd.copy()
+    for _ in range(30):
+        g = ru * (1 + k1 * ru ** 2 + k2 * ru ** 4) - rd
+        dg = 1 + 3 * k1 * ru ** 2 + 5 * k2 * ru ** 4
+        step = g / np.where(np.abs(dg) < 1e-12, 1e-12, dg)
+        ru = ru - step
+        if np.all(np.abs(step) < 1e-14):
+            break
+    scale = np.where(rd > 0, ru / np.where(rd > 0, rd, 1.0), 1.0)
+    return xy_d * scale[..., None]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class PinholeCamera:
+    """A pinhole camera with radial distortion (see the module docstring).
+
+    ``focal_px`` [px], ``principal_px`` (c_x, c_y) [px], ``rotation`` 3x3 (local to
+    camera), ``translation_m`` [m] (``x_cam = R x + t``), ``k1``, ``k2`` unit-free."""
+
+    focal_px: float
+    principal_px: tuple[float, float]
+    rotation: np.ndarray
+    translation_m: np.ndarray
+    k1: float = 0.0
+    k2: float = 0.0
+
+    @classmethod
+    def from_angles(cls, focal_px: float, principal_px: tuple[float, float], *,
+                    tilt_deg: float, roll_deg: float = 0.0, heading_deg: float = 0.0,
+                    center_m: Sequence[float] = (0.0, 0.0, 0.0), k1: float = 0.0,
+                    k2: float = 0.0) -> PinholeCamera:
+        """A camera at ``center_m`` [m] looking ``tilt_deg`` down (see
+        :func:`rotation_from_angles`)."""
+        rot = rotation_from_angles(tilt_deg, roll_deg, heading_deg)
+        return cls(float(focal_px), (float(principal_px[0]), float(principal_px[1])), rot,
+                   -rot @ np.asarray(center_m, float), float(k1), float(k2))
+
+    @classmethod
+    def from_rvec(cls, focal_px: float, principal_px: tuple[float, float],
+                  rvec: Sequence[float], tvec_m: Sequence[float], k1: float = 0.0,
+                  k2: float = 0.0) -> PinholeCamera:
+        """A camera from OpenCV's rotation vector (Rodrigues) and translation [m]."""
+        rot, _ = cv2.Rodrigues(np.asarray(rvec, float).reshape(3, 1))
+        return cls(float(focal_px), (float(principal_px[0]), float(principal_px[1])), rot,
+                   np.asarray(tvec_m, float).ravel(), float(k1), float(k2))
+
+    @property
+    def center_m(self) -> np.ndarray:
+        """The projection centre in the local frame [m]: ``-R^T t``."""
+        return -self.rotation.T @ self.translation_m
+
+    @property
+    def camera_matrix(self) -> np.ndarray:
+        f, (cx, cy) = self.focal_px, self.principal_px
+        return np.array([[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]])
+
+    def to_camera(self, points_m) -> np.ndarray:
+        """Local points (N, 3) [m] in the camera frame (N, 3) [m]."""
+        return np.asarray(points_m, float).reshape(-1, 3) @ self.rotation.T + self.translation_m
+
+    def project(self, points_m) -> np.ndarray:
+        """Pixels (N, 2) of local points (N, 3) [m]; NaN for points behind the camera."""
+        cam = self.to_camera(points_m)
+        z = np.where(cam[:, 2] > 1e-9, cam[:, 2], np.nan)
+        xy = _distort(cam[:, :2] / z[:, None], self.k1, self.k2)
+        return xy * self.focal_px + np.asarray(self.principal_px)
+
+    def rays(self, points_px) -> np.ndarray:
+        """Unit directions (N, 3) in the local frame of the rays through pixels (N, 2)
+        (they start at :attr:`center_m`)."""
+        px = np.asarray(points_px, float).reshape(-1, 2)
+        xy = _undistort((px - np.asarray(self.principal_px)) / self.focal_px, self.k1, self.k2)
+        d = np.column_stack([xy, np.ones(len(xy))]) @ self.rotation
+        return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+    def tilt_deg(self) -> float:
+        """The optical axis' angle below the horizontal [deg]."""
+        return math.degrees(math.asin(float(np.clip(-self.rotation[2] @ UP, -1, 1))))
+
+
+# --------------------------------------------------------------------------- the cone's plane
+
+
+def intersect_ground(camera: PinholeCamera, points_px, ground_z_m: float) -> np.ndarray:
+    """Where the rays through pixels (N, 2) meet the horizontal plane z = ``ground_z_m``
+    (N, 3) [m]; NaN where a ray does not come down to it in front of the camera."""
+    o, d = camera.center_m, camera.rays(points_px)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = (ground_z_m - o[2]) / d[:, 2]
+    s = np.where(s > 0, s, np.nan)
+    return o + s[:, None] * d
+
+
+def plane_normal(camera: PinholeCamera, foot_m) -> np.ndarray:
+    """The unit normal of the vertical plane at a cone: the horizontal direction from the
+    camera to the foot ``foot_m`` (3,) [m]."""
+    v = np.asarray(foot_m, float) - camera.center_m
+    v[2] = 0.0
+    norm = np.linalg.norm(v)
+    if not norm > 1e-9:
+        raise ConfigError("the cone's foot lies straight below the camera: no vertical plane "
+                          "faces the camera there")
+    return v / norm
+
+
+def intersect_vertical_plane(camera: PinholeCamera, foot_m, points_px) -> np.ndarray:
+    """The points (N, 3) [m] where the rays through pixels (N, 2) meet the vertical
+    plane at the cone whose foot is ``foot_m`` (3,) [m] (:func:`plane_normal`)."""
+    foot = np.asarray(foot_m, float)
+    n = plane_normal(camera, foot)
+    o, d = camera.center_m, camera.rays(points_px)
+    s = ((foot - o) @ n) / (d @ n)
+    return o + s[:, None] * d
+
+
+def vertical_heights_m(camera: PinholeCamera, foot_m, top_px, left_px, right_px
+                       ) -> tuple[float, float]:
+    """(H, z_base) [m] of a cone in its vertical plane: H = z_top - (z_left + z_right)/2,
+    the heights of the top and of the base points along the true vertical, and z_base
+    the base's height (the mean of the two) in the local frame (paper Sec. II: H is the
+    vertical distance from the apex to the base)."""
+    p = intersect_vertical_plane(camera, foot_m, [top_px, left_px, right_px])
+    z_base = 0.5 * (p[1, 2] + p[2, 2])
+    return float(p[0, 2] - z_base), float(z_base)
+
+
+def foot_on_ground(camera: PinholeCamera, left_px, right_px, ground_z_m: float) -> np.ndarray:
+    """A cone's foot (3,) [m]: the middle of where its two base points' rays meet the
+    ice surface z = ``ground_z_m`` [m]."""
+    g = intersect_ground(camera, [left_px, right_px], ground_z_m)
+    return 0.5 * (g[0] + g[1])
+
+
+def foot_at_distance(camera: PinholeCamera, left_px, right_px, distance_m: float
+                     ) -> np.ndarray:
+    """A cone's foot (3,) [m] at ``distance_m`` [m] from the projection centre (lens to
+    the middle of the cone's base, as a laser rangefinder gives it) along the ray
+    through the middle of its two base points' pixels."""
+    mid = 0.5 * (np.asarray(left_px, float) + np.asarray(right_px, float))
+    return camera.center_m + distance_m * camera.rays(mid)[0]
+
+
+def cone_points_px(camera: PinholeCamera, foot_m, height_m: float, half_width_m: float
+                   ) -> np.ndarray:
+    """The forward model: pixels (3, 2) of a cone's top, left and right base points, for
+    a cone standing on ``foot_m`` (3,) [m] with height ``height_m`` [m] and base
+    half-width ``half_width_m`` [m] (the base points lie in the vertical plane at the
+    cone, across the line of sight, where the flanks meet the ice)."""
+    foot = np.asarray(foot_m, float)
+    across = np.cross(UP, plane_normal(camera, foot))  # to the image's left
+    return camera.project(np.array([foot + height_m * UP, foot + half_width_m * across,
+                                    foot - half_width_m * across]))
+
+
+def vertical_scale_at(camera: PinholeCamera, foot_m) -> tuple[float, np.ndarray]:
+    """The image scale along the true vertical at ``foot_m`` [px/m] and the unit image
+    direction (2,) of "up" there: the image of a 1 cm vertical step from the foot,
+    divided by its length (the local value of the metres per px that the cone's H
+    uses, reported per cone)."""
+    foot = np.asarray(foot_m, float)
+    step = 0.01
+    p = camera.project(np.array([foot, foot + step * UP]))
+    d = p[1] - p[0]
+    length = float(np.linalg.norm(d))
+    return length / step, d / length
+
+
+# --------------------------------------------------------------------------- GCP pose
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class PoseFit:
+    """A camera pose fitted to ground-control points.
+
+    ``params`` = (rvec (3), tvec [m] (3), k1, k2) and ``cov`` their covariance (8x8;
+    rows and columns of k1, k2 are zero when the distortion is not fitted);
+    ``residuals_px`` (N, 2) the reprojection residuals, ``rms_residual_px`` their RMS
+    distance."""
+
+    camera: PinholeCamera
+    params: np.ndarray
+    cov: np.ndarray
+    residuals_px: np.ndarray
+    rms_residual_px: float
+    fitted_distortion: bool
+
+
+def check_gcps(image_px, local_m, *, size_px: tuple[int, int] | None = None,
+               where: str = "[camera.gcp]", names: Sequence[str] | None = None) -> None:
+    """Refuse ground-control points that cannot give a pose: fewer than 4, image points
+    outside the frame (``size_px`` = (width, height)), points collinear in the image or
+    in space, coordinates plainly in millimetres or in map coordinates."""
+    img = np.asarray(image_px, float).reshape(-1, 2)
+    loc = np.asarray(local_m, float).reshape(-1, 3)
+    n = len(img)
+    label = (lambda i: f"point {i + 1}" + (f" ({names[i]!r})" if names else ""))
+    if n < 4 or len(loc) != n:
+        raise ConfigError(f"{where}: a camera pose needs at least 4 ground-control points "
+                          f"(image px and local x, y, z m each), got {n}; add points spread "
+                          f"over the frame (stakes, the scale object's ends, marked stones)")
+    if not (np.all(np.isfinite(img)) and np.all(np.isfinite(loc))):
+        raise ConfigError(f"{where}: coordinates must be finite numbers")
+    if size_px is not None:
+        w, h = size_px
+        for i, (x, y) in enumerate(img):
+            if not (0 <= x <= w - 1 and 0 <= y <= h - 1):
+                raise ConfigError(f"{where} {label(i)}: px = [{x}, {y}] lies outside the "
+                                  f"frame ({w}x{h} px); give the point in the reference "
+                                  f"frame's pixels")
+    extent = float(np.max(loc.max(axis=0) - loc.min(axis=0)))
+    if extent > 300.0:
+        raise ConfigError(f"{where}: the points span {extent:.0f} 'm', far more than a "
+                          f"time-lapse scene: the coordinates look like millimetres; give "
+                          f"x, y, z in metres")
+    if np.max(np.abs(loc)) > 1e4:
+        raise ConfigError(f"{where}: local coordinates up to {np.max(np.abs(loc)):.0f} look "
+                          f"like map coordinates (UTM?): subtract an origin near the "
+                          f"camera so that x, y, z are metres on a local frame")
+    for what, pts, tol in (("in the image", img, 1e-3), ("in space", loc, 1e-3)):
+        c = pts - pts.mean(axis=0)
+        sv = np.linalg.svd(c, compute_uv=False)
+        if sv[0] <= 0 or sv[1] / sv[0] < tol:
+            raise ConfigError(f"{where}: the {n} ground-control points are collinear "
+                              f"{what}: they fix no pose; add points off that line")
+
+
+def _gcp_residuals(p, img, loc, focal_px, principal_px, sigma_px, fit_k):
+    cam = PinholeCamera.from_rvec(focal_px, principal_px, p[:3], p[3:6],
+                                  *(p[6:8] if fit_k else (0.0, 0.0)))
+    r = (cam.project(loc) - img) / sigma_px[:, None]
+    return np.nan_to_num(r.ravel(), nan=1e6)
+
+
+def fit_pose(image_px, local_m, *, focal_px: float, principal_px: tuple[float, float],
+             size_px: tuple[int, int] | None = None, sigma_px: float = 0.5,
+             sigma_m: float = 0.0, max_residual_px: float = 3.0,
+             distortion: bool | None = None, where: str = "[camera.gcp]",
+             names: Sequence[str] | None = None) -> PoseFit:
+    """The camera's pose from ground-control points: image ``image_px`` (N, 2) [px] and
+    local ``local_m`` (N, 3) [m], with a known focal length [px] and principal point.
+
+    OpenCV's ``solvePnP`` (SQPnP) gives the start; a weighted least-squares fit of the
+    reprojection (``scipy.optimize.least_squares``) refines it, with k1 and k2 when
+    ``distortion`` (default: when at least 6 points are given). Each point's weight is
+    1 / sigma_i^2, ``sigma_i^2 = sigma_px^2 + (sigma_m f / Z_i)^2`` (the pick's
+    precision and the survey's, seen at the point's depth Z_i). The covariance of the
+    parameters is ``(J^T J)^-1`` times ``max(1, chi^2 / dof)`` (scaled up when the
+    residuals show the stated precisions are optimistic). Refused (ConfigError) when the
+    points are degenerate (:func:`check_gcps`) or the RMS residual exceeds
+    ``max_residual_px``.
+    """
+    check_gcps(image_px, local_m, size_px=size_px, where=where, names=names)
+    img = np.asarray(image_px, float).reshape(-1, 2)
+    loc = np.asarray(local_m, float).reshape(-1, 3)
+    n = len(img)
+    fit_k = (n >= 6) if distortion is None else bool(distortion)
+    if fit_k and n < 6:
+        raise ConfigError(f"{where}: fitting the distortion k1, k2 needs at least 6 points, "
+                          f"got {n}")
+    k_mat = np.array([[focal_px, 0, principal_px[0]], [0, focal_px, principal_px[1]],
+                      [0, 0, 1]], float)
+    ok, rvec, tvec = cv2.solvePnP(loc.reshape(-1, 1, 3), img.reshape(-1, 1, 2), k_mat, None,
+                                  flags=cv2.SOLVEPNP_SQPNP)
+    if not ok:
+        raise ConfigError(f"{where}: OpenCV found no camera pose for these points; check "
+                          f"that each image point matches its local coordinates")
+    p0 = np.concatenate([rvec.ravel(), tvec.ravel(), [0.0, 0.0] if fit_k else []])
+    z = PinholeCamera.from_rvec(focal_px, principal_px, p0[:3], p0[3:6]).to_camera(loc)[:, 2]
+    if np.any(z <= 0):
+        raise ConfigError(f"{where}: the best pose puts some points behind the camera; "
+                          f"check the points' image and local coordinates")
+    sigma_i = np.sqrt(sigma_px ** 2 + (sigma_m * focal_px / z) ** 2)
+    fit = optimize.least_squares(_gcp_residuals, p0, method="lm", x_scale="jac",
+                                 args=(img, loc, focal_px, principal_px, sigma_i, fit_k))
+    p = fit.x
+    cam = PinholeCamera.from_rvec(focal_px, principal_px, p[:3], p[3:6],
+                                  *(p[6:8] if fit_k else (0.0, 0.0)))
+    res = cam.project(loc) - img
+    rms = float(np.sqrt(np.mean(np.sum(res ** 2, axis=1))))
+    if not rms <= max_residual_px:
+        worst = int(np.nanargmax(np.sum(res ** 2, axis=1)))
+        raise ConfigError(
+            f"{where}: the camera pose's reprojection residual is {rms:.2f} px RMS, over "
+            f"max_residual_px = {max_residual_px} (worst: point {worst + 1}"
+            f"{f' ({names[worst]!r})' if names else ''}, {np.hypot(*res[worst]):.1f} px): "
+            f"check that point's pixels and coordinates, or its units")
+    jac = fit.jac
+    dof = 2 * n - len(p)
+    chi2 = float(np.sum(fit.fun ** 2))
+    inflate = max(1.0, chi2 / dof) if dof > 0 else 1.0
+    try:
+        cov_p = np.linalg.inv(jac.T @ jac) * inflate
+    except np.linalg.LinAlgError:
+        raise ConfigError(f"{where}: the points do not fix the pose (singular fit); add "
+                          f"points spread in depth and across the frame") from None
+    cov = np.zeros((8, 8))
+    k = len(p)
+    cov[:k, :k] = cov_p
+    params = np.concatenate([p, [0.0, 0.0]])[:8] if not fit_k else p
+    return PoseFit(cam, params, cov, res, rms, fit_k)
+
+
+# --------------------------------------------------------------------------- per-cone scale
+
+#: The 10 measured pixel coordinates of a cone's row: (top x, y, left base x, y, right
+#: base x, y) on this frame and (left base x, y, right base x, y) on the reference frame.
+POINT_INPUTS = ("top_x", "top_y", "left_x", "left_y", "right_x", "right_y",
+                "ref_left_x", "ref_left_y", "ref_right_x", "ref_right_y")
+
+
+def _rod_measure(values, pts, along_rod: bool):
+    p0, p1, length = values[0:2], values[2:4], values[4]
+    d = p1 - p0
+    px_per_m = math.hypot(d[0], d[1]) / length
+    if along_rod:  # "up" along the rod, from its lower point to its upper one
+        up = d if d[1] < 0 else -d
+        up = up / np.linalg.norm(up)
+    else:
+        up = np.array([0.0, -1.0])
+    top, base = pts[0:2], 0.5 * (pts[2:4] + pts[4:6])
+    ref_base = 0.5 * (pts[6:8] + pts[8:10])
+    return (float((top - base) @ up) / px_per_m,
+            float((base - ref_base) @ up) / px_per_m)
+
+
+def _plane_measure(camera: PinholeCamera, foot_m, pts):
+    h, z_now = vertical_heights_m(camera, foot_m, pts[0:2], pts[2:4], pts[4:6])
+    ref = intersect_vertical_plane(camera, foot_m, [pts[6:8], pts[8:10]])
+    return h, z_now - 0.5 * (ref[0, 2] + ref[1, 2])
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ConeScale:
+    """How one cone's pixels become metres, with the uncertainty of that conversion.
+
+    ``method``: ``"single"`` (the scale object's px/m along the image's y axis),
+    ``"scale"`` (a vertical rod beside the cone: px/m and the vertical's direction from
+    its two points), ``"distance"`` (focal length, tilt, roll and the cone's distance)
+    or ``"pose"`` (a camera pose from GCPs and the ice surface's height at the cone).
+    ``names``/``values``/``cov``: the method's uncertain parameters, their values and
+    covariance (for :func:`propagate`); ``fixed``: what is taken as exact (principal
+    point; focal length for ``pose``). ``note`` says what the method assumes."""
+
+    method: str
+    names: tuple[str, ...]
+    values: np.ndarray
+    cov: np.ndarray
+    fixed: dict = dataclasses.field(default_factory=dict)
+    note: str = ""
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+
+    def camera(self, values=None) -> PinholeCamera | None:
+        """The camera of a ``distance`` or ``pose`` scale (None for the others)."""
+        v = self.values if values is None else values
+        f, c = self.fixed.get("focal_px"), self.fixed.get("principal_px")
+        if self.method == "distance":
+            return PinholeCamera.from_angles(v[0], c, tilt_deg=v[1], roll_deg=v[2], k1=v[4])
+        if self.method == "pose":
+            return PinholeCamera.from_rvec(f, c, v[0:3], v[3:6], v[6], v[7])
+        return None
+
+    def foot_m(self, ref_left_px, ref_right_px, values=None) -> np.ndarray | None:
+        """The cone's foot (3,) [m] in the camera's frame of this scale (None for the
+        rod methods)."""
+        v = self.values if values is None else values
+        cam = self.camera(v)
+        if self.method == "distance":
+            return foot_at_distance(cam, ref_left_px, ref_right_px, v[3])
+        if self.method == "pose":
+            return foot_on_ground(cam, ref_left_px, ref_right_px, v[8])
+        return None
+
+    def measure(self, pts, values=None) -> tuple[float, float]:
+        """(H, z_ice) [m] from the 10 pixel coordinates :data:`POINT_INPUTS` (z_ice: the
+        base's rise along the true vertical since the reference frame, negative as the
+        ice lowers; paper Sec. II)."""
+        pts = np.asarray(pts, float)
+        v = self.values if values is None else np.asarray(values, float)
+        if self.method in ("single", "scale"):
+            return _rod_measure(v, pts, along_rod=self.method == "scale")
+        cam = self.camera(v)
+        foot = self.foot_m(pts[6:8], pts[8:10], v)
+        return _plane_measure(cam, foot, pts)
+
+    def local_scale(self, ref_left_px, ref_right_px) -> tuple[float, np.ndarray]:
+        """The px/m along the vertical at the cone's foot and the image direction of up
+        (see :func:`vertical_scale_at`)."""
+        v = self.values
+        if self.method in ("single", "scale"):
+            d = v[2:4] - v[0:2]
+            up = np.array([0.0, -1.0]) if self.method == "single" else (
+                (d if d[1] < 0 else -d) / np.linalg.norm(d))
+            return math.hypot(d[0], d[1]) / v[4], up
+        return vertical_scale_at(self.camera(), self.foot_m(ref_left_px, ref_right_px))
+
+
+def rod_scale(points_px, length_m: float, *, sigma_px: float, length_sigma_m: float,
+              along_rod: bool) -> ConeScale:
+    """A ``scale`` (``along_rod``: a vertical rod beside the cone) or ``single`` scale
+    from two points [px] a known ``length_m`` apart; the points' precision ``sigma_px``
+    [px, each coordinate] and the length's tolerance ``length_sigma_m`` [m] (1 sigma)."""
+    (x0, y0), (x1, y1) = points_px
+    values = np.array([x0, y0, x1, y1, length_m], float)
+    cov = np.diag([sigma_px ** 2] * 4 + [length_sigma_m ** 2])
+    note = ("a vertical rod beside the cone: H along the rod's image direction at its px/m"
+            if along_rod else "one px/m along the image's y axis: assumes every cone is at "
+            "the scale object's distance and the camera level")
+    return ConeScale("scale" if along_rod else "single",
+                     ("p0_x_px", "p0_y_px", "p1_x_px", "p1_y_px", "length_m"), values, cov,
+                     note=note)
+
+
+def distance_scale(*, focal_px: float, principal_px: tuple[float, float], tilt_deg: float,
+                   distance_m: float, roll_deg: float = 0.0, k1: float = 0.0,
+                   focal_sigma_px: float = 0.0, tilt_sigma_deg: float = 1.0,
+                   roll_sigma_deg: float = 1.0, distance_sigma_m: float = 0.05,
+                   k1_sigma: float = 0.0) -> ConeScale:
+    """A ``distance`` scale: a camera ``tilt_deg`` down and rolled ``roll_deg`` [deg]
+    with focal length ``focal_px`` [px], and the cone's foot at ``distance_m`` [m] from
+    the lens. Near the image centre and for a level camera this is the familiar
+    px/m = f / D; the camera model adds the tilt's foreshortening (cos of the angle
+    between the vertical and the image plane) and the position in the frame."""
+    if not distance_m > 0:
+        raise ConfigError(f"distance_m: must be positive, got {distance_m}")
+    values = np.array([focal_px, tilt_deg, roll_deg, distance_m, k1], float)
+    cov = np.diag(np.array([focal_sigma_px, tilt_sigma_deg, roll_sigma_deg,
+                            distance_sigma_m, k1_sigma], float) ** 2)
+    return ConeScale("distance", ("focal_px", "tilt_deg", "roll_deg", "distance_m", "k1"),
+                     values, cov, fixed={"principal_px": tuple(principal_px)},
+                     note="camera model from focal length, tilt and roll; the foot at the "
+                     "given distance from the lens")
+
+
+def pose_scale(pose: PoseFit, *, ground_z_m: float = 0.0, ground_z_sigma_m: float = 0.05
+               ) -> ConeScale:
+    """A ``pose`` scale: the fitted camera, and the cone's foot where its reference base
+    points' rays meet the ice surface z = ``ground_z_m`` [m] (1 sigma
+    ``ground_z_sigma_m``)."""
+    values = np.concatenate([pose.params[:8], [ground_z_m]])
+    cov = np.zeros((9, 9))
+    cov[:8, :8] = pose.cov
+    cov[8, 8] = ground_z_sigma_m ** 2
+    return ConeScale("pose", ("rx", "ry", "rz", "tx_m", "ty_m", "tz_m", "k1", "k2",
+                              "ground_z_m"), values, cov,
+                     fixed={"focal_px": pose.camera.focal_px,
+                            "principal_px": pose.camera.principal_px},
+                     note=f"camera pose from GCPs ({pose.rms_residual_px:.2f} px RMS)")
+
+
+# --------------------------------------------------------------------------- errors
+
+
+def stabilization_sigma_px(residual_px: float, *, factor: float = 3.0,
+                           static_points_px=None, at_px=None) -> float:
+    """The standard error [px, each coordinate] of the stabilisation at a cone, from
+    the frame's RMS residual of the static points ``residual_px`` (stabilization.csv).
+
+    ``factor``: the residual the tool reports underestimates the registration's error
+    (the residual is what the fit left over, on the points that made it): on the
+    synthetic benchmark (docs/timelapse.md, accuracy table) the error extrapolated to
+    the cones was 0.060 px RMS for a median residual of 0.018 px, so 3 by default. With
+    the static points' positions ``static_points_px`` (N, 2) and the cone's ``at_px``,
+    the error grows with the leverage ``h(p) = phi^T (Phi^T Phi)^-1 phi``, ``phi = (1,
+    x, y)`` (an affine fit's prediction variance), relative to its mean over the points
+    (3 / N): a cone far below the static band gets a larger error."""
+    if not math.isfinite(residual_px):
+        return math.nan
+    sigma = factor * residual_px / math.sqrt(2.0)
+    if static_points_px is not None and at_px is not None:
+        s = np.asarray(static_points_px, float).reshape(-1, 2)
+        if len(s) >= 4:
+            m = s.mean(axis=0)
+            scale = max(float(np.std(s - m)), 1.0)
+            phi = np.column_stack([np.ones(len(s)), (s - m) / scale])
+            a = np.linalg.pinv(phi.T @ phi)
+            q = np.array([1.0, *((np.asarray(at_px, float) - m) / scale)])
+            sigma *= math.sqrt(max(1.0, float(q @ a @ q) / (3.0 / len(s))))
+    return sigma
+
+
+#: The precision [px] of a tracked point when the tracker gives no better figure: on the
+#: synthetic benchmark H's RMS error was 0.076 cm at 153 px/m, 0.12 px, so 0.1 px for
+#: each of the top and the mean base (docs/timelapse.md, accuracy table).
+DEFAULT_POINT_SIGMA_PX = 0.1
+
+
+def point_sigma_px(fb_error_px: float, *, floor_px: float = DEFAULT_POINT_SIGMA_PX) -> float:
+    """The standard error [px, each coordinate] of a tracked point from its forward-
+    backward error ``fb_error_px`` (track.py): the distance between the start and the
+    end of a forward and a backward match, each with an error of sigma per coordinate,
+    has an RMS of 2 sigma, so sigma ~ fb / 2; never below ``floor_px`` (one frame's fb
+    error is one draw; the silhouette's points, which carry no fb error, get the floor)."""
+    if not math.isfinite(fb_error_px):
+        return floor_px
+    return max(floor_px, 0.5 * fb_error_px)
+
+
+def jacobian(func: Callable[[np.ndarray], np.ndarray], x: np.ndarray, steps: np.ndarray
+             ) -> np.ndarray:
+    """Central-difference derivatives of ``func`` (R^n -> R^m) at ``x``; a component
+    with a zero step gets a zero column."""
+    x = np.asarray(x, float)
+    f0 = np.asarray(func(x), float)
+    jac = np.zeros((f0.size, x.size))
+    for i, h in enumerate(steps):
+        if h == 0:
+            continue
+        e = np.zeros_like(x)
+        e[i] = h
+        jac[:, i] = (np.asarray(func(x + e)) - np.asarray(func(x - e))) / (2 * h)
+    return jac
+
+
+@dataclasses.dataclass(frozen=True)
+class Measurement:
+    """One cone's values on one frame [m] with their standard errors [m] (1 sigma)."""
+
+    H_m: float
+    z_ice_m: float
+    H_sigma_m: float
+    z_ice_sigma_m: float
+
+
+def propagate(scale: ConeScale, pts, point_sigma_px, *, stab_sigma_px: float = 0.0,
+              include_scale: bool = True) -> Measurement:
+    """H, z_ice and their standard errors, to first order: ``sigma^2 = J C J^T``.
+
+    ``pts``: the 10 pixel coordinates :data:`POINT_INPUTS`; ``point_sigma_px``: their
+    standard errors [px] (10 values, or 5 per point, or one for all);
+    ``stab_sigma_px``: this frame's stabilisation error at the cone [px per coordinate],
+    a shift common to its three current points (it cancels in H to first order and
+    enters z_ice whole); the scale's parameters with their covariance (``scale.cov``),
+    unless ``include_scale`` is False. The scale's error is the same on every frame of
+    a cone (a systematic error of its series, not a scatter)."""
+    pts = np.asarray(pts, float)
+    sig = np.broadcast_to(np.asarray(point_sigma_px, float), (10,)) \
+        if np.ndim(point_sigma_px) == 0 or len(point_sigma_px) in (1, 10) \
+        else np.repeat(np.asarray(point_sigma_px, float), 2)
+    k = len(scale.values)
+
+    def func(x):
+        p = x[:10].copy()
+        p[0:6] += np.tile(x[10:12], 3)
+        return np.array(scale.measure(p, x[12:]))
+
+    x0 = np.concatenate([pts, [0.0, 0.0], scale.values])
+    var = np.concatenate([sig ** 2, [stab_sigma_px ** 2] * 2,
+                          np.diag(scale.cov) if include_scale else np.zeros(k)])
+    cov = np.diag(var)
+    if include_scale:
+        cov[12:, 12:] = scale.cov
+    steps = np.where(var > 0, 1e-3 * np.sqrt(var), 0.0)
+    h, z = func(x0)
+    jac = jacobian(func, x0, steps)
+    c = jac @ cov @ jac.T
+    return Measurement(float(h), float(z), float(math.sqrt(max(c[0, 0], 0.0))),
+                       float(math.sqrt(max(c[1, 1], 0.0))))

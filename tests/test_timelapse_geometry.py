@@ -1,0 +1,235 @@
+"""Camera geometry (dirtcone.timelapse.geometry): the pinhole model, the pose from
+ground-control points, H along the true vertical, and the error bars, against exact
+synthetic projections."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from dirtcone.errors import ConfigError
+from dirtcone.timelapse import geometry as g
+
+SIZE = (4608, 3456)
+CENTRE = ((SIZE[0] - 1) / 2, (SIZE[1] - 1) / 2)
+FOCAL = 3200.0
+
+
+def _camera(tilt_deg=20.0, k1=0.0, k2=0.0, roll_deg=0.0):
+    return g.PinholeCamera.from_angles(FOCAL, CENTRE, tilt_deg=tilt_deg, roll_deg=roll_deg,
+                                       center_m=(0.0, 0.0, 2.0), k1=k1, k2=k2)
+
+
+def _gcps(camera, n=8):
+    """Stakes' feet and tops spread over the scene in front of the camera (local m)."""
+    xs = [-3.0, 3.0, -1.5, 2.0, -2.5, 1.0, 0.5, -0.5, 3.5, -3.5]
+    ys = [5.0, 6.0, 8.0, 9.0, 11.0, 12.0, 6.5, 10.0, 13.0, 7.5]
+    zs = [0.0, 1.5, 0.0, 1.5, 0.0, 1.5, 0.8, 0.3, 1.0, 0.6]
+    local = np.column_stack([xs[:n], ys[:n], zs[:n]])
+    return camera.project(local), local
+
+
+def _row(camera, foot, h, half_width, ref_foot=None, ref_h=None):
+    """The 10 pixel coordinates of a cone's row (this frame and the reference's base)."""
+    now = g.cone_points_px(camera, foot, h, half_width)
+    ref = g.cone_points_px(camera, foot if ref_foot is None else ref_foot,
+                           h if ref_h is None else ref_h, half_width)
+    return np.concatenate([now.ravel(), ref[1], ref[2]])
+
+
+def test_project_and_rays_are_inverse_with_distortion():
+    cam = _camera(tilt_deg=15.0, k1=-0.08, k2=0.01, roll_deg=2.0)
+    pts = np.array([[1.0, 6.0, 0.0], [-2.5, 10.0, 1.3], [3.0, 4.0, -0.5]])
+    px = cam.project(pts)
+    d = cam.rays(px)
+    expected = (pts - cam.center_m) / np.linalg.norm(pts - cam.center_m, axis=1)[:, None]
+    np.testing.assert_allclose(d, expected, atol=1e-10)
+
+
+def test_tilted_camera_looks_down_its_tilt():
+    cam = _camera(tilt_deg=20.0)
+    assert cam.tilt_deg() == pytest.approx(20.0)
+    # A point on the optical axis images at the principal point.
+    ahead = cam.center_m + 5.0 * np.array([0.0, math.cos(math.radians(20)),
+                                           -math.sin(math.radians(20))])
+    np.testing.assert_allclose(cam.project(ahead)[0], CENTRE, atol=1e-9)
+
+
+def test_level_camera_scale_at_the_image_centre_is_f_over_distance():
+    cam = _camera(tilt_deg=0.0)
+    foot = np.array([0.0, 7.0, 2.0])  # on the optical axis
+    px_per_m, up = g.vertical_scale_at(cam, foot)
+    assert px_per_m == pytest.approx(FOCAL / 7.0, rel=1e-3)
+    np.testing.assert_allclose(up, [0.0, -1.0], atol=1e-9)
+
+
+def test_tilt_foreshortens_the_vertical_and_turns_it_off_centre():
+    """On the optical axis a vertical is seen at cos(tilt) f / D px/m (the vertical
+    makes the tilt's angle with the image plane); off the centre it leans."""
+    cam = _camera(tilt_deg=25.0)
+    t = math.radians(25.0)
+    foot = cam.center_m + 7.0 * np.array([0.0, math.cos(t), -math.sin(t)])
+    px_per_m, up = g.vertical_scale_at(cam, foot)
+    assert px_per_m == pytest.approx(math.cos(t) * FOCAL / 7.0, rel=1e-3)
+    np.testing.assert_allclose(up, [0.0, -1.0], atol=1e-9)
+    _, up_right = g.vertical_scale_at(cam, np.array([3.0, 6.0, 0.0]))  # right, below
+    assert abs(up_right[0]) > 0.05  # "up" leans off the image's y axis
+
+
+def test_pose_from_exact_gcps_is_recovered_with_distortion():
+    cam = _camera(tilt_deg=20.0, k1=-0.05, k2=0.004)
+    img, local = _gcps(cam, n=10)
+    pose = g.fit_pose(img, local, focal_px=FOCAL, principal_px=CENTRE, size_px=SIZE)
+    assert pose.fitted_distortion
+    assert pose.rms_residual_px < 1e-6
+    np.testing.assert_allclose(pose.camera.center_m, cam.center_m, atol=1e-6)
+    assert pose.camera.k1 == pytest.approx(-0.05, abs=1e-6)
+    assert pose.camera.k2 == pytest.approx(0.004, abs=1e-5)
+
+
+@pytest.mark.parametrize("foot", [(2.5, 7.0, 0.0), (-3.0, 11.0, 0.0), (0.8, 4.0, 0.0)])
+def test_tilted_20_deg_off_centre_cone_gives_true_H_within_3_mm(foot):
+    """The issue's target: a camera tilted 20 deg down, a cone off the image centre, H
+    within 0.3 cm; with GCP picks of 0.5 px noise, for the pose method, and exactly for
+    the distance method with the true tilt. The single scale (a rod elsewhere) fails."""
+    cam = _camera(tilt_deg=20.0)
+    img, local = _gcps(cam)
+    rng = np.random.default_rng(3)
+    pose = g.fit_pose(img + rng.normal(0, 0.5, img.shape), local, focal_px=FOCAL,
+                      principal_px=CENTRE, size_px=SIZE, distortion=False)
+    row = _row(cam, foot, 1.2, 0.4)
+    assert abs(g.pose_scale(pose).measure(row)[0] - 1.2) < 0.003
+    dist = float(np.linalg.norm(np.asarray(foot) - cam.center_m))
+    by_distance = g.distance_scale(focal_px=FOCAL, principal_px=CENTRE, tilt_deg=20.0,
+                                   distance_m=dist)
+    assert by_distance.measure(row)[0] == pytest.approx(1.2, abs=1e-5)
+    rod_foot = np.array([0.0, 6.0, 0.0])
+    rod = cam.project(np.array([rod_foot, rod_foot + [0, 0, 1.5]]))
+    single = g.rod_scale(rod, 1.5, sigma_px=0.3, length_sigma_m=0.005, along_rod=False)
+    assert abs(single.measure(row)[0] - 1.2) > 0.01
+
+
+def test_z_ice_follows_the_true_vertical():
+    cam = _camera(tilt_deg=20.0)
+    img, local = _gcps(cam)
+    pose = g.fit_pose(img, local, focal_px=FOCAL, principal_px=CENTRE, size_px=SIZE)
+    foot = np.array([-2.0, 9.0, 0.0])
+    row = _row(cam, foot - [0, 0, 0.45], 1.6, 0.4, ref_foot=foot, ref_h=1.2)
+    h, z = g.pose_scale(pose).measure(row)
+    assert h == pytest.approx(1.6, abs=1e-6)
+    assert z == pytest.approx(-0.45, abs=1e-6)
+
+
+def test_rod_beside_the_cone_is_close_but_first_order():
+    cam = _camera(tilt_deg=10.0)
+    foot = np.array([1.0, 6.0, 0.0])
+    rod = cam.project(np.array([foot + [0.5, 0, 0], foot + [0.5, 0, 1.2]]))
+    scale = g.rod_scale(rod, 1.2, sigma_px=0.3, length_sigma_m=0.003, along_rod=True)
+    h, _ = scale.measure(_row(cam, foot, 1.2, 0.4))
+    assert h == pytest.approx(1.2, rel=0.02)
+
+
+@pytest.mark.parametrize(("change", "message"), [
+    ("few", "at least 4 ground-control points"),
+    ("collinear_image", "collinear in the image"),
+    ("collinear_space", "collinear"),
+    ("outside", "outside the frame"),
+    ("mm", "millimetres"),
+    ("utm", "map coordinates"),
+    ("swapped", "reprojection residual"),
+])
+def test_bad_gcps_are_refused_with_a_clear_message(change, message):
+    cam = _camera()
+    img, local = _gcps(cam)
+    if change == "few":
+        img, local = img[:3], local[:3]
+    elif change == "collinear_image":
+        img = np.column_stack([np.linspace(100, 4000, len(img)), np.full(len(img), 2000.0)])
+    elif change == "collinear_space":
+        local = np.column_stack([np.linspace(-2, 2, 6), np.linspace(5, 10, 6), np.zeros(6)])
+        img = cam.project(local) + [[0, 0], [0, 5], [0, -5], [0, 3], [0, 0], [0, 1]]
+    elif change == "outside":
+        img = img.copy()
+        img[2] = [5000.0, 100.0]
+    elif change == "mm":
+        local = local * 1000.0
+    elif change == "utm":
+        local = local + [340000.0, 5090000.0, 1900.0]
+    elif change == "swapped":
+        img = img.copy()
+        img[[0, 4]] = img[[4, 0]]
+    with pytest.raises(ConfigError, match=message):
+        g.fit_pose(img, local, focal_px=FOCAL, principal_px=CENTRE, size_px=SIZE,
+                   distortion=False)
+
+
+def test_distance_must_be_positive():
+    with pytest.raises(ConfigError, match="distance_m: must be positive"):
+        g.distance_scale(focal_px=FOCAL, principal_px=CENTRE, tilt_deg=10.0, distance_m=0.0)
+
+
+def test_point_and_stabilisation_sigmas():
+    assert g.point_sigma_px(0.6) == pytest.approx(0.3)
+    assert g.point_sigma_px(0.02) == g.DEFAULT_POINT_SIGMA_PX
+    assert g.point_sigma_px(math.nan) == g.DEFAULT_POINT_SIGMA_PX
+    static = np.array([(x, y) for x in range(0, 4600, 500) for y in range(0, 900, 300)], float)
+    inside = g.stabilization_sigma_px(0.02, static_points_px=static, at_px=(2300, 450))
+    below = g.stabilization_sigma_px(0.02, static_points_px=static, at_px=(2300, 3000))
+    assert below > 2 * inside
+    assert g.stabilization_sigma_px(0.02) == pytest.approx(3 * 0.02 / math.sqrt(2))
+
+
+def test_propagation_matches_the_analytic_single_scale_error():
+    """Single scale: H = dy / s, s = d / L; sigma_H^2 = (sigma_top^2 + sigma_base^2 / 2)
+    / s^2 + H^2 (2 sigma_p^2 / d^2 + (sigma_L / L)^2) for a vertical rod."""
+    rod = ((100.0, 1500.0), (100.0, 400.0))
+    scale = g.rod_scale(rod, 1.5, sigma_px=0.4, length_sigma_m=0.004, along_rod=False)
+    row = np.array([500, 1000, 400, 1300, 600, 1300, 400, 1300, 600, 1300], float)
+    m = g.propagate(scale, row, 0.2, stab_sigma_px=0.0)
+    s, d = 1100 / 1.5, 1100.0
+    h = 300 / s
+    expected = math.sqrt((0.2 ** 2 + 0.2 ** 2 / 2) / s ** 2
+                         + h ** 2 * (2 * 0.4 ** 2 / d ** 2 + (0.004 / 1.5) ** 2))
+    assert m.H_m == pytest.approx(h)
+    assert m.H_sigma_m == pytest.approx(expected, rel=1e-4)
+
+
+def _coverage_trials(n_trials, seed=12):
+    """Monte Carlo over noisy GCP picks and surveys, ice-surface heights, tracked points
+    and stabilisation shifts: the fraction of trials where |H - H_true| and |z - z_true|
+    lie within 1 and 2 propagated sigmas."""
+    rng = np.random.default_rng(seed)
+    cam = _camera(tilt_deg=20.0)
+    img, local = _gcps(cam)
+    sig_gcp_px, sig_gcp_m, sig_ground, sig_pt, sig_stab = 0.5, 0.01, 0.02, 0.15, 0.1
+    hits = np.zeros((2, 2))
+    for _ in range(n_trials):
+        loc_true = local + rng.normal(0, sig_gcp_m, local.shape)
+        img_obs = cam.project(loc_true) + rng.normal(0, sig_gcp_px, img.shape)
+        pose = g.fit_pose(img_obs, local, focal_px=FOCAL, principal_px=CENTRE, size_px=SIZE,
+                          sigma_px=sig_gcp_px, sigma_m=sig_gcp_m, distortion=False,
+                          max_residual_px=15.0)
+        scale = g.pose_scale(pose, ground_z_m=0.0, ground_z_sigma_m=sig_ground)
+        foot = np.array([rng.uniform(-3, 3), rng.uniform(5, 12), rng.normal(0, sig_ground)])
+        h_true, dz_true = rng.uniform(0.5, 1.5), -rng.uniform(0.1, 0.8)
+        row = _row(cam, foot + [0, 0, dz_true], h_true, 0.4, ref_foot=foot, ref_h=h_true)
+        row += rng.normal(0, sig_pt, 10)
+        row[:6] += np.tile(rng.normal(0, sig_stab, 2), 3)
+        m = g.propagate(scale, row, sig_pt, stab_sigma_px=sig_stab)
+        for j, (err, sigma) in enumerate(((m.H_m - h_true, m.H_sigma_m),
+                                          (m.z_ice_m - dz_true, m.z_ice_sigma_m))):
+            hits[j, 0] += abs(err) <= sigma
+            hits[j, 1] += abs(err) <= 2 * sigma
+    return hits / n_trials
+
+
+def test_error_bars_cover_the_truth_as_stated():
+    """The issue's target: 1 sigma covers the true H in 60-75 % of cases, 2 sigma in at
+    least 90 % (and z_ice likewise)."""
+    cover = _coverage_trials(300)
+    assert 0.60 <= cover[0, 0] <= 0.75, cover
+    assert cover[0, 1] >= 0.90, cover
+    assert 0.60 <= cover[1, 0] <= 0.75, cover
+    assert cover[1, 1] >= 0.90, cover
