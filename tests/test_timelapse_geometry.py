@@ -106,7 +106,7 @@ def test_tilted_20_deg_off_centre_cone_gives_true_H_within_3_mm(foot):
                                    distance_m=dist)
     assert by_distance.measure(row)[0] == pytest.approx(1.2, abs=1e-5)
     rod_foot = np.array([0.0, 6.0, 0.0])
-    rod = cam.project(np.array([rod_foot, rod_foot + [0, 0, 1.5]]))
+    rod = cam.project(np.array([rod_foot, rod_foot + np.array([0, 0, 1.5])]))
     single = g.rod_scale(rod, 1.5, sigma_px=0.3, length_sigma_m=0.005, along_rod=False)
     assert abs(single.measure(row)[0] - 1.2) > 0.01
 
@@ -116,7 +116,7 @@ def test_z_ice_follows_the_true_vertical():
     img, local = _gcps(cam)
     pose = g.fit_pose(img, local, focal_px=FOCAL, principal_px=CENTRE, size_px=SIZE)
     foot = np.array([-2.0, 9.0, 0.0])
-    row = _row(cam, foot - [0, 0, 0.45], 1.6, 0.4, ref_foot=foot, ref_h=1.2)
+    row = _row(cam, foot - np.array([0, 0, 0.45]), 1.6, 0.4, ref_foot=foot, ref_h=1.2)
     h, z = g.pose_scale(pose).measure(row)
     assert h == pytest.approx(1.6, abs=1e-6)
     assert z == pytest.approx(-0.45, abs=1e-6)
@@ -125,7 +125,7 @@ def test_z_ice_follows_the_true_vertical():
 def test_rod_beside_the_cone_is_close_but_first_order():
     cam = _camera(tilt_deg=10.0)
     foot = np.array([1.0, 6.0, 0.0])
-    rod = cam.project(np.array([foot + [0.5, 0, 0], foot + [0.5, 0, 1.2]]))
+    rod = cam.project(np.array([foot + np.array([0.5, 0, 0]), foot + np.array([0.5, 0, 1.2])]))
     scale = g.rod_scale(rod, 1.2, sigma_px=0.3, length_sigma_m=0.003, along_rod=True)
     h, _ = scale.measure(_row(cam, foot, 1.2, 0.4))
     assert h == pytest.approx(1.2, rel=0.02)
@@ -149,14 +149,14 @@ def test_bad_gcps_are_refused_with_a_clear_message(change, message):
         img = np.column_stack([np.linspace(100, 4000, len(img)), np.full(len(img), 2000.0)])
     elif change == "collinear_space":
         local = np.column_stack([np.linspace(-2, 2, 6), np.linspace(5, 10, 6), np.zeros(6)])
-        img = cam.project(local) + [[0, 0], [0, 5], [0, -5], [0, 3], [0, 0], [0, 1]]
+        img = cam.project(local) + np.array([[0, 0], [0, 5], [0, -5], [0, 3], [0, 0], [0, 1]])
     elif change == "outside":
         img = img.copy()
         img[2] = [5000.0, 100.0]
     elif change == "mm":
         local = local * 1000.0
     elif change == "utm":
-        local = local + [340000.0, 5090000.0, 1900.0]
+        local = local + np.array([340000.0, 5090000.0, 1900.0])
     elif change == "swapped":
         img = img.copy()
         img[[0, 4]] = img[[4, 0]]
@@ -214,7 +214,7 @@ def _coverage_trials(n_trials, seed=12):
         scale = g.pose_scale(pose, ground_z_m=0.0, ground_z_sigma_m=sig_ground)
         foot = np.array([rng.uniform(-3, 3), rng.uniform(5, 12), rng.normal(0, sig_ground)])
         h_true, dz_true = rng.uniform(0.5, 1.5), -rng.uniform(0.1, 0.8)
-        row = _row(cam, foot + [0, 0, dz_true], h_true, 0.4, ref_foot=foot, ref_h=h_true)
+        row = _row(cam, foot + np.array([0, 0, dz_true]), h_true, 0.4, ref_foot=foot, ref_h=h_true)
         row += rng.normal(0, sig_pt, 10)
         row[:6] += np.tile(rng.normal(0, sig_stab, 2), 3)
         m = g.propagate(scale, row, sig_pt, stab_sigma_px=sig_stab)
@@ -233,3 +233,160 @@ def test_error_bars_cover_the_truth_as_stated():
     assert cover[0, 1] >= 0.90, cover
     assert 0.60 <= cover[1, 0] <= 0.75, cover
     assert cover[1, 1] >= 0.90, cover
+
+
+# --------------------------------------------------------------------------- site file
+
+SITE_HEAD = """
+[camera]
+frames = "frames"
+timestamp = "IMG_%Y%m%d_%H%M%S"
+{camera}
+
+[camera.scale]
+points_px = [[{rod0x}, {rod0y}], [{rod1x}, {rod1y}]]
+length_m = 1.5
+"""
+
+CONE = """
+[[cones]]
+name = "{name}"
+top_px = [{tx}, {ty}]
+left_base_px = [{lx}, {ly}]
+right_base_px = [{rx}, {ry}]
+{extra}
+"""
+
+
+def _scene_site(tmp_path, *, camera="", cones=(), gcp=None, exif=None):
+    """A site file for the 20-deg camera: cones given as (name, foot, extra keys)."""
+    from PIL import Image
+
+    cam = _camera(tilt_deg=20.0)
+    rod_foot = np.array([0.0, 6.0, 0.0])
+    rod = cam.project(np.array([rod_foot, rod_foot + np.array([0, 0, 1.5])]))
+    text = SITE_HEAD.format(camera=camera, rod0x=rod[0, 0], rod0y=rod[0, 1], rod1x=rod[1, 0],
+                            rod1y=rod[1, 1])
+    for name, foot, extra in cones:
+        p = g.cone_points_px(cam, foot, 1.2, 0.4)
+        text += CONE.format(name=name, tx=p[0, 0], ty=p[0, 1], lx=p[1, 0], ly=p[1, 1],
+                            rx=p[2, 0], ry=p[2, 1], extra=extra)
+    if gcp is not None:
+        img, local = gcp
+        rows = ",\n  ".join(f'{{ name = "g{i}", px = [{u}, {v}], m = [{x}, {y}, {z}] }}'
+                            for i, ((u, v), (x, y, z)) in enumerate(zip(img, local)))
+        text += f"\n[camera.gcp]\nsigma_px = 0.5\nsigma_m = 0.0\npoints = [\n  {rows}\n]\n"
+    (tmp_path / "frames").mkdir(exist_ok=True)
+    ref = tmp_path / "frames" / "IMG_20190607_050000.jpg"
+    ex = Image.Exif()
+    for tag, value in (exif or {}).items():
+        ex.get_ifd(0x8769)[tag] = value
+    Image.fromarray(np.zeros((SIZE[1] // 16, SIZE[0] // 16), np.uint8)).save(ref, exif=ex)
+    path = tmp_path / "site.toml"
+    path.write_text(text)
+    return path, ref, cam
+
+
+def _scales(path, ref):
+    from dirtcone.timelapse.scales import cone_scales
+    from dirtcone.timelapse.site import load_timelapse_site
+
+    return cone_scales(load_timelapse_site(path), SIZE, ref)
+
+
+def _dist(cam, foot):
+    return float(np.linalg.norm(np.asarray(foot) - cam.center_m))
+
+
+def test_site_without_new_keys_keeps_the_single_scale_and_says_so(tmp_path):
+    from dirtcone.timelapse.scales import assumption_note
+
+    path, ref, _ = _scene_site(tmp_path, cones=[("c1", (2.0, 9.0, 0.0), "")])
+    scales = _scales(path, ref)
+    assert scales.by_cone["c1"].method == "single"
+    assert "scale object's distance" in assumption_note(scales)
+
+
+def test_site_scale_per_cone_by_each_method(tmp_path):
+    cam = _camera(tilt_deg=20.0)
+    img, local = _gcps(cam)
+    foot_b, foot_c = (2.0, 9.0, 0.0), (-1.0, 4.5, 0.0)
+    path, ref, cam = _scene_site(
+        tmp_path, camera=f"focal_px = {FOCAL}\ntilt_deg = 20.0",
+        cones=[("far", foot_b, f"distance_m = {_dist(cam, foot_b)}"),
+               ("near", foot_c, "")], gcp=(img, local))
+    scales = _scales(path, ref)
+    # for "far" the distance (5 cm of 9 m) is a smaller error than the pose's foot on an
+    # ice surface known to 5 cm, seen at a grazing angle; both agree
+    assert {n: s.method for n, s in scales.by_cone.items()} == {"far": "distance",
+                                                                 "near": "pose"}
+    for name, foot in (("far", foot_b), ("near", foot_c)):
+        row = _row(cam, foot, 1.2, 0.4)
+        assert scales.by_cone[name].measure(row)[0] == pytest.approx(1.2, abs=0.003)
+    assert scales.summary["far"]["ratio_to_single_scale"] > 1.2  # farther than the rod
+
+
+def test_focal_length_from_exif(tmp_path):
+    from dirtcone.timelapse.scales import focal_px_from_exif
+
+    foot = (2.0, 9.0, 0.0)
+    cam = _camera(tilt_deg=20.0)
+    # 8 mm lens; a sensor of 4608 px over 11.52 mm: 400 px/mm -> 3200 px
+    path, ref, _ = _scene_site(tmp_path, camera="tilt_deg = 20.0",
+                               cones=[("c", foot, f"distance_m = {_dist(cam, foot)}")],
+                               exif={0x920A: 8.0, 0xA20E: 400.0, 0xA210: 4})
+    assert focal_px_from_exif(ref, SIZE[0]) == (pytest.approx(3200.0), pytest.approx(
+        "EXIF FocalLength 8 mm, FocalPlaneXResolution"))
+    scales = _scales(path, ref)
+    assert scales.by_cone["c"].method == "distance"
+    assert scales.by_cone["c"].measure(_row(cam, foot, 1.2, 0.4))[0] == pytest.approx(
+        1.2, abs=1e-4)
+
+
+@pytest.mark.parametrize(("camera", "extra", "exif", "message"), [
+    ("tilt_deg = 20.0", "distance_m = 8.0", {}, r"no EXIF FocalLength.*add \[camera\] focal_px"),
+    ("tilt_deg = 20.0", "distance_m = 8.0", {0x920A: 8.0},
+     r"no FocalPlaneXResolution: add \[camera\] sensor_width_mm"),
+    (f"focal_px = {FOCAL}", "distance_m = 8.0", {}, r"add \[camera\] tilt_deg"),
+    (f"focal_px = {FOCAL}\ntilt_deg = 20.0", "distance_m = 0.0", {},
+     "distance_m: must be positive"),
+    (f"focal_px = {FOCAL}\ntilt_deg = 20.0", "distance_m = -3.0", {},
+     "distance_m: must be positive"),
+    (f"focal_px = {FOCAL}\ntilt_deg = 20.0", "distance_m = 5.0", {},
+     r"two scale sources disagree: its scale \(rod\) .* distance_m gives"),
+])
+def test_bad_scale_keys_are_refused(tmp_path, camera, extra, exif, message):
+    cam = _camera(tilt_deg=20.0)
+    foot = np.array([2.0, 9.0, 0.0])
+    if "5.0" in extra:  # a rod beside the cone, and a distance 40 % short
+        rod = cam.project(np.array([foot + np.array([0.5, 0, 0]),
+                                    foot + np.array([0.5, 0, 1.2])]))
+        extra += (f"\nscale = {{ points_px = [[{rod[0, 0]}, {rod[0, 1]}], "
+                  f"[{rod[1, 0]}, {rod[1, 1]}]], length_m = 1.2 }}")
+    path, ref, _ = _scene_site(tmp_path, camera=camera, cones=[("c", foot, extra)], exif=exif)
+    with pytest.raises(ConfigError, match=message):
+        _scales(path, ref)
+
+
+@pytest.mark.parametrize(("change", "message"), [
+    ("few", "at least 4 ground-control points"),
+    ("outside", "outside the frame"),
+    ("mm", "millimetres"),
+    ("collinear", "collinear"),
+])
+def test_bad_gcps_in_the_site_file_are_refused(tmp_path, change, message):
+    cam = _camera(tilt_deg=20.0)
+    img, local = _gcps(cam)
+    if change == "few":
+        img, local = img[:3], local[:3]
+    elif change == "outside":
+        img = img.copy()
+        img[1] = [-40.0, 10.0]
+    elif change == "mm":
+        local = local * 1000
+    elif change == "collinear":
+        local = np.column_stack([np.linspace(-2, 2, 8), np.linspace(5, 10, 8), np.zeros(8)])
+    path, ref, _ = _scene_site(tmp_path, camera=f"focal_px = {FOCAL}",
+                               cones=[("c", (1.0, 7.0, 0.0), "")], gcp=(img, local))
+    with pytest.raises(ConfigError, match=message):
+        _scales(path, ref)

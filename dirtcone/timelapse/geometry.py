@@ -281,7 +281,10 @@ def check_gcps(image_px, local_m, *, size_px: tuple[int, int] | None = None,
     img = np.asarray(image_px, float).reshape(-1, 2)
     loc = np.asarray(local_m, float).reshape(-1, 3)
     n = len(img)
-    label = (lambda i: f"point {i + 1}" + (f" ({names[i]!r})" if names else ""))
+
+    def label(i):
+        return f"point {i + 1}" + (f" ({names[i]!r})" if names else "")
+
     if n < 4 or len(loc) != n:
         raise ConfigError(f"{where}: a camera pose needs at least 4 ground-control points "
                           f"(image px and local x, y, z m each), got {n}; add points spread "

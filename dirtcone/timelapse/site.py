@@ -20,6 +20,7 @@ from pathlib import Path
 from dirtcone.config import from_mapping, load_toml, require
 from dirtcone.errors import ConfigError, InputNotFoundError
 from dirtcone.timelapse.options import ProcessOptions
+from dirtcone.timelapse.scales import ConeScaleObject, GcpConfig
 
 Point = tuple[float, float]
 
@@ -42,9 +43,14 @@ class ScaleConfig:
     length_m: float
     check_static: bool = False
     max_near_field_shift_m: float = 0.01
+    #: the points' precision [px, each coordinate] and the length's [m] (1 sigma)
+    sigma_px: float = 0.3
+    length_sigma_m: float = 0.005
 
     def __post_init__(self):
         require(self.length_m > 0.0, "length_m", f"must be positive, got {self.length_m}")
+        require(self.sigma_px >= 0 and self.length_sigma_m >= 0, "sigma_px",
+                "sigma_px and length_sigma_m must not be negative")
         require(self.distance_px > 1.0, "points_px",
                 f"the two points must be more than 1 px apart, got {self.points_px}")
         require(self.max_near_field_shift_m > 0, "max_near_field_shift_m",
@@ -85,6 +91,17 @@ class CameraConfig:
     picks_mode: str = "override"
     #: ``[camera.processing]``: the stabilisation, tracking and frame-check options
     processing: ProcessOptions = dataclasses.field(default_factory=ProcessOptions)
+    #: the camera's geometry (dirtcone.timelapse.scales): focal length [px] (else EXIF,
+    #: with ``sensor_width_mm``), its 1-sigma fraction, tilt below the horizontal and
+    #: roll [deg] with their 1 sigma, and ``[camera.gcp]`` ground-control points
+    focal_px: float | None = None
+    sensor_width_mm: float | None = None
+    focal_sigma_fraction: float = 0.01
+    tilt_deg: float | None = None
+    tilt_sigma_deg: float = 1.0
+    roll_deg: float = 0.0
+    roll_sigma_deg: float = 1.0
+    gcp: GcpConfig | None = None
 
     def __post_init__(self):
         require(self.picks_mode in ("override", "validate"), "picks_mode",
@@ -101,18 +118,38 @@ class CameraConfig:
                     f"a polygon needs at least 3 points, got {len(polygon)}")
         require(self.expected_interval_s is None or self.expected_interval_s > 0,
                 "expected_interval_s", f"must be positive, got {self.expected_interval_s}")
+        for key in ("focal_px", "sensor_width_mm"):
+            value = getattr(self, key)
+            require(value is None or value > 0, key, f"must be positive, got {value}")
+        require(self.tilt_deg is None or -90 < self.tilt_deg < 90, "tilt_deg",
+                f"must lie between -90 and 90 degrees, got {self.tilt_deg}")
+        require(min(self.focal_sigma_fraction, self.tilt_sigma_deg, self.roll_sigma_deg) >= 0,
+                "focal_sigma_fraction", "the sigmas must not be negative")
 
 
 @dataclasses.dataclass(frozen=True)
 class ConeConfig:
-    """``[[cones]]``: a cone's name and its three points [px] on the reference frame."""
+    """``[[cones]]``: a cone's name and its three points [px] on the reference frame;
+    optionally its own scale (dirtcone.timelapse.scales): ``scale`` (a vertical rod
+    beside it), ``distance_m`` from the lens [m] with its 1 sigma, and, with
+    ``[camera.gcp]``, the ice surface's height at the cone in the GCPs' frame [m]."""
 
     name: str
     top_px: Point
     left_base_px: Point
     right_base_px: Point
+    scale: ConeScaleObject | None = None
+    distance_m: float | None = None
+    distance_sigma_m: float = 0.05
+    ground_z_m: float = 0.0
+    ground_z_sigma_m: float = 0.05
 
     def __post_init__(self):
+        require(self.distance_m is None or self.distance_m > 0, "distance_m",
+                f"must be positive (the distance from the lens to the cone's base), got "
+                f"{self.distance_m}")
+        require(self.distance_sigma_m >= 0 and self.ground_z_sigma_m >= 0, "distance_sigma_m",
+                "distance_sigma_m and ground_z_sigma_m must not be negative")
         require(bool(self.name.strip()), "name", "must not be empty")
         require(self.top_px[1] < min(self.left_base_px[1], self.right_base_px[1]), "top_px",
                 f"the top must lie above both base points (smaller y), got top y = "
