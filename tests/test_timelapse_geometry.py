@@ -131,6 +131,24 @@ def test_rod_beside_the_cone_is_close_but_first_order():
     assert h == pytest.approx(1.2, rel=0.02)
 
 
+def test_rod_with_the_camera_angles_is_exact():
+    """A rod on the ice anywhere near the cone, with the camera's tilt and focal length:
+    the rod fixes the ice level, the camera model the rest."""
+    cam = _camera(tilt_deg=25.0)
+    foot = np.array([1.5, 4.0, 0.0])
+    rod_foot = foot + np.array([0.6, 0.4, 0.0])
+    rod = cam.project(np.array([rod_foot, rod_foot + np.array([0, 0, 1.5])]))
+    angles = {"focal_px": FOCAL, "principal_px": CENTRE, "tilt_deg": 25.0, "roll_deg": 0.0}
+    scale = g.rod_scale(rod, 1.5, sigma_px=0.3, length_sigma_m=0.003, along_rod=True,
+                        camera=angles)
+    row = _row(cam, foot - np.array([0, 0, 0.2]), 1.4, 0.4, ref_foot=foot, ref_h=1.2)
+    h, z = scale.measure(row)
+    assert h == pytest.approx(1.4, abs=1e-6)
+    assert z == pytest.approx(-0.2, abs=1e-6)
+    first_order = g.rod_scale(rod, 1.5, sigma_px=0.3, length_sigma_m=0.003, along_rod=True)
+    assert abs(first_order.measure(row)[0] - 1.4) > 0.01
+
+
 @pytest.mark.parametrize(("change", "message"), [
     ("few", "at least 4 ground-control points"),
     ("collinear_image", "collinear in the image"),
@@ -178,7 +196,7 @@ def test_point_and_stabilisation_sigmas():
     inside = g.stabilization_sigma_px(0.02, static_points_px=static, at_px=(2300, 450))
     below = g.stabilization_sigma_px(0.02, static_points_px=static, at_px=(2300, 3000))
     assert below > 2 * inside
-    assert g.stabilization_sigma_px(0.02) == pytest.approx(3 * 0.02 / math.sqrt(2))
+    assert g.stabilization_sigma_px(0.02) == pytest.approx(3.3 * 0.02 / math.sqrt(2))
 
 
 def test_propagation_matches_the_analytic_single_scale_error():
@@ -274,7 +292,7 @@ def _scene_site(tmp_path, *, camera="", cones=(), gcp=None, exif=None):
     if gcp is not None:
         img, local = gcp
         rows = ",\n  ".join(f'{{ name = "g{i}", px = [{u}, {v}], m = [{x}, {y}, {z}] }}'
-                            for i, ((u, v), (x, y, z)) in enumerate(zip(img, local)))
+                            for i, ((u, v), (x, y, z)) in enumerate(zip(img, local, strict=True)))
         text += f"\n[camera.gcp]\nsigma_px = 0.5\nsigma_m = 0.0\npoints = [\n  {rows}\n]\n"
     (tmp_path / "frames").mkdir(exist_ok=True)
     ref = tmp_path / "frames" / "IMG_20190607_050000.jpg"

@@ -228,6 +228,17 @@ def foot_at_distance(camera: PinholeCamera, left_px, right_px, distance_m: float
     return camera.center_m + distance_m * camera.rays(mid)[0]
 
 
+def rod_distance_m(camera: PinholeCamera, foot_px, top_px, length_m: float) -> float:
+    """The distance [m] from the lens to the foot of a vertical rod ``length_m`` long
+    whose foot and top are imaged at ``foot_px`` and ``top_px``: the least-squares
+    solution (D, s) of ``D r_foot + L e_z = s r_top`` (the rod's top, reached from its
+    foot along the true vertical, lies on the top's ray)."""
+    r = camera.rays([foot_px, top_px])
+    a = np.column_stack([r[0], -r[1]])
+    (d, _), *_ = np.linalg.lstsq(a, -length_m * UP, rcond=None)
+    return float(d)
+
+
 def cone_points_px(camera: PinholeCamera, foot_m, height_m: float, half_width_m: float
                    ) -> np.ndarray:
     """The forward model: pixels (3, 2) of a cone's top, left and right base points, for
@@ -426,7 +437,7 @@ class ConeScale:
 
     ``method``: ``"single"`` (the scale object's px/m along the image's y axis),
     ``"scale"`` (a vertical rod beside the cone: px/m and the vertical's direction from
-    its two points), ``"distance"`` (focal length, tilt, roll and the cone's distance)
+    its two points, or, with the camera's angles, the cone's distance), ``"distance"`` (focal length, tilt, roll and the cone's distance)
     or ``"pose"`` (a camera pose from GCPs and the ice surface's height at the cone).
     ``names``/``values``/``cov``: the method's uncertain parameters, their values and
     covariance (for :func:`propagate`); ``fixed``: what is taken as exact (principal
@@ -449,6 +460,8 @@ class ConeScale:
         f, c = self.fixed.get("focal_px"), self.fixed.get("principal_px")
         if self.method == "distance":
             return PinholeCamera.from_angles(v[0], c, tilt_deg=v[1], roll_deg=v[2], k1=v[4])
+        if self.method == "scale" and len(v) > 5:  # the rod with the camera's angles
+            return PinholeCamera.from_angles(v[5], c, tilt_deg=v[6], roll_deg=v[7])
         if self.method == "pose":
             return PinholeCamera.from_rvec(f, c, v[0:3], v[3:6], v[6], v[7])
         return None
@@ -462,6 +475,11 @@ class ConeScale:
             return foot_at_distance(cam, ref_left_px, ref_right_px, v[3])
         if self.method == "pose":
             return foot_on_ground(cam, ref_left_px, ref_right_px, v[8])
+        if cam is not None:  # a rod standing on the ice beside the cone
+            p0, p1 = v[0:2], v[2:4]
+            foot, top = (p0, p1) if p0[1] > p1[1] else (p1, p0)
+            rod_foot = cam.center_m + rod_distance_m(cam, foot, top, v[4]) * cam.rays(foot)[0]
+            return foot_on_ground(cam, ref_left_px, ref_right_px, rod_foot[2])
         return None
 
     def measure(self, pts, values=None) -> tuple[float, float]:
@@ -470,7 +488,7 @@ class ConeScale:
         ice lowers; paper Sec. II)."""
         pts = np.asarray(pts, float)
         v = self.values if values is None else np.asarray(values, float)
-        if self.method in ("single", "scale"):
+        if self.method == "single" or (self.method == "scale" and len(v) == 5):
             return _rod_measure(v, pts, along_rod=self.method == "scale")
         cam = self.camera(v)
         foot = self.foot_m(pts[6:8], pts[8:10], v)
@@ -480,7 +498,7 @@ class ConeScale:
         """The px/m along the vertical at the cone's foot and the image direction of up
         (see :func:`vertical_scale_at`)."""
         v = self.values
-        if self.method in ("single", "scale"):
+        if self.method == "single" or (self.method == "scale" and len(v) == 5):
             d = v[2:4] - v[0:2]
             up = np.array([0.0, -1.0]) if self.method == "single" else (
                 (d if d[1] < 0 else -d) / np.linalg.norm(d))
@@ -489,19 +507,43 @@ class ConeScale:
 
 
 def rod_scale(points_px, length_m: float, *, sigma_px: float, length_sigma_m: float,
-              along_rod: bool) -> ConeScale:
+              along_rod: bool, camera: dict | None = None) -> ConeScale:
     """A ``scale`` (``along_rod``: a vertical rod beside the cone) or ``single`` scale
     from two points [px] a known ``length_m`` apart; the points' precision ``sigma_px``
-    [px, each coordinate] and the length's tolerance ``length_sigma_m`` [m] (1 sigma)."""
+    [px, each coordinate] and the length's tolerance ``length_sigma_m`` [m] (1 sigma).
+
+    Alone, a rod gives a first-order scale: its px/m and its direction, applied to the
+    cone (exact only where the image scale does not change along the cone's height and
+    between the rod and the cone). With ``camera`` = {"focal_px", "principal_px",
+    "tilt_deg", "roll_deg" and their sigmas "focal_sigma_px", "tilt_sigma_deg",
+    "roll_sigma_deg"}, the rod gives the height of the ice it stands on instead (its
+    foot at :func:`rod_distance_m` along its ray), the cone's foot is where the cone's
+    base points' rays meet that ice level, and the cone is measured in its vertical
+    plane, as with :func:`distance_scale` (the rod must stand on the ice at the cone's
+    level, anywhere near it)."""
     (x0, y0), (x1, y1) = points_px
+    names = ("p0_x_px", "p0_y_px", "p1_x_px", "p1_y_px", "length_m")
     values = np.array([x0, y0, x1, y1, length_m], float)
-    cov = np.diag([sigma_px ** 2] * 4 + [length_sigma_m ** 2])
-    note = ("a vertical rod beside the cone: H along the rod's image direction at its px/m"
-            if along_rod else "one px/m along the image's y axis: assumes every cone is at "
-            "the scale object's distance and the camera level")
-    return ConeScale("scale" if along_rod else "single",
-                     ("p0_x_px", "p0_y_px", "p1_x_px", "p1_y_px", "length_m"), values, cov,
-                     note=note)
+    sig = [sigma_px] * 4 + [length_sigma_m]
+    fixed = {}
+    if camera is not None and along_rod:
+        names += ("focal_px", "tilt_deg", "roll_deg")
+        values = np.concatenate([values, [camera["focal_px"], camera["tilt_deg"],
+                                          camera.get("roll_deg", 0.0)]])
+        sig += [camera.get("focal_sigma_px", 0.0), camera.get("tilt_sigma_deg", 1.0),
+                camera.get("roll_sigma_deg", 1.0)]
+        fixed = {"principal_px": tuple(camera["principal_px"])}
+        note = ("a vertical rod beside the cone, with the camera's focal length, tilt and "
+                "roll: the rod gives the ice level, and so the cone's distance")
+    elif along_rod:
+        note = ("a vertical rod beside the cone: H along the rod's image direction at its "
+                "px/m (first order: add [camera] tilt_deg and the focal length for the "
+                "camera model)")
+    else:
+        note = ("one px/m along the image's y axis: assumes every cone is at the scale "
+                "object's distance and the camera level")
+    return ConeScale("scale" if along_rod else "single", names, values,
+                     np.diag(np.array(sig, float) ** 2), fixed=fixed, note=note)
 
 
 def distance_scale(*, focal_px: float, principal_px: tuple[float, float], tilt_deg: float,
@@ -544,19 +586,23 @@ def pose_scale(pose: PoseFit, *, ground_z_m: float = 0.0, ground_z_sigma_m: floa
 # --------------------------------------------------------------------------- errors
 
 
-def stabilization_sigma_px(residual_px: float, *, factor: float = 3.0,
+def stabilization_sigma_px(residual_px: float, *, factor: float = 3.3,
                            static_points_px=None, at_px=None) -> float:
     """The standard error [px, each coordinate] of the stabilisation at a cone, from
-    the frame's RMS residual of the static points ``residual_px`` (stabilization.csv).
+    the frame's RMS residual of the static points ``residual_px`` (stabilization.csv,
+    an RMS distance: per coordinate it is 1/sqrt(2) of it).
 
     ``factor``: the residual the tool reports underestimates the registration's error
-    (the residual is what the fit left over, on the points that made it): on the
-    synthetic benchmark (docs/timelapse.md, accuracy table) the error extrapolated to
-    the cones was 0.060 px RMS for a median residual of 0.018 px, so 3 by default. With
-    the static points' positions ``static_points_px`` (N, 2) and the cone's ``at_px``,
-    the error grows with the leverage ``h(p) = phi^T (Phi^T Phi)^-1 phi``, ``phi = (1,
-    x, y)`` (an affine fit's prediction variance), relative to its mean over the points
-    (3 / N): a cone far below the static band gets a larger error."""
+    at the cones (the residual is what the fit left over, on the points that made it,
+    and the cones lie below the static band): on the synthetic benchmark
+    (docs/timelapse.md, accuracy table) the error extrapolated to the cones was 0.060 px
+    RMS for a median residual of 0.018 px, so 3.3 by default. With the static points'
+    positions ``static_points_px`` (N, 2) and the cone's ``at_px``, the error is further
+    scaled by the leverage of an affine fit, ``sqrt(h(p) / (3 / N))``, ``h(p) = phi^T
+    (Phi^T Phi)^-1 phi``, ``phi = (1, x, y)`` (set ``factor`` to the in-band ratio,
+    about 2, then): that model takes every patch's error as independent and is
+    pessimistic where the static band is thin (8x on the test scene's cones, where the
+    measured extrapolation was 1.7x), so the track job uses the factor alone."""
     if not math.isfinite(residual_px):
         return math.nan
     sigma = factor * residual_px / math.sqrt(2.0)
@@ -625,8 +671,15 @@ def propagate(scale: ConeScale, pts, point_sigma_px, *, stab_sigma_px: float = 0
     a shift common to its three current points (it cancels in H to first order and
     enters z_ice whole); the scale's parameters with their covariance (``scale.cov``),
     unless ``include_scale`` is False. The scale's error is the same on every frame of
-    a cone (a systematic error of its series, not a scatter)."""
-    pts = np.asarray(pts, float)
+    a cone (a systematic error of its series, not a scatter). A missing (NaN) top gives
+    a NaN H and keeps z_ice; a missing base point gives NaN for both; an unknown (NaN)
+    ``stab_sigma_px`` a NaN z_ice error."""
+    pts = np.array(pts, float)
+    if not np.all(np.isfinite(pts[2:])):  # a base point missing: neither value is known
+        return Measurement(math.nan, math.nan, math.nan, math.nan)
+    top_missing = not np.all(np.isfinite(pts[0:2]))
+    if top_missing:  # z_ice needs no top: measure it with a stand-in, report H as NaN
+        pts[0:2] = 0.5 * (pts[2:4] + pts[4:6]) - np.array([0.0, 10.0])
     sig = np.broadcast_to(np.asarray(point_sigma_px, float), (10,)) \
         if np.ndim(point_sigma_px) == 0 or len(point_sigma_px) in (1, 10) \
         else np.repeat(np.asarray(point_sigma_px, float), 2)
@@ -638,7 +691,8 @@ def propagate(scale: ConeScale, pts, point_sigma_px, *, stab_sigma_px: float = 0
         return np.array(scale.measure(p, x[12:]))
 
     x0 = np.concatenate([pts, [0.0, 0.0], scale.values])
-    var = np.concatenate([sig ** 2, [stab_sigma_px ** 2] * 2,
+    stab_known = math.isfinite(stab_sigma_px)  # unknown: z_ice's error is unknown
+    var = np.concatenate([sig ** 2, [stab_sigma_px ** 2 if stab_known else 0.0] * 2,
                           np.diag(scale.cov) if include_scale else np.zeros(k)])
     cov = np.diag(var)
     if include_scale:
@@ -647,5 +701,8 @@ def propagate(scale: ConeScale, pts, point_sigma_px, *, stab_sigma_px: float = 0
     h, z = func(x0)
     jac = jacobian(func, x0, steps)
     c = jac @ cov @ jac.T
-    return Measurement(float(h), float(z), float(math.sqrt(max(c[0, 0], 0.0))),
-                       float(math.sqrt(max(c[1, 1], 0.0))))
+    h_sigma = float(math.sqrt(c[0, 0])) if c[0, 0] >= 0 else math.nan
+    z_sigma = float(math.sqrt(c[1, 1])) if c[1, 1] >= 0 and stab_known else math.nan
+    if top_missing:
+        h, h_sigma = math.nan, math.nan
+    return Measurement(float(h), float(z), h_sigma, z_sigma)

@@ -36,6 +36,7 @@ from dirtcone.timelapse.frames import (
 )
 from dirtcone.timelapse.options import ProcessOptions
 from dirtcone.timelapse.picks import PICK_COLUMNS, Picks, read_picks, write_picks_rows
+from dirtcone.timelapse.scales import assumption_note, cone_scales, measure_row
 from dirtcone.timelapse.site import POINT_NAMES, TimelapseSite
 from dirtcone.timelapse.stabilize import (
     MATRIX_COLUMNS,
@@ -62,7 +63,8 @@ log = logging.getLogger(__name__)
 STABILIZATION_COLUMNS = ("time", "frame", "model", *MATRIX_COLUMNS, "residual_px", "inliers",
                          "flag")
 TRACK_COLUMNS = ("time", "frame", "cone", "top_x_px", "top_y_px", "left_x_px", "left_y_px",
-                 "right_x_px", "right_y_px", "H_m", "z_ice_m", "quality", "flag")
+                 "right_x_px", "right_y_px", "H_m", "z_ice_m", "quality", "flag",
+                 "H_sigma_m", "z_ice_sigma_m", "scale_method")
 SCALE_CHECK_COLUMNS = ("time", "frame", "p0_x_px", "p0_y_px", "p1_x_px", "p1_y_px",
                        "near_field_shift_m", "flag")
 POINT_QUALITY_COLUMNS = ("time", "frame", "cone", "point", "x_px", "y_px", "peak",
@@ -324,6 +326,9 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
     frames = _discover(site)
     ctx = Context(site, frames, options)
     check_points_inside(site, ctx.reference.shape, ctx.reference_frame.name)
+    # each cone's scale (docs/timelapse.md, "A scale for each cone"): refused before
+    # anything is written when its keys are wrong or its sources disagree
+    scales = cone_scales(site, ctx.reference.shape[1::-1], ctx.reference_frame.path)
     cone_names = tuple(c.name for c in site.cones)
     manual: Picks = read_picks(picks, cones=cone_names) if picks is not None else {}
     ref_name = ctx.reference_frame.name
@@ -340,6 +345,10 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
     px_per_m = site.camera.scale.px_per_m
     record = _record(site, options, command, frames, ctx.reference_frame)
     record["px_per_m"] = px_per_m
+    record["cone_scales"] = scales.summary
+    if (scale_note := assumption_note(scales)) is not None:
+        record["scale_note"] = scale_note
+        log.info(scale_note)
     n = len(frames.frames)
     sheet_at = set(np.linspace(0, n - 1, min(n, options.contact_sheet_frames)).round()
                    .astype(int).tolist())
@@ -381,7 +390,8 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
             for cone in site.cones:
                 if not reg.ok:
                     w_track.writerow([frame.time.isoformat(), frame.name, cone.name,
-                                      *["nan"] * 9, reg.flag])
+                                      *["nan"] * 9, reg.flag, "nan", "nan",
+                                      scales.by_cone[cone.name].method])
                     continue
                 results = trackers[cone.name].update(gray, reg.matrix)
                 xy = {p: (r.x_px, r.y_px) for p, r in results.items()}
@@ -406,13 +416,22 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                 top, left, right = xy["top"], xy["left_base"], xy["right_base"]
                 h = float(height_m(top[1], left[1], right[1], px_per_m))
                 z = float(ice_level_m(left[1], right[1], ref_base_y[cone.name], px_per_m))
+                ref_pts = trackers[cone.name].reference_points
+                scale = scales.by_cone[cone.name]
+                m = measure_row(scale, top, left, right, ref_pts["left_base"],
+                                ref_pts["right_base"], residual_px=reg.residual_px,
+                                fb_errors_px=[results[p].fb_error_px for p in POINT_NAMES])
+                if scale.method != "single":  # along the true vertical at the cone
+                    h, z = m.H_m, m.z_ice_m
+                z_sigma = m.z_ice_sigma_m
                 flag, z_ok = cone_row_flag(flags, near_flag, manual_used=bool(manual_used))
                 if not z_ok:
-                    z = math.nan
+                    z = z_sigma = math.nan
                 quality = min(r.peak for r in results.values())
                 w_track.writerow([frame.time.isoformat(), frame.name, cone.name,
                                   *[f"{v:.4f}" for v in (*top, *left, *right)],
-                                  f"{h:.5f}", f"{z:.5f}", f"{quality:.4f}", flag])
+                                  f"{h:.5f}", f"{z:.5f}", f"{quality:.4f}", flag,
+                                  f"{m.H_sigma_m:.5f}", f"{z_sigma:.5f}", scale.method])
                 frame_xy = apply_matrix(np.linalg.inv(reg.matrix),
                                         np.array([xy[p] for p in POINT_NAMES]))
                 write_picks_rows(w_picks, frame.name, cone.name,
@@ -429,8 +448,8 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                                                reg.ok))
         w_stab.writerows(_unusable_stabilization_rows(frames))
         for path, why in frames.unusable:
-            w_track.writerows(["", path.name, cone.name, *["nan"] * 9, why]
-                              for cone in site.cones)
+            w_track.writerows(["", path.name, cone.name, *["nan"] * 9, why, "nan", "nan",
+                               scales.by_cone[cone.name].method] for cone in site.cones)
     qa.contact_sheet(thumbs, out / "qa" / "contact_sheet.png")
     qa.write_plots(out)
     unused = _unused_picks(manual, used_picks, frame_flags, frames)

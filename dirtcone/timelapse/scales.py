@@ -232,9 +232,21 @@ def cone_scales(site: TimelapseSite, size_px: tuple[int, int],
         candidates: list[tuple[str, geometry.ConeScale]] = []
         if cone.scale is not None:
             _inside(f"{label} scale.points_px", cone.scale.points_px, size_px)
+            camera = None
+            if cam.tilt_deg is not None:  # the rod gives the distance, the camera the rest
+                try:
+                    f, _ = focal_px()
+                except ConfigError:  # no focal length: the rod alone (first order)
+                    f = None
+                if f is not None:
+                    camera = {"focal_px": f, "principal_px": principal,
+                              "tilt_deg": cam.tilt_deg, "roll_deg": cam.roll_deg,
+                              "focal_sigma_px": cam.focal_sigma_fraction * f,
+                              "tilt_sigma_deg": cam.tilt_sigma_deg,
+                              "roll_sigma_deg": cam.roll_sigma_deg}
             candidates.append(("scale", geometry.rod_scale(
                 cone.scale.points_px, cone.scale.length_m, sigma_px=cone.scale.sigma_px,
-                length_sigma_m=cone.scale.length_sigma_m, along_rod=True)))
+                length_sigma_m=cone.scale.length_sigma_m, along_rod=True, camera=camera)))
         if cone.distance_m is not None:
             if cam.tilt_deg is None:
                 raise ConfigError(f"{label}: distance_m needs the camera's tilt: add "
@@ -301,3 +313,26 @@ def assumption_note(scales: ConeScales) -> str | None:
     return (f"cone(s) {', '.join(singles)}: one px/m from [camera.scale], which assumes "
             f"every cone is at the scale object's distance from a level camera; give "
             f"[[cones]] scale, distance_m or [camera.gcp] for a scale per cone")
+
+
+def measure_row(scale: geometry.ConeScale, top_px, left_px, right_px, ref_left_px,
+                ref_right_px, *, fb_errors_px=(math.nan,) * 3, residual_px: float = 0.0,
+                static_points_px=None) -> geometry.Measurement:
+    """One cone's H, z_ice and their errors on one frame, from its tracked points
+    [reference px], their forward-backward errors (top, left, right) [px] (the points'
+    precision, :func:`~dirtcone.timelapse.geometry.point_sigma_px`), the frame's
+    stabilisation residual [px] with the static points it was measured on
+    (:func:`~dirtcone.timelapse.geometry.stabilization_sigma_px`, at the cone's base),
+    and the scale's own uncertainty. The reference points get the default precision.
+    Without ``static_points_px`` (the track job) the stabilisation error is the
+    calibrated 3.3 x the residual (see ``stabilization_sigma_px``)."""
+    sig_pt = [geometry.point_sigma_px(e) for e in fb_errors_px]
+    sig_ref = geometry.DEFAULT_POINT_SIGMA_PX
+    at = 0.5 * (np.asarray(left_px, float) + np.asarray(right_px, float))
+    stab = (geometry.stabilization_sigma_px(residual_px, static_points_px=static_points_px,
+                                            at_px=at, factor=2.0 if static_points_px
+                                            is not None else 3.3)
+            if np.all(np.isfinite(at)) else 0.0)
+    pts = [*top_px, *left_px, *right_px, *ref_left_px, *ref_right_px]
+    sigmas = np.repeat([*sig_pt, sig_ref, sig_ref], 2)
+    return geometry.propagate(scale, pts, sigmas, stab_sigma_px=stab)
