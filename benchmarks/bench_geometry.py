@@ -40,7 +40,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from dirtcone.timelapse import geometry as g  # noqa: E402
+from dirtcone.timelapse import geometry as g
 
 SIZE = (4608, 3456)
 CENTRE = ((SIZE[0] - 1) / 2, (SIZE[1] - 1) / 2)

@@ -196,6 +196,7 @@ def test_point_and_stabilisation_sigmas():
     inside = g.stabilization_sigma_px(0.02, static_points_px=static, at_px=(2300, 450))
     below = g.stabilization_sigma_px(0.02, static_points_px=static, at_px=(2300, 3000))
     assert below > 2 * inside
+    assert inside == pytest.approx(g.LEVERAGE_FACTOR * 0.02 / math.sqrt(2), rel=0.3)
     assert g.stabilization_sigma_px(0.02) == pytest.approx(3.3 * 0.02 / math.sqrt(2))
 
 
@@ -408,3 +409,62 @@ def test_bad_gcps_in_the_site_file_are_refused(tmp_path, change, message):
                                cones=[("c", (1.0, 7.0, 0.0), "")], gcp=(img, local))
     with pytest.raises(ConfigError, match=message):
         _scales(path, ref)
+
+
+# --------------------------------------------------------------------------- the track job
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory):
+    """A rendered scene (single scale: the renderer has no pinhole camera) tracked by
+    the CLI, with the scale object's precision stated as exact (it is, there)."""
+    from dirtcone.cli import main as cli_main
+    from dirtcone.commands.synth_scene import synth_scene
+
+    src = tmp_path_factory.mktemp("scene")
+    site = synth_scene(src, n_frames=30, size=(640, 480), seed=5)
+    text = site.read_text().replace("length_m = 1.5\n",
+                                    "length_m = 1.5\nsigma_px = 0.0\nlength_sigma_m = 0.0\n", 1)
+    site.write_text(text)
+    out = tmp_path_factory.mktemp("track")
+    assert cli_main(["track", str(site), "--out", str(out)]) == 0
+    return src, site, out
+
+
+def test_tracks_carry_error_bars_that_cover_the_truth(rendered):
+    from dirtcone.timelapse.evaluate import read_csv
+
+    src, _, out = rendered
+    tracks = read_csv(out / "tracks.csv")
+    assert {"H_sigma_m", "z_ice_sigma_m", "scale_method"} <= set(tracks.columns)
+    assert set(tracks["scale_method"]) == {"single"}
+    head = (out / "tracks.csv").read_text()
+    assert "scale object's distance" in head  # the single scale's caveat, in provenance
+    ok = tracks[tracks["flag"] == "ok"]
+    assert (ok["H_sigma_m"] > 0).all() and (ok["z_ice_sigma_m"] > 0).all()
+    assert tracks.loc[tracks["z_ice_m"].isna(), "z_ice_sigma_m"].isna().all()
+    j = ok.merge(read_csv(src / "truth.csv"), on=["frame", "cone"], suffixes=("", "_t"))
+    err = (j["H_m"] - j["H_m_t"]).abs()
+    # 42 values: the 1-sigma band is wide; the issue's 60-75 % is checked by the
+    # Monte Carlo above and reported by benchmarks/bench_geometry.py --rendered
+    assert 0.5 <= float(np.mean(err <= j["H_sigma_m"])) <= 0.85
+    assert float(np.mean(err <= 2 * j["H_sigma_m"])) >= 0.9
+
+
+@pytest.mark.parametrize(("extra", "message"), [
+    ("distance_m = 6.0", "add [camera] tilt_deg"),
+    ("distance_m = -1.0", "distance_m: must be positive"),
+])
+def test_bad_scale_keys_exit_2_and_write_nothing(rendered, tmp_path, capsys, extra, message):
+    from dirtcone.cli import main as cli_main
+
+    src, site, _ = rendered
+    text = site.read_text()
+    at = text.index('name = "cone-1"')
+    bad = tmp_path / "site.toml"
+    bad.write_text(text[:at] + extra + "\n" + text[at:])
+    (tmp_path / "frames").symlink_to(src / "frames")
+    out = tmp_path / "out"
+    assert cli_main(["track", str(bad), "--out", str(out)]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists() or not any(out.rglob("*"))

@@ -586,27 +586,37 @@ def pose_scale(pose: PoseFit, *, ground_z_m: float = 0.0, ground_z_sigma_m: floa
 # --------------------------------------------------------------------------- errors
 
 
-def stabilization_sigma_px(residual_px: float, *, factor: float = 3.3,
+#: The stabilisation error at a cone over the frame's residual (per coordinate), scaled
+#: by the leverage of the cone's position: on two rendered scenes (640x480 and 960x720,
+#: benchmarks/bench_geometry.py --rendered) the error at the cones was 0.64 and 0.55
+#: times the affine leverage model's prediction (5.3 and 3.3 times the residual).
+LEVERAGE_FACTOR = 0.6
+
+
+def stabilization_sigma_px(residual_px: float, *, factor: float | None = None,
                            static_points_px=None, at_px=None) -> float:
     """The standard error [px, each coordinate] of the stabilisation at a cone, from
     the frame's RMS residual of the static points ``residual_px`` (stabilization.csv,
     an RMS distance: per coordinate it is 1/sqrt(2) of it).
 
-    ``factor``: the residual the tool reports underestimates the registration's error
-    at the cones (the residual is what the fit left over, on the points that made it,
-    and the cones lie below the static band): on the synthetic benchmark
-    (docs/timelapse.md, accuracy table) the error extrapolated to the cones was 0.060 px
-    RMS for a median residual of 0.018 px, so 3.3 by default. With the static points'
-    positions ``static_points_px`` (N, 2) and the cone's ``at_px``, the error is further
-    scaled by the leverage of an affine fit, ``sqrt(h(p) / (3 / N))``, ``h(p) = phi^T
-    (Phi^T Phi)^-1 phi``, ``phi = (1, x, y)`` (set ``factor`` to the in-band ratio,
-    about 2, then): that model takes every patch's error as independent and is
-    pessimistic where the static band is thin (8x on the test scene's cones, where the
-    measured extrapolation was 1.7x), so the track job uses the factor alone."""
+    The residual is what the fit left over, on the points that made it; the cones lie
+    away from them, below the static band, where an error of the fitted rotation or
+    tilt grows with the distance. With the static points' positions
+    ``static_points_px`` (N, 2) and the cone's ``at_px`` [px] the error is scaled by the
+    leverage of an affine fit at the cone, ``sqrt(h(p) / (3 / N))``, ``h(p) = phi^T
+    (Phi^T Phi)^-1 phi``, ``phi = (1, x, y)``, relative to its mean over the points,
+    and by ``factor`` (default :data:`LEVERAGE_FACTOR`, calibrated on rendered scenes:
+    the leverage model takes every patch's error as independent, which overstates the
+    extrapolation). Without them the error is ``factor`` (default 3.3) times the
+    residual per coordinate: the synthetic benchmark's error extrapolated to the cones
+    was 0.060 px RMS for a median residual of 0.018 px (docs/timelapse.md)."""
+    with_points = static_points_px is not None and at_px is not None
+    if factor is None:
+        factor = LEVERAGE_FACTOR if with_points else 3.3
     if not math.isfinite(residual_px):
         return math.nan
     sigma = factor * residual_px / math.sqrt(2.0)
-    if static_points_px is not None and at_px is not None:
+    if with_points:
         s = np.asarray(static_points_px, float).reshape(-1, 2)
         if len(s) >= 4:
             m = s.mean(axis=0)

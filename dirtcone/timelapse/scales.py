@@ -324,15 +324,12 @@ def measure_row(scale: geometry.ConeScale, top_px, left_px, right_px, ref_left_p
     stabilisation residual [px] with the static points it was measured on
     (:func:`~dirtcone.timelapse.geometry.stabilization_sigma_px`, at the cone's base),
     and the scale's own uncertainty. The reference points get the default precision.
-    Without ``static_points_px`` (the track job) the stabilisation error is the
-    calibrated 3.3 x the residual (see ``stabilization_sigma_px``)."""
+    (The track job passes the stabiliser's patch centres as ``static_points_px``.)"""
     sig_pt = [geometry.point_sigma_px(e) for e in fb_errors_px]
     sig_ref = geometry.DEFAULT_POINT_SIGMA_PX
     at = 0.5 * (np.asarray(left_px, float) + np.asarray(right_px, float))
     stab = (geometry.stabilization_sigma_px(residual_px, static_points_px=static_points_px,
-                                            at_px=at, factor=2.0 if static_points_px
-                                            is not None else 3.3)
-            if np.all(np.isfinite(at)) else 0.0)
+                                            at_px=at) if np.all(np.isfinite(at)) else 0.0)
     pts = [*top_px, *left_px, *right_px, *ref_left_px, *ref_right_px]
     sigmas = np.repeat([*sig_pt, sig_ref, sig_ref], 2)
     return geometry.propagate(scale, pts, sigmas, stab_sigma_px=stab)
