@@ -24,21 +24,18 @@ Part 2 (``--rendered``): the track job on rendered scenes (dirtcone synth-scene,
 single scale; the renderer has no pinhole camera yet), the coverage of H_sigma_m and
 z_ice_sigma_m in tracks.csv against the truth.
 
-    python benchmarks/bench_geometry.py [--trials 200] [--rendered]
+    PYTHONPATH=. python benchmarks/bench_geometry.py [--trials 200] [--rendered]
 """
 
 from __future__ import annotations
 
 import argparse
 import math
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from dirtcone.timelapse import geometry as g
 
@@ -163,18 +160,20 @@ def part1(n_trials: int, seed: int = 1) -> None:
 
 def part2() -> None:
     """The track job on rendered scenes: coverage of tracks.csv's error bars."""
-    import pandas as pd
-
     from dirtcone.cli import main as cli_main
     from dirtcone.commands.synth_scene import synth_scene
     from dirtcone.timelapse.evaluate import read_csv
 
-    print("\nPart 2: rendered scenes (single scale), tracks.csv against truth")
+    print("\nPart 2: rendered scenes (single scale, stated exact), tracks.csv against truth "
+          "(z: frames other than the reference)")
     print(f"{'scene':>22} {'values':>6} {'H rms cm':>8} {'H 1s':>6} {'H 2s':>6} "
           f"{'z rms cm':>8} {'z 1s':>6} {'z 2s':>6}")
     for size, n, seed in (((640, 480), 30, 5), ((960, 720), 48, 11)):
         with tempfile.TemporaryDirectory() as tmp:
             site = synth_scene(Path(tmp) / "s", n_frames=n, size=size, seed=seed)
+            # the rendered scale rod is exact: its stated precision says so
+            site.write_text(site.read_text().replace(
+                "length_m = 1.5\n", "length_m = 1.5\nsigma_px = 0.0\nlength_sigma_m = 0.0\n", 1))
             assert cli_main(["track", str(site), "--out", str(Path(tmp) / "t")]) == 0
             tr = read_csv(Path(tmp) / "t" / "tracks.csv")
             truth = read_csv(Path(tmp) / "s" / "truth.csv")
@@ -191,16 +190,17 @@ def part2() -> None:
         print(f"{label:>22} {len(ok):>6} {cells[0]:8.3f} {100 * cells[1]:5.1f}% "
               f"{100 * cells[2]:5.1f}% {cells[3]:8.3f} {100 * cells[4]:5.1f}% "
               f"{100 * cells[5]:5.1f}%")
-        del pd
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=200)
-    parser.add_argument("--rendered", action="store_true")
+    parser.add_argument("--rendered", action="store_true", help="also part 2")
+    parser.add_argument("--rendered-only", action="store_true", help="part 2 alone")
     args = parser.parse_args()
-    part1(args.trials)
-    if args.rendered:
+    if not args.rendered_only:
+        part1(args.trials)
+    if args.rendered or args.rendered_only:
         part2()
 
 

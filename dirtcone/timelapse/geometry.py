@@ -88,11 +88,12 @@ def _undistort(xy_d: np.ndarray, k1: float, k2: float) -> np.ndarray:
     rd = np.sqrt(np.sum(xy_d * xy_d, axis=-1))
     ru = rd.copy()
     for _ in range(30):
-        g = ru * (1 + k1 * ru ** 2 + k2 * ru ** 4) - rd
-        dg = 1 + 3 * k1 * ru ** 2 + 5 * k2 * ru ** 4
+        r2 = ru * ru
+        g = ru * (1 + k1 * r2 + k2 * r2 * r2) - rd
+        dg = 1 + 3 * k1 * r2 + 5 * k2 * r2 * r2
         step = g / np.where(np.abs(dg) < 1e-12, 1e-12, dg)
         ru = ru - step
-        if np.all(np.abs(step) < 1e-14):
+        if np.max(np.abs(step), initial=0.0) < 1e-13:
             break
     scale = np.where(rd > 0, ru / np.where(rd > 0, rd, 1.0), 1.0)
     return xy_d * scale[..., None]
@@ -411,6 +412,7 @@ POINT_INPUTS = ("top_x", "top_y", "left_x", "left_y", "right_x", "right_y",
 
 
 def _rod_measure(values, pts, along_rod: bool):
+    """(H, z_ice) (M,) each, of rows ``pts`` (M, 10) with a rod scale."""
     p0, p1, length = values[0:2], values[2:4], values[4]
     d = p1 - p0
     px_per_m = math.hypot(d[0], d[1]) / length
@@ -419,16 +421,34 @@ def _rod_measure(values, pts, along_rod: bool):
         up = up / np.linalg.norm(up)
     else:
         up = np.array([0.0, -1.0])
-    top, base = pts[0:2], 0.5 * (pts[2:4] + pts[4:6])
-    ref_base = 0.5 * (pts[6:8] + pts[8:10])
-    return (float((top - base) @ up) / px_per_m,
-            float((base - ref_base) @ up) / px_per_m)
+    top, base = pts[:, 0:2], 0.5 * (pts[:, 2:4] + pts[:, 4:6])
+    ref_base = 0.5 * (pts[:, 6:8] + pts[:, 8:10])
+    return (top - base) @ up / px_per_m, (base - ref_base) @ up / px_per_m
 
 
-def _plane_measure(camera: PinholeCamera, foot_m, pts):
-    h, z_now = vertical_heights_m(camera, foot_m, pts[0:2], pts[2:4], pts[4:6])
-    ref = intersect_vertical_plane(camera, foot_m, [pts[6:8], pts[8:10]])
-    return h, z_now - 0.5 * (ref[0, 2] + ref[1, 2])
+def _plane_measure(camera: PinholeCamera, pts, *, ground_z_m=None, distance_m=None):
+    """(H, z_ice) (M,) each, of rows ``pts`` (M, 10), measured in each row's vertical
+    plane; the foot from the reference base points' rays, on the ice z = ``ground_z_m``
+    or at ``distance_m`` along the ray of their middle (vectorised
+    :func:`foot_on_ground`, :func:`foot_at_distance`, :func:`vertical_heights_m`)."""
+    m = len(pts)
+    o = camera.center_m
+    d = camera.rays(pts.reshape(m * 5, 2)).reshape(m, 5, 3)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if ground_z_m is not None:
+            s = (ground_z_m - o[2]) / d[:, 3:5, 2]
+            s = np.where(s > 0, s, np.nan)
+            foot = (o + s[..., None] * d[:, 3:5]).mean(axis=1)
+        else:
+            mid = camera.rays(0.5 * (pts[:, 6:8] + pts[:, 8:10]))
+            foot = o + distance_m * mid
+        n = foot - o
+        n[:, 2] = 0.0
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        s = np.einsum("mj,mj->m", foot - o, n)[:, None] / np.einsum("mkj,mj->mk", d, n)
+    z = o[2] + s * d[..., 2]
+    z_base = 0.5 * (z[:, 1] + z[:, 2])
+    return z[:, 0] - z_base, z_base - 0.5 * (z[:, 3] + z[:, 4])
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -486,13 +506,24 @@ class ConeScale:
         """(H, z_ice) [m] from the 10 pixel coordinates :data:`POINT_INPUTS` (z_ice: the
         base's rise along the true vertical since the reference frame, negative as the
         ice lowers; paper Sec. II)."""
-        pts = np.asarray(pts, float)
+        h, z = self.measure_rows(np.asarray(pts, float).reshape(1, 10), values)
+        return float(h[0]), float(z[0])
+
+    def measure_rows(self, rows, values=None) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`measure` of many rows (M, 10) at once: (H (M,), z_ice (M,)) [m]."""
+        rows = np.asarray(rows, float)
         v = self.values if values is None else np.asarray(values, float)
         if self.method == "single" or (self.method == "scale" and len(v) == 5):
-            return _rod_measure(v, pts, along_rod=self.method == "scale")
+            return _rod_measure(v, rows, along_rod=self.method == "scale")
         cam = self.camera(v)
-        foot = self.foot_m(pts[6:8], pts[8:10], v)
-        return _plane_measure(cam, foot, pts)
+        if self.method == "distance":
+            return _plane_measure(cam, rows, distance_m=v[3])
+        if self.method == "pose":
+            return _plane_measure(cam, rows, ground_z_m=v[8])
+        p0, p1 = v[0:2], v[2:4]  # a rod standing on the ice beside the cone
+        foot, top = (p0, p1) if p0[1] > p1[1] else (p1, p0)
+        rod_foot = cam.center_m + rod_distance_m(cam, foot, top, v[4]) * cam.rays(foot)[0]
+        return _plane_measure(cam, rows, ground_z_m=rod_foot[2])
 
     def local_scale(self, ref_left_px, ref_right_px) -> tuple[float, np.ndarray]:
         """The px/m along the vertical at the cone's foot and the image direction of up
@@ -672,7 +703,8 @@ class Measurement:
 
 
 def propagate(scale: ConeScale, pts, point_sigma_px, *, stab_sigma_px: float = 0.0,
-              include_scale: bool = True) -> Measurement:
+              include_scale: bool = True, cache: dict | None = None,
+              cache_px: float = 2.0) -> Measurement:
     """H, z_ice and their standard errors, to first order: ``sigma^2 = J C J^T``.
 
     ``pts``: the 10 pixel coordinates :data:`POINT_INPUTS`; ``point_sigma_px``: their
@@ -683,7 +715,12 @@ def propagate(scale: ConeScale, pts, point_sigma_px, *, stab_sigma_px: float = 0
     unless ``include_scale`` is False. The scale's error is the same on every frame of
     a cone (a systematic error of its series, not a scatter). A missing (NaN) top gives
     a NaN H and keeps z_ice; a missing base point gives NaN for both; an unknown (NaN)
-    ``stab_sigma_px`` a NaN z_ice error."""
+    ``stab_sigma_px`` a NaN z_ice error.
+
+    ``cache`` (a dict kept per cone by the caller): the derivatives by the scale's
+    parameters, the costly part (a camera per parameter), are reused while no point has
+    moved more than ``cache_px`` [px] since they were computed (they change with the
+    points' positions by about ``cache_px`` over the cone's size in px, relatively)."""
     pts = np.array(pts, float)
     if not np.all(np.isfinite(pts[2:])):  # a base point missing: neither value is known
         return Measurement(math.nan, math.nan, math.nan, math.nan)
@@ -695,22 +732,38 @@ def propagate(scale: ConeScale, pts, point_sigma_px, *, stab_sigma_px: float = 0
         else np.repeat(np.asarray(point_sigma_px, float), 2)
     k = len(scale.values)
 
-    def func(x):
-        p = x[:10].copy()
-        p[0:6] += np.tile(x[10:12], 3)
-        return np.array(scale.measure(p, x[12:]))
-
-    x0 = np.concatenate([pts, [0.0, 0.0], scale.values])
+    n_pts = 12  # the 10 coordinates and the common shift (x, y)
     stab_known = math.isfinite(stab_sigma_px)  # unknown: z_ice's error is unknown
-    var = np.concatenate([sig ** 2, [stab_sigma_px ** 2 if stab_known else 0.0] * 2,
-                          np.diag(scale.cov) if include_scale else np.zeros(k)])
-    cov = np.diag(var)
-    if include_scale:
-        cov[12:, 12:] = scale.cov
-    steps = np.where(var > 0, 1e-3 * np.sqrt(var), 0.0)
-    h, z = func(x0)
-    jac = jacobian(func, x0, steps)
-    c = jac @ cov @ jac.T
+    var_pts = np.concatenate([sig ** 2, [stab_sigma_px ** 2 if stab_known else 0.0] * 2])
+    var_par = np.diag(scale.cov) if include_scale else np.zeros(k)
+    # the points' derivatives in one batch of rows (the camera does not change)
+    steps = np.where(var_pts > 0, 1e-3 * np.sqrt(var_pts), 0.0)
+    x0 = np.concatenate([pts, [0.0, 0.0]])
+    offsets = np.vstack([np.zeros(n_pts), np.diag(steps), -np.diag(steps)])
+    x = x0 + offsets
+    rows = x[:, :10].copy()
+    rows[:, 0:6] += np.tile(x[:, 10:12], 3)
+    hz = np.column_stack(scale.measure_rows(rows))
+    h, z = hz[0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        jac_pts = np.where(steps > 0, (hz[1:n_pts + 1] - hz[n_pts + 1:]).T
+                           / np.where(steps > 0, 2 * steps, 1.0), 0.0)
+    c = jac_pts @ np.diag(var_pts) @ jac_pts.T
+    if include_scale and np.any(var_par > 0):
+        row = rows[:1]
+        cached = None if cache is None else cache.get("par")
+        if cached is not None and np.max(np.abs(cached[0] - row[0])) <= cache_px:
+            jac_par = cached[1]
+        else:
+            par_steps = np.where(var_par > 0, 1e-3 * np.sqrt(var_par), 0.0)
+
+            def func(values):
+                return np.concatenate(scale.measure_rows(row, values))
+
+            jac_par = jacobian(func, scale.values, par_steps)
+            if cache is not None:
+                cache["par"] = (row[0].copy(), jac_par)
+        c = c + jac_par @ scale.cov @ jac_par.T
     h_sigma = float(math.sqrt(c[0, 0])) if c[0, 0] >= 0 else math.nan
     z_sigma = float(math.sqrt(c[1, 1])) if c[1, 1] >= 0 and stab_known else math.nan
     if top_missing:

@@ -330,6 +330,7 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
     # anything is written when its keys are wrong or its sources disagree
     scales = cone_scales(site, ctx.reference.shape[1::-1], ctx.reference_frame.path)
     static_px = np.array([p[:2] for p in ctx.stabilizer.patches], float)
+    error_cache: dict[str, dict] = {c.name: {} for c in site.cones}
     cone_names = tuple(c.name for c in site.cones)
     manual: Picks = read_picks(picks, cones=cone_names) if picks is not None else {}
     ref_name = ctx.reference_frame.name
@@ -422,7 +423,7 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                 m = measure_row(scale, top, left, right, ref_pts["left_base"],
                                 ref_pts["right_base"], residual_px=reg.residual_px,
                                 fb_errors_px=[results[p].fb_error_px for p in POINT_NAMES],
-                                static_points_px=static_px)
+                                static_points_px=static_px, cache=error_cache[cone.name])
                 if scale.method != "single":  # along the true vertical at the cone
                     h, z = m.H_m, m.z_ice_m
                 z_sigma = m.z_ice_sigma_m
