@@ -468,3 +468,40 @@ def test_bad_scale_keys_exit_2_and_write_nothing(rendered, tmp_path, capsys, ext
     assert cli_main(["track", str(bad), "--out", str(out)]) == 2
     assert message in capsys.readouterr().err
     assert not out.exists() or not any(out.rglob("*"))
+
+
+def test_track_job_uses_each_cones_scale(rendered, tmp_path):
+    """Wiring: a cone with distance_m is measured by the camera model (the renderer
+    draws no pinhole camera, so only the method and the size of its correction are
+    checked here; the geometry itself is checked on exact projections above)."""
+    import json
+
+    from dirtcone.cli import main as cli_main
+    from dirtcone.timelapse.evaluate import read_csv
+
+    src, site, _ = rendered
+    text = site.read_text()
+    rod = text[text.index("points_px = [[", text.index("[camera.scale]")):]
+    (x0, y0), (x1, y1) = json.loads(rod[len("points_px = "):rod.index("\n")])
+    px_per_m = math.hypot(x1 - x0, y1 - y0) / 1.5
+    distance = 8.0
+    text = text.replace('frames = "frames"\n', f'frames = "frames"\nfocal_px = '
+                        f'{px_per_m * distance}\ntilt_deg = 0.0\n', 1)
+    at = text.index('name = "cone-1"')
+    text = text[:at] + f"distance_m = {distance}\n" + text[at:]
+    new_site = tmp_path / "site.toml"
+    new_site.write_text(text)
+    (tmp_path / "frames").symlink_to(src / "frames")
+    out = tmp_path / "out"
+    assert cli_main(["track", str(new_site), "--out", str(out)]) == 0
+    tracks = read_csv(out / "tracks.csv")
+    methods = tracks.groupby("cone")["scale_method"].first().to_dict()
+    assert methods == {"cone-1": "distance", "cone-2": "single"}
+    header = [line for line in (out / "tracks.csv").read_text().splitlines()
+              if line.startswith("# cone_scales:")][0]
+    summary = json.loads(header[len("# cone_scales: "):])
+    # 8 m from the lens but off the image's centre, the cone's depth along the optical
+    # axis is 8 m x cos(angle off the axis): a few % more px/m, a few % less H
+    assert 0.94 < summary["cone-1"]["ratio_to_single_scale"] < 1.0
+    ok = tracks[(tracks["flag"] == "ok") & (tracks["cone"] == "cone-1")]
+    assert (ok["H_sigma_m"] > 0).all() and len(ok) > 10
