@@ -497,8 +497,8 @@ def test_track_job_uses_each_cones_scale(rendered, tmp_path):
     tracks = read_csv(out / "tracks.csv")
     methods = tracks.groupby("cone")["scale_method"].first().to_dict()
     assert methods == {"cone-1": "distance", "cone-2": "single"}
-    header = [line for line in (out / "tracks.csv").read_text().splitlines()
-              if line.startswith("# cone_scales:")][0]
+    header = next(line for line in (out / "tracks.csv").read_text().splitlines()
+                  if line.startswith("# cone_scales:"))
     summary = json.loads(header[len("# cone_scales: "):])
     # 8 m from the lens but off the image's centre, the cone's depth along the optical
     # axis is 8 m x cos(angle off the axis): a few % more px/m, a few % less H
