@@ -15,7 +15,8 @@ noise and gives the tool the *measured* values with their stated 1-sigma precisi
 - (b) ``distance``: the lens-to-cone distance by tape or rangefinder, 5 cm; the tilt by
   inclinometer, 1 deg; the roll, 1 deg; the focal length (EXIF), 1 %;
 - (c) ``pose``: 8 GCPs (stakes' feet and tops, 3 to 16 m away), picks 0.5 px, survey
-  1 cm; the ice surface's height at the cone, 2 cm.
+  1 cm; the ice surface's height at the cone, 2 cm; ``pose+rod``: the pose's camera
+  with the rod of (a) for the ice level.
 
 It prints, per distance and tilt, each method's H error (RMS and mean, cm) and, per
 method, the fraction of trials whose 1-sigma and 2-sigma bars cover the true H and z_ice.
@@ -47,7 +48,7 @@ H_TRUE, HALF_WIDTH, LOWERING = 1.0, 0.4, 0.3
 SIG = {"pt": 0.15, "stab": 0.1, "rod_px": 0.3, "rod_m": 0.005, "dist_m": 0.05,
        "tilt_deg": 1.0, "roll_deg": 1.0, "focal": 0.01, "gcp_px": 0.5, "gcp_m": 0.01,
        "ground_m": 0.02}
-METHODS = ("single", "scale", "scale+cam", "distance", "pose")
+METHODS = ("single", "scale", "scale+cam", "distance", "pose", "pose+rod")
 
 
 def _gcp_local(cam):
@@ -114,6 +115,9 @@ def trial(rng, tilt_deg, distance_m):
                       sigma_px=SIG["gcp_px"], sigma_m=SIG["gcp_m"], max_residual_px=20.0,
                       distortion=False)
     scales["pose"] = g.pose_scale(pose, ground_z_m=0.0, ground_z_sigma_m=SIG["ground_m"])
+    scales["pose+rod"] = g.rod_scale(scales["scale"].values[:4].reshape(2, 2), 1.5,
+                                     sigma_px=SIG["rod_px"], length_sigma_m=SIG["rod_m"],
+                                     along_rod=True, pose=pose)
     out = {}
     for name, scale in scales.items():
         m = g.propagate(scale, row, SIG["pt"], stab_sigma_px=SIG["stab"])

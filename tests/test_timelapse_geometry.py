@@ -505,3 +505,26 @@ def test_track_job_uses_each_cones_scale(rendered, tmp_path):
     assert 0.94 < summary["cone-1"]["ratio_to_single_scale"] < 1.0
     ok = tracks[(tracks["flag"] == "ok") & (tracks["cone"] == "cone-1")]
     assert (ok["H_sigma_m"] > 0).all() and len(ok) > 10
+
+
+def test_pose_with_a_rod_or_a_distance_is_exact_and_tighter():
+    """The GCPs' camera with a rod beside the cone (the ice level) or the cone's
+    distance: exact on exact projections, and a smaller error than the pose's foot on
+    an ice surface known to 5 cm."""
+    cam = _camera(tilt_deg=20.0)
+    img, local = _gcps(cam)
+    pose = g.fit_pose(img, local, focal_px=FOCAL, principal_px=CENTRE, size_px=SIZE)
+    foot = np.array([-1.5, 8.0, 0.1])  # the ice 10 cm above the GCPs' z = 0
+    rod_foot = foot + np.array([0.5, 0.3, 0.0])
+    rod = cam.project(np.array([rod_foot, rod_foot + np.array([0, 0, 1.5])]))
+    row = _row(cam, foot - np.array([0, 0, 0.3]), 1.5, 0.4, ref_foot=foot, ref_h=1.2)
+    with_rod = g.rod_scale(rod, 1.5, sigma_px=0.3, length_sigma_m=0.003, along_rod=True,
+                           pose=pose)
+    with_distance = g.distance_scale(distance_m=float(np.linalg.norm(foot - cam.center_m)),
+                                     pose=pose)
+    on_ice = g.pose_scale(pose, ground_z_m=0.1)
+    for scale in (with_rod, with_distance, on_ice):
+        h, z = scale.measure(row)
+        assert h == pytest.approx(1.5, abs=1e-6) and z == pytest.approx(-0.3, abs=1e-6)
+    sigmas = [g.propagate(s, row, 0.1).H_sigma_m for s in (with_rod, with_distance, on_ice)]
+    assert sigmas[0] < sigmas[2] and sigmas[1] < sigmas[2]

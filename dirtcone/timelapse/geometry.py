@@ -456,12 +456,14 @@ class ConeScale:
     """How one cone's pixels become metres, with the uncertainty of that conversion.
 
     ``method``: ``"single"`` (the scale object's px/m along the image's y axis),
-    ``"scale"`` (a vertical rod beside the cone: px/m and the vertical's direction from
-    its two points, or, with the camera's angles, the cone's distance), ``"distance"`` (focal length, tilt, roll and the cone's distance)
-    or ``"pose"`` (a camera pose from GCPs and the ice surface's height at the cone).
-    ``names``/``values``/``cov``: the method's uncertain parameters, their values and
-    covariance (for :func:`propagate`); ``fixed``: what is taken as exact (principal
-    point; focal length for ``pose``). ``note`` says what the method assumes."""
+    ``"scale"`` (a vertical rod beside the cone: alone, its px/m and its direction;
+    with a camera, the ice level at the cone), ``"distance"`` (the cone's distance from
+    the lens) or ``"pose"`` (the ice surface's height at the cone in the GCPs' frame).
+    ``names``/``values``/``cov``: the uncertain parameters, their values and covariance
+    (for :func:`propagate`). ``fixed``: what is taken as exact: ``"camera"`` (None, or
+    ``"angles"``: focal length, tilt and roll among the parameters, or ``"pose"``: the
+    GCP pose's rotation vector, translation and k1, k2 among them), ``"principal_px"``,
+    ``"focal_px"`` (with a pose). ``note`` says what the method assumes."""
 
     method: str
     names: tuple[str, ...]
@@ -474,33 +476,43 @@ class ConeScale:
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
 
+    def _at(self, v, name: str, default: float = 0.0) -> float:
+        return float(v[self.names.index(name)]) if name in self.names else default
+
     def camera(self, values=None) -> PinholeCamera | None:
-        """The camera of a ``distance`` or ``pose`` scale (None for the others)."""
+        """The camera of this scale (None for a rod alone or the single scale)."""
         v = self.values if values is None else values
-        f, c = self.fixed.get("focal_px"), self.fixed.get("principal_px")
-        if self.method == "distance":
-            return PinholeCamera.from_angles(v[0], c, tilt_deg=v[1], roll_deg=v[2], k1=v[4])
-        if self.method == "scale" and len(v) > 5:  # the rod with the camera's angles
-            return PinholeCamera.from_angles(v[5], c, tilt_deg=v[6], roll_deg=v[7])
-        if self.method == "pose":
-            return PinholeCamera.from_rvec(f, c, v[0:3], v[3:6], v[6], v[7])
+        kind, c = self.fixed.get("camera"), self.fixed.get("principal_px")
+        if kind == "angles":
+            return PinholeCamera.from_angles(self._at(v, "focal_px"), c,
+                                             tilt_deg=self._at(v, "tilt_deg"),
+                                             roll_deg=self._at(v, "roll_deg"),
+                                             k1=self._at(v, "k1"))
+        if kind == "pose":
+            i = self.names.index("rx")
+            return PinholeCamera.from_rvec(self.fixed["focal_px"], c, v[i:i + 3],
+                                           v[i + 3:i + 6], v[i + 6], v[i + 7])
         return None
 
+    def _ice_level_m(self, cam: PinholeCamera, v) -> float:
+        """The ice level z [m] at the cone: given (``pose``), or the rod's foot."""
+        if self.method == "pose":
+            return self._at(v, "ground_z_m")
+        p0, p1 = np.asarray(v[0:2]), np.asarray(v[2:4])
+        foot, top = (p0, p1) if p0[1] > p1[1] else (p1, p0)
+        d = rod_distance_m(cam, foot, top, self._at(v, "length_m"))
+        return float((cam.center_m + d * cam.rays(foot)[0])[2])
+
     def foot_m(self, ref_left_px, ref_right_px, values=None) -> np.ndarray | None:
-        """The cone's foot (3,) [m] in the camera's frame of this scale (None for the
-        rod methods)."""
+        """The cone's foot (3,) [m] in this scale's camera frame (None without a
+        camera)."""
         v = self.values if values is None else values
         cam = self.camera(v)
+        if cam is None:
+            return None
         if self.method == "distance":
-            return foot_at_distance(cam, ref_left_px, ref_right_px, v[3])
-        if self.method == "pose":
-            return foot_on_ground(cam, ref_left_px, ref_right_px, v[8])
-        if cam is not None:  # a rod standing on the ice beside the cone
-            p0, p1 = v[0:2], v[2:4]
-            foot, top = (p0, p1) if p0[1] > p1[1] else (p1, p0)
-            rod_foot = cam.center_m + rod_distance_m(cam, foot, top, v[4]) * cam.rays(foot)[0]
-            return foot_on_ground(cam, ref_left_px, ref_right_px, rod_foot[2])
-        return None
+            return foot_at_distance(cam, ref_left_px, ref_right_px, self._at(v, "distance_m"))
+        return foot_on_ground(cam, ref_left_px, ref_right_px, self._ice_level_m(cam, v))
 
     def measure(self, pts, values=None) -> tuple[float, float]:
         """(H, z_ice) [m] from the 10 pixel coordinates :data:`POINT_INPUTS` (z_ice: the
@@ -513,57 +525,80 @@ class ConeScale:
         """:meth:`measure` of many rows (M, 10) at once: (H (M,), z_ice (M,)) [m]."""
         rows = np.asarray(rows, float)
         v = self.values if values is None else np.asarray(values, float)
-        if self.method == "single" or (self.method == "scale" and len(v) == 5):
-            return _rod_measure(v, rows, along_rod=self.method == "scale")
         cam = self.camera(v)
+        if cam is None:
+            return _rod_measure(v, rows, along_rod=self.method == "scale")
         if self.method == "distance":
-            return _plane_measure(cam, rows, distance_m=v[3])
-        if self.method == "pose":
-            return _plane_measure(cam, rows, ground_z_m=v[8])
-        p0, p1 = v[0:2], v[2:4]  # a rod standing on the ice beside the cone
-        foot, top = (p0, p1) if p0[1] > p1[1] else (p1, p0)
-        rod_foot = cam.center_m + rod_distance_m(cam, foot, top, v[4]) * cam.rays(foot)[0]
-        return _plane_measure(cam, rows, ground_z_m=rod_foot[2])
+            return _plane_measure(cam, rows, distance_m=self._at(v, "distance_m"))
+        return _plane_measure(cam, rows, ground_z_m=self._ice_level_m(cam, v))
 
     def local_scale(self, ref_left_px, ref_right_px) -> tuple[float, np.ndarray]:
         """The px/m along the vertical at the cone's foot and the image direction of up
         (see :func:`vertical_scale_at`)."""
         v = self.values
-        if self.method == "single" or (self.method == "scale" and len(v) == 5):
+        cam = self.camera()
+        if cam is None:
             d = v[2:4] - v[0:2]
             up = np.array([0.0, -1.0]) if self.method == "single" else (
                 (d if d[1] < 0 else -d) / np.linalg.norm(d))
             return math.hypot(d[0], d[1]) / v[4], up
-        return vertical_scale_at(self.camera(), self.foot_m(ref_left_px, ref_right_px))
+        return vertical_scale_at(cam, self.foot_m(ref_left_px, ref_right_px))
+
+
+_POSE_NAMES = ("rx", "ry", "rz", "tx_m", "ty_m", "tz_m", "k1", "k2")
+
+
+def _with_camera(names, values, sigmas, camera, pose):
+    """The parameters of a rod or a distance, joined by those of its camera: a pose
+    (its covariance) or the angles of ``camera`` (their sigmas). Returns (names,
+    values, covariance, fixed)."""
+    cov = np.diag(np.asarray(sigmas, float) ** 2)
+    if pose is not None:
+        k = len(names)
+        full = np.zeros((k + 8, k + 8))
+        full[:k, :k] = cov
+        full[k:, k:] = pose.cov
+        return (names + _POSE_NAMES, np.concatenate([values, pose.params[:8]]), full,
+                {"camera": "pose", "focal_px": pose.camera.focal_px,
+                 "principal_px": pose.camera.principal_px})
+    if camera is not None:
+        extra = ("focal_px", "tilt_deg", "roll_deg")
+        vals = [camera["focal_px"], camera["tilt_deg"], camera.get("roll_deg", 0.0)]
+        sig = [camera.get("focal_sigma_px", 0.0), camera.get("tilt_sigma_deg", 1.0),
+               camera.get("roll_sigma_deg", 1.0)]
+        return (names + extra, np.concatenate([values, vals]),
+                np.diag(np.concatenate([np.asarray(sigmas, float), sig]) ** 2),
+                {"camera": "angles", "principal_px": tuple(camera["principal_px"])})
+    return names, values, cov, {}
 
 
 def rod_scale(points_px, length_m: float, *, sigma_px: float, length_sigma_m: float,
-              along_rod: bool, camera: dict | None = None) -> ConeScale:
+              along_rod: bool, camera: dict | None = None, pose: PoseFit | None = None
+              ) -> ConeScale:
     """A ``scale`` (``along_rod``: a vertical rod beside the cone) or ``single`` scale
     from two points [px] a known ``length_m`` apart; the points' precision ``sigma_px``
     [px, each coordinate] and the length's tolerance ``length_sigma_m`` [m] (1 sigma).
 
     Alone, a rod gives a first-order scale: its px/m and its direction, applied to the
     cone (exact only where the image scale does not change along the cone's height and
-    between the rod and the cone). With ``camera`` = {"focal_px", "principal_px",
-    "tilt_deg", "roll_deg" and their sigmas "focal_sigma_px", "tilt_sigma_deg",
-    "roll_sigma_deg"}, the rod gives the height of the ice it stands on instead (its
-    foot at :func:`rod_distance_m` along its ray), the cone's foot is where the cone's
-    base points' rays meet that ice level, and the cone is measured in its vertical
-    plane, as with :func:`distance_scale` (the rod must stand on the ice at the cone's
+    between the rod and the cone). With a camera, ``pose`` (GCPs) or ``camera`` =
+    {"focal_px", "principal_px", "tilt_deg", "roll_deg" and their sigmas
+    "focal_sigma_px", "tilt_sigma_deg", "roll_sigma_deg"}, the rod gives the height of
+    the ice it stands on instead (its foot at :func:`rod_distance_m` along its ray), the
+    cone's foot is where the cone's base points' rays meet that ice level, and the cone
+    is measured in its vertical plane (the rod must stand on the ice at the cone's
     level, anywhere near it)."""
     (x0, y0), (x1, y1) = points_px
     names = ("p0_x_px", "p0_y_px", "p1_x_px", "p1_y_px", "length_m")
     values = np.array([x0, y0, x1, y1, length_m], float)
     sig = [sigma_px] * 4 + [length_sigma_m]
-    fixed = {}
-    if camera is not None and along_rod:
-        names += ("focal_px", "tilt_deg", "roll_deg")
-        values = np.concatenate([values, [camera["focal_px"], camera["tilt_deg"],
-                                          camera.get("roll_deg", 0.0)]])
-        sig += [camera.get("focal_sigma_px", 0.0), camera.get("tilt_sigma_deg", 1.0),
-                camera.get("roll_sigma_deg", 1.0)]
-        fixed = {"principal_px": tuple(camera["principal_px"])}
+    if not along_rod:
+        camera = pose = None
+    names, values, cov, fixed = _with_camera(names, values, sig, camera, pose)
+    if pose is not None:
+        note = ("a vertical rod beside the cone, with the GCPs' camera pose: the rod gives "
+                "the ice level, and so the cone's distance")
+    elif camera is not None:
         note = ("a vertical rod beside the cone, with the camera's focal length, tilt and "
                 "roll: the rod gives the ice level, and so the cone's distance")
     elif along_rod:
@@ -573,29 +608,38 @@ def rod_scale(points_px, length_m: float, *, sigma_px: float, length_sigma_m: fl
     else:
         note = ("one px/m along the image's y axis: assumes every cone is at the scale "
                 "object's distance and the camera level")
-    return ConeScale("scale" if along_rod else "single", names, values,
-                     np.diag(np.array(sig, float) ** 2), fixed=fixed, note=note)
+    return ConeScale("scale" if along_rod else "single", names, values, cov, fixed=fixed,
+                     note=note)
 
 
-def distance_scale(*, focal_px: float, principal_px: tuple[float, float], tilt_deg: float,
-                   distance_m: float, roll_deg: float = 0.0, k1: float = 0.0,
+def distance_scale(*, distance_m: float, distance_sigma_m: float = 0.05,
+                   focal_px: float | None = None, principal_px=None,
+                   tilt_deg: float | None = None, roll_deg: float = 0.0, k1: float = 0.0,
                    focal_sigma_px: float = 0.0, tilt_sigma_deg: float = 1.0,
-                   roll_sigma_deg: float = 1.0, distance_sigma_m: float = 0.05,
-                   k1_sigma: float = 0.0) -> ConeScale:
-    """A ``distance`` scale: a camera ``tilt_deg`` down and rolled ``roll_deg`` [deg]
-    with focal length ``focal_px`` [px], and the cone's foot at ``distance_m`` [m] from
-    the lens. Near the image centre and for a level camera this is the familiar
-    px/m = f / D; the camera model adds the tilt's foreshortening (cos of the angle
-    between the vertical and the image plane) and the position in the frame."""
+                   roll_sigma_deg: float = 1.0, pose: PoseFit | None = None) -> ConeScale:
+    """A ``distance`` scale: the cone's foot at ``distance_m`` [m] from the lens, seen by
+    the camera of ``pose`` (GCPs), or by a camera ``tilt_deg`` down and rolled
+    ``roll_deg`` [deg] with focal length ``focal_px`` [px] (and ``k1``). Near the image
+    centre and for a level camera this is the familiar px/m = f / D; the camera model
+    adds the tilt's foreshortening (cos of the angle between the vertical and the image
+    plane) and the position in the frame."""
     if not distance_m > 0:
         raise ConfigError(f"distance_m: must be positive, got {distance_m}")
-    values = np.array([focal_px, tilt_deg, roll_deg, distance_m, k1], float)
-    cov = np.diag(np.array([focal_sigma_px, tilt_sigma_deg, roll_sigma_deg,
-                            distance_sigma_m, k1_sigma], float) ** 2)
-    return ConeScale("distance", ("focal_px", "tilt_deg", "roll_deg", "distance_m", "k1"),
-                     values, cov, fixed={"principal_px": tuple(principal_px)},
-                     note="camera model from focal length, tilt and roll; the foot at the "
-                     "given distance from the lens")
+    camera = None
+    names, values, sig = ("distance_m",), np.array([distance_m], float), [distance_sigma_m]
+    if pose is None:
+        camera = {"focal_px": focal_px, "principal_px": principal_px, "tilt_deg": tilt_deg,
+                  "roll_deg": roll_deg, "focal_sigma_px": focal_sigma_px,
+                  "tilt_sigma_deg": tilt_sigma_deg, "roll_sigma_deg": roll_sigma_deg}
+    names, values, cov, fixed = _with_camera(names, values, sig, camera, pose)
+    if pose is None and k1:
+        names += ("k1",)
+        values = np.concatenate([values, [k1]])
+        cov = np.pad(cov, ((0, 1), (0, 1)))
+    note = ("the foot at the given distance from the lens, with the GCPs' camera pose"
+            if pose is not None else "camera model from focal length, tilt and roll; the "
+            "foot at the given distance from the lens")
+    return ConeScale("distance", names, values, cov, fixed=fixed, note=note)
 
 
 def pose_scale(pose: PoseFit, *, ground_z_m: float = 0.0, ground_z_sigma_m: float = 0.05
@@ -603,15 +647,11 @@ def pose_scale(pose: PoseFit, *, ground_z_m: float = 0.0, ground_z_sigma_m: floa
     """A ``pose`` scale: the fitted camera, and the cone's foot where its reference base
     points' rays meet the ice surface z = ``ground_z_m`` [m] (1 sigma
     ``ground_z_sigma_m``)."""
-    values = np.concatenate([pose.params[:8], [ground_z_m]])
-    cov = np.zeros((9, 9))
-    cov[:8, :8] = pose.cov
-    cov[8, 8] = ground_z_sigma_m ** 2
-    return ConeScale("pose", ("rx", "ry", "rz", "tx_m", "ty_m", "tz_m", "k1", "k2",
-                              "ground_z_m"), values, cov,
-                     fixed={"focal_px": pose.camera.focal_px,
-                            "principal_px": pose.camera.principal_px},
-                     note=f"camera pose from GCPs ({pose.rms_residual_px:.2f} px RMS)")
+    names, values, cov, fixed = _with_camera(("ground_z_m",), np.array([ground_z_m]),
+                                             [ground_z_sigma_m], None, pose)
+    return ConeScale("pose", names, values, cov, fixed=fixed,
+                     note=f"camera pose from GCPs ({pose.rms_residual_px:.2f} px RMS); the "
+                     f"foot on the ice at z = {ground_z_m:g} m")
 
 
 # --------------------------------------------------------------------------- errors

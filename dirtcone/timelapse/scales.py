@@ -12,7 +12,8 @@ Keys (see docs/timelapse.md, "A scale for each cone"):
 - ``[camera.gcp]``: (c) ground-control points (``points = [{name, px, m}, ...]``, image
   px and local x, y, z m); each cone's foot is then where its base points' rays meet
   the ice surface ``[[cones]] ground_z_m`` (default 0: the local frame's z = 0 is the
-  ice at the cones).
+  ice at the cones). With a pose, a cone's rod or distance is measured with the pose's
+  camera (no tilt_deg needed), and the candidate with the smallest error is used.
 
 The checks that need no image run when the site file is loaded (the dataclasses'
 ``__post_init__``); those that need the reference frame (points outside it, the focal
@@ -233,7 +234,7 @@ def cone_scales(site: TimelapseSite, size_px: tuple[int, int],
         if cone.scale is not None:
             _inside(f"{label} scale.points_px", cone.scale.points_px, size_px)
             camera = None
-            if cam.tilt_deg is not None:  # the rod gives the distance, the camera the rest
+            if pose is None and cam.tilt_deg is not None:  # the rod: the ice level
                 try:
                     f, _ = focal_px()
                 except ConfigError:  # no focal length: the rod alone (first order)
@@ -246,8 +247,13 @@ def cone_scales(site: TimelapseSite, size_px: tuple[int, int],
                               "roll_sigma_deg": cam.roll_sigma_deg}
             candidates.append(("scale", geometry.rod_scale(
                 cone.scale.points_px, cone.scale.length_m, sigma_px=cone.scale.sigma_px,
-                length_sigma_m=cone.scale.length_sigma_m, along_rod=True, camera=camera)))
-        if cone.distance_m is not None:
+                length_sigma_m=cone.scale.length_sigma_m, along_rod=True, camera=camera,
+                pose=pose)))
+        if cone.distance_m is not None and pose is not None:
+            candidates.append(("distance", geometry.distance_scale(
+                distance_m=cone.distance_m, distance_sigma_m=cone.distance_sigma_m,
+                pose=pose)))
+        elif cone.distance_m is not None:
             if cam.tilt_deg is None:
                 raise ConfigError(f"{label}: distance_m needs the camera's tilt: add "
                                   f"[camera] tilt_deg (degrees below the horizontal, e.g. "
