@@ -28,7 +28,13 @@ import xarray as xr
 from dirtcone.config import nearest_key
 from dirtcone.errors import InputDataError, InputNotFoundError
 from dirtcone.io import sha256_file
-from dirtcone.weather.vocabulary import QUANTITIES, canonical_unit, convert_to_canonical
+from dirtcone.weather.vocabulary import (
+    QUANTITIES,
+    UnknownUnitError,
+    convert_to_canonical,
+    same_unit,
+    unit_conversion,
+)
 
 #: Campbell column names of common glacier-station programs -> CF standard names; used
 #: when a TOA5 file is read without a column map (only the columns present are taken).
@@ -54,12 +60,18 @@ TOA5_HEADER_FIELDS = ("file_format", "station_name", "logger_model", "logger_ser
 def read_station(path: str | os.PathLike, *, format: str = "toa5",
                  columns: Mapping[str, str] | None = None,
                  units: Mapping[str, str] | None = None,
-                 timezone: str = "UTC", time_label: str = "end") -> xr.Dataset:
-    """Read a station log in ``format`` (``toa5``, ``csv`` or ``netcdf``); see module doc."""
+                 timezone: str = "UTC", time_label: str = "end",
+                 time_format: str | None = None) -> xr.Dataset:
+    """Read a station log in ``format`` (``toa5``, ``csv`` or ``netcdf``); see module doc.
+
+    ``time_format`` (strftime codes, e.g. ``%m/%d/%y %I:%M:%S %p`` for a HOBOware export)
+    parses timestamps that are not ISO 8601 (csv only).
+    """
     readers = {"toa5": read_toa5, "csv": read_csv, "netcdf": read_netcdf}
     if format not in readers:
         raise InputDataError(f"unknown format {format!r} (use toa5, csv or netcdf)", path=path)
-    ds = readers[format](path, columns=columns, units=units, timezone=timezone)
+    extra = {"time_format": time_format} if format == "csv" else {}
+    ds = readers[format](path, columns=columns, units=units, timezone=timezone, **extra)
     ds.attrs["time_label"] = time_label
     return ds
 
@@ -111,19 +123,23 @@ def read_toa5(path: str | os.PathLike, *, columns: Mapping[str, str] | None = No
         raise InputDataError("the file has a TOA5 header but no data rows (expected rows "
                              "from line 5 on)", path=path, line=5)
     ds = _to_dataset(path, frame, columns, header_units, units or {}, timezone,
-                     first_data_line=5, processing=processing)
+                     first_data_line=5, processing=processing, units_line=3)
     ds.attrs.update(meta)
     ds.attrs["source_format"] = "toa5"
     return ds
 
 
 def read_csv(path: str | os.PathLike, *, columns: Mapping[str, str] | None = None,
-             units: Mapping[str, str] | None = None, timezone: str = "UTC") -> xr.Dataset:
+             units: Mapping[str, str] | None = None, timezone: str = "UTC",
+             time_format: str | None = None) -> xr.Dataset:
     """Read a comma-separated log with one header line of column names.
 
     Leading lines starting with ``#`` are comments (kept in the ``source_comments``
-    attribute). ``columns`` (CF name -> column, ``time`` required) and ``units`` (CF name ->
-    unit, required for every mapped variable) come from the site file.
+    attribute), as is a HOBOware export's ``Plot Title:`` line. ``columns`` (CF name ->
+    column, ``time`` required) and ``units`` (CF name -> unit) come from the site file. A
+    unit written in the column name is read as the header's unit: HOBOware's
+    ``Temp, °C (LGR S/N: ...)``, Davis WeatherLink's ``Temp - °C``, and ``Tair (degC)`` or
+    ``Tair [degC]``. ``time_format`` (strftime) reads timestamps that are not ISO 8601.
     """
     path = Path(path)
     _check_file(path, "CSV station file")
@@ -133,8 +149,8 @@ def read_csv(path: str | os.PathLike, *, columns: Mapping[str, str] | None = Non
     comments = []
     with open(path, encoding="utf-8", errors="replace") as fh:
         for raw in fh:
-            if raw.startswith("#"):
-                comments.append(raw[1:].strip())
+            if raw.startswith("#") or _HOBO_TITLE.match(raw):
+                comments.append(raw.lstrip("#").strip())
                 continue
             header_text = raw
             break
@@ -150,8 +166,10 @@ def read_csv(path: str | os.PathLike, *, columns: Mapping[str, str] | None = Non
     if len(frame) == 0:
         raise InputDataError("the file has a header but no data rows", path=path,
                              line=header_line + 1)
-    ds = _to_dataset(path, frame, columns, {}, units or {}, timezone,
-                     first_data_line=header_line + 1, processing={})
+    header_units = {n: unit_in_column_name(n) for n in names}
+    ds = _to_dataset(path, frame, columns, header_units, units or {}, timezone,
+                     first_data_line=header_line + 1, processing={}, units_line=header_line,
+                     time_format=time_format)
     ds.attrs["source_format"] = "csv"
     if comments:
         ds.attrs["source_comments"] = "\n".join(comments)
@@ -257,6 +275,23 @@ def _read_table(path: Path, *, names: list[str], usecols: list[str], skiprows: i
 
 
 _QUOTED = re.compile(rb'"[^"\n]*"')
+_HOBO_TITLE = re.compile(r'^\ufeff?"?Plot Title:')
+_UNIT_IN_NAME = (
+    re.compile(r"^[^,]+,\s*(?P<unit>[^(]+?)\s*(?:\(.*\))?$"),      # HOBO: "Temp, °C (LGR...)"
+    re.compile(r"^.+?\s+-\s+(?P<unit>\S.*?)\s*$"),                # Davis: "Temp - °C"
+    re.compile(r"^.+?\s*[\[(](?P<unit>[^\])]+)[\])]\s*$"),          # "Tair [degC]", "Tair (degC)"
+)
+
+
+def unit_in_column_name(name: str) -> str:
+    """The unit written in a column name by a logger's export, or "" (see :func:`read_csv`)."""
+    if "GMT" in name or "UTC" in name:      # HOBO's "Date Time, GMT+01:00" is a time zone
+        return ""
+    for pattern in _UNIT_IN_NAME:
+        m = pattern.match(name.strip())
+        if m:
+            return m.group("unit").strip()
+    return ""
 
 
 def _check_field_counts(path: Path, *, skiprows: int, n_fields: int) -> None:
@@ -282,21 +317,24 @@ def _check_field_counts(path: Path, *, skiprows: int, n_fields: int) -> None:
 
 
 def _parse_times(path: Path, raw: pd.Series, column: str, timezone: str,
-                 first_data_line: int | None) -> np.ndarray:
+                 first_data_line: int | None, time_format: str | None = None) -> np.ndarray:
     if pd.api.types.is_datetime64_any_dtype(raw.dtype):
         times = pd.DatetimeIndex(raw)
     else:
         text = raw.astype("string").str.strip()
-        times = pd.DatetimeIndex(pd.to_datetime(text, format="ISO8601", errors="coerce",
-                                                utc=False))
+        times = pd.DatetimeIndex(pd.to_datetime(text, format=time_format or "ISO8601",
+                                                errors="coerce", utc=False))
         bad = np.flatnonzero(times.isna())
         if bad.size:
             i = int(bad[0])
             value = text.iloc[i]
             line = None if first_data_line is None else first_data_line + i
             shown = "an empty value" if pd.isna(value) or value == "" else repr(str(value))
-            raise InputDataError(f"unparseable timestamp {shown} (expected ISO 8601, e.g. "
-                                 f"'2019-06-07 12:00:00'; {bad.size} such rows)", path=path,
+            expected = (f"expected the format {time_format!r}" if time_format else
+                        "expected ISO 8601, e.g. '2019-06-07 12:00:00', or set [weather] "
+                        "time_format")
+            raise InputDataError(f"unparseable timestamp {shown} ({expected}; {bad.size} such "
+                                 f"rows)", path=path,
                                  line=line, column=column)
     if times.tz is None:
         lines = None if first_data_line is None else np.arange(times.size) + first_data_line
@@ -347,9 +385,10 @@ def _numeric(path: Path, raw: pd.Series, column: str,
 def _to_dataset(path: Path, frame: pd.DataFrame, columns: Mapping[str, str],
                 header_units: Mapping[str, str], declared_units: Mapping[str, str],
                 timezone: str, *, first_data_line: int | None,
-                processing: Mapping[str, str]) -> xr.Dataset:
+                processing: Mapping[str, str], units_line: int | None = None,
+                time_format: str | None = None) -> xr.Dataset:
     tcol = columns["time"]
-    times = _parse_times(path, frame[tcol], tcol, timezone, first_data_line)
+    times = _parse_times(path, frame[tcol], tcol, timezone, first_data_line, time_format)
     n = len(frame)
     lines = (np.arange(n) + first_data_line) if first_data_line is not None else np.full(n, -1)
     data_vars = {}
@@ -359,18 +398,19 @@ def _to_dataset(path: Path, frame: pd.DataFrame, columns: Mapping[str, str],
         values = _numeric(path, frame[name], name, first_data_line)
         file_unit = str(header_units.get(name, "") or "").strip()
         declared = str(declared_units.get(cf, "") or "").strip()
-        unit = _resolve_unit(path, cf, name, file_unit, declared)
-        spec = canonical_unit(unit)
-        if cf == "air_temperature" and spec is not None and spec[2] == 0.0:
+        unit = _resolve_unit(path, cf, name, file_unit, declared, units_line)
+        _, offset = unit_conversion(unit, cf)
+        if cf == "air_temperature" and offset == 0.0:
             _check_not_kelvin(path, values, name, unit, first_data_line)
-        try:
-            converted = convert_to_canonical(values, unit, cf)
-        except ValueError as exc:
-            raise InputDataError(f"{exc}; fix [weather.units] in the site file", path=path,
-                                 column=name) from None
+        converted = convert_to_canonical(values, unit, cf)
         q = QUANTITIES[cf]
         attrs = {"standard_name": cf, "long_name": q.long_name, "units": q.units,
                  "source_column": name, "source_units": unit}
+        if file_unit and file_unit != unit:
+            # the header's own spelling, kept beside the declared unit that was used
+            attrs["source_header_units"] = file_unit
+        if declared:
+            attrs["declared_units"] = declared
         if processing.get(name):
             attrs["source_processing"] = processing[name]
         data_vars[cf] = ("time", np.asarray(converted, dtype=float), attrs)
@@ -385,18 +425,55 @@ def _to_dataset(path: Path, frame: pd.DataFrame, columns: Mapping[str, str],
     return ds
 
 
-def _resolve_unit(path: Path, cf: str, column: str, file_unit: str, declared: str) -> str:
+def _resolve_unit(path: Path, cf: str, column: str, file_unit: str, declared: str,
+                  units_line: int | None) -> str:
+    """The unit a column is converted from: the header's, or the declared one.
+
+    A declared ``[weather.units]`` entry wins over a header unit that cannot be read as a
+    unit of ``cf`` (a logger spelling that neither pint nor the alias table knows); both
+    parseable but different is an error, as is no readable unit at all.
+    """
+    where = {"path": path, "column": column}
     if not file_unit and not declared:
         raise InputDataError(f"no unit for {cf}: the file does not say; declare it in the site "
                              f"file, e.g. [weather.units] {cf} = "
-                             f"\"{QUANTITIES[cf].units}\"", path=path, column=column)
-    if file_unit and declared:
-        a, b = canonical_unit(file_unit), canonical_unit(declared)
-        if a is not None and b is not None and a != b:
+                             f"\"{QUANTITIES[cf].units}\"", **where)
+    if declared:
+        try:
+            unit_conversion(declared, cf)
+        except ValueError as exc:
+            raise InputDataError(f"[weather.units] {cf} = {declared!r}: {exc}; fix "
+                                 f"[weather.units] in the site file", **where) from None
+        if not file_unit:
+            return declared
+        agree = same_unit(file_unit, declared, cf)
+        if agree is False or (agree is None and _is_other_quantity(file_unit, cf)):
             raise InputDataError(f"the header gives unit {file_unit!r} but the site file "
                                  f"declares {declared!r} for {cf}; remove or correct "
-                                 f"[weather.units] {cf}", path=path, column=column)
-    return file_unit or declared
+                                 f"[weather.units] {cf}", line=units_line, **where)
+        return declared if agree is None else file_unit
+    try:
+        unit_conversion(file_unit, cf)
+    except UnknownUnitError:
+        raise InputDataError(f"unknown unit {file_unit!r} for {cf} in the header (neither "
+                             f"pint nor the logger spellings read it); declare the unit in "
+                             f"the site file, e.g. [weather.units] {cf} = "
+                             f"\"{QUANTITIES[cf].units}\"", line=units_line, **where) from None
+    except ValueError as exc:
+        raise InputDataError(f"{exc}; fix the header or the column map, or declare "
+                             f"[weather.units] {cf}", line=units_line, **where) from None
+    return file_unit
+
+
+def _is_other_quantity(unit: str, cf: str) -> bool:
+    """A readable unit that measures something else than ``cf`` (not merely unknown)."""
+    try:
+        unit_conversion(unit, cf)
+    except UnknownUnitError:
+        return False
+    except ValueError:
+        return True
+    return False
 
 
 def _check_not_kelvin(path: Path, values: np.ndarray, column: str, unit: str,

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from dirtcone.config import from_mapping, load_toml, nearest_key, require
 from dirtcone.errors import ConfigError
-from dirtcone.weather.vocabulary import QUANTITIES
+from dirtcone.weather.vocabulary import QUANTITIES, unit_conversion
 
 FORMATS = ("toa5", "csv", "netcdf")
 
@@ -121,6 +121,8 @@ class WeatherConfig:
     wind_factor : Site/station ratio of wind speed (exposure, sensor height). [-]
     time_label : Whether a timestamp labels the ``end`` of its averaging interval
         (Campbell's convention) or its ``start``.
+    time_format : strftime codes of timestamps that are not ISO 8601 (csv only), e.g.
+        ``%m/%d/%y %I:%M:%S %p`` for a HOBOware export.
     qc : Quality-control thresholds.
     """
 
@@ -134,6 +136,7 @@ class WeatherConfig:
     shortwave_factor: float = 1.0
     wind_factor: float = 1.0
     time_label: str = "end"
+    time_format: str | None = None
     qc: QCConfig = dataclasses.field(default_factory=QCConfig)
 
     def __post_init__(self):
@@ -151,6 +154,20 @@ class WeatherConfig:
         require(self.time_label in ("end", "start"), "time_label",
                 f"must be 'end' or 'start', got {self.time_label!r}")
         _check_zone(self.timezone)
+        if self.time_format is not None:
+            require(self.format == "csv", "time_format",
+                    f"applies to format = \"csv\" only (TOA5 and netCDF times are "
+                    f"standard), got format {self.format!r}")
+            require("%" in self.time_format, "time_format",
+                    f"must be strftime codes such as '%d.%m.%Y %H:%M', got "
+                    f"{self.time_format!r}")
+        for table, mapping in (("units", self.units),):
+            for key, unit in mapping.items():
+                if key in QUANTITIES:
+                    try:
+                        unit_conversion(str(unit), key)
+                    except ValueError as exc:
+                        raise ConfigError(f"[units] {key} = {unit!r}: {exc}") from None
         valid = ("time", *QUANTITIES)
         for table, mapping in (("columns", self.columns), ("units", self.units)):
             for key in mapping:

@@ -29,7 +29,8 @@ def load_weather(site: Site | str | os.PathLike) -> xr.Dataset:
     w = site.weather
     raw = read_station(site.weather_file, format=w.format,
                        columns=dict(w.columns) if w.columns else None,
-                       units=dict(w.units), timezone=w.timezone, time_label=w.time_label)
+                       units=dict(w.units), timezone=w.timezone, time_label=w.time_label,
+                       time_format=w.time_format)
     if "source_site_correction" in raw.attrs:
         raise InputDataError("this file is the output of `dirtcone weather` (already checked "
                              "and corrected to a site): correcting it again would apply the "
