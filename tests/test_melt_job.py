@@ -43,7 +43,7 @@ def test_fit_melt_command_on_the_demo_site(demo, tmp_path):
         assert abs(p["value"] - truth["truth"][tkey]) < 2.5 * p["stderr"], (key, p)
     assert fit["correlation"]["names"] == ["alpha_ice", "h0_W_m2K", "beta_J_m3K"]
     assert np.allclose(np.diag(fit["correlation"]["matrix"]), 1.0)
-    assert [c["model"] for c in fit["candidates"]] == ["constant-T", "time-T", "wind"]
+    assert [c["model"] for c in fit["candidates"]][:3] == ["constant-T", "time-T", "wind"]
     assert fit["n_obs"] == 204
     assert fit["TF_mm_we_per_day_K"] == pytest.approx(
         fit["h_eff_mean_W_m2K"]["value"] / 334e6 * 86400e3, rel=1e-6)
@@ -156,8 +156,10 @@ def test_auto_without_wind_skips_the_wind_model(demo, tmp_path):
     site = demo / "site.toml"
     site.write_text(site.read_text().replace('wind_speed = "Wspeed"\n', ""))
     fit = run_fit_melt(site, demo / "ablation.csv", out=tmp_path / "f.json", bootstrap=0)
-    assert [c["model"] for c in fit["candidates"]] == ["constant-T", "time-T"]
-    assert "skipped wind (no wind speed in the forcing)" in fit["selection_reason"]
+    assert [c["model"] for c in fit["candidates"]] == [
+        "constant-T", "time-T", "constant-T+measured-albedo", "time-T+measured-albedo"]
+    assert "skipped wind, wind+measured-albedo (no wind speed in the forcing)" in \
+        fit["selection_reason"]
 
 
 def test_outputs_never_overwrite_inputs(demo, capsys):
@@ -329,3 +331,26 @@ def test_which_ablation_times_count_as_having_an_offset(tmp_path):
                 "2019-06-11T01:30:00.5", "2019-06-11T23:00:00"]
     assert list(abl.times) == [np.datetime64(x, "ns") for x in expected]
     assert abl.naive_timezone == "Etc/GMT-1"
+
+
+def test_measured_albedo_is_reported_and_compared(demo, tmp_path):
+    fit = run_fit_melt(demo / "site.toml", demo / "ablation.csv", out=tmp_path / "f.json",
+                       bootstrap=0)
+    # the synthetic station stands on a surface of albedo 0.25; the cones' ice is 0.32
+    assert fit["measured_albedo"]["value"] == pytest.approx(0.25, abs=0.01)
+    assert any("differs from the albedo the station measures" in w for w in fit["warnings"])
+
+
+def test_measured_albedo_outside_0_1_is_an_error_naming_line_and_column(demo, tmp_path):
+    site = demo / "site.toml"
+    text = site.read_text()
+    text = text.replace('surface_downwelling_shortwave_flux_in_air = "SWin_Avg"',
+                        'surface_downwelling_shortwave_flux_in_air = "SWout_Avg"')
+    text = text.replace('surface_upwelling_shortwave_flux_in_air = "SWout_Avg"',
+                        'surface_upwelling_shortwave_flux_in_air = "SWin_Avg"')
+    site.write_text(text)
+    out = tmp_path / "f.json"
+    with pytest.raises(InputDataError, match=r"station\.dat, line \d+, column 'SWin_Avg': the "
+                                             r"station's measured albedo .* outside 0\.\.1"):
+        run_fit_melt(site, demo / "ablation.csv", out=out, bootstrap=0)
+    assert not out.exists()

@@ -257,7 +257,9 @@ def test_auto_picks_no_more_model_than_the_data_support(synth, truth, expected):
         sel = select_melt_model(forcing, t, z, groups, bootstrap=20)
     assert sel.chosen.model.name == expected, sel.reason
     assert expected in sel.reason
-    assert [c.model.name for c in sel.candidates] == ["constant-T", "time-T", "wind"]
+    assert [c.model.name for c in sel.candidates] == [
+        "constant-T", "time-T", "wind", "constant-T+measured-albedo", "time-T+measured-albedo",
+        "wind+measured-albedo"]
     assert all(c.cv_rmse_m is not None for c in sel.candidates)
 
 

@@ -140,8 +140,10 @@ class MeltModel:
         return (len(self.param_names), rank)
 
 
-#: The models that ``auto`` compares, simplest first.
-AUTO_CANDIDATES = ("constant-T", "time-T", "wind")
+#: The models that ``auto`` compares, simplest first. The ``+measured-albedo`` ones (alpha_ice
+#: fixed by the station's own up/down shortwave) are tried where that is measured.
+AUTO_CANDIDATES = ("constant-T", "time-T", "wind", "constant-T+measured-albedo",
+                   "time-T+measured-albedo", "wind+measured-albedo")
 MODEL_NAMES = ("constant-T", "time-T", "wind")
 
 #: |correlation| above which two parameters are reported as not identifiable (a
@@ -149,8 +151,15 @@ MODEL_NAMES = ("constant-T", "time-T", "wind")
 _UNIDENTIFIABLE_CORR = 0.9999
 _POORLY_SEPARATED_CORR = 0.99
 
-_BOUNDS = {"alpha_ice": (0.0, 1.0), "h_eff_W_m2K": (0.0, 300.0), "h0_W_m2K": (-100.0, 300.0),
-           "beta_J_m3K": (-50.0, 100.0), "offset_W_m2": (-500.0, 500.0)}
+#: Physical bounds of the fitted parameters. The wind model is fitted as h(u_min) (the
+#: exchange coefficient at the lowest observed wind, ``h0_W_m2K`` in this table) and
+#: beta: h(u_min) >= 0 and beta >= 0 keep h(u) = h0 + beta u >= 0 over the observed range.
+#: beta = rho_air c_p C_H (sensible) plus the latent part: with rho_air <= 1.3 kg m-3,
+#: c_p = 1005 J kg-1 K-1 and C_H <= 5e-3 the sensible part is below 6.5 J m-3 K-1; 30
+#: leaves room for the latent flux and rough ice. h_eff of the paper is 14.8 W m-2 K-1; a
+#: value above 100 would mean a turbulent flux no glacier surface sees.
+_BOUNDS = {"alpha_ice": (0.0, 1.0), "h_eff_W_m2K": (0.0, 100.0), "h0_W_m2K": (0.0, 100.0),
+           "beta_J_m3K": (0.0, 30.0), "offset_W_m2": (-500.0, 500.0)}
 _START = {"alpha_ice": 0.4, "h_eff_W_m2K": 10.0, "h0_W_m2K": 5.0, "beta_J_m3K": 1.0,
           "offset_W_m2": 0.0}
 
@@ -170,8 +179,14 @@ def parse_model(name: str) -> MeltModel:
 
 
 def _absorbed_and_partials(model: MeltModel, forcing: MeltForcing, T_mean_C: float,
-                           params: np.ndarray, T_ice_C: float):
-    """Net flux Q on each interval and dQ/dparam (n x p)."""
+                           params: np.ndarray, T_ice_C: float, u_ref: float = 0.0):
+    """Net flux Q on each interval and dQ/dparam (n x p).
+
+    For the wind model the exchange parameter is h(u_ref) = h0 + beta u_ref (h0 itself
+    with the default u_ref = 0): the fit takes u_ref = the lowest observed wind, so that
+    the box bounds h(u_ref) >= 0 and beta >= 0 keep h(u) >= 0 over the whole observed
+    range.
+    """
     phi = forcing.shortwave_W_m2
     T = (np.full(phi.shape, T_mean_C) if model.temperature == "constant"
          else forcing.air_temperature_C)
@@ -192,10 +207,10 @@ def _absorbed_and_partials(model: MeltModel, forcing: MeltForcing, T_mean_C: flo
         if forcing.wind_speed_m_s is None:
             raise ModelDomainError("the wind model needs wind_speed in the forcing")
         u = forcing.wind_speed_m_s
-        h0, beta = params[i], params[i + 1]
+        h_ref, beta = params[i], params[i + 1]
         i += 2
-        q = q + (h0 + beta * u) * dT
-        cols += [dT, u * dT]
+        q = q + (h_ref + beta * (u - u_ref)) * dT
+        cols += [dT, (u - u_ref) * dT]
     else:
         h = params[i]
         i += 1
@@ -285,6 +300,15 @@ class MeltFit:
     cv_rmse_se_m: float | None = None
     cv_days: int | None = None
     warnings: tuple[str, ...] = ()
+    #: Parameters whose fit sits at a physical bound (the data push them outside).
+    at_bound: tuple[str, ...] = ()
+    #: The observed wind range [m s-1] over which the wind model keeps h(u) >= 0.
+    wind_range_m_s: tuple[float, float] | None = None
+
+    @property
+    def physical(self) -> bool:
+        """Every parameter strictly inside its physical bounds."""
+        return not self.at_bound
 
     @property
     def n_params(self) -> int:
@@ -317,8 +341,9 @@ def _cov_from(stderr, corr):
 class _Problem:
     """Precomputed pieces of one fit (interpolation weights of the observation times)."""
 
-    def __init__(self, model, forcing, t_obs_s, z_obs_m, T_mean_C, T_ice_C, L_fus_J_m3):
-        self.model, self.forcing = model, forcing
+    def __init__(self, model, forcing, t_obs_s, z_obs_m, T_mean_C, T_ice_C, L_fus_J_m3,
+                 u_ref=0.0):
+        self.model, self.forcing, self.u_ref = model, forcing, u_ref
         self.t, self.z = np.asarray(t_obs_s, float), np.asarray(z_obs_m, float)
         self.T_mean, self.T_ice, self.L = T_mean_C, T_ice_C, L_fus_J_m3
         edges = forcing.edges_s
@@ -346,7 +371,7 @@ class _Problem:
             z, jac = self._last
         else:
             q, dq = _absorbed_and_partials(self.model, self.forcing, self.T_mean, p[1:],
-                                           self.T_ice)
+                                           self.T_ice, self.u_ref)
             at, at_g = self._cum(q, dq)
             z = p[0] - at
             jac = np.column_stack((np.ones_like(z), -at_g))
@@ -416,12 +441,26 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
     if model.temperature == "constant" and T_mean <= T_ice_C:
         notes.append(f"<T_air> = {T_mean:.2f} °C is not above T_ice: the constant-T model "
                      f"has no temperature-driven melt")
-    prob = _Problem(model, forcing, t, z, T_mean, T_ice_C, L_fus_J_m3)
+    u_ref, wind_range = 0.0, None
+    if model.wind:
+        if forcing.wind_speed_m_s is None:
+            raise ModelDomainError("the wind model needs wind_speed in the forcing")
+        e = forcing.edges_s
+        over = (e[1:] > t[0]) & (e[:-1] < t[-1])
+        u_over = forcing.wind_speed_m_s[over]
+        wind_range = (float(u_over.min()), float(u_over.max()))
+        u_ref = wind_range[0]
+    prob = _Problem(model, forcing, t, z, T_mean, T_ice_C, L_fus_J_m3, u_ref)
     lo = np.array([-np.inf] + [_BOUNDS[n][0] for n in model.param_names])
     hi = np.array([np.inf] + [_BOUNDS[n][1] for n in model.param_names])
     p0 = np.array([0.0] + [_START[n] for n in model.param_names])
     z_start, _ = prob.predict(p0)
     p0[0] = float(np.mean(z - (z_start - p0[0])))
+    # internal -> reported parameters: the wind model is fitted as h(u_min), reported as h0
+    to_public = np.eye(n_par)
+    if model.wind:
+        k_h = model.param_names.index("h0_W_m2K") + 1
+        to_public[k_h, k_h + 1] = -u_ref
 
     p_hat = _solve(prob, p0, lo, hi, z, None)
     z_fit, jac = prob.predict(p_hat)
@@ -431,7 +470,8 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
     dof = n - n_par
     s2 = rss / dof if dof > 0 else float("nan")
 
-    cov, singular = _covariance(jac, s2)
+    cov_int, singular = _covariance(jac, s2)
+    cov = to_public @ cov_int @ to_public.T
     se_cov = np.sqrt(np.clip(np.diag(cov), 0, None))
     if singular:
         se_cov = np.full(n_par, np.inf)
@@ -453,11 +493,23 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
                     notes.append(f"{model.name}: {names[i - 1]} and {names[j - 1]} are poorly "
                                  f"separated (correlation {r:+.3f}): their values trade off "
                                  f"and their standard errors are correspondingly large")
+    at_bound = []
     for k, name in enumerate(names, start=1):
         span = hi[k] - lo[k]
-        if (p_hat[k] - lo[k]) < 1e-6 * span or (hi[k] - p_hat[k]) < 1e-6 * span:
-            notes.append(f"{model.name}: {name} = {p_hat[k]:.4g} sits at its bound "
-                         f"[{lo[k]}, {hi[k]}]: the data push it outside the physical range")
+        which = ("lower" if (p_hat[k] - lo[k]) < 1e-6 * span else
+                 "upper" if (hi[k] - p_hat[k]) < 1e-6 * span else None)
+        if which is None:
+            continue
+        bound = lo[k] if which == "lower" else hi[k]
+        if model.wind and name == "h0_W_m2K":
+            label = f"h(u) at the lowest observed wind (u = {u_ref:.2f} m/s)"
+        else:
+            label = name
+        at_bound.append(name)
+        notes.append(f"{model.name}: {label} = {p_hat[k]:.4g} sits at its physical "
+                     f"{which} bound {bound:g}: the data push it outside the physical range "
+                     f"[{lo[k]:g}, {hi[k]:g}] (a missing flux, a biased forcing or the wrong "
+                     f"model); its standard error does not describe that")
     for msg in ident:
         warnings.warn(msg, DirtconeWarning, stacklevel=2)
 
@@ -470,9 +522,10 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
         uncertainty == "auto" and rho1 > 2.0 / math.sqrt(n))
     if want_boot and bootstrap > 1 and not singular:
         se_boot = _block_bootstrap(prob, p_hat, lo, hi, z_fit, resid, bootstrap,
-                                   block_length, seed)
+                                   block_length, seed, to_public)
         method = f"block bootstrap ({bootstrap} refits, blocks of {block_length} obs)"
     se = se_boot if se_boot is not None else se_cov
+    p_pub = to_public @ p_hat
 
     ll_term = n * math.log(rss / n) if rss > 0 else -np.inf
     aic = ll_term + 2 * n_par
@@ -487,14 +540,15 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
             notes.append(f"{model.name}: too few groups for cross-validation")
 
     return MeltFit(
-        model=model, param_names=names, values=p_hat[1:].copy(), stderr=se[1:].copy(),
+        model=model, param_names=names, values=p_pub[1:].copy(), stderr=se[1:].copy(),
         stderr_covariance=se_cov[1:].copy(),
         stderr_bootstrap=None if se_boot is None else se_boot[1:].copy(),
-        stderr_method=method, correlation=corr[1:, 1:].copy(), z0_m=float(p_hat[0]),
+        stderr_method=method, correlation=corr[1:, 1:].copy(), z0_m=float(p_pub[0]),
         z0_stderr_m=float(se[0]), rmse_m=math.sqrt(rss / n), aic=aic, bic=bic, n_obs=n,
         residual_lag1_autocorrelation=rho1, block_length=block_length, T_mean_C=T_mean,
         fitted_m=z_fit, residuals_m=resid, cv_rmse_m=cv_rmse, cv_rmse_se_m=cv_se,
-        cv_days=cv_days, warnings=tuple(ident + notes))
+        cv_days=cv_days, warnings=tuple(ident + notes), at_bound=tuple(at_bound),
+        wind_range_m_s=wind_range)
 
 
 def _solve(prob: _Problem, p0, lo, hi, z, rows):
@@ -593,7 +647,8 @@ def _block_length(r):
     return int(min(max(base, lag, politis_white), max(n // 4, 1)))
 
 
-def _block_bootstrap(prob, p_hat, lo, hi, z_fit, resid, n_boot, block, seed):
+def _block_bootstrap(prob, p_hat, lo, hi, z_fit, resid, n_boot, block, seed,
+                     to_public=None):
     """Moving-block (circular) bootstrap of the residuals: the spread of the refits."""
     rng = np.random.default_rng(seed)
     n = resid.size
@@ -606,7 +661,10 @@ def _block_bootstrap(prob, p_hat, lo, hi, z_fit, resid, n_boot, block, seed):
         sample = np.concatenate([ext[s:s + block] for s in starts])[:n]
         z_star = z_fit + sample
         draws.append(_refit(prob, p_hat, lo, hi, z_star, None))
-    return np.std(np.asarray(draws), axis=0, ddof=1)
+    draws = np.asarray(draws)
+    if to_public is not None:
+        draws = draws @ to_public.T
+    return np.std(draws, axis=0, ddof=1)
 
 
 def _cross_validate(prob, p_hat, lo, hi, z, groups, n_par):
@@ -667,17 +725,23 @@ def select_melt_model(forcing: MeltForcing, t_obs_s, z_obs_m, cv_groups, *,
     """``auto``: the simplest model whose cross-validated RMSE is within one standard error
     of the best (the one-standard-error rule): no more model than the data support.
 
-    Candidates whose forcing is missing (no wind) are skipped; candidates whose parameters
-    cannot be separated (or that could not be cross-validated) are excluded before the
-    rule, and the reason says so; "simplest" orders by the number of parameters, then
-    constant-T < time-T < wind.
+    Candidates whose forcing is missing (no wind, no upwelling shortwave for the
+    ``+measured-albedo`` ones) are skipped; candidates whose parameters cannot be separated
+    (or that could not be cross-validated), and then those with a parameter at a physical
+    bound, are excluded before the rule, and the reason says so (when every candidate is
+    at a bound the reason carries a WARNING); "simplest" orders by the number of
+    parameters, then constant-T < time-T < wind.
     """
     fits = []
     skipped = []
+    no_up = []
     for name in candidates:
         model = parse_model(name)
         if model.wind and forcing.wind_speed_m_s is None:
             skipped.append(name)
+            continue
+        if model.measured_albedo and forcing.upwelling_shortwave_W_m2 is None:
+            no_up.append(name)
             continue
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", DirtconeWarning)
@@ -690,8 +754,10 @@ def select_melt_model(forcing: MeltForcing, t_obs_s, z_obs_m, cv_groups, *,
     unscored = [f.model.name for f in fits if f.cv_rmse_m is None]
     separable = [f for f in scored
                  if not any("cannot be separated" in w for w in f.warnings)]
-    ok = separable or scored
-    inseparable = [f.model.name for f in scored if f not in ok]
+    inseparable = [f.model.name for f in scored if f not in separable]
+    physical = [f for f in separable if f.physical]
+    unphysical = [f for f in separable if not f.physical]
+    ok = physical or separable or scored
     best = min(ok, key=lambda f: f.cv_rmse_m)
     threshold = best.cv_rmse_m + (best.cv_rmse_se_m or 0.0)
     eligible = sorted((f for f in ok if f.cv_rmse_m <= threshold),
@@ -707,16 +773,28 @@ def select_melt_model(forcing: MeltForcing, t_obs_s, z_obs_m, cv_groups, *,
                   f"({best.model.name}: {best.cv_rmse_m * 1e3:.2f} +- "
                   f"{best.cv_rmse_se_m * 1e3:.2f} mm): the data do not support the extra "
                   f"complexity")
-    if inseparable:
+    if inseparable and separable:
         reason += (f"; excluded {', '.join(inseparable)} (parameters cannot be separated by "
                    f"these data)")
     if not separable:
         reason += "; no candidate's parameters can be separated by these data: treat the " \
                   "choice with caution"
+    if unphysical and physical:
+        reason += "; excluded " + ", ".join(
+            f"{f.model.name} ({', '.join(f.at_bound)} at a physical bound)" for f in unphysical)
+    if separable and not physical:
+        reason += ("; WARNING: every candidate has a parameter at a physical bound ("
+                   + "; ".join(f"{f.model.name}: {', '.join(f.at_bound)}" for f in unphysical)
+                   + f"), so {pick.model.name} is not a physical fit: the forcing or the "
+                   f"observations are probably biased (check the station's correction to the "
+                   f"site and the sign of z_ice)")
     if unscored:
         reason += f"; excluded {', '.join(unscored)} (too few days to cross-validate)"
     if skipped:
         reason += f"; skipped {', '.join(skipped)} (no wind speed in the forcing)"
+    if no_up:
+        reason += (f"; skipped {', '.join(no_up)} (no upwelling shortwave: no measured "
+                   f"albedo)")
     chosen = fit_melt(pick.model, forcing, t_obs_s, z_obs_m, cv_groups=cv_groups,
                       bootstrap=bootstrap, seed=seed, **kwargs)
     cands = tuple(chosen if f.model == pick.model else f for f in fits)
@@ -724,6 +802,54 @@ def select_melt_model(forcing: MeltForcing, t_obs_s, z_obs_m, cv_groups, *,
 
 
 # ---------------------------------------------------------------------------- derived
+
+
+def measured_albedo(forcing: MeltForcing, t0_s: float, t1_s: float, *,
+                    min_shortwave_W_m2: float = 50.0, day_s: float = SECONDS_PER_DAY,
+                    ) -> tuple[float, float, int]:
+    """The station's albedo over [t0, t1]: sum(SW_out dt) / sum(SW_in dt) over the
+    intervals with SW_in above ``min_shortwave_W_m2`` (night and twilight, where the ratio
+    of two small, offset numbers means nothing, are left out), its standard error from the
+    spread of the daily ratios (std / sqrt(days); NaN with fewer than 2 days) and the
+    number of days. Raises :class:`ModelDomainError` without upwelling shortwave or without
+    a daytime interval. [-]
+    """
+    if forcing.upwelling_shortwave_W_m2 is None:
+        raise ModelDomainError("no upwelling shortwave: the albedo is not measured")
+    e = forcing.edges_s
+    lo, hi = np.clip(e[:-1], t0_s, t1_s), np.clip(e[1:], t0_s, t1_s)
+    w = (hi - lo) * (forcing.shortwave_W_m2 > min_shortwave_W_m2)
+    if w.sum() <= 0:
+        raise ModelDomainError(f"no interval with SW_in above {min_shortwave_W_m2:g} W m-2 in "
+                               f"the observed period: the albedo cannot be measured")
+    sw_in, sw_out = forcing.shortwave_W_m2 * w, forcing.upwelling_shortwave_W_m2 * w
+    value = float(sw_out.sum() / sw_in.sum())
+    day = np.floor((e[:-1] - e[0]) / day_s).astype(int)
+    daily = [float(sw_out[day == d].sum() / sw_in[day == d].sum())
+             for d in np.unique(day[w > 0])]
+    se = float(np.std(daily, ddof=1) / math.sqrt(len(daily))) if len(daily) > 1 else \
+        float("nan")
+    return value, se, len(daily)
+
+
+def albedo_check(fit: MeltFit, albedo: float, albedo_se: float, *,
+                 n_sigma: float = 3.0) -> str | None:
+    """A warning when a fit's alpha_ice differs from the measured albedo by more than
+    ``n_sigma`` combined standard errors (None when it does not, or has no alpha_ice)."""
+    if "alpha_ice" not in fit.param_names:
+        return None
+    a, a_se = fit.param("alpha_ice")
+    se = math.sqrt(a_se ** 2 + (albedo_se if math.isfinite(albedo_se) else 0.0) ** 2)
+    if se <= 0 or not math.isfinite(se):
+        return None
+    z = (a - albedo) / se
+    if abs(z) <= n_sigma:
+        return None
+    return (f"{fit.model.name}: the fitted alpha_ice = {a:.3f} +- {a_se:.3f} differs from the "
+            f"albedo the station measures ({albedo:.3f} +- {albedo_se:.3f}, its up/down "
+            f"shortwave) by {z:+.1f} sigma: either the surface under the station's sensor is "
+            f"not the site's ice, or the fit trades alpha_ice against h_eff (compare the "
+            f"+measured-albedo fit)")
 
 
 def temperature_factor(fit: MeltFit, forcing: MeltForcing, t0_s: float, t1_s: float

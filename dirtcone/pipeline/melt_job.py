@@ -24,8 +24,10 @@ from dirtcone.io import write_json
 from dirtcone.model.melt import (
     MeltFit,
     MeltForcing,
+    albedo_check,
     fit_melt,
     mean_phi_tilde,
+    measured_albedo,
     parse_model,
     select_melt_model,
     temperature_factor,
@@ -268,6 +270,40 @@ def forcing_from_weather(ds: xr.Dataset, ablation: Ablation, *,
     return forcing, origin, notes
 
 
+def station_albedo(ds: xr.Dataset, forcing: MeltForcing, origin: np.datetime64, t0_s: float,
+                   t1_s: float) -> tuple[float, float, int]:
+    """The station's measured albedo over the observed period (value, stderr, days;
+    :func:`dirtcone.model.melt.measured_albedo`). One outside 0..1 (a snow-covered or
+    iced upward-facing sensor, a swapped pair of columns) is an error naming the weather
+    file, the line of the first daytime sample whose ratio is outside 0..1 and the column.
+    """
+    value, se, days = measured_albedo(forcing, t0_s, t1_s)
+    if 0.0 <= value <= 1.0:
+        return value, se, days
+    weather_path = ds.attrs.get("source_file", "weather")
+    e = forcing.edges_s
+    day = (forcing.shortwave_W_m2 > 50.0) & (e[1:] > t0_s) & (e[:-1] < t1_s)
+    ratio = np.where(day, forcing.upwelling_shortwave_W_m2
+                     / np.where(day, forcing.shortwave_W_m2, 1.0), 0.5)
+    k = int(np.flatnonzero((ratio < 0) | (ratio > 1))[0]) if ((ratio < 0) | (ratio > 1)).any() \
+        else int(np.flatnonzero(day)[0])
+    when = origin + np.timedelta64(round(e[k + 1] * 1e9), "ns")   # the interval's end
+    times = ds["time"].values.astype("datetime64[ns]")
+    label = ds.attrs.get("time_label", "end")
+    i = int(np.clip(np.searchsorted(times, when if label == "end" else
+                                    when - np.timedelta64(round((e[k + 1] - e[k]) * 1e9),
+                                                          "ns")), 0, times.size - 1))
+    line = int(ds["source_line"].values[i]) if "source_line" in ds.coords else -1
+    raise InputDataError(
+        f"the station's measured albedo over the observed period is {value:.3f}, outside "
+        f"0..1 (SW_out / SW_in over the daytime intervals; here {ratio[k]:.2f} at "
+        f"{str(when)[:19].replace('T', ' ')} UTC): the upward-facing pyranometer is covered "
+        f"(snow, frost) or the two shortwave columns are swapped; fix the column map or "
+        f"leave surface_upwelling_shortwave_flux_in_air out of [weather.columns]",
+        path=weather_path, line=line if line > 0 else None,
+        column=ds[SW_OUT].attrs.get("source_column", SW_OUT) if SW_OUT in ds else SW_OUT)
+
+
 def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     padded = np.concatenate(([False], mask, [False])).astype(np.int8)
     d = np.diff(padded)
@@ -330,6 +366,16 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
             candidates, reason = (chosen,), f"{spec.name} was asked for (--model)"
     caught = [str(w.message) for w in rec if issubclass(w.category, DirtconeWarning)]
     t0, t1 = float(t[0]), float(t[-1])
+    albedo = None
+    if forcing.upwelling_shortwave_W_m2 is not None:
+        try:
+            albedo = station_albedo(ds, forcing, origin, t0, t1)
+        except ModelDomainError as exc:      # no daytime interval: nothing to compare
+            notes.append(f"measured albedo: {exc}")
+        else:
+            msg = albedo_check(chosen, albedo[0], albedo[1])
+            if msg:
+                notes.append(msg)
     tf, tf_se = temperature_factor(chosen, forcing, t0, t1)
     h_mean, h_se = chosen.mean_h_eff_W_m2K(forcing, t0, t1)
     site_notes = json.loads(ds.attrs.get("site_correction", "{}")).get("warnings", [])
@@ -373,6 +419,12 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
         "warnings": all_warnings,
         "candidates": [fit_summary(f) for f in candidates],
     }
+    if albedo is not None:
+        result["measured_albedo"] = {
+            "value": albedo[0], "stderr": albedo[1], "days": albedo[2],
+            "source": "station's up/down shortwave: sum(SW_out) / sum(SW_in) over the "
+                      "intervals with SW_in > 50 W m-2 in the observed period; stderr from "
+                      "the spread of the daily ratios"}
     if chosen.model.measured_albedo:
         # the cone model downstream needs an ice albedo: the one the station measured
         sw_in = forcing.mean(forcing.shortwave_W_m2, t0, t1)

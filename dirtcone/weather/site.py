@@ -161,13 +161,12 @@ class WeatherConfig:
             require("%" in self.time_format, "time_format",
                     f"must be strftime codes such as '%d.%m.%Y %H:%M', got "
                     f"{self.time_format!r}")
-        for table, mapping in (("units", self.units),):
-            for key, unit in mapping.items():
-                if key in QUANTITIES:
-                    try:
-                        unit_conversion(str(unit), key)
-                    except ValueError as exc:
-                        raise ConfigError(f"[units] {key} = {unit!r}: {exc}") from None
+        for key, unit in self.units.items():
+            if key in QUANTITIES:
+                try:
+                    unit_conversion(str(unit), key)
+                except ValueError as exc:
+                    raise ConfigError(f"[units] {key} = {unit!r}: {exc}") from None
         valid = ("time", *QUANTITIES)
         for table, mapping in (("columns", self.columns), ("units", self.units)):
             for key in mapping:
