@@ -70,8 +70,8 @@ def bench_period(label, first, days, ds, forcing_true, origin) -> None:
     when = obs_all["time"].to_numpy()
     obs = obs_all[(when >= first) & (when < first + np.timedelta64(days, "D"))]
     times = obs["time"].to_numpy().astype("datetime64[ns]")
-    z = obs["z_ice_m"].to_numpy()
-    abl = Ablation(path="bench", times=times, z_ice_m=z, lines=np.arange(times.size) + 2)
+    z = -obs["z_ice_m"].to_numpy()          # heights, for the fit
+    abl = Ablation(path="bench", times=times, z_ice_m=-z, lines=np.arange(times.size) + 2)
     forcing, f_origin, _ = forcing_from_weather(ds, abl)
     t = (times - f_origin).astype(np.int64) / 1e9
     groups = times.astype("datetime64[D]").astype(np.int64)
@@ -96,7 +96,7 @@ def bench_uncertainty(n_seeds: int, sizes: tuple[int, ...]) -> None:
     truth = Truth(model="time-T")
     base = synthetic_ablation(forcing, origin, truth, seed=0, noise_m=0.0)
     t = (base["time"] - origin).dt.total_seconds().to_numpy()
-    z_true = base["z_true_m"].to_numpy()
+    z_true = -base["z_true_m"].to_numpy()   # heights, for the fit
     rho, sigma = 0.7, 0.005
 
     def noise(rng):

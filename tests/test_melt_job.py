@@ -82,7 +82,7 @@ def _ablation(tmp_path, text, name="obs.csv"):
     return path
 
 
-ROWS = "".join(f"2019-06-{d:02d}T12:00:00Z,{-0.05 * d:.3f}\n" for d in range(8, 16))
+ROWS = "".join(f"2019-06-{d:02d}T12:00:00Z,{0.05 * d:.3f}\n" for d in range(8, 16))
 
 
 @pytest.mark.parametrize("text, match", [
@@ -90,7 +90,7 @@ ROWS = "".join(f"2019-06-{d:02d}T12:00:00Z,{-0.05 * d:.3f}\n" for d in range(8, 
     ("time,z\n" + ROWS, r"obs\.csv, line 1, column 'z_ice_m': missing column 'z_ice_m'"),
     ("# a comment\ntime,z_ice_m\n" + ROWS.replace("2019-06-10T12", "2019-06-10X12"),
      r"obs\.csv, line 5, column 'time': unparseable timestamp '2019-06-10X12:00:00Z'"),
-    ("time,z_ice_m\n" + ROWS.replace("-0.500", "n/a"),
+    ("time,z_ice_m\n" + ROWS.replace("0.500", "n/a"),
      r"obs\.csv, line 4, column 'z_ice_m': not a finite number: 'n/a'"),
     ("time,z_ice_m\n", r"obs\.csv, line 2: the file has a header but no observations"),
 ])
@@ -104,7 +104,7 @@ def test_ablation_that_does_not_overlap_the_weather(demo, tmp_path, capsys):
     with pytest.raises(InputDataError, match=r"obs\.csv, line 2, column 'time': the ablation "
                                              r"series .* does not overlap the weather series"):
         run_fit_melt(demo / "site.toml", obs, out=tmp_path / "f.json")
-    partial = _ablation(tmp_path, "time,z_ice_m\n" + ROWS + "2019-07-01T00:00:00Z,-1\n",
+    partial = _ablation(tmp_path, "time,z_ice_m\n" + ROWS + "2019-07-01T00:00:00Z,1\n",
                         name="partial.csv")
     with pytest.raises(InputDataError, match=r"partial\.csv, line 10, column 'time': "
                                              r"observation at 2019-07-01 00:00:00 UTC lies "
@@ -256,7 +256,7 @@ def test_a_failed_plot_leaves_no_fit_json(demo, tmp_path, monkeypatch):
     assert not (tmp_path / "f.json").exists()
 
 
-def test_an_ablation_depth_given_as_height_is_refused(demo, tmp_path):
+def test_an_ice_height_given_as_z_ice_is_refused(demo, tmp_path):
     text = (demo / "ablation.csv").read_text().splitlines()
     flipped = []
     for row in text:
@@ -264,10 +264,11 @@ def test_an_ablation_depth_given_as_height_is_refused(demo, tmp_path):
             time, z = row.split(",")
             row = f"{time},{-float(z):.4f}"
         flipped.append(row)
-    obs = _ablation(tmp_path, "\n".join(flipped) + "\n", name="depth.csv")
-    with pytest.raises(InputDataError, match=r"depth\.csv, line 3, column 'z_ice_m': the "
-                                             r"heights rise by .* did you give the ablation "
-                                             r"depth \(positive downward\)\?"):
+    obs = _ablation(tmp_path, "\n".join(flipped) + "\n", name="height.csv")
+    with pytest.raises(InputDataError, match=r"height\.csv, line 3, column 'z_ice_m': z_ice "
+                                             r"falls by .* did you give the height of the "
+                                             r"ice surface \(up positive, e\.g\. an old "
+                                             r"tracks\.csv\)\? Then negate the column"):
         run_fit_melt(demo / "site.toml", obs, out=tmp_path / "f.json")
     # a flat, noisy series (no melt to speak of) is not mistaken for a flipped one
     rng = np.random.default_rng(1)
@@ -323,9 +324,9 @@ def test_auto_on_too_few_days_names_the_ablation_file(demo, tmp_path):
 
 
 def test_which_ablation_times_count_as_having_an_offset(tmp_path):
-    text = ("time,z_ice_m\n2019-06-08,0.0\n2019-06-09T00:00:00+02:00,-0.1\n"
-            "2019-06-10 00:00:00Z,-0.2\n2019-06-11T00:00:00.5-0130,-0.3\n"
-            "2019-06-12T00:00,-0.4\n")
+    text = ("time,z_ice_m\n2019-06-08,0.0\n2019-06-09T00:00:00+02:00,0.1\n"
+            "2019-06-10 00:00:00Z,0.2\n2019-06-11T00:00:00.5-0130,0.3\n"
+            "2019-06-12T00:00,0.4\n")
     abl = read_ablation(_ablation(tmp_path, text), timezone="Etc/GMT-1")
     expected = ["2019-06-07T23:00:00", "2019-06-08T22:00:00", "2019-06-10T00:00:00",
                 "2019-06-11T01:30:00.5", "2019-06-11T23:00:00"]

@@ -19,7 +19,7 @@ from dirtcone.model.melt import (
     parse_model,
     select_melt_model,
     temperature_factor,
-    z_ice_m,
+    ice_height_m,
 )
 from dirtcone.weather.synthetic import Truth, synthetic_ablation, synthetic_station, truth_forcing
 
@@ -42,7 +42,8 @@ def synth():
 def _obs(forcing, origin, truth, seed=0, noise=0.005):
     obs = synthetic_ablation(forcing, origin, truth, seed=seed, noise_m=noise)
     t = (obs["time"] - origin).dt.total_seconds().to_numpy()
-    return t, obs["z_ice_m"].to_numpy(), obs["z_true_m"].to_numpy()
+    # the fit works on heights: minus the lowering that synthetic_ablation gives
+    return t, -obs["z_ice_m"].to_numpy(), -obs["z_true_m"].to_numpy()
 
 
 def test_constant_flux_lowers_the_ice_linearly():
@@ -51,7 +52,7 @@ def test_constant_flux_lowers_the_ice_linearly():
     q = net_flux_W_m2(parse_model("time-T"), f, [0.3, 10.0])
     np.testing.assert_allclose(q, 400.0)
     t = np.array([0.0, 3600.0, 86400.0])
-    z = z_ice_m(parse_model("constant-T"), f, [0.3, 10.0], t, z0_m=1.0)
+    z = ice_height_m(parse_model("constant-T"), f, [0.3, 10.0], t, z0_m=1.0)
     np.testing.assert_allclose(z, 1.0 - 400.0 * t / L_FUS_J_M3)
     assert 1.0 - z[-1] == pytest.approx(0.11406, rel=1e-4)  # 11.4 cm a day
     # wind: h = 3.2 + 2.5 * 2 = 8.2; offset adds directly; measured albedo: 500 - 150
@@ -69,17 +70,17 @@ def test_melt_only_where_the_net_flux_is_positive():
     q = net_flux_W_m2(model, f, [0.4, 12.0])
     assert np.any(q < 0)
     t = f.edges_s
-    z = z_ice_m(model, f, [0.4, 12.0], t)
+    z = ice_height_m(model, f, [0.4, 12.0], t)
     assert np.all(np.diff(z) <= 0)  # never refreezes
     expected = -np.concatenate(([0.0], np.cumsum(np.maximum(q, 0) * 1800.0))) / L_FUS_J_M3
     np.testing.assert_allclose(z, expected)
     # constant-T: the same forcing with <T> = -1 °C: the nights' negative flux is no melt
-    zc = z_ice_m(parse_model("constant-T"), f, [0.4, 12.0], t)
+    zc = ice_height_m(parse_model("constant-T"), f, [0.4, 12.0], t)
     qc = 0.6 * sw + 12.0 * (-1.0)
     np.testing.assert_allclose(zc[-1], -np.sum(np.maximum(qc, 0) * 1800.0) / L_FUS_J_M3)
     # all cold and dark: no melt at all
     cold = _forcing(shortwave_W_m2=np.zeros(48), air_temperature_C=np.full(48, -3.0))
-    assert np.all(z_ice_m(model, cold, [0.3, 10.0], cold.edges_s) == 0.0)
+    assert np.all(ice_height_m(model, cold, [0.3, 10.0], cold.edges_s) == 0.0)
 
 
 @pytest.mark.parametrize("name", ["constant-T", "time-T", "wind", "time-T+offset",
@@ -182,7 +183,7 @@ def test_fit_on_real_forcing_recovers_alpha_and_h_eff_within_2_sigma(shared_dir,
     assert any("filled 17 samples of surface_downwelling" in n for n in notes)
     model = parse_model(truth.model)
     T_mean = forcing.mean(forcing.air_temperature_C, t[0], t[-1])
-    z_true = z_ice_m(model, forcing, truth.params(), t, T_mean_C=T_mean)
+    z_true = ice_height_m(model, forcing, truth.params(), t, T_mean_C=T_mean)
     rng = np.random.default_rng(42)
     z = z_true + rng.normal(0.0, 0.01, t.size)  # a tracker's +- 1 cm
     fit = fit_melt(model, forcing, t, z, cv_groups=(t // 86400).astype(int))
@@ -254,12 +255,13 @@ def test_auto_picks_no_more_model_than_the_data_support(synth, truth, expected):
     groups = (t // 86400).astype(int)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        sel = select_melt_model(forcing, t, z, groups, bootstrap=20)
+        # (the station's sensor sees albedo 0.25, the truth's ice has 0.32: the
+        # +measured-albedo candidates fit another surface; see test_melt_physical.py)
+        sel = select_melt_model(forcing, t, z, groups, bootstrap=20,
+                                candidates=("constant-T", "time-T", "wind"))
     assert sel.chosen.model.name == expected, sel.reason
     assert expected in sel.reason
-    assert [c.model.name for c in sel.candidates] == [
-        "constant-T", "time-T", "wind", "constant-T+measured-albedo", "time-T+measured-albedo",
-        "wind+measured-albedo"]
+    assert [c.model.name for c in sel.candidates] == ["constant-T", "time-T", "wind"]
     assert all(c.cv_rmse_m is not None for c in sel.candidates)
 
 
@@ -273,7 +275,8 @@ def test_auto_picks_the_truths_model_over_ten_noise_seeds(synth, truth, expected
     picks = []
     for seed in range(10):
         t, z, _ = _obs(forcing, origin, truth, seed=100 + seed)
-        sel = select_melt_model(forcing, t, z, (t // 86400).astype(int), bootstrap=0)
+        sel = select_melt_model(forcing, t, z, (t // 86400).astype(int), bootstrap=0,
+                                candidates=("constant-T", "time-T", "wind"))
         picks.append(sel.chosen.model.name)
     assert picks == [expected] * 10, picks
 
@@ -317,7 +320,7 @@ def test_cv_error_and_its_standard_error_pool_the_same_observations(synth):
     for d in np.unique(day):
         test = day == d
         f = fit_melt(model, forcing, t[~test], z[~test], uncertainty="covariance")
-        pred = z_ice_m(model, forcing, f.values, t[test], z0_m=f.z0_m)
+        pred = ice_height_m(model, forcing, f.values, t[test], z0_m=f.z0_m)
         sums.append(float(((pred - z[test]) ** 2).sum()))
         counts.append(int(test.sum()))
     sums, counts = np.array(sums), np.array(counts)

@@ -18,7 +18,7 @@ from dirtcone.model.melt import (
     net_flux_W_m2,
     parse_model,
     select_melt_model,
-    z_ice_m,
+    ice_height_m,
 )
 from dirtcone.weather.synthetic import synthetic_station, truth_forcing
 
@@ -39,7 +39,7 @@ def test_wind_fit_keeps_h_of_u_non_negative_over_the_observed_winds(synth):
     forcing, _ = synth
     t = _hourly(forcing)
     # an unphysical truth: h(u) = -6 + 3 u is negative below 2 m/s
-    z = z_ice_m(parse_model("wind"), forcing, [0.35, -6.0, 3.0], t)
+    z = ice_height_m(parse_model("wind"), forcing, [0.35, -6.0, 3.0], t)
     fit = fit_melt("wind", forcing, t, z, uncertainty="covariance")
     h0, beta = fit.param("h0_W_m2K")[0], fit.param("beta_J_m3K")[0]
     u_lo, u_hi = fit.wind_range_m_s
@@ -53,7 +53,7 @@ def test_wind_fit_keeps_h_of_u_non_negative_over_the_observed_winds(synth):
 def test_a_physical_truth_is_inside_the_bounds(synth):
     forcing, _ = synth
     t = _hourly(forcing)
-    z = z_ice_m(parse_model("wind"), forcing, [0.32, 3.2, 2.5], t)
+    z = ice_height_m(parse_model("wind"), forcing, [0.32, 3.2, 2.5], t)
     fit = fit_melt("wind", forcing, t, z, uncertainty="covariance")
     assert fit.physical and fit.at_bound == ()
     np.testing.assert_allclose(fit.values, [0.32, 3.2, 2.5], rtol=1e-5)
@@ -66,7 +66,7 @@ def test_auto_excludes_a_fit_at_a_bound_and_says_so(synth):
     # melt beyond what sunshine can give at alpha >= 0 with a time-T exchange: an extra
     # constant flux that only the constant-T form (via h_eff <T>) can absorb
     q_extra = 120.0
-    z = z_ice_m(parse_model("time-T"), forcing, [0.0, 2.0], t) - q_extra * t / 303e6
+    z = ice_height_m(parse_model("time-T"), forcing, [0.0, 2.0], t) - q_extra * t / 303e6
     rng = np.random.default_rng(0)
     z = z + rng.normal(0, 0.003, t.size)
     groups = (t // 86400).astype(int)
@@ -90,7 +90,7 @@ def test_measured_albedo_and_its_check(synth):
     value, se, days = measured_albedo(forcing, t[0], t[-1])
     assert value == pytest.approx(0.25, abs=1e-9)   # the synthetic station's surface
     assert days >= 11 and se < 1e-6
-    z = z_ice_m(parse_model("time-T"), forcing, [0.32, 14.8], t)
+    z = ice_height_m(parse_model("time-T"), forcing, [0.32, 14.8], t)
     z = z + np.random.default_rng(1).normal(0, 0.002, t.size)
     fit = fit_melt("time-T", forcing, t, z, uncertainty="covariance")
     msg = albedo_check(fit, value, se)
@@ -109,7 +109,7 @@ def test_fixed_measured_albedo_is_an_auto_candidate(synth):
     # a truth whose alpha_ice is the station's albedo: the measured-albedo form fits it
     # with one parameter less
     net = forcing.shortwave_W_m2 - forcing.upwelling_shortwave_W_m2
-    z = z_ice_m(parse_model("time-T+measured-albedo"), forcing, [14.8], t)
+    z = ice_height_m(parse_model("time-T+measured-albedo"), forcing, [14.8], t)
     z = z + np.random.default_rng(2).normal(0, 0.003, t.size)
     groups = (t // 86400).astype(int)
     sel = select_melt_model(forcing, t, z, groups, bootstrap=0)

@@ -86,13 +86,14 @@ def test_truth_is_self_consistent(tiny):
     assert truth["delta_m"] == pytest.approx(0.73 / 14.8)
     frames = pd.read_csv(tiny / "truth" / "frames.csv", comment="#")
     z = frames["z_ice_m"].to_numpy()
-    assert z[0] == 0.0 and np.all(np.diff(z) <= 1e-12) and z[-1] < -0.05
-    assert -z[-1] == pytest.approx(melt["total_lowering_m"], abs=1e-6)
+    # z_ice: the lowering, positive downward, 0 at the first frame
+    assert z[0] == 0.0 and np.all(np.diff(z) >= -1e-12) and z[-1] > 0.05
+    assert z[-1] == pytest.approx(melt["total_lowering_m"], abs=1e-6)
     # H per frame is the field cone model on the same truth, with f = 1.4
     for cone in ss.CONES:
         p = ss.cone_parameters(cone, alpha_ice=0.32, phi_tilde_value=truth["phi_tilde"],
                                h_eff_W_m2K=14.8)
-        H = cone_curve(p, z_ice_m=np.maximum(-z, 0.0)).H_m
+        H = cone_curve(p, z_ice_m=np.maximum(z, 0.0)).H_m
         np.testing.assert_allclose(frames[f"H_{cone.name}_m"], H, atol=2e-6)
         assert frames[f"H_{cone.name}_m"].iloc[0] == pytest.approx(cone.e_t0_m, abs=1e-6)
     # the renderer drew those arrays: its z_ice is relative to the reference frame

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dirtcone.timelapse.track import height_m, ice_level_m
+from dirtcone.timelapse.track import height_m, ice_lowering_m
 
 
 def test_height_is_from_the_top_to_the_mean_of_the_two_base_points():
@@ -20,14 +20,14 @@ def test_height_is_from_the_top_to_the_mean_of_the_two_base_points():
     np.testing.assert_allclose(h, [1.1, 1.15])
 
 
-def test_ice_level_is_minus_the_lowering_of_the_mean_base_point():
+def test_z_ice_is_the_lowering_of_the_mean_base_point_positive_downward():
     ref_base_y = 0.5 * (300.0 + 340.0)
     px_per_m = 200.0
-    assert ice_level_m(300.0, 340.0, ref_base_y, px_per_m) == pytest.approx(0.0)
+    assert ice_lowering_m(300.0, 340.0, ref_base_y, px_per_m) == pytest.approx(0.0)
     # The left base moves down 10 px, the right base 30 px: the mean lowers 20 px.
-    assert ice_level_m(310.0, 370.0, ref_base_y, px_per_m) == pytest.approx(-0.1)
+    assert ice_lowering_m(310.0, 370.0, ref_base_y, px_per_m) == pytest.approx(0.1)
     # Only one base point moving: half its motion counts.
-    assert ice_level_m(340.0, 340.0, ref_base_y, px_per_m) == pytest.approx(-0.1)
-    assert ice_level_m(300.0, 380.0, ref_base_y, px_per_m) == pytest.approx(-0.1)
-    # Base points moving up in the image (smaller y): the ice level rises.
-    assert ice_level_m(290.0, 330.0, ref_base_y, px_per_m) == pytest.approx(0.05)
+    assert ice_lowering_m(340.0, 340.0, ref_base_y, px_per_m) == pytest.approx(0.1)
+    assert ice_lowering_m(300.0, 380.0, ref_base_y, px_per_m) == pytest.approx(0.1)
+    # Base points moving up in the image (smaller y): the ice rose, z_ice is negative.
+    assert ice_lowering_m(290.0, 330.0, ref_base_y, px_per_m) == pytest.approx(-0.05)

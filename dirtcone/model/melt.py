@@ -35,6 +35,7 @@ import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy.optimize import least_squares
 
@@ -253,12 +254,14 @@ def cumulative_melt_m(q_W_m2: np.ndarray, dt_s: np.ndarray,
     return out
 
 
-def z_ice_m(model: MeltModel, forcing: MeltForcing, params: Sequence[float], t_obs_s,
-            *, z0_m: float = 0.0, T_mean_C: float | None = None,
-            T_ice_C: float = T_ICE_C, L_fus_J_m3: float = L_FUS_J_M3) -> np.ndarray:
+def ice_height_m(model: MeltModel, forcing: MeltForcing, params: Sequence[float], t_obs_s,
+                 *, z0_m: float = 0.0, T_mean_C: float | None = None,
+                 T_ice_C: float = T_ICE_C, L_fus_J_m3: float = L_FUS_J_M3) -> np.ndarray:
     """Ice-surface height at ``t_obs_s``: z0 - integral of max(Q, 0) / L_fus dt. [m]
 
-    ``z0_m`` is the height at the first forcing edge.
+    ``z0_m`` is the height at the first forcing edge. The files dirtcone reads and writes
+    carry z_ice, the lowering (positive downward): z_ice = -height + const; the fit works
+    on the height (``fit_melt``'s ``z_obs_m``), the readers negate.
     """
     q = net_flux_W_m2(model, forcing, params, T_mean_C=T_mean_C, T_ice_C=T_ice_C)
     cum = cumulative_melt_m(q, forcing.dt_s, L_fus_J_m3)
@@ -304,6 +307,8 @@ class MeltFit:
     at_bound: tuple[str, ...] = ()
     #: The observed wind range [m s-1] over which the wind model keeps h(u) >= 0.
     wind_range_m_s: tuple[float, float] | None = None
+    #: rho of the AR(1) likelihood (per median observation step), where it was used.
+    ar1_rho: float | None = None
 
     @property
     def physical(self) -> bool:
@@ -387,7 +392,7 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
              cv_groups: np.ndarray | None = None, bootstrap: int = 200,
              block_length: int | None = None, seed: int = 0,
              uncertainty: str = "auto") -> MeltFit:
-    """Least-squares fit of a melt model to observed ice heights z_ice(t).
+    """Least-squares fit of a melt model to observed ice-surface heights (-z_ice(t)).
 
     Fitted: the model's parameters and the nuisance z0 (the datum of the heights).
     <T_air> of the constant-T model is the mean over the observed period.
@@ -413,12 +418,13 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
     model : A :class:`MeltModel` or its name (``constant-T``, ``time-T``, ``wind``...).
     forcing : The site-corrected forcing covering the observations.
     t_obs_s : Observation times on the forcing's time axis. [s]
-    z_obs_m : Observed ice-surface heights (any datum). [m]
+    z_obs_m : Observed ice-surface heights (any datum, up positive: minus the lowering
+        z_ice that the files carry). [m]
     """
     if isinstance(model, str):
         model = parse_model(model)
-    if uncertainty not in ("auto", "covariance", "bootstrap"):
-        raise ModelDomainError(f"uncertainty must be auto, covariance or bootstrap, got "
+    if uncertainty not in ("auto", "covariance", "bootstrap", "ar1"):
+        raise ModelDomainError(f"uncertainty must be auto, covariance, bootstrap or ar1, got "
                                f"{uncertainty!r}")
     t = np.asarray(t_obs_s, float)
     z = np.asarray(z_obs_m, float)
@@ -525,6 +531,20 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
                                    block_length, seed, to_public)
         method = f"block bootstrap ({bootstrap} refits, blocks of {block_length} obs)"
     se = se_boot if se_boot is not None else se_cov
+    ar1_rho = None
+    if uncertainty == "ar1" and not singular:
+        ar1 = _ar1_fit(prob, p_hat, lo, hi, z, t)
+        if ar1 is not None:
+            p_hat, ar1_rho, white_share, cov_ar1 = ar1
+            cov_ar1 = to_public @ cov_ar1 @ to_public.T
+            se = np.sqrt(np.clip(np.diag(cov_ar1), 0, None))
+            corr = _correlation(cov_ar1, n_par)
+            z_fit, _ = prob.predict(p_hat)
+            resid = z - z_fit
+            rss = float(resid @ resid)
+            method = (f"AR(1) likelihood (continuous-time AR(1) plus white residuals, "
+                      f"rho = {ar1_rho:.3f} per {float(np.median(np.diff(t))):g} s, white "
+                      f"share {white_share:g}, profiled)")
     p_pub = to_public @ p_hat
 
     ll_term = n * math.log(rss / n) if rss > 0 else -np.inf
@@ -548,7 +568,7 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
         residual_lag1_autocorrelation=rho1, block_length=block_length, T_mean_C=T_mean,
         fitted_m=z_fit, residuals_m=resid, cv_rmse_m=cv_rmse, cv_rmse_se_m=cv_se,
         cv_days=cv_days, warnings=tuple(ident + notes), at_bound=tuple(at_bound),
-        wind_range_m_s=wind_range)
+        wind_range_m_s=wind_range, ar1_rho=ar1_rho)
 
 
 def _solve(prob: _Problem, p0, lo, hi, z, rows):
@@ -593,6 +613,154 @@ def _refit(prob: _Problem, p_start, lo, hi, z, rows):
             return p_new
         p, melting = p_new, prob.last_melting
     return _solve(prob, p_start, lo, hi, z, rows)
+
+
+def _ar1_whiten(x, phi, scale):
+    """e_0, (e_i - phi_i e_{i-1}) / sqrt(1 - phi_i^2): AR(1) residuals made independent."""
+    out = np.empty_like(x)
+    out[0] = x[0]
+    if x.ndim == 1:
+        out[1:] = (x[1:] - phi * x[:-1]) / scale
+    else:
+        out[1:] = (x[1:] - phi[:, None] * x[:-1]) / scale[:, None]
+    return out
+
+
+@numba.njit(cache=True)
+def _kalman_gains(phi, ar_var, white_var):
+    """Gains and innovation standard deviations of x_i = phi_i x_(i-1) + q_i (stationary
+    variance ``ar_var``), y_i = x_i + v_i (variance ``white_var``)."""
+    n = phi.size + 1
+    gain = np.empty(n)
+    sd = np.empty(n)
+    P = ar_var
+    for i in range(n):
+        if i:
+            P = phi[i - 1] ** 2 * P + ar_var * (1.0 - phi[i - 1] ** 2)
+        S = P + white_var
+        gain[i] = P / S
+        sd[i] = math.sqrt(S)
+        P = (1.0 - gain[i]) * P
+    return gain, sd
+
+
+@numba.njit(cache=True)
+def _kalman_whiten(x, phi, gain, sd):
+    """Standardised Kalman innovations of each column of ``x`` (n x k)."""
+    n, k = x.shape
+    out = np.empty_like(x)
+    m = np.zeros(k)
+    for i in range(n):
+        for j in range(k):
+            if i:
+                m[j] = phi[i - 1] * m[j]
+            nu = x[i, j] - m[j]
+            out[i, j] = nu / sd[i]
+            m[j] = m[j] + gain[i] * nu
+    return out
+
+
+def _ar1_fit(prob: _Problem, p_start, lo, hi, z, t, rho_max: float = 0.98):
+    """Generalised least squares with AR(1) plus white residuals, the noise profiled.
+
+    The residuals are a continuous-time AR(1) (Ornstein-Uhlenbeck) process plus white
+    noise, sampled at the observation times: corr(e_i, e_j) = (1 - w) rho^(|t_i - t_j| /
+    dt_0) for i != j, dt_0 the median step (a night without frames decorrelates them) and
+    w the white share of the variance (a tracker's drift plus its pixel noise). For given
+    (rho, w) the residuals are whitened by the Kalman filter of that state-space model
+    (its standardised innovations; for w = 0 the bidiagonal e_0, (e_i - phi_i e_{i-1}) /
+    sqrt(1 - phi_i^2)), O(n), and the parameters fitted by least squares; the concentrated
+    log-likelihood l = -n/2 ln(RSS_w / n) - sum ln sd_i (sd_i: the innovations' standard
+    deviations in units of the residual's) is maximised over a grid of (rho, w), then over rho by
+    a bounded scalar search. The covariance is s_w^2 (J_w^T J_w)^-1 at the optimum,
+    s_w^2 = RSS_w / (n - p). Returns (parameters, rho, white share, covariance) or None
+    when the whitened problem is singular.
+    """
+    from scipy.optimize import minimize_scalar
+
+    dt = np.diff(t)
+    d0 = float(np.median(dt))
+    n, n_par = z.size, np.asarray(p_start).size
+    cache = {}
+
+    def whitener(rho, w):
+        phi = rho ** (dt / d0)
+        if w == 0.0:
+            scale = np.sqrt(1.0 - phi ** 2)
+            return (lambda x: _ar1_whiten(x, phi, scale)), float(np.log(scale).sum())
+        # AR(1) + white: a scalar state-space model; its Kalman innovations, each divided
+        # by its standard deviation, are the whitened residuals (gains do not depend on
+        # the data, so one pass of gains serves the heights and every Jacobian column)
+        gain, sd = _kalman_gains(phi, 1.0 - w, w)
+
+        def wh(x):
+            x = np.asarray(x, float)
+            if x.ndim == 1:
+                return _kalman_whiten(x[:, None], phi, gain, sd)[:, 0]
+            return _kalman_whiten(np.ascontiguousarray(x), phi, gain, sd)
+
+        return wh, float(np.log(sd).sum())
+
+    def gls(rho, w):
+        key = (round(float(rho), 10), w)
+        if key in cache:
+            return cache[key]
+        wh, log_det = whitener(rho, w)
+        zw = wh(z)
+        p = np.asarray(p_start, float)
+        ok = False
+        for _ in range(8):                 # Gauss-Newton: the heights are piecewise affine
+            zp, jac = prob.predict(p)
+            step, _, rank, _ = np.linalg.lstsq(wh(jac), zw - wh(zp), rcond=None)
+            if rank < n_par:
+                break
+            p_new = p + step
+            if np.any(p_new <= lo) or np.any(p_new >= hi):
+                break
+            p = p_new
+            if np.all(np.abs(step) <= 1e-10 * (1.0 + np.abs(p))):
+                ok = True
+                break
+        else:
+            ok = True
+        if not ok:
+            def fun(q):
+                return wh(prob.predict(q)[0]) - zw
+
+            def jacf(q):
+                return wh(np.array(prob.predict(q)[1]))
+
+            margin = np.where(np.isfinite(hi - lo), 1e-9 * (hi - lo), 0.0)
+            p = least_squares(fun, np.clip(p, lo + margin, hi - margin), jac=jacf,
+                              bounds=(lo, hi), method="trf", x_scale="jac", xtol=1e-12,
+                              ftol=1e-12, gtol=1e-12, max_nfev=200).x
+        zp, jac = prob.predict(p)
+        rw = zw - wh(zp)
+        rss = float(rw @ rw)
+        ll = -0.5 * n * math.log(rss / n) - log_det if rss > 0 else np.inf
+        cache[key] = (ll, p, rss, wh(jac))
+        return cache[key]
+
+    rhos = np.concatenate((np.linspace(0.0, 0.9, 10), [0.95, rho_max]))
+    shares = (0.0, 0.1, 0.25, 0.5)
+    best_ll, rho, w = -np.inf, 0.0, 0.0
+    for share in shares:
+        for r in rhos:
+            ll = gls(r, share)[0]
+            if ll > best_ll:
+                best_ll, rho, w = ll, float(r), share
+    k = int(np.flatnonzero(rhos == rho)[0])
+    a, b = rhos[max(k - 1, 0)], rhos[min(k + 1, rhos.size - 1)]
+    if b > a:
+        found = minimize_scalar(lambda r: -gls(r, w)[0], bounds=(a, b), method="bounded",
+                                options={"xatol": 1e-3})
+        if -found.fun > best_ll:
+            rho = float(found.x)
+    _, p, rss, jw = gls(rho, w)
+    cov, singular = _covariance(jw, rss / max(n - n_par, 1))
+    if singular:
+        return None
+    return p, rho, w, cov
 
 
 def _covariance(jac, s2):
@@ -757,6 +925,25 @@ def select_melt_model(forcing: MeltForcing, t_obs_s, z_obs_m, cv_groups, *,
     inseparable = [f.model.name for f in scored if f not in separable]
     physical = [f for f in separable if f.physical]
     unphysical = [f for f in separable if not f.physical]
+    # a fixed measured albedo that the free fit of the same model contradicts (a physical
+    # fit, > 3 sigma away) is the albedo of another surface than the cones' ice: out
+    contradicted = []
+    t_arr = np.asarray(t_obs_s, float)
+    free = {f.model.name: f for f in fits if not f.model.measured_albedo}
+    for f in list(physical):
+        if not f.model.measured_albedo:
+            continue
+        twin = free.get(f.model.name.replace("+measured-albedo", ""))
+        if twin is None or not twin.physical:
+            continue
+        albedo, albedo_se, _ = measured_albedo(forcing, t_arr[0], t_arr[-1])
+        if albedo_check(twin, albedo, albedo_se) is not None:
+            physical.remove(f)
+            a, a_se = twin.param("alpha_ice")
+            contradicted.append(f"{f.model.name} (the measured albedo {albedo:.3f} is "
+                                f"{abs(a - albedo) / a_se:.1f} sigma from {twin.model.name}'s "
+                                f"alpha_ice {a:.3f}: the station's sensor sees another "
+                                f"surface)")
     ok = physical or separable or scored
     best = min(ok, key=lambda f: f.cv_rmse_m)
     threshold = best.cv_rmse_m + (best.cv_rmse_se_m or 0.0)
@@ -779,6 +966,8 @@ def select_melt_model(forcing: MeltForcing, t_obs_s, z_obs_m, cv_groups, *,
     if not separable:
         reason += "; no candidate's parameters can be separated by these data: treat the " \
                   "choice with caution"
+    if contradicted and physical:
+        reason += "; excluded " + ", ".join(contradicted)
     if unphysical and physical:
         reason += "; excluded " + ", ".join(
             f"{f.model.name} ({', '.join(f.at_bound)} at a physical bound)" for f in unphysical)

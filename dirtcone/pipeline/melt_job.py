@@ -44,7 +44,8 @@ SW_OUT = "surface_upwelling_shortwave_flux_in_air"
 
 @dataclass(frozen=True)
 class Ablation:
-    """An observed ice-surface series: UTC times, heights and their lines in the file."""
+    """An observed ablation series: UTC times, z_ice (the bare-ice lowering since the
+    reference, positive downward, as in the paper) and their lines in the file."""
 
     path: Path
     times: np.ndarray  # datetime64[ns], UTC
@@ -60,8 +61,8 @@ def read_ablation(path: str | os.PathLike, *, timezone: str = "UTC") -> Ablation
     ``#`` comment lines may precede the header. Times are ISO 8601; one with a UTC offset
     (``Z``, ``+01:00``) is taken as written, one without is local time in ``timezone``
     (IANA name; ``[site] timezone`` in the site file, default UTC). Heights are in metres,
-    any datum, increasing upward, so falling as the ice melts: a series that rises
-    significantly is refused as a flipped sign.
+    z_ice_m is the bare-ice lowering (metres, positive downward, any origin), so it rises
+    as the ice melts: a series that falls significantly is refused as a flipped sign.
     """
     path = Path(path)
     if not path.is_file():
@@ -121,7 +122,7 @@ def read_ablation(path: str | os.PathLike, *, timezone: str = "UTC") -> Ablation
     bad = np.flatnonzero(~np.isfinite(z))
     if bad.size:
         i = int(bad[0])
-        raise InputDataError(f"not a finite number: {frame['z_ice_m'].iloc[i]!r} (heights in "
+        raise InputDataError(f"not a finite number: {frame['z_ice_m'].iloc[i]!r} (z_ice in "
                              f"metres; drop rows without a measurement)", path=path,
                              line=int(lines[i]), column="z_ice_m")
     t = times.dt.tz_localize(None).to_numpy().astype("datetime64[ns]")
@@ -135,15 +136,15 @@ def read_ablation(path: str | os.PathLike, *, timezone: str = "UTC") -> Ablation
     if t.size < 5:
         raise InputDataError(f"only {t.size} observations: a melt fit needs at least 5",
                              path=path, line=first)
-    _check_heights_fall(path, t, z, header_line)
+    _check_lowering_rises(path, t, z, header_line)
     return Ablation(path=path, times=t, z_ice_m=z, lines=lines,
                     naive_timezone=timezone if naive.any() else None)
 
 
-def _check_heights_fall(path: Path, t: np.ndarray, z: np.ndarray, header_line: int) -> None:
-    """Refuse a series whose heights rise significantly: the sign convention is flipped.
+def _check_lowering_rises(path: Path, t: np.ndarray, z: np.ndarray, header_line: int) -> None:
+    """Refuse a z_ice series that falls significantly: the sign convention is flipped.
 
-    The trend is a least-squares line; it counts as rising when its slope is positive by
+    The trend is a least-squares line; it counts as falling when its slope is negative by
     more than two standard errors (a flat, noisy series is left to the fit).
     """
     x = (t - t[0]).astype("timedelta64[ns]").astype(np.int64) / 86400e9  # [d]
@@ -154,12 +155,13 @@ def _check_heights_fall(path: Path, t: np.ndarray, z: np.ndarray, header_line: i
     slope = float(xc @ (z - z.mean())) / sxx  # [m d-1]
     resid = z - z.mean() - slope * xc
     se = math.sqrt(float(resid @ resid) / max(z.size - 2, 1) / sxx)
-    if slope > 0 and slope > 2.0 * se:
+    if slope < 0 and -slope > 2.0 * se:
         raise InputDataError(
-            f"the heights rise by {slope * 1e3:.1f} +- {se * 1e3:.1f} mm per day over the "
-            f"series: z_ice_m is the height of the ice surface (metres, up positive), which "
-            f"falls as the ice melts; did you give the ablation depth (positive downward)? "
-            f"Then negate the column", path=path, line=header_line, column="z_ice_m")
+            f"z_ice falls by {-slope * 1e3:.1f} +- {se * 1e3:.1f} mm per day over the "
+            f"series: z_ice_m is the bare-ice lowering since the reference (metres, positive "
+            f"downward, as in the paper), which rises as the ice melts; did you give the "
+            f"height of the ice surface (up positive, e.g. an old tracks.csv)? Then negate "
+            f"the column", path=path, line=header_line, column="z_ice_m")
 
 
 def forcing_from_weather(ds: xr.Dataset, ablation: Ablation, *,
@@ -340,6 +342,7 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
     forcing, origin, notes = forcing_from_weather(ds, ablation,
                                                   max_fill_gap_minutes=max_fill_gap_minutes)
     t = obs_seconds(ablation, origin)
+    heights = -ablation.z_ice_m      # the melt model works on the ice surface's height
     # leave-one-day-out groups: the UTC day of each observation
     groups = ablation.times.astype("datetime64[D]").astype(np.int64)
     caught: list[str] = []
@@ -354,14 +357,14 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
                                      f"series or name a model (--model constant-T)",
                                      path=ablation.path, column="time")
             try:
-                sel = select_melt_model(forcing, t, ablation.z_ice_m, groups,
+                sel = select_melt_model(forcing, t, heights, groups,
                                         bootstrap=bootstrap, seed=seed)
             except ModelDomainError as exc:
                 raise InputDataError(f"--model auto: {exc}", path=ablation.path) from None
             chosen, candidates, reason = sel.chosen, sel.candidates, sel.reason
         else:
             spec = parse_model(model)
-            chosen = fit_melt(spec, forcing, t, ablation.z_ice_m, cv_groups=groups,
+            chosen = fit_melt(spec, forcing, t, heights, cv_groups=groups,
                               bootstrap=bootstrap, seed=seed)
             candidates, reason = (chosen,), f"{spec.name} was asked for (--model)"
     caught = [str(w.message) for w in rec if issubclass(w.category, DirtconeWarning)]
@@ -412,8 +415,9 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
         "period_utc": [str(ablation.times[0])[:19], str(ablation.times[-1])[:19]],
         "ablation_naive_timezone": ablation.naive_timezone,
         "residual_lag1_autocorrelation": chosen.residual_lag1_autocorrelation,
-        "nuisance": {"z0_m": {"value": chosen.z0_m, "stderr": chosen.z0_stderr_m,
-                              "meaning": "ice height at the start of the forcing window"}},
+        "nuisance": {"z0_m": {"value": -chosen.z0_m, "stderr": chosen.z0_stderr_m,
+                              "meaning": "z_ice (lowering, +down, on the file's origin) at "
+                                         "the start of the forcing window"}},
         "melt_rule": "ice melts only while the net flux Q is positive: dz/dt = -max(Q,0)/L_fus",
         "L_fus_J_m3": 303e6,
         "warnings": all_warnings,
@@ -435,7 +439,7 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
                       "observed period (the surface under the station's upward-facing "
                       "pyranometer, not fitted)"}
     plot_data = {"times": ablation.times, "z_obs": ablation.z_ice_m,
-                 "fits": {f.model.name: f.fitted_m for f in candidates},
+                 "fits": {f.model.name: -f.fitted_m for f in candidates},
                  "chosen": chosen.model.name}
     return result, plot_data
 
@@ -471,3 +475,32 @@ def run_fit_melt(site_path: str | os.PathLike, ablation_path: str | os.PathLike,
                       f"{result['model']}")
     write_json(out, result)
     return result
+
+
+def fit_field_case(case, folder: str | os.PathLike, *, model: str = "constant-T",
+                   uncertainty: str = "auto", bootstrap: int = 200, seed: int = 0,
+                   lapse_rate_K_per_km: float = 6.5) -> MeltFit:
+    """Fit a synthetic field case (:func:`dirtcone.weather.synthetic.field_case`) through
+    the real chain: its log written as TOA5 in ``folder``, read, checked, corrected to the
+    site, bridged over gaps, and fitted to its tracked lowering."""
+    from dirtcone.weather.correction import site_correct
+    from dirtcone.weather.qc import quality_control
+    from dirtcone.weather.readers import read_toa5
+    from dirtcone.weather.site import SiteConfig, WeatherConfig
+    from dirtcone.weather.synthetic import write_toa5
+
+    path = write_toa5(case.station.frame, Path(folder) / f"case_{case.station.seed}.dat")
+    weather = WeatherConfig(file=path, station_altitude_m=case.station_altitude_m,
+                            lapse_rate_K_per_km=lapse_rate_K_per_km)
+    ds = site_correct(quality_control(read_toa5(path)), SiteConfig(case.site_altitude_m),
+                      weather)
+    times = pd.DatetimeIndex(case.frames["time"]).as_unit("ns").to_numpy()
+    ablation = Ablation(path=Path("frames"), times=times,
+                        z_ice_m=case.frames["z_ice_m"].to_numpy(),
+                        lines=np.arange(times.size) + 2)
+    forcing, origin, _ = forcing_from_weather(ds, ablation)
+    t = obs_seconds(ablation, origin)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DirtconeWarning)
+        return fit_melt(model, forcing, t, -ablation.z_ice_m, uncertainty=uncertainty,
+                        bootstrap=bootstrap, seed=seed)

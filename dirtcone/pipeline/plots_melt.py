@@ -32,7 +32,7 @@ def plot_melt_fit(data: dict, path: str | os.PathLike, *, title: str = "") -> Pa
         lw = 2.0 if name == data["chosen"] else 1.0
         ax.plot(times, fitted, lw=lw, label=name + (" (chosen)" if name == data["chosen"]
                                                      else ""))
-    ax.set_ylabel("z_ice [m]")
+    ax.set_ylabel("z_ice: lowering [m]")
     ax.legend(loc="upper right", fontsize=8)
     ax.set_title(title)
     resid = np.asarray(data["z_obs"]) - np.asarray(data["fits"][data["chosen"]])

@@ -112,14 +112,29 @@ def stage_weather(site_path: str, out: str, config: dict) -> dict:
 
 
 def ablation_from_tracks(tracks_csv: Path):
-    """The ice-surface series the melt fit uses: z_ice averaged over the cones per frame
-    (as the paper averaged its three cones' base points); ``lines`` are each frame's first
-    line in tracks.csv."""
+    """The ablation series the melt fit uses: z_ice (the lowering since the reference
+    frame, positive downward) averaged over the cones per frame (as the paper averaged its
+    three cones' base points); ``lines`` are each frame's first line in tracks.csv.
+
+    A tracks.csv of the old form (z_ice_m the ice-surface level, up positive), told apart
+    by the missing ``# z_ice_m:`` header line that new files carry, is negated with a
+    warning."""
+    import warnings as _warnings
+
     import pandas as pd
 
+    from dirtcone.errors import DirtconeWarning
     from dirtcone.pipeline.melt_job import Ablation
 
     t = _read_csv(tracks_csv)
+    if "z_ice_m" in t.columns and not _has_header_line(tracks_csv, "# z_ice_m:"):
+        message = (f"{tracks_csv}: an old tracks.csv (no '# z_ice_m:' header line), whose "
+                   f"z_ice_m is the ice-surface level (up positive): read as z_ice = "
+                   f"-z_ice_m (the lowering, positive downward); re-run `dirtcone track` to "
+                   f"write the current form")
+        _warnings.warn(message, DirtconeWarning, stacklevel=2)
+        log.warning("%s", message)
+        t["z_ice_m"] = -t["z_ice_m"]
     t["line"] = _data_lines(tracks_csv, len(t))
     t = t[np.isfinite(t["z_ice_m"])]
     if t.empty:
@@ -132,6 +147,17 @@ def ablation_from_tracks(tracks_csv: Path):
     return Ablation(path=tracks_csv, times=times.to_numpy(dtype="datetime64[ns]"),
                     z_ice_m=mean.to_numpy(dtype=float),
                     lines=line.to_numpy(dtype=int))
+
+
+def _has_header_line(path: Path, prefix: str) -> bool:
+    """Whether one of the ``#`` lines at the top of a CSV starts with ``prefix``."""
+    with open(path, encoding="utf-8") as fh:
+        for text in fh:
+            if not text.startswith("#"):
+                return False
+            if text.startswith(prefix):
+                return True
+    return False
 
 
 def _data_lines(path: Path, n: int) -> np.ndarray:
@@ -314,7 +340,7 @@ def stage_cone(site_path: str, out: str, config: dict, cone: str, work: str) -> 
     tracks = _read_csv(out / "tracks.csv")
     ab = ablation_from_tracks(out / "tracks.csv")
     z0 = float(ab.z_ice_m[0])
-    lowering = {t: z0 - z for t, z in zip(_iso_utc(ab.times), ab.z_ice_m, strict=True)}
+    lowering = {t: z - z0 for t, z in zip(_iso_utc(ab.times), ab.z_ice_m, strict=True)}
     notes = []
     try:
         p = cone_parameters(site, cone, **known)

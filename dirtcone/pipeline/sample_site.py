@@ -10,7 +10,8 @@ seed by the existing pieces:
    model, the paper's constant-T model (Eq. S-Qice) with the field values
    alpha_ice = 0.32, h_eff = 14.8 W m-2 K-1:
 
-       z_ice(t) = -int max((1 - alpha_ice) Phi + h_eff (<T_air> - T_ice), 0) / L_fus dt,
+       z_ice(t) = int max((1 - alpha_ice) Phi + h_eff (<T_air> - T_ice), 0) / L_fus dt
+       (the lowering, positive downward),
 
    with <T_air> the mean over the frames' period (the convention of ``fit-melt``).
 2. **Cones.** The field cone model (:func:`dirtcone.model.cone.cone_curve`, Eqs. 5-8)
@@ -43,7 +44,7 @@ from dirtcone.io import atomic_write, write_json
 from dirtcone.model.cone import ConeParameters, cone_curve
 from dirtcone.model.constants import T_ICE_C
 from dirtcone.model.insulation import phi_tilde, thermal_length_m
-from dirtcone.model.melt import parse_model, z_ice_m
+from dirtcone.model.melt import ice_height_m, parse_model
 from dirtcone.provenance import csv_header_lines, provenance
 from dirtcone.timelapse.synthetic import SceneSpec, default_bad_frames, frame_times, render_scene
 from dirtcone.weather.synthetic import (
@@ -217,7 +218,7 @@ def make_sample_site(out_dir: str | os.PathLike, *, seed: int = 1, days: int = 1
     T_mean = forcing.mean(forcing.air_temperature_C, t_s[0], t_s[-1])
     phi_mean = forcing.mean(forcing.shortwave_W_m2, t_s[0], t_s[-1])
     model = parse_model(MELT_TRUTH.model)
-    z = z_ice_m(model, forcing, MELT_TRUTH.params(), t_s, T_mean_C=T_mean)
+    z = ice_height_m(model, forcing, MELT_TRUTH.params(), t_s, T_mean_C=T_mean)
     z_rel = z - z[0]  # 0 at the first frame, when the piles were laid
     lowering = np.maximum(-z_rel, 0.0)
     phit = float(phi_tilde(phi_mean, MELT_TRUTH.h_eff_W_m2K, T_mean, T_ICE_C))
@@ -244,12 +245,12 @@ def make_sample_site(out_dir: str | os.PathLike, *, seed: int = 1, days: int = 1
         for i, t in enumerate(local):
             name = t.strftime("IMG_%Y%m%d_%H%M%S") + ".jpg"
             fh.write(f"{utc[i].strftime('%Y-%m-%dT%H:%M:%SZ')},{t.isoformat()},{name},"
-                     f"{flags[i]},{z_rel[i]:.6f},"
+                     f"{flags[i]},{lowering[i]:.6f},"
                      + ",".join(f"{h:.6f}" for h in heights[i]) + "\n")
-    write_ablation_csv(pd.DataFrame({"time": utc, "z_ice_m": z_rel}),
+    write_ablation_csv(pd.DataFrame({"time": utc, "z_ice_m": lowering}),
                        out / "truth" / "ablation.csv", comments=(
-                           "truth ice-surface height (m, 0 at the first frame), noise-free, "
-                           "at each frame time (UTC)",
+                           "truth z_ice: bare-ice lowering (m, positive downward, 0 at the "
+                           "first frame), noise-free, at each frame time (UTC)",
                            f"sample site generator v{GENERATOR_VERSION}, seed {seed}"))
     truth = {
         "generator": "dirtcone.pipeline.sample_site", "generator_version": GENERATOR_VERSION,
@@ -270,8 +271,9 @@ def make_sample_site(out_dir: str | os.PathLike, *, seed: int = 1, days: int = 1
         "cones": [{"name": c.name, "R0_m": c.R0_m, "e_t0_m": c.e_t0_m, "V0_m3": c.V0_m3,
                    "H_first_m": float(heights[0, j]), "H_last_m": float(heights[-1, j]),
                    "H_max_m": float(heights[:, j].max())} for j, c in enumerate(CONES)],
-        "z_ice_origin": "0 at the first frame (frames.csv, ablation.csv); scene_truth.csv "
-                        "gives z_ice relative to the reference frame, as `track` does",
+        "z_ice_origin": "z_ice = bare-ice lowering, positive downward; 0 at the first frame "
+                        "(frames.csv, ablation.csv); scene_truth.csv gives it relative to "
+                        "the reference frame, as `track` does",
         "provenance": record,
     }
     write_json(out / "truth" / "truth.json", truth)

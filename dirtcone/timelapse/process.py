@@ -53,7 +53,7 @@ from dirtcone.timelapse.track import (
     PointTracker,
     TrackingOptions,
     height_m,
-    ice_level_m,
+    ice_lowering_m,
     window_sizes_px,
 )
 
@@ -61,6 +61,9 @@ log = logging.getLogger(__name__)
 
 STABILIZATION_COLUMNS = ("time", "frame", "model", *MATRIX_COLUMNS, "residual_px", "inliers",
                          "flag")
+#: What tracks.csv's z_ice_m means; its ``# z_ice_m:`` header line tells the file apart from
+#: the old form (ice-surface level, up positive), which readers negate with a warning.
+Z_ICE_MEANING = "bare-ice lowering since the reference frame, positive downward [m]"
 TRACK_COLUMNS = ("time", "frame", "cone", "top_x_px", "top_y_px", "left_x_px", "left_y_px",
                  "right_x_px", "right_y_px", "H_m", "z_ice_m", "quality", "flag")
 SCALE_CHECK_COLUMNS = ("time", "frame", "p0_x_px", "p0_y_px", "p1_x_px", "p1_y_px",
@@ -247,7 +250,7 @@ def _csv_out(path: Path, record, columns):
 def _record(site: TimelapseSite, options: ProcessOptions, command: str | None,
             frames: FrameList, ref: Frame | None = None) -> dict:
     extra = {"frames": len(frames.frames), "frames_dir": str(site.frames_dir),
-             "discovery": frames.report()}
+             "discovery": frames.report(), "z_ice_m": Z_ICE_MEANING}
     if ref is not None:
         extra["reference_frame"] = ref.name
     return provenance(config={"site": site, "options": options},
@@ -405,7 +408,7 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                                       f"{r.peak_ratio:.4f}", f"{r.fb_error_px:.4f}", flags[p]])
                 top, left, right = xy["top"], xy["left_base"], xy["right_base"]
                 h = float(height_m(top[1], left[1], right[1], px_per_m))
-                z = float(ice_level_m(left[1], right[1], ref_base_y[cone.name], px_per_m))
+                z = float(ice_lowering_m(left[1], right[1], ref_base_y[cone.name], px_per_m))
                 flag, z_ok = cone_row_flag(flags, near_flag, manual_used=bool(manual_used))
                 if not z_ok:
                     z = math.nan

@@ -89,7 +89,7 @@ def plot_tracks(csv_path: str | os.PathLike, png_path: str | os.PathLike) -> Non
         a1.plot(g["time"], 100 * g["H_m"], "o-", ms=3, label=str(cone))
         a2.plot(g["time"], 100 * g["z_ice_m"], "o-", ms=3, label=str(cone))
     a1.set_ylabel("H [cm]")
-    a2.set_ylabel("z_ice - z_ice(ref) [cm]")
+    a2.set_ylabel("z_ice: lowering since ref. [cm]")
     a1.legend(fontsize=8)
     fig.autofmt_xdate()
     fig.tight_layout()

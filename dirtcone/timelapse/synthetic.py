@@ -440,7 +440,7 @@ def render_scene(out_dir: str | os.PathLike, spec: SceneSpec, *, z_ice_m, height
             top, left, right = ((x, y - near_shift) for x, y in (top, left, right))
             rows.append([t.isoformat(), name, layout.name, expected[i] or "ok",
                          *np.round(motions[i].ravel(), 10),
-                         *top, *left, *right, h_m, z_ice_m[i] - base_level])
+                         *top, *left, *right, h_m, base_level - z_ice_m[i]])
     ref_name = times[ref_index].strftime(FRAME_PATTERN) + ".jpg"
     _write_site(out / "site.toml", spec, renderer, heights[ref_index],
                 -(z_ice_m[ref_index] - z_ice_m[0]), ref_name, site_extra)

@@ -443,8 +443,9 @@ def height_m(top_y_px, left_y_px, right_y_px, px_per_m: float):
             - np.asarray(top_y_px)) / px_per_m
 
 
-def ice_level_m(left_y_px, right_y_px, reference_base_y_px: float, px_per_m: float):
-    """z_ice relative to the reference frame [m]: minus the lowering of the mean of the
-    two base points (their downward motion in the image), divided by the scale."""
+def ice_lowering_m(left_y_px, right_y_px, reference_base_y_px: float, px_per_m: float):
+    """z_ice [m]: the bare-ice lowering since the reference frame, positive downward (as in
+    the paper): the downward motion in the image of the mean of the two base points,
+    divided by the scale."""
     base_y = 0.5 * (np.asarray(left_y_px) + np.asarray(right_y_px))
-    return -(base_y - reference_base_y_px) / px_per_m
+    return (base_y - reference_base_y_px) / px_per_m

@@ -5,7 +5,7 @@
 daily cycle and weather, a wind with a valley-wind cycle, sensor noise, small negative
 night-time shortwave and short gaps. It also keeps the noise-free *truth* series.
 :func:`write_toa5` writes the log in Campbell's TOA5 form, so the real reader is used.
-:func:`synthetic_ablation` gives the ice heights z_ice(t) that a melt model with known
+:func:`synthetic_ablation` gives the lowering z_ice(t) (positive downward) that a melt model with known
 parameters implies for the truth forcing corrected to the site, plus observation noise.
 :func:`make_demo` writes a complete demo site (the one in sample_data/aws_demo/)::
 
@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,7 +25,7 @@ import numpy as np
 import pandas as pd
 
 from dirtcone.io import atomic_write, write_json
-from dirtcone.model.melt import MeltForcing, parse_model, z_ice_m
+from dirtcone.model.melt import MeltForcing, ice_height_m, parse_model
 from dirtcone.weather.correction import lapse_rate_correction_K
 
 #: Columns written to the synthetic TOA5 file: (name, unit, processing).
@@ -206,7 +207,8 @@ def synthetic_ablation(forcing: MeltForcing, origin: pd.Timestamp, truth: Truth,
                        obs_step_s: float = 3600.0, noise_m: float = 0.005, seed: int = 0,
                        daylight_hours_utc: tuple[int, int] | None = (4, 20),
                        ) -> pd.DataFrame:
-    """z_ice(t) implied by ``truth`` for ``forcing``, sampled and with Gaussian noise.
+    """z_ice(t), the lowering implied by ``truth`` for ``forcing`` (positive downward), sampled
+    and with Gaussian noise.
 
     Returns a frame with ``time`` (UTC) and ``z_ice_m`` (0 at the forcing's start) and the
     noise-free ``z_true_m``. ``daylight_hours_utc`` keeps observations in that window of
@@ -219,7 +221,7 @@ def synthetic_ablation(forcing: MeltForcing, origin: pd.Timestamp, truth: Truth,
     if daylight_hours_utc is not None:
         keep = (times.hour >= daylight_hours_utc[0]) & (times.hour <= daylight_hours_utc[1])
         t, times = t[keep], times[keep]
-    z_true = z_ice_m(model, forcing, truth.params(), t, T_mean_C=forcing.mean(
+    z_true = -ice_height_m(model, forcing, truth.params(), t, T_mean_C=forcing.mean(
         forcing.air_temperature_C, t[0], t[-1]))
     z_obs = z_true + rng.normal(0.0, noise_m, t.size)
     return pd.DataFrame({"time": times, "z_ice_m": z_obs, "z_true_m": z_true})
@@ -227,7 +229,8 @@ def synthetic_ablation(forcing: MeltForcing, origin: pd.Timestamp, truth: Truth,
 
 def write_ablation_csv(obs: pd.DataFrame, path: str | os.PathLike,
                        comments: tuple[str, ...] = ()) -> Path:
-    """Write ``time,z_ice_m`` (ISO 8601 UTC, metres) with ``#`` comment lines."""
+    """Write ``time,z_ice_m`` (ISO 8601 UTC; z_ice: lowering in metres, positive downward)
+    with ``#`` comment lines."""
     with atomic_write(path, "w", encoding="utf-8", newline="") as fh:
         for c in comments:
             fh.write(f"# {c}\n")
@@ -279,7 +282,8 @@ def make_demo(folder: str | os.PathLike, *, seed: int = 2019, days: float = 12.0
                                     lapse_rate_K_per_km=lapse_rate)
     obs = synthetic_ablation(forcing, origin, truth, seed=seed + 1)
     write_ablation_csv(obs, folder / "ablation.csv", comments=(
-        "synthetic ice-surface heights (m, arbitrary datum) at UTC times",
+        "synthetic z_ice: bare-ice lowering (m, positive downward, 0 at the log's start) "
+        "at UTC times",
         f"made by python -m dirtcone.weather.synthetic {folder} --seed {seed}"))
     with atomic_write(folder / "site.toml", "w", encoding="utf-8") as fh:
         fh.write(SITE_TEMPLATE.format(folder=folder, seed=seed, site_altitude_m=site_altitude_m,
@@ -310,3 +314,107 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":  # pragma: no cover
     raise SystemExit(main())
+
+
+# ---------------------------------------------------------------- a realistic field case
+
+
+@dataclass(frozen=True)
+class Ingredients:
+    """What a realistic synthetic field case adds to the ideal one (each can be switched
+    off to find which one biases a fit).
+
+    Attributes
+    ----------
+    station_above_m : Height of the station above the site (lapse-rate corrected). [m]
+    logger_gap_minutes : A run of records missing from the log around midday of the
+        middle day (bridged by the melt fit's linear interpolation). [min]
+    sensor_noise : Sensor noise, small negative night shortwave, short NaN runs.
+    frame_offset_s : The camera's frames are taken this long after the logger's grid
+        times (a camera clock is never on the logger's). [s]
+    white_noise_m : Independent error of each tracked z_ice. [m]
+    ar1_sigma_m, ar1_tau_h : A drifting tracker error: AR(1) in continuous time, standard
+        deviation and e-folding time. [m], [h]
+    """
+
+    station_above_m: float = 600.0
+    logger_gap_minutes: float = 90.0
+    sensor_noise: bool = True
+    frame_offset_s: float = 0.0
+    white_noise_m: float = 0.002
+    ar1_sigma_m: float = 0.004
+    ar1_tau_h: float = 3.0
+
+
+@dataclass(frozen=True)
+class FieldCase:
+    """A synthetic field case: the station log as logged, the tracked z_ice at the frame
+    times (``lowering_m``, positive downward, from the 10-min truth), and the truth."""
+
+    station: SyntheticStation
+    frames: pd.DataFrame          #: time (UTC), z_ice_m (lowering, +down), z_true_m
+    truth: Truth
+    ingredients: Ingredients
+    site_altitude_m: float
+    station_altitude_m: float
+
+
+def field_case(seed: int, *, truth: Truth | None = None,
+               ingredients: Ingredients | None = None, days: float = 12.0,
+               site_altitude_m: float = 2000.0, frame_hours_utc: tuple[int, int] = (4, 20),
+               ) -> FieldCase:
+    """A realistic synthetic field case (station + tracked cones); see :class:`Ingredients`.
+
+    The truth: the melt model ``truth`` driven by the noise-free 10-min station series,
+    corrected to the site with the same lapse rate the fit will use, integrated exactly
+    (Q piecewise constant on the logger's intervals) and read at the frame times, hourly
+    in ``frame_hours_utc``. <T_air> of a constant-T truth is the mean over the observed
+    period (first to last frame), as the fit takes it.
+    """
+    truth = truth or Truth(model="constant-T")
+    ing = ingredients or Ingredients()
+    rng = np.random.default_rng([seed, 7])
+    station = synthetic_station(days=days, seed=seed, gaps=False)
+    frame = station.frame
+    if not ing.sensor_noise:
+        tr = station.truth
+        frame = frame.assign(
+            Tair_Avg=tr["air_temperature"].to_numpy(),
+            SWin_Avg=tr["surface_downwelling_shortwave_flux_in_air"].to_numpy(),
+            SWout_Avg=tr["surface_upwelling_shortwave_flux_in_air"].to_numpy(),
+            Wspeed=tr["wind_speed"].to_numpy())
+    else:
+        for _ in range(max(1, int(days // 3))):      # short NaN runs in SWin
+            i = int(rng.integers(0, len(frame) - 6))
+            frame.loc[i:i + int(rng.integers(1, 4)), "SWin_Avg"] = np.nan
+    if ing.logger_gap_minutes > 0:
+        n_gap = round(ing.logger_gap_minutes * 60 / station.step_s)
+        stamps = pd.DatetimeIndex(pd.to_datetime(frame["TIMESTAMP"]))
+        middle = stamps[0].normalize() + pd.Timedelta(days=days // 2, hours=11)
+        i0 = int(np.searchsorted(stamps, middle))
+        frame = frame.drop(index=frame.index[i0:i0 + n_gap]).reset_index(drop=True)
+    station = SyntheticStation(frame=frame, truth=station.truth, step_s=station.step_s,
+                               seed=seed)
+    station_altitude_m = site_altitude_m + ing.station_above_m
+    forcing, origin = truth_forcing(station, station_altitude_m=station_altitude_m,
+                                    site_altitude_m=site_altitude_m)
+    model = parse_model(truth.model)
+    t = np.arange(3600.0, forcing.edges_s[-1] - 3600.0, 3600.0) + ing.frame_offset_s
+    times = origin + pd.to_timedelta(t, unit="s")
+    keep = (times.hour >= frame_hours_utc[0]) & (times.hour <= frame_hours_utc[1])
+    t, times = t[keep], times[keep]
+    height = ice_height_m(model, forcing, truth.params(), t,
+                     T_mean_C=forcing.mean(forcing.air_temperature_C, t[0], t[-1]))
+    lowering_true = height[0] - height           # positive downward, 0 at the first frame
+    dt_h = np.diff(t, prepend=t[0]) / 3600.0
+    e = np.empty(t.size)
+    e[0] = rng.normal(0.0, ing.ar1_sigma_m)
+    phi = np.exp(-dt_h / ing.ar1_tau_h) if ing.ar1_tau_h > 0 else np.zeros(t.size)
+    shocks = rng.normal(0.0, 1.0, t.size)
+    for i in range(1, t.size):
+        e[i] = phi[i] * e[i - 1] + ing.ar1_sigma_m * math.sqrt(1 - phi[i] ** 2) * shocks[i]
+    e += rng.normal(0.0, ing.white_noise_m, t.size)
+    frames = pd.DataFrame({"time": times, "z_ice_m": lowering_true + e,
+                           "z_true_m": lowering_true})
+    return FieldCase(station=station, frames=frames, truth=truth, ingredients=ing,
+                     site_altitude_m=site_altitude_m, station_altitude_m=station_altitude_m)
