@@ -14,12 +14,12 @@ from dirtcone.model.melt import (
     MeltForcing,
     _Problem,
     fit_melt,
+    ice_height_m,
     mean_phi_tilde,
     net_flux_W_m2,
     parse_model,
     select_melt_model,
     temperature_factor,
-    ice_height_m,
 )
 from dirtcone.weather.synthetic import Truth, synthetic_ablation, synthetic_station, truth_forcing
 

@@ -14,11 +14,11 @@ from dirtcone.model.melt import (
     MeltForcing,
     albedo_check,
     fit_melt,
+    ice_height_m,
     measured_albedo,
     net_flux_W_m2,
     parse_model,
     select_melt_model,
-    ice_height_m,
 )
 from dirtcone.weather.synthetic import synthetic_station, truth_forcing
 
