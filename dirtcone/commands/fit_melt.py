@@ -15,8 +15,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "or auto: the simplest within one standard error of the best "
                     "leave-one-day-out CV error) to z_ice(t), with the site's weather.")
     p.add_argument("site", metavar="SITE.toml", help="site file with [site] and [weather]")
-    p.add_argument("--ablation", required=True, metavar="OBS.csv",
-                   help="observed ice heights: CSV with columns time,z_ice_m")
+    p.add_argument("--ablation", default=None, metavar="OBS.csv",
+                   help="observed z_ice (bare-ice lowering, positive downward): CSV with "
+                        "columns time,z_ice_m; optional where the site file names the "
+                        "station's ablation sensor ([melt] ablation_column)")
     p.add_argument("--model", default="auto",
                    help="constant-T | time-T | wind | auto (default), optionally with "
                         "+offset and/or +measured-albedo")

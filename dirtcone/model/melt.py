@@ -401,9 +401,14 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
     moving-block bootstrap of the residuals (``bootstrap`` refits, blocks of
     ``block_length`` observations, default from :func:`_block_length`: the lag where the
     residual autocorrelation falls below 2/sqrt(n) or the Politis-White AR(1) length,
-    whichever is longer), which keeps the residuals' autocorrelation.
-    ``uncertainty``: ``covariance``, ``bootstrap`` or ``auto`` (bootstrap when the
-    residuals' lag-1 autocorrelation exceeds 2/sqrt(n), else covariance).
+    whichever is longer), which keeps the residuals' autocorrelation; or the likelihood
+    with AR(1) plus white residuals (:func:`_ar1_fit`: generalised least squares, the
+    noise parameters profiled), whose estimates and covariance replace the least-squares
+    ones. ``uncertainty``: ``covariance``, ``bootstrap``, ``ar1`` or ``auto`` (when the
+    residuals' lag-1 autocorrelation exceeds 2/sqrt(n): the AR(1) likelihood, with the
+    bootstrap's standard errors kept beside it; else the covariance). Over 100 realistic
+    synthetic field cases (benchmarks/bench_weather.py) the AR(1) intervals cover the
+    truth 65 %/93 % (1/2 sigma), the bootstrap's 58 %/87 %, the covariance's 43 %/69 %.
 
     ``cv_groups`` (one label per observation, e.g. its day) adds leave-one-group-out
     cross-validation: each group is predicted from a fit to the others.
@@ -524,15 +529,15 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
         block_length = _block_length(resid)
     se_boot = None
     method = "covariance"
-    want_boot = uncertainty == "bootstrap" or (
-        uncertainty == "auto" and rho1 > 2.0 / math.sqrt(n))
+    autocorrelated = rho1 > 2.0 / math.sqrt(n)
+    want_boot = uncertainty == "bootstrap" or (uncertainty == "auto" and autocorrelated)
     if want_boot and bootstrap > 1 and not singular:
         se_boot = _block_bootstrap(prob, p_hat, lo, hi, z_fit, resid, bootstrap,
                                    block_length, seed, to_public)
         method = f"block bootstrap ({bootstrap} refits, blocks of {block_length} obs)"
     se = se_boot if se_boot is not None else se_cov
     ar1_rho = None
-    if uncertainty == "ar1" and not singular:
+    if (uncertainty == "ar1" or (uncertainty == "auto" and autocorrelated)) and not singular:
         ar1 = _ar1_fit(prob, p_hat, lo, hi, z, t)
         if ar1 is not None:
             p_hat, ar1_rho, white_share, cov_ar1 = ar1

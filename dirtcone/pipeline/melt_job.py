@@ -19,7 +19,13 @@ import pandas as pd
 import xarray as xr
 
 from dirtcone.config import to_mapping
-from dirtcone.errors import DirtconeWarning, InputDataError, InputNotFoundError, ModelDomainError
+from dirtcone.errors import (
+    ConfigError,
+    DirtconeWarning,
+    InputDataError,
+    InputNotFoundError,
+    ModelDomainError,
+)
 from dirtcone.io import write_json
 from dirtcone.model.melt import (
     MeltFit,
@@ -306,6 +312,78 @@ def station_albedo(ds: xr.Dataset, forcing: MeltForcing, origin: np.datetime64, 
         column=ds[SW_OUT].attrs.get("source_column", SW_OUT) if SW_OUT in ds else SW_OUT)
 
 
+def ablation_from_sensor(ds: xr.Dataset, sensor) -> tuple[Ablation, list[str]]:
+    """z_ice from the station's own ablation sensor (``[melt] ablation_column``).
+
+    The reading (a sonic ranger's distance to the surface, corrected for the speed of
+    sound when the weather was loaded, or a stake's exposed length) grows as the ice
+    lowers: z_ice = D(t) - D(t_first). Each reading is placed at the middle of its
+    averaging interval. A jump between consecutive valid readings larger than
+    ``sensor.reset_threshold_m`` is a maintenance reset: the later readings are shifted
+    so that the lowering continues across it at the rate of the last 6 h before it (the
+    joins are listed in the returned notes). A reset whose readings on either side lie
+    more than ``sensor.max_reset_gap_hours`` apart, or with fewer than 3 readings before
+    it to give that rate, cannot be joined: an error naming the file, the line of the
+    first reading after it and the column.
+    """
+    from dirtcone.weather.vocabulary import DISTANCE_TO_SURFACE
+
+    weather_path = ds.attrs.get("source_file", "weather")
+    column = sensor.ablation_column
+    if DISTANCE_TO_SURFACE not in ds:
+        raise InputDataError(f"[melt] ablation_column = {column!r} was not read from the "
+                             f"station log", path=weather_path, column=column)
+    d = ds[DISTANCE_TO_SURFACE].values.astype(float)
+    times = ds["time"].values.astype("datetime64[ns]")
+    lines = (ds["source_line"].values if "source_line" in ds.coords
+             else np.full(times.size, -1))
+    ok = np.flatnonzero(np.isfinite(d))
+    if ok.size < 5:
+        raise InputDataError(f"the ablation sensor has {ok.size} valid readings (a melt fit "
+                             f"needs at least 5)", path=weather_path, column=column)
+    summary = qc_summary(ds) if "qc_summary" in ds.attrs else {}
+    step_s = summary.get("nominal_interval_s") or float(
+        np.median(np.diff(times.astype(np.int64))) / 1e9)
+    half = np.timedelta64(round(step_s * 5e8), "ns")
+    mid = times - half if ds.attrs.get("time_label", "end") == "end" else times + half
+    t, x = mid[ok], d[ok].copy()
+    t_h = (t - t[0]).astype(np.int64) / 3600e9
+    notes = []
+    jumps = np.flatnonzero(np.abs(np.diff(x)) > sensor.reset_threshold_m)
+    for j in jumps:
+        after = j + 1
+        line = int(lines[ok[after]])
+        where = {"path": weather_path, "line": line if line > 0 else None, "column": column}
+        gap_h = t_h[after] - t_h[j]
+        if gap_h > sensor.max_reset_gap_hours:
+            raise InputDataError(
+                f"the ablation sensor jumps by {x[after] - x[j]:+.3f} m (a maintenance reset) "
+                f"across {gap_h:.1f} h without readings: the melt across it is unknown, so "
+                f"the two parts cannot be joined (max_reset_gap_hours = "
+                f"{sensor.max_reset_gap_hours:g}); split the period there or give the "
+                f"lowering as an ablation file", **where)
+        before = np.flatnonzero((t_h <= t_h[j]) & (t_h >= t_h[j] - 6.0))
+        prior = jumps[jumps < j]
+        if prior.size:
+            before = before[before > prior[-1]]
+        if before.size < 3:
+            raise InputDataError(
+                f"the ablation sensor jumps by {x[after] - x[j]:+.3f} m (a maintenance reset) "
+                f"with only {before.size} readings since the previous reset or the start: no "
+                f"rate to join the two parts with; remove the readings between the resets "
+                f"or raise reset_threshold_m", **where)
+        rate = float(np.polyfit(t_h[before], x[before], 1)[0]) if np.ptp(t_h[before]) > 0 \
+            else 0.0
+        shift = x[j] + rate * gap_h - x[after]
+        x[after:] += shift
+        notes.append(f"ablation sensor reset at {str(t[after])[:16].replace('T', ' ')} UTC "
+                     f"(line {line}): a jump of {-shift + rate * gap_h:+.3f} m joined, the "
+                     f"later readings shifted by {shift:+.3f} m")
+    abl = Ablation(path=Path(weather_path), times=t, z_ice_m=x - x[0],
+                   lines=lines[ok].astype(int))
+    return abl, notes
+
+
 def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     padded = np.concatenate(([False], mask, [False])).astype(np.int8)
     d = np.diff(padded)
@@ -444,10 +522,31 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
     return result, plot_data
 
 
-def run_fit_melt(site_path: str | os.PathLike, ablation_path: str | os.PathLike, *,
+def side_by_side(ds: xr.Dataset, sensor, result: dict, sensor_abl: Ablation | None = None,
+                 sensor_notes: list[str] | None = None, **kwargs) -> dict:
+    """The fit to the station's ablation sensor beside ``result`` (the fit to the tracked
+    or filed z_ice), for fit.json's ``side_by_side``."""
+    if sensor_abl is None:
+        sensor_abl, sensor_notes = ablation_from_sensor(ds, sensor)
+    other, _ = fit_melt_series(ds, sensor_abl, **kwargs)
+    keys = ("model", "params", "rmse_m", "cv_rmse_m", "n_obs")
+    return {"observed": {k: result[k] for k in keys},
+            "station_sensor": {"column": sensor.ablation_column,
+                               "sensor": sensor.ablation_sensor,
+                               **{k: other[k] for k in (*keys, "selection_reason")},
+                               "warnings": [*(sensor_notes or []), *other["warnings"]]}}
+
+
+def run_fit_melt(site_path: str | os.PathLike, ablation_path: str | os.PathLike | None, *,
                  out: str | os.PathLike, model: str = "auto", plot: str | os.PathLike | None = None,
                  bootstrap: int = 200, seed: int = 0) -> dict:
-    """The ``fit-melt`` command: load, fit, write ``out`` (JSON) and optionally a plot."""
+    """The ``fit-melt`` command: load, fit, write ``out`` (JSON) and optionally a plot.
+
+    The observation is ``ablation_path`` (a ``time,z_ice_m`` file) or, where the site file
+    names one, the station's own ablation sensor (``[melt] ablation_column``); with both,
+    the file's fit is the main one and the sensor's is reported beside it
+    (``side_by_side``).
+    """
     if model != "auto":
         parse_model(model)  # fail before reading anything
     if plot is not None:
@@ -455,19 +554,36 @@ def run_fit_melt(site_path: str | os.PathLike, ablation_path: str | os.PathLike,
 
         check_plot_path(plot)
     site = load_site(site_path)
+    if ablation_path is None and site.sensor is None:
+        raise ConfigError(f"{site.path.name}: no observation to fit: give --ablation OBS.csv "
+                          f"or name the station's ablation sensor ([melt] ablation_column)")
+    inputs = [site.path, site.weather_file] + ([ablation_path] if ablation_path else [])
     for target in (out, plot):
         if target is not None:
-            refuse_overwriting_inputs(target, site.path, site.weather_file, ablation_path)
+            refuse_overwriting_inputs(target, *inputs)
     ds = load_weather(site)
-    ablation = read_ablation(ablation_path, timezone=site.site.timezone or "UTC")
-    result, plot_data = fit_melt_series(
-        ds, ablation, model=model, bootstrap=bootstrap, seed=seed,
-        max_fill_gap_minutes=site.weather.qc.max_fill_gap_minutes)
+    sensor_abl, sensor_notes = (ablation_from_sensor(ds, site.sensor) if site.sensor
+                                else (None, []))
+    ablation = (read_ablation(ablation_path, timezone=site.site.timezone or "UTC")
+                if ablation_path is not None else sensor_abl)
+    kwargs = dict(model=model, bootstrap=bootstrap, seed=seed,
+                  max_fill_gap_minutes=site.weather.qc.max_fill_gap_minutes)
+    result, plot_data = fit_melt_series(ds, ablation, **kwargs)
+    if ablation is sensor_abl:
+        result["ablation_source"] = (f"station sensor {site.sensor.ablation_column!r} "
+                                     f"({site.sensor.ablation_sensor})")
+        result["warnings"] = [*sensor_notes, *result["warnings"]]
+    elif sensor_abl is not None:
+        result["side_by_side"] = side_by_side(ds, site.sensor, result, sensor_abl,
+                                              sensor_notes, **kwargs)
     result["provenance"] = provenance(
         config={"site": to_mapping(site.site), "weather": to_mapping(site.weather),
+                "sensor": to_mapping(site.sensor) if site.sensor else None,
                 "model": model, "bootstrap": bootstrap},
-        inputs=[site.path, site.weather_file, ablation.path], seeds={"bootstrap": seed},
-        command=f"dirtcone fit-melt {site_path} --ablation {ablation_path} --model {model}")
+        inputs=inputs, seeds={"bootstrap": seed},
+        command=f"dirtcone fit-melt {site_path}"
+                + (f" --ablation {ablation_path}" if ablation_path else "")
+                + f" --model {model}")
     if plot is not None:  # drawn first: a failure leaves no fit.json without its figure
         from dirtcone.pipeline.plots_melt import plot_melt_fit
 

@@ -247,6 +247,12 @@ def stage_melt(site_path: str, out: str, config: dict) -> dict:
                                         max_fill_gap_minutes=wsite.weather.qc.max_fill_gap_minutes)
     result["warnings"] = [*notes, *result.get("warnings", [])]
     result["ablation_source"] = str(source)
+    if wsite.sensor is not None:                  # the station's own ablation sensor beside
+        from dirtcone.pipeline.melt_job import side_by_side
+
+        result["side_by_side"] = side_by_side(
+            ds, wsite.sensor, result, model=site.melt.model, bootstrap=site.melt.bootstrap,
+            seed=site.melt.seed, max_fill_gap_minutes=wsite.weather.qc.max_fill_gap_minutes)
     result["provenance"] = provenance(
         config={"melt": to_mapping(site.melt), "weather_qc": to_mapping(wsite.weather.qc)},
         inputs=[site_path, source, out / "aws.nc"], seeds={"bootstrap": site.melt.seed})

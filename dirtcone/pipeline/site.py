@@ -95,6 +95,11 @@ class MeltOptions:
     ablation: str | None = None
     bootstrap: int = 200
     seed: int = 0
+    #: the station's own ablation sensor (dirtcone.weather.site.AblationSensorConfig)
+    ablation_column: str | None = None
+    ablation_sensor: str = "sonic"
+    reset_threshold_m: float = 0.15
+    max_reset_gap_hours: float = 6.0
 
 
 @dataclass(frozen=True)
@@ -241,7 +246,7 @@ def timelapse_site(site: SiteFile):
 def weather_site(site: SiteFile):
     """The site's station configuration (:class:`dirtcone.weather.site.Site`), from the
     tables already read (the same checks as :func:`dirtcone.weather.site.load_site`)."""
-    from dirtcone.weather.site import Site, SiteConfig, WeatherConfig
+    from dirtcone.weather.site import AblationSensorConfig, Site, SiteConfig, WeatherConfig
 
     for table in ("site", "weather"):
         if table not in site.data:
@@ -251,7 +256,10 @@ def weather_site(site: SiteFile):
     return Site(path=site.path,
                 site=from_mapping(SiteConfig, site.data["site"], where=f"{where} [site]"),
                 weather=from_mapping(WeatherConfig, site.data["weather"],
-                                     where=f"{where} [weather]"))
+                                     where=f"{where} [weather]"),
+                sensor=None if not site.melt.ablation_column else AblationSensorConfig(
+                    site.melt.ablation_column, site.melt.ablation_sensor,
+                    site.melt.reset_threshold_m, site.melt.max_reset_gap_hours))
 
 
 def resolved_config(site: SiteFile) -> dict[str, Any]:

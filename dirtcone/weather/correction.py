@@ -17,6 +17,22 @@ from dirtcone.weather.site import SiteConfig, WeatherConfig
 from dirtcone.weather.vocabulary import SHORTWAVE
 
 
+def sonic_distance_corrected_m(distance_m, air_temperature_C):
+    """A sonic ranger's distance corrected for the speed of sound in the air. [m]
+
+    The ranger (Campbell SR50) converts an echo time to a distance with the speed of sound
+    at 0 °C; sound travels as sqrt(T): D = D_raw sqrt(T_K / 273.15) (SR50 manual), T_K the
+    air temperature at the sensor in kelvin. 5 °C lengthens a reading by 0.9 %.
+
+    Parameters
+    ----------
+    distance_m : The ranger's uncorrected reading. [m]
+    air_temperature_C : Air temperature at the sensor (the station's, not the site's). [°C]
+    """
+    T_K = np.asarray(air_temperature_C, float) + 273.15
+    return np.asarray(distance_m, float) * np.sqrt(T_K / 273.15)
+
+
 def lapse_rate_correction_K(station_altitude_m, site_altitude_m, lapse_rate_K_per_km=6.5):
     """Temperature change from the station to the site, for a constant lapse rate. [K]
 

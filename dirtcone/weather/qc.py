@@ -220,6 +220,8 @@ def _stuck_exempt(name: str, x: np.ndarray) -> np.ndarray:
             return x == 0.0       # night (and night offsets set to 0)
         if name == "relative_humidity":
             return x >= 100.0     # saturation: fog or cloud pins the sensor at 100 %
+        if name == "distance_to_surface":
+            return np.ones(x.shape, bool)   # a stake read by hand repeats; no melt, no change
     return np.zeros(x.shape, bool)  # wind: a run of exact zeros is a frozen anemometer
 
 

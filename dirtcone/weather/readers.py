@@ -76,6 +76,16 @@ def read_station(path: str | os.PathLike, *, format: str = "toa5",
     return ds
 
 
+def toa5_default_columns(path: str | os.PathLike) -> dict[str, str]:
+    """The :data:`CAMPBELL_DEFAULT_COLUMNS` present in a TOA5 file's header (line 2)."""
+    path = Path(path)
+    _check_file(path, "TOA5 station file")
+    with open(path, newline="", encoding="utf-8", errors="replace") as fh:
+        fh.readline()
+        names = next(csv.reader([fh.readline()]), [])
+    return {k: v for k, v in CAMPBELL_DEFAULT_COLUMNS.items() if v in names}
+
+
 def _check_file(path: Path, what: str) -> None:
     if not path.is_file():
         raise InputNotFoundError(what, path)

@@ -180,6 +180,48 @@ class WeatherConfig:
                     "a csv station file needs columns.time (the timestamp column)")
 
 
+SENSORS = ("sonic", "stake")
+
+
+@dataclasses.dataclass(frozen=True)
+class AblationSensorConfig:
+    """``[melt] ablation_column`` and ``ablation_sensor``: the station's own ablation sensor.
+
+    Attributes
+    ----------
+    ablation_column : Column of the station log with the sensor's reading (a distance to
+        the surface, growing as the ice lowers; its unit from the header or
+        ``[weather.units] distance_to_surface``).
+    ablation_sensor : ``sonic`` (a sonic ranger such as the SR50: corrected for the speed
+        of sound with the station's air temperature) or ``stake`` (an ablation stake's
+        exposed length, or a draw-wire: no correction).
+    reset_threshold_m : A jump between consecutive readings larger than this (in either
+        direction) is a maintenance reset (the sensor or stake re-set), joined so that the
+        lowering continues; far above the melt of one logging interval. [m]
+    max_reset_gap_hours : A reset whose readings on either side are further apart than
+        this cannot be joined (the melt across it is unknown): an error. [h]
+    """
+
+    ablation_column: str
+    ablation_sensor: str = "sonic"
+    reset_threshold_m: float = 0.15
+    max_reset_gap_hours: float = 6.0
+
+    def __post_init__(self):
+        require(bool(self.ablation_column), "ablation_column", "must name a column")
+        require(self.ablation_sensor in SENSORS, "ablation_sensor",
+                f"must be one of {', '.join(SENSORS)}, got {self.ablation_sensor!r}")
+        require(self.reset_threshold_m > 0, "reset_threshold_m",
+                f"must be positive, got {self.reset_threshold_m}")
+        require(self.max_reset_gap_hours > 0, "max_reset_gap_hours",
+                f"must be positive, got {self.max_reset_gap_hours}")
+
+
+#: The [melt] keys this module reads (the pipeline owns the rest of [melt]).
+_SENSOR_KEYS = ("ablation_column", "ablation_sensor", "reset_threshold_m",
+                "max_reset_gap_hours")
+
+
 @dataclasses.dataclass(frozen=True)
 class Site:
     """The parts of a site file that the weather and melt code use."""
@@ -187,6 +229,7 @@ class Site:
     path: Path
     site: SiteConfig
     weather: WeatherConfig
+    sensor: AblationSensorConfig | None = None
 
     @property
     def weather_file(self) -> Path:
@@ -206,4 +249,13 @@ def load_site(path: str | os.PathLike) -> Site:
                               f"site file's layout)")
     site = from_mapping(SiteConfig, data["site"], where=f"{name} [site]")
     weather = from_mapping(WeatherConfig, data["weather"], where=f"{name} [weather]")
-    return Site(path=path, site=site, weather=weather)
+    melt = data.get("melt", {})
+    sensor = None
+    if isinstance(melt, Mapping) and "ablation_column" in melt:
+        sensor = from_mapping(AblationSensorConfig,
+                              {k: v for k, v in melt.items() if k in _SENSOR_KEYS},
+                              where=f"{name} [melt]")
+    elif isinstance(melt, Mapping) and any(k in melt for k in _SENSOR_KEYS):
+        raise ConfigError(f"{name} [melt]: ablation_sensor and its options need "
+                          f"ablation_column (the station log's column of the sensor)")
+    return Site(path=path, site=site, weather=weather, sensor=sensor)

@@ -16,10 +16,11 @@ from dirtcone.config import to_mapping
 from dirtcone.errors import ConfigError, InputDataError
 from dirtcone.io import NETCDF_LOCK, atomic_path
 from dirtcone.provenance import provenance
-from dirtcone.weather.correction import site_correct
+from dirtcone.weather.correction import site_correct, sonic_distance_corrected_m
 from dirtcone.weather.qc import quality_control
 from dirtcone.weather.readers import read_station
 from dirtcone.weather.site import Site, load_site
+from dirtcone.weather.vocabulary import DISTANCE_TO_SURFACE
 
 
 def load_weather(site: Site | str | os.PathLike) -> xr.Dataset:
@@ -27,8 +28,16 @@ def load_weather(site: Site | str | os.PathLike) -> xr.Dataset:
     if not isinstance(site, Site):
         site = load_site(site)
     w = site.weather
+    columns = dict(w.columns) if w.columns else None
+    if site.sensor is not None:
+        if columns is None and w.format == "toa5":
+            from dirtcone.weather.readers import toa5_default_columns
+
+            columns = toa5_default_columns(site.weather_file)
+        if columns is not None:
+            columns[DISTANCE_TO_SURFACE] = site.sensor.ablation_column
     raw = read_station(site.weather_file, format=w.format,
-                       columns=dict(w.columns) if w.columns else None,
+                       columns=columns,
                        units=dict(w.units), timezone=w.timezone, time_label=w.time_label,
                        time_format=w.time_format)
     if "source_site_correction" in raw.attrs:
@@ -37,6 +46,14 @@ def load_weather(site: Site | str | os.PathLike) -> xr.Dataset:
                              "lapse rate twice; point [weather] file at the station's own log",
                              path=site.weather_file)
     checked = quality_control(raw, w.qc)
+    if site.sensor is not None and site.sensor.ablation_sensor == "sonic" \
+            and DISTANCE_TO_SURFACE in checked:
+        # the station's own temperature (before the lapse-rate correction to the site)
+        d = checked[DISTANCE_TO_SURFACE]
+        corrected = sonic_distance_corrected_m(d.values, checked["air_temperature"].values)
+        checked[DISTANCE_TO_SURFACE] = ("time", corrected, dict(
+            d.attrs, sound_speed_correction="D = D_raw sqrt(T_K / 273.15), T: the station's "
+                                            "air temperature"))
     out = site_correct(checked, site.site, w)
     if site.site.name:
         out.attrs["site_name"] = site.site.name

@@ -41,7 +41,14 @@ QUANTITIES: dict[str, Quantity] = {q.standard_name: q for q in (
     Quantity("wind_from_direction", "degree", "wind direction (from)", 0.0, 360.0),
     Quantity("relative_humidity", "%", "relative humidity", 0.0, 105.0),
     Quantity("air_pressure", "hPa", "air pressure", 300.0, 1100.0),
+    # not a CF standard name: the station's own ablation sensor (sonic ranger: distance
+    # from the sensor down to the surface; stake: the exposed length), [melt] ablation_column
+    Quantity("distance_to_surface", "m", "distance from the ablation sensor to the surface",
+             0.0, 30.0),
 )}
+
+#: The ablation sensor's reading (not a CF standard name; see :data:`QUANTITIES`).
+DISTANCE_TO_SURFACE = "distance_to_surface"
 
 #: Shortwave fluxes: small negative night values are a sensor offset (set to 0, flagged).
 SHORTWAVE = ("surface_downwelling_shortwave_flux_in_air",
