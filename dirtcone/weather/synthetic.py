@@ -164,14 +164,17 @@ def synthetic_station(start: str = "2019-06-07 00:10", days: float = 12.0, *,
 
 
 def write_toa5(frame: pd.DataFrame, path: str | os.PathLike, *,
-               station_name: str = "SYNTH_AWS", table_name: str = "Met10") -> Path:
-    """Write a frame with the :data:`TOA5_COLUMNS` as a Campbell TOA5 file (atomically)."""
+               station_name: str = "SYNTH_AWS", table_name: str = "Met10",
+               extra_columns: tuple[tuple[str, str, str], ...] = ()) -> Path:
+    """Write a frame with the :data:`TOA5_COLUMNS` (and ``extra_columns``: (name, unit,
+    processing), e.g. a sonic ranger's) as a Campbell TOA5 file (atomically)."""
     path = Path(path)
-    names = [c[0] for c in TOA5_COLUMNS]
+    columns = (*TOA5_COLUMNS, *extra_columns)
+    names = [c[0] for c in columns]
     header = [
         ["TOA5", station_name, "CR1000X", "0000", "synthetic", "CPU:dirtcone_synthetic.CR1X",
          "0", table_name],
-        names, [c[1] for c in TOA5_COLUMNS], [c[2] for c in TOA5_COLUMNS],
+        names, [c[1] for c in columns], [c[2] for c in columns],
     ]
     with atomic_write(path, "w", encoding="utf-8", newline="") as fh:
         for row in header:
