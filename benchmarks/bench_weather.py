@@ -1,15 +1,19 @@
-"""Benchmark: read and check a year of 10-min station data, fit each melt model, and chart
-the parameter-uncertainty error against cost for the uncertainty methods.
+"""Benchmark: read and check a year of 10-min station data, fit each melt model, chart
+the parameter-uncertainty error against cost for the uncertainty methods, and measure on
+realistic synthetic field cases which ingredient biases the fit and how often each
+method's intervals cover the truth.
 
-    python benchmarks/bench_weather.py [--quick]
+    python benchmarks/bench_weather.py [--quick] [--seeds 100] [--only field]
 
-Prints its figures; writes docs/figures/weather_uncertainty_cost.png (and the Eq. 7 melt
-ratio figure docs/figures/melt_ratio_vs_thickness.png).
+Prints its figures; writes docs/figures/weather_uncertainty_cost.png,
+docs/figures/melt_alpha_heff_ridge.png (and the Eq. 7 melt ratio figure
+docs/figures/melt_ratio_vs_thickness.png).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import tempfile
 import time
 from pathlib import Path
@@ -17,14 +21,21 @@ from pathlib import Path
 import numpy as np
 
 from dirtcone.model.melt import fit_melt, select_melt_model
-from dirtcone.pipeline.melt_job import Ablation, forcing_from_weather
+from dirtcone.pipeline.melt_job import (
+    Ablation,
+    field_case_inputs,
+    fit_field_case,
+    forcing_from_weather,
+)
 from dirtcone.pipeline.plots_melt import plot_melt_ratio
 from dirtcone.weather.correction import site_correct
 from dirtcone.weather.qc import quality_control
 from dirtcone.weather.readers import read_toa5
 from dirtcone.weather.site import SiteConfig, WeatherConfig
 from dirtcone.weather.synthetic import (
+    Ingredients,
     Truth,
+    field_case,
     synthetic_ablation,
     synthetic_station,
     truth_forcing,
@@ -114,7 +125,8 @@ def bench_uncertainty(n_seeds: int, sizes: tuple[int, ...]) -> None:
     print(f"uncertainty methods (time-T, 12 days, AR(1) errors rho={rho}, sigma={sigma * 1e3} mm;"
           f" true sampling sd from 400 Monte-Carlo fits: alpha {sd_true[0]:.4f}, "
           f"h_eff {sd_true[1]:.3f})")
-    methods = [("covariance", 0)] + [(f"bootstrap B={b}", b) for b in sizes]
+    methods = ([("covariance", 0)] + [(f"bootstrap B={b}", b) for b in sizes]
+               + [("AR(1) likelihood", -1)])
     rows = []
     rng = np.random.default_rng(5)
     draws = [z_true + noise(rng) for _ in range(n_seeds)]
@@ -122,8 +134,9 @@ def bench_uncertainty(n_seeds: int, sizes: tuple[int, ...]) -> None:
         ses, covered = [], np.zeros(2)
         t0 = time.perf_counter()
         for k, z in enumerate(draws):
-            fit = fit_melt("time-T", forcing, t, z, bootstrap=b, seed=k,
-                           uncertainty="covariance" if b == 0 else "bootstrap")
+            fit = fit_melt("time-T", forcing, t, z, bootstrap=max(b, 0), seed=k,
+                           uncertainty="covariance" if b == 0 else
+                           "ar1" if b < 0 else "bootstrap")
             ses.append(fit.stderr)
             covered += np.abs(fit.values - truth.params()) < fit.stderr
         cost = (time.perf_counter() - t0) / n_seeds
@@ -158,16 +171,126 @@ def bench_uncertainty(n_seeds: int, sizes: tuple[int, ...]) -> None:
     print(f"wrote {out}")
 
 
+IDEAL = Ingredients(station_above_m=0.0, logger_gap_minutes=0.0, sensor_noise=False,
+                    frame_offset_s=0.0, white_noise_m=0.0, ar1_sigma_m=0.0)
+INGREDIENTS = {
+    "ideal (none)": IDEAL,
+    "station 600 m above the site": dataclasses.replace(IDEAL, station_above_m=600.0),
+    "90-min logger gap at midday": dataclasses.replace(IDEAL, logger_gap_minutes=90.0),
+    "sensor noise, night SW offsets": dataclasses.replace(IDEAL, sensor_noise=True),
+    "frames 5 min off the logger grid": dataclasses.replace(IDEAL, frame_offset_s=300.0),
+    "all of them (no tracking error)": Ingredients(white_noise_m=0.0, ar1_sigma_m=0.0),
+    "white tracking error 2 mm only": dataclasses.replace(IDEAL, white_noise_m=0.002),
+    "AR(1) tracking error only": dataclasses.replace(IDEAL, ar1_sigma_m=0.004),
+}
+
+
+def bench_field_cases(n_seeds: int, n_ingredient_seeds: int = 5) -> None:
+    """Which ingredient of a realistic field case biases the fit, and the coverage of
+    each uncertainty method over ``n_seeds`` full cases (truth: constant-T, alpha_ice =
+    0.32, h_eff = 14.8)."""
+    truth = Truth(model="constant-T")
+    tv = np.array(truth.params())
+    with tempfile.TemporaryDirectory() as tmp:
+        print(f"field cases, constant-T truth alpha_ice = {tv[0]}, h_eff = {tv[1]}: recovered "
+              f"values per ingredient (mean and sd over {n_ingredient_seeds} seeds)")
+        for label, ing in INGREDIENTS.items():
+            v = np.array([fit_field_case(field_case(s, truth=truth, ingredients=ing), tmp,
+                                         uncertainty="covariance").values
+                          for s in range(n_ingredient_seeds)])
+            print(f"  {label:34s} alpha {v[:, 0].mean():.4f} +- {v[:, 0].std():.4f}   "
+                  f"h_eff {v[:, 1].mean():6.3f} +- {v[:, 1].std():.3f}")
+        methods = {"covariance": {"uncertainty": "covariance"},
+                   "block bootstrap B=100": {"uncertainty": "bootstrap", "bootstrap": 100},
+                   "AR(1)+white likelihood": {"uncertainty": "ar1"}}
+        res = {m: [] for m in methods}
+        cost = dict.fromkeys(methods, 0.0)
+        chain = 0.0
+        for seed in range(n_seeds):
+            case = field_case(seed, truth=truth)
+            t0 = time.perf_counter()
+            inputs = field_case_inputs(case, tmp)
+            chain += time.perf_counter() - t0
+            for m, kw in methods.items():
+                t0 = time.perf_counter()
+                f = fit_field_case(case, tmp, seed=seed, inputs=inputs, **kw)
+                cost[m] += time.perf_counter() - t0
+                res[m].append((f.values, f.stderr, f.correlation[0, 1]))
+    print(f"coverage over {n_seeds} full field cases (station 600 m above, 90-min gap, "
+          f"sensor noise and night offsets, frames on the hour 04-20 UTC, AR(1) tracking "
+          f"error 4 mm / 3 h + white 2 mm):")
+    print(f"  {'method':24s} {'1-sigma a, h':>14s} {'2-sigma a, h':>14s} {'mean se a, h':>16s} "
+          f"{'ms/fit':>8s}")
+    v = None
+    for m in methods:
+        v = np.array([r[0] for r in res[m]])
+        se = np.array([r[1] for r in res[m]])
+        z = np.abs(v - tv) / se
+        c1, c2 = (z < 1).mean(axis=0), (z < 2).mean(axis=0)
+        print(f"  {m:24s} {c1[0]:6.2f} {c1[1]:6.2f}   {c2[0]:6.2f} {c2[1]:6.2f}   "
+              f"{se[:, 0].mean():.4f} {se[:, 1].mean():6.3f} {cost[m] / n_seeds * 1e3:8.0f}")
+    print(f"  (writing, reading, checking and correcting each case's log: "
+          f"{chain / n_seeds * 1e3:.0f} ms per case)")
+    v = np.array([r[0] for r in res["AR(1)+white likelihood"]])
+    se = np.array([r[1] for r in res["AR(1)+white likelihood"]])
+    r = np.array([r[2] for r in res["AR(1)+white likelihood"]])
+    print(f"  spread of the estimates: alpha sd {v[:, 0].std():.4f}, h_eff sd "
+          f"{v[:, 1].std():.3f}, mean {v[:, 0].mean():.4f}, {v[:, 1].mean():.3f}; "
+          f"their correlation over the cases {np.corrcoef(v.T)[0, 1]:+.3f}, the fits' own "
+          f"mean {r.mean():+.3f}")
+    _plot_ridge(v, se, r, tv)
+
+
+def _plot_ridge(v, se, r, tv) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 4.2))
+    ax.plot(v[:, 0], v[:, 1], ".", color="0.4", ms=4, label="AR(1) fits, one per case")
+    # one case's 1- and 2-sigma ellipses (its covariance)
+    k = 0
+    cov = np.array([[se[k, 0] ** 2, r[k] * se[k, 0] * se[k, 1]],
+                    [r[k] * se[k, 0] * se[k, 1], se[k, 1] ** 2]])
+    vals, vecs = np.linalg.eigh(cov)
+    ang = np.linspace(0, 2 * np.pi, 200)
+    for n_sig, style in ((1, "C0-"), (2, "C0--")):
+        pts = (vecs @ (n_sig * np.sqrt(vals)[:, None] * np.vstack((np.cos(ang),
+                                                                   np.sin(ang)))))
+        ax.plot(v[k, 0] + pts[0], v[k, 1] + pts[1], style, lw=1,
+                label=f"case 0: {n_sig}-sigma" if n_sig == 1 else None)
+    ax.plot(*tv, "r*", ms=12, label="truth")
+    ax.set_xlabel("alpha_ice")
+    ax.set_ylabel("h_eff [W m-2 K-1]")
+    ax.set_title(f"the alpha_ice / h_eff ridge ({v.shape[0]} field cases, corr "
+                 f"{np.corrcoef(v.T)[0, 1]:+.2f})", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    FIGURES.mkdir(parents=True, exist_ok=True)
+    out = FIGURES / "melt_alpha_heff_ridge.png"
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    print(f"wrote {out}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true", help="fewer draws and sizes")
+    parser.add_argument("--seeds", type=int, default=None,
+                        help="field cases for the coverage table (default 100; --quick 20)")
+    parser.add_argument("--only", choices=("year", "uncertainty", "field"), default=None)
     args = parser.parse_args()
-    with tempfile.TemporaryDirectory() as tmp:
-        bench_year(Path(tmp))
-    if args.quick:
-        bench_uncertainty(10, (20, 50))
-    else:
-        bench_uncertainty(40, (20, 50, 100, 200))
+    if args.only in (None, "year"):
+        with tempfile.TemporaryDirectory() as tmp:
+            bench_year(Path(tmp))
+    if args.only in (None, "uncertainty"):
+        if args.quick:
+            bench_uncertainty(10, (20, 50))
+        else:
+            bench_uncertainty(40, (20, 50, 100, 200))
+    if args.only in (None, "field"):
+        bench_field_cases(args.seeds or (20 if args.quick else 100))
     out = plot_melt_ratio(FIGURES / "melt_ratio_vs_thickness.png")
     print(f"wrote {out}")
 

@@ -593,12 +593,12 @@ def run_fit_melt(site_path: str | os.PathLike, ablation_path: str | os.PathLike 
     return result
 
 
-def fit_field_case(case, folder: str | os.PathLike, *, model: str = "constant-T",
-                   uncertainty: str = "auto", bootstrap: int = 200, seed: int = 0,
-                   lapse_rate_K_per_km: float = 6.5) -> MeltFit:
-    """Fit a synthetic field case (:func:`dirtcone.weather.synthetic.field_case`) through
-    the real chain: its log written as TOA5 in ``folder``, read, checked, corrected to the
-    site, bridged over gaps, and fitted to its tracked lowering."""
+def field_case_inputs(case, folder: str | os.PathLike, *, lapse_rate_K_per_km: float = 6.5
+                      ) -> tuple[MeltForcing, np.ndarray, np.ndarray]:
+    """A synthetic field case (:func:`dirtcone.weather.synthetic.field_case`) through the
+    real chain: its log written as TOA5 in ``folder``, read, checked, corrected to the
+    site and bridged over gaps. Returns (forcing, observation times [s], ice heights [m]:
+    minus the tracked lowering)."""
     from dirtcone.weather.correction import site_correct
     from dirtcone.weather.qc import quality_control
     from dirtcone.weather.readers import read_toa5
@@ -615,8 +615,16 @@ def fit_field_case(case, folder: str | os.PathLike, *, model: str = "constant-T"
                         z_ice_m=case.frames["z_ice_m"].to_numpy(),
                         lines=np.arange(times.size) + 2)
     forcing, origin, _ = forcing_from_weather(ds, ablation)
-    t = obs_seconds(ablation, origin)
+    return forcing, obs_seconds(ablation, origin), -ablation.z_ice_m
+
+
+def fit_field_case(case, folder: str | os.PathLike, *, model: str = "constant-T",
+                   uncertainty: str = "auto", bootstrap: int = 200, seed: int = 0,
+                   inputs: tuple | None = None) -> MeltFit:
+    """Fit a synthetic field case through the real chain (:func:`field_case_inputs`;
+    ``inputs``: its result, to fit one case several ways)."""
+    forcing, t, heights = inputs or field_case_inputs(case, folder)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DirtconeWarning)
-        return fit_melt(model, forcing, t, -ablation.z_ice_m, uncertainty=uncertainty,
+        return fit_melt(model, forcing, t, heights, uncertainty=uncertainty,
                         bootstrap=bootstrap, seed=seed)
