@@ -12,7 +12,7 @@ from scipy.linalg import cholesky, solve_triangular
 
 from dirtcone.model.melt import _kalman_gains, _kalman_whiten
 from dirtcone.pipeline.melt_job import fit_field_case
-from dirtcone.weather.synthetic import Ingredients, Truth, field_case
+from dirtcone.weather.synthetic import Ingredients, field_case
 
 IDEAL = Ingredients(station_above_m=0.0, logger_gap_minutes=0.0, sensor_noise=False,
                     frame_offset_s=0.0, white_noise_m=0.0, ar1_sigma_m=0.0)
