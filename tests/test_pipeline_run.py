@@ -104,7 +104,8 @@ def test_field_run_writes_every_output_with_its_contract(field_run):
     # the resolved configuration: defaults included
     resolved = prov["sites"]["demo"]["resolved_config"]
     assert resolved["melt"] == {"model": "constant-T", "ablation": None, "bootstrap": 20,
-                                "seed": 0}
+                                "seed": 0, "ablation_column": None, "ablation_sensor": "sonic",
+                                "reset_threshold_m": 0.15, "max_reset_gap_hours": 6.0}
     assert resolved["model"]["n_points"] == 301 and resolved["model"]["band_samples"] == 40
     assert "max_fill_gap_minutes" in resolved["weather"]["qc"]
     assert prov["interrupted"] is False and prov["failed"] == {}
