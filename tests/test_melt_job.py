@@ -355,3 +355,21 @@ def test_measured_albedo_outside_0_1_is_an_error_naming_line_and_column(demo, tm
                                              r"station's measured albedo .* outside 0\.\.1"):
         run_fit_melt(site, demo / "ablation.csv", out=out, bootstrap=0)
     assert not out.exists()
+
+
+def test_an_old_tracks_csv_is_read_negated_with_a_warning(tmp_path):
+    from dirtcone.errors import DirtconeWarning
+    from dirtcone.pipeline.run import ablation_from_tracks
+    from dirtcone.timelapse.process import Z_ICE_MEANING
+
+    rows = ("2019-06-07T02:00:00+00:00,f1,c1,0.0,0.1\n"
+            "2019-06-07T03:00:00+00:00,f2,c1,-0.02,0.1\n")
+    old = tmp_path / "old.csv"
+    old.write_text("# software: \"dirtcone\"\ntime,frame,cone,z_ice_m,H_m\n" + rows)
+    with pytest.warns(DirtconeWarning, match="an old tracks.csv .* read as z_ice = -z_ice_m"):
+        ab = ablation_from_tracks(old)
+    assert ab.z_ice_m.tolist() == pytest.approx([0.0, 0.02])
+    new = tmp_path / "new.csv"
+    new.write_text(f'# z_ice_m: "{Z_ICE_MEANING}"\ntime,frame,cone,z_ice_m,H_m\n'
+                   + rows.replace("-0.02", "0.02"))
+    assert ablation_from_tracks(new).z_ice_m.tolist() == pytest.approx([0.0, 0.02])

@@ -223,7 +223,7 @@ def test_melt_error_names_the_tracks_line_of_the_frame(tmp_path):
     from dirtcone.pipeline.run import ablation_from_tracks
 
     tracks = tmp_path / "tracks.csv"
-    tracks.write_text("# a: 1\n# b: 2\ntime,frame,cone,z_ice_m,H_m\n"
+    tracks.write_text("# a: 1\n# z_ice_m: \"lowering\"\ntime,frame,cone,z_ice_m,H_m\n"
                       "2019-06-07T02:00:00+00:00,f1,c1,1.0,0.1\n"
                       "2019-06-07T02:00:00+00:00,f1,c2,1.1,0.1\n"
                       "2019-06-07T03:00:00+00:00,f2,c1,nan,0.1\n"
