@@ -232,7 +232,8 @@ def test_block_bootstrap_covers_the_truth_with_autocorrelated_errors(synth):
         shocks = rng.normal(0.0, 0.005 * np.sqrt(1 - 0.8 ** 2), t.size)
         for i in range(1, t.size):  # AR(1) errors, as a drifting tracker makes
             e[i] = 0.8 * e[i - 1] + shocks[i]
-        fit = fit_melt("time-T", forcing, t, z_true + e, bootstrap=60, seed=seed)
+        fit = fit_melt("time-T", forcing, t, z_true + e, bootstrap=60, seed=seed,
+                       uncertainty="bootstrap")   # (auto: the AR(1) likelihood)
         assert fit.stderr_method.startswith("block bootstrap")
         hits_boot += np.abs(fit.values - truth.params()) < fit.stderr
         hits_cov += np.abs(fit.values - truth.params()) < fit.stderr_covariance
