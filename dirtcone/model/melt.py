@@ -941,7 +941,10 @@ def select_melt_model(forcing: MeltForcing, t_obs_s, z_obs_m, cv_groups, *,
         twin = free.get(f.model.name.replace("+measured-albedo", ""))
         if twin is None or not twin.physical:
             continue
-        albedo, albedo_se, _ = measured_albedo(forcing, t_arr[0], t_arr[-1])
+        try:
+            albedo, albedo_se, _ = measured_albedo(forcing, t_arr[0], t_arr[-1])
+        except ModelDomainError:         # no daytime interval: nothing to compare with
+            continue
         if albedo_check(twin, albedo, albedo_se) is not None:
             physical.remove(f)
             a, a_se = twin.param("alpha_ice")
