@@ -121,7 +121,7 @@ def trial(rng, tilt_deg, distance_m):
     out = {}
     for name, scale in scales.items():
         m = g.propagate(scale, row, SIG["pt"], stab_sigma_px=SIG["stab"])
-        out[name] = (m.H_m - (H_TRUE + LOWERING), m.H_sigma_m, m.z_ice_m + LOWERING,
+        out[name] = (m.H_m - (H_TRUE + LOWERING), m.H_sigma_m, m.z_ice_m - LOWERING,
                      m.z_ice_sigma_m)
     return out
 

@@ -43,7 +43,7 @@ def test_fit_melt_command_on_the_demo_site(demo, tmp_path):
         assert abs(p["value"] - truth["truth"][tkey]) < 2.5 * p["stderr"], (key, p)
     assert fit["correlation"]["names"] == ["alpha_ice", "h0_W_m2K", "beta_J_m3K"]
     assert np.allclose(np.diag(fit["correlation"]["matrix"]), 1.0)
-    assert [c["model"] for c in fit["candidates"]] == ["constant-T", "time-T", "wind"]
+    assert [c["model"] for c in fit["candidates"]][:3] == ["constant-T", "time-T", "wind"]
     assert fit["n_obs"] == 204
     assert fit["TF_mm_we_per_day_K"] == pytest.approx(
         fit["h_eff_mean_W_m2K"]["value"] / 334e6 * 86400e3, rel=1e-6)
@@ -82,7 +82,7 @@ def _ablation(tmp_path, text, name="obs.csv"):
     return path
 
 
-ROWS = "".join(f"2019-06-{d:02d}T12:00:00Z,{-0.05 * d:.3f}\n" for d in range(8, 16))
+ROWS = "".join(f"2019-06-{d:02d}T12:00:00Z,{0.05 * d:.3f}\n" for d in range(8, 16))
 
 
 @pytest.mark.parametrize("text, match", [
@@ -90,7 +90,7 @@ ROWS = "".join(f"2019-06-{d:02d}T12:00:00Z,{-0.05 * d:.3f}\n" for d in range(8, 
     ("time,z\n" + ROWS, r"obs\.csv, line 1, column 'z_ice_m': missing column 'z_ice_m'"),
     ("# a comment\ntime,z_ice_m\n" + ROWS.replace("2019-06-10T12", "2019-06-10X12"),
      r"obs\.csv, line 5, column 'time': unparseable timestamp '2019-06-10X12:00:00Z'"),
-    ("time,z_ice_m\n" + ROWS.replace("-0.500", "n/a"),
+    ("time,z_ice_m\n" + ROWS.replace("0.500", "n/a"),
      r"obs\.csv, line 4, column 'z_ice_m': not a finite number: 'n/a'"),
     ("time,z_ice_m\n", r"obs\.csv, line 2: the file has a header but no observations"),
 ])
@@ -104,7 +104,7 @@ def test_ablation_that_does_not_overlap_the_weather(demo, tmp_path, capsys):
     with pytest.raises(InputDataError, match=r"obs\.csv, line 2, column 'time': the ablation "
                                              r"series .* does not overlap the weather series"):
         run_fit_melt(demo / "site.toml", obs, out=tmp_path / "f.json")
-    partial = _ablation(tmp_path, "time,z_ice_m\n" + ROWS + "2019-07-01T00:00:00Z,-1\n",
+    partial = _ablation(tmp_path, "time,z_ice_m\n" + ROWS + "2019-07-01T00:00:00Z,1\n",
                         name="partial.csv")
     with pytest.raises(InputDataError, match=r"partial\.csv, line 10, column 'time': "
                                              r"observation at 2019-07-01 00:00:00 UTC lies "
@@ -156,8 +156,10 @@ def test_auto_without_wind_skips_the_wind_model(demo, tmp_path):
     site = demo / "site.toml"
     site.write_text(site.read_text().replace('wind_speed = "Wspeed"\n', ""))
     fit = run_fit_melt(site, demo / "ablation.csv", out=tmp_path / "f.json", bootstrap=0)
-    assert [c["model"] for c in fit["candidates"]] == ["constant-T", "time-T"]
-    assert "skipped wind (no wind speed in the forcing)" in fit["selection_reason"]
+    assert [c["model"] for c in fit["candidates"]] == [
+        "constant-T", "time-T", "constant-T+measured-albedo", "time-T+measured-albedo"]
+    assert "skipped wind, wind+measured-albedo (no wind speed in the forcing)" in \
+        fit["selection_reason"]
 
 
 def test_outputs_never_overwrite_inputs(demo, capsys):
@@ -254,7 +256,7 @@ def test_a_failed_plot_leaves_no_fit_json(demo, tmp_path, monkeypatch):
     assert not (tmp_path / "f.json").exists()
 
 
-def test_an_ablation_depth_given_as_height_is_refused(demo, tmp_path):
+def test_an_ice_height_given_as_z_ice_is_refused(demo, tmp_path):
     text = (demo / "ablation.csv").read_text().splitlines()
     flipped = []
     for row in text:
@@ -262,10 +264,11 @@ def test_an_ablation_depth_given_as_height_is_refused(demo, tmp_path):
             time, z = row.split(",")
             row = f"{time},{-float(z):.4f}"
         flipped.append(row)
-    obs = _ablation(tmp_path, "\n".join(flipped) + "\n", name="depth.csv")
-    with pytest.raises(InputDataError, match=r"depth\.csv, line 3, column 'z_ice_m': the "
-                                             r"heights rise by .* did you give the ablation "
-                                             r"depth \(positive downward\)\?"):
+    obs = _ablation(tmp_path, "\n".join(flipped) + "\n", name="height.csv")
+    with pytest.raises(InputDataError, match=r"height\.csv, line 3, column 'z_ice_m': z_ice "
+                                             r"falls by .* did you give the height of the "
+                                             r"ice surface \(up positive, e\.g\. an old "
+                                             r"tracks\.csv\)\? Then negate the column"):
         run_fit_melt(demo / "site.toml", obs, out=tmp_path / "f.json")
     # a flat, noisy series (no melt to speak of) is not mistaken for a flipped one
     rng = np.random.default_rng(1)
@@ -321,11 +324,52 @@ def test_auto_on_too_few_days_names_the_ablation_file(demo, tmp_path):
 
 
 def test_which_ablation_times_count_as_having_an_offset(tmp_path):
-    text = ("time,z_ice_m\n2019-06-08,0.0\n2019-06-09T00:00:00+02:00,-0.1\n"
-            "2019-06-10 00:00:00Z,-0.2\n2019-06-11T00:00:00.5-0130,-0.3\n"
-            "2019-06-12T00:00,-0.4\n")
+    text = ("time,z_ice_m\n2019-06-08,0.0\n2019-06-09T00:00:00+02:00,0.1\n"
+            "2019-06-10 00:00:00Z,0.2\n2019-06-11T00:00:00.5-0130,0.3\n"
+            "2019-06-12T00:00,0.4\n")
     abl = read_ablation(_ablation(tmp_path, text), timezone="Etc/GMT-1")
     expected = ["2019-06-07T23:00:00", "2019-06-08T22:00:00", "2019-06-10T00:00:00",
                 "2019-06-11T01:30:00.5", "2019-06-11T23:00:00"]
     assert list(abl.times) == [np.datetime64(x, "ns") for x in expected]
     assert abl.naive_timezone == "Etc/GMT-1"
+
+
+def test_measured_albedo_is_reported_and_compared(demo, tmp_path):
+    fit = run_fit_melt(demo / "site.toml", demo / "ablation.csv", out=tmp_path / "f.json",
+                       bootstrap=0)
+    # the synthetic station stands on a surface of albedo 0.25; the cones' ice is 0.32
+    assert fit["measured_albedo"]["value"] == pytest.approx(0.25, abs=0.01)
+    assert any("differs from the albedo the station measures" in w for w in fit["warnings"])
+
+
+def test_measured_albedo_outside_0_1_is_an_error_naming_line_and_column(demo, tmp_path):
+    site = demo / "site.toml"
+    text = site.read_text()
+    text = text.replace('surface_downwelling_shortwave_flux_in_air = "SWin_Avg"',
+                        'surface_downwelling_shortwave_flux_in_air = "SWout_Avg"')
+    text = text.replace('surface_upwelling_shortwave_flux_in_air = "SWout_Avg"',
+                        'surface_upwelling_shortwave_flux_in_air = "SWin_Avg"')
+    site.write_text(text)
+    out = tmp_path / "f.json"
+    with pytest.raises(InputDataError, match=r"station\.dat, line \d+, column 'SWin_Avg': the "
+                                             r"station's measured albedo .* outside 0\.\.1"):
+        run_fit_melt(site, demo / "ablation.csv", out=out, bootstrap=0)
+    assert not out.exists()
+
+
+def test_an_old_tracks_csv_is_read_negated_with_a_warning(tmp_path):
+    from dirtcone.errors import DirtconeWarning
+    from dirtcone.pipeline.run import ablation_from_tracks
+    from dirtcone.timelapse.process import Z_ICE_MEANING
+
+    rows = ("2019-06-07T02:00:00+00:00,f1,c1,0.0,0.1\n"
+            "2019-06-07T03:00:00+00:00,f2,c1,-0.02,0.1\n")
+    old = tmp_path / "old.csv"
+    old.write_text("# software: \"dirtcone\"\ntime,frame,cone,z_ice_m,H_m\n" + rows)
+    with pytest.warns(DirtconeWarning, match="an old tracks.csv .* read as z_ice = -z_ice_m"):
+        ab = ablation_from_tracks(old)
+    assert ab.z_ice_m.tolist() == pytest.approx([0.0, 0.02])
+    new = tmp_path / "new.csv"
+    new.write_text(f'# z_ice_m: "{Z_ICE_MEANING}"\ntime,frame,cone,z_ice_m,H_m\n'
+                   + rows.replace("-0.02", "0.02"))
+    assert ablation_from_tracks(new).z_ice_m.tolist() == pytest.approx([0.0, 0.02])

@@ -119,7 +119,7 @@ def test_z_ice_follows_the_true_vertical():
     row = _row(cam, foot - np.array([0, 0, 0.45]), 1.6, 0.4, ref_foot=foot, ref_h=1.2)
     h, z = g.pose_scale(pose).measure(row)
     assert h == pytest.approx(1.6, abs=1e-6)
-    assert z == pytest.approx(-0.45, abs=1e-6)
+    assert z == pytest.approx(0.45, abs=1e-6)  # lowering, positive down
 
 
 def test_rod_beside_the_cone_is_close_but_first_order():
@@ -144,7 +144,7 @@ def test_rod_with_the_camera_angles_is_exact():
     row = _row(cam, foot - np.array([0, 0, 0.2]), 1.4, 0.4, ref_foot=foot, ref_h=1.2)
     h, z = scale.measure(row)
     assert h == pytest.approx(1.4, abs=1e-6)
-    assert z == pytest.approx(-0.2, abs=1e-6)
+    assert z == pytest.approx(0.2, abs=1e-6)
     first_order = g.rod_scale(rod, 1.5, sigma_px=0.3, length_sigma_m=0.003, along_rod=True)
     assert abs(first_order.measure(row)[0] - 1.4) > 0.01
 
@@ -238,7 +238,7 @@ def _coverage_trials(n_trials, seed=12):
         row[:6] += np.tile(rng.normal(0, sig_stab, 2), 3)
         m = g.propagate(scale, row, sig_pt, stab_sigma_px=sig_stab)
         for j, (err, sigma) in enumerate(((m.H_m - h_true, m.H_sigma_m),
-                                          (m.z_ice_m - dz_true, m.z_ice_sigma_m))):
+                                          (m.z_ice_m + dz_true, m.z_ice_sigma_m))):
             hits[j, 0] += abs(err) <= sigma
             hits[j, 1] += abs(err) <= 2 * sigma
     return hits / n_trials
@@ -525,6 +525,6 @@ def test_pose_with_a_rod_or_a_distance_is_exact_and_tighter():
     on_ice = g.pose_scale(pose, ground_z_m=0.1)
     for scale in (with_rod, with_distance, on_ice):
         h, z = scale.measure(row)
-        assert h == pytest.approx(1.5, abs=1e-6) and z == pytest.approx(-0.3, abs=1e-6)
+        assert h == pytest.approx(1.5, abs=1e-6) and z == pytest.approx(0.3, abs=1e-6)
     sigmas = [g.propagate(s, row, 0.1).H_sigma_m for s in (with_rod, with_distance, on_ice)]
     assert sigmas[0] < sigmas[2] and sigmas[1] < sigmas[2]

@@ -19,13 +19,21 @@ import pandas as pd
 import xarray as xr
 
 from dirtcone.config import to_mapping
-from dirtcone.errors import DirtconeWarning, InputDataError, InputNotFoundError, ModelDomainError
+from dirtcone.errors import (
+    ConfigError,
+    DirtconeWarning,
+    InputDataError,
+    InputNotFoundError,
+    ModelDomainError,
+)
 from dirtcone.io import write_json
 from dirtcone.model.melt import (
     MeltFit,
     MeltForcing,
+    albedo_check,
     fit_melt,
     mean_phi_tilde,
+    measured_albedo,
     parse_model,
     select_melt_model,
     temperature_factor,
@@ -42,7 +50,8 @@ SW_OUT = "surface_upwelling_shortwave_flux_in_air"
 
 @dataclass(frozen=True)
 class Ablation:
-    """An observed ice-surface series: UTC times, heights and their lines in the file."""
+    """An observed ablation series: UTC times, z_ice (the bare-ice lowering since the
+    reference, positive downward, as in the paper) and their lines in the file."""
 
     path: Path
     times: np.ndarray  # datetime64[ns], UTC
@@ -58,8 +67,8 @@ def read_ablation(path: str | os.PathLike, *, timezone: str = "UTC") -> Ablation
     ``#`` comment lines may precede the header. Times are ISO 8601; one with a UTC offset
     (``Z``, ``+01:00``) is taken as written, one without is local time in ``timezone``
     (IANA name; ``[site] timezone`` in the site file, default UTC). Heights are in metres,
-    any datum, increasing upward, so falling as the ice melts: a series that rises
-    significantly is refused as a flipped sign.
+    z_ice_m is the bare-ice lowering (metres, positive downward, any origin), so it rises
+    as the ice melts: a series that falls significantly is refused as a flipped sign.
     """
     path = Path(path)
     if not path.is_file():
@@ -119,7 +128,7 @@ def read_ablation(path: str | os.PathLike, *, timezone: str = "UTC") -> Ablation
     bad = np.flatnonzero(~np.isfinite(z))
     if bad.size:
         i = int(bad[0])
-        raise InputDataError(f"not a finite number: {frame['z_ice_m'].iloc[i]!r} (heights in "
+        raise InputDataError(f"not a finite number: {frame['z_ice_m'].iloc[i]!r} (z_ice in "
                              f"metres; drop rows without a measurement)", path=path,
                              line=int(lines[i]), column="z_ice_m")
     t = times.dt.tz_localize(None).to_numpy().astype("datetime64[ns]")
@@ -133,15 +142,15 @@ def read_ablation(path: str | os.PathLike, *, timezone: str = "UTC") -> Ablation
     if t.size < 5:
         raise InputDataError(f"only {t.size} observations: a melt fit needs at least 5",
                              path=path, line=first)
-    _check_heights_fall(path, t, z, header_line)
+    _check_lowering_rises(path, t, z, header_line)
     return Ablation(path=path, times=t, z_ice_m=z, lines=lines,
                     naive_timezone=timezone if naive.any() else None)
 
 
-def _check_heights_fall(path: Path, t: np.ndarray, z: np.ndarray, header_line: int) -> None:
-    """Refuse a series whose heights rise significantly: the sign convention is flipped.
+def _check_lowering_rises(path: Path, t: np.ndarray, z: np.ndarray, header_line: int) -> None:
+    """Refuse a z_ice series that falls significantly: the sign convention is flipped.
 
-    The trend is a least-squares line; it counts as rising when its slope is positive by
+    The trend is a least-squares line; it counts as falling when its slope is negative by
     more than two standard errors (a flat, noisy series is left to the fit).
     """
     x = (t - t[0]).astype("timedelta64[ns]").astype(np.int64) / 86400e9  # [d]
@@ -152,12 +161,13 @@ def _check_heights_fall(path: Path, t: np.ndarray, z: np.ndarray, header_line: i
     slope = float(xc @ (z - z.mean())) / sxx  # [m d-1]
     resid = z - z.mean() - slope * xc
     se = math.sqrt(float(resid @ resid) / max(z.size - 2, 1) / sxx)
-    if slope > 0 and slope > 2.0 * se:
+    if slope < 0 and -slope > 2.0 * se:
         raise InputDataError(
-            f"the heights rise by {slope * 1e3:.1f} +- {se * 1e3:.1f} mm per day over the "
-            f"series: z_ice_m is the height of the ice surface (metres, up positive), which "
-            f"falls as the ice melts; did you give the ablation depth (positive downward)? "
-            f"Then negate the column", path=path, line=header_line, column="z_ice_m")
+            f"z_ice falls by {-slope * 1e3:.1f} +- {se * 1e3:.1f} mm per day over the "
+            f"series: z_ice_m is the bare-ice lowering since the reference (metres, positive "
+            f"downward, as in the paper), which rises as the ice melts; did you give the "
+            f"height of the ice surface (up positive, e.g. an old tracks.csv)? Then negate "
+            f"the column", path=path, line=header_line, column="z_ice_m")
 
 
 def forcing_from_weather(ds: xr.Dataset, ablation: Ablation, *,
@@ -268,6 +278,112 @@ def forcing_from_weather(ds: xr.Dataset, ablation: Ablation, *,
     return forcing, origin, notes
 
 
+def station_albedo(ds: xr.Dataset, forcing: MeltForcing, origin: np.datetime64, t0_s: float,
+                   t1_s: float) -> tuple[float, float, int]:
+    """The station's measured albedo over the observed period (value, stderr, days;
+    :func:`dirtcone.model.melt.measured_albedo`). One outside 0..1 (a snow-covered or
+    iced upward-facing sensor, a swapped pair of columns) is an error naming the weather
+    file, the line of the first daytime sample whose ratio is outside 0..1 and the column.
+    """
+    value, se, days = measured_albedo(forcing, t0_s, t1_s)
+    if 0.0 <= value <= 1.0:
+        return value, se, days
+    weather_path = ds.attrs.get("source_file", "weather")
+    e = forcing.edges_s
+    day = (forcing.shortwave_W_m2 > 50.0) & (e[1:] > t0_s) & (e[:-1] < t1_s)
+    ratio = np.where(day, forcing.upwelling_shortwave_W_m2
+                     / np.where(day, forcing.shortwave_W_m2, 1.0), 0.5)
+    k = int(np.flatnonzero((ratio < 0) | (ratio > 1))[0]) if ((ratio < 0) | (ratio > 1)).any() \
+        else int(np.flatnonzero(day)[0])
+    when = origin + np.timedelta64(round(e[k + 1] * 1e9), "ns")   # the interval's end
+    times = ds["time"].values.astype("datetime64[ns]")
+    label = ds.attrs.get("time_label", "end")
+    i = int(np.clip(np.searchsorted(times, when if label == "end" else
+                                    when - np.timedelta64(round((e[k + 1] - e[k]) * 1e9),
+                                                          "ns")), 0, times.size - 1))
+    line = int(ds["source_line"].values[i]) if "source_line" in ds.coords else -1
+    raise InputDataError(
+        f"the station's measured albedo over the observed period is {value:.3f}, outside "
+        f"0..1 (SW_out / SW_in over the daytime intervals; here {ratio[k]:.2f} at "
+        f"{str(when)[:19].replace('T', ' ')} UTC): the upward-facing pyranometer is covered "
+        f"(snow, frost) or the two shortwave columns are swapped; fix the column map or "
+        f"leave surface_upwelling_shortwave_flux_in_air out of [weather.columns]",
+        path=weather_path, line=line if line > 0 else None,
+        column=ds[SW_OUT].attrs.get("source_column", SW_OUT) if SW_OUT in ds else SW_OUT)
+
+
+def ablation_from_sensor(ds: xr.Dataset, sensor) -> tuple[Ablation, list[str]]:
+    """z_ice from the station's own ablation sensor (``[melt] ablation_column``).
+
+    The reading (a sonic ranger's distance to the surface, corrected for the speed of
+    sound when the weather was loaded, or a stake's exposed length) grows as the ice
+    lowers: z_ice = D(t) - D(t_first). Each reading is placed at the middle of its
+    averaging interval. A jump between consecutive valid readings larger than
+    ``sensor.reset_threshold_m`` is a maintenance reset: the later readings are shifted
+    so that the lowering continues across it at the rate of the last 6 h before it (the
+    joins are listed in the returned notes). A reset whose readings on either side lie
+    more than ``sensor.max_reset_gap_hours`` apart, or with fewer than 3 readings before
+    it to give that rate, cannot be joined: an error naming the file, the line of the
+    first reading after it and the column.
+    """
+    from dirtcone.weather.vocabulary import DISTANCE_TO_SURFACE
+
+    weather_path = ds.attrs.get("source_file", "weather")
+    column = sensor.ablation_column
+    if DISTANCE_TO_SURFACE not in ds:
+        raise InputDataError(f"[melt] ablation_column = {column!r} was not read from the "
+                             f"station log", path=weather_path, column=column)
+    d = ds[DISTANCE_TO_SURFACE].values.astype(float)
+    times = ds["time"].values.astype("datetime64[ns]")
+    lines = (ds["source_line"].values if "source_line" in ds.coords
+             else np.full(times.size, -1))
+    ok = np.flatnonzero(np.isfinite(d))
+    if ok.size < 5:
+        raise InputDataError(f"the ablation sensor has {ok.size} valid readings (a melt fit "
+                             f"needs at least 5)", path=weather_path, column=column)
+    summary = qc_summary(ds) if "qc_summary" in ds.attrs else {}
+    step_s = summary.get("nominal_interval_s") or float(
+        np.median(np.diff(times.astype(np.int64))) / 1e9)
+    half = np.timedelta64(round(step_s * 5e8), "ns")
+    mid = times - half if ds.attrs.get("time_label", "end") == "end" else times + half
+    t, x = mid[ok], d[ok].copy()
+    t_h = (t - t[0]).astype(np.int64) / 3600e9
+    notes = []
+    jumps = np.flatnonzero(np.abs(np.diff(x)) > sensor.reset_threshold_m)
+    for j in jumps:
+        after = j + 1
+        line = int(lines[ok[after]])
+        where = {"path": weather_path, "line": line if line > 0 else None, "column": column}
+        gap_h = t_h[after] - t_h[j]
+        if gap_h > sensor.max_reset_gap_hours:
+            raise InputDataError(
+                f"the ablation sensor jumps by {x[after] - x[j]:+.3f} m (a maintenance reset) "
+                f"across {gap_h:.1f} h without readings: the melt across it is unknown, so "
+                f"the two parts cannot be joined (max_reset_gap_hours = "
+                f"{sensor.max_reset_gap_hours:g}); split the period there or give the "
+                f"lowering as an ablation file", **where)
+        before = np.flatnonzero((t_h <= t_h[j]) & (t_h >= t_h[j] - 6.0))
+        prior = jumps[jumps < j]
+        if prior.size:
+            before = before[before > prior[-1]]
+        if before.size < 3:
+            raise InputDataError(
+                f"the ablation sensor jumps by {x[after] - x[j]:+.3f} m (a maintenance reset) "
+                f"with only {before.size} readings since the previous reset or the start: no "
+                f"rate to join the two parts with; remove the readings between the resets "
+                f"or raise reset_threshold_m", **where)
+        rate = float(np.polyfit(t_h[before], x[before], 1)[0]) if np.ptp(t_h[before]) > 0 \
+            else 0.0
+        shift = x[j] + rate * gap_h - x[after]
+        x[after:] += shift
+        notes.append(f"ablation sensor reset at {str(t[after])[:16].replace('T', ' ')} UTC "
+                     f"(line {line}): a jump of {-shift + rate * gap_h:+.3f} m joined, the "
+                     f"later readings shifted by {shift:+.3f} m")
+    abl = Ablation(path=Path(weather_path), times=t, z_ice_m=x - x[0],
+                   lines=lines[ok].astype(int))
+    return abl, notes
+
+
 def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     padded = np.concatenate(([False], mask, [False])).astype(np.int8)
     d = np.diff(padded)
@@ -304,6 +420,7 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
     forcing, origin, notes = forcing_from_weather(ds, ablation,
                                                   max_fill_gap_minutes=max_fill_gap_minutes)
     t = obs_seconds(ablation, origin)
+    heights = -ablation.z_ice_m      # the melt model works on the ice surface's height
     # leave-one-day-out groups: the UTC day of each observation
     groups = ablation.times.astype("datetime64[D]").astype(np.int64)
     caught: list[str] = []
@@ -318,18 +435,28 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
                                      f"series or name a model (--model constant-T)",
                                      path=ablation.path, column="time")
             try:
-                sel = select_melt_model(forcing, t, ablation.z_ice_m, groups,
+                sel = select_melt_model(forcing, t, heights, groups,
                                         bootstrap=bootstrap, seed=seed)
             except ModelDomainError as exc:
                 raise InputDataError(f"--model auto: {exc}", path=ablation.path) from None
             chosen, candidates, reason = sel.chosen, sel.candidates, sel.reason
         else:
             spec = parse_model(model)
-            chosen = fit_melt(spec, forcing, t, ablation.z_ice_m, cv_groups=groups,
+            chosen = fit_melt(spec, forcing, t, heights, cv_groups=groups,
                               bootstrap=bootstrap, seed=seed)
             candidates, reason = (chosen,), f"{spec.name} was asked for (--model)"
     caught = [str(w.message) for w in rec if issubclass(w.category, DirtconeWarning)]
     t0, t1 = float(t[0]), float(t[-1])
+    albedo = None
+    if forcing.upwelling_shortwave_W_m2 is not None:
+        try:
+            albedo = station_albedo(ds, forcing, origin, t0, t1)
+        except ModelDomainError as exc:      # no daytime interval: nothing to compare
+            notes.append(f"measured albedo: {exc}")
+        else:
+            msg = albedo_check(chosen, albedo[0], albedo[1])
+            if msg:
+                notes.append(msg)
     tf, tf_se = temperature_factor(chosen, forcing, t0, t1)
     h_mean, h_se = chosen.mean_h_eff_W_m2K(forcing, t0, t1)
     site_notes = json.loads(ds.attrs.get("site_correction", "{}")).get("warnings", [])
@@ -366,13 +493,20 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
         "period_utc": [str(ablation.times[0])[:19], str(ablation.times[-1])[:19]],
         "ablation_naive_timezone": ablation.naive_timezone,
         "residual_lag1_autocorrelation": chosen.residual_lag1_autocorrelation,
-        "nuisance": {"z0_m": {"value": chosen.z0_m, "stderr": chosen.z0_stderr_m,
-                              "meaning": "ice height at the start of the forcing window"}},
+        "nuisance": {"z0_m": {"value": -chosen.z0_m, "stderr": chosen.z0_stderr_m,
+                              "meaning": "z_ice (lowering, +down, on the file's origin) at "
+                                         "the start of the forcing window"}},
         "melt_rule": "ice melts only while the net flux Q is positive: dz/dt = -max(Q,0)/L_fus",
         "L_fus_J_m3": 303e6,
         "warnings": all_warnings,
         "candidates": [fit_summary(f) for f in candidates],
     }
+    if albedo is not None:
+        result["measured_albedo"] = {
+            "value": albedo[0], "stderr": albedo[1], "days": albedo[2],
+            "source": "station's up/down shortwave: sum(SW_out) / sum(SW_in) over the "
+                      "intervals with SW_in > 50 W m-2 in the observed period; stderr from "
+                      "the spread of the daily ratios"}
     if chosen.model.measured_albedo:
         # the cone model downstream needs an ice albedo: the one the station measured
         sw_in = forcing.mean(forcing.shortwave_W_m2, t0, t1)
@@ -383,15 +517,36 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
                       "observed period (the surface under the station's upward-facing "
                       "pyranometer, not fitted)"}
     plot_data = {"times": ablation.times, "z_obs": ablation.z_ice_m,
-                 "fits": {f.model.name: f.fitted_m for f in candidates},
+                 "fits": {f.model.name: -f.fitted_m for f in candidates},
                  "chosen": chosen.model.name}
     return result, plot_data
 
 
-def run_fit_melt(site_path: str | os.PathLike, ablation_path: str | os.PathLike, *,
+def side_by_side(ds: xr.Dataset, sensor, result: dict, sensor_abl: Ablation | None = None,
+                 sensor_notes: list[str] | None = None, **kwargs) -> dict:
+    """The fit to the station's ablation sensor beside ``result`` (the fit to the tracked
+    or filed z_ice), for fit.json's ``side_by_side``."""
+    if sensor_abl is None:
+        sensor_abl, sensor_notes = ablation_from_sensor(ds, sensor)
+    other, _ = fit_melt_series(ds, sensor_abl, **kwargs)
+    keys = ("model", "params", "rmse_m", "cv_rmse_m", "n_obs")
+    return {"observed": {k: result[k] for k in keys},
+            "station_sensor": {"column": sensor.ablation_column,
+                               "sensor": sensor.ablation_sensor,
+                               **{k: other[k] for k in (*keys, "selection_reason")},
+                               "warnings": [*(sensor_notes or []), *other["warnings"]]}}
+
+
+def run_fit_melt(site_path: str | os.PathLike, ablation_path: str | os.PathLike | None, *,
                  out: str | os.PathLike, model: str = "auto", plot: str | os.PathLike | None = None,
                  bootstrap: int = 200, seed: int = 0) -> dict:
-    """The ``fit-melt`` command: load, fit, write ``out`` (JSON) and optionally a plot."""
+    """The ``fit-melt`` command: load, fit, write ``out`` (JSON) and optionally a plot.
+
+    The observation is ``ablation_path`` (a ``time,z_ice_m`` file) or, where the site file
+    names one, the station's own ablation sensor (``[melt] ablation_column``); with both,
+    the file's fit is the main one and the sensor's is reported beside it
+    (``side_by_side``).
+    """
     if model != "auto":
         parse_model(model)  # fail before reading anything
     if plot is not None:
@@ -399,19 +554,36 @@ def run_fit_melt(site_path: str | os.PathLike, ablation_path: str | os.PathLike,
 
         check_plot_path(plot)
     site = load_site(site_path)
+    if ablation_path is None and site.sensor is None:
+        raise ConfigError(f"{site.path.name}: no observation to fit: give --ablation OBS.csv "
+                          f"or name the station's ablation sensor ([melt] ablation_column)")
+    inputs = [site.path, site.weather_file] + ([ablation_path] if ablation_path else [])
     for target in (out, plot):
         if target is not None:
-            refuse_overwriting_inputs(target, site.path, site.weather_file, ablation_path)
+            refuse_overwriting_inputs(target, *inputs)
     ds = load_weather(site)
-    ablation = read_ablation(ablation_path, timezone=site.site.timezone or "UTC")
-    result, plot_data = fit_melt_series(
-        ds, ablation, model=model, bootstrap=bootstrap, seed=seed,
-        max_fill_gap_minutes=site.weather.qc.max_fill_gap_minutes)
+    sensor_abl, sensor_notes = (ablation_from_sensor(ds, site.sensor) if site.sensor
+                                else (None, []))
+    ablation = (read_ablation(ablation_path, timezone=site.site.timezone or "UTC")
+                if ablation_path is not None else sensor_abl)
+    kwargs = dict(model=model, bootstrap=bootstrap, seed=seed,
+                  max_fill_gap_minutes=site.weather.qc.max_fill_gap_minutes)
+    result, plot_data = fit_melt_series(ds, ablation, **kwargs)
+    if ablation is sensor_abl:
+        result["ablation_source"] = (f"station sensor {site.sensor.ablation_column!r} "
+                                     f"({site.sensor.ablation_sensor})")
+        result["warnings"] = [*sensor_notes, *result["warnings"]]
+    elif sensor_abl is not None:
+        result["side_by_side"] = side_by_side(ds, site.sensor, result, sensor_abl,
+                                              sensor_notes, **kwargs)
     result["provenance"] = provenance(
         config={"site": to_mapping(site.site), "weather": to_mapping(site.weather),
+                "sensor": to_mapping(site.sensor) if site.sensor else None,
                 "model": model, "bootstrap": bootstrap},
-        inputs=[site.path, site.weather_file, ablation.path], seeds={"bootstrap": seed},
-        command=f"dirtcone fit-melt {site_path} --ablation {ablation_path} --model {model}")
+        inputs=inputs, seeds={"bootstrap": seed},
+        command=f"dirtcone fit-melt {site_path}"
+                + (f" --ablation {ablation_path}" if ablation_path else "")
+                + f" --model {model}")
     if plot is not None:  # drawn first: a failure leaves no fit.json without its figure
         from dirtcone.pipeline.plots_melt import plot_melt_fit
 
@@ -419,3 +591,40 @@ def run_fit_melt(site_path: str | os.PathLike, ablation_path: str | os.PathLike,
                       f"{result['model']}")
     write_json(out, result)
     return result
+
+
+def field_case_inputs(case, folder: str | os.PathLike, *, lapse_rate_K_per_km: float = 6.5
+                      ) -> tuple[MeltForcing, np.ndarray, np.ndarray]:
+    """A synthetic field case (:func:`dirtcone.weather.synthetic.field_case`) through the
+    real chain: its log written as TOA5 in ``folder``, read, checked, corrected to the
+    site and bridged over gaps. Returns (forcing, observation times [s], ice heights [m]:
+    minus the tracked lowering)."""
+    from dirtcone.weather.correction import site_correct
+    from dirtcone.weather.qc import quality_control
+    from dirtcone.weather.readers import read_toa5
+    from dirtcone.weather.site import SiteConfig, WeatherConfig
+    from dirtcone.weather.synthetic import write_toa5
+
+    path = write_toa5(case.station.frame, Path(folder) / f"case_{case.station.seed}.dat")
+    weather = WeatherConfig(file=path, station_altitude_m=case.station_altitude_m,
+                            lapse_rate_K_per_km=lapse_rate_K_per_km)
+    ds = site_correct(quality_control(read_toa5(path)), SiteConfig(case.site_altitude_m),
+                      weather)
+    times = pd.DatetimeIndex(case.frames["time"]).as_unit("ns").to_numpy()
+    ablation = Ablation(path=Path("frames"), times=times,
+                        z_ice_m=case.frames["z_ice_m"].to_numpy(),
+                        lines=np.arange(times.size) + 2)
+    forcing, origin, _ = forcing_from_weather(ds, ablation)
+    return forcing, obs_seconds(ablation, origin), -ablation.z_ice_m
+
+
+def fit_field_case(case, folder: str | os.PathLike, *, model: str = "constant-T",
+                   uncertainty: str = "auto", bootstrap: int = 200, seed: int = 0,
+                   inputs: tuple | None = None) -> MeltFit:
+    """Fit a synthetic field case through the real chain (:func:`field_case_inputs`;
+    ``inputs``: its result, to fit one case several ways)."""
+    forcing, t, heights = inputs or field_case_inputs(case, folder)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DirtconeWarning)
+        return fit_melt(model, forcing, t, heights, uncertainty=uncertainty,
+                        bootstrap=bootstrap, seed=seed)

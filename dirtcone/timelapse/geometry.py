@@ -22,7 +22,8 @@ camera (its normal is the horizontal direction from the camera to the foot). The
 and the two base points, seen along their rays, are intersected with that plane; H is
 the difference of their heights along the true vertical (not along the image's y axis,
 which a tilted camera and a cone off the image centre turn away from the vertical), and
-z_ice is the change of the base's height since the reference frame. The paper's H is
+z_ice is the base's lowering since the reference frame (positive downward, as everywhere
+in dirtcone). The paper's H is
 this vertical distance from the top to the base (Sec. II and Supplementary).
 
 Three ways give the foot's position (see :mod:`dirtcone.timelapse.scales` for the site
@@ -423,7 +424,7 @@ def _rod_measure(values, pts, along_rod: bool):
         up = np.array([0.0, -1.0])
     top, base = pts[:, 0:2], 0.5 * (pts[:, 2:4] + pts[:, 4:6])
     ref_base = 0.5 * (pts[:, 6:8] + pts[:, 8:10])
-    return (top - base) @ up / px_per_m, (base - ref_base) @ up / px_per_m
+    return (top - base) @ up / px_per_m, (ref_base - base) @ up / px_per_m
 
 
 def _plane_measure(camera: PinholeCamera, pts, *, ground_z_m=None, distance_m=None):
@@ -448,7 +449,7 @@ def _plane_measure(camera: PinholeCamera, pts, *, ground_z_m=None, distance_m=No
         s = np.einsum("mj,mj->m", foot - o, n)[:, None] / np.einsum("mkj,mj->mk", d, n)
     z = o[2] + s * d[..., 2]
     z_base = 0.5 * (z[:, 1] + z[:, 2])
-    return z[:, 0] - z_base, z_base - 0.5 * (z[:, 3] + z[:, 4])
+    return z[:, 0] - z_base, 0.5 * (z[:, 3] + z[:, 4]) - z_base
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -516,8 +517,8 @@ class ConeScale:
 
     def measure(self, pts, values=None) -> tuple[float, float]:
         """(H, z_ice) [m] from the 10 pixel coordinates :data:`POINT_INPUTS` (z_ice: the
-        base's rise along the true vertical since the reference frame, negative as the
-        ice lowers; paper Sec. II)."""
+        base's lowering along the true vertical since the reference frame, positive as
+        the ice melts; paper Sec. II)."""
         h, z = self.measure_rows(np.asarray(pts, float).reshape(1, 10), values)
         return float(h[0]), float(z[0])
 
