@@ -13,6 +13,7 @@ import argparse
 import importlib
 import logging
 import sys
+import warnings
 
 from dirtcone import __version__
 from dirtcone.errors import DirtconeError
@@ -25,6 +26,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "reproduce",
     "weather",
     "fit_melt",
+    "ablation",
     "stabilize",
     "track",
     "synth_scene",
@@ -44,7 +46,20 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
         importlib.import_module(f"dirtcone.commands.{name}").register(subparsers)
+    for sub in subparsers.choices.values():
+        if not any("--quiet" in a.option_strings for a in sub._actions):
+            sub.add_argument("-q", "--quiet", action="store_true",
+                             help="print nothing on success and draw no progress bar")
+        if not sub.epilog:
+            sub.epilog = "dirtcone -v COMMAND ... logs more detail."
     return parser
+
+
+def _log_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A Python warning as one log line in words (no source path, no source line)."""
+    module = getattr(category, "__module__", "") or ""
+    name = "dirtcone" if module.startswith("dirtcone") else "warnings"
+    logging.getLogger(name).warning("%s", message)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -57,6 +72,8 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 1
+    saved_showwarning = warnings.showwarning
+    warnings.showwarning = _log_warning
     try:
         return int(args.func(args) or 0)
     except (DirtconeError, OSError) as exc:      # user-facing: one line, no traceback
@@ -66,6 +83,8 @@ def main(argv: list[str] | None = None) -> int:
         logging.getLogger("dirtcone").warning("%s interrupted (Ctrl-C)", args.command)
         print(f"dirtcone {args.command}: interrupted; rerun with --resume", file=sys.stderr)
         return 130
+    finally:
+        warnings.showwarning = saved_showwarning
 
 
 if __name__ == "__main__":  # pragma: no cover

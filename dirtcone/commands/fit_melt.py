@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import logging
 
+from dirtcone.commands._say import say
+
 log = logging.getLogger(__name__)
 
 
@@ -16,7 +18,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "leave-one-day-out CV error) to z_ice(t), with the site's weather.")
     p.add_argument("site", metavar="SITE.toml", help="site file with [site] and [weather]")
     p.add_argument("--ablation", required=True, metavar="OBS.csv",
-                   help="observed ice heights: CSV with columns time,z_ice_m")
+                   help="observed ice heights: CSV with columns time,z_ice_m, or the "
+                        "tracks.csv of dirtcone track (the cones' mean, good rows only)")
     p.add_argument("--model", default="auto",
                    help="constant-T | time-T | wind | auto (default), optionally with "
                         "+offset and/or +measured-albedo")
@@ -33,10 +36,20 @@ def _run(args: argparse.Namespace) -> int:
 
     result = run_fit_melt(args.site, args.ablation, out=args.out, model=args.model,
                           plot=args.plot, bootstrap=args.bootstrap, seed=args.seed)
-    params = ", ".join(f"{k} = {v['value']:.4g} +- {v['stderr']:.2g}"
-                       for k, v in result["params"].items())
-    log.info("%s: %s (rmse %.2f mm, cv %.2f mm); wrote %s", result["model"], params,
-             result["rmse_m"] * 1e3, (result["cv_rmse_m"] or float("nan")) * 1e3, args.out)
+    say(args, fit_summary_line(result, args.out, args.plot))
     for w in result["warnings"]:
         log.warning("%s", w)
     return 0
+
+
+def fit_summary_line(result: dict, out, plot=None) -> str:
+    """``fit-melt: constant-T: alpha_ice = 0.3212 ± 0.0007, ... (RMSE 1.2 mm, CV RMSE
+    1.3 mm, 288 observations); wrote fit.json``"""
+    params = ", ".join(f"{k} = {v['value']:.4g} ± {v['stderr']:.2g}"
+                       if v.get("stderr") is not None else f"{k} = {v['value']:.4g}"
+                       for k, v in result["params"].items())
+    cv = result.get("cv_rmse_m")
+    cv_text = f", CV RMSE {cv * 1e3:.2f} mm" if cv is not None else ""
+    return (f"{result['model']}: {params} (RMSE {result['rmse_m'] * 1e3:.2f} mm{cv_text}, "
+            f"{result.get('n_obs', '?')} observations); wrote {out}"
+            + (f", {plot}" if plot else ""))

@@ -4,14 +4,24 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
+import os
 import sys
+from pathlib import Path
+
+from dirtcone.commands._say import say, show_progress
+
+log = logging.getLogger(__name__)
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "simulate", help="grow a dirt cone from grains (2D DEM + heat solve)",
         description="Run the bundled 2D DEM-thermal simulator and write DIR/sim.nc, "
-                    "DIR/summary.json and DIR/profiles.png.")
+                    "DIR/summary.json and DIR/profiles.png. The first run on a machine "
+                    "compiles the simulator's kernels (numba) once; later runs reuse them. "
+                    "A progress bar is drawn on a terminal; dirtcone -v simulate logs each "
+                    "output instead.")
     p.add_argument("config", nargs="?", help="simulation CONFIG.toml")
     p.add_argument("--preset", choices=("paper", "demo", "lammps-pile"),
                    help="a built-in configuration instead of a file")
@@ -26,13 +36,52 @@ def register(subparsers) -> None:
     p.set_defaults(func=main)
 
 
+def numba_cache_present() -> bool:
+    """Whether numba has compiled the simulator's kernels on this machine before (its cache
+    index files next to the kernels' source, or under NUMBA_CACHE_DIR)."""
+    from dirtcone.model.dem import kernels
+
+    src = Path(kernels.__file__)
+    roots = [src.parent / "__pycache__", Path.home() / ".cache" / "numba"]
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        roots.append(Path(os.environ["NUMBA_CACHE_DIR"]))
+    return any(any(root.rglob(f"{src.stem}.*.nbi")) for root in roots if root.is_dir())
+
+
+class _Bar:
+    """tqdm over the run's fraction done, with its last message as the postfix."""
+
+    def __init__(self):
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=1000, desc="simulate", unit="‰", leave=False,
+                        bar_format="{desc} {percentage:3.0f}%|{bar}| {elapsed}<{remaining} "
+                                   "{postfix}")
+
+    def __call__(self, fraction: float, message: str) -> None:
+        self.bar.n = int(round(1000 * min(max(fraction, 0.0), 1.0)))
+        self.bar.set_postfix_str(message[:60], refresh=False)
+        self.bar.refresh()
+
+    def close(self) -> None:
+        self.bar.close()
+
+
 def main(args: argparse.Namespace) -> int:
     from dirtcone.pipeline.simulate_job import SUMMARY_KEYS, resolve_config, run_simulation_job
 
     cfg = resolve_config(args.config, preset_name=args.preset, mu=args.mu, seed=args.seed,
                          force_dt=args.force_dt)
-    summary = run_simulation_job(cfg, args.out, command=" ".join(sys.argv),
-                                 inputs=[args.config] if args.config else (),
-                                 max_wall_s=args.max_wall_s)
-    print(json.dumps({k: summary.get(k) for k in SUMMARY_KEYS}, indent=2))
+    if not numba_cache_present() and not args.quiet:
+        print("simulate: compiling the simulator's kernels for this machine (numba, once; "
+              "about 1 to 2 minutes before the run starts)", file=sys.stderr, flush=True)
+    bar = _Bar() if show_progress(args) else None
+    try:
+        summary = run_simulation_job(cfg, args.out, command=" ".join(sys.argv),
+                                     inputs=[args.config] if args.config else (),
+                                     max_wall_s=args.max_wall_s, progress=bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    say(args, json.dumps({k: summary.get(k) for k in SUMMARY_KEYS}, indent=2))
     return 0

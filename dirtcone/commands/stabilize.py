@@ -2,10 +2,16 @@
 
 from __future__ import annotations
 
+import logging
 import sys
+from pathlib import Path
+
+from dirtcone.commands._say import say, show_progress
 
 from dirtcone.timelapse.process import run_stabilize
 from dirtcone.timelapse.site import load_timelapse_site
+
+log = logging.getLogger(__name__)
 
 
 def register(subparsers) -> None:
@@ -13,7 +19,7 @@ def register(subparsers) -> None:
         "stabilize", help="register a camera's frames to its reference frame",
         description="Writes DIR/stabilization.csv (one 3x3 frame-to-reference matrix, "
                     "model, residual and inlier count per frame) and DIR/qa/.")
-    p.add_argument("site", help="site file with [camera] and [camera.scale] ([[cones]] optional)")
+    p.add_argument("site", help="site file with [camera] ([camera.scale] and [[cones]] optional)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--workers", type=int, default=None, help="process-pool workers")
     p.add_argument("--scheduler", default=None, help="Dask scheduler address")
@@ -21,8 +27,16 @@ def register(subparsers) -> None:
 
 
 def main(args) -> int:
+    import pandas as pd
+
+    from dirtcone.pipeline.tracking_summary import frame_warnings, stabilization_line
+
     site = load_timelapse_site(args.site, require_cones=False)
     path = run_stabilize(site, args.out, workers=args.workers, scheduler=args.scheduler,
-                         command=" ".join(["dirtcone", *sys.argv[1:]]))
-    print(f"wrote {path}")
+                         command=" ".join(["dirtcone", *sys.argv[1:]]),
+                         progress=show_progress(args))
+    stab = pd.read_csv(path, comment="#")
+    for w in frame_warnings(stab):
+        log.warning("%s", w)
+    say(args, f"{stabilization_line(stab)}; wrote {path} and {Path(args.out) / 'qa'}")
     return 0

@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import logging
 import sys
 from pathlib import Path
+
+from dirtcone.commands._say import say, show_progress
 
 from dirtcone.errors import ConfigError
 from dirtcone.timelapse.process import run_track
 from dirtcone.timelapse.site import load_timelapse_site
+
+log = logging.getLogger(__name__)
 
 
 def register(subparsers) -> None:
@@ -37,7 +42,23 @@ def main(args) -> int:
                           f"copy it next to the site file, correct the copy and name that")
     mode = args.picks_mode or site.camera.picks_mode
     paths = run_track(site, args.out, picks=picks, picks_mode=mode,
-                      command=" ".join(["dirtcone", *sys.argv[1:]]))
-    for path in paths.values():
-        print(f"wrote {path}")
+                      command=" ".join(["dirtcone", *sys.argv[1:]]),
+                      progress=show_progress(args))
+    import pandas as pd
+
+    from dirtcone.pipeline.tracking_summary import (
+        frame_warnings,
+        stabilization_line,
+        summarize_tracks,
+        tracking_line,
+        tracking_warnings,
+    )
+
+    stab = pd.read_csv(paths["stabilization"], comment="#")
+    tracks = pd.read_csv(paths["tracks"], comment="#")
+    for w in frame_warnings(stab) + tracking_warnings(summarize_tracks(tracks)):
+        log.warning("%s", w)
+    say(args, f"{stabilization_line(stab)}; {tracking_line(tracks)}")
+    say(args, "wrote " + ", ".join(str(p) for p in paths.values()) + f" and "
+              f"{Path(args.out) / 'qa'}")
     return 0

@@ -6,6 +6,8 @@ import argparse
 import json
 import logging
 
+from dirtcone.commands._say import say
+
 log = logging.getLogger(__name__)
 
 
@@ -14,25 +16,38 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "weather", help="read, check and correct a station log to the site (CF-netCDF)",
         description="Read the station log named in the site file's [weather] table, "
                     "quality-control it (flags as CF ancillary variables), correct it to the "
-                    "site (lapse rate, factors) and write CF-netCDF with provenance.")
+                    "site (lapse rate, factors) and write CF-netCDF with provenance. Prints "
+                    "the steps, the period and the fraction QC removed per variable.")
     p.add_argument("site", metavar="SITE.toml", help="site file with [site] and [weather]")
     p.add_argument("--out", required=True, metavar="aws.nc", help="output netCDF file")
+    p.add_argument("--plot", metavar="FILE.png",
+                   help="also draw the checked series with their QC flags")
     p.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
     import xarray as xr
 
-    from dirtcone.weather.qc import qc_summary
+    from dirtcone.io import NETCDF_LOCK, check_plot_path
+    from dirtcone.pipeline.plots_station import plot_station, summary_line
+    from dirtcone.pipeline.timezone_check import station_timezone_warning
+    from dirtcone.weather.site import load_site
     from dirtcone.weather.station import write_weather
 
+    if args.plot:
+        check_plot_path(args.plot)
     path = write_weather(args.site, args.out)
-    with xr.open_dataset(path) as ds:
-        summary = qc_summary(ds)
-        n = ds.sizes["time"]
-        notes = json.loads(ds.attrs.get("site_correction", "{}")).get("warnings", [])
-    flagged = {k: v["fraction_flagged_bad"] for k, v in summary["variables"].items()}
-    log.info("wrote %s: %d time steps; fraction flagged bad: %s", path, n, json.dumps(flagged))
+    with NETCDF_LOCK, xr.open_dataset(path) as ds:
+        ds = ds.load()
+    notes = json.loads(ds.attrs.get("site_correction", "{}")).get("warnings", [])
     for note in notes:
         log.warning("%s", note)
+    tz_note = station_timezone_warning(ds, load_site(args.site))
+    if tz_note:
+        log.warning("%s", tz_note)
+    say(args, summary_line(ds, path))
+    if args.plot:
+        plot_station(ds, args.plot, title=f"{ds.attrs.get('site_name', '')}: the checked "
+                                          f"station series at the site")
+        say(args, f"wrote {args.plot}")
     return 0

@@ -403,7 +403,12 @@ def run_fit_melt(site_path: str | os.PathLike, ablation_path: str | os.PathLike,
         if target is not None:
             refuse_overwriting_inputs(target, site.path, site.weather_file, ablation_path)
     ds = load_weather(site)
-    ablation = read_ablation(ablation_path, timezone=site.site.timezone or "UTC")
+    from dirtcone.pipeline.ablation import ablation_from_tracks, is_tracks_csv
+
+    if is_tracks_csv(ablation_path):   # the tracker's output: the cones' mean ice level
+        ablation = ablation_from_tracks(ablation_path)
+    else:
+        ablation = read_ablation(ablation_path, timezone=site.site.timezone or "UTC")
     result, plot_data = fit_melt_series(
         ds, ablation, model=model, bootstrap=bootstrap, seed=seed,
         max_fill_gap_minutes=site.weather.qc.max_fill_gap_minutes)

@@ -112,41 +112,10 @@ def stage_weather(site_path: str, out: str, config: dict) -> dict:
 
 
 def ablation_from_tracks(tracks_csv: Path):
-    """The ice-surface series the melt fit uses: z_ice averaged over the cones per frame
-    (as the paper averaged its three cones' base points); ``lines`` are each frame's first
-    line in tracks.csv."""
-    import pandas as pd
+    """The ice-surface series the melt fit uses (:mod:`dirtcone.pipeline.ablation`)."""
+    from dirtcone.pipeline.ablation import ablation_from_tracks as from_tracks
 
-    from dirtcone.pipeline.melt_job import Ablation
-
-    t = _read_csv(tracks_csv)
-    t["line"] = _data_lines(tracks_csv, len(t))
-    t = t[np.isfinite(t["z_ice_m"])]
-    if t.empty:
-        raise InputDataError("no frame has a usable z_ice: the tracker flagged every base "
-                             "point (see qa/contact_sheet.png)", path=tracks_csv,
-                             column="z_ice_m")
-    g = t.groupby("time", sort=True)
-    mean, line = g["z_ice_m"].mean(), g["line"].min()
-    times = pd.to_datetime(mean.index, utc=True).tz_convert("UTC").tz_localize(None)
-    return Ablation(path=tracks_csv, times=times.to_numpy(dtype="datetime64[ns]"),
-                    z_ice_m=mean.to_numpy(dtype=float),
-                    lines=line.to_numpy(dtype=int))
-
-
-def _data_lines(path: Path, n: int) -> np.ndarray:
-    """File line numbers (1-based) of the ``n`` data rows of a CSV with ``#`` comments."""
-    lines = []
-    with open(path, encoding="utf-8") as fh:
-        header_seen = False
-        for number, text in enumerate(fh, start=1):
-            if text.startswith("#") or not text.strip():
-                continue
-            if not header_seen:
-                header_seen = True
-                continue
-            lines.append(number)
-    return np.asarray(lines[:n], dtype=int)
+    return from_tracks(tracks_csv)
 
 
 def _weather_window(ds) -> tuple[np.datetime64, np.datetime64]:

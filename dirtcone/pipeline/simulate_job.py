@@ -393,24 +393,29 @@ def plot_snapshots(res: SimulationResult, folder: str | os.PathLike) -> list[Pat
 def run_simulation_job(cfg: SimulationConfig, out_dir: str | os.PathLike, *,
                        command: str | None = None, inputs=(),
                        max_wall_s: float | None = None,
-                       fitted: Mapping[str, Any] | None = None) -> dict[str, Any]:
+                       fitted: Mapping[str, Any] | None = None,
+                       progress=None) -> dict[str, Any]:
     """Run ``cfg`` and write DIR/sim.nc, DIR/summary.json, DIR/profiles.png (and
-    DIR/snapshots/ when ``run.n_snapshots > 0``); return the summary."""
+    DIR/snapshots/ when ``run.n_snapshots > 0``); return the summary. ``progress``: also
+    called as ``progress(fraction, message)`` after each output (a progress bar)."""
     out = Path(out_dir)
     created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     try:
         return _run_simulation_job(cfg, out, command=command, inputs=inputs,
-                                   max_wall_s=max_wall_s, fitted=fitted)
+                                   max_wall_s=max_wall_s, fitted=fitted, on_progress=progress)
     except BaseException:
         if created and not any(out.iterdir()):   # leave no empty --out behind
             out.rmdir()
         raise
 
 
-def _run_simulation_job(cfg, out: Path, *, command, inputs, max_wall_s, fitted):
+def _run_simulation_job(cfg, out: Path, *, command, inputs, max_wall_s, fitted,
+                        on_progress=None):
     def progress(fraction: float, message: str) -> None:
         log.info("simulate %3.0f%%: %s", 100 * fraction, message)
+        if on_progress is not None:
+            on_progress(fraction, message)
 
     log.info("simulate: scenario %s, writing to %s", cfg.scenario, out)
     res = run_simulation(cfg, progress=progress, max_wall_s=max_wall_s)

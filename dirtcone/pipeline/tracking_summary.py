@@ -142,3 +142,22 @@ def frame_warnings(stabilization, *, show: int = 3) -> list[str]:
             out.append(f"{counts[reason]} frame(s) skipped ({reason}): {first}{more}; "
                        f"{advice} (stabilization.csv lists every file with its reason)")
     return out
+
+
+def stabilization_line(stabilization) -> str:
+    """``8 frames: 6 registered (reference included), 2 flagged (low_contrast 1,
+    stabilization_failed 1)``, from a DataFrame of stabilization.csv."""
+    counts, _ = summarize_frames(stabilization)
+    n = sum(counts.values())
+    ok = counts.get("ok", 0)
+    flagged = ", ".join(f"{k} {v}" for k, v in counts.most_common() if k != "ok")
+    return (f"{n} frames: {ok} registered (reference included), {n - ok} flagged"
+            + (f" ({flagged})" if flagged else ""))
+
+
+def tracking_line(tracks) -> str:
+    """``cone-1 180 of 190 good frames with H, cone-2 ...``, from a DataFrame of
+    tracks.csv."""
+    parts = [f"{s.cone} H in {s.n_values} of {s.n_good_frames} good frames"
+             for s in summarize_tracks(tracks).values()]
+    return "; ".join(parts)

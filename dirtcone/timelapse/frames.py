@@ -98,7 +98,11 @@ def frame_time(path: Path, timestamp: str, tz: zoneinfo.ZoneInfo) -> dt.datetime
                                 "of the file names (e.g. 'IMG_%Y%m%d_%H%M%S')")
     else:
         try:
-            local = dt.datetime.strptime(path.stem, timestamp)
+            # a pattern that ends in the file's extension (CONE_%Y%m%d.jpg) reads the
+            # whole name (strptime matches literals without regard to case)
+            suffix = os.path.splitext(timestamp)[1]
+            with_suffix = bool(suffix) and "%" not in suffix
+            local = dt.datetime.strptime(path.name if with_suffix else path.stem, timestamp)
         except ValueError as exc:
             raise FrameUnusable("no_timestamp", f"{path.name}: file name does not match "
                                 f"[camera] timestamp pattern {timestamp!r} ({exc}); rename "

@@ -266,9 +266,14 @@ def _discover(site: TimelapseSite) -> FrameList:
 
 
 def _stabilize_batch(site: TimelapseSite, options: ProcessOptions,
-                     frames: FrameList, batch: tuple[Frame, ...]) -> list[list]:
+                     frames: FrameList, batch: tuple[Frame, ...],
+                     progress: bool = False) -> list[list]:
     ctx = Context(site, frames, options)
     rows, initial = [], None
+    if progress:
+        from tqdm import tqdm
+
+        batch = tqdm(batch, desc="frames", unit="frame", leave=False)
     for frame in batch:
         _, outcome = ctx.process(frame, initial)
         if outcome.registration.ok:
@@ -279,10 +284,11 @@ def _stabilize_batch(site: TimelapseSite, options: ProcessOptions,
 
 def run_stabilize(site: TimelapseSite, out_dir: str | os.PathLike, *,
                   options: ProcessOptions | None = None, workers: int | None = None,
-                  scheduler: str | None = None, command: str | None = None) -> Path:
+                  scheduler: str | None = None, command: str | None = None,
+                  progress: bool = False) -> Path:
     """Register every frame to the reference; write ``OUT/stabilization.csv`` and the
     residual plot ``OUT/qa/stabilization_residuals.png``. ``options``: default the site
-    file's ``[camera.processing]``."""
+    file's ``[camera.processing]``; ``progress``: a bar on stderr (serial runs only)."""
     options = options or site.camera.processing
     out = Path(out_dir)
     frames = _discover(site)
@@ -291,8 +297,10 @@ def run_stabilize(site: TimelapseSite, out_dir: str | os.PathLike, *,
     batches = [frames.frames[i:i + size] for i in range(0, len(frames.frames), size)]
     record = _record(site, options, command, frames)
     path = out / "stabilization.csv"
+    serial = (workers or 1) == 1 and scheduler is None
     with make_executor(workers=workers, scheduler=scheduler) as executor:
-        futures = [executor.submit(_stabilize_batch, site, options, frames, b) for b in batches]
+        futures = [executor.submit(_stabilize_batch, site, options, frames, b,
+                                   progress and serial) for b in batches]
         with _csv_out(path, record, STABILIZATION_COLUMNS) as writer:
             for fut in futures:
                 writer.writerows(fut.result())

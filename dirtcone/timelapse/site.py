@@ -67,7 +67,8 @@ class CameraConfig:
 
     ``timestamp`` is ``"exif"`` (EXIF DateTimeOriginal, local time in ``timezone``) or a
     :func:`time.strptime` pattern applied to the file name without its suffix, e.g.
-    ``"IMG_%Y%m%d_%H%M%S"``. ``static_mask`` is a list of polygons [px] on the reference
+    ``"IMG_%Y%m%d_%H%M%S"``, or to the whole name when the pattern ends in an extension
+    (``"CONE_%Y%m%d_%H%M%S.jpg"``). ``static_mask`` is a list of polygons [px] on the reference
     frame that cover only the static scene (rock, mountains); when empty, the part of the
     frame above the highest cone is used (see :func:`default_static_mask`). ``picks``: a
     CSV of manual picks (``frame,cone,point,x_px,y_px``, relative to the site file) that
@@ -75,7 +76,8 @@ class CameraConfig:
     """
 
     frames: str
-    scale: ScaleConfig
+    #: ``[camera.scale]``; tracking needs it (H and z_ice in metres), stabilisation does not
+    scale: ScaleConfig | None = None
     timestamp: str = "exif"
     timezone: str = "UTC"
     reference_frame: str | None = None
@@ -177,6 +179,11 @@ def timelapse_site_from_mapping(data, *, base_dir: str | os.PathLike = ".",
     if hint and "frames" not in data["camera"]:  # e.g. [cameras] beside [camera.scale]
         raise ConfigError(f"{where} [camera]: missing required key 'frames'{hint}")
     camera = from_mapping(CameraConfig, data["camera"], where=f"{where} [camera]")
+    if require_cones and camera.scale is None:
+        raise ConfigError(f"{where}: missing table [camera.scale] (points_px, the two ends "
+                          f"of an object of known length on the reference frame, and "
+                          f"length_m): tracking needs it for H and z_ice in metres "
+                          f"(stabilisation alone does not)")
     cones_data = data.get("cones", [])
     if not isinstance(cones_data, list) or (require_cones and not cones_data):
         raise ConfigError(f"{where}: needs at least one [[cones]] table with name, top_px, "

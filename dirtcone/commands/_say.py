@@ -1,0 +1,24 @@
+"""What a command tells the user: one summary line on success, and progress bars.
+
+A command prints its summary with :func:`say` (silenced by ``--quiet``) and asks
+:func:`show_progress` whether to draw a bar: only on a terminal, and not with ``--quiet``.
+"""
+
+from __future__ import annotations
+
+import sys
+
+
+def quiet(args) -> bool:
+    return bool(getattr(args, "quiet", False))
+
+
+def say(args, text: str) -> None:
+    """Print ``text`` on stdout unless the command was given ``--quiet``."""
+    if not quiet(args):
+        print(text, flush=True)
+
+
+def show_progress(args) -> bool:
+    """A progress bar is drawn on stderr when it is a terminal and ``--quiet`` is not given."""
+    return not quiet(args) and sys.stderr.isatty()

@@ -1,0 +1,35 @@
+"""``dirtcone ablation tracks.csv --out ablation.csv``: the tracked ice level as a series."""
+
+from __future__ import annotations
+
+import sys
+
+from dirtcone.commands._say import say
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "ablation", help="turn a tracks.csv into an ablation file for fit-melt",
+        description="Average the cones' z_ice of each frame of a tracks.csv (good rows only) "
+                    "into an ablation file time,z_ice_m (UTC; metres, up positive, zero at "
+                    "the reference frame). fit-melt --ablation also reads tracks.csv "
+                    "directly, the same way.")
+    p.add_argument("tracks", metavar="tracks.csv", help="the tracks.csv of dirtcone track")
+    p.add_argument("--out", required=True, metavar="ablation.csv", help="output CSV")
+    p.set_defaults(func=main)
+
+
+def main(args) -> int:
+    from pathlib import Path
+
+    from dirtcone.errors import ConfigError
+    from dirtcone.pipeline.ablation import write_ablation_csv
+
+    if Path(args.out).resolve() == Path(args.tracks).resolve():
+        raise ConfigError(f"--out {args.out} is the input tracks file: name another file")
+    path, ab = write_ablation_csv(args.tracks, args.out,
+                                  command=" ".join(["dirtcone", *sys.argv[1:]]))
+    drop_m = float(ab.z_ice_m[0] - ab.z_ice_m[-1])
+    say(args, f"wrote {path}: {ab.times.size} times, {str(ab.times[0])[:16]} to "
+              f"{str(ab.times[-1])[:16]} UTC, surface lowered {drop_m * 100:.1f} cm")
+    return 0
