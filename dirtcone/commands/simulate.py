@@ -59,7 +59,7 @@ class _Bar:
                                    "{postfix}")
 
     def __call__(self, fraction: float, message: str) -> None:
-        self.bar.n = int(round(1000 * min(max(fraction, 0.0), 1.0)))
+        self.bar.n = round(1000 * min(max(fraction, 0.0), 1.0))
         self.bar.set_postfix_str(message[:60], refresh=False)
         self.bar.refresh()
 

@@ -7,7 +7,6 @@ import sys
 from pathlib import Path
 
 from dirtcone.commands._say import say, show_progress
-
 from dirtcone.errors import ConfigError
 from dirtcone.timelapse.process import run_track
 from dirtcone.timelapse.site import load_timelapse_site

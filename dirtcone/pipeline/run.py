@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from dirtcone import __version__
-from dirtcone.errors import ConfigError, DirtconeError, InputDataError
+from dirtcone.errors import ConfigError, DirtconeError
 from dirtcone.executors import make_executor
 from dirtcone.io import NETCDF_LOCK, read_json_if_present, sha256_file, write_json
 from dirtcone.pipeline.site import (

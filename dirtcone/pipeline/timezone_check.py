@@ -88,11 +88,11 @@ def timezone_warning(times, values, *, longitude_deg: float, declared_zone: str,
     if abs(offset) <= MAX_OFFSET_H:
         return None
     declared = _utc_offset_h(declared_zone, np.asarray(times)[len(times) // 2])
-    fits = zone_name(int(round(declared + offset)))
+    fits = zone_name(round(declared + offset))
 
     def hm(h):
         h = h % 24
-        return f"{int(h):02d}:{int(round(60 * (h % 1))) % 60:02d}"
+        return f"{int(h):02d}:{round(60 * (h % 1)) % 60:02d}"
 
     return (f"{what} peaks at {hm(peak)} UTC on average, {abs(offset):.1f} h "
             f"{'after' if offset > 0 else 'before'} solar noon at longitude "
