@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from dirtcone.commands._say import say
 from dirtcone.errors import ConfigError
 
 #: command-line option -> ConeEntry key
@@ -25,7 +26,11 @@ def register(subparsers) -> None:
                     "angles in degrees. Options override values from --params.")
     p.add_argument("--params", metavar="FILE.toml",
                    help="cone parameters: a [cone] table or [[cones]] entries, defaults "
-                        "in [model] (see docs/cone_model.md)")
+                        "in [model] (see docs/cone_model.md), or a site file (its "
+                        "[[cones]] [cones.model] piles over its [model])")
+    p.add_argument("--melt-fit", dest="melt_fit", metavar="FIT.json",
+                   help="with a site file: alpha_ice, <Phi~> and delta = lambda/h_eff from "
+                        "this fit-melt result (or the melt_fit.json of dirtcone run)")
     p.add_argument("--cone", metavar="NAME", help="only this cone of a [[cones]] file")
     p.add_argument("--geometry", choices=["2d", "3d"])
     p.add_argument("--R0", type=float, metavar="M", help="base half-width/radius of the pile")
@@ -75,7 +80,16 @@ def entries_from_args(args) -> tuple[list, list[str]]:
         if args.cone:
             raise ConfigError("--cone selects a cone of a --params file; give --params")
         return [entry_from_options(overrides)], []
-    entries = load_cone_file(args.params, overrides)
+    melt_fit = None
+    if getattr(args, "melt_fit", None):
+        from dirtcone.io import read_json_if_present
+
+        melt_fit = read_json_if_present(args.melt_fit)
+        if melt_fit is None:
+            from dirtcone.errors import InputNotFoundError
+
+            raise InputNotFoundError("--melt-fit", args.melt_fit)
+    entries = load_cone_file(args.params, overrides, melt_fit=melt_fit)
     if args.cone:
         entries = [e for e in entries if e.name == args.cone]
         if not entries:
@@ -92,7 +106,8 @@ def run(args: argparse.Namespace) -> int:
                            seed=args.seed)
     for r in results:
         st = r.curve.state
-        print(f"{r.name}: {st.outcome}; {st.note}")
-    print(f"wrote {args.out}" + (f", {args.summary}" if args.summary else "")
+        note = st.note if st.note.startswith(st.outcome) else f"{st.outcome}; {st.note}"
+        say(args, f"{r.name}: {note}")
+    say(args, f"wrote {args.out}" + (f", {args.summary}" if args.summary else "")
           + (f", {args.plot}" if args.plot else ""))
     return 0

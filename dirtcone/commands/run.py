@@ -20,8 +20,13 @@ def register(subparsers) -> None:
                    help='a Dask scheduler (pip install "dirtcone[distributed]")')
     p.add_argument("--resume", action="store_true",
                    help="skip stages whose inputs and options have not changed")
-    p.add_argument("--quiet", action="store_true",
-                   help="no progress bars (there are none when stderr is not a terminal)")
+    p.add_argument("-q", "--quiet", action="store_true",
+                   help="print only failures and draw no progress bar (there is none when "
+                        "stderr is not a terminal)")
+    p.add_argument("--check", action="store_true",
+                   help="check the site files, draw each site's setup (mask, scale and "
+                        "cone points on the reference frame: DIR/qa/setup.png) and read "
+                        "the station log, then stop")
     p.add_argument("--force", action="store_true",
                    help="run into a DIR that holds the results of other sites (they are "
                         "moved to DIR/.dirtcone/stale/)")
@@ -29,16 +34,32 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
+    import logging
+
+    from dirtcone.commands._say import say
     from dirtcone.pipeline.run import run_sites
+
+    if args.check:
+        from dirtcone.pipeline.setup_check import check_sites
+
+        for c in check_sites(args.sites, args.out):
+            say(args, f"{c.site}:")
+            for line in c.lines:
+                say(args, f"  {line}")
+            for w in c.warnings:
+                logging.getLogger("dirtcone.pipeline.setup_check").warning("%s: %s", c.site, w)
+            if c.picture is not None:
+                say(args, f"  wrote {c.picture}: look at it before the run")
+        return 0
 
     result = run_sites(args.sites, args.out, workers=args.workers, scheduler=args.scheduler,
                        resume=args.resume, quiet=args.quiet, force=args.force)
     for name, folder in result.sites.items():
         report = folder / "report.html"
-        print(f"{name}: {report if report.is_file() else 'no report'}")
+        say(args, f"{name}: {report if report.is_file() else 'no report'}")
     for task, error in result.failed.items():
         print(f"failed: {task}: {error.splitlines()[0]}", file=sys.stderr)
     cached = sum(r.status == "cached" for r in result.results)
-    print(f"{len(result.results)} tasks, {cached} current (skipped), "
+    say(args, f"{len(result.results)} tasks, {cached} current (skipped), "
           f"{len(result.failed)} failed; provenance: {result.out_dir / 'provenance.json'}")
     return 0 if result.ok else 1

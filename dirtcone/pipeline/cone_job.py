@@ -85,11 +85,14 @@ class ConeEntry:
         return ConeParameters(**{k: getattr(self, k) for k in names})
 
 
-def load_cone_file(path: str | os.PathLike, overrides: Mapping | None = None
-                   ) -> list[ConeEntry]:
-    """Read a cone parameter file; ``overrides`` (from the command line) win over it."""
+def load_cone_file(path: str | os.PathLike, overrides: Mapping | None = None, *,
+                   melt_fit: Mapping | None = None) -> list[ConeEntry]:
+    """Read a cone parameter file, or a site file's cones (:func:`site_cone_entries`, with
+    ``melt_fit``); ``overrides`` (from the command line) win over it."""
     path = Path(path)
     data = load_toml(path)
+    if is_site_file(data):
+        return site_cone_entries(path, data, overrides, melt_fit)
     unknown = set(data) - {"model", "cone", "cones"}
     if unknown:
         from dirtcone.config import nearest_key
@@ -114,6 +117,68 @@ def load_cone_file(path: str | os.PathLike, overrides: Mapping | None = None
     names = [e.name for e in entries]
     if len(set(names)) != len(names):
         raise ConfigError(f"{path}: cone names must be unique, got {names}")
+    return entries
+
+
+#: tables that only a site file has (``dirtcone run``'s schema, docs/pipeline.md)
+SITE_TABLES = ("camera", "site", "weather", "lab", "melt", "simulation", "report")
+
+
+def is_site_file(data: Mapping) -> bool:
+    """Whether a parsed TOML file is a site file (its piles in ``[cones.model]``) rather
+    than a cone parameter file (``[cone]`` or ``[[cones]]`` with the keys at the top)."""
+    cones = data.get("cones", [])
+    return any(t in data for t in SITE_TABLES) or (
+        isinstance(cones, list) and any(isinstance(c, Mapping) and "model" in c
+                                        for c in cones))
+
+
+def melt_fit_knowns(fit: Mapping, lambda_W_mK: float | None) -> dict[str, float]:
+    """alpha_ice, <Phi~> and delta = lambda/h_eff from a ``fit-melt`` result (its JSON)."""
+    known = {}
+    alpha = fit.get("params", {}).get("alpha_ice")
+    if alpha is not None:
+        known["alpha_ice"] = alpha["value"]
+    elif fit.get("effective_albedo") is not None:
+        a = fit["effective_albedo"]
+        known["alpha_ice"] = a["value"] if isinstance(a, Mapping) else a
+    if fit.get("phi_tilde_mean") is not None:
+        known["phi_tilde"] = fit["phi_tilde_mean"]
+    h = (fit.get("h_eff_mean_W_m2K") or {}).get("value")
+    if lambda_W_mK is not None and h:
+        known["delta_m"] = lambda_W_mK / h
+    return known
+
+
+def site_cone_entries(path: Path, data: Mapping, overrides: Mapping | None = None,
+                      melt_fit: Mapping | None = None) -> list[ConeEntry]:
+    """The cones of a site file as cone-model entries: each ``[[cones]]``'s
+    ``[cones.model]`` over the site's ``[model]``, then ``melt_fit`` (a fit-melt result:
+    alpha_ice, <Phi~>, delta = lambda/h_eff), then ``overrides``."""
+    model = dict(data.get("model", {}))
+    names = {f.name for f in dataclasses.fields(ConeEntry)}
+    defaults = {k: v for k, v in model.items() if k in names and k != "sigma"}
+    known = melt_fit_knowns(melt_fit, model.get("lambda_W_mK")) if melt_fit else {}
+    cones = [c for c in data.get("cones", []) if isinstance(c, Mapping) and "model" in c]
+    if not cones:
+        raise ConfigError(f"{path}: a site file, but no [[cones]] has a [cones.model] table "
+                          f"with its initial pile (e_t0_m and V0_m3 or R0_m)")
+    entries = []
+    for i, cone in enumerate(cones):
+        table = {k: v for k, v in cone["model"].items() if k != "sigma"}
+        merged = {**defaults, **known, **table, "name": cone.get("name", f"cone-{i + 1}"),
+                  **(overrides or {})}
+        merged["sigma"] = {**model.get("sigma", {}), **cone["model"].get("sigma", {})}
+        if merged.get("delta_m") is None:
+            raise ConfigError(
+                f"{path} [[cones]] {merged['name']!r}: the cone model needs delta_m; the site "
+                f"file gives "
+                + (f"lambda_W_mK = {model['lambda_W_mK']}, and delta = lambda/h_eff needs the "
+                   f"melt fit's h_eff: add --melt-fit FIT.json (dirtcone fit-melt's output) "
+                   if model.get("lambda_W_mK") else "none in [model]: ")
+                + "or --delta M")
+        where = f"{path} [[cones]] {merged['name']!r} [cones.model]"
+        entries.append(from_mapping(ConeEntry, merged, where=where))
     return entries
 
 

@@ -77,11 +77,18 @@ def _site(site_path: str, config: dict) -> SiteFile:
     return site_from_tables(site_path, config, complete=False)
 
 
-def stage_track(site_path: str, out: str, config: dict, progress: bool = False) -> dict:
-    """Frames -> stabilization.csv, tracks.csv and qa/ (the time-lapse tracker)."""
+def stage_track(site_path: str, out: str, config: dict, progress: bool = False,
+                longitude_deg: float | None = None) -> dict:
+    """Frames -> qa/setup.png (first), stabilization.csv, tracks.csv and qa/ (the
+    time-lapse tracker); ``longitude_deg`` checks the camera clock against the sun."""
     from dirtcone.timelapse.process import run_track
 
-    tl = timelapse_site(_site(site_path, config))
+    from dirtcone.pipeline.setup_check import check_setup
+
+    site = _site(site_path, config)
+    tl = timelapse_site(site)
+    setup = check_setup(tl, Path(out) / "qa" / "setup.png",      # before the long part
+                        longitude_deg=longitude_deg)
     paths = run_track(tl, out, picks=tl.picks_path, picks_mode=tl.camera.picks_mode,
                       command=f"dirtcone run {site_path}", progress=progress)
     tracks = _read_csv(Path(out) / "tracks.csv")
@@ -91,7 +98,8 @@ def stage_track(site_path: str, out: str, config: dict, progress: bool = False) 
         str(p) for p in (Path(out) / "qa").glob("*.png")}
     return {"n_frames": int(tracks["frame"].nunique()),
             "n_values": len(tracks), "n_good_values": int(good.sum()),
-            "warnings": frame_warnings(_read_csv(Path(out) / "stabilization.csv"))
+            "warnings": setup.warnings
+            + frame_warnings(_read_csv(Path(out) / "stabilization.csv"))
             + tracking_warnings(summarize_tracks(tracks)),
             "outputs": sorted(written)}
 
@@ -536,7 +544,8 @@ def _stage_tasks(stage: str, site: SiteFile, out: Path, run_info: dict,
         tl = site.timelapse_tables()
         return Task(stage, site.name, stage_track, {
             "site_path": sp, "out": o,
-            "config": {**_tables(site, "camera"), "cones": tl["cones"]}},
+            "config": {**_tables(site, "camera"), "cones": tl["cones"]},
+            "longitude_deg": site.data.get("site", {}).get("longitude_deg")},
             inputs=_frame_files(site),
             outputs=[out / n for n in ("tracks.csv", "stabilization.csv", "point_quality.csv",
                                        "picks_export.csv", "scale_check.csv",
@@ -620,10 +629,10 @@ def _site_nodes(site: SiteFile) -> list[_Node]:
                  for c in site.cone_models]
         nodes += [_Node(site, "track", f"track[{n}]", ()),
                   _Node(site, "weather", f"weather[{n}]", ()),
-                  _Node(site, "melt", f"melt[{n}]", (f"track[{n}]", f"weather[{n}]")),
-                  *cones,
-                  _Node(site, "cones", f"cones[{n}]", tuple(c.label for c in cones),
-                        needs="any")]
+                  _Node(site, "melt", f"melt[{n}]", (f"track[{n}]", f"weather[{n}]"))]
+        if cones:       # no [cones.model]: a first look at tracking, station and melt
+            nodes += [*cones, _Node(site, "cones", f"cones[{n}]",
+                                    tuple(c.label for c in cones), needs="any")]
     else:
         nodes.append(_Node(site, "lab", f"lab[{n}]", ()))
     if site.has_simulation:

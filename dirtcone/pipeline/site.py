@@ -202,7 +202,7 @@ def site_from_tables(path: str | os.PathLike, data: Mapping[str, Any], *,
             if complete and table not in data:
                 raise ConfigError(f"{path}: a field site needs [{table}] (or [lab] for a lab "
                                   f"experiment without camera)")
-    if complete and not cone_models:
+    if complete and not cone_models and kind == "lab":
         raise ConfigError(f"{path}: no cone has a [cones.model] table with its initial pile "
                           f"(e_t0_m and V0_m3 or R0_m): nothing to model")
     name = str(data.get("site", {}).get("name") or path.parent.name)

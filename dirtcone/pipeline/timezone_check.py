@@ -117,8 +117,8 @@ def station_timezone_warning(ds, wsite) -> str | None:
 def frame_brightness(frames, *, max_frames: int = 400) -> tuple[np.ndarray, np.ndarray]:
     """UTC times (datetime64) and mean grey values of up to ``max_frames`` frames spread
     over the sequence (``frames``: :class:`dirtcone.timelapse.frames.Frame` objects), read
-    at 1/8 size; unreadable files are left out."""
-    import cv2
+    at 1/8 size (JPEG draft mode); unreadable or truncated files are left out."""
+    from PIL import Image
 
     frames = list(frames)
     if len(frames) > max_frames:
@@ -126,11 +126,14 @@ def frame_brightness(frames, *, max_frames: int = 400) -> tuple[np.ndarray, np.n
         frames = [frames[i] for i in idx]
     times, grey = [], []
     for f in frames:
-        img = cv2.imread(str(f.path), cv2.IMREAD_REDUCED_GRAYSCALE_8)
-        if img is None:
+        try:
+            with Image.open(f.path) as im:
+                im.draft("L", (max(1, im.width // 8), max(1, im.height // 8)))
+                mean = float(np.asarray(im.convert("L"), dtype=float).mean())
+        except (OSError, ValueError):          # unreadable or truncated: left out
             continue
         times.append(np.datetime64(f.time.astimezone(dt.UTC).replace(tzinfo=None), "s"))
-        grey.append(float(img.mean()))
+        grey.append(mean)
     return np.asarray(times, dtype="datetime64[s]"), np.asarray(grey)
 
 
