@@ -21,6 +21,7 @@ from dirtcone.errors import DirtconeError
 #: Modules under dirtcone.commands, in the order ``dirtcone --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
     "run",
+    "pick",
     "cone",
     "fit_cone",
     "reproduce",

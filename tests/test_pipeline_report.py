@@ -39,7 +39,9 @@ def test_report_is_self_contained_and_escaped(tmp_path):
     assert not re.search(r"""(src|href)=["']https?://""", html)      # nothing fetched
     assert "&lt;with&gt;" in html and "<with>" not in html             # text is escaped
     assert "0.1235" in html and "–" in html                            # numbers formatted
-    assert "site B failed" in html and html.count("fit at bound") == 2
+    assert "site B failed" in html
+    assert html.count("fit at bound") == 1                              # each warning once
+    assert 'href="#warnings"' in html and "1 warning about this section" in html
 
 
 @pytest.mark.slow

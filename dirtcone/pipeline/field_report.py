@@ -15,9 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
+from dirtcone.errors import DirtconeError
 from dirtcone.io import NETCDF_LOCK, read_json_if_present
 from dirtcone.pipeline.cone_job import centre_flux_2d_over_1d  # noqa: F401 (re-export)
-from dirtcone.pipeline.report import Figure, Section, Table, write_report
+from dirtcone.pipeline.report import Figure, Link, Section, Table, write_report
 from dirtcone.pipeline.site import SiteFile
 
 
@@ -42,125 +43,6 @@ def _pm(entry) -> str:
     if s is None or not math.isfinite(s):
         return f"{v:.4g} (no stderr)"
     return f"{v:.4g} ± {s:.2g}"
-
-
-def _cones_figure(cones: dict, curves_csv: Path, lab: bool) -> Figure:
-    import pandas as pd
-
-    plt = _plt()
-    df = pd.read_csv(curves_csv, comment="#")
-    names = list(cones)
-    fig, axes = plt.subplots(1, 2 if lab else len(names), figsize=(
-        10 if lab else 4.2 * len(names), 3.8), squeeze=False, constrained_layout=True)
-    for i, name in enumerate(names):
-        c = cones[name]
-        ax = axes[0, 0 if lab else i]
-        d = df[df["cone"] == name] if "cone" in df.columns else df
-        if "H_lower_m" in d.columns and d["H_lower_m"].notna().any():
-            ax.fill_between(d["z_ice_m"], d["H_lower_m"], d["H_upper_m"], color="C0",
-                            alpha=0.2, lw=0, label="16-84 % band")
-        ax.plot(d["z_ice_m"], d["H_m"], "C0-", label="model")
-        obs = c.get("observed", {})
-        if obs.get("z_ice_m"):
-            ax.plot(obs["z_ice_m"], obs["H_m"], "k.", ms=3, label="tracked" if not lab
-                    else "measured")
-        fit = c.get("fit") or {}
-        title = name + (f": {fit['name']} = {_pm(fit)}" if fit else "")
-        ax.set(xlabel="bare-ice lowering $z_{ice}$ (m)", ylabel="H (m)", title=title)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-        if lab and obs.get("h_m"):
-            ax2 = axes[0, 1]
-            ax2.plot(d["h_m"], d["e_t_m"], "C0-", label="model")
-            ax2.plot(obs["h_m"], obs["e_t_m"], "k.", ms=3, label="measured")
-            ax2.set(xlabel="h (m)", ylabel="$e_t$ (m)", title="top thickness")
-            ax2.grid(alpha=0.3)
-            ax2.legend(fontsize=7)
-    return Figure.from_matplotlib(fig, "Cone height against ice lowering",
-                                  "Markers: the tracked (or measured) H against the bare-ice "
-                                  "lowering; line: the cone model with the fitted parameter; "
-                                  "shading: the band that the input uncertainties (initial "
-                                  "volume and thickness, delta, the fitted parameter) put "
-                                  "around it (a forward band: each input drawn on its own, "
-                                  "the fitted parameter with its error given the inputs).")
-
-
-def _weather_figure(aws: Path) -> Figure | None:
-    import xarray as xr
-
-    if not aws.is_file():
-        return None
-    plt = _plt()
-    names = [("surface_downwelling_shortwave_flux_in_air", "shortwave in (W m$^{-2}$)"),
-             ("air_temperature", "air temperature (°C)"), ("wind_speed", "wind (m s$^{-1}$)")]
-    with NETCDF_LOCK, xr.open_dataset(aws) as ds:
-        present = [(n, lab) for n, lab in names if n in ds]
-        if not present:
-            return None
-        fig, axes = plt.subplots(len(present), 1, figsize=(9, 2.2 * len(present)),
-                                 sharex=True, squeeze=False, constrained_layout=True)
-        for ax, (n, lab) in zip(axes[:, 0], present, strict=True):
-            t = ds["time"].values
-            v = ds[n].values
-            ax.plot(t, v, lw=0.7, color="C0")
-            qc = ds.get(n + "_qc")
-            if qc is not None:
-                from dirtcone.weather.qc import BAD
-
-                flags = qc.values.astype(np.uint8)
-                raw_name = n + "_raw"
-                yv = ds[raw_name].values if raw_name in ds else v
-                floor = np.nanmin(v) if np.isfinite(v).any() else 0.0
-                removed = (flags & BAD) != 0
-                kept = (flags != 0) & ~removed    # corrected, still used (e.g. set to 0)
-                for mask, color, label in (
-                        (removed, "red", f"removed by QC ({int(removed.sum())})"),
-                        (kept, "orange", f"corrected by QC, used ({int(kept.sum())})")):
-                    if mask.any():
-                        ax.plot(t[mask], np.where(np.isfinite(yv[mask]), yv[mask], floor),
-                                marker="|", linestyle="none", ms=6, color=color,
-                                label=label)
-                if (flags != 0).any():
-                    ax.legend(fontsize=7, loc="upper right")
-            ax.set_ylabel(lab, fontsize=8)
-            ax.grid(alpha=0.3)
-    return Figure.from_matplotlib(fig, "Station series at the site",
-                                  "Checked and site-corrected series. Red ticks: values that "
-                                  "quality control removed (missing, out of range, spike, "
-                                  "stuck sensor: not used, the melt fit bridges or skips "
-                                  "them); orange ticks: values it corrected and kept (a small "
-                                  "negative night-time shortwave set to 0). The flags per "
-                                  "value are in aws.nc (*_qc, CF flag_masks).")
-
-
-def _truth_rows(site: SiteFile, melt: dict | None, cones: dict | None) -> list[list]:
-    truth = _load(site.base_dir / "truth" / "truth.json")
-    if not truth:
-        return []
-    rows = []
-    flat = {}
-    for k, v in truth.items():
-        if isinstance(v, dict):
-            for kk, vv in v.items():
-                if isinstance(vv, (int, float)):
-                    flat.setdefault(kk, vv)
-        elif isinstance(v, (int, float)):
-            flat[k] = v
-    params = (melt or {}).get("params", {})
-    for key, label in (("alpha_ice", "alpha_ice"), ("h_eff_W_m2K", "h_eff (W m-2 K-1)"),
-                       ("h0_W_m2K", "h0 (W m-2 K-1)"), ("beta_J_m3K", "beta (J m-3 K-1)")):
-        if key in flat and key in params:
-            est = params[key]
-            dev = (est["value"] - flat[key]) / est["stderr"] if est.get("stderr") else None
-            rows.append([label, flat[key], _pm(est), None if dev is None else round(dev, 2)])
-    if "f" in flat and cones:
-        for name, c in cones.items():
-            fit = c.get("fit") or {}
-            if fit.get("name") == "f":
-                dev = (fit["value"] - flat["f"]) / fit["stderr"] if fit.get("stderr") else None
-                rows.append([f"f of {name}", flat["f"], _pm(fit),
-                             None if dev is None else round(dev, 2)])
-    return rows
 
 
 #: (summary key, label, scale, unit) of the simulation table
@@ -202,137 +84,576 @@ def _simulation_section(folder: Path) -> Section | None:
                    warnings=[f"simulation: {w}" for w in fit.get("warnings", [])])
 
 
-def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
-    melt = _load(out / "melt_fit.json")
-    summary = _load(out / "cones_summary.json") or {}
-    cones = summary.get("cones", {})
-    sections: list[Section] = []
-    warnings: list[str] = []
-    errors = [f"stage {k}: {v}" for k, v in run_info.get("failed", {}).items()]
-    errors += [f"cone {k}: {v}" for k, v in summary.get("errors", {}).items()]
 
-    # summary
+# ----------------------------------------------------------------------------- numbers
+
+def _round_sig(x: float, sig: int = 2) -> float:
+    return 0.0 if x == 0 else round(x, -math.floor(math.log10(abs(x))) + sig - 1)
+
+
+def pm(value, stderr=None, unit: str = "", scale: float = 1.0) -> str:
+    """``value ± stderr unit``, the value rounded to the stderr's second significant digit
+    (``1.417 ± 0.30`` never ``1.417 ± 0.3``); ``value unit`` without a stderr."""
+    if value is None or not math.isfinite(value):
+        return "–"
+    v = value * scale
+    u = f" {unit}" if unit else ""
+    if stderr is None or not math.isfinite(stderr) or stderr <= 0:
+        return f"{v:.4g}{u}"
+    e = _round_sig(stderr * scale)
+    decimals = max(0, -math.floor(math.log10(abs(e))) + 1)
+    return f"{v:.{decimals}f} ± {e:.{decimals}f}{u}"
+
+
+def _est(entry) -> tuple[float | None, float | None]:
+    if not entry:
+        return None, None
+    return entry.get("value"), entry.get("stderr")
+
+
+def verdict(recovered, truth, stderr=None, *, rel_tol: float = 0.03) -> tuple[str, str]:
+    """(deviation text, verdict) of a recovered value against the truth: with a standard
+    error, within 2 sigma "agrees", 2-3 sigma "marginal", beyond "differs"; without one,
+    within ``rel_tol`` "agrees", up to 3 ``rel_tol`` "marginal"."""
+    if recovered is None or truth is None:
+        return "–", "–"
+    if stderr:
+        dev = (recovered - truth) / stderr
+        return f"{dev:+.1f} sigma", ("agrees" if abs(dev) <= 2 else
+                                     "marginal" if abs(dev) <= 3 else "differs")
+    rel = (recovered - truth) / truth if truth else float("inf")
+    return f"{100 * rel:+.1f} %", ("agrees" if abs(rel) <= rel_tol else
+                                   "marginal" if abs(rel) <= 3 * rel_tol else "differs")
+
+
+# ----------------------------------------------------------------------------- inputs
+
+def _read_csv(path: Path):
+    import pandas as pd
+
+    return pd.read_csv(path, comment="#") if path.is_file() else None
+
+
+def _aws_facts(aws: Path) -> dict | None:
+    import json
+
+    import xarray as xr
+
+    if not aws.is_file():
+        return None
+    with NETCDF_LOCK, xr.open_dataset(aws) as ds:
+        ds = ds.load()
+    corr = json.loads(ds.attrs.get("site_correction", "{}"))
+    qc = json.loads(ds.attrs.get("qc_summary", "{}"))
+    t = ds["time"].values.astype("datetime64[m]")
+    return {"ds": ds, "correction": corr, "qc": qc,
+            "period": (str(t[0]).replace("T", " "), str(t[-1]).replace("T", " ")),
+            "interval_min": (qc.get("nominal_interval_s") or 0) / 60,
+            "source": ds.attrs.get("source_file", ""), "n": int(ds.sizes["time"])}
+
+
+def _local(t_utc, zone: str) -> str:
+    import zoneinfo
+
+    import pandas as pd
+
+    t = pd.Timestamp(t_utc)
+    t = t.tz_localize("UTC") if t.tzinfo is None else t
+    return f"{t.tz_convert(zoneinfo.ZoneInfo(zone)):%Y-%m-%d %H:%M} {zone}"
+
+
+def _melt_lowering(melt: dict | None):
+    """(times, observed lowering cm, {model: fitted lowering cm}, chosen) of the melt fit's
+    series, or None for a fit written before the series were recorded."""
+    from dirtcone.pipeline.report_figures import lowering_cm
+
+    series = (melt or {}).get("series")
+    if not series:
+        return None
+    conv = series.get("z_convention", "level")
+    z = np.asarray(series["z_ice_m"], dtype=float)
+    z0 = z[0] if conv == "level" else 0.0
+    obs = lowering_cm(z, convention=conv) if conv != "level" else 100 * (z0 - z)
+    fits = {k: (100 * (z0 - np.asarray(v, dtype=float)) if conv == "level"
+                else lowering_cm(v, convention=conv))
+            for k, v in series["fits_z_ice_m"].items()}
+    times = np.asarray(series["time_utc"], dtype="datetime64[s]")
+    return times, obs, fits, series.get("chosen", melt.get("model"))
+
+
+# ----------------------------------------------------------------------------- sections
+
+def _headline(site: SiteFile, out: Path, melt, aws, stab, cones, notes: list[str]) -> Section:
     rows = []
+    sdata = site.data.get("site", {})
+    where = ", ".join(x for x in (
+        f"{sdata['latitude_deg']:.4f} N" if sdata.get("latitude_deg") is not None else "",
+        f"{sdata['longitude_deg']:.4f} E" if sdata.get("longitude_deg") is not None else "",
+        f"{sdata['altitude_m']:g} m a.s.l." if sdata.get("altitude_m") is not None else "")
+        if x)
+    rows.append(["site", f"{site.name} ({site.kind} site)" + (f"; {where}" if where else "")])
+    cam = site.data.get("camera", {})
+    zone = cam.get("timezone", "UTC")
+    if stab is not None and len(stab):
+        timed = stab[stab["time"].notna()]
+        t0, t1 = timed["time"].min(), timed["time"].max()
+        rows.append(["period of the frames", f"{str(t0)[:16].replace('T', ' ')} to "
+                     f"{str(t1)[:16].replace('T', ' ')} UTC; {_local(t0, zone)[:16]} to "
+                     f"{_local(t1, zone)} (the camera's zone)"])
+        n_ok = int((stab["flag"].astype(str) == "ok").sum())
+        rows.append(["frames good / total", f"{n_ok} / {len(stab)}"])
+    low = _melt_lowering(melt)
+    if low is not None:
+        times, obs, _, _ = low
+        days = (times[-1] - times[0]).astype("timedelta64[s]").astype(float) / 86400
+        total = float(obs[-1] - obs[0])
+        rate = total / days if days > 0 else float("nan")
+        rows.append(["total ice lowering", f"{total:.1f} cm over {days:.1f} days "
+                     f"({(melt or {}).get('ablation_source', '').split('/')[-1] or 'tracked'})"])
+        rows.append(["mean melt rate", f"{rate:.2f} cm/day of ice"])
+    if aws is not None:
+        c = aws["correction"]
+        if c.get("station_altitude_m") is not None and c.get("site_altitude_m") is not None:
+            rows.append(["station to site", f"{c['station_altitude_m']:g} m -> "
+                         f"{c['site_altitude_m']:g} m: air temperature "
+                         f"{c.get('air_temperature_offset_K', 0):+.1f} K (lapse rate "
+                         f"{c.get('lapse_rate_K_per_km', 0):g} K/km); shortwave x "
+                         f"{c.get('shortwave_factor', 1):g}, wind x {c.get('wind_factor', 1):g}"])
+        rows.append(["station series", f"{aws['period'][0]} to {aws['period'][1]} UTC, "
+                     f"{aws['n']} steps of {aws['interval_min']:g} min"])
+    scale = cam.get("scale")
+    if scale:
+        (x0, y0), (x1, y1) = scale["points_px"]
+        px_m = math.hypot(x1 - x0, y1 - y0) / scale["length_m"]
+        rows.append(["image scale", f"{px_m:.1f} px/m at the scale object (1 px = "
+                     f"{1000 / px_m:.1f} mm), from {scale['length_m']:g} m between "
+                     f"[camera.scale] points_px"])
+    if cam.get("reference_frame"):
+        rows.append(["reference frame", cam["reference_frame"]])
     if melt:
-        for name, est in melt.get("params", {}).items():
-            rows.append([f"melt: {name}", _pm(est)])
-        rows.append(["melt: mean h_eff (W m-2 K-1)", _pm(melt.get("h_eff_mean_W_m2K"))])
-        rows.append(["melt: TF (mm w.e. d-1 K-1)", melt.get("TF_mm_we_per_day_K")])
-        rows.append(["melt: <Phi~>", melt.get("phi_tilde_mean")])
-    for k, v in summary.get("from_melt_fit", {}).items():
-        rows.append([f"cone model input: {k}", v])
+        p = melt.get("params", {})
+        rows.append(["melt model", f"{melt['model']}: " + ", ".join(
+            f"{_LABELS.get(k, k)} = {pm(*_est(v))}" for k, v in p.items())])
     for name, c in cones.items():
         fit = c.get("fit") or {}
         if fit:
-            rows.append([f"{name}: {fit['name']}", _pm(fit)])
-        rows.append([f"{name}: outcome", c.get("outcome")])
-        rows.append([f"{name}: H_inf (m)", c.get("H_inf_m")])
-        rows.append([f"{name}: e_t,inf (m)", c.get("e_t_inf_m")])
-    sec = Section("Results", text=[
-        f"Site {site.name} ({site.kind} site, {site.path.name})."
-        + (f" Station series {melt['period_utc'][0]} to {melt['period_utc'][1]} UTC."
-           if melt else "")],
-        tables=[Table(["quantity", "value ± 1 sigma"], rows)])
-    truth = _truth_rows(site, melt, cones)
-    if truth:
-        sec.tables.append(Table(["parameter", "truth", "recovered", "(recovered - truth)/sigma"],
-                                truth, caption="Synthetic site: recovered against the truth "
-                                               "it was rendered from. The standard errors "
-                                               "cover the scatter of the data (inflated for "
-                                               "correlated residuals), not a systematic bias "
-                                               "of the tracked heights"))
-    sections.append(sec)
+            rows.append([f"{name}", f"{fit['name']} = {pm(fit['value'], fit.get('stderr'))}; "
+                         f"{c.get('outcome', '')}"])
+    return Section("Summary", tables=[Table([], rows)], text=notes,
+                   lead="The facts to check against the field notes first.")
+
+
+_LABELS = {"alpha_ice": "alpha_ice", "h_eff_W_m2K": "h_eff (W m-2 K-1)",
+           "h0_W_m2K": "h0 (W m-2 K-1)", "beta_J_m3K": "beta (J m-3 K-1)"}
+
+
+def _results(site: SiteFile, melt, cones, from_melt: dict) -> Section:
+    from dirtcone.pipeline.report_figures import H_inf_uncertainty
+
+    sec = Section("Results", lead="One row per cone, then the melt block; every value with "
+                                  "its 1-sigma uncertainty.")
+    rows = []
+    for name, c in cones.items():
+        fit = c.get("fit") or {}
+        sH, se = H_inf_uncertainty(c.get("params", {}), c.get("band_sigmas", {}))
+        rmse = fit.get("rmse_m")
+        rows.append([name, f"{fit['name']} = {pm(fit['value'], fit.get('stderr'))}" if fit
+                     else "–", pm(c.get("H_inf_m"), sH, "cm", 100),
+                     pm(c.get("e_t_inf_m"), se, "cm", 100), c.get("outcome", "–"),
+                     "–" if rmse is None else f"{rmse * 1000:.1f} mm",
+                     (c.get("observed") or {}).get("n", "–")])
+    if rows:
+        sec.tables.append(Table(
+            ["cone", "fitted", "H_inf", "e_t,inf", "outcome", "fit RMSE", "points"], rows,
+            caption="H_inf, e_t,inf: the steady height and top thickness of the fitted model "
+                    "(Eqs. 23-25); their uncertainty moves each uncertain input (the fitted "
+                    "parameter's error given the inputs, and the inputs' own 1 sigma: "
+                    "[cones.model.sigma]) by its sigma on its own and adds the changes in "
+                    "quadrature"))
+    if melt:
+        p = melt.get("params", {})
+        mrows = [["melt model", melt["model"], melt.get("selection_reason", "")]]
+        for k, v in p.items():
+            mrows.append([_LABELS.get(k, k), pm(*_est(v)), "fitted"])
+        h = melt.get("h_eff_mean_W_m2K") or {}
+        if "h_eff_W_m2K" not in p and h:
+            mrows.append(["mean h_eff (W m-2 K-1)", pm(*_est(h)), "over the series"])
+        if melt.get("TF_mm_we_per_day_K") is not None:
+            mrows.append(["TF (mm w.e. d-1 K-1)", pm(melt["TF_mm_we_per_day_K"],
+                                                      melt.get("TF_stderr_mm_we_per_day_K")),
+                          "temperature factor from h_eff"])
+        if melt.get("phi_tilde_mean") is not None:
+            mrows.append(["<Phi~>", pm(melt["phi_tilde_mean"]),
+                          "mean shortwave over h_eff dT (from the station series and the "
+                          "fit; its uncertainty is not propagated)"])
+        lam = site.model.lambda_W_mK
+        if lam and h.get("value"):
+            d = lam / h["value"]
+            sd = d * h["stderr"] / h["value"] if h.get("stderr") else None
+            mrows.append(["delta = lambda/h_eff", pm(d, sd, "cm", 100),
+                          f"lambda = {lam:g} W m-1 K-1 (given) over the fitted h_eff"])
+        elif site.model.delta_m:
+            mrows.append(["delta", pm(site.model.delta_m, None, "cm", 100), "given"])
+        if from_melt.get("alpha_ice") is not None:
+            mrows.append(["alpha_ice used by the cone model", pm(from_melt["alpha_ice"]),
+                          "from the melt fit"])
+        sec.tables.append(Table(["melt", "value ± 1 sigma", "note"], mrows))
+    return sec
+
+
+def _truth_section(site: SiteFile, out: Path, melt, cones, stab_px_per_m) -> Section | None:
+    truth = _load(site.base_dir / "truth" / "truth.json")
+    if not truth:
+        return None
+    rows = []
+    p = (melt or {}).get("params", {})
+    tm = truth.get("melt", {})
+
+    def add(label, rec, sig, true, unit="", scale=1.0, rel_tol=0.03):
+        dev, ver = verdict(rec, true, sig, rel_tol=rel_tol)
+        rows.append([label, pm(true, None, unit, scale), pm(rec, sig, unit, scale), dev, ver])
+
+    for key in ("alpha_ice", "h_eff_W_m2K", "h0_W_m2K", "beta_J_m3K"):
+        true = truth.get(key, tm.get(key))
+        if key in p and true is not None:
+            add(_LABELS.get(key, key), p[key]["value"], p[key].get("stderr"), true)
+    if melt and truth.get("phi_tilde") is not None and melt.get("phi_tilde_mean") is not None:
+        add("<Phi~>", melt["phi_tilde_mean"], None, truth["phi_tilde"])
+    h = (melt or {}).get("h_eff_mean_W_m2K") or {}
+    lam = site.model.lambda_W_mK
+    if truth.get("delta_m") is not None and lam and h.get("value"):
+        d = lam / h["value"]
+        add("delta", d, d * h["stderr"] / h["value"] if h.get("stderr") else None,
+            truth["delta_m"], "cm", 100)
+    low = _melt_lowering(melt)
+    if low is not None and tm.get("total_lowering_m") is not None:
+        add("total lowering", (low[1][-1] - low[1][0]) / 100, None, tm["total_lowering_m"],
+            "cm", 100)
+    for name, c in cones.items():
+        fit = c.get("fit") or {}
+        if fit.get("name") == "f" and truth.get("f") is not None:
+            add(f"f of {name}", fit["value"], fit.get("stderr"), truth["f"])
+    # tracking against the scene's truth, per cone
+    scene = _read_csv(site.base_dir / "truth" / "scene_truth.csv")
+    tracks = _read_csv(out / "tracks.csv")
+    if scene is not None and tracks is not None:
+        m = tracks.merge(scene[["frame", "cone", "H_m", "z_ice_m"]], on=["frame", "cone"],
+                         suffixes=("", "_true"))
+        one_px = 1 / stab_px_per_m if stab_px_per_m else None
+        for name, g in m.groupby("cone", sort=False):
+            for col, label in (("H_m", "H"), ("z_ice_m", "z_ice")):
+                ok = np.isfinite(g[col]) & np.isfinite(g[col + "_true"])
+                if ok.sum() < 2:
+                    continue
+                err = g[col][ok] - g[col + "_true"][ok]
+                rms = float(np.sqrt(np.mean(err ** 2)))
+                ver = "–"
+                if one_px:
+                    ver = "agrees" if rms <= one_px else ("marginal" if rms <= 2 * one_px
+                                                          else "differs")
+                rows.append([f"{name}: tracked {label}, RMS error over {int(ok.sum())} frames",
+                             "0", f"{rms * 1000:.1f} mm", "–" if not one_px else
+                             f"{rms / one_px:.2f} px", ver])
+    if not rows:
+        return None
+    return Section("Compared with the truth", tables=[Table(
+        ["quantity", "truth", "recovered", "recovered - truth", "verdict"], rows,
+        caption="Synthetic site: recovered against the truth it was rendered from. Verdict: "
+                "within 2 sigma agrees, 2-3 sigma marginal, beyond differs; a value without "
+                "a standard error: within 3 % agrees, 3-9 % marginal; tracking errors: "
+                "within 1 px agrees, 1-2 px marginal. The standard errors cover the scatter "
+                "of the data (inflated for correlated residuals), not a systematic bias of "
+                "the tracked heights")],
+        lead="Every recovered quantity that the truth files hold.")
+
+
+def _truth_curves(site: SiteFile, melt) -> dict | None:
+    """Per cone, (lowering cm, H cm) of the truth (frames.csv), its lowering counted from
+    the first time of the melt series, as the tracked lowering is."""
+    frames = _read_csv(site.base_dir / "truth" / "frames.csv")
+    low = _melt_lowering(melt)
+    if frames is None or "z_ice_m" not in frames.columns or low is None:
+        return None
+    import pandas as pd
+
+    t = pd.to_datetime(frames["time_utc"], utc=True).dt.tz_localize(None).to_numpy(
+        dtype="datetime64[s]")
+    z = frames["z_ice_m"].to_numpy(dtype=float)
+    z_start = float(np.interp(low[0][0].astype(float), t.astype(float), z))
+    out = {}
+    for col in frames.columns:
+        if col.startswith("H_") and col.endswith("_m"):
+            after = t >= low[0][0]
+            out[col[2:-2]] = (100 * (z_start - z[after]), 100 * frames[col].to_numpy()[after])
+    return out
+
+
+def _inputs_and_outputs(site: SiteFile, out: Path, aws, stab, melt) -> Section:
+    rows = [["site file", str(site.path)]]
+    cam = site.data.get("camera", {})
+    if cam:
+        n = len(stab) if stab is not None else "?"
+        rows.append(["frames", f"{site.resolve(cam.get('frames', 'frames'))} ({n} files, "
+                     f"times from {cam.get('timestamp', 'exif')}, zone "
+                     f"{cam.get('timezone', 'UTC')})"])
+        if cam.get("picks"):
+            rows.append(["manual picks", str(site.resolve(cam["picks"]))])
+    if aws is not None:
+        rows.append(["station log", f"{aws['source']} ({aws['period'][0]} to "
+                     f"{aws['period'][1]} UTC, every {aws['interval_min']:g} min)"])
+    if melt:
+        rows.append(["ice-surface series of the melt fit", melt.get("ablation_source", "")])
+    truth = site.base_dir / "truth"
+    if truth.is_dir():
+        rows.append(["truth (synthetic site)", str(truth)])
+    described = {"tracks.csv": "tracked points, H and z_ice per frame and cone",
+                 "stabilization.csv": "frame-to-reference registration and each file's flag",
+                 "point_quality.csv": "per point: correlation peak, ratio, fb error, flag",
+                 "picks_export.csv": "tracked points in each frame's own pixels (to correct)",
+                 "scale_check.csv": "the scale object's apparent motion",
+                 "aws.nc": "checked, site-corrected station series (CF-netCDF, QC flags)",
+                 "melt_fit.json": "the melt fit: parameters, candidates, selection",
+                 "melt_fit.png": "the melt fit's figure",
+                 "cones.csv": "each cone's model curve H(z_ice) with its band",
+                 "cones_summary.json": "each cone's fit, state and uncertainty",
+                 "provenance.json": "versions, inputs' hashes, options"}
+    links = []
+    for f in sorted(out.iterdir()):
+        if f.is_file() and not f.name.startswith(".") and f.name != "report.html":
+            links.append([Link(f.name, f.name), described.get(f.name, "")])
+    for f in sorted((out / "qa").glob("*.png")) if (out / "qa").is_dir() else []:
+        links.append([Link(f"qa/{f.name}", f"qa/{f.name}"), "quality-check figure"])
+    for f in sorted((out / "logs").glob("*")) if (out / "logs").is_dir() else []:
+        links.append([Link(f"logs/{f.name}", f"logs/{f.name}"), "the run's log"])
+    return Section("Inputs and outputs", tables=[
+        Table(["input", "file"], rows),
+        Table(["output file", "what it holds"], links,
+              caption="Links open the files beside this report (copy the whole folder)")])
+
+
+def _tracking_section(site: SiteFile, out: Path, stab, tracks) -> Section | None:
+    import pandas as pd
+
+    from dirtcone.pipeline.report_figures import (
+        crop_strips,
+        stabilization_figure,
+        tracking_qc_figure,
+    )
+    from dirtcone.pipeline.tracking_summary import (
+        frame_warnings,
+        summarize_frames,
+        summarize_tracks,
+        tracking_warnings,
+    )
+
+    if tracks is None and stab is None:
+        return None
+    sec = Section("Tracking", lead="Did it track the right points? Crops at the camera's "
+                                   "own pixels, then the registration and the tracked series.")
+    qa = out / "qa"
+    if (qa / "setup.png").is_file():
+        sec.figures.append(Figure.from_file(
+            qa / "setup.png", "The setup on the reference frame",
+            "The static mask (shaded) with the stabiliser's textured patches in it (squares), "
+            "the scale object's two points and length, and each cone's top (red), left base "
+            "(green) and right base (blue) as the site file gives them."))
+    cam = site.data.get("camera", {})
+    if tracks is not None:
+        picks = _read_csv(out / "picks_export.csv")
+        pq = _read_csv(out / "point_quality.csv")
+        shown = tracks
+        if pq is not None and len(pq):
+            # the lowest correlation peak of the points that have one (a silhouette apex
+            # has none), so that a frame's quality is never lost to one point's NaN
+            q = pq.groupby(["frame", "cone"])["peak"].min().rename("q")
+            shown = tracks.merge(q, left_on=["frame", "cone"], right_index=True, how="left")
+            shown["quality"] = shown["q"]
+        fig = crop_strips(shown, picks if picks is not None else pd.DataFrame(
+            columns=["frame", "cone", "point", "x_px", "y_px"]),
+            site.resolve(cam.get("frames", "frames")), zone=cam.get("timezone", "UTC"))
+        if fig is not None:
+            sec.figures.append(Figure.from_matplotlib(
+                fig, "Each cone in the first, middle, last and lowest-quality frame",
+                "Crops of the frames at their own resolution (each pixel drawn as a square, "
+                "never smoothed), with the tracked top (red), left base (green) and right "
+                "base (blue) and the flank lines between them; times are the camera's "
+                "local time; quality: the lowest correlation peak of the tracked points.",
+                dpi=100))
+    if stab is not None:
+        counts, _ = summarize_frames(stab)
+        sec.text.append("Frames: " + ", ".join(f"{k} {v}" for k, v in counts.most_common())
+                        + " (each file's reason is in stabilization.csv).")
+        sec.warnings.extend(frame_warnings(stab))
+        fig = stabilization_figure(stab)
+        sec.figures.append(Figure.from_matplotlib(
+            fig, "Registration of each frame to the reference",
+            "Top: the RMS residual of the static points after registration (the reference "
+            "frame dotted). Bottom: the frames that were not registered, by reason: they "
+            "have no value, and are never drawn as a residual."))
+    if tracks is not None:
+        summaries = summarize_tracks(tracks)
+        sec.tables.append(Table(
+            ["cone", "frames", "good frames", "with H", "lost", "main reasons lost"],
+            [s.as_row() for s in summaries.values()],
+            caption="Per cone: frames that passed the frame checks (light, blur, fog, file), "
+                    "and of those the frames where the tracker gave H; a flagged point gives "
+                    "no value rather than a guess"))
+        sec.warnings.extend(tracking_warnings(summaries))
+        fig = tracking_qc_figure(tracks)
+        if fig is not None:
+            sec.figures.append(Figure.from_matplotlib(
+                fig, "Tracked lowering and H",
+                "Top: the ice lowering, the mean of the cones' base points. Middle: each "
+                "cone's lowering minus that mean (a cone whose base points drift stands "
+                "out). Bottom: each cone's H."))
+    if (qa / "contact_sheet.png").is_file():
+        sec.figures.append(Figure.from_file(
+            qa / "contact_sheet.png", "Contact sheet",
+            "Whole frames across the sequence with the tracked points and each frame's flag "
+            "(red top, green left base, blue right base)."))
+    return sec
+
+
+def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
+    from dirtcone.pipeline.plots_station import qc_table, station_figure
+    from dirtcone.pipeline.report_figures import cones_figure, melt_figure
+
+    melt = _load(out / "melt_fit.json")
+    summary = _load(out / "cones_summary.json") or {}
+    cones = summary.get("cones", {})
+    stab = _read_csv(out / "stabilization.csv")
+    tracks = _read_csv(out / "tracks.csv")
+    aws = _aws_facts(out / "aws.nc")
+    errors = [f"stage {k}: {v}" for k, v in run_info.get("failed", {}).items()]
+    errors += [f"cone {k}: {v}" for k, v in summary.get("errors", {}).items()]
+    cam = site.data.get("camera", {})
+    px_per_m = None
+    if cam.get("scale"):
+        (x0, y0), (x1, y1) = cam["scale"]["points_px"]
+        px_per_m = math.hypot(x1 - x0, y1 - y0) / cam["scale"]["length_m"]
+    info = []          # information, not warnings
+    for n in summary.get("notes", []):
+        info.append(n if n.endswith(".") else n + ".")
+    if site.kind == "field" and not site.cone_models:
+        info.append("No cone has a [cones.model] table: this run tracked the cones, read the "
+                    "station and fitted the melt model; add each pile's [cones.model] "
+                    "(e_t0_m and V0_m3 or R0_m) to model the cones.")
+    sections = [_headline(site, out, melt, aws, stab, cones, [])]
+    if cones or melt:
+        res = _results(site, melt, cones, summary.get("from_melt_fit", {}))
+        res.text.extend(info)
+        sections.append(res)
+    else:
+        sections[0].text.extend(info)
+    truth = _truth_section(site, out, melt, cones, px_per_m)
+    if truth is not None:
+        sections.append(truth)
+    tl = _tracking_section(site, out, stab, tracks)
+    if tl is not None:
+        sections.append(tl)
     if cones and (out / "cones.csv").is_file():
-        s = Section("Cones: H against z_ice", figures=[_cones_figure(cones, out / "cones.csv",
-                                                                     site.kind == "lab")])
+        import pandas as pd
+
+        curves = pd.read_csv(out / "cones.csv", comment="#")
+        fig = cones_figure(cones, curves, truth_curves=_truth_curves(site, melt),
+                           lab=site.kind == "lab")
+        s = Section("Cones", lead="H against the ice lowering with the model (left), and "
+                                  "against time (right); residuals below each.",
+                    figures=[Figure.from_matplotlib(
+                        fig, "Cone height against ice lowering and time",
+                        "Dots: the tracked (or measured) H; line: the cone model with the "
+                        "fitted parameter; shading: the band that the input uncertainties "
+                        "put around it (each input drawn on its own, the fitted parameter "
+                        "with its error given the inputs); dashed: the truth (synthetic "
+                        "sites). The lowering counts from the first tracked frame. Right: "
+                        "the model evaluated at each observation's lowering.", dpi=100)])
         for name, c in cones.items():
             fit = c.get("fit") or {}
-            for w in fit.get("warnings", []):
-                s.warnings.append(f"{name}: {w}")
-            s.text.append(f"{name}: {c.get('note', '')}.")
-            if fit.get("stderr_inputs") and fit.get("stderr") is not None \
-                    and fit.get("stderr_fit") is not None:
+            s.warnings.extend(f"{name}: {w}" for w in fit.get("warnings", []))
+            if fit.get("stderr_inputs") and fit.get("stderr_fit") is not None:
                 parts = ", ".join(f"{k} {v:.2g}" for k, v in sorted(
                     fit["stderr_inputs"].items(), key=lambda kv: -kv[1]) if v > 0)
-                s.text.append(
-                    f"{name}: {fit['name']} = {fit['value']:.4g} ± {fit['stderr']:.2g}: the "
-                    f"fit alone gives ± {fit['stderr_fit']:.2g}; the uncertainty of the inputs "
-                    f"it holds fixed adds (each moved by its 1 sigma, the fit repeated) "
-                    f"{parts}.")
+                s.text.append(f"{name}: the fit alone gives {fit['name']} ± "
+                              f"{fit['stderr_fit']:.2g}; the uncertainties of the pile and "
+                              f"of delta add (per input) {parts}; together ± "
+                              f"{fit.get('stderr', float('nan')):.2g}.")
+            if c.get("note"):
+                s.text.append(f"{name}: {c['note']}.")
         sections.append(s)
-    if melt and (out / "melt_fit.png").is_file():
-        sections.append(Section("Ice lowering and the melt fit", text=[
-            f"Melt model: {melt['model']}; RMSE {melt['rmse_m'] * 100:.2f} cm, leave-one-day-"
-            f"out CV RMSE {(melt.get('cv_rmse_m') or float('nan')) * 100:.2f} cm over "
-            f"{melt['n_obs']} observations ({melt.get('ablation_source', '')}).",
-            melt.get("melt_rule", "")],
-            figures=[Figure.from_file(out / "melt_fit.png", "z_ice(t) with the melt fit",
-                                      "Observed ice-surface height (tracked base points "
-                                      "averaged over the cones, or the stake series) and the "
-                                      "fitted melt models; residuals below.")],
-            warnings=list(melt.get("warnings", []))))
-    wfig = _weather_figure(out / "aws.nc")
-    if wfig is not None:
-        sections.append(Section("Station: radiation, temperature, wind", figures=[wfig]))
-    qa = out / "qa"
-    tl_figs = []
-    for fname, title, cap in (
-            ("contact_sheet.png", "Tracked points on frames",
-             "Frames across the sequence with the tracked top and base points of each cone "
-             "and each frame's flag."),
-            ("stabilization_residuals.png", "Stabilisation residuals",
-             "Registration residual on the static background and inlier count per frame."),
-            ("H_z_ice.png", "Tracked H(t) and z_ice(t)", "Per cone, from the tracker.")):
-        if (qa / fname).is_file():
-            tl_figs.append(Figure.from_file(qa / fname, title, cap))
-    tracks_csv = out / "tracks.csv"
-    if tl_figs or tracks_csv.is_file():
-        tl = Section("Time-lapse tracking", figures=tl_figs)
-        if tracks_csv.is_file():
-            import pandas as pd
+    if melt:
+        s = Section("Melt", lead="The ice lowering and the melt model fitted to it.",
+                    warnings=list(melt.get("warnings", [])))
+        s.text.append(f"Chosen: {melt['model']}; RMSE {melt['rmse_m'] * 1000:.2f} mm, "
+                      f"leave-one-day-out CV RMSE "
+                      f"{(melt.get('cv_rmse_m') or float('nan')) * 1000:.2f} mm over "
+                      f"{melt['n_obs']} observations ({melt.get('ablation_source', '')}). "
+                      f"{melt.get('melt_rule', '')}.")
+        low = _melt_lowering(melt)
+        if low is not None:
+            s.figures.append(Figure.from_matplotlib(
+                melt_figure(*low), "Ice lowering and the melt fit",
+                "Top: the observed lowering (the tracked base points averaged over the "
+                "cones, or the stake series) and the chosen model. Bottom: observed minus "
+                "model for every candidate, the chosen one joined by a line.", dpi=100))
+        elif (out / "melt_fit.png").is_file():
+            s.figures.append(Figure.from_file(out / "melt_fit.png", "The melt fit", ""))
+        sections.append(s)
+    if aws is not None:
+        s = Section("Station", lead="The checked series at the site, with what quality "
+                                    "control did to them.")
+        fig = station_figure(aws["ds"])
+        if fig is not None:
+            s.figures.append(Figure.from_matplotlib(
+                fig, "Station series at the site",
+                "Checked and corrected to the site's altitude (see the summary). Red ticks: "
+                "values quality control removed (not used: the melt fit bridges short gaps "
+                "or skips them); grey ticks: values it corrected and kept (a small negative "
+                "night-time shortwave set to 0, which is expected). Daily albedo: the day's "
+                "SW out over SW in, when SW in exceeds 50 W m-2.", dpi=100))
+        header, rows = qc_table(aws["ds"])
+        if rows:
+            s.tables.append(Table(header, rows, caption="Time steps per variable and flag "
+                                                        "(aws.nc holds the flag of each "
+                                                        "value: *_qc, CF flag_masks)"))
+        from dirtcone.pipeline.site import weather_site
+        from dirtcone.pipeline.timezone_check import station_timezone_warning
 
-            from dirtcone.pipeline.tracking_summary import (
-                frame_warnings,
-                summarize_frames,
-                summarize_tracks,
-                tracking_warnings,
-            )
-
-            summaries = summarize_tracks(pd.read_csv(tracks_csv, comment="#"))
-            stab_csv = out / "stabilization.csv"
-            if stab_csv.is_file():
-                stab_df = pd.read_csv(stab_csv, comment="#")
-                counts, _ = summarize_frames(stab_df)
-                tl.text.append("Frames: " + ", ".join(
-                    f"{k} {v}" for k, v in counts.most_common()) + " (each file's reason "
-                    "is in stabilization.csv).")
-                tl.warnings.extend(frame_warnings(stab_df))
-            tl.tables.append(Table(
-                ["cone", "frames", "good frames", "with H", "lost", "main reasons lost"],
-                [s.as_row() for s in summaries.values()],
-                caption="Per cone: frames that passed the frame checks (light, blur, fog, "
-                        "file), and of those the frames where the tracker gave H; a flagged "
-                        "point gives no value rather than a guess"))
-            tl.warnings.extend(tracking_warnings(summaries))
-        sections.append(tl)
+        try:
+            tz = station_timezone_warning(aws["ds"], weather_site(site))
+        except DirtconeError:
+            tz = None
+        if tz:
+            s.warnings.append(tz)
+        s.warnings.extend(aws["correction"].get("warnings", []))
+        sections.append(s)
     sim = _simulation_section(out / "simulation")
     if sim is not None:
         sections.append(sim)
-    # why this model
-    why = Section("Why this model")
+    why = _why_section(melt, stab, cones)
+    if why is not None:
+        sections.append(why)
+    sections.append(_inputs_and_outputs(site, out, aws, stab, melt))
+    sections.append(_timing_section(run_info, list(cones)))
+    warnings = list(run_info.get("warnings", []))
+    title = (site.report.title or f"Field report: {site.name}") if site.kind == "field" \
+        else (site.report.title or f"Lab report: {site.name}")
+    return write_report(out / "report.html", sections, title=title, warnings=warnings,
+                        errors=errors)
+
+
+def _why_section(melt, stab, cones) -> Section | None:
+    why = Section("Why this model", lead="The evidence behind each modelling choice.")
     if melt:
         why.text.append("Melt model: " + melt.get("selection_reason", ""))
-        why.tables.append(Table(["candidate", "RMSE (cm)", "CV RMSE (cm)", "AIC", "BIC"], [
-            [c.get("model"), _cm(c.get("rmse_m")), _cm(c.get("cv_rmse_m")), c.get("aic"),
-             c.get("bic")] for c in melt.get("candidates", [])],
+        why.tables.append(Table(["candidate", "RMSE (mm)", "CV RMSE (mm)", "AIC", "BIC"], [
+            [c.get("model"), _mm(c.get("rmse_m")), _mm(c.get("cv_rmse_m")),
+             None if c.get("aic") is None else round(c["aic"], 1),
+             None if c.get("bic") is None else round(c["bic"], 1)]
+            for c in melt.get("candidates", [])],
             caption="Every melt model tried: the simplest within one standard error of the "
                     "best cross-validated error is chosen"))
-    stab = out / "stabilization.csv"
-    if stab.is_file():
-        import pandas as pd
-
-        st = pd.read_csv(stab, comment="#")
-        counts = st["model"].fillna("none").value_counts()
+    if stab is not None:
+        counts = stab["model"].fillna("none").value_counts()
         why.text.append("Camera motion model per frame, the simplest that the static points "
                         "support (chosen by BIC): " + ", ".join(
                             f"{k}: {v} frames" for k, v in counts.items()) + ".")
@@ -340,7 +661,7 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
     for name, c in cones.items():
         p = c.get("params", {})
         if p.get("R0_m") and p.get("e_t0_m") and p.get("theta0_deg"):
-            ratio = c.get("heat_2d_over_1d_centre")     # computed by the cones stage
+            ratio = c.get("heat_2d_over_1d_centre")
             heat_rows.append([name, round(p["e_t0_m"] / p["R0_m"], 3),
                               round(p["e_t0_m"] / p["delta_m"], 3),
                               None if ratio is None else round(ratio, 4)])
@@ -348,32 +669,34 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
         why.text.append(
             "Heat: the cone model treats conduction through the dirt as 1D (Eqs. 2, 7, 8). "
             "The evidence: a 2D finite-element solve of each initial pile's cross-section "
-            "(the simulator's mesh-following heat solver) against the 1D flux "
-            "h_eff dT/(1 + Bi) at the pile's centre. A ratio near 1 says 1D suffices for the "
-            "transition; in the cone regime the 1D form needs e_s << h/tan(theta).")
+            "against the 1D flux h_eff dT/(1 + Bi) at the pile's centre. A ratio near 1 says "
+            "1D suffices for the transition; in the cone regime the 1D form needs "
+            "e_s << h/tan(theta).")
         why.tables.append(Table(["cone", "e_t0/R0", "e_t0/delta", "2D/1D flux at centre"],
                                 heat_rows))
-    if why.text or why.tables:
-        sections.append(why)
+    return why if (why.text or why.tables) else None
+
+
+def _timing_section(run_info: dict, cone_order: list[str]) -> Section:
     cached = set(run_info.get("cached", []))
     timings = run_info.get("timings_s", {})
-    timing_rows = [[k, f"{v:.2f}" + (" (cached)" if k in cached else "")]
-                   for k, v in timings.items()]
+
+    def order(k):
+        for i, c in enumerate(cone_order):
+            if k.endswith(f"/{c}]") or k.endswith(f"/{c}"):
+                return (1, i)
+        return (0 if not k.startswith("cone") else 1, 0)
+
+    rows = [[k, f"{v:.2f}" + (" (cached)" if k in cached else "")]
+            for k, v in sorted(timings.items(), key=lambda kv: order(kv[0]))]
     if timings:
-        timing_rows.append(["total before the report", f"{sum(timings.values()):.2f}"])
-    sections.append(Section("Time spent", tables=[Table(
-        ["stage", "seconds"], timing_rows,
+        rows.append(["total before the report", f"{sum(timings.values()):.2f}"])
+    return Section("Time spent", tables=[Table(
+        ["stage", "seconds"], rows,
         caption="(cached): current from an earlier run (--resume), which took that long; "
                 "the report itself is rebuilt on every run")],
-        text=[f"dirtcone {run_info.get('version', '')}; log: {run_info.get('log', '')}."]))
-    for s in sections:
-        warnings.extend(s.warnings)
-    warnings.extend(summary.get("notes", []))
-    title = (site.report.title or f"Field report: {site.name}") if site.kind == "field" \
-        else (site.report.title or f"Lab report: {site.name}")
-    return write_report(out / "report.html", sections, title=title, warnings=warnings,
-                        errors=errors)
+        text=[f"dirtcone {run_info.get('version', '')}; log: {run_info.get('log', '')}."])
 
 
-def _cm(v):
-    return None if v is None else round(v * 100, 3)
+def _mm(v):
+    return None if v is None else round(v * 1000, 2)

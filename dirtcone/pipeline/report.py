@@ -43,6 +43,17 @@ class Figure:
         return cls(title, caption, Path(path).read_bytes())
 
 
+@dataclass(frozen=True)
+class Link:
+    """A table cell that links to a file beside the report (a relative ``href``)."""
+
+    href: str
+    text: str
+
+    def __str__(self) -> str:
+        return self.text
+
+
 @dataclass
 class Table:
     header: Sequence[str]
@@ -57,6 +68,8 @@ class Section:
     tables: list[Table] = field(default_factory=list)
     figures: list[Figure] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    #: a line of small print under the title (what the section shows, in one sentence)
+    lead: str = ""
 
     @property
     def anchor(self) -> str:
@@ -77,7 +90,8 @@ def _fmt(value) -> str:
 
 def render_report(sections: Sequence[Section], *, title: str, subtitle: str = "",
                   warnings: Sequence[str] = (), errors: Sequence[str] = ()) -> str:
-    """The report's HTML text."""
+    """The report's HTML text. Each warning is shown once, in the list at the end (the
+    nav bar links to it); a section with warnings says how many, with a link."""
     import jinja2
 
     env = jinja2.Environment(
@@ -86,8 +100,9 @@ def render_report(sections: Sequence[Section], *, title: str, subtitle: str = ""
         undefined=jinja2.StrictUndefined)
     env.filters["fmt"] = _fmt
     template = env.get_template("report.html.j2")
+    unique = list(dict.fromkeys([*warnings, *(w for s in sections for w in s.warnings)]))
     return template.render(
-        title=title, subtitle=subtitle, sections=list(sections), warnings=list(warnings),
+        title=title, subtitle=subtitle, sections=list(sections), warnings=unique,
         errors=list(errors), version=__version__,
         created=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"))
 

@@ -81,9 +81,8 @@ def stage_track(site_path: str, out: str, config: dict, progress: bool = False,
                 longitude_deg: float | None = None) -> dict:
     """Frames -> qa/setup.png (first), stabilization.csv, tracks.csv and qa/ (the
     time-lapse tracker); ``longitude_deg`` checks the camera clock against the sun."""
-    from dirtcone.timelapse.process import run_track
-
     from dirtcone.pipeline.setup_check import check_setup
+    from dirtcone.timelapse.process import run_track
 
     site = _site(site_path, config)
     tl = timelapse_site(site)
@@ -198,6 +197,13 @@ def stage_melt(site_path: str, out: str, config: dict) -> dict:
                                         max_fill_gap_minutes=wsite.weather.qc.max_fill_gap_minutes)
     result["warnings"] = [*notes, *result.get("warnings", [])]
     result["ablation_source"] = str(source)
+    # the observed and fitted series, for the report's figures (z as the fit reads it)
+    result["series"] = {
+        "time_utc": _iso_utc(plot_data["times"]),
+        "z_ice_m": np.asarray(plot_data["z_obs"], dtype=float).round(6).tolist(),
+        "fits_z_ice_m": {k: np.asarray(v, dtype=float).round(6).tolist()
+                         for k, v in plot_data["fits"].items()},
+        "chosen": plot_data["chosen"], "z_convention": "level"}
     result["provenance"] = provenance(
         config={"melt": to_mapping(site.melt), "weather_qc": to_mapping(wsite.weather.qc)},
         inputs=[site_path, source, out / "aws.nc"], seeds={"bootstrap": site.melt.seed})
@@ -301,6 +307,7 @@ def stage_cone(site_path: str, out: str, config: dict, cone: str, work: str) -> 
         H_obs = obs["H_m"].to_numpy(dtype=float)
         ok = np.isfinite(z_obs) & (z_obs >= 0)
         z_obs, H_obs = z_obs[ok], H_obs[ok]
+        t_obs = [k for k, good in zip(keys, ok, strict=True) if good]
         fit_name = {"f": "f", "theta": "theta_deg", "delta": "delta_m"}.get(site.model.fit)
         fitted = None
         if fit_name is not None:
@@ -345,7 +352,8 @@ def stage_cone(site_path: str, out: str, config: dict, cone: str, work: str) -> 
     s["heat_2d_over_1d_centre"] = _heat_evidence(p)
     s["fit"] = fit_record
     s["band_sigmas"] = sig
-    s["observed"] = {"n": int(z_obs.size), "z_ice_m": z_obs.tolist(), "H_m": H_obs.tolist()}
+    s["observed"] = {"n": int(z_obs.size), "z_ice_m": z_obs.tolist(), "H_m": H_obs.tolist(),
+                     "time_utc": t_obs}
     write_json(work, {
         "cone": cone, "summary": s, "notes": notes,
         "config": {"model": to_mapping(site.model), "cone": to_mapping(site.cone_models[cone])},
@@ -855,6 +863,7 @@ def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLik
     result = RunResult(out_dir, out_of)
     timings: dict[str, dict[str, float]] = {s.name: {} for s in sites}
     cached: dict[str, list[str]] = {s.name: [] for s in sites}
+    warned: dict[str, list[str]] = {s.name: [] for s in sites}    # the stages' warnings
     import sys
 
     on_terminal = not quiet and sys.stderr.isatty()
@@ -881,7 +890,8 @@ def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLik
                     # (a failed cone is in cones_summary.json, which the report reads)
                     "failed": {k: v for k, v in result.failed.items()
                                if k.endswith(f"[{s.name}]")},
-                    "log": str(log_path), "version": __version__}
+                    "log": str(log_path), "version": __version__,
+                    "warnings": list(dict.fromkeys(warned[s.name]))}
         return _stage_tasks(node.stage, s, out_of[s.name], info, progress=show_progress)
 
     def record(node: _Node, r: TaskResult) -> None:
@@ -901,6 +911,7 @@ def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLik
             # (a cached stage's too, so a resumed run says it again)
             for w in r.value.get("warnings", []):
                 log.warning("site %s, stage %s: %s", node.site.name, node.stage, w)
+                warned[node.site.name].append(str(w))
 
     def retire_skipped(node: _Node) -> None:
         retire(make_task(node), cache_dir, stale_dir)

@@ -66,9 +66,9 @@ def draw_setup(tl_site, ctx, path: str | os.PathLike, *, max_width_px: int = 160
     h, w = img.shape[:2]
     width_px = min(w, max_width_px)
     dpi = 100
-    fig = plt.figure(figsize=(width_px / dpi, width_px / dpi * h / w + 0.9), dpi=dpi)
-    ax = fig.add_axes((0, 0.9 / (width_px / dpi * h / w + 0.9), 1, 1 - 0.9 / (
-        width_px / dpi * h / w + 0.9)))
+    fig = plt.figure(figsize=(width_px / dpi, width_px / dpi * h / w + 0.45), dpi=dpi)
+    ax = fig.add_axes((0, 0.45 / (width_px / dpi * h / w + 0.45), 1, 1 - 0.45 / (
+        width_px / dpi * h / w + 0.45)))
     ax.imshow(img, interpolation="lanczos" if w > width_px else "nearest")
     mask = ctx.mask > 0
     overlay = np.zeros((h, w, 4))
@@ -111,7 +111,7 @@ def draw_setup(tl_site, ctx, path: str | os.PathLike, *, max_width_px: int = 160
     handles += [Line2D([], [], ls="none", marker="+", ms=10, mew=2, color=c,
                        label=POINT_LABELS[k]) for k, c in POINT_COLOURS.items()]
     fig.legend(handles=handles, loc="lower center", ncols=len(handles), fontsize=9,
-               frameon=False)
+               frameon=False, borderaxespad=0.2)
     return save_figure(fig, path, dpi=dpi)
 
 
