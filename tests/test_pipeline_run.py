@@ -110,11 +110,15 @@ def test_field_run_writes_every_output_with_its_contract(field_run):
     assert prov["interrupted"] is False and prov["failed"] == {}
     html = (out / "report.html").read_text()
     assert html.count("data:image/png;base64,") >= 5
-    for title in ("Cones: H against z_ice", "Ice lowering and the melt fit",
-                  "Station: radiation, temperature, wind", "Tracked points on frames",
-                  "Stabilisation residuals", "Why this model", "Time spent",
-                  "2D/1D flux at centre"):
+    for title in ("Cone height against ice lowering and time", "Ice lowering and the melt fit",
+                  "Station series at the site", "The setup on the reference frame",
+                  "Each cone in the first, middle, last and lowest-quality frame",
+                  "Registration of each frame to the reference", "Why this model",
+                  "Time spent", "2D/1D flux at centre", "Uncertainty budget",
+                  "frames good / total", "total ice lowering", "station to site",
+                  "image scale", 'href="tracks.csv"', 'href="#warnings"'):
         assert title in html
+    assert (out / "qa" / "setup.png").is_file()
     assert list((out / "logs").glob("run-*.log"))
 
 
@@ -144,7 +148,7 @@ def test_resume_notices_a_lost_qa_figure(field_run, tmp_path):
     result = run_sites([site], copy, resume=True, quiet=True)
     status = {r.stage: r.status for r in result.results}
     assert status["track"] == "done" and (copy / "qa" / "contact_sheet.png").is_file()
-    assert "Tracked points on frames" in (copy / "report.html").read_text()
+    assert "Contact sheet" in (copy / "report.html").read_text()
 
 
 def _retarget(copy: Path, original: Path) -> None:
@@ -328,5 +332,7 @@ def test_field_report_opens_in_a_real_browser(field_run, tmp_path):
     _, out, _ = field_run
     html = (out / "report.html").read_text()
     assert images_loaded(out / "report.html", n_expected=html.count("<img "))
-    shot = screenshot(out / "report.html", tmp_path / "report.png")
-    assert shot.stat().st_size > 50_000
+    for width in (1280, 800):
+        shot = screenshot(out / "report.html", tmp_path / f"report_{width}.png",
+                          size=f"{width},4000")
+        assert shot.stat().st_size > 50_000

@@ -243,6 +243,9 @@ def _headline(site: SiteFile, out: Path, melt, aws, stab, cones, notes: list[str
                    lead="The facts to check against the field notes first.")
 
 
+_INPUT_LABELS = {"V0_m3": "V0", "e_t0_m": "e_t0", "R0_m": "R0", "delta_m": "delta",
+                 "alpha_ice": "alpha_ice", "theta0_deg": "theta0", "theta_deg": "theta"}
+
 _LABELS = {"alpha_ice": "alpha_ice", "h_eff_W_m2K": "h_eff (W m-2 K-1)",
            "h0_W_m2K": "h0 (W m-2 K-1)", "beta_J_m3K": "beta (J m-3 K-1)"}
 
@@ -266,7 +269,8 @@ def _results(site: SiteFile, melt, cones, from_melt: dict) -> Section:
         sec.tables.append(Table(
             ["cone", "fitted", "H_inf", "e_t,inf", "outcome", "fit RMSE", "points"], rows,
             caption="H_inf, e_t,inf: the steady height and top thickness of the fitted model "
-                    "(Eqs. 23-25); their uncertainty moves each uncertain input (the fitted "
+                    "(the fixed point of its growth law, the paper's 'Steady state'); their "
+                    "uncertainty moves each uncertain input (the fitted "
                     "parameter's error given the inputs, and the inputs' own 1 sigma: "
                     "[cones.model.sigma]) by its sigma on its own and adds the changes in "
                     "quadrature"))
@@ -567,27 +571,45 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
                         "with its error given the inputs); dashed: the truth (synthetic "
                         "sites). The lowering counts from the first tracked frame. Right: "
                         "the model evaluated at each observation's lowering.", dpi=100)])
+        budget_inputs = sorted({k for c in cones.values()
+                                for k in ((c.get("fit") or {}).get("stderr_inputs") or {})})
+        budget = []
         for name, c in cones.items():
             fit = c.get("fit") or {}
             s.warnings.extend(f"{name}: {w}" for w in fit.get("warnings", []))
             if fit.get("stderr_inputs") and fit.get("stderr_fit") is not None:
-                parts = ", ".join(f"{k} {v:.2g}" for k, v in sorted(
-                    fit["stderr_inputs"].items(), key=lambda kv: -kv[1]) if v > 0)
-                s.text.append(f"{name}: the fit alone gives {fit['name']} ± "
-                              f"{fit['stderr_fit']:.2g}; the uncertainties of the pile and "
-                              f"of delta add (per input) {parts}; together ± "
-                              f"{fit.get('stderr', float('nan')):.2g}.")
-            if c.get("note"):
-                s.text.append(f"{name}: {c['note']}.")
+                budget.append([name, fit["name"], _round_sig(fit["stderr_fit"]),
+                               *[_round_sig(fit["stderr_inputs"].get(k, 0.0))
+                                 for k in budget_inputs],
+                               _round_sig(fit.get("stderr") or float("nan"))
+                               if fit.get("stderr") else None])
+            v0, v_geom = c.get("V0_m3"), c.get("V0_from_geometry_m3")
+            if v0 and v_geom and abs(v_geom / v0 - 1) > 0.05:
+                s.text.append(f"{name}: its initial volume V0 = {v0 * 1e3:.3g} litres was "
+                              f"given and used; its R0, e_t0 and theta0 would give "
+                              f"{v_geom * 1e3:.3g} litres (Eq. 16/17).")
+        if budget:
+            s.tables.append(Table(
+                ["cone", "fitted", "from the fit alone",
+                 *[f"from {_INPUT_LABELS.get(k, k)}" for k in budget_inputs], "total"],
+                budget, caption="Uncertainty budget of each cone's fitted parameter (1 sigma): "
+                                "the fit's own error, then what each input's 1 sigma adds "
+                                "(the input moved by its sigma, the fit repeated); the total "
+                                "adds them in quadrature"))
         sections.append(s)
     if melt:
+        # a short gap bridged by interpolation is information; the rest are warnings
+        filled = [w for w in melt.get("warnings", []) if w.startswith("filled ")]
         s = Section("Melt", lead="The ice lowering and the melt model fitted to it.",
-                    warnings=list(melt.get("warnings", [])))
+                    warnings=[w for w in melt.get("warnings", []) if w not in filled])
         s.text.append(f"Chosen: {melt['model']}; RMSE {melt['rmse_m'] * 1000:.2f} mm, "
                       f"leave-one-day-out CV RMSE "
                       f"{(melt.get('cv_rmse_m') or float('nan')) * 1000:.2f} mm over "
                       f"{melt['n_obs']} observations ({melt.get('ablation_source', '')}). "
                       f"{melt.get('melt_rule', '')}.")
+        if filled:
+            s.text.append("Short gaps of the station series bridged by linear interpolation "
+                          "for the fit: " + "; ".join(filled) + ".")
         low = _melt_lowering(melt)
         if low is not None:
             s.figures.append(Figure.from_matplotlib(
@@ -695,7 +717,8 @@ def _timing_section(run_info: dict, cone_order: list[str]) -> Section:
         ["stage", "seconds"], rows,
         caption="(cached): current from an earlier run (--resume), which took that long; "
                 "the report itself is rebuilt on every run")],
-        text=[f"dirtcone {run_info.get('version', '')}; log: {run_info.get('log', '')}."])
+        text=[f"dirtcone {run_info['version']}; the run's log: {run_info['log']}."]
+        if run_info.get("version") else [])
 
 
 def _mm(v):

@@ -103,7 +103,7 @@ def write_pick_page(source: str | os.PathLike, out: str | os.PathLike) -> Path:
         raise ConfigError(f"--out {out} is the input: name another file")
     if out.suffix.lower() not in (".html", ".htm"):
         raise ConfigError(f"--out {out}: give an .html file name")
-    html, frame = pick_page(source)
+    html, _ = pick_page(source)
     with atomic_write(out, "w", encoding="utf-8") as fh:
         fh.write(html)
     return out

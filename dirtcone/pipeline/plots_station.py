@@ -54,14 +54,19 @@ def station_figure(ds, *, title: str = ""):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    if not any(n in ds for n, _, _ in PANELS):
+        return None
+    with plt.rc_context({"font.size": 10, "xtick.labelsize": 9, "ytick.labelsize": 9}):
+        return _draw(ds, plt, title)
+
+
+def _draw(ds, plt, title):
     from dirtcone.weather.qc import BAD
 
     present = [(n, s, lab) for n, s, lab in PANELS if n in ds]
     has_albedo = SW_IN in ds and SW_OUT in ds
-    if not present:
-        return None
     n_panels = len(present) + int(has_albedo)
-    fig, axes = plt.subplots(n_panels, 1, figsize=(8, 1.7 * n_panels + 0.6), sharex=True,
+    fig, axes = plt.subplots(n_panels, 1, figsize=(8.5, 1.8 * n_panels + 0.6), sharex=True,
                              squeeze=False, constrained_layout=True)
     axes = list(axes[:, 0])
     t = ds["time"].values
@@ -86,21 +91,21 @@ def station_figure(ds, *, title: str = ""):
                     ax.plot(t[mask], np.where(np.isfinite(raw[mask]), raw[mask], floor),
                             marker="|", linestyle="none", ms=5, color=c,
                             label=f"{what} ({int(mask.sum())})")
-        ax.set_ylabel(lab, fontsize=8)
+        ax.set_ylabel(lab, fontsize=9)
         ax.grid(alpha=0.3)
-        ax.tick_params(labelsize=8)
+        ax.tick_params(labelsize=9)
         if len(ax.get_lines()) > 1:
-            ax.legend(fontsize=7, loc="upper left", ncols=3, framealpha=0.8)
+            ax.legend(fontsize=8, loc="upper left", ncols=3, framealpha=0.8)
     if has_albedo:
         ax = axes[-1]
         days, albedo = daily_albedo(ds)
         centres = days.astype("datetime64[ns]") + np.timedelta64(12, "h")
         ax.plot(centres, albedo, "o-", ms=3, color="C2", lw=0.8)
-        ax.set_ylabel("daily albedo\nSW out / SW in", fontsize=8)
+        ax.set_ylabel("daily albedo\nSW out / SW in", fontsize=9)
         ax.set_ylim(0, 1)
         ax.grid(alpha=0.3)
-        ax.tick_params(labelsize=8)
-    axes[-1].set_xlabel("time (UTC)", fontsize=8)
+        ax.tick_params(labelsize=9)
+    axes[-1].set_xlabel("time (UTC)", fontsize=9)
     fig.autofmt_xdate()
     if title:
         fig.suptitle(title, fontsize=9)

@@ -20,16 +20,30 @@ from dirtcone.pipeline.setup_check import POINT_COLOURS, POINT_LABELS
 SMALL = 9
 
 
+#: the figures' style, applied while each is drawn (matplotlib's global settings untouched)
+STYLE = {"font.size": 10, "axes.titlesize": 10, "axes.labelsize": 10,
+         "xtick.labelsize": SMALL, "ytick.labelsize": SMALL, "legend.fontsize": SMALL}
+
+
 def _plt():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    plt.rcParams.update({"font.size": 10, "axes.titlesize": 10, "axes.labelsize": 10,
-                         "xtick.labelsize": SMALL, "ytick.labelsize": SMALL,
-                         "legend.fontsize": SMALL})
     return plt
+
+
+def _styled(func):
+    """Draw ``func``'s figure inside ``rc_context(STYLE)``."""
+    import functools
+
+    @functools.wraps(func)
+    def wrapper(*args, **kwargs):
+        with _plt().rc_context(STYLE):
+            return func(*args, **kwargs)
+
+    return wrapper
 
 
 def lowering_cm(z_ice_m, *, convention: str = "level") -> np.ndarray:
@@ -63,6 +77,7 @@ def pick_frames(tracks_cone) -> dict[str, int]:
     return chosen
 
 
+@_styled
 def crop_strips(tracks, picks, frames_dir: Path, *, zone: str = "UTC", min_half_px=40,
                 display_px: int = 210):
     """Per cone a row of crops at native resolution (enlarged by whole pixels, never
@@ -148,6 +163,7 @@ def crop_strips(tracks, picks, frames_dir: Path, *, zone: str = "UTC", min_half_
 
 # ----------------------------------------------------------------------------- cones
 
+@_styled
 def cones_figure(cones: dict, curves, *, truth_curves: dict | None = None, lab: bool = False):
     """Per cone (one row each): H against the lowering with the model, its band, the truth
     (synthetic sites), and the residuals H - model below; the right column H against time
@@ -155,9 +171,13 @@ def cones_figure(cones: dict, curves, *, truth_curves: dict | None = None, lab: 
     plt = _plt()
     names = list(cones)
     n = len(names)
-    fig, axes = plt.subplots(2 * n, 2, figsize=(9, 3.3 * n), squeeze=False,
-                             gridspec_kw={"height_ratios": [3, 1] * n},
+    fig, axes = plt.subplots(2 * n, 2, figsize=(9, 3.6 * n), squeeze=False,
+                             gridspec_kw={"height_ratios": [3, 1.2] * n},
                              constrained_layout=True)
+    for i in range(n):
+        for col in (0, 1):
+            axes[2 * i, col].sharex(axes[2 * i + 1, col])
+            axes[2 * i, col].tick_params(labelbottom=False)
     for i, name in enumerate(names):
         c = cones[name]
         ax, axr = axes[2 * i, 0], axes[2 * i + 1, 0]
@@ -185,7 +205,8 @@ def cones_figure(cones: dict, curves, *, truth_curves: dict | None = None, lab: 
         ax.set_title(title)
         ax.set_ylabel("H (cm)")
         ax.grid(alpha=0.3)
-        ax.legend(loc="lower right")
+        ax.legend(loc="upper left" if i == 0 else "lower right", fontsize=SMALL - 1,
+                  framealpha=0.7)
         if z_obs.size:
             ax.set_xlim(0, max(zc.max() if zc.size else 0, z_obs.max()) * 1.02)
             model_at = np.interp(z_obs, zc, Hc)
@@ -194,8 +215,7 @@ def cones_figure(cones: dict, curves, *, truth_curves: dict | None = None, lab: 
             axr.axhline(0, color="0.5", lw=0.8)
             rms = float(np.sqrt(np.mean(resid ** 2))) * 10
             axr.set_ylabel("H - model\n(mm)")
-            axr.text(0.01, 0.95, f"RMS {rms:.1f} mm", transform=axr.transAxes, va="top",
-                     fontsize=SMALL)
+            axr.set_title(f"residual RMS {rms:.1f} mm", fontsize=SMALL, loc="left")
             axr.set_xlim(ax.get_xlim())
         axr.set_xlabel("ice lowering since the first frame (cm)")
         axr.grid(alpha=0.3)
@@ -206,21 +226,25 @@ def cones_figure(cones: dict, curves, *, truth_curves: dict | None = None, lab: 
             axt.plot(t, H_obs, ".", color="0.25", ms=3, label="tracked")
             axt.plot(t, np.interp(z_obs, zc, Hc), "C0-", lw=1.2,
                      label="model at the lowering")
-            axt.legend(loc="lower right")
+            axt.legend(loc="upper left", fontsize=SMALL - 1, framealpha=0.7)
             axtr.plot(t, (H_obs - np.interp(z_obs, zc, Hc)) * 10, ".", color="C3", ms=3)
             axtr.axhline(0, color="0.5", lw=0.8)
             axtr.set_ylabel("H - model\n(mm)")
             axt.set_title(f"{name}: H in time")
             axtr.set_xlabel("time (UTC)")
-            for a in (axt, axtr):
-                a.grid(alpha=0.3)
-                a.tick_params(axis="x", labelrotation=30)
+            axt.grid(alpha=0.3)
+            axtr.grid(alpha=0.3)
+            axtr.tick_params(axis="x", labelrotation=30)
+            import matplotlib.dates as mdates
+
+            axtr.xaxis.set_major_formatter(mdates.DateFormatter("%d %b"))
         else:
             axt.set_axis_off()
             axtr.set_axis_off()
     return fig
 
 
+@_styled
 def melt_figure(times, lowering_obs_cm, fits_cm: dict, chosen: str):
     """The observed lowering with the chosen model (top), and every candidate's residual
     (observed - model) below, so that the candidates can be told apart."""
@@ -249,6 +273,7 @@ def melt_figure(times, lowering_obs_cm, fits_cm: dict, chosen: str):
     return fig
 
 
+@_styled
 def tracking_qc_figure(tracks):
     """Each cone's lowering minus the mean of the cones' (the QC view: a cone whose base
     drifts stands out), and H in time, per cone."""
@@ -284,6 +309,7 @@ def tracking_qc_figure(tracks):
     return fig
 
 
+@_styled
 def stabilization_figure(stab):
     """Registration residual and inliers per frame; the reference marked on its own and
     flagged frames as ticks on a strip of their own (never as a residual of 0)."""
