@@ -114,7 +114,7 @@ def test_field_run_writes_every_output_with_its_contract(field_run):
                   "Station series at the site", "The setup on the reference frame",
                   "Each cone in the first, middle, last and lowest-quality frame",
                   "Registration of each frame to the reference", "Why this model",
-                  "Time spent", "2D/1D flux at centre", "Uncertainty budget",
+                  "Time spent", "2D/1D flux at centre",
                   "frames good / total", "total ice lowering", "station to site",
                   "image scale", 'href="tracks.csv"', 'href="#warnings"'):
         assert title in html

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from dirtcone.commands._say import say
+from dirtcone.commands._say import say, show_progress
 from dirtcone.errors import ConfigError
 
 #: command-line option -> ConeEntry key
@@ -103,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
     entries, inputs = entries_from_args(args)
     results = run_cone_job(entries, args.out, summary_json=args.summary, plot_png=args.plot,
                            inputs=inputs, command=" ".join(["dirtcone", *sys.argv[1:]]),
-                           seed=args.seed)
+                           seed=args.seed, progress=show_progress(args))
     for r in results:
         st = r.curve.state
         note = st.note if st.note.startswith(st.outcome) else f"{st.outcome}; {st.note}"

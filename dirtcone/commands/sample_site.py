@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 
+from dirtcone.commands._say import say, show_progress
 from dirtcone.errors import ConfigError
 
 
@@ -37,8 +38,9 @@ def main(args) -> int:
 
     result = make_sample_site(args.out, seed=args.seed, days=args.days, size=_size(args.size),
                               start_hour=args.start_hour, end_hour=args.end_hour,
-                              command=" ".join(["dirtcone", *sys.argv[1:]]))
+                              command=" ".join(["dirtcone", *sys.argv[1:]]),
+                              progress=show_progress(args))
     t = result.truth
-    print(f"wrote {result.site_file}: {result.n_frames} frames, lowering "
+    say(args, f"wrote {result.site_file}: {result.n_frames} frames, lowering "
           f"{t['melt']['total_lowering_m']:.3f} m, phi_tilde {t['phi_tilde']:.3f}")
     return 0

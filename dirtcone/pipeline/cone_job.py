@@ -196,9 +196,14 @@ class ConeResult:
 
 
 def compute_cones(entries: Sequence[ConeEntry], *, band_samples: int = 400,
-                  seed: int = 0) -> list[ConeResult]:
-    """Curves (and bands, where uncertainties are given) for each cone."""
+                  seed: int = 0, progress: bool = False) -> list[ConeResult]:
+    """Curves (and bands, where uncertainties are given) for each cone (``progress``: a
+    bar on stderr, one step per cone)."""
     results = []
+    if progress:
+        from tqdm import tqdm
+
+        entries = tqdm(entries, desc="cones", unit="cone", leave=False)
     for entry in entries:
         p = entry.params()
         curve = cone_curve(p, zmax_m=entry.zmax_m, n_points=entry.n_points)
@@ -273,14 +278,15 @@ def summary_of(result: ConeResult) -> dict:
 def run_cone_job(entries: Sequence[ConeEntry], out_csv: str | os.PathLike, *,
                  summary_json: str | os.PathLike | None = None,
                  plot_png: str | os.PathLike | None = None, inputs: Sequence = (),
-                 command: str | None = None, seed: int = 0) -> list[ConeResult]:
+                 command: str | None = None, seed: int = 0,
+                 progress: bool = False) -> list[ConeResult]:
     """Compute every cone and write the CSV, the summary JSON and the figure (as a set)."""
     check_output_path(out_csv)
     if summary_json is not None:
         check_output_path(summary_json)
     if plot_png is not None:
         check_plot_path(plot_png)
-    results = compute_cones(entries, seed=seed)
+    results = compute_cones(entries, seed=seed, progress=progress)
     prov = provenance(config=[to_mapping(e) for e in entries], inputs=inputs,
                       seeds={"band": seed}, command=command)
     with OutputSet() as outputs:

@@ -173,8 +173,9 @@ def cone_parameters(cone: SampleCone, *, alpha_ice: float, phi_tilde_value: floa
 def make_sample_site(out_dir: str | os.PathLike, *, seed: int = 1, days: int = 12,
                      size: tuple[int, int] = (800, 750), start_hour: int = 5,
                      end_hour: int = 22, px_per_m: float | None = None,
-                     command: str | None = None) -> SampleSiteResult:
-    """Write the sample site into ``out_dir`` (see the module doc).
+                     command: str | None = None, progress: bool = False) -> SampleSiteResult:
+    """Write the sample site into ``out_dir`` (see the module doc); ``progress``: a bar
+    on stderr while the frames are drawn.
 
     Writes ``site.toml``, ``aws/station.dat``, ``frames/*.jpg`` and ``truth/``
     (``truth.json``, ``scene_truth.csv``: the renderer's per-frame truth, ``frames.csv``:
@@ -226,7 +227,8 @@ def make_sample_site(out_dir: str | os.PathLike, *, seed: int = 1, days: int = 1
     heights = np.stack([cone_curve(p, z_ice_m=lowering).H_m for p in params], axis=1)
 
     # 3. the frames (render_scene also writes its own site.toml and truth.csv)
-    render_scene(out, spec, z_ice_m=z_rel, height_m=heights, command=command)
+    render_scene(out, spec, z_ice_m=z_rel, height_m=heights, command=command,
+                 progress=progress)
     scene_site = tomllib.loads((out / "site.toml").read_text(encoding="utf-8"))
     os.replace(out / "truth.csv", out / "truth" / "scene_truth.csv")
     _write_site_file(out / "site.toml", scene_site, seed=seed, days=days, size=size,

@@ -356,7 +356,8 @@ FRAME_PATTERN = "IMG_%Y%m%d_%H%M%S"
 
 
 def render_scene(out_dir: str | os.PathLike, spec: SceneSpec, *, z_ice_m, height_m,
-                 site_extra: dict | None = None, command: str | None = None) -> Path:
+                 site_extra: dict | None = None, command: str | None = None,
+                 progress: bool = False) -> Path:
     """Write frames, ``site.toml`` and ``truth.csv`` of a synthetic scene to ``out_dir``.
 
     Parameters
@@ -366,6 +367,8 @@ def render_scene(out_dir: str | os.PathLike, spec: SceneSpec, *, z_ice_m, height
         reference frame), shape (n_frames,).
     height_m
         Cone height per frame and cone [m], shape (n_frames, n_cones) or (n_frames,).
+    progress
+        Draw a bar on stderr (one step per frame).
     Returns the path of the site file.
     """
     out = Path(out_dir)
@@ -399,7 +402,12 @@ def render_scene(out_dir: str | os.PathLike, spec: SceneSpec, *, z_ice_m, height
     renderer = SceneRenderer(spec)
     rng = np.random.default_rng(spec.seed + 2)
     rows = []
-    for i, t in enumerate(times):
+    frame_iter = enumerate(times)
+    if progress:
+        from tqdm import tqdm
+
+        frame_iter = tqdm(frame_iter, total=n, desc="frames", unit="frame", leave=False)
+    for i, t in frame_iter:
         lowering = -(z_ice_m[i] - z_ice_m[0])
         hour = t.hour + t.minute / 60
         sink_m = spec.camera_sink_m_per_day * (t - times[ref_index]).total_seconds() / 86400
