@@ -201,3 +201,44 @@ def test_stabilize_needs_no_scale_and_a_pattern_may_hold_the_extension(scene, tm
     # tracking does need the scale, and says which table
     assert main(["track", str(site), "--out", str(tmp_path / "t")]) == 2
     assert "missing table [camera.scale]" in capsys.readouterr().err
+
+
+def test_progress_only_on_a_terminal_and_not_quiet(monkeypatch):
+    import argparse
+    import sys
+
+    from dirtcone.commands._say import show_progress
+
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True, raising=False)
+    assert show_progress(argparse.Namespace(quiet=False))
+    assert not show_progress(argparse.Namespace(quiet=True))
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: False, raising=False)
+    assert not show_progress(argparse.Namespace(quiet=False))
+
+
+def test_stabilize_draws_a_bar_per_frame(scene, tmp_path, capsys):
+    from dirtcone.timelapse.process import run_stabilize
+    from dirtcone.timelapse.site import load_timelapse_site
+
+    run_stabilize(load_timelapse_site(scene, require_cones=False), tmp_path / "s",
+                  progress=True)
+    err = capsys.readouterr().err
+    assert "frames:" in err and "frame/s" in err
+
+
+def test_the_first_simulation_says_it_compiles(monkeypatch, capsys):
+    import argparse
+
+    from dirtcone.commands import simulate
+
+    monkeypatch.setattr(simulate, "numba_cache_present", lambda: False)
+    simulate.compile_notice(argparse.Namespace(command="simulate", quiet=False))
+    assert "compiling the simulator's kernels" in capsys.readouterr().err
+    simulate.compile_notice(argparse.Namespace(command="simulate", quiet=True))
+    monkeypatch.setattr(simulate, "numba_cache_present", lambda: True)
+    simulate.compile_notice(argparse.Namespace(command="simulate", quiet=False))
+    assert capsys.readouterr().err == ""
+    bar = simulate._Bar()
+    bar(0.5, "step 10: KE = 1e-3")
+    assert bar.bar.n == 500
+    bar.close()

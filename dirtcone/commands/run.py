@@ -33,6 +33,18 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+def _has_simulation(path) -> bool:
+    """Whether a site file has a [simulation] table (for the compile notice; the file is
+    checked properly by the run)."""
+    import tomllib
+
+    try:
+        with open(path, "rb") as fh:
+            return "simulation" in tomllib.load(fh)
+    except (OSError, tomllib.TOMLDecodeError):
+        return False
+
+
 def run(args) -> int:
     import logging
 
@@ -52,6 +64,10 @@ def run(args) -> int:
                 say(args, f"  wrote {c.picture}: look at it before the run")
         return 0
 
+    if not args.check and any(_has_simulation(p) for p in args.sites):
+        from dirtcone.commands.simulate import compile_notice
+
+        compile_notice(args)
     result = run_sites(args.sites, args.out, workers=args.workers, scheduler=args.scheduler,
                        resume=args.resume, quiet=args.quiet, force=args.force)
     for name, folder in result.sites.items():

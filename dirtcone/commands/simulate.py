@@ -48,6 +48,14 @@ def numba_cache_present() -> bool:
     return any(any(root.rglob(f"{src.stem}.*.nbi")) for root in roots if root.is_dir())
 
 
+def compile_notice(args) -> None:
+    """One line on stderr before the simulator's first run on this machine."""
+    if not numba_cache_present() and not getattr(args, "quiet", False):
+        print(f"{args.command}: compiling the simulator's kernels for this machine (numba, "
+              f"once; it can take a minute or more before the run starts)", file=sys.stderr,
+              flush=True)
+
+
 class _Bar:
     """tqdm over the run's fraction done, with its last message as the postfix."""
 
@@ -72,9 +80,7 @@ def main(args: argparse.Namespace) -> int:
 
     cfg = resolve_config(args.config, preset_name=args.preset, mu=args.mu, seed=args.seed,
                          force_dt=args.force_dt)
-    if not numba_cache_present() and not args.quiet:
-        print("simulate: compiling the simulator's kernels for this machine (numba, once; "
-              "about 1 to 2 minutes before the run starts)", file=sys.stderr, flush=True)
+    compile_notice(args)
     bar = _Bar() if show_progress(args) else None
     try:
         summary = run_simulation_job(cfg, args.out, command=" ".join(sys.argv),

@@ -21,8 +21,10 @@ def register(subparsers) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from dirtcone.commands.simulate import compile_notice
     from dirtcone.pipeline.simulate_job import run_sweep
 
+    compile_notice(args)
     results = run_sweep(args.sweep, args.out, workers=args.workers, scheduler=args.scheduler,
                         command=" ".join(sys.argv))
     failed = [r for r in results if not r["ok"]]

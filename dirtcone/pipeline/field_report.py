@@ -606,7 +606,7 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
                       f"leave-one-day-out CV RMSE "
                       f"{(melt.get('cv_rmse_m') or float('nan')) * 1000:.2f} mm over "
                       f"{melt['n_obs']} observations ({melt.get('ablation_source', '')}). "
-                      f"{melt.get('melt_rule', '')}.")
+                      f"{melt.get('melt_rule', '')[:1].upper()}{melt.get('melt_rule', '')[1:]}.")
         if filled:
             s.text.append("Short gaps of the station series bridged by linear interpolation "
                           "for the fit: " + "; ".join(filled) + ".")
