@@ -242,3 +242,26 @@ def test_the_first_simulation_says_it_compiles(monkeypatch, capsys):
     bar(0.5, "step 10: KE = 1e-3")
     assert bar.bar.n == 500
     bar.close()
+
+
+def test_cone_params_takes_a_site_file(repo_dir, tmp_path, capsys):
+    from dirtcone.pipeline.cone_job import load_cone_file
+
+    mdg = repo_dir / "sample_data" / "mer_de_glace"
+    given = {"delta_m": 0.04932, "alpha_ice": 0.32, "phi_tilde": 2.4, "f": 1.4, "zmax_m": 3.0}
+    from_site = load_cone_file(mdg / "site.toml", given)
+    from_cones = load_cone_file(mdg / "cones.toml")
+    assert [e.name for e in from_site] == [e.name for e in from_cones]
+    for a, b in zip(from_site, from_cones, strict=True):
+        assert a.params() == b.params()
+    assert from_site[0].sigma["R0_m"] == 0.02           # [cones.model.sigma]
+    # delta = lambda/h_eff, alpha_ice and <Phi~> from a melt fit
+    fit = {"params": {"alpha_ice": {"value": 0.33, "stderr": 0.01}},
+           "h_eff_mean_W_m2K": {"value": 14.6, "stderr": 0.2}, "phi_tilde_mean": 2.5}
+    entries = load_cone_file(mdg / "site.toml", melt_fit=fit)
+    assert entries[0].delta_m == pytest.approx(0.73 / 14.6)
+    assert entries[0].alpha_ice == 0.33 and entries[0].phi_tilde == 2.5
+    # without either, the message says what to add
+    assert main(["cone", "--params", str(mdg / "site.toml"), "--out",
+                 str(tmp_path / "c.csv")]) == 2
+    assert "--melt-fit FIT.json" in capsys.readouterr().err
