@@ -73,7 +73,8 @@ def test_a_dir_of_other_sites_is_refused_and_with_force_nothing_stale_is_shown(d
     assert list(stale.rglob("cones.csv")) and list(stale.rglob("melt_fit.json"))  # ... kept
     report = _report(copy)
     assert "Field report: other_site" in report and "stage melt[other_site]" in report
-    assert "melt: alpha_ice" not in report and "Cones: H against z_ice" not in report
+    assert "Ice lowering and the melt fit" not in report
+    assert "Cone height against ice lowering" not in report
     prov = json.loads((copy / "provenance.json").read_text())
     assert set(prov["sites"]) == {"other_site"}
     assert "cones[base]" not in prov["stages"]
@@ -96,8 +97,9 @@ def test_a_failed_stage_of_the_same_site_hides_its_earlier_results(done, tmp_pat
     assert not (copy / "melt_fit.json").exists() and not (copy / "cones.csv").exists()
     report = _report(copy)
     assert "does not overlap" in report
-    assert "melt: alpha_ice" not in report and "Cones: H against z_ice" not in report
-    assert "Tracked points on frames" in report               # track is current
+    assert "Ice lowering and the melt fit" not in report
+    assert "Cone height against ice lowering" not in report
+    assert "Contact sheet" in report                         # track is current
 
 
 def test_an_input_inside_dir_is_refused_naming_both(done, tmp_path):

@@ -13,6 +13,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from dirtcone.commands._say import say, show_progress
 from dirtcone.errors import ConfigError
 from dirtcone.timelapse.synthetic import (
     SceneSpec,
@@ -44,7 +45,7 @@ def steady_melt_ice_level_m(hours_since_start, melt_m_per_day: float = 0.05):
 def synth_scene(out_dir, *, n_frames: int = 48, size: tuple[int, int] = (960, 720),
                 seed: int = 0, n_cones: int = 2,
                 cone_curve: Callable = standin_cone_height_m, command: str | None = None,
-                **spec_options):
+                progress: bool = False, **spec_options):
     """Render a scene: ``n_frames`` hourly frames of ``size`` (W, H) px with the default
     defects (night, blurred, foggy, over-exposed, truncated, corrupt, resized frames),
     one rain frame and one hazy frame. ``cone_curve(z_ice_m) -> H_m`` gives the heights;
@@ -63,7 +64,8 @@ def synth_scene(out_dir, *, n_frames: int = 48, size: tuple[int, int] = (960, 72
     z = steady_melt_ice_level_m(hours)
     h = np.asarray(cone_curve(z), float)
     heights = np.stack([h * (1 - 0.15 * i) for i in range(n_cones)], axis=1)
-    return render_scene(out_dir, spec, z_ice_m=z, height_m=heights, command=command)
+    return render_scene(out_dir, spec, z_ice_m=z, height_m=heights, command=command,
+                        progress=progress)
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -92,6 +94,8 @@ def main(args) -> int:
     if args.frames < 8:
         raise ConfigError(f"--frames must be at least 8, got {args.frames}")
     site = synth_scene(args.out, n_frames=args.frames, size=_size(args.size), seed=args.seed,
-                       n_cones=args.cones, command=" ".join(["dirtcone", *sys.argv[1:]]))
-    print(f"wrote {site}")
+                       n_cones=args.cones, command=" ".join(["dirtcone", *sys.argv[1:]]),
+                       progress=show_progress(args))
+    say(args, f"wrote {site}: {args.frames} frames of {args.size} px with {args.cones} "
+              f"cone(s) and their truth (truth.csv)")
     return 0

@@ -32,6 +32,20 @@ def register(subparsers) -> None:
     p.set_defaults(func=main)
 
 
+def _camera_clock_warning(site_path, site) -> str | None:
+    """The frames' brightness peak against solar noon, with the site file's [site]
+    longitude_deg (None without one)."""
+    from dirtcone.config import load_toml
+    from dirtcone.pipeline.timezone_check import camera_timezone_warning
+    from dirtcone.timelapse.process import _discover
+
+    lon = load_toml(site_path).get("site", {}).get("longitude_deg")
+    if lon is None:
+        return None
+    return camera_timezone_warning(_discover(site).frames, longitude_deg=lon,
+                                   declared_zone=site.camera.timezone)
+
+
 def main(args) -> int:
     site = load_timelapse_site(args.site)
     picks = args.picks if args.picks is not None else site.picks_path
@@ -53,6 +67,9 @@ def main(args) -> int:
         tracking_warnings,
     )
 
+    tz = _camera_clock_warning(args.site, site)
+    if tz:
+        log.warning("%s", tz)
     stab = pd.read_csv(paths["stabilization"], comment="#")
     tracks = pd.read_csv(paths["tracks"], comment="#")
     for w in frame_warnings(stab) + tracking_warnings(summarize_tracks(tracks)):

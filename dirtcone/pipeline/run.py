@@ -114,8 +114,12 @@ def stage_weather(site_path: str, out: str, config: dict) -> dict:
     to_netcdf(ds, Path(out) / "aws.nc", record=provenance(
         config={"site": to_mapping(wsite.site), "weather": to_mapping(wsite.weather)},
         inputs=[site_path, wsite.weather_file], command=f"dirtcone run {site_path}"))
+    from dirtcone.pipeline.timezone_check import station_timezone_warning
+
+    tz = station_timezone_warning(ds, wsite)      # the logger's clock against the sun
     return {"n_times": int(ds.sizes["time"]), "variables": sorted(map(str, ds.data_vars)),
-            "period_utc": [str(ds["time"].values[0])[:19], str(ds["time"].values[-1])[:19]]}
+            "period_utc": [str(ds["time"].values[0])[:19], str(ds["time"].values[-1])[:19]],
+            "warnings": [tz] if tz else []}
 
 
 def ablation_from_tracks(tracks_csv: Path):
