@@ -130,3 +130,15 @@ def test_a_camera_clock_hours_off_is_reported(tmp_path, repo_dir):
                                    declared_zone="Europe/Paris") is None
     w = camera_timezone_warning(wrong, longitude_deg=6.94, declared_zone="America/New_York")
     assert w is not None and "Etc/GMT-2" in w and "[camera] timezone" in w
+
+
+def test_crop_frames_first_middle_last_and_worst():
+    from dirtcone.pipeline.report_figures import pick_frames
+
+    rows = pd.DataFrame({"H_m": [np.nan, 0.1, 0.2, np.nan, 0.3, 0.4],
+                         "quality": [np.nan, 0.99, 0.95, np.nan, 0.7, 0.98]})
+    chosen = pick_frames(rows)
+    assert chosen["first"] == 1 and chosen["last"] == 5
+    assert chosen.get("middle = worst") == 4                    # one frame, both labels
+    rows.loc[2, "quality"] = 0.5
+    assert pick_frames(rows)["worst"] == 2

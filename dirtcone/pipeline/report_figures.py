@@ -73,7 +73,11 @@ def pick_frames(tracks_cone) -> dict[str, int]:
     q = tracks_cone["quality"].to_numpy(dtype=float)[ok]
     worst = int(ok[int(np.nanargmin(q))]) if np.isfinite(q).any() else None
     if worst is not None:
-        chosen["worst"] = worst
+        same = [k for k, v in chosen.items() if v == worst]
+        if same:        # one frame is both: say so rather than draw it twice
+            chosen = {(f"{k} = worst" if k == same[0] else k): v for k, v in chosen.items()}
+        else:
+            chosen["worst"] = worst
     return chosen
 
 
