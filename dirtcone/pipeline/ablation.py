@@ -20,7 +20,9 @@ import numpy as np
 from dirtcone.errors import InputDataError, InputNotFoundError
 
 #: the columns that make a CSV a tracks.csv (not an ablation file)
-TRACKS_COLUMNS = ("time", "frame", "cone", "H_m", "z_ice_m", "flag")
+TRACKS_COLUMNS = ("time", "frame", "cone", "H_m", "z_ice_m")
+#: the columns the series is made of
+NEEDED_COLUMNS = ("time", "cone", "z_ice_m")
 
 
 def _header(path: Path) -> list[str]:
@@ -86,7 +88,7 @@ def _good_rows(path: Path):
     if not path.is_file():
         raise InputNotFoundError("tracks file", path)
     t = pd.read_csv(path, comment="#")
-    missing = [c for c in TRACKS_COLUMNS if c not in t.columns]
+    missing = [c for c in NEEDED_COLUMNS if c not in t.columns]
     if missing:
         raise InputDataError(f"not a tracks.csv of dirtcone track: missing column(s) "
                              f"{', '.join(missing)}", path=path, line=1)
