@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import logging
 import sys
 from pathlib import Path
 
+from dirtcone.commands._say import say, show_progress
 from dirtcone.errors import ConfigError
 from dirtcone.timelapse.process import run_track
 from dirtcone.timelapse.site import load_timelapse_site
+
+log = logging.getLogger(__name__)
 
 
 def register(subparsers) -> None:
@@ -28,6 +32,20 @@ def register(subparsers) -> None:
     p.set_defaults(func=main)
 
 
+def _camera_clock_warning(site_path, site) -> str | None:
+    """The frames' brightness peak against solar noon, with the site file's [site]
+    longitude_deg (None without one)."""
+    from dirtcone.config import load_toml
+    from dirtcone.pipeline.timezone_check import camera_timezone_warning
+    from dirtcone.timelapse.process import _discover
+
+    lon = load_toml(site_path).get("site", {}).get("longitude_deg")
+    if lon is None:
+        return None
+    return camera_timezone_warning(_discover(site).frames, longitude_deg=lon,
+                                   declared_zone=site.camera.timezone)
+
+
 def main(args) -> int:
     site = load_timelapse_site(args.site)
     picks = args.picks if args.picks is not None else site.picks_path
@@ -37,7 +55,26 @@ def main(args) -> int:
                           f"copy it next to the site file, correct the copy and name that")
     mode = args.picks_mode or site.camera.picks_mode
     paths = run_track(site, args.out, picks=picks, picks_mode=mode,
-                      command=" ".join(["dirtcone", *sys.argv[1:]]))
-    for path in paths.values():
-        print(f"wrote {path}")
+                      command=" ".join(["dirtcone", *sys.argv[1:]]),
+                      progress=show_progress(args))
+    import pandas as pd
+
+    from dirtcone.pipeline.tracking_summary import (
+        frame_warnings,
+        stabilization_line,
+        summarize_tracks,
+        tracking_line,
+        tracking_warnings,
+    )
+
+    tz = _camera_clock_warning(args.site, site)
+    if tz:
+        log.warning("%s", tz)
+    stab = pd.read_csv(paths["stabilization"], comment="#")
+    tracks = pd.read_csv(paths["tracks"], comment="#")
+    for w in frame_warnings(stab) + tracking_warnings(summarize_tracks(tracks)):
+        log.warning("%s", w)
+    say(args, f"{stabilization_line(stab)}; {tracking_line(tracks)}")
+    say(args, "wrote " + ", ".join(str(p) for p in paths.values()) + f" and "
+              f"{Path(args.out) / 'qa'}")
     return 0

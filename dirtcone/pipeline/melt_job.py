@@ -564,8 +564,14 @@ def run_fit_melt(site_path: str | os.PathLike, ablation_path: str | os.PathLike 
     ds = load_weather(site)
     sensor_abl, sensor_notes = (ablation_from_sensor(ds, site.sensor) if site.sensor
                                 else (None, []))
-    ablation = (read_ablation(ablation_path, timezone=site.site.timezone or "UTC")
-                if ablation_path is not None else sensor_abl)
+    from dirtcone.pipeline.ablation import ablation_from_tracks, is_tracks_csv
+
+    if ablation_path is None:
+        ablation = sensor_abl
+    elif is_tracks_csv(ablation_path):  # the tracker's output: the cones' mean lowering
+        ablation = ablation_from_tracks(ablation_path)
+    else:
+        ablation = read_ablation(ablation_path, timezone=site.site.timezone or "UTC")
     kwargs = dict(model=model, bootstrap=bootstrap, seed=seed,
                   max_fill_gap_minutes=site.weather.qc.max_fill_gap_minutes)
     result, plot_data = fit_melt_series(ds, ablation, **kwargs)

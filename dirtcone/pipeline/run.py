@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from dirtcone import __version__
-from dirtcone.errors import ConfigError, DirtconeError, InputDataError
+from dirtcone.errors import ConfigError, DirtconeError
 from dirtcone.executors import make_executor
 from dirtcone.io import NETCDF_LOCK, read_json_if_present, sha256_file, write_json
 from dirtcone.pipeline.site import (
@@ -77,11 +77,17 @@ def _site(site_path: str, config: dict) -> SiteFile:
     return site_from_tables(site_path, config, complete=False)
 
 
-def stage_track(site_path: str, out: str, config: dict, progress: bool = False) -> dict:
-    """Frames -> stabilization.csv, tracks.csv and qa/ (the time-lapse tracker)."""
+def stage_track(site_path: str, out: str, config: dict, progress: bool = False,
+                longitude_deg: float | None = None) -> dict:
+    """Frames -> qa/setup.png (first), stabilization.csv, tracks.csv and qa/ (the
+    time-lapse tracker); ``longitude_deg`` checks the camera clock against the sun."""
+    from dirtcone.pipeline.setup_check import check_setup
     from dirtcone.timelapse.process import run_track
 
-    tl = timelapse_site(_site(site_path, config))
+    site = _site(site_path, config)
+    tl = timelapse_site(site)
+    setup = check_setup(tl, Path(out) / "qa" / "setup.png",      # before the long part
+                        longitude_deg=longitude_deg)
     paths = run_track(tl, out, picks=tl.picks_path, picks_mode=tl.camera.picks_mode,
                       command=f"dirtcone run {site_path}", progress=progress)
     tracks = _read_csv(Path(out) / "tracks.csv")
@@ -91,7 +97,8 @@ def stage_track(site_path: str, out: str, config: dict, progress: bool = False) 
         str(p) for p in (Path(out) / "qa").glob("*.png")}
     return {"n_frames": int(tracks["frame"].nunique()),
             "n_values": len(tracks), "n_good_values": int(good.sum()),
-            "warnings": frame_warnings(_read_csv(Path(out) / "stabilization.csv"))
+            "warnings": setup.warnings
+            + frame_warnings(_read_csv(Path(out) / "stabilization.csv"))
             + tracking_warnings(summarize_tracks(tracks)),
             "outputs": sorted(written)}
 
@@ -107,72 +114,19 @@ def stage_weather(site_path: str, out: str, config: dict) -> dict:
     to_netcdf(ds, Path(out) / "aws.nc", record=provenance(
         config={"site": to_mapping(wsite.site), "weather": to_mapping(wsite.weather)},
         inputs=[site_path, wsite.weather_file], command=f"dirtcone run {site_path}"))
+    from dirtcone.pipeline.timezone_check import station_timezone_warning
+
+    tz = station_timezone_warning(ds, wsite)      # the logger's clock against the sun
     return {"n_times": int(ds.sizes["time"]), "variables": sorted(map(str, ds.data_vars)),
-            "period_utc": [str(ds["time"].values[0])[:19], str(ds["time"].values[-1])[:19]]}
+            "period_utc": [str(ds["time"].values[0])[:19], str(ds["time"].values[-1])[:19]],
+            "warnings": [tz] if tz else []}
 
 
 def ablation_from_tracks(tracks_csv: Path):
-    """The ablation series the melt fit uses: z_ice (the lowering since the reference
-    frame, positive downward) averaged over the cones per frame (as the paper averaged its
-    three cones' base points); ``lines`` are each frame's first line in tracks.csv.
+    """The ice-surface series the melt fit uses (:mod:`dirtcone.pipeline.ablation`)."""
+    from dirtcone.pipeline.ablation import ablation_from_tracks as from_tracks
 
-    A tracks.csv of the old form (z_ice_m the ice-surface level, up positive), told apart
-    by the missing ``# z_ice_m:`` header line that new files carry, is negated with a
-    warning."""
-    import warnings as _warnings
-
-    import pandas as pd
-
-    from dirtcone.errors import DirtconeWarning
-    from dirtcone.pipeline.melt_job import Ablation
-
-    t = _read_csv(tracks_csv)
-    if "z_ice_m" in t.columns and not _has_header_line(tracks_csv, "# z_ice_m:"):
-        message = (f"{tracks_csv}: an old tracks.csv (no '# z_ice_m:' header line), whose "
-                   f"z_ice_m is the ice-surface level (up positive): read as z_ice = "
-                   f"-z_ice_m (the lowering, positive downward); re-run `dirtcone track` to "
-                   f"write the current form")
-        _warnings.warn(message, DirtconeWarning, stacklevel=2)
-        log.warning("%s", message)
-        t["z_ice_m"] = -t["z_ice_m"]
-    t["line"] = _data_lines(tracks_csv, len(t))
-    t = t[np.isfinite(t["z_ice_m"])]
-    if t.empty:
-        raise InputDataError("no frame has a usable z_ice: the tracker flagged every base "
-                             "point (see qa/contact_sheet.png)", path=tracks_csv,
-                             column="z_ice_m")
-    g = t.groupby("time", sort=True)
-    mean, line = g["z_ice_m"].mean(), g["line"].min()
-    times = pd.to_datetime(mean.index, utc=True).tz_convert("UTC").tz_localize(None)
-    return Ablation(path=tracks_csv, times=times.to_numpy(dtype="datetime64[ns]"),
-                    z_ice_m=mean.to_numpy(dtype=float),
-                    lines=line.to_numpy(dtype=int))
-
-
-def _has_header_line(path: Path, prefix: str) -> bool:
-    """Whether one of the ``#`` lines at the top of a CSV starts with ``prefix``."""
-    with open(path, encoding="utf-8") as fh:
-        for text in fh:
-            if not text.startswith("#"):
-                return False
-            if text.startswith(prefix):
-                return True
-    return False
-
-
-def _data_lines(path: Path, n: int) -> np.ndarray:
-    """File line numbers (1-based) of the ``n`` data rows of a CSV with ``#`` comments."""
-    lines = []
-    with open(path, encoding="utf-8") as fh:
-        header_seen = False
-        for number, text in enumerate(fh, start=1):
-            if text.startswith("#") or not text.strip():
-                continue
-            if not header_seen:
-                header_seen = True
-                continue
-            lines.append(number)
-    return np.asarray(lines[:n], dtype=int)
+    return from_tracks(tracks_csv)
 
 
 def _weather_window(ds) -> tuple[np.datetime64, np.datetime64]:
@@ -253,6 +207,13 @@ def stage_melt(site_path: str, out: str, config: dict) -> dict:
         result["side_by_side"] = side_by_side(
             ds, wsite.sensor, result, model=site.melt.model, bootstrap=site.melt.bootstrap,
             seed=site.melt.seed, max_fill_gap_minutes=wsite.weather.qc.max_fill_gap_minutes)
+    # the observed and fitted series, for the report's figures (z as the fit reads it)
+    result["series"] = {
+        "time_utc": _iso_utc(plot_data["times"]),
+        "z_ice_m": np.asarray(plot_data["z_obs"], dtype=float).round(6).tolist(),
+        "fits_z_ice_m": {k: np.asarray(v, dtype=float).round(6).tolist()
+                         for k, v in plot_data["fits"].items()},
+        "chosen": plot_data["chosen"], "z_convention": "lowering"}
     result["provenance"] = provenance(
         config={"melt": to_mapping(site.melt), "weather_qc": to_mapping(wsite.weather.qc)},
         inputs=[site_path, source, out / "aws.nc"], seeds={"bootstrap": site.melt.seed})
@@ -356,6 +317,7 @@ def stage_cone(site_path: str, out: str, config: dict, cone: str, work: str) -> 
         H_obs = obs["H_m"].to_numpy(dtype=float)
         ok = np.isfinite(z_obs) & (z_obs >= 0)
         z_obs, H_obs = z_obs[ok], H_obs[ok]
+        t_obs = [k for k, good in zip(keys, ok, strict=True) if good]
         fit_name = {"f": "f", "theta": "theta_deg", "delta": "delta_m"}.get(site.model.fit)
         fitted = None
         if fit_name is not None:
@@ -400,7 +362,8 @@ def stage_cone(site_path: str, out: str, config: dict, cone: str, work: str) -> 
     s["heat_2d_over_1d_centre"] = _heat_evidence(p)
     s["fit"] = fit_record
     s["band_sigmas"] = sig
-    s["observed"] = {"n": int(z_obs.size), "z_ice_m": z_obs.tolist(), "H_m": H_obs.tolist()}
+    s["observed"] = {"n": int(z_obs.size), "z_ice_m": z_obs.tolist(), "H_m": H_obs.tolist(),
+                     "time_utc": t_obs}
     write_json(work, {
         "cone": cone, "summary": s, "notes": notes,
         "config": {"model": to_mapping(site.model), "cone": to_mapping(site.cone_models[cone])},
@@ -599,7 +562,8 @@ def _stage_tasks(stage: str, site: SiteFile, out: Path, run_info: dict,
         tl = site.timelapse_tables()
         return Task(stage, site.name, stage_track, {
             "site_path": sp, "out": o,
-            "config": {**_tables(site, "camera"), "cones": tl["cones"]}},
+            "config": {**_tables(site, "camera"), "cones": tl["cones"]},
+            "longitude_deg": site.data.get("site", {}).get("longitude_deg")},
             inputs=_frame_files(site),
             outputs=[out / n for n in ("tracks.csv", "stabilization.csv", "point_quality.csv",
                                        "picks_export.csv", "scale_check.csv",
@@ -683,10 +647,10 @@ def _site_nodes(site: SiteFile) -> list[_Node]:
                  for c in site.cone_models]
         nodes += [_Node(site, "track", f"track[{n}]", ()),
                   _Node(site, "weather", f"weather[{n}]", ()),
-                  _Node(site, "melt", f"melt[{n}]", (f"track[{n}]", f"weather[{n}]")),
-                  *cones,
-                  _Node(site, "cones", f"cones[{n}]", tuple(c.label for c in cones),
-                        needs="any")]
+                  _Node(site, "melt", f"melt[{n}]", (f"track[{n}]", f"weather[{n}]"))]
+        if cones:       # no [cones.model]: a first look at tracking, station and melt
+            nodes += [*cones, _Node(site, "cones", f"cones[{n}]",
+                                    tuple(c.label for c in cones), needs="any")]
     else:
         nodes.append(_Node(site, "lab", f"lab[{n}]", ()))
     if site.has_simulation:
@@ -909,6 +873,7 @@ def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLik
     result = RunResult(out_dir, out_of)
     timings: dict[str, dict[str, float]] = {s.name: {} for s in sites}
     cached: dict[str, list[str]] = {s.name: [] for s in sites}
+    warned: dict[str, list[str]] = {s.name: [] for s in sites}    # the stages' warnings
     import sys
 
     on_terminal = not quiet and sys.stderr.isatty()
@@ -935,7 +900,8 @@ def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLik
                     # (a failed cone is in cones_summary.json, which the report reads)
                     "failed": {k: v for k, v in result.failed.items()
                                if k.endswith(f"[{s.name}]")},
-                    "log": str(log_path), "version": __version__}
+                    "log": str(log_path), "version": __version__,
+                    "warnings": list(dict.fromkeys(warned[s.name]))}
         return _stage_tasks(node.stage, s, out_of[s.name], info, progress=show_progress)
 
     def record(node: _Node, r: TaskResult) -> None:
@@ -955,6 +921,7 @@ def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLik
             # (a cached stage's too, so a resumed run says it again)
             for w in r.value.get("warnings", []):
                 log.warning("site %s, stage %s: %s", node.site.name, node.stage, w)
+                warned[node.site.name].append(str(w))
 
     def retire_skipped(node: _Node) -> None:
         retire(make_task(node), cache_dir, stale_dir)
