@@ -240,3 +240,83 @@ def check_plot_path(path: str | os.PathLike, *, option: str = "--plot") -> Path:
         raise ConfigError(f"{option} {text}: {what}; use one of "
                           f"{', '.join('.' + f for f in formats)} (e.g. figure.png)")
     return check_output_path(p)
+
+
+#: the longest site or cone name accepted (it becomes a file or folder name)
+MAX_NAME_CHARS = 100
+
+
+def file_name(name: Any, *, key: str) -> str:
+    """The file-name form of a site or cone name (its characters outside letters, digits,
+    ``-``, ``_`` and ``.`` become ``_``), after refusing a name that is a path or could be
+    taken for one: empty, over :data:`MAX_NAME_CHARS` characters, a path separator (``/``,
+    ``\\``), ``..``, a leading dot (a hidden file), a control character.
+
+    ``key`` names where the name was given (``"site.toml [site] name"``), for the message.
+    Every file and folder that dirtcone names after a site or a cone comes from here.
+    """
+    import unicodedata
+
+    from dirtcone.errors import ConfigError
+
+    if not isinstance(name, str):
+        raise ConfigError(f"{key}: a name must be a string, got {name!r}")
+    why = None
+    if not name.strip():
+        why = "is empty"
+    elif len(name) > MAX_NAME_CHARS:
+        why = f"has {len(name)} characters (at most {MAX_NAME_CHARS})"
+    elif any(unicodedata.category(c) in ("Cc", "Cf", "Zl", "Zp") for c in name):
+        bad = next(c for c in name if unicodedata.category(c) in ("Cc", "Cf", "Zl", "Zp"))
+        why = f"holds the control character {bad!r}"
+    elif "/" in name or "\\" in name:
+        why = "holds a path separator ('/' or '\\')"
+    elif ".." in name:
+        why = "holds '..'"
+    elif name.startswith("."):
+        why = "starts with a dot (it would be a hidden file)"
+    if why is not None:
+        raise ConfigError(f"{key}: the name {name[:MAX_NAME_CHARS]!r} {why}; a name becomes "
+                          f"a file or folder name in --out, so give a plain name such as "
+                          f"'cone-1' (letters, digits, spaces, '-', '_', '.')")
+    return name_chars(name)
+
+
+def name_chars(name: str) -> str:
+    """``name`` with every character outside letters, digits, ``-``, ``_``, ``.`` as ``_``
+    (the mapping of :func:`file_name`, without its checks)."""
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
+
+
+def unique_file_names(names: dict[str, str], *, what: str) -> dict[str, str]:
+    """``{name: file name}`` for names given as ``{name: the key that gave it}``; a
+    ConfigError when two names map to one file name (``cone 1`` and ``cone_1``; ``A`` and
+    ``a`` on a case-insensitive file system), naming both keys."""
+    from dirtcone.errors import ConfigError
+
+    out: dict[str, str] = {}
+    seen: dict[str, str] = {}
+    for name, key in names.items():
+        fname = file_name(name, key=key)
+        folded = fname.casefold()
+        if folded in seen:
+            other = seen[folded]
+            raise ConfigError(f"{key}: the {what} names {other!r} ({names[other]}) and "
+                              f"{name!r} share the file name {fname!r} in --out (their "
+                              f"results would overwrite each other): give them names that "
+                              f"differ in a letter or digit")
+        seen[folded] = name
+        out[name] = fname
+    return out
+
+
+def check_inside(path: str | os.PathLike, root: str | os.PathLike, *, what: str) -> Path:
+    """``path`` if it resolves inside ``root`` (links followed), else a ConfigError: no
+    output is ever written outside --out."""
+    from dirtcone.errors import ConfigError
+
+    p, r = Path(os.path.realpath(path)), Path(os.path.realpath(root))
+    if p != r and r not in p.parents:
+        raise ConfigError(f"{what} {path} resolves to {p}, outside --out {root}: refused "
+                          f"(dirtcone writes only inside --out)")
+    return Path(path)

@@ -42,7 +42,15 @@ import numpy as np
 from dirtcone import __version__
 from dirtcone.errors import ConfigError, DirtconeError, InputDataError
 from dirtcone.executors import make_executor
-from dirtcone.io import NETCDF_LOCK, read_json_if_present, sha256_file, write_json
+from dirtcone.io import (
+    NETCDF_LOCK,
+    check_inside,
+    file_name,
+    read_json_if_present,
+    sha256_file,
+    unique_file_names,
+    write_json,
+)
 from dirtcone.pipeline.site import (
     SiteFile,
     cone_parameters,
@@ -53,7 +61,7 @@ from dirtcone.pipeline.site import (
     timelapse_site,
     weather_site,
 )
-from dirtcone.pipeline.tasks import Task, TaskResult, TaskRunner, retire
+from dirtcone.pipeline.tasks import Task, TaskResult, TaskRunner, manifest_path, retire
 from dirtcone.pipeline.tracking_summary import (
     frame_warnings,
     summarize_tracks,
@@ -624,8 +632,7 @@ def _stage_tasks(stage: str, site: SiteFile, out: Path, run_info: dict,
 
 
 def _cone_work(out: Path, cone: str) -> Path:
-    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in cone)
-    return out / ".dirtcone" / "cones" / f"{safe}.json"
+    return out / ".dirtcone" / "cones" / f"{file_name(cone, key=f'cone {cone!r}')}.json"
 
 
 @dataclass
@@ -863,7 +870,14 @@ def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLik
     _check_out_dir(out_dir)
     sites = _load_sites(site_paths)
     multi = len(sites) > 1
-    out_of = {s.name: (out_dir / s.name if multi else out_dir) for s in sites}
+    folders = unique_file_names({s.name: f"{s.path} [site] name" for s in sites},
+                                what="site")
+    out_of = {s.name: (out_dir / folders[s.name] if multi else out_dir) for s in sites}
+    for s in sites:
+        check_inside(out_of[s.name], out_dir, what=f"the output folder of site {s.name!r}")
+        for cone in s.cone_models:
+            check_inside(_cone_work(out_of[s.name], cone), out_dir,
+                         what=f"the work file of cone {cone!r}")
     refuse_overwriting_inputs(sites, out_of, out_dir)
     previous = _refuse_other_sites(out_dir, sites, force)
     for o in out_of.values():
@@ -1016,8 +1030,7 @@ def _write_provenance(out_dir, sites, result, timings, cached, wall_s, previous,
 
 
 def _manifest_exists(out_dir: Path, stage: str, entity: str) -> bool:
-    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in entity)
-    return (out_dir / ".dirtcone" / "cache" / f"{stage}-{safe}.json").is_file()
+    return manifest_path(out_dir / ".dirtcone" / "cache", stage, entity).is_file()
 
 
 def _plain_config(data) -> dict:

@@ -30,6 +30,7 @@ from typing import Any
 
 from dirtcone.config import from_mapping, load_toml, nearest_key, require, to_mapping
 from dirtcone.errors import ConfigError, InputNotFoundError
+from dirtcone.io import file_name, unique_file_names
 
 TABLES = ("site", "weather", "camera", "cones", "model", "melt", "lab", "report",
           "simulation")
@@ -180,8 +181,17 @@ def site_from_tables(path: str | os.PathLike, data: Mapping[str, Any], *,
     if not isinstance(cones, list):
         raise ConfigError(f"{path}: [[cones]] must be an array of tables")
     cone_models = {}
+    cone_names: dict[str, str] = {}
     for i, cone in enumerate(cones):
+        if not isinstance(cone, Mapping):
+            raise ConfigError(f"{path}: [[cones]] #{i + 1} must be a table, got {cone!r}")
         name = cone.get("name", f"cone-{i + 1}")
+        key = f"{where} [[cones]] #{i + 1} name"
+        file_name(name, key=key)
+        if name in cone_names:
+            raise ConfigError(f"{key}: cone names must be unique, {name!r} is also "
+                              f"{cone_names[name]}")
+        cone_names[name] = key
         if "model" in cone:
             cone_models[name] = from_mapping(ConeModel, cone["model"],
                                              where=f"{where} [[cones]] {name!r} [model]")
@@ -205,7 +215,8 @@ def site_from_tables(path: str | os.PathLike, data: Mapping[str, Any], *,
     if complete and not cone_models:
         raise ConfigError(f"{path}: no cone has a [cones.model] table with its initial pile "
                           f"(e_t0_m and V0_m3 or R0_m): nothing to model")
-    name = str(data.get("site", {}).get("name") or path.parent.name)
+    name = site_name(path, data)
+    unique_file_names(cone_names, what="cone")
     site = SiteFile(path, MappingProxyType(dict(data)), name, kind, model,
                     MappingProxyType(cone_models), melt, lab, report)
     if complete:
@@ -214,6 +225,19 @@ def site_from_tables(path: str | os.PathLike, data: Mapping[str, Any], *,
         if site.has_simulation:
             simulation_config(site)      # checked now: a typo fails before hours of work
     return site
+
+
+def site_name(path: Path, data: Mapping[str, Any]) -> str:
+    """``[site] name``, or the name of the site file's folder; checked by
+    :func:`dirtcone.io.file_name` (it names the site's folder in a multi-site run)."""
+    table = data.get("site", {})
+    given = table.get("name") if isinstance(table, Mapping) else None
+    if given is not None:
+        file_name(given, key=f"{path.name} [site] name")
+        return given
+    folder = Path(os.path.realpath(path)).parent.name
+    file_name(folder, key=f"{path.name}: no [site] name, and the site file's folder name")
+    return folder
 
 
 def _check_field_tables(site: SiteFile) -> None:

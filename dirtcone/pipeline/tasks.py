@@ -37,7 +37,7 @@ from typing import Any
 
 from dirtcone import __version__
 from dirtcone.errors import DirtconeError
-from dirtcone.io import read_json_if_present, sha256_file, sha256_json, write_json
+from dirtcone.io import name_chars, read_json_if_present, sha256_file, sha256_json, write_json
 
 log = logging.getLogger(__name__)
 
@@ -97,9 +97,16 @@ def _plain(obj: Any) -> Any:
     return obj
 
 
+def manifest_path(cache_dir: Path, stage: str, entity: str) -> Path:
+    """The manifest of one stage of one entity. An entity ``SITE/CONE`` is named by its
+    parts' file names joined by ``~`` (which no file name holds), so that no two entities
+    share a manifest (``a/b_c`` and ``a_b/c`` do not)."""
+    safe = "~".join(name_chars(part) for part in entity.split("/"))
+    return Path(cache_dir) / f"{stage}-{safe}.json"
+
+
 def _manifest_path(cache_dir: Path, task: Task) -> Path:
-    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in task.entity)
-    return cache_dir / f"{task.stage}-{safe}.json"
+    return manifest_path(cache_dir, task.stage, task.entity)
 
 
 def _read_manifest(cache_dir: Path, task: Task) -> dict | None:
