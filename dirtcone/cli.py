@@ -4,18 +4,22 @@ Each subcommand lives in a module of :mod:`dirtcone.commands` that defines
 ``register(subparsers)``; the parser it adds sets ``func``, a callable taking the
 parsed namespace and returning an exit code. Errors that dirtcone raises on purpose are
 printed as one clear line (no traceback) and give exit code 2; Ctrl-C prints
-"interrupted; rerun with --resume" (no traceback) and gives 130.
+"interrupted; rerun with --resume" (no traceback) and gives 130; SIGTERM is handled the
+same way and gives 143.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import logging
+import signal
 import sys
+import threading
 
 from dirtcone import __version__
-from dirtcone.errors import DirtconeError
+from dirtcone.errors import DirtconeError, Terminated
 
 #: Modules under dirtcone.commands, in the order ``dirtcone --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
@@ -57,15 +61,37 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 1
+    with _sigterm_as_interrupt():
+        try:
+            return int(args.func(args) or 0)
+        except (DirtconeError, OSError) as exc:      # user-facing: one line, no traceback
+            print(f"dirtcone {args.command}: error: {exc}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt as exc:             # Ctrl-C or SIGTERM: what is written
+            term = isinstance(exc, Terminated)       # stays written
+            logging.getLogger("dirtcone").warning(
+                "%s interrupted (%s)", args.command, "SIGTERM" if term else "Ctrl-C")
+            print(f"dirtcone {args.command}: interrupted{' (SIGTERM)' if term else ''}; "
+                  f"rerun with --resume", file=sys.stderr)
+            return 143 if term else 130
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated()
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """SIGTERM raises :class:`~dirtcone.errors.Terminated` (a KeyboardInterrupt) while a
+    command runs, so that it is recorded and cleaned up as Ctrl-C is."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    saved = signal.signal(signal.SIGTERM, _raise_terminated)
     try:
-        return int(args.func(args) or 0)
-    except (DirtconeError, OSError) as exc:      # user-facing: one line, no traceback
-        print(f"dirtcone {args.command}: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:                    # Ctrl-C: what is written stays written
-        logging.getLogger("dirtcone").warning("%s interrupted (Ctrl-C)", args.command)
-        print(f"dirtcone {args.command}: interrupted; rerun with --resume", file=sys.stderr)
-        return 130
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, saved)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -58,3 +58,12 @@ class ModelDomainError(DirtconeError, ValueError):
 
 class DirtconeWarning(UserWarning):
     """Warnings issued by dirtcone (the test suite turns them into errors)."""
+
+
+class FolderInUseError(DirtconeError, RuntimeError):
+    """An output folder is in use by another dirtcone run (its lock is held)."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM received (``timeout``, systemd, a batch scheduler): handled as Ctrl-C, exit
+    code 143."""

@@ -13,6 +13,11 @@ One code path for every scale: the caller submits plain functions of one entity 
 from __future__ import annotations
 
 import contextlib
+import os
+import signal
+import sys
+import threading
+import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from typing import Any
@@ -57,5 +62,108 @@ def make_executor(*, workers: int | None = None,
         return
     if workers < 1:
         raise ConfigError(f"--workers must be at least 1, got {workers}")
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    pool = GuardedProcessPool(max_workers=workers, initializer=_worker_init,
+                              initargs=(os.getpid(),))
+    try:
         yield pool
+    except BaseException:
+        stop_workers(pool)       # Ctrl-C, SIGTERM, an error: the workers stop now
+        raise
+    else:
+        pool.shutdown(wait=True)
+
+
+# ----------------------------------------------------------------------------- workers
+#
+# A pool worker stops with its run: it ignores Ctrl-C (the terminal sends SIGINT to the
+# whole process group; the run stops its workers itself, so no worker prints a traceback),
+# and it stops on SIGTERM, and when its parent dies (SIGKILL included): Linux sends it
+# SIGTERM then (prctl PR_SET_PDEATHSIG), and a thread polling os.getppid() does the same
+# elsewhere. A worker busy in a task unwinds it (atomic writes remove their temporary
+# files) and exits; one stuck in native code is ended within PARENT_DEATH_GRACE_S.
+
+#: seconds between two checks of the parent's pid in a worker
+PARENT_POLL_S = 0.5
+#: seconds a worker whose parent died may take to unwind before it is ended
+PARENT_DEATH_GRACE_S = 2.5
+
+_busy = False            # this worker process runs a task (process-local, set by _in_worker)
+
+
+class _WorkerStop(BaseException):
+    """Raised in a busy worker on SIGTERM: unwinds its task (cleanups run), then exits."""
+
+
+def _on_sigterm(signum, frame) -> None:
+    if not _busy:
+        os._exit(128 + signal.SIGTERM)
+    raise _WorkerStop()
+
+
+def _set_parent_death_signal() -> None:
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        PR_SET_PDEATHSIG = 1
+        libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+    except (OSError, AttributeError):      # no prctl: the polling thread remains
+        pass
+
+
+def _watch_parent(parent_pid: int) -> None:
+    while True:
+        time.sleep(PARENT_POLL_S)
+        if os.getppid() != parent_pid:
+            break
+    os.kill(os.getpid(), signal.SIGTERM)
+    time.sleep(PARENT_DEATH_GRACE_S)
+    os._exit(128 + signal.SIGTERM)
+
+
+def _worker_init(parent_pid: int) -> None:
+    """Run in each pool worker when it starts; see the comment above."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _on_sigterm)
+    _set_parent_death_signal()
+    threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True,
+                     name="dirtcone-parent-watch").start()
+    if os.getppid() != parent_pid:         # the parent died before prctl took effect
+        os._exit(128 + signal.SIGTERM)
+
+
+def _in_worker(fn: Callable[..., Any], args: tuple, kwargs: dict) -> Any:
+    global _busy
+    _busy = True
+    try:
+        return fn(*args, **kwargs)
+    except _WorkerStop:
+        os._exit(128 + signal.SIGTERM)
+    finally:
+        _busy = False
+
+
+class GuardedProcessPool(ProcessPoolExecutor):
+    """A process pool whose workers stop with the run (see :func:`stop_workers`)."""
+
+    def submit(self, fn, /, *args, **kwargs):
+        return super().submit(_in_worker, fn, args, kwargs)
+
+
+def stop_workers(pool: ProcessPoolExecutor, timeout_s: float = 10.0) -> None:
+    """Cancel what has not started and stop the workers: SIGTERM (a busy worker unwinds
+    its task, removing its temporary files), then SIGKILL after ``timeout_s``."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            p.terminate()
+    deadline = time.monotonic() + timeout_s
+    for p in procs:
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            p.join(max(0.0, deadline - time.monotonic()))
+            if p.is_alive():
+                p.kill()
+                p.join(1.0)

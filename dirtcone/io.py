@@ -63,7 +63,8 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}",
+                               dir=path.parent)
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -164,7 +165,7 @@ class OutputSet:
         except OSError as exc:
             raise ConfigError(f"cannot create the output folder {target.parent}: "
                               f"{exc.strerror}") from None
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=target.suffix,
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=f".tmp{target.suffix}",
                                    dir=target.parent)
         os.close(fd)
         self._pending.append((Path(tmp), target))
@@ -320,3 +321,124 @@ def check_inside(path: str | os.PathLike, root: str | os.PathLike, *, what: str)
         raise ConfigError(f"{what} {path} resolves to {p}, outside --out {root}: refused "
                           f"(dirtcone writes only inside --out)")
     return Path(path)
+
+
+class FolderLock:
+    """An exclusive lock on an output folder for one run: ``fcntl.flock`` on ``path`` (the
+    kernel frees it when its holder dies, however it dies), with the holder's pid, host and
+    start time in the file for the message a second run gets.
+
+    :meth:`acquire` raises :class:`~dirtcone.errors.FolderInUseError` at once when another
+    process holds the lock. A lock file whose holder is gone (a killed run: the file names a
+    pid, the lock is free) is taken over with a warning. The file is kept (emptied) on
+    :meth:`release`, so that two runs never lock two different files of one name.
+    """
+
+    def __init__(self, path: str | os.PathLike, *, what: str):
+        self.path = Path(path)
+        self.what = what
+        self._fd: int | None = None
+
+    def _holder(self) -> dict:
+        try:
+            return json.loads(Path(self.path).read_text() or "{}")
+        except (OSError, ValueError):
+            return {}
+
+    def acquire(self) -> FolderLock:
+        import datetime as dt
+        import fcntl
+        import logging
+        import socket
+        import warnings
+
+        from dirtcone.errors import DirtconeWarning, FolderInUseError
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            h = self._holder()
+            who = (f"pid {h.get('pid')} on {h.get('host')}, started {h.get('started_utc')}"
+                   if h else "a process that has not written its name yet")
+            raise FolderInUseError(
+                f"{self.what} is in use by another dirtcone run ({who}; lock "
+                f"{self.path}): wait until it ends, or give another --out") from None
+        host = socket.gethostname()
+        old = self._holder()
+        if old.get("pid"):
+            alive = None
+            if old.get("host") == host:
+                try:
+                    os.kill(int(old["pid"]), 0)
+                    alive = True
+                except ProcessLookupError:
+                    alive = False
+                except (OSError, ValueError):
+                    alive = None
+            state = {False: "which is no longer running", True: "which no longer holds it",
+                     None: "which no longer holds it"}[alive]
+            message = (f"{self.what}: the lock {self.path} was left by pid {old['pid']} on "
+                       f"{old.get('host')} (started {old.get('started_utc')}), {state}: "
+                       f"that run was killed; taking the lock over (its unfinished files "
+                       f"are removed, its finished stages kept for --resume)")
+            logging.getLogger("dirtcone").warning("%s", message)
+            warnings.warn(message, DirtconeWarning, stacklevel=2)
+        record = json.dumps({"pid": os.getpid(), "host": host, "started_utc": dt.datetime.now(
+            dt.UTC).isoformat(timespec="seconds")})
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, record.encode() + b"\n", 0)
+        os.fsync(fd)
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        import fcntl
+
+        if self._fd is None:
+            return
+        try:
+            os.ftruncate(self._fd, 0)
+            fcntl.flock(self._fd, fcntl.LOCK_UN)
+        finally:
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> FolderLock:
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+#: the temporary files of :func:`atomic_write`, :func:`atomic_path` and :class:`OutputSet`:
+#: ``.NAME.XXXXXXXX.tmp`` or ``.STEM.XXXXXXXX.tmp.SUFFIX`` (mkstemp's 8 random characters)
+_TEMP_NAME = r"^\..+\.[A-Za-z0-9_]{8}\.tmp(\.[A-Za-z0-9]+)?$"
+
+
+def is_temp_file(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is named like a temporary file of this module."""
+    import re
+
+    return re.match(_TEMP_NAME, Path(path).name) is not None
+
+
+def remove_temp_files(folders: Iterator[Path] | list[Path], *, recursive: bool = False
+                      ) -> list[Path]:
+    """Remove the temporary files (:func:`is_temp_file`) a killed run left in ``folders``
+    (and their sub-folders when ``recursive``); returns those removed. Called by a run that
+    holds the folder's lock, so no live writer owns them."""
+    removed = []
+    for folder in folders:
+        folder = Path(folder)
+        if not folder.is_dir():
+            continue
+        candidates = folder.rglob(".*") if recursive else folder.glob(".*")
+        for p in candidates:
+            if is_temp_file(p) and p.is_file() and not p.is_symlink():
+                with contextlib.suppress(FileNotFoundError):
+                    p.unlink()
+                    removed.append(p)
+    return removed

@@ -40,13 +40,15 @@ from pathlib import Path
 import numpy as np
 
 from dirtcone import __version__
-from dirtcone.errors import ConfigError, DirtconeError, InputDataError
+from dirtcone.errors import ConfigError, DirtconeError, InputDataError, Terminated
 from dirtcone.executors import make_executor
 from dirtcone.io import (
     NETCDF_LOCK,
+    FolderLock,
     check_inside,
     file_name,
     read_json_if_present,
+    remove_temp_files,
     sha256_file,
     unique_file_names,
     write_json,
@@ -879,6 +881,29 @@ def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLik
             check_inside(_cone_work(out_of[s.name], cone), out_dir,
                          what=f"the work file of cone {cone!r}")
     refuse_overwriting_inputs(sites, out_of, out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"--out {out_dir}: cannot create it ({exc.strerror}): give "
+                          f"another folder") from None
+    lock = FolderLock(out_dir / ".dirtcone" / "lock", what=f"--out {out_dir}")
+    lock.acquire()           # one run per DIR: a second one is refused at once
+    try:
+        return _run_locked(sites, out_dir, out_of, workers=workers, scheduler=scheduler,
+                           resume=resume, quiet=quiet, force=force, t_start=t_start)
+    finally:
+        lock.release()
+
+
+def _run_locked(sites: list[SiteFile], out_dir: Path, out_of: dict[str, Path], *,
+                workers: int | None, scheduler: str | None, resume: bool, quiet: bool,
+                force: bool, t_start: float) -> RunResult:
+    """The run proper, while this process holds DIR's lock."""
+    # what a killed run was writing (nobody else writes here while the lock is held)
+    removed = remove_temp_files([*out_of.values(), *(o / d for o in out_of.values()
+                                                     for d in ("qa", "simulation"))])
+    removed += remove_temp_files([out_dir / ".dirtcone", out_dir / "logs"], recursive=True)
+    removed += remove_temp_files([out_dir])
     previous = _refuse_other_sites(out_dir, sites, force)
     for o in out_of.values():
         try:
@@ -902,6 +927,9 @@ def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLik
     log.info("dirtcone %s run of %s into %s (workers=%s, scheduler=%s, resume=%s)",
              __version__, ", ".join(str(s.path) for s in sites), out_dir, workers, scheduler,
              resume)
+    if removed:
+        log.warning("removed %d unfinished file(s) of an interrupted run: %s", len(removed),
+                    ", ".join(str(p.relative_to(out_dir)) for p in removed))
 
     def make_task(node: _Node) -> Task:
         s = node.site
@@ -957,10 +985,12 @@ def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLik
             except BaseException:
                 runner.cancel()             # what has not started is not started
                 raise
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         result.interrupted = True
-        log.error("interrupted (Ctrl-C) after %d task(s); the stages finished are kept: "
-                  "rerun with --resume", len(result.results))
+        how = "SIGTERM" if isinstance(exc, Terminated) else "Ctrl-C"
+        error = f"interrupted ({how})"
+        log.error("interrupted (%s) after %d task(s); the stages finished are kept: "
+                  "rerun with --resume", how, len(result.results))
         raise
     except BaseException as exc:
         error = f"{type(exc).__name__}: {exc}"
@@ -985,10 +1015,11 @@ def _write_provenance(out_dir, sites, result, timings, cached, wall_s, previous,
     now = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     last_run = {"created_utc": now, "interrupted": result.interrupted, "error": error,
                 "n_tasks": len(result.results)}
-    if not result.results:
-        if previous is not None:
-            write_json(out_dir / "provenance.json", {**previous, "last_run": last_run})
+    if not result.results and previous is not None:
+        write_json(out_dir / "provenance.json", {**previous, "last_run": last_run})
         return
+    # (no task finished and no earlier record: a record of this run all the same, so that
+    # an interrupted run is never silent)
     # the previous record's entries for stages still current (their record is there)
     stages = {}
     for name, entry in (previous or {}).get("stages", {}).items():

@@ -1,0 +1,273 @@
+"""One run per output folder, workers that die with the run, SIGTERM handled as Ctrl-C,
+no temporary file left for good, and a run killed anywhere resumes to the same outputs
+(issue 16 items 2 and 3)."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from test_pipeline_run import make_field_site
+
+from dirtcone.errors import DirtconeWarning, FolderInUseError
+from dirtcone.io import FolderLock, is_temp_file
+from dirtcone.pipeline.run import run_sites
+
+REPO = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "PYTHONPATH": str(REPO)}
+
+
+def _dead_pid() -> int:
+    p = subprocess.Popen([sys.executable, "-c", "pass"])
+    p.wait()
+    return p.pid
+
+
+def test_a_second_holder_of_the_lock_is_refused_at_once_naming_the_first(tmp_path):
+    lock = tmp_path / ".dirtcone" / "lock"
+    with FolderLock(lock, what="--out X"):
+        holder = json.loads(lock.read_text())
+        assert holder["pid"] == os.getpid() and holder["host"]
+        t0 = time.monotonic()
+        with pytest.raises(FolderInUseError, match=rf"--out X is in use by another dirtcone "
+                                                   rf"run \(pid {os.getpid()} on "):
+            FolderLock(lock, what="--out X").acquire()
+        # and from another process
+        code = ("import sys; from dirtcone.io import FolderLock\n"
+                "try:\n    FolderLock(sys.argv[1], what='--out X').acquire()\n"
+                "except Exception as e:\n    print(type(e).__name__, e); sys.exit(3)\n")
+        other = subprocess.run([sys.executable, "-c", code, str(lock)], env=ENV,
+                               capture_output=True, text=True, timeout=60)
+        assert other.returncode == 3 and "FolderInUseError" in other.stdout
+        assert time.monotonic() - t0 < 30
+    FolderLock(lock, what="--out X").acquire().release()      # free again
+
+
+def test_a_stale_lock_of_a_dead_run_is_taken_over_with_a_warning(tmp_path):
+    import socket
+
+    lock = tmp_path / "lock"
+    pid = _dead_pid()
+    lock.write_text(json.dumps({"pid": pid, "host": socket.gethostname(),
+                                "started_utc": "2019-06-07T00:00:00+00:00"}))
+    with pytest.warns(DirtconeWarning, match=rf"left by pid {pid} .*no longer running: "
+                                             rf"that run was killed; taking the lock over"):
+        held = FolderLock(lock, what="--out X").acquire()
+    assert json.loads(lock.read_text())["pid"] == os.getpid()
+    held.release()
+
+
+@pytest.fixture(scope="module")
+def done(tmp_path_factory):
+    root = tmp_path_factory.mktemp("interrupt")
+    site = make_field_site(root / "site", n_frames=6)
+    out = root / "out"
+    assert run_sites([site], out, quiet=True).ok
+    return site, out
+
+
+def test_a_run_into_a_locked_dir_is_refused_and_changes_nothing(done):
+    site, out = done
+    before = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.name != "lock"}
+    with FolderLock(out / ".dirtcone" / "lock", what="first run"):
+        with pytest.raises(FolderInUseError, match=r"is in use by another dirtcone run"):
+            run_sites([site], out, quiet=True, resume=True)
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.name != "lock"} == before
+
+
+def test_the_temporary_files_of_a_killed_run_are_removed_by_the_next(done, tmp_path):
+    site, out = done
+    names = [".tracks.csv.ab12_xyz.tmp", "qa/.contact_sheet.k9q2mmzz.tmp.png",
+             ".dirtcone/cones/.cone-1.a1b2c3d4.tmp.json", ".aws.zzzzzzzz.tmp.nc"]
+    for n in names:
+        assert is_temp_file(n), n
+        (out / n).write_bytes(b"partial")
+    keep = [out / ".my_notes.txt", out / "qa" / ".x.tmp"]         # not named like ours
+    for p in keep:
+        p.write_text("mine")
+    result = run_sites([site], out, quiet=True, resume=True)
+    assert result.ok
+    assert not [n for n in names if (out / n).exists()]
+    assert all(p.read_text() == "mine" for p in keep)
+    log = sorted((out / "logs").glob("run-*.log"))[-1].read_text()
+    assert "removed 4 unfinished file(s) of an interrupted run" in log
+    for p in keep:
+        p.unlink()
+
+
+# ----------------------------------------------------------------------------- processes
+
+def _children(pid: int) -> set[int]:
+    kids = set()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            kids.add(int(stat.parent.name))
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def _start(site: Path, out: Path, *extra: str) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "dirtcone.cli", "run", str(site), "--out", str(out),
+           "--quiet", *extra]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=ENV, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+
+
+def _wait_for_workers(proc: subprocess.Popen, n: int = 2, timeout_s: float = 120) -> set:
+    deadline = time.time() + timeout_s
+    while time.time() < deadline and proc.poll() is None:
+        kids = {k for k in _children(proc.pid) if _alive(k)}
+        if len(kids) >= n:
+            return kids
+        time.sleep(0.05)
+    pytest.fail("the run's workers did not start")
+
+
+def _gone_within(pids: set[int], seconds: float) -> set[int]:
+    deadline = time.time() + seconds
+    while time.time() < deadline:
+        left = {p for p in pids if _alive(p)}
+        if not left:
+            return set()
+        time.sleep(0.05)
+    left = {p for p in pids if _alive(p)}
+    for p in left:                       # do not leave them behind for the next test
+        os.kill(p, signal.SIGKILL)
+    return left
+
+
+@pytest.fixture(scope="module")
+def small_site(tmp_path_factory):
+    return make_field_site(tmp_path_factory.mktemp("procs") / "site", n_frames=6)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
+def test_the_workers_stop_within_5_s_when_the_run_is_killed(small_site, tmp_path, sig):
+    out = tmp_path / "out"
+    proc = _start(small_site, out, "--workers", "2")
+    kids = _wait_for_workers(proc)
+    time.sleep(1.0)                       # the tracker at work
+    os.kill(proc.pid, sig)
+    _, err = proc.communicate(timeout=60)
+    assert not _gone_within(kids, 5.0), "workers outlived the run"
+    if sig == signal.SIGTERM:
+        assert proc.returncode == 143, err
+        assert "interrupted (SIGTERM); rerun with --resume" in err and "Traceback" not in err
+        prov = json.loads((out / "provenance.json").read_text())
+        assert prov["interrupted"] is True and prov["error"] == "interrupted (SIGTERM)"
+        left = [p for p in out.rglob("*") if is_temp_file(p)]
+        assert not left, (left, err)
+    else:
+        assert proc.returncode == -signal.SIGKILL
+
+
+def test_ctrl_c_with_workers_prints_no_traceback_and_stops_them(small_site, tmp_path):
+    out = tmp_path / "out"
+    proc = _start(small_site, out, "--workers", "2")
+    kids = _wait_for_workers(proc)
+    time.sleep(1.0)
+    os.killpg(proc.pid, signal.SIGINT)    # what a terminal does: the whole group
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "interrupted; rerun with --resume" in err
+    assert not _gone_within(kids, 5.0)
+    assert not [p for p in out.rglob("*") if is_temp_file(p)]
+
+
+# ----------------------------------------------------------------------------- kill + resume
+
+_VOLATILE = ("provenance", "seconds", "timings_s", "wall_s", "created_utc", "cached",
+             "last_run", "log", "tasks")
+
+
+def _strip(obj):
+    if isinstance(obj, dict):
+        return {k: _strip(v) for k, v in obj.items() if k not in _VOLATILE}
+    if isinstance(obj, list):
+        return [_strip(v) for v in obj]
+    if isinstance(obj, str):
+        return obj.replace("\\", "/")
+    return obj
+
+
+def _content(out: Path) -> dict[str, object]:
+    """Every output of DIR with timing and provenance fields removed (paths relative)."""
+    import xarray as xr
+
+    from dirtcone.io import NETCDF_LOCK
+
+    got = {}
+    for p in sorted(out.rglob("*")):
+        rel = p.relative_to(out).as_posix()
+        if not p.is_file() or rel.startswith(("logs/", ".dirtcone/")) or rel in (
+                "provenance.json", "report.html"):
+            continue
+        if p.suffix == ".csv":
+            got[rel] = [line for line in p.read_text().splitlines() if not line.startswith("#")]
+        elif p.suffix == ".json":
+            got[rel] = _strip(json.loads(p.read_text().replace(str(out), "DIR")))
+        elif p.suffix == ".nc":
+            with NETCDF_LOCK, xr.open_dataset(p) as ds:
+                got[rel] = {k: ds[k].values.tolist() for k in ds.variables}
+        else:
+            got[rel] = "present"          # figures: their pixels hold no run-time data
+    for p in sorted((out / ".dirtcone" / "cones").glob("*.json")):
+        got[f"work/{p.name}"] = _strip(json.loads(p.read_text()))
+    return got
+
+
+@pytest.mark.slow
+def test_a_run_killed_at_random_points_resumes_to_the_uninterrupted_outputs(tmp_path):
+    site = make_field_site(tmp_path / "site", n_frames=8)
+    ref = tmp_path / "ref"
+    t0 = time.time()
+    first = subprocess.run([sys.executable, "-m", "dirtcone.cli", "run", str(site), "--out",
+                            str(ref), "--quiet"], env=ENV, capture_output=True, text=True,
+                           timeout=600)
+    assert first.returncode == 0, first.stderr
+    full_s = time.time() - t0
+    reference = _content(ref)
+    rng = random.Random(16)
+    n_points = int(os.environ.get("DIRTCONE_KILL_POINTS", "6"))
+    for i in range(n_points):
+        out = tmp_path / f"k{i}"
+        workers = ("--workers", "2") if i % 2 == 0 else ()
+        sig = (signal.SIGKILL, signal.SIGTERM)[i % 3 == 2]
+        for attempt in range(2):          # killed twice before the resume that completes
+            proc = _start(site, out, *workers, *(("--resume",) if attempt else ()))
+            time.sleep(rng.uniform(0.5, 0.95 * full_s))
+            kids = {k for k in _children(proc.pid) if _alive(k)}
+            if proc.poll() is None:
+                os.kill(proc.pid, sig)
+            proc.communicate(timeout=60)
+            assert not _gone_within(kids, 5.0), f"point {i}: workers left behind"
+        done = subprocess.run([sys.executable, "-m", "dirtcone.cli", "run", str(site),
+                               "--out", str(out), "--resume", "--quiet"], env=ENV,
+                              capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stderr
+        assert not [p for p in out.rglob("*") if is_temp_file(p)]
+        got = _content(out)
+        assert got.keys() == reference.keys(), i
+        for k in reference:
+            assert got[k] == reference[k], f"point {i}: {k} differs"
+        shutil.rmtree(out)
