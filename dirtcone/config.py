@@ -16,6 +16,7 @@ from __future__ import annotations
 import collections.abc
 import dataclasses
 import difflib
+import math
 import os
 import tomllib
 import types
@@ -44,6 +45,37 @@ def require(condition: bool, key: str, message: str) -> None:
     """Raise ``ConfigError("key: message")`` unless ``condition`` holds."""
     if not condition:
         raise ConfigError(f"{key}: {message}")
+
+
+def check_number(value: Any, key: str, *, low: float | None = None,
+                 high: float | None = None, low_open: bool = False, high_open: bool = False,
+                 why: str = "") -> None:
+    """Refuse (naming ``key``) a value that is not a finite number in [low, high] (an open
+    end with ``low_open``/``high_open``); ``why`` is added to the message (what the bound
+    means, e.g. "lengths are in metres"). None passes (an option not given)."""
+    if value is None:
+        return
+    ok = (not isinstance(value, bool) and isinstance(value, (int, float))
+          and math.isfinite(value))
+    if ok and low is not None:
+        ok = value > low if low_open else value >= low
+    if ok and high is not None:
+        ok = value < high if high_open else value <= high
+    if not ok:
+        lo = "" if low is None else f"{'>' if low_open else '>='} {low:g}"
+        hi = "" if high is None else f"{'<' if high_open else '<='} {high:g}"
+        rng = " and ".join(x for x in (lo, hi) if x) or "finite"
+        raise ConfigError(f"{key}: must be {rng}, got {value!r}" + (f" ({why})" if why
+                                                                      else ""))
+
+
+def check_int(value: Any, key: str, *, low: int, high: int, why: str = "") -> None:
+    """Refuse (naming ``key``) a value that is not an integer in [low, high]."""
+    if value is None:
+        return
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        raise ConfigError(f"{key}: must be an integer from {low} to {high}, got {value!r}"
+                          + (f" ({why})" if why else ""))
 
 
 def nearest_key(key: str, valid: typing.Iterable[str]) -> str | None:
@@ -120,6 +152,9 @@ def _coerce(value: Any, hint: Any, label: str, where: str, key: str) -> Any:
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{label}: expected a number, got {value!r}")
+        if not math.isfinite(float(value)):    # TOML reads inf, nan, 1e400
+            raise ConfigError(f"{label}: must be a finite number, got {value!r} (inf and "
+                              f"nan are not values)")
         return float(value)
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):

@@ -25,6 +25,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--bootstrap", type=int, default=200,
                    help="block-bootstrap refits for autocorrelated residuals (default 200)")
     p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap")
+    p.add_argument("--max-bootstrap", type=int, default=10_000, metavar="N",
+                   help="refuse --bootstrap above N refits (default 10000; the refusal "
+                        "gives the time it would take)")
     p.set_defaults(func=_run)
 
 
@@ -32,7 +35,8 @@ def _run(args: argparse.Namespace) -> int:
     from dirtcone.pipeline.melt_job import run_fit_melt
 
     result = run_fit_melt(args.site, args.ablation, out=args.out, model=args.model,
-                          plot=args.plot, bootstrap=args.bootstrap, seed=args.seed)
+                          plot=args.plot, bootstrap=args.bootstrap, seed=args.seed,
+                          max_bootstrap=args.max_bootstrap)
     params = ", ".join(f"{k} = {v['value']:.4g} +- {v['stderr']:.2g}"
                        for k, v in result["params"].items())
     log.info("%s: %s (rmse %.2f mm, cv %.2f mm); wrote %s", result["model"], params,

@@ -22,6 +22,11 @@ def register(subparsers) -> None:
     p.add_argument("--max-wall-s", type=float,
                    help="stop the melt phase once the total wall time passes this many "
                         "seconds (setup included; the setup is not interrupted)")
+    p.add_argument("--max-grains", type=int, default=None, metavar="N",
+                   help="refuse a pile of more than N grains (default 200000; the refusal "
+                        "gives the memory and time it would take)")
+    p.add_argument("--max-heat-nodes", type=int, default=None, metavar="N",
+                   help="refuse a heat mesh of more than N nodes (default 5000000)")
     p.add_argument("--out", required=True, help="output folder DIR")
     p.set_defaults(func=main)
 
@@ -29,10 +34,12 @@ def register(subparsers) -> None:
 def main(args: argparse.Namespace) -> int:
     from dirtcone.pipeline.simulate_job import SUMMARY_KEYS, resolve_config, run_simulation_job
 
+    limits = {k: v for k, v in (("max_grains", args.max_grains),
+                                ("max_heat_nodes", args.max_heat_nodes)) if v is not None}
     cfg = resolve_config(args.config, preset_name=args.preset, mu=args.mu, seed=args.seed,
                          force_dt=args.force_dt)
     summary = run_simulation_job(cfg, args.out, command=" ".join(sys.argv),
                                  inputs=[args.config] if args.config else (),
-                                 max_wall_s=args.max_wall_s)
+                                 max_wall_s=args.max_wall_s, **limits)
     print(json.dumps({k: summary.get(k) for k in SUMMARY_KEYS}, indent=2))
     return 0

@@ -390,8 +390,17 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
 
 def run_fit_melt(site_path: str | os.PathLike, ablation_path: str | os.PathLike, *,
                  out: str | os.PathLike, model: str = "auto", plot: str | os.PathLike | None = None,
-                 bootstrap: int = 200, seed: int = 0) -> dict:
-    """The ``fit-melt`` command: load, fit, write ``out`` (JSON) and optionally a plot."""
+                 bootstrap: int = 200, seed: int = 0, max_bootstrap: int = 10_000) -> dict:
+    """The ``fit-melt`` command: load, fit, write ``out`` (JSON) and optionally a plot.
+    ``bootstrap`` over ``max_bootstrap`` refits is refused with the time it would take."""
+    from dirtcone.config import check_int
+    from dirtcone.pipeline.site import check_bootstrap
+
+    check_int(bootstrap, "--bootstrap", low=0, high=2**31 - 1,
+              why="the number of bootstrap refits; 0 turns the bootstrap off")
+    check_int(seed, "--seed", low=0, high=2**32 - 1, why="numpy's seeds")
+    check_bootstrap(bootstrap, max_bootstrap, n_models=3 if model == "auto" else 1,
+                    key="--bootstrap", raise_with="--max-bootstrap")
     if model != "auto":
         parse_model(model)  # fail before reading anything
     if plot is not None:

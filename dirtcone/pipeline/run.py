@@ -5,8 +5,9 @@ Tasks (:mod:`dirtcone.pipeline.tasks`), each a stage of one site or one cone, ru
 Dask), each submitted as soon as the tasks it needs have finished, cached by a hash of
 their inputs and options so that ``--resume`` skips what is current:
 
-field site: ``track`` (frames -> stabilisation.csv, tracks.csv, qa/) and ``weather``
-(station log -> aws.nc) -> ``melt`` (melt model fitted to the tracked z_ice, or to a stake
+field site: ``weather`` (station log -> aws.nc; first, as it takes seconds: a station log
+that cannot be used fails the site before hours of tracking) -> ``track`` (frames ->
+stabilisation.csv, tracks.csv, qa/) -> ``melt`` (melt model fitted to the tracked z_ice, or to a stake
 series -> melt_fit.json) -> ``cone`` for each cone (its solar cone model with delta and
 <Phi~> from the melt fit, f fitted to its tracked H(z_ice), the uncertainty band) ->
 ``cones`` (cones.csv, cones_summary.json) -> ``report`` (report.html).
@@ -121,16 +122,46 @@ def stage_weather(site_path: str, out: str, config: dict) -> dict:
             "period_utc": [str(ds["time"].values[0])[:19], str(ds["time"].values[-1])[:19]]}
 
 
-def ablation_from_tracks(tracks_csv: Path):
+def time_outliers(times) -> np.ndarray:
+    """Which frames lie far outside the bulk of the sequence's times (a camera clock reset
+    to 1970 after a flat battery, a year typed wrong): outside [t10 - w, t90 + w], with t10
+    and t90 the 10th and 90th percentiles of the times and w = max(t90 - t10, 1 day). The
+    ends of an evenly spaced sequence lie 0.125 w inside those bounds, so only a frame
+    separated from the others by more than the sequence's own span is flagged. Fewer than
+    5 frames: none is."""
+    t = np.asarray(times, dtype="datetime64[ns]").astype(np.int64).astype(float)
+    if t.size < 5:
+        return np.zeros(t.size, bool)
+    q10, q90 = np.percentile(t, [10, 90])
+    w = max(q90 - q10, 86400e9)
+    return (t < q10 - w) | (t > q90 + w)
+
+
+def ablation_from_tracks(tracks_csv: Path, notes: list[str] | None = None):
     """The ice-surface series the melt fit uses: z_ice averaged over the cones per frame
     (as the paper averaged its three cones' base points); ``lines`` are each frame's first
-    line in tracks.csv."""
+    line in tracks.csv. Frames far outside the bulk of the sequence's times
+    (:func:`time_outliers`) are flagged ``time_outlier`` and left out, with a note appended
+    to ``notes``."""
     import pandas as pd
 
     from dirtcone.pipeline.melt_job import Ablation
 
     t = _read_csv(tracks_csv)
     t["line"] = _data_lines(tracks_csv, len(t))
+    frame_times = t.groupby("time", sort=True)["frame"].first()
+    outlier = time_outliers(pd.to_datetime(frame_times.index, utc=True).tz_convert(
+        "UTC").tz_localize(None).to_numpy(dtype="datetime64[ns]"))
+    if outlier.any():
+        bad = frame_times[outlier]
+        note = (f"time_outlier: {len(bad)} frame(s) lie far outside the sequence's times and "
+                f"are not used (a camera clock reset?): "
+                + ", ".join(f"{f} ({str(k)[:19]})" for k, f in bad.items())
+                + "; correct their time or remove them from the frames folder")
+        log.warning("%s", note)
+        if notes is not None:
+            notes.append(note)
+        t = t[~t["time"].isin(bad.index)]
     t = t[np.isfinite(t["z_ice_m"])]
     if t.empty:
         raise InputDataError("no frame has a usable z_ice: the tracker flagged every base "
@@ -221,7 +252,7 @@ def stage_melt(site_path: str, out: str, config: dict) -> dict:
         ablation = read_ablation(source, timezone=wsite.site.timezone or "UTC")
     else:
         source = out / "tracks.csv"
-        ablation, note = trim_to_weather(ablation_from_tracks(source), ds)
+        ablation, note = trim_to_weather(ablation_from_tracks(source, notes), ds)
         if note:
             _warnings.warn(note, DirtconeWarning, stacklevel=1)
             log.warning("%s", note)
@@ -322,10 +353,11 @@ def stage_cone(site_path: str, out: str, config: dict, cone: str, work: str) -> 
     fit = json.loads((out / "melt_fit.json").read_text())
     known, fit_sig, _ = _melt_knowns(site, fit)
     tracks = _read_csv(out / "tracks.csv")
-    ab = ablation_from_tracks(out / "tracks.csv")
+    notes: list[str] = []
+    # the lowering since the first frame the melt fit kept (no time outlier)
+    ab = ablation_from_tracks(out / "tracks.csv", notes)
     z0 = float(ab.z_ice_m[0])
     lowering = {t: z0 - z for t, z in zip(_iso_utc(ab.times), ab.z_ice_m, strict=True)}
-    notes = []
     try:
         p = cone_parameters(site, cone, **known)
         obs = tracks[(tracks["cone"] == cone) & np.isfinite(tracks["H_m"])]
@@ -418,6 +450,7 @@ def stage_cones(site_path: str, out: str, config: dict, works: dict[str, str],
         results.append(SimpleNamespace(name=name, curve=SimpleNamespace(**c), band=band))
         summaries[name] = doc["summary"]
         notes.extend(doc.get("notes", []))
+    notes = list(dict.fromkeys(notes))     # a note that each cone made (a time outlier): once
     record = provenance(config={"model": to_mapping(site.model),
                                 "cones": {k: to_mapping(v) for k, v in site.cone_models.items()},
                                 "from_melt_fit": known},
@@ -488,10 +521,13 @@ def stage_simulate(site_path: str, out: str, config: dict) -> dict:
     from dirtcone.pipeline.simulate_job import SUMMARY_KEYS, run_simulation_job
     from dirtcone.pipeline.site import simulation_config
 
-    cfg, max_wall_s, path = simulation_config(_site(site_path, config))
+    site = _site(site_path, config)
+    cfg, max_wall_s, path = simulation_config(site)
     summary = run_simulation_job(cfg, Path(out) / "simulation",
                                  command=f"dirtcone run {site_path}",
-                                 inputs=[path] if path else (), max_wall_s=max_wall_s)
+                                 inputs=[path] if path else (), max_wall_s=max_wall_s,
+                                 max_grains=site.limits.max_grains,
+                                 max_heat_nodes=site.limits.max_heat_nodes)
     return {k: summary.get(k) for k in SUMMARY_KEYS}
 
 
@@ -620,7 +656,7 @@ def _stage_tasks(stage: str, site: SiteFile, out: Path, run_info: dict,
         extra = [site.resolve(cfg["config"])] if "config" in cfg else []
         sim = out / "simulation"
         return Task(stage, site.name, stage_simulate, {
-            "site_path": sp, "out": o, "config": _tables(site, "simulation")},
+            "site_path": sp, "out": o, "config": _tables(site, "simulation", "limits")},
             inputs=extra, outputs=[sim / "sim.nc", sim / "summary.json", sim / "profiles.png"])
     if stage == "report":
         # run_info holds this run's timings: the report is rebuilt on every run
@@ -658,8 +694,10 @@ def _site_nodes(site: SiteFile) -> list[_Node]:
     if site.kind == "field":
         cones = [_Node(site, "cone", f"cone[{n}/{c}]", (f"melt[{n}]",), extra={"cone": c})
                  for c in site.cone_models]
-        nodes += [_Node(site, "track", f"track[{n}]", ()),
-                  _Node(site, "weather", f"weather[{n}]", ()),
+        # the station log first (seconds): a bad one fails the site before hours of
+        # tracking
+        nodes += [_Node(site, "weather", f"weather[{n}]", ()),
+                  _Node(site, "track", f"track[{n}]", (f"weather[{n}]",)),
                   _Node(site, "melt", f"melt[{n}]", (f"track[{n}]", f"weather[{n}]")),
                   *cones,
                   _Node(site, "cones", f"cones[{n}]", tuple(c.label for c in cones),

@@ -72,6 +72,55 @@ def config_from_table(table: Mapping[str, Any], *, where: str = "") -> Simulatio
     return from_mapping(SimulationConfig, _deep_merge(base, table), where=where)
 
 
+#: the largest simulation run without asking (``--max-grains``, ``--max-heat-nodes``, or
+#: ``[limits]`` in a site file): the paper's pile has ~4900 grains and ~1600 x 7 heat nodes
+MAX_GRAINS = 200_000
+MAX_HEAT_NODES = 5_000_000
+#: rough costs for the estimate in the refusal (the engine's arrays, neighbour lists and
+#: the heat solve's sparse matrix; the paper preset's measured 2e7 particle-steps/s)
+_BYTES_PER_GRAIN = 2_000
+_BYTES_PER_HEAT_NODE = 200
+_PARTICLE_STEPS_PER_S = 2e7
+
+
+def simulation_size(cfg: SimulationConfig) -> dict[str, float]:
+    """Estimates, before anything is allocated: grains (the trapezoidal pile at a packing of
+    0.8, plus the fixed floor grains), heat-mesh nodes (columns x (n_layers + 1)), memory
+    [bytes], and the settling phase's time [s]."""
+    p, g, th = cfg.pile, cfg.grains, cfg.thermal
+    top = max(2 * p.R0_over_r - 2 * p.e_t0_over_r / math.tan(math.radians(
+        p.build_side_angle_deg)), 0.0)
+    area = 0.5 * (2 * p.R0_over_r + top) * p.e_t0_over_r            # in <r>^2
+    width = p.domain_width_over_R0 * p.R0_over_r
+    n_fixed = width / (2 * g.fixed_grain_radius_over_mean * g.fixed_grain_spacing_over_diameter)
+    n_grains = 0.8 * area / math.pi + n_fixed
+    nodes = width / th.column_spacing_over_r * (th.n_layers + 1)
+    return {"n_grains": n_grains, "heat_nodes": nodes,
+            "memory_bytes": n_grains * _BYTES_PER_GRAIN + nodes * _BYTES_PER_HEAT_NODE,
+            "settle_s": n_grains * cfg.run.settle_max_steps / _PARTICLE_STEPS_PER_S}
+
+
+def check_simulation_size(cfg: SimulationConfig, *, max_grains: int = MAX_GRAINS,
+                          max_heat_nodes: int = MAX_HEAT_NODES, where: str = "",
+                          raise_with: tuple[str, str] = ("--max-grains", "--max-heat-nodes")
+                          ) -> dict:
+    """Refuse, with the estimate (:func:`simulation_size`), a simulation over the limits."""
+    est = simulation_size(cfg)
+    prefix = f"{where}: " if where else ""
+    cost = (f"about {est['memory_bytes'] / 2**30:.3g} GiB of memory and "
+            f"{est['settle_s'] / 3600:.3g} h to settle the pile")
+    if est["n_grains"] > max_grains:
+        raise ConfigError(f"{prefix}pile: about {est['n_grains']:.3g} grains ({cost}); at most "
+                          f"{max_grains}: a smaller pile (pile.e_t0_over_r, R0_over_r, "
+                          f"domain_width_over_R0), or raise the limit with {raise_with[0]}")
+    if est["heat_nodes"] > max_heat_nodes:
+        raise ConfigError(f"{prefix}thermal.n_layers = {cfg.thermal.n_layers}: about "
+                          f"{est['heat_nodes']:.3g} heat-mesh nodes ({cost}); at most "
+                          f"{max_heat_nodes}: fewer layers (8 is the default), or raise "
+                          f"the limit with {raise_with[1]}")
+    return est
+
+
 def load_simulation_config(path: str | os.PathLike) -> SimulationConfig:
     """Read a simulation TOML file (see docs/simulator.md for its tables)."""
     return config_from_table(load_toml(path), where=str(path))
@@ -393,9 +442,13 @@ def plot_snapshots(res: SimulationResult, folder: str | os.PathLike) -> list[Pat
 def run_simulation_job(cfg: SimulationConfig, out_dir: str | os.PathLike, *,
                        command: str | None = None, inputs=(),
                        max_wall_s: float | None = None,
-                       fitted: Mapping[str, Any] | None = None) -> dict[str, Any]:
+                       fitted: Mapping[str, Any] | None = None,
+                       max_grains: int = MAX_GRAINS,
+                       max_heat_nodes: int = MAX_HEAT_NODES) -> dict[str, Any]:
     """Run ``cfg`` and write DIR/sim.nc, DIR/summary.json, DIR/profiles.png (and
-    DIR/snapshots/ when ``run.n_snapshots > 0``); return the summary."""
+    DIR/snapshots/ when ``run.n_snapshots > 0``); return the summary. A simulation over
+    ``max_grains`` or ``max_heat_nodes`` is refused first (:func:`check_simulation_size`)."""
+    check_simulation_size(cfg, max_grains=max_grains, max_heat_nodes=max_heat_nodes)
     out = Path(out_dir)
     created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)

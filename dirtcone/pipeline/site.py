@@ -21,6 +21,7 @@ the nearest valid one):
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -28,17 +29,58 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-from dirtcone.config import from_mapping, load_toml, nearest_key, require, to_mapping
-from dirtcone.errors import ConfigError, InputNotFoundError
+from dirtcone.config import (
+    check_int,
+    check_number,
+    from_mapping,
+    load_toml,
+    nearest_key,
+    require,
+    to_mapping,
+)
+from dirtcone.errors import ConfigError, DirtconeError, InputNotFoundError
 from dirtcone.io import file_name, unique_file_names
 
 TABLES = ("site", "weather", "camera", "cones", "model", "melt", "lab", "report",
-          "simulation")
+          "simulation", "limits")
 FITS = {"f": "f", "theta": "theta_deg", "delta": "delta_m", "none": None}
 
 
 def _empty() -> Mapping[str, float]:
     return MappingProxyType({})
+
+
+#: the cone-model parameters a ``sigma`` table may give a 1-sigma uncertainty for
+SIGMA_KEYS = ("e_t0_m", "R0_m", "V0_m3", "theta0_deg", "theta_deg", "A", "f", "delta_m",
+              "alpha_ice", "alpha_dirt", "phi_tilde")
+
+#: plausibility bounds of a dirt cone's sizes (the paper's piles: R0 ~0.25 m, e_t0 a few
+#: cm, V0 ~0.01 m3): a value beyond them is a unit slip (mm or cm for m) or a typo
+_METRES = "lengths are in metres"
+
+
+def _check_sigma(sigma: Mapping[str, float]) -> None:
+    for key, value in sigma.items():
+        if key not in SIGMA_KEYS:
+            hint = nearest_key(key, SIGMA_KEYS)
+            raise ConfigError(f"sigma: unknown key {key!r}"
+                              + (f"; did you mean {hint!r}?" if hint else "")
+                              + f" (valid keys: {', '.join(SIGMA_KEYS)})")
+        check_number(value, f"sigma.{key}", low=0, why="a 1-sigma uncertainty")
+
+
+def _check_angle(value: float | None, key: str) -> None:
+    check_number(value, key, low=0, high=90, low_open=True, high_open=True,
+                 why="an angle in degrees")
+
+
+def _check_shared_parameters(obj) -> None:
+    """The checks that [model] and [cones.model] share (theta, theta0, f, sigma)."""
+    _check_angle(obj.theta_deg, "theta_deg")
+    _check_angle(obj.theta0_deg, "theta0_deg")
+    check_number(obj.f, "f", low=0, high=20, low_open=True,
+                 why="the decompaction factor V/V0; the paper's are 1-2")
+    _check_sigma(obj.sigma)
 
 
 @dataclass(frozen=True)
@@ -69,6 +111,15 @@ class ModelDefaults:
         require(10 <= self.n_points <= 100_000, "n_points", f"10 to 100000, got {self.n_points}")
         require(0 <= self.band_samples <= 10_000, "band_samples",
                 f"0 to 10000, got {self.band_samples}")
+        _check_shared_parameters(self)
+        check_number(self.A, "A", low=0, high=1.5, low_open=True,
+                     why="the ratio e_s/e_t of side to top dirt thickness; the paper's 0.6")
+        check_number(self.alpha_dirt, "alpha_dirt", low=0, high=1, why="an albedo")
+        check_number(self.lambda_W_mK, "lambda_W_mK", low=0, high=50, low_open=True,
+                     why="W m-1 K-1; dirt is 0.1-3")
+        check_number(self.delta_m, "delta_m", low=0, high=1, low_open=True,
+                     why=f"the thermal length lambda/h_eff; {_METRES}, the paper's are cm")
+        check_number(self.zmax_m, "zmax_m", low=0, high=100, low_open=True, why=_METRES)
 
 
 @dataclass(frozen=True)
@@ -84,7 +135,13 @@ class ConeModel:
     sigma: Mapping[str, float] = field(default_factory=_empty)
 
     def __post_init__(self):
-        require(self.e_t0_m > 0, "e_t0_m", f"must be positive, got {self.e_t0_m}")
+        check_number(self.e_t0_m, "e_t0_m", low=0, high=2, low_open=True,
+                     why=f"the pile's thickness; {_METRES}")
+        check_number(self.R0_m, "R0_m", low=0, high=50, low_open=True,
+                     why=f"the pile's radius; {_METRES}")
+        check_number(self.V0_m3, "V0_m3", low=0, high=1000, low_open=True,
+                     why="the dirt's volume in m3")
+        _check_shared_parameters(self)
 
 
 @dataclass(frozen=True)
@@ -96,6 +153,18 @@ class MeltOptions:
     ablation: str | None = None
     bootstrap: int = 200
     seed: int = 0
+
+    def __post_init__(self):
+        if self.model != "auto":
+            from dirtcone.model.melt import parse_model
+
+            try:                             # an unknown model fails now, not after tracking
+                parse_model(self.model)
+            except DirtconeError as exc:
+                raise ConfigError(f"model: {exc}") from None
+        check_int(self.bootstrap, "bootstrap", low=0, high=2**31 - 1,
+                  why="the number of bootstrap refits; 0 turns the bootstrap off")
+        check_int(self.seed, "seed", low=0, high=2**32 - 1, why="numpy's seeds")
 
 
 @dataclass(frozen=True)
@@ -109,6 +178,44 @@ class LabOptions:
 class ReportOptions:
     title: str | None = None
     contact_sheet_frames: int = 8
+
+    def __post_init__(self):
+        check_int(self.contact_sheet_frames, "contact_sheet_frames", low=1, high=100)
+
+
+#: seconds one melt-model refit takes on the demo station's 7 days (measured: fit-melt
+#: --bootstrap 0/200/1000 on sample_data/aws_demo, 6.7 ms per refit, load 7.5 on 2 cores)
+REFIT_S = 0.007
+
+
+@dataclass(frozen=True)
+class LimitOptions:
+    """``[limits]``: upper bounds on the work a site file can ask for, checked on load with
+    an estimate of what it would cost; raise one here to go beyond it (docs/reliability.md).
+    """
+
+    #: [[cones]] tables (tracking time grows with each; the paper had 3)
+    max_cones: int = 100
+    #: [melt] bootstrap refits (each a refit of the melt model)
+    max_bootstrap: int = 10_000
+    #: grains of a [simulation] pile, and nodes of its heat mesh (memory)
+    max_grains: int = 200_000
+    max_heat_nodes: int = 5_000_000
+
+    def __post_init__(self):
+        for name in ("max_cones", "max_bootstrap", "max_grains", "max_heat_nodes"):
+            check_int(getattr(self, name), name, low=1, high=2**62)
+
+
+def check_bootstrap(bootstrap: int, limit: int, *, n_models: int, key: str,
+                    raise_with: str) -> None:
+    """Refuse a bootstrap over ``limit`` refits, with the time it would take."""
+    if bootstrap > limit:
+        hours = bootstrap * n_models * REFIT_S / 3600
+        raise ConfigError(f"{key}: {bootstrap} bootstrap refits would take about "
+                          f"{hours:.3g} h ({n_models} model(s) x {REFIT_S * 1e3:.0f} ms per "
+                          f"refit on a week of data); at most {limit} (200 is plenty): "
+                          f"lower it, or raise the limit with {raise_with}")
 
 
 @dataclass(frozen=True)
@@ -124,6 +231,7 @@ class SiteFile:
     melt: MeltOptions
     lab: LabOptions | None
     report: ReportOptions
+    limits: LimitOptions = field(default_factory=LimitOptions)
 
     @property
     def base_dir(self) -> Path:
@@ -175,11 +283,21 @@ def site_from_tables(path: str | os.PathLike, data: Mapping[str, Any], *,
     model = from_mapping(ModelDefaults, data.get("model", {}), where=f"{where} [model]")
     melt = from_mapping(MeltOptions, data.get("melt", {}), where=f"{where} [melt]")
     report = from_mapping(ReportOptions, data.get("report", {}), where=f"{where} [report]")
+    limits = from_mapping(LimitOptions, data.get("limits", {}), where=f"{where} [limits]")
+    check_bootstrap(melt.bootstrap, limits.max_bootstrap,
+                    n_models=3 if melt.model == "auto" else 1,
+                    key=f"{where} [melt] bootstrap",
+                    raise_with="[limits] max_bootstrap")
     lab = (from_mapping(LabOptions, data["lab"], where=f"{where} [lab]")
            if "lab" in data else None)
     cones = data.get("cones", [])
     if not isinstance(cones, list):
         raise ConfigError(f"{path}: [[cones]] must be an array of tables")
+    if len(cones) > limits.max_cones:
+        raise ConfigError(f"{where}: {len(cones)} [[cones]] tables; at most "
+                          f"{limits.max_cones} (each is tracked in every frame: about "
+                          f"{len(cones) / 3:.3g} times the tracking time of the paper's 3 "
+                          f"cones): give fewer, or raise [limits] max_cones")
     cone_models = {}
     cone_names: dict[str, str] = {}
     for i, cone in enumerate(cones):
@@ -218,13 +336,45 @@ def site_from_tables(path: str | os.PathLike, data: Mapping[str, Any], *,
     name = site_name(path, data)
     unique_file_names(cone_names, what="cone")
     site = SiteFile(path, MappingProxyType(dict(data)), name, kind, model,
-                    MappingProxyType(cone_models), melt, lab, report)
+                    MappingProxyType(cone_models), melt, lab, report, limits)
     if complete:
+        check_cone_models(site)
         if kind == "field":
             _check_field_tables(site)
         if site.has_simulation:
             simulation_config(site)      # checked now: a typo fails before hours of work
     return site
+
+
+#: what the melt fit gives the cone model (a stand-in value is used to check on load)
+_FROM_MELT_FIT = ("alpha_ice", "phi_tilde", "delta_m")
+
+
+def check_cone_models(site: SiteFile) -> None:
+    """Every cone's model built now, with a stand-in for what the melt fit will give (delta
+    from lambda / h_eff), so that a bad [model] or [cones.model] value, or a missing one,
+    fails on load and not after hours of tracking; and every sigma names a parameter the
+    cone's model sets."""
+    m = site.model
+    if site.kind == "field" and m.delta_m is None and m.lambda_W_mK is None:
+        raise ConfigError(f"{site.path.name} [model]: give lambda_W_mK (the dirt's "
+                          f"conductivity, delta = lambda/h_eff) or delta_m")
+    stand_in: dict[str, float] = {} if m.delta_m is not None else {"delta_m": 0.05}
+    if site.kind == "field" and m.alpha_dirt is not None:
+        stand_in.update(alpha_ice=0.4, phi_tilde=0.5)
+    for name in site.cone_models:
+        where = f"{site.path.name} [[cones]] {name!r} [cones.model]"
+        try:
+            p = cone_parameters(site, name, **stand_in)
+        except ConfigError as exc:
+            text = str(exc)
+            raise ConfigError(text if text.startswith(site.path.name)
+                              else f"{where} (or [model]): {text}") from None
+        for key in cone_sigmas(site, name):
+            if key not in _FROM_MELT_FIT and getattr(p, key, None) is None:
+                raise ConfigError(f"{where} sigma.{key}: an uncertainty for {key}, which "
+                                  f"this cone's model does not set (give {key} in "
+                                  f"[cones.model], or remove its sigma)")
 
 
 def site_name(path: Path, data: Mapping[str, Any]) -> str:
@@ -343,7 +493,8 @@ def simulation_config(site: SiteFile):
     where = f"{site.path.name} [simulation]"
     max_wall_s = table.pop("max_wall_s", None)
     if max_wall_s is not None and not (isinstance(max_wall_s, (int, float))
-                                       and max_wall_s > 0):
+                                       and not isinstance(max_wall_s, bool)
+                                       and math.isfinite(max_wall_s) and max_wall_s > 0):
         raise ConfigError(f"{where}: max_wall_s must be a positive number of seconds, got "
                           f"{max_wall_s!r}")
     config = table.pop("config", None)
@@ -355,8 +506,18 @@ def simulation_config(site: SiteFile):
         path = site.resolve(config)
         if not path.is_file():
             raise InputNotFoundError(f"{where} config", path)
-        return load_simulation_config(path), max_wall_s, path
+        return _sized(load_simulation_config(path), site, where), max_wall_s, path
     if not table:
         raise ConfigError(f"{where}: empty; give config = \"sim.toml\" or preset = "
                           f"\"demo\" (docs/simulator.md)")
-    return config_from_table(table, where=where), max_wall_s, None
+    return _sized(config_from_table(table, where=where), site, where), max_wall_s, None
+
+
+def _sized(cfg, site: SiteFile, where: str):
+    """``cfg`` once its size is within the site's [limits] (refused with the estimate)."""
+    from dirtcone.pipeline.simulate_job import check_simulation_size
+
+    check_simulation_size(cfg, max_grains=site.limits.max_grains,
+                          max_heat_nodes=site.limits.max_heat_nodes, where=where,
+                          raise_with=("[limits] max_grains", "[limits] max_heat_nodes"))
+    return cfg
