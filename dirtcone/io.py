@@ -442,3 +442,69 @@ def remove_temp_files(folders: Iterator[Path] | list[Path], *, recursive: bool =
                     p.unlink()
                     removed.append(p)
     return removed
+
+
+def unreadable_reason(path: str | os.PathLike, *, folder: bool = False) -> str | None:
+    """None when ``path`` is a regular file (``folder``: a folder), links followed; else why
+    it cannot be read: a symbolic link loop, a dangling link, a socket, a named pipe (which
+    would block a reader for good), a device, a folder (or a file where a folder is
+    expected), a permission."""
+    import errno
+    import stat
+
+    try:
+        st = os.stat(path)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            return "is a symbolic link loop"
+        if os.path.islink(path):
+            return f"is a dangling symbolic link (to {os.readlink(path)})"
+        if exc.errno == errno.ENOENT:
+            return "does not exist"
+        return f"cannot be read ({exc.strerror})"
+    mode = st.st_mode
+    if stat.S_ISDIR(mode):
+        return None if folder else "is a folder"
+    if folder:
+        return "is not a folder"
+    if stat.S_ISREG(mode):
+        return None if os.access(path, os.R_OK) else "cannot be read (permission denied)"
+    if stat.S_ISSOCK(mode):
+        return "is a socket"
+    if stat.S_ISFIFO(mode):
+        return "is a named pipe (FIFO)"
+    return "is a device or special file"
+
+
+#: the longest field a CSV or TOA5 reader accepts (the csv module's default is 128 kB)
+CSV_FIELD_LIMIT = 2**31 - 1
+
+
+@contextlib.contextmanager
+def reading(path: str | os.PathLike, what: str) -> Iterator[None]:
+    """The boundary where a file's bytes enter: whatever the bytes, an error is an
+    :class:`~dirtcone.errors.InputDataError` naming the file (never a traceback). A path
+    that is not a regular file (:func:`unreadable_reason`) is refused before it is opened.
+    Errors dirtcone raises on purpose pass unchanged."""
+    import csv
+
+    from dirtcone.errors import DirtconeError, InputDataError, InputNotFoundError
+
+    why = unreadable_reason(path)
+    if why == "does not exist":
+        raise InputNotFoundError(what, path)
+    if why is not None:
+        raise InputDataError(f"{what} {why}: give a regular file", path=path)
+    if csv.field_size_limit() < CSV_FIELD_LIMIT:     # lines of any length (TOA5 headers)
+        csv.field_size_limit(CSV_FIELD_LIMIT)
+    try:
+        yield
+    except DirtconeError:
+        raise
+    except MemoryError:
+        raise InputDataError(f"{what} is too large to read into memory", path=path) from None
+    except Exception as exc:          # bytes no reader check foresaw: still a clear error
+        text = str(exc).splitlines()[0][:300] if str(exc) else ""
+        raise InputDataError(f"{what} cannot be read ({type(exc).__name__}: {text}): check "
+                             f"that it is the file and format the site file names",
+                             path=path) from None

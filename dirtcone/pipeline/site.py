@@ -38,8 +38,8 @@ from dirtcone.config import (
     require,
     to_mapping,
 )
-from dirtcone.errors import ConfigError, DirtconeError, InputNotFoundError
-from dirtcone.io import file_name, unique_file_names
+from dirtcone.errors import ConfigError, DirtconeError, InputDataError, InputNotFoundError
+from dirtcone.io import file_name, unique_file_names, unreadable_reason
 
 TABLES = ("site", "weather", "camera", "cones", "model", "melt", "lab", "report",
           "simulation", "limits")
@@ -397,9 +397,17 @@ def _check_field_tables(site: SiteFile) -> None:
     tl = timelapse_site(site)
     if tl.picks_path is not None and not tl.picks_path.is_file():
         raise InputNotFoundError(f"{where} [camera] picks", tl.picks_path)
+    frames = site.base_dir / tl.camera.frames
+    why = unreadable_reason(frames, folder=True)
+    if why is not None and why != "does not exist":   # (missing: the track stage says so)
+        raise InputDataError(f"{where} [camera] frames: the frames folder {why}", path=frames)
     ws = weather_site(site)
-    if not ws.weather_file.is_file():
+    why = unreadable_reason(ws.weather_file)
+    if why == "does not exist":
         raise InputNotFoundError(f"{where} [weather] file (the station log)", ws.weather_file)
+    if why is not None:
+        raise InputDataError(f"{where} [weather] file: the station log {why}: give a regular "
+                             f"file", path=ws.weather_file)
     if site.melt.ablation and not site.resolve(site.melt.ablation).is_file():
         raise InputNotFoundError(f"{where} [melt] ablation", site.resolve(site.melt.ablation))
 

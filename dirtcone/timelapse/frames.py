@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from dirtcone.errors import InputDataError
+from dirtcone.io import unreadable_reason
 
 log = logging.getLogger(__name__)
 
@@ -121,12 +122,20 @@ def discover_frames(folder: str | os.PathLike, *, timestamp: str = "exif",
     """
     folder = Path(folder)
     tz = zoneinfo.ZoneInfo(timezone)
-    paths = sorted(p for p in folder.iterdir()
-                   if p.is_file() and p.suffix.lower() in FRAME_SUFFIXES)
+    why = unreadable_reason(folder, folder=True)
+    if why is not None:
+        raise InputDataError(f"the frames folder {why}", path=folder)
+    paths, unusable = [], []
+    for p in sorted(p for p in folder.iterdir() if p.suffix.lower() in FRAME_SUFFIXES):
+        why = unreadable_reason(p)
+        if why is None:
+            paths.append(p)
+        elif why != "is a folder":       # a link loop, a dangling link, a socket: listed
+            unusable.append((p, f"unreadable: {p.name}: {why}"))
     if not paths:
         raise InputDataError(f"no JPEG, PNG or TIFF frames in this folder "
                              f"(suffixes {', '.join(FRAME_SUFFIXES)})", path=folder)
-    timed, unusable = [], []
+    timed = []
     for p in paths:
         try:
             timed.append((frame_time(p, timestamp, tz), p))

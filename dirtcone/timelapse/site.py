@@ -136,13 +136,14 @@ class TimelapseSite:
 
     @property
     def frames_dir(self) -> Path:
-        return (self.base_dir / self.camera.frames).resolve()
+        # realpath, not resolve(): a link loop is reported by the reader, not raised here
+        return Path(os.path.realpath(self.base_dir / self.camera.frames))
 
     @property
     def picks_path(self) -> Path | None:
         """The ``[camera] picks`` file, resolved against the site file's folder."""
         return None if self.camera.picks is None else \
-            (self.base_dir / self.camera.picks).resolve()
+            Path(os.path.realpath(self.base_dir / self.camera.picks))
 
 
 #: sub-tables of a ``[[cones]]`` entry that other parts of dirtcone read (not validated here)

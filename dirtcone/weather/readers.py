@@ -27,7 +27,7 @@ import xarray as xr
 
 from dirtcone.config import nearest_key
 from dirtcone.errors import InputDataError, InputNotFoundError
-from dirtcone.io import sha256_file
+from dirtcone.io import reading, sha256_file
 from dirtcone.weather.vocabulary import QUANTITIES, canonical_unit, convert_to_canonical
 
 #: Campbell column names of common glacier-station programs -> CF standard names; used
@@ -59,7 +59,8 @@ def read_station(path: str | os.PathLike, *, format: str = "toa5",
     readers = {"toa5": read_toa5, "csv": read_csv, "netcdf": read_netcdf}
     if format not in readers:
         raise InputDataError(f"unknown format {format!r} (use toa5, csv or netcdf)", path=path)
-    ds = readers[format](path, columns=columns, units=units, timezone=timezone)
+    with reading(path, "the station log"):    # any bytes: a clear error, no traceback
+        ds = readers[format](path, columns=columns, units=units, timezone=timezone)
     ds.attrs["time_label"] = time_label
     return ds
 

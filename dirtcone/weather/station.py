@@ -60,9 +60,9 @@ def to_netcdf(ds: xr.Dataset, path: str | os.PathLike, *, record: dict) -> Path:
 
 def refuse_overwriting_inputs(out: str | os.PathLike, *inputs: str | os.PathLike) -> None:
     """Raise ConfigError when ``out`` is one of the inputs (inputs are never overwritten)."""
-    target = Path(out).resolve()
+    target = Path(os.path.realpath(out))            # (a link loop is not an error here)
     for p in inputs:
-        if Path(p).resolve() == target:
+        if Path(os.path.realpath(p)) == target:
             raise ConfigError(f"--out {out} is an input of this run ({p}); inputs are never "
                               f"overwritten: choose another output path")
 

@@ -1,0 +1,178 @@
+"""Readers that cannot be crashed (issue 16 item 5): the TOA5, CSV and netCDF station-log
+readers and the frame discovery, fed random bytes, truncations, bit flips, repeated and
+over-long lines of real files from ../shared, give a result or a clear dirtcone error,
+never another exception. The slow variants draw 10,000 cases per reader (fixed seed); the
+fast ones 60. Links and special files are skipped with a reason."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, seed, settings
+from hypothesis import strategies as st
+
+from dirtcone.errors import DirtconeError
+from dirtcone.timelapse.frames import discover_frames
+from dirtcone.weather.readers import read_station
+
+HEF = "data/aws/hintereisferner_2018/008_station_hintereis_lf_toa5_cr3000_a_small.dat"
+FRAME = "data/timelapse/columbia_AK10_2009/AK10_20090803_055410.JPG"
+COLUMNS = {"time": "TIMESTAMP", "air_temperature": "Tair_Avg", "wind_speed": "Wspeed",
+           "surface_downwelling_shortwave_flux_in_air": "SWin_Avg"}
+
+
+@pytest.fixture(scope="module")
+def seeds(shared_dir, tmp_path_factory) -> dict[str, bytes]:
+    """A real file of each format: the first 40 records of a TOA5 log, the same as CSV
+    (its column line and records), the same as netCDF, and a real frame's first 64 kB
+    (EXIF and the start of the image)."""
+    import xarray as xr
+
+    lines = (shared_dir / HEF).read_bytes().splitlines(keepends=True)[:44]
+    toa5 = b"".join(lines)
+    csv_bytes = lines[1] + b"".join(lines[4:])
+    tmp = tmp_path_factory.mktemp("seeds")
+    (tmp / "s.dat").write_bytes(toa5)
+    ds = read_station(tmp / "s.dat", format="toa5", columns=COLUMNS, units={})
+    nc = tmp / "s.nc"
+    ds.attrs = {}
+    xr.Dataset({"TIMESTAMP": ("t", ds["time"].values), "Tair_Avg": (
+        "t", ds["air_temperature"].values, {"units": "degC"})}).to_netcdf(nc)
+    frame = (shared_dir / FRAME).read_bytes()[:65536]
+    return {"toa5": toa5, "csv": csv_bytes, "netcdf": nc.read_bytes(), "frame": frame}
+
+
+@st.composite
+def mutated(draw, seed_bytes: bytes) -> bytes:
+    """Random bytes, or the seed truncated, bit-flipped, with bytes inserted, lines
+    repeated or a line grown past the csv module's 128 kB field limit."""
+    kind = draw(st.sampled_from(["random", "truncate", "flip", "insert", "repeat", "long",
+                                 "mix"]))
+    data = bytearray(seed_bytes)
+    if kind == "random":
+        return draw(st.binary(max_size=2048))
+    n_ops = draw(st.integers(1, 4)) if kind == "mix" else 1
+    for _ in range(n_ops):
+        op = kind if kind != "mix" else draw(st.sampled_from(
+            ["truncate", "flip", "insert", "repeat"]))
+        if not data:
+            break
+        at = draw(st.integers(0, len(data) - 1))
+        if op == "truncate":
+            data = data[:at]
+        elif op == "flip":
+            for _ in range(draw(st.integers(1, 16))):
+                i = draw(st.integers(0, len(data) - 1))
+                data[i] ^= 1 << draw(st.integers(0, 7))
+        elif op == "insert":
+            data[at:at] = draw(st.binary(min_size=1, max_size=64))
+        elif op == "repeat":
+            end = data.find(b"\n", at) + 1 or len(data)
+            data[at:at] = data[at:end] * draw(st.integers(2, 5))
+        elif op == "long":
+            data[at:at] = draw(st.sampled_from([b"x", b"1", b",", b'"', b"\x00"])) * (
+                140_000 if draw(st.booleans()) else 3)
+    return bytes(data)
+
+
+def _read_station(path: Path, fmt: str) -> None:
+    columns = ({"time": "TIMESTAMP", "air_temperature": "Tair_Avg"} if fmt == "netcdf"
+               else COLUMNS)
+    try:
+        read_station(path, format=fmt, columns=columns, units={})
+    except DirtconeError:
+        pass                         # a clear error; anything else fails the test
+
+
+def _discover(folder: Path) -> None:
+    try:
+        discover_frames(folder)
+    except DirtconeError:
+        pass
+
+
+def _fuzz(fmt: str, n: int):
+    @seed(16)
+    @settings(max_examples=n, deadline=None, database=None,
+              suppress_health_check=list(HealthCheck))
+    @given(data=st.data())
+    def run(seeds, tmp_path, data):
+        payload = data.draw(mutated(seeds[fmt]))
+        if fmt == "frame":
+            folder = tmp_path / "frames"
+            folder.mkdir(exist_ok=True)
+            (folder / "IMG_20190607_060000.jpg").write_bytes(payload)
+            _discover(folder)
+        else:
+            path = tmp_path / {"toa5": "s.dat", "csv": "s.csv", "netcdf": "s.nc"}[fmt]
+            path.write_bytes(payload)
+            _read_station(path, fmt)
+    return run
+
+
+FORMATS = ["toa5", "csv", "netcdf", "frame"]
+
+
+@pytest.mark.shared
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_fuzzed_inputs_never_crash_a_reader(seeds, tmp_path, fmt):
+    _fuzz(fmt, 60)(seeds, tmp_path)
+
+
+@pytest.mark.slow
+@pytest.mark.shared
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_ten_thousand_fuzzed_inputs_never_crash_a_reader(seeds, tmp_path, fmt):
+    _fuzz(fmt, 10_000)(seeds, tmp_path)
+
+
+# ----------------------------------------------------------------------------- special files
+
+def test_a_toa5_field_over_128_kB_is_read(tmp_path, shared_dir):
+    lines = (shared_dir / HEF).read_bytes().splitlines(keepends=True)[:20]
+    lines[0] = lines[0].replace(b'"cr3000_HefStation"', b'"' + b"S" * 200_000 + b'"')
+    (tmp_path / "s.dat").write_bytes(b"".join(lines))
+    ds = read_station(tmp_path / "s.dat", format="toa5", columns=COLUMNS, units={})
+    assert ds.sizes["time"] == 16
+
+
+def _specials(tmp_path: Path, suffix: str = "") -> dict[str, Path]:
+    loop = tmp_path / f"loop{suffix}"
+    loop.symlink_to(loop)
+    dangling = tmp_path / f"dangling{suffix}"
+    dangling.symlink_to(tmp_path / "nowhere")
+    fifo = tmp_path / f"fifo{suffix}"
+    os.mkfifo(fifo)
+    sock_path = tmp_path / f"sock{suffix}"
+    sock = socket.socket(socket.AF_UNIX)
+    sock.bind(str(sock_path))
+    sock.close()
+    return {"is a symbolic link loop": loop, "is a dangling symbolic link": dangling,
+            "is a named pipe": fifo, "is a socket": sock_path}
+
+
+def test_a_station_log_that_is_no_regular_file_is_refused_with_the_reason(tmp_path):
+    for why, path in _specials(tmp_path).items():
+        with pytest.raises(DirtconeError, match=f"the station log {why}"):
+            read_station(path, format="toa5")
+
+
+def test_frames_that_are_links_loops_or_sockets_are_listed_as_unusable(tmp_path, repo_dir):
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for p in sorted((repo_dir / "sample_data" / "timelapse_demo" / "frames").iterdir())[:2]:
+        shutil.copy(p, folder / p.name)
+    specials = _specials(folder, ".jpg")
+    frames = discover_frames(folder)
+    assert len(frames.frames) == 2
+    reasons = {p.name: w for p, w in frames.unusable}
+    for why, p in specials.items():
+        assert why in reasons[p.name], reasons
+    loop = tmp_path / "frames_loop"
+    loop.symlink_to(loop)
+    with pytest.raises(DirtconeError, match="the frames folder is a symbolic link loop"):
+        discover_frames(loop)
