@@ -269,3 +269,23 @@ def test_a_site_file_that_loads_today_still_loads(tmp_path):
     for p in (REPO / "sample_data" / "mer_de_glace" / "site.toml",):
         shutil.copytree(p.parent, tmp_path / p.parent.name)
         assert load_site_file(tmp_path / p.parent.name / "site.toml").cone_models
+
+
+@pytest.mark.parametrize("edit,message", [
+    (lambda i, z: -9999.0 if i == 5 else z, r"line 9, column 'z_ice_m': the height changes "
+                                            r"from .* to -9999 m in 1 h"),
+    (lambda i, z: z * 1000, r"column 'z_ice_m': the height changes .* heights in mm"),
+])
+def test_an_ablation_height_that_jumps_is_refused_naming_its_line(tmp_path, edit, message):
+    from test_pipeline_run import AWS
+
+    from dirtcone.pipeline.melt_job import read_ablation
+
+    lines = (AWS / "ablation.csv").read_text().splitlines()
+    head = [x for x in lines if x.startswith(("#", "time"))]
+    rows = [x.split(",") for x in lines if not x.startswith(("#", "time"))]
+    rows = [f"{t},{edit(i, float(z))}" for i, (t, z) in enumerate(rows)]
+    (tmp_path / "a.csv").write_text("\n".join(head + rows) + "\n")
+    with pytest.raises(DirtconeError, match=message):
+        read_ablation(tmp_path / "a.csv")
+    assert read_ablation(AWS / "ablation.csv").z_ice_m.size == len(rows)

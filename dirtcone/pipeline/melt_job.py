@@ -133,9 +133,32 @@ def read_ablation(path: str | os.PathLike, *, timezone: str = "UTC") -> Ablation
     if t.size < 5:
         raise InputDataError(f"only {t.size} observations: a melt fit needs at least 5",
                              path=path, line=first)
+    _check_height_steps(path, t, z, lines)
     _check_heights_fall(path, t, z, header_line)
     return Ablation(path=path, times=t, z_ice_m=z, lines=lines,
                     naive_timezone=timezone if naive.any() else None)
+
+
+#: the fastest an ice surface changes: 1 m per day (the paper's ~5 cm/day), and the noise
+#: of two readings close in time that is not taken for a change
+MAX_ICE_RATE_M_PER_DAY = 1.0
+HEIGHT_NOISE_M = 0.05
+
+
+def _check_height_steps(path: Path, t: np.ndarray, z: np.ndarray, lines: np.ndarray) -> None:
+    """Refuse a height that jumps from the previous one by more than the ice can change
+    (a sentinel such as -9999, heights in mm or cm), naming its line."""
+    days = np.diff(t.astype(np.int64)) / 86400e9
+    dz = np.abs(np.diff(z))
+    bad = np.flatnonzero(dz > np.maximum(HEIGHT_NOISE_M, MAX_ICE_RATE_M_PER_DAY * days))
+    if bad.size:
+        i = int(bad[0])
+        raise InputDataError(
+            f"the height changes from {z[i]:g} to {z[i + 1]:g} m in {days[i] * 24:.3g} h "
+            f"(line {int(lines[i])} to this one): an ice surface changes by less than "
+            f"{MAX_ICE_RATE_M_PER_DAY:g} m per day; is it a missing-value code (-9999), or are "
+            f"the heights in mm or cm? Give metres, and drop rows without a measurement",
+            path=path, line=int(lines[i + 1]), column="z_ice_m")
 
 
 def _check_heights_fall(path: Path, t: np.ndarray, z: np.ndarray, header_line: int) -> None:
