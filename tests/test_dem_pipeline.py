@@ -69,7 +69,7 @@ def test_implausible_friction_is_warned_about_and_non_finite_refused(tmp_path):
     with pytest.warns(DirtconeWarning, match="mu = 2"):
         resolve_config(preset_name="demo", mu=2.0)
     p.write_text('preset = "demo"\n[contact]\nmu = nan\n')
-    with pytest.raises(ConfigError, match=r"contact\.mu"):
+    with pytest.raises(ConfigError, match=r"\[contact\]: mu: must be a finite"):
         load_simulation_config(p)
     with warnings.catch_warnings():
         warnings.simplefilter("error", DirtconeWarning)

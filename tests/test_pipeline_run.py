@@ -287,15 +287,22 @@ def test_two_sites_on_a_dask_local_cluster_equal_the_serial_run(tmp_path):
     assert "[worker]" in log and "frames from 2019-06-07" in log
 
 
-def test_an_interrupted_run_resumes_where_it_stopped(tmp_path):
+def test_an_interrupted_run_resumes_where_it_stopped(tmp_path, monkeypatch):
+    import dirtcone.pipeline.run as run_module
+    from dirtcone.errors import ModelDomainError
+
     site = make_field_site(tmp_path / "s", n_frames=8)
-    text = site.read_text()
-    site.write_text(text.replace("lambda_W_mK = 0.73\n", ""))        # the cones stage fails
+    original = run_module.stage_cone
+
+    def failing(**kwargs):                   # (a bad [model] value fails on load now)
+        raise ModelDomainError("no answer for this pile")
+
+    monkeypatch.setattr(run_module, "stage_cone", failing)          # the cones stage fails
     first = run_sites([site], tmp_path / "out", quiet=True)
     assert set(first.failed) == {"cones[demo/cone-1]", "cones[demo/cone-2]"}
-    assert "lambda_W_mK" in first.failed["cones[demo/cone-1]"]
+    assert "no answer" in first.failed["cones[demo/cone-1]"]
     assert (tmp_path / "out" / "melt_fit.json").is_file()            # nothing written is lost
-    site.write_text(text)                                            # the user fixes [model]
+    monkeypatch.setattr(run_module, "stage_cone", original)         # the user fixes it
     again = run_sites([site], tmp_path / "out", resume=True, quiet=True)
     status = {r.stage: r.status for r in again.results}
     assert status == {"track": "cached", "weather": "cached", "melt": "cached",
