@@ -47,9 +47,20 @@ class InputNotFoundError(DirtconeError, FileNotFoundError):
     """A file or folder that the configuration names does not exist."""
 
     def __init__(self, what: str, path):
+        import os
+
         self.path = str(path)
-        super().__init__(f"{what} not found: {self.path} (check the path; relative paths "
-                         f"are taken from the folder of the file that names them)")
+        why = "check the path; relative paths are taken from the folder of the file that " \
+              "names them"
+        if os.path.islink(self.path):       # a link there, but nothing usable behind it
+            try:
+                os.stat(self.path)
+            except OSError as exc:
+                import errno
+
+                why = ("it is a symbolic link loop" if exc.errno == errno.ELOOP else
+                       f"it is a dangling symbolic link to {os.readlink(self.path)}")
+        super().__init__(f"{what} not found: {self.path} ({why})")
 
 
 class ModelDomainError(DirtconeError, ValueError):

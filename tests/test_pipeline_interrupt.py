@@ -228,7 +228,7 @@ def _content(out: Path) -> dict[str, object]:
             got[rel] = _strip(json.loads(p.read_text().replace(str(out), "DIR")))
         elif p.suffix == ".nc":
             with NETCDF_LOCK, xr.open_dataset(p) as ds:
-                got[rel] = {k: ds[k].values.tolist() for k in ds.variables}
+                got[rel] = {k: repr(ds[k].values.tolist()) for k in ds.variables}  # (nan)
         else:
             got[rel] = "present"          # figures: their pixels hold no run-time data
     for p in sorted((out / ".dirtcone" / "cones").glob("*.json")):

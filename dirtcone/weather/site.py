@@ -144,10 +144,11 @@ class WeatherConfig:
         require(0.0 <= self.lapse_rate_K_per_km <= 12.0, "lapse_rate_K_per_km",
                 f"must lie in [0, 12] K/km (dry adiabatic is 9.8), got "
                 f"{self.lapse_rate_K_per_km}")
-        require(self.shortwave_factor > 0.0, "shortwave_factor",
-                f"must be positive, got {self.shortwave_factor}")
-        require(self.wind_factor > 0.0, "wind_factor",
-                f"must be positive, got {self.wind_factor}")
+        # site/station ratios: shading or exposure changes a flux a few fold, not more
+        require(0.0 < self.shortwave_factor <= 5.0, "shortwave_factor",
+                f"must lie in (0, 5] (a site/station ratio), got {self.shortwave_factor}")
+        require(0.0 < self.wind_factor <= 10.0, "wind_factor",
+                f"must lie in (0, 10] (a site/station ratio), got {self.wind_factor}")
         require(self.time_label in ("end", "start"), "time_label",
                 f"must be 'end' or 'start', got {self.time_label!r}")
         _check_zone(self.timezone)

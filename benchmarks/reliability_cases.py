@@ -1,0 +1,317 @@
+"""The reliability review's cases (../shared/docs/reliability_review.md), re-made from the
+sample data and run through the CLI: prints one line per case with the exit code and the
+first line of the message, for docs/reliability.md.
+
+    PYTHONPATH=. python benchmarks/reliability_cases.py [--quick]
+
+``--quick`` leaves out the cases that need a full run (concurrency, kills, the 1970 frame).
+Each case makes its inputs in a scratch folder; nothing outside it is written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from contextlib import redirect_stderr, redirect_stdout
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+TL = REPO / "sample_data" / "timelapse_demo"
+AWS = REPO / "sample_data" / "aws_demo"
+ENV = {**os.environ, "PYTHONPATH": str(REPO)}
+MODEL = """
+[model]
+geometry = "3d"
+theta_deg = 49.0
+theta0_deg = 55.0
+A = 0.6
+alpha_dirt = 0.20
+lambda_W_mK = 0.73
+fit = "f"
+band_samples = 40
+
+[melt]
+model = "constant-T"
+bootstrap = 20
+"""
+
+
+def make_site(folder: Path, name: str = "demo", n_frames: int = 8) -> Path:
+    folder.mkdir(parents=True)
+    (folder / "frames").mkdir()
+    for p in sorted((TL / "frames").iterdir())[:n_frames]:
+        shutil.copy(p, folder / "frames" / p.name)
+    shutil.copy(AWS / "station.dat", folder / "station.dat")
+    aws = (AWS / "site.toml").read_text().replace('name = "aws_demo"', f'name = "{name}"')
+    tl = re.sub(r'(right_base_px = \[[^\]]*\]\n)',
+                r'\1[cones.model]\nR0_m = 0.24\ne_t0_m = 0.045\nV0_m3 = 0.007\n'
+                r'[cones.model.sigma]\nV0_m3 = 0.001\n', (TL / "site.toml").read_text())
+    site = folder / "site.toml"
+    site.write_text(aws + "\n" + tl + MODEL)
+    return site
+
+
+def cli(*argv: str) -> tuple[int, str]:
+    """The CLI in this process: (exit code, first line of stderr or stdout)."""
+    from dirtcone.cli import main
+
+    err, out = io.StringIO(), io.StringIO()
+    with redirect_stderr(err), redirect_stdout(out):
+        try:
+            rc = main(list(argv))
+        except SystemExit as exc:           # argparse
+            rc = exc.code
+        except BaseException as exc:
+            rc, err = "TRACEBACK", io.StringIO(f"{type(exc).__name__}: {exc}")
+    text = [x for x in err.getvalue().splitlines() if "error" in x.lower()] or \
+        err.getvalue().splitlines() or out.getvalue().splitlines() or [""]
+    return rc, text[0][:230]
+
+
+def edited(base: Path, dest: Path, *subs: tuple[str, str], append: str = "") -> Path:
+    shutil.copytree(base.parent, dest)
+    text = (dest / "site.toml").read_text()
+    for old, new in subs:
+        assert old in text, old
+        text = text.replace(old, new, 1)
+    (dest / "site.toml").write_text(text + append)
+    return dest / "site.toml"
+
+
+def report(case: str, rc, message: str) -> None:
+    print(f"| {case} | {rc} | {message.replace('|', '/')} |", flush=True)
+
+
+def load_cases(W: Path, base: Path) -> None:
+    cone1 = "[cones.model]\nR0_m = 0.24"
+    runs = {
+        "cone names `cone 1` and `cone_1`": [('name = "cone-1"', 'name = "cone 1"'),
+                                             ('name = "cone-2"', 'name = "cone_1"')],
+        "cone name `../../x`": [('name = "cone-1"', 'name = "../../x"')],
+        "[site] name = \"\"": [('name = "demo"', 'name = ""')],
+        "sigma key `V0_m` (typo of V0_m3)": [("[cones.model.sigma]\nV0_m3", "[cones.model.sigma]\nV0_m")],
+        "sigma V0_m3 = nan": [("[cones.model.sigma]\nV0_m3 = 0.001", "[cones.model.sigma]\nV0_m3 = nan")],
+        "sigma V0_m3 = -0.001": [("[cones.model.sigma]\nV0_m3 = 0.001", "[cones.model.sigma]\nV0_m3 = -0.001")],
+        "[camera.scale] length_m = inf": [("length_m = 1.5", "length_m = inf")],
+        "[weather] shortwave_factor = inf": [("lapse_rate_K_per_km = 6.5", "lapse_rate_K_per_km = 6.5\nshortwave_factor = inf")],
+        "[weather] wind_factor = 1e300": [("lapse_rate_K_per_km = 6.5", "lapse_rate_K_per_km = 6.5\nwind_factor = 1e300")],
+        "[cones.model] R0_m = 1e30": [(cone1, "[cones.model]\nR0_m = 1e30")],
+        "[cones.model] R0_m = -0.24": [(cone1, "[cones.model]\nR0_m = -0.24")],
+        "[cones.model] V0_m3 = 0": [("V0_m3 = 0.007", "V0_m3 = 0.0")],
+        "[cones.model] e_t0_m = inf": [("e_t0_m = 0.045", "e_t0_m = inf")],
+        "[cones.model] theta_deg = 95": [(cone1, "[cones.model]\ntheta_deg = 95.0\nR0_m = 0.24")],
+        "[cones.model] f = -1": [(cone1, "[cones.model]\nf = -1.0\nR0_m = 0.24")],
+        "[weather.columns] Tair_avg (misspelt)": [('air_temperature = "Tair_Avg"', 'air_temperature = "Tair_avg"')],
+        "[melt] model = constnat-T": [('model = "constant-T"', 'model = "constnat-T"')],
+        "[melt] bootstrap = -5": [("bootstrap = 20", "bootstrap = -5")],
+        "[melt] bootstrap = 100000000": [("bootstrap = 20", "bootstrap = 100000000")],
+        "[melt] seed = -1": [("bootstrap = 20", "bootstrap = 20\nseed = -1")],
+        "[model] A = -0.6": [("A = 0.6", "A = -0.6")],
+        "[model] alpha_dirt = 5": [("alpha_dirt = 0.20", "alpha_dirt = 5.0")],
+        "[model] theta_deg = 0": [("theta_deg = 49.0", "theta_deg = 0.0")],
+        "[model] theta_deg = 90": [("theta_deg = 49.0", "theta_deg = 90.0")],
+        "[model] theta_deg = -49": [("theta_deg = 49.0", "theta_deg = -49.0")],
+        "[model] lambda_W_mK = inf": [("lambda_W_mK = 0.73", "lambda_W_mK = inf")],
+        "[model] without lambda_W_mK or delta_m": [("lambda_W_mK = 0.73\n", "")],
+        "[report] contact_sheet_frames = -3": [("[melt]", "[report]\ncontact_sheet_frames = -3\n[melt]")],
+        "[report] contact_sheet_frames = 1000000": [("[melt]", "[report]\ncontact_sheet_frames = 1000000\n[melt]")],
+    }
+    for i, (case, subs) in enumerate(runs.items()):
+        site = edited(base, W / f"load{i}", *subs)
+        t0 = time.perf_counter()
+        rc, msg = cli("run", str(site), "--out", str(W / f"load{i}" / "out"), "--quiet")
+        wrote = (W / f"load{i}" / "out" / "tracks.csv").exists()
+        report(f"{case} ({time.perf_counter() - t0:.1f} s{', tracked' if wrote else ''})",
+               rc, msg)
+    # 1000 cones
+    text = base.read_text()
+    block = text[text.index("[[cones]]"):text.index("[[cones]]", text.index("[[cones]]") + 1)]
+    many = "".join(block.replace('name = "cone-1"', f'name = "c{i}"') for i in range(1000))
+    site = edited(base, W / "many", (block, many))
+    t0 = time.perf_counter()
+    rc, msg = cli("run", str(site), "--out", str(W / "many" / "out"), "--quiet")
+    report(f"1000 cones ({time.perf_counter() - t0:.1f} s)", rc, msg)
+    # traversal by site names in a multi-site run
+    victim = W / "victim"
+    victim.mkdir()
+    (victim / "report.html").write_text("precious")
+    for name in ("../../x", str(victim)):
+        a = edited(base, W / f"mA{len(name)}", ('name = "demo"', 'name = "siteA"'))
+        v = edited(base, W / f"mV{len(name)}", ('name = "demo"', f'name = "{name}"'))
+        rc, msg = cli("run", str(a), str(v), "--out", str(W / "mt" / "out"), "--quiet")
+        report(f"multi-site [site] name = {name!r}", rc, msg)
+    report("victim/report.html untouched", "-",
+           str((victim / "report.html").read_text() == "precious"))
+    # station log and frames folder as special files
+    s = edited(base, W / "loopst", ('file = "station.dat"', 'file = "loop.dat"'))
+    (W / "loopst" / "loop.dat").symlink_to(W / "loopst" / "loop.dat")
+    report("station log is a symlink loop (run)", *cli("run", str(s), "--out", str(W / "o1")))
+    report("station log is a symlink loop (weather)",
+           *cli("weather", str(s), "--out", str(W / "o1.nc")))
+    s = edited(base, W / "loopfr", ('frames = "frames"', 'frames = "loopframes"'))
+    (W / "loopfr" / "loopframes").symlink_to(W / "loopfr" / "loopframes")
+    report("frames folder is a symlink loop (run)", *cli("run", str(s), "--out", str(W / "o2")))
+    report("frames folder is a symlink loop (track)",
+           *cli("track", str(s), "--out", str(W / "o3")))
+    # a TOA5 header field of 200 kB
+    s = edited(base, W / "longfield")
+    st = W / "longfield" / "station.dat"
+    lines = st.read_bytes().split(b"\n")
+    first = lines[0].split(b",")
+    first[1] = b'"' + b"S" * 200_000 + b'"'
+    lines[0] = b",".join(first)
+    st.write_bytes(b"\n".join(lines))
+    report("TOA5 station name of 200 kB (weather)",
+           *cli("weather", str(s), "--out", str(W / "long.nc")))
+    # fit-melt options and ablation files
+    abl = (AWS / "ablation.csv").read_text().splitlines()
+    head = [x for x in abl if x.startswith(("#", "time"))]
+    rows = [x.split(",") for x in abl if not x.startswith(("#", "time"))]
+    for case, rowfun in (("ablation with one -9999 height",
+                          lambda i, z: -9999.0 if i == 5 else z),
+                         ("ablation heights in mm", lambda i, z: 1000 * z)):
+        path = W / f"abl{len(case)}.csv"
+        path.write_text("\n".join(head + [f"{t},{rowfun(i, float(z))}"
+                                          for i, (t, z) in enumerate(rows)]) + "\n")
+        report(case, *cli("fit-melt", str(AWS / "site.toml"), "--ablation", str(path),
+                          "--out", str(W / "f.json")))
+    for opt in (["--bootstrap", "-5"], ["--bootstrap", "100000000"], ["--bootstrap", "1e8"],
+                ["--seed", "-1"]):
+        report(f"fit-melt {' '.join(opt)}",
+               *cli("fit-melt", str(AWS / "site.toml"), "--ablation",
+                    str(AWS / "ablation.csv"), "--out", str(W / "f.json"), *opt))
+    # simulate
+    for case, table in (("g_m_s2 = inf", "[run]\ng_m_s2 = inf"),
+                        ("area_density_kg_m2 = inf", "[grains]\narea_density_kg_m2 = inf"),
+                        ("dimer_cohesion_N = inf", "[contact]\ndimer_cohesion_N = inf"),
+                        ("T_air_C = inf", "[thermal]\nT_air_C = inf"),
+                        ("v_ice_m_s = inf", "[run]\nv_ice_m_s = inf"),
+                        ("k_n_N_m = inf", "[contact]\nk_n_N_m = inf"),
+                        ("dt_s = inf", "[run]\ndt_s = inf"),
+                        ("n_layers = 1000000000", "[thermal]\nn_layers = 1000000000"),
+                        ("mean_radius_m = inf", "[grains]\nmean_radius_m = inf"),
+                        ("z_ice_end_m = inf", "[run]\nz_ice_end_m = inf"),
+                        ("pile of 100000 <r>", "[pile]\ne_t0_over_r = 100000.0\n"
+                                               "R0_over_r = 100000.0")):
+        cfg = W / f"sim{abs(hash(case))}.toml"
+        cfg.write_text(f'preset = "demo"\n{table}\n')
+        t0 = time.perf_counter()
+        rc, msg = cli("simulate", str(cfg), "--out", str(W / "simout"), "--max-wall-s", "40")
+        report(f"simulate {case} ({time.perf_counter() - t0:.1f} s)", rc, msg)
+
+
+def _children(pid: int) -> set[int]:
+    kids = set()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            kids.add(int(stat.parent.name))
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def start(site: Path, out: Path, *extra: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "dirtcone.cli", "run", str(site), "--out",
+                             str(out), "--quiet", *extra], env=ENV, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+
+
+def run_cases(W: Path, base: Path) -> None:
+    # concurrency: two different sites into one DIR at once
+    b = edited(base, W / "siteB", ('name = "demo"', 'name = "other"'))
+    p1, p2 = start(base, W / "c3"), None
+    time.sleep(0.5)
+    p2 = start(b, W / "c3")
+    e2 = p2.communicate(timeout=600)[1]
+    e1 = p1.communicate(timeout=600)[1]
+    report("c3: two sites into one DIR at once: first run", p1.returncode,
+           (e1.strip().splitlines() or ["ok"])[-1])
+    report("c3: second run", p2.returncode, (e2.strip().splitlines() or [""])[-1][:230])
+    # kills with workers
+    for sig in (signal.SIGKILL, signal.SIGTERM, signal.SIGINT):
+        out = W / f"kill{int(sig)}"
+        p = start(base, out, "--workers", "2")
+        deadline = time.time() + 120
+        while time.time() < deadline and len(_children(p.pid)) < 2:
+            time.sleep(0.05)
+        kids = _children(p.pid)
+        time.sleep(3.0)
+        (os.killpg if sig == signal.SIGINT else os.kill)(p.pid, sig)
+        err = p.communicate(timeout=120)[1]
+        t0 = time.time()
+        while time.time() - t0 < 10 and any(_alive(k) for k in kids):
+            time.sleep(0.05)
+        left = [k for k in kids if _alive(k)]
+        gone = "still alive" if left else f"gone after {time.time() - t0:.2f} s"
+        prov = out / "provenance.json"
+        rec = json.loads(prov.read_text()) if prov.is_file() else {}
+        tmp = [q.name for q in out.rglob(".*.tmp*")]
+        report(f"--workers 2, {signal.Signals(sig).name} during tracking", p.returncode,
+               f"workers {gone}; traceback: {'Traceback' in err}; provenance interrupted="
+               f"{rec.get('interrupted')} error={rec.get('error')}; temp files: {len(tmp)}")
+        for k in left:
+            os.kill(k, signal.SIGKILL)
+        done = subprocess.run([sys.executable, "-m", "dirtcone.cli", "run", str(base),
+                               "--out", str(out), "--resume", "--quiet"], env=ENV,
+                              capture_output=True, text=True, timeout=600)
+        tmp = [q.name for q in out.rglob(".*.tmp*")]
+        report("  then --resume", done.returncode, f"temp files left: {len(tmp)}")
+    # the 1970 frame
+    from PIL import Image
+
+    site = edited(base, W / "f1970")
+    frames = W / "f1970" / "frames"
+    src = sorted(frames.iterdir())[0]
+    img = Image.open(src)
+    exif = img.getexif()
+    exif[306] = "1970:01:01 00:00:00"
+    exif.get_ifd(0x8769)[36867] = "1970:01:01 00:00:00"
+    img.save(frames / "IMG_19700101_000000.jpg", exif=exif, quality=95)
+    rc, _msg = cli("run", str(site), "--out", str(W / "f1970" / "out"), "--quiet")
+    summ = json.loads((W / "f1970" / "out" / "cones_summary.json").read_text())
+    ref = subprocess.run([sys.executable, "-m", "dirtcone.cli", "run", str(base), "--out",
+                          str(W / "ref"), "--quiet"], env=ENV, capture_output=True, text=True)
+    assert ref.returncode == 0, ref.stderr
+    rsum = json.loads((W / "ref" / "cones_summary.json").read_text())
+    fits = "; ".join(f"{c}: n_obs {s['observed']['n']} vs {rsum['cones'][c]['observed']['n']}, "
+                     f"rmse {s['fit']['rmse_m']:.4f} vs {rsum['cones'][c]['fit']['rmse_m']:.4f} m"
+                     for c, s in summ["cones"].items())
+    notes = [n for n in summ["notes"] if n.startswith("time_outlier")]
+    report("a frame with EXIF 1970 (run)", rc, f"{fits}; note: {notes[0][:90] if notes else None}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args()
+    W = Path(tempfile.mkdtemp(prefix="dirtcone-review-"))
+    base = make_site(W / "base")
+    print("| case | exit code | message (first line) |\n|---|---|---|")
+    load_cases(W, base)
+    if not args.quick:
+        run_cases(W, base)
+    shutil.rmtree(W)
+
+
+if __name__ == "__main__":
+    main()
