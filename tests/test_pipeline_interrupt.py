@@ -271,3 +271,40 @@ def test_a_run_killed_at_random_points_resumes_to_the_uninterrupted_outputs(tmp_
         for k in reference:
             assert got[k] == reference[k], f"point {i}: {k} differs"
         shutil.rmtree(out)
+
+
+def test_an_interrupted_rerun_leaves_no_result_of_the_old_inputs(done, tmp_path,
+                                                                 monkeypatch):
+    """Review 6, s1: the station log changes, the rerun is interrupted in its melt stage:
+    the cone results and the report made from the old log must not stay in DIR."""
+    import dirtcone.pipeline.run as run_module
+
+    site, out = done
+    root = tmp_path / "copy"
+    shutil.copytree(site.parent, root / "site")
+    shutil.copytree(out, root / "out")
+    for m in [*(root / "out" / ".dirtcone" / "cache").glob("*.json"),
+              root / "out" / "provenance.json"]:
+        m.write_text(m.read_text().replace(str(out), str(root / "out")).replace(
+            str(site.parent), str(root / "site")))
+    site, out = root / "site" / "site.toml", root / "out"
+    station = root / "site" / "station.dat"
+    station.write_text(station.read_text().replace(",1.", ",3.", 50))   # the log changes
+
+    def interrupted(**kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(run_module, "stage_melt", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        run_sites([site], out, quiet=True, resume=True)
+    assert (out / "aws.nc").is_file()                       # the new series
+    for name in ("melt_fit.json", "cones.csv", "cones_summary.json", "report.html"):
+        assert not (out / name).exists(), name              # nothing of the old log
+    assert not list((out / ".dirtcone" / "cones").glob("*.json"))
+    assert list((out / ".dirtcone" / "stale").rglob("cones.csv"))      # kept aside
+    monkeypatch.undo()
+    again = run_sites([site], out, quiet=True, resume=True)
+    assert again.ok
+    status = {r.stage: r.status for r in again.results}
+    assert status["weather"] == "cached" and status["melt"] == "done"
+    assert status["cones"] == "done" and (out / "report.html").is_file()

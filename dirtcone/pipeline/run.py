@@ -1004,6 +1004,11 @@ def _run_locked(sites: list[SiteFile], out_dir: Path, out_of: dict[str, Path], *
             for w in r.value.get("warnings", []):
                 log.warning("site %s, stage %s: %s", node.site.name, node.stage, w)
 
+    def retire_interrupted(node: _Node) -> None:
+        retire(make_task(node), cache_dir, stale_dir)
+        log.info("%s not run (interrupted) after a stage it reads ran: its earlier outputs "
+                 "moved aside", node.label)
+
     def retire_skipped(node: _Node) -> None:
         retire(make_task(node), cache_dir, stale_dir)
         log.info("%s skipped: an earlier stage failed", node.label)
@@ -1029,6 +1034,7 @@ def _run_locked(sites: list[SiteFile], out_dir: Path, out_of: dict[str, Path], *
         error = f"interrupted ({how})"
         log.error("interrupted (%s) after %d task(s); the stages finished are kept: "
                   "rerun with --resume", how, len(result.results))
+        _retire_downstream(nodes, retire_interrupted)
         raise
     except BaseException as exc:
         error = f"{type(exc).__name__}: {exc}"
@@ -1043,6 +1049,20 @@ def _run_locked(sites: list[SiteFile], out_dir: Path, out_of: dict[str, Path], *
         finally:
             _stop_log(handler, saved_level)
     return result
+
+
+def _retire_downstream(nodes: list[_Node], retire_node) -> None:
+    """After an interruption: the earlier outputs of every stage that did not run but reads
+    (directly or not) a stage that ran or was running are moved aside, so that no result
+    of the old inputs sits beside the new ones as if current (review 6, s1)."""
+    touched = {n.label for n in nodes if n.state in ("running", "done")}
+    for node in nodes:                      # (in dependency order)
+        if node.state == "pending" and any(d in touched for d in node.deps):
+            touched.add(node.label)
+            try:
+                retire_node(node)
+            except (OSError, DirtconeError) as exc:   # never hide the interruption
+                log.warning("%s: earlier outputs not moved aside: %s", node.label, exc)
 
 
 def _write_provenance(out_dir, sites, result, timings, cached, wall_s, previous,
