@@ -48,12 +48,73 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
         importlib.import_module(f"dirtcone.commands.{name}").register(subparsers)
+    for sub in subparsers.choices.values():
+        _checked_option_types(sub)
     return parser
+
+
+def finite_float(text: str) -> float:
+    """An option's number: finite, and without the digit separator ``_`` that Python's
+    ``float()`` accepts (``--R0 0_055`` would be 55 m)."""
+    import math
+
+    if "_" in text:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number (no '_' in numbers; "
+                                         f"a decimal point is '.')")
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a finite number")
+    return value
+
+
+def seed_int(text: str) -> int:
+    """A random seed: an integer from 0 to 2**32 - 1 (what numpy accepts)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if not 0 <= value < 2**32:
+        raise argparse.ArgumentTypeError(f"{value}: a seed is an integer from 0 to "
+                                         f"{2**32 - 1}")
+    return value
+
+
+def workers_int(text: str) -> int:
+    """A number of worker processes: 1 to 4 per CPU core of this machine."""
+    import os
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    most = 4 * (os.cpu_count() or 1)
+    if not 1 <= value <= most:
+        raise argparse.ArgumentTypeError(f"{value}: from 1 to {most} (4 per CPU core of this "
+                                         f"machine; each worker is a process)")
+    return value
+
+
+def _checked_option_types(parser: argparse.ArgumentParser) -> None:
+    """Every float option finite (:func:`finite_float`), every --seed a numpy seed, every
+    --workers bounded: checked by argparse, so a bad value is a usage error (exit 2)."""
+    for action in parser._actions:
+        if action.type is float:
+            action.type = finite_float
+        elif action.type is int and action.dest == "seed":
+            action.type = seed_int
+        elif action.type is int and action.dest == "workers":
+            action.type = workers_int
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:                  # a usage error (printed) or --help
+        return exc.code if isinstance(exc.code, int) else 2
     level = logging.DEBUG if args.verbose else logging.WARNING
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     for handler in logging.getLogger().handlers:   # the console; log files take INFO

@@ -289,3 +289,16 @@ def test_an_ablation_height_that_jumps_is_refused_naming_its_line(tmp_path, edit
     with pytest.raises(DirtconeError, match=message):
         read_ablation(tmp_path / "a.csv")
     assert read_ablation(AWS / "ablation.csv").z_ice_m.size == len(rows)
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["cone", "--R0", "0_055"], "argument --R0: '0_055' is not a number (no '_'"),
+    (["cone", "--R0", "inf"], "argument --R0: 'inf': must be a finite number"),
+    (["simulate", "--preset", "demo", "--seed", "-1"], "argument --seed: -1: a seed is"),
+    (["run", "x.toml", "--workers", "100000"], "argument --workers: 100000: from 1 to"),
+    (["simulate", "--preset", "demo", "--max-wall-s", "nan"], "must be a finite number"),
+])
+def test_command_line_numbers_are_checked_by_the_parser(tmp_path, capsys, argv, message):
+    assert main([*argv, "--out", str(tmp_path / "out")]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
