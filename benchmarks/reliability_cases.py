@@ -257,12 +257,13 @@ def run_cases(W: Path, base: Path) -> None:
         kids = _children(p.pid)
         time.sleep(3.0)
         (os.killpg if sig == signal.SIGINT else os.kill)(p.pid, sig)
-        err = p.communicate(timeout=120)[1]
         t0 = time.time()
         while time.time() - t0 < 10 and any(_alive(k) for k in kids):
-            time.sleep(0.05)
+            time.sleep(0.01)
+        gone_s = time.time() - t0
+        err = p.communicate(timeout=120)[1]
         left = [k for k in kids if _alive(k)]
-        gone = "still alive" if left else f"gone after {time.time() - t0:.2f} s"
+        gone = "still alive" if left else f"gone {gone_s:.2f} s after the signal"
         prov = out / "provenance.json"
         rec = json.loads(prov.read_text()) if prov.is_file() else {}
         tmp = [q.name for q in out.rglob(".*.tmp*")]

@@ -168,8 +168,8 @@ def test_the_workers_stop_within_5_s_when_the_run_is_killed(small_site, tmp_path
     kids = _wait_for_workers(proc)
     time.sleep(1.0)                       # the tracker at work
     os.kill(proc.pid, sig)
+    assert not _gone_within(kids, 5.0), "workers outlived the run by 5 s"
     _, err = proc.communicate(timeout=60)
-    assert not _gone_within(kids, 5.0), "workers outlived the run"
     if sig == signal.SIGTERM:
         assert proc.returncode == 143, err
         assert "interrupted (SIGTERM); rerun with --resume" in err and "Traceback" not in err
@@ -187,10 +187,10 @@ def test_ctrl_c_with_workers_prints_no_traceback_and_stops_them(small_site, tmp_
     kids = _wait_for_workers(proc)
     time.sleep(1.0)
     os.killpg(proc.pid, signal.SIGINT)    # what a terminal does: the whole group
+    assert not _gone_within(kids, 5.0)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "interrupted; rerun with --resume" in err
-    assert not _gone_within(kids, 5.0)
     assert not [p for p in out.rglob("*") if is_temp_file(p)]
 
 
