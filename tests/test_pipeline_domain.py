@@ -121,7 +121,7 @@ def test_a_thousand_cones_are_refused_with_the_cost(base):
 @pytest.mark.parametrize("argv,message", [
     (["--bootstrap", "-5"], "--bootstrap: must be an integer from 0"),
     (["--bootstrap", "100000000"], "--bootstrap: 100000000 bootstrap refits would take"),
-    (["--seed", "-1"], "--seed: must be an integer from 0"),
+    (["--seed", "-1"], "argument --seed: -1: a seed is an integer from 0"),
 ])
 def test_fit_melt_options_are_checked_first(tmp_path, capsys, argv, message):
     from test_pipeline_run import AWS
