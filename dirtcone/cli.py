@@ -4,19 +4,23 @@ Each subcommand lives in a module of :mod:`dirtcone.commands` that defines
 ``register(subparsers)``; the parser it adds sets ``func``, a callable taking the
 parsed namespace and returning an exit code. Errors that dirtcone raises on purpose are
 printed as one clear line (no traceback) and give exit code 2; Ctrl-C prints
-"interrupted; rerun with --resume" (no traceback) and gives 130.
+"interrupted; rerun with --resume" (no traceback) and gives 130; SIGTERM is handled the
+same way and gives 143.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import logging
+import signal
 import sys
+import threading
 import warnings
 
 from dirtcone import __version__
-from dirtcone.errors import DirtconeError
+from dirtcone.errors import DirtconeError, Terminated
 
 #: Modules under dirtcone.commands, in the order ``dirtcone --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
@@ -53,6 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
                              help="print nothing on success and draw no progress bar")
         if not sub.epilog:
             sub.epilog = "dirtcone -v COMMAND ... logs more detail."
+        _checked_option_types(sub)
     return parser
 
 
@@ -63,9 +68,68 @@ def _log_warning(message, category, filename, lineno, file=None, line=None) -> N
     logging.getLogger(name).warning("%s", message)
 
 
+def finite_float(text: str) -> float:
+    """An option's number: finite, and without the digit separator ``_`` that Python's
+    ``float()`` accepts (``--R0 0_055`` would be 55 m)."""
+    import math
+
+    if "_" in text:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number (no '_' in numbers; "
+                                         f"a decimal point is '.')")
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a finite number")
+    return value
+
+
+def seed_int(text: str) -> int:
+    """A random seed: an integer from 0 to 2**32 - 1 (what numpy accepts)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if not 0 <= value < 2**32:
+        raise argparse.ArgumentTypeError(f"{value}: a seed is an integer from 0 to "
+                                         f"{2**32 - 1}")
+    return value
+
+
+def workers_int(text: str) -> int:
+    """A number of worker processes: 1 to 4 per CPU core of this machine."""
+    import os
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    most = 4 * (os.cpu_count() or 1)
+    if not 1 <= value <= most:
+        raise argparse.ArgumentTypeError(f"{value}: from 1 to {most} (4 per CPU core of this "
+                                         f"machine; each worker is a process)")
+    return value
+
+
+def _checked_option_types(parser: argparse.ArgumentParser) -> None:
+    """Every float option finite (:func:`finite_float`), every --seed a numpy seed, every
+    --workers bounded: checked by argparse, so a bad value is a usage error (exit 2)."""
+    for action in parser._actions:
+        if action.type is float:
+            action.type = finite_float
+        elif action.type is int and action.dest == "seed":
+            action.type = seed_int
+        elif action.type is int and action.dest == "workers":
+            action.type = workers_int
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:                  # a usage error (printed) or --help
+        return exc.code if isinstance(exc.code, int) else 2
     level = logging.DEBUG if args.verbose else logging.WARNING
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     for handler in logging.getLogger().handlers:   # the console; log files take INFO
@@ -75,17 +139,39 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     saved_showwarning = warnings.showwarning
     warnings.showwarning = _log_warning
+    with _sigterm_as_interrupt():
+        try:
+            return int(args.func(args) or 0)
+        except (DirtconeError, OSError) as exc:      # user-facing: one line, no traceback
+            print(f"dirtcone {args.command}: error: {exc}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt as exc:             # Ctrl-C or SIGTERM: what is written
+            term = isinstance(exc, Terminated)       # stays written
+            logging.getLogger("dirtcone").warning(
+                "%s interrupted (%s)", args.command, "SIGTERM" if term else "Ctrl-C")
+            print(f"dirtcone {args.command}: interrupted{' (SIGTERM)' if term else ''}; "
+                  f"rerun with --resume", file=sys.stderr)
+            return 143 if term else 130
+        finally:
+            warnings.showwarning = saved_showwarning
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated()
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """SIGTERM raises :class:`~dirtcone.errors.Terminated` (a KeyboardInterrupt) while a
+    command runs, so that it is recorded and cleaned up as Ctrl-C is."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    saved = signal.signal(signal.SIGTERM, _raise_terminated)
     try:
-        return int(args.func(args) or 0)
-    except (DirtconeError, OSError) as exc:      # user-facing: one line, no traceback
-        print(f"dirtcone {args.command}: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:                    # Ctrl-C: what is written stays written
-        logging.getLogger("dirtcone").warning("%s interrupted (Ctrl-C)", args.command)
-        print(f"dirtcone {args.command}: interrupted; rerun with --resume", file=sys.stderr)
-        return 130
+        yield
     finally:
-        warnings.showwarning = saved_showwarning
+        signal.signal(signal.SIGTERM, saved)
 
 
 if __name__ == "__main__":  # pragma: no cover

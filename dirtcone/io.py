@@ -63,7 +63,8 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}",
+                               dir=path.parent)
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -164,7 +165,7 @@ class OutputSet:
         except OSError as exc:
             raise ConfigError(f"cannot create the output folder {target.parent}: "
                               f"{exc.strerror}") from None
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=target.suffix,
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=f".tmp{target.suffix}",
                                    dir=target.parent)
         os.close(fd)
         self._pending.append((Path(tmp), target))
@@ -240,3 +241,270 @@ def check_plot_path(path: str | os.PathLike, *, option: str = "--plot") -> Path:
         raise ConfigError(f"{option} {text}: {what}; use one of "
                           f"{', '.join('.' + f for f in formats)} (e.g. figure.png)")
     return check_output_path(p)
+
+
+#: the longest site or cone name accepted (it becomes a file or folder name)
+MAX_NAME_CHARS = 100
+
+
+def file_name(name: Any, *, key: str) -> str:
+    """The file-name form of a site or cone name (its characters outside letters, digits,
+    ``-``, ``_`` and ``.`` become ``_``), after refusing a name that is a path or could be
+    taken for one: empty, over :data:`MAX_NAME_CHARS` characters, a path separator (``/``,
+    ``\\``), ``..``, a leading dot (a hidden file), a control character.
+
+    ``key`` names where the name was given (``"site.toml [site] name"``), for the message.
+    Every file and folder that dirtcone names after a site or a cone comes from here.
+    """
+    import unicodedata
+
+    from dirtcone.errors import ConfigError
+
+    if not isinstance(name, str):
+        raise ConfigError(f"{key}: a name must be a string, got {name!r}")
+    why = None
+    if not name.strip():
+        why = "is empty"
+    elif len(name) > MAX_NAME_CHARS:
+        why = f"has {len(name)} characters (at most {MAX_NAME_CHARS})"
+    elif any(unicodedata.category(c) in ("Cc", "Cf", "Zl", "Zp") for c in name):
+        bad = next(c for c in name if unicodedata.category(c) in ("Cc", "Cf", "Zl", "Zp"))
+        why = f"holds the control character {bad!r}"
+    elif "/" in name or "\\" in name:
+        why = "holds a path separator ('/' or '\\')"
+    elif ".." in name:
+        why = "holds '..'"
+    elif name.startswith("."):
+        why = "starts with a dot (it would be a hidden file)"
+    if why is not None:
+        raise ConfigError(f"{key}: the name {name[:MAX_NAME_CHARS]!r} {why}; a name becomes "
+                          f"a file or folder name in --out, so give a plain name such as "
+                          f"'cone-1' (letters, digits, spaces, '-', '_', '.')")
+    return name_chars(name)
+
+
+def name_chars(name: str) -> str:
+    """``name`` with every character outside letters, digits, ``-``, ``_``, ``.`` as ``_``
+    (the mapping of :func:`file_name`, without its checks)."""
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
+
+
+def unique_file_names(names: dict[str, str], *, what: str) -> dict[str, str]:
+    """``{name: file name}`` for names given as ``{name: the key that gave it}``; a
+    ConfigError when two names map to one file name (``cone 1`` and ``cone_1``; ``A`` and
+    ``a`` on a case-insensitive file system), naming both keys."""
+    from dirtcone.errors import ConfigError
+
+    out: dict[str, str] = {}
+    seen: dict[str, str] = {}
+    for name, key in names.items():
+        fname = file_name(name, key=key)
+        folded = fname.casefold()
+        if folded in seen:
+            other = seen[folded]
+            raise ConfigError(f"{key}: the {what} names {other!r} ({names[other]}) and "
+                              f"{name!r} share the file name {fname!r} in --out (their "
+                              f"results would overwrite each other): give them names that "
+                              f"differ in a letter or digit")
+        seen[folded] = name
+        out[name] = fname
+    return out
+
+
+def check_inside(path: str | os.PathLike, root: str | os.PathLike, *, what: str) -> Path:
+    """``path`` if it resolves inside ``root`` (links followed), else a ConfigError: no
+    output is ever written outside --out."""
+    from dirtcone.errors import ConfigError
+
+    p, r = Path(os.path.realpath(path)), Path(os.path.realpath(root))
+    if p != r and r not in p.parents:
+        raise ConfigError(f"{what} {path} resolves to {p}, outside --out {root}: refused "
+                          f"(dirtcone writes only inside --out)")
+    return Path(path)
+
+
+class FolderLock:
+    """An exclusive lock on an output folder for one run: ``fcntl.flock`` on ``path`` (the
+    kernel frees it when its holder dies, however it dies), with the holder's pid, host and
+    start time in the file for the message a second run gets.
+
+    :meth:`acquire` raises :class:`~dirtcone.errors.FolderInUseError` at once when another
+    process holds the lock. A lock file whose holder is gone (a killed run: the file names a
+    pid, the lock is free) is taken over with a warning. The file is kept (emptied) on
+    :meth:`release`, so that two runs never lock two different files of one name.
+    """
+
+    def __init__(self, path: str | os.PathLike, *, what: str):
+        self.path = Path(path)
+        self.what = what
+        self._fd: int | None = None
+
+    def _holder(self) -> dict:
+        try:
+            return json.loads(Path(self.path).read_text() or "{}")
+        except (OSError, ValueError):
+            return {}
+
+    def acquire(self) -> FolderLock:
+        import datetime as dt
+        import fcntl
+        import logging
+        import socket
+        import warnings
+
+        from dirtcone.errors import DirtconeWarning, FolderInUseError
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            h = self._holder()
+            who = (f"pid {h.get('pid')} on {h.get('host')}, started {h.get('started_utc')}"
+                   if h else "a process that has not written its name yet")
+            raise FolderInUseError(
+                f"{self.what} is in use by another dirtcone run ({who}; lock "
+                f"{self.path}): wait until it ends, or give another --out") from None
+        host = socket.gethostname()
+        old = self._holder()
+        if old.get("pid"):
+            alive = None
+            if old.get("host") == host:
+                try:
+                    os.kill(int(old["pid"]), 0)
+                    alive = True
+                except ProcessLookupError:
+                    alive = False
+                except (OSError, ValueError):
+                    alive = None
+            state = {False: "which is no longer running", True: "which no longer holds it",
+                     None: "which no longer holds it"}[alive]
+            message = (f"{self.what}: the lock {self.path} was left by pid {old['pid']} on "
+                       f"{old.get('host')} (started {old.get('started_utc')}), {state}: "
+                       f"that run was killed; taking the lock over (its unfinished files "
+                       f"are removed, its finished stages kept for --resume)")
+            logging.getLogger("dirtcone").warning("%s", message)
+            warnings.warn(message, DirtconeWarning, stacklevel=2)
+        record = json.dumps({"pid": os.getpid(), "host": host, "started_utc": dt.datetime.now(
+            dt.UTC).isoformat(timespec="seconds")})
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, record.encode() + b"\n", 0)
+        os.fsync(fd)
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        import fcntl
+
+        if self._fd is None:
+            return
+        try:
+            os.ftruncate(self._fd, 0)
+            fcntl.flock(self._fd, fcntl.LOCK_UN)
+        finally:
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> FolderLock:
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+#: the temporary files of :func:`atomic_write`, :func:`atomic_path` and :class:`OutputSet`:
+#: ``.NAME.XXXXXXXX.tmp`` or ``.STEM.XXXXXXXX.tmp.SUFFIX`` (mkstemp's 8 random characters)
+_TEMP_NAME = r"^\..+\.[A-Za-z0-9_]{8}\.tmp(\.[A-Za-z0-9]+)?$"
+
+
+def is_temp_file(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is named like a temporary file of this module."""
+    import re
+
+    return re.match(_TEMP_NAME, Path(path).name) is not None
+
+
+def remove_temp_files(folders: Iterator[Path] | list[Path], *, recursive: bool = False
+                      ) -> list[Path]:
+    """Remove the temporary files (:func:`is_temp_file`) a killed run left in ``folders``
+    (and their sub-folders when ``recursive``); returns those removed. Called by a run that
+    holds the folder's lock, so no live writer owns them."""
+    removed = []
+    for folder in folders:
+        folder = Path(folder)
+        if not folder.is_dir():
+            continue
+        candidates = folder.rglob(".*") if recursive else folder.glob(".*")
+        for p in candidates:
+            if is_temp_file(p) and p.is_file() and not p.is_symlink():
+                with contextlib.suppress(FileNotFoundError):
+                    p.unlink()
+                    removed.append(p)
+    return removed
+
+
+def unreadable_reason(path: str | os.PathLike, *, folder: bool = False) -> str | None:
+    """None when ``path`` is a regular file (``folder``: a folder), links followed; else why
+    it cannot be read: a symbolic link loop, a dangling link, a socket, a named pipe (which
+    would block a reader for good), a device, a folder (or a file where a folder is
+    expected), a permission."""
+    import errno
+    import stat
+
+    try:
+        st = os.stat(path)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            return "is a symbolic link loop"
+        if os.path.islink(path):
+            return f"is a dangling symbolic link (to {os.readlink(path)})"
+        if exc.errno == errno.ENOENT:
+            return "does not exist"
+        return f"cannot be read ({exc.strerror})"
+    mode = st.st_mode
+    if stat.S_ISDIR(mode):
+        return None if folder else "is a folder"
+    if folder:
+        return "is not a folder"
+    if stat.S_ISREG(mode):
+        return None if os.access(path, os.R_OK) else "cannot be read (permission denied)"
+    if stat.S_ISSOCK(mode):
+        return "is a socket"
+    if stat.S_ISFIFO(mode):
+        return "is a named pipe (FIFO)"
+    return "is a device or special file"
+
+
+#: the longest field a CSV or TOA5 reader accepts (the csv module's default is 128 kB)
+CSV_FIELD_LIMIT = 2**31 - 1
+
+
+@contextlib.contextmanager
+def reading(path: str | os.PathLike, what: str) -> Iterator[None]:
+    """The boundary where a file's bytes enter: whatever the bytes, an error is an
+    :class:`~dirtcone.errors.InputDataError` naming the file (never a traceback). A path
+    that is not a regular file (:func:`unreadable_reason`) is refused before it is opened.
+    Errors dirtcone raises on purpose pass unchanged."""
+    import csv
+
+    from dirtcone.errors import DirtconeError, InputDataError, InputNotFoundError
+
+    why = unreadable_reason(path)
+    if why == "does not exist":
+        raise InputNotFoundError(what, path)
+    if why is not None:
+        raise InputDataError(f"{what} {why}: give a regular file", path=path)
+    if csv.field_size_limit() < CSV_FIELD_LIMIT:     # lines of any length (TOA5 headers)
+        csv.field_size_limit(CSV_FIELD_LIMIT)
+    try:
+        yield
+    except DirtconeError:
+        raise
+    except MemoryError:
+        raise InputDataError(f"{what} is too large to read into memory", path=path) from None
+    except Exception as exc:          # bytes no reader check foresaw: still a clear error
+        text = str(exc).splitlines()[0][:300] if str(exc) else ""
+        raise InputDataError(f"{what} cannot be read ({type(exc).__name__}: {text}): check "
+                             f"that it is the file and format the site file names",
+                             path=path) from None

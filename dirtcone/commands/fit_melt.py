@@ -30,6 +30,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--bootstrap", type=int, default=200,
                    help="block-bootstrap refits for autocorrelated residuals (default 200)")
     p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap")
+    p.add_argument("--max-bootstrap", type=int, default=10_000, metavar="N",
+                   help="refuse --bootstrap above N refits (default 10000; the refusal "
+                        "gives the time it would take)")
     p.set_defaults(func=_run)
 
 
@@ -37,7 +40,8 @@ def _run(args: argparse.Namespace) -> int:
     from dirtcone.pipeline.melt_job import run_fit_melt
 
     result = run_fit_melt(args.site, args.ablation, out=args.out, model=args.model,
-                          plot=args.plot, bootstrap=args.bootstrap, seed=args.seed)
+                          plot=args.plot, bootstrap=args.bootstrap, seed=args.seed,
+                          max_bootstrap=args.max_bootstrap)
     say(args, fit_summary_line(result, args.out, args.plot))
     for w in result["warnings"]:
         log.warning("%s", w)

@@ -53,6 +53,21 @@ def _data_lines(path: Path) -> np.ndarray:
     return np.asarray(lines, dtype=int)
 
 
+def time_outliers(times) -> np.ndarray:
+    """Which frames lie far outside the bulk of the sequence's times (a camera clock reset
+    to 1970 after a flat battery, a year typed wrong): outside [t10 - w, t90 + w], with t10
+    and t90 the 10th and 90th percentiles of the times and w = max(t90 - t10, 1 day). The
+    ends of an evenly spaced sequence lie 0.125 w inside those bounds, so only a frame
+    separated from the others by more than the sequence's own span is flagged. Fewer than
+    5 frames: none is."""
+    t = np.asarray(times, dtype="datetime64[ns]").astype(np.int64).astype(float)
+    if t.size < 5:
+        return np.zeros(t.size, bool)
+    q10, q90 = np.percentile(t, [10, 90])
+    w = max(q90 - q10, 86400e9)
+    return (t < q10 - w) | (t > q90 + w)
+
+
 def _has_header_line(path: Path, prefix: str) -> bool:
     """Whether one of the ``#`` lines at the top of a CSV starts with ``prefix``."""
     with open(path, encoding="utf-8", errors="replace") as fh:
@@ -64,10 +79,12 @@ def _has_header_line(path: Path, prefix: str) -> bool:
     return False
 
 
-def ablation_from_tracks(tracks_csv: str | os.PathLike):
+def ablation_from_tracks(tracks_csv: str | os.PathLike, notes: list[str] | None = None):
     """The :class:`~dirtcone.pipeline.melt_job.Ablation` of a ``tracks.csv``: per frame
     time, the mean over the cones of the good rows' z_ice (lowering); ``lines`` are each time's
-    first line in the file (the cone count per time: :func:`cones_per_time`).
+    first line in the file (the cone count per time: :func:`cones_per_time`). Frames far
+    outside the bulk of the sequence's times (:func:`time_outliers`) are flagged
+    ``time_outlier`` and left out, with a note appended to ``notes`` (and logged).
 
     A tracks.csv of the old form (z_ice_m the ice-surface level, up positive), told apart
     by the missing ``# z_ice_m:`` header line that new files carry, is negated with a
@@ -77,7 +94,7 @@ def ablation_from_tracks(tracks_csv: str | os.PathLike):
     from dirtcone.pipeline.melt_job import Ablation
 
     path = Path(tracks_csv)
-    t = _good_rows(path)
+    t = _good_rows(path, notes)
     g = t.groupby("time", sort=True)
     mean, line = g["z_ice_m"].mean(), g["line"].min()
     times = pd.to_datetime(mean.index, utc=True).tz_convert("UTC").tz_localize(None)
@@ -92,7 +109,7 @@ def cones_per_time(tracks_csv: str | os.PathLike) -> np.ndarray:
         .to_numpy(dtype=int)
 
 
-def _good_rows(path: Path):
+def _good_rows(path: Path, notes: list[str] | None = None):
     import pandas as pd
 
     if not path.is_file():
@@ -117,6 +134,22 @@ def _good_rows(path: Path):
         t["z_ice_m"] = -pd.to_numeric(t["z_ice_m"], errors="coerce")
     t["line"] = _data_lines(path)[:len(t)]
     t = t[t["time"].notna() & (t["time"].astype(str).str.strip() != "")]
+    frame_times = t.groupby("time", sort=True)["frame"].first() if "frame" in t.columns \
+        else t.groupby("time", sort=True)["cone"].first()
+    outlier = time_outliers(pd.to_datetime(frame_times.index, utc=True).tz_convert(
+        "UTC").tz_localize(None).to_numpy(dtype="datetime64[ns]"))
+    if outlier.any():
+        import logging
+
+        bad = frame_times[outlier]
+        note = (f"time_outlier: {len(bad)} frame(s) lie far outside the sequence's times and "
+                f"are not used (a camera clock reset?): "
+                + ", ".join(f"{f} ({str(k)[:19]})" for k, f in bad.items())
+                + "; correct their time or remove them from the frames folder")
+        logging.getLogger(__name__).warning("%s", note)
+        if notes is not None:
+            notes.append(note)
+        t = t[~t["time"].isin(bad.index)]
     t = t[np.isfinite(pd.to_numeric(t["z_ice_m"], errors="coerce"))]
     if t.empty:
         raise InputDataError("no frame has a usable z_ice: the tracker flagged every base "

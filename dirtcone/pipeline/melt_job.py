@@ -142,9 +142,32 @@ def read_ablation(path: str | os.PathLike, *, timezone: str = "UTC") -> Ablation
     if t.size < 5:
         raise InputDataError(f"only {t.size} observations: a melt fit needs at least 5",
                              path=path, line=first)
+    _check_height_steps(path, t, z, lines)
     _check_lowering_rises(path, t, z, header_line)
     return Ablation(path=path, times=t, z_ice_m=z, lines=lines,
                     naive_timezone=timezone if naive.any() else None)
+
+
+#: the fastest an ice surface changes: 1 m per day (the paper's ~5 cm/day), and the noise
+#: of two readings close in time that is not taken for a change
+MAX_ICE_RATE_M_PER_DAY = 1.0
+HEIGHT_NOISE_M = 0.05
+
+
+def _check_height_steps(path: Path, t: np.ndarray, z: np.ndarray, lines: np.ndarray) -> None:
+    """Refuse a height that jumps from the previous one by more than the ice can change
+    (a sentinel such as -9999, heights in mm or cm), naming its line."""
+    days = np.diff(t.astype(np.int64)) / 86400e9
+    dz = np.abs(np.diff(z))
+    bad = np.flatnonzero(dz > np.maximum(HEIGHT_NOISE_M, MAX_ICE_RATE_M_PER_DAY * days))
+    if bad.size:
+        i = int(bad[0])
+        raise InputDataError(
+            f"the height changes from {z[i]:g} to {z[i + 1]:g} m in {days[i] * 24:.3g} h "
+            f"(line {int(lines[i])} to this one): an ice surface changes by less than "
+            f"{MAX_ICE_RATE_M_PER_DAY:g} m per day; is it a missing-value code (-9999), or are "
+            f"the heights in mm or cm? Give metres, and drop rows without a measurement",
+            path=path, line=int(lines[i + 1]), column="z_ice_m")
 
 
 def _check_lowering_rises(path: Path, t: np.ndarray, z: np.ndarray, header_line: int) -> None:
@@ -539,7 +562,7 @@ def side_by_side(ds: xr.Dataset, sensor, result: dict, sensor_abl: Ablation | No
 
 def run_fit_melt(site_path: str | os.PathLike, ablation_path: str | os.PathLike | None, *,
                  out: str | os.PathLike, model: str = "auto", plot: str | os.PathLike | None = None,
-                 bootstrap: int = 200, seed: int = 0) -> dict:
+                 bootstrap: int = 200, seed: int = 0, max_bootstrap: int = 10_000) -> dict:
     """The ``fit-melt`` command: load, fit, write ``out`` (JSON) and optionally a plot.
 
     The observation is ``ablation_path`` (a ``time,z_ice_m`` file) or, where the site file
@@ -547,6 +570,14 @@ def run_fit_melt(site_path: str | os.PathLike, ablation_path: str | os.PathLike 
     the file's fit is the main one and the sensor's is reported beside it
     (``side_by_side``).
     """
+    from dirtcone.config import check_int
+    from dirtcone.pipeline.site import check_bootstrap
+
+    check_int(bootstrap, "--bootstrap", low=0, high=2**31 - 1,
+              why="the number of bootstrap refits; 0 turns the bootstrap off")
+    check_int(seed, "--seed", low=0, high=2**32 - 1, why="numpy's seeds")
+    check_bootstrap(bootstrap, max_bootstrap, n_models=6 if model == "auto" else 1,
+                    key="--bootstrap", raise_with="--max-bootstrap")
     if model != "auto":
         parse_model(model)  # fail before reading anything
     if plot is not None:

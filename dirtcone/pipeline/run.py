@@ -5,8 +5,9 @@ Tasks (:mod:`dirtcone.pipeline.tasks`), each a stage of one site or one cone, ru
 Dask), each submitted as soon as the tasks it needs have finished, cached by a hash of
 their inputs and options so that ``--resume`` skips what is current:
 
-field site: ``track`` (frames -> stabilisation.csv, tracks.csv, qa/) and ``weather``
-(station log -> aws.nc) -> ``melt`` (melt model fitted to the tracked z_ice, or to a stake
+field site: ``weather`` (station log -> aws.nc; first, as it takes seconds: a station log
+that cannot be used fails the site before hours of tracking) -> ``track`` (frames ->
+stabilisation.csv, tracks.csv, qa/) -> ``melt`` (melt model fitted to the tracked z_ice, or to a stake
 series -> melt_fit.json) -> ``cone`` for each cone (its solar cone model with delta and
 <Phi~> from the melt fit, f fitted to its tracked H(z_ice), the uncertainty band) ->
 ``cones`` (cones.csv, cones_summary.json) -> ``report`` (report.html).
@@ -40,9 +41,19 @@ from pathlib import Path
 import numpy as np
 
 from dirtcone import __version__
-from dirtcone.errors import ConfigError, DirtconeError
+from dirtcone.errors import ConfigError, DirtconeError, Terminated
 from dirtcone.executors import make_executor
-from dirtcone.io import NETCDF_LOCK, read_json_if_present, sha256_file, write_json
+from dirtcone.io import (
+    NETCDF_LOCK,
+    FolderLock,
+    check_inside,
+    file_name,
+    read_json_if_present,
+    remove_temp_files,
+    sha256_file,
+    unique_file_names,
+    write_json,
+)
 from dirtcone.pipeline.site import (
     SiteFile,
     cone_parameters,
@@ -53,7 +64,7 @@ from dirtcone.pipeline.site import (
     timelapse_site,
     weather_site,
 )
-from dirtcone.pipeline.tasks import Task, TaskResult, TaskRunner, retire
+from dirtcone.pipeline.tasks import Task, TaskResult, TaskRunner, manifest_path, retire
 from dirtcone.pipeline.tracking_summary import (
     frame_warnings,
     summarize_tracks,
@@ -122,11 +133,14 @@ def stage_weather(site_path: str, out: str, config: dict) -> dict:
             "warnings": [tz] if tz else []}
 
 
-def ablation_from_tracks(tracks_csv: Path):
-    """The ice-surface series the melt fit uses (:mod:`dirtcone.pipeline.ablation`)."""
+def ablation_from_tracks(tracks_csv: Path, notes: list[str] | None = None):
+    """The ablation series the melt fit uses (:mod:`dirtcone.pipeline.ablation`): z_ice
+    averaged over the cones per frame, frames far outside the bulk of the sequence's times
+    (:func:`~dirtcone.pipeline.ablation.time_outliers`) flagged ``time_outlier`` and left
+    out, with a note appended to ``notes``."""
     from dirtcone.pipeline.ablation import ablation_from_tracks as from_tracks
 
-    return from_tracks(tracks_csv)
+    return from_tracks(tracks_csv, notes=notes)
 
 
 def _weather_window(ds) -> tuple[np.datetime64, np.datetime64]:
@@ -191,7 +205,7 @@ def stage_melt(site_path: str, out: str, config: dict) -> dict:
         ablation = read_ablation(source, timezone=wsite.site.timezone or "UTC")
     else:
         source = out / "tracks.csv"
-        ablation, note = trim_to_weather(ablation_from_tracks(source), ds)
+        ablation, note = trim_to_weather(ablation_from_tracks(source, notes), ds)
         if note:
             _warnings.warn(note, DirtconeWarning, stacklevel=1)
             log.warning("%s", note)
@@ -305,10 +319,11 @@ def stage_cone(site_path: str, out: str, config: dict, cone: str, work: str) -> 
     fit = json.loads((out / "melt_fit.json").read_text())
     known, fit_sig, _ = _melt_knowns(site, fit)
     tracks = _read_csv(out / "tracks.csv")
-    ab = ablation_from_tracks(out / "tracks.csv")
+    notes: list[str] = []
+    # the lowering since the first frame the melt fit kept (no time outlier)
+    ab = ablation_from_tracks(out / "tracks.csv", notes)
     z0 = float(ab.z_ice_m[0])
     lowering = {t: z - z0 for t, z in zip(_iso_utc(ab.times), ab.z_ice_m, strict=True)}
-    notes = []
     try:
         p = cone_parameters(site, cone, **known)
         obs = tracks[(tracks["cone"] == cone) & np.isfinite(tracks["H_m"])]
@@ -403,6 +418,7 @@ def stage_cones(site_path: str, out: str, config: dict, works: dict[str, str],
         results.append(SimpleNamespace(name=name, curve=SimpleNamespace(**c), band=band))
         summaries[name] = doc["summary"]
         notes.extend(doc.get("notes", []))
+    notes = list(dict.fromkeys(notes))     # a note that each cone made (a time outlier): once
     record = provenance(config={"model": to_mapping(site.model),
                                 "cones": {k: to_mapping(v) for k, v in site.cone_models.items()},
                                 "from_melt_fit": known},
@@ -473,10 +489,13 @@ def stage_simulate(site_path: str, out: str, config: dict) -> dict:
     from dirtcone.pipeline.simulate_job import SUMMARY_KEYS, run_simulation_job
     from dirtcone.pipeline.site import simulation_config
 
-    cfg, max_wall_s, path = simulation_config(_site(site_path, config))
+    site = _site(site_path, config)
+    cfg, max_wall_s, path = simulation_config(site)
     summary = run_simulation_job(cfg, Path(out) / "simulation",
                                  command=f"dirtcone run {site_path}",
-                                 inputs=[path] if path else (), max_wall_s=max_wall_s)
+                                 inputs=[path] if path else (), max_wall_s=max_wall_s,
+                                 max_grains=site.limits.max_grains,
+                                 max_heat_nodes=site.limits.max_heat_nodes)
     return {k: summary.get(k) for k in SUMMARY_KEYS}
 
 
@@ -606,7 +625,7 @@ def _stage_tasks(stage: str, site: SiteFile, out: Path, run_info: dict,
         extra = [site.resolve(cfg["config"])] if "config" in cfg else []
         sim = out / "simulation"
         return Task(stage, site.name, stage_simulate, {
-            "site_path": sp, "out": o, "config": _tables(site, "simulation")},
+            "site_path": sp, "out": o, "config": _tables(site, "simulation", "limits")},
             inputs=extra, outputs=[sim / "sim.nc", sim / "summary.json", sim / "profiles.png"])
     if stage == "report":
         # run_info holds this run's timings: the report is rebuilt on every run
@@ -620,8 +639,7 @@ def _stage_tasks(stage: str, site: SiteFile, out: Path, run_info: dict,
 
 
 def _cone_work(out: Path, cone: str) -> Path:
-    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in cone)
-    return out / ".dirtcone" / "cones" / f"{safe}.json"
+    return out / ".dirtcone" / "cones" / f"{file_name(cone, key=f'cone {cone!r}')}.json"
 
 
 @dataclass
@@ -645,8 +663,10 @@ def _site_nodes(site: SiteFile) -> list[_Node]:
     if site.kind == "field":
         cones = [_Node(site, "cone", f"cone[{n}/{c}]", (f"melt[{n}]",), extra={"cone": c})
                  for c in site.cone_models]
-        nodes += [_Node(site, "track", f"track[{n}]", ()),
-                  _Node(site, "weather", f"weather[{n}]", ()),
+        # the station log first (seconds): a bad one fails the site before hours of
+        # tracking
+        nodes += [_Node(site, "weather", f"weather[{n}]", ()),
+                  _Node(site, "track", f"track[{n}]", (f"weather[{n}]",)),
                   _Node(site, "melt", f"melt[{n}]", (f"track[{n}]", f"weather[{n}]"))]
         if cones:       # no [cones.model]: a first look at tracking, station and melt
             nodes += [*cones, _Node(site, "cones", f"cones[{n}]",
@@ -859,8 +879,38 @@ def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLik
     _check_out_dir(out_dir)
     sites = _load_sites(site_paths)
     multi = len(sites) > 1
-    out_of = {s.name: (out_dir / s.name if multi else out_dir) for s in sites}
+    folders = unique_file_names({s.name: f"{s.path} [site] name" for s in sites},
+                                what="site")
+    out_of = {s.name: (out_dir / folders[s.name] if multi else out_dir) for s in sites}
+    for s in sites:
+        check_inside(out_of[s.name], out_dir, what=f"the output folder of site {s.name!r}")
+        for cone in s.cone_models:
+            check_inside(_cone_work(out_of[s.name], cone), out_dir,
+                         what=f"the work file of cone {cone!r}")
     refuse_overwriting_inputs(sites, out_of, out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"--out {out_dir}: cannot create it ({exc.strerror}): give "
+                          f"another folder") from None
+    lock = FolderLock(out_dir / ".dirtcone" / "lock", what=f"--out {out_dir}")
+    lock.acquire()           # one run per DIR: a second one is refused at once
+    try:
+        return _run_locked(sites, out_dir, out_of, workers=workers, scheduler=scheduler,
+                           resume=resume, quiet=quiet, force=force, t_start=t_start)
+    finally:
+        lock.release()
+
+
+def _run_locked(sites: list[SiteFile], out_dir: Path, out_of: dict[str, Path], *,
+                workers: int | None, scheduler: str | None, resume: bool, quiet: bool,
+                force: bool, t_start: float) -> RunResult:
+    """The run proper, while this process holds DIR's lock."""
+    # what a killed run was writing (nobody else writes here while the lock is held)
+    removed = remove_temp_files([*out_of.values(), *(o / d for o in out_of.values()
+                                                     for d in ("qa", "simulation"))])
+    removed += remove_temp_files([out_dir / ".dirtcone", out_dir / "logs"], recursive=True)
+    removed += remove_temp_files([out_dir])
     previous = _refuse_other_sites(out_dir, sites, force)
     for o in out_of.values():
         try:
@@ -885,6 +935,9 @@ def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLik
     log.info("dirtcone %s run of %s into %s (workers=%s, scheduler=%s, resume=%s)",
              __version__, ", ".join(str(s.path) for s in sites), out_dir, workers, scheduler,
              resume)
+    if removed:
+        log.warning("removed %d unfinished file(s) of an interrupted run: %s", len(removed),
+                    ", ".join(str(p.relative_to(out_dir)) for p in removed))
 
     def make_task(node: _Node) -> Task:
         s = node.site
@@ -923,6 +976,11 @@ def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLik
                 log.warning("site %s, stage %s: %s", node.site.name, node.stage, w)
                 warned[node.site.name].append(str(w))
 
+    def retire_interrupted(node: _Node) -> None:
+        retire(make_task(node), cache_dir, stale_dir)
+        log.info("%s not run (interrupted) after a stage it reads ran: its earlier outputs "
+                 "moved aside", node.label)
+
     def retire_skipped(node: _Node) -> None:
         retire(make_task(node), cache_dir, stale_dir)
         log.info("%s skipped: an earlier stage failed", node.label)
@@ -942,10 +1000,13 @@ def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLik
             except BaseException:
                 runner.cancel()             # what has not started is not started
                 raise
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         result.interrupted = True
-        log.error("interrupted (Ctrl-C) after %d task(s); the stages finished are kept: "
-                  "rerun with --resume", len(result.results))
+        how = "SIGTERM" if isinstance(exc, Terminated) else "Ctrl-C"
+        error = f"interrupted ({how})"
+        log.error("interrupted (%s) after %d task(s); the stages finished are kept: "
+                  "rerun with --resume", how, len(result.results))
+        _retire_downstream(nodes, retire_interrupted)
         raise
     except BaseException as exc:
         error = f"{type(exc).__name__}: {exc}"
@@ -962,6 +1023,20 @@ def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLik
     return result
 
 
+def _retire_downstream(nodes: list[_Node], retire_node) -> None:
+    """After an interruption: the earlier outputs of every stage that did not run but reads
+    (directly or not) a stage that ran or was running are moved aside, so that no result
+    of the old inputs sits beside the new ones as if current (review 6, s1)."""
+    touched = {n.label for n in nodes if n.state in ("running", "done")}
+    for node in nodes:                      # (in dependency order)
+        if node.state == "pending" and any(d in touched for d in node.deps):
+            touched.add(node.label)
+            try:
+                retire_node(node)
+            except (OSError, DirtconeError) as exc:   # never hide the interruption
+                log.warning("%s: earlier outputs not moved aside: %s", node.label, exc)
+
+
 def _write_provenance(out_dir, sites, result, timings, cached, wall_s, previous,
                       error) -> None:
     """DIR/provenance.json: written when a task ran (merged with the previous record of the
@@ -970,10 +1045,11 @@ def _write_provenance(out_dir, sites, result, timings, cached, wall_s, previous,
     now = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     last_run = {"created_utc": now, "interrupted": result.interrupted, "error": error,
                 "n_tasks": len(result.results)}
-    if not result.results:
-        if previous is not None:
-            write_json(out_dir / "provenance.json", {**previous, "last_run": last_run})
+    if not result.results and previous is not None:
+        write_json(out_dir / "provenance.json", {**previous, "last_run": last_run})
         return
+    # (no task finished and no earlier record: a record of this run all the same, so that
+    # an interrupted run is never silent)
     # the previous record's entries for stages still current (their record is there)
     stages = {}
     for name, entry in (previous or {}).get("stages", {}).items():
@@ -1015,8 +1091,7 @@ def _write_provenance(out_dir, sites, result, timings, cached, wall_s, previous,
 
 
 def _manifest_exists(out_dir: Path, stage: str, entity: str) -> bool:
-    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in entity)
-    return (out_dir / ".dirtcone" / "cache" / f"{stage}-{safe}.json").is_file()
+    return manifest_path(out_dir / ".dirtcone" / "cache", stage, entity).is_file()
 
 
 def _plain_config(data) -> dict:

@@ -27,7 +27,7 @@ import xarray as xr
 
 from dirtcone.config import nearest_key
 from dirtcone.errors import InputDataError, InputNotFoundError
-from dirtcone.io import sha256_file
+from dirtcone.io import reading, sha256_file
 from dirtcone.weather.vocabulary import (
     QUANTITIES,
     UnknownUnitError,
@@ -71,7 +71,8 @@ def read_station(path: str | os.PathLike, *, format: str = "toa5",
     if format not in readers:
         raise InputDataError(f"unknown format {format!r} (use toa5, csv or netcdf)", path=path)
     extra = {"time_format": time_format} if format == "csv" else {}
-    ds = readers[format](path, columns=columns, units=units, timezone=timezone, **extra)
+    with reading(path, "the station log"):    # any bytes: a clear error, no traceback
+        ds = readers[format](path, columns=columns, units=units, timezone=timezone, **extra)
     ds.attrs["time_label"] = time_label
     return ds
 
