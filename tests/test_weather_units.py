@@ -182,3 +182,21 @@ def test_netcdf_with_cf_units(tmp_path):
     np.testing.assert_allclose(back.air_temperature.values, 5.0, atol=1e-9)
     np.testing.assert_allclose(back.relative_humidity.values, 80.0)
     np.testing.assert_allclose(back.air_pressure.values, 740.0)
+
+
+def test_fahrenheit_labelled_celsius_is_refused(tmp_path):
+    """A whole series in Fahrenheit under a Celsius label (41.6 'degC' on a glacier): each
+    value passes QC's range, the series' median does not."""
+    from dirtcone.weather.readers import read_station
+
+    ok = tmp_path / "celsius.dat"
+    ok.write_text(SHORTCUT_HEADER + _shortcut_rows())
+    assert read_station(ok, format="toa5", columns=SHORTCUT_COLUMNS).air_temperature.size == 6
+    t = pd.date_range("2019-06-07 00:10", periods=6, freq="10min")
+    rows = "".join(f'"{x:%Y-%m-%d %H:%M:%S}",{i},{38.3 + 1.8 * i},{200 + i},2.0,180,745.2,'
+                   f'70,0,50\n' for i, x in enumerate(t))
+    bad = tmp_path / "fahrenheit.dat"
+    bad.write_text(SHORTCUT_HEADER + rows)
+    with pytest.raises(InputDataError, match=r"fahrenheit\.dat.*column 'AirTC_Avg'.*median "
+                                             r"is 42\.8 degC.*Fahrenheit"):
+        read_station(bad, format="toa5", columns=SHORTCUT_COLUMNS)

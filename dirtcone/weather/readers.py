@@ -73,8 +73,34 @@ def read_station(path: str | os.PathLike, *, format: str = "toa5",
     extra = {"time_format": time_format} if format == "csv" else {}
     with reading(path, "the station log"):    # any bytes: a clear error, no traceback
         ds = readers[format](path, columns=columns, units=units, timezone=timezone, **extra)
+    _check_air_temperature_plausible(ds, path)
     ds.attrs["time_label"] = time_label
     return ds
+
+
+#: The warmest median air temperature [degC] taken as a glacier station's: above it the
+#: series is almost surely in another unit (Fahrenheit declared or labelled as Celsius).
+MAX_MEDIAN_AIR_TEMPERATURE_C = 25.0
+
+
+def _check_air_temperature_plausible(ds: xr.Dataset, path) -> None:
+    """Refuse an air-temperature series whose median lies above
+    :data:`MAX_MEDIAN_AIR_TEMPERATURE_C` (41.6 degC on a glacier is 5.3 degC read as
+    Fahrenheit): QC range-checks single values, not a whole series in the wrong unit."""
+    if "air_temperature" not in ds:
+        return
+    values = np.asarray(ds["air_temperature"].values, dtype=float)
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return
+    median = float(np.median(values))
+    if median > MAX_MEDIAN_AIR_TEMPERATURE_C:
+        raise InputDataError(
+            f"the air temperature's median is {median:.1f} degC, implausible at a glacier "
+            f"station (at most {MAX_MEDIAN_AIR_TEMPERATURE_C:g} degC): is the column in "
+            f"Fahrenheit? Declare its unit as [weather.units] air_temperature = 'degF' "
+            f"(where the header says Celsius, correct it in a copy of the file)", path=path,
+            column=str(ds["air_temperature"].attrs.get("source_column", "air_temperature")))
 
 
 def toa5_default_columns(path: str | os.PathLike) -> dict[str, str]:
