@@ -81,10 +81,17 @@ def test_rounded_top_is_flagged_or_taken_at_its_highest_point():
     shape, top_y = _rounded(apex, left, right, radius=8.0)
     img = _draw((90, 80), shape)
     guide = ((40.0, top_y + 2), (26.0, 59.0), (54.0, 59.0))
+    # By default (flat_top) a blunt top is measured as a top line: within half a pixel
+    # of its highest point (the line averages the arc over its middle).
     sil = measure_silhouette(img, *guide)
+    assert sil.ok, sil.flag
+    assert sil.top[1] == pytest.approx(top_y, abs=0.5) and sil.plateau_px > 3
+    # Without flat tops, the cone-only rules: flagged, or the topmost point.
+    sil = measure_silhouette(img, *guide, SilhouetteOptions(flat_top=False))
     assert not sil.ok and sil.flag.startswith("rounded_top")
     assert math.isnan(sil.top[1])
-    sil = measure_silhouette(img, *guide, SilhouetteOptions(rounded_top="topmost"))
+    sil = measure_silhouette(img, *guide, SilhouetteOptions(flat_top=False,
+                                                            rounded_top="topmost"))
     assert sil.ok, sil.flag
     assert sil.top[1] == pytest.approx(top_y, abs=0.3)
 
@@ -100,7 +107,9 @@ def test_unclean_silhouettes_are_flagged():
     assert measure_silhouette(leg, *guide).flag.startswith("silhouette_at_window_edge")
     # Something bright hiding the apex: the silhouette's top is flat, not the cone's.
     cut = _draw((90, 80), lambda x, y: tri(x, y) & (y > 40))
-    flag = measure_silhouette(cut, *guide).flag
+    flag = measure_silhouette(cut, *guide, max_plateau_px=2.0).flag  # it was a cone
+    assert flag.startswith("plateau_grew")
+    flag = measure_silhouette(cut, *guide, SilhouetteOptions(flat_top=False)).flag
     assert flag != "ok" and flag.split(" ")[0] in ("rounded_top", "flank_fit")
     # No cone at all where one is expected.
     assert not measure_silhouette(_draw((90, 80), lambda x, y: x < -1), *guide).ok

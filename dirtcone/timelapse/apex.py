@@ -76,6 +76,12 @@ class SilhouetteOptions:
     max_base_rms_px: float = 0.5
     rounded_top: str = "flag"         # or "topmost": take the silhouette's highest point
     max_rounding_px: float = 1.0      # beyond the blunting a sharp apex shows
+    flat_top: bool = True             # measure a flat top (a trapezoidal pile) as its level
+    min_plateau_px: float = 3.0       # a flat top narrower than this: the flanks' apex
+    plateau_from: float = 0.15        # top samples, fraction of the way along the flat top
+    plateau_to: float = 0.85
+    max_top_rms_px: float = 0.5
+    min_snr: float = 5.0              # (bright - dark) / noise at the cone
 
     def __post_init__(self):
         require(0 < self.threshold_fraction < 1, "threshold_fraction", "must be in (0, 1)")
@@ -85,6 +91,9 @@ class SilhouetteOptions:
                 "must satisfy 0 < base_from < base_to < 1")
         require(self.rounded_top in ("flag", "topmost"), "rounded_top",
                 "must be 'flag' or 'topmost'")
+        require(0 <= self.plateau_from < self.plateau_to <= 1, "plateau_from",
+                "must satisfy 0 <= plateau_from < plateau_to <= 1")
+        require(self.min_plateau_px >= 0, "min_plateau_px", "must be >= 0")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,6 +109,9 @@ class Silhouette:
     flank_rms_px: float
     base_rms_px: float
     flag: str = "ok"
+    plateau_px: float = 0.0        #: width of the flat top [window px] (0: a cone)
+    edge_width_px: float = math.nan  #: median width of the outline's edges [window px]
+    snr: float = math.nan          #: (bright - dark) / the window's noise
 
     @property
     def ok(self) -> bool:
@@ -244,35 +256,55 @@ def _flank_samples(apex, foot, inside, options, span):
     return pts, np.repeat(n[None, :], len(pts), axis=0)
 
 
-def _base_samples(apex, left, right, options):
+def _base_samples(tl, tr, left, right, options):
     """Where the pile's lower edge is sampled between its two base corners (where the
-    pile above is at least ``min_depth_px`` thick), normals downwards: (points, normals)."""
-    apex, left, right = (np.asarray(p, float) for p in (apex, left, right))
+    pile above is at least ``min_depth_px`` thick), normals downwards: (points, normals).
+    ``tl``, ``tr``: the top's corners (the same point for a cone)."""
+    tl, tr, left, right = (np.asarray(p, float) for p in (tl, tr, left, right))
     width = float(right[0] - left[0])
     count = min(96, max(6, int(width * (options.base_to - options.base_from))))
     t = np.linspace(options.base_from, options.base_to, count)
     pts = left[None, :] + t[:, None] * (right - left)[None, :]
-    flank_y = np.interp(pts[:, 0], [left[0], apex[0], right[0]], [left[1], apex[1], right[1]])
+    xp = [left[0], tl[0], tr[0] + 1e-9, right[0]]
+    flank_y = np.interp(pts[:, 0], xp, [left[1], tl[1], tr[1], right[1]])
     pts = pts[pts[:, 1] - flank_y >= options.min_depth_px]
     return pts, np.repeat(np.array([[0.0, 1.0]]), len(pts), axis=0)  # onto the ice
 
 
-def _edge_points(image, samples, options, min_step) -> list[np.ndarray]:
+def _top_samples(tl, tr, base_y, options):
+    """Where a flat top is sampled between its corners ``tl``, ``tr`` (between the
+    fractions ``plateau_from`` and ``plateau_to`` of its width, where the pile below is
+    at least ``min_depth_px`` thick), normals upwards: (points, normals)."""
+    tl, tr = np.asarray(tl, float), np.asarray(tr, float)
+    width = float(tr[0] - tl[0])
+    count = min(96, max(3, int(2 * width * (options.plateau_to - options.plateau_from))))
+    t = np.linspace(options.plateau_from, options.plateau_to, count)
+    pts = tl[None, :] + t[:, None] * (tr - tl)[None, :]
+    pts = pts[base_y - pts[:, 1] >= options.min_depth_px]
+    return pts, np.repeat(np.array([[0.0, -1.0]]), len(pts), axis=0)  # up, off the pile
+
+
+def _edge_points(image, samples, options, min_step):
     """Sub-pixel edge points along each set of (points, normals) [window px]: the
     profiles of all sets sampled in one call, each point moved along its normal to
-    where its profile rises most steeply (points without a clear edge dropped)."""
-    pts = np.concatenate([p for p, _ in samples])
-    normals = np.concatenate([n for _, n in samples])
+    where its profile rises most steeply (points without a clear edge dropped).
+    Returns the points of each set and the steepest rise [grey/px] of every kept point."""
+    sets = [(p, n) for p, n in samples if len(p)]
+    if not sets:
+        return [np.zeros((0, 2)) for _ in samples], np.zeros(0)
+    pts = np.concatenate([p for p, _ in sets])
+    normals = np.concatenate([n for _, n in sets])
     s, prof = _profiles(image, pts, normals, options.profile_half_px)
     off = edge_offsets(prof, s, min_step)
     good = np.isfinite(off)
+    slope = np.diff(prof, axis=1).max(axis=1) / (s[1] - s[0])
     moved = pts + np.where(good, off, 0.0)[:, None] * normals
     out, start = [], 0
     for p, _ in samples:
         stop = start + len(p)
         out.append(moved[start:stop][good[start:stop]])
         start = stop
-    return out
+    return out, slope[good]
 
 
 def _topmost(image, apex, base_y, dark, bright, half_px):
@@ -293,16 +325,22 @@ def _topmost(image, apex, base_y, dark, bright, half_px):
     return x, y + s[j - 1] + frac * (s[j] - s[j - 1])
 
 
-def _fit_outline(img, apex, left, right, inside, o, min_step, span):
-    """Flank and base lines from the coarse outline, refitted once from the fitted one:
-    (apex, left foot, right foot, flank fits, base fit) or the reason it failed."""
-    lines, base_line = {}, None
+def _fit_outline(img, tl, tr, left, right, inside, o, min_step, span):
+    """Flank, base and (for a flat top) top lines from the coarse outline, refitted once
+    from the fitted one: (top-left and top-right corners, left and right foot, flank
+    fits, base fit, top fit or None, steepest rises of the edge points) or the reason
+    it failed. The corners are one point, where the flanks meet, for a cone."""
+    lines, base_line, top_line, slopes = {}, None, None, np.zeros(0)
     for _ in range(2):
         fits = {}
-        left_pts, right_pts, bpts = _edge_points(img, (
-            _flank_samples(apex, left, inside, o, span),
-            _flank_samples(apex, right, inside, o, span),
-            _base_samples(apex, left, right, o)), o, min_step)
+        base_y = 0.5 * (left[1] + right[1])
+        flat = o.flat_top and tr[0] - tl[0] >= o.min_plateau_px
+        (left_pts, right_pts, bpts, tpts), slopes = _edge_points(img, (
+            _flank_samples(tl, left, inside, o, span),
+            _flank_samples(tr, right, inside, o, span),
+            _base_samples(tl, tr, left, right, o),
+            _top_samples(tl, tr, base_y, o) if flat else (np.zeros((0, 2)),) * 2),
+            o, min_step)
         for side, pts in (("left", left_pts), ("right", right_pts)):
             if len(pts) < o.min_edge_points:
                 return f"flank_fit ({side} flank: {len(pts)} edge points)"
@@ -310,28 +348,61 @@ def _fit_outline(img, apex, left, right, inside, o, min_step, span):
         if len(bpts) < o.min_edge_points:
             return f"base_fit ({len(bpts)} edge points)"
         base_line = fit_line(bpts)
+        top_line = fit_line(tpts) if len(tpts) >= 3 else None
         lines = fits
-        top = intersect(fits["left"][0], fits["left"][1], fits["right"][0], fits["right"][1])
+        apex = intersect(fits["left"][0], fits["left"][1], fits["right"][0], fits["right"][1])
         lb = intersect(fits["left"][0], fits["left"][1], base_line[0], base_line[1])
         rb = intersect(fits["right"][0], fits["right"][1], base_line[0], base_line[1])
-        if top is None or lb is None or rb is None:
+        if apex is None or lb is None or rb is None:
             return "flank_fit (parallel lines)"
-        apex, left, right = tuple(top), tuple(lb), tuple(rb)
+        tl = tr = tuple(apex)
+        if top_line is not None:
+            a = intersect(fits["left"][0], fits["left"][1], top_line[0], top_line[1])
+            b = intersect(fits["right"][0], fits["right"][1], top_line[0], top_line[1])
+            if a is not None and b is not None and a[0] < b[0] and a[1] > apex[1]:
+                tl, tr = tuple(a), tuple(b)  # the top line cuts the flanks below the apex
+            else:
+                top_line = None
+        left, right = tuple(lb), tuple(rb)
     flank_rms = max(lines["left"][2], lines["right"][2])
     if flank_rms > o.max_flank_rms_px:
         return f"flank_fit ({flank_rms:.2f} px RMS)"
     if base_line[2] > o.max_base_rms_px:
         return f"base_fit ({base_line[2]:.2f} px RMS)"
-    return apex, left, right, lines, base_line
+    if top_line is not None and top_line[2] > o.max_top_rms_px:
+        return f"top_fit ({top_line[2]:.2f} px RMS: the top is neither flat nor a point)"
+    return tl, tr, left, right, lines, base_line, top_line, slopes
+
+
+def noise_sigma(image: np.ndarray) -> float:
+    """The sensor noise of a grey image [grey levels], by Immerkaer's fast estimate
+    (J. Immerkaer, CVIU 64, 1996): the mean absolute response to the difference of two
+    Laplacians, which cancels smooth structure, scaled for white Gaussian noise."""
+    img = image.astype(np.float32)
+    kernel = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
+    r = cv2.filter2D(img, cv2.CV_32F, kernel)[1:-1, 1:-1]
+    if r.size == 0:
+        return math.nan
+    # The median, not the mean, of |r|: edges of the pile add a few large responses.
+    return float(np.median(np.abs(r))) / 0.6745 / 6.0
 
 
 def measure_silhouette(window: np.ndarray, expected_top: Point, expected_left: Point,
-                       expected_right: Point, options: SilhouetteOptions = SilhouetteOptions()
-                       ) -> Silhouette:
-    """Measure a dark cone's top and base points in ``window`` (grey, 2-D, any range;
-    the cone dark on brighter ice), given where the cone is expected (e.g. the previous
-    frame's outline) [window px]. See the module's docstring for the method and flags."""
+                       expected_right: Point, options: SilhouetteOptions = SilhouetteOptions(),
+                       *, expected_plateau_px: float = 0.0,
+                       max_plateau_px: float | None = None) -> Silhouette:
+    """Measure a dark pile's top and base points in ``window`` (grey, 2-D, any range;
+    the pile dark on brighter ice), given where it is expected (e.g. the previous
+    frame's outline, whose flat top was ``expected_plateau_px`` wide) [window px].
+
+    The top is the highest point of the outline, as the paper defines H: the level of
+    the flat top (at its middle) while the pile is a trapezoid at least
+    ``min_plateau_px`` wide there, the flanks' meeting point once it is a cone. A flat
+    top wider than ``max_plateau_px`` (a pile only sharpens: a top that widens is
+    hidden or cut by something bright) is flagged ``plateau_grew``. See the module's
+    docstring for the method and the other flags."""
     o = options
+    noise = noise_sigma(window)
     img = cv2.GaussianBlur(window.astype(np.float32), (0, 0), o.smooth_sigma_px)
     lo, hi = float(img.min()), float(img.max())
     if hi - lo < 1e-6:
@@ -344,10 +415,14 @@ def measure_silhouette(window: np.ndarray, expected_top: Point, expected_left: P
         return _failed("no_silhouette (one grey class)")
     dark, bright = float(np.median(dark_px)), float(np.median(bright_px))
     contrast = (bright - dark) / max(abs(bright), 1e-9)
+    snr = (bright - dark) / max(noise, 1e-6)
     w0, w1 = len(dark_px) / img.size, len(bright_px) / img.size
     separability = w0 * w1 * (dark_px.mean() - bright_px.mean()) ** 2 / max(img.var(), 1e-12)
     if contrast < o.min_contrast:
         return _failed(f"low_contrast ({contrast:.2f} < {o.min_contrast})", contrast)
+    if snr < o.min_snr:
+        return _failed(f"low_contrast (signal to noise {snr:.1f} < {o.min_snr:g}: too dark "
+                       f"or noisy at the cone)", contrast)
     if separability < o.min_separability:
         return _failed(f"no_silhouette (separability {separability:.2f})", contrast)
     mask = img <= dark + o.threshold_fraction * (bright - dark)
@@ -355,8 +430,11 @@ def measure_silhouette(window: np.ndarray, expected_top: Point, expected_left: P
     if n_labels == 0:
         return _failed("no_silhouette (no dark pile)", contrast)
     expected = np.zeros(mask.shape, np.uint8)
-    tri = np.round(np.array([expected_top, expected_left, expected_right]) * 16).astype(np.int32)
-    cv2.fillPoly(expected, [tri], 1, lineType=cv2.LINE_8, shift=4)
+    half = 0.5 * expected_plateau_px
+    shape = np.array([expected_left, (expected_top[0] - half, expected_top[1]),
+                      (expected_top[0] + half, expected_top[1]), expected_right])
+    cv2.fillPoly(expected, [np.round(shape * 16).astype(np.int32)], 1, lineType=cv2.LINE_8,
+                 shift=4)
     overlap = np.bincount(labels[expected > 0], minlength=n_labels + 1)
     overlap[0] = 0
     label = int(np.argmax(overlap))
@@ -371,9 +449,14 @@ def measure_silhouette(window: np.ndarray, expected_top: Point, expected_left: P
     area_ratio = len(ys) / max(float(expected.sum()), 1.0)
     if not o.min_area_ratio <= area_ratio <= o.max_area_ratio:
         return _failed(f"silhouette_size ({area_ratio:.2f} x the expected cone)", contrast)
-    # Coarse outline from the component: apex, lower edge, the two feet.
+    # Coarse outline from the component: the top's corners (its top row), the lower
+    # edge, the two feet.
     top_row = ys.min()
-    apex = (float(xs[ys == top_row].mean()), float(top_row) - 0.5)
+    top_xs = xs[ys <= top_row + 1]
+    tl = (float(top_xs.min()) + 0.5, float(top_row) - 0.5)
+    tr = (float(top_xs.max()) - 0.5, float(top_row) - 0.5)
+    if tr[0] - tl[0] < o.min_plateau_px:
+        tl = tr = (float(xs[ys == top_row].mean()), float(top_row) - 0.5)
     has = comp.any(axis=0)
     bottoms = (h - 1 - np.argmax(comp[::-1], axis=0))[has]
     base_y = float(np.median(bottoms)) + 0.5
@@ -381,35 +464,46 @@ def measure_silhouette(window: np.ndarray, expected_top: Point, expected_left: P
     left = (float(xs[foot_rows].min()) - 0.5, base_y)
     right = (float(xs[foot_rows].max()) + 0.5, base_y)
     min_step = 0.15 * (bright - dark)  # per px: a real edge rises far faster than that
-    inside = ((apex[0] + left[0] + right[0]) / 3, (apex[1] + 2 * base_y) / 3)
-    fit = _fit_outline(img, apex, left, right, inside, o, min_step,
+    inside = ((tl[0] + tr[0] + left[0] + right[0]) / 4, (tl[1] + 2 * base_y) / 3)
+    fit = _fit_outline(img, tl, tr, left, right, inside, o, min_step,
                        (o.flank_from, o.flank_to))
     if isinstance(fit, str) and fit.startswith("flank_fit"):
         # A rounded top bends the upper flanks: fit them lower down.
-        fit = _fit_outline(img, apex, left, right, inside, o, min_step,
+        fit = _fit_outline(img, tl, tr, left, right, inside, o, min_step,
                            (o.retry_flank_from, o.retry_flank_to))
     if isinstance(fit, str):
         return _failed(fit, contrast)
-    apex, left, right, lines, base_line = fit
+    tl, tr, left, right, lines, base_line, top_line, slopes = fit
+    plateau = float(tr[0] - tl[0])
+    edge_width = (bright - dark) / float(np.median(slopes)) if len(slopes) else math.nan
+    if top_line is not None and plateau >= o.min_plateau_px:
+        apex = (0.5 * (tl[0] + tr[0]), 0.5 * (tl[1] + tr[1]))
+        if max_plateau_px is not None and plateau > max_plateau_px:
+            return _failed(f"plateau_grew (a flat top {plateau:.1f} px wide where it was "
+                           f"at most {max_plateau_px:.1f}: the top hidden or cut?)", contrast)
+    else:
+        apex, plateau = tl, 0.0
     if not (left[0] < apex[0] < right[0]) or apex[1] >= min(left[1], right[1]):
         return _failed("apex_outside_base", contrast)
-    # A sharp apex looks blunted by about the height where the cone is ~2 px wide.
-    spread = abs(lines["left"][1][0] / lines["left"][1][1]) \
-        + abs(lines["right"][1][0] / lines["right"][1][1])
-    topmost = _topmost(img, apex, 0.5 * (left[1] + right[1]), dark, bright,
-                       o.profile_half_px)
-    if topmost is None:
-        return _failed("rounded_top (no silhouette on the apex's column)", contrast)
-    rounding = topmost[1] - apex[1]
-    allowed = 2.0 / max(spread, 1e-3) + o.max_rounding_px
-    if rounding > allowed:
-        if o.rounded_top == "flag":
-            return _failed(f"rounded_top (silhouette {rounding:.1f} px below the flanks' "
-                           f"meeting point)", contrast)
-        apex = topmost
+    if plateau == 0.0:
+        # A sharp apex looks blunted by about the height where the cone is ~2 px wide.
+        spread = abs(lines["left"][1][0] / lines["left"][1][1]) \
+            + abs(lines["right"][1][0] / lines["right"][1][1])
+        topmost = _topmost(img, apex, 0.5 * (left[1] + right[1]), dark, bright,
+                           o.profile_half_px)
+        if topmost is None:
+            return _failed("rounded_top (no silhouette on the apex's column)", contrast)
+        rounding = topmost[1] - apex[1]
+        allowed = 2.0 / max(spread, 1e-3) + o.max_rounding_px
+        if rounding > allowed:
+            if o.rounded_top == "flag" and not o.flat_top:
+                return _failed(f"rounded_top (silhouette {rounding:.1f} px below the "
+                               f"flanks' meeting point)", contrast)
+            apex = topmost  # a narrow flat or rounded top: its highest point
     return Silhouette(top=(float(apex[0]), float(apex[1])),
                       left_base=(float(left[0]), float(left[1])),
                       right_base=(float(right[0]), float(right[1])),
                       contrast=contrast,
                       flank_rms_px=max(lines["left"][2], lines["right"][2]),
-                      base_rms_px=base_line[2])
+                      base_rms_px=base_line[2], plateau_px=plateau,
+                      edge_width_px=edge_width, snr=snr)

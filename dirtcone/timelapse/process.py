@@ -404,8 +404,9 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                                       f"{xy[p][0]:.4f}", f"{xy[p][1]:.4f}", f"{r.peak:.4f}",
                                       f"{r.peak_ratio:.4f}", f"{r.fb_error_px:.4f}", flags[p]])
                 top, left, right = xy["top"], xy["left_base"], xy["right_base"]
-                h = float(height_m(top[1], left[1], right[1], px_per_m))
-                z = float(ice_level_m(left[1], right[1], ref_base_y[cone.name], px_per_m))
+                scale = cone.px_per_m or px_per_m
+                h = float(height_m(top[1], left[1], right[1], scale))
+                z = float(ice_level_m(left[1], right[1], ref_base_y[cone.name], scale))
                 flag, z_ok = cone_row_flag(flags, near_flag, manual_used=bool(manual_used))
                 if not z_ok:
                     z = math.nan

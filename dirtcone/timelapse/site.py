@@ -105,15 +105,20 @@ class CameraConfig:
 
 @dataclasses.dataclass(frozen=True)
 class ConeConfig:
-    """``[[cones]]``: a cone's name and its three points [px] on the reference frame."""
+    """``[[cones]]``: a cone's name and its three points [px] on the reference frame;
+    ``px_per_m``: the image scale at this cone when it differs from ``[camera.scale]``'s
+    (a cone nearer or farther than the scale object) [px/m]."""
 
     name: str
     top_px: Point
     left_base_px: Point
     right_base_px: Point
+    px_per_m: float | None = None
 
     def __post_init__(self):
         require(bool(self.name.strip()), "name", "must not be empty")
+        require(self.px_per_m is None or self.px_per_m > 0, "px_per_m",
+                f"must be a positive scale [px/m], got {self.px_per_m}")
         require(self.top_px[1] < min(self.left_base_px[1], self.right_base_px[1]), "top_px",
                 f"the top must lie above both base points (smaller y), got top y = "
                 f"{self.top_px[1]}, base y = {self.left_base_px[1]}, {self.right_base_px[1]}")

@@ -27,10 +27,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from dirtcone.config import require
 from dirtcone.errors import ConfigError
 from dirtcone.io import atomic_path, atomic_write
 from dirtcone.provenance import csv_header_lines, provenance
-from dirtcone.timelapse.stabilize import MATRIX_COLUMNS
+from dirtcone.timelapse.stabilize import MATRIX_COLUMNS, apply_matrix
 
 #: Image scale of the paper's field site at 4608 px width [px/m] (1.5 m rod ~ 1100 px).
 SITE_PX_PER_M_AT_4608 = 733.0
@@ -64,11 +65,13 @@ class SceneSpec:
     step_frame: int | None = -1  # -1: the middle frame; None: no step
     step_deg: tuple[float, float, float] = (0.25, 0.15, 0.12)  # pitch, yaw, roll
     camera_sink_m_per_day: float = 0.0  # a camera TRANSLATION: the near field shifts
+    rod_length_m: float = 1.5  # the static scale rod
     noise_sigma: float = 2.0
     jpeg_quality: int = 92
     haze_frames: tuple[int, ...] = ()
     rain_frames: tuple[int, ...] = ()
     bad_frames: tuple[tuple[int, str], ...] = ()
+    field: FieldOptions | None = None  # a field-like scene (FieldRenderer)
 
     @property
     def scale_px_per_m(self) -> float:
@@ -201,7 +204,7 @@ class SceneRenderer:
             for i in range(spec.n_cones))
         rod_x = 0.93 * w if spec.n_cones > 1 else 0.8 * w
         rod_bottom = 0.95 * h
-        self.scale_points = ((rod_x, rod_bottom), (rod_x, rod_bottom - 1.5 * s))
+        self.scale_points = ((rod_x, rod_bottom), (rod_x, rod_bottom - spec.rod_length_m * s))
         self.rod_width = max(3.0, 0.004 * w)
 
     def cone_points(self, layout: ConeLayout, height_m: float, lowering_m: float):
@@ -262,18 +265,7 @@ class SceneRenderer:
             shade = 1.0 + 0.12 * sun * side * np.sign(xx - tx)
             region = img[y0:y1, x0:x1]
             img[y0:y1, x0:x1] = region * (1 - cover) + gravel * shade * cover
-        # The static scale rod with white end markers.
-        (rx0, ry0), (_, ry1) = self.scale_points
-        rod = np.zeros((self.ch, self.cw), np.float32)
-        pts = np.round(np.array([[rx0 - self.rod_width / 2 + m, ry1 + m],
-                                 [rx0 + self.rod_width / 2 + m, ry1 + m],
-                                 [rx0 + self.rod_width / 2 + m, ry0 + m],
-                                 [rx0 - self.rod_width / 2 + m, ry0 + m]]) * 16).astype(np.int32)
-        cv2.fillPoly(rod, [pts], 1.0, lineType=cv2.LINE_AA, shift=4)
-        img = img * (1 - rod) + 45 * rod
-        for _x, y in self.scale_points:
-            cv2.circle(img, (round((rx0 + m) * 16), round((y + m) * 16)),
-                       round(self.rod_width * 16), 250, -1, cv2.LINE_AA, shift=4)
+        img = self._draw_rod(img)
         if spec.daylight:  # moving cloud shadows over the whole scene
             cloud = cv2.resize(np.roll(self.cloud, int(day_phase * 40), axis=1),
                                (self.cw, self.ch), interpolation=cv2.INTER_CUBIC)
@@ -287,6 +279,22 @@ class SceneRenderer:
             img = self.static * img + (1 - self.static) * shifted
         return img
 
+    def _draw_rod(self, img: np.ndarray) -> np.ndarray:
+        """The static scale rod with white end markers, drawn on the canvas ``img``."""
+        m = self.margin
+        (rx0, ry0), (_, ry1) = self.scale_points
+        rod = np.zeros((self.ch, self.cw), np.float32)
+        pts = np.round(np.array([[rx0 - self.rod_width / 2 + m, ry1 + m],
+                                 [rx0 + self.rod_width / 2 + m, ry1 + m],
+                                 [rx0 + self.rod_width / 2 + m, ry0 + m],
+                                 [rx0 - self.rod_width / 2 + m, ry0 + m]]) * 16).astype(np.int32)
+        cv2.fillPoly(rod, [pts], 1.0, lineType=cv2.LINE_AA, shift=4)
+        img = img * (1 - rod) + 45 * rod
+        for _x, y in self.scale_points:
+            cv2.circle(img, (round((rx0 + m) * 16), round((y + m) * 16)),
+                       round(self.rod_width * 16), 250, -1, cv2.LINE_AA, shift=4)
+        return img
+
     def camera_image(self, scene: np.ndarray, frame_to_ref: np.ndarray) -> np.ndarray:
         """The frame the camera records (colour, float) of a scene, for a camera whose
         pixel coordinates map to the reference frame's by ``frame_to_ref``."""
@@ -298,6 +306,273 @@ class SceneRenderer:
         return cv2.warpPerspective(colour, to_canvas, (self.spec.width, self.spec.height),
                                    flags=cv2.INTER_LANCZOS4 | cv2.WARP_INVERSE_MAP,
                                    borderMode=cv2.BORDER_REPLICATE)
+
+
+# --------------------------------------------------------------------------- field scenes
+
+
+#: Columns of a Columbia frame (fractions) whose glacier surface serves as the ice.
+PHOTO_ICE_BOX = (0.0, 0.30, 0.80, 0.90)  # x0, y0, x1, y1
+
+
+@dataclasses.dataclass(frozen=True)
+class FieldOptions:
+    """The switches of a field-like scene (:class:`FieldRenderer`); each defect is a
+    tuple of where and when, empty for none.
+
+    The piles' outlines are given per frame by the caller (``render_scene``'s
+    ``height_m``, ``base_half_width_m`` and ``top_half_width_m``: a flat-topped
+    trapezoid that sharpens into a cone; :func:`dirtcone.model.outline.pile_outline`
+    gives them from the cone model). Options:
+
+    * ``background``: ``"procedural"`` (noise ice with dirt streaks) or the path of a
+      real photograph whose glacier surface (:data:`PHOTO_ICE_BOX`) becomes the ice.
+    * ``cone_x``, ``cone_base_y``: each cone's centre and base line on the reference
+      frame [fractions of the width and height]; ``cone_scales``: each cone's image
+      scale relative to ``SceneSpec.scale_px_per_m`` (a farther cone is smaller).
+    * ``gravel``: textured debris (else a flat grey); ``sun_shading``: the sun's side
+      flank lit, the other in shade, more so when the sun is low; ``cast_shadows``: the
+      pile's shadow on the ice, turning and lengthening with the hour.
+    * ``dawn_dusk``: the exposure follows the sun down to ``dusk_light`` of the midday
+      level (the camera's auto-exposure gives up): dim frames that stay usable.
+    * ``drops``: (frame, cone) a water drop on the lens over that cone (a local blur);
+      ``fog``: (frame, density in [0, 1]) air light over the whole frame, expected to
+      be flagged ``low_contrast`` above ``fog_flag_density``; ``snow``: (cone, first,
+      last frame) fresh snow covering that cone; ``occluders``: (frame, cone) a person
+      standing in front of that cone.
+    """
+
+    background: str = "procedural"
+    cone_x: tuple[float, ...] = ()
+    cone_base_y: tuple[float, ...] = ()
+    cone_scales: tuple[float, ...] = ()
+    gravel: bool = True
+    sun_shading: bool = True
+    cast_shadows: bool = True
+    dawn_dusk: bool = True
+    dusk_light: float = 0.15
+    drops: tuple[tuple[int, int], ...] = ()
+    fog: tuple[tuple[int, float], ...] = ()
+    fog_flag_density: float = 0.6
+    snow: tuple[tuple[int, int, int], ...] = ()
+    occluders: tuple[tuple[int, int], ...] = ()
+
+    def __post_init__(self):
+        require(0.0 < self.dusk_light <= 1.0, "dusk_light", "must be in (0, 1]")
+        for name in ("cone_x", "cone_base_y"):
+            values = getattr(self, name)
+            require(all(0.0 < v < 1.0 for v in values), name,
+                    f"fractions of the frame in (0, 1), got {values}")
+        require(all(v > 0 for v in self.cone_scales), "cone_scales", "must be positive")
+        require(all(0.0 <= d <= 1.0 for _, d in self.fog), "fog",
+                "densities must lie in [0, 1]")
+
+    def cone_flag(self, frame: int, cone: int) -> str:
+        """The flag expected on one cone in one frame from these defects ('' if none)."""
+        if (frame, cone) in self.occluders:
+            return "occluded"
+        if any(c == cone and a <= frame <= b for c, a, b in self.snow):
+            return "snow"
+        if (frame, cone) in self.drops:
+            return "drop"
+        return ""
+
+
+def load_photo_ice(path: str | os.PathLike, width: int, height: int) -> np.ndarray:
+    """The glacier surface of a real photograph as an ice texture of ``width`` x
+    ``height`` px (float grey, mean 185): the :data:`PHOTO_ICE_BOX` part of the image,
+    scaled to the width (its aspect kept) and mirrored to the height. Raises
+    :class:`ConfigError` naming the file when it cannot be read."""
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise ConfigError(f"background photograph {path}: cannot be read as an image; "
+                          f"give a JPEG or PNG, or background = 'procedural'")
+    h, w = img.shape
+    x0, y0, x1, y1 = PHOTO_ICE_BOX
+    crop = img[round(y0 * h):round(y1 * h), round(x0 * w):round(x1 * w)].astype(np.float32)
+    scaled_h = max(2, round(crop.shape[0] * width / crop.shape[1]))
+    crop = cv2.resize(crop, (width, scaled_h), interpolation=cv2.INTER_AREA)
+    reps = -(-height // scaled_h)
+    tiles = [crop if k % 2 == 0 else crop[::-1] for k in range(reps)]
+    tex = np.concatenate(tiles, axis=0)[:height]
+    return (185.0 + 1.1 * (tex - tex.mean())).astype(np.float32)
+
+
+@dataclasses.dataclass(frozen=True)
+class FieldCone:
+    """Where one cone stands on the reference frame: centre x and base line [px] at the
+    first frame, and its image scale [px/m]."""
+
+    name: str
+    cx_px: float
+    base_y_px: float
+    px_per_m: float
+
+
+class FieldRenderer(SceneRenderer):
+    """The static scene of :class:`SceneRenderer` with field-like piles on the ice
+    (see :class:`FieldOptions`); points and heights as the outline arrays say."""
+
+    def __init__(self, spec: SceneSpec):
+        super().__init__(spec)
+        f = spec.field
+        w, h = spec.width, spec.height
+        n = spec.n_cones
+        rng = np.random.default_rng(spec.seed + 11)
+        if f.background != "procedural":
+            self.ice_tex = load_photo_ice(f.background, self.cw, 2 * self.ch)
+        else:  # dirt streaks and crevasse shadows on the noise ice
+            streak = _noise_texture(rng, (2 * self.ch, self.cw), 5, 0.03 * w)
+            self.ice_tex = self.ice_tex - 55 * np.clip(streak - 0.45, 0, None) / 0.55
+        xs = f.cone_x or tuple((i + 1) / (n + 1) for i in range(n))
+        ys = f.cone_base_y or tuple(0.80 - 0.03 * (i % 2) for i in range(n))
+        sc = f.cone_scales or (1.0,) * n
+        if not len(xs) == len(ys) == len(sc) == n:
+            raise ConfigError(f"field: cone_x, cone_base_y and cone_scales need one value "
+                              f"per cone ({n}), got {len(xs)}, {len(ys)} and {len(sc)}")
+        self.field_cones = tuple(
+            FieldCone(f"cone-{i + 1}", xs[i] * w, ys[i] * h, spec.scale_px_per_m * sc[i])
+            for i in range(n))
+        self.cones = tuple(ConeLayout(c.name, c.cx_px, c.base_y_px, 0.0)
+                           for c in self.field_cones)
+        # Debris: coarse stones over fine grit, in metres so that every cone's looks alike.
+        self.gravel = (72 + 30 * _noise_texture(rng, (self.ch, self.cw), 6, 0.02 * w)
+                       + 16 * _noise_texture(rng, (self.ch, self.cw), 2, 2.0)).astype(np.float32)
+
+    def field_points(self, j: int, height_m: float, base_half_m: float, lowering_m: float):
+        """Top, left-base and right-base [reference px] of cone ``j``."""
+        c = self.field_cones[j]
+        base_y = c.base_y_px + lowering_m * c.px_per_m
+        r = base_half_m * c.px_per_m
+        return ((c.cx_px, base_y - height_m * c.px_per_m), (c.cx_px - r, base_y),
+                (c.cx_px + r, base_y))
+
+    def light(self, hour: float) -> tuple[float, float, float]:
+        """(sun height factor in [0, 1], its side -1 morning .. +1 evening, exposure)."""
+        sun, side = self._sun(hour)
+        if self.spec.field.dawn_dusk:
+            d = self.spec.field.dusk_light
+            exposure = d + (1 - d) * min(1.0, sun / 0.3) ** 0.7
+        else:
+            exposure = (0.45 + 0.55 * sun) ** 0.35
+        return sun, side, exposure
+
+    def field_scene(self, frame: int, hour: float, heights_m, base_half_m, top_half_m,
+                    lowering_m: float, day_phase: float,
+                    near_shift_px: float = 0.0) -> np.ndarray:
+        """Grey canvas of one frame before the camera (see :class:`FieldOptions`)."""
+        spec, f, m = self.spec, self.spec.field, self.margin
+        s = spec.scale_px_per_m
+        ice = cv2.warpAffine(self.ice_tex, np.float32([[1, 0, 0], [0, 1, spec.height
+                                                                   - lowering_m * s]]),
+                             (self.cw, self.ch), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                             borderMode=cv2.BORDER_REFLECT)
+        img = self.static * self.background + (1 - self.static) * ice
+        sun, side, exposure = self.light(hour)
+        for j, c in enumerate(self.field_cones):
+            hm, rm, am = float(heights_m[j]), float(base_half_m[j]), float(top_half_m[j])
+            k = c.px_per_m
+            by = c.base_y_px + lowering_m * k + m
+            cx = c.cx_px + m
+            outline = np.array([[cx - rm * k, by], [cx - am * k, by - hm * k],
+                                [cx + am * k, by - hm * k], [cx + rm * k, by]])
+            if f.cast_shadows and sun > 0.05:
+                # On the ice beside the pile, away from the sun; longer when it is low.
+                length = min(3.0, 0.6 / max(sun, 0.2)) * hm * k
+                tips = outline[1:3] + np.array([-side * length, 0.7 * hm * k])
+                hull = cv2.convexHull(np.concatenate([outline, tips]).astype(np.float32))
+                shadow = _cover(hull[:, 0], self.ch, self.cw)
+                img *= 1 - 0.35 * min(1.0, 2 * sun) * shadow
+            x0, x1 = int(outline[:, 0].min()) - 3, int(outline[:, 0].max()) + 4
+            y0, y1 = int(outline[:, 1].min()) - 3, int(by) + 4
+            if x0 < 0 or y0 < 0 or x1 > self.cw or y1 > self.ch:
+                raise ConfigError(f"field scene: {c.name} leaves the frame at frame {frame} "
+                                  f"(base {by - m:.0f} px, {hm:.3f} m high): place it "
+                                  f"higher (cone_base_y), or melt less")
+            cover = _cover(outline - (x0, y0), y1 - y0, x1 - x0)
+            yy, xx = np.mgrid[y0:y1, x0:x1].astype(np.float32)
+            if any(cj == j and a <= frame <= b for cj, a, b in f.snow):
+                pile = 222 + 6 * self.gravel[y0:y1, x0:x1] / 72 - 6
+            elif f.gravel:
+                # The texture moves with the pile (its base line) and scales with it.
+                map_x = (cx + (xx - cx) * s / k).astype(np.float32)
+                map_y = ((c.base_y_px + m) + (yy - by) * s / k).astype(np.float32)
+                pile = cv2.remap(self.gravel, map_x, map_y, cv2.INTER_LINEAR,
+                                 borderMode=cv2.BORDER_REFLECT)
+            else:
+                pile = np.full(cover.shape, 72.0, np.float32)
+            if f.sun_shading:
+                low = 1.0 - 0.6 * sun  # a low sun lights one flank and leaves the other
+                shade = 1.0 + 0.35 * low * side * np.tanh((xx - cx) / max(2.0, 0.1 * rm * k))
+                pile = pile * shade
+            img[y0:y1, x0:x1] = img[y0:y1, x0:x1] * (1 - cover) + pile * cover
+            if (frame, j) in f.occluders:
+                img = _draw_person(img, cx, by, hm * k, rm * k)
+        img = self._draw_rod(img)
+        if spec.daylight:
+            cloud = cv2.resize(np.roll(self.cloud, int(day_phase * 40), axis=1),
+                               (self.cw, self.ch), interpolation=cv2.INTER_CUBIC)
+            img *= 1 - 0.18 * sun * np.clip(cloud, 0, 1)
+            img *= exposure
+        if near_shift_px:
+            shifted = cv2.warpAffine(img, np.float32([[1, 0, 0], [0, 1, -near_shift_px]]),
+                                     (self.cw, self.ch), flags=cv2.INTER_CUBIC,
+                                     borderMode=cv2.BORDER_REFLECT)
+            img = self.static * img + (1 - self.static) * shifted
+        return img
+
+
+def _cover(polygon: np.ndarray, height: int, width: int, ss: int = 4) -> np.ndarray:
+    """Fraction of each pixel inside ``polygon`` [px, pixel centres at integers]
+    (float32 of ``height`` x ``width``): filled at ``ss`` x the resolution and averaged,
+    in the polygon's bounding box only."""
+    poly = np.asarray(polygon, float)
+    out = np.zeros((height, width), np.float32)
+    x0 = max(0, int(np.floor(poly[:, 0].min())) - 1)
+    y0 = max(0, int(np.floor(poly[:, 1].min())) - 1)
+    x1 = min(width, int(np.ceil(poly[:, 0].max())) + 2)
+    y1 = min(height, int(np.ceil(poly[:, 1].max())) + 2)
+    if x1 <= x0 or y1 <= y0:
+        return out
+    big = np.zeros(((y1 - y0) * ss, (x1 - x0) * ss), np.float32)
+    pts = np.round(((poly - (x0, y0) + 0.5) * ss - 0.5) * 16).astype(np.int32)
+    cv2.fillPoly(big, [pts], 1.0, lineType=cv2.LINE_AA, shift=4)
+    out[y0:y1, x0:x1] = cv2.resize(big, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
+    return out
+
+
+def _draw_person(img: np.ndarray, cx: float, base_y: float, cone_h_px: float,
+                 cone_r_px: float) -> np.ndarray:
+    """A person in front of a cone: a jacket over legs, hiding its top half."""
+    h, w = img.shape
+    body_h = max(2.0 * cone_h_px, 1.6 * cone_r_px)
+    body = np.array([[cx - 0.35 * cone_r_px, base_y + 0.2 * cone_h_px],
+                     [cx - 0.45 * cone_r_px, base_y - body_h],
+                     [cx + 0.55 * cone_r_px, base_y - body_h],
+                     [cx + 0.4 * cone_r_px, base_y + 0.2 * cone_h_px]])
+    out = img * (1 - _cover(body, h, w)) + 150 * _cover(body, h, w)
+    head = np.zeros((h, w), np.float32)
+    cv2.circle(head, (round(cx * 16), round((base_y - body_h - 0.2 * cone_r_px) * 16)),
+               round(0.22 * cone_r_px * 16), 1.0, -1, cv2.LINE_AA, shift=4)
+    return out * (1 - head) + 90 * head
+
+
+def _add_drop(img: np.ndarray, cx: float, cy: float, radius_px: float) -> np.ndarray:
+    """A water drop on the lens over (cx, cy) [frame px]: a blurred, slightly
+    brightened disc (the drop defocuses what lies behind it)."""
+    h, w = img.shape[:2]
+    r = max(3, int(radius_px))
+    x0, x1 = max(0, int(cx) - 2 * r), min(w, int(cx) + 2 * r + 1)
+    y0, y1 = max(0, int(cy) - 2 * r), min(h, int(cy) + 2 * r + 1)
+    out = img.copy()
+    patch = cv2.GaussianBlur(out[y0:y1, x0:x1], (0, 0), r / 2.5) * 1.06 + 5
+    disc = np.zeros((y1 - y0, x1 - x0), np.float32)
+    cv2.circle(disc, (round((cx - x0) * 16), round((cy - y0) * 16)), r * 16, 1.0, -1,
+               cv2.LINE_AA, shift=4)
+    disc = cv2.GaussianBlur(disc, (0, 0), 1.0)
+    disc = disc[..., None] if out.ndim == 3 else disc
+    out[y0:y1, x0:x1] = out[y0:y1, x0:x1] * (1 - disc) + patch * disc
+    return out
 
 
 def camera_motion(spec: SceneSpec, times: list[dt.datetime], ref_index: int) -> list[np.ndarray]:
@@ -356,6 +631,7 @@ FRAME_PATTERN = "IMG_%Y%m%d_%H%M%S"
 
 
 def render_scene(out_dir: str | os.PathLike, spec: SceneSpec, *, z_ice_m, height_m,
+                 base_half_width_m=None, top_half_width_m=None,
                  site_extra: dict | None = None, command: str | None = None) -> Path:
     """Write frames, ``site.toml`` and ``truth.csv`` of a synthetic scene to ``out_dir``.
 
@@ -366,18 +642,35 @@ def render_scene(out_dir: str | os.PathLike, spec: SceneSpec, *, z_ice_m, height
         reference frame), shape (n_frames,).
     height_m
         Cone height per frame and cone [m], shape (n_frames, n_cones) or (n_frames,).
-    Returns the path of the site file.
+    base_half_width_m, top_half_width_m
+        A field scene's (``spec.field``) pile outlines [m], of the shape of ``height_m``:
+        where the flanks meet the ice, and the flat top's half-width (0: a cone);
+        default ``spec.cone_radius_m`` and 0.
+    Returns the path of the site file. ``truth.csv`` gives, per frame and cone, the
+    frame's expected flag and the cone's (``cone_flag``: ``ok`` or the frame's flag,
+    or ``drop``, ``snow``, ``occluded`` from the field options).
     """
     out = Path(out_dir)
     frames_dir = out / "frames"
     n = spec.n_frames
     z_ice_m = np.asarray(z_ice_m, np.float64)
     heights = np.asarray(height_m, np.float64)
-    if heights.ndim == 1:
-        heights = np.repeat(heights[:, None], spec.n_cones, axis=1)
-    if z_ice_m.shape != (n,) or heights.shape != (n, spec.n_cones):
-        raise ValueError(f"z_ice_m must have shape ({n},) and height_m ({n}, {spec.n_cones}), "
-                         f"got {z_ice_m.shape} and {heights.shape}")
+    def per_cone(values, default):
+        a = np.full((n, spec.n_cones), default) if values is None else np.asarray(values, float)
+        return np.repeat(a[:, None], spec.n_cones, axis=1) if a.ndim == 1 else a
+
+    heights = per_cone(heights, 0.0)
+    base_half = per_cone(base_half_width_m, spec.cone_radius_m)
+    top_half = per_cone(top_half_width_m, 0.0)
+    if z_ice_m.shape != (n,) or heights.shape != (n, spec.n_cones) \
+            or base_half.shape != heights.shape or top_half.shape != heights.shape:
+        raise ValueError(f"z_ice_m must have shape ({n},) and height_m, base_half_width_m, "
+                         f"top_half_width_m ({n}, {spec.n_cones}), got {z_ice_m.shape}, "
+                         f"{heights.shape}, {base_half.shape} and {top_half.shape}")
+    field = spec.field
+    if field is None and (base_half_width_m is not None or top_half_width_m is not None):
+        raise ValueError("base_half_width_m and top_half_width_m need a field scene "
+                         "(SceneSpec.field)")
     times = frame_times(spec)
     bad = dict(spec.bad_frames)
     night = night_frames(spec)
@@ -392,11 +685,15 @@ def render_scene(out_dir: str | os.PathLike, spec: SceneSpec, *, z_ice_m, height
             raise ConfigError(f"bad_frames: {defect} requested on frame {i} "
                              f"({times[i]:%Y-%m-%d %H:%M}), a night frame that is rendered "
                              f"dark: its defect would be lost; choose a day frame")
+    fog = dict(field.fog) if field is not None else {}
     expected = ["dark" if night[i] else bad.get(i, "") for i in range(n)]
+    for i, density in fog.items():
+        if not expected[i] and density >= field.fog_flag_density:
+            expected[i] = "low_contrast"
     frames_dir.mkdir(parents=True, exist_ok=True)
     ref_index = next(i for i in range(n) if not expected[i])
     motions = camera_motion(spec, times, ref_index)
-    renderer = SceneRenderer(spec)
+    renderer = FieldRenderer(spec) if field is not None else SceneRenderer(spec)
     rng = np.random.default_rng(spec.seed + 2)
     rows = []
     for i, t in enumerate(times):
@@ -404,9 +701,25 @@ def render_scene(out_dir: str | os.PathLike, spec: SceneSpec, *, z_ice_m, height
         hour = t.hour + t.minute / 60
         sink_m = spec.camera_sink_m_per_day * (t - times[ref_index]).total_seconds() / 86400
         near_shift = sink_m * spec.scale_px_per_m
-        scene = renderer.scene(hour, heights[i], lowering, day_phase=i / max(1, n - 1),
-                               near_shift_px=near_shift)
+        if field is not None:
+            scene = renderer.field_scene(i, hour, heights[i], base_half[i], top_half[i],
+                                         lowering, day_phase=i / max(1, n - 1),
+                                         near_shift_px=near_shift)
+        else:
+            scene = renderer.scene(hour, heights[i], lowering, day_phase=i / max(1, n - 1),
+                                   near_shift_px=near_shift)
         img = renderer.camera_image(scene, motions[i])
+        points = [_cone_truth(renderer, j, heights[i, j], base_half[i, j], lowering)
+                  for j in range(spec.n_cones)]
+        if field is not None:
+            for j in range(spec.n_cones):
+                if (i, j) in field.drops:
+                    (tx, ty), (lx, by), (rx, _) = points[j]
+                    centre = apply_matrix(np.linalg.inv(motions[i]),
+                                          np.array([[tx, 0.5 * (ty + by) - near_shift]]))[0]
+                    img = _add_drop(img, *centre, 0.3 * max(rx - lx, by - ty))
+            if i in fog:
+                img = (1 - fog[i]) * img + fog[i] * 215
         defect = expected[i]
         if defect == "dark":
             img = img * 0.06
@@ -434,16 +747,18 @@ def render_scene(out_dir: str | os.PathLike, spec: SceneSpec, *, z_ice_m, height
             with atomic_write(path, "wb") as fh:
                 fh.write(rng.integers(0, 256, 5000, dtype=np.uint8).tobytes())
         base_level = z_ice_m[ref_index]
-        for layout, h_m in zip(renderer.cones, heights[i], strict=True):
-            top, left, right = renderer.cone_points(layout, h_m, lowering)
+        for j, (layout, h_m) in enumerate(zip(renderer.cones, heights[i], strict=True)):
             # Where the points appear (a camera translation moves them in the image).
-            top, left, right = ((x, y - near_shift) for x, y in (top, left, right))
+            top, left, right = ((x, y - near_shift) for x, y in points[j])
+            cone_flag = expected[i] or (field.cone_flag(i, j) if field is not None else "")
             rows.append([t.isoformat(), name, layout.name, expected[i] or "ok",
                          *np.round(motions[i].ravel(), 10),
-                         *top, *left, *right, h_m, z_ice_m[i] - base_level])
+                         *top, *left, *right, h_m, z_ice_m[i] - base_level,
+                         cone_flag or "ok"])
     ref_name = times[ref_index].strftime(FRAME_PATTERN) + ".jpg"
-    _write_site(out / "site.toml", spec, renderer, heights[ref_index],
-                -(z_ice_m[ref_index] - z_ice_m[0]), ref_name, site_extra)
+    ref_points = [_cone_truth(renderer, j, heights[ref_index, j], base_half[ref_index, j],
+                              -(z_ice_m[ref_index] - z_ice_m[0])) for j in range(spec.n_cones)]
+    _write_site(out / "site.toml", spec, renderer, ref_points, ref_name, site_extra)
     record = provenance(config=spec, seeds={"scene": spec.seed}, command=command)
     with atomic_write(out / "truth.csv", "w", newline="") as fh:
         for line in csv_header_lines(record):
@@ -452,14 +767,22 @@ def render_scene(out_dir: str | os.PathLike, spec: SceneSpec, *, z_ice_m, height
         writer.writerow(["time", "frame", "cone", "expected_flag",
                          *MATRIX_COLUMNS,
                          "top_x_px", "top_y_px", "left_x_px", "left_y_px", "right_x_px",
-                         "right_y_px", "H_m", "z_ice_m"])
+                         "right_y_px", "H_m", "z_ice_m", "cone_flag"])
         for row in rows:
             writer.writerow([f"{v:.10g}" if isinstance(v, float) else v for v in row])
     return out / "site.toml"
 
 
-def _write_site(path: Path, spec: SceneSpec, renderer: SceneRenderer, ref_heights,
-                ref_lowering, ref_name: str, extra: dict | None) -> None:
+def _cone_truth(renderer: SceneRenderer, j: int, height_m: float, base_half_m: float,
+               lowering_m: float):
+    """Top, left-base and right-base [reference px] of cone ``j`` in the scene."""
+    if isinstance(renderer, FieldRenderer):
+        return renderer.field_points(j, height_m, base_half_m, lowering_m)
+    return renderer.cone_points(renderer.cones[j], height_m, lowering_m)
+
+
+def _write_site(path: Path, spec: SceneSpec, renderer: SceneRenderer, ref_points,
+                ref_name: str, extra: dict | None) -> None:
     w, h = spec.width, spec.height
     mask_y = renderer.ice_top - 0.02 * h
     (sx0, sy0), (sx1, sy1) = renderer.scale_points
@@ -476,15 +799,18 @@ def _write_site(path: Path, spec: SceneSpec, renderer: SceneRenderer, ref_height
         "",
         "[camera.scale]",
         f"points_px = [[{sx0:.2f}, {sy0:.2f}], [{sx1:.2f}, {sy1:.2f}]]",
-        "length_m = 1.5",
+        f"length_m = {spec.rod_length_m:g}",
         "check_static = true  # the synthetic rod stands still",
     ]
-    for layout, h_m in zip(renderer.cones, ref_heights, strict=True):
-        top, left, right = renderer.cone_points(layout, h_m, ref_lowering)
+    for j, (layout, (top, left, right)) in enumerate(zip(renderer.cones, ref_points,
+                                                          strict=True)):
         lines += ["", "[[cones]]", f'name = "{layout.name}"',
                   f"top_px = [{top[0]:.3f}, {top[1]:.3f}]",
                   f"left_base_px = [{left[0]:.3f}, {left[1]:.3f}]",
                   f"right_base_px = [{right[0]:.3f}, {right[1]:.3f}]"]
+        if isinstance(renderer, FieldRenderer) \
+                and renderer.field_cones[j].px_per_m != spec.scale_px_per_m:
+            lines.append(f"px_per_m = {renderer.field_cones[j].px_per_m:.6g}")
     for table, values in (extra or {}).items():
         lines += ["", f"[{table}]"] + [f"{k} = {v!r}" for k, v in values.items()]
     with atomic_write(path, "w", encoding="utf-8") as fh:

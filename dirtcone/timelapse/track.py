@@ -80,10 +80,17 @@ class TrackingOptions:
         default_factory=SilhouetteOptions)
     max_silhouette_offset: float = 0.25  # "auto": reference outline vs site points / width
     silhouette_base_px: float = 64.0  # wider cones are measured in a reduced window
+    max_edge_width_ratio: float = 1.8  # outline edges wider than this x the reference's
+    plateau_growth_px: float = 2.0     # a flat top may seem to widen by this much + 10 %
+    top_fallback: str = "none"         # or "template": the top's template where the
+    #                                    silhouette fails (flagged, see cone_row_flag)
 
     def __post_init__(self):
         require(self.silhouette in ("auto", "on", "off"), "silhouette",
                 "must be 'auto', 'on' or 'off'")
+        require(self.top_fallback in ("none", "template"), "top_fallback",
+                "must be 'none' or 'template'")
+        require(self.max_edge_width_ratio > 1, "max_edge_width_ratio", "must be above 1")
         require(0 < self.min_peak < self.refresh_peak <= 1.0, "min_peak",
                 "must satisfy 0 < min_peak < refresh_peak <= 1")
         require(self.template_fraction > 0 and self.search_fraction > 0, "template_fraction",
@@ -302,6 +309,27 @@ def _window_leaves_frame(shape, matrix, x0, y0, width, height) -> bool:
 _POINTS = ("top", "left_base", "right_base")
 
 
+def _clip_to_frame(shape, matrix, box, expected, min_margin_px):
+    """The window ``box`` (x0, y0, width, height) [reference px] cut to the part of the
+    reference plane that the frame sees (its corners mapped by ``matrix``, 2 px in), or
+    None when that cuts into the expected cone grown by ``min_margin_px``."""
+    h, w = shape[:2]
+    corners = apply_matrix(matrix, np.array([(0, 0), (w - 1, 0), (0, h - 1),
+                                             (w - 1, h - 1)], float))
+    fx0, fx1 = math.ceil(max(corners[0, 0], corners[2, 0])) + 2, \
+        math.floor(min(corners[1, 0], corners[3, 0])) - 2
+    fy0, fy1 = math.ceil(max(corners[0, 1], corners[1, 1])) + 2, \
+        math.floor(min(corners[2, 1], corners[3, 1])) - 2
+    x0, y0, bw, bh = box
+    nx0, ny0 = max(x0, fx0), max(y0, fy0)
+    nx1, ny1 = min(x0 + bw - 1, fx1), min(y0 + bh - 1, fy1)
+    pts = np.array(list(expected.values()), float)
+    if (nx0 > pts[:, 0].min() - min_margin_px or nx1 < pts[:, 0].max() + min_margin_px
+            or ny0 > pts[:, 1].min() - min_margin_px or ny1 < pts[:, 1].max() + min_margin_px):
+        return None
+    return nx0, ny0, nx1 - nx0 + 1, ny1 - ny0 + 1
+
+
 def _reduced_window(frame, frame_to_ref, x0, y0, width, height, k: int) -> np.ndarray:
     """The stabilised window whose pixel (a, b) is reference point (x0 + k a, y0 + k b),
     from the frame averaged over k x k blocks (``cv2.INTER_AREA``) before the warp, so
@@ -347,6 +375,8 @@ class ConeTracker:
         self.reference_points = {p: tuple(map(float, xy)) for p, xy in points.items()}
         self.use_silhouette = False
         self.silhouette_note = "off"
+        self.plateau_px = None        # the flat top's width where last seen [reference px]
+        self.edge_width_px = math.nan  # the reference outline's edge width [window px]
         if options.silhouette != "off" and set(_POINTS) <= set(points):
             sil = self._measure(reference, np.eye(3), self.reference_points)
             if sil is not None and sil.ok:
@@ -357,6 +387,8 @@ class ConeTracker:
                     self.silhouette_note = "on"
                     self.reference_points = dict(zip(_POINTS, self._as_points(sil),
                                                      strict=True))
+                    self.plateau_px = sil.plateau_px
+                    self.edge_width_px = sil.edge_width_px
                 else:
                     self.silhouette_note = (f"off (the outline on the reference frame is "
                                             f"{offset:.1f} px from the site file's points)")
@@ -383,7 +415,11 @@ class ConeTracker:
         x0, y0, w, h = window_box(expected["top"], expected["left_base"],
                                   expected["right_base"], so)
         if _window_leaves_frame(frame.shape, matrix, x0, y0, w, h):
-            return None
+            clipped = _clip_to_frame(frame.shape, matrix, (x0, y0, w, h), expected,
+                                     so.min_margin_px)
+            if clipped is None:
+                return None
+            x0, y0, w, h = clipped
         width = abs(expected["right_base"][0] - expected["left_base"][0])
         k = max(1, int(width // self.options.silhouette_base_px))
         if k == 1:
@@ -391,11 +427,16 @@ class ConeTracker:
         else:
             win = _reduced_window(frame, matrix, x0, y0, -(-w // k), -(-h // k), k)
         local = [((expected[p][0] - x0) / k, (expected[p][1] - y0) / k) for p in _POINTS]
-        sil = measure_silhouette(win, *local, so)
+        plateau = self.plateau_px or 0.0
+        max_plateau = (None if self.plateau_px is None else
+                       (1.1 * self.plateau_px + self.options.plateau_growth_px * k) / k)
+        sil = measure_silhouette(win, *local, so, expected_plateau_px=plateau / k,
+                                 max_plateau_px=max_plateau)
         if not sil.ok:
             return sil
         return dataclasses.replace(sil, **{p: (x0 + k * xy[0], y0 + k * xy[1]) for p, xy in zip(
-            _POINTS, (sil.top, sil.left_base, sil.right_base), strict=True)})
+            _POINTS, (sil.top, sil.left_base, sil.right_base), strict=True)},
+            plateau_px=k * sil.plateau_px)
 
     @staticmethod
     def _as_points(sil):
@@ -416,15 +457,31 @@ class ConeTracker:
     def update(self, frame: np.ndarray, matrix: np.ndarray) -> dict[str, PointResult]:
         if not self.use_silhouette:
             return {p: t.update(frame, matrix) for p, t in self.points.items()}
-        results = {p: t.update(frame, matrix) for p, t in self.points.items() if p != "top"}
+        fallback = self.options.top_fallback == "template"
+        results = {p: t.update(frame, matrix) for p, t in self.points.items()
+                   if p != "top" or fallback}
         sil = self._measure(frame, matrix, self._guide(results))
+        nan = math.nan
+        if sil is not None and sil.ok and math.isfinite(self.edge_width_px) \
+                and sil.edge_width_px > self.options.max_edge_width_ratio * self.edge_width_px:
+            # A drop on the lens or a local blur over this cone: its outline is soft,
+            # and its base templates see the same blur; all three points are flagged.
+            why = (f"silhouette: local_blur (edges {sil.edge_width_px:.1f} px wide, "
+                   f"{self.edge_width_px:.1f} on the reference: a drop on the lens?)")
+            return {p: PointResult(nan, nan, nan, nan, nan, why) for p in self.points}
         if sil is None or not sil.ok:
             why = "near_image_edge (the window leaves the frame)" if sil is None else sil.flag
-            nan = math.nan
-            return {"top": PointResult(nan, nan, nan, nan, nan, f"silhouette: {why}"),
-                    **results}
+            top = results.pop("top", None)
+            if top is not None and top.ok:
+                top = dataclasses.replace(top, flag=f"template (silhouette: {why})")
+            else:
+                top = PointResult(nan, nan, nan, nan, nan, f"silhouette: {why}")
+            return {"top": top, **results}
+        self.plateau_px = sil.plateau_px
         self.last = dict(zip(_POINTS, self._as_points(sil), strict=True))
         out = {"top": PointResult(*sil.top, math.nan, math.nan, math.nan)}
+        if fallback:  # the top's template searches where the outline's top is
+            self.points["top"].x, self.points["top"].y = sil.top
         for p in ("left_base", "right_base"):
             r = results[p]
             out[p] = PointResult(*self.last[p], r.peak, r.peak_ratio, r.fb_error_px)
