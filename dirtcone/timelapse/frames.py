@@ -11,6 +11,7 @@ import dataclasses
 import datetime as dt
 import itertools
 import logging
+import math
 import os
 import zoneinfo
 from pathlib import Path
@@ -207,17 +208,25 @@ def read_gray(path: str | os.PathLike) -> np.ndarray:
 class QualityThresholds:
     """Limits of the frame checks; the relative ones compare with the reference frame.
 
-    ``dark_median``: median grey level [0-255] below which a frame is dark (night).
-    ``saturated_fraction``: fraction of pixels at >= 250 above which it is over-exposed.
-    ``sharpness_ratio``: high-frequency energy (relative to the reference) below which
-    it is blurred. ``contrast_ratio``: Michelson contrast of the static region
-    (relative to the reference) below which it is foggy or low-contrast.
+    A dim frame is **dark** only when its static points can no longer be measured: its
+    median grey is below ``dark_median`` [0-255] AND the static region's spread of grey
+    levels (p95 - p5) is below ``dark_min_spread`` [grey levels] or below
+    ``dark_min_snr`` times the sensor noise (Immerkaer's estimate). A dusk frame in
+    which the scene still stands out (median 28, spread 25, noise 1) stays usable; the
+    cones are then judged by their own contrast and signal to noise
+    (:mod:`dirtcone.timelapse.apex`). ``saturated_fraction``: fraction of pixels at
+    >= 250 above which it is over-exposed. ``sharpness_ratio``: high-frequency energy
+    (relative to the reference) below which it is blurred. ``contrast_ratio``:
+    Michelson contrast of the static region (relative to the reference; a gain, such as
+    dusk, leaves it unchanged, air light lowers it) below which it is foggy.
     """
 
     dark_median: float = 30.0
+    dark_min_spread: float = 16.0
+    dark_min_snr: float = 8.0
     saturated_fraction: float = 0.25
     sharpness_ratio: float = 0.25
-    contrast_ratio: float = 0.55
+    contrast_ratio: float = 0.35
 
 
 @dataclasses.dataclass(frozen=True)
@@ -226,6 +235,8 @@ class FrameStats:
     saturated_fraction: float
     sharpness: float
     contrast: float
+    spread: float = math.nan   #: p95 - p5 of the static region [grey levels]
+    noise: float = math.nan    #: sensor noise there (Immerkaer) [grey levels]
 
 
 def frame_stats(small: np.ndarray, mask: np.ndarray | None = None) -> FrameStats:
@@ -258,7 +269,19 @@ def frame_stats(small: np.ndarray, mask: np.ndarray | None = None) -> FrameStats
     var = float(std[0, 0]) ** 2
     return FrameStats(median=p50, saturated_fraction=saturated / small.size,
                       sharpness=float(lap_std[0, 0]) ** 2 / var if var > 1e-6 else 0.0,
-                      contrast=(p95 - p5) / (p95 + p5) if p95 + p5 > 0 else 0.0)
+                      contrast=(p95 - p5) / (p95 + p5) if p95 + p5 > 0 else 0.0,
+                      spread=p95 - p5, noise=_noise(region, region_mask))
+
+
+def _noise(region: np.ndarray, mask: np.ndarray | None) -> float:
+    """Sensor noise [grey levels] of a grey region (Immerkaer 1996: the median absolute
+    response to the difference of two Laplacians, which cancels smooth structure)."""
+    kernel = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
+    r = np.abs(cv2.filter2D(region.astype(np.float32), cv2.CV_32F, kernel))
+    values = r[mask > 0] if mask is not None else r.ravel()
+    if values.size == 0:
+        return math.nan
+    return float(np.median(values)) / 0.6745 / 6.0
 
 
 def check_quality(stats: FrameStats, reference: FrameStats | None,
@@ -266,7 +289,11 @@ def check_quality(stats: FrameStats, reference: FrameStats | None,
     """The reason a frame is unusable (``dark``, ``over_exposed``, ``blurred``,
     ``low_contrast``), or None when it passes."""
     if stats.median < thresholds.dark_median:
-        return f"dark (median grey {stats.median:.0f} < {thresholds.dark_median:.0f})"
+        snr = stats.spread / max(stats.noise, 0.5) if math.isfinite(stats.noise) else math.inf
+        if not (stats.spread >= thresholds.dark_min_spread and snr >= thresholds.dark_min_snr):
+            return (f"dark (median grey {stats.median:.0f} < {thresholds.dark_median:.0f}, "
+                    f"static spread {stats.spread:.0f} grey levels, signal to noise "
+                    f"{snr:.1f}: too dim to measure)")
     if stats.saturated_fraction > thresholds.saturated_fraction:
         return f"over_exposed ({100 * stats.saturated_fraction:.0f}% saturated pixels)"
     if reference is not None:
