@@ -77,12 +77,11 @@ class SilhouetteOptions:
     rounded_top: str = "flag"         # or "topmost": take the silhouette's highest point
     max_rounding_px: float = 1.0      # beyond the blunting a sharp apex shows
     flat_top: bool = True             # measure a flat top (a trapezoidal pile) as its level
-    min_plateau_px: float = 6.0       # a flat top narrower than this: see _narrow_top
+    min_plateau_px: float = 4.0       # a flat top narrower than this: the flanks' apex
     plateau_from: float = 0.15        # top samples, fraction of the way along the flat top
     plateau_to: float = 0.85
     max_top_rms_px: float = 0.5
     min_snr: float = 5.0              # (bright - dark) / noise at the cone
-    sharp_tolerance_px: float = 0.8   # a narrow top this close to the flanks' apex: sharp
 
     def __post_init__(self):
         require(0 < self.threshold_fraction < 1, "threshold_fraction", "must be in (0, 1)")
@@ -153,16 +152,27 @@ def _profiles(image: np.ndarray, points: np.ndarray, normals: np.ndarray,
     return s, vals
 
 
-def edge_offsets(profiles: np.ndarray, s: np.ndarray, min_step: float) -> np.ndarray:
-    """Where each profile rises most steeply [same unit as ``s``]: the centroid of its
-    derivative's peak (the part above half the maximum, within 1.5 px of it); NaN where
-    the maximum is at the profile's end or weaker than ``min_step`` per unit of ``s``."""
+def edge_offsets(profiles: np.ndarray, s: np.ndarray, min_step: float,
+                 first_fraction: float = 0.6) -> np.ndarray:
+    """Where each profile (sampled from the pile outwards) rises steeply [same unit as
+    ``s``]: the innermost peak of its derivative that reaches ``first_fraction`` of the
+    steepest (a cast shadow beside the pile adds a second rise, shadow to sunlit ice,
+    farther out), refined to the centroid of the part above half of it within 1.5 px;
+    NaN where that peak is at the profile's end or weaker than ``min_step`` per unit of
+    ``s``."""
     ds = s[1] - s[0]
     d = np.diff(profiles, axis=1) / ds          # at the midpoints
     mid = 0.5 * (s[1:] + s[:-1])
     reach = max(1, round(1.5 / ds))
-    j = np.argmax(d, axis=1)
     rows = np.arange(len(d))
+    strongest = d.max(axis=1)
+    local = np.zeros(d.shape, bool)
+    local[:, 1:-1] = (d[:, 1:-1] >= d[:, :-2]) & (d[:, 1:-1] >= d[:, 2:])
+    local[:, 0] = d[:, 0] >= d[:, 1]
+    local[:, -1] = d[:, -1] >= d[:, -2]
+    local &= d >= np.broadcast_to(np.asarray(first_fraction, float), (len(d),))[:, None] \
+        * strongest[:, None]
+    j = np.argmax(local, axis=1)
     peak = d[rows, j]
     idx = j[:, None] + np.arange(-reach, reach + 1)[None, :]
     inside = (idx >= 0) & (idx < d.shape[1])
@@ -295,8 +305,12 @@ def _edge_points(image, samples, options, min_step):
         return [np.zeros((0, 2)) for _ in samples], np.zeros(0)
     pts = np.concatenate([p for p, _ in sets])
     normals = np.concatenate([n for _, n in sets])
+    # Flank profiles (the first two sets) take the innermost strong rise (a cast shadow
+    # beside a flank); the base's and the top's the steepest.
+    first = np.concatenate([np.full(len(p), 0.6 if i < 2 else 1.0)
+                            for i, (p, _) in enumerate(samples) if len(p)])
     s, prof = _profiles(image, pts, normals, options.profile_half_px)
-    off = edge_offsets(prof, s, min_step)
+    off = edge_offsets(prof, s, min_step, first)
     good = np.isfinite(off)
     slope = np.diff(prof, axis=1).max(axis=1) / (s[1] - s[0])
     moved = pts + np.where(good, off, 0.0)[:, None] * normals
@@ -324,63 +338,6 @@ def _topmost(image, apex, base_y, dark, bright, half_px):
     j = below[0]
     frac = (vals[j - 1] - level) / max(vals[j - 1] - vals[j], 1e-9)
     return x, y + s[j - 1] + frac * (s[j] - s[j - 1])
-
-
-def _blunting_px(left_dir, right_dir, plateau_px: float, sigma_px: float,
-                 half_px: float) -> float:
-    """How far below a top of width ``plateau_px`` (0: a sharp apex) [px] the topmost
-    point of its blurred silhouette lies on its middle column, as :func:`_topmost`
-    finds it: the top drawn with the measured flank directions (unit vectors from the
-    top down its flanks), blurred by a Gaussian of ``sigma_px``, and measured."""
-    size, top_y, ss = 40, 12.0, 8
-    cx = size / 2
-    length = 2.0 * size
-    half = 0.5 * plateau_px
-    poly = np.array([(cx - half, top_y), (cx + half, top_y),
-                     (cx + half + length * right_dir[0], top_y + length * right_dir[1]),
-                     (cx - half + length * left_dir[0], top_y + length * left_dir[1])])
-    big = np.zeros((size * ss, size * ss), np.float32)
-    pts = np.round(((poly + 0.5) * ss - 0.5) * 16).astype(np.int32)
-    cv2.fillPoly(big, [pts], 1.0, lineType=cv2.LINE_AA, shift=4)
-    img = 1.0 - cv2.resize(big, (size, size), interpolation=cv2.INTER_AREA)
-    sigma = math.sqrt(max(sigma_px ** 2 - 1.0 / 12.0, 0.04))
-    img = cv2.GaussianBlur(img, (0, 0), sigma)
-    found = _topmost(img, (cx, top_y), size - 2.0, 0.0, 1.0, half_px)
-    return math.nan if found is None else found[1] - top_y
-
-
-def _narrow_top(img, apex, lines, dark, bright, edge_width_px, o):
-    """The highest point of a top narrower than ``min_plateau_px`` (or a sharp apex):
-    the silhouette's topmost point on the middle column, raised by the blunting that a
-    top of that width shows under the image's blur (:func:`_blunting_px`, the blur
-    from the measured edge width), no higher than the flanks' meeting point ``apex``.
-    The width is where the flank lines cross the level found, so it is solved by
-    fixed-point iteration. Returns the point, or None without a silhouette there."""
-    base_y = apex[1] + 4 * o.profile_half_px + 40
-    topmost = _topmost(img, apex, base_y, dark, bright, o.profile_half_px)
-    if topmost is None:
-        return None
-    dirs = []
-    for side in ("left", "right"):
-        d = np.asarray(lines[side][1], float)
-        d = d if d[1] > 0 else -d  # down the flank
-        dirs.append(d)
-    if dirs[0][0] > 0 or dirs[1][0] < 0:
-        return None
-    sigma = edge_width_px / math.sqrt(2 * math.pi) if math.isfinite(edge_width_px) else 1.0
-    y = apex[1]
-    for _ in range(4):
-        depth = y - apex[1]
-        width = depth * (dirs[1][0] / dirs[1][1] - dirs[0][0] / dirs[0][1])
-        b = _blunting_px(dirs[0], dirs[1], max(width, 0.0), sigma, o.profile_half_px)
-        if not math.isfinite(b):
-            return None
-        y = max(apex[1], topmost[1] - b)
-    if y - apex[1] <= o.sharp_tolerance_px:
-        # Within what shading near the tip (a lit flank is brighter) moves the topmost
-        # point: a sharp apex, whose flanks' meeting point is the better measurement.
-        return apex[0], apex[1]
-    return apex[0], y
 
 
 def _fit_outline(img, tl, tr, left, right, inside, o, min_step, span):
@@ -543,12 +500,7 @@ def measure_silhouette(window: np.ndarray, expected_top: Point, expected_left: P
         apex, plateau = tl, 0.0
     if not (left[0] < apex[0] < right[0]) or apex[1] >= min(left[1], right[1]):
         return _failed("apex_outside_base", contrast)
-    if plateau == 0.0 and o.flat_top:
-        top = _narrow_top(img, apex, lines, dark, bright, edge_width, o)
-        if top is None:
-            return _failed("rounded_top (no silhouette on the apex's column)", contrast)
-        apex = top
-    elif plateau == 0.0:
+    if plateau == 0.0:
         # A sharp apex looks blunted by about the height where the cone is ~2 px wide.
         spread = abs(lines["left"][1][0] / lines["left"][1][1]) \
             + abs(lines["right"][1][0] / lines["right"][1][1])
