@@ -77,11 +77,12 @@ class SilhouetteOptions:
     rounded_top: str = "flag"         # or "topmost": take the silhouette's highest point
     max_rounding_px: float = 1.0      # beyond the blunting a sharp apex shows
     flat_top: bool = True             # measure a flat top (a trapezoidal pile) as its level
-    min_plateau_px: float = 4.0       # a flat top narrower than this: the flanks' apex
+    min_plateau_px: float = 6.0       # a flat top narrower than this: see _narrow_top
     plateau_from: float = 0.15        # top samples, fraction of the way along the flat top
     plateau_to: float = 0.85
     max_top_rms_px: float = 0.5
     min_snr: float = 5.0              # (bright - dark) / noise at the cone
+    sharp_plateau_px: float = 0.5     # a narrow top narrower than this: a sharp apex
 
     def __post_init__(self):
         require(0 < self.threshold_fraction < 1, "threshold_fraction", "must be in (0, 1)")
@@ -340,6 +341,64 @@ def _topmost(image, apex, base_y, dark, bright, half_px):
     return x, y + s[j - 1] + frac * (s[j] - s[j - 1])
 
 
+def _column_edge_y(image, x: float, y: float, half_px: float) -> float:
+    """Where the grey level rises most steeply going up the column ``x`` from about
+    ``y`` (from the dark pile to the bright background above) [window px], or NaN."""
+    centre = np.array([[x, y]])
+    s, prof = _profiles(image, centre, np.array([[0.0, -1.0]]), half_px)
+    off = edge_offsets(prof, s, 0.0)[0]
+    return y - off if math.isfinite(off) else math.nan
+
+
+def _blunting_px(left_dir, right_dir, plateau_px: float, sigma_px: float,
+                 half_px: float) -> float:
+    """How far below a top of width ``plateau_px`` (0: a sharp apex) [px] its blurred
+    silhouette's edge lies on its middle column (:func:`_column_edge_y`): the top drawn
+    with the measured flank directions (unit vectors from the top down its flanks),
+    blurred by a Gaussian of ``sigma_px``, and measured as the frame is."""
+    size, top_y, ss = 40, 14.0, 8
+    cx = size / 2
+    length = 2.0 * size
+    half = 0.5 * plateau_px
+    poly = np.array([(cx - half, top_y), (cx + half, top_y),
+                     (cx + half + length * right_dir[0], top_y + length * right_dir[1]),
+                     (cx - half + length * left_dir[0], top_y + length * left_dir[1])])
+    big = np.zeros((size * ss, size * ss), np.float32)
+    pts = np.round(((poly + 0.5) * ss - 0.5) * 16).astype(np.int32)
+    cv2.fillPoly(big, [pts], 1.0, lineType=cv2.LINE_AA, shift=4)
+    img = 1.0 - cv2.resize(big, (size, size), interpolation=cv2.INTER_AREA)
+    img = cv2.GaussianBlur(img, (0, 0), math.sqrt(max(sigma_px ** 2 - 1.0 / 12.0, 0.04)))
+    return _column_edge_y(img, cx, top_y + 1.0, half_px) - top_y
+
+
+def _narrow_top(img, apex, lines, edge_width_px, o):
+    """The highest point of a top narrower than ``min_plateau_px``, or of a sharp apex
+    [window px]: the edge on the middle column (:func:`_column_edge_y`) raised by the
+    blunting that a top of that width shows under the image's blur
+    (:func:`_blunting_px`, the blur from the measured edge width), and no higher than
+    the flanks' meeting point ``apex``. The width is where the flank lines cross the
+    level found: a few fixed-point steps from the sharp apex. None without an edge."""
+    dirs = []
+    for side in ("left", "right"):
+        d = np.asarray(lines[side][1], float)
+        dirs.append(d if d[1] > 0 else -d)  # down the flank
+    if dirs[0][0] > 0 or dirs[1][0] < 0:
+        return None
+    edge = _column_edge_y(img, apex[0], apex[1] + 1.0, o.profile_half_px + 1.0)
+    if not math.isfinite(edge):
+        return None
+    sigma = edge_width_px / math.sqrt(2 * math.pi) if math.isfinite(edge_width_px) else 1.0
+    spread = dirs[1][0] / dirs[1][1] - dirs[0][0] / dirs[0][1]
+    y = apex[1]
+    for _ in range(3):
+        b = _blunting_px(dirs[0], dirs[1], max((y - apex[1]) * spread, 0.0), sigma,
+                         o.profile_half_px + 1.0)
+        if not math.isfinite(b):
+            return None
+        y = max(apex[1], edge - b)
+    return apex[0], y
+
+
 def _fit_outline(img, tl, tr, left, right, inside, o, min_step, span):
     """Flank, base and (for a flat top) top lines from the coarse outline, refitted once
     from the fitted one: (top-left and top-right corners, left and right foot, flank
@@ -500,7 +559,19 @@ def measure_silhouette(window: np.ndarray, expected_top: Point, expected_left: P
         apex, plateau = tl, 0.0
     if not (left[0] < apex[0] < right[0]) or apex[1] >= min(left[1], right[1]):
         return _failed("apex_outside_base", contrast)
-    if plateau == 0.0:
+    if plateau == 0.0 and o.flat_top and expected_plateau_px > 0:
+        # The pile had a flat top: it may still have a narrow one (it only sharpens).
+        top = _narrow_top(img, apex, lines, edge_width, o)
+        if top is None:
+            return _failed("rounded_top (no edge on the apex's column)", contrast)
+        spread = abs(lines["left"][1][0] / lines["left"][1][1]) \
+            + abs(lines["right"][1][0] / lines["right"][1][1])
+        plateau = (top[1] - apex[1]) * spread
+        if plateau < o.sharp_plateau_px:
+            plateau = 0.0  # sharp from now on: the flanks' meeting point
+        else:
+            apex = top
+    elif plateau == 0.0:
         # A sharp apex looks blunted by about the height where the cone is ~2 px wide.
         spread = abs(lines["left"][1][0] / lines["left"][1][1]) \
             + abs(lines["right"][1][0] / lines["right"][1][1])
