@@ -97,3 +97,58 @@ def test_known_warp_recovered_alone_and_on_top_of_registration(columbia):
     # daily frames, each uncertain by 0.1-0.2 px, choose different models).
     assert np.median(rms) < 0.1
     assert max(rms) < 0.3
+
+
+def _similarity(angle_deg, scale, tx, ty, cx, cy):
+    """A similarity about (cx, cy): rotation, scale, then a shift [px]."""
+    a = math.radians(angle_deg)
+    c, s = scale * math.cos(a), scale * math.sin(a)
+    return np.array([[c, -s, cx - c * cx + s * cy + tx], [s, c, cy - s * cx - c * cy + ty],
+                     [0, 0, 1.0]])
+
+
+@pytest.mark.parametrize("top_half_m", [0.12, 0.0])  # a flat-topped pile, and a cone
+def test_pile_on_a_real_frame_has_the_same_H_after_a_known_similarity_warp(columbia,
+                                                                            top_half_m):
+    """A pile drawn onto the real ice of a Columbia frame (the far, finely textured
+    glacier; its own texture, darkened, as the debris) at 3.1 mm/px: its silhouette
+    gives H within 0.5 cm of the drawn one, and the same H within 0.3 cm on the frame
+    after a known similarity warp (0.4 deg, x1.003, a sub-pixel shift), measured
+    through that warp's inverse. On the near, crevassed ice (dark crevasses as dark as
+    the debris join the pile) it is measured as well or refused, never wrong."""
+    from dirtcone.timelapse.synthetic import polygon_cover
+    from dirtcone.timelapse.track import ConeTracker, height_m
+
+    px_per_m = 1 / 0.0031
+    full = read_gray(columbia[0]).astype(np.float32)
+    ice = full[480:1380, 1300:2500]
+    cx, base_y = 600.3, 560.2
+    r, a, h = 0.30 * px_per_m, top_half_m * px_per_m, 0.20 * px_per_m
+    outline = np.array([[cx - r, base_y], [cx - a, base_y - h], [cx + a, base_y - h],
+                        [cx + r, base_y]])
+    cover = polygon_cover(outline, *ice.shape)
+    ref = np.clip(ice * (1 - cover) + (0.3 * ice + 10) * cover, 0, 255).astype(np.uint8)
+    points = {"top": (cx, base_y - h + 3), "left_base": (cx - r + 3, base_y - 1),
+              "right_base": (cx + r - 3, base_y - 1)}
+    tracker = ConeTracker("c", ref, points)
+    assert tracker.use_silhouette, tracker.silhouette_note
+    p0 = tracker.reference_points
+    h0 = float(height_m(p0["top"][1], p0["left_base"][1], p0["right_base"][1], px_per_m))
+    assert h0 == pytest.approx(0.20, abs=0.005)
+    warp = _similarity(0.4, 1.003, 2.37, -1.61, *(np.array(ref.shape[::-1]) / 2))
+    frame = cv2.warpPerspective(ref, warp, ref.shape[::-1], flags=cv2.INTER_LANCZOS4,
+                                borderMode=cv2.BORDER_REFLECT)
+    res = tracker.update(frame, np.linalg.inv(warp))
+    assert all(p.ok for p in res.values()), {k: p.flag for k, p in res.items()}
+    h1 = float(height_m(res["top"].y_px, res["left_base"].y_px, res["right_base"].y_px,
+                        px_per_m))
+    assert h1 == pytest.approx(h0, abs=0.003)
+    crevassed = full[1650:2550, 1500:2700]
+    ref = np.clip(crevassed * (1 - cover) + (0.3 * crevassed + 10) * cover, 0, 255)
+    tracker = ConeTracker("c", ref.astype(np.uint8), points)
+    if tracker.use_silhouette:  # joins cut off within the expected outline: still right
+        p0 = tracker.reference_points
+        assert float(height_m(p0["top"][1], p0["left_base"][1], p0["right_base"][1],
+                              px_per_m)) == pytest.approx(0.20, abs=0.005)
+    else:
+        assert "no clean silhouette" in tracker.silhouette_note

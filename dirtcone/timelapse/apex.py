@@ -81,6 +81,7 @@ class SilhouetteOptions:
     plateau_from: float = 0.15        # top samples, fraction of the way along the flat top
     plateau_to: float = 0.85
     max_top_rms_px: float = 0.5
+    join_band_fraction: float = 0.15  # something dark joins: retry within this band
     min_snr: float = 5.0              # (bright - dark) / noise at the cone
     sharp_plateau_px: float = 0.5     # a narrow top narrower than this: a sharp apex
 
@@ -515,11 +516,52 @@ def measure_silhouette(window: np.ndarray, expected_top: Point, expected_left: P
     if overlap[label] == 0:
         return _failed("no_silhouette (no dark pile where the cone is expected)", contrast)
     comp = fill_holes(labels == label)
+    if not _touches_border(comp):
+        return _measure_component(img, comp, expected, o, dark, bright, contrast, snr,
+                                  expected_plateau_px=expected_plateau_px,
+                                  max_plateau_px=max_plateau_px)
+    # Something dark joins the pile (a crevasse, a dirt band, a leg) or the pile left its
+    # window. Try once within the expected outline grown by a band, opened to cut thin
+    # joins: accepted only if that outline then passes every check.
+    width = float(np.ptp(shape[:, 0]))
+    radius = max(2, round(o.join_band_fraction * width))
+    band = cv2.dilate(expected, cv2.getStructuringElement(
+        cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))) > 0
+    opened = cv2.morphologyEx((comp & band).astype(np.uint8), cv2.MORPH_OPEN,
+                              cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))) > 0
+    labels2, n2 = ndimage.label(opened)
+    why = ("silhouette_at_window_edge (something dark joins the cone, or the cone left "
+           "its window)")
+    if n2 == 0:
+        return _failed(why, contrast)
+    overlap2 = np.bincount(labels2[expected > 0], minlength=n2 + 1)
+    overlap2[0] = 0
+    comp2 = fill_holes(labels2 == int(np.argmax(overlap2)))
+    rim = band & ~(cv2.erode(band.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0)
+    if _touches_border(comp2) or (comp2 & rim).any():
+        # Still joined after the opening: something wide and dark (a person, an animal,
+        # a shadowed crevasse) against the pile, not a thin join.
+        return _failed(why, contrast)
+    sil = _measure_component(img, comp2, expected, o, dark, bright, contrast, snr,
+                             expected_plateau_px=expected_plateau_px,
+                             max_plateau_px=max_plateau_px)
+    if not sil.ok:
+        return _failed(f"{why[:-1]}; within the expected outline: {sil.flag})", contrast)
+    return sil
+
+
+def _touches_border(comp: np.ndarray) -> bool:
     ys, xs = np.nonzero(comp)
     h, w = comp.shape
-    if ys.min() == 0 or xs.min() == 0 or ys.max() == h - 1 or xs.max() == w - 1:
-        return _failed("silhouette_at_window_edge (something dark joins the cone, or "
-                       "the cone left its window)", contrast)
+    return bool(ys.min() == 0 or xs.min() == 0 or ys.max() == h - 1 or xs.max() == w - 1)
+
+
+def _measure_component(img, comp, expected, o, dark, bright, contrast, snr, *,
+                       expected_plateau_px, max_plateau_px) -> Silhouette:
+    """The outline's points from the pile's component ``comp`` (see
+    :func:`measure_silhouette`)."""
+    ys, xs = np.nonzero(comp)
+    h = comp.shape[0]
     area_ratio = len(ys) / max(float(expected.sum()), 1.0)
     if not o.min_area_ratio <= area_ratio <= o.max_area_ratio:
         return _failed(f"silhouette_size ({area_ratio:.2f} x the expected cone)", contrast)

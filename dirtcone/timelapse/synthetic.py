@@ -481,7 +481,7 @@ class FieldRenderer(SceneRenderer):
                 length = min(3.0, 0.6 / max(sun, 0.2)) * hm * k
                 tips = outline[1:3] + np.array([-side * length, 0.7 * hm * k])
                 hull = cv2.convexHull(np.concatenate([outline, tips]).astype(np.float32))
-                shadow = _cover(hull[:, 0], self.ch, self.cw)
+                shadow = polygon_cover(hull[:, 0], self.ch, self.cw)
                 img *= 1 - 0.35 * min(1.0, 2 * sun) * shadow
             x0, x1 = int(outline[:, 0].min()) - 3, int(outline[:, 0].max()) + 4
             y0, y1 = int(outline[:, 1].min()) - 3, int(by) + 4
@@ -489,7 +489,7 @@ class FieldRenderer(SceneRenderer):
                 raise ConfigError(f"field scene: {c.name} leaves the frame at frame {frame} "
                                   f"(base {by - m:.0f} px, {hm:.3f} m high): place it "
                                   f"higher (cone_base_y), or melt less")
-            cover = _cover(outline - (x0, y0), y1 - y0, x1 - x0)
+            cover = polygon_cover(outline - (x0, y0), y1 - y0, x1 - x0)
             yy, xx = np.mgrid[y0:y1, x0:x1].astype(np.float32)
             if any(cj == j and a <= frame <= b for cj, a, b in f.snow):
                 pile = 222 + 6 * self.gravel[y0:y1, x0:x1] / 72 - 6
@@ -522,7 +522,7 @@ class FieldRenderer(SceneRenderer):
         return img
 
 
-def _cover(polygon: np.ndarray, height: int, width: int, ss: int = 4) -> np.ndarray:
+def polygon_cover(polygon: np.ndarray, height: int, width: int, ss: int = 4) -> np.ndarray:
     """Fraction of each pixel inside ``polygon`` [px, pixel centres at integers]
     (float32 of ``height`` x ``width``): filled at ``ss`` x the resolution and averaged,
     in the polygon's bounding box only."""
@@ -550,7 +550,7 @@ def _draw_person(img: np.ndarray, cx: float, base_y: float, cone_h_px: float,
                      [cx - 0.45 * cone_r_px, base_y - body_h],
                      [cx + 0.55 * cone_r_px, base_y - body_h],
                      [cx + 0.4 * cone_r_px, base_y + 0.2 * cone_h_px]])
-    out = img * (1 - _cover(body, h, w)) + 150 * _cover(body, h, w)
+    out = img * (1 - polygon_cover(body, h, w)) + 150 * polygon_cover(body, h, w)
     head = np.zeros((h, w), np.float32)
     cv2.circle(head, (round(cx * 16), round((base_y - body_h - 0.2 * cone_r_px) * 16)),
                round(0.22 * cone_r_px * 16), 1.0, -1, cv2.LINE_AA, shift=4)
