@@ -66,6 +66,41 @@ def synth_scene(out_dir, *, n_frames: int = 48, size: tuple[int, int] = (960, 72
     return render_scene(out_dir, spec, z_ice_m=z, height_m=heights, command=command)
 
 
+#: Table I's cone 2 (R0 0.26 m, e_t0 0.10 m, a flat top) under the field model with
+#: the sample site's shared parameters: the pile of the field scenes.
+FIELD_PILE = dict(geometry="3d", e_t0_m=0.10, theta_deg=49.0, A=0.6, delta_m=0.73 / 14.8,
+                  R0_m=0.26, theta0_deg=55.0, V0_m3=0.019, alpha_ice=0.32, alpha_dirt=0.20,
+                  phi_tilde=1.2, f=1.4)
+
+
+def field_scene(out_dir, *, n_frames: int = 34, size: tuple[int, int] = (640, 480),
+                seed: int = 5, px_per_m: float = 1 / 0.0031, model_lowering_m: float = 0.45,
+                ice_lowering_m: float = 0.10, field=None, command: str | None = None,
+                **spec_options):
+    """Render a field-like scene of one pile (:data:`FIELD_PILE`) at ``px_per_m`` (3.1
+    mm/px by default): hourly frames from 06:00 to 22:00, the pile's outline from the
+    cone model (:func:`dirtcone.model.outline.pile_outline`) at bare-ice lowerings from
+    0 to ``model_lowering_m`` over the frames (the whole trapezoid-to-cone transition),
+    the ice drawn lowering by ``ice_lowering_m`` (less, so that a short scene keeps the
+    pile in view). ``field``: the :class:`~dirtcone.timelapse.synthetic.FieldOptions`
+    (default: every realistic switch on, no defect). Returns the site file's path."""
+    from dirtcone.model.cone import ConeParameters
+    from dirtcone.model.outline import pile_outline
+    from dirtcone.timelapse.synthetic import FieldOptions
+
+    field = field or FieldOptions(cone_x=(0.5,), cone_base_y=(0.72,))
+    spec = SceneSpec(width=size[0], height=size[1], n_frames=n_frames, seed=seed,
+                     start="2019-06-07T06:00:00", first_hour=6, last_hour=22,
+                     night_hours=(), n_cones=1, px_per_m=px_per_m,
+                     focal_px=1.1 * size[0], field=field, rod_length_m=0.4,
+                     **{"step_frame": n_frames // 2, "jpeg_quality": 90, **spec_options})
+    fraction = np.linspace(0.0, 1.0, n_frames)
+    outline = pile_outline(ConeParameters(**FIELD_PILE), model_lowering_m * fraction)
+    return render_scene(out_dir, spec, z_ice_m=-ice_lowering_m * fraction,
+                        height_m=outline.H_m, base_half_width_m=outline.base_half_width_m,
+                        top_half_width_m=outline.top_half_width_m, command=command)
+
+
 def _size(text: str) -> tuple[int, int]:
     try:
         w, h = (int(v) for v in text.lower().split("x"))
@@ -85,13 +120,27 @@ def register(subparsers) -> None:
     p.add_argument("--size", default="960x720", help="frame size WxH (default 960x720)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--cones", type=int, default=2, help="number of cones (default 2)")
+    p.add_argument("--field", action="store_true",
+                   help="a field-like scene: one flat-topped pile (Table I cone 2) that "
+                        "sharpens into a cone, at 3.1 mm/px (--cones is ignored)")
+    p.add_argument("--background", default="procedural",
+                   help="with --field: a photograph whose glacier becomes the ice "
+                        "(default: procedural ice)")
     p.set_defaults(func=main)
 
 
 def main(args) -> int:
     if args.frames < 8:
         raise ConfigError(f"--frames must be at least 8, got {args.frames}")
-    site = synth_scene(args.out, n_frames=args.frames, size=_size(args.size), seed=args.seed,
-                       n_cones=args.cones, command=" ".join(["dirtcone", *sys.argv[1:]]))
+    command = " ".join(["dirtcone", *sys.argv[1:]])
+    if args.field:
+        from dirtcone.timelapse.synthetic import FieldOptions
+
+        field = FieldOptions(background=args.background, cone_x=(0.5,), cone_base_y=(0.72,))
+        site = field_scene(args.out, n_frames=args.frames, size=_size(args.size),
+                           seed=args.seed, field=field, command=command)
+    else:
+        site = synth_scene(args.out, n_frames=args.frames, size=_size(args.size),
+                           seed=args.seed, n_cones=args.cones, command=command)
     print(f"wrote {site}")
     return 0
