@@ -100,11 +100,14 @@ def score(folder: Path, tracks_path: Path) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="3 days and two variants")
+    ap.add_argument("--days", type=float, default=None, help="days per scene (default 12)")
+    ap.add_argument("--chart", default=None, help="write the accuracy-cost chart here")
     args = ap.parse_args()
-    days = 3 if args.quick else 12
+    days = args.days or (3 if args.quick else 12)
     rows = variants(int(days * 17))
     if args.quick:
         rows = {k: rows[k] for k in ("plain", "worst (all)")}
+    results = []
     print(f"{'variant':24s} {'method':10s} {'with H':>7s} {'H rmse':>7s} {'H bias':>7s} "
           f"{'z rmse':>7s} {'prec':>5s} {'recall':>6s} {'ms/frame':>9s}")
     with tempfile.TemporaryDirectory() as tmp:
@@ -121,6 +124,41 @@ def main() -> None:
                 print(f"{name:24s} {method:10s} {s['with_H']:7.3f} {s['H_rmse_cm']:7.3f} "
                       f"{s['H_bias_cm']:+7.3f} {s['z_rmse_cm']:7.3f} {s['precision']:5.2f} "
                       f"{s['recall']:6.2f} {ms:9.1f}", flush=True)
+                results.append((name, method, ms, s))
+    if args.chart:
+        chart(results, args.chart, days)
+
+
+def chart(results, path, days) -> None:
+    """Accuracy (H RMSE) against cost (ms per frame), one point per variant and method;
+    hollow where the method misses a target (< 95 % of good frames with H, RMSE > 0.5 cm
+    or |bias| > 0.2 cm), at the bottom where it measures no H at all."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from dirtcone.io import save_figure
+
+    colours = {"silhouette": "tab:blue", "template": "tab:red", "both": "tab:green"}
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for name, method, ms, s in results:
+        rmse = s["H_rmse_cm"] if math.isfinite(s["H_rmse_cm"]) else 0.02
+        ok = s["with_H"] >= 0.95 and rmse <= 0.5 and abs(s["H_bias_cm"]) <= 0.2
+        ax.scatter(ms, rmse, s=40, edgecolors=colours[method],
+                   facecolors=colours[method] if ok else "none", label=method)
+        ax.annotate(name, (ms, rmse), fontsize=6, xytext=(3, 2), textcoords="offset points")
+    handles, labels = ax.get_legend_handles_labels()
+    unique = dict(zip(labels, handles, strict=True))
+    ax.legend(unique.values(), unique.keys(), fontsize=8)
+    ax.axhline(0.5, color="grey", ls="--", lw=0.8)
+    ax.set_yscale("log")
+    ax.set_xlabel("ms per frame (stabilise + track, whole run / frames)")
+    ax.set_ylabel("H RMSE over good frames with H [cm]")
+    ax.set_title(f"Tracking stress matrix ({days:g}-day scenes, 3.1 mm/px); hollow: a "
+                 "target missed", fontsize=9)
+    fig.tight_layout()
+    save_figure(fig, path, dpi=110)
 
 
 if __name__ == "__main__":

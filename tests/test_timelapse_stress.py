@@ -23,9 +23,11 @@ WORST = dataclasses.replace(PLAIN, drops=((9, 0),), fog=((12, 0.4), (20, 0.8)),
                             snow=((0, 24, 25),), occluders=((6, 0),))
 
 
-def _scores(folder, tracks):
+def _scores(folder, tracks, cone=None):
     j = tracks.merge(read_csv(folder / "truth.csv"), on=["frame", "cone"],
                      suffixes=("", "_t"))
+    if cone is not None:
+        j = j[j["cone"] == cone]
     good = j["cone_flag"] == "ok"
     has_h = np.isfinite(j["H_m"])
     dh = (j["H_m"] - j["H_m_t"])[good & has_h]
@@ -35,6 +37,23 @@ def _scores(folder, tracks):
             "H_bias": float(dh.mean()), "z_rms": float(np.sqrt(np.mean(dz**2))),
             "precision": tp / max(1.0, float((~has_h).sum())),
             "recall": tp / max(1.0, float((~good).sum())), "n_bad": int((~good).sum())}
+
+
+#: Two piles, the second farther away (0.6 x the scale: its own px_per_m in the site).
+TWO = dataclasses.replace(PLAIN, cone_x=(0.27, 0.74), cone_base_y=(0.72, 0.62),
+                          cone_scales=(1.0, 0.6))
+
+
+def test_two_cones_at_two_distances(tmp_path):
+    """The near pile (3.1 mm/px) meets the targets; the far one (5.2 mm/px, beyond the
+    targets' ~3 mm/px) meets them scaled by its pixel size, with its own px_per_m."""
+    site_file = field_scene(tmp_path / "two", n_frames=N, field=TWO)
+    tracks = read_csv(run_track(load_timelapse_site(site_file), tmp_path / "out")["tracks"])
+    for cone, factor in (("cone-1", 1.0), ("cone-2", 1 / 0.6)):
+        s = _scores(tmp_path / "two", tracks, cone)
+        assert s["with_H"] >= 0.95, (cone, s)
+        assert s["H_rms"] <= 0.005 * factor and abs(s["H_bias"]) <= 0.002 * factor, (cone, s)
+        assert s["z_rms"] <= 0.01 * factor, (cone, s)
 
 
 @pytest.mark.parametrize("name, field, bad", [

@@ -83,15 +83,17 @@ def field_scene(out_dir, *, n_frames: int = 34, size: tuple[int, int] = (640, 48
     0 to ``model_lowering_m`` over the frames (the whole trapezoid-to-cone transition),
     the ice drawn lowering by ``ice_lowering_m`` (less, so that a short scene keeps the
     pile in view). ``field``: the :class:`~dirtcone.timelapse.synthetic.FieldOptions`
-    (default: every realistic switch on, no defect). Returns the site file's path."""
+    (default: every realistic switch on, no defect, one cone; one pile per ``cone_x``,
+    all alike). Returns the site file's path."""
     from dirtcone.model.cone import ConeParameters
     from dirtcone.model.outline import pile_outline
     from dirtcone.timelapse.synthetic import FieldOptions
 
     field = field or FieldOptions(cone_x=(0.5,), cone_base_y=(0.72,))
+    n_cones = max(1, len(field.cone_x))
     spec = SceneSpec(width=size[0], height=size[1], n_frames=n_frames, seed=seed,
                      start="2019-06-07T06:00:00", first_hour=6, last_hour=22,
-                     night_hours=(), n_cones=1, px_per_m=px_per_m,
+                     night_hours=(), n_cones=n_cones, px_per_m=px_per_m,
                      focal_px=1.1 * size[0], field=field, rod_length_m=0.4,
                      **{"step_frame": n_frames // 2, "jpeg_quality": 90, **spec_options})
     fraction = np.linspace(0.0, 1.0, n_frames)
