@@ -489,7 +489,7 @@ class FieldRenderer(SceneRenderer):
                 raise ConfigError(f"field scene: {c.name} leaves the frame at frame {frame} "
                                   f"(base {by - m:.0f} px, {hm:.3f} m high): place it "
                                   f"higher (cone_base_y), or melt less")
-            cover = polygon_cover(outline - (x0, y0), y1 - y0, x1 - x0)
+            cover = polygon_cover(outline - (x0, y0), y1 - y0, x1 - x0, ss=8)
             yy, xx = np.mgrid[y0:y1, x0:x1].astype(np.float32)
             if any(cj == j and a <= frame <= b for cj, a, b in f.snow):
                 pile = 222 + 6 * self.gravel[y0:y1, x0:x1] / 72 - 6
@@ -523,9 +523,11 @@ class FieldRenderer(SceneRenderer):
 
 
 def polygon_cover(polygon: np.ndarray, height: int, width: int, ss: int = 4) -> np.ndarray:
-    """Fraction of each pixel inside ``polygon`` [px, pixel centres at integers]
-    (float32 of ``height`` x ``width``): filled at ``ss`` x the resolution and averaged,
-    in the polygon's bounding box only."""
+    """Fraction of each pixel inside the CONVEX ``polygon`` [px, pixel centres at
+    integers] (float32 of ``height`` x ``width``): the share of ``ss`` x ``ss`` sample
+    points per pixel on the inner side of every edge, in the polygon's bounding box.
+    (``cv2.fillPoly`` fills the pixels its edges touch as well: its polygons come out
+    about half a sample wider on every side, which biased the drawn heights.)"""
     poly = np.asarray(polygon, float)
     out = np.zeros((height, width), np.float32)
     x0 = max(0, int(np.floor(poly[:, 0].min())) - 1)
@@ -534,10 +536,18 @@ def polygon_cover(polygon: np.ndarray, height: int, width: int, ss: int = 4) -> 
     y1 = min(height, int(np.ceil(poly[:, 1].max())) + 2)
     if x1 <= x0 or y1 <= y0:
         return out
-    big = np.zeros(((y1 - y0) * ss, (x1 - x0) * ss), np.float32)
-    pts = np.round(((poly - (x0, y0) + 0.5) * ss - 0.5) * 16).astype(np.int32)
-    cv2.fillPoly(big, [pts], 1.0, lineType=cv2.LINE_AA, shift=4)
-    out[y0:y1, x0:x1] = cv2.resize(big, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
+    sub = (np.arange(ss) + 0.5) / ss - 0.5
+    xs = (np.arange(x0, x1)[:, None] + sub[None, :]).ravel()[None, :]
+    ys = (np.arange(y0, y1)[:, None] + sub[None, :]).ravel()[:, None]
+    area2 = np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1])
+    sign = 1.0 if area2 >= 0 else -1.0
+    inside = np.ones((len(ys), xs.shape[1]), bool)
+    for (ax, ay), (bx, by) in zip(poly, np.roll(poly, -1, axis=0), strict=True):
+        if ax == bx and ay == by:
+            continue
+        inside &= sign * ((bx - ax) * (ys - ay) - (by - ay) * (xs - ax)) >= 0
+    cover = inside.reshape(y1 - y0, ss, x1 - x0, ss).mean(axis=(1, 3))
+    out[y0:y1, x0:x1] = cover
     return out
 
 
