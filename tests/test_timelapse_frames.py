@@ -162,3 +162,19 @@ def test_quality_checks_accept_ordinary_changes(scene_frame, change):
     ref = frame_stats(scene_frame)
     img = np.clip(change(scene_frame.astype(np.float32)), 0, 255).astype(np.uint8)
     assert check_quality(frame_stats(img), ref) is None
+
+
+def test_dim_frame_is_dark_only_when_too_dim_to_measure(scene_frame):
+    """A dusk frame (0.15 of the light, median grey under 30) in which the scene still
+    stands out is usable; a night frame (a twentieth, grey levels crushed into a few)
+    and a dusk frame drowned in noise are dark."""
+    ref = frame_stats(scene_frame)
+    rng = np.random.default_rng(2)
+    base = scene_frame.astype(np.float32)
+    dusk = np.clip(base * 0.15 + rng.normal(0, 1.0, base.shape), 0, 255).astype(np.uint8)
+    stats = frame_stats(dusk)
+    assert stats.median < 30 and check_quality(stats, ref) is None
+    night = np.clip(base * 0.05 + rng.normal(0, 1.0, base.shape), 0, 255).astype(np.uint8)
+    assert check_quality(frame_stats(night), ref).startswith("dark")
+    noisy = np.clip(base * 0.15 + rng.normal(0, 6.0, base.shape), 0, 255).astype(np.uint8)
+    assert check_quality(frame_stats(noisy), ref).startswith("dark")

@@ -222,7 +222,7 @@ class QualityThresholds:
     """
 
     dark_median: float = 30.0
-    dark_min_spread: float = 16.0
+    dark_min_spread: float = 12.0
     dark_min_snr: float = 8.0
     saturated_fraction: float = 0.25
     sharpness_ratio: float = 0.25

@@ -12,6 +12,16 @@ rain drops, sensor noise and JPEG compression, plus deliberately bad frames (blu
 foggy, over-exposed, truncated, corrupt, a changed size) whose expected flag is in
 the truth CSV.
 
+A field scene (``SceneSpec(field=FieldOptions(...))``, :class:`FieldRenderer`) draws
+instead piles whose outlines the caller gives per frame (a flat-topped trapezoid that
+sharpens into a cone: ``height_m``, ``base_half_width_m``, ``top_half_width_m``), over
+real or procedural ice, with gravel, sun-side shading, cast shadows, dusk light, drops
+on the lens, fog, snow and an occluder as switches (see :class:`FieldOptions`). The
+outlines come from the caller, not from the cone model: this module stays below
+``model`` in the layering (``dirtcone.model.outline.pile_outline`` computes them, and
+``dirtcone synth-scene --field`` and ``pipeline`` wire the two), so the renderer can
+draw any outline, also one the model would not make.
+
 Everything is drawn from one seed, so the output is deterministic.
 """
 
