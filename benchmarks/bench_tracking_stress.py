@@ -102,11 +102,15 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="3 days and two variants")
     ap.add_argument("--days", type=float, default=None, help="days per scene (default 12)")
     ap.add_argument("--chart", default=None, help="write the accuracy-cost chart here")
+    ap.add_argument("--variants", default=None,
+                    help="comma-separated variant names (default: all)")
     args = ap.parse_args()
     days = args.days or (3 if args.quick else 12)
     rows = variants(int(days * 17))
     if args.quick:
         rows = {k: rows[k] for k in ("plain", "worst (all)")}
+    if args.variants:
+        rows = {k: rows[k] for k in args.variants.split(",")}
     results = []
     print(f"{'variant':24s} {'method':10s} {'with H':>7s} {'H rmse':>7s} {'H bias':>7s} "
           f"{'z rmse':>7s} {'prec':>5s} {'recall':>6s} {'ms/frame':>9s}")
