@@ -427,17 +427,22 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                                       f"{xy[p][0]:.4f}", f"{xy[p][1]:.4f}", f"{r.peak:.4f}",
                                       f"{r.peak_ratio:.4f}", f"{r.fb_error_px:.4f}", flags[p]])
                 top, left, right = xy["top"], xy["left_base"], xy["right_base"]
-                h = float(height_m(top[1], left[1], right[1], px_per_m))
-                z = float(ice_lowering_m(left[1], right[1], ref_base_y[cone.name], px_per_m))
                 ref_pts = trackers[cone.name].reference_points
                 scale = scales.by_cone[cone.name]
                 m = measure_row(scale, top, left, right, ref_pts["left_base"],
                                 ref_pts["right_base"], residual_px=reg.residual_px,
                                 fb_errors_px=[results[p].fb_error_px for p in POINT_NAMES],
                                 static_points_px=static_px, cache=error_cache[cone.name])
+                cone_px_per_m = cone.px_per_m or px_per_m  # [[cones]] px_per_m: its own scale
+                h = float(height_m(top[1], left[1], right[1], cone_px_per_m))
+                z = float(ice_lowering_m(left[1], right[1], ref_base_y[cone.name],
+                                         cone_px_per_m))
+                h_sigma, z_sigma = m.H_sigma_m, m.z_ice_sigma_m
                 if scale.method != "single":  # along the true vertical at the cone
                     h, z = m.H_m, m.z_ice_m
-                z_sigma = m.z_ice_sigma_m
+                elif cone.px_per_m:           # the point errors in this cone's own px/m
+                    h_sigma *= px_per_m / cone.px_per_m
+                    z_sigma *= px_per_m / cone.px_per_m
                 flag, z_ok = cone_row_flag(flags, near_flag, manual_used=bool(manual_used))
                 if not z_ok:
                     z = z_sigma = math.nan
@@ -445,7 +450,7 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                 w_track.writerow([frame.time.isoformat(), frame.name, cone.name,
                                   *[f"{v:.4f}" for v in (*top, *left, *right)],
                                   f"{h:.5f}", f"{z:.5f}", f"{quality:.4f}", flag,
-                                  f"{m.H_sigma_m:.5f}", f"{z_sigma:.5f}", scale.method])
+                                  f"{h_sigma:.5f}", f"{z_sigma:.5f}", scale.method])
                 frame_xy = apply_matrix(np.linalg.inv(reg.matrix),
                                         np.array([xy[p] for p in POINT_NAMES]))
                 write_picks_rows(w_picks, frame.name, cone.name,

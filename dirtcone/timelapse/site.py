@@ -134,7 +134,9 @@ class ConeConfig:
     """``[[cones]]``: a cone's name and its three points [px] on the reference frame;
     optionally its own scale (dirtcone.timelapse.scales): ``scale`` (a vertical rod
     beside it), ``distance_m`` from the lens [m] with its 1 sigma, and, with
-    ``[camera.gcp]``, the ice surface's height at the cone in the GCPs' frame [m]."""
+    ``[camera.gcp]``, the ice surface's height at the cone in the GCPs' frame [m]; or,
+    simplest, ``px_per_m``: the image scale at this cone when it differs from
+    ``[camera.scale]``'s (a cone nearer or farther than the scale object) [px/m]."""
 
     name: str
     top_px: Point
@@ -145,6 +147,7 @@ class ConeConfig:
     distance_sigma_m: float = 0.05
     ground_z_m: float = 0.0
     ground_z_sigma_m: float = 0.05
+    px_per_m: float | None = None
 
     def __post_init__(self):
         require(self.distance_m is None or self.distance_m > 0, "distance_m",
@@ -153,6 +156,11 @@ class ConeConfig:
         require(self.distance_sigma_m >= 0 and self.ground_z_sigma_m >= 0, "distance_sigma_m",
                 "distance_sigma_m and ground_z_sigma_m must not be negative")
         require(bool(self.name.strip()), "name", "must not be empty")
+        require(self.px_per_m is None or self.px_per_m > 0, "px_per_m",
+                f"must be a positive scale [px/m], got {self.px_per_m}")
+        require(self.px_per_m is None or (self.scale is None and self.distance_m is None),
+                "px_per_m", "give one scale source for a cone: px_per_m, or scale / "
+                "distance_m (the camera model), not both")
         require(self.top_px[1] < min(self.left_base_px[1], self.right_base_px[1]), "top_px",
                 f"the top must lie above both base points (smaller y), got top y = "
                 f"{self.top_px[1]}, base y = {self.left_base_px[1]}, {self.right_base_px[1]}")
