@@ -1,17 +1,24 @@
-"""DEM throughput side by side with LAMMPS on the `lammps-pile` preset.
+"""DEM throughput side by side with LAMMPS on the `lammps-pile` preset, on 1 and 2 cores.
 
-Runs shared/bench/lammps_pile.in with LAMMPS (``apt-get install -y lammps``; binary
-``lmp`` or ``lmp_serial``) in a temporary folder, then dirtcone's kernel on the same
-4000-disk pile (same lattice, same RanMars diameters, same contact law, floor, gravity and
-time step), and prints both codes' particle-steps per second, their ratio, and the final
-centre-of-mass height and (translational) kinetic energy.
+Runs dirtcone's kernel on the 4000-disk pile of shared/bench/lammps_pile.in (same lattice,
+same RanMars diameters, same contact law, floor, gravity and time step) with 1 and 2
+threads, and the input itself with LAMMPS (``apt-get install -y lammps``; binary ``lmp``)
+on one process, on two MPI processes (``mpirun -np 2 lmp``) and on one process with two
+OpenMP threads (``lmp -sf omp -pk omp 2``), in a temporary folder. The runs alternate,
+round after round (``--rounds``), so that a machine whose load changes affects all of
+them alike; each line prints the load average at its start. It prints each run's
+particle-steps per second, the ratios dirtcone/LAMMPS on the same number of cores (from
+the medians over the rounds), and the final centre-of-mass height and (translational)
+kinetic energy of every run.
 
-    python benchmarks/bench_dem.py [--steps 100000] [--skip-lammps]
+    python benchmarks/bench_dem.py [--steps 100000] [--threads 1,2] [--rounds 1]
+                                   [--lammps serial,mpi2,omp2] [--skip-lammps]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import shutil
 import subprocess
@@ -27,11 +34,26 @@ REPO = Path(__file__).resolve().parents[1]
 LAMMPS_INPUT = REPO.parent / "shared" / "bench" / "lammps_pile.in"
 
 
-def run_lammps(steps: int) -> dict | None:
+#: how each LAMMPS mode is launched: (command prefix, extra arguments, cores, OMP threads)
+LAMMPS_MODES = {
+    "serial": ([], [], 1, "1"),
+    "mpi2": (["mpirun", "--oversubscribe", "-np", "2"], [], 2, "1"),
+    "omp2": ([], ["-sf", "omp", "-pk", "omp", "2"], 2, "2"),
+}
+
+
+def run_lammps(steps: int, mode: str = "serial") -> dict | None:
     exe = shutil.which("lmp") or shutil.which("lmp_serial")
     if exe is None or not LAMMPS_INPUT.is_file():
         print("LAMMPS or the input file is missing: skipping the LAMMPS side")
         return None
+    prefix, extra, cores, omp = LAMMPS_MODES[mode]
+    if prefix and shutil.which(prefix[0]) is None:
+        print(f"{prefix[0]} is missing: skipping LAMMPS {mode}")
+        return None
+    env = {"OMP_NUM_THREADS": omp, "PATH": "/usr/bin:/bin",
+           # mpirun refuses root unless told (the benchmark machines run as root)
+           "OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1"}
     with tempfile.TemporaryDirectory() as tmp:
         text = LAMMPS_INPUT.read_text()
         if steps != 100000:
@@ -39,9 +61,14 @@ def run_lammps(steps: int) -> dict | None:
             text = re.sub(r"^thermo\s+\d+", f"thermo {max(steps // 5, 1)}", text, flags=re.M)
         (Path(tmp) / "pile.in").write_text(text)
         t0 = time.perf_counter()
-        subprocess.run([exe, "-in", "pile.in", "-log", "pile.log"], cwd=tmp, check=True,
-                       stdout=subprocess.DEVNULL, env={"OMP_NUM_THREADS": "1", "PATH": "/usr/bin:/bin"})
+        done = subprocess.run([*prefix, exe, *extra, "-in", "pile.in", "-log", "pile.log"],
+                              cwd=tmp, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                              env=env, text=True)
         wall = time.perf_counter() - t0
+        if done.returncode != 0:
+            tail = " | ".join(done.stdout.strip().splitlines()[-2:])
+            print(f"LAMMPS {mode} failed (exit {done.returncode}): {tail}")
+            return None
         log = (Path(tmp) / "pile.log").read_text()
     loop = re.search(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps with (\d+) atoms",
                      log)
@@ -51,13 +78,14 @@ def run_lammps(steps: int) -> dict | None:
     atoms, nsteps = int(loop.group(4)), int(loop.group(3))
     return {"loop_s": loop_s, "wall_s": wall, "particle_steps_per_s": atoms * nsteps / loop_s,
             "ke_J": float(last[2]), "com_y_m": float(last[3]), "procs": int(loop.group(2)),
+            "cores": cores, "mode": mode,
             "thermo": [(int(r[0]), float(r[2]), float(r[3])) for r in rows]}
 
 
-def run_dirtcone(steps: int) -> dict:
-    warm = lammps_pile_system()
+def run_dirtcone(steps: int, n_threads: int = 1) -> dict:
+    warm = lammps_pile_system(n_threads)
     warm.run(10, 5e-7)  # numba compilation (cached after the first run)
-    system, dt = lammps_pile_system(), 5e-7
+    system, dt = lammps_pile_system(n_threads), 5e-7
     thermo = [(0, system.translational_kinetic_energy_J(), system.centre_of_mass_y_m())]
     chunk = max(steps // 5, 1)
     elapsed = 0.0
@@ -71,12 +99,24 @@ def run_dirtcone(steps: int) -> dict:
         thermo.append((done, system.translational_kinetic_energy_J(),
                        system.centre_of_mass_y_m()))
     return {"loop_s": elapsed, "particle_steps_per_s": system.n * steps / elapsed,
-            "ke_J": thermo[-1][1], "com_y_m": thermo[-1][2], "thermo": thermo}
+            "ke_J": thermo[-1][1], "com_y_m": thermo[-1][2], "thermo": thermo,
+            "cores": n_threads}
+
+
+def _load() -> str:
+    one, five, fifteen = os.getloadavg()
+    return f"load {one:.2f} {five:.2f} {fifteen:.2f}"
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=100000)
+    parser.add_argument("--threads", default="1,2",
+                        help="dirtcone thread counts, comma-separated (default 1,2)")
+    parser.add_argument("--lammps", default="serial,mpi2,omp2",
+                        help=f"LAMMPS modes, comma-separated, of {sorted(LAMMPS_MODES)}")
+    parser.add_argument("--rounds", type=int, default=1,
+                        help="alternate all runs this many times (medians are compared)")
     parser.add_argument("--skip-lammps", action="store_true")
     parser.add_argument("--out", help="write the chart here (default: a temporary folder; "
                                       "docs/figures/dem_lammps_pile.png is the docs' copy)")
@@ -84,26 +124,62 @@ def main(argv=None) -> int:
                         help="also rerun dirtcone with one disk moved by +-1e-12 m, to show "
                              "how much of the final state is chaotic")
     args = parser.parse_args(argv)
-    ours = run_dirtcone(args.steps)
-    print(f"dirtcone: {args.steps} steps of 4000 disks in {ours['loop_s']:.2f} s: "
-          f"{ours['particle_steps_per_s']:.3e} particle-steps/s (1 thread)")
-    for step, ke, com in ours["thermo"]:
+    threads = [int(t) for t in args.threads.split(",") if t]
+    modes = [] if args.skip_lammps else [m for m in args.lammps.split(",") if m]
+    for m in modes:
+        if m not in LAMMPS_MODES:
+            parser.error(f"unknown LAMMPS mode {m!r}; choose from {sorted(LAMMPS_MODES)}")
+    print(f"{os.cpu_count()} CPUs; {_load()} at the start; OMP_WAIT_POLICY "
+          f"{os.environ.get('OMP_WAIT_POLICY', 'unset')} (dirtcone's default: PASSIVE)")
+    ours: dict[int, list] = {t: [] for t in threads}
+    refs: dict[str, list] = {m: [] for m in modes}
+    for rnd in range(args.rounds):
+        for t in threads:
+            load = _load()
+            r = run_dirtcone(args.steps, t)
+            ours[t].append(r)
+            print(f"round {rnd + 1}  dirtcone {t} thread{'s' if t > 1 else ' '}: "
+                  f"{r['particle_steps_per_s']:.3e} particle-steps/s ({r['loop_s']:.2f} s; "
+                  f"{load}); final KE_trans {r['ke_J']:.5e} J, com_y {r['com_y_m']:.6e} m")
+        for m in modes:
+            load = _load()
+            r = run_lammps(args.steps, m)
+            if r is None:
+                continue
+            refs[m].append(r)
+            print(f"round {rnd + 1}  LAMMPS {m:6s}    : {r['particle_steps_per_s']:.3e} "
+                  f"particle-steps/s (Loop time {r['loop_s']:.2f} s on {r['procs']} procs; "
+                  f"{load}); final KE_trans {r['ke_J']:.5e} J, com_y {r['com_y_m']:.6e} m")
+    med = {t: float(np.median([r["particle_steps_per_s"] for r in v])) for t, v in ours.items()}
+    first = ours[threads[0]][0]
+    for step, ke, com in first["thermo"]:
         print(f"  dirtcone step {step:7d}  KE_trans {ke:.5e} J  com_y {com:.6e} m")
-    ref = None if args.skip_lammps else run_lammps(args.steps)
-    if ref is not None:
-        print(f"LAMMPS:   Loop time {ref['loop_s']:.2f} s on {ref['procs']} proc: "
-              f"{ref['particle_steps_per_s']:.3e} particle-steps/s")
+    for t in threads[1:]:
+        same = all(np.array_equal(np.asarray(r["thermo"]), np.asarray(first["thermo"]))
+                   for r in ours[t])
+        print(f"dirtcone {t} threads: thermo output {'identical' if same else 'DIFFERENT'} "
+              f"to {threads[0]} thread(s) at every step")
+    for m, v in refs.items():
+        if not v:
+            continue
+        ref = v[0]
         for step, ke, com in ref["thermo"]:
-            print(f"  LAMMPS   step {step:7d}  KE_trans {ke:.5e} J  com_y {com:.6e} m")
-        ratio = ours["particle_steps_per_s"] / ref["particle_steps_per_s"]
-        print(f"throughput ratio dirtcone/LAMMPS: {ratio:.2f} (target >= 1.5)")
-        dcom = (ours["com_y_m"] - ref["com_y_m"]) / ref["com_y_m"]
-        dke = (ours["ke_J"] - ref["ke_J"]) / ref["ke_J"] if ref["ke_J"] else np.nan
-        print(f"final centre-of-mass height: dirtcone {ours['com_y_m']:.6e} m, LAMMPS "
+            print(f"  LAMMPS {m:6s} step {step:7d}  KE_trans {ke:.5e} J  com_y {com:.6e} m")
+        rate = float(np.median([r["particle_steps_per_s"] for r in v]))
+        cores = ref["cores"]
+        if cores in med:
+            print(f"throughput ratio dirtcone {cores} thread(s) / LAMMPS {m} ({cores} "
+                  f"core(s)): {med[cores] / rate:.2f} (medians over {len(v)} round(s); "
+                  f"target >= 2 on 2 cores)")
+        dcom = (first["com_y_m"] - ref["com_y_m"]) / ref["com_y_m"]
+        dke = (first["ke_J"] - ref["ke_J"]) / ref["ke_J"] if ref["ke_J"] else np.nan
+        print(f"final centre-of-mass height: dirtcone {first['com_y_m']:.6e} m, LAMMPS {m} "
               f"{ref['com_y_m']:.6e} m, relative difference {dcom:+.3%}")
-        print(f"final kinetic energy:        dirtcone {ours['ke_J']:.4e} J, LAMMPS "
+        print(f"final kinetic energy:        dirtcone {first['ke_J']:.4e} J, LAMMPS {m} "
               f"{ref['ke_J']:.4e} J, relative difference {dke:+.1%}")
-        chart(ours, ref, args.steps, args.out)
+    if refs.get("serial"):
+        chart(first, refs["serial"][0], args.steps, args.out)
+    print(f"{_load()} at the end")
     if args.sensitivity:
         for eps in (1e-12, -1e-12):
             system = lammps_pile_system()

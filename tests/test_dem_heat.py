@@ -10,7 +10,14 @@ import pytest
 
 from dirtcone.errors import ModelDomainError
 from dirtcone.model.dem.engine import ContactLaw, GrainSystem, disk_mass_kg
-from dirtcone.model.dem.heat import HeatParams, layer_mesh, melt_speed_m_s, solve_layer_heat
+from dirtcone.model.dem.heat import (
+    HeatParams,
+    energy_closure_mismatch,
+    ice_flux_from_gradient_W_m,
+    layer_mesh,
+    melt_speed_m_s,
+    solve_layer_heat,
+)
 from dirtcone.model.dem.profiles import grid_for, layer_profiles
 from dirtcone.model.insulation import vt0_over_vice_lab
 
@@ -27,6 +34,72 @@ def test_flat_slab_flux_is_exact(e_m):
     # and the melt speed is the paper's 1D insulation law (Eq. 2)
     v = melt_speed_m_s(sol.j_c_W_m2, P, 1e-3)
     np.testing.assert_allclose(v / 1e-3, vt0_over_vice_lab(e_m, DELTA), rtol=1e-10)
+
+
+@pytest.mark.parametrize("e_m", [0.003, 0.02, 0.08])
+def test_slab_conduction_is_fouriers_exact_solution(e_m):
+    """Steady conduction through a slab with T_ice below and air above (Robin): the exact
+    solution is linear, T(y) = T_ice + q y / lambda with q = h dT / (1 + e/delta)
+    (Fourier's law through the slab in series with the exchange at the top). Every node
+    has it, every element's gradient gives it, and the heat through the ice from the
+    gradient equals it."""
+    x = np.linspace(0, 0.2, 41)
+    sol = solve_layer_heat(x, np.zeros_like(x), np.full_like(x, e_m), P, n_layers=5)
+    q = P.bare_flux_W_m2 / (1 + e_m / DELTA)
+    y = sol.mesh.nodes[:, 1]
+    np.testing.assert_allclose(sol.temperature_C, P.T_ice_C + q * y / P.lambda_W_mK,
+                               rtol=1e-10, atol=1e-10)
+    length = x[-1] - x[0]
+    assert ice_flux_from_gradient_W_m(sol, P) == pytest.approx(q * length, rel=1e-10)
+    assert sol.total_W_m == pytest.approx(q * length, rel=1e-10)
+
+
+def test_energy_closure_of_a_flat_layer_is_exact_and_a_wrong_melt_is_seen():
+    """A flat layer over the whole width: the heat through the ice surface from the
+    gradient equals the latent heat of the melt v_c = v_ice j_c / (h dT) sampled at
+    grain-like points (spacing unrelated to the columns) to round-off. A flat layer
+    with 30 deg sides on bare ice: within 1e-3 (the flanks' discretisation and the
+    sampling of v_c at the grains); a melt 2 % too fast reads as a -2 % mismatch."""
+    width, e_m, v_ice = 0.3, 0.01, 1e-3
+    x = (np.arange(600) + 0.5) * width / 600
+    top = np.clip(np.minimum(e_m, (0.1 - np.abs(x - width / 2)) * math.tan(math.pi / 6)),
+                  0, None)
+    sol = solve_layer_heat(x, np.zeros_like(x), top, P, n_layers=6)
+    q_grad = ice_flux_from_gradient_W_m(sol, P)
+    assert q_grad == pytest.approx(sol.total_W_m, rel=1e-3)
+    v_c = melt_speed_m_s(sol.j_c_W_m2, P, v_ice)
+    x_grains = (np.arange(277) + 0.5) * width / 277
+    v_grains = np.interp(x_grains, x, v_c, period=width)
+    # the heat the ice takes on the solve's own melt: the reaction flux
+    mis_reaction = energy_closure_mismatch(sol.total_W_m, x[0], x[-1], x, v_c, width, P,
+                                           v_ice)
+    assert abs(mis_reaction) < 1e-12
+    mis = energy_closure_mismatch(q_grad, x[0], x[-1], x_grains, v_grains, width, P, v_ice)
+    assert abs(mis) < 2e-3
+    fast = energy_closure_mismatch(q_grad, x[0], x[-1], x_grains, 1.02 * v_grains, width, P,
+                                   v_ice)
+    assert fast == pytest.approx((1 + mis) / 1.02 - 1, rel=1e-12)
+    assert fast < -0.015
+    # a layer over the whole width: exact
+    full = solve_layer_heat(x, np.zeros_like(x), np.full_like(x, e_m), P, n_layers=6)
+    v_full = np.interp(x_grains, x, melt_speed_m_s(full.j_c_W_m2, P, v_ice), period=width)
+    assert abs(energy_closure_mismatch(ice_flux_from_gradient_W_m(full, P), x[0], x[-1],
+                                       x_grains, v_full, width, P, v_ice)) < 1e-10
+    # bare ice only: h dT over the length
+    bare = solve_layer_heat(x, np.zeros_like(x), np.zeros_like(x), P)
+    assert ice_flux_from_gradient_W_m(bare, P) == pytest.approx(
+        P.bare_flux_W_m2 * (x[-1] - x[0]), rel=1e-12)
+
+
+def test_gradient_flux_of_a_pile_converges_to_the_reaction_flux():
+    """On a trapezoid the two estimates of the heat into the ice differ by the gradient's
+    discretisation error, which falls as the mesh is refined."""
+    gaps = []
+    for k in range(3):
+        sol = _trapezoid(n=40 * 2 ** k, n_layers=6 * 2 ** k)
+        gaps.append(abs(ice_flux_from_gradient_W_m(sol, P) / sol.total_W_m - 1))
+    assert gaps[0] < 0.02
+    assert gaps[2] < gaps[1] < gaps[0]
 
 
 @pytest.mark.parametrize("slope_deg", [15.0, 30.0, 45.0])
@@ -154,4 +227,9 @@ def test_flat_layer_in_the_coupled_loop_ablates_at_one_over_one_plus_e_over_delt
     assert z == pytest.approx(1e-3, rel=0.03)
     # the layer's top is defined to within ~1 <r> (of 20 <r> = delta): 3-4 % in the law
     assert descent / z == pytest.approx(law, rel=0.04)
+    # energy closure at every heat update: the heat through the ice surface (from the
+    # gradient) is the latent heat of the melt the ice grains were given
+    mis = np.asarray(res.series["energy_closure_mismatch"][1:])
+    assert mis.size and np.all(np.isfinite(mis))
+    assert res.max_energy_closure_mismatch < 0.01
     assert not res.pile_avalanched

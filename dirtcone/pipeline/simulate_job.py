@@ -132,6 +132,7 @@ def summarize(res: SimulationResult) -> dict[str, Any]:
         "com_height_m": _finite_or_none(res.final_com_height_m),
         "kinetic_energy_J": _finite_or_none(res.final_kinetic_energy_J),
         "max_inertial_number": _finite_or_none(res.max_inertial_number),
+        "max_energy_closure_mismatch": _finite_or_none(res.max_energy_closure_mismatch),
     }
     if res.config.scenario == "cone" and s.get("z_ice_m"):
         win = cone_regime_window(res)
@@ -290,7 +291,10 @@ def to_dataset(res: SimulationResult, prov: Mapping[str, Any]):
              "kinetic_energy_J": "kinetic energy of the mobile grains per metre of depth",
              "inertial_number": "inertial number estimate",
              "heat_into_ice_W_m": "heat into the ice under the layer per metre",
-             "com_height_m": "centre-of-mass height of the mobile grains"}
+             "com_height_m": "centre-of-mass height of the mobile grains",
+             "energy_closure_mismatch": "heat through the ice surface (from the temperature "
+                                        "gradient) over the latent heat of the applied "
+                                        "melt, minus 1, at the latest heat update"}
     data = {}
     for k, v in s.items():
         if k == "time_s":
@@ -507,6 +511,11 @@ def run_sweep(sweep_path: str | os.PathLike, out_dir: str | os.PathLike, *,
 
     base, spec = load_sweep(sweep_path)
     runs = sweep_configs(base, spec)
+    if (workers or 1) > 1 or scheduler is not None:
+        # runs side by side: each on one thread (threads of several runs competing for
+        # the same cores wait for each other at every step)
+        runs = [(name, dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, n_threads=1))
+                 if cfg.run.n_threads == 0 else cfg) for name, cfg in runs]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     results: list[dict[str, Any]] = []

@@ -20,6 +20,7 @@ import math
 import warnings
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from dirtcone.errors import DirtconeWarning, ModelDomainError
@@ -87,6 +88,19 @@ class RunInfo:
     max_kinetic_energy_J: float
 
 
+def resolve_threads(n_threads: int) -> int:
+    """The kernels' thread count for a requested ``n_threads`` (0: all numba threads)."""
+    most = int(numba.config.NUMBA_NUM_THREADS)
+    if isinstance(n_threads, bool) or not isinstance(n_threads, (int, np.integer)) \
+            or n_threads < 0:
+        raise ModelDomainError(f"n_threads must be an integer >= 0 (0: all {most} numba "
+                               f"threads), got {n_threads!r}")
+    if n_threads > most:
+        raise ModelDomainError(f"n_threads = {n_threads} exceeds the {most} threads numba "
+                               f"may use here (NUMBA_NUM_THREADS): ask for at most {most}")
+    return int(n_threads) or most
+
+
 def disk_mass_kg(radius_m, area_density_kg_m2):
     """Mass of a disk of a 2D material of given area density: ``m = rho_A pi r^2``. [kg]"""
     return area_density_kg_m2 * np.pi * np.asarray(radius_m) ** 2
@@ -125,6 +139,11 @@ class GrainSystem:
         Damping ratio of the rotational spring's dashpot (``c = 2 zeta sqrt(k_rot I)``).
     skin_m
         Verlet-list skin. [m]
+    n_threads
+        Threads of the kernels (numba's parallel loops); 0: all numba threads
+        (``numba.config.NUMBA_NUM_THREADS``, the machine's cores unless the environment
+        says otherwise). The trajectory does not depend on it (every force sum has a fixed
+        order); only the speed does.
     """
 
     def __init__(self, x_m, y_m, radius_m, mass_kg, law: ContactLaw, *, box_width_m: float,
@@ -132,7 +151,9 @@ class GrainSystem:
                  dimers=None, dimer_force_N: float = 0.0, dimer_k_rot_N_m_rad: float = 0.0,
                  dimer_damping_ratio: float = 0.0, dimer_partner_friction: bool = False,
                  dimer_spring: str = "bond",
-                 skin_m: float | None = None, vx_m_s=None, vy_m_s=None, omega_rad_s=None):
+                 skin_m: float | None = None, vx_m_s=None, vy_m_s=None, omega_rad_s=None,
+                 n_threads: int = 1):
+        self.n_threads = resolve_threads(n_threads)
         self.x = np.ascontiguousarray(x_m, dtype=np.float64).copy()
         n = self.x.size
         self.y = np.ascontiguousarray(y_m, dtype=np.float64).copy()
@@ -193,6 +214,17 @@ class GrainSystem:
         self._nn_old = np.zeros(n + 1, np.int64)
         self._hx_old = np.zeros(cap)
         self._hy_old = np.zeros(cap)
+        # the transposed list and the per-contact force buffers of the parallel kernels
+        self._tn = np.zeros(n + 1, np.int64)
+        self._tk = np.zeros(cap, np.int64)
+        self._cfx = np.zeros(cap)
+        self._cfy = np.zeros(cap)
+        self._ctor = np.zeros(cap)
+        self._ctouch = np.zeros(cap, np.uint8)
+        self._dim_of = -np.ones(n, np.int64)
+        self._dim_of[self.dim_a] = np.arange(self.dim_a.size)
+        self._dim_of[self.dim_b] = np.arange(self.dim_b.size)
+        self._dbuf = np.zeros((self.dim_a.size, 8))
         self.x_ref = self.x.copy()
         self.y_ref = self.y.copy()
         self.whx = np.zeros(n)
@@ -342,14 +374,21 @@ class GrainSystem:
             self._info[3] = 0.0            # rebuild the list (histories are carried over)
         rebuilds0 = self._info[0]
         self._info[2] = 0.0
-        status, done = K.run_steps(
-            int(n_steps), float(dt_s), self.x, self.y, self.vx, self.vy, self.w, self.phi,
-            self.r, self.m, self.inertia, self.mobile, self.partner, self.fixed_vy, par,
-            self.nbr,
-            self.nn, self.hx, self.hy, self._nbr_old, self._nn_old, self._hx_old,
-            self._hy_old, self.x_ref, self.y_ref, self.whx, self.why, self.dim_a,
-            self.dim_b, self.dim_ca, self.dim_cb, self.dim_damp, self.fx, self.fy, self.tq,
-            max(1, int(check_every)), self._info, recompute)
+        kernel = K.run_steps if self.n_threads > 1 else K.run_steps_serial
+        before = numba.get_num_threads()     # thread-local in numba: restored below
+        numba.set_num_threads(self.n_threads)
+        try:
+            status, done = kernel(
+                int(n_steps), float(dt_s), self.x, self.y, self.vx, self.vy, self.w,
+                self.phi, self.r, self.m, self.inertia, self.mobile, self.partner,
+                self.fixed_vy, par, self.nbr, self.nn, self.hx, self.hy, self._nbr_old,
+                self._nn_old, self._hx_old, self._hy_old, self.x_ref, self.y_ref, self._tn,
+                self._tk, self._cfx, self._cfy, self._ctor, self._ctouch, self.whx, self.why,
+                self.dim_a, self.dim_b, self.dim_ca, self.dim_cb, self.dim_damp,
+                self._dim_of, self._dbuf, self.fx, self.fy, self.tq, max(1, int(check_every)),
+                self._info, recompute)
+        finally:
+            numba.set_num_threads(before)
         self._left = (tuple(a.copy() for a in self._state_arrays(par))
                       if status == K.STATUS_OK else None)
         self.steps_done += int(done)

@@ -25,6 +25,7 @@ ice surface (a bare flat ice surface gets ``j_c = h_eff (T_air - T_ice)`` and ``
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -212,3 +213,73 @@ def solve_layer_heat(x_m, y_ice_m, y_top_m, params: HeatParams, *, n_layers: int
 def melt_speed_m_s(j_c_W_m2, params: HeatParams, v_ice_m_s: float):
     """``v_c = v_ice j_c / (h_eff (T_air - T_ice))`` (Sec. II). [m s-1]"""
     return v_ice_m_s * np.asarray(j_c_W_m2) / params.bare_flux_W_m2
+
+
+def ice_flux_from_gradient_W_m(sol: HeatSolution, params: HeatParams) -> float:
+    """Heat into the ice from the temperature gradient, integrated along the ice line. [W m-1]
+
+    ``Q = sum over ice edges of lambda (grad T . n) |edge|`` (Fourier's law,
+    ``q = -lambda grad T``, with ``n`` the edge's unit normal pointing into the layer):
+    each edge between the ice nodes of neighbouring columns lies in one triangle, whose
+    P1 gradient is constant. Where both columns are bare the edge is exposed to the air
+    and takes ``h_eff (T_air - T_ice) |edge|``. This is independent of the reaction flux
+    ``sol.total_W_m`` (the residual at the Dirichlet nodes): both are exact for a slab
+    (a linear temperature); on a pile they differ by the discretisation error of the
+    gradient, which falls with the mesh size.
+    """
+    mesh = sol.mesh
+    p, t, temp = mesh.nodes, mesh.triangles, sol.temperature_C
+    n = p.shape[0]
+    column = -np.ones(n, np.int64)
+    column[mesh.bottom] = np.arange(mesh.bottom.size)
+    lam = params.lambda_W_mK
+    total = 0.0
+    covered = np.zeros(mesh.bottom.size - 1, bool)      # ice edge c..c+1 lies in a triangle
+    if t.size:
+        x0, y0 = p[t[:, 0]].T
+        x1, y1 = p[t[:, 1]].T
+        x2, y2 = p[t[:, 2]].T
+        area2 = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
+        b = np.stack([y1 - y2, y2 - y0, y0 - y1], 1) / area2[:, None]
+        c = np.stack([x2 - x1, x0 - x2, x1 - x0], 1) / area2[:, None]
+        gx = (b * temp[t]).sum(1)
+        gy = (c * temp[t]).sum(1)
+        for u, v in ((0, 1), (1, 2), (2, 0)):
+            cu, cv = column[t[:, u]], column[t[:, v]]
+            ice_edge = (cu >= 0) & (cv >= 0) & (np.abs(cu - cv) == 1)
+            if not ice_edge.any():
+                continue
+            pu, pv = p[t[ice_edge, u]], p[t[ice_edge, v]]
+            left = np.where((cu < cv)[ice_edge, None], pu, pv)
+            right = np.where((cu < cv)[ice_edge, None], pv, pu)
+            ex, ey = (right - left).T
+            # (-ey, ex) is the edge's normal times its length, pointing up into the layer
+            total += float((lam * (gx[ice_edge] * -ey + gy[ice_edge] * ex)).sum())
+            covered[np.minimum(cu, cv)[ice_edge]] = True
+    bare = ~covered
+    if bare.any():
+        ice = p[mesh.bottom]
+        length = np.hypot(*(ice[1:] - ice[:-1]).T)
+        total += float((params.bare_flux_W_m2 * length[bare]).sum())
+    return total
+
+
+def energy_closure_mismatch(q_ice_W_m: float, x_from_m: float, x_to_m: float, x_ice_m,
+                            melt_speed_m_s, period_m: float, params: HeatParams,
+                            v_ice_m_s: float) -> float:
+    """``Q_ice / (rho L integral v dx) - 1``: the heat through the ice surface over
+    ``[x_from, x_to]`` against the heat the ice's melting there takes (dimensionless).
+
+    ``melt_speed_m_s`` is the melt speed applied at the points ``x_ice_m`` (the ice
+    grains; linear in between, periodic with ``period_m``), integrated over the same
+    stretch; the latent heat per volume is the one that makes bare ice melt at
+    ``v_ice``: ``rho L = h_eff (T_air - T_ice) / v_ice`` (Sec. II's melt-speed closure).
+    NaN when nothing melts.
+    """
+    xs = np.asarray(x_ice_m, float)
+    inside = xs[(xs > x_from_m) & (xs < x_to_m)]
+    xq = np.concatenate([[x_from_m], np.sort(inside), [x_to_m]])
+    order = np.argsort(xs)
+    vq = np.interp(xq, xs[order], np.asarray(melt_speed_m_s, float)[order], period=period_m)
+    melt_W_m = params.bare_flux_W_m2 / v_ice_m_s * float(np.trapezoid(vq, xq))
+    return q_ice_W_m / melt_W_m - 1.0 if melt_W_m > 0 else math.nan

@@ -44,11 +44,24 @@ above the limit or not finite), 3 a grain left the domain (cell grid too large),
 from __future__ import annotations
 
 import math
+import os
+import types
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
+
+# The kernels' threads meet twice per step. Waiting OpenMP threads spin by default, which
+# on a machine whose cores are shared with other work takes the core from the very thread
+# they wait for: measured on 2 busy cores (load 9-11), 0.7-0.9 ms per parallel region
+# spinning against 0.05-0.1 ms sleeping, and the 4000-disk pile at 2 threads 5.5e4
+# particle-steps/s spinning, 2.9e6 sleeping (1 thread: 1.1e6). Unless the environment
+# says otherwise (export OMP_WAIT_POLICY=active on a dedicated machine), they sleep. Read
+# by the OpenMP runtime when numba first starts its threads, i.e. after this import.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 MAX_NEIGHBOURS = 32
+#: most neighbours (j > i) one grain's row of the half list may hold
+MAX_ROW = 64
 
 # indices of the packed parameter vector ``par``
 KN, KT, GN_ABS, GN_RED, GT_ABS, GT_RED, MU, CLAMP, GX, GY, LX, FLOOR_ON, Y_FLOOR, \
@@ -58,6 +71,9 @@ KN, KT, GN_ABS, GN_RED, GT_ABS, GT_RED, MU, CLAMP, GX, GY, LX, FLOOR_ON, Y_FLOOR
 SPRING_BOND, SPRING_RELATIVE = 0.0, 1.0
 
 STATUS_OK, STATUS_BLOWUP, STATUS_ESCAPED, STATUS_OVERFLOW = 0, 2, 3, 4
+
+#: what :func:`_assemble` does after the forces (see there)
+FORCES_ONLY, KICK, KICK_DRIFT = 0, 1, 2
 
 
 @njit(cache=True, error_model="numpy", fastmath=True)
@@ -69,13 +85,18 @@ def _min_image(dx, lx):
     return dx
 
 
-@njit(cache=True, error_model="numpy", fastmath=True)
+@njit(cache=True, error_model="numpy", fastmath=True, parallel=True)
 def build_neighbours(x, y, r, mobile, partner, par, nbr, nn, hx, hy, nbr_old, nn_old, hx_old,
-                     hy_old, x_ref, y_ref):
+                     hy_old, x_ref, y_ref, tn, tk):
     """Half Verlet list (j > i, not both fixed) from a periodic-x cell list, in CSR form.
 
-    Row ``i`` is ``nbr[nn[i]:nn[i + 1]]`` with histories ``hx, hy`` alongside.
+    Row ``i`` is ``nbr[nn[i]:nn[i + 1]]`` with histories ``hx, hy`` alongside; the
+    transposed list ``tk[tn[j]:tn[j + 1]]`` holds, in increasing order, the indices ``k``
+    of the entries with ``nbr[k] == j`` (what the force assembly gathers).
 
+    Rows are scanned, then copied into the list, in parallel (each row by one thread, in
+    the cell-list order of a serial scan, so the list does not depend on the thread
+    count).
     Tangential histories of pairs present in the old list are carried over. Returns a
     status code.
     """
@@ -83,9 +104,9 @@ def build_neighbours(x, y, r, mobile, partner, par, nbr, nn, hx, hy, nbr_old, nn
     lx = par[LX]
     skin = par[SKIN]
     # keep the old list (CSR: row i is nbr[nn[i]:nn[i+1]]) and its histories
-    for i in range(n + 1):
+    for i in prange(n + 1):
         nn_old[i] = nn[i]
-    for p in range(nn[n]):
+    for p in prange(nn[n]):
         nbr_old[p] = nbr[p]
         hx_old[p] = hx[p]
         hy_old[p] = hy[p]
@@ -129,9 +150,13 @@ def build_neighbours(x, y, r, mobile, partner, par, nbr, nn, hx, hy, nbr_old, nn
         offs = np.array([0])
     cap = nbr.shape[0]
     friction_partners = par[PARTNER_FRICTION] != 0.0
-    p = 0
-    for i in range(n):
-        nn[i] = p
+    # each row is scanned once into its slot of a scratch list, then copied into the CSR
+    # list with its histories; a row longer than its slot is an overflow
+    counts = np.empty(n, dtype=np.int64)
+    scratch = np.empty(n * MAX_ROW, dtype=np.int32)
+    for i in prange(n):
+        c = 0
+        base = i * MAX_ROW
         for oy in range(-1, 2):
             cy = celly[i] + oy
             if cy < 0 or cy >= ncy:
@@ -146,20 +171,47 @@ def build_neighbours(x, y, r, mobile, partner, par, nbr, nn, hx, hy, nbr_old, nn
                         dy = y[i] - y[j]
                         cut = r[i] + r[j] + skin
                         if dx * dx + dy * dy < cut * cut:
-                            if p >= cap:
-                                return STATUS_OVERFLOW
-                            nbr[p] = j
-                            hx[p] = 0.0
-                            hy[p] = 0.0
-                            for q in range(nn_old[i], nn_old[i + 1]):
-                                if nbr_old[q] == j:
-                                    hx[p] = hx_old[q]
-                                    hy[p] = hy_old[q]
-                                    break
-                            p += 1
+                            if c < MAX_ROW:
+                                scratch[base + c] = j
+                            c += 1
                     j = nxt[j]
-    nn[n] = p
+        counts[i] = c
+    total = 0
+    longest = 0
     for i in range(n):
+        nn[i] = total
+        total += counts[i]
+        longest = max(longest, counts[i])
+    if total > cap or longest > MAX_ROW:
+        nn[n] = nn[n - 1]   # (the list is unusable: the run stops)
+        return STATUS_OVERFLOW
+    nn[n] = total
+    for i in prange(n):
+        base = i * MAX_ROW
+        for c in range(counts[i]):
+            q = nn[i] + c
+            j = scratch[base + c]
+            nbr[q] = j
+            hx[q] = 0.0
+            hy[q] = 0.0
+            for o in range(nn_old[i], nn_old[i + 1]):
+                if nbr_old[o] == j:
+                    hx[q] = hx_old[o]
+                    hy[q] = hy_old[o]
+                    break
+    # the transposed list, by a counting sort on j (k increasing within each j)
+    for j in range(n + 1):
+        tn[j] = 0
+    for k in range(total):
+        tn[nbr[k] + 1] += 1
+    for j in range(n):
+        tn[j + 1] += tn[j]
+    fillp = tn[:n].copy()
+    for k in range(total):
+        j = nbr[k]
+        tk[fillp[j]] = k
+        fillp[j] += 1
+    for i in prange(n):
         x_ref[i] = x[i]
         y_ref[i] = y[i]
     return STATUS_OK
@@ -194,27 +246,26 @@ def _tangential_force(sx, sy, vtrx, vtry, kt, gt, fnmax, shrsq):
     return sx, sy, fsx, fsy
 
 
-@njit(cache=True, error_model="numpy", fastmath=True)
-def compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx, why,
-                   dim_a, dim_b, dim_ca, dim_cb, dim_damp, fx, fy, tq, dt, update_history):
-    """Gravity, pair contacts, floor contacts and dimer bonds into ``fx, fy, tq``."""
+@njit(cache=True, error_model="numpy", fastmath=True, parallel=True)
+def _pair_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, cfx, cfy, ctor,
+                 ctouch, dim_a, dim_b, dim_ca, dim_cb, dim_damp, dim_of, dbuf, dt,
+                 update_history):
+    """Every listed pair's contact force into the per-contact buffers, and every dimer's
+    forces into ``dbuf`` (row ``q``: :func:`_dimer_terms`, computed in the iteration of
+    its disk ``a``); parallel over rows.
+
+    Contact ``k`` (row ``i``, ``j = nbr[k]``) gets the force on ``i`` (``cfx, cfy``; on
+    ``j`` its opposite), the torque factor ``ctor`` (``tq -= r tor`` on both grains) and
+    ``ctouch = 1``; a pair apart gets ``ctouch = 0`` and its history reset. Each contact
+    is written by the one thread that owns its row: no race.
+    """
     n = x.shape[0]
     kn = par[KN]
     kt = par[KT]
     mu = par[MU]
     clamp = par[CLAMP] != 0.0
     lx = par[LX]
-    gx = par[GX]
-    gy = par[GY]
-    for i in range(n):
-        if mobile[i]:
-            fx[i] = m[i] * gx
-            fy[i] = m[i] * gy
-        else:
-            fx[i] = 0.0
-            fy[i] = 0.0
-        tq[i] = 0.0
-    for i in range(n):
+    for i in prange(n):
         for k in range(nn[i], nn[i + 1]):
             j = nbr[k]
             dx = _min_image(x[i] - x[j], lx)
@@ -222,6 +273,7 @@ def compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx
             rsq = dx * dx + dy * dy
             radsum = r[i] + r[j]
             if rsq >= radsum * radsum:
+                ctouch[k] = 0
                 if hx[k] != 0.0 or hy[k] != 0.0:
                     hx[k] = 0.0
                     hy[k] = 0.0
@@ -263,106 +315,252 @@ def compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx
             if update_history:
                 hx[k] = sx
                 hy[k] = sy
-            fpx = dx * ccel + fsx
-            fpy = dy * ccel + fsy
-            fx[i] += fpx
-            fy[i] += fpy
-            fx[j] -= fpx
-            fy[j] -= fpy
-            tor = rinv * (dx * fsy - dy * fsx)
-            tq[i] -= r[i] * tor
-            tq[j] -= r[j] * tor
-    if par[FLOOR_ON] != 0.0:
-        yf = par[Y_FLOOR]
-        for i in range(n):
+            cfx[k] = dx * ccel + fsx
+            cfy[k] = dy * ccel + fsy
+            ctor[k] = rinv * (dx * fsy - dy * fsx)
+            ctouch[k] = 1
+        q = dim_of[i]
+        if q >= 0 and dim_a[q] == i:
+            b = dim_b[q]
+            fn, ux, uy, ta, tb, s, ddx, ddy = _dimer_terms(
+                x[i], y[i], x[b], y[b], vx[i], vy[i], vx[b], vy[b], w[i], w[b], phi[i], phi[b],
+                r[i], r[b], m[i], m[b], dim_ca[q], dim_cb[q], dim_damp[q], par)
+            dbuf[q, 0] = fn
+            dbuf[q, 1] = ux
+            dbuf[q, 2] = uy
+            dbuf[q, 3] = ta
+            dbuf[q, 4] = tb
+            dbuf[q, 5] = s
+            dbuf[q, 6] = ddx
+            dbuf[q, 7] = ddy
+
+
+@njit(cache=True, error_model="numpy", fastmath=True)
+def _dimer_terms(xa, ya, xb, yb, vxa, vya, vxb, vyb, wa, wb, phia, phib, ra, rb, ma, mb, ca, cb,
+                 damp, par):
+    """The forces of a dimer ``(a, b)`` on its disks: ``(fn, ux, uy, ta, tb, s, dx, dy)``.
+
+    On ``a``: ``+fn u`` then ``+s (dy, -dx)``, torque ``-ta``; on ``b`` the opposites of
+    the forces and torque ``-tb``. (Scalar arguments: a call with arrays would cost more
+    in reference counting than the work.)
+    """
+    dx = _min_image(xb - xa, par[LX])
+    dy = yb - ya
+    d2 = dx * dx + dy * dy
+    d = math.sqrt(d2)
+    ux = dx / d
+    uy = dy / d
+    # normal contact of the partners (their only contact force: no friction, the
+    # rotational spring below carries the tangential coupling)
+    fn = par[F_COH]
+    radsum = ra + rb
+    if d < radsum and par[PARTNER_FRICTION] == 0.0:
+        meff = ma * mb / (ma + mb)
+        vnn = ((vxb - vxa) * dx + (vyb - vya) * dy) / d
+        gn = par[GN_ABS] + meff * par[GN_RED]
+        frep = par[KN] * (radsum - d) - gn * vnn
+        if par[CLAMP] != 0.0 and frep < 0.0:
+            frep = 0.0
+        fn -= frep
+    krot = par[K_ROT]
+    ta = 0.0
+    tb = 0.0
+    s = 0.0
+    if krot != 0.0 and par[DIMER_SPRING] == SPRING_RELATIVE:
+        # on the relative rotation phi_a - phi_b only: the partners may roll on each
+        # other (with the bond turning) but not spin against each other
+        e = _wrap_angle(phia - phib - ca + cb)
+        ta = krot * e + damp * (wa - wb)
+        tb = -ta
+    elif krot != 0.0:
+        beta = math.atan2(dy, dx)
+        ea = _wrap_angle(phia - beta - ca)
+        eb = _wrap_angle(phib - beta - cb)
+        # the spring's dashpot acts on the same angles' rates
+        beta_dot = (dx * (vyb - vya) - dy * (vxb - vxa)) / d2
+        ta = krot * ea + damp * (wa - beta_dot)
+        tb = krot * eb + damp * (wb - beta_dot)
+        s = (ta + tb) / d2
+    return fn, ux, uy, ta, tb, s, dx, dy
+
+
+@njit(cache=True, error_model="numpy", fastmath=True, parallel=True)
+def _assemble(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, tn, tk, cfx, cfy, ctor,
+              ctouch, whx, why, dim_a, dim_of, dbuf, fx, fy, tq, dt, update_history, stage, kick_v, kick_w, fixed_vy, x_ref, y_ref,
+              half_skin_sq):
+    """Each grain's force and torque (parallel over grains), then what ``stage`` asks:
+    ``KICK``: the step's closing half-kick; ``KICK_DRIFT``: also the next step's opening
+    half-kick and drift (:func:`_kick_drift`, fused here to save the threads a
+    synchronisation per step). Returns how many grains moved more than half the skin
+    since the last list build (0 unless ``KICK_DRIFT``).
+
+    A grain sums gravity, then its pair contacts in increasing contact index (those where
+    it is ``j``, from the transposed list, all before its own row, then its own row: the
+    order of a serial loop over the half list), then the floor, then its dimer bond. The
+    order does not depend on the thread count, so neither does the trajectory. A grain's
+    iteration reads only its own state and the buffers, so it may move the grain.
+    """
+    n = x.shape[0]
+    kn = par[KN]
+    kt = par[KT]
+    mu = par[MU]
+    clamp = par[CLAMP] != 0.0
+    gx = par[GX]
+    gy = par[GY]
+    floor_on = par[FLOOR_ON] != 0.0
+    yf = par[Y_FLOOR]
+    lx = par[LX]
+    moved = 0
+    for i in prange(n):
+        if mobile[i]:
+            fxi = m[i] * gx
+            fyi = m[i] * gy
+        else:
+            fxi = 0.0
+            fyi = 0.0
+        tqi = 0.0
+        for t in range(tn[i], tn[i + 1]):
+            k = tk[t]
+            if ctouch[k]:
+                fxi -= cfx[k]
+                fyi -= cfy[k]
+                tqi -= r[i] * ctor[k]
+        for k in range(nn[i], nn[i + 1]):
+            if ctouch[k]:
+                fxi += cfx[k]
+                fyi += cfy[k]
+                tqi -= r[i] * ctor[k]
+        if floor_on:
             dy = y[i] - yf
             if not mobile[i] or dy >= r[i] or dy <= 0.0:
                 whx[i] = 0.0
                 why[i] = 0.0
-                continue
-            rr = dy
-            rinv = 1.0 / rr
-            rsqinv = rinv * rinv
-            meff = m[i]
-            vrx = vx[i]
-            vry = vy[i]
-            vnnr = vry * dy
-            vtx = vrx
-            vty = 0.0
-            wr = r[i] * w[i] * rinv
-            vtrx = vtx + dy * wr
-            vtry = vty
-            gn = par[GN_ABS] + meff * par[GN_RED]
-            ccel = kn * (r[i] - rr) * rinv - gn * vnnr * rsqinv
-            if clamp and ccel < 0.0:
-                ccel = 0.0
-            sx = whx[i]
-            sy = why[i]
-            if update_history:
-                sx += vtrx * dt
-                sy += vtry * dt
-            shrsq = sx * sx + sy * sy
-            rsht = sy * dy * rsqinv
-            if update_history:
-                sy -= rsht * dy
-            gt = par[GT_ABS] + meff * par[GT_RED]
-            sx, sy, fsx, fsy = _tangential_force(sx, sy, vtrx, vtry, kt, gt,
-                                                 mu * abs(ccel * rr), shrsq)
-            if update_history:
-                whx[i] = sx
-                why[i] = sy
-            fx[i] += fsx
-            fy[i] += dy * ccel + fsy
-            tq[i] -= r[i] * rinv * (dy * (-fsx))
-    fcoh = par[F_COH]
-    krot = par[K_ROT]
-    for q in range(dim_a.shape[0]):
-        a = dim_a[q]
-        b = dim_b[q]
-        dx = _min_image(x[b] - x[a], lx)
-        dy = y[b] - y[a]
-        d2 = dx * dx + dy * dy
-        d = math.sqrt(d2)
-        ux = dx / d
-        uy = dy / d
-        # normal contact of the partners (their only contact force: no friction, the
-        # rotational spring below carries the tangential coupling)
-        fn = fcoh
-        radsum = r[a] + r[b]
-        if d < radsum and par[PARTNER_FRICTION] == 0.0:
-            meff = m[a] * m[b] / (m[a] + m[b])
-            vnn = ((vx[b] - vx[a]) * dx + (vy[b] - vy[a]) * dy) / d
-            gn = par[GN_ABS] + meff * par[GN_RED]
-            frep = kn * (radsum - d) - gn * vnn
-            if clamp and frep < 0.0:
-                frep = 0.0
-            fn -= frep
-        fx[a] += fn * ux
-        fy[a] += fn * uy
-        fx[b] -= fn * ux
-        fy[b] -= fn * uy
-        if krot != 0.0 and par[DIMER_SPRING] == SPRING_RELATIVE:
-            # on the relative rotation phi_a - phi_b only: the partners may roll on each
-            # other (with the bond turning) but not spin against each other
-            e = _wrap_angle(phi[a] - phi[b] - dim_ca[q] + dim_cb[q])
-            t = krot * e + dim_damp[q] * (w[a] - w[b])
-            tq[a] -= t
-            tq[b] += t
-        elif krot != 0.0:
-            beta = math.atan2(dy, dx)
-            ea = _wrap_angle(phi[a] - beta - dim_ca[q])
-            eb = _wrap_angle(phi[b] - beta - dim_cb[q])
-            # the spring's dashpot acts on the same angles' rates
-            beta_dot = (dx * (vy[b] - vy[a]) - dy * (vx[b] - vx[a])) / d2
-            ta = krot * ea + dim_damp[q] * (w[a] - beta_dot)
-            tb = krot * eb + dim_damp[q] * (w[b] - beta_dot)
-            tq[a] -= ta
-            tq[b] -= tb
-            s = (ta + tb) / d2
-            fx[b] -= s * dy
-            fy[b] += s * dx
-            fx[a] += s * dy
-            fy[a] -= s * dx
+            else:
+                rr = dy
+                rinv = 1.0 / rr
+                rsqinv = rinv * rinv
+                meff = m[i]
+                vrx = vx[i]
+                vry = vy[i]
+                vnnr = vry * dy
+                vtx = vrx
+                vty = 0.0
+                wr = r[i] * w[i] * rinv
+                vtrx = vtx + dy * wr
+                vtry = vty
+                gn = par[GN_ABS] + meff * par[GN_RED]
+                ccel = kn * (r[i] - rr) * rinv - gn * vnnr * rsqinv
+                if clamp and ccel < 0.0:
+                    ccel = 0.0
+                sx = whx[i]
+                sy = why[i]
+                if update_history:
+                    sx += vtrx * dt
+                    sy += vtry * dt
+                shrsq = sx * sx + sy * sy
+                rsht = sy * dy * rsqinv
+                if update_history:
+                    sy -= rsht * dy
+                gt = par[GT_ABS] + meff * par[GT_RED]
+                sx, sy, fsx, fsy = _tangential_force(sx, sy, vtrx, vtry, kt, gt,
+                                                     mu * abs(ccel * rr), shrsq)
+                if update_history:
+                    whx[i] = sx
+                    why[i] = sy
+                fxi += fsx
+                fyi += dy * ccel + fsy
+                tqi -= r[i] * rinv * (dy * (-fsx))
+        q = dim_of[i]
+        if q >= 0:
+            fn = dbuf[q, 0]
+            ux = dbuf[q, 1]
+            uy = dbuf[q, 2]
+            ta = dbuf[q, 3]
+            tb = dbuf[q, 4]
+            s = dbuf[q, 5]
+            ddx = dbuf[q, 6]
+            ddy = dbuf[q, 7]
+            if dim_a[q] == i:
+                fxi += fn * ux
+                fyi += fn * uy
+                tqi -= ta
+                fxi += s * ddy
+                fyi -= s * ddx
+            else:
+                fxi -= fn * ux
+                fyi -= fn * uy
+                tqi -= tb
+                fxi -= s * ddy
+                fyi += s * ddx
+        fx[i] = fxi
+        fy[i] = fyi
+        tq[i] = tqi
+        if stage != FORCES_ONLY and mobile[i]:
+            vx[i] += kick_v[i] * fxi
+            vy[i] += kick_v[i] * fyi
+            w[i] += kick_w[i] * tqi
+        if stage == KICK_DRIFT:
+            # the next step's opening kick and drift: as in _kick_drift (written out
+            # here: a call with this many arrays costs more than the work, in reference
+            # counting)
+            if mobile[i]:
+                vx[i] += kick_v[i] * fxi
+                vy[i] += kick_v[i] * fyi
+                w[i] += kick_w[i] * tqi
+                x[i] += dt * vx[i]
+                y[i] += dt * vy[i]
+                phi[i] += dt * w[i]
+            else:
+                y[i] += dt * fixed_vy[i]
+            if x[i] < 0.0:
+                x[i] += lx
+            elif x[i] >= lx:
+                x[i] -= lx
+            ddx = _min_image(x[i] - x_ref[i], lx)
+            ddy = y[i] - y_ref[i]
+            if ddx * ddx + ddy * ddy > half_skin_sq:
+                moved += 1
+    return moved
+
+
+@njit(cache=True, error_model="numpy", fastmath=True)
+def compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, tn, tk, hx, hy, cfx, cfy,
+                   ctor, ctouch, whx, why, dim_a, dim_b, dim_ca, dim_cb, dim_damp, dim_of, dbuf,
+                   fx, fy, tq, dt, update_history):
+    """Gravity, pair contacts, floor contacts and dimer bonds into ``fx, fy, tq``."""
+    _pair_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, cfx, cfy, ctor,
+                 ctouch, dim_a, dim_b, dim_ca, dim_cb, dim_damp, dim_of, dbuf, dt,
+                 update_history)
+    _assemble(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, tn, tk, cfx, cfy, ctor,
+              ctouch, whx, why, dim_a, dim_of, dbuf, fx, fy, tq, dt, update_history,
+              FORCES_ONLY, fx, fx, fx, fx, fx, 0.0)
+
+
+@njit(cache=True, error_model="numpy", fastmath=True, parallel=True)
+def _kick_drift(dt, x, y, vx, vy, w, phi, mobile, fixed_vy, fx, fy, tq, kick_v, kick_w,
+                x_ref, y_ref, lx, half_skin_sq):
+    """Opening half-kick and drift of every grain (parallel); returns how many moved
+    more than half the skin since the last list build."""
+    moved = 0
+    for i in prange(x.shape[0]):
+        if mobile[i]:
+            vx[i] += kick_v[i] * fx[i]
+            vy[i] += kick_v[i] * fy[i]
+            w[i] += kick_w[i] * tq[i]
+            x[i] += dt * vx[i]
+            y[i] += dt * vy[i]
+            phi[i] += dt * w[i]
+        else:
+            y[i] += dt * fixed_vy[i]
+        if x[i] < 0.0:
+            x[i] += lx
+        elif x[i] >= lx:
+            x[i] -= lx
+        ddx = _min_image(x[i] - x_ref[i], lx)
+        ddy = y[i] - y_ref[i]
+        if ddx * ddx + ddy * ddy > half_skin_sq:
+            moved += 1
+    return moved
 
 
 @njit(cache=True, error_model="numpy", fastmath=True)
@@ -376,9 +574,9 @@ def kinetic_energy(vx, vy, w, m, inertia, mobile):
 
 @njit(cache=True, error_model="numpy", fastmath=True)
 def run_steps(n_steps, dt, x, y, vx, vy, w, phi, r, m, inertia, mobile, partner, fixed_vy, par,
-              nbr, nn, hx, hy, nbr_old, nn_old, hx_old, hy_old, x_ref, y_ref, whx, why,
-              dim_a, dim_b, dim_ca, dim_cb, dim_damp, fx, fy, tq, check_every, info,
-              recompute):
+              nbr, nn, hx, hy, nbr_old, nn_old, hx_old, hy_old, x_ref, y_ref, tn, tk, cfx, cfy,
+              ctor, ctouch, whx, why, dim_a, dim_b, dim_ca, dim_cb, dim_damp, dim_of, dbuf,
+              fx, fy, tq, check_every, info, recompute):
     """Advance ``n_steps`` velocity-Verlet steps; return ``(status, steps_done)``.
 
     ``info`` (float64[4]) receives: neighbour rebuilds, last kinetic energy, max kinetic
@@ -390,6 +588,10 @@ def run_steps(n_steps, dt, x, y, vx, vy, w, phi, r, m, inertia, mobile, partner,
     half-step velocities in the dashpots) are then reused, and a run split in chunks
     follows the one-call trajectory bit for bit. Recomputing them instead gives every call
     boundary a different damping kick (with dashpots, a visibly different trajectory).
+
+    The loops over grains and contacts run on numba's threads (as many as
+    ``numba.set_num_threads`` gives the calling thread); every sum is taken in an order
+    fixed by the neighbour list, so the result does not depend on their number.
     """
     n = x.shape[0]
     lx = par[LX]
@@ -402,54 +604,47 @@ def run_steps(n_steps, dt, x, y, vx, vy, w, phi, r, m, inertia, mobile, partner,
             w[i] = 0.0
     if info[3] == 0.0:
         st = build_neighbours(x, y, r, mobile, partner, par, nbr, nn, hx, hy, nbr_old,
-                              nn_old, hx_old, hy_old, x_ref, y_ref)
+                              nn_old, hx_old, hy_old, x_ref, y_ref, tn, tk)
         if st != STATUS_OK:
             return st, 0
         info[0] += 1.0
         info[3] = 1.0
     if recompute:
-        compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx, why,
-                       dim_a, dim_b, dim_ca, dim_cb, dim_damp, fx, fy, tq, dt, False)
+        compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, tn, tk, hx, hy, cfx,
+                       cfy, ctor, ctouch, whx, why, dim_a, dim_b, dim_ca, dim_cb, dim_damp,
+                       dim_of, dbuf, fx, fy, tq, dt, False)
     hdt = 0.5 * dt
     kick_v = np.empty(n)
     kick_w = np.empty(n)
     for i in range(n):
         kick_v[i] = hdt / m[i]
         kick_w[i] = hdt / inertia[i]
+    moved = -1          # -1: the opening kick and drift of the step are still to do
     for step in range(n_steps):
-        rebuild = False
-        for i in range(n):
-            if mobile[i]:
-                vx[i] += kick_v[i] * fx[i]
-                vy[i] += kick_v[i] * fy[i]
-                w[i] += kick_w[i] * tq[i]
-                x[i] += dt * vx[i]
-                y[i] += dt * vy[i]
-                phi[i] += dt * w[i]
-            else:
-                y[i] += dt * fixed_vy[i]
-            if x[i] < 0.0:
-                x[i] += lx
-            elif x[i] >= lx:
-                x[i] -= lx
-            ddx = _min_image(x[i] - x_ref[i], lx)
-            ddy = y[i] - y_ref[i]
-            if ddx * ddx + ddy * ddy > half_skin_sq:
-                rebuild = True
-        if rebuild:
+        if moved < 0:
+            moved = _kick_drift(dt, x, y, vx, vy, w, phi, mobile, fixed_vy, fx, fy, tq,
+                                kick_v, kick_w, x_ref, y_ref, lx, half_skin_sq)
+        if moved > 0:
             st = build_neighbours(x, y, r, mobile, partner, par, nbr, nn, hx, hy, nbr_old,
-                                  nn_old, hx_old, hy_old, x_ref, y_ref)
+                                  nn_old, hx_old, hy_old, x_ref, y_ref, tn, tk)
             if st != STATUS_OK:
                 return st, step + 1
             info[0] += 1.0
-        compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, whx, why,
-                       dim_a, dim_b, dim_ca, dim_cb, dim_damp, fx, fy, tq, dt, True)
-        for i in range(n):
-            if mobile[i]:
-                vx[i] += kick_v[i] * fx[i]
-                vy[i] += kick_v[i] * fy[i]
-                w[i] += kick_w[i] * tq[i]
-        if (step + 1) % check_every == 0 or step == n_steps - 1:
+        _pair_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, cfx, cfy,
+                     ctor, ctouch, dim_a, dim_b, dim_ca, dim_cb, dim_damp, dim_of, dbuf, dt,
+                     True)
+        check = (step + 1) % check_every == 0 or step == n_steps - 1
+        # the next step's opening kick and drift go with this one's closing kick, unless
+        # the kinetic energy is checked in between or this is the last step
+        stage = KICK
+        if not check:
+            stage = KICK_DRIFT
+        moved = _assemble(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, tn, tk, cfx, cfy,
+                          ctor, ctouch, whx, why, dim_a, dim_of, dbuf, fx, fy, tq, dt, True,
+                          stage,
+                          kick_v, kick_w, fixed_vy, x_ref, y_ref, half_skin_sq)
+        if check:
+            moved = -1
             ke = kinetic_energy(vx, vy, w, m, inertia, mobile)
             info[1] = ke
             if ke > info[2]:
@@ -514,3 +709,32 @@ def energies(x, y, vx, vy, w, phi, r, m, inertia, mobile, par, nbr, nn, hx, hy, 
 def _min_image_np(dx, lx):
     """Minimum-image x separation for numpy arrays (non-kernel helper)."""
     return dx - lx * np.floor(dx / lx + 0.5)
+
+
+def _serial_variants(names):
+    """Serial twins of the parallel kernels ``names``: the same Python code compiled
+    without ``parallel`` (``prange`` is then ``range``), calling each other.
+
+    One thread gets these, so that it pays no thread-pool launch at each of the two
+    parallel regions per step (on a loaded machine a woken pool thread can take
+    milliseconds to run). Their ``__qualname__`` differs from the parallel kernels', so
+    numba's on-disk cache keeps the two apart.
+    """
+    namespace = dict(globals())
+    twins = {}
+    for name in names:
+        py = globals()[name].py_func
+        twin = types.FunctionType(py.__code__, namespace, name, py.__defaults__,
+                                  py.__closure__)
+        twin.__qualname__ = py.__qualname__ + "_serial"
+        twin.__doc__ = py.__doc__
+        twin.__module__ = py.__module__
+        twins[name] = njit(cache=True, error_model="numpy", fastmath=True)(twin)
+    namespace.update(twins)          # compiled lazily: the twins call each other
+    return twins
+
+
+_SERIAL = _serial_variants(("build_neighbours", "_pair_forces", "_assemble", "_kick_drift",
+                            "compute_forces", "run_steps"))
+#: :func:`run_steps` compiled without threads (bit-identical results)
+run_steps_serial = _SERIAL["run_steps"]

@@ -26,7 +26,13 @@ import numpy as np
 
 from dirtcone.errors import DirtconeWarning, ModelDomainError
 from dirtcone.model.dem.engine import ContactLaw, GrainSystem, disk_mass_kg
-from dirtcone.model.dem.heat import HeatParams, melt_speed_m_s, solve_layer_heat
+from dirtcone.model.dem.heat import (
+    HeatParams,
+    energy_closure_mismatch,
+    ice_flux_from_gradient_W_m,
+    melt_speed_m_s,
+    solve_layer_heat,
+)
 from dirtcone.model.dem.piles import (
     Assembly,
     combine,
@@ -187,6 +193,11 @@ class RunConfig:
     seed: int = 1
     force_dt: bool = False
     n_snapshots: int = 0
+    #: threads of the DEM kernels (0: all numba threads, i.e. the machine's cores). The
+    #: trajectory does not depend on it. 1 by default: on a machine whose cores are busy
+    #: with other work, two threads that must meet twice per step wait for each other
+    #: (measured 10x slower under a load of 6-10 on 2 cores); the paper preset uses all
+    n_threads: int = 1
 
     def __post_init__(self):
         _req(self.dt_s > 0, "run.dt_s", "must be > 0")
@@ -197,6 +208,8 @@ class RunConfig:
         _req(self.output_every_updates >= 1, "run.output_every_updates", "must be >= 1")
         _req(self.skin_over_r > 0, "run.skin_over_r", "must be > 0")
         _req(self.n_snapshots >= 0, "run.n_snapshots", "must be >= 0")
+        _req(isinstance(self.n_threads, int) and self.n_threads >= 0, "run.n_threads",
+             "must be an integer >= 0 (0: all cores)")
 
 
 @dataclass(frozen=True)
@@ -241,7 +254,8 @@ def paper_preset(mu: float = 0.6) -> SimulationConfig:
     """
     cut = 30.0 if mu <= 0.3 else 35.0
     return SimulationConfig(contact=ContactConfig(mu=mu),
-                            pile=PileConfig(build_side_angle_deg=cut))
+                            pile=PileConfig(build_side_angle_deg=cut),
+                            run=RunConfig(n_threads=0))
 
 
 #: The demo's scalings relative to the paper (see :func:`demo_preset`).
@@ -292,7 +306,7 @@ def demo_preset(mu: float = 0.6) -> SimulationConfig:
     v_ice = base.run.v_ice_m_s * DEMO_SCALING["v_ice_speedup"]
     run = dataclasses.replace(base.run, dt_s=base.run.dt_s / math.sqrt(s), v_ice_m_s=v_ice,
                               z_ice_end_m=0.04, settle_max_steps=200000,
-                              output_every_updates=10)
+                              output_every_updates=10, n_threads=1)
     return dataclasses.replace(base, contact=contact, thermal=thermal, pile=pile, run=run)
 
 
@@ -329,7 +343,7 @@ def lammps_pile_law() -> ContactLaw:
                       gamma_t_per_mass_s=0.5 * 5.1e4, clamp_normal=False)
 
 
-def lammps_pile_system() -> GrainSystem:
+def lammps_pile_system(n_threads: int = 1) -> GrainSystem:
     """The 4000-disk settling pile of lammps_pile.in, ready to run at dt = 5e-7 s.
 
     Box x in [0, 0.06) periodic, frictional floor y = 0 (``wall/gran`` with the pair's
@@ -339,7 +353,7 @@ def lammps_pile_system() -> GrainSystem:
     a = lammps_pile_lattice()
     return GrainSystem(a.x_m, a.y_m, a.radius_m, disk_mass_kg(a.radius_m, 2.0),
                        lammps_pile_law(), box_width_m=0.06, gravity_m_s2=(0.0, -10.0),
-                       floor_y_m=0.0, skin_m=1e-4)
+                       floor_y_m=0.0, skin_m=1e-4, n_threads=n_threads)
 
 
 # ---------------------------------------------------------------------------- the run
@@ -350,6 +364,9 @@ AVALANCHE_SPREAD = 0.10
 #: a max inertial number above this is past the quasi-static regime: a warning and
 #: ``SimulationResult.inertial_number_exceeded``
 MAX_QUASI_STATIC_INERTIAL = 1e-2
+#: a heat update whose energy-closure mismatch (:func:`.heat.energy_closure_mismatch`)
+#: exceeds this (relative) gives a warning at the end of the run
+MAX_ENERGY_CLOSURE_MISMATCH = 0.01
 
 
 @dataclass
@@ -387,6 +404,9 @@ class SimulationResult:
     max_inertial_z_ice_m: float = math.nan
     final_com_height_m: float = math.nan
     final_kinetic_energy_J: float = math.nan
+    #: max over the heat updates of |energy-closure mismatch| and where it was reached
+    max_energy_closure_mismatch: float = math.nan
+    max_energy_closure_z_ice_m: float = math.nan
 
     @property
     def particle_steps_per_s(self) -> float:
@@ -408,7 +428,7 @@ def _make_system(cfg: SimulationConfig, a, width: float) -> GrainSystem:
                        dimer_damping_ratio=c.dimer_damping_ratio,
                        dimer_partner_friction=c.dimer_partner_friction,
                        dimer_spring=c.dimer_spring,
-                       skin_m=run.skin_over_r * g.mean_radius_m)
+                       skin_m=run.skin_over_r * g.mean_radius_m, n_threads=run.n_threads)
 
 
 def _settle(system: GrainSystem, cfg: SimulationConfig, max_steps: int) -> int:
@@ -583,7 +603,7 @@ def run_cone(cfg: SimulationConfig, *, progress: ProgressFn | None = None,
     base = float(np.median(y_ice))
     keys = ("time_s", "z_ice_m", "h_m", "e_t_m", "H_m", "e_s_m", "A", "theta_deg",
             "theta_top_deg", "kinetic_energy_J", "inertial_number", "heat_into_ice_W_m",
-            "com_height_m")
+            "com_height_m", "energy_closure_mismatch")
     res.series = {k: [] for k in keys}
     heat_s = 0.0
     update = 0
@@ -602,7 +622,8 @@ def run_cone(cfg: SimulationConfig, *, progress: ProgressFn | None = None,
         inert = inertial_number(system, float((y_t - y_i).max()), run.g_m_s2, r,
                                 ice_line=ice_line[0])
         vals = (t_melt, z_ice, d.h_m, d.e_t_m, d.H_m, d.e_s_m, d.A, d.theta_deg,
-                d.theta_top_deg, ke, inert, last_total[0], system.centre_of_mass_y_m())
+                d.theta_top_deg, ke, inert, last_total[0], system.centre_of_mass_y_m(),
+                closure[0])
         for k, v in zip(keys, vals, strict=True):
             res.series[k].append(float(v))
         res.y_ice_m.append(y_i)
@@ -610,6 +631,8 @@ def run_cone(cfg: SimulationConfig, *, progress: ProgressFn | None = None,
         return inert
 
     last_total = [math.nan]
+    closure = [math.nan]           # energy-closure mismatch of the latest heat update
+    max_closure = 0.0
     ice_line = [None]
     record(0.0)
     while update < n_updates_total:
@@ -622,6 +645,13 @@ def run_cone(cfg: SimulationConfig, *, progress: ProgressFn | None = None,
         v_c = melt_speed_m_s(sol.j_c_W_m2, heat, run.v_ice_m_s)
         system.fixed_vy[fixed] = -np.interp(system.x[fixed], xg, v_c, period=width)
         ice_line[0] = (xg, v_c, width)
+        # energy closure: heat through the ice surface (Fourier, from the gradient)
+        # against the latent heat of the melt the ice grains are given
+        closure[0] = energy_closure_mismatch(
+            ice_flux_from_gradient_W_m(sol, heat), xg[0], xg[-1], system.x[fixed],
+            -system.fixed_vy[fixed], width, heat, run.v_ice_m_s)
+        if abs(closure[0]) > max_closure:
+            max_closure, res.max_energy_closure_z_ice_m = abs(closure[0]), z_ice
         t0 = time.perf_counter()
         system.run(th.update_every_steps, run.dt_s, force_dt=run.force_dt)
         kernel_s += time.perf_counter() - t0
@@ -662,6 +692,16 @@ def run_cone(cfg: SimulationConfig, *, progress: ProgressFn | None = None,
             f"the friction there depends on the rate; lower run.v_ice_m_s (the series "
             f"inertial_number in sim.nc says when)"),
             stacklevel=2)
+    res.max_energy_closure_mismatch = max_closure if update else math.nan
+    if max_closure > MAX_ENERGY_CLOSURE_MISMATCH:
+        warnings.warn(DirtconeWarning(
+            f"energy closure: the heat through the ice surface (from the temperature "
+            f"gradient) and the latent heat of the melt given to the ice differ by up to "
+            f"{100 * max_closure:.2g} % (> {100 * MAX_ENERGY_CLOSURE_MISMATCH:g} %, at "
+            f"z_ice = {res.max_energy_closure_z_ice_m * 1e3:.2f} mm): the heat mesh is too "
+            f"coarse for the layer's shape; raise thermal.n_layers or lower "
+            f"thermal.column_spacing_over_r (the series energy_closure_mismatch in "
+            f"sim.nc says when)"), stacklevel=2)
     res.final_com_height_m = system.centre_of_mass_y_m()
     res.final_kinetic_energy_J = system.kinetic_energy_J()
     res.wall_s = time.perf_counter() - t_start
@@ -683,7 +723,7 @@ def run_lammps_pile(cfg: SimulationConfig, *, progress: ProgressFn | None = None
                     ) -> SimulationResult:
     """The LAMMPS benchmark pile for ``cfg.lammps_steps`` steps at dt = 5e-7 s."""
     t_start = time.perf_counter()
-    system = lammps_pile_system()
+    system = lammps_pile_system(cfg.run.n_threads)
     res = SimulationResult(config=cfg, x_m=np.zeros(0), n_grains=system.n)
     keys = ("time_s", "kinetic_energy_J", "com_height_m")
     res.series = {k: [] for k in keys}

@@ -1,0 +1,94 @@
+"""The DEM kernels on several threads: the same trajectory, bit for bit, as on one.
+
+Every force sum is taken in an order fixed by the neighbour list (contacts into
+per-contact buffers, then each grain gathers its own in increasing contact index), so
+the thread count changes nothing but the speed; one thread runs the same code compiled
+without threads. Checked on the two kinds of systems the code runs: a dimer pile on the
+sinking ice row (bond spring, Coulomb friction, list rebuilds), and a damped jumble on a
+floor with the relative spring and partner friction.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numba
+import numpy as np
+import pytest
+
+from dirtcone.errors import ModelDomainError
+from dirtcone.model.dem.engine import ContactLaw, GrainSystem, disk_mass_kg
+from dirtcone.model.dem.simulation import build_cone_system, demo_preset
+
+needs_two = pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2,
+                               reason="numba may use only one thread here")
+
+R = 2.5e-4
+
+
+def _pile(n_threads):
+    cfg = demo_preset(0.6)
+    cfg = dataclasses.replace(
+        cfg, pile=dataclasses.replace(cfg.pile, e_t0_over_r=8, R0_over_r=16),
+        run=dataclasses.replace(cfg.run, settle_max_steps=2000, n_threads=n_threads,
+                                skin_over_r=0.05))
+    system, _, _ = build_cone_system(cfg)
+    system.fixed_vy[~system.mobile] = -0.05       # the ice sinks fast: the pile moves
+    return system, cfg.run.dt_s
+
+
+def _jumble(n_threads):
+    rng = np.random.default_rng(3)
+    ii, jj = np.meshgrid(np.arange(10), np.arange(6))
+    x = 1e-3 + ii.ravel() * 0.6e-3 + rng.uniform(-8e-5, 8e-5, ii.size)
+    y = 0.4e-3 + jj.ravel() * 0.55e-3 + rng.uniform(-3e-5, 3e-5, ii.size)
+    r = R * (1 + 0.2 * rng.uniform(-1, 1, x.size))
+    r[:4] = R
+    x[1], y[1] = x[0] + 1.9 * R, y[0]
+    x[3], y[3] = x[2] + 1.9 * R, y[2]
+    law = ContactLaw(k_n_N_m=1e3, k_t_N_m=285.0, mu=0.5, gamma_n_per_mass_s=5.1e4,
+                     gamma_t_per_mass_s=2.55e4, gamma_n_N_s_m=0.003, clamp_normal=True)
+    return GrainSystem(x, y, r, disk_mass_kg(r, 2.0), law, box_width_m=10 * 0.6e-3,
+                       gravity_m_s2=(1.0, -10.0), floor_y_m=0.0, dimers=([0, 2], [1, 3]),
+                       dimer_force_N=1e-3, dimer_k_rot_N_m_rad=6.25e-5,
+                       dimer_damping_ratio=0.3, dimer_spring="relative",
+                       dimer_partner_friction=True, vx_m_s=rng.normal(0, 0.05, x.size),
+                       omega_rad_s=rng.normal(0, 50, x.size), skin_m=2e-5,
+                       n_threads=n_threads), 5e-7
+
+
+def _state(s):
+    return np.concatenate([s.x, s.y, s.vx, s.vy, s.w, s.phi, s.fx, s.fy, s.tq,
+                           s.hx[:s.nn[-1]], s.hy[:s.nn[-1]], s.whx, s.why])
+
+
+@needs_two
+@pytest.mark.parametrize("make", [_pile, _jumble], ids=["dimer-pile-on-ice", "floor-jumble"])
+def test_one_and_two_threads_give_the_same_trajectory_bit_for_bit(make):
+    runs = {}
+    for n_threads in (1, 2):
+        s, dt = make(n_threads)
+        assert s.n_threads == n_threads
+        rebuilds = sum(s.run(1500, dt).rebuilds for _ in range(2))
+        runs[n_threads] = (_state(s), rebuilds, s.kinetic_energy_J())
+    (one, reb1, ke1), (two, reb2, _) = runs[1], runs[2]
+    assert reb1 > 2 and reb1 == reb2       # the neighbour lists were rebuilt on the way
+    assert ke1 > 0
+    assert one.shape == two.shape
+    np.testing.assert_array_equal(one, two)
+
+
+def test_thread_count_is_checked():
+    with pytest.raises(ModelDomainError, match="n_threads"):
+        _jumble(-1)
+    with pytest.raises(ModelDomainError, match="NUMBA_NUM_THREADS"):
+        _jumble(numba.config.NUMBA_NUM_THREADS + 1)
+    s, _ = _jumble(0)
+    assert s.n_threads == numba.config.NUMBA_NUM_THREADS
+
+
+def test_a_run_leaves_the_callers_thread_count_alone():
+    before = numba.get_num_threads()
+    s, dt = _jumble(1)
+    s.run(10, dt)
+    assert numba.get_num_threads() == before
