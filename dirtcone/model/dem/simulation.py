@@ -246,7 +246,9 @@ def paper_preset(mu: float = 0.6) -> SimulationConfig:
 
     At v_ice = 1e-3 m/s and dt = 5e-7 s, z_ice = 0.1 m needs 2e8 steps of ~4900
     grains: measured 2e7 particle-steps/s on a shared core, i.e. ~14 h for the whole run
-    (``summary.json`` gives ``projected_full_run_wall_s`` of a run stopped early).
+    on one thread (``summary.json`` gives ``projected_full_run_wall_s`` of a run stopped
+    early). It runs the kernels on all cores (``run.n_threads = 0``; the same trajectory
+    as on one).
 
     The pile is cut at 35 deg, except at mu <= 0.3, where the piles' feet spread beyond
     R0 from a 35 deg cut (80 <r>: 18 %, seed 1; 20 <r> demo piles: 4-19 %) and a 30 deg
