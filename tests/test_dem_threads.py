@@ -89,6 +89,7 @@ def test_thread_count_is_checked():
 
 def test_a_run_leaves_the_callers_thread_count_alone():
     before = numba.get_num_threads()
-    s, dt = _jumble(1)
-    s.run(10, dt)
-    assert numba.get_num_threads() == before
+    for n_threads in (1, numba.config.NUMBA_NUM_THREADS):
+        s, dt = _jumble(n_threads)
+        s.run(10, dt)
+        assert numba.get_num_threads() == before

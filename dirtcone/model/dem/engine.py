@@ -374,9 +374,12 @@ class GrainSystem:
             self._info[3] = 0.0            # rebuild the list (histories are carried over)
         rebuilds0 = self._info[0]
         self._info[2] = 0.0
+        # one thread: the serial twin, which never touches numba's thread pool (so a
+        # process forked from one whose pool runs, e.g. a sweep's worker, is safe)
         kernel = K.run_steps if self.n_threads > 1 else K.run_steps_serial
-        before = numba.get_num_threads()     # thread-local in numba: restored below
-        numba.set_num_threads(self.n_threads)
+        before = numba.get_num_threads() if self.n_threads > 1 else 0
+        if before:                           # thread-local in numba: restored below
+            numba.set_num_threads(self.n_threads)
         try:
             status, done = kernel(
                 int(n_steps), float(dt_s), self.x, self.y, self.vx, self.vy, self.w,
@@ -388,7 +391,8 @@ class GrainSystem:
                 self._dim_of, self._dbuf, self.fx, self.fy, self.tq, max(1, int(check_every)),
                 self._info, recompute)
         finally:
-            numba.set_num_threads(before)
+            if before:
+                numba.set_num_threads(before)
         self._left = (tuple(a.copy() for a in self._state_arrays(par))
                       if status == K.STATUS_OK else None)
         self.steps_done += int(done)
