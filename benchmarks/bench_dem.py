@@ -168,9 +168,10 @@ def main(argv=None) -> int:
         rate = float(np.median([r["particle_steps_per_s"] for r in v]))
         cores = ref["cores"]
         if cores in med:
+            target = "; target >= 2" if cores == 2 else ""
             print(f"throughput ratio dirtcone {cores} thread(s) / LAMMPS {m} ({cores} "
-                  f"core(s)): {med[cores] / rate:.2f} (medians over {len(v)} round(s); "
-                  f"target >= 2 on 2 cores)")
+                  f"core(s)): {med[cores] / rate:.2f} (medians over {len(v)} round(s)"
+                  f"{target})")
         dcom = (first["com_y_m"] - ref["com_y_m"]) / ref["com_y_m"]
         dke = (first["ke_J"] - ref["ke_J"]) / ref["ke_J"] if ref["ke_J"] else np.nan
         print(f"final centre-of-mass height: dirtcone {first['com_y_m']:.6e} m, LAMMPS {m} "
@@ -206,7 +207,7 @@ def chart(ours: dict, ref: dict, steps: int, out: str | None = None) -> None:
     axs[1].set(xlabel="step", ylabel="translational kinetic energy [J/m]")
     axs[2].bar(["dirtcone", "LAMMPS"], [ours["particle_steps_per_s"],
                                         ref["particle_steps_per_s"]])
-    axs[2].set(ylabel="particle-steps per second (1 core)")
+    axs[2].set(ylabel="particle-steps per second (1 core each)")
     axs[0].legend()
     fig.suptitle(f"lammps_pile.in, 4000 disks, {steps} steps, same machine")
     fig.tight_layout()
