@@ -93,3 +93,21 @@ def test_a_run_leaves_the_callers_thread_count_alone():
         s, dt = _jumble(n_threads)
         s.run(10, dt)
         assert numba.get_num_threads() == before
+
+
+@pytest.mark.parametrize("n_threads", [1, 0])
+def test_a_neighbour_list_overflow_stops_the_run_with_a_clear_error(n_threads):
+    """Grains piled on one spot overflow the list (a row of more than MAX_ROW): the run
+    stops with DEMBlowUpError on any thread count, and says what it means."""
+    from dirtcone.model.dem.engine import DEMBlowUpError
+
+    rng = np.random.default_rng(1)
+    n = 100
+    x = 2e-3 + rng.uniform(0, 1e-5, n)
+    y = 2e-3 + rng.uniform(0, 1e-5, n)
+    r = np.full(n, R)
+    law = ContactLaw(k_n_N_m=1e3, k_t_N_m=285.0, mu=0.5)
+    s = GrainSystem(x, y, r, disk_mass_kg(r, 2.0), law, box_width_m=1e-2,
+                    n_threads=n_threads)
+    with pytest.raises(DEMBlowUpError, match="neighbours"):
+        s.run(10, 5e-7)

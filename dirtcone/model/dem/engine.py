@@ -412,8 +412,8 @@ class GrainSystem:
         if status == K.STATUS_OVERFLOW:
             raise DEMBlowUpError(
                 f"after {self.steps_done} steps the grains have more than {K.MAX_NEIGHBOURS} "
-                f"neighbours each on average: grains overlap massively (unstable "
-                f"integration?); reduce dt (time step {dt_s:.3g} s, safe limit "
+                f"neighbours each on average, or one grain more than {K.MAX_ROW}: grains "
+                f"overlap massively (unstable integration?); reduce dt (time step {dt_s:.3g} s, safe limit "
                 f"{self.max_stable_dt_s():.3g} s)")
         return RunInfo(int(done), int(self._info[0] - rebuilds0), float(self._info[1]),
                        float(self._info[2]))
