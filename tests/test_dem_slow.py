@@ -60,12 +60,14 @@ def test_repose_angle_grows_with_friction():
 
 def test_demo_preset_grows_a_cone():
     cfg = demo_preset(0.6)
-    # flank avalanches pass I = 1e-2 (seed 1: 2.4e-2 at z_ice = 8.75 mm): the run says so
+    # flank avalanches pass I = 1e-2 (seed 1: 2.4e-2 at z_ice = 8.75 mm with the serial
+    # kernel before the parallel one, 2.1e-2 at 31.4 mm after it: its round-off makes the
+    # chaotic pile another realisation, issue #15): the run says so
     with pytest.warns(DirtconeWarning, match="inertial number reached"):
         res = run_cone(cfg)
     s = summarize(res)
     assert s["inertial_number_exceeded"]
-    assert s["max_inertial_number"] == pytest.approx(2.4e-2, rel=0.1)
+    assert 1.5e-2 < s["max_inertial_number"] < 3.5e-2
     # the creep between avalanches is quasi-static (seed 1: median 4.4e-4)
     assert np.median(res.series["inertial_number"][1:]) < 2e-3
     z = np.asarray(res.series["z_ice_m"])
