@@ -126,8 +126,9 @@ def main(argv=None) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axs = plt.subplots(1, 3, figsize=(14, 4))
-    for ax, fam in zip(axs, families, strict=True):
+    fig, axs = plt.subplots(1, len(families), figsize=(4.7 * len(families), 4),
+                            squeeze=False)
+    for ax, fam in zip(axs[0], families, strict=True):
         fr = [r for r in rows if r["family"] == fam]
         ref = fr[-1]
         cost = [r["cpu_s"] for r in fr]
