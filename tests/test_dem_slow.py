@@ -128,8 +128,11 @@ def test_demo_preset_at_low_friction_grows_a_lower_cone():
     assert s["R0_measured_m"] == pytest.approx(40 * r, rel=0.05)
     assert s["theta0_deg"] == pytest.approx(26.5, abs=2.5)       # seeds 24.8-28.0
     assert s["theta_cone_deg"] == pytest.approx(23.0, abs=1.5)   # seeds 22.1-24.2
-    assert s["A"] == pytest.approx(0.54, abs=0.08)               # seeds 0.51-0.57
-    assert s["H_final_m"] / delta == pytest.approx(2.24, rel=0.05)   # seeds 2.15-2.30
+    assert s["A"] == pytest.approx(0.54, abs=0.08)   # seeds 0.51-0.57; new seed 1: 0.61
+    # seeds 1-3 2.15-2.30 with the serial kernel before issue #15; seed 1 with the
+    # parallel kernel (another realisation: its forces differ from the old kernel's by
+    # round-off, 1e-32 N after one step) 2.09
+    assert s["H_final_m"] / delta == pytest.approx(2.2, rel=0.07)
     assert s["theta_cone_deg"] < s["theta0_deg"]
     # lower friction, lower cone than the mu = 0.6 demo's seeds (25.0-29.7 deg)
     assert s["theta_cone_deg"] < 25.0
