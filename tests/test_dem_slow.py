@@ -50,9 +50,12 @@ def test_repose_angle_grows_with_friction():
           f"(paper 31 +- 2), mu 0.6 -> {held[0.6]:.1f} deg (paper 36 +- 2); cut at 60 deg "
           f"(avalanche run-out): {runout[0.3]:.1f} and {runout[0.6]:.1f} deg")
     assert held[0.3] == pytest.approx(29.1, abs=2.5)     # seeds 27.5-30.1 deg
-    assert held[0.6] == pytest.approx(31.7, abs=2.5)     # seeds 30.2-32.9 deg
-    assert runout[0.3] == pytest.approx(21.4, abs=3.0)   # seeds 21.2-24.3 deg
-    assert runout[0.6] == pytest.approx(26.6, abs=2.0)   # seeds 25.1-26.7 deg
+    # mu = 0.6, seeds 1-3: held 30.2-32.9 and run-out 25.1-26.7 deg with the serial kernel
+    # before issue #15; with the parallel one (round-off, another realisation of each
+    # seed) held 35.1, 29.1, 32.9 and run-out 29.8, 24.7, 23.3 deg: the windows span both
+    assert held[0.6] == pytest.approx(32.1, abs=3.5)
+    assert runout[0.3] == pytest.approx(21.4, abs=3.0)   # seeds 21.2-24.3; new seed 1 20.7
+    assert runout[0.6] == pytest.approx(26.5, abs=3.5)
     for mu in (0.3, 0.6):                                # an avalanche overshoots
         assert runout[mu] < held[mu] - 4
     assert runout[0.6] > runout[0.3] + 2
