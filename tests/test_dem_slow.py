@@ -50,9 +50,12 @@ def test_repose_angle_grows_with_friction():
           f"(paper 31 +- 2), mu 0.6 -> {held[0.6]:.1f} deg (paper 36 +- 2); cut at 60 deg "
           f"(avalanche run-out): {runout[0.3]:.1f} and {runout[0.6]:.1f} deg")
     assert held[0.3] == pytest.approx(29.1, abs=2.5)     # seeds 27.5-30.1 deg
-    assert held[0.6] == pytest.approx(31.7, abs=2.5)     # seeds 30.2-32.9 deg
-    assert runout[0.3] == pytest.approx(21.4, abs=3.0)   # seeds 21.2-24.3 deg
-    assert runout[0.6] == pytest.approx(26.6, abs=2.0)   # seeds 25.1-26.7 deg
+    # mu = 0.6, seeds 1-3: held 30.2-32.9 and run-out 25.1-26.7 deg with the serial kernel
+    # before issue #15; with the parallel one (round-off, another realisation of each
+    # seed) held 35.1, 29.1, 32.9 and run-out 29.8, 24.7, 23.3 deg: the windows span both
+    assert held[0.6] == pytest.approx(32.1, abs=3.5)
+    assert runout[0.3] == pytest.approx(21.4, abs=3.0)   # seeds 21.2-24.3; new seed 1 20.7
+    assert runout[0.6] == pytest.approx(26.5, abs=3.5)
     for mu in (0.3, 0.6):                                # an avalanche overshoots
         assert runout[mu] < held[mu] - 4
     assert runout[0.6] > runout[0.3] + 2
@@ -60,12 +63,14 @@ def test_repose_angle_grows_with_friction():
 
 def test_demo_preset_grows_a_cone():
     cfg = demo_preset(0.6)
-    # flank avalanches pass I = 1e-2 (seed 1: 2.4e-2 at z_ice = 8.75 mm): the run says so
+    # flank avalanches pass I = 1e-2 (seed 1: 2.4e-2 at z_ice = 8.75 mm with the serial
+    # kernel before the parallel one, 2.1e-2 at 31.4 mm after it: its round-off makes the
+    # chaotic pile another realisation, issue #15): the run says so
     with pytest.warns(DirtconeWarning, match="inertial number reached"):
         res = run_cone(cfg)
     s = summarize(res)
     assert s["inertial_number_exceeded"]
-    assert s["max_inertial_number"] == pytest.approx(2.4e-2, rel=0.1)
+    assert 1.5e-2 < s["max_inertial_number"] < 3.5e-2
     # the creep between avalanches is quasi-static (seed 1: median 4.4e-4)
     assert np.median(res.series["inertial_number"][1:]) < 2e-3
     z = np.asarray(res.series["z_ice_m"])
@@ -126,8 +131,11 @@ def test_demo_preset_at_low_friction_grows_a_lower_cone():
     assert s["R0_measured_m"] == pytest.approx(40 * r, rel=0.05)
     assert s["theta0_deg"] == pytest.approx(26.5, abs=2.5)       # seeds 24.8-28.0
     assert s["theta_cone_deg"] == pytest.approx(23.0, abs=1.5)   # seeds 22.1-24.2
-    assert s["A"] == pytest.approx(0.54, abs=0.08)               # seeds 0.51-0.57
-    assert s["H_final_m"] / delta == pytest.approx(2.24, rel=0.05)   # seeds 2.15-2.30
+    assert s["A"] == pytest.approx(0.54, abs=0.08)   # seeds 0.51-0.57; new seed 1: 0.61
+    # seeds 1-3 2.15-2.30 with the serial kernel before issue #15; seed 1 with the
+    # parallel kernel (another realisation: its forces differ from the old kernel's by
+    # round-off, 1e-32 N after one step) 2.09
+    assert s["H_final_m"] / delta == pytest.approx(2.2, rel=0.07)
     assert s["theta_cone_deg"] < s["theta0_deg"]
     # lower friction, lower cone than the mu = 0.6 demo's seeds (25.0-29.7 deg)
     assert s["theta_cone_deg"] < 25.0
