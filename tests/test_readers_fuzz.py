@@ -126,8 +126,10 @@ def test_fuzzed_inputs_never_crash_a_reader(seeds, tmp_path, fmt):
 @pytest.mark.slow
 @pytest.mark.shared
 @pytest.mark.parametrize("fmt", FORMATS)
-def test_ten_thousand_fuzzed_inputs_never_crash_a_reader(seeds, tmp_path, fmt):
-    _fuzz(fmt, 10_000)(seeds, tmp_path)
+def test_many_fuzzed_inputs_never_crash_a_reader(seeds, tmp_path, fmt):
+    """2,000 cases per reader in CI (a few minutes); ``DIRTCONE_FUZZ_CASES=10000`` for the
+    issue's 10,000 (about 30 min on a loaded 2-core machine: docs/reliability.md)."""
+    _fuzz(fmt, int(os.environ.get("DIRTCONE_FUZZ_CASES", "2000")))(seeds, tmp_path)
 
 
 # ----------------------------------------------------------------------------- special files
