@@ -142,3 +142,23 @@ def test_crop_frames_first_middle_last_and_worst():
     assert chosen.get("middle = worst") == 4                    # one frame, both labels
     rows.loc[2, "quality"] = 0.5
     assert pick_frames(rows)["worst"] == 2
+
+
+def test_melt_ridge_figure_draws_the_fits_ellipses():
+    """The report's alpha_ice / h ridge: the ellipses follow the fit's correlation; a fit
+    without alpha_ice or without standard errors draws none."""
+    from dirtcone.pipeline.report_figures import melt_ridge_figure
+
+    params = {"alpha_ice": {"value": 0.32, "stderr": 0.01},
+              "h_eff_W_m2K": {"value": 14.8, "stderr": 0.5}}
+    corr = {"names": ["alpha_ice", "h_eff_W_m2K"], "matrix": [[1, 0.99], [0.99, 1]]}
+    fig = melt_ridge_figure(params, corr, truth={"alpha_ice": 0.33, "h_eff_W_m2K": 15.2})
+    ax = fig.axes[0]
+    one_sigma = ax.lines[0].get_xydata()
+    # along a +0.99 ridge the ellipse's points rise with alpha_ice
+    assert np.corrcoef(one_sigma.T)[0, 1] > 0.95
+    assert one_sigma[:, 0].max() == pytest.approx(0.33, abs=1e-3)     # alpha + 1 sigma
+    assert "+0.990" in ax.get_title()
+    assert melt_ridge_figure({"h_eff_W_m2K": params["h_eff_W_m2K"]}, corr) is None
+    no_se = {k: {"value": v["value"], "stderr": None} for k, v in params.items()}
+    assert melt_ridge_figure(no_se, corr) is None

@@ -520,7 +520,7 @@ def _tracking_section(site: SiteFile, out: Path, stab, tracks) -> Section | None
 
 def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
     from dirtcone.pipeline.plots_station import qc_table, station_figure
-    from dirtcone.pipeline.report_figures import cones_figure, melt_figure
+    from dirtcone.pipeline.report_figures import cones_figure, melt_figure, melt_ridge_figure
 
     melt = _load(out / "melt_fit.json")
     summary = _load(out / "cones_summary.json") or {}
@@ -619,6 +619,15 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
                 "model for every candidate, the chosen one joined by a line.", dpi=100))
         elif (out / "melt_fit.png").is_file():
             s.figures.append(Figure.from_file(out / "melt_fit.png", "The melt fit", ""))
+        ridge = melt_ridge_figure(melt.get("params", {}), melt.get("correlation") or {},
+                                  truth=_load(site.base_dir / "truth" / "truth.json"))
+        if ridge is not None:
+            s.figures.append(Figure.from_matplotlib(
+                ridge, "The alpha_ice / h ridge",
+                "The chosen fit's 1- and 2-sigma ellipses (its standard errors and their "
+                "correlation): alpha_ice and the exchange coefficient trade off along the "
+                "ridge, so their combination is known far better than either alone.",
+                dpi=100))
         sections.append(s)
     if aws is not None:
         s = Section("Station", lead="The checked series at the site, with what quality "

@@ -388,3 +388,42 @@ def H_inf_uncertainty(params: dict, sigmas: dict) -> tuple[float | None, float |
     if not dH:
         return None, None
     return math.sqrt(sum(x * x for x in dH)), math.sqrt(sum(x * x for x in de))
+
+
+@_styled
+def melt_ridge_figure(params: dict, correlation: dict, *, truth: dict | None = None):
+    """The alpha_ice / h-coefficient ridge of the chosen melt fit: its 1- and 2-sigma
+    ellipses from the fit's standard errors and correlation (melt_fit.json), with the
+    truth where the site has one. The two parameters trade off along the ridge (their
+    correlation is typically above 0.99 in the field), so each one's error bar alone
+    overstates what is unknown about their combination. None when the fit has no
+    alpha_ice or no second parameter with a standard error."""
+    names = list(correlation.get("names") or [])
+    other = next((n for n in ("h_eff_W_m2K", "h0_W_m2K") if n in names), None)
+    if "alpha_ice" not in names or other is None:
+        return None
+    i, j = names.index("alpha_ice"), names.index(other)
+    a, h = params.get("alpha_ice", {}), params.get(other, {})
+    sa, sh = a.get("stderr"), h.get("stderr")
+    if not (sa and sh and np.isfinite(sa) and np.isfinite(sh)):
+        return None
+    r = float(np.asarray(correlation["matrix"], dtype=float)[i, j])
+    cov = np.array([[sa ** 2, r * sa * sh], [r * sa * sh, sh ** 2]])
+    vals, vecs = np.linalg.eigh(cov)
+    ang = np.linspace(0, 2 * np.pi, 200)
+    circle = np.vstack((np.cos(ang), np.sin(ang)))
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.6, 4.2), constrained_layout=True)
+    for n_sig, style in ((1, "-"), (2, "--")):
+        pts = vecs @ (n_sig * np.sqrt(np.clip(vals, 0, None))[:, None] * circle)
+        ax.plot(a["value"] + pts[0], h["value"] + pts[1], style, color="C0", lw=1.2,
+                label=f"{n_sig}-sigma")
+    ax.plot(a["value"], h["value"], "o", color="C0", ms=5, label="fitted")
+    if truth and truth.get("alpha_ice") is not None and truth.get(other) is not None:
+        ax.plot(truth["alpha_ice"], truth[other], "r*", ms=11, label="truth")
+    ax.set_xlabel("alpha_ice")
+    ax.set_ylabel(other.replace("_W_m2K", " (W m-2 K-1)"))
+    ax.set_title(f"correlation {r:+.3f}", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return fig
