@@ -277,17 +277,26 @@ class SceneRenderer:
             img[y0:y1, x0:x1] = region * (1 - cover) + gravel * shade * cover
         img = self._draw_rod(img)
         if spec.daylight:  # moving cloud shadows over the whole scene
-            cloud = cv2.resize(np.roll(self.cloud, int(day_phase * 40), axis=1),
-                               (self.cw, self.ch), interpolation=cv2.INTER_CUBIC)
-            img *= 1 - 0.18 * sun * np.clip(cloud, 0, 1)
+            img *= self._cloud_shade(day_phase, sun)
             light = 0.45 + 0.55 * sun
             img *= light ** 0.35  # auto-exposure compensates most of the change
-        if near_shift_px:
-            shifted = cv2.warpAffine(img, np.float32([[1, 0, 0], [0, 1, -near_shift_px]]),
-                                     (self.cw, self.ch), flags=cv2.INTER_CUBIC,
-                                     borderMode=cv2.BORDER_REFLECT)
-            img = self.static * img + (1 - self.static) * shifted
-        return img
+        return self._shift_near_field(img, near_shift_px)
+
+    def _cloud_shade(self, day_phase: float, sun: float) -> np.ndarray:
+        """The drifting clouds' shading factor (canvas size): 1 under a clear sky."""
+        cloud = cv2.resize(np.roll(self.cloud, int(day_phase * 40), axis=1),
+                           (self.cw, self.ch), interpolation=cv2.INTER_CUBIC)
+        return 1 - 0.18 * sun * np.clip(cloud, 0, 1)
+
+    def _shift_near_field(self, img: np.ndarray, near_shift_px: float) -> np.ndarray:
+        """``img`` with its near field (where ``self.static`` is 0) moved up by
+        ``near_shift_px``: the poles' melt-out tilting the camera's view of the ice."""
+        if not near_shift_px:
+            return img
+        shifted = cv2.warpAffine(img, np.float32([[1, 0, 0], [0, 1, -near_shift_px]]),
+                                 (self.cw, self.ch), flags=cv2.INTER_CUBIC,
+                                 borderMode=cv2.BORDER_REFLECT)
+        return self.static * img + (1 - self.static) * shifted
 
     def _draw_rod(self, img: np.ndarray) -> np.ndarray:
         """The static scale rod with white end markers, drawn on the canvas ``img``."""
@@ -520,16 +529,9 @@ class FieldRenderer(SceneRenderer):
                 img = _draw_person(img, cx, by, hm * k, rm * k)
         img = self._draw_rod(img)
         if spec.daylight:
-            cloud = cv2.resize(np.roll(self.cloud, int(day_phase * 40), axis=1),
-                               (self.cw, self.ch), interpolation=cv2.INTER_CUBIC)
-            img *= 1 - 0.18 * sun * np.clip(cloud, 0, 1)
+            img *= self._cloud_shade(day_phase, sun)
             img *= exposure
-        if near_shift_px:
-            shifted = cv2.warpAffine(img, np.float32([[1, 0, 0], [0, 1, -near_shift_px]]),
-                                     (self.cw, self.ch), flags=cv2.INTER_CUBIC,
-                                     borderMode=cv2.BORDER_REFLECT)
-            img = self.static * img + (1 - self.static) * shifted
-        return img
+        return self._shift_near_field(img, near_shift_px)
 
 
 def polygon_cover(polygon: np.ndarray, height: int, width: int, ss: int = 4) -> np.ndarray:
