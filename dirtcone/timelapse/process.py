@@ -342,6 +342,12 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
     scales = cone_scales(site, ctx.reference.shape[1::-1], ctx.reference_frame.path)
     static_px = np.array([p[:2] for p in ctx.stabilizer.patches], float)
     error_cache: dict[str, dict] = {c.name: {} for c in site.cones}
+    # each cone's px/m along the image's y axis (its own [[cones]] px_per_m, or the scale
+    # object's), for the cones measured with a single scale
+    single_px_per_m = {c.name: scales.by_cone[c.name].local_scale(c.left_base_px,
+                                                                  c.right_base_px)[0]
+                       if scales.by_cone[c.name].method == "single" else math.nan
+                       for c in site.cones}
     cone_names = tuple(c.name for c in site.cones)
     manual: Picks = read_picks(picks, cones=cone_names) if picks is not None else {}
     ref_name = ctx.reference_frame.name
@@ -433,16 +439,12 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                                 ref_pts["right_base"], residual_px=reg.residual_px,
                                 fb_errors_px=[results[p].fb_error_px for p in POINT_NAMES],
                                 static_points_px=static_px, cache=error_cache[cone.name])
-                cone_px_per_m = cone.px_per_m or px_per_m  # [[cones]] px_per_m: its own scale
-                h = float(height_m(top[1], left[1], right[1], cone_px_per_m))
+                h = float(height_m(top[1], left[1], right[1], single_px_per_m[cone.name]))
                 z = float(ice_lowering_m(left[1], right[1], ref_base_y[cone.name],
-                                         cone_px_per_m))
+                                         single_px_per_m[cone.name]))
                 h_sigma, z_sigma = m.H_sigma_m, m.z_ice_sigma_m
                 if scale.method != "single":  # along the true vertical at the cone
                     h, z = m.H_m, m.z_ice_m
-                elif cone.px_per_m:           # the point errors in this cone's own px/m
-                    h_sigma *= px_per_m / cone.px_per_m
-                    z_sigma *= px_per_m / cone.px_per_m
                 flag, z_ok = cone_row_flag(flags, near_flag, manual_used=bool(manual_used))
                 if not z_ok:
                     z = z_sigma = math.nan

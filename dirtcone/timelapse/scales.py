@@ -267,6 +267,12 @@ def cone_scales(site: TimelapseSite, size_px: tuple[int, int],
         if pose is not None:
             candidates.append(("pose", geometry.pose_scale(
                 pose, ground_z_m=cone.ground_z_m, ground_z_sigma_m=cone.ground_z_sigma_m)))
+        if cone.px_per_m is not None:  # a known image scale at this cone, along y
+            length_m = cam.scale.distance_px / cone.px_per_m
+            candidates.append(("px_per_m", geometry.rod_scale(
+                cam.scale.points_px, length_m, sigma_px=cam.scale.sigma_px,
+                length_sigma_m=cam.scale.length_sigma_m * length_m / cam.scale.length_m,
+                along_rod=False)))
         if not candidates:
             candidates.append(("single", single))
         row = _reference_row(cone)
@@ -308,7 +314,8 @@ def cone_scales(site: TimelapseSite, size_px: tuple[int, int],
 
 def _source(key: str) -> str:
     return {"scale": "its scale (rod)", "distance": "distance_m",
-            "pose": "the camera pose of [camera.gcp]", "single": "[camera.scale]"}[key]
+            "pose": "the camera pose of [camera.gcp]", "single": "[camera.scale]",
+            "px_per_m": "its px_per_m"}[key]
 
 
 def assumption_note(scales: ConeScales) -> str | None:
