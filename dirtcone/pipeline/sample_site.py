@@ -22,6 +22,16 @@ seed by the existing pieces:
 3. **Frames.** :func:`dirtcone.timelapse.synthetic.render_scene` draws hourly frames
    (local time, Europe/Paris) with camera drift, jitter and a step, a daylight cycle,
    dark frames before sunrise and after sunset, rain, haze and one frame of each defect.
+   It draws a field scene (:class:`~dirtcone.timelapse.synthetic.FieldOptions`): each
+   pile's outline from the model (:func:`dirtcone.model.outline.pile_outline`: the flat
+   trapezoid of Table I sharpening into a cone), gravel, sun-side shading, cast shadows
+   and dawn and dusk light, through a pinhole camera (:data:`CAMERA`: tilted
+   :data:`CAMERA_TILT_DEG` down, :data:`CAMERA_HEIGHT_M` above the ice) with cones 1
+   and 3 at :data:`CONE_DISTANCES_M` 4 m and cone 2 at 7 m from the lens. The site file
+   gives each cone its ``distance_m`` with ``[camera] focal_px`` and ``tilt_deg``
+   (method (b) of docs/timelapse.md, "A scale for each cone"), so each cone is measured
+   at its own scale; ``[camera.scale]`` (the rod at 125 px/m, near cone 2's scale)
+   stays for the report's comparison with a single scale.
 
 The site file (``site.toml``) holds every area's tables; the truth is in ``truth/``.
 """
@@ -41,12 +51,19 @@ import pandas as pd
 
 from dirtcone.errors import ConfigError
 from dirtcone.io import atomic_write, write_json
-from dirtcone.model.cone import ConeParameters, cone_curve
+from dirtcone.model.cone import ConeParameters
 from dirtcone.model.constants import T_ICE_C
 from dirtcone.model.insulation import phi_tilde, thermal_length_m
 from dirtcone.model.melt import ice_height_m, parse_model
+from dirtcone.model.outline import pile_outline
 from dirtcone.provenance import csv_header_lines, provenance
-from dirtcone.timelapse.synthetic import SceneSpec, default_bad_frames, frame_times, render_scene
+from dirtcone.timelapse.synthetic import (
+    FieldOptions,
+    SceneSpec,
+    default_bad_frames,
+    frame_times,
+    render_scene,
+)
 from dirtcone.weather.synthetic import (
     Truth,
     synthetic_station,
@@ -56,7 +73,7 @@ from dirtcone.weather.synthetic import (
 )
 
 #: Version of this generator's recipe (bump when the output changes for the same seed).
-GENERATOR_VERSION = "1"
+GENERATOR_VERSION = "2"
 
 #: The campaign: first day (local), site and station.
 CAMPAIGN_START_DATE = "2019-06-07"
@@ -95,12 +112,17 @@ CONES = (
     SampleCone("cone-3", 0.12, 0.049, 0.0015, 0.01, 0.002, 0.0003),
 )
 
-#: Image scale of the sample scene at a 750 px frame height [px/m] and the radius the
-#: renderer draws every cone with [m] (the renderer has one radius for all cones; 0.12 m
-#: tracked best of 0.12, 0.16 and 0.20 m, see README.md).
+#: Image scale of the sample scene's scale rod at a 750 px frame height [px/m].
 PX_PER_M = 125.0
 REFERENCE_HEIGHT_PX = 750
-RENDER_CONE_RADIUS_M = 0.12
+
+#: The camera (a pinhole, focal length 1.1 x the frame width): its tilt below the
+#: horizontal [deg] and height above the ice [m]; the cones' distances from the lens
+#: on the first frame [m] and their places across the frame [fractions of the width].
+CAMERA_TILT_DEG = 6.0
+CAMERA_HEIGHT_M = 1.1
+CONE_DISTANCES_M = (4.0, 7.0, 4.0)
+CONE_X = (0.25, 0.5, 0.75)
 
 #: Local hours with the sun below the horizon at 45.9 N in June (sunrise ~5:50,
 #: sunset ~21:30 CEST): frames taken then are dark.
@@ -148,7 +170,10 @@ def _scene_spec(seed: int, days: int, size: tuple[int, int], start_hour: int,
         width=size[0], height=size[1], n_frames=n, seed=seed,
         start=f"{CAMPAIGN_START_DATE}T{start_hour:02d}:00:00", timezone=TIMEZONE,
         interval_h=1.0, first_hour=start_hour, last_hour=end_hour, night_hours=night,
-        n_cones=len(CONES), cone_radius_m=RENDER_CONE_RADIUS_M, px_per_m=px_per_m,
+        n_cones=len(CONES), px_per_m=px_per_m,
+        field=FieldOptions(cone_x=CONE_X, tilt_deg=CAMERA_TILT_DEG,
+                           camera_height_m=CAMERA_HEIGHT_M, cone_distance_m=CONE_DISTANCES_M,
+                           scale_method="distance"),
         step_frame=-1, bad_frames=tuple(bad), jpeg_quality=85,
         rain_frames=tuple(sorted(int(i) for i in pick[:k])),
         haze_frames=tuple(sorted(int(i) for i in pick[k:])))
@@ -225,11 +250,14 @@ def make_sample_site(out_dir: str | os.PathLike, *, seed: int = 1, days: int = 1
     phit = float(phi_tilde(phi_mean, MELT_TRUTH.h_eff_W_m2K, T_mean, T_ICE_C))
     params = [cone_parameters(c, alpha_ice=MELT_TRUTH.alpha_ice, phi_tilde_value=phit,
                               h_eff_W_m2K=MELT_TRUTH.h_eff_W_m2K) for c in CONES]
-    heights = np.stack([cone_curve(p, z_ice_m=lowering).H_m for p in params], axis=1)
+    outlines = [pile_outline(p, lowering) for p in params]
+    heights = np.stack([o.H_m for o in outlines], axis=1)  # the model's H (Eqs. 5-8)
 
     # 3. the frames (render_scene also writes its own site.toml and truth.csv)
-    render_scene(out, spec, z_ice_m=z_rel, height_m=heights, command=command,
-                 progress=progress)
+    render_scene(out, spec, z_ice_m=z_rel, height_m=heights,
+                 base_half_width_m=np.stack([o.base_half_width_m for o in outlines], axis=1),
+                 top_half_width_m=np.stack([o.top_half_width_m for o in outlines], axis=1),
+                 command=command, progress=progress)
     scene_site = tomllib.loads((out / "site.toml").read_text(encoding="utf-8"))
     os.replace(out / "truth.csv", out / "truth" / "scene_truth.csv")
     _write_site_file(out / "site.toml", scene_site, seed=seed, days=days, size=size,
@@ -259,6 +287,8 @@ def make_sample_site(out_dir: str | os.PathLike, *, seed: int = 1, days: int = 1
         "seed": seed, "scene_seed": spec.seed, "days": days, "size_px": list(size),
         "frame_hours_local": [start_hour, end_hour], "timezone": TIMEZONE,
         "n_frames": len(local), "px_per_m": px_per_m,
+        "camera": {"focal_px": spec.f_px, "tilt_deg": CAMERA_TILT_DEG,
+                   "height_above_ice_m": CAMERA_HEIGHT_M},
         "melt": {"model": MELT_TRUTH.model, "alpha_ice": MELT_TRUTH.alpha_ice,
                  "h_eff_W_m2K": MELT_TRUTH.h_eff_W_m2K,
                  "T_air_mean_C": T_mean, "shortwave_mean_W_m2": phi_mean,
@@ -271,6 +301,7 @@ def make_sample_site(out_dir: str | os.PathLike, *, seed: int = 1, days: int = 1
         "f": F_TRUE, "phi_tilde": phit, "delta_m": params[0].delta_m,
         "model": {k: v for k, v in MODEL_TABLE.items() if k not in ("fit", "f")},
         "cones": [{"name": c.name, "R0_m": c.R0_m, "e_t0_m": c.e_t0_m, "V0_m3": c.V0_m3,
+                   "distance_m": CONE_DISTANCES_M[j],
                    "H_first_m": float(heights[0, j]), "H_last_m": float(heights[-1, j]),
                    "H_max_m": float(heights[:, j].max())} for j, c in enumerate(CONES)],
         "z_ice_origin": "z_ice = bare-ice lowering, positive downward; 0 at the first frame "
@@ -350,6 +381,8 @@ def _write_site_file(path: Path, scene: dict, *, seed: int, days: int,
         lines += ["", "[[cones]]", f'name = "{c.name}"']
         lines += [f"{k} = [{pts[k][0]:.3f}, {pts[k][1]:.3f}]"
                   for k in ("top_px", "left_base_px", "right_base_px")]
+        lines += [f"{k} = {_toml_value(v)}" for k, v in pts.items()
+                  if k not in ("name", "top_px", "left_base_px", "right_base_px")]
         lines += ["[cones.model]", f"R0_m = {c.R0_m}", f"e_t0_m = {c.e_t0_m}",
                   f"V0_m3 = {c.V0_m3}", "[cones.model.sigma]", f"R0_m = {c.sigma_R0_m}",
                   f"e_t0_m = {c.sigma_e_t0_m}", f"V0_m3 = {c.sigma_V0_m3}"]

@@ -41,6 +41,7 @@ from dirtcone.config import require
 from dirtcone.errors import ConfigError
 from dirtcone.io import atomic_path, atomic_write
 from dirtcone.provenance import csv_header_lines, provenance
+from dirtcone.timelapse import geometry
 from dirtcone.timelapse.stabilize import MATRIX_COLUMNS, apply_matrix
 
 #: Image scale of the paper's field site at 4608 px width [px/m] (1.5 m rod ~ 1100 px).
@@ -330,6 +331,9 @@ class SceneRenderer:
 # --------------------------------------------------------------------------- field scenes
 
 
+#: The scale keys a pinhole field scene's site file can carry (FieldOptions.scale_method).
+PINHOLE_SCALE_METHODS = ("single", "distance", "scale", "pose")
+
 #: Columns of a Columbia frame (fractions) whose glacier surface serves as the ice.
 PHOTO_ICE_BOX = (0.0, 0.30, 0.80, 0.90)  # x0, y0, x1, y1
 
@@ -354,6 +358,21 @@ class FieldOptions:
       pile's shadow on the ice, turning and lengthening with the hour.
     * ``dawn_dusk``: the exposure follows the sun down to ``dusk_light`` of the midday
       level (the camera's auto-exposure gives up): dim frames that stay usable.
+    * ``tilt_deg``: draw through a pinhole camera
+      (:class:`dirtcone.timelapse.geometry.PinholeCamera`, focal length
+      ``SceneSpec.f_px``, principal point at the frame's centre) tilted ``tilt_deg``
+      below the horizontal (and rolled ``roll_deg``), ``camera_height_m`` above the
+      ice; each cone's foot then stands on the ice at ``cone_distance_m`` from the lens
+      [m], at ``cone_x`` across the frame, its outline in the vertical plane through
+      the foot along the image's x axis (:func:`across_m`; so the points and the heights are those a real camera
+      records: foreshortened, leaning off the image centre, smaller with distance;
+      ``cone_base_y`` and ``cone_scales`` follow from the geometry and must be empty).
+      ``scale_method``: which scale keys the site file gets (``single``: only
+      ``[camera.scale]``; ``distance``: ``[camera] focal_px``, ``tilt_deg`` and each
+      cone's ``distance_m``; ``scale``: a 1 m vertical rod beside each cone, its exact
+      projection as the picks (the rod is not drawn); ``pose``: ``[camera.gcp]`` from
+      stakes' feet and tops on a grid, their exact projections as the picks, and each
+      cone's ``ground_z_m``).
     * ``drops``: (frame, cone) a water drop on the lens over that cone (a local blur);
       ``fog``: (frame, density in [0, 1]) air light over the whole frame, expected to
       be flagged ``low_contrast`` above ``fog_flag_density``; ``snow``: (cone, first,
@@ -375,9 +394,29 @@ class FieldOptions:
     fog_flag_density: float = 0.6
     snow: tuple[tuple[int, int, int], ...] = ()
     occluders: tuple[tuple[int, int], ...] = ()
+    tilt_deg: float | None = None
+    roll_deg: float = 0.0
+    camera_height_m: float = 1.5
+    cone_distance_m: tuple[float, ...] = ()
+    scale_method: str = "distance"
 
     def __post_init__(self):
         require(0.0 < self.dusk_light <= 1.0, "dusk_light", "must be in (0, 1]")
+        require(self.scale_method in PINHOLE_SCALE_METHODS, "scale_method",
+                f"one of {', '.join(PINHOLE_SCALE_METHODS)}, got {self.scale_method!r}")
+        if self.tilt_deg is not None:
+            require(-60.0 < self.tilt_deg < 60.0, "tilt_deg",
+                    f"must lie between -60 and 60 degrees, got {self.tilt_deg}")
+            require(self.camera_height_m > 0, "camera_height_m", "must be positive")
+            require(len(self.cone_distance_m) == len(self.cone_x) > 0, "cone_distance_m",
+                    "a pinhole scene needs one distance per cone_x")
+            require(all(d > self.camera_height_m for d in self.cone_distance_m),
+                    "cone_distance_m", "each distance must exceed camera_height_m")
+            require(not self.cone_base_y and not self.cone_scales, "cone_base_y",
+                    "a pinhole scene places the cones by cone_distance_m: leave "
+                    "cone_base_y and cone_scales empty")
+        else:
+            require(not self.cone_distance_m, "cone_distance_m", "needs tilt_deg")
         for name in ("cone_x", "cone_base_y"):
             values = getattr(self, name)
             require(all(0.0 < v < 1.0 for v in values), name,
@@ -426,6 +465,50 @@ class FieldCone:
     cx_px: float
     base_y_px: float
     px_per_m: float
+    foot_m: np.ndarray | None = None    #: pinhole scenes: the foot on the first frame [m]
+    across_m: np.ndarray | None = None  #: and the horizontal unit vector to its left
+
+
+def pinhole_camera(spec: SceneSpec) -> geometry.PinholeCamera | None:
+    """The pinhole camera of a field scene with ``tilt_deg`` (local frame: the lens
+    ``camera_height_m`` above the ice at the origin, looking along +y), else None."""
+    f = spec.field
+    if f is None or f.tilt_deg is None:
+        return None
+    return geometry.PinholeCamera.from_angles(
+        spec.f_px, ((spec.width - 1) / 2.0, (spec.height - 1) / 2.0), tilt_deg=f.tilt_deg,
+        roll_deg=f.roll_deg, center_m=(0.0, 0.0, f.camera_height_m))
+
+
+def across_m(camera: geometry.PinholeCamera) -> np.ndarray:
+    """The horizontal unit vector along the image's x axis, to its left [local m]: a
+    pinhole scene's piles are drawn in the vertical plane through the foot that holds
+    it, so their base and flat top stay level in the image (the silhouette's coarse
+    outline needs a level base line). The measurement
+    (:func:`dirtcone.timelapse.geometry.vertical_heights_m`) assumes the vertical plane
+    facing the camera instead (the tangent points of a solid pile's base); the two
+    differ for a cone off the image's centre, by about 1 mm in H for a 0.3 m base
+    half-width at 2.5 m, 0.2 x the frame's width from its centre, under a 20 deg
+    tilt (to second order in the half-width over the distance)."""
+    right = camera.rotation[0] - (camera.rotation[0] @ geometry.UP) * geometry.UP
+    return -right / np.linalg.norm(right)
+
+
+def _foot_at(camera: geometry.PinholeCamera, x_px: float, distance_m: float,
+             height_m: float) -> np.ndarray:
+    """The point on the ice (z = 0) at ``distance_m`` from the lens whose image lies at
+    column ``x_px`` [px] (solved along the bearing)."""
+    from scipy.optimize import brentq
+
+    ground = math.sqrt(distance_m ** 2 - height_m ** 2)
+
+    def foot(bearing):
+        return np.array([ground * math.sin(bearing), ground * math.cos(bearing), 0.0])
+
+    def err(bearing):
+        return float(camera.project(foot(bearing))[0, 0]) - x_px
+
+    return foot(brentq(err, -1.3, 1.3, xtol=1e-12))
 
 
 class FieldRenderer(SceneRenderer):
@@ -444,14 +527,30 @@ class FieldRenderer(SceneRenderer):
             streak = _noise_texture(rng, (2 * self.ch, self.cw), 5, 0.03 * w)
             self.ice_tex = self.ice_tex - 55 * np.clip(streak - 0.45, 0, None) / 0.55
         xs = f.cone_x or tuple((i + 1) / (n + 1) for i in range(n))
-        ys = f.cone_base_y or tuple(0.80 - 0.03 * (i % 2) for i in range(n))
-        sc = f.cone_scales or (1.0,) * n
-        if not len(xs) == len(ys) == len(sc) == n:
-            raise ConfigError(f"field: cone_x, cone_base_y and cone_scales need one value "
-                              f"per cone ({n}), got {len(xs)}, {len(ys)} and {len(sc)}")
-        self.field_cones = tuple(
-            FieldCone(f"cone-{i + 1}", xs[i] * w, ys[i] * h, spec.scale_px_per_m * sc[i])
-            for i in range(n))
+        self.camera = pinhole_camera(spec)
+        if self.camera is not None:
+            if len(xs) != n:
+                raise ConfigError(f"field: cone_x and cone_distance_m need one value per "
+                                  f"cone ({n}), got {len(xs)}")
+            cones = []
+            for i in range(n):
+                foot = _foot_at(self.camera, xs[i] * w, f.cone_distance_m[i],
+                                f.camera_height_m)
+                across = across_m(self.camera)
+                (u, v), = self.camera.project(foot)
+                k, _ = geometry.vertical_scale_at(self.camera, foot)
+                cones.append(FieldCone(f"cone-{i + 1}", float(u), float(v), k, foot, across))
+            self.field_cones = tuple(cones)
+        else:
+            ys = f.cone_base_y or tuple(0.80 - 0.03 * (i % 2) for i in range(n))
+            sc = f.cone_scales or (1.0,) * n
+            if not len(xs) == len(ys) == len(sc) == n:
+                raise ConfigError(f"field: cone_x, cone_base_y and cone_scales need one "
+                                  f"value per cone ({n}), got {len(xs)}, {len(ys)} and "
+                                  f"{len(sc)}")
+            self.field_cones = tuple(
+                FieldCone(f"cone-{i + 1}", xs[i] * w, ys[i] * h, spec.scale_px_per_m * sc[i])
+                for i in range(n))
         self.cones = tuple(ConeLayout(c.name, c.cx_px, c.base_y_px, 0.0)
                            for c in self.field_cones)
         # Debris: coarse stones over fine grit, in metres so that every cone's looks alike.
@@ -461,10 +560,34 @@ class FieldRenderer(SceneRenderer):
     def field_points(self, j: int, height_m: float, base_half_m: float, lowering_m: float):
         """Top, left-base and right-base [reference px] of cone ``j``."""
         c = self.field_cones[j]
+        if self.camera is not None:
+            foot = c.foot_m - lowering_m * geometry.UP
+            p = self.camera.project(np.array([foot + height_m * geometry.UP,
+                                              foot + base_half_m * c.across_m,
+                                              foot - base_half_m * c.across_m]))
+            return tuple((float(x), float(y)) for x, y in p)
         base_y = c.base_y_px + lowering_m * c.px_per_m
         r = base_half_m * c.px_per_m
         return ((c.cx_px, base_y - height_m * c.px_per_m), (c.cx_px - r, base_y),
                 (c.cx_px + r, base_y))
+
+    def outline_px(self, j: int, height_m: float, base_half_m: float, top_half_m: float,
+                   lowering_m: float) -> np.ndarray:
+        """The pile's outline (4, 2) [reference px]: left base, top left, top right,
+        right base (through the pinhole camera in a pinhole scene)."""
+        c = self.field_cones[j]
+        if self.camera is not None:
+            foot = c.foot_m - lowering_m * geometry.UP
+            up, a = height_m * geometry.UP, c.across_m
+            return self.camera.project(np.array([
+                foot + base_half_m * a, foot + top_half_m * a + up,
+                foot - top_half_m * a + up, foot - base_half_m * a]))
+        k = c.px_per_m
+        by = c.base_y_px + lowering_m * k
+        return np.array([[c.cx_px - base_half_m * k, by],
+                         [c.cx_px - top_half_m * k, by - height_m * k],
+                         [c.cx_px + top_half_m * k, by - height_m * k],
+                         [c.cx_px + base_half_m * k, by]])
 
     def light(self, hour: float) -> tuple[float, float, float]:
         """(sun height factor in [0, 1], its side -1 morning .. +1 evening, exposure)."""
@@ -491,10 +614,9 @@ class FieldRenderer(SceneRenderer):
         for j, c in enumerate(self.field_cones):
             hm, rm, am = float(heights_m[j]), float(base_half_m[j]), float(top_half_m[j])
             k = c.px_per_m
-            by = c.base_y_px + lowering_m * k + m
-            cx = c.cx_px + m
-            outline = np.array([[cx - rm * k, by], [cx - am * k, by - hm * k],
-                                [cx + am * k, by - hm * k], [cx + rm * k, by]])
+            outline = self.outline_px(j, hm, rm, am, lowering_m) + m
+            by = float(outline[[0, 3], 1].mean())
+            cx = float(outline[:, 0].mean())
             if f.cast_shadows and sun > 0.05:
                 # On the ice beside the pile, away from the sun; longer when it is low.
                 length = min(3.0, 0.6 / max(sun, 0.2)) * hm * k
@@ -503,7 +625,7 @@ class FieldRenderer(SceneRenderer):
                 shadow = polygon_cover(hull[:, 0], self.ch, self.cw)
                 img *= 1 - 0.35 * min(1.0, 2 * sun) * shadow
             x0, x1 = int(outline[:, 0].min()) - 3, int(outline[:, 0].max()) + 4
-            y0, y1 = int(outline[:, 1].min()) - 3, int(by) + 4
+            y0, y1 = int(outline[:, 1].min()) - 3, int(outline[:, 1].max()) + 4
             if x0 < 0 or y0 < 0 or x1 > self.cw or y1 > self.ch:
                 raise ConfigError(f"field scene: {c.name} leaves the frame at frame {frame} "
                                   f"(base {by - m:.0f} px, {hm:.3f} m high): place it "
@@ -652,6 +774,22 @@ def _write_jpeg(path: Path, img: np.ndarray, quality: int, exif_time: dt.datetim
 FRAME_PATTERN = "IMG_%Y%m%d_%H%M%S"
 
 
+def _expected(spec: SceneSpec) -> list[str]:
+    """Each frame's expected flag ('' for a good frame)."""
+    bad, night = dict(spec.bad_frames), night_frames(spec)
+    expected = ["dark" if night[i] else bad.get(i, "") for i in range(spec.n_frames)]
+    if spec.field is not None:
+        for i, density in spec.field.fog:
+            if not expected[i] and density >= spec.field.fog_flag_density:
+                expected[i] = "low_contrast"
+    return expected
+
+
+def _reference_index(spec: SceneSpec) -> int:
+    """The reference frame: the first good one."""
+    return next(i for i, e in enumerate(_expected(spec)) if not e)
+
+
 def render_scene(out_dir: str | os.PathLike, spec: SceneSpec, *, z_ice_m, height_m,
                  base_half_width_m=None, top_half_width_m=None,
                  site_extra: dict | None = None, command: str | None = None,
@@ -697,7 +835,6 @@ def render_scene(out_dir: str | os.PathLike, spec: SceneSpec, *, z_ice_m, height
         raise ValueError("base_half_width_m and top_half_width_m need a field scene "
                          "(SceneSpec.field)")
     times = frame_times(spec)
-    bad = dict(spec.bad_frames)
     night = night_frames(spec)
     for i, defect in spec.bad_frames:
         if defect not in DEFECTS:
@@ -711,12 +848,9 @@ def render_scene(out_dir: str | os.PathLike, spec: SceneSpec, *, z_ice_m, height
                              f"({times[i]:%Y-%m-%d %H:%M}), a night frame that is rendered "
                              f"dark: its defect would be lost; choose a day frame")
     fog = dict(field.fog) if field is not None else {}
-    expected = ["dark" if night[i] else bad.get(i, "") for i in range(n)]
-    for i, density in fog.items():
-        if not expected[i] and density >= field.fog_flag_density:
-            expected[i] = "low_contrast"
+    expected = _expected(spec)
     frames_dir.mkdir(parents=True, exist_ok=True)
-    ref_index = next(i for i in range(n) if not expected[i])
+    ref_index = _reference_index(spec)
     motions = camera_motion(spec, times, ref_index)
     renderer = FieldRenderer(spec) if field is not None else SceneRenderer(spec)
     rng = np.random.default_rng(spec.seed + 2)
@@ -786,9 +920,11 @@ def render_scene(out_dir: str | os.PathLike, spec: SceneSpec, *, z_ice_m, height
                          *top, *left, *right, h_m, base_level - z_ice_m[i],
                          cone_flag or "ok"])
     ref_name = times[ref_index].strftime(FRAME_PATTERN) + ".jpg"
+    lowering_ref = -(z_ice_m[ref_index] - z_ice_m[0])
     ref_points = [_cone_truth(renderer, j, heights[ref_index, j], base_half[ref_index, j],
-                              -(z_ice_m[ref_index] - z_ice_m[0])) for j in range(spec.n_cones)]
-    _write_site(out / "site.toml", spec, renderer, ref_points, ref_name, site_extra)
+                              lowering_ref) for j in range(spec.n_cones)]
+    _write_site(out / "site.toml", spec, renderer, ref_points, ref_name, site_extra,
+                lowering_ref)
     record = provenance(config=spec, seeds={"scene": spec.seed}, command=command)
     with atomic_write(out / "truth.csv", "w", newline="") as fh:
         for line in csv_header_lines(record):
@@ -811,11 +947,86 @@ def _cone_truth(renderer: SceneRenderer, j: int, height_m: float, base_half_m: f
     return renderer.cone_points(renderer.cones[j], height_m, lowering_m)
 
 
+#: The rod beside each cone of a pinhole scene (scale_method "scale"): its length [m]
+#: and its foot's distance from the cone's axis, past the base [m].
+SIDE_ROD_LENGTH_M, SIDE_ROD_OFFSET_M = 0.6, 0.35
+
+
+def pinhole_scale_lines(spec: SceneSpec, renderer: FieldRenderer, lowering_ref_m: float,
+                        method: str) -> tuple[list[str], list[str], list[list[str]]]:
+    """The site file's scale keys of a pinhole scene for ``method``
+    (:data:`PINHOLE_SCALE_METHODS`): the lines for ``[camera]``, those of a
+    ``[camera.gcp]`` table, and per cone those for its ``[[cones]]`` table, from the exact geometry on the
+    reference frame (ice lowered ``lowering_ref_m`` since the first frame)."""
+    cam, f = renderer.camera, spec.field
+    feet = [c.foot_m - lowering_ref_m * geometry.UP for c in renderer.field_cones]
+    if method == "single":
+        return [], [], [[] for _ in feet]
+    gcp: list[str] = []
+    head = [f"focal_px = {cam.focal_px:.6g}", f"tilt_deg = {f.tilt_deg:.6g}",
+            f"roll_deg = {f.roll_deg:.6g}"]
+    per_cone: list[list[str]] = []
+    if method == "distance":
+        per_cone = [[f"distance_m = {np.linalg.norm(ft - cam.center_m):.6f}"] for ft in feet]
+    elif method == "scale":
+        for c, ft in zip(renderer.field_cones, feet, strict=True):
+            base = ft - (max(spec.cone_radius_m, 0.3) + SIDE_ROD_OFFSET_M) * c.across_m
+            (x0, y0), (x1, y1) = cam.project(np.array([base, base + SIDE_ROD_LENGTH_M
+                                                       * geometry.UP]))
+            per_cone.append([f"scale = {{ points_px = [[{x0:.3f}, {y0:.3f}], [{x1:.3f}, "
+                             f"{y1:.3f}]], length_m = {SIDE_ROD_LENGTH_M:g} }}"])
+    elif method == "pose":
+        grid = [(x, y, z) for y in (2.5, 4.0, 6.0, 9.0, 13.0) for x in (-0.45 * y, 0.35 * y)
+                for z in (0.0, 1.2)]
+        px = cam.project(np.array(grid))
+        w, h = spec.width, spec.height
+        keep = [(g, q) for g, q in zip(grid, px, strict=True)
+                if 20 < q[0] < w - 20 and 20 < q[1] < h - 20]
+        if len(keep) < 6:
+            raise ConfigError(f"pinhole scene: only {len(keep)} ground-control points fall "
+                              f"in the frame; tilt the camera less")
+        gcp = ["", "[camera.gcp]", 'distortion = "off"', "points = ["]
+        gcp += [f'  {{ name = "stake-{i // 2 + 1} {"foot" if gz == 0 else "top"}", '
+                 f"px = [{q[0]:.3f}, {q[1]:.3f}], m = [{gx:.4f}, {gy:.4f}, {gz:.4f}] }},"
+                for i, ((gx, gy, gz), q) in enumerate(keep)]
+        gcp.append("]")
+        per_cone = [[f"ground_z_m = {ft[2]:.6f}"] for ft in feet]
+    return head, gcp, per_cone
+
+
+def write_scene_site(out_dir: str | os.PathLike, spec: SceneSpec, *, z_ice_m, height_m,
+                     base_half_width_m=None, name: str = "site.toml",
+                     site_extra: dict | None = None) -> Path:
+    """Write (again) the site file of a scene :func:`render_scene` drew from the same
+    arguments, as ``out_dir/name``: e.g. a pinhole scene's site file with another
+    ``FieldOptions.scale_method``, for the same frames. Returns its path."""
+    n = spec.n_frames
+    z = np.asarray(z_ice_m, float)
+    heights = np.asarray(height_m, float)
+    heights = np.repeat(heights[:, None], spec.n_cones, 1) if heights.ndim == 1 else heights
+    base = (np.full((n, spec.n_cones), spec.cone_radius_m) if base_half_width_m is None
+            else np.asarray(base_half_width_m, float))
+    base = np.repeat(base[:, None], spec.n_cones, 1) if base.ndim == 1 else base
+    ref_index = _reference_index(spec)
+    renderer = FieldRenderer(spec) if spec.field is not None else SceneRenderer(spec)
+    lowering_ref = -(z[ref_index] - z[0])
+    ref_points = [_cone_truth(renderer, j, heights[ref_index, j], base[ref_index, j],
+                              lowering_ref) for j in range(spec.n_cones)]
+    ref_name = frame_times(spec)[ref_index].strftime(FRAME_PATTERN) + ".jpg"
+    path = Path(out_dir) / name
+    _write_site(path, spec, renderer, ref_points, ref_name, site_extra, lowering_ref)
+    return path
+
+
 def _write_site(path: Path, spec: SceneSpec, renderer: SceneRenderer, ref_points,
-                ref_name: str, extra: dict | None) -> None:
+                ref_name: str, extra: dict | None, lowering_ref_m: float = 0.0) -> None:
     w, h = spec.width, spec.height
     mask_y = renderer.ice_top - 0.02 * h
     (sx0, sy0), (sx1, sy1) = renderer.scale_points
+    pinhole = isinstance(renderer, FieldRenderer) and renderer.camera is not None
+    camera_keys, gcp, per_cone = (
+        pinhole_scale_lines(spec, renderer, lowering_ref_m, spec.field.scale_method)
+        if pinhole else ([], [], [[] for _ in ref_points]))
     lines = [
         "# Synthetic scene written by `dirtcone synth-scene` (see docs/timelapse.md).",
         f"# seed = {spec.seed}, {spec.n_frames} frames of {w}x{h} px",
@@ -826,19 +1037,21 @@ def _write_site(path: Path, spec: SceneSpec, renderer: SceneRenderer, ref_points
         f'timezone = "{spec.timezone}"',
         f'reference_frame = "{ref_name}"',
         f"static_mask = [[[0, 0], [{w}, 0], [{w}, {mask_y:.1f}], [0, {mask_y:.1f}]]]",
+        *camera_keys,
         "",
         "[camera.scale]",
         f"points_px = [[{sx0:.2f}, {sy0:.2f}], [{sx1:.2f}, {sy1:.2f}]]",
         f"length_m = {spec.rod_length_m:g}",
         "check_static = true  # the synthetic rod stands still",
+        *gcp,
     ]
     for j, (layout, (top, left, right)) in enumerate(zip(renderer.cones, ref_points,
                                                           strict=True)):
         lines += ["", "[[cones]]", f'name = "{layout.name}"',
                   f"top_px = [{top[0]:.3f}, {top[1]:.3f}]",
                   f"left_base_px = [{left[0]:.3f}, {left[1]:.3f}]",
-                  f"right_base_px = [{right[0]:.3f}, {right[1]:.3f}]"]
-        if isinstance(renderer, FieldRenderer) \
+                  f"right_base_px = [{right[0]:.3f}, {right[1]:.3f}]", *per_cone[j]]
+        if isinstance(renderer, FieldRenderer) and not pinhole \
                 and renderer.field_cones[j].px_per_m != spec.scale_px_per_m:
             lines.append(f"px_per_m = {renderer.field_cones[j].px_per_m:.6g}")
     for table, values in (extra or {}).items():
