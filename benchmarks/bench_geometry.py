@@ -22,10 +22,17 @@ It prints, per distance and tilt, each method's H error (RMS and mean, cm) and, 
 method, the fraction of trials whose 1-sigma and 2-sigma bars cover the true H and z_ice.
 
 Part 2 (``--rendered``): the track job on rendered scenes (dirtcone synth-scene,
-single scale; the renderer has no pinhole camera yet), the coverage of H_sigma_m and
-z_ice_sigma_m in tracks.csv against the truth.
+single scale), the coverage of H_sigma_m and z_ice_sigma_m in tracks.csv against the
+truth.
 
-    PYTHONPATH=. python benchmarks/bench_geometry.py [--trials 200] [--rendered]
+Part 3 (``--pinhole``): the track job on frames RENDERED through a pinhole camera
+(timelapse/scenes.py ``pinhole_scene``: Table I's cone 2 pile, 16 frames of 640x480 from
+the flat trapezoid to a cone, 3 m from the lens, 0.2 x the frame's width off its centre,
+the camera tilted 0, 10 and 20 deg down at the height that puts the pile's foot at 0.72
+of the frame's height): H error (RMS and mean) per method, the site file's picks for
+(a), (b), (c) being the exact projections; and the coverage of the error bars.
+
+    PYTHONPATH=. python benchmarks/bench_geometry.py [--trials 200] [--rendered] [--pinhole]
 """
 
 from __future__ import annotations
@@ -165,8 +172,8 @@ def part1(n_trials: int, seed: int = 1) -> None:
 def part2() -> None:
     """The track job on rendered scenes: coverage of tracks.csv's error bars."""
     from dirtcone.cli import main as cli_main
-    from dirtcone.commands.synth_scene import synth_scene
     from dirtcone.timelapse.evaluate import read_csv
+    from dirtcone.timelapse.scenes import synth_scene
 
     print("\nPart 2: rendered scenes (single scale, stated exact), tracks.csv against truth "
           "(z: frames other than the reference)")
@@ -196,16 +203,68 @@ def part2() -> None:
               f"{100 * cells[5]:5.1f}%")
 
 
+def part3(tilts=(0.0, 10.0, 20.0), distance_m: float = 3.0, n_frames: int = 16) -> None:
+    """Rendered frames through the pinhole camera: H error per method and tilt."""
+    from dirtcone.pipeline.scenes import pinhole_field_scene
+    from dirtcone.timelapse.evaluate import read_csv
+    from dirtcone.timelapse.process import run_track
+    from dirtcone.timelapse.site import load_timelapse_site
+
+    methods = ("single", "scale", "distance", "pose")
+    print(f"\nPart 3: frames rendered through a pinhole camera ({n_frames} frames, 640x480, "
+          f"f = 704 px, the pile {distance_m:g} m away at x = 0.3 w); H error [cm], RMS "
+          f"(mean), and coverage of H_sigma / z_ice_sigma at 1 and 2 sigma")
+    print(f"{'tilt':>5} {'px/m':>6} " + " ".join(f"{m:>15}" for m in methods))
+    pooled = {m: [] for m in methods}
+    for tilt in tilts:
+        beta = math.radians(tilt) + math.atan((0.72 * 480 - 239.5) / 704.0)
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            sites = pinhole_field_scene(Path(tmp) / "s", n_frames=n_frames, tilt_deg=tilt,
+                                        distance_m=distance_m,
+                                        camera_height_m=distance_m * math.sin(beta))
+            truth = read_csv(Path(tmp) / "s" / "truth.csv")
+            cells, k = [], math.nan
+            for m in methods:
+                tr = read_csv(run_track(load_timelapse_site(sites[m]),
+                                        Path(tmp) / m)["tracks"])
+                j = tr.merge(truth, on=["frame", "cone"], suffixes=("", "_t"))
+                ok = j[(j["cone_flag"] == "ok") & np.isfinite(j["H_m"])]
+                dh = ok["H_m"] - ok["H_m_t"]
+                dz = ok["z_ice_m"] - ok["z_ice_m_t"]
+                moved = ok["z_ice_sigma_m"] > 0
+                pooled[m].append(np.column_stack([
+                    np.abs(dh) / ok["H_sigma_m"],
+                    np.where(moved, np.abs(dz) / ok["z_ice_sigma_m"].where(moved, 1), np.nan)]))
+                cells.append(f"{100 * np.sqrt(np.mean(dh ** 2)):6.2f} ({100 * dh.mean():+5.2f})")
+                if m == "distance":
+                    k = float((0.5 * (ok["left_y_px_t"] + ok["right_y_px_t"])
+                               - ok["top_y_px_t"]).sum() / ok["H_m_t"].sum())
+            print(f"{tilt:>4.0f}d {k:6.0f} " + " ".join(f"{c:>15}" for c in cells)
+                  + f"   ({time.perf_counter() - t0:.0f} s)")
+    print(f"{'method':>9} {'H 1s':>6} {'H 2s':>6} {'z 1s':>6} {'z 2s':>6}")
+    for m in methods:
+        r = np.concatenate(pooled[m])
+        z = r[:, 1][np.isfinite(r[:, 1])]
+        print(f"{m:>9} {100 * np.mean(r[:, 0] <= 1):5.1f}% {100 * np.mean(r[:, 0] <= 2):5.1f}% "
+              f"{100 * np.mean(z <= 1):5.1f}% {100 * np.mean(z <= 2):5.1f}%")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=200)
     parser.add_argument("--rendered", action="store_true", help="also part 2")
     parser.add_argument("--rendered-only", action="store_true", help="part 2 alone")
+    parser.add_argument("--pinhole", action="store_true",
+                        help="part 3 (frames rendered through a tilted pinhole camera)")
+    parser.add_argument("--pinhole-only", action="store_true", help="part 3 alone")
     args = parser.parse_args()
-    if not args.rendered_only:
+    if not (args.rendered_only or args.pinhole_only):
         part1(args.trials)
     if args.rendered or args.rendered_only:
         part2()
+    if args.pinhole or args.pinhole_only:
+        part3()
 
 
 if __name__ == "__main__":

@@ -25,7 +25,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from dirtcone.commands.synth_scene import synth_scene
 from dirtcone.timelapse.evaluate import (
     MATRIX_COLUMNS,
     flag_scores,
@@ -47,6 +46,7 @@ from dirtcone.timelapse.process import (
     check_and_register,
     run_track,
 )
+from dirtcone.timelapse.scenes import synth_scene
 from dirtcone.timelapse.site import load_timelapse_site
 from dirtcone.timelapse.stabilize import (
     StabilizationOptions,

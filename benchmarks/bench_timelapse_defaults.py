@@ -33,7 +33,6 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_timelapse as bt
 
-from dirtcone.commands.synth_scene import synth_scene
 from dirtcone.timelapse.evaluate import (
     flag_scores,
     read_csv,
@@ -43,6 +42,7 @@ from dirtcone.timelapse.evaluate import (
 )
 from dirtcone.timelapse.frames import discover_frames, read_gray
 from dirtcone.timelapse.process import Context, ProcessOptions, run_track
+from dirtcone.timelapse.scenes import synth_scene
 from dirtcone.timelapse.site import load_timelapse_site
 from dirtcone.timelapse.stabilize import (
     StabilizationOptions,

@@ -17,7 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from dirtcone.commands.synth_scene import field_scene
+from dirtcone.pipeline.scenes import field_scene
 from dirtcone.timelapse.evaluate import read_csv
 from dirtcone.timelapse.process import run_track
 from dirtcone.timelapse.site import load_timelapse_site

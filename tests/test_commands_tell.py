@@ -168,7 +168,7 @@ def test_zone_names():
 
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
-    from dirtcone.commands.synth_scene import synth_scene
+    from dirtcone.timelapse.scenes import synth_scene
 
     out = tmp_path_factory.mktemp("scene")
     return synth_scene(out, n_frames=12, size=(480, 360), seed=4, n_cones=2)

@@ -95,12 +95,11 @@ def test_rounded_top_is_flagged_or_taken_at_its_highest_point():
     assert math.isnan(sil.top[1])
     sil = measure_silhouette(img, *guide, SilhouetteOptions(flat_top=False,
                                                             rounded_top="topmost"))
-    # The flank profiles take the innermost strong rise (cast shadows): on this arc the
-    # upper flanks then bend past the RMS limit (0.38 px), a flag, not a wrong value.
-    if sil.ok:
-        assert sil.top[1] == pytest.approx(top_y, abs=0.3)
-    else:
-        assert sil.flag.startswith("flank_fit")
+    # measured: the flanks are fitted from the silhouette's top level down (not from
+    # where they meet, far above the arc), and the top is the arc's highest point
+    assert sil.ok, sil.flag
+    assert sil.top[1] == pytest.approx(top_y, abs=0.3)
+    assert sil.top[0] == pytest.approx(apex[0], abs=0.3)
 
 
 def test_unclean_silhouettes_are_flagged():

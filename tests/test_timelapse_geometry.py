@@ -419,7 +419,7 @@ def rendered(tmp_path_factory):
     """A rendered scene (single scale: the renderer has no pinhole camera) tracked by
     the CLI, with the scale object's precision stated as exact (it is, there)."""
     from dirtcone.cli import main as cli_main
-    from dirtcone.commands.synth_scene import synth_scene
+    from dirtcone.timelapse.scenes import synth_scene
 
     src = tmp_path_factory.mktemp("scene")
     site = synth_scene(src, n_frames=30, size=(640, 480), seed=5)

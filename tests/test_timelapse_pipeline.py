@@ -11,7 +11,6 @@ import pandas as pd
 import pytest
 
 from dirtcone.cli import main as cli_main
-from dirtcone.commands.synth_scene import synth_scene
 from dirtcone.errors import ConfigError, InputDataError
 from dirtcone.timelapse.evaluate import (
     MATRIX_COLUMNS,
@@ -28,6 +27,7 @@ from dirtcone.timelapse.process import (
     run_stabilize,
     run_track,
 )
+from dirtcone.timelapse.scenes import synth_scene
 from dirtcone.timelapse.site import load_timelapse_site
 from dirtcone.timelapse.stabilize import apply_matrix
 from dirtcone.timelapse.synthetic import (

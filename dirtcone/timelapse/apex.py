@@ -400,19 +400,31 @@ def _narrow_top(img, apex, lines, edge_width_px, o):
     return apex[0], y
 
 
+def _at_y(line, y: float) -> tuple[float, float]:
+    """The point of the line (centre, direction) at height ``y`` [px]."""
+    c, d = np.asarray(line[0], float), np.asarray(line[1], float)
+    t = (y - c[1]) / d[1] if abs(d[1]) > 1e-9 else 0.0
+    return float(c[0] + t * d[0]), float(y)
+
+
 def _fit_outline(img, tl, tr, left, right, inside, o, min_step, span):
     """Flank, base and (for a flat top) top lines from the coarse outline, refitted once
     from the fitted one: (top-left and top-right corners, left and right foot, flank
     fits, base fit, top fit or None, steepest rises of the edge points) or the reason
     it failed. The corners are one point, where the flanks meet, for a cone."""
     lines, base_line, top_line, slopes = {}, None, None, np.zeros(0)
+    # Where the flank samples are measured from: the coarse top, then the flanks'
+    # meeting point; with rounded_top="topmost", always the silhouette's top level (a
+    # rounded top's flanks meet far above it, and samples from there reach the arc).
+    coarse_top_y = min(tl[1], tr[1])
+    sl, sr = tl, tr
     for _ in range(2):
         fits = {}
         base_y = 0.5 * (left[1] + right[1])
         flat = o.flat_top and tr[0] - tl[0] >= o.min_plateau_px
         (left_pts, right_pts, bpts, tpts), slopes = _edge_points(img, (
-            _flank_samples(tl, left, inside, o, span),
-            _flank_samples(tr, right, inside, o, span),
+            _flank_samples(sl, left, inside, o, span),
+            _flank_samples(sr, right, inside, o, span),
             _base_samples(tl, tr, left, right, o),
             _top_samples(tl, tr, base_y, o) if flat else (np.zeros((0, 2)),) * 2),
             o, min_step)
@@ -430,12 +442,14 @@ def _fit_outline(img, tl, tr, left, right, inside, o, min_step, span):
         rb = intersect(fits["right"][0], fits["right"][1], base_line[0], base_line[1])
         if apex is None or lb is None or rb is None:
             return "flank_fit (parallel lines)"
-        tl = tr = tuple(apex)
+        tl = tr = sl = sr = tuple(apex)
+        if o.rounded_top == "topmost" and apex[1] < coarse_top_y:
+            sl, sr = (_at_y(fits[side], coarse_top_y) for side in ("left", "right"))
         if top_line is not None:
             a = intersect(fits["left"][0], fits["left"][1], top_line[0], top_line[1])
             b = intersect(fits["right"][0], fits["right"][1], top_line[0], top_line[1])
             if a is not None and b is not None and a[0] < b[0] and a[1] > apex[1]:
-                tl, tr = tuple(a), tuple(b)  # the top line cuts the flanks below the apex
+                tl, tr = sl, sr = tuple(a), tuple(b)  # the top line cuts the flanks
             else:
                 top_line = None
         left, right = tuple(lb), tuple(rb)

@@ -22,7 +22,7 @@ import numpy as np
 from dirtcone.errors import InputDataError
 from dirtcone.executors import make_executor
 from dirtcone.provenance import csv_header_lines, provenance
-from dirtcone.timelapse import qa
+from dirtcone.timelapse import geometry, qa
 from dirtcone.timelapse.frames import (
     Frame,
     FrameList,
@@ -387,6 +387,7 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
         w_scale = (stack.enter_context(_csv_out(paths["scale_check"], record,
                                                 SCALE_CHECK_COLUMNS))
                    if near is not None else None)
+        track_rows: list[list] = []  # written at the end, with the series' error term
         frame_iter = enumerate(frames.frames)
         if progress:
             from tqdm import tqdm
@@ -408,7 +409,7 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                                   f"{shift_m:.5f}", near_flag])
             for cone in site.cones:
                 if not reg.ok:
-                    w_track.writerow([frame.time.isoformat(), frame.name, cone.name,
+                    track_rows.append([frame.time.isoformat(), frame.name, cone.name,
                                       *["nan"] * 9, reg.flag, "nan", "nan",
                                       scales.by_cone[cone.name].method])
                     continue
@@ -449,7 +450,7 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                 if not z_ok:
                     z = z_sigma = math.nan
                 quality = min(r.peak for r in results.values())
-                w_track.writerow([frame.time.isoformat(), frame.name, cone.name,
+                track_rows.append([frame.time.isoformat(), frame.name, cone.name,
                                   *[f"{v:.4f}" for v in (*top, *left, *right)],
                                   f"{h:.5f}", f"{z:.5f}", f"{quality:.4f}", flag,
                                   f"{h_sigma:.5f}", f"{z_sigma:.5f}", scale.method])
@@ -469,8 +470,14 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                                                reg.ok))
         w_stab.writerows(_unusable_stabilization_rows(frames))
         for path, why in frames.unusable:
-            w_track.writerows(["", path.name, cone.name, *["nan"] * 9, why, "nan", "nan",
+            track_rows.extend(["", path.name, cone.name, *["nan"] * 9, why, "nan", "nan",
                                scales.by_cone[cone.name].method] for cone in site.cones)
+        repeatability = add_base_repeatability(
+            track_rows, {c.name: scales.by_cone[c.name].local_scale(
+                c.left_base_px, c.right_base_px)[0] for c in site.cones}, ref_name)
+        log.info("base-point repeatability from the series [px]: %s",
+                 {c: round(v, 4) for c, v in repeatability.items()})
+        w_track.writerows(track_rows)
     qa.contact_sheet(thumbs, out / "qa" / "contact_sheet.png")
     qa.write_plots(out)
     unused = _unused_picks(manual, used_picks, frame_flags, frames)
@@ -489,6 +496,55 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                        "tracked_y_px")) as w:
             w.writerows(validation)
     return paths
+
+
+#: Columns of a tracks.csv row (see TRACK_COLUMNS) that add_base_repeatability reads.
+_LEFT_Y, _RIGHT_Y, _Z, _FLAG, _H_SIGMA, _Z_SIGMA = 6, 8, 10, 12, 13, 14
+
+
+def base_repeatability_px(left_y_px, right_y_px) -> float:
+    """A cone's base-point precision [px, per point and coordinate] from its series:
+    the two base points stand on one level line (a constant offset on sloping ice), so
+    the scatter of their height difference about its median is that of two
+    independent points, sigma = 1.4826 MAD(left_y - right_y) / sqrt(2) (robust).
+    It holds what the per-frame figures miss, e.g. a base point offset by the light of
+    one frame (the reference frame at dawn). NaN with fewer than 5 values."""
+    d = np.asarray(left_y_px, float) - np.asarray(right_y_px, float)
+    d = d[np.isfinite(d)]
+    if len(d) < 5:
+        return math.nan
+    return float(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(2.0))
+
+
+def add_base_repeatability(rows: list[list], px_per_m: dict[str, float], ref_name: str,
+                           *, assumed_px: float | None = None) -> dict[str, float]:
+    """Widen each cone's ``H_sigma_m`` and ``z_ice_sigma_m`` in the tracks.csv ``rows``
+    (lists of strings, changed in place) by its base points' repeatability
+    (:func:`base_repeatability_px`, from the rows with z_ice) where it exceeds the
+    point precision the errors assumed (``assumed_px``, default
+    :data:`~dirtcone.timelapse.geometry.DEFAULT_POINT_SIGMA_PX`): z_ice compares this
+    frame's base with the reference frame's (two points each), so its variance grows by
+    (sigma^2 - assumed^2) / px_per_m^2; H uses this frame's base alone, half that.
+    The reference frame's z_ice (0 by definition) keeps its 0. ``px_per_m``: each
+    cone's scale along the vertical [px/m]. Returns the repeatability per cone [px]."""
+    assumed = geometry.DEFAULT_POINT_SIGMA_PX if assumed_px is None else assumed_px
+    out = {}
+    for cone, k in px_per_m.items():
+        mine = [r for r in rows if r[2] == cone and r[_Z] != "nan"]
+        sigma = base_repeatability_px([float(r[_LEFT_Y]) for r in mine],
+                                      [float(r[_RIGHT_Y]) for r in mine])
+        out[cone] = sigma
+        extra = (sigma ** 2 - assumed ** 2) / k ** 2 if math.isfinite(sigma) else 0.0
+        if not extra > 0:
+            continue
+        for r in rows:
+            if r[2] != cone:
+                continue
+            for col, share in ((_H_SIGMA, 0.5), (_Z_SIGMA, 1.0)):
+                v = float(r[col])
+                if math.isfinite(v) and not (col == _Z_SIGMA and r[1] == ref_name):
+                    r[col] = f"{math.sqrt(v * v + share * extra):.5f}"
+    return out
 
 
 def _unused_picks(manual: Picks, used: set, frame_flags: dict[str, str],
