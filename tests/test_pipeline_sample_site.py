@@ -173,6 +173,9 @@ def test_bundled_sample_site(repo_dir, tmp_path):
     assert truth["px_per_m"] >= 100.0
     data = tomllib.loads((folder / "site.toml").read_text())
     assert set(data) == TABLES
+    # cones at two distances, each with its own scale (distance_m, focal_px, tilt_deg)
+    assert {"focal_px", "tilt_deg"} <= set(data["camera"])
+    assert sorted({round(c["distance_m"], 1) for c in data["cones"]}) == [4.0, 7.0]
     load_site(folder / "site.toml")
     timelapse_site_from_mapping(_without_model(data), base_dir=folder)
     shutil.copy(folder / "site.toml", tmp_path / "site.toml")  # a copy elsewhere fails
@@ -198,6 +201,11 @@ def test_dirtcone_run_on_the_bundled_sample_site_recovers_the_truth(repo_dir, tm
         assert abs(est["value"] - truth[key]) < min(3 * est["stderr"], tol) + 1e-9, key
     cones = json.loads((tmp_path / "results" / "cones_summary.json").read_text())["cones"]
     assert set(cones) == {c["name"] for c in truth["cones"]}
+    for name, cone in cones.items():  # each cone's f within its standard error
+        assert abs(cone["fit"]["value"] - truth["f"]) <= cone["fit"]["stderr"], name
+    report = (tmp_path / "results" / "report.html").read_text()
+    for name in cones:  # the per-cone scales
+        assert f"{name} scale" in report and "distance:" in report
     for name, c in cones.items():
         fit = c["fit"]
         # f within 5 % of the truth, and the truth within the total standard error

@@ -10,6 +10,7 @@ every warning.
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -181,6 +182,19 @@ def _melt_lowering(melt: dict | None):
     return times, obs, fits, series.get("chosen", melt.get("model"))
 
 
+def _cone_scales(tracks: Path) -> dict:
+    """Each cone's scale from tracks.csv's ``# cone_scales:`` header line ({} without)."""
+    if not tracks.is_file():
+        return {}
+    with open(tracks, encoding="utf-8") as fh:
+        for line in fh:
+            if not line.startswith("#"):
+                break
+            if line.startswith("# cone_scales:"):
+                return json.loads(line[len("# cone_scales:"):])
+    return {}
+
+
 # ----------------------------------------------------------------------------- sections
 
 def _headline(site: SiteFile, out: Path, melt, aws, stab, cones, notes: list[str]) -> Section:
@@ -228,6 +242,11 @@ def _headline(site: SiteFile, out: Path, melt, aws, stab, cones, notes: list[str
         rows.append(["image scale", f"{px_m:.1f} px/m at the scale object (1 px = "
                      f"{1000 / px_m:.1f} mm), from {scale['length_m']:g} m between "
                      f"[camera.scale] points_px"])
+    for name, sc in _cone_scales(out / "tracks.csv").items():
+        rows.append([f"{name} scale", f"{sc['scale_method']}: {sc['px_per_m']:.1f} px/m along "
+                     f"the vertical at the cone ({sc['vertical_lean_deg']:+.1f} deg from the "
+                     f"image's y axis), {sc['ratio_to_single_scale']:.3f} x the single "
+                     f"scale's H"])
     if cam.get("reference_frame"):
         rows.append(["reference frame", cam["reference_frame"]])
     if melt:
