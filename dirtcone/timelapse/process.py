@@ -353,14 +353,7 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
     ref_name = ctx.reference_frame.name
     used_picks = {k for k in manual if k[0] == ref_name}  # they seed the trackers
     frame_flags: dict[str, str] = {}
-    trackers, ref_base_y = {}, {}
-    for cone in site.cones:
-        points = cone.points()
-        for p in POINT_NAMES:
-            points[p] = manual.get((ref_name, cone.name, p), points[p])
-        trackers[cone.name] = ConeTracker(cone.name, ctx.reference, points, options.tracking)
-        ref = trackers[cone.name].reference_points  # the silhouette's, where it is used
-        ref_base_y[cone.name] = 0.5 * (ref["left_base"][1] + ref["right_base"][1])
+    trackers, ref_base_y = _cone_trackers(site, ctx, manual, options)
     px_per_m = site.camera.scale.px_per_m
     record = _record(site, options, command, frames, ctx.reference_frame)
     record["px_per_m"] = px_per_m
@@ -413,51 +406,15 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                                       *["nan"] * 9, reg.flag, "nan", "nan",
                                       scales.by_cone[cone.name].method])
                     continue
-                results = trackers[cone.name].update(gray, reg.matrix)
-                xy = {p: (r.x_px, r.y_px) for p, r in results.items()}
-                flags = {p: r.flag for p, r in results.items()}
-                manual_used = []
-                for p in POINT_NAMES:
-                    pick = manual.get((frame.name, cone.name, p))
-                    if pick is None or frame.name == ref_name:
-                        continue
-                    pick_ref = tuple(apply_matrix(reg.matrix, np.array([pick]))[0])
-                    used_picks.add((frame.name, cone.name, p))
-                    if picks_mode == "override":
-                        xy[p], flags[p] = pick_ref, "ok"
-                        trackers[cone.name].points[p].seed(gray, reg.matrix, *pick_ref)
-                        manual_used.append(p)
-                    else:
-                        validation.append([frame.name, cone.name, p, *pick_ref, *xy[p]])
-                for p, r in results.items():
-                    w_point.writerow([frame.time.isoformat(), frame.name, cone.name, p,
-                                      f"{xy[p][0]:.4f}", f"{xy[p][1]:.4f}", f"{r.peak:.4f}",
-                                      f"{r.peak_ratio:.4f}", f"{r.fb_error_px:.4f}", flags[p]])
-                top, left, right = xy["top"], xy["left_base"], xy["right_base"]
-                ref_pts = trackers[cone.name].reference_points
-                scale = scales.by_cone[cone.name]
-                m = measure_row(scale, top, left, right, ref_pts["left_base"],
-                                ref_pts["right_base"], residual_px=reg.residual_px,
-                                fb_errors_px=[results[p].fb_error_px for p in POINT_NAMES],
-                                static_points_px=static_px, cache=error_cache[cone.name])
-                h = float(height_m(top[1], left[1], right[1], single_px_per_m[cone.name]))
-                z = float(ice_lowering_m(left[1], right[1], ref_base_y[cone.name],
-                                         single_px_per_m[cone.name]))
-                h_sigma, z_sigma = m.H_sigma_m, m.z_ice_sigma_m
-                if scale.method != "single":  # along the true vertical at the cone
-                    h, z = m.H_m, m.z_ice_m
-                flag, z_ok = cone_row_flag(flags, near_flag, manual_used=bool(manual_used))
-                if not z_ok:
-                    z = z_sigma = math.nan
-                quality = min(r.peak for r in results.values())
-                track_rows.append([frame.time.isoformat(), frame.name, cone.name,
-                                  *[f"{v:.4f}" for v in (*top, *left, *right)],
-                                  f"{h:.5f}", f"{z:.5f}", f"{quality:.4f}", flag,
-                                  f"{h_sigma:.5f}", f"{z_sigma:.5f}", scale.method])
-                frame_xy = apply_matrix(np.linalg.inv(reg.matrix),
-                                        np.array([xy[p] for p in POINT_NAMES]))
-                write_picks_rows(w_picks, frame.name, cone.name,
-                                 {p: tuple(frame_xy[i]) for i, p in enumerate(POINT_NAMES)})
+                row, xy = _track_cone(
+                    tracker=trackers[cone.name], gray=gray, reg=reg, frame_name=frame.name,
+                    time_iso=frame.time.isoformat(), cone_name=cone.name,
+                    scale=scales.by_cone[cone.name], manual=manual, ref_name=ref_name,
+                    picks_mode=picks_mode, used_picks=used_picks, validation=validation,
+                    near_flag=near_flag, single_px_per_m=single_px_per_m[cone.name],
+                    ref_base_y=ref_base_y[cone.name], static_px=static_px,
+                    cache=error_cache[cone.name], w_point=w_point, w_picks=w_picks)
+                track_rows.append(row)
                 drawn += [(p, *xy[p]) for p in POINT_NAMES]
             if reg.ok:
                 initial = reg.matrix
@@ -480,6 +437,90 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
         w_track.writerows(track_rows)
     qa.contact_sheet(thumbs, out / "qa" / "contact_sheet.png")
     qa.write_plots(out)
+    paths.update(_write_pick_reports(out, record, manual, used_picks, frame_flags, frames,
+                                     validation))
+    return paths
+
+
+def _cone_trackers(site: TimelapseSite, ctx, manual: Picks, options: ProcessOptions):
+    """Each cone's tracker, seeded by its reference-frame points (manual picks on the
+    reference frame first), and its reference base level [px]: ({name: ConeTracker},
+    {name: base y})."""
+    ref_name = ctx.reference_frame.name
+    trackers, ref_base_y = {}, {}
+    for cone in site.cones:
+        points = cone.points()
+        for p in POINT_NAMES:
+            points[p] = manual.get((ref_name, cone.name, p), points[p])
+        trackers[cone.name] = ConeTracker(cone.name, ctx.reference, points, options.tracking)
+        ref = trackers[cone.name].reference_points  # the silhouette's, where it is used
+        ref_base_y[cone.name] = 0.5 * (ref["left_base"][1] + ref["right_base"][1])
+    return trackers, ref_base_y
+
+
+def _track_cone(*, tracker: ConeTracker, gray, reg, frame_name: str, time_iso: str,
+                cone_name: str, scale, manual: Picks, ref_name: str, picks_mode: str,
+                used_picks: set, validation: list, near_flag, single_px_per_m: float,
+                ref_base_y: float, static_px, cache: dict, w_point, w_picks
+                ) -> tuple[list, dict]:
+    """One cone on one registered frame: its points tracked (manual picks applied or
+    compared), its point_quality.csv and picks_export.csv rows written, and its
+    tracks.csv row with H, z_ice and their errors. Returns (the row, the points
+    [reference px])."""
+    results = tracker.update(gray, reg.matrix)
+    xy = {p: (r.x_px, r.y_px) for p, r in results.items()}
+    flags = {p: r.flag for p, r in results.items()}
+    manual_used = []
+    for p in POINT_NAMES:
+        pick = manual.get((frame_name, cone_name, p))
+        if pick is None or frame_name == ref_name:
+            continue
+        pick_ref = tuple(apply_matrix(reg.matrix, np.array([pick]))[0])
+        used_picks.add((frame_name, cone_name, p))
+        if picks_mode == "override":
+            xy[p], flags[p] = pick_ref, "ok"
+            tracker.points[p].seed(gray, reg.matrix, *pick_ref)
+            manual_used.append(p)
+        else:
+            validation.append([frame_name, cone_name, p, *pick_ref, *xy[p]])
+    for p, r in results.items():
+        w_point.writerow([time_iso, frame_name, cone_name, p,
+                          f"{xy[p][0]:.4f}", f"{xy[p][1]:.4f}", f"{r.peak:.4f}",
+                          f"{r.peak_ratio:.4f}", f"{r.fb_error_px:.4f}", flags[p]])
+    top, left, right = xy["top"], xy["left_base"], xy["right_base"]
+    ref_pts = tracker.reference_points
+    scale = scale
+    m = measure_row(scale, top, left, right, ref_pts["left_base"],
+                    ref_pts["right_base"], residual_px=reg.residual_px,
+                    fb_errors_px=[results[p].fb_error_px for p in POINT_NAMES],
+                    static_points_px=static_px, cache=cache)
+    h = float(height_m(top[1], left[1], right[1], single_px_per_m))
+    z = float(ice_lowering_m(left[1], right[1], ref_base_y,
+                             single_px_per_m))
+    h_sigma, z_sigma = m.H_sigma_m, m.z_ice_sigma_m
+    if scale.method != "single":  # along the true vertical at the cone
+        h, z = m.H_m, m.z_ice_m
+    flag, z_ok = cone_row_flag(flags, near_flag, manual_used=bool(manual_used))
+    if not z_ok:
+        z = z_sigma = math.nan
+    quality = min(r.peak for r in results.values())
+    row = ([time_iso, frame_name, cone_name,
+                      *[f"{v:.4f}" for v in (*top, *left, *right)],
+                      f"{h:.5f}", f"{z:.5f}", f"{quality:.4f}", flag,
+                      f"{h_sigma:.5f}", f"{z_sigma:.5f}", scale.method])
+    frame_xy = apply_matrix(np.linalg.inv(reg.matrix),
+                            np.array([xy[p] for p in POINT_NAMES]))
+    write_picks_rows(w_picks, frame_name, cone_name,
+                     {p: tuple(frame_xy[i]) for i, p in enumerate(POINT_NAMES)})
+    return list(row), xy
+
+
+def _write_pick_reports(out: Path, record, manual: Picks, used_picks: set,
+                        frame_flags: dict[str, str], frames: FrameList,
+                        validation: list) -> dict[str, Path]:
+    """picks_unused.csv (picks that matched no tracked frame, logged as a warning) and
+    picks_validation.csv (``picks_mode="validate"``), where there are any."""
+    paths = {}
     unused = _unused_picks(manual, used_picks, frame_flags, frames)
     if unused:
         log.warning("%d manual pick(s) matched no tracked frame and were not used (see "
@@ -502,39 +543,57 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
 _LEFT_Y, _RIGHT_Y, _Z, _FLAG, _H_SIGMA, _Z_SIGMA = 6, 8, 10, 12, 13, 14
 
 
-def base_repeatability_px(left_y_px, right_y_px) -> float:
-    """A cone's base-point precision [px, per point and coordinate] from its series:
-    the two base points stand on one level line (a constant offset on sloping ice), so
-    the scatter of their height difference about its median is that of two
-    independent points, sigma = 1.4826 MAD(left_y - right_y) / sqrt(2) (robust).
-    It holds what the per-frame figures miss, e.g. a base point offset by the light of
-    one frame (the reference frame at dawn). NaN with fewer than 5 values."""
-    d = np.asarray(left_y_px, float) - np.asarray(right_y_px, float)
-    d = d[np.isfinite(d)]
-    if len(d) < 5:
+def base_repeatability_px(times_s, base_y_px) -> float:
+    """A cone's base-level precision [px, the mean of its two base points] from its
+    series: the scatter of each frame's base level about a quadratic through it and its
+    two neighbours on each side (5 frames within 6 median intervals; the ice
+    lowers smoothly over a few frames), robust (1.4826 MAD), divided by sqrt(1 - 17/35)
+    (a centre point's own weight in that fit). It holds what the per-frame figures
+    miss: the base moved by each frame's light (and so the reference frame's). NaN with
+    fewer than 5 such windows."""
+    t = np.asarray(times_s, float)
+    y = np.asarray(base_y_px, float)
+    keep = np.isfinite(t) & np.isfinite(y)
+    t, y = t[keep], y[keep]
+    if len(t) < 5:
         return math.nan
-    return float(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(2.0))
+    step = float(np.median(np.diff(t)))
+    res = []
+    for i in range(2, len(t) - 2):
+        tw = t[i - 2:i + 3] - t[i]
+        if step <= 0 or tw[-1] - tw[0] > 6.0 * step:
+            continue
+        coef = np.polyfit(tw / step, y[i - 2:i + 3], 2)
+        res.append(y[i] - coef[-1])
+    if len(res) < 5:
+        return math.nan
+    res = np.asarray(res)
+    return float(1.4826 * np.median(np.abs(res - np.median(res))) / math.sqrt(18.0 / 35.0))
 
 
 def add_base_repeatability(rows: list[list], px_per_m: dict[str, float], ref_name: str,
                            *, assumed_px: float | None = None) -> dict[str, float]:
     """Widen each cone's ``H_sigma_m`` and ``z_ice_sigma_m`` in the tracks.csv ``rows``
-    (lists of strings, changed in place) by its base points' repeatability
-    (:func:`base_repeatability_px`, from the rows with z_ice) where it exceeds the
-    point precision the errors assumed (``assumed_px``, default
-    :data:`~dirtcone.timelapse.geometry.DEFAULT_POINT_SIGMA_PX`): z_ice compares this
-    frame's base with the reference frame's (two points each), so its variance grows by
-    (sigma^2 - assumed^2) / px_per_m^2; H uses this frame's base alone, half that.
-    The reference frame's z_ice (0 by definition) keeps its 0. ``px_per_m``: each
+    (lists of strings, changed in place) by its base level's repeatability
+    (:func:`base_repeatability_px`, from the rows with z_ice) where it exceeds what the
+    errors assumed for the mean of two base points (``assumed_px`` / sqrt(2), default
+    :data:`~dirtcone.timelapse.geometry.DEFAULT_POINT_SIGMA_PX` per point): z_ice
+    compares this frame's base level with the reference frame's, so its variance grows
+    by 2 (sigma^2 - assumed^2 / 2) / px_per_m^2; H uses this frame's base alone, half
+    that. The reference frame's z_ice (0 by definition) keeps its 0. ``px_per_m``: each
     cone's scale along the vertical [px/m]. Returns the repeatability per cone [px]."""
+    import datetime as dt
+
     assumed = geometry.DEFAULT_POINT_SIGMA_PX if assumed_px is None else assumed_px
     out = {}
     for cone, k in px_per_m.items():
-        mine = [r for r in rows if r[2] == cone and r[_Z] != "nan"]
-        sigma = base_repeatability_px([float(r[_LEFT_Y]) for r in mine],
-                                      [float(r[_RIGHT_Y]) for r in mine])
+        mine = [r for r in rows if r[2] == cone and r[_Z] != "nan" and r[0]]
+        times = [dt.datetime.fromisoformat(r[0]).timestamp() for r in mine]
+        base = [0.5 * (float(r[_LEFT_Y]) + float(r[_RIGHT_Y])) for r in mine]
+        sigma = base_repeatability_px(times, base)
         out[cone] = sigma
-        extra = (sigma ** 2 - assumed ** 2) / k ** 2 if math.isfinite(sigma) else 0.0
+        extra = (2.0 * (sigma ** 2 - 0.5 * assumed ** 2) / k ** 2
+                 if math.isfinite(sigma) else 0.0)
         if not extra > 0:
             continue
         for r in rows:

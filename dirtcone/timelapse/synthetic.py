@@ -371,8 +371,8 @@ class FieldOptions:
       ``[camera.scale]``; ``distance``: ``[camera] focal_px``, ``tilt_deg`` and each
       cone's ``distance_m``; ``scale``: a 1 m vertical rod beside each cone, its exact
       projection as the picks (the rod is not drawn); ``pose``: ``[camera.gcp]`` from
-      stakes' feet and tops on a grid, their exact projections as the picks, and each
-      cone's ``ground_z_m``).
+      the feet and 0.6 m marks of stakes on a grid (up to 12 in the frame, not drawn),
+      their exact projections as the picks, and each cone's ``ground_z_m``).
     * ``drops``: (frame, cone) a water drop on the lens over that cone (a local blur);
       ``fog``: (frame, density in [0, 1]) air light over the whole frame, expected to
       be flagged ``low_contrast`` above ``fog_flag_density``; ``snow``: (cone, first,
@@ -976,12 +976,14 @@ def pinhole_scale_lines(spec: SceneSpec, renderer: FieldRenderer, lowering_ref_m
             per_cone.append([f"scale = {{ points_px = [[{x0:.3f}, {y0:.3f}], [{x1:.3f}, "
                              f"{y1:.3f}]], length_m = {SIDE_ROD_LENGTH_M:g} }}"])
     elif method == "pose":
-        grid = [(x, y, z) for y in (2.5, 4.0, 6.0, 9.0, 13.0) for x in (-0.45 * y, 0.35 * y)
-                for z in (0.0, 1.2)]
+        grid = [(x, y, z) for y in (2.0, 3.0, 4.5, 6.5, 9.0, 13.0)
+                for x in (-0.4 * y, -0.1 * y, 0.25 * y) for z in (0.0, 0.6)]
         px = cam.project(np.array(grid))
         w, h = spec.width, spec.height
         keep = [(g, q) for g, q in zip(grid, px, strict=True)
-                if 20 < q[0] < w - 20 and 20 < q[1] < h - 20]
+                if np.all(np.isfinite(q)) and 20 < q[0] < w - 20 and 20 < q[1] < h - 20]
+        keep = [keep[i] for i in np.unique(np.linspace(0, len(keep) - 1, 12).round()
+                                           .astype(int))] if len(keep) > 12 else keep
         if len(keep) < 6:
             raise ConfigError(f"pinhole scene: only {len(keep)} ground-control points fall "
                               f"in the frame; tilt the camera less")
