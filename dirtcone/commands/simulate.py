@@ -37,6 +37,12 @@ def register(subparsers) -> None:
                         "gives the memory and time it would take)")
     p.add_argument("--max-heat-nodes", type=int, default=None, metavar="N",
                    help="refuse a heat mesh of more than N nodes (default 5000000)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run from DIR/checkpoint.npz (written after the setup, "
+                        "every --checkpoint-every-s, and on SIGTERM or Ctrl-C) to the same "
+                        "final state as an uninterrupted run")
+    p.add_argument("--checkpoint-every-s", type=float, default=600.0, metavar="S",
+                   help="write DIR/checkpoint.npz every S seconds of wall time (default 600)")
     p.add_argument("--out", required=True, help="output folder DIR")
     p.set_defaults(func=main)
 
@@ -92,7 +98,9 @@ def main(args: argparse.Namespace) -> int:
     try:
         summary = run_simulation_job(cfg, args.out, command=" ".join(sys.argv),
                                      inputs=[args.config] if args.config else (),
-                                     max_wall_s=args.max_wall_s, progress=bar, **limits)
+                                     max_wall_s=args.max_wall_s, progress=bar,
+                                     resume=args.resume,
+                                     checkpoint_every_s=args.checkpoint_every_s, **limits)
     finally:
         if bar is not None:
             bar.close()

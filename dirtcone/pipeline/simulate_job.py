@@ -26,7 +26,7 @@ import numpy as np
 
 from dirtcone.config import from_mapping, load_toml, to_mapping
 from dirtcone.errors import ConfigError, DirtconeError
-from dirtcone.io import NETCDF_LOCK, atomic_path, save_figure, write_json
+from dirtcone.io import NETCDF_LOCK, atomic_path, read_json_if_present, save_figure, write_json
 from dirtcone.model.dem.simulation import (
     PRESETS,
     SimulationConfig,
@@ -34,6 +34,12 @@ from dirtcone.model.dem.simulation import (
     preset,
     projected_wall_s,
     run_simulation,
+)
+from dirtcone.pipeline.sim_checkpoint import (
+    CHECKPOINT_NAME,
+    StopRequests,
+    read_checkpoint,
+    write_checkpoint,
 )
 from dirtcone.provenance import provenance
 
@@ -448,19 +454,29 @@ def run_simulation_job(cfg: SimulationConfig, out_dir: str | os.PathLike, *,
                        max_wall_s: float | None = None,
                        fitted: Mapping[str, Any] | None = None,
                        progress=None, max_grains: int = MAX_GRAINS,
-                       max_heat_nodes: int = MAX_HEAT_NODES) -> dict[str, Any]:
+                       max_heat_nodes: int = MAX_HEAT_NODES, resume: bool = False,
+                       checkpoint_every_s: float | None = None) -> dict[str, Any]:
     """Run ``cfg`` and write DIR/sim.nc, DIR/summary.json, DIR/profiles.png (and
     DIR/snapshots/ when ``run.n_snapshots > 0``); return the summary. ``progress``: also
     called as ``progress(fraction, message)`` after each output (a progress bar). A
     simulation over ``max_grains`` or ``max_heat_nodes`` is refused first
-    (:func:`check_simulation_size`)."""
+    (:func:`check_simulation_size`).
+
+    Checkpoints (a cone run, with ``checkpoint_every_s`` or ``resume``): DIR/checkpoint.npz
+    after the setup, every ``checkpoint_every_s`` of wall time and when the run stops early
+    (``max_wall_s``, SIGTERM, Ctrl-C: it then raises what the signal raises, after the
+    checkpoint; :mod:`.sim_checkpoint`); removed once the run reached its end.
+    ``resume``: continue from DIR/checkpoint.npz (to the same final state, bit for bit);
+    without one, start (or, when DIR/summary.json is of a finished run, return it).
+    """
     check_simulation_size(cfg, max_grains=max_grains, max_heat_nodes=max_heat_nodes)
     out = Path(out_dir)
     created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     try:
         return _run_simulation_job(cfg, out, command=command, inputs=inputs,
-                                   max_wall_s=max_wall_s, fitted=fitted, on_progress=progress)
+                                   max_wall_s=max_wall_s, fitted=fitted, on_progress=progress,
+                                   resume=resume, checkpoint_every_s=checkpoint_every_s)
     except BaseException:
         if created and not any(out.iterdir()):   # leave no empty --out behind
             out.rmdir()
@@ -468,14 +484,37 @@ def run_simulation_job(cfg: SimulationConfig, out_dir: str | os.PathLike, *,
 
 
 def _run_simulation_job(cfg, out: Path, *, command, inputs, max_wall_s, fitted,
-                        on_progress=None):
+                        on_progress=None, resume=False, checkpoint_every_s=None):
     def progress(fraction: float, message: str) -> None:
         log.info("simulate %3.0f%%: %s", 100 * fraction, message)
         if on_progress is not None:
             on_progress(fraction, message)
 
     log.info("simulate: scenario %s, writing to %s", cfg.scenario, out)
-    res = run_simulation(cfg, progress=progress, max_wall_s=max_wall_s)
+    ckpt = out / CHECKPOINT_NAME
+    checkpointing = cfg.scenario == "cone" and (resume or checkpoint_every_s is not None)
+    if not checkpointing:
+        res = run_simulation(cfg, progress=progress, max_wall_s=max_wall_s)
+    else:
+        state = None
+        if ckpt.exists() and not resume:
+            raise ConfigError(f"{ckpt}: the checkpoint of an unfinished run: continue it "
+                              f"with --resume, or delete it to start again")
+        if resume and ckpt.exists():
+            state = read_checkpoint(ckpt, cfg)
+            log.info("simulate: resuming from %s", ckpt)
+        elif resume:
+            done = read_json_if_present(out / "summary.json")
+            if isinstance(done, dict) and (done.get("completed_fraction") or 0) >= 1:
+                log.info("simulate: %s is of a finished run; nothing to resume", out)
+                return done
+        with StopRequests() as stop:
+            res = run_simulation(cfg, progress=progress, max_wall_s=max_wall_s,
+                                 resume=state, should_stop=stop.requested,
+                                 checkpoint=lambda st: write_checkpoint(ckpt, st, cfg),
+                                 checkpoint_every_s=checkpoint_every_s)
+        if res.interrupted:
+            raise stop.exception()
     prov = provenance(config=cfg, inputs=inputs, seeds={"run.seed": cfg.run.seed},
                       command=command)
     ds = to_dataset(res, prov)
@@ -490,6 +529,8 @@ def _run_simulation_job(cfg, out: Path, *, command, inputs, max_wall_s, fitted,
     summary = attach_cone_model_fit(summary, fitted)
     summary["provenance"] = prov
     write_json(out / "summary.json", summary)
+    if checkpointing and (summary.get("completed_fraction") or 0) >= 1:
+        ckpt.unlink(missing_ok=True)
     log.info("simulate: done in %.1f s (%.3g particle-steps/s)", res.wall_s,
              res.particle_steps_per_s)
     return summary

@@ -418,6 +418,38 @@ class GrainSystem:
         return RunInfo(int(done), int(self._info[0] - rebuilds0), float(self._info[1]),
                        float(self._info[2]))
 
+    # -- state (checkpoints) ------------------------------------------------------------
+    def get_state(self) -> dict[str, np.ndarray]:
+        """Every array the trajectory depends on (positions, velocities, rotations, the
+        neighbour list and its contact histories, the last step's forces, ...), copied, as
+        a flat mapping of arrays; with :meth:`set_state`, a system built from the same
+        grains and configuration continues the trajectory bit for bit (a checkpoint: the
+        caller stores the arrays; this module reads and writes no files)."""
+        state = {k: v.copy() for k, v in vars(self).items() if isinstance(v, np.ndarray)}
+        state["_scalars"] = np.array([self.steps_done, self.time_s,
+                                      0.0 if self._left is None else 1.0])
+        return state
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        """Restore what :meth:`get_state` returned (of a system with the same grains: the
+        array shapes and dtypes are checked)."""
+        mine = {k: v for k, v in vars(self).items() if isinstance(v, np.ndarray)}
+        missing = sorted(set(mine) - set(state))
+        if missing:
+            raise ModelDomainError(f"grain-system state lacks {', '.join(missing)}")
+        for k, cur in mine.items():
+            new = np.asarray(state[k])
+            if new.shape != cur.shape or new.dtype != cur.dtype:
+                raise ModelDomainError(
+                    f"grain-system state: {k} has shape {new.shape} ({new.dtype}), this "
+                    f"system's has {cur.shape} ({cur.dtype}): not the same grains")
+            setattr(self, k, np.array(new, dtype=cur.dtype, copy=True, order="C"))
+        steps, t, continuous = (float(v) for v in state["_scalars"])
+        self.steps_done, self.time_s = int(steps), t
+        # the state a run left: the next run continues it without recomputing the forces
+        self._left = (tuple(a.copy() for a in self._state_arrays(self._par(0.0)))
+                      if continuous else None)
+
     def snapshot(self) -> dict[str, np.ndarray]:
         return {"x_m": self.x.copy(), "y_m": self.y.copy(), "radius_m": self.r.copy(),
                 "mobile": self.mobile.copy()}

@@ -197,3 +197,21 @@ def layer_profiles(xg, x_m, y_m, radius_m, mobile, *, width_m: float, mean_radiu
                       y_ice_m=y_ice)
     n_smooth = max(round(probe / (xg[1] - xg[0])), 0)
     return y_ice, np.maximum(smooth_periodic(y_top, n_smooth), y_ice)
+
+
+def foot_half_width_m(x_m: np.ndarray, y_ice_m: np.ndarray, y_top_m: np.ndarray,
+                      fraction: float = 0.05) -> float:
+    """Half-width of the pile's foot: half the extent of the contiguous stretch, around
+    the thickest column, where the layer is thicker than ``fraction`` of its maximum
+    (grains that rolled away alone do not count) [m]; NaN without a layer."""
+    thick = np.asarray(y_top_m) - np.asarray(y_ice_m)
+    if not thick.size or not thick.max() > 0:
+        return math.nan
+    covered = thick > fraction * thick.max()
+    i = int(np.argmax(thick))
+    lo, hi = i, i
+    while lo > 0 and covered[lo - 1]:
+        lo -= 1
+    while hi < covered.size - 1 and covered[hi + 1]:
+        hi += 1
+    return 0.5 * float(x_m[hi] - x_m[lo])
