@@ -65,17 +65,22 @@ def _state(s):
 @needs_two
 @pytest.mark.parametrize("make", [_pile, _jumble], ids=["dimer-pile-on-ice", "floor-jumble"])
 def test_one_and_two_threads_give_the_same_trajectory_bit_for_bit(make):
+    """Also one thread's two paths: forces scattered straight into the grains' sums (its
+    default) and through the per-contact buffers (as on two threads)."""
     runs = {}
-    for n_threads in (1, 2):
+    for n_threads, scatter in ((1, True), (1, False), (2, False)):
         s, dt = make(n_threads)
+        s.scatter_on_one_thread = scatter
         assert s.n_threads == n_threads
         rebuilds = sum(s.run(1500, dt).rebuilds for _ in range(2))
-        runs[n_threads] = (_state(s), rebuilds, s.kinetic_energy_J())
-    (one, reb1, ke1), (two, reb2, _) = runs[1], runs[2]
-    assert reb1 > 2 and reb1 == reb2       # the neighbour lists were rebuilt on the way
+        runs[n_threads, scatter] = (_state(s), rebuilds, s.kinetic_energy_J())
+    one, reb1, ke1 = runs[1, True]
+    assert reb1 > 2                        # the neighbour lists were rebuilt on the way
     assert ke1 > 0
-    assert one.shape == two.shape
-    np.testing.assert_array_equal(one, two)
+    for key in ((1, False), (2, False)):
+        other, reb, _ = runs[key]
+        assert reb == reb1 and one.shape == other.shape
+        np.testing.assert_array_equal(one, other, err_msg=str(key))
 
 
 def test_thread_count_is_checked():

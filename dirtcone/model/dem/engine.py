@@ -109,6 +109,11 @@ def disk_mass_kg(radius_m, area_density_kg_m2):
 class GrainSystem:
     """A periodic-in-x 2D disk assembly with its contact law and bonds.
 
+    On one thread the contact forces go straight into the grains' sums (no per-contact
+    buffers, no gather; the same sums to the bit, :func:`.kernels._pair_forces`);
+    ``scatter_on_one_thread = False`` runs the buffered path there too (for the
+    benchmark that compares the two, benchmarks/bench_dem_serial.py).
+
     Parameters
     ----------
     x_m, y_m, radius_m, mass_kg
@@ -145,6 +150,8 @@ class GrainSystem:
         says otherwise). The trajectory does not depend on it (every force sum has a fixed
         order); only the speed does.
     """
+
+    scatter_on_one_thread: bool = True
 
     def __init__(self, x_m, y_m, radius_m, mass_kg, law: ContactLaw, *, box_width_m: float,
                  gravity_m_s2=(0.0, -10.0), mobile=None, floor_y_m: float | None = None,
@@ -389,7 +396,7 @@ class GrainSystem:
                 self._tk, self._cfx, self._cfy, self._ctor, self._ctouch, self.whx, self.why,
                 self.dim_a, self.dim_b, self.dim_ca, self.dim_cb, self.dim_damp,
                 self._dim_of, self._dbuf, self.fx, self.fy, self.tq, max(1, int(check_every)),
-                self._info, recompute)
+                self._info, recompute, self.n_threads == 1 and self.scatter_on_one_thread)
         finally:
             if before:
                 numba.set_num_threads(before)

@@ -249,7 +249,7 @@ def _tangential_force(sx, sy, vtrx, vtry, kt, gt, fnmax, shrsq):
 @njit(cache=True, error_model="numpy", fastmath=True, parallel=True)
 def _pair_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, cfx, cfy, ctor,
                  ctouch, dim_a, dim_b, dim_ca, dim_cb, dim_damp, dim_of, dbuf, dt,
-                 update_history):
+                 update_history, scatter, fx, fy, tq):
     """Every listed pair's contact force into the per-contact buffers, and every dimer's
     forces into ``dbuf`` (row ``q``: :func:`_dimer_terms`, computed in the iteration of
     its disk ``a``); parallel over rows.
@@ -258,6 +258,14 @@ def _pair_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, cfx, 
     ``j`` its opposite), the torque factor ``ctor`` (``tq -= r tor`` on both grains) and
     ``ctouch = 1``; a pair apart gets ``ctouch = 0`` and its history reset. Each contact
     is written by the one thread that owns its row: no race.
+
+    ``scatter`` (one thread only: it races on more): instead of the buffers, gravity and
+    then every contact's force go straight into ``fx, fy, tq`` (``+`` on ``i``, ``-`` on
+    ``j``), as the serial kernel did before the buffers. Row by row, in increasing
+    contact index, this adds to each grain the same terms in the same order as the
+    gather of :func:`_assemble` (its contacts as ``j``, all in rows before its own, then
+    its own row), so the sums are the same to the bit; it saves the buffers' stores and
+    the gather's scattered reads (benchmarks/bench_dem_serial.py).
     """
     n = x.shape[0]
     kn = par[KN]
@@ -265,6 +273,15 @@ def _pair_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, cfx, 
     mu = par[MU]
     clamp = par[CLAMP] != 0.0
     lx = par[LX]
+    if scatter:
+        for i in range(n):
+            if mobile[i]:
+                fx[i] = m[i] * par[GX]
+                fy[i] = m[i] * par[GY]
+            else:
+                fx[i] = 0.0
+                fy[i] = 0.0
+            tq[i] = 0.0
     for i in prange(n):
         for k in range(nn[i], nn[i + 1]):
             j = nbr[k]
@@ -273,7 +290,8 @@ def _pair_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, cfx, 
             rsq = dx * dx + dy * dy
             radsum = r[i] + r[j]
             if rsq >= radsum * radsum:
-                ctouch[k] = 0
+                if not scatter:
+                    ctouch[k] = 0
                 if hx[k] != 0.0 or hy[k] != 0.0:
                     hx[k] = 0.0
                     hy[k] = 0.0
@@ -315,10 +333,21 @@ def _pair_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, cfx, 
             if update_history:
                 hx[k] = sx
                 hy[k] = sy
-            cfx[k] = dx * ccel + fsx
-            cfy[k] = dy * ccel + fsy
-            ctor[k] = rinv * (dx * fsy - dy * fsx)
-            ctouch[k] = 1
+            fpx = dx * ccel + fsx
+            fpy = dy * ccel + fsy
+            tor = rinv * (dx * fsy - dy * fsx)
+            if scatter:
+                fx[i] += fpx
+                fy[i] += fpy
+                fx[j] -= fpx
+                fy[j] -= fpy
+                tq[i] -= r[i] * tor
+                tq[j] -= r[j] * tor
+            else:
+                cfx[k] = fpx
+                cfy[k] = fpy
+                ctor[k] = tor
+                ctouch[k] = 1
         q = dim_of[i]
         if q >= 0 and dim_a[q] == i:
             b = dim_b[q]
@@ -386,8 +415,8 @@ def _dimer_terms(xa, ya, xb, yb, vxa, vya, vxb, vyb, wa, wb, phia, phib, ra, rb,
 
 @njit(cache=True, error_model="numpy", fastmath=True, parallel=True)
 def _assemble(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, tn, tk, cfx, cfy, ctor,
-              ctouch, whx, why, dim_a, dim_of, dbuf, fx, fy, tq, dt, update_history, stage, kick_v, kick_w, fixed_vy, x_ref, y_ref,
-              half_skin_sq):
+              ctouch, whx, why, dim_a, dim_of, dbuf, fx, fy, tq, dt, update_history, stage,
+              kick_v, kick_w, fixed_vy, x_ref, y_ref, half_skin_sq, scattered):
     """Each grain's force and torque (parallel over grains), then what ``stage`` asks:
     ``KICK``: the step's closing half-kick; ``KICK_DRIFT``: also the next step's opening
     half-kick and drift (:func:`_kick_drift`, fused here to save the threads a
@@ -399,6 +428,8 @@ def _assemble(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, tn, tk, cfx, cfy
     order of a serial loop over the half list), then the floor, then its dimer bond. The
     order does not depend on the thread count, so neither does the trajectory. A grain's
     iteration reads only its own state and the buffers, so it may move the grain.
+    ``scattered``: gravity and the pair contacts are already in ``fx, fy, tq``
+    (:func:`_pair_forces` with ``scatter``), in the same order.
     """
     n = x.shape[0]
     kn = par[KN]
@@ -412,24 +443,29 @@ def _assemble(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, tn, tk, cfx, cfy
     lx = par[LX]
     moved = 0
     for i in prange(n):
-        if mobile[i]:
-            fxi = m[i] * gx
-            fyi = m[i] * gy
+        if scattered:
+            fxi = fx[i]
+            fyi = fy[i]
+            tqi = tq[i]
         else:
-            fxi = 0.0
-            fyi = 0.0
-        tqi = 0.0
-        for t in range(tn[i], tn[i + 1]):
-            k = tk[t]
-            if ctouch[k]:
-                fxi -= cfx[k]
-                fyi -= cfy[k]
-                tqi -= r[i] * ctor[k]
-        for k in range(nn[i], nn[i + 1]):
-            if ctouch[k]:
-                fxi += cfx[k]
-                fyi += cfy[k]
-                tqi -= r[i] * ctor[k]
+            if mobile[i]:
+                fxi = m[i] * gx
+                fyi = m[i] * gy
+            else:
+                fxi = 0.0
+                fyi = 0.0
+            tqi = 0.0
+            for t in range(tn[i], tn[i + 1]):
+                k = tk[t]
+                if ctouch[k]:
+                    fxi -= cfx[k]
+                    fyi -= cfy[k]
+                    tqi -= r[i] * ctor[k]
+            for k in range(nn[i], nn[i + 1]):
+                if ctouch[k]:
+                    fxi += cfx[k]
+                    fyi += cfy[k]
+                    tqi -= r[i] * ctor[k]
         if floor_on:
             dy = y[i] - yf
             if not mobile[i] or dy >= r[i] or dy <= 0.0:
@@ -526,14 +562,14 @@ def _assemble(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, tn, tk, cfx, cfy
 @njit(cache=True, error_model="numpy", fastmath=True)
 def compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, tn, tk, hx, hy, cfx, cfy,
                    ctor, ctouch, whx, why, dim_a, dim_b, dim_ca, dim_cb, dim_damp, dim_of, dbuf,
-                   fx, fy, tq, dt, update_history):
+                   fx, fy, tq, dt, update_history, scatter):
     """Gravity, pair contacts, floor contacts and dimer bonds into ``fx, fy, tq``."""
     _pair_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, cfx, cfy, ctor,
                  ctouch, dim_a, dim_b, dim_ca, dim_cb, dim_damp, dim_of, dbuf, dt,
-                 update_history)
+                 update_history, scatter, fx, fy, tq)
     _assemble(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, tn, tk, cfx, cfy, ctor,
               ctouch, whx, why, dim_a, dim_of, dbuf, fx, fy, tq, dt, update_history,
-              FORCES_ONLY, fx, fx, fx, fx, fx, 0.0)
+              FORCES_ONLY, fx, fx, fx, fx, fx, 0.0, scatter)
 
 
 @njit(cache=True, error_model="numpy", fastmath=True, parallel=True)
@@ -576,8 +612,11 @@ def kinetic_energy(vx, vy, w, m, inertia, mobile):
 def run_steps(n_steps, dt, x, y, vx, vy, w, phi, r, m, inertia, mobile, partner, fixed_vy, par,
               nbr, nn, hx, hy, nbr_old, nn_old, hx_old, hy_old, x_ref, y_ref, tn, tk, cfx, cfy,
               ctor, ctouch, whx, why, dim_a, dim_b, dim_ca, dim_cb, dim_damp, dim_of, dbuf,
-              fx, fy, tq, check_every, info, recompute):
+              fx, fy, tq, check_every, info, recompute, scatter):
     """Advance ``n_steps`` velocity-Verlet steps; return ``(status, steps_done)``.
+
+    ``scatter`` (one thread only): the pair forces go straight into ``fx, fy, tq`` (see
+    :func:`_pair_forces`), the same sums to the bit, without the per-contact buffers.
 
     ``info`` (float64[4]) receives: neighbour rebuilds, last kinetic energy, max kinetic
     energy seen, and 1 once the neighbour list is built (set it to 0 to force a rebuild).
@@ -612,7 +651,7 @@ def run_steps(n_steps, dt, x, y, vx, vy, w, phi, r, m, inertia, mobile, partner,
     if recompute:
         compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, tn, tk, hx, hy, cfx,
                        cfy, ctor, ctouch, whx, why, dim_a, dim_b, dim_ca, dim_cb, dim_damp,
-                       dim_of, dbuf, fx, fy, tq, dt, False)
+                       dim_of, dbuf, fx, fy, tq, dt, False, scatter)
     hdt = 0.5 * dt
     kick_v = np.empty(n)
     kick_w = np.empty(n)
@@ -632,7 +671,7 @@ def run_steps(n_steps, dt, x, y, vx, vy, w, phi, r, m, inertia, mobile, partner,
             info[0] += 1.0
         _pair_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, cfx, cfy,
                      ctor, ctouch, dim_a, dim_b, dim_ca, dim_cb, dim_damp, dim_of, dbuf, dt,
-                     True)
+                     True, scatter, fx, fy, tq)
         check = (step + 1) % check_every == 0 or step == n_steps - 1
         # the next step's opening kick and drift go with this one's closing kick, unless
         # the kinetic energy is checked in between or this is the last step
@@ -641,8 +680,8 @@ def run_steps(n_steps, dt, x, y, vx, vy, w, phi, r, m, inertia, mobile, partner,
             stage = KICK_DRIFT
         moved = _assemble(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, tn, tk, cfx, cfy,
                           ctor, ctouch, whx, why, dim_a, dim_of, dbuf, fx, fy, tq, dt, True,
-                          stage,
-                          kick_v, kick_w, fixed_vy, x_ref, y_ref, half_skin_sq)
+                          stage, kick_v, kick_w, fixed_vy, x_ref, y_ref, half_skin_sq,
+                          scatter)
         if check:
             moved = -1
             ke = kinetic_energy(vx, vy, w, m, inertia, mobile)
