@@ -130,7 +130,8 @@ def main(argv=None) -> int:
         if m not in LAMMPS_MODES:
             parser.error(f"unknown LAMMPS mode {m!r}; choose from {sorted(LAMMPS_MODES)}")
     print(f"{os.cpu_count()} CPUs; {_load()} at the start; OMP_WAIT_POLICY "
-          f"{os.environ.get('OMP_WAIT_POLICY', 'unset')} (dirtcone's default: PASSIVE)")
+          f"{os.environ.get('OMP_WAIT_POLICY', 'unset')} (dirtcone's default: PASSIVE, "
+          f"DIRTCONE_OMP_WAIT_POLICY to change it)")
     ours: dict[int, list] = {t: [] for t in threads}
     refs: dict[str, list] = {m: [] for m in modes}
     for rnd in range(args.rounds):

@@ -116,3 +116,17 @@ def test_a_neighbour_list_overflow_stops_the_run_with_a_clear_error(n_threads):
                     n_threads=n_threads)
     with pytest.raises(DEMBlowUpError, match="neighbours"):
         s.run(10, 5e-7)
+
+
+def test_the_openmp_wait_policy_is_overridable():
+    from dirtcone.model.dem.kernels import apply_wait_policy
+
+    assert apply_wait_policy(env := {}) == "PASSIVE" and env["OMP_WAIT_POLICY"] == "PASSIVE"
+    env = {"DIRTCONE_OMP_WAIT_POLICY": "active"}
+    assert apply_wait_policy(env) == "ACTIVE" and env["OMP_WAIT_POLICY"] == "ACTIVE"
+    env = {"DIRTCONE_OMP_WAIT_POLICY": "none"}
+    assert apply_wait_policy(env) is None and "OMP_WAIT_POLICY" not in env
+    env = {"OMP_WAIT_POLICY": "active", "DIRTCONE_OMP_WAIT_POLICY": "passive"}
+    assert apply_wait_policy(env) == "active"           # the environment's own wins
+    with pytest.raises(ValueError, match="passive, active or none"):
+        apply_wait_policy({"DIRTCONE_OMP_WAIT_POLICY": "sleepy"})

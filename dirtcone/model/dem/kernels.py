@@ -50,14 +50,37 @@ import types
 import numpy as np
 from numba import njit, prange
 
-# The kernels' threads meet twice per step. Waiting OpenMP threads spin by default, which
-# on a machine whose cores are shared with other work takes the core from the very thread
-# they wait for: measured on 2 busy cores (load 9-11), 0.7-0.9 ms per parallel region
-# spinning against 0.05-0.1 ms sleeping, and the 4000-disk pile at 2 threads 5.5e4
-# particle-steps/s spinning, 2.9e6 sleeping (1 thread: 1.1e6). Unless the environment
-# says otherwise (export OMP_WAIT_POLICY=active on a dedicated machine), they sleep. Read
-# by the OpenMP runtime when numba first starts its threads, i.e. after this import.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+#: The OpenMP wait policy this module sets, process-wide, at its import, unless the
+#: environment already has ``OMP_WAIT_POLICY``: ``DIRTCONE_OMP_WAIT_POLICY`` (``passive``,
+#: the default; ``active``; or ``none``: leave the OpenMP runtime's own default, which
+#: spins). Why passive: the kernels' threads meet twice per step, and waiting threads that
+#: spin take a shared core from the very thread they wait for: measured on 2 busy cores
+#: (load 9-11), 0.7-0.9 ms per parallel region spinning against 0.05-0.1 ms sleeping, and
+#: the 4000-disk pile at 2 threads 5.5e4 particle-steps/s spinning, 2.9e6 sleeping (1
+#: thread: 1.1e6). On a dedicated machine ``active`` may be faster. The OpenMP runtime
+#: reads it when numba first starts its threads (after this import); it also applies to
+#: any other OpenMP code the process starts later. docs/simulator.md, threads.
+WAIT_POLICY_ENV = "DIRTCONE_OMP_WAIT_POLICY"
+
+
+def apply_wait_policy(environ=os.environ) -> str | None:
+    """Set ``OMP_WAIT_POLICY`` from ``DIRTCONE_OMP_WAIT_POLICY`` (default ``passive``)
+    unless it is set already; return the policy in force (None: the runtime's default).
+    """
+    if "OMP_WAIT_POLICY" in environ:
+        return environ["OMP_WAIT_POLICY"]
+    want = environ.get(WAIT_POLICY_ENV, "passive").strip().lower()
+    if want not in ("passive", "active", "none"):
+        raise ValueError(f"{WAIT_POLICY_ENV} = {environ[WAIT_POLICY_ENV]!r}: use passive, "
+                         f"active or none")
+    if want == "none":
+        return None
+    environ["OMP_WAIT_POLICY"] = want.upper()
+    return environ["OMP_WAIT_POLICY"]
+
+
+#: the wait policy in force for this process's kernels (None: the OpenMP default)
+WAIT_POLICY = apply_wait_policy()
 
 MAX_NEIGHBOURS = 32
 #: most neighbours (j > i) one grain's row of the half list may hold
