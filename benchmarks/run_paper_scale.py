@@ -1,0 +1,149 @@
+"""The paper-scale runs of issue #15: the ``paper`` preset at mu = 0.3 and 0.6, with
+checkpoints, resumable, their small outputs into docs/simulations/.
+
+NOT for a shared machine: it needs hours of an idle one (the projection below). Each run
+is ``dirtcone simulate --preset paper --mu MU --out WORK/paper_muMU --resume``: it
+writes WORK/paper_muMU/checkpoint.npz after its setup and every ``--checkpoint-every-s``,
+and on SIGTERM or Ctrl-C (exit 143 / 130); running this script again continues every
+unfinished run from its checkpoint to the same final state (a finished one is skipped).
+The two runs go side by side, one thread each (on 2 cores two single-thread runs lose
+nothing to the threads' meetings; ``--sequential`` runs them one after the other on all
+cores instead). When a run has finished, its summary.json, profiles.png and a reduced
+sim.nc (every k-th profile, under 5 MB) are copied to docs/simulations/paper_muMU/, with
+the command that made them (command.txt).
+
+    nice python benchmarks/run_paper_scale.py [--work runs] [--mu 0.3,0.6]
+        [--checkpoint-every-s 600] [--sequential] [--project-only]
+
+``--project-only`` prints the projected wall time of each run and exits: the particle
+steps of the preset (grains x steps, the setup's included) at a measured throughput
+(``--particle-steps-per-s``; the default is this session's measurement, see
+docs/simulator.md, paper-scale runs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+#: the measured one-thread throughput the projection uses by default (docs/simulator.md,
+#: paper-scale runs: the 4000-disk LAMMPS pile on one thread, idle-machine figure of
+#: bench_dem.py before the scatter change x the scatter's measured gain)
+DEFAULT_PARTICLE_STEPS_PER_S = 1.94e7
+MAX_SIM_NC_BYTES = 5 * 2**20
+
+
+def projected_wall_s(mu: float, particle_steps_per_s: float) -> dict[str, float]:
+    """Grains, steps and the wall time of the ``paper`` preset at ``mu`` at a throughput."""
+    from dirtcone.model.dem.simulation import paper_preset
+    from dirtcone.pipeline.simulate_job import simulation_size
+
+    cfg = paper_preset(mu)
+    run, th = cfg.run, cfg.thermal
+    n = simulation_size(cfg)["n_grains"]
+    per_update = run.v_ice_m_s * run.dt_s * th.update_every_steps
+    melt_steps = math.ceil(run.z_ice_end_m / per_update) * th.update_every_steps
+    steps = melt_steps + run.settle_max_steps          # the setup at most
+    return {"n_grains": n, "melt_steps": melt_steps, "steps": steps,
+            "wall_s": n * steps / particle_steps_per_s}
+
+
+def reduce_sim_nc(src: Path, dst: Path, limit: int = MAX_SIM_NC_BYTES) -> int:
+    """Copy ``src`` keeping every k-th output (the first and last always), the smallest k
+    that brings the file under ``limit`` bytes; return k."""
+    import numpy as np
+    import xarray as xr
+
+    with xr.open_dataset(src) as ds:
+        ds = ds.load()
+    n = ds.sizes["time"]
+    for k in range(1, n + 1):
+        idx = sorted(set(range(0, n, k)) | {n - 1})
+        sub = ds.isel(time=np.asarray(idx))
+        sub.attrs["reduced"] = f"every {k}-th output of the run's sim.nc (and its last)"
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        enc = {v: {"zlib": True, "complevel": 4} for v in sub.data_vars}
+        sub.to_netcdf(dst, encoding=enc)
+        if dst.stat().st_size < limit:
+            return k
+    raise RuntimeError(f"{dst}: not under {limit} bytes even with one output")
+
+
+def _command(mu: float, work: Path, every_s: float, threads: int | None) -> list[str]:
+    cmd = [sys.executable, "-m", "dirtcone.cli", "-v", "simulate", "--preset", "paper",
+           "--mu", str(mu), "--out", str(work / f"paper_mu{mu:g}"), "--resume",
+           "--checkpoint-every-s", str(every_s), "--quiet"]
+    if threads is not None:
+        # the thread count does not change the trajectory (and a checkpoint may be
+        # resumed on another): a config file sets it, the preset otherwise uses all
+        cfg = work / f"paper_mu{mu:g}.toml"
+        cfg.write_text(f'preset = "paper"\n[contact]\nmu = {mu}\n[pile]\n'
+                       f"build_side_angle_deg = {30.0 if mu <= 0.3 else 35.0}\n"
+                       f"[run]\nn_threads = {threads}\n")
+        cmd = [sys.executable, "-m", "dirtcone.cli", "-v", "simulate", str(cfg), "--out",
+               str(work / f"paper_mu{mu:g}"), "--resume", "--checkpoint-every-s",
+               str(every_s), "--quiet"]
+    return cmd
+
+
+def store(mu: float, work: Path, cmd: list[str]) -> Path:
+    """The finished run's small files into docs/simulations/paper_muMU/."""
+    src, dst = work / f"paper_mu{mu:g}", REPO / "docs" / "simulations" / f"paper_mu{mu:g}"
+    dst.mkdir(parents=True, exist_ok=True)
+    for name in ("summary.json", "profiles.png"):
+        shutil.copy2(src / name, dst / name)
+    k = reduce_sim_nc(src / "sim.nc", dst / "sim.nc")
+    (dst / "command.txt").write_text(" ".join(cmd) + f"\n(sim.nc: every {k}-th output)\n")
+    return dst
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--work", default=str(REPO / "runs"), help="where the runs write")
+    ap.add_argument("--mu", default="0.3,0.6")
+    ap.add_argument("--checkpoint-every-s", type=float, default=600.0)
+    ap.add_argument("--sequential", action="store_true",
+                    help="one run after the other, each on all cores")
+    ap.add_argument("--project-only", action="store_true")
+    ap.add_argument("--particle-steps-per-s", type=float,
+                    default=DEFAULT_PARTICLE_STEPS_PER_S)
+    args = ap.parse_args(argv)
+    mus = [float(v) for v in args.mu.split(",") if v]
+    for mu in mus:
+        p = projected_wall_s(mu, args.particle_steps_per_s)
+        print(f"mu = {mu:g}: ~{p['n_grains']:.0f} grains, {p['melt_steps']:.3g} melt steps "
+              f"(+ <= {p['steps'] - p['melt_steps']:.3g} settling): projected "
+              f"{p['wall_s'] / 3600:.2f} h at {args.particle_steps_per_s:.3g} "
+              f"particle-steps/s per run", flush=True)
+    if args.project_only:
+        return 0
+    work = Path(args.work)
+    work.mkdir(parents=True, exist_ok=True)
+    cmds = {mu: _command(mu, work, args.checkpoint_every_s,
+                         None if args.sequential else 1) for mu in mus}
+    t0 = time.perf_counter()
+    if args.sequential:
+        codes = {mu: subprocess.call(cmds[mu], cwd=REPO) for mu in mus}
+    else:
+        procs = {mu: subprocess.Popen(cmds[mu], cwd=REPO) for mu in mus}
+        try:
+            codes = {mu: p.wait() for mu, p in procs.items()}
+        except KeyboardInterrupt:          # Ctrl-C reaches the runs too: they checkpoint
+            codes = {mu: p.wait() for mu, p in procs.items()}
+    print(f"wall {time.perf_counter() - t0:.0f} s; exit codes {codes}")
+    for mu, code in codes.items():
+        if code == 0:
+            print(f"mu = {mu:g}: stored in {store(mu, work, cmds[mu])}")
+        else:
+            print(f"mu = {mu:g}: not finished (exit {code}); run this again to resume it")
+    return 0 if all(c == 0 for c in codes.values()) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
