@@ -158,3 +158,20 @@ def test_sigterm_writes_a_checkpoint_exits_143_and_resume_gives_the_same_sim_nc(
     # a finished run resumed: nothing to do, the same summary
     third = _cli("simulate", str(cfg_path), "--out", str(out), "--resume", cwd=tmp_path)
     assert third.returncode == 0, third.stderr
+
+
+def test_a_run_stopped_by_max_wall_s_keeps_its_checkpoint_and_resumes_to_the_end(tmp_path):
+    cfg = _cfg()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ref = sim.run_cone(cfg)
+        out = tmp_path / "run"
+        first = run_simulation_job(cfg, out, max_wall_s=0.0, checkpoint_every_s=600.0)
+        assert first["completed_fraction"] < 1 and (out / CHECKPOINT_NAME).is_file()
+        done = run_simulation_job(cfg, out, resume=True)
+    assert done["completed_fraction"] >= 1 and not (out / CHECKPOINT_NAME).exists()
+    assert done["com_height_m"] == ref.final_com_height_m
+    assert done["kinetic_energy_J"] == ref.final_kinetic_energy_J
+    assert done["n_steps"] == ref.n_steps
+    # resumed when finished: nothing is run, the summary is the finished run's
+    assert run_simulation_job(cfg, out, resume=True)["wall_s"] == done["wall_s"]
