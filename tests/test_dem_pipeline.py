@@ -216,7 +216,7 @@ def test_paper_preset_is_table_s1(shared_dir):
 
     sim = tomllib.loads((shared_dir / "reference" / "paper_values.toml").read_text())[
         "simulation"]
-    cfg = paper_preset()
+    cfg = paper_preset(table_s1=True)
     assert cfg.grains.mean_radius_m == sim["mean_radius_m"]
     assert cfg.grains.polydispersity == sim["polydispersity"]
     assert cfg.grains.area_density_kg_m2 == sim["area_density_kg_m2"]
@@ -238,6 +238,26 @@ def test_paper_preset_is_table_s1(shared_dir):
     assert lo <= cfg.pile.e_t0_over_r <= hi
     lo, hi = sim["R0_over_r"]
     assert lo <= cfg.pile.R0_over_r <= hi
+
+
+def test_paper_preset_is_table_s1_with_the_chosen_speedups():
+    import dataclasses
+
+    from dirtcone.model.dem.config import PAPER_SPEEDUPS, paper_preset, with_speedups
+
+    for mu in (0.3, 0.6):
+        assert paper_preset(mu) == with_speedups(paper_preset(mu, table_s1=True),
+                                                 **PAPER_SPEEDUPS)
+    base = paper_preset(table_s1=True)
+    fast = with_speedups(base, v_ice_speedup=10, stiffness_scale=0.1)
+    # the ice moves as far per heat update; the same steps per contact period
+    per_update = (fast.run.v_ice_m_s * fast.run.dt_s * fast.thermal.update_every_steps)
+    assert per_update == pytest.approx(base.run.v_ice_m_s * base.run.dt_s
+                                       * base.thermal.update_every_steps, rel=1e-4)
+    assert fast.contact.k_n_N_m * fast.run.dt_s ** 2 == pytest.approx(
+        base.contact.k_n_N_m * base.run.dt_s ** 2)
+    assert dataclasses.replace(fast, contact=base.contact, run=base.run,
+                               thermal=base.thermal) == base
 
 
 def test_paper_preset_at_low_friction_is_cut_at_an_angle_its_pile_holds():

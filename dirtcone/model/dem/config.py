@@ -210,23 +210,69 @@ def _req(cond: bool, key: str, msg: str) -> None:
 # ------------------------------------------------------------------------------ presets
 
 
-def paper_preset(mu: float = 0.6) -> SimulationConfig:
-    """Table S-I and the friction study's pile (e_t0 = delta = 80 <r>, R0 = 2 delta).
+def with_speedups(cfg: SimulationConfig, *, v_ice_speedup: float = 1.0,
+                  heat_interval_factor: float = 1.0, skin_over_r: float | None = None,
+                  stiffness_scale: float = 1.0, column_spacing_over_r: float | None = None,
+                  n_layers: int | None = None) -> SimulationConfig:
+    """``cfg`` with the speed-ups of docs/simulator.md (settings chosen on the
+    speed/accuracy chart):
 
-    At v_ice = 1e-3 m/s and dt = 5e-7 s, z_ice = 0.1 m needs 2e8 steps of ~4900
-    grains: measured 2e7 particle-steps/s on a shared core, i.e. ~14 h for the whole run
-    on one thread (``summary.json`` gives ``projected_full_run_wall_s`` of a run stopped
-    early). It runs the kernels on all cores (``run.n_threads = 0``; the same trajectory
-    as on one).
+    - ``v_ice_speedup``: ``v_ice`` x s and the heat interval / s (the bare ice moves as
+      far between heat updates);
+    - ``heat_interval_factor``: the heat interval x f;
+    - ``skin_over_r``: the Verlet skin (the list is rebuilt when a grain moved half of it:
+      exact for any skin, so only the speed and the round-off change);
+    - ``stiffness_scale``: ``k_n``, ``k_t``, ``F_coh``, ``k_rot`` x s, ``gamma`` x sqrt(s)
+      (the same restitution and dimer overlap), ``dt`` / sqrt(s) (the same steps per
+      contact period);
+    - ``column_spacing_over_r``, ``n_layers``: the heat mesh.
+    """
+    c, th, run = cfg.contact, cfg.thermal, cfg.run
+    s = float(stiffness_scale)
+    contact = dataclasses.replace(
+        c, k_n_N_m=c.k_n_N_m * s, gamma_n_N_s_m=c.gamma_n_N_s_m * math.sqrt(s),
+        gamma_t_N_s_m=c.gamma_t_N_s_m * math.sqrt(s), dimer_cohesion_N=c.dimer_cohesion_N * s,
+        dimer_rotational_spring_N_m_rad=c.dimer_rotational_spring_N_m_rad * s)
+    dt = run.dt_s / math.sqrt(s)
+    steps = round(th.update_every_steps * run.dt_s / dt / v_ice_speedup * heat_interval_factor)
+    thermal = dataclasses.replace(
+        th, update_every_steps=max(steps, 1),
+        column_spacing_over_r=(th.column_spacing_over_r if column_spacing_over_r is None
+                               else column_spacing_over_r),
+        n_layers=th.n_layers if n_layers is None else int(n_layers))
+    run = dataclasses.replace(run, dt_s=dt, v_ice_m_s=run.v_ice_m_s * v_ice_speedup,
+                              skin_over_r=run.skin_over_r if skin_over_r is None
+                              else skin_over_r)
+    return dataclasses.replace(cfg, contact=contact, thermal=thermal, run=run)
+
+
+#: The speed-ups the ``paper`` preset applies to Table S-I (:func:`with_speedups`), chosen
+#: on the speed/accuracy chart (benchmarks/bench_speed_accuracy.py --paper; their measured
+#: costs: docs/simulator.md, settings chosen on the speed/accuracy chart).
+PAPER_SPEEDUPS: dict[str, float] = {
+    "v_ice_speedup": 1.0,
+}
+
+
+def paper_preset(mu: float = 0.6, *, table_s1: bool = False) -> SimulationConfig:
+    """The friction study's pile (e_t0 = delta = 80 <r>, R0 = 2 delta) with Table S-I's
+    values and the speed-ups :data:`PAPER_SPEEDUPS` (``table_s1``: without them).
+
+    Table S-I alone: at v_ice = 1e-3 m/s and dt = 5e-7 s, z_ice = 0.1 m needs 2e8 steps
+    of ~4900 grains: measured 2e7 particle-steps/s on a shared core, i.e. ~14 h for the
+    whole run on one thread (``summary.json`` gives ``projected_full_run_wall_s`` of a
+    run stopped early). It runs the kernels on all cores (``run.n_threads = 0``; the same
+    trajectory as on one).
 
     The pile is cut at 35 deg, except at mu <= 0.3, where the piles' feet spread beyond
     R0 from a 35 deg cut (80 <r>: 18 %, seed 1; 20 <r> demo piles: 4-19 %) and a 30 deg
     cut is held (demo piles: feet within 2.5 %; docs/simulator.md, the initial pile).
     """
     cut = 30.0 if mu <= 0.3 else 35.0
-    return SimulationConfig(contact=ContactConfig(mu=mu),
-                            pile=PileConfig(build_side_angle_deg=cut),
-                            run=RunConfig(n_threads=0))
+    cfg = SimulationConfig(contact=ContactConfig(mu=mu),
+                           pile=PileConfig(build_side_angle_deg=cut),
+                           run=RunConfig(n_threads=0))
+    return cfg if table_s1 else with_speedups(cfg, **PAPER_SPEEDUPS)
 
 
 #: The demo's scalings relative to the paper (see :func:`demo_preset`).
@@ -261,7 +307,7 @@ def demo_preset(mu: float = 0.6) -> SimulationConfig:
     """
     s = DEMO_SCALING["stiffness_scale"]
     ls = DEMO_SCALING["length_scale"]
-    base = paper_preset(mu)
+    base = paper_preset(mu, table_s1=True)
     contact = dataclasses.replace(
         base.contact, k_n_N_m=base.contact.k_n_N_m * s,
         gamma_n_N_s_m=base.contact.gamma_n_N_s_m * math.sqrt(s),
