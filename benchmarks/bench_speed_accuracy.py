@@ -175,6 +175,10 @@ def _errors(row, ref):
             "gain": _cost_s(ref, ref) / _cost_s(row, ref)}
 
 
+def _same_kw(row, kw) -> bool:
+    return all(str(row.get(k)) == str(v) for k, v in kw.items())
+
+
 def _within(e) -> bool:
     return abs(e["dtheta_deg"]) <= TOL_THETA_DEG and abs(e["dH_pct"]) <= 100 * TOL_H
 
@@ -194,6 +198,9 @@ def paper_main(args) -> int:
           f"{len(jobs)} runs on {args.jobs} processes; load "
           f"{' '.join(f'{v:.2f}' for v in __import__('os').getloadavg())}", flush=True)
     rows = {}
+    if args.from_json:                   # the families' rows of an earlier run
+        rows = json.loads(Path(args.from_json).read_text())["rows"]
+        jobs = [j for j in jobs if j[0] not in rows]
     with ProcessPoolExecutor(args.jobs) as ex:
         futs = {ex.submit(_paper_run, lab, kw, args.mu, args.pile_r, args.z_delta): lab
                 for lab, kw in jobs}
@@ -227,13 +234,45 @@ def paper_main(args) -> int:
             chosen[key] = best[0]
     print(f"chosen, each alone within {TOL_THETA_DEG:g} deg and {100 * TOL_H:g} % of H: "
           f"{chosen}", flush=True)
-    combo = _paper_run("combined", chosen, args.mu, args.pile_r, args.z_delta)
-    rows["combined"] = combo
-    e = _errors(combo, ref)
-    print(json.dumps(combo))
-    print(f"combined: gain {e['gain']:.2f}, dtheta {e['dtheta_deg']:+.2f} deg, dA "
-          f"{e['dA']:+.3f}, dH {e['dH_pct']:+.1f} %, de_t {e['de_t_pct']:+.1f} %: "
-          f"{'within' if _within(e) else 'NOT within'} the tolerance")
+    # the combination; when it is not within the tolerance, every combination with one
+    # family backed off by one step (its next less aggressive passing value, or the
+    # reference's), side by side, and the cheapest of those that pass
+    combos = [("combined", chosen)]
+    passing = []
+    for round_ in range(2):
+        with ProcessPoolExecutor(args.jobs) as ex:
+            futs = [(lab, kw, None if lab in rows and _same_kw(rows[lab], kw) else
+                     ex.submit(_paper_run, lab, kw, args.mu, args.pile_r, args.z_delta))
+                    for lab, kw in combos]
+            for lab, kw, fut in futs:
+                combo = rows[lab] if fut is None else fut.result()
+                rows[lab] = combo
+                e = _errors(combo, ref)
+                print(json.dumps(combo))
+                print(f"{lab} {kw}: gain {e['gain']:.2f}, dtheta {e['dtheta_deg']:+.2f} deg, "
+                      f"dA {e['dA']:+.3f}, dH {e['dH_pct']:+.1f} %, de_t "
+                      f"{e['de_t_pct']:+.1f} %: "
+                      f"{'within' if _within(e) else 'NOT within'} the tolerance", flush=True)
+                if _within(e):
+                    passing.append((e["gain"], lab, kw))
+        if passing or round_:
+            break
+        combos = []
+        for fam, (key, vals) in PAPER_FAMILIES.items():
+            if chosen[key] == vals[0]:
+                continue
+            ok = [v for v in vals[1:] if f"{fam} = {v}" in rows
+                  and _within(_errors(rows[f"{fam} = {v}"], ref))]
+            gains = {v: _errors(rows[f"{fam} = {v}"], ref)["gain"] for v in ok}
+            softer = [v for v in ok if gains[v] < gains[chosen[key]]]
+            back = max(softer, key=gains.get) if softer else vals[0]
+            combos.append((f"combined, {key} {back}", {**chosen, key: back}))
+    if passing:
+        gain, lab, kw = max(passing, key=lambda p: p[0])
+        chosen = kw
+        print(f"CHOSEN ({lab}, gain {gain:.2f} against the reference): {chosen}")
+    else:
+        print("no combination tried is within the tolerance")
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps({"rows": rows, "chosen": chosen,
                                            "pile_r": args.pile_r, "z_delta": args.z_delta,
@@ -285,6 +324,8 @@ def main(argv=None) -> int:
     ap.add_argument("--z-delta", type=float, default=1.0,
                     help="--paper: melt depth over delta")
     ap.add_argument("--jobs", type=int, default=2, help="--paper: processes")
+    ap.add_argument("--from-json", default=None,
+                    help="--paper: reuse the families' rows of this earlier .json")
     ap.add_argument("--json", default=str(REPO / "docs" / "figures"
                                           / "dem_paper_speedups.json"),
                     help="--paper: where the rows go")

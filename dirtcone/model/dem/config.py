@@ -249,8 +249,17 @@ def with_speedups(cfg: SimulationConfig, *, v_ice_speedup: float = 1.0,
 #: The speed-ups the ``paper`` preset applies to Table S-I (:func:`with_speedups`), chosen
 #: on the speed/accuracy chart (benchmarks/bench_speed_accuracy.py --paper; their measured
 #: costs: docs/simulator.md, settings chosen on the speed/accuracy chart).
+#: Measured (pile e_t0 = 10 <r>, z_ice = 1 delta, mu = 0.6, against Table S-I at v_ice x 3):
+#: combined, theta -0.57 deg, A -0.006, H +1.6 %, e_t +1.6 % (the realisation scatter,
+#: seed 2 against 1: theta -0.04 deg, H -1.6 %, e_t -2.2 %). The contact stiffness stays
+#: Table S-I's: x 0.1 moved theta by -0.8 deg and A by -0.10 alone, and took the
+#: combination past 3 % of H.
 PAPER_SPEEDUPS: dict[str, float] = {
-    "v_ice_speedup": 1.0,
+    "v_ice_speedup": 30.0,          # v_ice = 0.03 m/s; heat interval 50000 / 30 steps
+    "heat_interval_factor": 10.0,   # ... x 10: 16667 steps, 1 <r> of bare-ice melt
+    "skin_over_r": 1.2,             # Verlet skin (Table S-I has none: 0.4 before)
+    "column_spacing_over_r": 2.0,   # heat mesh: a column every 2 <r> (0.5 before) ...
+    "n_layers": 4,                  # ... and 4 layers (8 before)
 }
 
 
@@ -258,6 +267,8 @@ def paper_preset(mu: float = 0.6, *, table_s1: bool = False) -> SimulationConfig
     """The friction study's pile (e_t0 = delta = 80 <r>, R0 = 2 delta) with Table S-I's
     values and the speed-ups :data:`PAPER_SPEEDUPS` (``table_s1``: without them).
 
+    With the speed-ups: 6.7e6 melt steps of ~4900 grains, projected 0.5 h on one thread
+    at 1.94e7 particle-steps/s (benchmarks/run_paper_scale.py --project-only).
     Table S-I alone: at v_ice = 1e-3 m/s and dt = 5e-7 s, z_ice = 0.1 m needs 2e8 steps
     of ~4900 grains: measured 2e7 particle-steps/s on a shared core, i.e. ~14 h for the
     whole run on one thread (``summary.json`` gives ``projected_full_run_wall_s`` of a
