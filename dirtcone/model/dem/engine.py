@@ -109,6 +109,11 @@ def disk_mass_kg(radius_m, area_density_kg_m2):
 class GrainSystem:
     """A periodic-in-x 2D disk assembly with its contact law and bonds.
 
+    On one thread the contact forces go straight into the grains' sums (no per-contact
+    buffers, no gather; the same sums to the bit, :func:`.kernels._pair_forces`);
+    ``scatter_on_one_thread = False`` runs the buffered path there too (for the
+    benchmark that compares the two, benchmarks/bench_dem_serial.py).
+
     Parameters
     ----------
     x_m, y_m, radius_m, mass_kg
@@ -145,6 +150,8 @@ class GrainSystem:
         says otherwise). The trajectory does not depend on it (every force sum has a fixed
         order); only the speed does.
     """
+
+    scatter_on_one_thread: bool = True
 
     def __init__(self, x_m, y_m, radius_m, mass_kg, law: ContactLaw, *, box_width_m: float,
                  gravity_m_s2=(0.0, -10.0), mobile=None, floor_y_m: float | None = None,
@@ -389,7 +396,7 @@ class GrainSystem:
                 self._tk, self._cfx, self._cfy, self._ctor, self._ctouch, self.whx, self.why,
                 self.dim_a, self.dim_b, self.dim_ca, self.dim_cb, self.dim_damp,
                 self._dim_of, self._dbuf, self.fx, self.fy, self.tq, max(1, int(check_every)),
-                self._info, recompute)
+                self._info, recompute, self.n_threads == 1 and self.scatter_on_one_thread)
         finally:
             if before:
                 numba.set_num_threads(before)
@@ -417,6 +424,38 @@ class GrainSystem:
                 f"{self.max_stable_dt_s():.3g} s)")
         return RunInfo(int(done), int(self._info[0] - rebuilds0), float(self._info[1]),
                        float(self._info[2]))
+
+    # -- state (checkpoints) ------------------------------------------------------------
+    def get_state(self) -> dict[str, np.ndarray]:
+        """Every array the trajectory depends on (positions, velocities, rotations, the
+        neighbour list and its contact histories, the last step's forces, ...), copied, as
+        a flat mapping of arrays; with :meth:`set_state`, a system built from the same
+        grains and configuration continues the trajectory bit for bit (a checkpoint: the
+        caller stores the arrays; this module reads and writes no files)."""
+        state = {k: v.copy() for k, v in vars(self).items() if isinstance(v, np.ndarray)}
+        state["_scalars"] = np.array([self.steps_done, self.time_s,
+                                      0.0 if self._left is None else 1.0])
+        return state
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        """Restore what :meth:`get_state` returned (of a system with the same grains: the
+        array shapes and dtypes are checked)."""
+        mine = {k: v for k, v in vars(self).items() if isinstance(v, np.ndarray)}
+        missing = sorted(set(mine) - set(state))
+        if missing:
+            raise ModelDomainError(f"grain-system state lacks {', '.join(missing)}")
+        for k, cur in mine.items():
+            new = np.asarray(state[k])
+            if new.shape != cur.shape or new.dtype != cur.dtype:
+                raise ModelDomainError(
+                    f"grain-system state: {k} has shape {new.shape} ({new.dtype}), this "
+                    f"system's has {cur.shape} ({cur.dtype}): not the same grains")
+            setattr(self, k, np.array(new, dtype=cur.dtype, copy=True, order="C"))
+        steps, t, continuous = (float(v) for v in state["_scalars"])
+        self.steps_done, self.time_s = int(steps), t
+        # the state a run left: the next run continues it without recomputing the forces
+        self._left = (tuple(a.copy() for a in self._state_arrays(self._par(0.0)))
+                      if continuous else None)
 
     def snapshot(self) -> dict[str, np.ndarray]:
         return {"x_m": self.x.copy(), "y_m": self.y.copy(), "radius_m": self.r.copy(),
