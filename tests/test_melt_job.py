@@ -359,7 +359,7 @@ def test_measured_albedo_outside_0_1_is_an_error_naming_line_and_column(demo, tm
 
 def test_an_old_tracks_csv_is_read_negated_with_a_warning(tmp_path):
     from dirtcone.errors import DirtconeWarning
-    from dirtcone.pipeline.run import ablation_from_tracks
+    from dirtcone.pipeline.melt_window import ablation_from_tracks
     from dirtcone.timelapse.process import Z_ICE_MEANING
 
     rows = ("2019-06-07T02:00:00+00:00,f1,c1,0.0,0.1\n"

@@ -277,7 +277,9 @@ def test_an_interrupted_rerun_leaves_no_result_of_the_old_inputs(done, tmp_path,
                                                                  monkeypatch):
     """Review 6, s1: the station log changes, the rerun is interrupted in its melt stage:
     the cone results and the report made from the old log must not stay in DIR."""
-    import dirtcone.pipeline.run as run_module
+    import dataclasses
+
+    from dirtcone.pipeline import stages
 
     site, out = done
     root = tmp_path / "copy"
@@ -294,7 +296,9 @@ def test_an_interrupted_rerun_leaves_no_result_of_the_old_inputs(done, tmp_path,
     def interrupted(**kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(run_module, "stage_melt", interrupted)
+    monkeypatch.setattr(stages, "STAGES", tuple(
+        dataclasses.replace(s, func=interrupted) if s.name == "melt" else s
+        for s in stages.STAGES))
     with pytest.raises(KeyboardInterrupt):
         run_sites([site], out, quiet=True, resume=True)
     assert (out / "aws.nc").is_file()                       # the new series

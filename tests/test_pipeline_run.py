@@ -293,21 +293,24 @@ def test_two_sites_on_a_dask_local_cluster_equal_the_serial_run(tmp_path):
 
 
 def test_an_interrupted_run_resumes_where_it_stopped(tmp_path, monkeypatch):
-    import dirtcone.pipeline.run as run_module
+    import dataclasses
+
     from dirtcone.errors import ModelDomainError
+    from dirtcone.pipeline import stages
 
     site = make_field_site(tmp_path / "s", n_frames=8)
-    original = run_module.stage_cone
+    original = stages.STAGES
 
     def failing(**kwargs):                   # (a bad [model] value fails on load now)
         raise ModelDomainError("no answer for this pile")
 
-    monkeypatch.setattr(run_module, "stage_cone", failing)          # the cones stage fails
+    monkeypatch.setattr(stages, "STAGES", tuple(                    # the cones stage fails
+        dataclasses.replace(s, func=failing) if s.name == "cone" else s for s in original))
     first = run_sites([site], tmp_path / "out", quiet=True)
     assert set(first.failed) == {"cones[demo/cone-1]", "cones[demo/cone-2]"}
     assert "no answer" in first.failed["cones[demo/cone-1]"]
     assert (tmp_path / "out" / "melt_fit.json").is_file()            # nothing written is lost
-    monkeypatch.setattr(run_module, "stage_cone", original)         # the user fixes it
+    monkeypatch.setattr(stages, "STAGES", original)                 # the user fixes it
     again = run_sites([site], tmp_path / "out", resume=True, quiet=True)
     status = {r.stage: r.status for r in again.results}
     assert status == {"track": "cached", "weather": "cached", "melt": "cached",

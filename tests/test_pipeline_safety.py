@@ -23,7 +23,8 @@ from test_pipeline_run import make_field_site
 
 from dirtcone.cli import main
 from dirtcone.errors import ConfigError, DirtconeWarning
-from dirtcone.pipeline.run import run_sites, stage_cones
+from dirtcone.pipeline.run import run_sites
+from dirtcone.pipeline.stages import stage_cones
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -222,7 +223,7 @@ def test_weather_covering_part_of_the_frames_fits_the_overlap(tmp_path):
 
 
 def test_melt_error_names_the_tracks_line_of_the_frame(tmp_path):
-    from dirtcone.pipeline.run import ablation_from_tracks
+    from dirtcone.pipeline.melt_window import ablation_from_tracks
 
     tracks = tmp_path / "tracks.csv"
     tracks.write_text("# a: 1\n# z_ice_m: \"lowering\"\ntime,frame,cone,z_ice_m,H_m\n"

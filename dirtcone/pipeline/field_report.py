@@ -17,16 +17,16 @@ import numpy as np
 
 from dirtcone.errors import DirtconeError
 from dirtcone.io import NETCDF_LOCK, read_json_if_present
+from dirtcone.pipeline import outputs as registry
 from dirtcone.pipeline.cone_job import centre_flux_2d_over_1d  # noqa: F401 (re-export)
 from dirtcone.pipeline.report import Figure, Link, Section, Table, write_report
 from dirtcone.pipeline.site import SiteFile
 
 
 def _plt():
-    import matplotlib
+    from dirtcone.plotting import figures
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = figures()   # (no pyplot: the backend is left alone)
 
     return plt
 
@@ -339,7 +339,7 @@ def _truth_section(site: SiteFile, out: Path, melt, cones, stab_px_per_m) -> Sec
             add(f"f of {name}", fit["value"], fit.get("stderr"), truth["f"])
     # tracking against the scene's truth, per cone
     scene = _read_csv(site.base_dir / "truth" / "scene_truth.csv")
-    tracks = _read_csv(out / "tracks.csv")
+    tracks = _read_csv(registry.TRACKS.at(out))
     if scene is not None and tracks is not None:
         m = tracks.merge(scene[["frame", "cone", "H_m", "z_ice_m"]], on=["frame", "cone"],
                          suffixes=("", "_true"))
@@ -410,21 +410,10 @@ def _inputs_and_outputs(site: SiteFile, out: Path, aws, stab, melt) -> Section:
     truth = site.base_dir / "truth"
     if truth.is_dir():
         rows.append(["truth (synthetic site)", str(truth)])
-    described = {"tracks.csv": "tracked points, H and z_ice per frame and cone",
-                 "stabilization.csv": "frame-to-reference registration and each file's flag",
-                 "point_quality.csv": "per point: correlation peak, ratio, fb error, flag",
-                 "picks_export.csv": "tracked points in each frame's own pixels (to correct)",
-                 "scale_check.csv": "the scale object's apparent motion",
-                 "aws.nc": "checked, site-corrected station series (CF-netCDF, QC flags)",
-                 "melt_fit.json": "the melt fit: parameters, candidates, selection",
-                 "melt_fit.png": "the melt fit's figure",
-                 "cones.csv": "each cone's model curve H(z_ice) with its band",
-                 "cones_summary.json": "each cone's fit, state and uncertainty",
-                 "provenance.json": "versions, inputs' hashes, options"}
     links = []
     for f in sorted(out.iterdir()):
-        if f.is_file() and not f.name.startswith(".") and f.name != "report.html":
-            links.append([Link(f.name, f.name), described.get(f.name, "")])
+        if f.is_file() and not f.name.startswith(".") and f.name != registry.REPORT.name:
+            links.append([Link(f.name, f.name), registry.describe(f.name)])
     for f in sorted((out / "qa").glob("*.png")) if (out / "qa").is_dir() else []:
         links.append([Link(f"qa/{f.name}", f"qa/{f.name}"), "quality-check figure"])
     for f in sorted((out / "logs").glob("*")) if (out / "logs").is_dir() else []:
@@ -463,8 +452,8 @@ def _tracking_section(site: SiteFile, out: Path, stab, tracks) -> Section | None
             "(green) and right base (blue) as the site file gives them."))
     cam = site.data.get("camera", {})
     if tracks is not None:
-        picks = _read_csv(out / "picks_export.csv")
-        pq = _read_csv(out / "point_quality.csv")
+        picks = _read_csv(registry.PICKS_EXPORT.at(out))
+        pq = _read_csv(registry.POINT_QUALITY.at(out))
         shown = tracks
         if pq is not None and len(pq):
             # the lowest correlation peak of the points that have one (a silhouette apex
@@ -522,12 +511,12 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
     from dirtcone.pipeline.plots_station import qc_table, station_figure
     from dirtcone.pipeline.report_figures import cones_figure, melt_figure, melt_ridge_figure
 
-    melt = _load(out / "melt_fit.json")
-    summary = _load(out / "cones_summary.json") or {}
+    melt = _load(registry.MELT_FIT_JSON.at(out))
+    summary = _load(registry.CONES_SUMMARY.at(out)) or {}
     cones = summary.get("cones", {})
-    stab = _read_csv(out / "stabilization.csv")
-    tracks = _read_csv(out / "tracks.csv")
-    aws = _aws_facts(out / "aws.nc")
+    stab = _read_csv(registry.STABILIZATION.at(out))
+    tracks = _read_csv(registry.TRACKS.at(out))
+    aws = _aws_facts(registry.AWS.at(out))
     errors = [f"stage {k}: {v}" for k, v in run_info.get("failed", {}).items()]
     errors += [f"cone {k}: {v}" for k, v in summary.get("errors", {}).items()]
     cam = site.data.get("camera", {})
@@ -555,10 +544,10 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
     tl = _tracking_section(site, out, stab, tracks)
     if tl is not None:
         sections.append(tl)
-    if cones and (out / "cones.csv").is_file():
+    if cones and (registry.CONES_CSV.at(out)).is_file():
         import pandas as pd
 
-        curves = pd.read_csv(out / "cones.csv", comment="#")
+        curves = pd.read_csv(registry.CONES_CSV.at(out), comment="#")
         fig = cones_figure(cones, curves, truth_curves=_truth_curves(site, melt),
                            lab=site.kind == "lab")
         s = Section("Cones", lead="H against the ice lowering with the model (left), and "
@@ -617,8 +606,8 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
                 "Top: the observed lowering (the tracked base points averaged over the "
                 "cones, or the stake series) and the chosen model. Bottom: observed minus "
                 "model for every candidate, the chosen one joined by a line.", dpi=100))
-        elif (out / "melt_fit.png").is_file():
-            s.figures.append(Figure.from_file(out / "melt_fit.png", "The melt fit", ""))
+        elif (registry.MELT_FIT_PNG.at(out)).is_file():
+            s.figures.append(Figure.from_file(registry.MELT_FIT_PNG.at(out), "The melt fit", ""))
         ridge = melt_ridge_figure(melt.get("params", {}), melt.get("correlation") or {},
                                   truth=_load(site.base_dir / "truth" / "truth.json"))
         if ridge is not None:
@@ -668,7 +657,7 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
     warnings = list(run_info.get("warnings", []))
     title = (site.report.title or f"Field report: {site.name}") if site.kind == "field" \
         else (site.report.title or f"Lab report: {site.name}")
-    return write_report(out / "report.html", sections, title=title, warnings=warnings,
+    return write_report(registry.REPORT.at(out), sections, title=title, warnings=warnings,
                         errors=errors)
 
 

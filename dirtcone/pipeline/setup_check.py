@@ -53,10 +53,9 @@ def _colour_frame(path: Path, grey: np.ndarray) -> np.ndarray:
 def draw_setup(tl_site, ctx, path: str | os.PathLike, *, max_width_px: int = 1600) -> Path:
     """Draw the setup picture of a time-lapse site (``ctx``: its
     :class:`dirtcone.timelapse.process.Context`) to ``path``."""
-    import matplotlib
+    from dirtcone.plotting import figures
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = figures()   # (no pyplot: the backend is left alone)
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
@@ -171,14 +170,18 @@ def check_sites(site_paths, out_dir: str | os.PathLike) -> list[SiteCheck]:
     import xarray as xr  # noqa: F401 (the weather reader's dependency, imported early)
 
     from dirtcone.pipeline.plots_station import summary_line
-    from dirtcone.pipeline.run import _check_out_dir, _load_sites, refuse_overwriting_inputs
+    from dirtcone.pipeline.preflight import (
+        check_out_dir,
+        load_sites,
+        refuse_overwriting_inputs,
+    )
     from dirtcone.pipeline.site import timelapse_site, weather_site
     from dirtcone.pipeline.timezone_check import station_timezone_warning
     from dirtcone.weather.station import load_weather
 
     out_dir = Path(out_dir)
-    _check_out_dir(out_dir)
-    sites = _load_sites(site_paths)
+    check_out_dir(out_dir)
+    sites = load_sites(site_paths)
     multi = len(sites) > 1
     out_of = {s.name: (out_dir / s.name if multi else out_dir) for s in sites}
     refuse_overwriting_inputs(sites, out_of, out_dir)
