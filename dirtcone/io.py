@@ -79,14 +79,15 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
 
 def save_figure(fig, path: str | os.PathLike, *, dpi: int = 100) -> Path:
     """Write a matplotlib figure to ``path`` atomically (its suffix picks the format) and
-    close it, also when writing fails."""
-    import matplotlib.pyplot as plt
+    close it (a pyplot figure; one of :mod:`dirtcone.plotting` needs none), also when
+    writing fails."""
+    from dirtcone.plotting import close
 
     try:
         with atomic_path(path) as tmp:
             fig.savefig(tmp, dpi=dpi)
     finally:
-        plt.close(fig)
+        close(fig)
     return Path(path)
 
 

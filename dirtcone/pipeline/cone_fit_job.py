@@ -96,10 +96,9 @@ def run_fit_job(entry: ConeEntry, observations: str | os.PathLike, name: str,
 
 
 def _plot_fit(obs, curve, fit, path):
-    import matplotlib
+    from dirtcone.plotting import figures
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = figures()   # (no pyplot: the backend is left alone)
 
     with_e = obs["h_m"] is not None
     fig, axes = plt.subplots(1, 2 if with_e else 1, figsize=(10 if with_e else 5.5, 4.2),

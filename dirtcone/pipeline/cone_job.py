@@ -305,10 +305,9 @@ def run_cone_job(entries: Sequence[ConeEntry], out_csv: str | os.PathLike, *,
 
 def plot_cones(results: Sequence[ConeResult], path: str | os.PathLike) -> None:
     """H(z_ice) with bands and regime markers, and e_t(h), for each cone."""
-    import matplotlib
+    from dirtcone.plotting import figures
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = figures()   # (no pyplot: the backend is left alone)
 
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.4), constrained_layout=True)
     for i, r in enumerate(results):

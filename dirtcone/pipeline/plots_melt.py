@@ -19,10 +19,9 @@ def plot_melt_fit(data: dict, path: str | os.PathLike, *, title: str = "") -> Pa
     ``data``: ``times`` (datetime64), ``z_obs`` [m], ``fits`` (model name -> fitted z [m]),
     ``chosen`` (a name in ``fits``).
     """
-    import matplotlib
+    from dirtcone.plotting import figures
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = figures()   # (no pyplot: the backend is left alone)
 
     times = np.asarray(data["times"])
     fig, (ax, axr) = plt.subplots(2, 1, figsize=(8, 6), sharex=True,
@@ -62,10 +61,9 @@ def plot_melt_ratio(path: str | os.PathLike, *, delta_m: float = 4.9e-2,
     Defaults are the paper's field values (delta = 4.9 cm, alpha_ice = 0.32,
     <Phi~> = 2.4, alpha_dirt = 0.20 +- 0.05).
     """
-    import matplotlib
+    from dirtcone.plotting import figures
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = figures()   # (no pyplot: the backend is left alone)
 
     alphas = (alpha_dirt,) if np.isscalar(alpha_dirt) else tuple(alpha_dirt)
     e_max = e_max_m or 5.0 * delta_m

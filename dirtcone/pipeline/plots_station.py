@@ -49,10 +49,9 @@ def daily_albedo(ds) -> tuple[np.ndarray, np.ndarray]:
 def station_figure(ds, *, title: str = ""):
     """The figure (matplotlib, Agg) of a checked series, or None when it holds nothing to
     draw."""
-    import matplotlib
+    from dirtcone.plotting import figures
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = figures()   # (no pyplot: the backend is left alone)
 
     if not any(n in ds for n, _, _ in PANELS):
         return None

@@ -31,11 +31,11 @@ class Figure:
 
     @classmethod
     def from_matplotlib(cls, fig, title: str, caption: str, dpi: int = 110) -> Figure:
-        import matplotlib.pyplot as plt
+        from dirtcone.plotting import close
 
         buf = io.BytesIO()
         fig.savefig(buf, format="png", dpi=dpi)
-        plt.close(fig)
+        close(fig)
         return cls(title, caption, buf.getvalue())
 
     @classmethod

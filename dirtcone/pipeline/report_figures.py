@@ -26,10 +26,9 @@ STYLE = {"font.size": 10, "axes.titlesize": 10, "axes.labelsize": 10,
 
 
 def _plt():
-    import matplotlib
+    from dirtcone.plotting import figures
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = figures()   # (no pyplot: the backend is left alone)
 
     return plt
 

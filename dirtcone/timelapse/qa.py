@@ -56,10 +56,9 @@ def contact_sheet(thumbs: list[np.ndarray], path: str | os.PathLike, columns: in
 
 def plot_stabilization(csv_path: str | os.PathLike, png_path: str | os.PathLike) -> None:
     """Residual [px] and inlier count per frame; flagged frames marked."""
-    import matplotlib
+    from dirtcone.plotting import figures
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = figures()   # (no pyplot: the backend is left alone)
 
     df = pd.read_csv(csv_path, comment="#", parse_dates=["time"]).dropna(subset=["time"])
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
@@ -78,10 +77,9 @@ def plot_stabilization(csv_path: str | os.PathLike, png_path: str | os.PathLike)
 
 def plot_tracks(csv_path: str | os.PathLike, png_path: str | os.PathLike) -> None:
     """H(t) and z_ice(t) per cone."""
-    import matplotlib
+    from dirtcone.plotting import figures
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = figures()   # (no pyplot: the backend is left alone)
 
     df = pd.read_csv(csv_path, comment="#", parse_dates=["time"]).dropna(subset=["time"])
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
