@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
+
+from dirtcone.commands._say import command_line, say
 
 
 def register(subparsers) -> None:
@@ -17,6 +20,8 @@ def register(subparsers) -> None:
     g.add_argument("--workers", type=int, help="processes on this machine")
     g.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786)")
     p.add_argument("--out", required=True, help="output folder DIR")
+    p.add_argument("--resume", action="store_true",
+                   help="skip the runs whose outputs are current (DIR/.dirtcone/cache)")
     p.set_defaults(func=main)
 
 
@@ -26,9 +31,10 @@ def main(args: argparse.Namespace) -> int:
 
     compile_notice(args)
     results = run_sweep(args.sweep, args.out, workers=args.workers, scheduler=args.scheduler,
-                        command=" ".join(sys.argv))
+                        command=command_line(args), resume=args.resume)
     failed = [r for r in results if not r["ok"]]
-    print(f"{len(results) - len(failed)} of {len(results)} runs succeeded")
+    say(args, f"{len(results) - len(failed)} of {len(results)} runs succeeded; wrote "
+              f"{Path(args.out) / 'sweep.json'}, {Path(args.out) / 'sweep.csv'}")
     for r in failed:
-        print(f"  {r['name']}: {r['error']}")
+        print(f"failed: {r['name']}: {r['error']}", file=sys.stderr)
     return 0 if not failed else 1

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from dirtcone.config import from_mapping, load_toml, to_mapping
-from dirtcone.errors import ConfigError, DirtconeError
+from dirtcone.errors import ConfigError
 from dirtcone.io import NETCDF_LOCK, atomic_path, save_figure, write_json
 from dirtcone.model.dem.simulation import (
     PRESETS,
@@ -374,10 +374,9 @@ def to_dataset(res: SimulationResult, prov: Mapping[str, Any]):
 def plot_profiles(res: SimulationResult, path: str | os.PathLike,
                   fitted: Mapping[str, Any] | None = None) -> None:
     """profiles.png: ice (blue) and grain top (red) profiles, H(z_ice) and e_t(h)."""
-    import matplotlib
+    from dirtcone.plotting import figures
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = figures()   # (no pyplot: the backend is left alone)
 
     s = res.series
     if res.config.scenario != "cone":
@@ -420,10 +419,9 @@ def plot_profiles(res: SimulationResult, path: str | os.PathLike,
 
 def plot_snapshots(res: SimulationResult, folder: str | os.PathLike) -> list[Path]:
     """DIR/snapshots/snap_NNN.png: the grains (tan) and the ice grains (blue)."""
-    import matplotlib
+    from dirtcone.plotting import figures
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = figures()   # (no pyplot: the backend is left alone)
     from matplotlib.collections import EllipseCollection
 
     folder = Path(folder)
@@ -533,39 +531,50 @@ def sweep_configs(base: SimulationConfig, spec: SweepSpec) -> list[tuple[str, Si
 
 
 def _sweep_task(name: str, cfg: SimulationConfig, out_dir: str, max_wall_s: float | None,
-                command: str | None) -> dict[str, Any]:
-    """One run of a sweep; a failure of any kind is recorded, not raised (so that the
-    sweep still writes sweep.json for the others)."""
-    try:
-        summary = run_simulation_job(cfg, Path(out_dir) / name, command=command,
-                                     max_wall_s=max_wall_s)
-        return {"name": name, "ok": True,
-                **{k: summary.get(k) for k in SUMMARY_KEYS}}
-    except DirtconeError as exc:
-        return {"name": name, "ok": False, "error": str(exc)}
-    except Exception as exc:  # a bug in one run must not lose the whole sweep
-        log.exception("sweep: %s raised", name)
-        return {"name": name, "ok": False, "error": f"{type(exc).__name__}: {exc}"}
+                command: str | None = None) -> dict[str, Any]:
+    """One run of a sweep (a task of :func:`dirtcone.pipeline.tasks.run_tasks`, which
+    records a failure of any kind per run)."""
+    summary = run_simulation_job(cfg, Path(out_dir) / name, command=command,
+                                 max_wall_s=max_wall_s)
+    return {"name": name, "ok": True, **{k: summary.get(k) for k in SUMMARY_KEYS}}
 
 
-def _collect(fut, name: str) -> dict[str, Any]:
-    try:
-        return fut.result()
-    except Exception as exc:  # e.g. a worker process that died
-        return {"name": name, "ok": False, "error": f"{type(exc).__name__}: {exc}"}
+#: the files one run of a sweep writes in DIR/<run>/
+SWEEP_RUN_OUTPUTS = ("sim.nc", "summary.json", "profiles.png")
+
+
+def _sweep_record(task, result, stopped_by: str | None, unfinished: bool) -> dict[str, Any]:
+    """sweep.json's record of one run: its summary keys, its error, or why it did not run."""
+    if result is not None and result.status in ("done", "cached"):
+        return {**result.value, "status": result.status}
+    if result is not None:
+        return {"name": task.entity, "ok": False, "status": "failed",
+                "error": result.error.splitlines()[0]}
+    if unfinished:
+        why = (f"already running when {stopped_by} failed (stop_on_error): its result was "
+               f"not collected")
+    else:
+        why = f"not run: stop_on_error after {stopped_by} failed"
+    return {"name": task.entity, "ok": False, "status": "not run", "error": why}
 
 
 def run_sweep(sweep_path: str | os.PathLike, out_dir: str | os.PathLike, *,
               workers: int | None = None, scheduler: str | None = None,
-              command: str | None = None) -> list[dict[str, Any]]:
-    """Run every combination through the executor; write DIR/sweep.json and sweep.csv.
+              command: str | None = None, resume: bool = False) -> list[dict[str, Any]]:
+    """Run every combination as a task of :func:`dirtcone.pipeline.tasks.run_tasks`; write
+    DIR/sweep.json and sweep.csv.
 
-    With ``stop_on_error`` the runs are submitted only as workers free up (one at a time
-    with the serial executor; all at once on a Dask cluster, whose size is not known
-    here), and after the first failure the runs not yet started are cancelled. Every run
-    has a record in sweep.json: its summary keys, its error, or why it was not run.
+    Each run is one task: its key is the run's configuration (and dirtcone's version), its
+    manifest (DIR/.dirtcone/cache/) is written when it succeeds, and ``resume`` skips a run
+    whose outputs are current; before a run runs again its earlier outputs are moved to
+    DIR/.dirtcone/stale/. A failing run is recorded and the others go on, unless
+    ``stop_on_error``: then the runs are submitted only as workers free up (one at a time
+    with the serial executor; all at once on a Dask cluster, whose size is not known here)
+    and the runs not yet started are not started. Every run has a record in sweep.json:
+    its summary keys, its error, or why it was not run.
     """
     from dirtcone.executors import make_executor
+    from dirtcone.pipeline.tasks import DirtconeTaskError, Task, run_tasks
 
     base, spec = load_sweep(sweep_path)
     runs = sweep_configs(base, spec)
@@ -576,29 +585,33 @@ def run_sweep(sweep_path: str | os.PathLike, out_dir: str | os.PathLike, *,
                  if cfg.run.n_threads == 0 else cfg) for name, cfg in runs]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    results: list[dict[str, Any]] = []
-    window = len(runs)
+    tasks = [Task("simulate", name, _sweep_task,
+                  {"name": name, "cfg": cfg, "out_dir": str(out),
+                   "max_wall_s": spec.max_wall_s},
+                  outputs=[out / name / f for f in SWEEP_RUN_OUTPUTS],
+                  options={"command": command})
+             for name, cfg in runs]
+    window = None
     if spec.stop_on_error and scheduler is None:
         window = max(1, workers or 1)
+    stopped_by, unfinished = None, set()
     with make_executor(workers=workers, scheduler=scheduler) as ex:
-        futures: dict[int, Any] = {}
-        for i, (name, _) in enumerate(runs):
-            for j in range(len(futures) + len(results), min(i + window, len(runs))):
-                futures[j] = ex.submit(_sweep_task, runs[j][0], runs[j][1], str(out),
-                                       spec.max_wall_s, command)
-            rec = _collect(futures.pop(i), name)
-            results.append(rec)
-            log.info("sweep: %s %s", name, "ok" if rec["ok"] else f"FAILED: {rec['error']}")
-            if not rec["ok"] and spec.stop_on_error:
-                for j in range(i + 1, len(runs)):
-                    fut = futures.get(j)
-                    if fut is None or fut.cancel():
-                        why = f"not run: stop_on_error after {name} failed"
-                    else:
-                        why = (f"already running when {name} failed (stop_on_error): its "
-                               f"result was not collected")
-                    results.append({"name": runs[j][0], "ok": False, "error": why})
-                break
+        try:
+            done = run_tasks(tasks, ex, cache_dir=out / ".dirtcone" / "cache",
+                             resume=resume, stop_on_error=spec.stop_on_error,
+                             stale_dir=out / ".dirtcone" / "stale", window=window,
+                             description="sweep")
+            by_name = {r.entity: r for r in done}
+            aligned = [by_name.get(t.entity) for t in tasks]
+        except DirtconeTaskError as exc:
+            aligned = exc.results
+            unfinished = set(exc.unfinished)
+            stopped_by = next(t.entity for t, r in zip(tasks, aligned, strict=True)
+                              if r is not None and r.status == "failed")
+    results = [_sweep_record(t, r, stopped_by, i in unfinished)
+               for i, (t, r) in enumerate(zip(tasks, aligned, strict=True))]
+    for rec in results:
+        log.info("sweep: %s %s", rec["name"], "ok" if rec["ok"] else f"FAILED: {rec['error']}")
     prov = provenance(config={"base": to_mapping(base), "sweep": to_mapping(spec)},
                       inputs=[sweep_path], command=command)
     write_json(out / "sweep.json", {"runs": results, "provenance": prov})

@@ -30,7 +30,7 @@ import sys
 import time
 import traceback
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from concurrent.futures import Executor, as_completed
+from concurrent.futures import FIRST_COMPLETED, Executor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -255,37 +255,62 @@ class TaskRunner:
 
 def run_tasks(tasks: Iterable[Task], executor: Executor, *, cache_dir: str | os.PathLike,
               resume: bool = True, stop_on_error: bool = False, progress: bool | None = None,
-              description: str = "tasks", stale_dir: str | os.PathLike | None = None
-              ) -> list[TaskResult]:
+              description: str = "tasks", stale_dir: str | os.PathLike | None = None,
+              window: int | None = None) -> list[TaskResult]:
     """Run tasks through ``executor``; see the module docstring. Results keep task order.
 
     ``progress``: a bar on stderr (None: when stderr is a terminal; never for fewer than two
-    tasks to run). ``stale_dir``: where the outputs of a task's previous run go before it
-    runs again (None: they are deleted)."""
+    tasks). ``stale_dir``: where the outputs of a task's previous run go before it runs
+    again (None: they are deleted). ``window``: at most this many tasks submitted and not
+    yet finished (None: all at once); with ``stop_on_error`` the tasks after a failure that
+    the window kept back are never started. On a stop, the :class:`DirtconeTaskError`
+    carries ``results`` (one per task, None for a task not finished) and ``unfinished``
+    (the indices of tasks started but not collected)."""
     tasks = list(tasks)
+    if window is not None and window < 1:
+        raise ValueError(f"window must be at least 1, got {window}")
     runner = TaskRunner(executor, cache_dir=cache_dir, resume=resume, stale_dir=stale_dir)
     results: list[TaskResult | None] = [None] * len(tasks)
-    futures = {}
-    for i, task in enumerate(tasks):
-        started = runner.start(task)
-        if isinstance(started, TaskResult):
-            results[i] = started
-        else:
-            futures[started] = i
-    show = (sys.stderr.isatty() if progress is None else progress) and len(futures) >= 2
+    futures: dict[Any, int] = {}
+    show = (sys.stderr.isatty() if progress is None else progress) and len(tasks) >= 2
     bar = None
     if show:
         from tqdm import tqdm
-        bar = tqdm(total=len(futures), desc=description, unit="task", leave=False)
+        bar = tqdm(total=len(tasks), desc=description, unit="task", leave=False)
+    todo = iter(range(len(tasks)))
+    exhausted = False
+
+    def fill() -> None:
+        nonlocal exhausted
+        while not exhausted and (window is None or len(futures) < window):
+            i = next(todo, None)
+            if i is None:
+                exhausted = True
+                return
+            started = runner.start(tasks[i])
+            if isinstance(started, TaskResult):
+                results[i] = started
+                if bar is not None:
+                    bar.update(1)
+            else:
+                futures[started] = i
+
     try:
-        for fut in as_completed(futures):
-            i = futures[fut]
-            results[i] = runner.finish(fut)
-            if results[i].status == "failed" and stop_on_error:
-                raise DirtconeTaskError(f"{tasks[i].label} failed: "
-                                        f"{results[i].error.splitlines()[0]}")
-            if bar is not None:
-                bar.update(1)
+        fill()
+        while futures:
+            finished, _ = wait(list(futures), return_when=FIRST_COMPLETED)
+            for fut in finished:
+                i = futures.pop(fut)
+                results[i] = runner.finish(fut)
+                if bar is not None:
+                    bar.update(1)
+                if results[i].status == "failed" and stop_on_error:
+                    error = DirtconeTaskError(f"{tasks[i].label} failed: "
+                                              f"{results[i].error.splitlines()[0]}")
+                    error.results = list(results)
+                    error.unfinished = sorted(futures.values())
+                    raise error
+            fill()
     except BaseException:
         runner.cancel()
         raise
@@ -296,4 +321,13 @@ def run_tasks(tasks: Iterable[Task], executor: Executor, *, cache_dir: str | os.
 
 
 class DirtconeTaskError(DirtconeError, RuntimeError):
-    """A task failed and the run was asked to stop on the first error."""
+    """A task failed and the run was asked to stop on the first error (``results``: one
+    per task, None where it did not finish; ``unfinished``: started, not collected)."""
+
+    results: list[TaskResult | None]
+    unfinished: list[int]
+
+    def __init__(self, *args):
+        super().__init__(*args)
+        self.results = []
+        self.unfinished = []
