@@ -12,11 +12,8 @@ The physics follows Hénot, Langlois, Plihon & Taberlet, "How dirt cones form on
 field observation, laboratory experiments and modeling".
 """
 
-from importlib.metadata import PackageNotFoundError, version
-
-try:
-    __version__ = version("dirtcone")
-except PackageNotFoundError:  # running from a source tree that is not installed
-    __version__ = "0+unknown"
+#: the package's version, the one place it is written (pyproject.toml reads it from here:
+#: importlib.metadata took 0.1-0.4 s of every `dirtcone --help`)
+__version__ = "0.1.0"
 
 __all__ = ["__version__"]

@@ -125,11 +125,17 @@ def _checked_option_types(parser: argparse.ArgumentParser) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Parse ``argv`` (None: the process's arguments) and run the command; its outputs'
+    provenance records ``argv`` as parsed (``args.command_line``)."""
+    import shlex
+
+    argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:                  # a usage error (printed) or --help
         return exc.code if isinstance(exc.code, int) else 2
+    args.command_line = shlex.join(["dirtcone", *argv])
     level = logging.DEBUG if args.verbose else logging.WARNING
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     for handler in logging.getLogger().handlers:   # the console; log files take INFO

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import sys
-
-from dirtcone.commands._say import say
+from dirtcone.commands._say import command_line, say
 
 
 def register(subparsers) -> None:
@@ -28,7 +26,7 @@ def main(args) -> int:
     if Path(args.out).resolve() == Path(args.tracks).resolve():
         raise ConfigError(f"--out {args.out} is the input tracks file: name another file")
     path, ab = write_ablation_csv(args.tracks, args.out,
-                                  command=" ".join(["dirtcone", *sys.argv[1:]]))
+                                  command=command_line(args))
     drop_m = float(ab.z_ice_m[0] - ab.z_ice_m[-1])
     say(args, f"wrote {path}: {ab.times.size} times, {str(ab.times[0])[:16]} to "
               f"{str(ab.times[-1])[:16]} UTC, surface lowered {drop_m * 100:.1f} cm")

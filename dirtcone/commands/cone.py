@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import sys
 
-from dirtcone.commands._say import say, show_progress
+from dirtcone.commands._say import command_line, say, show_progress
 from dirtcone.errors import ConfigError
 
 #: command-line option -> ConeEntry key
@@ -102,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
 
     entries, inputs = entries_from_args(args)
     results = run_cone_job(entries, args.out, summary_json=args.summary, plot_png=args.plot,
-                           inputs=inputs, command=" ".join(["dirtcone", *sys.argv[1:]]),
+                           inputs=inputs, command=command_line(args),
                            seed=args.seed, progress=show_progress(args))
     for r in results:
         st = r.curve.state

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 
+from dirtcone.commands._say import command_line, say
 from dirtcone.commands.cone import OPTIONS
 from dirtcone.errors import ConfigError
 
@@ -42,10 +43,10 @@ def run(args) -> int:
         raise ConfigError(f"{args.params}: choose one cone with --cone NAME")
     entry = entries[0]
     fit = run_fit_job(entry, args.obs, FIT_NAMES[args.fit], args.out, plot_png=args.plot,
-                      inputs=inputs, command=" ".join(["dirtcone", *sys.argv[1:]]))
-    print(f"{fit.name} = {fit.value:.6g} ± {fit.stderr:.3g} (RMSE {fit.rmse_m:.3g} m, "
-          f"{fit.n_obs} observations)")
+                      inputs=inputs, command=command_line(args))
+    say(args, f"{fit.name} = {fit.value:.6g} ± {fit.stderr:.3g} (RMSE {fit.rmse_m:.3g} m, "
+              f"{fit.n_obs} observations)")
     for w in fit.warnings:
-        print(f"warning: {w}")
-    print(f"wrote {args.out}" + (f", {args.plot}" if args.plot else ""))
+        print(f"warning: {w}", file=sys.stderr)
+    say(args, f"wrote {args.out}" + (f", {args.plot}" if args.plot else ""))
     return 0

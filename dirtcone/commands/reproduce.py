@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from dirtcone.commands._say import say
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -22,6 +24,6 @@ def run(args) -> int:
 
     rows = write_reproduction(args.values, args.out)
     differs = sum(r.verdict != "agrees" and r.paper is not None for r in rows)
-    print(f"wrote {args.out}: {len(rows)} quantities, {differs} differ from the paper "
-          f"(reasons in the file)")
+    say(args, f"wrote {args.out}: {len(rows)} quantities, {differs} differ from the paper "
+              f"(reasons in the file)")
     return 0

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import sys
-
-from dirtcone.commands._say import say, show_progress
+from dirtcone.commands._say import command_line, say, show_progress
 from dirtcone.errors import ConfigError
 
 
@@ -38,7 +36,7 @@ def main(args) -> int:
 
     result = make_sample_site(args.out, seed=args.seed, days=args.days, size=_size(args.size),
                               start_hour=args.start_hour, end_hour=args.end_hour,
-                              command=" ".join(["dirtcone", *sys.argv[1:]]),
+                              command=command_line(args),
                               progress=show_progress(args))
     t = result.truth
     say(args, f"wrote {result.site_file}: {result.n_frames} frames, lowering "

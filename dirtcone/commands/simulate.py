@@ -9,7 +9,7 @@ import os
 import sys
 from pathlib import Path
 
-from dirtcone.commands._say import say, show_progress
+from dirtcone.commands._say import command_line, say, show_progress
 
 log = logging.getLogger(__name__)
 
@@ -90,7 +90,7 @@ def main(args: argparse.Namespace) -> int:
     compile_notice(args)
     bar = _Bar() if show_progress(args) else None
     try:
-        summary = run_simulation_job(cfg, args.out, command=" ".join(sys.argv),
+        summary = run_simulation_job(cfg, args.out, command=command_line(args),
                                      inputs=[args.config] if args.config else (),
                                      max_wall_s=args.max_wall_s, progress=bar, **limits)
     finally:

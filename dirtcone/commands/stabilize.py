@@ -3,12 +3,9 @@
 from __future__ import annotations
 
 import logging
-import sys
 from pathlib import Path
 
-from dirtcone.commands._say import say, show_progress
-from dirtcone.timelapse.process import run_stabilize
-from dirtcone.timelapse.site import load_timelapse_site
+from dirtcone.commands._say import command_line, say, show_progress
 
 log = logging.getLogger(__name__)
 
@@ -29,10 +26,12 @@ def main(args) -> int:
     import pandas as pd
 
     from dirtcone.pipeline.tracking_summary import frame_warnings, stabilization_line
+    from dirtcone.timelapse.process import run_stabilize
+    from dirtcone.timelapse.site import load_timelapse_site
 
     site = load_timelapse_site(args.site, require_cones=False)
     path = run_stabilize(site, args.out, workers=args.workers, scheduler=args.scheduler,
-                         command=" ".join(["dirtcone", *sys.argv[1:]]),
+                         command=command_line(args),
                          progress=show_progress(args))
     stab = pd.read_csv(path, comment="#")
     for w in frame_warnings(stab):

@@ -8,20 +8,10 @@ stand-in :func:`standin_cone_height_m`.
 from __future__ import annotations
 
 import dataclasses
-import sys
 from collections.abc import Callable
 
-import numpy as np
-
-from dirtcone.commands._say import say, show_progress
+from dirtcone.commands._say import command_line, say, show_progress
 from dirtcone.errors import ConfigError
-from dirtcone.timelapse.synthetic import (
-    SceneSpec,
-    default_bad_frames,
-    frame_times,
-    night_frames,
-    render_scene,
-)
 
 
 def standin_cone_height_m(z_ice_m, *, H0_m: float = 0.12, H_max_m: float = 0.45,
@@ -33,12 +23,16 @@ def standin_cone_height_m(z_ice_m, *, H0_m: float = 0.12, H_max_m: float = 0.45,
     lowering over which the cone approaches it [m]. Not the paper's model: a smooth,
     monotonic curve of the right size for testing the tracker.
     """
+    import numpy as np  # (lazy: `dirtcone --help` stays fast)
+
     return H_max_m - (H_max_m - H0_m) * np.exp(np.asarray(z_ice_m) / L_m)
 
 
 def steady_melt_ice_level_m(hours_since_start, melt_m_per_day: float = 0.05):
     """Ice level [m] relative to the start at the given times [h]: steady melt
     [m/day] (the tracker does not care about its diurnal shape)."""
+    import numpy as np
+
     return -melt_m_per_day * np.asarray(hours_since_start, float) / 24.0
 
 
@@ -50,6 +44,16 @@ def synth_scene(out_dir, *, n_frames: int = 48, size: tuple[int, int] = (960, 72
     defects (night, blurred, foggy, over-exposed, truncated, corrupt, resized frames),
     one rain frame and one hazy frame. ``cone_curve(z_ice_m) -> H_m`` gives the heights;
     cone i has (1 - 0.15 i) times that height."""
+    import numpy as np
+
+    from dirtcone.timelapse.synthetic import (
+        SceneSpec,
+        default_bad_frames,
+        frame_times,
+        night_frames,
+        render_scene,
+    )
+
     bad = spec_options.pop("bad_frames", None)
     spec = SceneSpec(width=size[0], height=size[1], n_frames=n_frames, seed=seed,
                      n_cones=n_cones,
@@ -87,9 +91,11 @@ def field_scene(out_dir, *, n_frames: int = 34, size: tuple[int, int] = (640, 48
     pile in view). ``field``: the :class:`~dirtcone.timelapse.synthetic.FieldOptions`
     (default: every realistic switch on, no defect, one cone; one pile per ``cone_x``,
     all alike). Returns the site file's path."""
+    import numpy as np
+
     from dirtcone.model.cone import ConeParameters
     from dirtcone.model.outline import pile_outline
-    from dirtcone.timelapse.synthetic import FieldOptions
+    from dirtcone.timelapse.synthetic import FieldOptions, SceneSpec, render_scene
 
     field = field or FieldOptions(cone_x=(0.5,), cone_base_y=(0.72,))
     n_cones = max(1, len(field.cone_x))
@@ -137,7 +143,7 @@ def register(subparsers) -> None:
 def main(args) -> int:
     if args.frames < 8:
         raise ConfigError(f"--frames must be at least 8, got {args.frames}")
-    command = " ".join(["dirtcone", *sys.argv[1:]])
+    command = command_line(args)
     if args.field:
         from dirtcone.timelapse.synthetic import FieldOptions
 

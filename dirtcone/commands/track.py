@@ -3,13 +3,10 @@
 from __future__ import annotations
 
 import logging
-import sys
 from pathlib import Path
 
-from dirtcone.commands._say import say, show_progress
+from dirtcone.commands._say import command_line, say, show_progress
 from dirtcone.errors import ConfigError
-from dirtcone.timelapse.process import run_track
-from dirtcone.timelapse.site import load_timelapse_site
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +44,8 @@ def _camera_clock_warning(site_path, site) -> str | None:
 
 
 def main(args) -> int:
+    from dirtcone.timelapse.process import run_track
+    from dirtcone.timelapse.site import load_timelapse_site
     site = load_timelapse_site(args.site)
     picks = args.picks if args.picks is not None else site.picks_path
     if picks is not None and Path(picks).resolve() == (Path(args.out) /
@@ -55,7 +54,7 @@ def main(args) -> int:
                           f"copy it next to the site file, correct the copy and name that")
     mode = args.picks_mode or site.camera.picks_mode
     paths = run_track(site, args.out, picks=picks, picks_mode=mode,
-                      command=" ".join(["dirtcone", *sys.argv[1:]]),
+                      command=command_line(args),
                       progress=show_progress(args))
     import pandas as pd
 
