@@ -84,6 +84,43 @@ def nearest_key(key: str, valid: typing.Iterable[str]) -> str | None:
     return matches[0] if matches else None
 
 
+def did_you_mean(key: str, valid: typing.Iterable[str], *, brackets: bool = False) -> str:
+    """``"; did you mean 'x'?"`` (``[x]`` with ``brackets``) for the valid key nearest to
+    ``key``, or "" when none is close: the one "did you mean" of the package."""
+    hint = nearest_key(key, valid)
+    if hint is None:
+        return ""
+    return f"; did you mean [{hint}]?" if brackets else f"; did you mean {hint!r}?"
+
+
+def refuse_unknown(keys: typing.Iterable[str], valid: typing.Iterable[str], *,
+                   what: str = "key", where: str = "", brackets: bool = False,
+                   listed: str = "valid keys") -> None:
+    """ConfigError for the first of ``keys`` not in ``valid``: ``"WHERE: unknown WHAT
+    'k'; did you mean 'x'? (valid keys: ...)"`` (``[k]`` with ``brackets``)."""
+    valid = list(valid)
+    for key in keys:
+        if key not in valid:
+            prefix = f"{where}: " if where else ""
+            shown = f"[{key}]" if brackets else repr(key)
+            raise ConfigError(f"{prefix}unknown {what} {shown}"
+                              f"{did_you_mean(key, valid, brackets=brackets)} "
+                              f"({listed}: {', '.join(valid)})")
+
+
+def check_timezone(name: str, key: str = "timezone") -> None:
+    """Refuse (naming ``key``) a time zone that is not an IANA name (``Europe/Paris``,
+    ``UTC``, ``Etc/GMT-1``): the one time-zone check of the package."""
+    import zoneinfo
+
+    try:
+        zoneinfo.ZoneInfo(name)
+    except (zoneinfo.ZoneInfoNotFoundError, ValueError, TypeError):
+        raise ConfigError(f"{key}: unknown time zone {name!r} (use an IANA name such as "
+                          f"'Europe/Paris' or 'UTC', or a fixed offset such as "
+                          f"'Etc/GMT-1' = UTC+1)") from None
+
+
 def from_mapping(cls: type[T], data: typing.Mapping[str, Any], *, where: str = "") -> T:
     """Build the frozen dataclass ``cls`` from ``data`` (a parsed TOML table).
 
@@ -94,12 +131,7 @@ def from_mapping(cls: type[T], data: typing.Mapping[str, Any], *, where: str = "
         raise ConfigError(f"{prefix}expected a table, got {type(data).__name__}")
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     hints = typing.get_type_hints(cls)
-    for key in data:
-        if key not in fields:
-            hint = nearest_key(key, fields)
-            did_you_mean = f"; did you mean {hint!r}?" if hint else ""
-            raise ConfigError(f"{prefix}unknown key {key!r}{did_you_mean} "
-                              f"(valid keys: {', '.join(sorted(fields))})")
+    refuse_unknown(data, sorted(fields), where=where)
     kwargs = {}
     for name, field in fields.items():
         if name in data:

@@ -18,7 +18,8 @@ from test_pipeline_run import make_field_site
 from dirtcone.cli import main
 from dirtcone.errors import ConfigError, DirtconeError
 from dirtcone.pipeline.ablation import time_outliers
-from dirtcone.pipeline.run import ablation_from_tracks, run_sites
+from dirtcone.pipeline.melt_window import ablation_from_tracks
+from dirtcone.pipeline.run import run_sites
 from dirtcone.pipeline.site import load_site_file, site_from_tables
 
 
@@ -74,8 +75,10 @@ BAD = [
     (("melt",), "bootstrap", 100_000_000, r"bootstrap: 100000000 bootstrap refits would take "
                                           r"about .* h .*\[limits\] max_bootstrap"),
     (("melt",), "seed", -1, r"seed: must be an integer from 0"),
-    (("report",), "contact_sheet_frames", -3, r"contact_sheet_frames: must be an integer"),
-    (("report",), "contact_sheet_frames", 1_000_000, r"contact_sheet_frames: must be an"),
+    # accepted and never read before: refused now, with where the setting lives
+    (("report",), "contact_sheet_frames", -3, r"\[report\] contact_sheet_frames: not a key "
+                                              r".*\[camera.processing\] contact_sheet_frames"),
+    (("report",), "contact_sheet_frames", 8, r"\[report\] contact_sheet_frames: not a key"),
 ]
 
 

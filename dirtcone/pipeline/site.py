@@ -34,7 +34,7 @@ from dirtcone.config import (
     check_number,
     from_mapping,
     load_toml,
-    nearest_key,
+    refuse_unknown,
     require,
     to_mapping,
 )
@@ -60,12 +60,8 @@ _METRES = "lengths are in metres"
 
 
 def _check_sigma(sigma: Mapping[str, float]) -> None:
+    refuse_unknown(sigma, SIGMA_KEYS, where="sigma")
     for key, value in sigma.items():
-        if key not in SIGMA_KEYS:
-            hint = nearest_key(key, SIGMA_KEYS)
-            raise ConfigError(f"sigma: unknown key {key!r}"
-                              + (f"; did you mean {hint!r}?" if hint else "")
-                              + f" (valid keys: {', '.join(SIGMA_KEYS)})")
         check_number(value, f"sigma.{key}", low=0, why="a 1-sigma uncertainty")
 
 
@@ -167,6 +163,11 @@ class MeltOptions:
                 parse_model(self.model)
             except DirtconeError as exc:
                 raise ConfigError(f"model: {exc}") from None
+        from dirtcone.weather.site import SENSORS
+
+        # checked here too: without ablation_column nothing else would read it
+        require(self.ablation_sensor in SENSORS, "ablation_sensor",
+                f"must be one of {', '.join(SENSORS)}, got {self.ablation_sensor!r}")
         check_int(self.bootstrap, "bootstrap", low=0, high=2**31 - 1,
                   why="the number of bootstrap refits; 0 turns the bootstrap off")
         check_int(self.seed, "seed", low=0, high=2**32 - 1, why="numpy's seeds")
@@ -181,11 +182,22 @@ class LabOptions:
 
 @dataclass(frozen=True)
 class ReportOptions:
-    title: str | None = None
-    contact_sheet_frames: int = 8
+    """``[report]``: the report's title (default: the site's name)."""
 
-    def __post_init__(self):
-        check_int(self.contact_sheet_frames, "contact_sheet_frames", low=1, high=100)
+    title: str | None = None
+
+
+#: keys a table once took that another table now holds: refused with where they went,
+#: never accepted and ignored
+_MOVED = {("report", "contact_sheet_frames"): "[camera.processing] contact_sheet_frames "
+                                              "(the frames of qa/contact_sheet.png)"}
+
+
+def _refuse_moved(data: Mapping[str, Any], where: str) -> None:
+    for (table, key), home in _MOVED.items():
+        if isinstance(data.get(table), Mapping) and key in data[table]:
+            raise ConfigError(f"{where} [{table}] {key}: not a key of [{table}] (it would "
+                              f"have no effect); set {home} instead")
 
 
 #: seconds one melt-model refit takes on the demo station's 7 days (measured: fit-melt
@@ -279,12 +291,9 @@ def site_from_tables(path: str | os.PathLike, data: Mapping[str, Any], *,
     """
     path = Path(path)
     where = path.name
-    for key in data:
-        if key not in TABLES:
-            hint = nearest_key(key, TABLES)
-            raise ConfigError(f"{path}: unknown table [{key}]"
-                              + (f"; did you mean [{hint}]?" if hint else "")
-                              + f" (valid tables: {', '.join(TABLES)})")
+    refuse_unknown(data, TABLES, what="table", where=str(path), brackets=True,
+                   listed="valid tables")
+    _refuse_moved(data, where)
     model = from_mapping(ModelDefaults, data.get("model", {}), where=f"{where} [model]")
     melt = from_mapping(MeltOptions, data.get("melt", {}), where=f"{where} [melt]")
     report = from_mapping(ReportOptions, data.get("report", {}), where=f"{where} [report]")
@@ -503,10 +512,17 @@ SIMULATION_KEYS = ("config", "max_wall_s")
 def simulation_config(site: SiteFile):
     """The site's ``[simulation]`` as (SimulationConfig, max_wall_s, config file or None);
     every key is checked by the simulator's own loader, named with the table."""
-    from dirtcone.pipeline.simulate_job import config_from_table, load_simulation_config
+    from dirtcone.pipeline.simulate_job import (
+        SimulationConfig,
+        config_from_table,
+        load_simulation_config,
+    )
 
     table = dict(site.data["simulation"])
     where = f"{site.path.name} [simulation]"
+    refuse_unknown(table, (*SIMULATION_KEYS, "preset",
+                           *(f.name for f in dataclasses.fields(SimulationConfig))),
+                   where=where)
     max_wall_s = table.pop("max_wall_s", None)
     if max_wall_s is not None and not (isinstance(max_wall_s, (int, float))
                                        and not isinstance(max_wall_s, bool)

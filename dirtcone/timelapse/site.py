@@ -14,10 +14,9 @@ import dataclasses
 import difflib
 import math
 import os
-import zoneinfo
 from pathlib import Path
 
-from dirtcone.config import from_mapping, load_toml, require
+from dirtcone.config import check_timezone, from_mapping, load_toml, require
 from dirtcone.errors import ConfigError, InputNotFoundError
 from dirtcone.timelapse.options import ProcessOptions
 from dirtcone.timelapse.scales import ConeScaleObject, GcpConfig
@@ -108,11 +107,7 @@ class CameraConfig:
     def __post_init__(self):
         require(self.picks_mode in ("override", "validate"), "picks_mode",
                 f"must be 'override' or 'validate', got {self.picks_mode!r}")
-        try:
-            zoneinfo.ZoneInfo(self.timezone)
-        except (zoneinfo.ZoneInfoNotFoundError, ValueError):
-            raise ConfigError(f"timezone: unknown time zone {self.timezone!r} (use an IANA "
-                              f"name such as 'Europe/Paris' or 'UTC')") from None
+        check_timezone(self.timezone)
         require(self.timestamp == "exif" or "%" in self.timestamp, "timestamp",
                 f"must be 'exif' or a strptime pattern with % fields, got {self.timestamp!r}")
         for i, polygon in enumerate(self.static_mask):

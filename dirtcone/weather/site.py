@@ -12,11 +12,10 @@ from __future__ import annotations
 import dataclasses
 import os
 import types
-import zoneinfo
 from collections.abc import Mapping
 from pathlib import Path
 
-from dirtcone.config import from_mapping, load_toml, nearest_key, require
+from dirtcone.config import check_timezone, from_mapping, load_toml, refuse_unknown, require
 from dirtcone.errors import ConfigError
 from dirtcone.weather.vocabulary import QUANTITIES, unit_conversion
 
@@ -27,12 +26,7 @@ def _empty() -> Mapping[str, str]:
     return types.MappingProxyType({})
 
 
-def _check_zone(name: str) -> None:
-    try:
-        zoneinfo.ZoneInfo(name)
-    except (zoneinfo.ZoneInfoNotFoundError, ValueError):
-        raise ConfigError(f"timezone: unknown time zone {name!r} (use an IANA name such as "
-                          f"'UTC' or a fixed offset such as 'Etc/GMT-1' = UTC+1)") from None
+_check_zone = check_timezone
 
 
 @dataclasses.dataclass(frozen=True)
@@ -171,11 +165,8 @@ class WeatherConfig:
         valid = ("time", *QUANTITIES)
         for table, mapping in (("columns", self.columns), ("units", self.units)):
             for key in mapping:
-                if key not in valid:
-                    hint = nearest_key(key, valid)
-                    did = f"; did you mean {hint!r}?" if hint else ""
-                    raise ConfigError(f"[{table}]: unknown variable {key!r}{did} (valid: "
-                                      f"{', '.join(valid)})")
+                refuse_unknown([key], valid, what="variable", where=f"[{table}]",
+                               listed="valid")
         if self.format == "csv":
             require("time" in self.columns, "columns",
                     "a csv station file needs columns.time (the timestamp column)")
