@@ -70,3 +70,34 @@ def test_help_imports_neither_opencv_nor_pandas_nor_the_tracker():
 def test_a_commands_help_exits_cleanly(argv, capsys):
     assert main(argv) == 0
     assert "usage: dirtcone" in capsys.readouterr().out
+
+
+def test_run_weather_and_fit_melt_record_the_parsed_arguments(tmp_path, repo_dir,
+                                                              monkeypatch, capsys):
+    """The library no longer builds "dirtcone run SITE" strings when it is told the
+    command line: each output records what ``main`` parsed."""
+    import shutil
+
+    import xarray as xr
+
+    from test_pipeline_stages import make_lab_site
+
+    monkeypatch.setattr(sys, "argv", ["python", "-c", "unrelated"])
+    site = make_lab_site(tmp_path / "lab")
+    out = tmp_path / "out"
+    assert main(["run", str(site), "--out", str(out), "-q"]) == 0
+    rec = json.loads((out / "cones_summary.json").read_text())["provenance"]
+    assert rec["command"] == f"dirtcone run {site} --out {out} -q"
+    demo = tmp_path / "aws_demo"
+    shutil.copytree(repo_dir / "sample_data" / "aws_demo", demo)
+    nc = tmp_path / "aws.nc"
+    assert main(["weather", str(demo / "site.toml"), "--out", str(nc), "-q"]) == 0
+    with xr.open_dataset(nc) as ds:
+        rec = json.loads(ds.attrs["provenance"])
+    assert rec["command"] == f"dirtcone weather {demo / 'site.toml'} --out {nc} -q"
+    fit = tmp_path / "fit.json"
+    argv = ["fit-melt", str(demo / "site.toml"), "--ablation", str(demo / "ablation.csv"),
+            "--out", str(fit), "--bootstrap", "0", "--model", "constant-T", "-q"]
+    assert main(argv) == 0
+    assert json.loads(fit.read_text())["provenance"]["command"] == "dirtcone " + " ".join(argv)
+    assert capsys.readouterr().out == ""

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 
-from dirtcone.commands._say import say
+from dirtcone.commands._say import command_line, say
 
 log = logging.getLogger(__name__)
 
@@ -41,7 +41,7 @@ def _run(args: argparse.Namespace) -> int:
 
     result = run_fit_melt(args.site, args.ablation, out=args.out, model=args.model,
                           plot=args.plot, bootstrap=args.bootstrap, seed=args.seed,
-                          max_bootstrap=args.max_bootstrap)
+                          max_bootstrap=args.max_bootstrap, command=command_line(args))
     say(args, fit_summary_line(result, args.out, args.plot))
     for w in result["warnings"]:
         log.warning("%s", w)

@@ -48,7 +48,7 @@ def _has_simulation(path) -> bool:
 def run(args) -> int:
     import logging
 
-    from dirtcone.commands._say import say
+    from dirtcone.commands._say import command_line, say
     from dirtcone.pipeline.run import run_sites
 
     if args.check:
@@ -69,7 +69,8 @@ def run(args) -> int:
 
         compile_notice(args)
     result = run_sites(args.sites, args.out, workers=args.workers, scheduler=args.scheduler,
-                       resume=args.resume, quiet=args.quiet, force=args.force)
+                       resume=args.resume, quiet=args.quiet, force=args.force,
+                       command=command_line(args))
     for name, folder in result.sites.items():
         report = folder / "report.html"
         say(args, f"{name}: {report if report.is_file() else 'no report'}")

@@ -97,4 +97,6 @@ def main(args: argparse.Namespace) -> int:
         if bar is not None:
             bar.close()
     say(args, json.dumps({k: summary.get(k) for k in SUMMARY_KEYS}, indent=2))
+    out = Path(args.out)
+    say(args, f"wrote {out / 'sim.nc'}, {out / 'summary.json'}, {out / 'profiles.png'}")
     return 0

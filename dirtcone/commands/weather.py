@@ -6,7 +6,7 @@ import argparse
 import json
 import logging
 
-from dirtcone.commands._say import say
+from dirtcone.commands._say import command_line, say
 
 log = logging.getLogger(__name__)
 
@@ -36,7 +36,7 @@ def _run(args: argparse.Namespace) -> int:
 
     if args.plot:
         check_plot_path(args.plot)
-    path = write_weather(args.site, args.out)
+    path = write_weather(args.site, args.out, command=command_line(args))
     with NETCDF_LOCK, xr.open_dataset(path) as ds:
         ds = ds.load()
     notes = json.loads(ds.attrs.get("site_correction", "{}")).get("warnings", [])

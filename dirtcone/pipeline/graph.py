@@ -111,8 +111,10 @@ def stage_config(site: SiteFile, stage: Stage, cone: str | None = None) -> dict:
 
 def make_task(node: Node, out: Path, *, works: dict[str, str] | None = None,
               errors: dict[str, str] | None = None, run_info: dict | None = None,
-              progress: bool = False) -> Task:
-    """The task of one node, from its stage's declaration."""
+              options: dict[str, Any] | None = None) -> Task:
+    """The task of one node, from its stage's declaration; ``options``: the run's options
+    (``progress``, ``command``), of which the stage gets those it declares (they are not
+    in its cache key)."""
     st, site = node.stage, node.site
     kwargs: dict[str, Any] = {"site_path": str(site.path), "out": str(out),
                               "config": stage_config(site, st, node.cone)}
@@ -131,8 +133,9 @@ def make_task(node: Node, out: Path, *, works: dict[str, str] | None = None,
     for o in st.writes:
         written += o.existing(out) if o.is_pattern else [o.at(out, node.cone)]
     entity = site.name if node.cone is None else f"{site.name}/{node.cone}"
+    given = options or {}
     return Task(st.name, entity, st.func, kwargs, inputs=inputs, outputs=written,
-                options={"progress": progress} if st.progress else {})
+                options={k: given[k] for k in st.options if k in given})
 
 
 def run_graph(nodes: list[Node], by_label: dict[str, Node], runner: TaskRunner,

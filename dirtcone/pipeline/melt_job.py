@@ -562,7 +562,8 @@ def side_by_side(ds: xr.Dataset, sensor, result: dict, sensor_abl: Ablation | No
 
 def run_fit_melt(site_path: str | os.PathLike, ablation_path: str | os.PathLike | None, *,
                  out: str | os.PathLike, model: str = "auto", plot: str | os.PathLike | None = None,
-                 bootstrap: int = 200, seed: int = 0, max_bootstrap: int = 10_000) -> dict:
+                 bootstrap: int = 200, seed: int = 0, max_bootstrap: int = 10_000,
+                 command: str | None = None) -> dict:
     """The ``fit-melt`` command: load, fit, write ``out`` (JSON) and optionally a plot.
 
     The observation is ``ablation_path`` (a ``time,z_ice_m`` file) or, where the site file
@@ -618,7 +619,7 @@ def run_fit_melt(site_path: str | os.PathLike, ablation_path: str | os.PathLike 
                 "sensor": to_mapping(site.sensor) if site.sensor else None,
                 "model": model, "bootstrap": bootstrap},
         inputs=inputs, seeds={"bootstrap": seed},
-        command=f"dirtcone fit-melt {site_path}"
+        command=command or f"dirtcone fit-melt {site_path}"
                 + (f" --ablation {ablation_path}" if ablation_path else "")
                 + f" --model {model}")
     if plot is not None:  # drawn first: a failure leaves no fit.json without its figure

@@ -84,8 +84,12 @@ class RunResult:
 
 def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike, *,
               workers: int | None = None, scheduler: str | None = None, resume: bool = False,
-              quiet: bool = False, force: bool = False) -> RunResult:
+              quiet: bool = False, force: bool = False,
+              command: str | None = None) -> RunResult:
     """Run every stage for every site; see the module docstring.
+
+    ``command``: the command line the outputs' provenance records (the CLI's parsed
+    arguments; default ``dirtcone run SITE``); not part of any stage's cache key.
 
     Before anything is written: the options are checked (``workers`` >= 1, the scheduler
     answers), every site file and the files it names are checked, no input may be an
@@ -118,6 +122,7 @@ def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLik
     lock.acquire()           # one run per DIR: a second one is refused at once
     try:
         return _run_locked(sites, out_dir, out_of, workers=workers, scheduler=scheduler,
+                           command=command,
                            resume=resume, quiet=quiet, force=force, t_start=t_start)
     finally:
         lock.release()
@@ -125,7 +130,7 @@ def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLik
 
 def _run_locked(sites: list[SiteFile], out_dir: Path, out_of: dict[str, Path], *,
                 workers: int | None, scheduler: str | None, resume: bool, quiet: bool,
-                force: bool, t_start: float) -> RunResult:
+                force: bool, t_start: float, command: str | None = None) -> RunResult:
     """The run proper, while this process holds DIR's lock."""
     # what a killed run was writing (nobody else writes here while the lock is held)
     removed = remove_temp_files([*out_of.values(), *(o / d for o in out_of.values()
@@ -178,7 +183,8 @@ def _run_locked(sites: list[SiteFile], out_dir: Path, out_of: dict[str, Path], *
                         "log": str(log_path), "version": __version__,
                         "warnings": list(dict.fromkeys(warned[s.name]))}
         return _make_task(node, out_of[s.name], works=works, errors=errors,
-                          run_info=run_info, progress=show_progress)
+                          run_info=run_info,
+                          options={"progress": show_progress, "command": command})
 
     def record(node: Node, r: TaskResult) -> None:
         node.state = r.status

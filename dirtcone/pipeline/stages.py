@@ -54,7 +54,7 @@ def _site(site_path: str, config: dict) -> SiteFile:
 
 
 def stage_track(site_path: str, out: str, config: dict, progress: bool = False,
-                longitude_deg: float | None = None) -> dict:
+                longitude_deg: float | None = None, command: str | None = None) -> dict:
     """Frames -> qa/setup.png (first), stabilization.csv, tracks.csv and qa/ (the
     time-lapse tracker); ``longitude_deg`` checks the camera clock against the sun."""
     from dirtcone.pipeline.setup_check import check_setup
@@ -65,7 +65,7 @@ def stage_track(site_path: str, out: str, config: dict, progress: bool = False,
     setup = check_setup(tl, Path(out) / "qa" / "setup.png",      # before the long part
                         longitude_deg=longitude_deg)
     paths = run_track(tl, out, picks=tl.picks_path, picks_mode=tl.camera.picks_mode,
-                      command=f"dirtcone run {site_path}", progress=progress)
+                      command=command or f"dirtcone run {site_path}", progress=progress)
     tracks = _read_csv(registry.TRACKS.at(out))
     good = np.isfinite(tracks["H_m"])
     # every file the tracker wrote (its QA figures too): a lost one reruns the stage
@@ -79,7 +79,7 @@ def stage_track(site_path: str, out: str, config: dict, progress: bool = False,
             "outputs": sorted(written)}
 
 
-def stage_weather(site_path: str, out: str, config: dict) -> dict:
+def stage_weather(site_path: str, out: str, config: dict, command: str | None = None) -> dict:
     """Station log -> checked, site-corrected series aws.nc."""
     from dirtcone.config import to_mapping
     from dirtcone.provenance import provenance
@@ -89,7 +89,8 @@ def stage_weather(site_path: str, out: str, config: dict) -> dict:
     ds = load_weather(wsite)
     to_netcdf(ds, registry.AWS.at(out), record=provenance(
         config={"site": to_mapping(wsite.site), "weather": to_mapping(wsite.weather)},
-        inputs=[site_path, wsite.weather_file], command=f"dirtcone run {site_path}"))
+        inputs=[site_path, wsite.weather_file],
+        command=command or f"dirtcone run {site_path}"))
     from dirtcone.pipeline.timezone_check import station_timezone_warning
 
     tz = station_timezone_warning(ds, wsite)      # the logger's clock against the sun
@@ -308,7 +309,7 @@ def stage_cone(site_path: str, out: str, config: dict, cone: str, work: str) -> 
 
 
 def stage_cones(site_path: str, out: str, config: dict, works: dict[str, str],
-                errors: dict[str, str]) -> dict:
+                errors: dict[str, str], command: str | None = None) -> dict:
     """The cones' results (``works``: cone -> its stage_cone file) gathered into cones.csv
     and cones_summary.json, written as one set; ``errors``: the cones that failed."""
     from types import SimpleNamespace
@@ -340,7 +341,7 @@ def stage_cones(site_path: str, out: str, config: dict, works: dict[str, str],
                                 "cones": {k: to_mapping(v) for k, v in site.cone_models.items()},
                                 "from_melt_fit": known},
                         inputs=[site_path, registry.MELT_FIT_JSON.at(out), registry.TRACKS.at(out)],
-                        seeds={"band": 0}, command=f"dirtcone run {site_path}")
+                        seeds={"band": 0}, command=command or f"dirtcone run {site_path}")
     with OutputSet() as outputs:
         write_curves_csv(results, outputs.path(registry.CONES_CSV.at(out)),
                          header_lines=csv_header_lines(record), cone_column=True)
@@ -350,7 +351,7 @@ def stage_cones(site_path: str, out: str, config: dict, works: dict[str, str],
     return {"cones": sorted(summaries), "errors": errors}
 
 
-def stage_lab(site_path: str, out: str, config: dict) -> dict:
+def stage_lab(site_path: str, out: str, config: dict, command: str | None = None) -> dict:
     """Lab site: the adjustable parameter fitted to measured z_ice, H (and h, e_t), with the
     band that ``[cones.model.sigma]`` (and the fit's error) put around the model."""
     from dirtcone.config import to_mapping
@@ -391,7 +392,7 @@ def stage_lab(site_path: str, out: str, config: dict) -> dict:
     record = provenance(config={"model": to_mapping(site.model),
                                 "cones": {name: to_mapping(site.cone_models[name])}},
                         inputs=[site_path, obs_path], seeds={"band": 0},
-                        command=f"dirtcone run {site_path}")
+                        command=command or f"dirtcone run {site_path}")
     with OutputSet() as outputs:
         write_curves_csv([res], outputs.path(registry.CONES_CSV.at(out)),
                          header_lines=csv_header_lines(record), cone_column=True)
@@ -401,7 +402,7 @@ def stage_lab(site_path: str, out: str, config: dict) -> dict:
     return {"cones": [name], "fit": s["fit"]}
 
 
-def stage_simulate(site_path: str, out: str, config: dict) -> dict:
+def stage_simulate(site_path: str, out: str, config: dict, command: str | None = None) -> dict:
     """The site's ``[simulation]``: the 2D DEM-thermal simulator -> out/simulation/."""
     from dirtcone.pipeline.simulate_job import SUMMARY_KEYS, run_simulation_job
     from dirtcone.pipeline.site import simulation_config
@@ -409,7 +410,7 @@ def stage_simulate(site_path: str, out: str, config: dict) -> dict:
     site = _site(site_path, config)
     cfg, max_wall_s, path = simulation_config(site)
     summary = run_simulation_job(cfg, Path(out) / "simulation",
-                                 command=f"dirtcone run {site_path}",
+                                 command=command or f"dirtcone run {site_path}",
                                  inputs=[path] if path else (), max_wall_s=max_wall_s,
                                  max_grains=site.limits.max_grains,
                                  max_heat_nodes=site.limits.max_heat_nodes)
@@ -433,7 +434,7 @@ class Stage:
 
     The function is called as ``func(site_path=, out=, config=, **arguments(site, out,
     cone))`` (plus ``works``/``errors`` when it ``gathers``, ``run_info`` when it takes
-    the ``run_record``, ``progress`` when ``progress``).
+    the ``run_record``, and the run's ``options`` it names).
     """
 
     name: str
@@ -463,8 +464,9 @@ class Stage:
     gathers: str | None = None
     #: takes the run's record so far (timings, cached, failed...) as ``run_info``
     run_record: bool = False
-    #: takes ``progress`` (per-frame bars; not in the cache key)
-    progress: bool = False
+    #: the run's options it takes (not in its cache key): "progress" (per-frame bars),
+    #: "command" (the command line its outputs' provenance records)
+    options: tuple[str, ...] = ()
 
     def runs_for(self, site: SiteFile) -> bool:
         return site.kind in self.kinds and (self.when is None or self.when(site))
@@ -491,12 +493,14 @@ def _has_cones(site: SiteFile) -> bool:
 STAGES: tuple[Stage, ...] = (
     # the station log first (seconds): a bad one fails the site before hours of tracking
     Stage("weather", stage_weather, kinds=("field",), tables=("site", "weather"),
-          writes=(registry.AWS,), site_inputs=lambda s: [weather_site(s).weather_file]),
+          writes=(registry.AWS,), site_inputs=lambda s: [weather_site(s).weather_file],
+          options=("command",)),
     Stage("track", stage_track, after=("weather",), kinds=("field",),
           tables=("camera", "cones:tracked"),
-          writes=(registry.TRACKS, registry.STABILIZATION, registry.POINT_QUALITY, registry.PICKS_EXPORT, registry.SCALE_CHECK,
-                  registry.PICKS_UNUSED, registry.PICKS_VALIDATION, registry.QA_FIGURES),
-          site_inputs=_frame_files, progress=True,
+          writes=(registry.TRACKS, registry.STABILIZATION, registry.POINT_QUALITY,
+                  registry.PICKS_EXPORT, registry.SCALE_CHECK, registry.PICKS_UNUSED,
+                  registry.PICKS_VALIDATION, registry.QA_FIGURES),
+          site_inputs=_frame_files, options=("progress", "command"),
           arguments=lambda s, out, cone: {
               "longitude_deg": s.data.get("site", {}).get("longitude_deg")}),
     Stage("melt", stage_melt, after=("track", "weather"), kinds=("field",),
@@ -510,18 +514,21 @@ STAGES: tuple[Stage, ...] = (
                                           "work": str(registry.CONE_WORK.at(out, cone))}),
     Stage("cones", stage_cones, after=("cone",), needs="any", kinds=("field",),
           when=_has_cones, tables=("model", "cones"), gathers="cone",
-          reads=(registry.MELT_FIT_JSON, registry.TRACKS), writes=(registry.CONES_CSV, registry.CONES_SUMMARY)),
+          reads=(registry.MELT_FIT_JSON, registry.TRACKS),
+          writes=(registry.CONES_CSV, registry.CONES_SUMMARY), options=("command",)),
     Stage("lab", stage_lab, kinds=("lab",), tables=("lab", "model", "cones"),
           writes=(registry.CONES_CSV, registry.CONES_SUMMARY),
-          site_inputs=lambda s: [s.resolve(s.lab.observations)]),
+          site_inputs=lambda s: [s.resolve(s.lab.observations)], options=("command",)),
     # independent of the site's data: runs (and may fail) on its own
     Stage("simulate", stage_simulate, needs="none", tables=("simulation", "limits"),
-          when=lambda s: s.has_simulation, writes=(registry.SIM_NC, registry.SIM_SUMMARY, registry.SIM_PROFILES),
+          when=lambda s: s.has_simulation,
+          writes=(registry.SIM_NC, registry.SIM_SUMMARY, registry.SIM_PROFILES),
           site_inputs=lambda s: [s.resolve(s.data["simulation"]["config"])]
-          if "config" in s.data["simulation"] else []),
+          if "config" in s.data["simulation"] else [], options=("command",)),
     # run_info holds this run's timings: the report is rebuilt on every run
     Stage("report", stage_report, after=("*",), needs="none", tables=("*",),
-          reads=(registry.CONES_SUMMARY, registry.MELT_FIT_JSON, registry.TRACKS, registry.SIM_SUMMARY),
+          reads=(registry.CONES_SUMMARY, registry.MELT_FIT_JSON, registry.TRACKS,
+                 registry.SIM_SUMMARY),
           writes=(registry.REPORT,), site_inputs=lambda s: [s.path], run_record=True),
 )
 

@@ -85,12 +85,14 @@ def refuse_overwriting_inputs(out: str | os.PathLike, *inputs: str | os.PathLike
                               f"overwritten: choose another output path")
 
 
-def write_weather(site_path: str | os.PathLike, out: str | os.PathLike) -> Path:
-    """Run the weather job for a site file and write ``out`` (netCDF); return its path."""
+def write_weather(site_path: str | os.PathLike, out: str | os.PathLike, *,
+                  command: str | None = None) -> Path:
+    """Run the weather job for a site file and write ``out`` (netCDF); return its path.
+    ``command``: the command line its provenance records (the CLI's parsed arguments)."""
     site = load_site(site_path)
     refuse_overwriting_inputs(out, site.path, site.weather_file)
     ds = load_weather(site)
     record = provenance(config={"site": to_mapping(site.site), "weather": to_mapping(site.weather)},
                         inputs=[site.path, site.weather_file],
-                        command=f"dirtcone weather {site_path} --out {out}")
+                        command=command or f"dirtcone weather {site_path} --out {out}")
     return to_netcdf(ds, out, record=record)
