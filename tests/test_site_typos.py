@@ -112,6 +112,12 @@ def test_a_misspelt_lab_key_fails_on_load(tmp_path):
     (("weather",), "timezone", "Europe/Pariss", r"unknown time zone 'Europe/Pariss'"),
     (("camera",), "timezone", "Europe/Pariss", r"unknown time zone 'Europe/Pariss'"),
     (("site",), "timezone", "Mars/Olympus", r"unknown time zone 'Mars/Olympus'"),
+    (("weather",), "format", "toa6", r"format: must be one of"),
+    (("camera", "processing", "stabilization"), "refine", "ecd", r"refine"),
+    (("camera", "processing", "stabilization"), "models", ["similarity", "afine"],
+     r"models"),
+    (("camera", "processing", "tracking"), "silhouette", "of", r"silhouette"),
+    (("camera", "processing", "tracking"), "top_fallback", "templat", r"top_fallback"),
 ])
 def test_every_enumerated_value_is_checked_on_load(sample, path, key, value, message):
     data = copy.deepcopy(sample)
