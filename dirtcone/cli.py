@@ -4,8 +4,8 @@ Each subcommand lives in a module of :mod:`dirtcone.commands` that defines
 ``register(subparsers)``; the parser it adds sets ``func``, a callable taking the
 parsed namespace and returning an exit code. Errors that dirtcone raises on purpose are
 printed as one clear line (no traceback) and give exit code 2; Ctrl-C prints
-"interrupted; rerun with --resume" (no traceback) and gives 130; SIGTERM is handled the
-same way and gives 143.
+"interrupted; rerun with --resume" (for a command that has --resume; no traceback) and
+gives 130; SIGTERM is handled the same way and gives 143.
 """
 
 from __future__ import annotations
@@ -155,8 +155,11 @@ def main(argv: list[str] | None = None) -> int:
             term = isinstance(exc, Terminated)       # stays written
             logging.getLogger("dirtcone").warning(
                 "%s interrupted (%s)", args.command, "SIGTERM" if term else "Ctrl-C")
+            # (what is written stays written; only some commands can go on from it)
+            again = ("rerun with --resume" if hasattr(args, "resume")
+                     else "what was written is kept")
             print(f"dirtcone {args.command}: interrupted{' (SIGTERM)' if term else ''}; "
-                  f"rerun with --resume", file=sys.stderr)
+                  f"{again}", file=sys.stderr)
             return 143 if term else 130
         finally:
             warnings.showwarning = saved_showwarning

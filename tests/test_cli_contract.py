@@ -79,7 +79,6 @@ def test_run_weather_and_fit_melt_record_the_parsed_arguments(tmp_path, repo_dir
     import shutil
 
     import xarray as xr
-
     from test_pipeline_stages import make_lab_site
 
     monkeypatch.setattr(sys, "argv", ["python", "-c", "unrelated"])
@@ -101,3 +100,19 @@ def test_run_weather_and_fit_melt_record_the_parsed_arguments(tmp_path, repo_dir
     assert main(argv) == 0
     assert json.loads(fit.read_text())["provenance"]["command"] == "dirtcone " + " ".join(argv)
     assert capsys.readouterr().out == ""
+
+
+def test_ctrl_c_suggests_resume_only_to_a_command_that_has_it(tmp_path, monkeypatch, capsys):
+    import dirtcone.commands.cone as cone_cmd
+    import dirtcone.commands.sweep as sweep_cmd
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cone_cmd, "run", interrupted)
+    monkeypatch.setattr(sweep_cmd, "main", interrupted)
+    assert main([*CONE, "--out", str(tmp_path / "c.csv")]) == 130
+    err = capsys.readouterr().err
+    assert "interrupted; what was written is kept" in err and "--resume" not in err
+    assert main(["sweep", str(tmp_path / "s.toml"), "--out", str(tmp_path / "s")]) == 130
+    assert "interrupted; rerun with --resume" in capsys.readouterr().err

@@ -134,16 +134,26 @@ def test_an_input_inside_dir_is_refused_naming_both(done, tmp_path):
     assert (lab / "cones.csv").read_text().startswith("z_ice_m,H_m\n0,0.01")
 
 
-def test_bad_options_leave_dir_and_its_provenance_alone(done, tmp_path):
+def test_bad_options_leave_dir_and_its_provenance_alone(done, tmp_path, monkeypatch):
     site, out = done
     copy = _copy_run(out, tmp_path / "r3")
     before = (copy / "provenance.json").read_bytes()
     logs = sorted((copy / "logs").iterdir())
     assert main(["run", str(site), "--out", str(copy), "--workers", "0"]) == 2
-    t0 = time.perf_counter()
+    import socket
+
+    asked = []
+    real = socket.create_connection
+
+    def refused(address, timeout=None, **kwargs):
+        asked.append((address, timeout))
+        return real(address, timeout=timeout, **kwargs)
+
+    monkeypatch.setattr(socket, "create_connection", refused)
     with pytest.raises(ConfigError, match=r"no Dask scheduler answers at 127\.0\.0\.1:9"):
         run_sites([site], copy, scheduler="tcp://127.0.0.1:9")
-    assert time.perf_counter() - t0 < 15
+    assert asked == [(("127.0.0.1", 9), 5.0)]            # asked once, with a time limit
+    monkeypatch.undo()
     assert (copy / "provenance.json").read_bytes() == before
     assert sorted((copy / "logs").iterdir()) == logs            # not even a log file
     afile = tmp_path / "afile"

@@ -18,8 +18,10 @@ import re
 from collections import Counter
 from dataclasses import dataclass, field
 
+from dirtcone.timelapse.site import POINT_NAMES
+
 #: the point names of tracks.csv's point-level flags
-POINTS = ("top", "left_base", "right_base")
+POINTS = POINT_NAMES
 
 #: a cone whose value is missing in more than this fraction of its good frames is reported
 LOST_WARNING_FRACTION = 0.2
