@@ -249,6 +249,12 @@ class SiteFile:
     lab: LabOptions | None
     report: ReportOptions
     limits: LimitOptions = field(default_factory=LimitOptions)
+    #: the typed sections, built once when the file is loaded (a field site's): the
+    #: time-lapse's (:class:`dirtcone.timelapse.site.TimelapseSite`) and the station's
+    #: (:class:`dirtcone.weather.site.Site`); :func:`timelapse_site` and
+    #: :func:`weather_site` return them (or build them from a stage's tables)
+    timelapse: Any = field(default=None, compare=False, repr=False)
+    station: Any = field(default=None, compare=False, repr=False)
 
     @property
     def base_dir(self) -> Path:
@@ -354,6 +360,8 @@ def site_from_tables(path: str | os.PathLike, data: Mapping[str, Any], *,
     if complete:
         check_cone_models(site)
         if kind == "field":
+            site = dataclasses.replace(site, timelapse=timelapse_site(site),
+                                       station=weather_site(site))
             _check_field_tables(site)
         if site.has_simulation:
             simulation_config(site)      # checked now: a typo fails before hours of work
@@ -427,7 +435,10 @@ def _check_field_tables(site: SiteFile) -> None:
 
 
 def timelapse_site(site: SiteFile):
-    """The site's time-lapse configuration (:class:`dirtcone.timelapse.site.TimelapseSite`)."""
+    """The site's time-lapse configuration (:class:`dirtcone.timelapse.site.TimelapseSite`):
+    the one built on load, or (a stage's partial tables) built from its tables."""
+    if site.timelapse is not None:
+        return site.timelapse
     from dirtcone.timelapse.site import timelapse_site_from_mapping
 
     return timelapse_site_from_mapping(site.timelapse_tables(), base_dir=site.base_dir,
@@ -436,7 +447,10 @@ def timelapse_site(site: SiteFile):
 
 def weather_site(site: SiteFile):
     """The site's station configuration (:class:`dirtcone.weather.site.Site`), from the
-    tables already read (the same checks as :func:`dirtcone.weather.site.load_site`)."""
+    tables already read (the same checks as :func:`dirtcone.weather.site.load_site`): the
+    one built on load, or built from a stage's tables."""
+    if site.station is not None:
+        return site.station
     from dirtcone.weather.site import AblationSensorConfig, Site, SiteConfig, WeatherConfig
 
     for table in ("site", "weather"):
