@@ -110,7 +110,7 @@ def test_ctrl_c_suggests_resume_only_to_a_command_that_has_it(tmp_path, monkeypa
         raise KeyboardInterrupt
 
     monkeypatch.setattr(cone_cmd, "run", interrupted)
-    monkeypatch.setattr(sweep_cmd, "main", interrupted)
+    monkeypatch.setattr(sweep_cmd, "run", interrupted)
     assert main([*CONE, "--out", str(tmp_path / "c.csv")]) == 130
     err = capsys.readouterr().err
     assert "interrupted; what was written is kept" in err and "--resume" not in err

@@ -14,10 +14,10 @@ def register(subparsers) -> None:
                     "directly, the same way.")
     p.add_argument("tracks", metavar="tracks.csv", help="the tracks.csv of dirtcone track")
     p.add_argument("--out", required=True, metavar="ablation.csv", help="output CSV")
-    p.set_defaults(func=main)
+    p.set_defaults(func=run)
 
 
-def main(args) -> int:
+def run(args) -> int:
     from pathlib import Path
 
     from dirtcone.errors import ConfigError

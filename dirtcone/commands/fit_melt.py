@@ -33,10 +33,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--max-bootstrap", type=int, default=10_000, metavar="N",
                    help="refuse --bootstrap above N refits (default 10000; the refusal "
                         "gives the time it would take)")
-    p.set_defaults(func=_run)
+    p.set_defaults(func=run)
 
 
-def _run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int:
     from dirtcone.pipeline.melt_job import run_fit_melt
 
     result = run_fit_melt(args.site, args.ablation, out=args.out, model=args.model,

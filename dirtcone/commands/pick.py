@@ -19,10 +19,10 @@ def register(subparsers) -> None:
                    help="a site file with [camera] (its reference frame is shown) or a frame")
     p.add_argument("--out", default="pick.html", metavar="PAGE.html",
                    help="the page to write (default pick.html)")
-    p.set_defaults(func=main)
+    p.set_defaults(func=run)
 
 
-def main(args) -> int:
+def run(args) -> int:
     from dirtcone.pipeline.pick import write_pick_page
 
     path = write_pick_page(args.source, args.out)

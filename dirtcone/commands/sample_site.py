@@ -28,10 +28,10 @@ def register(subparsers) -> None:
                    help="first frame hour of each day, local time (default 5)")
     p.add_argument("--end-hour", type=int, default=22,
                    help="last frame hour of each day, local time (default 22)")
-    p.set_defaults(func=main)
+    p.set_defaults(func=run)
 
 
-def main(args) -> int:
+def run(args) -> int:
     from dirtcone.pipeline.sample_site import make_sample_site
 
     result = make_sample_site(args.out, seed=args.seed, days=args.days, size=_size(args.size),

@@ -38,7 +38,7 @@ def register(subparsers) -> None:
     p.add_argument("--max-heat-nodes", type=int, default=None, metavar="N",
                    help="refuse a heat mesh of more than N nodes (default 5000000)")
     p.add_argument("--out", required=True, help="output folder DIR")
-    p.set_defaults(func=main)
+    p.set_defaults(func=run)
 
 
 def numba_cache_present() -> bool:
@@ -80,7 +80,7 @@ class _Bar:
         self.bar.close()
 
 
-def main(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int:
     from dirtcone.pipeline.simulate_job import SUMMARY_KEYS, resolve_config, run_simulation_job
 
     limits = {k: v for k, v in (("max_grains", args.max_grains),

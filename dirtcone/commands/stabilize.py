@@ -19,10 +19,10 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--workers", type=int, default=None, help="process-pool workers")
     p.add_argument("--scheduler", default=None, help="Dask scheduler address")
-    p.set_defaults(func=main)
+    p.set_defaults(func=run)
 
 
-def main(args) -> int:
+def run(args) -> int:
     import pandas as pd
 
     from dirtcone.pipeline.tracking_summary import frame_warnings, stabilization_line

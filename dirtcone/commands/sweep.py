@@ -22,10 +22,10 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, help="output folder DIR")
     p.add_argument("--resume", action="store_true",
                    help="skip the runs whose outputs are current (DIR/.dirtcone/cache)")
-    p.set_defaults(func=main)
+    p.set_defaults(func=run)
 
 
-def main(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int:
     from dirtcone.commands.simulate import compile_notice
     from dirtcone.pipeline.simulate_job import run_sweep
 

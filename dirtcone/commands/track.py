@@ -26,7 +26,7 @@ def register(subparsers) -> None:
                    help="picks replace the tracked values (default) or are compared with "
                         "them; picks on the reference frame always seed the tracker "
                         "(default: the site file's [camera] picks_mode)")
-    p.set_defaults(func=main)
+    p.set_defaults(func=run)
 
 
 def _camera_clock_warning(site_path, site) -> str | None:
@@ -43,7 +43,7 @@ def _camera_clock_warning(site_path, site) -> str | None:
                                    declared_zone=site.camera.timezone)
 
 
-def main(args) -> int:
+def run(args) -> int:
     from dirtcone.timelapse.process import run_track
     from dirtcone.timelapse.site import load_timelapse_site
     site = load_timelapse_site(args.site)

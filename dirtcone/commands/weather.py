@@ -22,10 +22,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, metavar="aws.nc", help="output netCDF file")
     p.add_argument("--plot", metavar="FILE.png",
                    help="also draw the checked series with their QC flags")
-    p.set_defaults(func=_run)
+    p.set_defaults(func=run)
 
 
-def _run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int:
     import xarray as xr
 
     from dirtcone.io import NETCDF_LOCK, check_plot_path
