@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import importlib
 import logging
 import signal
 import sys
@@ -20,25 +19,31 @@ import threading
 import warnings
 
 from dirtcone import __version__
+from dirtcone.commands import (
+    ablation,
+    cone,
+    fit_cone,
+    fit_melt,
+    pick,
+    reproduce,
+    run,
+    sample_site,
+    simulate,
+    stabilize,
+    sweep,
+    synth_scene,
+    track,
+    weather,
+)
 from dirtcone.errors import DirtconeError, Terminated
 
-#: Modules under dirtcone.commands, in the order ``dirtcone --help`` lists them.
-COMMAND_MODULES: tuple[str, ...] = (
-    "run",
-    "pick",
-    "cone",
-    "fit_cone",
-    "reproduce",
-    "weather",
-    "fit_melt",
-    "ablation",
-    "stabilize",
-    "track",
-    "synth_scene",
-    "sample_site",
-    "simulate",
-    "sweep",
-)
+#: the subcommands, in the order ``dirtcone --help`` lists them: imported here (not by
+#: name) so that the entry point is visible to import graphs and checkers; each defers its
+#: heavy imports to its ``run`` (``dirtcone --help`` imports no OpenCV, pandas or scipy)
+COMMANDS = (run, pick, cone, fit_cone, reproduce, weather, fit_melt, ablation, stabilize,
+            track, synth_scene, sample_site, simulate, sweep)
+#: their module names (as before: ``dirtcone.commands.NAME``)
+COMMAND_MODULES: tuple[str, ...] = tuple(m.__name__.rsplit(".", 1)[1] for m in COMMANDS)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -49,8 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"dirtcone {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="log more detail")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMAND_MODULES:
-        importlib.import_module(f"dirtcone.commands.{name}").register(subparsers)
+    for module in COMMANDS:
+        module.register(subparsers)
     for sub in subparsers.choices.values():
         if not any("--quiet" in a.option_strings for a in sub._actions):
             sub.add_argument("-q", "--quiet", action="store_true",
