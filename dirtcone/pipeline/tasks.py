@@ -20,6 +20,12 @@ A task's value may list, under ``"outputs"``, files it wrote beyond the declared
 ``outputs`` (a tracker's QA figures): they enter the manifest too. Log records that a task
 emits in another process (a process pool, a Dask worker) come back with its result and are
 logged again here, so that the run's log file has them.
+
+When the runner is used: for every batch over entities that write files of their own
+(``dirtcone run``'s stages of each site and cone, ``dirtcone sweep``'s runs), so that each
+gets a key, a manifest, ``--resume`` and a failure of its own. Work split inside one task
+(``timelapse.process.run_stabilize``'s batches of frames) stays plain futures on the same
+executor: a frame has no outputs of its own to cache.
 """
 
 from __future__ import annotations
