@@ -121,3 +121,37 @@ def test_the_registry_lists_every_file_a_stage_writes():
     assert "tracks.csv" in SITE_OUTPUT_FILES and "report.html" in SITE_OUTPUT_FILES
     for o in SITE_OUTPUTS:
         assert o.description, o.name
+
+
+def test_the_field_graph_from_the_declarations():
+    """The sample site's graph: the station log first, tracking after it, one task per
+    cone after the melt fit, gathered by ``cones`` when any succeeded, the report last
+    whatever happened."""
+    from pathlib import Path
+
+    from dirtcone.pipeline.graph import make_task, site_nodes
+    from dirtcone.pipeline.site import load_site_file
+
+    repo = Path(__file__).resolve().parents[1]
+    site = load_site_file(repo / "sample_data" / "mer_de_glace" / "site.toml")
+    n = site.name
+    nodes = site_nodes(site)
+    cones = [f"cone[{n}/cone-{i}]" for i in (1, 2, 3)]
+    assert [(x.label, x.deps, x.needs) for x in nodes] == [
+        (f"weather[{n}]", (), "all"),
+        (f"track[{n}]", (f"weather[{n}]",), "all"),
+        (f"melt[{n}]", (f"track[{n}]", f"weather[{n}]"), "all"),
+        *[(c, (f"melt[{n}]",), "all") for c in cones],
+        (f"cones[{n}]", tuple(cones), "any"),
+        (f"report[{n}]", (f"weather[{n}]", f"track[{n}]", f"melt[{n}]", *cones,
+                          f"cones[{n}]"), "none")]
+    out = Path("/nonexistent/out")
+    cone = make_task(nodes[3], out, options={"progress": True, "command": "x"})
+    assert cone.entity == f"{n}/cone-1" and cone.kwargs["cone"] == "cone-1"
+    assert cone.kwargs["work"] == str(out / ".dirtcone" / "cones" / "cone-1.json")
+    assert [c["name"] for c in cone.kwargs["config"]["cones"]] == ["cone-1"]
+    assert set(cone.kwargs["config"]) == {"model", "cones"} and cone.options == {}
+    track = make_task(nodes[1], out, options={"progress": True, "command": "x"})
+    assert track.options == {"progress": True, "command": "x"}      # not in its key
+    assert all("model" not in c for c in track.kwargs["config"]["cones"])
+    assert track.key() == make_task(nodes[1], out, options={"command": "y"}).key()
