@@ -64,8 +64,9 @@ POINT_QUALITY = Output("point_quality.csv",
 PICKS_EXPORT = Output("picks_export.csv",
                       "tracked points in each frame's own pixels (to correct)")
 SCALE_CHECK = Output("scale_check.csv", "the scale object's apparent motion")
-PICKS_UNUSED = Output("picks_unused.csv", "manual picks that matched no frame or cone")
-PICKS_VALIDATION = Output("picks_validation.csv", "manual picks against the tracked points")
+PICKS_UNUSED = Output("picks_unused.csv", "manual picks that match no tracked frame, with why")
+PICKS_VALIDATION = Output("picks_validation.csv",
+                          "manual picks compared with the tracked points (validate mode)")
 QA_FIGURES = Output("qa/*.png", "quality-check figure")
 # the station
 AWS = Output("aws.nc", "checked, site-corrected station series (CF-netCDF, QC flags)")
