@@ -4,15 +4,14 @@ Each subcommand lives in a module of :mod:`dirtcone.commands` that defines
 ``register(subparsers)``; the parser it adds sets ``func``, a callable taking the
 parsed namespace and returning an exit code. Errors that dirtcone raises on purpose are
 printed as one clear line (no traceback) and give exit code 2; Ctrl-C prints
-"interrupted; rerun with --resume" (no traceback) and gives 130; SIGTERM is handled the
-same way and gives 143.
+"interrupted; rerun with --resume" (for a command that has --resume; no traceback) and
+gives 130; SIGTERM is handled the same way and gives 143.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
-import importlib
 import logging
 import signal
 import sys
@@ -20,25 +19,31 @@ import threading
 import warnings
 
 from dirtcone import __version__
+from dirtcone.commands import (
+    ablation,
+    cone,
+    fit_cone,
+    fit_melt,
+    pick,
+    reproduce,
+    run,
+    sample_site,
+    simulate,
+    stabilize,
+    sweep,
+    synth_scene,
+    track,
+    weather,
+)
 from dirtcone.errors import DirtconeError, Terminated
 
-#: Modules under dirtcone.commands, in the order ``dirtcone --help`` lists them.
-COMMAND_MODULES: tuple[str, ...] = (
-    "run",
-    "pick",
-    "cone",
-    "fit_cone",
-    "reproduce",
-    "weather",
-    "fit_melt",
-    "ablation",
-    "stabilize",
-    "track",
-    "synth_scene",
-    "sample_site",
-    "simulate",
-    "sweep",
-)
+#: the subcommands, in the order ``dirtcone --help`` lists them: imported here (not by
+#: name) so that the entry point is visible to import graphs and checkers; each defers its
+#: heavy imports to its ``run`` (``dirtcone --help`` imports no OpenCV, pandas or scipy)
+COMMANDS = (run, pick, cone, fit_cone, reproduce, weather, fit_melt, ablation, stabilize,
+            track, synth_scene, sample_site, simulate, sweep)
+#: their module names (as before: ``dirtcone.commands.NAME``)
+COMMAND_MODULES: tuple[str, ...] = tuple(m.__name__.rsplit(".", 1)[1] for m in COMMANDS)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -49,8 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"dirtcone {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="log more detail")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMAND_MODULES:
-        importlib.import_module(f"dirtcone.commands.{name}").register(subparsers)
+    for module in COMMANDS:
+        module.register(subparsers)
     for sub in subparsers.choices.values():
         if not any("--quiet" in a.option_strings for a in sub._actions):
             sub.add_argument("-q", "--quiet", action="store_true",
@@ -125,11 +130,17 @@ def _checked_option_types(parser: argparse.ArgumentParser) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Parse ``argv`` (None: the process's arguments) and run the command; its outputs'
+    provenance records ``argv`` as parsed (``args.command_line``)."""
+    import shlex
+
+    argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:                  # a usage error (printed) or --help
         return exc.code if isinstance(exc.code, int) else 2
+    args.command_line = shlex.join(["dirtcone", *argv])
     level = logging.DEBUG if args.verbose else logging.WARNING
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     for handler in logging.getLogger().handlers:   # the console; log files take INFO
@@ -149,8 +160,11 @@ def main(argv: list[str] | None = None) -> int:
             term = isinstance(exc, Terminated)       # stays written
             logging.getLogger("dirtcone").warning(
                 "%s interrupted (%s)", args.command, "SIGTERM" if term else "Ctrl-C")
+            # (what is written stays written; only some commands can go on from it)
+            again = ("rerun with --resume" if hasattr(args, "resume")
+                     else "what was written is kept")
             print(f"dirtcone {args.command}: interrupted{' (SIGTERM)' if term else ''}; "
-                  f"rerun with --resume", file=sys.stderr)
+                  f"{again}", file=sys.stderr)
             return 143 if term else 130
         finally:
             warnings.showwarning = saved_showwarning

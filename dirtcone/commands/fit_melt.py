@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 
-from dirtcone.commands._say import say
+from dirtcone.commands._say import command_line, say
 
 log = logging.getLogger(__name__)
 
@@ -33,15 +33,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--max-bootstrap", type=int, default=10_000, metavar="N",
                    help="refuse --bootstrap above N refits (default 10000; the refusal "
                         "gives the time it would take)")
-    p.set_defaults(func=_run)
+    p.set_defaults(func=run)
 
 
-def _run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int:
     from dirtcone.pipeline.melt_job import run_fit_melt
 
     result = run_fit_melt(args.site, args.ablation, out=args.out, model=args.model,
                           plot=args.plot, bootstrap=args.bootstrap, seed=args.seed,
-                          max_bootstrap=args.max_bootstrap)
+                          max_bootstrap=args.max_bootstrap, command=command_line(args))
     say(args, fit_summary_line(result, args.out, args.plot))
     for w in result["warnings"]:
         log.warning("%s", w)

@@ -9,7 +9,7 @@ import os
 import sys
 from pathlib import Path
 
-from dirtcone.commands._say import say, show_progress
+from dirtcone.commands._say import command_line, say, show_progress
 
 log = logging.getLogger(__name__)
 
@@ -44,7 +44,7 @@ def register(subparsers) -> None:
     p.add_argument("--checkpoint-every-s", type=float, default=600.0, metavar="S",
                    help="write DIR/checkpoint.npz every S seconds of wall time (default 600)")
     p.add_argument("--out", required=True, help="output folder DIR")
-    p.set_defaults(func=main)
+    p.set_defaults(func=run)
 
 
 def numba_cache_present() -> bool:
@@ -86,7 +86,7 @@ class _Bar:
         self.bar.close()
 
 
-def main(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int:
     from dirtcone.pipeline.simulate_job import SUMMARY_KEYS, resolve_config, run_simulation_job
 
     limits = {k: v for k, v in (("max_grains", args.max_grains),
@@ -96,7 +96,7 @@ def main(args: argparse.Namespace) -> int:
     compile_notice(args)
     bar = _Bar() if show_progress(args) else None
     try:
-        summary = run_simulation_job(cfg, args.out, command=" ".join(sys.argv),
+        summary = run_simulation_job(cfg, args.out, command=command_line(args),
                                      inputs=[args.config] if args.config else (),
                                      max_wall_s=args.max_wall_s, progress=bar,
                                      resume=args.resume,
@@ -105,4 +105,6 @@ def main(args: argparse.Namespace) -> int:
         if bar is not None:
             bar.close()
     say(args, json.dumps({k: summary.get(k) for k in SUMMARY_KEYS}, indent=2))
+    out = Path(args.out)
+    say(args, f"wrote {out / 'sim.nc'}, {out / 'summary.json'}, {out / 'profiles.png'}")
     return 0

@@ -3,12 +3,9 @@
 from __future__ import annotations
 
 import logging
-import sys
 from pathlib import Path
 
-from dirtcone.commands._say import say, show_progress
-from dirtcone.timelapse.process import run_stabilize
-from dirtcone.timelapse.site import load_timelapse_site
+from dirtcone.commands._say import command_line, say, show_progress
 
 log = logging.getLogger(__name__)
 
@@ -22,17 +19,19 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--workers", type=int, default=None, help="process-pool workers")
     p.add_argument("--scheduler", default=None, help="Dask scheduler address")
-    p.set_defaults(func=main)
+    p.set_defaults(func=run)
 
 
-def main(args) -> int:
+def run(args) -> int:
     import pandas as pd
 
     from dirtcone.pipeline.tracking_summary import frame_warnings, stabilization_line
+    from dirtcone.timelapse.process import run_stabilize
+    from dirtcone.timelapse.site import load_timelapse_site
 
     site = load_timelapse_site(args.site, require_cones=False)
     path = run_stabilize(site, args.out, workers=args.workers, scheduler=args.scheduler,
-                         command=" ".join(["dirtcone", *sys.argv[1:]]),
+                         command=command_line(args),
                          progress=show_progress(args))
     stab = pd.read_csv(path, comment="#")
     for w in frame_warnings(stab):

@@ -3,12 +3,8 @@
 
 from __future__ import annotations
 
-import sys
-
-from dirtcone.commands._say import say, show_progress
+from dirtcone.commands._say import command_line, say, show_progress
 from dirtcone.errors import ConfigError
-from dirtcone.pipeline.scenes import field_scene
-from dirtcone.timelapse.scenes import synth_scene
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -42,7 +38,11 @@ def register(subparsers) -> None:
 def main(args) -> int:
     if args.frames < 8:
         raise ConfigError(f"--frames must be at least 8, got {args.frames}")
-    command = " ".join(["dirtcone", *sys.argv[1:]])
+    command = command_line(args)
+    # (imported here, not at the top: `dirtcone --help` stays fast)
+    from dirtcone.pipeline.scenes import field_scene
+    from dirtcone.timelapse.scenes import synth_scene
+
     if args.field:
         from dirtcone.timelapse.synthetic import FieldOptions
 

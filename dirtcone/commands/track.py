@@ -3,13 +3,10 @@
 from __future__ import annotations
 
 import logging
-import sys
 from pathlib import Path
 
-from dirtcone.commands._say import say, show_progress
+from dirtcone.commands._say import command_line, say, show_progress
 from dirtcone.errors import ConfigError
-from dirtcone.timelapse.process import run_track
-from dirtcone.timelapse.site import load_timelapse_site
 
 log = logging.getLogger(__name__)
 
@@ -29,7 +26,7 @@ def register(subparsers) -> None:
                    help="picks replace the tracked values (default) or are compared with "
                         "them; picks on the reference frame always seed the tracker "
                         "(default: the site file's [camera] picks_mode)")
-    p.set_defaults(func=main)
+    p.set_defaults(func=run)
 
 
 def _camera_clock_warning(site_path, site) -> str | None:
@@ -46,7 +43,9 @@ def _camera_clock_warning(site_path, site) -> str | None:
                                    declared_zone=site.camera.timezone)
 
 
-def main(args) -> int:
+def run(args) -> int:
+    from dirtcone.timelapse.process import run_track
+    from dirtcone.timelapse.site import load_timelapse_site
     site = load_timelapse_site(args.site)
     picks = args.picks if args.picks is not None else site.picks_path
     if picks is not None and Path(picks).resolve() == (Path(args.out) /
@@ -55,7 +54,7 @@ def main(args) -> int:
                           f"copy it next to the site file, correct the copy and name that")
     mode = args.picks_mode or site.camera.picks_mode
     paths = run_track(site, args.out, picks=picks, picks_mode=mode,
-                      command=" ".join(["dirtcone", *sys.argv[1:]]),
+                      command=command_line(args),
                       progress=show_progress(args))
     import pandas as pd
 

@@ -6,7 +6,7 @@ import argparse
 import json
 import logging
 
-from dirtcone.commands._say import say
+from dirtcone.commands._say import command_line, say
 
 log = logging.getLogger(__name__)
 
@@ -22,10 +22,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, metavar="aws.nc", help="output netCDF file")
     p.add_argument("--plot", metavar="FILE.png",
                    help="also draw the checked series with their QC flags")
-    p.set_defaults(func=_run)
+    p.set_defaults(func=run)
 
 
-def _run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int:
     import xarray as xr
 
     from dirtcone.io import NETCDF_LOCK, check_plot_path
@@ -36,7 +36,7 @@ def _run(args: argparse.Namespace) -> int:
 
     if args.plot:
         check_plot_path(args.plot)
-    path = write_weather(args.site, args.out)
+    path = write_weather(args.site, args.out, command=command_line(args))
     with NETCDF_LOCK, xr.open_dataset(path) as ds:
         ds = ds.load()
     notes = json.loads(ds.attrs.get("site_correction", "{}")).get("warnings", [])

@@ -34,7 +34,7 @@ from dirtcone.config import (
     check_number,
     from_mapping,
     load_toml,
-    nearest_key,
+    refuse_unknown,
     require,
     to_mapping,
 )
@@ -60,12 +60,8 @@ _METRES = "lengths are in metres"
 
 
 def _check_sigma(sigma: Mapping[str, float]) -> None:
+    refuse_unknown(sigma, SIGMA_KEYS, where="sigma")
     for key, value in sigma.items():
-        if key not in SIGMA_KEYS:
-            hint = nearest_key(key, SIGMA_KEYS)
-            raise ConfigError(f"sigma: unknown key {key!r}"
-                              + (f"; did you mean {hint!r}?" if hint else "")
-                              + f" (valid keys: {', '.join(SIGMA_KEYS)})")
         check_number(value, f"sigma.{key}", low=0, why="a 1-sigma uncertainty")
 
 
@@ -167,6 +163,11 @@ class MeltOptions:
                 parse_model(self.model)
             except DirtconeError as exc:
                 raise ConfigError(f"model: {exc}") from None
+        from dirtcone.weather.site import SENSORS
+
+        # checked here too: without ablation_column nothing else would read it
+        require(self.ablation_sensor in SENSORS, "ablation_sensor",
+                f"must be one of {', '.join(SENSORS)}, got {self.ablation_sensor!r}")
         check_int(self.bootstrap, "bootstrap", low=0, high=2**31 - 1,
                   why="the number of bootstrap refits; 0 turns the bootstrap off")
         check_int(self.seed, "seed", low=0, high=2**32 - 1, why="numpy's seeds")
@@ -181,11 +182,22 @@ class LabOptions:
 
 @dataclass(frozen=True)
 class ReportOptions:
-    title: str | None = None
-    contact_sheet_frames: int = 8
+    """``[report]``: the report's title (default: the site's name)."""
 
-    def __post_init__(self):
-        check_int(self.contact_sheet_frames, "contact_sheet_frames", low=1, high=100)
+    title: str | None = None
+
+
+#: keys a table once took that another table now holds: refused with where they went,
+#: never accepted and ignored
+_MOVED = {("report", "contact_sheet_frames"): "[camera.processing] contact_sheet_frames "
+                                              "(the frames of qa/contact_sheet.png)"}
+
+
+def _refuse_moved(data: Mapping[str, Any], where: str) -> None:
+    for (table, key), home in _MOVED.items():
+        if isinstance(data.get(table), Mapping) and key in data[table]:
+            raise ConfigError(f"{where} [{table}] {key}: not a key of [{table}] (it would "
+                              f"have no effect); set {home} instead")
 
 
 #: seconds one melt-model refit takes on the demo station's 7 days (measured: fit-melt
@@ -237,6 +249,12 @@ class SiteFile:
     lab: LabOptions | None
     report: ReportOptions
     limits: LimitOptions = field(default_factory=LimitOptions)
+    #: the typed sections, built once when the file is loaded (a field site's): the
+    #: time-lapse's (:class:`dirtcone.timelapse.site.TimelapseSite`) and the station's
+    #: (:class:`dirtcone.weather.site.Site`); :func:`timelapse_site` and
+    #: :func:`weather_site` return them (or build them from a stage's tables)
+    timelapse: Any = field(default=None, compare=False, repr=False)
+    station: Any = field(default=None, compare=False, repr=False)
 
     @property
     def base_dir(self) -> Path:
@@ -279,12 +297,9 @@ def site_from_tables(path: str | os.PathLike, data: Mapping[str, Any], *,
     """
     path = Path(path)
     where = path.name
-    for key in data:
-        if key not in TABLES:
-            hint = nearest_key(key, TABLES)
-            raise ConfigError(f"{path}: unknown table [{key}]"
-                              + (f"; did you mean [{hint}]?" if hint else "")
-                              + f" (valid tables: {', '.join(TABLES)})")
+    refuse_unknown(data, TABLES, what="table", where=str(path), brackets=True,
+                   listed="valid tables")
+    _refuse_moved(data, where)
     model = from_mapping(ModelDefaults, data.get("model", {}), where=f"{where} [model]")
     melt = from_mapping(MeltOptions, data.get("melt", {}), where=f"{where} [melt]")
     report = from_mapping(ReportOptions, data.get("report", {}), where=f"{where} [report]")
@@ -345,6 +360,8 @@ def site_from_tables(path: str | os.PathLike, data: Mapping[str, Any], *,
     if complete:
         check_cone_models(site)
         if kind == "field":
+            site = dataclasses.replace(site, timelapse=timelapse_site(site),
+                                       station=weather_site(site))
             _check_field_tables(site)
         if site.has_simulation:
             simulation_config(site)      # checked now: a typo fails before hours of work
@@ -418,7 +435,10 @@ def _check_field_tables(site: SiteFile) -> None:
 
 
 def timelapse_site(site: SiteFile):
-    """The site's time-lapse configuration (:class:`dirtcone.timelapse.site.TimelapseSite`)."""
+    """The site's time-lapse configuration (:class:`dirtcone.timelapse.site.TimelapseSite`):
+    the one built on load, or (a stage's partial tables) built from its tables."""
+    if site.timelapse is not None:
+        return site.timelapse
     from dirtcone.timelapse.site import timelapse_site_from_mapping
 
     return timelapse_site_from_mapping(site.timelapse_tables(), base_dir=site.base_dir,
@@ -427,7 +447,10 @@ def timelapse_site(site: SiteFile):
 
 def weather_site(site: SiteFile):
     """The site's station configuration (:class:`dirtcone.weather.site.Site`), from the
-    tables already read (the same checks as :func:`dirtcone.weather.site.load_site`)."""
+    tables already read (the same checks as :func:`dirtcone.weather.site.load_site`): the
+    one built on load, or built from a stage's tables."""
+    if site.station is not None:
+        return site.station
     from dirtcone.weather.site import AblationSensorConfig, Site, SiteConfig, WeatherConfig
 
     for table in ("site", "weather"):
@@ -503,10 +526,17 @@ SIMULATION_KEYS = ("config", "max_wall_s")
 def simulation_config(site: SiteFile):
     """The site's ``[simulation]`` as (SimulationConfig, max_wall_s, config file or None);
     every key is checked by the simulator's own loader, named with the table."""
-    from dirtcone.pipeline.simulate_job import config_from_table, load_simulation_config
+    from dirtcone.pipeline.simulate_job import (
+        SimulationConfig,
+        config_from_table,
+        load_simulation_config,
+    )
 
     table = dict(site.data["simulation"])
     where = f"{site.path.name} [simulation]"
+    refuse_unknown(table, (*SIMULATION_KEYS, "preset",
+                           *(f.name for f in dataclasses.fields(SimulationConfig))),
+                   where=where)
     max_wall_s = table.pop("max_wall_s", None)
     if max_wall_s is not None and not (isinstance(max_wall_s, (int, float))
                                        and not isinstance(max_wall_s, bool)
