@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from dirtcone.config import from_mapping, load_toml, to_mapping
-from dirtcone.errors import ConfigError, DirtconeError
+from dirtcone.errors import ConfigError
 from dirtcone.io import NETCDF_LOCK, atomic_path, read_json_if_present, save_figure, write_json
 from dirtcone.model.dem.simulation import (
     PRESETS,
