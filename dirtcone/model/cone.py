@@ -45,7 +45,7 @@ import numpy as np
 from dirtcone.config import require
 from dirtcone.errors import ModelDomainError
 from dirtcone.model import geometry as geo
-from dirtcone.model.insulation import solar_factor
+from dirtcone.model.insulation import cone_factor, solar_factor
 
 #: Regime labels used in curves and CSV files.
 REGIMES = ("transition", "cone", "steady", "no-cone")
@@ -171,10 +171,7 @@ class ConeState:
 
 def _cone_factor(p: ConeParameters) -> float:
     """K of Eqs. (5) and (8)."""
-    c = math.cos(p.theta_rad)
-    if not p.solar:
-        return 1.0 / c
-    return float(solar_factor(p.alpha_dirt, p.alpha_ice, p.phi_tilde, c)) / c
+    return cone_factor(p.theta_deg, p.alpha_dirt, p.alpha_ice, p.phi_tilde)
 
 
 def _vt0_over_vice(p: ConeParameters) -> float:

@@ -22,7 +22,7 @@ from dirtcone.config import require
 from dirtcone.errors import ConfigError, DirtconeError, ModelDomainError
 from dirtcone.model import geometry as geo
 from dirtcone.model.cone import ConeParameters, cone_curve, cone_state
-from dirtcone.model.insulation import solar_factor
+from dirtcone.model.insulation import cone_factor
 
 #: Parameters that :func:`fit_parameter` can adjust, with default search bounds.
 FITTABLE = {
@@ -102,6 +102,7 @@ def valid_bounds(p: ConeParameters, name: str, bounds: tuple[float, float]) -> t
 def fit_parameter(p: ConeParameters, name: str, z_ice_m, H_m, *, h_m=None, e_t_m=None,
                   bounds: tuple[float, float] | None = None,
                   sigma_H_m: float | None = None, sigma_e_t_m: float | None = None,
+                  H_sigma_m=None, z_ice_sigma_m=None,
                   ) -> ParameterFit:
     """Least-squares fit of one model parameter to observed H(z_ice) [and e_t(h)].
 
@@ -118,6 +119,13 @@ def fit_parameter(p: ConeParameters, name: str, z_ice_m, H_m, *, h_m=None, e_t_m
     name : One of ``FITTABLE``: "theta_deg" (lab, simulation), "f" (field), "delta_m", "A".
     z_ice_m, H_m : Observed bare-ice lowering and cone height (same length). [m]
     h_m, e_t_m : Optional observed ice height and top thickness (same length). [m]
+    H_sigma_m, z_ice_sigma_m : Optional 1-sigma of each observed H and z_ice (tracks.csv's
+        ``H_sigma_m``, ``z_ice_sigma_m``; same length as ``H_m``). [m] They weigh the H
+        residuals with errors in both variables, by the effective variance
+        var_i = sigma_H,i^2 + (dH/dz_ice)_i^2 sigma_z,i^2 (the slope of the model at the
+        current estimate; three passes, each refitted with the weights held fixed). The
+        weights are relative, median(sd)/sd_i: the residual variance s^2 is still
+        estimated from the data, so equal sigmas give the unweighted fit exactly.
     """
     from scipy.optimize import least_squares
 
@@ -127,8 +135,16 @@ def fit_parameter(p: ConeParameters, name: str, z_ice_m, H_m, *, h_m=None, e_t_m
     H = np.asarray(H_m, dtype=float)
     if z.shape != H.shape or z.ndim != 1:
         raise ModelDomainError("z_ice_m and H_m must be 1D arrays of the same length")
+    sH = _per_point(H_sigma_m, z.shape, "H_sigma_m")
+    sz = _per_point(z_ice_sigma_m, z.shape, "z_ice_sigma_m")
     keep = np.isfinite(z) & np.isfinite(H)
+    if sH is not None:
+        keep &= np.isfinite(sH) & (sH > 0)
+    if sz is not None:
+        keep &= np.isfinite(sz) & (sz >= 0)
     z, H = z[keep], H[keep]
+    sH = None if sH is None else sH[keep]
+    sz = None if sz is None else sz[keep]
     use_e = h_m is not None and e_t_m is not None
     if use_e:
         hh = np.asarray(h_m, dtype=float)
@@ -143,8 +159,9 @@ def fit_parameter(p: ConeParameters, name: str, z_ice_m, H_m, *, h_m=None, e_t_m
     if np.any(z < 0):
         raise ModelDomainError("z_ice_m must be >= 0 (the lowering since the pile was laid)")
     lo, hi = valid_bounds(p, name, bounds or FITTABLE[name])
-    wH = 1.0 / sigma_H_m if sigma_H_m else 1.0
+    w_abs = 1.0 / sigma_H_m if sigma_H_m else 1.0
     we = 1.0 / sigma_e_t_m if sigma_e_t_m else 1.0
+    wH = w_abs                   # the H weights: absolute, times the per-point relative ones
 
     def residuals(x):
         q = p.replace(**{name: float(x[0])})
@@ -153,17 +170,37 @@ def fit_parameter(p: ConeParameters, name: str, z_ice_m, H_m, *, h_m=None, e_t_m
             r = np.concatenate([r, (model_e_t_of_h(q, hh) - ee) * we])
         return r
 
-    x0 = float(np.clip(getattr(p, name), lo, hi))
-    if not lo < x0 < hi:
-        x0 = 0.5 * (lo + hi)
-    # A coarse scan first: the misfit can have several minima in theta.
-    grid = np.linspace(lo, hi, 41)[1:-1]
-    costs = [float(np.sum(residuals([g]) ** 2)) for g in grid]
-    best = grid[int(np.argmin(costs))]
-    if float(np.sum(residuals([x0]) ** 2)) > min(costs):
-        x0 = float(best)
-    sol = least_squares(residuals, [x0], bounds=([lo], [hi]), x_scale="jac", xtol=1e-12,
-                        ftol=1e-12, gtol=1e-12)
+    def solve(x0):
+        x0 = float(np.clip(x0, lo, hi))
+        if not lo < x0 < hi:
+            x0 = 0.5 * (lo + hi)
+        # A coarse scan first: the misfit can have several minima in theta.
+        grid = np.linspace(lo, hi, 41)[1:-1]
+        costs = [float(np.sum(residuals([g]) ** 2)) for g in grid]
+        best = grid[int(np.argmin(costs))]
+        if float(np.sum(residuals([x0]) ** 2)) > min(costs):
+            x0 = float(best)
+        return least_squares(residuals, [x0], bounds=([lo], [hi]), x_scale="jac",
+                             xtol=1e-12, ftol=1e-12, gtol=1e-12)
+
+    x_start = getattr(p, name)
+    if sH is None and sz is None:
+        sol = solve(x_start)
+    else:
+        sd = np.full(z.shape, 0.0) if sH is None else sH ** 2
+        sol = None
+        for _ in range(3 if sz is not None and np.any(sz > 0) else 1):
+            var = sd.copy()
+            if sz is not None:
+                q = p.replace(**{name: float(sol.x[0]) if sol is not None else
+                                 float(np.clip(x_start, lo, hi))})
+                var = var + (_slope_H_of_z(q, z) * sz) ** 2
+            sd_i = np.sqrt(var)
+            if not np.all(sd_i > 0):
+                raise ModelDomainError("H_sigma_m and z_ice_sigma_m give a zero uncertainty "
+                                       "to an observation: give H_sigma_m > 0")
+            wH = w_abs * float(np.median(sd_i)) / sd_i
+            sol = solve(sol.x[0] if sol is not None else x_start)
     value = float(sol.x[0])
     r = sol.fun
     dof = max(n_obs - 1, 1)
@@ -192,9 +229,32 @@ def fit_parameter(p: ConeParameters, name: str, z_ice_m, H_m, *, h_m=None, e_t_m
     if not math.isfinite(stderr):
         warnings.append(f"{name} is not identifiable from these data (zero sensitivity)")
     raw = residuals([value])
+    if sH is not None or sz is not None:        # the residuals with the absolute weight only
+        raw[: z.size] = raw[: z.size] / wH * w_abs
+        wH = w_abs
     rmse = float(np.sqrt(np.mean((raw[: z.size] / wH) ** 2)))
     return ParameterFit(name, value, stderr, rmse, int(n_obs), (lo, hi), at_bound,
                         p.replace(**{name: value}), raw, tuple(warnings), stderr_iid, rho)
+
+
+def _per_point(values, shape, key):
+    """A per-observation array of 1-sigma values, or None."""
+    if values is None:
+        return None
+    arr = np.asarray(values, dtype=float)
+    if arr.shape != shape:
+        raise ModelDomainError(f"{key} must have one value per observation ({shape[0]}), got "
+                               f"shape {arr.shape}")
+    return arr
+
+
+def _slope_H_of_z(p: ConeParameters, z_m: np.ndarray) -> np.ndarray:
+    """dH/dz_ice of the model at each z (central differences, one-sided at 0). [-]"""
+    step = 1e-6 * max(float(np.max(z_m, initial=0.0)), 1e-3)
+    up = cone_curve(p, z_m + step).H_m
+    lo_z = np.maximum(z_m - step, 0.0)
+    dn = cone_curve(p, lo_z).H_m
+    return (up - dn) / (z_m + step - lo_z)
 
 
 @dataclass(frozen=True)
@@ -362,15 +422,10 @@ def delta_from_steady_state(e_t_inf_m: float, theta_deg: float, A: float, *,
     """
     args = {"e_t_inf_m": e_t_inf_m, "theta_deg": theta_deg, "A": A, "alpha_ice": alpha_ice,
             "alpha_dirt": alpha_dirt, "phi_tilde": phi_tilde, "lambda_W_mK": lambda_W_mK}
-    solar = [alpha_ice, alpha_dirt, phi_tilde]
-    if any(v is not None for v in solar) and not all(v is not None for v in solar):
-        raise ConfigError("the solar correction needs alpha_ice, alpha_dirt and phi_tilde")
+    cone_factor(theta_deg, alpha_dirt, alpha_ice, phi_tilde)   # all three solar, or none
 
     def compute(a):
-        c = math.cos(math.radians(a["theta_deg"]))
-        K = 1.0 / c
-        if a["phi_tilde"] is not None:
-            K *= float(solar_factor(a["alpha_dirt"], a["alpha_ice"], a["phi_tilde"], c))
+        K = cone_factor(a["theta_deg"], a["alpha_dirt"], a["alpha_ice"], a["phi_tilde"])
         if K <= 1.0:
             raise ModelDomainError(f"K = {K:.4f} <= 1: this model has no steady state, so a "
                                    f"steady thickness says nothing about delta")

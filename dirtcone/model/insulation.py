@@ -6,11 +6,12 @@ numbered equations in ``dirt_cones_paper.tex`` (Eq. 1 is Q = h_eff (T_room - T_i
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from dirtcone.errors import ModelDomainError
+from dirtcone.errors import ConfigError, ModelDomainError
 from dirtcone.model.constants import L_FUS_J_M3, RHO_ICE_KG_M3, RHO_WATER_KG_M3, SECONDS_PER_DAY
 
 
@@ -71,6 +72,34 @@ def solar_factor(alpha_dirt, alpha_ice, phi_tilde, cos_theta=1.0):
     """
     return ((1.0 + (1.0 - alpha_dirt) * phi_tilde * cos_theta)
             / (1.0 + (1.0 - alpha_ice) * phi_tilde))
+
+
+def cone_factor(theta_deg, alpha_dirt=None, alpha_ice=None, phi_tilde=None):
+    """K of the cone-regime growth law dh/dz_ice = 1 - K / (1 + A e_t / delta):
+
+    K = 1 / cos(theta)                                   (lab, Eq. 5)
+    K = S(alpha_dirt, alpha_ice, <Phi~>, cos theta) / cos(theta)   (field, Eq. 8)
+
+    with S the :func:`solar_factor`. The solar form needs all three of ``alpha_dirt``,
+    ``alpha_ice`` and ``phi_tilde``; none of them gives the lab form.
+
+    Parameters
+    ----------
+    theta_deg : Slope of the cone. [deg]
+    alpha_dirt, alpha_ice : Albedos of the debris and of bare ice. [-]
+    phi_tilde : <Phi~>, the daily-mean solar flux in units of the temperature-driven one. [-]
+    """
+    solar = (alpha_dirt, alpha_ice, phi_tilde)
+    given = [v is not None for v in solar]
+    if any(given) and not all(given):
+        missing = [n for n, g in zip(("alpha_dirt", "alpha_ice", "phi_tilde"), given,
+                                     strict=True) if not g]
+        raise ConfigError("the solar correction needs alpha_ice, alpha_dirt and phi_tilde "
+                          f"together; missing: {', '.join(missing)}")
+    c = math.cos(math.radians(theta_deg))
+    if not all(given):
+        return 1.0 / c
+    return float(solar_factor(alpha_dirt, alpha_ice, phi_tilde, c)) / c
 
 
 def vt0_over_vice_solar(e_m, delta_m, alpha_dirt, alpha_ice, phi_tilde):

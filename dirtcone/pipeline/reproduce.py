@@ -210,9 +210,8 @@ def _solve_theta_for_e_inf(e_inf, base):
     from scipy.optimize import brentq
 
     def f(th):
-        c = math.cos(math.radians(th))
-        from dirtcone.model.insulation import solar_factor
-        K = float(solar_factor(base["alpha_dirt"], base["alpha_ice"], base["phi_tilde"], c)) / c
+        from dirtcone.model.insulation import cone_factor
+        K = cone_factor(th, base["alpha_dirt"], base["alpha_ice"], base["phi_tilde"])
         return base["delta_m"] * (K - 1) / base["A"] - e_inf
 
     return brentq(f, 1.0, 89.0)
