@@ -54,7 +54,7 @@ def test_report_in_headless_chromium(tmp_path):
 
 
 def test_heat_evidence_2d_against_1d():
-    from dirtcone.pipeline.field_report import centre_flux_2d_over_1d
+    from dirtcone.model.pile_heat import centre_flux_2d_over_1d
 
     wide = centre_flux_2d_over_1d(1.0, 0.02, 40.0, 0.02)     # R0 = 50 e_t0: 1D holds
     narrow = centre_flux_2d_over_1d(0.06, 0.03, 36.0, 0.02)  # the FreeFem case: it does not

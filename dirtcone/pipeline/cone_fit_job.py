@@ -1,7 +1,9 @@
 """The ``dirtcone fit-cone`` job: fit the cone model's adjustable parameter to observations.
 
 Observations are a CSV with the columns ``z_ice_m,H_m`` and, optionally, ``h_m,e_t_m``
-(the lab's and simulations' e_t(h), as in the paper's Figs. 6-7). The result JSON holds
+(the lab's and simulations' e_t(h), as in the paper's Figs. 6-7) and ``H_sigma_m,
+z_ice_sigma_m`` (1-sigma per row: the fit then weighs each point, errors in both variables;
+:func:`dirtcone.model.fitting.fit_parameter`). The result JSON holds
 the fitted parameter with its standard error, the RMSE, warnings, the cone summary at the
 fitted value, and provenance; the figure overlays the fitted model on the data.
 """
@@ -16,12 +18,13 @@ import numpy as np
 from dirtcone.config import to_mapping
 from dirtcone.errors import InputDataError, InputNotFoundError
 from dirtcone.io import OutputSet, check_output_path, check_plot_path, write_json
-from dirtcone.model.cone import cone_curve
-from dirtcone.model.fitting import FITTABLE, ParameterFit, fit_parameter
-from dirtcone.pipeline.cone_job import ConeEntry
+from dirtcone.model.analysis import ConeObservations, ConeSpec, analyse_cone
+from dirtcone.model.fitting import ParameterFit
 from dirtcone.provenance import provenance
 
 REQUIRED = ("z_ice_m", "H_m")
+#: optional 1-sigma per observation (as in tracks.csv): they weigh the fit
+SIGMA_COLUMNS = ("H_sigma_m", "z_ice_sigma_m")
 
 
 def read_cone_observations(path: str | os.PathLike) -> dict[str, np.ndarray | None]:
@@ -42,7 +45,7 @@ def read_cone_observations(path: str | os.PathLike) -> dict[str, np.ndarray | No
                                  f"the file needs z_ice_m,H_m[,h_m,e_t_m]", path=path,
                                  column=col)
     out: dict[str, np.ndarray | None] = {}
-    for col in ("z_ice_m", "H_m", "h_m", "e_t_m"):
+    for col in ("z_ice_m", "H_m", "h_m", "e_t_m", *SIGMA_COLUMNS):
         if col not in df.columns:
             out[col] = None
             continue
@@ -73,7 +76,7 @@ def _line_of_row(path: Path, row: int) -> int:
     return -1
 
 
-def run_fit_job(entry: ConeEntry, observations: str | os.PathLike, name: str,
+def run_fit_job(entry: ConeSpec, observations: str | os.PathLike, name: str,
                 out_json: str | os.PathLike, *, plot_png: str | os.PathLike | None = None,
                 bounds: tuple[float, float] | None = None,
                 command: str | None = None, inputs=()) -> ParameterFit:
@@ -81,10 +84,10 @@ def run_fit_job(entry: ConeEntry, observations: str | os.PathLike, name: str,
     if plot_png is not None:
         check_plot_path(plot_png)
     obs = read_cone_observations(observations)
-    fit = fit_parameter(entry.params(), name, obs["z_ice_m"], obs["H_m"], h_m=obs["h_m"],
-                        e_t_m=obs["e_t_m"], bounds=bounds or FITTABLE.get(name))
-    curve = cone_curve(fit.params, zmax_m=max(float(np.nanmax(obs["z_ice_m"])) * 1.05, 1e-6),
-                       n_points=entry.n_points)
+    analysis = analyse_cone(entry.params(), name=entry.name, obs=ConeObservations(**obs),
+                            fit=name, fit_bounds=bounds, n_points=entry.n_points,
+                            band_samples=0)
+    fit, curve = analysis.fit, analysis.curve
     doc = {"fit": fit.as_dict(), "cone": curve.summary(), "params": to_mapping(fit.params),
            "provenance": provenance(config=to_mapping(entry), command=command,
                                     inputs=[*inputs, observations])}

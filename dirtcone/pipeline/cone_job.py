@@ -26,63 +26,29 @@ import dataclasses
 import logging
 import os
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
-from types import MappingProxyType
 
-import numpy as np
-
-from dirtcone.config import from_mapping, load_toml, require, to_mapping
-from dirtcone.errors import ConfigError, DirtconeError
+from dirtcone.config import from_mapping, load_toml, to_mapping
+from dirtcone.errors import ConfigError
 from dirtcone.io import OutputSet, check_output_path, check_plot_path, write_json
-from dirtcone.model.cone import ConeCurve, ConeParameters, cone_curve
-from dirtcone.model.fitting import PredictionBand, prediction_band
+from dirtcone.model.analysis import (
+    MAX_POINTS,  # noqa: F401 (the cone file's limit, documented here)
+    ConeAnalysis,
+    ConeSpec,
+    analyse_cone,
+    cone_spec_from_mapping,
+)
 from dirtcone.provenance import provenance
 
 log = logging.getLogger(__name__)
 
 CSV_COLUMNS = ("z_ice_m", "h_m", "e_t_m", "H_m", "regime")
-#: Largest number of points of a curve (the exact solution is vectorised over them).
-MAX_POINTS = 1_000_000
 SUMMARY_KEYS = ("h1_m", "z1_m", "vt0_over_vice", "e_t_inf_m", "H_inf_m", "z95_m")
 
 
-@dataclass(frozen=True)
-class ConeEntry:
-    """One cone of a parameter file (the TOML keys, validated)."""
-
-    geometry: str
-    e_t0_m: float
-    theta_deg: float
-    A: float
-    delta_m: float
-    name: str = "cone"
-    R0_m: float | None = None
-    theta0_deg: float | None = None
-    V0_m3: float | None = None
-    alpha_ice: float | None = None
-    alpha_dirt: float | None = None
-    phi_tilde: float | None = None
-    f: float = 1.0
-    zmax_m: float | None = None
-    n_points: int = 401
-    sigma: Mapping[str, float] = field(default_factory=lambda: MappingProxyType({}))
-
-    def __post_init__(self):
-        require(2 <= self.n_points <= MAX_POINTS, "n_points",
-                f"must lie between 2 and {MAX_POINTS}, got {self.n_points}")
-        if self.zmax_m is not None:
-            require(self.zmax_m > 0, "zmax_m", f"must be positive, got {self.zmax_m}")
-        params = {f.name for f in dataclasses.fields(ConeParameters)}
-        for key, value in self.sigma.items():
-            require(key in params, f"sigma.{key}", f"not a cone parameter (one of "
-                                                    f"{', '.join(sorted(params))})")
-            require(value >= 0, f"sigma.{key}", f"must be >= 0, got {value}")
-        self.params()  # validate the physics parameters now, naming the key
-
-    def params(self) -> ConeParameters:
-        names = {f.name for f in dataclasses.fields(ConeParameters)}
-        return ConeParameters(**{k: getattr(self, k) for k in names})
+#: one cone of a parameter file: :class:`dirtcone.model.analysis.ConeSpec` (the same keys
+#: in ``cones.toml`` and in a site file's ``[cones.model]``)
+ConeEntry = ConeSpec
 
 
 def load_cone_file(path: str | os.PathLike, overrides: Mapping | None = None, *,
@@ -109,11 +75,9 @@ def load_cone_file(path: str | os.PathLike, overrides: Mapping | None = None, *,
         raise ConfigError(f"{path}: [[cones]] is empty")
     entries = []
     for i, table in enumerate(tables):
-        merged = {**defaults, **table, **(overrides or {})}
-        if "sigma" in defaults and "sigma" in table:
-            merged["sigma"] = {**defaults["sigma"], **table["sigma"]}
         where = f"{path} [cone]" if "cone" in data else f"{path} [[cones]] #{i + 1}"
-        entries.append(from_mapping(ConeEntry, merged, where=where))
+        entries.append(cone_spec_from_mapping(defaults, table, where=where,
+                                              overrides=overrides))
     names = [e.name for e in entries]
     if len(set(names)) != len(names):
         raise ConfigError(f"{path}: cone names must be unique, got {names}")
@@ -188,11 +152,8 @@ def entry_from_mapping(values: Mapping, where: str = "command line") -> ConeEntr
                         where=where)
 
 
-@dataclass(frozen=True)
-class ConeResult:
-    name: str
-    curve: ConeCurve
-    band: PredictionBand | None
+#: a cone's curve and band (and fit): :class:`dirtcone.model.analysis.ConeAnalysis`
+ConeResult = ConeAnalysis
 
 
 def compute_cones(entries: Sequence[ConeEntry], *, band_samples: int = 400,
@@ -206,13 +167,14 @@ def compute_cones(entries: Sequence[ConeEntry], *, band_samples: int = 400,
         entries = tqdm(entries, desc="cones", unit="cone", leave=False)
     for entry in entries:
         p = entry.params()
-        curve = cone_curve(p, zmax_m=entry.zmax_m, n_points=entry.n_points)
-        band = None
-        if entry.sigma and any(v > 0 for v in entry.sigma.values()):
-            sig = {k: v for k, v in entry.sigma.items() if v > 0}
-            band = prediction_band(p, curve.z_ice_m, sig, n_samples=band_samples, seed=seed)
-        log.debug("%s: %s", entry.name, curve.state.note)
-        results.append(ConeResult(entry.name, curve, band))
+        for key, value in entry.sigma.items():
+            if value > 0 and getattr(p, key, None) is None:
+                raise ConfigError(f"uncertainty given for {key!r}, which this cone's "
+                                  f"parameters do not set")
+        result = analyse_cone(p, name=entry.name, sigmas=entry.sigma, zmax_m=entry.zmax_m,
+                              n_points=entry.n_points, band_samples=band_samples, seed=seed)
+        log.debug("%s: %s", entry.name, result.curve.state.note)
+        results.append(result)
     return results
 
 
@@ -251,28 +213,8 @@ def _fmt(x: float) -> str:
 
 
 def summary_of(result: ConeResult) -> dict:
-    s = result.curve.summary()
-    s["params"] = to_mapping(result.curve.params)
-    s["V0_m3"] = result.curve.state.V0_m3
-    p = result.curve.params
-    if p.V0_m3 is not None and p.R0_m is not None and p.theta0_deg is not None:
-        from dirtcone.model.geometry import initial_volume
-        try:
-            v_geom = float(initial_volume(p.geometry, p.R0_m, p.e_t0_m,
-                                          np.radians(p.theta0_deg)))
-        except DirtconeError:
-            v_geom = None
-        s["V0_from_geometry_m3"] = v_geom
-        if v_geom is not None and abs(v_geom / p.V0_m3 - 1) > 0.05:
-            s["note"] += (f"; V0_m3 = {p.V0_m3:.4g} was given and used, while R0, e_t0 and "
-                          f"theta0 give {v_geom:.4g} (Eq. 16/17)")
-    if result.band is not None:
-        s["band"] = {"method": result.band.method, "n_samples": result.band.n_samples,
-                     "n_rejected": result.band.n_rejected,
-                     "quantiles": list(result.band.quantiles),
-                     "H_at_zmax_lower_m": float(result.band.H_lower_m[-1]),
-                     "H_at_zmax_upper_m": float(result.band.H_upper_m[-1])}
-    return s
+    """A cone's summary: :meth:`dirtcone.model.analysis.ConeAnalysis.summary`."""
+    return result.summary()
 
 
 def run_cone_job(entries: Sequence[ConeEntry], out_csv: str | os.PathLike, *,
@@ -342,24 +284,3 @@ def plot_cones(results: Sequence[ConeResult], path: str | os.PathLike) -> None:
         fig.savefig(path, dpi=120)
     finally:
         plt.close(fig)
-
-
-def centre_flux_2d_over_1d(R0_m: float, e_t0_m: float, theta0_deg: float,
-                           delta_m: float) -> float | None:
-    """2D (cross-section) over 1D heat flux into the ice at the centre of a flat pile: the
-    evidence for the cone model's 1D conduction (Eqs. 2, 7, 8) that the report shows; None
-    when the 2D solve has no answer."""
-    import math
-
-    from dirtcone.model.dem.heat import HeatParams, solve_layer_heat
-
-    try:
-        hp = HeatParams(lambda_W_mK=delta_m * 10.0, h_eff_W_m2K=10.0, T_air_C=10.0)
-        x = np.linspace(-1.5 * R0_m, 1.5 * R0_m, 601)
-        top = np.clip(np.minimum(e_t0_m, (R0_m - np.abs(x)) *
-                                 math.tan(math.radians(theta0_deg))), 0.0, None)
-        sol = solve_layer_heat(x, np.zeros_like(x), top, hp, n_layers=24)
-    except DirtconeError:
-        return None
-    j_1d = hp.bare_flux_W_m2 / (1.0 + e_t0_m / delta_m)
-    return float(np.interp(0.0, sol.x_m, sol.j_c_W_m2) / j_1d)

@@ -17,7 +17,6 @@ import numpy as np
 
 from dirtcone.errors import DirtconeError
 from dirtcone.io import NETCDF_LOCK, read_json_if_present
-from dirtcone.pipeline.cone_job import centre_flux_2d_over_1d  # noqa: F401 (re-export)
 from dirtcone.pipeline.report import Figure, Link, Section, Table, write_report
 from dirtcone.pipeline.site import SiteFile
 

@@ -272,8 +272,8 @@ def fit_cone_model_to_simulation(res: SimulationResult, summary: Mapping[str, An
     why) when the run is too short or the model has no answer for it.
     """
     from dirtcone.errors import DirtconeError
-    from dirtcone.model.cone import ConeParameters, cone_curve
-    from dirtcone.model.fitting import fit_theta
+    from dirtcone.model.analysis import ConeObservations, analyse_cone
+    from dirtcone.model.cone import ConeParameters
 
     d = cone_model_fit_inputs(res)
     z, H, h, e = (np.asarray(d[k], float) for k in ("z_ice_m", "H_m", "h_m", "e_t_m"))
@@ -292,8 +292,11 @@ def fit_cone_model_to_simulation(res: SimulationResult, summary: Mapping[str, An
                            theta_deg=float(summary.get("theta_cone_deg") or 25.0), A=A,
                            delta_m=float(d["delta_m"]))
         both = np.isfinite(h) & np.isfinite(e)
-        fit = fit_theta(p, z[ok] - z[ok][0], H[ok], h_m=h[both], e_t_m=e[both])
-        curve = cone_curve(fit.params, np.linspace(0.0, float(z[ok][-1] - z[ok][0]), 200))
+        analysis = analyse_cone(
+            p, obs=ConeObservations(z[ok] - z[ok][0], H[ok], h_m=h[both], e_t_m=e[both]),
+            fit="theta", z_grid_m=np.linspace(0.0, float(z[ok][-1] - z[ok][0]), 200),
+            band_samples=0)
+        fit, curve = analysis.fit, analysis.curve
     except DirtconeError as exc:
         log.warning("cone-model fit not possible for this run: %s", exc)
         return None
