@@ -356,6 +356,16 @@ class _Problem:
         self.idx = idx
         self.w = (self.t - edges[idx]) / (edges[idx + 1] - edges[idx])
         self.dt = forcing.dt_s
+        #: relative per-point weights 1/sqrt(d_i) (None: unweighted), d_i = variance shape
+        self.wt = None
+        self.d = None
+
+    def weigh(self, x, rows=None):
+        """Residuals (or Jacobian rows) divided by their relative standard deviation."""
+        if self.wt is None:
+            return x
+        wt = self.wt if rows is None else self.wt[rows]
+        return x * (wt if np.ndim(x) == 1 else wt[:, None])
 
     def _cum(self, q, dq):
         mask = q > 0.0
@@ -391,7 +401,7 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
              T_ice_C: float = T_ICE_C, L_fus_J_m3: float = L_FUS_J_M3,
              cv_groups: np.ndarray | None = None, bootstrap: int = 200,
              block_length: int | None = None, seed: int = 0,
-             uncertainty: str = "auto") -> MeltFit:
+             uncertainty: str = "auto", z_sigma_m=None) -> MeltFit:
     """Least-squares fit of a melt model to observed ice-surface heights (-z_ice(t)).
 
     Fitted: the model's parameters and the nuisance z0 (the datum of the heights).
@@ -412,6 +422,14 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
 
     ``cv_groups`` (one label per observation, e.g. its day) adds leave-one-group-out
     cross-validation: each group is predicted from a fit to the others.
+
+    ``z_sigma_m`` (1-sigma per observation, e.g. from tracks.csv's ``z_ice_sigma_m``)
+    weighs the observations: their variances d_i = (sigma_i / median sigma)^2 shape the
+    residuals' white part. Least squares and the bootstrap then work on e_i / sqrt(d_i);
+    the AR(1) likelihood's white term becomes w d_i per point (the covariance s^2 [(1 - w)
+    R(rho) + w D], s^2 still profiled). The weights are relative, so equal sigmas give
+    the unweighted fit exactly. ``rmse_m`` stays the plain RMSE in metres; AIC and BIC use
+    the weighted residuals.
 
     Warnings (in ``MeltFit.warnings``): parameters that cannot be separated
     (|correlation| > 0.9999 or a singular Jacobian; also issued as a
@@ -447,6 +465,13 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
     if t.size < n_par + 2:
         raise ModelDomainError(f"{model.name} has {n_par} parameters (with z0): it needs at "
                                f"least {n_par + 2} observations, got {t.size}")
+    d_rel = None
+    if z_sigma_m is not None:
+        sig = np.asarray(z_sigma_m, float)
+        if sig.shape != z.shape or not np.all(np.isfinite(sig)) or np.any(sig <= 0):
+            raise ModelDomainError("z_sigma_m must give one positive, finite 1-sigma per "
+                                   "observation")
+        d_rel = (sig / float(np.median(sig))) ** 2
     notes: list[str] = []
     T_mean = forcing.mean(forcing.air_temperature_C, t[0], t[-1])
     if model.temperature == "constant" and T_mean <= T_ice_C:
@@ -462,6 +487,8 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
         wind_range = (float(u_over.min()), float(u_over.max()))
         u_ref = wind_range[0]
     prob = _Problem(model, forcing, t, z, T_mean, T_ice_C, L_fus_J_m3, u_ref)
+    if d_rel is not None:
+        prob.d, prob.wt = d_rel, 1.0 / np.sqrt(d_rel)
     lo = np.array([-np.inf] + [_BOUNDS[n][0] for n in model.param_names])
     hi = np.array([np.inf] + [_BOUNDS[n][1] for n in model.param_names])
     p0 = np.array([0.0] + [_START[n] for n in model.param_names])
@@ -478,10 +505,12 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
     resid = z - z_fit
     n = z.size
     rss = float(resid @ resid)
+    resid_w = prob.weigh(resid)
+    rss_w = float(resid_w @ resid_w)
     dof = n - n_par
-    s2 = rss / dof if dof > 0 else float("nan")
+    s2 = rss_w / dof if dof > 0 else float("nan")
 
-    cov_int, singular = _covariance(jac, s2)
+    cov_int, singular = _covariance(prob.weigh(jac), s2)
     cov = to_public @ cov_int @ to_public.T
     se_cov = np.sqrt(np.clip(np.diag(cov), 0, None))
     if singular:
@@ -524,15 +553,15 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
     for msg in ident:
         warnings.warn(msg, DirtconeWarning, stacklevel=2)
 
-    rho1 = _lag1(resid)
+    rho1 = _lag1(resid_w)
     if block_length is None:
-        block_length = _block_length(resid)
+        block_length = _block_length(resid_w)
     se_boot = None
     method = "covariance"
     autocorrelated = rho1 > 2.0 / math.sqrt(n)
     want_boot = uncertainty == "bootstrap" or (uncertainty == "auto" and autocorrelated)
     if want_boot and bootstrap > 1 and not singular:
-        se_boot = _block_bootstrap(prob, p_hat, lo, hi, z_fit, resid, bootstrap,
+        se_boot = _block_bootstrap(prob, p_hat, lo, hi, z_fit, resid_w, bootstrap,
                                    block_length, seed, to_public)
         method = f"block bootstrap ({bootstrap} refits, blocks of {block_length} obs)"
     se = se_boot if se_boot is not None else se_cov
@@ -547,12 +576,14 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
             z_fit, _ = prob.predict(p_hat)
             resid = z - z_fit
             rss = float(resid @ resid)
+            resid_w = prob.weigh(resid)
+            rss_w = float(resid_w @ resid_w)
             method = (f"AR(1) likelihood (continuous-time AR(1) plus white residuals, "
                       f"rho = {ar1_rho:.3f} per {float(np.median(np.diff(t))):g} s, white "
                       f"share {white_share:g}, profiled)")
     p_pub = to_public @ p_hat
 
-    ll_term = n * math.log(rss / n) if rss > 0 else -np.inf
+    ll_term = n * math.log(rss_w / n) if rss_w > 0 else -np.inf
     aic = ll_term + 2 * n_par
     bic = ll_term + n_par * math.log(n)
 
@@ -580,10 +611,11 @@ def _solve(prob: _Problem, p0, lo, hi, z, rows):
     zz = z if rows is None else z[rows]
 
     def fun(p):
-        return prob.predict(p, rows)[0] - zz
+        return prob.weigh(prob.predict(p, rows)[0] - zz, rows)
 
     def jac(p):
-        return np.array(prob.predict(p, rows)[1])  # a copy: the cached one stays intact
+        # a copy: the cached one stays intact
+        return prob.weigh(np.array(prob.predict(p, rows)[1]), rows)
 
     margin = np.where(np.isfinite(hi - lo), 1e-9 * (hi - lo), 0.0)
     p0 = np.clip(p0, lo + margin, hi - margin)
@@ -607,7 +639,8 @@ def _refit(prob: _Problem, p_start, lo, hi, z, rows):
     z_p, jac = prob.predict(p, rows)
     melting = prob.last_melting
     for _ in range(5):
-        step, _, rank, _ = np.linalg.lstsq(jac, zz - z_p, rcond=None)
+        step, _, rank, _ = np.linalg.lstsq(prob.weigh(jac, rows), prob.weigh(zz - z_p, rows),
+                                           rcond=None)
         if rank < p.size:
             break
         p_new = p + step
@@ -631,10 +664,17 @@ def _ar1_whiten(x, phi, scale):
     return out
 
 
-@numba.njit(cache=True)
 def _kalman_gains(phi, ar_var, white_var):
     """Gains and innovation standard deviations of x_i = phi_i x_(i-1) + q_i (stationary
-    variance ``ar_var``), y_i = x_i + v_i (variance ``white_var``)."""
+    variance ``ar_var``), y_i = x_i + v_i (variance ``white_var``: one for all points, or
+    one per point)."""
+    phi = np.asarray(phi, float)
+    white = np.ascontiguousarray(np.broadcast_to(np.asarray(white_var, float), (phi.size + 1,)))
+    return _kalman_gains_kernel(phi, float(ar_var), white)
+
+
+@numba.njit(cache=True)
+def _kalman_gains_kernel(phi, ar_var, white_var):
     n = phi.size + 1
     gain = np.empty(n)
     sd = np.empty(n)
@@ -642,7 +682,7 @@ def _kalman_gains(phi, ar_var, white_var):
     for i in range(n):
         if i:
             P = phi[i - 1] ** 2 * P + ar_var * (1.0 - phi[i - 1] ** 2)
-        S = P + white_var
+        S = P + white_var[i]
         gain[i] = P / S
         sd[i] = math.sqrt(S)
         P = (1.0 - gain[i]) * P
@@ -696,7 +736,8 @@ def _ar1_fit(prob: _Problem, p_start, lo, hi, z, t, rho_max: float = 0.98):
         # AR(1) + white: a scalar state-space model; its Kalman innovations, each divided
         # by its standard deviation, are the whitened residuals (gains do not depend on
         # the data, so one pass of gains serves the heights and every Jacobian column)
-        gain, sd = _kalman_gains(phi, 1.0 - w, w)
+        white = np.full(n, w) if prob.d is None else w * prob.d
+        gain, sd = _kalman_gains(phi, 1.0 - w, white)
 
         def wh(x):
             x = np.asarray(x, float)
@@ -822,7 +863,10 @@ def _block_length(r):
 
 def _block_bootstrap(prob, p_hat, lo, hi, z_fit, resid, n_boot, block, seed,
                      to_public=None):
-    """Moving-block (circular) bootstrap of the residuals: the spread of the refits."""
+    """Moving-block (circular) bootstrap of the residuals: the spread of the refits.
+
+    ``resid``: the weighted residuals e_i / sqrt(d_i) (the plain ones when unweighted);
+    each draw is scaled back by sqrt(d_i) onto the fitted heights."""
     rng = np.random.default_rng(seed)
     n = resid.size
     centred = resid - resid.mean()
@@ -832,7 +876,7 @@ def _block_bootstrap(prob, p_hat, lo, hi, z_fit, resid, n_boot, block, seed,
     for _ in range(n_boot):
         starts = rng.integers(0, n, n_blocks)
         sample = np.concatenate([ext[s:s + block] for s in starts])[:n]
-        z_star = z_fit + sample
+        z_star = z_fit + (sample if prob.wt is None else sample / prob.wt)
         draws.append(_refit(prob, p_hat, lo, hi, z_star, None))
     draws = np.asarray(draws)
     if to_public is not None:
