@@ -20,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from dirtcone.model.melt import fit_melt, select_melt_model
+from dirtcone.model.melt_fit import fit_melt
+from dirtcone.model.melt_select import select_melt_model
 from dirtcone.pipeline.melt_job import (
     Ablation,
     field_case_inputs,

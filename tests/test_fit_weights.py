@@ -12,7 +12,7 @@ import pytest
 
 from dirtcone.model.cone import ConeParameters, cone_curve
 from dirtcone.model.fitting import fit_parameter
-from dirtcone.model.melt import fit_melt
+from dirtcone.model.melt_fit import fit_melt
 from dirtcone.weather.synthetic import Truth, synthetic_ablation, synthetic_station, truth_forcing
 
 FIELD = ConeParameters(geometry="3d", R0_m=0.26, e_t0_m=0.10, theta0_deg=55.0, theta_deg=49.0,

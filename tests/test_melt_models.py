@@ -12,15 +12,14 @@ from dirtcone.model.constants import L_FUS_J_M3
 from dirtcone.model.insulation import temperature_factor_as_printed
 from dirtcone.model.melt import (
     MeltForcing,
-    _Problem,
-    fit_melt,
     ice_height_m,
     mean_phi_tilde,
     net_flux_W_m2,
     parse_model,
-    select_melt_model,
     temperature_factor,
 )
+from dirtcone.model.melt_fit import _Problem, fit_melt
+from dirtcone.model.melt_select import select_melt_model
 from dirtcone.weather.synthetic import Truth, synthetic_ablation, synthetic_station, truth_forcing
 
 
@@ -332,7 +331,7 @@ def test_cv_error_and_its_standard_error_pool_the_same_observations(synth):
     se_mse = np.sqrt(g / (g - 1) * np.sum((w * (sums / counts - mse)) ** 2))
     assert fit.cv_rmse_se_m == pytest.approx(se_mse / (2 * np.sqrt(mse)), rel=1e-4)
     # equal groups: the plain standard error of the per-group means
-    from dirtcone.model.melt import cv_rmse_and_se
+    from dirtcone.model._regression import cv_rmse_and_se
 
     per = np.array([1.0, 2.0, 4.0, 3.0])
     _, se = cv_rmse_and_se(per * 5, np.full(4, 5))
@@ -341,7 +340,7 @@ def test_cv_error_and_its_standard_error_pool_the_same_observations(synth):
 
 @pytest.mark.parametrize("name", ["constant-T", "time-T", "wind", "time-T+offset"])
 def test_fast_refits_agree_with_the_trust_region_solver(synth, name):
-    from dirtcone.model.melt import _BOUNDS, _refit, _solve
+    from dirtcone.model.melt_fit import _BOUNDS, _refit, _solve
 
     forcing, origin = synth
     t, z, _ = _obs(forcing, origin, Truth(model="wind"), seed=9)

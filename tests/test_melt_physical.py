@@ -10,16 +10,14 @@ import pytest
 
 from dirtcone.errors import ModelDomainError
 from dirtcone.model.melt import (
-    _BOUNDS,
     MeltForcing,
-    albedo_check,
-    fit_melt,
     ice_height_m,
     measured_albedo,
     net_flux_W_m2,
     parse_model,
-    select_melt_model,
 )
+from dirtcone.model.melt_fit import _BOUNDS, albedo_check, fit_melt
+from dirtcone.model.melt_select import select_melt_model
 from dirtcone.weather.synthetic import synthetic_station, truth_forcing
 
 

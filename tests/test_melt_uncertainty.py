@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from scipy.linalg import cholesky, solve_triangular
 
-from dirtcone.model.melt import _kalman_gains, _kalman_whiten
+from dirtcone.model._regression import kalman_gains as _kalman_gains
+from dirtcone.model._regression import kalman_whiten as _kalman_whiten
 from dirtcone.pipeline.melt_job import fit_field_case
 from dirtcone.weather.synthetic import Ingredients, field_case
 

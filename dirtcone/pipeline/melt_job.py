@@ -28,16 +28,14 @@ from dirtcone.errors import (
 )
 from dirtcone.io import write_json
 from dirtcone.model.melt import (
-    MeltFit,
     MeltForcing,
-    albedo_check,
-    fit_melt,
     mean_phi_tilde,
     measured_albedo,
     parse_model,
-    select_melt_model,
     temperature_factor,
 )
+from dirtcone.model.melt_fit import MeltFit, albedo_check, fit_melt
+from dirtcone.model.melt_select import select_melt_model
 from dirtcone.provenance import provenance
 from dirtcone.weather.qc import qc_summary
 from dirtcone.weather.readers import localize
