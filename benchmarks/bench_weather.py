@@ -22,14 +22,11 @@ import numpy as np
 
 from dirtcone.model.melt_fit import fit_melt
 from dirtcone.model.melt_select import select_melt_model
-from dirtcone.pipeline.melt_job import (
-    Ablation,
-    field_case_inputs,
-    fit_field_case,
-    forcing_from_weather,
-)
+from dirtcone.pipeline.melt_job import field_case_inputs, fit_field_case
 from dirtcone.pipeline.plots_melt import plot_melt_ratio
+from dirtcone.weather.ablation import Ablation
 from dirtcone.weather.correction import site_correct
+from dirtcone.weather.forcing import forcing_from_weather
 from dirtcone.weather.qc import quality_control
 from dirtcone.weather.readers import read_toa5
 from dirtcone.weather.site import SiteConfig, WeatherConfig

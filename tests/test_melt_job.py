@@ -12,8 +12,9 @@ import pytest
 from dirtcone.cli import main
 from dirtcone.errors import ConfigError, InputDataError
 from dirtcone.model.insulation import critical_thickness_m, vt0_over_vice_solar
-from dirtcone.pipeline.melt_job import read_ablation, run_fit_melt
+from dirtcone.pipeline.melt_job import run_fit_melt
 from dirtcone.pipeline.plots_melt import melt_ratio_curve, plot_melt_ratio
+from dirtcone.weather.ablation import read_ablation
 
 FIT_KEYS = {"model", "params", "correlation", "rmse_m", "cv_rmse_m", "aic", "bic", "n_obs",
             "TF_mm_we_per_day_K", "phi_tilde_mean", "warnings", "candidates"}
@@ -204,7 +205,7 @@ def test_an_off_grid_stamp_does_not_hide_a_gap(demo, tmp_path):
 
 def test_forcing_refuses_intervals_that_do_not_join_up(demo):
     # a series that skipped quality control (irregular axis): no value is held across a hole
-    from dirtcone.pipeline.melt_job import forcing_from_weather
+    from dirtcone.weather.forcing import forcing_from_weather
     from dirtcone.weather.readers import read_toa5
 
     ds = read_toa5(demo / "station.dat")

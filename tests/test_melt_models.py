@@ -156,7 +156,8 @@ def test_bad_model_and_bad_observations(synth):
 
 
 def _real_forcing(shared_dir, tmp_path):
-    from dirtcone.pipeline.melt_job import Ablation, forcing_from_weather
+    from dirtcone.weather.ablation import Ablation
+    from dirtcone.weather.forcing import forcing_from_weather
     from dirtcone.weather.station import load_weather
 
     dat = shared_dir / "data/aws/hintereisferner_2018/008_station_hintereis_lf_toa5_cr3000_a_1.dat"

@@ -11,7 +11,8 @@ import pytest
 
 from dirtcone.errors import ConfigError, InputDataError
 from dirtcone.model.melt import ice_height_m, parse_model
-from dirtcone.pipeline.melt_job import ablation_from_sensor, run_fit_melt
+from dirtcone.pipeline.melt_job import run_fit_melt
+from dirtcone.weather.ablation import ablation_from_sensor
 from dirtcone.weather.correction import sonic_distance_corrected_m
 from dirtcone.weather.site import load_site
 from dirtcone.weather.station import load_weather

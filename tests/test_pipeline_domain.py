@@ -17,9 +17,9 @@ from test_pipeline_run import make_field_site
 
 from dirtcone.cli import main
 from dirtcone.errors import ConfigError, DirtconeError
-from dirtcone.pipeline.ablation import time_outliers
 from dirtcone.pipeline.run import ablation_from_tracks, run_sites
 from dirtcone.pipeline.site import load_site_file, site_from_tables
+from dirtcone.weather.ablation import time_outliers
 
 
 @pytest.fixture(scope="module")
@@ -280,7 +280,7 @@ def test_a_site_file_that_loads_today_still_loads(tmp_path):
 def test_an_ablation_height_that_jumps_is_refused_naming_its_line(tmp_path, edit, message):
     from test_pipeline_run import AWS
 
-    from dirtcone.pipeline.melt_job import read_ablation
+    from dirtcone.weather.ablation import read_ablation
 
     lines = (AWS / "ablation.csv").read_text().splitlines()
     head = [x for x in lines if x.startswith(("#", "time"))]

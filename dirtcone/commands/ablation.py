@@ -23,7 +23,7 @@ def main(args) -> int:
     from pathlib import Path
 
     from dirtcone.errors import ConfigError
-    from dirtcone.pipeline.ablation import write_ablation_csv
+    from dirtcone.weather.ablation import write_ablation_csv
 
     if Path(args.out).resolve() == Path(args.tracks).resolve():
         raise ConfigError(f"--out {args.out} is the input tracks file: name another file")
