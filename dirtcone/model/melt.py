@@ -301,6 +301,59 @@ def mean_phi_tilde(fit: MeltFit, forcing: MeltForcing, t0_s: float, t1_s: float,
     return float(phi_tilde(phi_mean, h, T_mean, T_ice_C))
 
 
+@dataclass(frozen=True)
+class PhiTildeEstimate:
+    """<Phi~> over a period with its propagated 1-sigma and the parts it is made of."""
+
+    value: float
+    stderr: float
+    #: 1-sigma contributed by each input: ``h_eff`` (the melt fit's covariance) and
+    #: ``station`` (the day-to-day spread of the station's mean <Phi> and <T_air>)
+    contributions: dict[str, float]
+    n_days: int
+
+
+def mean_phi_tilde_with_stderr(fit: MeltFit, forcing: MeltForcing, t0_s: float,
+                               t1_s: float, T_ice_C: float = T_ICE_C,
+                               day_s: float = SECONDS_PER_DAY) -> PhiTildeEstimate:
+    """<Phi~> = <Phi> / (<h_eff> (<T_air> - T_ice)) (below Eq. 7) with its uncertainty. [-]
+
+    First-order propagation of two independent inputs:
+
+    - <h_eff> and its standard error from the melt fit (its covariance, or the bootstrap /
+      AR(1) error the fit reports): d<Phi~>/<Phi~> = -d<h_eff>/<h_eff>;
+    - the station series: the period's <Phi> and <T_air> are means over D days, whose
+      sampling error is the covariance of the daily means over D (days with less than
+      half their length in [t0, t1] are left out); gradient (1/(h dT), -<Phi~>/dT),
+      dT = <T_air> - T_ice. With fewer than 2 days this part is NaN and left out.
+
+    stderr = sqrt(c_h^2 + c_station^2).
+    """
+    h, h_se = fit.mean_h_eff_W_m2K(forcing, t0_s, t1_s)
+    phi_mean = forcing.mean(forcing.shortwave_W_m2, t0_s, t1_s)
+    T_mean = forcing.mean(forcing.air_temperature_C, t0_s, t1_s)
+    value = float(phi_tilde(phi_mean, h, T_mean, T_ice_C))
+    dT = T_mean - T_ice_C
+    c_h = abs(value) * h_se / h if h > 0 and math.isfinite(h_se) else math.inf
+    daily = []
+    d0 = t0_s
+    while d0 < t1_s:
+        d1 = min(d0 + day_s, t1_s)
+        if d1 - d0 >= 0.5 * day_s:
+            daily.append((forcing.mean(forcing.shortwave_W_m2, d0, d1),
+                          forcing.mean(forcing.air_temperature_C, d0, d1)))
+        d0 += day_s
+    c_station = math.nan
+    if len(daily) >= 2:
+        cov = np.cov(np.asarray(daily).T, ddof=1) / len(daily)
+        g = np.array([1.0 / (h * dT), -value / dT])
+        c_station = float(math.sqrt(max(g @ cov @ g, 0.0)))
+    parts = {"h_eff": float(c_h), "station": c_station}
+    total = math.sqrt(sum(v * v for v in parts.values() if math.isfinite(v))) \
+        if math.isfinite(c_h) else math.inf
+    return PhiTildeEstimate(value, total, parts, len(daily))
+
+
 def day_groups(t_obs_s, day_origin_s: float = 0.0) -> np.ndarray:
     """Day index of each observation time (for leave-one-day-out cross-validation)."""
     return np.floor((np.asarray(t_obs_s, float) - day_origin_s) / SECONDS_PER_DAY).astype(int)

@@ -98,20 +98,11 @@ def is_site_file(data: Mapping) -> bool:
 
 
 def melt_fit_knowns(fit: Mapping, lambda_W_mK: float | None) -> dict[str, float]:
-    """alpha_ice, <Phi~> and delta = lambda/h_eff from a ``fit-melt`` result (its JSON)."""
-    known = {}
-    alpha = fit.get("params", {}).get("alpha_ice")
-    if alpha is not None:
-        known["alpha_ice"] = alpha["value"]
-    elif fit.get("effective_albedo") is not None:
-        a = fit["effective_albedo"]
-        known["alpha_ice"] = a["value"] if isinstance(a, Mapping) else a
-    if fit.get("phi_tilde_mean") is not None:
-        known["phi_tilde"] = fit["phi_tilde_mean"]
-    h = (fit.get("h_eff_mean_W_m2K") or {}).get("value")
-    if lambda_W_mK is not None and h:
-        known["delta_m"] = lambda_W_mK / h
-    return known
+    """alpha_ice, <Phi~> and delta = lambda/h_eff from a ``fit-melt`` result (its JSON):
+    :meth:`dirtcone.pipeline.melt_job.MeltFitRecord.known_values`."""
+    from dirtcone.pipeline.melt_job import MeltFitRecord
+
+    return MeltFitRecord(fit).known_values(lambda_W_mK)
 
 
 def site_cone_entries(path: Path, data: Mapping, overrides: Mapping | None = None,

@@ -12,9 +12,13 @@ turned into the model's forcing by :mod:`dirtcone.weather.forcing`, the fit is
 from __future__ import annotations
 
 import json
+import math
 import os
 import warnings
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -30,7 +34,7 @@ from dirtcone.errors import (
 from dirtcone.io import write_json
 from dirtcone.model.melt import (
     MeltForcing,
-    mean_phi_tilde,
+    mean_phi_tilde_with_stderr,
     parse_model,
     temperature_factor,
 )
@@ -59,6 +63,143 @@ def fit_summary(fit: MeltFit) -> dict:
     return {"model": fit.model.name, "params": params, "n_params": fit.n_params,
             "rmse_m": fit.rmse_m, "cv_rmse_m": fit.cv_rmse_m, "cv_rmse_se_m": fit.cv_rmse_se_m,
             "aic": fit.aic, "bic": fit.bic, "warnings": list(fit.warnings)}
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A value with its 1-sigma (None: not known)."""
+
+    value: float
+    stderr: float | None = None
+
+
+@dataclass(frozen=True)
+class ConeInputs:
+    """What the melt fit gives the cone model: values, their 1-sigma, and notes."""
+
+    known: dict[str, float]
+    sigma: dict[str, float]
+    notes: list[str]
+
+
+@dataclass(frozen=True)
+class MeltFitRecord:
+    """``melt_fit.json`` (the melt stage's and ``dirtcone fit-melt``'s result) as a typed
+    record: the stages downstream (the cones, the report) read it through its properties,
+    not by string keys. ``document`` is the JSON as written; the schema is
+    :func:`fit_melt_series`'s result plus ``warnings``, ``ablation_source``, ``series``,
+    ``side_by_side`` and ``provenance``."""
+
+    document: Mapping[str, Any]
+
+    @classmethod
+    def read(cls, path: str | os.PathLike) -> MeltFitRecord:
+        return cls(json.loads(Path(path).read_text()))
+
+    def to_json(self, path: str | os.PathLike) -> None:
+        """Write the record atomically (:func:`dirtcone.io.write_json`)."""
+        write_json(path, dict(self.document))
+
+    @property
+    def model(self) -> str:
+        return self.document["model"]
+
+    @property
+    def rmse_m(self) -> float:
+        return self.document["rmse_m"]
+
+    @property
+    def params(self) -> dict[str, Estimate]:
+        return {k: Estimate(v["value"], v.get("stderr"))
+                for k, v in self.document.get("params", {}).items()}
+
+    @property
+    def alpha_ice(self) -> Estimate | None:
+        """The fitted alpha_ice (None for a ``+measured-albedo`` model)."""
+        return self.params.get("alpha_ice")
+
+    @property
+    def effective_albedo(self) -> float | None:
+        """The station-measured albedo a ``+measured-albedo`` model uses in its place."""
+        a = self.document.get("effective_albedo")
+        return a["value"] if isinstance(a, Mapping) else a
+
+    @property
+    def h_eff_mean(self) -> Estimate | None:
+        h = self.document.get("h_eff_mean_W_m2K") or {}
+        return Estimate(h["value"], h.get("stderr")) if h.get("value") is not None else None
+
+    @property
+    def phi_tilde_mean(self) -> Estimate | None:
+        """<Phi~> over the observed period with its propagated 1-sigma."""
+        v = self.document.get("phi_tilde_mean")
+        return None if v is None else Estimate(v, self.document.get("phi_tilde_mean_stderr"))
+
+    @property
+    def warnings(self) -> list[str]:
+        return list(self.document.get("warnings", []))
+
+    @property
+    def series(self) -> Mapping | None:
+        return self.document.get("series")
+
+    def known_values(self, lambda_W_mK: float | None) -> dict[str, float]:
+        """alpha_ice, <Phi~> and delta = lambda/h_eff, where the fit gives them."""
+        known = {}
+        a = self.alpha_ice
+        if a is not None:
+            known["alpha_ice"] = a.value
+        elif self.effective_albedo is not None:
+            known["alpha_ice"] = self.effective_albedo
+        if self.phi_tilde_mean is not None:
+            known["phi_tilde"] = self.phi_tilde_mean.value
+        h = self.h_eff_mean
+        if lambda_W_mK is not None and h is not None and h.value:
+            known["delta_m"] = lambda_W_mK / h.value
+        return known
+
+    def cone_inputs(self, *, lambda_W_mK: float | None, delta_m: float | None = None,
+                    alpha_dirt: float | None = None, where: str = "[model]") -> ConeInputs:
+        """alpha_ice, <Phi~> and delta for the cone model, with their 1-sigma: delta =
+        lambda / h_eff unless ``delta_m`` is given; the solar correction only with
+        ``alpha_dirt`` and both alpha_ice and <Phi~> (else the lab form, noted)."""
+        notes = []
+        known, sig = {}, {}
+        a = self.alpha_ice
+        if a is not None:
+            known["alpha_ice"] = a.value
+            if a.stderr:
+                sig["alpha_ice"] = a.stderr
+        elif self.effective_albedo is not None:
+            known["alpha_ice"] = self.effective_albedo
+            notes.append("alpha_ice: the station's measured effective albedo")
+        phi = self.phi_tilde_mean
+        known["phi_tilde"] = None if phi is None else phi.value
+        if phi is not None and phi.stderr:
+            sig["phi_tilde"] = phi.stderr
+        if delta_m is None:
+            if lambda_W_mK is None:
+                raise ConfigError(f"{where}: give lambda_W_mK (the dirt's conductivity, "
+                                  f"delta = lambda/h_eff) or delta_m")
+            h = self.h_eff_mean
+            known["delta_m"] = lambda_W_mK / h.value
+            if h.stderr:
+                sig["delta_m"] = known["delta_m"] * h.stderr / h.value
+            notes.append(f"delta = lambda/h_eff = {lambda_W_mK} / {h.value:.3g} = "
+                         f"{known['delta_m'] * 100:.2f} cm")
+        if alpha_dirt is None or known.get("alpha_ice") is None \
+                or known.get("phi_tilde") is None:
+            known.pop("alpha_ice", None)
+            known.pop("phi_tilde", None)
+            sig.pop("alpha_ice", None)
+            sig.pop("phi_tilde", None)
+            notes.append("no solar correction (needs alpha_dirt, alpha_ice and <Phi~>): the "
+                         "lab form of the cone model")
+        return ConeInputs(known, sig, notes)
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
 
 
 def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
@@ -117,9 +258,10 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
                         f"default UTC)")
     all_warnings = list(dict.fromkeys([*site_notes, *notes, *chosen.warnings, *caught]))
     try:
-        phi_t = mean_phi_tilde(chosen, forcing, t0, t1)
+        phi_est = mean_phi_tilde_with_stderr(chosen, forcing, t0, t1)
+        phi_t = phi_est.value
     except ModelDomainError as exc:
-        phi_t = None
+        phi_t = phi_est = None
         all_warnings.append(f"phi_tilde_mean undefined: {exc}")
     result = {
         "model": chosen.model.name,
@@ -139,6 +281,9 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
         "TF_mm_we_per_day_K": tf,
         "TF_stderr_mm_we_per_day_K": tf_se,
         "phi_tilde_mean": phi_t,
+        "phi_tilde_mean_stderr": None if phi_est is None else _finite(phi_est.stderr),
+        "phi_tilde_stderr_parts": None if phi_est is None else {
+            k: _finite(v) for k, v in phi_est.contributions.items()},
         "T_air_mean_C": forcing.mean(forcing.air_temperature_C, t0, t1),
         "shortwave_mean_W_m2": forcing.mean(forcing.shortwave_W_m2, t0, t1),
         "period_utc": [str(ablation.times[0])[:19], str(ablation.times[-1])[:19]],

@@ -1,0 +1,99 @@
+"""<Phi~>'s propagated uncertainty, and melt_fit.json as a typed record."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from dirtcone.model.melt import MeltForcing, mean_phi_tilde, mean_phi_tilde_with_stderr
+from dirtcone.pipeline.melt_job import MeltFitRecord
+
+
+class _Fit:
+    """What <Phi~> reads of a melt fit: its <h_eff> and standard error."""
+
+    def __init__(self, h, h_se):
+        self.h, self.h_se = h, h_se
+
+    def mean_h_eff_W_m2K(self, forcing, t0, t1):
+        return self.h, self.h_se
+
+
+def _forcing(days, rng=None, spread=0.0):
+    """Hourly forcing: the same daily cycle, each day scaled by a random factor."""
+    n = 24 * days
+    hour = np.arange(n) % 24
+    day = np.arange(n) // 24
+    factor = np.ones(days) if rng is None else 1.0 + spread * rng.standard_normal(days)
+    sw = np.clip(800.0 * np.sin(np.pi * (hour - 5) / 14), 0, None) * factor[day]
+    T = (4.0 + 3.0 * np.sin(np.pi * (hour - 8) / 12)) * factor[day]
+    return MeltForcing(edges_s=np.arange(n + 1) * 3600.0, shortwave_W_m2=sw,
+                       air_temperature_C=T)
+
+
+def test_phi_tilde_with_identical_days_carries_only_the_h_eff_error():
+    f = _forcing(6)
+    est = mean_phi_tilde_with_stderr(_Fit(15.0, 0.6), f, 0.0, 6 * 86400.0)
+    assert est.value == pytest.approx(mean_phi_tilde(_Fit(15.0, 0.6), f, 0.0, 6 * 86400.0))
+    assert est.contributions["station"] == pytest.approx(0.0, abs=1e-12)
+    # d<Phi~>/<Phi~> = -dh/h: 4 % of h is 4 % of <Phi~>
+    assert est.stderr == pytest.approx(0.04 * est.value, rel=1e-9)
+    assert est.n_days == 6
+
+
+def test_phi_tilde_station_part_matches_a_bootstrap_over_days():
+    rng = np.random.default_rng(5)
+    days = 30
+    f = _forcing(days, rng, spread=0.25)
+    est = mean_phi_tilde_with_stderr(_Fit(15.0, 0.0), f, 0.0, days * 86400.0)
+    # the bootstrap: resample whole days, recompute <Phi~> from their means
+    sw_d = f.shortwave_W_m2.reshape(days, 24).mean(axis=1)
+    T_d = f.air_temperature_C.reshape(days, 24).mean(axis=1)
+    draws = []
+    for _ in range(3000):
+        k = rng.integers(0, days, days)
+        draws.append(sw_d[k].mean() / (15.0 * T_d[k].mean()))
+    assert est.contributions["station"] == pytest.approx(float(np.std(draws)), rel=0.12)
+    assert est.stderr == pytest.approx(est.contributions["station"])
+
+
+def test_phi_tilde_of_a_single_day_has_no_station_part():
+    est = mean_phi_tilde_with_stderr(_Fit(15.0, 0.3), _forcing(1), 0.0, 86400.0)
+    assert math.isnan(est.contributions["station"])
+    assert est.stderr == pytest.approx(est.contributions["h_eff"])
+
+
+def _document(**over):
+    doc = {"model": "constant-T", "rmse_m": 0.004,
+           "params": {"alpha_ice": {"value": 0.32, "stderr": 0.01},
+                      "h_eff_W_m2K": {"value": 15.0, "stderr": 0.3}},
+           "h_eff_mean_W_m2K": {"value": 15.0, "stderr": 0.3},
+           "phi_tilde_mean": 2.4, "phi_tilde_mean_stderr": 0.1, "warnings": ["w"]}
+    doc.update(over)
+    return doc
+
+
+def test_melt_fit_record_round_trips_and_gives_the_cone_its_inputs(tmp_path):
+    rec = MeltFitRecord(_document())
+    rec.to_json(tmp_path / "melt_fit.json")
+    back = MeltFitRecord.read(tmp_path / "melt_fit.json")
+    assert back.document == rec.document
+    assert back.alpha_ice.value == 0.32 and back.phi_tilde_mean.stderr == 0.1
+    inputs = back.cone_inputs(lambda_W_mK=0.9, alpha_dirt=0.2)
+    assert inputs.known == {"alpha_ice": 0.32, "phi_tilde": 2.4, "delta_m": 0.9 / 15.0}
+    assert inputs.sigma == pytest.approx({"alpha_ice": 0.01, "phi_tilde": 0.1,
+                                          "delta_m": 0.9 / 15.0 * 0.3 / 15.0})
+    lab = back.cone_inputs(lambda_W_mK=0.9)            # no alpha_dirt: no solar inputs
+    assert set(lab.known) == {"delta_m"} and set(lab.sigma) == {"delta_m"}
+    assert any("no solar correction" in n for n in lab.notes)
+
+
+def test_melt_fit_record_of_a_measured_albedo_model_uses_the_station_albedo():
+    doc = _document(params={"h_eff_W_m2K": {"value": 15.0, "stderr": 0.3}},
+                    effective_albedo={"value": 0.4, "source": "station"})
+    rec = MeltFitRecord(doc)
+    assert rec.alpha_ice is None and rec.effective_albedo == 0.4
+    assert rec.cone_inputs(lambda_W_mK=None, delta_m=0.05, alpha_dirt=0.2).known == {
+        "alpha_ice": 0.4, "phi_tilde": 2.4}
