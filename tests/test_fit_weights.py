@@ -125,3 +125,24 @@ def test_melt_fit_with_equal_sigmas_is_the_unweighted_fit(synth, uncertainty):
     np.testing.assert_array_equal(fw.values, fu.values)
     np.testing.assert_array_equal(fw.stderr, fu.stderr)
     assert fw.aic == fu.aic and fw.rmse_m == fu.rmse_m
+
+
+def test_tracks_ablation_carries_the_sigma_of_the_mean_over_the_cones(tmp_path):
+    from dirtcone.weather.ablation import ablation_from_tracks
+
+    rows = ["# z_ice_m: bare-ice lowering since the reference frame [m], positive down",
+            "time,frame,cone,H_m,z_ice_m,H_sigma_m,z_ice_sigma_m"]
+    for i in range(6):
+        t = f"2019-06-0{i + 1}T12:00:00+00:00"
+        rows.append(f"{t},f{i}.jpg,a,0.1,{0.05 * i:.3f},0.001,0.003")
+        rows.append(f"{t},f{i}.jpg,b,0.1,{0.05 * i + 0.01:.3f},0.001,0.004")
+    path = tmp_path / "tracks.csv"
+    path.write_text("\n".join(rows) + "\n")
+    ab = ablation_from_tracks(path)
+    np.testing.assert_allclose(ab.z_ice_sigma_m, np.full(6, 0.0025))   # sqrt(9+16)/2 mm
+    sub = ab.subset(np.arange(6) >= 2)
+    assert sub.z_ice_sigma_m.size == sub.z_ice_m.size == 4
+    # a row without its sigma: the series is unweighted
+    rows[-1] = rows[-1].rsplit(",", 1)[0] + ",nan"
+    path.write_text("\n".join(rows) + "\n")
+    assert ablation_from_tracks(path).z_ice_sigma_m is None

@@ -213,6 +213,7 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
                                                   max_fill_gap_minutes=max_fill_gap_minutes)
     t = obs_seconds(ablation, origin)
     heights = -ablation.z_ice_m      # the melt model works on the ice surface's height
+    weights = {} if ablation.z_ice_sigma_m is None else {"z_sigma_m": ablation.z_ice_sigma_m}
     # leave-one-day-out groups: the UTC day of each observation
     groups = ablation.times.astype("datetime64[D]").astype(np.int64)
     caught: list[str] = []
@@ -228,14 +229,14 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
                                      path=ablation.path, column="time")
             try:
                 sel = select_melt_model(forcing, t, heights, groups,
-                                        bootstrap=bootstrap, seed=seed)
+                                        bootstrap=bootstrap, seed=seed, **weights)
             except ModelDomainError as exc:
                 raise InputDataError(f"--model auto: {exc}", path=ablation.path) from None
             chosen, candidates, reason = sel.chosen, sel.candidates, sel.reason
         else:
             spec = parse_model(model)
             chosen = fit_melt(spec, forcing, t, heights, cv_groups=groups,
-                              bootstrap=bootstrap, seed=seed)
+                              bootstrap=bootstrap, seed=seed, **weights)
             candidates, reason = (chosen,), f"{spec.name} was asked for (--model)"
     caught = [str(w.message) for w in rec if issubclass(w.category, DirtconeWarning)]
     t0, t1 = float(t[0]), float(t[-1])
@@ -289,6 +290,8 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
         "period_utc": [str(ablation.times[0])[:19], str(ablation.times[-1])[:19]],
         "ablation_naive_timezone": ablation.naive_timezone,
         "residual_lag1_autocorrelation": chosen.residual_lag1_autocorrelation,
+        "weights": ("1/z_ice_sigma_m^2 per observation (relative)" if weights
+                    else "uniform"),
         "nuisance": {"z0_m": {"value": -chosen.z0_m, "stderr": chosen.z0_stderr_m,
                               "meaning": "z_ice (lowering, +down, on the file's origin) at "
                                          "the start of the forcing window"}},

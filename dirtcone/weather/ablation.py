@@ -52,6 +52,17 @@ class Ablation:
     lines: np.ndarray
     #: The zone applied to times written without a UTC offset (None: every time had one).
     naive_timezone: str | None = None
+    #: 1-sigma of each z_ice (tracks.csv's z_ice_sigma_m, for the mean over the cones),
+    #: or None when the source gives none; the melt fit weighs the points by it
+    z_ice_sigma_m: np.ndarray | None = None
+
+    def subset(self, keep: np.ndarray) -> Ablation:
+        """The observations where ``keep`` (a boolean mask) is true."""
+        import dataclasses
+
+        return dataclasses.replace(
+            self, times=self.times[keep], z_ice_m=self.z_ice_m[keep], lines=self.lines[keep],
+            z_ice_sigma_m=None if self.z_ice_sigma_m is None else self.z_ice_sigma_m[keep])
 
 
 def read_ablation(path: str | os.PathLike, *, timezone: str = "UTC") -> Ablation:
@@ -315,7 +326,9 @@ def _has_header_line(path: Path, prefix: str) -> bool:
 def ablation_from_tracks(tracks_csv: str | os.PathLike, notes: list[str] | None = None):
     """The :class:`~dirtcone.weather.ablation.Ablation` of a ``tracks.csv``: per frame
     time, the mean over the cones of the good rows' z_ice (lowering); ``lines`` are each time's
-    first line in the file (the cone count per time: :func:`cones_per_time`). Frames far
+    first line in the file (the cone count per time: :func:`cones_per_time`);
+    ``z_ice_sigma_m`` the 1-sigma of that mean from the rows' ``z_ice_sigma_m`` (None when
+    a row lacks one). Frames far
     outside the bulk of the sequence's times (:func:`time_outliers`) are flagged
     ``time_outlier`` and left out, with a note appended to ``notes`` (and logged).
 
@@ -329,9 +342,18 @@ def ablation_from_tracks(tracks_csv: str | os.PathLike, notes: list[str] | None 
     g = t.groupby("time", sort=True)
     mean, line = g["z_ice_m"].mean(), g["line"].min()
     times = pd.to_datetime(mean.index, utc=True).tz_convert("UTC").tz_localize(None)
+    sigma = None
+    if "z_ice_sigma_m" in t.columns:
+        # the mean of n cones' z_ice: sqrt(sum sigma_i^2) / n (errors taken as independent)
+        s = pd.to_numeric(t["z_ice_sigma_m"], errors="coerce")
+        var = (s ** 2).groupby(t["time"], sort=True).sum(min_count=1)
+        n = s.groupby(t["time"], sort=True).count()
+        sig = (np.sqrt(var) / n).to_numpy(dtype=float)
+        if np.all(np.isfinite(sig) & (sig > 0)) and (n == g["z_ice_m"].size()).all():
+            sigma = sig
     return Ablation(path=path, times=times.to_numpy(dtype="datetime64[ns]"),
                     z_ice_m=mean.to_numpy(dtype=float),
-                    lines=line.to_numpy(dtype=int))
+                    lines=line.to_numpy(dtype=int), z_ice_sigma_m=sigma)
 
 
 def cones_per_time(tracks_csv: str | os.PathLike) -> np.ndarray:
