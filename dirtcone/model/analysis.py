@@ -305,13 +305,3 @@ def analyse_cone(p: ConeParameters, *, name: str = "cone",
                 record.setdefault("warnings", []).append(note)
     return ConeAnalysis(name, curve, band, fitted, prop, sig, obs, tuple(notes), record)
 
-
-def analysis_summary(a: ConeAnalysis) -> dict:
-    """A fitted cone's summary record: :meth:`ConeAnalysis.summary` with the fit, the
-    band's sigmas and the observations (the site run's and the lab's cones_summary.json)."""
-    s = a.summary()
-    s["fit"] = None if a.fit_record is None else dict(a.fit_record)
-    s["band_sigmas"] = dict(a.band_sigmas)
-    if a.observed is not None:
-        s["observed"] = a.observed.as_dict()
-    return s

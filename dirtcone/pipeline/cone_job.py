@@ -28,12 +28,15 @@ import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+import numpy as np
+
 from dirtcone.config import from_mapping, load_toml, to_mapping
 from dirtcone.errors import ConfigError
 from dirtcone.io import OutputSet, check_output_path, check_plot_path, write_json
 from dirtcone.model.analysis import (
     MAX_POINTS,  # noqa: F401 (the cone file's limit, documented here)
     ConeAnalysis,
+    ConeObservations,
     ConeSpec,
     analyse_cone,
     cone_spec_from_mapping,
@@ -275,3 +278,51 @@ def plot_cones(results: Sequence[ConeResult], path: str | os.PathLike) -> None:
         fig.savefig(path, dpi=120)
     finally:
         plt.close(fig)
+
+
+# ------------------------------------------------------------------ the site run's cones
+
+
+def tracked_observations(tracks_csv: str | os.PathLike, cone: str, ablation
+                         ) -> ConeObservations:
+    """One tracked cone's H (tracks.csv) against the bare-ice lowering since the first
+    frame of ``ablation`` (the melt fit's series, the mean over the cones), with each
+    frame's 1-sigma: the row's ``H_sigma_m`` and the series' ``z_ice_sigma_m`` (where both
+    are there for every frame; else the fit is unweighted)."""
+    import pandas as pd
+
+    tracks = pd.read_csv(tracks_csv, comment="#")
+    z0 = float(ablation.z_ice_m[0])
+    stamps = [str(t)[:19] for t in np.asarray(ablation.times, dtype="datetime64[s]")]
+    lowering = dict(zip(stamps, ablation.z_ice_m - z0, strict=True))
+    z_sigma = (dict(zip(stamps, ablation.z_ice_sigma_m, strict=True))
+               if ablation.z_ice_sigma_m is not None else None)
+    rows = tracks[(tracks["cone"] == cone) & np.isfinite(tracks["H_m"])]
+    times = pd.to_datetime(rows["time"], utc=True).dt.tz_localize(None).to_numpy(
+        dtype="datetime64[ns]")
+    keys = [str(t)[:19] for t in np.asarray(times, dtype="datetime64[s]")]
+    z = np.array([lowering.get(k, np.nan) for k in keys])
+    H = rows["H_m"].to_numpy(dtype=float)
+    ok = np.isfinite(z) & (z >= 0)
+    sH = sz = None
+    if "H_sigma_m" in rows.columns and z_sigma is not None:
+        sH = pd.to_numeric(rows["H_sigma_m"], errors="coerce").to_numpy(dtype=float)[ok]
+        sz = np.array([z_sigma.get(k, np.nan) for k in keys])[ok]
+        if not (np.all(np.isfinite(sH) & (sH > 0)) and np.all(np.isfinite(sz))):
+            sH = sz = None
+    return ConeObservations(z[ok], H[ok], time_utc=[k for k, g in zip(keys, ok, strict=True)
+                                                    if g], H_sigma_m=sH, z_ice_sigma_m=sz)
+
+
+def fitted_cone_summary(a: ConeAnalysis) -> dict:
+    """A fitted cone's record in cones_summary.json: the model's summary, the 2D/1D heat
+    check of its pile, the fit, the band's sigmas and the observations."""
+    from dirtcone.model.pile_heat import pile_heat_evidence
+
+    s = a.summary()
+    s["heat_2d_over_1d_centre"] = pile_heat_evidence(a.params)
+    s["fit"] = None if a.fit_record is None else dict(a.fit_record)
+    s["band_sigmas"] = dict(a.band_sigmas)
+    if a.observed is not None:
+        s["observed"] = a.observed.as_dict()
+    return s
