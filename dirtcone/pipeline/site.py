@@ -124,7 +124,16 @@ class ModelDefaults:
 
 @dataclass(frozen=True)
 class ConeModel:
-    """``[cones.model]``: one cone's initial pile (and overrides of ``[model]``)."""
+    """``[cones.model]``: one cone's initial pile (and overrides of ``[model]``).
+
+    It takes the keys of a ``cones.toml`` ``[[cones]]`` entry
+    (:data:`dirtcone.model.analysis.CONE_KEYS`), so an entry can be pasted between the two
+    files: the pile (``e_t0_m``, ``R0_m``, ``V0_m3``, ``theta0_deg``), any of the model's
+    parameters for this cone alone (``geometry``, ``theta_deg``, ``A``, ``delta_m``, ``f``,
+    ``alpha_ice``, ``alpha_dirt``, ``phi_tilde``: given here, they win over ``[model]`` and
+    over the melt fit), the curve's ``zmax_m``, ``n_points``, and ``sigma``. A ``name``
+    must be the ``[[cones]]`` entry's own.
+    """
 
     e_t0_m: float
     R0_m: float | None = None
@@ -133,6 +142,15 @@ class ConeModel:
     theta_deg: float | None = None
     f: float | None = None
     sigma: Mapping[str, float] = field(default_factory=_empty)
+    name: str | None = None
+    geometry: str | None = None
+    A: float | None = None
+    delta_m: float | None = None
+    alpha_ice: float | None = None
+    alpha_dirt: float | None = None
+    phi_tilde: float | None = None
+    zmax_m: float | None = None
+    n_points: int | None = None
 
     def __post_init__(self):
         check_number(self.e_t0_m, "e_t0_m", low=0, high=2, low_open=True,
@@ -142,6 +160,18 @@ class ConeModel:
         check_number(self.V0_m3, "V0_m3", low=0, high=1000, low_open=True,
                      why="the dirt's volume in m3")
         _check_shared_parameters(self)
+        require(self.geometry in (None, "2d", "3d"), "geometry",
+                f"'2d' or '3d', got {self.geometry!r}")
+        check_number(self.A, "A", low=0, high=1.5, low_open=True,
+                     why="the ratio e_s/e_t of side to top dirt thickness; the paper's 0.6")
+        check_number(self.delta_m, "delta_m", low=0, high=1, low_open=True,
+                     why=f"the thermal length lambda/h_eff; {_METRES}, the paper's are cm")
+        check_number(self.alpha_ice, "alpha_ice", low=0, high=1, why="an albedo")
+        check_number(self.alpha_dirt, "alpha_dirt", low=0, high=1, why="an albedo")
+        check_number(self.phi_tilde, "phi_tilde", low=0, why="<Phi~>, a ratio of fluxes")
+        check_number(self.zmax_m, "zmax_m", low=0, high=100, low_open=True, why=_METRES)
+        require(self.n_points is None or 10 <= self.n_points <= 100_000, "n_points",
+                f"10 to 100000, got {self.n_points}")
 
 
 @dataclass(frozen=True)
@@ -318,6 +348,11 @@ def site_from_tables(path: str | os.PathLike, data: Mapping[str, Any], *,
         if "model" in cone:
             cone_models[name] = from_mapping(ConeModel, cone["model"],
                                              where=f"{where} [[cones]] {name!r} [model]")
+            own = cone_models[name].name
+            if own is not None and own != name:
+                raise ConfigError(f"{where} [[cones]] {name!r} [cones.model] name: "
+                                  f"{own!r} is not the cone's name {name!r}; remove it or "
+                                  f"make them the same")
     if lab is not None:
         kind = "lab"
         obs = (path.parent / lab.observations)
@@ -473,14 +508,21 @@ def cone_parameters(site: SiteFile, cone: str, **known: Any):
 
     cm = site.cone_models[cone]
     m = site.model
+
+    def own(key, default):
+        value = getattr(cm, key)
+        return default if value is None else value
+
     values = {
-        "geometry": m.geometry, "e_t0_m": cm.e_t0_m, "R0_m": cm.R0_m, "V0_m3": cm.V0_m3,
-        "theta0_deg": cm.theta0_deg if cm.theta0_deg is not None else m.theta0_deg,
-        "theta_deg": cm.theta_deg if cm.theta_deg is not None else m.theta_deg,
-        "A": m.A, "f": cm.f if cm.f is not None else m.f, "delta_m": m.delta_m,
-        "alpha_dirt": m.alpha_dirt,
+        "geometry": own("geometry", m.geometry), "e_t0_m": cm.e_t0_m, "R0_m": cm.R0_m,
+        "V0_m3": cm.V0_m3, "theta0_deg": own("theta0_deg", m.theta0_deg),
+        "theta_deg": own("theta_deg", m.theta_deg), "A": own("A", m.A), "f": own("f", m.f),
+        "delta_m": own("delta_m", m.delta_m), "alpha_dirt": own("alpha_dirt", m.alpha_dirt),
     }
     values.update({k: v for k, v in known.items() if v is not None})
+    # a value the cone's own table gives wins over the melt fit's
+    values.update({k: getattr(cm, k) for k in ("delta_m", "alpha_ice", "phi_tilde")
+                   if getattr(cm, k) is not None})
     if values["theta_deg"] is None:
         values["theta_deg"] = 30.0 if site.model.fit == "theta" else None
     missing = [k for k in ("theta_deg", "delta_m") if values.get(k) is None]
@@ -490,6 +532,13 @@ def cone_parameters(site: SiteFile, cone: str, **known: Any):
                           f"come from [model] lambda_W_mK and the melt fit's h_eff)")
     names = {f.name for f in dataclasses.fields(ConeParameters)}
     return ConeParameters(**{k: v for k, v in values.items() if k in names})
+
+
+def cone_curve_options(site: SiteFile, cone: str) -> tuple[float | None, int]:
+    """The cone's curve range and points: its [cones.model] zmax_m, n_points over [model]'s."""
+    cm = site.cone_models[cone]
+    return (cm.zmax_m if cm.zmax_m is not None else site.model.zmax_m,
+            cm.n_points if cm.n_points is not None else site.model.n_points)
 
 
 def cone_sigmas(site: SiteFile, cone: str) -> dict[str, float]:
