@@ -6,8 +6,9 @@ import sys
 
 from dirtcone.commands.cone import OPTIONS
 from dirtcone.errors import ConfigError
+from dirtcone.model.fit_names import FIT_ALIASES
 
-FIT_NAMES = {"theta": "theta_deg", "f": "f", "delta": "delta_m", "A": "A"}
+FIT_NAMES = {k: v for k, v in FIT_ALIASES.items() if k in ("theta", "f", "delta", "A")}
 
 
 def register(subparsers) -> None:

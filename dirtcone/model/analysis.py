@@ -27,6 +27,7 @@ import numpy as np
 from dirtcone.config import from_mapping, require, to_mapping
 from dirtcone.errors import DirtconeError
 from dirtcone.model.cone import ConeCurve, ConeParameters, cone_curve, cone_state
+from dirtcone.model.fit_names import FIT_ALIASES
 from dirtcone.model.fitting import (
     FITTABLE,
     InputPropagation,
@@ -37,10 +38,6 @@ from dirtcone.model.fitting import (
     propagate_input_uncertainty,
 )
 
-#: the site file's and the CLI's fit names -> the parameter they fit (None: no fit)
-FIT_ALIASES: Mapping[str, str | None] = MappingProxyType({
-    "f": "f", "theta": "theta_deg", "delta": "delta_m", "A": "A", "none": None,
-    "theta_deg": "theta_deg", "delta_m": "delta_m"})
 #: Largest number of points of a curve (the exact solution is vectorised over them).
 MAX_POINTS = 1_000_000
 #: the parameters of the cone model (ConeParameters' fields)

@@ -40,10 +40,12 @@ from dirtcone.config import (
 )
 from dirtcone.errors import ConfigError, DirtconeError, InputDataError, InputNotFoundError
 from dirtcone.io import file_name, unique_file_names, unreadable_reason
+from dirtcone.model.fit_names import FIT_ALIASES
 
 TABLES = ("site", "weather", "camera", "cones", "model", "melt", "lab", "report",
           "simulation", "limits")
-FITS = {"f": "f", "theta": "theta_deg", "delta": "delta_m", "none": None}
+#: [model] fit: the one alias table of the cone model's fit names
+FITS = FIT_ALIASES
 
 
 def _empty() -> Mapping[str, float]:
