@@ -41,7 +41,6 @@ from dirtcone.model.analysis import (
     analyse_cone,
     cone_spec_from_mapping,
 )
-from dirtcone.model.pile_heat import centre_flux_2d_over_1d  # noqa: F401 (until the stages move)
 from dirtcone.provenance import provenance
 
 log = logging.getLogger(__name__)

@@ -18,6 +18,7 @@ import numpy as np
 from dirtcone.errors import DirtconeError
 from dirtcone.io import NETCDF_LOCK, read_json_if_present
 from dirtcone.pipeline import outputs as registry
+from dirtcone.pipeline.melt_job import MeltFitRecord
 from dirtcone.pipeline.report import Figure, Link, Section, Table, write_report
 from dirtcone.pipeline.site import SiteFile
 
@@ -104,12 +105,6 @@ def pm(value, stderr=None, unit: str = "", scale: float = 1.0) -> str:
     return f"{v:.{decimals}f} ± {e:.{decimals}f}{u}"
 
 
-def _est(entry) -> tuple[float | None, float | None]:
-    if not entry:
-        return None, None
-    return entry.get("value"), entry.get("stderr")
-
-
 def verdict(recovered, truth, stderr=None, *, rel_tol: float = 0.03) -> tuple[str, str]:
     """(deviation text, verdict) of a recovered value against the truth: with a standard
     error, within 2 sigma "agrees", 2-3 sigma "marginal", beyond "differs"; without one,
@@ -161,12 +156,12 @@ def _local(t_utc, zone: str) -> str:
     return f"{t.tz_convert(zoneinfo.ZoneInfo(zone)):%Y-%m-%d %H:%M} {zone}"
 
 
-def _melt_lowering(melt: dict | None):
+def _melt_lowering(melt: MeltFitRecord | None):
     """(times, observed lowering cm, {model: fitted lowering cm}, chosen) of the melt fit's
     series, or None for a fit written before the series were recorded."""
     from dirtcone.pipeline.report_figures import lowering_cm
 
-    series = (melt or {}).get("series")
+    series = None if melt is None else melt.series
     if not series:
         return None
     conv = series.get("z_convention", "level")
@@ -177,7 +172,7 @@ def _melt_lowering(melt: dict | None):
                 else lowering_cm(v, convention=conv))
             for k, v in series["fits_z_ice_m"].items()}
     times = np.asarray(series["time_utc"], dtype="datetime64[s]")
-    return times, obs, fits, series.get("chosen", melt.get("model"))
+    return times, obs, fits, series.get("chosen", melt.model)
 
 
 # ----------------------------------------------------------------------------- sections
@@ -208,7 +203,7 @@ def _headline(site: SiteFile, out: Path, melt, aws, stab, cones, notes: list[str
         total = float(obs[-1] - obs[0])
         rate = total / days if days > 0 else float("nan")
         rows.append(["total ice lowering", f"{total:.1f} cm over {days:.1f} days "
-                     f"({(melt or {}).get('ablation_source', '').split('/')[-1] or 'tracked'})"])
+                     f"({(melt.ablation_source if melt else '').split('/')[-1] or 'tracked'})"])
         rows.append(["mean melt rate", f"{rate:.2f} cm/day of ice"])
     if aws is not None:
         c = aws["correction"]
@@ -230,9 +225,8 @@ def _headline(site: SiteFile, out: Path, melt, aws, stab, cones, notes: list[str
     if cam.get("reference_frame"):
         rows.append(["reference frame", cam["reference_frame"]])
     if melt:
-        p = melt.get("params", {})
-        rows.append(["melt model", f"{melt['model']}: " + ", ".join(
-            f"{_LABELS.get(k, k)} = {pm(*_est(v))}" for k, v in p.items())])
+        rows.append(["melt model", f"{melt.model}: " + ", ".join(
+            f"{_LABELS.get(k, k)} = {pm(v.value, v.stderr)}" for k, v in melt.params.items())])
     for name, c in cones.items():
         fit = c.get("fit") or {}
         if fit:
@@ -274,25 +268,30 @@ def _results(site: SiteFile, melt, cones, from_melt: dict) -> Section:
                     "[cones.model.sigma]) by its sigma on its own and adds the changes in "
                     "quadrature"))
     if melt:
-        p = melt.get("params", {})
-        mrows = [["melt model", melt["model"], melt.get("selection_reason", "")]]
+        p = melt.params
+        mrows = [["melt model", melt.model, melt.selection_reason]]
         for k, v in p.items():
-            mrows.append([_LABELS.get(k, k), pm(*_est(v)), "fitted"])
-        h = melt.get("h_eff_mean_W_m2K") or {}
+            mrows.append([_LABELS.get(k, k), pm(v.value, v.stderr), "fitted"])
+        h = melt.h_eff_mean
         if "h_eff_W_m2K" not in p and h:
-            mrows.append(["mean h_eff (W m-2 K-1)", pm(*_est(h)), "over the series"])
-        if melt.get("TF_mm_we_per_day_K") is not None:
-            mrows.append(["TF (mm w.e. d-1 K-1)", pm(melt["TF_mm_we_per_day_K"],
-                                                      melt.get("TF_stderr_mm_we_per_day_K")),
+            mrows.append(["mean h_eff (W m-2 K-1)", pm(h.value, h.stderr), "over the series"])
+        tf = melt.temperature_factor
+        if tf is not None:
+            mrows.append(["TF (mm w.e. d-1 K-1)", pm(tf.value, tf.stderr),
                           "temperature factor from h_eff"])
-        if melt.get("phi_tilde_mean") is not None:
-            mrows.append(["<Phi~>", pm(melt["phi_tilde_mean"]),
-                          "mean shortwave over h_eff dT (from the station series and the "
-                          "fit; its uncertainty is not propagated)"])
+        phi = melt.phi_tilde_mean
+        if phi is not None:
+            parts = melt.document.get("phi_tilde_stderr_parts") or {}
+            mrows.append(["<Phi~>", pm(phi.value, phi.stderr),
+                          "mean shortwave over h_eff dT, from the station series and the "
+                          "fit; 1 sigma from h_eff's error and the day-to-day spread of the "
+                          "station's means" + (" (" + ", ".join(
+                              f"{k} {v:.2g}" for k, v in parts.items() if v is not None)
+                              + ")" if parts else "")])
         lam = site.model.lambda_W_mK
-        if lam and h.get("value"):
-            d = lam / h["value"]
-            sd = d * h["stderr"] / h["value"] if h.get("stderr") else None
+        if lam and h is not None and h.value:
+            d = lam / h.value
+            sd = d * h.stderr / h.value if h.stderr else None
             mrows.append(["delta = lambda/h_eff", pm(d, sd, "cm", 100),
                           f"lambda = {lam:g} W m-1 K-1 (given) over the fitted h_eff"])
         elif site.model.delta_m:
@@ -309,7 +308,7 @@ def _truth_section(site: SiteFile, out: Path, melt, cones, stab_px_per_m) -> Sec
     if not truth:
         return None
     rows = []
-    p = (melt or {}).get("params", {})
+    p = {} if melt is None else melt.params
     tm = truth.get("melt", {})
 
     def add(label, rec, sig, true, unit="", scale=1.0, rel_tol=0.03):
@@ -319,14 +318,15 @@ def _truth_section(site: SiteFile, out: Path, melt, cones, stab_px_per_m) -> Sec
     for key in ("alpha_ice", "h_eff_W_m2K", "h0_W_m2K", "beta_J_m3K"):
         true = truth.get(key, tm.get(key))
         if key in p and true is not None:
-            add(_LABELS.get(key, key), p[key]["value"], p[key].get("stderr"), true)
-    if melt and truth.get("phi_tilde") is not None and melt.get("phi_tilde_mean") is not None:
-        add("<Phi~>", melt["phi_tilde_mean"], None, truth["phi_tilde"])
-    h = (melt or {}).get("h_eff_mean_W_m2K") or {}
+            add(_LABELS.get(key, key), p[key].value, p[key].stderr, true)
+    if melt and truth.get("phi_tilde") is not None and melt.phi_tilde_mean is not None:
+        add("<Phi~>", melt.phi_tilde_mean.value, melt.phi_tilde_mean.stderr,
+            truth["phi_tilde"])
+    h = None if melt is None else melt.h_eff_mean
     lam = site.model.lambda_W_mK
-    if truth.get("delta_m") is not None and lam and h.get("value"):
-        d = lam / h["value"]
-        add("delta", d, d * h["stderr"] / h["value"] if h.get("stderr") else None,
+    if truth.get("delta_m") is not None and lam and h is not None and h.value:
+        d = lam / h.value
+        add("delta", d, d * h.stderr / h.value if h.stderr else None,
             truth["delta_m"], "cm", 100)
     low = _melt_lowering(melt)
     if low is not None and tm.get("total_lowering_m") is not None:
@@ -405,7 +405,7 @@ def _inputs_and_outputs(site: SiteFile, out: Path, aws, stab, melt) -> Section:
         rows.append(["station log", f"{aws['source']} ({aws['period'][0]} to "
                      f"{aws['period'][1]} UTC, every {aws['interval_min']:g} min)"])
     if melt:
-        rows.append(["ice-surface series of the melt fit", melt.get("ablation_source", "")])
+        rows.append(["ice-surface series of the melt fit", melt.ablation_source])
     truth = site.base_dir / "truth"
     if truth.is_dir():
         rows.append(["truth (synthetic site)", str(truth)])
@@ -510,7 +510,8 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
     from dirtcone.pipeline.plots_station import qc_table, station_figure
     from dirtcone.pipeline.report_figures import cones_figure, melt_figure, melt_ridge_figure
 
-    melt = _load(registry.MELT_FIT_JSON.at(out))
+    melt_doc = _load(registry.MELT_FIT_JSON.at(out))
+    melt = MeltFitRecord(melt_doc) if melt_doc else None
     summary = _load(registry.CONES_SUMMARY.at(out)) or {}
     cones = summary.get("cones", {})
     stab = _read_csv(registry.STABILIZATION.at(out))
@@ -587,14 +588,14 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
         sections.append(s)
     if melt:
         # a short gap bridged by interpolation is information; the rest are warnings
-        filled = [w for w in melt.get("warnings", []) if w.startswith("filled ")]
+        filled = [w for w in melt.warnings if w.startswith("filled ")]
         s = Section("Melt", lead="The ice lowering and the melt model fitted to it.",
-                    warnings=[w for w in melt.get("warnings", []) if w not in filled])
-        s.text.append(f"Chosen: {melt['model']}; RMSE {melt['rmse_m'] * 1000:.2f} mm, "
+                    warnings=[w for w in melt.warnings if w not in filled])
+        s.text.append(f"Chosen: {melt.model}; RMSE {melt.rmse_m * 1000:.2f} mm, "
                       f"leave-one-day-out CV RMSE "
-                      f"{(melt.get('cv_rmse_m') or float('nan')) * 1000:.2f} mm over "
-                      f"{melt['n_obs']} observations ({melt.get('ablation_source', '')}). "
-                      f"{melt.get('melt_rule', '')[:1].upper()}{melt.get('melt_rule', '')[1:]}.")
+                      f"{(melt.cv_rmse_m or float('nan')) * 1000:.2f} mm over "
+                      f"{melt.n_obs} observations ({melt.ablation_source}). "
+                      f"{melt.melt_rule[:1].upper()}{melt.melt_rule[1:]}.")
         if filled:
             s.text.append("Short gaps of the station series bridged by linear interpolation "
                           "for the fit: " + "; ".join(filled) + ".")
@@ -607,7 +608,7 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
                 "model for every candidate, the chosen one joined by a line.", dpi=100))
         elif (registry.MELT_FIT_PNG.at(out)).is_file():
             s.figures.append(Figure.from_file(registry.MELT_FIT_PNG.at(out), "The melt fit", ""))
-        ridge = melt_ridge_figure(melt.get("params", {}), melt.get("correlation") or {},
+        ridge = melt_ridge_figure(melt.document.get("params", {}), melt.correlation,
                                   truth=_load(site.base_dir / "truth" / "truth.json"))
         if ridge is not None:
             s.figures.append(Figure.from_matplotlib(
@@ -663,12 +664,12 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
 def _why_section(melt, stab, cones) -> Section | None:
     why = Section("Why this model", lead="The evidence behind each modelling choice.")
     if melt:
-        why.text.append("Melt model: " + melt.get("selection_reason", ""))
+        why.text.append("Melt model: " + melt.selection_reason)
         why.tables.append(Table(["candidate", "RMSE (mm)", "CV RMSE (mm)", "AIC", "BIC"], [
             [c.get("model"), _mm(c.get("rmse_m")), _mm(c.get("cv_rmse_m")),
              None if c.get("aic") is None else round(c["aic"], 1),
              None if c.get("bic") is None else round(c["bic"], 1)]
-            for c in melt.get("candidates", [])],
+            for c in melt.candidates],
             caption="Every melt model tried: the simplest within one standard error of the "
                     "best cross-validated error is chosen"))
     if stab is not None:

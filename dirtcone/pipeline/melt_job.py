@@ -140,6 +140,42 @@ class MeltFitRecord:
         return list(self.document.get("warnings", []))
 
     @property
+    def selection_reason(self) -> str:
+        return self.document.get("selection_reason", "")
+
+    @property
+    def temperature_factor(self) -> Estimate | None:
+        """TF from <h_eff> [mm w.e. d-1 K-1]."""
+        tf = self.document.get("TF_mm_we_per_day_K")
+        return None if tf is None else Estimate(
+            tf, self.document.get("TF_stderr_mm_we_per_day_K"))
+
+    @property
+    def cv_rmse_m(self) -> float | None:
+        return self.document.get("cv_rmse_m")
+
+    @property
+    def n_obs(self) -> int:
+        return self.document["n_obs"]
+
+    @property
+    def ablation_source(self) -> str:
+        return self.document.get("ablation_source", "")
+
+    @property
+    def melt_rule(self) -> str:
+        return self.document.get("melt_rule", "")
+
+    @property
+    def candidates(self) -> list[Mapping]:
+        """Every model tried, with its scores (fit_summary's form)."""
+        return list(self.document.get("candidates", []))
+
+    @property
+    def correlation(self) -> Mapping:
+        return self.document.get("correlation") or {}
+
+    @property
     def series(self) -> Mapping | None:
         return self.document.get("series")
 

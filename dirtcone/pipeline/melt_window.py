@@ -3,18 +3,17 @@ restricted to the period the weather series covers."""
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import numpy as np
 
 
 def ablation_from_tracks(tracks_csv: Path, notes: list[str] | None = None):
-    """The ablation series the melt fit uses (:mod:`dirtcone.pipeline.ablation`): z_ice
-    averaged over the cones per frame, frames far outside the bulk of the sequence's times
-    (:func:`~dirtcone.pipeline.ablation.time_outliers`) flagged ``time_outlier`` and left
-    out, with a note appended to ``notes``."""
-    from dirtcone.pipeline.ablation import ablation_from_tracks as from_tracks
+    """The ablation series the melt fit uses (:mod:`dirtcone.weather.ablation`): z_ice
+    averaged over the cones per frame (with the 1-sigma of that mean), frames far outside
+    the bulk of the sequence's times (:func:`~dirtcone.weather.ablation.time_outliers`)
+    flagged ``time_outlier`` and left out, with a note appended to ``notes``."""
+    from dirtcone.weather.ablation import ablation_from_tracks as from_tracks
 
     return from_tracks(tracks_csv, notes=notes)
 
@@ -50,6 +49,4 @@ def trim_to_weather(ablation, ds) -> tuple[object, str | None]:
                f"{fmt(ablation.times[inside][-1])} UTC and leaves out {dropped.size} frames "
                f"({' and '.join(periods)} UTC, outside the station series {fmt(w0)} to "
                f"{fmt(w1)} UTC); extend the station log to use them")
-    return dataclasses.replace(ablation, times=ablation.times[inside],
-                               z_ice_m=ablation.z_ice_m[inside],
-                               lines=ablation.lines[inside]), message
+    return ablation.subset(inside), message

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,7 +33,6 @@ from dirtcone.pipeline.site import (
 )
 from dirtcone.pipeline.tables import iso_utc as _iso_utc
 from dirtcone.pipeline.tables import read_csv as _read_csv
-from dirtcone.pipeline.tables import to_utc64 as _to_utc64
 from dirtcone.pipeline.tracking_summary import (
     frame_warnings,
     summarize_tracks,
@@ -155,38 +153,15 @@ def stage_melt(site_path: str, out: str, config: dict) -> dict:
     return {"model": result["model"], "rmse_m": result["rmse_m"], "warnings": notes}
 
 
-def _melt_knowns(site: SiteFile, fit: dict) -> tuple[dict, dict, list[str]]:
-    """alpha_ice, <Phi~> and delta for the cone model from the melt fit, with 1-sigma."""
-    notes = []
-    params = fit.get("params", {})
-    known, sig = {}, {}
-    alpha = params.get("alpha_ice")
-    if alpha is not None:
-        known["alpha_ice"] = alpha["value"]
-        if alpha.get("stderr"):
-            sig["alpha_ice"] = alpha["stderr"]
-    elif fit.get("effective_albedo") is not None:
-        known["alpha_ice"] = fit["effective_albedo"]["value"] if isinstance(
-            fit["effective_albedo"], dict) else fit["effective_albedo"]
-        notes.append("alpha_ice: the station's measured effective albedo")
-    known["phi_tilde"] = fit.get("phi_tilde_mean")
-    h = fit.get("h_eff_mean_W_m2K", {})
-    if site.model.delta_m is None:
-        if site.model.lambda_W_mK is None:
-            raise ConfigError(f"{site.path.name} [model]: give lambda_W_mK (the dirt's "
-                              f"conductivity, delta = lambda/h_eff) or delta_m")
-        known["delta_m"] = site.model.lambda_W_mK / h["value"]
-        if h.get("stderr"):
-            sig["delta_m"] = known["delta_m"] * h["stderr"] / h["value"]
-        notes.append(f"delta = lambda/h_eff = {site.model.lambda_W_mK} / "
-                     f"{h['value']:.3g} = {known['delta_m'] * 100:.2f} cm")
-    if site.model.alpha_dirt is None or known.get("alpha_ice") is None \
-            or known.get("phi_tilde") is None:
-        known.pop("alpha_ice", None)
-        known.pop("phi_tilde", None)
-        notes.append("no solar correction (needs alpha_dirt, alpha_ice and <Phi~>): the lab "
-                     "form of the cone model")
-    return known, sig, notes
+def _melt_inputs(site: SiteFile, out: Path):
+    """alpha_ice, <Phi~> and delta for the cone model from the melt fit, with 1-sigma
+    (:meth:`~dirtcone.pipeline.melt_job.MeltFitRecord.cone_inputs`)."""
+    from dirtcone.pipeline.melt_job import MeltFitRecord
+
+    record = MeltFitRecord.read(registry.MELT_FIT_JSON.at(out))
+    return record.cone_inputs(lambda_W_mK=site.model.lambda_W_mK, delta_m=site.model.delta_m,
+                              alpha_dirt=site.model.alpha_dirt,
+                              where=f"{site.path.name} [model]")
 
 
 def _cone_advice(site: SiteFile, name: str) -> str:
@@ -210,100 +185,48 @@ def _cone_advice(site: SiteFile, name: str) -> str:
     return text
 
 
-def _heat_evidence(p) -> float | None:
-    """The 2D/1D flux ratio at the centre of the initial pile (the report's "why 1D heat")."""
-    from dirtcone.pipeline.cone_job import centre_flux_2d_over_1d
-
-    if not (p.R0_m and p.e_t0_m and p.theta0_deg and p.delta_m):
-        return None
-    return centre_flux_2d_over_1d(p.R0_m, p.e_t0_m, p.theta0_deg, p.delta_m)
+def _with_cone_advice(site: SiteFile, cone: str, exc: DirtconeError) -> DirtconeError:
+    """The error of a cone whose model has no answer, with what to check (its class kept)."""
+    message = f"cone {cone!r}: {exc}; {_cone_advice(site, cone)}"
+    try:
+        return type(exc)(message)
+    except TypeError:                   # an error class with other arguments
+        return DirtconeError(message)
 
 
 def stage_cone(site_path: str, out: str, config: dict, cone: str, work: str) -> dict:
-    """One cone's model with f fitted to its tracked H(z_ice), the band: ``work`` (JSON:
-    the curve, the band, the summary), which the ``cones`` stage gathers."""
+    """One cone's model with f fitted to its tracked H(z_ice) (each frame weighed by its
+    H_sigma_m and z_ice_sigma_m), the inputs' uncertainty propagated, the band: ``work``
+    (the cone's :class:`~dirtcone.model.analysis.ConeAnalysis` and summary), which the
+    ``cones`` stage gathers."""
     from dirtcone.config import to_mapping
-    from dirtcone.model.cone import cone_curve
-    from dirtcone.model.fitting import (
-        fit_parameter,
-        prediction_band,
-        propagate_input_uncertainty,
-    )
-    from dirtcone.pipeline.cone_job import ConeResult, summary_of
+    from dirtcone.model.analysis import analyse_cone
+    from dirtcone.pipeline.cone_job import fitted_cone_summary, tracked_observations
+    from dirtcone.pipeline.site import cone_curve_options
 
     site = _site(site_path, config)
     out = Path(out)
-    fit = json.loads((registry.MELT_FIT_JSON.at(out)).read_text())
-    known, fit_sig, _ = _melt_knowns(site, fit)
-    tracks = _read_csv(registry.TRACKS.at(out))
+    inputs = _melt_inputs(site, out)
     notes: list[str] = []
     # the lowering since the first frame the melt fit kept (no time outlier)
     ab = ablation_from_tracks(registry.TRACKS.at(out), notes)
-    z0 = float(ab.z_ice_m[0])
-    lowering = {t: z - z0 for t, z in zip(_iso_utc(ab.times), ab.z_ice_m, strict=True)}
+    obs = tracked_observations(registry.TRACKS.at(out), cone, ab)
+    zmax_m, n_points = cone_curve_options(site, cone)
     try:
-        p = cone_parameters(site, cone, **known)
-        obs = tracks[(tracks["cone"] == cone) & np.isfinite(tracks["H_m"])]
-        keys = _iso_utc(_to_utc64(obs["time"]))
-        z_obs = np.array([lowering.get(k, np.nan) for k in keys])
-        H_obs = obs["H_m"].to_numpy(dtype=float)
-        ok = np.isfinite(z_obs) & (z_obs >= 0)
-        z_obs, H_obs = z_obs[ok], H_obs[ok]
-        t_obs = [k for k, good in zip(keys, ok, strict=True) if good]
-        fit_name = {"f": "f", "theta": "theta_deg", "delta": "delta_m"}.get(site.model.fit)
-        fitted = None
-        if fit_name is not None:
-            fitted = fit_parameter(p, fit_name, z_obs, H_obs)
-            p = fitted.params
-        zmax = site.model.zmax_m or max(1.1 * float(np.max(z_obs, initial=0.0)), 0.05)
-        curve = cone_curve(p, zmax_m=zmax, n_points=site.model.n_points)
+        a = analyse_cone(cone_parameters(site, cone, **inputs.known), name=cone, obs=obs,
+                         fit=site.model.fit, sigmas={**inputs.sigma, **cone_sigmas(site, cone)},
+                         zmax_m=zmax_m, n_points=n_points, band_samples=site.model.band_samples,
+                         seed=0, propagate_inputs=True, band_errors="note")
     except DirtconeError as exc:
-        message = f"cone {cone!r}: {exc}; {_cone_advice(site, cone)}"
-        try:
-            error = type(exc)(message)
-        except TypeError:                   # an error class with other arguments
-            error = DirtconeError(message)
-        raise error from None
-    sig = {k: v for k, v in {**fit_sig, **cone_sigmas(site, cone)}.items()
-           if v and getattr(p, k, None) is not None}
-    fit_record = fitted.as_dict() if fitted is not None else None
-    if fitted is not None:
-        # the fit's error given its inputs, plus what their own 1-sigma adds
-        # (the melt fit's alpha_ice and delta, the pile's V0, e_t0, R0)
-        prop = propagate_input_uncertainty(fitted, z_obs, H_obs, sig)
-        fit_record.update(stderr=prop.stderr_total, stderr_fit=prop.stderr_fit,
-                          stderr_inputs=prop.contributions)
-        if prop.failed:
-            fit_record["warnings"].append(
-                "input uncertainty not propagated for " + ", ".join(prop.failed))
-    if fitted is not None and math.isfinite(fitted.stderr):
-        # the band samples the inputs itself: the fit's conditional error here
-        sig[fit_name] = fitted.stderr
-    band = None
-    if sig and site.model.band_samples:
-        try:
-            band = prediction_band(p, curve.z_ice_m, sig, n_samples=site.model.band_samples,
-                                   seed=0)
-        except DirtconeError as exc:      # the fit stands; the band is left out
-            note = f"no uncertainty band drawn: {exc}"
-            log.warning("cone %s: %s", cone, note)
-            notes.append(f"{cone}: {note}")
-            if fit_record is not None:
-                fit_record.setdefault("warnings", []).append(note)
-    s = summary_of(ConeResult(cone, curve, band))
-    s["heat_2d_over_1d_centre"] = _heat_evidence(p)
-    s["fit"] = fit_record
-    s["band_sigmas"] = sig
-    s["observed"] = {"n": int(z_obs.size), "z_ice_m": z_obs.tolist(), "H_m": H_obs.tolist(),
-                     "time_utc": t_obs}
+        raise _with_cone_advice(site, cone, exc) from None
+    for note in a.notes:                  # the fit stands; a band it cannot draw is left out
+        log.warning("cone %s", note)
+    notes.extend(a.notes)
+    s = fitted_cone_summary(a)
     write_json(work, {
         "cone": cone, "summary": s, "notes": notes,
         "config": {"model": to_mapping(site.model), "cone": to_mapping(site.cone_models[cone])},
-        "curve": {"z_ice_m": curve.z_ice_m.tolist(), "h_m": curve.h_m.tolist(),
-                  "e_t_m": curve.e_t_m.tolist(), "H_m": curve.H_m.tolist(),
-                  "regime": [str(r) for r in curve.regime]},
-        "band": None if band is None else {"H_lower_m": band.H_lower_m.tolist(),
-                                           "H_upper_m": band.H_upper_m.tolist()}})
+        "analysis": a.to_dict()})
     return {"cone": cone, "outcome": s.get("outcome"), "warnings": notes}
 
 
@@ -311,10 +234,9 @@ def stage_cones(site_path: str, out: str, config: dict, works: dict[str, str],
                 errors: dict[str, str]) -> dict:
     """The cones' results (``works``: cone -> its stage_cone file) gathered into cones.csv
     and cones_summary.json, written as one set; ``errors``: the cones that failed."""
-    from types import SimpleNamespace
-
     from dirtcone.config import to_mapping
     from dirtcone.io import OutputSet
+    from dirtcone.model.analysis import ConeAnalysis
     from dirtcone.pipeline.cone_job import write_curves_csv
     from dirtcone.provenance import csv_header_lines, provenance
 
@@ -323,16 +245,14 @@ def stage_cones(site_path: str, out: str, config: dict, works: dict[str, str],
             f"{k}: {v}" for k, v in errors.items()))
     site = _site(site_path, config)
     out = Path(out)
-    known, _, notes = _melt_knowns(site, json.loads((registry.MELT_FIT_JSON.at(out)).read_text()))
+    inputs = _melt_inputs(site, out)
+    known, notes = inputs.known, list(inputs.notes)
     results, summaries = [], {}
     for name in site.cone_models:           # in the site file's order
         if name not in works:
             continue
         doc = json.loads(Path(works[name]).read_text())
-        c = {k: np.asarray(v) for k, v in doc["curve"].items()}
-        band = None if doc["band"] is None else SimpleNamespace(
-            **{k: np.asarray(v, dtype=float) for k, v in doc["band"].items()})
-        results.append(SimpleNamespace(name=name, curve=SimpleNamespace(**c), band=band))
+        results.append(ConeAnalysis.from_dict(doc["analysis"]))
         summaries[name] = doc["summary"]
         notes.extend(doc.get("notes", []))
     notes = list(dict.fromkeys(notes))     # a note that each cone made (a time outlier): once
@@ -345,8 +265,8 @@ def stage_cones(site_path: str, out: str, config: dict, works: dict[str, str],
         write_curves_csv(results, outputs.path(registry.CONES_CSV.at(out)),
                          header_lines=csv_header_lines(record), cone_column=True)
         write_json(outputs.path(registry.CONES_SUMMARY.at(out)), {
-            "cones": summaries, "errors": errors, "from_melt_fit": known, "notes": notes,
-            "provenance": record})
+            "cones": summaries, "errors": errors, "from_melt_fit": known,
+            "from_melt_fit_sigma": inputs.sigma, "notes": notes, "provenance": record})
     return {"cones": sorted(summaries), "errors": errors}
 
 
@@ -355,45 +275,30 @@ def stage_lab(site_path: str, out: str, config: dict) -> dict:
     band that ``[cones.model.sigma]`` (and the fit's error) put around the model."""
     from dirtcone.config import to_mapping
     from dirtcone.io import OutputSet
-    from dirtcone.model.cone import cone_curve
-    from dirtcone.model.fitting import fit_parameter, prediction_band
+    from dirtcone.model.analysis import ConeObservations, analyse_cone
     from dirtcone.pipeline.cone_fit_job import read_cone_observations
-    from dirtcone.pipeline.cone_job import ConeResult, summary_of, write_curves_csv
+    from dirtcone.pipeline.cone_job import fitted_cone_summary, write_curves_csv
+    from dirtcone.pipeline.site import cone_curve_options
     from dirtcone.provenance import csv_header_lines, provenance
 
     site = _site(site_path, config)
     out = Path(out)
     obs_path = site.resolve(site.lab.observations)
-    obs = read_cone_observations(obs_path)
+    obs = ConeObservations(**read_cone_observations(obs_path))
     if len(site.cone_models) != 1:          # load_site_file refuses this already
         raise ConfigError(f"{Path(site_path).name}: a lab site models exactly one pile")
     name = next(iter(site.cone_models))
-    p = cone_parameters(site, name)
-    fit_name = {"f": "f", "theta": "theta_deg", "delta": "delta_m"}.get(site.model.fit)
-    fitted = fit_parameter(p, fit_name, obs["z_ice_m"], obs["H_m"], h_m=obs["h_m"],
-                           e_t_m=obs["e_t_m"]) if fit_name else None
-    if fitted is not None:
-        p = fitted.params
-    zmax = site.model.zmax_m or 1.1 * float(np.nanmax(obs["z_ice_m"]))
-    curve = cone_curve(p, zmax_m=zmax, n_points=site.model.n_points)
-    sig = {k: v for k, v in cone_sigmas(site, name).items()
-           if v and getattr(p, k, None) is not None}
-    if fitted is not None and math.isfinite(fitted.stderr) and fitted.stderr > 0:
-        sig[fit_name] = fitted.stderr
-    band = (prediction_band(p, curve.z_ice_m, sig, n_samples=site.model.band_samples, seed=0)
-            if sig and site.model.band_samples else None)
-    res = ConeResult(name, curve, band)
-    s = summary_of(res)
-    s["heat_2d_over_1d_centre"] = _heat_evidence(p)
-    s["fit"] = fitted.as_dict() if fitted else None
-    s["band_sigmas"] = sig
-    s["observed"] = {k: (None if v is None else v.tolist()) for k, v in obs.items()}
+    zmax_m, n_points = cone_curve_options(site, name)
+    a = analyse_cone(cone_parameters(site, name), name=name, obs=obs, fit=site.model.fit,
+                     sigmas=cone_sigmas(site, name), zmax_m=zmax_m, n_points=n_points,
+                     band_samples=site.model.band_samples, seed=0)
+    s = fitted_cone_summary(a)
     record = provenance(config={"model": to_mapping(site.model),
                                 "cones": {name: to_mapping(site.cone_models[name])}},
                         inputs=[site_path, obs_path], seeds={"band": 0},
                         command=f"dirtcone run {site_path}")
     with OutputSet() as outputs:
-        write_curves_csv([res], outputs.path(registry.CONES_CSV.at(out)),
+        write_curves_csv([a], outputs.path(registry.CONES_CSV.at(out)),
                          header_lines=csv_header_lines(record), cone_column=True)
         write_json(outputs.path(registry.CONES_SUMMARY.at(out)), {
             "cones": {name: s}, "errors": {}, "notes": [f"lab site: {site.lab.observations}"],
