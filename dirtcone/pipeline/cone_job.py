@@ -26,7 +26,9 @@ import dataclasses
 import logging
 import os
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -325,3 +327,109 @@ def fitted_cone_summary(a: ConeAnalysis) -> dict:
     if a.observed is not None:
         s["observed"] = a.observed.as_dict()
     return s
+
+
+# ------------------------------------------------------------- cones_summary.json, typed
+
+
+@dataclass(frozen=True)
+class ConeFitRecord:
+    """A cone's fitted parameter as cones_summary.json records it."""
+
+    name: str
+    value: float
+    stderr: float | None = None           #: with the inputs' 1-sigma where propagated
+    stderr_fit: float | None = None       #: the fit's own, given the inputs
+    rmse_m: float | None = None
+    stderr_inputs: Mapping[str, float] = field(default_factory=dict)
+    warnings: tuple[str, ...] = ()
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> ConeFitRecord:
+        return cls(d["name"], d["value"], d.get("stderr"), d.get("stderr_fit"),
+                   d.get("rmse_m"), dict(d.get("stderr_inputs") or {}),
+                   tuple(d.get("warnings") or ()))
+
+
+@dataclass(frozen=True)
+class ConeRecord:
+    """One cone of cones_summary.json (:func:`fitted_cone_summary`'s record), typed."""
+
+    name: str
+    summary: Mapping[str, Any]
+
+    @property
+    def outcome(self) -> str | None:
+        return self.summary.get("outcome")
+
+    @property
+    def H_inf_m(self) -> float | None:
+        return self.summary.get("H_inf_m")
+
+    @property
+    def e_t_inf_m(self) -> float | None:
+        return self.summary.get("e_t_inf_m")
+
+    @property
+    def params(self) -> Mapping[str, Any]:
+        return self.summary.get("params", {})
+
+    @property
+    def band_sigmas(self) -> Mapping[str, float]:
+        return self.summary.get("band_sigmas", {})
+
+    @property
+    def fit(self) -> ConeFitRecord | None:
+        f = self.summary.get("fit")
+        return ConeFitRecord.from_dict(f) if f else None
+
+    @property
+    def n_observed(self) -> int | None:
+        return (self.summary.get("observed") or {}).get("n")
+
+    @property
+    def V0_m3(self) -> float | None:
+        return self.summary.get("V0_m3")
+
+    @property
+    def V0_from_geometry_m3(self) -> float | None:
+        return self.summary.get("V0_from_geometry_m3")
+
+    @property
+    def heat_2d_over_1d_centre(self) -> float | None:
+        return self.summary.get("heat_2d_over_1d_centre")
+
+
+@dataclass(frozen=True)
+class ConesSummaryRecord:
+    """cones_summary.json (the cones and lab stages' result): ``cones`` (name -> the
+    cone's record), ``errors`` (cones that failed), ``from_melt_fit`` (what the melt fit
+    gave every cone) and its ``from_melt_fit_sigma``, ``notes``, ``provenance``."""
+
+    document: Mapping[str, Any]
+
+    @classmethod
+    def read(cls, path: str | os.PathLike) -> ConesSummaryRecord:
+        import json
+
+        return cls(json.loads(Path(path).read_text()))
+
+    def to_json(self, path: str | os.PathLike) -> None:
+        """Write the record atomically (:func:`dirtcone.io.write_json`)."""
+        write_json(path, dict(self.document))
+
+    @property
+    def cones(self) -> dict[str, ConeRecord]:
+        return {k: ConeRecord(k, v) for k, v in self.document.get("cones", {}).items()}
+
+    @property
+    def errors(self) -> dict[str, str]:
+        return dict(self.document.get("errors", {}))
+
+    @property
+    def notes(self) -> list[str]:
+        return list(self.document.get("notes", []))
+
+    @property
+    def from_melt_fit(self) -> dict[str, float]:
+        return dict(self.document.get("from_melt_fit", {}))

@@ -18,6 +18,7 @@ import numpy as np
 from dirtcone.errors import DirtconeError
 from dirtcone.io import NETCDF_LOCK, read_json_if_present
 from dirtcone.pipeline import outputs as registry
+from dirtcone.pipeline.cone_job import ConesSummaryRecord
 from dirtcone.pipeline.melt_job import MeltFitRecord
 from dirtcone.pipeline.report import Figure, Link, Section, Table, write_report
 from dirtcone.pipeline.site import SiteFile
@@ -228,10 +229,10 @@ def _headline(site: SiteFile, out: Path, melt, aws, stab, cones, notes: list[str
         rows.append(["melt model", f"{melt.model}: " + ", ".join(
             f"{_LABELS.get(k, k)} = {pm(v.value, v.stderr)}" for k, v in melt.params.items())])
     for name, c in cones.items():
-        fit = c.get("fit") or {}
+        fit = c.fit
         if fit:
-            rows.append([f"{name}", f"{fit['name']} = {pm(fit['value'], fit.get('stderr'))}; "
-                         f"{c.get('outcome', '')}"])
+            rows.append([f"{name}", f"{fit.name} = {pm(fit.value, fit.stderr)}; "
+                         f"{c.outcome or ''}"])
     return Section("Summary", tables=[Table([], rows)], text=notes,
                    lead="The facts to check against the field notes first.")
 
@@ -250,14 +251,14 @@ def _results(site: SiteFile, melt, cones, from_melt: dict) -> Section:
                                   "its 1-sigma uncertainty.")
     rows = []
     for name, c in cones.items():
-        fit = c.get("fit") or {}
-        sH, se = H_inf_uncertainty(c.get("params", {}), c.get("band_sigmas", {}))
-        rmse = fit.get("rmse_m")
-        rows.append([name, f"{fit['name']} = {pm(fit['value'], fit.get('stderr'))}" if fit
-                     else "–", pm(c.get("H_inf_m"), sH, "cm", 100),
-                     pm(c.get("e_t_inf_m"), se, "cm", 100), c.get("outcome", "–"),
+        fit = c.fit
+        sH, se = H_inf_uncertainty(c.params, c.band_sigmas)
+        rmse = None if fit is None else fit.rmse_m
+        rows.append([name, f"{fit.name} = {pm(fit.value, fit.stderr)}" if fit
+                     else "–", pm(c.H_inf_m, sH, "cm", 100),
+                     pm(c.e_t_inf_m, se, "cm", 100), c.outcome or "–",
                      "–" if rmse is None else f"{rmse * 1000:.1f} mm",
-                     (c.get("observed") or {}).get("n", "–")])
+                     "–" if c.n_observed is None else c.n_observed])
     if rows:
         sec.tables.append(Table(
             ["cone", "fitted", "H_inf", "e_t,inf", "outcome", "fit RMSE", "points"], rows,
@@ -333,9 +334,9 @@ def _truth_section(site: SiteFile, out: Path, melt, cones, stab_px_per_m) -> Sec
         add("total lowering", (low[1][-1] - low[1][0]) / 100, None, tm["total_lowering_m"],
             "cm", 100)
     for name, c in cones.items():
-        fit = c.get("fit") or {}
-        if fit.get("name") == "f" and truth.get("f") is not None:
-            add(f"f of {name}", fit["value"], fit.get("stderr"), truth["f"])
+        fit = c.fit
+        if fit is not None and fit.name == "f" and truth.get("f") is not None:
+            add(f"f of {name}", fit.value, fit.stderr, truth["f"])
     # tracking against the scene's truth, per cone
     scene = _read_csv(site.base_dir / "truth" / "scene_truth.csv")
     tracks = _read_csv(registry.TRACKS.at(out))
@@ -512,20 +513,20 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
 
     melt_doc = _load(registry.MELT_FIT_JSON.at(out))
     melt = MeltFitRecord(melt_doc) if melt_doc else None
-    summary = _load(registry.CONES_SUMMARY.at(out)) or {}
-    cones = summary.get("cones", {})
+    summary = ConesSummaryRecord(_load(registry.CONES_SUMMARY.at(out)) or {})
+    cones = summary.cones
     stab = _read_csv(registry.STABILIZATION.at(out))
     tracks = _read_csv(registry.TRACKS.at(out))
     aws = _aws_facts(registry.AWS.at(out))
     errors = [f"stage {k}: {v}" for k, v in run_info.get("failed", {}).items()]
-    errors += [f"cone {k}: {v}" for k, v in summary.get("errors", {}).items()]
+    errors += [f"cone {k}: {v}" for k, v in summary.errors.items()]
     cam = site.data.get("camera", {})
     px_per_m = None
     if cam.get("scale"):
         (x0, y0), (x1, y1) = cam["scale"]["points_px"]
         px_per_m = math.hypot(x1 - x0, y1 - y0) / cam["scale"]["length_m"]
     info = []          # information, not warnings
-    for n in summary.get("notes", []):
+    for n in summary.notes:
         info.append(n if n.endswith(".") else n + ".")
     if site.kind == "field" and not site.cone_models:
         info.append("No cone has a [cones.model] table: this run tracked the cones, read the "
@@ -533,7 +534,7 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
                     "(e_t0_m and V0_m3 or R0_m) to model the cones.")
     sections = [_headline(site, out, melt, aws, stab, cones, [])]
     if cones or melt:
-        res = _results(site, melt, cones, summary.get("from_melt_fit", {}))
+        res = _results(site, melt, cones, summary.from_melt_fit)
         res.text.extend(info)
         sections.append(res)
     else:
@@ -548,7 +549,7 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
         import pandas as pd
 
         curves = pd.read_csv(registry.CONES_CSV.at(out), comment="#")
-        fig = cones_figure(cones, curves, truth_curves=_truth_curves(site, melt),
+        fig = cones_figure({k: c.summary for k, c in cones.items()}, curves, truth_curves=_truth_curves(site, melt),
                            lab=site.kind == "lab")
         s = Section("Cones", lead="H against the ice lowering with the model (left), and "
                                   "against time (right); residuals below each.",
@@ -560,19 +561,19 @@ def build_report(site: SiteFile, out: Path, run_info: dict) -> Path:
                         "with its error given the inputs); dashed: the truth (synthetic "
                         "sites). The lowering counts from the first tracked frame. Right: "
                         "the model evaluated at each observation's lowering.", dpi=100)])
-        budget_inputs = sorted({k for c in cones.values()
-                                for k in ((c.get("fit") or {}).get("stderr_inputs") or {})})
+        budget_inputs = sorted({k for c in cones.values() if c.fit
+                                for k in c.fit.stderr_inputs})
         budget = []
         for name, c in cones.items():
-            fit = c.get("fit") or {}
-            s.warnings.extend(f"{name}: {w}" for w in fit.get("warnings", []))
-            if fit.get("stderr_inputs") and fit.get("stderr_fit") is not None:
-                budget.append([name, fit["name"], _round_sig(fit["stderr_fit"]),
-                               *[_round_sig(fit["stderr_inputs"].get(k, 0.0))
+            fit = c.fit
+            s.warnings.extend(f"{name}: {w}" for w in (fit.warnings if fit else ()))
+            if fit and fit.stderr_inputs and fit.stderr_fit is not None:
+                budget.append([name, fit.name, _round_sig(fit.stderr_fit),
+                               *[_round_sig(fit.stderr_inputs.get(k, 0.0))
                                  for k in budget_inputs],
-                               _round_sig(fit.get("stderr") or float("nan"))
-                               if fit.get("stderr") else None])
-            v0, v_geom = c.get("V0_m3"), c.get("V0_from_geometry_m3")
+                               _round_sig(fit.stderr or float("nan"))
+                               if fit.stderr else None])
+            v0, v_geom = c.V0_m3, c.V0_from_geometry_m3
             if v0 and v_geom and abs(v_geom / v0 - 1) > 0.05:
                 s.text.append(f"{name}: its initial volume V0 = {v0 * 1e3:.3g} litres was "
                               f"given and used; its R0, e_t0 and theta0 would give "
@@ -679,9 +680,9 @@ def _why_section(melt, stab, cones) -> Section | None:
                             f"{k}: {v} frames" for k, v in counts.items()) + ".")
     heat_rows = []
     for name, c in cones.items():
-        p = c.get("params", {})
+        p = c.params
         if p.get("R0_m") and p.get("e_t0_m") and p.get("theta0_deg"):
-            ratio = c.get("heat_2d_over_1d_centre")
+            ratio = c.heat_2d_over_1d_centre
             heat_rows.append([name, round(p["e_t0_m"] / p["R0_m"], 3),
                               round(p["e_t0_m"] / p["delta_m"], 3),
                               None if ratio is None else round(ratio, 4)])

@@ -438,7 +438,7 @@ def run_fit_melt(site_path: str | os.PathLike, ablation_path: str | os.PathLike 
 
         plot_melt_fit(plot_data, plot, title=f"{site.site.name or site.path.stem}: "
                       f"{result['model']}")
-    write_json(out, result)
+    MeltFitRecord(result).to_json(out)
     return result
 
 

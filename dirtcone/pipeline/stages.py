@@ -105,7 +105,7 @@ def stage_melt(site_path: str, out: str, config: dict) -> dict:
     from dirtcone.config import to_mapping
     from dirtcone.errors import DirtconeWarning
     from dirtcone.io import OutputSet
-    from dirtcone.pipeline.melt_job import fit_melt_series, read_ablation
+    from dirtcone.pipeline.melt_job import MeltFitRecord, fit_melt_series, read_ablation
     from dirtcone.pipeline.plots_melt import plot_melt_fit
     from dirtcone.provenance import provenance
 
@@ -149,7 +149,7 @@ def stage_melt(site_path: str, out: str, config: dict) -> dict:
     with OutputSet() as outputs:
         plot_melt_fit(plot_data, outputs.path(registry.MELT_FIT_PNG.at(out)),
                       title=f"{site.name}: z_ice(t) and the melt fit ({result['model']})")
-        write_json(outputs.path(registry.MELT_FIT_JSON.at(out)), result)
+        MeltFitRecord(result).to_json(outputs.path(registry.MELT_FIT_JSON.at(out)))
     return {"model": result["model"], "rmse_m": result["rmse_m"], "warnings": notes}
 
 
@@ -237,7 +237,7 @@ def stage_cones(site_path: str, out: str, config: dict, works: dict[str, str],
     from dirtcone.config import to_mapping
     from dirtcone.io import OutputSet
     from dirtcone.model.analysis import ConeAnalysis
-    from dirtcone.pipeline.cone_job import write_curves_csv
+    from dirtcone.pipeline.cone_job import ConesSummaryRecord, write_curves_csv
     from dirtcone.provenance import csv_header_lines, provenance
 
     if not works:
@@ -264,9 +264,10 @@ def stage_cones(site_path: str, out: str, config: dict, works: dict[str, str],
     with OutputSet() as outputs:
         write_curves_csv(results, outputs.path(registry.CONES_CSV.at(out)),
                          header_lines=csv_header_lines(record), cone_column=True)
-        write_json(outputs.path(registry.CONES_SUMMARY.at(out)), {
+        ConesSummaryRecord({
             "cones": summaries, "errors": errors, "from_melt_fit": known,
-            "from_melt_fit_sigma": inputs.sigma, "notes": notes, "provenance": record})
+            "from_melt_fit_sigma": inputs.sigma, "notes": notes, "provenance": record}).to_json(
+            outputs.path(registry.CONES_SUMMARY.at(out)))
     return {"cones": sorted(summaries), "errors": errors}
 
 
@@ -277,7 +278,11 @@ def stage_lab(site_path: str, out: str, config: dict) -> dict:
     from dirtcone.io import OutputSet
     from dirtcone.model.analysis import ConeObservations, analyse_cone
     from dirtcone.pipeline.cone_fit_job import read_cone_observations
-    from dirtcone.pipeline.cone_job import fitted_cone_summary, write_curves_csv
+    from dirtcone.pipeline.cone_job import (
+        ConesSummaryRecord,
+        fitted_cone_summary,
+        write_curves_csv,
+    )
     from dirtcone.pipeline.site import cone_curve_options
     from dirtcone.provenance import csv_header_lines, provenance
 
@@ -300,9 +305,10 @@ def stage_lab(site_path: str, out: str, config: dict) -> dict:
     with OutputSet() as outputs:
         write_curves_csv([a], outputs.path(registry.CONES_CSV.at(out)),
                          header_lines=csv_header_lines(record), cone_column=True)
-        write_json(outputs.path(registry.CONES_SUMMARY.at(out)), {
+        ConesSummaryRecord({
             "cones": {name: s}, "errors": {}, "notes": [f"lab site: {site.lab.observations}"],
-            "provenance": record})
+            "provenance": record}).to_json(
+            outputs.path(registry.CONES_SUMMARY.at(out)))
     return {"cones": [name], "fit": s["fit"]}
 
 
