@@ -97,3 +97,25 @@ def test_melt_fit_record_of_a_measured_albedo_model_uses_the_station_albedo():
     assert rec.alpha_ice is None and rec.effective_albedo == 0.4
     assert rec.cone_inputs(lambda_W_mK=None, delta_m=0.05, alpha_dirt=0.2).known == {
         "alpha_ice": 0.4, "phi_tilde": 2.4}
+
+
+def test_cones_summary_record_reads_what_the_cone_analysis_wrote(tmp_path):
+    from dirtcone.model.analysis import ConeObservations, analyse_cone
+    from dirtcone.model.cone import ConeParameters, cone_curve
+    from dirtcone.pipeline.cone_job import ConesSummaryRecord, fitted_cone_summary
+
+    p = ConeParameters(geometry="3d", R0_m=0.26, e_t0_m=0.10, theta0_deg=55.0,
+                       theta_deg=49.0, A=0.6, delta_m=0.05, V0_m3=0.019, f=1.4)
+    z = np.linspace(0.0, 1.0, 30)
+    H = cone_curve(p, z).H_m + np.random.default_rng(0).normal(0, 0.002, z.size)
+    a = analyse_cone(p.replace(f=1.0), name="c2", fit="f", sigmas={"V0_m3": 0.004},
+                     obs=ConeObservations(z, H, time_utc=[f"t{i}" for i in range(z.size)]),
+                     propagate_inputs=True, band_samples=20)
+    ConesSummaryRecord({"cones": {"c2": fitted_cone_summary(a)}, "errors": {},
+                        "notes": ["n"]}).to_json(tmp_path / "cones_summary.json")
+    rec = ConesSummaryRecord.read(tmp_path / "cones_summary.json").cones["c2"]
+    assert rec.fit.name == "f" and rec.fit.value == a.fit.value
+    assert rec.fit.stderr == a.propagation.stderr_total
+    assert rec.fit.stderr_inputs["V0_m3"] == a.propagation.contributions["V0_m3"]
+    assert rec.n_observed == z.size and rec.H_inf_m == a.curve.state.H_inf_m
+    assert rec.band_sigmas == {"V0_m3": 0.004, "f": a.fit.stderr}
