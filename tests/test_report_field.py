@@ -30,7 +30,9 @@ def test_verdicts():
 
 
 def test_truth_section_covers_every_recovered_quantity(tmp_path, repo_dir):
+    from dirtcone.pipeline.cone_job import ConesSummaryRecord
     from dirtcone.pipeline.field_report import _truth_section
+    from dirtcone.pipeline.melt_job import MeltFitRecord
     from dirtcone.pipeline.site import load_site_file
 
     site = load_site_file(repo_dir / "sample_data" / "mer_de_glace" / "site.toml")
@@ -47,7 +49,9 @@ def test_truth_section_covers_every_recovered_quantity(tmp_path, repo_dir):
                        "z_ice_m": list(ab["z_ice_m"]), "fits_z_ice_m": {}, "chosen": "x",
                        "z_convention": "lowering"}}
     cones = {"cone-1": {"fit": {"name": "f", "value": 1.9, "stderr": 0.1}}}
-    sec = _truth_section(site, tmp_path, melt, cones, 125.0)
+    # the report reads the melt fit and the cones through their records
+    sec = _truth_section(site, tmp_path, MeltFitRecord(melt),
+                         ConesSummaryRecord({"cones": cones}).cones, 125.0)
     rows = {r[0]: r for r in sec.tables[0].rows}
     assert rows["alpha_ice"][4] == "agrees" and rows["h_eff (W m-2 K-1)"][3] == "+1.8 sigma"
     assert rows["<Phi~>"][4] == "agrees"
