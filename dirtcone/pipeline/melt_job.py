@@ -101,8 +101,8 @@ class MeltFitRecord:
         write_json(path, dict(self.document))
 
     @property
-    def model(self) -> str:
-        return self.document["model"]
+    def model(self) -> str | None:
+        return self.document.get("model")
 
     @property
     def rmse_m(self) -> float:
