@@ -44,8 +44,8 @@ from dirtcone.model.fit_names import FIT_ALIASES
 
 TABLES = ("site", "weather", "camera", "cones", "model", "melt", "lab", "report",
           "simulation", "limits")
-#: [model] fit: the one alias table of the cone model's fit names
-FITS = FIT_ALIASES
+#: [model] fit: the site file's names, from the one alias table of the cone model's fits
+FITS = {k: FIT_ALIASES[k] for k in ("f", "theta", "delta", "none")}
 
 
 def _empty() -> Mapping[str, float]:
