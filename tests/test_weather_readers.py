@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dirtcone.errors import InputDataError
+from dirtcone.errors import DirtconeWarning, InputDataError
 from dirtcone.weather.qc import FLAG, decode_flags, qc_summary, quality_control
 from dirtcone.weather.readers import read_csv, read_netcdf, read_toa5
 from dirtcone.weather.site import QCConfig
@@ -364,3 +364,31 @@ def test_a_row_with_the_wrong_number_of_fields_is_named(tmp_path, edit, n):
     path.write_bytes((HEADER.replace('"st"', '"st, north"') + "\r\n".join(_rows(10)))
                      .encode())
     assert read_toa5(path).sizes["time"] == 10
+
+
+def test_single_air_temperatures_outside_a_glacier_range_are_masked_counted_and_warned(
+        tmp_path):
+    """Issue 16: -60..+40 degC at a glacier station. A single 41.6 degC (Fahrenheit slip in
+    one record) and a -70 are flagged out_of_range, not used (NaN), counted in the QC
+    summary with their lines, and a warning names the file, the column and the lines;
+    a +39 degC (hot, but possible: the series here is 36 to 39 degC) is kept."""
+    rows = _rows(30, temp=36.0)
+    for i, value in ((8, "41.6"), (15, "-70.0"), (22, "39.0")):
+        parts = rows[i].split(",")
+        parts[2] = value
+        rows[i] = ",".join(parts)
+    path = _toa5(tmp_path, rows)
+    with pytest.warns(DirtconeWarning) as rec:
+        ds = quality_control(read_toa5(path))
+    (message,) = [str(w.message) for w in rec]
+    assert str(path) in message and "'Tair_Avg'" in message
+    assert "2 air temperature value(s) outside the plausible -60 to 40 degC" in message
+    assert "line 13: 41.6" in message and "line 20: -70" in message
+    T = ds["air_temperature"].values
+    assert np.isnan(T[8]) and np.isnan(T[15]) and T[22] == pytest.approx(39.0)
+    flags = decode_flags(ds["air_temperature_qc"].values)
+    assert "out_of_range" in flags[8] and "out_of_range" in flags[15]
+    assert "out_of_range" not in flags[22]
+    v = qc_summary(ds)["variables"]["air_temperature"]
+    assert v["flag_counts"]["out_of_range"] == 2 and v["out_of_range_lines"] == [13, 20]
+    assert v["n_usable"] == 28

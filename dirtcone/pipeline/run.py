@@ -116,12 +116,21 @@ def stage_track(site_path: str, out: str, config: dict, progress: bool = False,
 
 def stage_weather(site_path: str, out: str, config: dict) -> dict:
     """Station log -> checked, site-corrected series aws.nc."""
+    import warnings as _warnings
+
     from dirtcone.config import to_mapping
+    from dirtcone.errors import DirtconeWarning
     from dirtcone.provenance import provenance
     from dirtcone.weather.station import load_weather, to_netcdf
 
     wsite = weather_site(_site(site_path, config))
-    ds = load_weather(wsite)
+    with _warnings.catch_warnings(record=True) as caught:     # QC's domain warnings
+        _warnings.simplefilter("always", DirtconeWarning)
+        ds = load_weather(wsite)
+    qc_notes = [str(w.message) for w in caught if issubclass(w.category, DirtconeWarning)]
+    for w in caught:                             # any other warning as it was
+        if not issubclass(w.category, DirtconeWarning):
+            _warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     to_netcdf(ds, Path(out) / "aws.nc", record=provenance(
         config={"site": to_mapping(wsite.site), "weather": to_mapping(wsite.weather)},
         inputs=[site_path, wsite.weather_file], command=f"dirtcone run {site_path}"))
@@ -130,7 +139,7 @@ def stage_weather(site_path: str, out: str, config: dict) -> dict:
     tz = station_timezone_warning(ds, wsite)      # the logger's clock against the sun
     return {"n_times": int(ds.sizes["time"]), "variables": sorted(map(str, ds.data_vars)),
             "period_utc": [str(ds["time"].values[0])[:19], str(ds["time"].values[-1])[:19]],
-            "warnings": [tz] if tz else []}
+            "warnings": qc_notes + ([tz] if tz else [])}
 
 
 def ablation_from_tracks(tracks_csv: Path, notes: list[str] | None = None):

@@ -17,12 +17,13 @@ more than :data:`OFF_GRID_MAX_FRACTION` of such rows is an error naming the firs
 from __future__ import annotations
 
 import json
+import warnings
 
 import numpy as np
 import pandas as pd
 import xarray as xr
 
-from dirtcone.errors import InputDataError
+from dirtcone.errors import DirtconeWarning, InputDataError
 from dirtcone.weather.site import QCConfig
 from dirtcone.weather.vocabulary import QUANTITIES, SHORTWAVE
 
@@ -164,6 +165,8 @@ def quality_control(ds: xr.Dataset, qc: QCConfig | None = None) -> xr.Dataset:
         with np.errstate(invalid="ignore"):
             bad_range = np.isfinite(x) & ((x < lo) | (x > q.valid_max))
         flags[bad_range] |= FLAG["out_of_range"]
+        if bad_range.any():
+            _warn_out_of_range(out, name, x, bad_range, lo, q)
         x[bad_range] = np.nan
         limit = qc.spike_K if name == "air_temperature" else _SPIKE_LIMITS.get(name)
         if limit is not None:
@@ -194,12 +197,43 @@ def quality_control(ds: xr.Dataset, qc: QCConfig | None = None) -> xr.Dataset:
             "fraction_flagged_bad": 0.0 if n == 0 else round(1.0 - usable / n, 6),
             "flag_counts": {k: v for k, v in counts.items() if v},
         }
+        if bad_range.any():
+            src = out["source_line"].values if "source_line" in out.coords else None
+            summary["variables"][name]["out_of_range_lines"] = (
+                [] if src is None else [int(v) for v in src[bad_range][:20]])
     out.attrs["qc_summary"] = json.dumps(summary)
     out.attrs["qc_config"] = json.dumps({"night_shortwave_floor_W_m2":
                                          qc.night_shortwave_floor_W_m2,
                                          "spike_K": qc.spike_K,
                                          "stuck_samples": qc.stuck_samples})
     return out
+
+
+#: Variables whose single out-of-range values also get a warning (besides the flag and the
+#: count in the summary): an air temperature outside -60..+40 degC at a glacier station is
+#: a sensor fault or a unit slip, and the melt models are driven by it (issue 16).
+WARN_OUT_OF_RANGE = ("air_temperature",)
+
+
+def _warn_out_of_range(ds: xr.Dataset, name: str, x: np.ndarray, bad: np.ndarray,
+                       lo: float, q) -> None:
+    """A :class:`~dirtcone.errors.DirtconeWarning` naming the file, the column and the
+    first lines of ``name``'s values outside [``lo``, ``q.valid_max``] (they are flagged
+    ``out_of_range`` and not used)."""
+    if name not in WARN_OUT_OF_RANGE:
+        return
+    idx = np.flatnonzero(bad)
+    src = ds["source_line"].values if "source_line" in ds.coords else np.full(x.size, -1)
+    shown = ", ".join(f"line {int(src[i])}: {x[i]:g}" if src[i] > 0 else f"{x[i]:g}"
+                      for i in idx[:5])
+    more = f" and {idx.size - 5} more" if idx.size > 5 else ""
+    where = ds.attrs.get("source_file", "the station log")
+    column = ds[name].attrs.get("source_column", name)
+    warnings.warn(
+        f"{where}, column {column!r}: {idx.size} {q.long_name} value(s) outside the "
+        f"plausible {lo:g} to {q.valid_max:g} {q.units} of a glacier station ({shown}{more}) "
+        f"are flagged out_of_range and not used; check the sensor and the column's unit",
+        DirtconeWarning, stacklevel=3)
 
 
 def _time_column(ds: xr.Dataset) -> str | None:

@@ -28,7 +28,8 @@ class Quantity:
 
 
 QUANTITIES: dict[str, Quantity] = {q.standard_name: q for q in (
-    Quantity("air_temperature", "degC", "air temperature", -60.0, 50.0),
+    # -60..+40 degC: the plausible air temperatures at a glacier station (issue 16)
+    Quantity("air_temperature", "degC", "air temperature", -60.0, 40.0),
     Quantity("surface_downwelling_shortwave_flux_in_air", "W m-2",
              "incoming (global) shortwave radiation", -20.0, 1500.0),
     Quantity("surface_upwelling_shortwave_flux_in_air", "W m-2",
