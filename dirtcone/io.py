@@ -323,10 +323,65 @@ def check_inside(path: str | os.PathLike, root: str | os.PathLike, *, what: str)
     return Path(path)
 
 
+#: The byte locked on Windows (``msvcrt.locking`` locks a byte range, and a locked range
+#: cannot be read by another process): far past the holder record, so that a second run
+#: can still read who holds the lock.
+_WINDOWS_LOCK_OFFSET = 1 << 20
+
+
+def _try_lock(fd: int) -> bool:
+    """Take an exclusive, non-blocking lock on open file ``fd``; False when another process
+    holds it. POSIX: ``fcntl.flock``; Windows: ``msvcrt.locking`` of one byte at
+    :data:`_WINDOWS_LOCK_OFFSET`. Both are released by the OS when the holder dies."""
+    try:
+        import fcntl
+    except ImportError:                       # Windows
+        import msvcrt
+
+        os.lseek(fd, _WINDOWS_LOCK_OFFSET, os.SEEK_SET)
+        try:
+            msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)
+        except OSError:
+            return False
+        return True
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        return False
+    return True
+
+
+def _unlock(fd: int) -> None:
+    try:
+        import fcntl
+    except ImportError:                       # Windows
+        import msvcrt
+
+        os.lseek(fd, _WINDOWS_LOCK_OFFSET, os.SEEK_SET)
+        msvcrt.locking(fd, msvcrt.LK_UNLCK, 1)
+        return
+    fcntl.flock(fd, fcntl.LOCK_UN)
+
+
+def _pid_alive(pid: int) -> bool | None:
+    """Whether process ``pid`` of this host runs (None: cannot tell). Only used for the
+    wording of the takeover warning: the OS lock alone decides who holds a folder."""
+    if os.name != "posix":
+        return None          # os.kill(pid, 0) would terminate the process on Windows
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (OSError, ValueError, OverflowError):
+        return None
+    return True
+
+
 class FolderLock:
-    """An exclusive lock on an output folder for one run: ``fcntl.flock`` on ``path`` (the
-    kernel frees it when its holder dies, however it dies), with the holder's pid, host and
-    start time in the file for the message a second run gets.
+    """An exclusive lock on an output folder for one run: an OS lock on ``path``
+    (``fcntl.flock`` on POSIX, ``msvcrt.locking`` on Windows: the OS frees it when its
+    holder dies, however it dies), with the holder's pid, host and start time in the file
+    for the message a second run gets.
 
     :meth:`acquire` raises :class:`~dirtcone.errors.FolderInUseError` at once when another
     process holds the lock. A lock file whose holder is gone (a killed run: the file names a
@@ -347,7 +402,6 @@ class FolderLock:
 
     def acquire(self) -> FolderLock:
         import datetime as dt
-        import fcntl
         import logging
         import socket
         import warnings
@@ -355,10 +409,9 @@ class FolderLock:
         from dirtcone.errors import DirtconeWarning, FolderInUseError
 
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0)
+                     | getattr(os, "O_BINARY", 0), 0o644)
+        if not _try_lock(fd):
             os.close(fd)
             h = self._holder()
             who = (f"pid {h.get('pid')} on {h.get('host')}, started {h.get('started_utc')}"
@@ -372,11 +425,8 @@ class FolderLock:
             alive = None
             if old.get("host") == host:
                 try:
-                    os.kill(int(old["pid"]), 0)
-                    alive = True
-                except ProcessLookupError:
-                    alive = False
-                except (OSError, ValueError):
+                    alive = _pid_alive(int(old["pid"]))
+                except (TypeError, ValueError):
                     alive = None
             state = {False: "which is no longer running", True: "which no longer holds it",
                      None: "which no longer holds it"}[alive]
@@ -389,19 +439,18 @@ class FolderLock:
         record = json.dumps({"pid": os.getpid(), "host": host, "started_utc": dt.datetime.now(
             dt.UTC).isoformat(timespec="seconds")})
         os.ftruncate(fd, 0)
-        os.pwrite(fd, record.encode() + b"\n", 0)
+        os.lseek(fd, 0, os.SEEK_SET)
+        os.write(fd, record.encode() + b"\n")
         os.fsync(fd)
         self._fd = fd
         return self
 
     def release(self) -> None:
-        import fcntl
-
         if self._fd is None:
             return
         try:
             os.ftruncate(self._fd, 0)
-            fcntl.flock(self._fd, fcntl.LOCK_UN)
+            _unlock(self._fd)
         finally:
             os.close(self._fd)
             self._fd = None

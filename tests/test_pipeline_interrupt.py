@@ -308,3 +308,48 @@ def test_an_interrupted_rerun_leaves_no_result_of_the_old_inputs(done, tmp_path,
     status = {r.stage: r.status for r in again.results}
     assert status["weather"] == "cached" and status["melt"] == "done"
     assert status["cones"] == "done" and (out / "report.html").is_file()
+
+
+_FAKE_WINDOWS = '''
+import fcntl, os, struct, sys, types
+# msvcrt.locking(fd, mode, n) locks n bytes from the file's position, per handle: stood in
+# for by a Linux open-file-description byte-range lock, and fcntl hidden, so that
+# dirtcone.io takes its Windows branch
+m = types.ModuleType("msvcrt"); m.LK_NBLCK, m.LK_UNLCK = 2, 0
+def locking(fd, mode, n):
+    kind = fcntl.F_UNLCK if mode == m.LK_UNLCK else fcntl.F_WRLCK
+    at = os.lseek(fd, 0, os.SEEK_CUR)
+    fcntl.fcntl(fd, fcntl.F_OFD_SETLK, struct.pack("hhqqi4x", kind, 0, at, n, 0))
+m.locking = locking
+sys.modules["msvcrt"], sys.modules["fcntl"] = m, None
+from dirtcone.io import FolderLock
+'''
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="simulated with a Linux OFD lock")
+def test_the_lock_takes_its_windows_branch_where_there_is_no_fcntl(tmp_path):
+    """Windows has no fcntl: the lock is msvcrt.locking of one byte far past the holder
+    record (simulated here by a POSIX byte-range lock), and a second run is refused with
+    the holder's pid read from the file; released, the folder is free again."""
+    lock = tmp_path / "lock"
+    hold = subprocess.Popen([sys.executable, "-c", _FAKE_WINDOWS + (
+        "import sys, time\nl = FolderLock(sys.argv[1], what='--out X').acquire()\n"
+        "print('held', flush=True)\nsys.stdin.readline()\nl.release()\nprint('released')\n"),
+        str(lock)], env=ENV, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert hold.stdout.readline().strip() == "held"
+        second = _FAKE_WINDOWS + (
+            "import sys\ntry:\n    FolderLock(sys.argv[1], what='--out X').acquire()\n"
+            "    print('acquired')\nexcept Exception as e:\n    print(type(e).__name__, e)\n")
+        got = subprocess.run([sys.executable, "-c", second, str(lock)], env=ENV,
+                             capture_output=True, text=True, timeout=60)
+        assert f"FolderInUseError --out X is in use by another dirtcone run (pid {hold.pid} " \
+               in got.stdout, got
+        out, _ = hold.communicate("\n", timeout=60)
+        assert "released" in out
+    finally:
+        if hold.poll() is None:
+            hold.kill()
+    got = subprocess.run([sys.executable, "-c", second, str(lock)], env=ENV,
+                         capture_output=True, text=True, timeout=60)
+    assert got.stdout.strip() == "acquired", got
