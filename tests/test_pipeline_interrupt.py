@@ -236,41 +236,90 @@ def _content(out: Path) -> dict[str, object]:
     return got
 
 
+#: Where a run is killed: (phase, the log line after which, the stage whose reference
+#: duration bounds the random delay after that line). In a run's order, so that one chain
+#: of runs (each a --resume of the last, killed) meets them all.
+_PHASES = (("tracking", " run of ", "track"),
+           ("melt fit", "track[demo] done", "melt"),
+           ("between cones", "cone[demo/cone-1] done", None),
+           ("report", "cones[demo] done", "report"))
+#: One chain's kills, by phase: ten, each a new run (a phase killed twice is restarted)
+_CHAIN = (0, 0, 0, 1, 1, 2, 2, 3, 3, 3)
+
+
+def _run_log(out: Path, before: set[Path]) -> str:
+    new = sorted(set((out / "logs").glob("run-*.log")) - before) if (out / "logs").is_dir() \
+        else []
+    return new[-1].read_text() if new else ""
+
+
+def _kill_in(site: Path, out: Path, phase: tuple, delay_s: float, sig, workers) -> str:
+    """Start a --resume run into OUT, kill it ``delay_s`` after its log shows ``phase``'s
+    line; return the last stage it had finished ("" when it ended before the kill)."""
+    _, line, _ = phase
+    before = set((out / "logs").glob("run-*.log")) if (out / "logs").is_dir() else set()
+    proc = _start(site, out, *workers, "--resume")
+    deadline = time.time() + 300
+    while proc.poll() is None and line not in _run_log(out, before):
+        assert time.time() < deadline, f"no {line!r} in the log"
+        time.sleep(0.02)
+    time.sleep(delay_s)
+    kids = {k for k in _children(proc.pid) if _alive(k)}
+    landed = ""
+    if proc.poll() is None:
+        done = [x.split(" done in")[0].split()[-1] for x in _run_log(out, before).splitlines()
+                if " done in " in x]
+        landed = done[-1] if done else "start"
+        os.kill(proc.pid, sig)
+    _, err = proc.communicate(timeout=120)
+    assert "Traceback" not in err, err
+    assert not _gone_within(kids, 5.0), f"workers left behind after a kill in {phase[0]}"
+    return landed
+
+
 @pytest.mark.slow
-def test_a_run_killed_at_random_points_resumes_to_the_uninterrupted_outputs(tmp_path):
-    site = make_field_site(tmp_path / "site", n_frames=8)
+def test_a_run_killed_at_random_points_resumes_to_the_uninterrupted_outputs(small_site,
+                                                                              tmp_path):
+    """Issue 16 item 3: 20 kills (``DIRTCONE_KILL_POINTS``) on a 6-frame site, in two
+    chains of ten runs, each run a --resume of the last, killed a random time into a
+    phase (bounded by that stage's duration in the uninterrupted run), in the run's
+    order: three times in tracking, twice in the melt fit, twice between the cones, three
+    times in the report; by SIGKILL or SIGTERM in turn, one chain serial, one with 2
+    workers; then resumed to the end. Every output equals the uninterrupted run's, less timing and provenance; no
+    worker outlives its run by 5 s, no temporary file stays."""
+    site = small_site
     ref = tmp_path / "ref"
-    t0 = time.time()
     first = subprocess.run([sys.executable, "-m", "dirtcone.cli", "run", str(site), "--out",
                             str(ref), "--quiet"], env=ENV, capture_output=True, text=True,
                            timeout=600)
     assert first.returncode == 0, first.stderr
-    full_s = time.time() - t0
+    stage_s = json.loads((ref / "provenance.json").read_text())["timings_s"]["demo"]
     reference = _content(ref)
     rng = random.Random(16)
-    n_points = int(os.environ.get("DIRTCONE_KILL_POINTS", "6"))
-    for i in range(n_points):
-        out = tmp_path / f"k{i}"
-        workers = ("--workers", "2") if i % 2 == 0 else ()
-        sig = (signal.SIGKILL, signal.SIGTERM)[i % 3 == 2]
-        for attempt in range(2):          # killed twice before the resume that completes
-            proc = _start(site, out, *workers, *(("--resume",) if attempt else ()))
-            time.sleep(rng.uniform(0.5, 0.95 * full_s))
-            kids = {k for k in _children(proc.pid) if _alive(k)}
-            if proc.poll() is None:
-                os.kill(proc.pid, sig)
-            proc.communicate(timeout=60)
-            assert not _gone_within(kids, 5.0), f"point {i}: workers left behind"
+    n_points = int(os.environ.get("DIRTCONE_KILL_POINTS", "20"))
+    landed = []
+    for chain in range(-(-n_points // len(_CHAIN))):
+        out = tmp_path / f"chain{chain}"
+        workers = ("--workers", "2") if chain % 2 == 0 else ()
+        for k, i in enumerate(_CHAIN[:n_points - chain * len(_CHAIN)]):
+            phase = _PHASES[i]
+            sig = (signal.SIGKILL, signal.SIGTERM)[(chain + k) % 2]
+            bound = 0.9 * stage_s[phase[2]] if phase[2] else 0.0
+            where = _kill_in(site, out, phase, rng.uniform(0.0, bound), sig, workers)
+            landed.append((phase[0], where))
         done = subprocess.run([sys.executable, "-m", "dirtcone.cli", "run", str(site),
                                "--out", str(out), "--resume", "--quiet"], env=ENV,
                               capture_output=True, text=True, timeout=600)
         assert done.returncode == 0, done.stderr
         assert not [p for p in out.rglob("*") if is_temp_file(p)]
         got = _content(out)
-        assert got.keys() == reference.keys(), i
-        for k in reference:
-            assert got[k] == reference[k], f"point {i}: {k} differs"
+        assert got.keys() == reference.keys(), chain
+        for key in reference:
+            assert got[key] == reference[key], f"chain {chain}: {key} differs ({landed})"
         shutil.rmtree(out)
+    # the kills fell where they were meant to: into a live run, after the phase's line
+    assert all(where for _, where in landed), landed
+    assert len(landed) == n_points
 
 
 def test_an_interrupted_rerun_leaves_no_result_of_the_old_inputs(done, tmp_path,
