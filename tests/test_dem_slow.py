@@ -11,54 +11,26 @@ cone at mu = 0.6 (seeds 1-3, 35 deg cut): theta = 29.7, 27.8, 25.0 deg, A = 0.64
 deg); at mu = 0.3 (30 deg cut, seeds 1-3): theta = 22.9, 24.2, 22.1 deg, A = 0.57,
 0.51, 0.54. The tests assert these measured values within their seed scatter (so that a
 regression shows), the ordering, the cone-regime behaviour, and print the numbers.
+
+The repose angles of 40 <r> piles at mu = 0.3 and 0.6, cut at 35 and 60 deg (four settles
+of 200,000 steps: 18 min of the suite on a loaded 2-core machine) are a benchmark, not a
+test: ``python benchmarks/bench_dem_repose.py --mu 0.3 0.6 --build-angle 35 60`` prints
+them. The behaviour they showed stays tested at 20 <r> in ``test_dem_protocols.py`` (a cut
+held, a steep cut avalanching, the run-out angle growing with friction).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
 import pytest
 
 from dirtcone.errors import DirtconeWarning
-from dirtcone.model.dem.profiles import grid_for, layer_profiles, pile_side_angle_deg
-from dirtcone.model.dem.simulation import _settle, build_cone_system, demo_preset, run_cone
+from dirtcone.model.dem.simulation import demo_preset, run_cone
 from dirtcone.pipeline.simulate_job import fit_cone_model_to_simulation, summarize
 
 pytestmark = pytest.mark.slow
-
-
-def _repose(mu: float, size_r: float = 40.0, cut_deg: float = 35.0) -> float:
-    cfg = demo_preset(mu)
-    cfg = dataclasses.replace(cfg, pile=dataclasses.replace(
-        cfg.pile, e_t0_over_r=size_r, R0_over_r=2 * size_r, domain_width_over_R0=3.0,
-        build_side_angle_deg=cut_deg))
-    system, width, _ = build_cone_system(cfg)
-    _settle(system, cfg, 200000)
-    r = cfg.grains.mean_radius_m
-    xg = grid_for(width, r / 2)
-    yi, yt = layer_profiles(xg, system.x, system.y, system.r, system.mobile, width_m=width,
-                            mean_radius_m=r)
-    return pile_side_angle_deg(xg, yi, yt)
-
-
-def test_repose_angle_grows_with_friction():
-    held = {mu: _repose(mu) for mu in (0.3, 0.6)}
-    runout = {mu: _repose(mu, cut_deg=60.0) for mu in (0.3, 0.6)}
-    print(f"\nside angle of a 40 <r> pile cut at 35 deg: mu 0.3 -> {held[0.3]:.1f} deg "
-          f"(paper 31 +- 2), mu 0.6 -> {held[0.6]:.1f} deg (paper 36 +- 2); cut at 60 deg "
-          f"(avalanche run-out): {runout[0.3]:.1f} and {runout[0.6]:.1f} deg")
-    assert held[0.3] == pytest.approx(29.1, abs=2.5)     # seeds 27.5-30.1 deg
-    # mu = 0.6, seeds 1-3: held 30.2-32.9 and run-out 25.1-26.7 deg with the serial kernel
-    # before issue #15; with the parallel one (round-off, another realisation of each
-    # seed) held 35.1, 29.1, 32.9 and run-out 29.8, 24.7, 23.3 deg: the windows span both
-    assert held[0.6] == pytest.approx(32.1, abs=3.5)
-    assert runout[0.3] == pytest.approx(21.4, abs=3.0)   # seeds 21.2-24.3; new seed 1 20.7
-    assert runout[0.6] == pytest.approx(26.5, abs=3.5)
-    for mu in (0.3, 0.6):                                # an avalanche overshoots
-        assert runout[mu] < held[mu] - 4
-    assert runout[0.6] > runout[0.3] + 2
 
 
 def test_demo_preset_grows_a_cone():

@@ -7,6 +7,7 @@ fast ones 60. Links and special files are skipped with a reason."""
 from __future__ import annotations
 
 import os
+import random
 import shutil
 import socket
 from pathlib import Path
@@ -27,12 +28,12 @@ COLUMNS = {"time": "TIMESTAMP", "air_temperature": "Tair_Avg", "wind_speed": "Ws
 
 @pytest.fixture(scope="module")
 def seeds(shared_dir, tmp_path_factory) -> dict[str, bytes]:
-    """A real file of each format: the first 40 records of a TOA5 log, the same as CSV
+    """A real file of each format: the first 12 records of a TOA5 log, the same as CSV
     (its column line and records), the same as netCDF, and a real frame's first 64 kB
     (EXIF and the start of the image)."""
     import xarray as xr
 
-    lines = (shared_dir / HEF).read_bytes().splitlines(keepends=True)[:44]
+    lines = (shared_dir / HEF).read_bytes().splitlines(keepends=True)[:16]
     toa5 = b"".join(lines)
     csv_bytes = lines[1] + b"".join(lines[4:])
     tmp = tmp_path_factory.mktemp("seeds")
@@ -46,37 +47,37 @@ def seeds(shared_dir, tmp_path_factory) -> dict[str, bytes]:
     return {"toa5": toa5, "csv": csv_bytes, "netcdf": nc.read_bytes(), "frame": frame}
 
 
-@st.composite
-def mutated(draw, seed_bytes: bytes) -> bytes:
+def mutate(seed_bytes: bytes, kind: str, rng: random.Random) -> bytes:
     """Random bytes, or the seed truncated, bit-flipped, with bytes inserted, lines
-    repeated or a line grown past the csv module's 128 kB field limit."""
-    kind = draw(st.sampled_from(["random", "truncate", "flip", "insert", "repeat", "long",
-                                 "mix"]))
-    data = bytearray(seed_bytes)
+    repeated or a line grown past the csv module's 128 kB field limit; ``mix``: one to
+    four of the first four. Every choice from ``rng`` (one draw of hypothesis per case:
+    a case costs the reader's work, not hypothesis' bookkeeping of dozens of draws)."""
     if kind == "random":
-        return draw(st.binary(max_size=2048))
-    n_ops = draw(st.integers(1, 4)) if kind == "mix" else 1
+        return rng.randbytes(rng.randint(0, 2048))
+    data = bytearray(seed_bytes)
+    n_ops = rng.randint(1, 4) if kind == "mix" else 1
     for _ in range(n_ops):
-        op = kind if kind != "mix" else draw(st.sampled_from(
-            ["truncate", "flip", "insert", "repeat"]))
+        op = kind if kind != "mix" else rng.choice(["truncate", "flip", "insert", "repeat"])
         if not data:
             break
-        at = draw(st.integers(0, len(data) - 1))
+        at = rng.randrange(len(data))
         if op == "truncate":
             data = data[:at]
         elif op == "flip":
-            for _ in range(draw(st.integers(1, 16))):
-                i = draw(st.integers(0, len(data) - 1))
-                data[i] ^= 1 << draw(st.integers(0, 7))
+            for _ in range(rng.randint(1, 16)):
+                data[rng.randrange(len(data))] ^= 1 << rng.randrange(8)
         elif op == "insert":
-            data[at:at] = draw(st.binary(min_size=1, max_size=64))
+            data[at:at] = rng.randbytes(rng.randint(1, 64))
         elif op == "repeat":
             end = data.find(b"\n", at) + 1 or len(data)
-            data[at:at] = data[at:end] * draw(st.integers(2, 5))
+            data[at:at] = data[at:end] * rng.randint(2, 5)
         elif op == "long":
-            data[at:at] = draw(st.sampled_from([b"x", b"1", b",", b'"', b"\x00"])) * (
-                140_000 if draw(st.booleans()) else 3)
+            data[at:at] = rng.choice([b"x", b"1", b",", b'"', b"\x00"]) * (
+                140_000 if rng.random() < 0.5 else 3)
     return bytes(data)
+
+
+KINDS = ["random", "truncate", "flip", "insert", "repeat", "long", "mix"]
 
 
 def _read_station(path: Path, fmt: str) -> None:
@@ -99,9 +100,9 @@ def _fuzz(fmt: str, n: int):
     @seed(16)
     @settings(max_examples=n, deadline=None, database=None,
               suppress_health_check=list(HealthCheck))
-    @given(data=st.data())
-    def run(seeds, tmp_path, data):
-        payload = data.draw(mutated(seeds[fmt]))
+    @given(kind=st.sampled_from(KINDS), case=st.integers(0, 2**63))
+    def run(seeds, tmp_path, kind, case):
+        payload = mutate(seeds[fmt], kind, random.Random(case))
         if fmt == "frame":
             folder = tmp_path / "frames"
             folder.mkdir(exist_ok=True)
@@ -117,19 +118,34 @@ def _fuzz(fmt: str, n: int):
 FORMATS = ["toa5", "csv", "netcdf", "frame"]
 
 
+@pytest.fixture
+def case_dir(tmp_path):
+    """Where each case's file is written: a memory file system where there is one (a
+    case's write and read cost microseconds there, up to 10 ms on a busy disk), else
+    ``tmp_path``."""
+    import tempfile
+
+    shm = Path("/dev/shm")
+    if shm.is_dir() and os.access(shm, os.W_OK):
+        with tempfile.TemporaryDirectory(dir=shm, prefix="dirtcone-fuzz-") as d:
+            yield Path(d)
+    else:
+        yield tmp_path
+
+
 @pytest.mark.shared
 @pytest.mark.parametrize("fmt", FORMATS)
-def test_fuzzed_inputs_never_crash_a_reader(seeds, tmp_path, fmt):
-    _fuzz(fmt, 60)(seeds, tmp_path)
+def test_fuzzed_inputs_never_crash_a_reader(seeds, case_dir, fmt):
+    _fuzz(fmt, 60)(seeds, case_dir)
 
 
 @pytest.mark.slow
 @pytest.mark.shared
 @pytest.mark.parametrize("fmt", FORMATS)
-def test_many_fuzzed_inputs_never_crash_a_reader(seeds, tmp_path, fmt):
-    """2,000 cases per reader in CI (a few minutes); ``DIRTCONE_FUZZ_CASES=10000`` for the
-    issue's 10,000 (about 30 min on a loaded 2-core machine: docs/reliability.md)."""
-    _fuzz(fmt, int(os.environ.get("DIRTCONE_FUZZ_CASES", "2000")))(seeds, tmp_path)
+def test_many_fuzzed_inputs_never_crash_a_reader(seeds, case_dir, fmt):
+    """The issue's 10,000 cases per reader (``DIRTCONE_FUZZ_CASES`` to change it; the
+    time: docs/reliability.md)."""
+    _fuzz(fmt, int(os.environ.get("DIRTCONE_FUZZ_CASES", "10000")))(seeds, case_dir)
 
 
 # ----------------------------------------------------------------------------- special files
