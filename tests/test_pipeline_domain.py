@@ -264,6 +264,90 @@ def test_any_value_anywhere_in_the_schema_gives_a_clear_error_or_a_site(base, sc
     file_name(site.name, key="site")
 
 
+@pytest.fixture(scope="module")
+def tracked(tmp_path_factory):
+    """A 6-frame site tracked once (tracks.csv): the drawn configs run the stages after
+    tracking on it."""
+    from dirtcone.pipeline.run import stage_track
+
+    site = make_field_site(tmp_path_factory.mktemp("drawn") / "site", n_frames=6)
+    out = site.parent.parent / "tracked"
+    out.mkdir()
+    tables = _tables(site)
+    stage_track(str(site), str(out), {"camera": tables["camera"], "cones": tables["cones"]})
+    return site, out / "tracks.csv"
+
+
+def _finite_numbers(obj) -> bool:
+    if isinstance(obj, dict):
+        return all(_finite_numbers(v) for v in obj.values())
+    if isinstance(obj, list | tuple):
+        return all(_finite_numbers(v) for v in obj)
+    return not isinstance(obj, float) or np.isfinite(obj) or obj != obj  # NaN: "no value"
+
+
+@pytest.mark.slow
+@settings(max_examples=40, deadline=None, derandomize=True,
+          suppress_health_check=list(HealthCheck))
+@given(data=st.data())
+def test_any_drawn_config_that_loads_runs_to_a_clear_error_or_a_sane_result(
+        tracked, schema, tmp_path_factory, data):
+    """The drawn configs of the test above, run: the weather, melt and cone stages (the
+    tracked series of a 6-frame site stands in for tracking, which is run once: [camera]
+    and [cones] values drawn reach the cone stages and the load checks, not the tracker)
+    give a clear error or a result whose numbers are finite (or NaN for "no value"), never
+    another exception."""
+    import copy
+    import json
+    import warnings
+
+    from dirtcone.pipeline.run import _cone_work, stage_cone, stage_melt, stage_weather
+
+    site_path, tracks = tracked
+    tables, slots = schema
+    tables = copy.deepcopy(_tables(site_path))
+    for _ in range(data.draw(st.integers(1, 2))):
+        path = data.draw(st.sampled_from(slots))
+        value = data.draw(VALUES)
+        t = tables
+        for part in path[:-1]:
+            if isinstance(t, dict):
+                t = t.setdefault(part, {})
+            elif isinstance(t, list) and isinstance(part, int) and part < len(t):
+                t = t[part]
+            else:
+                break
+        else:
+            if isinstance(t, dict):
+                if value is None:
+                    t.pop(path[-1], None)
+                else:
+                    t[path[-1]] = value
+    try:
+        site = site_from_tables(site_path, tables)
+    except DirtconeError:
+        return
+    out = tmp_path_factory.mktemp("run")
+    shutil.copy(tracks, out / "tracks.csv")
+    sp = str(site_path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")          # a drawn value may be only implausible
+        try:
+            stage_weather(sp, str(out), tables)
+            melt = stage_melt(sp, str(out), tables)
+            assert _finite_numbers(melt)
+            fit = json.loads((out / "melt_fit.json").read_text())
+            assert np.isfinite(fit["rmse_m"]) and fit["rmse_m"] >= 0
+            for cone in site.cone_models:
+                table = [c for c in tables.get("cones", []) if c.get("name") == cone]
+                done = stage_cone(sp, str(out), {**tables, "cones": table}, cone,
+                                  str(_cone_work(out, cone)))
+                assert _finite_numbers(done)
+        except DirtconeError:
+            pass                     # a clear error: its message names the key or file
+    shutil.rmtree(out)
+
+
 def test_a_site_file_that_loads_today_still_loads(tmp_path):
     from test_pipeline_run import REPO
 
