@@ -16,7 +16,7 @@ The repose angles of 40 <r> piles at mu = 0.3 and 0.6, cut at 35 and 60 deg (fou
 of 200,000 steps: 18 min of the suite on a loaded 2-core machine) are a benchmark, not a
 test: ``python benchmarks/bench_dem_repose.py --mu 0.3 0.6 --build-angle 35 60`` prints
 them. The behaviour they showed stays tested at 20 <r> in ``test_dem_protocols.py`` (a cut
-held, a steep cut avalanching, the run-out angle growing with friction).
+held, a steep cut avalanching, the held side angle growing with friction).
 """
 
 from __future__ import annotations
