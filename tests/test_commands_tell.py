@@ -5,14 +5,19 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import shutil
+import sys
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 
 from dirtcone.cli import main
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture()
@@ -267,3 +272,58 @@ def test_cone_params_takes_a_site_file(repo_dir, tmp_path, capsys):
     assert main(["cone", "--params", str(mdg / "site.toml"), "--out",
                  str(tmp_path / "c.csv")]) == 2
     assert "--melt-fit FIT.json" in capsys.readouterr().err
+
+
+def _on_a_terminal(argv: list[str], columns: int = 100) -> bytes:
+    """What ``argv`` writes on a pseudo-terminal of 24 x ``columns`` (stdout and stderr)."""
+    import fcntl
+    import os
+    import pty
+    import struct
+    import termios
+
+    pid, fd = pty.fork()
+    if pid == 0:                                    # the child: on the terminal
+        os.execvpe(argv[0], argv, {**os.environ, "PYTHONPATH": str(REPO)})
+    fcntl.ioctl(fd, termios.TIOCSWINSZ, struct.pack("HHHH", 24, columns, 0, 0))
+    out = b""
+    while True:
+        try:
+            chunk = os.read(fd, 65536)
+        except OSError:                             # the child closed the terminal
+            break
+        if not chunk:
+            break
+        out += chunk
+    os.waitpid(pid, 0)
+    os.close(fd)
+    return out
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX pseudo-terminals")
+def test_the_progress_bar_on_a_real_terminal_is_one_updating_line_and_pipes_stay_clean(
+        tmp_path):
+    """Issue 13: a command's bar drawn on a pseudo-terminal (tqdm): one line rewritten in
+    place (carriage returns, no new lines), never wider than the terminal, cleared before
+    the summary line; piped, the same command prints its summary alone."""
+    import subprocess
+
+    argv = [sys.executable, "-m", "dirtcone.cli", "synth-scene", "--frames", "8",
+            "--size", "320x240"]
+    raw = _on_a_terminal([*argv, "--out", str(tmp_path / "tty")], columns=100)
+    text = raw.decode("utf-8")
+    summary = f"wrote {tmp_path / 'tty' / 'site.toml'}: 8 frames of 320x240 px"
+    assert summary in text, text
+    before = text[:text.index(summary)]
+    assert "\n" not in before                      # the bar never took a second line
+    states = [s for s in before.split("\r") if s.strip()]
+    assert len(states) >= 3 and all(s.startswith("frames:") for s in states), states
+    assert states[-1].startswith("frames: 100%|") and "8/8" in states[-1]
+    assert all(len(s) <= 100 for s in before.split("\r"))     # within the terminal
+    assert before.split("\r")[-1].strip() == ""    # cleared before the summary
+    piped = subprocess.run([*argv, "--out", str(tmp_path / "pipe")], capture_output=True,
+                           text=True, env={**os.environ, "PYTHONPATH": str(REPO)},
+                           timeout=300)
+    assert piped.returncode == 0
+    assert "\r" not in piped.stdout + piped.stderr and "frames:" not in piped.stderr
+    assert piped.stdout.startswith("wrote ") and piped.stderr == ""
