@@ -83,11 +83,35 @@ def pick_frames(tracks_cone) -> dict[str, int]:
 
 
 @_styled
+def silhouette_outline(img_bgr: np.ndarray, pts: dict) -> np.ndarray | None:
+    """The pile's outline [frame px] as the tracker's silhouette measurement
+    (:func:`~dirtcone.timelapse.apex.measure_silhouette`) finds it around the tracked
+    points ``pts`` (top, left_base, right_base [frame px]) in a BGR frame, closed; None
+    when no clean silhouette is found there (the window leaves the frame, or a flag)."""
+    import cv2
+
+    from dirtcone.timelapse.apex import SilhouetteOptions, measure_silhouette, window_box
+
+    options = SilhouetteOptions()
+    x0, y0, w, h = window_box(pts["top"], pts["left_base"], pts["right_base"], options)
+    if x0 < 0 or y0 < 0 or x0 + w > img_bgr.shape[1] or y0 + h > img_bgr.shape[0]:
+        return None
+    grey = cv2.cvtColor(img_bgr[y0:y0 + h, x0:x0 + w], cv2.COLOR_BGR2GRAY)
+    local = [(pts[p][0] - x0, pts[p][1] - y0) for p in ("top", "left_base", "right_base")]
+    sil = measure_silhouette(grey.astype(np.float32), *local, options)
+    if not sil.ok or len(sil.outline_px) < 3:
+        return None
+    xy = np.asarray(sil.outline_px, float) + np.array([x0, y0], float)
+    return np.vstack([xy, xy[:1]])
+
+
 def crop_strips(tracks, picks, frames_dir: Path, *, zone: str = "UTC", min_half_px=40,
                 display_px: int = 210):
     """Per cone a row of crops at native resolution (enlarged by whole pixels, never
     resampled) of the first, middle, last and lowest-quality frame, with the three tracked
-    points (in the frame's own pixels, from picks_export.csv) and the flank lines.
+    points (in the frame's own pixels, from picks_export.csv) and the pile's silhouette
+    outline where the silhouette is clean there (:func:`silhouette_outline`; else a dashed
+    line from the top to the base points).
     ``tracks``, ``picks``: DataFrames of tracks.csv and picks_export.csv. None when no cone
     has a value."""
     import zoneinfo
@@ -113,6 +137,7 @@ def crop_strips(tracks, picks, frames_dir: Path, *, zone: str = "UTC", min_half_
                                                           cell_in * len(plans) * 1.12 + 0.5),
                              squeeze=False, dpi=100)
     pk = picks.set_index(["frame", "cone", "point"]) if len(picks) else None
+    drew_outline = drew_flanks = False
     for r, (cone, (rows, chosen)) in enumerate(plans.items()):
         for c in range(n_cols):
             axes[r, c].set_axis_off()
@@ -144,9 +169,15 @@ def crop_strips(tracks, picks, frames_dir: Path, *, zone: str = "UTC", min_half_
             ax.set_axis_on()
             ax.imshow(crop, interpolation="nearest",
                       extent=(x0 - 0.5, x1 - 0.5, y1 - 0.5, y0 - 0.5))
-            ax.plot([pts["left_base"][0], pts["top"][0], pts["right_base"][0]],
-                    [pts["left_base"][1], pts["top"][1], pts["right_base"][1]], "-",
-                    color="white", lw=0.8, alpha=0.8)
+            outline = silhouette_outline(img, pts)
+            if outline is not None:
+                drew_outline = True
+                ax.plot(outline[:, 0], outline[:, 1], "-", color="white", lw=0.9, alpha=0.9)
+            else:
+                drew_flanks = True
+                ax.plot([pts["left_base"][0], pts["top"][0], pts["right_base"][0]],
+                        [pts["left_base"][1], pts["top"][1], pts["right_base"][1]], "--",
+                        color="white", lw=0.8, alpha=0.8)
             for p, (x, y) in pts.items():
                 ax.plot(x, y, "+", color=POINT_COLOURS[p], ms=11, mew=1.8)
             t = pd.Timestamp(row["time"])
@@ -159,8 +190,12 @@ def crop_strips(tracks, picks, frames_dir: Path, *, zone: str = "UTC", min_half_
                 ax.set_ylabel(cone, fontsize=11, fontweight="bold")
     handles = [Line2D([], [], ls="none", marker="+", ms=10, mew=2, color=col,
                       label=POINT_LABELS[k]) for k, col in POINT_COLOURS.items()]
-    handles.append(Line2D([], [], color="0.4", lw=1, label="flanks (top to base)"))
-    fig.legend(handles=handles, loc="lower center", ncols=4, frameon=False)
+    if drew_outline:
+        handles.append(Line2D([], [], color="0.4", lw=1, label="silhouette outline"))
+    if drew_flanks:
+        handles.append(Line2D([], [], color="0.4", lw=1, ls="--",
+                              label="top to base (no clean silhouette)"))
+    fig.legend(handles=handles, loc="lower center", ncols=len(handles), frameon=False)
     fig.subplots_adjust(left=0.04, right=0.99, top=0.93, bottom=0.5 / (
         cell_in * len(plans) * 1.12 + 0.5) + 0.02, wspace=0.05, hspace=0.3)
     return fig

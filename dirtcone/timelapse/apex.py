@@ -114,6 +114,8 @@ class Silhouette:
     plateau_px: float = 0.0        #: width of the flat top [window px] (0: a cone)
     edge_width_px: float = math.nan  #: median width of the outline's edges [window px]
     snr: float = math.nan          #: (bright - dark) / the window's noise
+    #: the pile's outline: its component's outer contour [window px], (x, y) pairs
+    outline_px: tuple = ()
 
     @property
     def ok(self) -> bool:
@@ -634,4 +636,14 @@ def _measure_component(img, comp, expected, o, dark, bright, contrast, snr, *,
                       contrast=contrast,
                       flank_rms_px=max(lines["left"][2], lines["right"][2]),
                       base_rms_px=base_line[2], plateau_px=plateau,
-                      edge_width_px=edge_width, snr=snr)
+                      edge_width_px=edge_width, snr=snr, outline_px=_contour(comp))
+
+
+def _contour(comp: np.ndarray) -> tuple:
+    """The outer contour of a component mask, (x, y) [window px] at pixel centres."""
+    contours, _ = cv2.findContours(comp.astype(np.uint8), cv2.RETR_EXTERNAL,
+                                   cv2.CHAIN_APPROX_SIMPLE)
+    if not contours:
+        return ()
+    c = max(contours, key=cv2.contourArea)[:, 0, :]
+    return tuple((float(x), float(y)) for x, y in c)

@@ -436,7 +436,8 @@ class ConeTracker:
             return sil
         return dataclasses.replace(sil, **{p: (x0 + k * xy[0], y0 + k * xy[1]) for p, xy in zip(
             _POINTS, (sil.top, sil.left_base, sil.right_base), strict=True)},
-            plateau_px=k * sil.plateau_px)
+            plateau_px=k * sil.plateau_px,
+            outline_px=tuple((x0 + k * x, y0 + k * y) for x, y in sil.outline_px))
 
     @staticmethod
     def _as_points(sil):
