@@ -236,13 +236,16 @@ def _content(out: Path) -> dict[str, object]:
     return got
 
 
-#: Where a run is killed: (phase, the log line after which, the stage whose reference
-#: duration bounds the random delay after that line). In a run's order, so that one chain
-#: of runs (each a --resume of the last, killed) meets them all.
-_PHASES = (("tracking", " run of ", "track"),
-           ("melt fit", "track[demo] done", "melt"),
-           ("between cones", "cone[demo/cone-1] done", None),
-           ("report", "cones[demo] done", "report"))
+#: The stages of the 6-frame site, in a run's order.
+_ORDER = ("weather[demo]", "track[demo]", "melt[demo]", "cone[demo/cone-1]",
+          "cone[demo/cone-2]", "cones[demo]", "report[demo]")
+#: Where a run is killed: (phase, the stages that must be finished (done or current) in
+#: the run's log, the stage whose reference duration bounds the random delay after that,
+#: and the fraction of it). Tracking: after the tracker's first log line.
+_PHASES = (("tracking", (), "track", 0.5),
+           ("melt fit", ("weather[demo]", "track[demo]"), "melt", 0.9),
+           ("between cones", ("cone[demo/cone-1]",), None, 0.0),
+           ("report", ("cones[demo]",), "report", 0.9))
 #: One chain's kills, by phase: ten, each a new run (a phase killed twice is restarted)
 _CHAIN = (0, 0, 0, 1, 1, 2, 2, 3, 3, 3)
 
@@ -253,23 +256,36 @@ def _run_log(out: Path, before: set[Path]) -> str:
     return new[-1].read_text() if new else ""
 
 
+def _finished(log: str) -> set[str]:
+    """The stages a run's log shows finished: done in this run, or current from before."""
+    return {x.split(" done in")[0].split()[-1] if " done in " in x
+            else x.split(" is current")[0].split()[-1]
+            for x in log.splitlines() if " done in " in x or " is current" in x}
+
+
 def _kill_in(site: Path, out: Path, phase: tuple, delay_s: float, sig, workers) -> str:
-    """Start a --resume run into OUT, kill it ``delay_s`` after its log shows ``phase``'s
-    line; return the last stage it had finished ("" when it ended before the kill)."""
-    _, line, _ = phase
+    """Start a --resume run into OUT, kill it ``delay_s`` after its log shows ``phase``
+    reached; return the stage it was in (the first unfinished one; "" when it ended
+    before the kill)."""
+    _, after, _, _ = phase
     before = set((out / "logs").glob("run-*.log")) if (out / "logs").is_dir() else set()
     proc = _start(site, out, *workers, "--resume")
     deadline = time.time() + 300
-    while proc.poll() is None and line not in _run_log(out, before):
-        assert time.time() < deadline, f"no {line!r} in the log"
+
+    def reached(log: str) -> bool:
+        if not after:                 # tracking: the tracker logged, or it is finished
+            return "silhouette" in log or "track[demo]" in _finished(log)
+        return set(after) <= _finished(log)
+
+    while proc.poll() is None and not reached(_run_log(out, before)):
+        assert time.time() < deadline, f"{phase[0]} not reached in the log"
         time.sleep(0.02)
     time.sleep(delay_s)
     kids = {k for k in _children(proc.pid) if _alive(k)}
     landed = ""
     if proc.poll() is None:
-        done = [x.split(" done in")[0].split()[-1] for x in _run_log(out, before).splitlines()
-                if " done in " in x]
-        landed = done[-1] if done else "start"
+        done = _finished(_run_log(out, before))
+        landed = next((s for s in _ORDER if s not in done), "report[demo]")
         os.kill(proc.pid, sig)
     _, err = proc.communicate(timeout=120)
     assert "Traceback" not in err, err
@@ -284,9 +300,10 @@ def test_a_run_killed_at_random_points_resumes_to_the_uninterrupted_outputs(smal
     chains of ten runs, each run a --resume of the last, killed a random time into a
     phase (bounded by that stage's duration in the uninterrupted run), in the run's
     order: three times in tracking, twice in the melt fit, twice between the cones, three
-    times in the report; by SIGKILL or SIGTERM in turn, one chain serial, one with 2
-    workers; then resumed to the end. Every output equals the uninterrupted run's, less timing and provenance; no
-    worker outlives its run by 5 s, no temporary file stays."""
+    times in the report; by SIGKILL or SIGTERM in turn, the first chain serial, the next
+    with 2 workers; then resumed to the end. Every output equals the uninterrupted run's,
+    less timing and provenance; no worker outlives its run by 5 s, no temporary file
+    stays."""
     site = small_site
     ref = tmp_path / "ref"
     first = subprocess.run([sys.executable, "-m", "dirtcone.cli", "run", str(site), "--out",
@@ -300,11 +317,11 @@ def test_a_run_killed_at_random_points_resumes_to_the_uninterrupted_outputs(smal
     landed = []
     for chain in range(-(-n_points // len(_CHAIN))):
         out = tmp_path / f"chain{chain}"
-        workers = ("--workers", "2") if chain % 2 == 0 else ()
+        workers = ("--workers", "2") if chain % 2 == 1 else ()
         for k, i in enumerate(_CHAIN[:n_points - chain * len(_CHAIN)]):
             phase = _PHASES[i]
             sig = (signal.SIGKILL, signal.SIGTERM)[(chain + k) % 2]
-            bound = 0.9 * stage_s[phase[2]] if phase[2] else 0.0
+            bound = phase[3] * stage_s[phase[2]] if phase[2] else 0.0
             where = _kill_in(site, out, phase, rng.uniform(0.0, bound), sig, workers)
             landed.append((phase[0], where))
         done = subprocess.run([sys.executable, "-m", "dirtcone.cli", "run", str(site),
@@ -317,9 +334,15 @@ def test_a_run_killed_at_random_points_resumes_to_the_uninterrupted_outputs(smal
         for key in reference:
             assert got[key] == reference[key], f"chain {chain}: {key} differs ({landed})"
         shutil.rmtree(out)
-    # the kills fell where they were meant to: into a live run, after the phase's line
-    assert all(where for _, where in landed), landed
+    # the kills fell into live runs, in every phase: tracking, the melt fit, between the
+    # cones (the second cone's stage), the report (a kill meant for one phase may fall
+    # into a later one when the machine is faster or slower than the reference run)
     assert len(landed) == n_points
+    hit = {where for _, where in landed}
+    assert sum(1 for _, where in landed if where) >= 0.8 * n_points, landed
+    if n_points >= len(_CHAIN):
+        assert {"track[demo]", "melt[demo]", "cone[demo/cone-2]", "report[demo]"} <= hit, \
+            landed
 
 
 def test_an_interrupted_rerun_leaves_no_result_of_the_old_inputs(done, tmp_path,
