@@ -123,17 +123,6 @@ def test_lammps_pile_preset_runs_and_reports(tmp_path):
                                                     abs=1e-8)
 
 
-def test_sweep_runs_each_combination_through_the_executor(tmp_path):
-    p = tmp_path / "sweep.toml"
-    p.write_text(TINY.replace("n_snapshots = 2", "n_snapshots = 0")
-                 + "[sweep]\nmu = [0.3, 0.6]\n")
-    assert main(["sweep", str(p), "--out", str(tmp_path / "sw")]) == 0
-    rec = json.loads((tmp_path / "sw" / "sweep.json").read_text())
-    assert [r["ok"] for r in rec["runs"]] == [True, True]
-    assert len(list((tmp_path / "sw").glob("run_*/summary.json"))) == 2
-    assert (tmp_path / "sw" / "sweep.csv").read_text().startswith("# ")
-
-
 def _sweep_file(tmp_path):
     p = tmp_path / "sweep.toml"
     p.write_text(TINY.replace("n_snapshots = 2", "n_snapshots = 0")
@@ -145,11 +134,28 @@ def _sweep_records(out):
     return {r["name"]: r for r in json.loads((out / "sweep.json").read_text())["runs"]}
 
 
-def test_sweep_with_two_worker_processes_matches_the_serial_sweep(tmp_path):
-    p = _sweep_file(tmp_path)
-    assert main(["sweep", str(p), "--out", str(tmp_path / "serial")]) == 0
+@pytest.fixture(scope="module")
+def serial_sweep(tmp_path_factory):
+    """The two-run sweep, serial: run once for the tests below (its outputs and the
+    reference the 2-worker sweep is compared with)."""
+    root = tmp_path_factory.mktemp("sweep")
+    p = _sweep_file(root)
+    assert main(["sweep", str(p), "--out", str(root / "serial")]) == 0
+    return p, root / "serial"
+
+
+def test_sweep_runs_each_combination_through_the_executor(serial_sweep):
+    _, out = serial_sweep
+    rec = json.loads((out / "sweep.json").read_text())
+    assert [r["ok"] for r in rec["runs"]] == [True, True]
+    assert len(list(out.glob("run_*/summary.json"))) == 2
+    assert (out / "sweep.csv").read_text().startswith("# ")
+
+
+def test_sweep_with_two_worker_processes_matches_the_serial_sweep(serial_sweep, tmp_path):
+    p, serial_out = serial_sweep
     assert main(["sweep", str(p), "--out", str(tmp_path / "w2"), "--workers", "2"]) == 0
-    serial, par = _sweep_records(tmp_path / "serial"), _sweep_records(tmp_path / "w2")
+    serial, par = _sweep_records(serial_out), _sweep_records(tmp_path / "w2")
     assert sorted(par) == sorted(serial) and len(par) == 2
     for name, rec in par.items():                 # deterministic: the same numbers
         assert rec["ok"]
