@@ -236,41 +236,117 @@ def _content(out: Path) -> dict[str, object]:
     return got
 
 
+#: The stages of the 6-frame site, in a run's order.
+_ORDER = ("weather[demo]", "track[demo]", "melt[demo]", "cone[demo/cone-1]",
+          "cone[demo/cone-2]", "cones[demo]", "report[demo]")
+#: Where a run is killed: (phase, the stages that must be finished (done or current) in
+#: the run's log, the stage whose reference duration bounds the random delay after that,
+#: the fraction of it, and a cap [s]: the load of the machine changes a stage's time
+#: between the reference run and the killed one). Tracking: after the tracker's first
+#: log line.
+_PHASES = (("tracking", (), "track", 0.4, 3.0),
+           ("melt fit", ("weather[demo]", "track[demo]"), "melt", 0.9, 1.0),
+           ("between cones", ("cone[demo/cone-1]",), None, 0.0, 0.0),
+           ("report", ("cones[demo]",), "report", 0.5, 3.0))
+#: One chain's kills, by phase: ten, each a new run (a phase killed twice is restarted)
+_CHAIN = (0, 0, 0, 1, 1, 2, 2, 3, 3, 3)
+
+
+def _run_log(out: Path, before: set[Path]) -> str:
+    new = sorted(set((out / "logs").glob("run-*.log")) - before) if (out / "logs").is_dir() \
+        else []
+    return new[-1].read_text() if new else ""
+
+
+def _finished(log: str) -> set[str]:
+    """The stages a run's log shows finished: done in this run, or current from before."""
+    return {x.split(" done in")[0].split()[-1] if " done in " in x
+            else x.split(" is current")[0].split()[-1]
+            for x in log.splitlines() if " done in " in x or " is current" in x}
+
+
+def _kill_in(site: Path, out: Path, phase: tuple, delay_s: float, sig, workers) -> str:
+    """Start a --resume run into OUT, kill it ``delay_s`` after its log shows ``phase``
+    reached; return the stage it was in (the first unfinished one; "" when it ended
+    before the kill)."""
+    after = phase[1]
+    before = set((out / "logs").glob("run-*.log")) if (out / "logs").is_dir() else set()
+    proc = _start(site, out, *workers, "--resume")
+    deadline = time.time() + 300
+
+    def reached(log: str) -> bool:
+        if not after:                 # tracking: the tracker logged, or it is finished
+            return "silhouette" in log or "track[demo]" in _finished(log)
+        return set(after) <= _finished(log)
+
+    while proc.poll() is None and not reached(_run_log(out, before)):
+        assert time.time() < deadline, f"{phase[0]} not reached in the log"
+        time.sleep(0.02)
+    time.sleep(delay_s)
+    kids = {k for k in _children(proc.pid) if _alive(k)}
+    landed = ""
+    if proc.poll() is None:
+        done = _finished(_run_log(out, before))
+        landed = next((s for s in _ORDER if s not in done), "report[demo]")
+        os.kill(proc.pid, sig)
+    _, err = proc.communicate(timeout=120)
+    assert "Traceback" not in err, err
+    assert not _gone_within(kids, 5.0), f"workers left behind after a kill in {phase[0]}"
+    return landed
+
+
 @pytest.mark.slow
-def test_a_run_killed_at_random_points_resumes_to_the_uninterrupted_outputs(tmp_path):
-    site = make_field_site(tmp_path / "site", n_frames=8)
+def test_a_run_killed_at_random_points_resumes_to_the_uninterrupted_outputs(small_site,
+                                                                              tmp_path):
+    """Issue 16 item 3: 20 kills (``DIRTCONE_KILL_POINTS``) on a 6-frame site, in two
+    chains of ten runs, each run a --resume of the last, killed a random time into a
+    phase (bounded by that stage's duration in the uninterrupted run), in the run's
+    order: three times in tracking, twice in the melt fit, twice between the cones, three
+    times in the report; by SIGKILL or SIGTERM in turn, the first chain serial, the next
+    with 2 workers; then resumed to the end. Every output equals the uninterrupted run's,
+    less timing and provenance; no worker outlives its run by 5 s, no temporary file
+    stays."""
+    site = small_site
     ref = tmp_path / "ref"
-    t0 = time.time()
     first = subprocess.run([sys.executable, "-m", "dirtcone.cli", "run", str(site), "--out",
                             str(ref), "--quiet"], env=ENV, capture_output=True, text=True,
                            timeout=600)
     assert first.returncode == 0, first.stderr
-    full_s = time.time() - t0
+    stage_s = json.loads((ref / "provenance.json").read_text())["timings_s"]["demo"]
     reference = _content(ref)
     rng = random.Random(16)
-    n_points = int(os.environ.get("DIRTCONE_KILL_POINTS", "6"))
-    for i in range(n_points):
-        out = tmp_path / f"k{i}"
-        workers = ("--workers", "2") if i % 2 == 0 else ()
-        sig = (signal.SIGKILL, signal.SIGTERM)[i % 3 == 2]
-        for attempt in range(2):          # killed twice before the resume that completes
-            proc = _start(site, out, *workers, *(("--resume",) if attempt else ()))
-            time.sleep(rng.uniform(0.5, 0.95 * full_s))
-            kids = {k for k in _children(proc.pid) if _alive(k)}
-            if proc.poll() is None:
-                os.kill(proc.pid, sig)
-            proc.communicate(timeout=60)
-            assert not _gone_within(kids, 5.0), f"point {i}: workers left behind"
+    n_points = int(os.environ.get("DIRTCONE_KILL_POINTS", "20"))
+    landed = []
+    for chain in range(-(-n_points // len(_CHAIN))):
+        out = tmp_path / f"chain{chain}"
+        workers = ("--workers", "2") if chain % 2 == 1 else ()
+        for k, i in enumerate(_CHAIN[:n_points - chain * len(_CHAIN)]):
+            phase = _PHASES[i]
+            sig = (signal.SIGKILL, signal.SIGTERM)[(chain + k) % 2]
+            bound = min(phase[3] * stage_s[phase[2]], phase[4]) if phase[2] else 0.0
+            where = _kill_in(site, out, phase, rng.uniform(0.0, bound), sig, workers)
+            landed.append((phase[0], where))
         done = subprocess.run([sys.executable, "-m", "dirtcone.cli", "run", str(site),
                                "--out", str(out), "--resume", "--quiet"], env=ENV,
                               capture_output=True, text=True, timeout=600)
         assert done.returncode == 0, done.stderr
         assert not [p for p in out.rglob("*") if is_temp_file(p)]
         got = _content(out)
-        assert got.keys() == reference.keys(), i
-        for k in reference:
-            assert got[k] == reference[k], f"point {i}: {k} differs"
+        assert got.keys() == reference.keys(), chain
+        for key in reference:
+            assert got[key] == reference[key], f"chain {chain}: {key} differs ({landed})"
         shutil.rmtree(out)
+    # the kills fell into live runs: in tracking and in the report, and those meant for
+    # the melt fit after its inputs were finished (the melt fit lasts about a second: a
+    # kill meant for it may fall into a cone; one meant "between cones" was seen to
+    # fall into the report)
+    assert len(landed) == n_points
+    hit = {where for _, where in landed}
+    assert sum(1 for _, where in landed if where) >= 0.8 * n_points, landed
+    if n_points >= len(_CHAIN):
+        assert {"track[demo]", "report[demo]"} <= hit, landed
+        melt = [where for phase, where in landed if phase == "melt fit"]
+        assert all(w in ("", *_ORDER[2:]) for w in melt), landed
 
 
 def test_an_interrupted_rerun_leaves_no_result_of_the_old_inputs(done, tmp_path,
@@ -312,3 +388,48 @@ def test_an_interrupted_rerun_leaves_no_result_of_the_old_inputs(done, tmp_path,
     status = {r.stage: r.status for r in again.results}
     assert status["weather"] == "cached" and status["melt"] == "done"
     assert status["cones"] == "done" and (out / "report.html").is_file()
+
+
+_FAKE_WINDOWS = '''
+import fcntl, os, struct, sys, types
+# msvcrt.locking(fd, mode, n) locks n bytes from the file's position, per handle: stood in
+# for by a Linux open-file-description byte-range lock, and fcntl hidden, so that
+# dirtcone.io takes its Windows branch
+m = types.ModuleType("msvcrt"); m.LK_NBLCK, m.LK_UNLCK = 2, 0
+def locking(fd, mode, n):
+    kind = fcntl.F_UNLCK if mode == m.LK_UNLCK else fcntl.F_WRLCK
+    at = os.lseek(fd, 0, os.SEEK_CUR)
+    fcntl.fcntl(fd, fcntl.F_OFD_SETLK, struct.pack("hhqqi4x", kind, 0, at, n, 0))
+m.locking = locking
+sys.modules["msvcrt"], sys.modules["fcntl"] = m, None
+from dirtcone.io import FolderLock
+'''
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="simulated with a Linux OFD lock")
+def test_the_lock_takes_its_windows_branch_where_there_is_no_fcntl(tmp_path):
+    """Windows has no fcntl: the lock is msvcrt.locking of one byte far past the holder
+    record (simulated here by a POSIX byte-range lock), and a second run is refused with
+    the holder's pid read from the file; released, the folder is free again."""
+    lock = tmp_path / "lock"
+    hold = subprocess.Popen([sys.executable, "-c", _FAKE_WINDOWS + (
+        "import sys, time\nl = FolderLock(sys.argv[1], what='--out X').acquire()\n"
+        "print('held', flush=True)\nsys.stdin.readline()\nl.release()\nprint('released')\n"),
+        str(lock)], env=ENV, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert hold.stdout.readline().strip() == "held"
+        second = _FAKE_WINDOWS + (
+            "import sys\ntry:\n    FolderLock(sys.argv[1], what='--out X').acquire()\n"
+            "    print('acquired')\nexcept Exception as e:\n    print(type(e).__name__, e)\n")
+        got = subprocess.run([sys.executable, "-c", second, str(lock)], env=ENV,
+                             capture_output=True, text=True, timeout=60)
+        assert f"FolderInUseError --out X is in use by another dirtcone run (pid {hold.pid} " \
+               in got.stdout, got
+        out, _ = hold.communicate("\n", timeout=60)
+        assert "released" in out
+    finally:
+        if hold.poll() is None:
+            hold.kill()
+    got = subprocess.run([sys.executable, "-c", second, str(lock)], env=ENV,
+                         capture_output=True, text=True, timeout=60)
+    assert got.stdout.strip() == "acquired", got
