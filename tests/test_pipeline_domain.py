@@ -215,6 +215,28 @@ VALUES = st.one_of(
     st.dictionaries(st.text(max_size=8), st.floats(), max_size=2))
 
 
+def _draw_into(tables, slots, data, *, most: int) -> None:
+    """Set (or remove, for a drawn None) 1 to ``most`` drawn values at drawn slots of
+    ``tables``, in place."""
+    for _ in range(data.draw(st.integers(1, most))):
+        path = data.draw(st.sampled_from(slots))
+        value = data.draw(VALUES)
+        t = tables
+        for part in path[:-1]:
+            if isinstance(t, dict):
+                t = t.setdefault(part, {})
+            elif isinstance(t, list) and isinstance(part, int) and part < len(t):
+                t = t[part]
+            else:
+                break
+        else:
+            if isinstance(t, dict):
+                if value is None:
+                    t.pop(path[-1], None)
+                else:
+                    t[path[-1]] = value
+
+
 @pytest.fixture(scope="module")
 def schema(base):
     data = _tables(base)
@@ -237,23 +259,7 @@ def test_any_value_anywhere_in_the_schema_gives_a_clear_error_or_a_site(base, sc
 
     tables, slots = schema
     tables = copy.deepcopy(tables)
-    for _ in range(data.draw(st.integers(1, 3))):
-        path = data.draw(st.sampled_from(slots))
-        value = data.draw(VALUES)
-        t = tables
-        for part in path[:-1]:
-            if isinstance(t, dict):
-                t = t.setdefault(part, {})
-            elif isinstance(t, list) and isinstance(part, int) and part < len(t):
-                t = t[part]
-            else:
-                break
-        else:
-            if isinstance(t, dict):
-                if value is None:
-                    t.pop(path[-1], None)
-                else:
-                    t[path[-1]] = value
+    _draw_into(tables, slots, data, most=3)
     try:
         site = site_from_tables(base, tables)
     except DirtconeError:
@@ -309,23 +315,7 @@ def test_any_drawn_config_that_loads_runs_to_a_clear_error_or_a_sane_result(
     site_path, tracks = tracked
     tables, slots = schema
     tables = copy.deepcopy(_tables(site_path))
-    for _ in range(data.draw(st.integers(1, 2))):
-        path = data.draw(st.sampled_from(slots))
-        value = data.draw(VALUES)
-        t = tables
-        for part in path[:-1]:
-            if isinstance(t, dict):
-                t = t.setdefault(part, {})
-            elif isinstance(t, list) and isinstance(part, int) and part < len(t):
-                t = t[part]
-            else:
-                break
-        else:
-            if isinstance(t, dict):
-                if value is None:
-                    t.pop(path[-1], None)
-                else:
-                    t[path[-1]] = value
+    _draw_into(tables, slots, data, most=2)
     try:
         site = site_from_tables(site_path, tables)
     except DirtconeError:
