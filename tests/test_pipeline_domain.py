@@ -277,7 +277,7 @@ def test_any_value_anywhere_in_the_schema_gives_a_clear_error_or_a_site(base, sc
 def tracked(tmp_path_factory):
     """A 6-frame site tracked once (tracks.csv): the drawn configs run the stages after
     tracking on it."""
-    from dirtcone.pipeline.run import stage_track
+    from dirtcone.pipeline.stages import stage_track
 
     site = make_field_site(tmp_path_factory.mktemp("drawn") / "site", n_frames=6)
     out = site.parent.parent / "tracked"
@@ -310,7 +310,8 @@ def test_any_drawn_config_that_loads_runs_to_a_clear_error_or_a_sane_result(
     import json
     import warnings
 
-    from dirtcone.pipeline.run import _cone_work, stage_cone, stage_melt, stage_weather
+    from dirtcone.pipeline.outputs import CONE_WORK
+    from dirtcone.pipeline.stages import stage_cone, stage_melt, stage_weather
 
     site_path, tracks = tracked
     tables, slots = schema
@@ -334,7 +335,7 @@ def test_any_drawn_config_that_loads_runs_to_a_clear_error_or_a_sane_result(
             for cone in site.cone_models:
                 table = [c for c in tables.get("cones", []) if c.get("name") == cone]
                 done = stage_cone(sp, str(out), {**tables, "cones": table}, cone,
-                                  str(_cone_work(out, cone)))
+                                  str(CONE_WORK.at(out, cone)))
                 assert _finite_numbers(done)
         except DirtconeError:
             pass                     # a clear error: its message names the key or file
