@@ -125,6 +125,8 @@ def _watch_parent(parent_pid: int) -> None:
 
 def _worker_init(parent_pid: int) -> None:
     """Run in each pool worker when it starts; see the comment above."""
+    if hasattr(signal, "pthread_sigmask"):      # forked while the parent held them
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, _HELD_SIGNALS)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _on_sigterm)
     _set_parent_death_signal()
@@ -149,7 +151,32 @@ class GuardedProcessPool(ProcessPoolExecutor):
     """A process pool whose workers stop with the run (see :func:`stop_workers`)."""
 
     def submit(self, fn, /, *args, **kwargs):
-        return super().submit(_in_worker, fn, args, kwargs)
+        with _signals_held():
+            return super().submit(_in_worker, fn, args, kwargs)
+
+
+_HELD_SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
+
+@contextlib.contextmanager
+def _signals_held() -> Iterator[None]:
+    """Hold SIGTERM and SIGINT in the main thread while the pool forks a worker.
+
+    ``submit`` forks the workers, and Python runs logging's at-fork hooks around
+    ``os.fork``. The run turns SIGTERM into an exception; raised inside one of those
+    hooks, Python can only print it ("Exception ignored in _releaseLock", a traceback on
+    a killed run) and logging's lock stays held. Held here, the signal is delivered as
+    this block ends, in plain code, and stops the run as usual. The workers unblock
+    both signals when they start (:func:`_worker_init`)."""
+    if (threading.current_thread() is not threading.main_thread()
+            or not hasattr(signal, "pthread_sigmask")):
+        yield
+        return
+    saved = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, saved)
 
 
 def stop_workers(pool: ProcessPoolExecutor, timeout_s: float = 10.0) -> None:
