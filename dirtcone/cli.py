@@ -182,10 +182,32 @@ def _sigterm_as_interrupt():
         yield
         return
     saved = signal.signal(signal.SIGTERM, _raise_terminated)
+    saved_hook = sys.unraisablehook
+    sys.unraisablehook = _interrupt_again(saved_hook)
     try:
         yield
     finally:
         signal.signal(signal.SIGTERM, saved)
+        sys.unraisablehook = saved_hook
+
+
+def _interrupt_again(hook):
+    """An ``unraisablehook`` for interrupts that land where Python cannot raise them.
+
+    A SIGTERM (or Ctrl-C) arriving while Python runs a weakref callback, a finaliser or an
+    at-fork hook raises there, and Python can only print it ("Exception ignored in ...",
+    a traceback) and go on as if nothing happened. Here it is not printed, and the same
+    signal is sent again a moment later, from a timer thread, so that it stops the command
+    at a normal point. Anything else goes to ``hook``."""
+    def unraisable(info) -> None:
+        if isinstance(info.exc_value, KeyboardInterrupt):
+            import os
+
+            signum = signal.SIGTERM if isinstance(info.exc_value, Terminated) else signal.SIGINT
+            threading.Timer(0.01, os.kill, (os.getpid(), signum)).start()
+            return
+        hook(info)
+    return unraisable
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -125,10 +125,12 @@ def _watch_parent(parent_pid: int) -> None:
 
 def _worker_init(parent_pid: int) -> None:
     """Run in each pool worker when it starts; see the comment above."""
-    if hasattr(signal, "pthread_sigmask"):      # forked while the parent held them
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, _HELD_SIGNALS)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _on_sigterm)
+    # forked while the parent held SIGTERM/SIGINT (_signals_held): unblocked only now, so
+    # that a pending one meets the worker's handlers, not the parent's
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, _HELD_SIGNALS)
     _set_parent_death_signal()
     threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True,
                      name="dirtcone-parent-watch").start()
