@@ -92,6 +92,26 @@ def test_unparseable_undeclared_header_unit_names_file_line_column(tmp_path):
     assert "[weather.units] wind_speed" in text
 
 
+def test_a_header_unit_far_too_long_is_no_unit_and_is_refused_at_once(tmp_path):
+    """A units field of 140 kB (a damaged or hostile log: the reader fuzz drew one) is no
+    unit: pint's parser, superlinear in the length, spent over 20 min on it; the guard
+    refuses it unread, with the file, line and column."""
+    from dirtcone.weather.vocabulary import MAX_UNIT_CHARS
+
+    long_but_valid = " * ".join(["m"] * 30) + " / s ** 30"     # pint: m ** 30 / s ** 30
+    assert len(long_but_valid) > MAX_UNIT_CHARS and parse_unit(long_but_valid) is None
+    assert parse_unit(" * ".join(["m"] * 3) + " / s ** 3") is not None
+    header = SHORTCUT_HEADER.replace('"meters/second"', '"' + "x" * 140_000 + '"')
+    path = tmp_path / "huge.dat"
+    path.write_text(header + _shortcut_rows())
+    from dirtcone.weather.readers import read_station
+
+    with pytest.raises(InputDataError) as err:   # (read_station: fields over 128 kB read)
+        read_station(path, format="toa5", columns=SHORTCUT_COLUMNS)
+    text = str(err.value)
+    assert "huge.dat" in text and "line 3" in text and "WS_ms_Avg" in text
+
+
 def test_declared_unit_wins_over_unparseable_header_and_both_are_recorded(tmp_path):
     header = SHORTCUT_HEADER.replace('"meters/second"', '"mtrs/scnd"')
     path = tmp_path / "odd.dat"

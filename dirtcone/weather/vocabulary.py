@@ -102,6 +102,11 @@ def _registry():
     return pint.UnitRegistry(autoconvert_offset_to_baseunit=True)
 
 
+#: The longest unit spelling read: a longer header field is no unit (pint's parser is
+#: superlinear in the length: 2, 4 and 8 kB took 0.5, 1.4 and 7 s, loaded).
+MAX_UNIT_CHARS = 80
+
+
 @functools.lru_cache(maxsize=512)
 def parse_unit(unit: str):
     """The pint unit of a spelling (logger alias, pint or CF/UDUNITS form), or None.
@@ -110,8 +115,8 @@ def parse_unit(unit: str):
     pint reads it, with CF exponents (``m s-1``, ``W m-2``, ``meter2``) rewritten as powers.
     """
     text = str(unit).strip().replace("²", "^2").replace("³", "^3").replace("µ", "u")
-    if not text:
-        return None
+    if not text or len(text) > MAX_UNIT_CHARS:
+        return None   # (pint's parser takes minutes on a 100 kB field: no unit is that long)
     text = LOGGER_ALIASES.get(text.lower(), text)
     ureg = _registry()
     for candidate in (text, _CF_EXPONENT.sub(r"**\1", text).replace(" ", "*")):
