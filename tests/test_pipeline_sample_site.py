@@ -214,3 +214,23 @@ def test_dirtcone_run_on_the_bundled_sample_site_recovers_the_truth(repo_dir, tm
         assert fit["stderr"] > fit["stderr_fit"] > 0
     report = (tmp_path / "results" / "report.html").read_text()
     assert "recovered against the truth" in report
+    # the tracking against the truth, with the targets (the run's tracks.csv: the
+    # same as test_timelapse_apex.py's sample-site tracking, which tracks these 216 frames
+    # a second time): per cone H within 0.5 cm RMS and z_ice within 1 cm RMS, at most 2 %
+    # of the good frames without H, the bad frames flagged
+    import math
+
+    from dirtcone.timelapse.evaluate import read_csv
+
+    tracks = read_csv(tmp_path / "results" / "tracks.csv")
+    j = tracks.merge(read_csv(folder / "truth" / "scene_truth.csv"), on=["frame", "cone"],
+                     suffixes=("", "_t"))
+    assert j["flag"][j["expected_flag"] != "ok"].ne("ok").all()
+    good = j[j["expected_flag"] == "ok"]
+    assert set(good["cone"]) == set(cones)
+    for cone, g in good.groupby("cone"):
+        has_h, has_z = np.isfinite(g["H_m"]), np.isfinite(g["z_ice_m"])
+        assert (g["flag"] == "ok").eq(has_h).all()   # a value is NaN exactly when flagged
+        assert has_h.sum() >= 0.98 * len(g), cone
+        assert math.sqrt(np.mean((g["H_m"] - g["H_m_t"])[has_h] ** 2)) <= 0.005, cone
+        assert math.sqrt(np.mean((g["z_ice_m"] - g["z_ice_m_t"])[has_z] ** 2)) <= 0.01, cone
