@@ -159,8 +159,8 @@ def _retarget(copy: Path, original: Path) -> None:
 
 
 def test_a_failing_site_is_reported_and_the_other_goes_on(tmp_path):
-    good = make_field_site(tmp_path / "good", name="good", n_frames=6)
-    bad = make_field_site(tmp_path / "bad", name="bad", n_frames=6)
+    good = make_field_site(tmp_path / "good", name="good", n_frames=8)
+    bad = make_field_site(tmp_path / "bad", name="bad", n_frames=8)
     (tmp_path / "bad" / "station.dat").write_text("")           # an empty station log
     result = run_sites([good, bad], tmp_path / "out", quiet=True)
     assert "weather[bad]" in result.failed and "empty" in result.failed["weather[bad]"]
@@ -172,7 +172,7 @@ def test_a_failing_site_is_reported_and_the_other_goes_on(tmp_path):
 
 
 def test_a_failing_cone_is_reported_and_the_others_go_on(tmp_path):
-    site = make_field_site(tmp_path / "s", n_frames=6,
+    site = make_field_site(tmp_path / "s", n_frames=8,
                            cone_model='R0_m = 0.24\ne_t0_m = 0.045\nV0_m3 = 0.007\n')
     text = site.read_text().replace("V0_m3 = 0.007\n", "V0_m3 = 1e-9\n", 1)
     site.write_text(text)
@@ -269,25 +269,22 @@ e_t0_m = 0.001
 @pytest.mark.slow
 def test_two_sites_on_a_dask_local_cluster_equal_the_serial_run(tmp_path):
     distributed = pytest.importorskip("dask.distributed")
-    # (6 and 7 frames, and b run on the cluster only: with 8 and 10 frames and both sites
-    # run serially too, this test took 276 s at load 12; equality is shown on site a)
-    a = make_field_site(tmp_path / "a", name="a", n_frames=6)
-    b = make_field_site(tmp_path / "b", name="b", n_frames=7)
-    serial = run_sites([a], tmp_path / "serial", quiet=True)
+    a = make_field_site(tmp_path / "a", name="a", n_frames=8)
+    b = make_field_site(tmp_path / "b", name="b", n_frames=10)
+    serial = run_sites([a, b], tmp_path / "serial", quiet=True)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   host="127.0.0.1", dashboard_address=None) as cluster:
         dask = run_sites([a, b], tmp_path / "dask", scheduler=cluster.scheduler_address,
                          quiet=True)
     assert serial.ok and dask.ok
-    assert (tmp_path / "dask" / "b" / "report.html").is_file()
-    for name in ("a",):
+    for name in ("a", "b"):
         for f in ("cones.csv", "tracks.csv"):
-            s = [line for line in (tmp_path / "serial" / f).read_text().splitlines()
+            s = [line for line in (tmp_path / "serial" / name / f).read_text().splitlines()
                  if not line.startswith("#")]
             d = [line for line in (tmp_path / "dask" / name / f).read_text().splitlines()
                  if not line.startswith("#")]
             assert s == d, f"{name}/{f}"
-        js = json.loads((tmp_path / "serial" / "melt_fit.json").read_text())
+        js = json.loads((tmp_path / "serial" / name / "melt_fit.json").read_text())
         jd = json.loads((tmp_path / "dask" / name / "melt_fit.json").read_text())
         assert js["params"] == jd["params"]
     # the workers' log records reach the run's log file
@@ -301,7 +298,7 @@ def test_an_interrupted_run_resumes_where_it_stopped(tmp_path, monkeypatch):
     from dirtcone.errors import ModelDomainError
     from dirtcone.pipeline import stages
 
-    site = make_field_site(tmp_path / "s", n_frames=6)
+    site = make_field_site(tmp_path / "s", n_frames=8)
     original = stages.STAGES
 
     def failing(**kwargs):                   # (a bad [model] value fails on load now)
@@ -322,7 +319,7 @@ def test_an_interrupted_run_resumes_where_it_stopped(tmp_path, monkeypatch):
 
 
 def test_a_task_per_cone_editing_one_cone_reruns_only_it(tmp_path):
-    site = make_field_site(tmp_path / "s", n_frames=6)
+    site = make_field_site(tmp_path / "s", n_frames=8)
     first = run_sites([site], tmp_path / "out", quiet=True)
     assert first.ok, first.failed
     summary = json.loads((tmp_path / "out" / "cones_summary.json").read_text())["cones"]
