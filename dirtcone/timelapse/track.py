@@ -401,6 +401,15 @@ class ConeTracker:
                     "window leaves the frame" if sil is None else sil.flag) + ")"
             log.info("cone %s: silhouette %s", name, self.silhouette_note)
         self.last = dict(self.reference_points)  # where the cone was last seen
+        #: The base level [reference px] of the two base points' templates on the last
+        #: frame, where the silhouette gives the points and both templates passed (else
+        #: NaN), and on the reference frame (the site file's points, where the templates
+        #: were cut): an independent measurement of the base's motion (see
+        #: :func:`dirtcone.timelapse.process.reference_offset_px`).
+        self.template_base_y = math.nan
+        self.template_fb_px = (math.nan, math.nan)  # their forward-backward errors [px]
+        self.template_reference_base_y = 0.5 * (points["left_base"][1]
+                                                + points["right_base"][1])
 
     def _measure(self, frame, matrix, expected: dict):
         """The silhouette in the stabilised window around ``expected`` points [reference
@@ -461,6 +470,10 @@ class ConeTracker:
         fallback = self.options.top_fallback == "template"
         results = {p: t.update(frame, matrix) for p, t in self.points.items()
                    if p != "top" or fallback}
+        bases = [results[p] for p in ("left_base", "right_base")]
+        self.template_base_y = (0.5 * (bases[0].y_px + bases[1].y_px)
+                                if all(r.ok for r in bases) else math.nan)
+        self.template_fb_px = tuple(r.fb_error_px for r in bases)
         sil = self._measure(frame, matrix, self._guide(results))
         nan = math.nan
         if sil is not None and sil.ok and math.isfinite(self.edge_width_px) \
