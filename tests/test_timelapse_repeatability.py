@@ -12,7 +12,7 @@ from dirtcone.timelapse.process import (
     MIN_OFFSET_FRAMES,
     add_base_repeatability,
     base_repeatability_px,
-    template_gap_px,
+    reference_offset_px,
 )
 
 
@@ -67,40 +67,28 @@ def test_rows_are_widened_by_the_excess_over_the_assumed_precision():
     assert all(r[14] == "0.00100" and r[13] == "0.00100" for r in rows)
 
 
-def test_template_gap_gives_the_reference_offset_and_the_scatter():
+def test_the_reference_offset_is_the_median_gap_to_the_templates():
     # silhouette errors e_s(t) ~ N(0.1, 0.15), its reference frame's e_s(ref) = -0.15
     # (other light); templates e_T(t) ~ N(0, 0.05): the gaps e_s(t) - e_s(ref) - e_T(t)
     rng = np.random.default_rng(3)
-    e_s = rng.normal(0.1, 0.15, 400)
-    e_t = rng.normal(0.0, 0.05, 400)
-    offset, scatter = template_gap_px(e_s + 0.15 - e_t, template_var_px2=0.05 ** 2)
-    assert offset == pytest.approx(0.25, abs=0.02)
-    assert scatter == pytest.approx(0.15, rel=0.1)
+    gaps = rng.normal(0.1, 0.15, 400) + 0.15 - rng.normal(0.0, 0.05, 400)
+    assert reference_offset_px(gaps) == pytest.approx(0.25, abs=0.02)
+    gaps[::7] = 40.0  # a few wild gaps (a template on a wrong match) move it little
+    assert reference_offset_px(gaps) == pytest.approx(0.25, abs=0.05)
     # not enough frames (or the silhouette off: no gaps at all): unknown
-    assert all(math.isnan(v) for v in template_gap_px([0.1] * (MIN_OFFSET_FRAMES - 1)))
-    assert all(math.isnan(v) for v in template_gap_px([math.nan] * 50))
+    assert math.isnan(reference_offset_px([0.1] * (MIN_OFFSET_FRAMES - 1)))
+    assert math.isnan(reference_offset_px([math.nan] * 50))
 
 
 def test_the_reference_frames_offset_widens_z_ice_only():
     t, y = _series(0.02, n=120)  # a precise series: the repeatability adds nothing
     rows = _rows(t, y)
-    add_base_repeatability(rows, {"c": 100.0}, "f0.jpg", template_gap={"c": (0.3, 0.0)})
+    add_base_repeatability(rows, {"c": 100.0}, "f0.jpg", reference_offset_px={"c": 0.3})
     extra = (0.3 ** 2 - 0.5 * 0.1 ** 2) / 100.0 ** 2  # the reference frame's term
     assert float(rows[5][14]) == pytest.approx(math.sqrt(1e-6 + extra), abs=1e-5)
     assert rows[5][13] == "0.00100"  # H does not use the reference frame
     assert rows[0][14] == "0.00100"  # the reference frame's own z_ice is not widened
     # an offset within the repeatability changes nothing
     rows = _rows(t, y)
-    add_base_repeatability(rows, {"c": 100.0}, "f0.jpg", template_gap={"c": (0.01, 0.0)})
+    add_base_repeatability(rows, {"c": 100.0}, "f0.jpg", reference_offset_px={"c": 0.01})
     assert all(r[14] == "0.00100" and r[13] == "0.00100" for r in rows)
-
-
-def test_the_scatter_against_the_templates_widens_both():
-    t, y = _series(0.02, n=120)
-    rows = _rows(t, y)
-    sigma = add_base_repeatability(rows, {"c": 100.0}, "f0.jpg",
-                                   template_gap={"c": (0.0, 0.2)})["c"]
-    assert sigma == pytest.approx(0.2)
-    this = (0.2 ** 2 - 0.5 * 0.1 ** 2) / 100.0 ** 2
-    assert float(rows[5][13]) == pytest.approx(math.sqrt(1e-6 + this), abs=1e-5)
-    assert float(rows[5][14]) == pytest.approx(math.sqrt(1e-6 + 2 * this), abs=1e-5)

@@ -383,7 +383,6 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
         track_rows: list[list] = []  # written at the end, with the series' error term
         # per cone, the silhouette's base motion minus its templates' [px], per frame
         template_gap: dict[str, list[float]] = {c.name: [] for c in site.cones}
-        template_var = {c.name: 0.0 for c in site.cones}  # their summed variance [px^2]
         frame_iter = enumerate(frames.frames)
         if progress:
             from tqdm import tqdm
@@ -425,9 +424,6 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                         - ref_base_y[cone.name]
                     tmpl_dy = tracker.template_base_y - tracker.template_reference_base_y
                     template_gap[cone.name].append(sil_dy - tmpl_dy)
-                    if math.isfinite(tmpl_dy):  # the mean of two points' errors
-                        template_var[cone.name] += 0.25 * sum(
-                            geometry.point_sigma_px(fb) ** 2 for fb in tracker.template_fb_px)
             if reg.ok:
                 initial = reg.matrix
             if index in sheet_at:
@@ -441,16 +437,15 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
         for path, why in frames.unusable:
             track_rows.extend(["", path.name, cone.name, *["nan"] * 9, why, "nan", "nan",
                                scales.by_cone[cone.name].method] for cone in site.cones)
-        gaps = {c: template_gap_px(v, template_var[c] / max(len(v), 1))
-                for c, v in template_gap.items()}
+        offsets = {c: reference_offset_px(v) for c, v in template_gap.items()}
         repeatability = add_base_repeatability(
             track_rows, {c.name: scales.by_cone[c.name].local_scale(
                 c.left_base_px, c.right_base_px)[0] for c in site.cones}, ref_name,
-            template_gap=gaps)
-        log.info("base level's sigma from the series [px]: %s; the reference frame's "
-                 "base offset and the silhouette's scatter against the templates [px]: "
-                 "%s", {c: round(v, 4) for c, v in repeatability.items()},
-                 {c: tuple(round(x, 4) for x in v) for c, v in gaps.items()})
+            reference_offset_px=offsets)
+        log.info("base-point repeatability from the series [px]: %s; the reference "
+                 "frame's base offset (silhouette against templates) [px]: %s",
+                 {c: round(v, 4) for c, v in repeatability.items()},
+                 {c: round(v, 4) for c, v in offsets.items()})
         w_track.writerows(track_rows)
     qa.contact_sheet(thumbs, out / "qa" / "contact_sheet.png")
     qa.write_plots(out)
@@ -589,67 +584,61 @@ def base_repeatability_px(times_s, base_y_px) -> float:
 
 
 #: The fewest frames with both a silhouette and a template base level that give the
-#: reference frame's base offset (:func:`template_gap_px`).
+#: reference frame's base offset (:func:`reference_offset_px`).
 MIN_OFFSET_FRAMES = 5
 
 
-def template_gap_px(gaps_px, template_var_px2: float = 0.0) -> tuple[float, float]:
-    """The reference frame's own base-level error relative to the series, and the
-    silhouette's base scatter over the series [px], from two independent measurements
-    of the base's motion on each frame: the silhouette's (its base level minus the
-    silhouette's on the reference frame) and the base templates' (their level minus
-    where they were cut on the reference frame, which is exact by construction).
+def reference_offset_px(gaps_px) -> float:
+    """The reference frame's own base-level error relative to the series [px], from
+    two independent measurements of the base's motion on each frame: the silhouette's
+    (its base level minus the silhouette's on the reference frame) and the base
+    templates' (their level minus where they were cut on the reference frame, which is
+    exact by construction).
 
     ``gaps_px``: the silhouette's motion minus the templates' on each frame other than
     the reference, ``g_t = e_s(t) - e_s(ref) - e_T(t)`` (``e_s`` the silhouette's base
     error on a frame, ``e_T`` the templates'). Their median is ``median(e_s) - e_s(ref)``
-    up to the templates' small errors: the offset, common to every z_ice of the series,
-    that the series' scatter cannot show (a reference frame taken in other light than
-    the rest). Their robust spread (1.4826 MAD), less the templates' own variance
-    ``template_var_px2`` [px^2], is the silhouette's scatter, including the part that
-    follows the light slowly through the day and that a fit through neighbouring
-    frames absorbs (:func:`base_repeatability_px`). (NaN, NaN) with fewer than
-    :data:`MIN_OFFSET_FRAMES` finite gaps (the silhouette off: no gap)."""
+    up to the templates' errors: the offset, common to every z_ice of the series, that
+    the series' scatter cannot show (a reference frame taken in other light than the
+    rest). (Their spread is not used: on the sample site the templates' own scatter
+    dominates it.) NaN with fewer than :data:`MIN_OFFSET_FRAMES` finite gaps (the
+    silhouette off: no gap)."""
     g = np.asarray(gaps_px, float)
     g = g[np.isfinite(g)]
     if len(g) < MIN_OFFSET_FRAMES:
-        return math.nan, math.nan
-    med = float(np.median(g))
-    spread = 1.4826 * float(np.median(np.abs(g - med)))
-    return med, math.sqrt(max(spread ** 2 - template_var_px2, 0.0))
+        return math.nan
+    return float(np.median(g))
 
 
 def add_base_repeatability(rows: list[list], px_per_m: dict[str, float], ref_name: str,
                            *, assumed_px: float | None = None,
-                           template_gap: dict[str, tuple[float, float]] | None = None
+                           reference_offset_px: dict[str, float] | None = None
                            ) -> dict[str, float]:
     """Widen each cone's ``H_sigma_m`` and ``z_ice_sigma_m`` in the tracks.csv ``rows``
     (lists of strings, changed in place) by its base level's repeatability
     (:func:`base_repeatability_px`, from the rows with z_ice) where it exceeds what the
     errors assumed for the mean of two base points (``assumed_px`` / sqrt(2), default
     :data:`~dirtcone.timelapse.geometry.DEFAULT_POINT_SIGMA_PX` per point): H uses this
-    frame's base, its variance grows by (sigma^2 - assumed^2 / 2) / px_per_m^2, sigma the
-    larger of the repeatability and the silhouette's scatter against its templates
-    (``template_gap``: per cone, (offset, scatter) of :func:`template_gap_px`; NaN or
-    absent: the repeatability alone). z_ice compares this frame's base level with the
-    reference frame's, so it takes that term twice, once for this frame and once for
-    the reference frame, whose own error is the larger of sigma and its measured
-    offset: (max(sigma^2, offset^2) - assumed^2 / 2) / px_per_m^2. The reference
-    frame's z_ice (0 by definition) keeps its error. ``px_per_m``: each cone's scale
-    along the vertical [px/m]. Returns the base's sigma per cone [px]."""
+    frame's base, its variance grows by (sigma^2 - assumed^2 / 2) / px_per_m^2. z_ice
+    compares this frame's base level with the reference frame's, so it takes that term
+    twice, once for this frame and once for the reference frame, whose own error is
+    the larger of sigma and its measured offset (``reference_offset_px``, per cone,
+    :func:`reference_offset_px`; NaN or absent: sigma alone): (max(sigma^2, offset^2)
+    - assumed^2 / 2) / px_per_m^2. The reference frame's z_ice (0 by definition) keeps
+    its error. ``px_per_m``: each cone's scale along the vertical [px/m]. Returns the
+    repeatability per cone [px]."""
     import datetime as dt
 
     assumed = geometry.DEFAULT_POINT_SIGMA_PX if assumed_px is None else assumed_px
-    gaps = template_gap or {}
+    offsets = reference_offset_px or {}
     out = {}
     for cone, k in px_per_m.items():
         mine = [r for r in rows if r[2] == cone and r[_Z] != "nan" and r[0]]
         times = [dt.datetime.fromisoformat(r[0]).timestamp() for r in mine]
         base = [0.5 * (float(r[_LEFT_Y]) + float(r[_RIGHT_Y])) for r in mine]
-        offset, scatter = gaps.get(cone, (math.nan, math.nan))
-        found = [v for v in (base_repeatability_px(times, base), scatter) if math.isfinite(v)]
-        sigma = max(found) if found else math.nan
+        sigma = base_repeatability_px(times, base)
         out[cone] = sigma
+        offset = offsets.get(cone, math.nan)
         floor = 0.5 * assumed ** 2
         this = max(sigma ** 2 - floor, 0.0) if math.isfinite(sigma) else 0.0
         ref_var = max(sigma ** 2 if math.isfinite(sigma) else 0.0,

@@ -407,7 +407,6 @@ class ConeTracker:
         #: were cut): an independent measurement of the base's motion (see
         #: :func:`dirtcone.timelapse.process.reference_offset_px`).
         self.template_base_y = math.nan
-        self.template_fb_px = (math.nan, math.nan)  # their forward-backward errors [px]
         self.template_reference_base_y = 0.5 * (points["left_base"][1]
                                                 + points["right_base"][1])
 
@@ -473,7 +472,6 @@ class ConeTracker:
         bases = [results[p] for p in ("left_base", "right_base")]
         self.template_base_y = (0.5 * (bases[0].y_px + bases[1].y_px)
                                 if all(r.ok for r in bases) else math.nan)
-        self.template_fb_px = tuple(r.fb_error_px for r in bases)
         sil = self._measure(frame, matrix, self._guide(results))
         nan = math.nan
         if sil is not None and sil.ok and math.isfinite(self.edge_width_px) \
