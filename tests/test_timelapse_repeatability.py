@@ -67,17 +67,24 @@ def test_rows_are_widened_by_the_excess_over_the_assumed_precision():
     assert all(r[14] == "0.00100" and r[13] == "0.00100" for r in rows)
 
 
-def test_the_reference_offset_is_the_median_gap_to_the_templates():
+def test_the_reference_offset_is_the_gaps_line_at_the_reference_time():
     # silhouette errors e_s(t) ~ N(0.1, 0.15), its reference frame's e_s(ref) = -0.15
-    # (other light); templates e_T(t) ~ N(0, 0.05): the gaps e_s(t) - e_s(ref) - e_T(t)
+    # (other light); templates e_T(t) ~ N(0, 0.05); a drift between the two of 0.3 px
+    # a day (a template on the growing pile's foot): the gaps, hourly over 12 days
     rng = np.random.default_rng(3)
-    gaps = rng.normal(0.1, 0.15, 400) + 0.15 - rng.normal(0.0, 0.05, 400)
-    assert reference_offset_px(gaps) == pytest.approx(0.25, abs=0.02)
-    gaps[::7] = 40.0  # a few wild gaps (a template on a wrong match) move it little
-    assert reference_offset_px(gaps) == pytest.approx(0.25, abs=0.05)
-    # not enough frames (or the silhouette off: no gaps at all): unknown
-    assert math.isnan(reference_offset_px([0.1] * (MIN_OFFSET_FRAMES - 1)))
-    assert math.isnan(reference_offset_px([math.nan] * 50))
+    t = np.arange(1, 12 * 24) * 3600.0
+    drift = 0.3 * t / 86400.0
+    gaps = rng.normal(0.1, 0.15, len(t)) + 0.15 - rng.normal(0.0, 0.05, len(t)) + drift
+    assert reference_offset_px(t, gaps, 0.0) == pytest.approx(0.25, abs=0.06)
+    assert np.median(gaps) > 1.5  # what the whole series' median would have said
+    # the reference frame in the middle of the series: the window either side of it
+    assert reference_offset_px(t, gaps - 0.3 * 6, 6 * 86400.0) == pytest.approx(0.25,
+                                                                                abs=0.06)
+    # not enough frames in the window (or the silhouette off: no gaps): unknown
+    assert math.isnan(reference_offset_px(t[:MIN_OFFSET_FRAMES - 1],
+                                          gaps[:MIN_OFFSET_FRAMES - 1], 0.0))
+    assert math.isnan(reference_offset_px(t, np.full(len(t), math.nan), 0.0))
+    assert math.isnan(reference_offset_px(t + 5 * 86400.0, gaps, 0.0))
 
 
 def test_the_reference_frames_offset_widens_z_ice_only():

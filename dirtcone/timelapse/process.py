@@ -382,7 +382,7 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                    if near is not None else None)
         track_rows: list[list] = []  # written at the end, with the series' error term
         # per cone, the silhouette's base motion minus its templates' [px], per frame
-        template_gap: dict[str, list[float]] = {c.name: [] for c in site.cones}
+        template_gap: dict[str, list[tuple[float, float]]] = {c.name: [] for c in site.cones}
         frame_iter = enumerate(frames.frames)
         if progress:
             from tqdm import tqdm
@@ -423,7 +423,8 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                     sil_dy = 0.5 * (xy["left_base"][1] + xy["right_base"][1]) \
                         - ref_base_y[cone.name]
                     tmpl_dy = tracker.template_base_y - tracker.template_reference_base_y
-                    template_gap[cone.name].append(sil_dy - tmpl_dy)
+                    template_gap[cone.name].append((frame.time.timestamp(),
+                                                    sil_dy - tmpl_dy))
             if reg.ok:
                 initial = reg.matrix
             if index in sheet_at:
@@ -437,7 +438,9 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
         for path, why in frames.unusable:
             track_rows.extend(["", path.name, cone.name, *["nan"] * 9, why, "nan", "nan",
                                scales.by_cone[cone.name].method] for cone in site.cones)
-        offsets = {c: reference_offset_px(v) for c, v in template_gap.items()}
+        ref_time = ctx.reference_frame.time.timestamp()
+        offsets = {c: reference_offset_px([t for t, _ in v], [g for _, g in v], ref_time)
+                   for c, v in template_gap.items()}
         repeatability = add_base_repeatability(
             track_rows, {c.name: scales.by_cone[c.name].local_scale(
                 c.left_base_px, c.right_base_px)[0] for c in site.cones}, ref_name,
@@ -584,30 +587,40 @@ def base_repeatability_px(times_s, base_y_px) -> float:
 
 
 #: The fewest frames with both a silhouette and a template base level that give the
-#: reference frame's base offset (:func:`reference_offset_px`).
+#: reference frame's base offset (:func:`reference_offset_px`), and the time either side
+#: of the reference frame [s] they are taken from.
 MIN_OFFSET_FRAMES = 5
+OFFSET_WINDOW_S = 36 * 3600.0
 
 
-def reference_offset_px(gaps_px) -> float:
-    """The reference frame's own base-level error relative to the series [px], from
-    two independent measurements of the base's motion on each frame: the silhouette's
-    (its base level minus the silhouette's on the reference frame) and the base
-    templates' (their level minus where they were cut on the reference frame, which is
-    exact by construction).
+def reference_offset_px(times_s, gaps_px, reference_time_s: float, *,
+                        window_s: float = OFFSET_WINDOW_S) -> float:
+    """The reference frame's own base-level error relative to its neighbours [px],
+    from two independent measurements of the base's motion on each frame: the
+    silhouette's (its base level minus the silhouette's on the reference frame) and the
+    base templates' (their level minus where they were cut on the reference frame,
+    which is exact by construction).
 
     ``gaps_px``: the silhouette's motion minus the templates' on each frame other than
-    the reference, ``g_t = e_s(t) - e_s(ref) - e_T(t)`` (``e_s`` the silhouette's base
-    error on a frame, ``e_T`` the templates'). Their median is ``median(e_s) - e_s(ref)``
-    up to the templates' errors: the offset, common to every z_ice of the series, that
-    the series' scatter cannot show (a reference frame taken in other light than the
-    rest). (Their spread is not used: on the sample site the templates' own scatter
-    dominates it.) NaN with fewer than :data:`MIN_OFFSET_FRAMES` finite gaps (the
-    silhouette off: no gap)."""
+    the reference (at ``times_s``), ``g_t = e_s(t) - e_s(ref) - e_T(t) + d(t)``
+    (``e_s`` the silhouette's base error on a frame, ``e_T`` the templates', ``d`` a
+    slow drift between the two, ``d(ref) = 0``: a template cut across the pile's foot
+    follows the dirt, which rises against the melting ice as the cone grows). A
+    straight line fitted to the gaps within ``window_s`` of the reference frame gives at
+    the reference time ``mean(e_s) - e_s(ref)`` up to the templates' errors: the offset,
+    common to every z_ice of the series, that the series' scatter cannot show (a
+    reference frame taken in other light than its neighbours). NaN with fewer than
+    :data:`MIN_OFFSET_FRAMES` finite gaps in the window (the silhouette off: no gap)."""
+    t = np.asarray(times_s, float) - reference_time_s
     g = np.asarray(gaps_px, float)
-    g = g[np.isfinite(g)]
-    if len(g) < MIN_OFFSET_FRAMES:
+    keep = np.isfinite(t) & np.isfinite(g) & (np.abs(t) <= window_s)
+    if keep.sum() < MIN_OFFSET_FRAMES:
         return math.nan
-    return float(np.median(g))
+    t, g = t[keep], g[keep]
+    if np.ptp(t) <= 0:
+        return float(np.median(g))
+    _slope, intercept = np.polyfit(t / window_s, g, 1)
+    return float(intercept)
 
 
 def add_base_repeatability(rows: list[list], px_per_m: dict[str, float], ref_name: str,
