@@ -2,7 +2,7 @@
 decode time, memory against the number of frames, speed against accuracy over methods
 and pyramid levels, and the failure envelope (shake, light, occlusion, blur).
 
-    python benchmarks/bench_timelapse.py [--quick] [--work benchmarks/out/timelapse]
+    python benchmarks/bench_timelapse.py [--quick] [--speed-only] [--work benchmarks/out/timelapse]
 
 Prints every figure it measures and writes PNG charts to docs/figures/. The full-
 resolution frames take about a minute to render and are cached under --work.
@@ -558,9 +558,22 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--work", default=str(REPO / "benchmarks" / "out" / "timelapse"))
     parser.add_argument("--quick", action="store_true", help="fewer frames and repeats")
+    parser.add_argument("--speed-only", action="store_true",
+                        help="only the per-frame speed at 4608x3456 against the decode "
+                             "(speed(), best of 3), with the load average before and after")
     args = parser.parse_args(argv)
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
+    if args.speed_only:
+        import os
+
+        full = full_resolution_scene(work)
+        print(f"load average before: {os.getloadavg()[0]:.2f}")
+        t0 = time.perf_counter()
+        speed(full, 3)
+        print(f"speed() took {time.perf_counter() - t0:.0f} s; load average after: "
+              f"{os.getloadavg()[0]:.2f}")
+        return 0
     FIGURES.mkdir(parents=True, exist_ok=True)
     report = {"demo": demo(work), "accuracy": accuracy(work, 24 if args.quick else 48)}
     report["memory_MiB"] = memory(work, work / "scene_day")
