@@ -446,7 +446,7 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                 c.left_base_px, c.right_base_px)[0] for c in site.cones}, ref_name,
             reference_offset_px=offsets)
         log.info("base-point repeatability from the series [px]: %s; the reference "
-                 "frame's base offset (silhouette against templates) [px]: %s",
+                 "frame's base offset (outline against base templates) [px]: %s",
                  {c: round(v, 4) for c, v in repeatability.items()},
                  {c: round(v, 4) for c, v in offsets.items()})
         w_track.writerows(track_rows)
