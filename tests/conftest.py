@@ -34,7 +34,7 @@ def repo_dir() -> Path:
 #: these, those with slow tests first.
 LONGEST_FIRST = (
     "test_readers_fuzz.py", "test_dem_slow.py", "test_pipeline_interrupt.py",
-    "test_pipeline_run.py", "test_pipeline_sample_site.py", "test_timelapse_apex.py",
+    "test_pipeline_run.py", "test_pipeline_sample_site.py",
     "test_dem_pipeline.py", "test_pipeline_safety.py", "test_pipeline_bad_input.py",
     "test_timelapse_pipeline.py", "test_melt_models.py", "test_melt_uncertainty.py",
     "test_timelapse_geometry.py", "test_timelapse_fullres.py", "test_timelapse_pinhole.py",

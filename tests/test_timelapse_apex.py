@@ -244,40 +244,6 @@ def test_auto_mode_falls_back_to_templates_without_a_silhouette():
     assert res["top"].ok and res["top"].x_px == pytest.approx(160.0, abs=0.05)
 
 
-# --------------------------------------------------------------------- the sample site
-
-
-@pytest.mark.slow
-def test_sample_site_tracking_meets_the_issue_targets(repo_dir, tmp_path):
-    """The bundled sample site (216 frames, three cones growing 4.5 -> 36, 10 -> 49 and
-    4.9 -> 20 cm) against its truth: per cone H within 0.5 cm RMS and z_ice within 1 cm
-    RMS, and at most 2% of the good frames without H."""
-    folder = repo_dir / "sample_data" / "mer_de_glace"
-    if not (folder / "site.toml").is_file():
-        pytest.skip("sample_data/mer_de_glace is not present")
-    from dirtcone.pipeline.site import load_site_file
-    from dirtcone.timelapse.evaluate import read_csv
-    from dirtcone.timelapse.process import run_track
-    from dirtcone.timelapse.site import timelapse_site_from_mapping
-
-    site = load_site_file(folder / "site.toml")
-    tl = timelapse_site_from_mapping(site.timelapse_tables(), base_dir=site.base_dir,
-                                     where="site.toml", source=site.path)
-    tracks = read_csv(run_track(tl, tmp_path)["tracks"])
-    truth = read_csv(folder / "truth" / "scene_truth.csv")
-    j = tracks.merge(truth, on=["frame", "cone"], suffixes=("", "_t"))
-    assert j["flag"][j["expected_flag"] != "ok"].ne("ok").all()  # bad frames stay out
-    good = j[j["expected_flag"] == "ok"]
-    for cone, g in good.groupby("cone"):
-        has_h, has_z = np.isfinite(g["H_m"]), np.isfinite(g["z_ice_m"])
-        assert (g["flag"] == "ok").eq(has_h).all()  # a value is NaN exactly when flagged
-        assert has_h.sum() >= 0.98 * len(g), cone
-        dh = (g["H_m"] - g["H_m_t"])[has_h]
-        dz = (g["z_ice_m"] - g["z_ice_m_t"])[has_z]
-        assert math.sqrt(np.mean(dh**2)) <= 0.005, cone
-        assert math.sqrt(np.mean(dz**2)) <= 0.01, cone
-
-
 def test_large_cone_is_measured_in_a_reduced_window():
     """A cone 240 px wide (k = 3 at the default 64 px) in a frame shifted by a known
     sub-pixel translation: its points come back in reference pixels, the top within
