@@ -152,6 +152,7 @@ def main(argv=None) -> int:
                   f"particle-steps/s (Loop time {r['loop_s']:.2f} s on {r['procs']} procs; "
                   f"{load}); final KE_trans {r['ke_J']:.5e} J, com_y {r['com_y_m']:.6e} m")
     med = {t: float(np.median([r["particle_steps_per_s"] for r in v])) for t, v in ours.items()}
+    paired_table(ours, refs)
     first = ours[threads[0]][0]
     for step, ke, com in first["thermo"]:
         print(f"  dirtcone step {step:7d}  KE_trans {ke:.5e} J  com_y {com:.6e} m")
@@ -191,6 +192,35 @@ def main(argv=None) -> int:
                   f"{system.translational_kinetic_energy_J():.4e} J, com_y "
                   f"{system.centre_of_mass_y_m():.6e} m")
     return 0
+
+
+#: the pairs of the side-by-side table: (dirtcone threads, LAMMPS mode), same cores
+PAIRS = ((1, "serial"), (2, "mpi2"), (2, "omp2"))
+
+
+def paired_table(ours: dict[int, list], refs: dict[str, list]) -> None:
+    """dirtcone against LAMMPS on the same cores, round by round: each round ran every
+    side one after the other, so a ratio within a round compares runs made under nearly
+    the same load; then the median of the per-round ratios."""
+    pairs = [(t, m) for t, m in PAIRS if ours.get(t) and refs.get(m)]
+    if not pairs:
+        return
+    print("side by side, particle-steps/s (ratio = dirtcone / LAMMPS, same round):")
+    print("round " + "".join(f"| dirtcone {t}T   LAMMPS {m:6s}  ratio " for t, m in pairs))
+    ratios: dict[tuple[int, str], list[float]] = {p: [] for p in pairs}
+    for i in range(max(len(v) for v in ours.values())):
+        cells = []
+        for t, m in pairs:
+            if i < len(ours[t]) and i < len(refs[m]):
+                a = ours[t][i]["particle_steps_per_s"]
+                b = refs[m][i]["particle_steps_per_s"]
+                ratios[(t, m)].append(a / b)
+                cells.append(f"|  {a:9.3e}   {b:9.3e}    {a / b:5.2f} ")
+            else:
+                cells.append("|" + " " * 37)
+        print(f"{i + 1:5d} " + "".join(cells))
+    print("median" + "".join(f"|  ratio {t} thread(s) / {m}: {np.median(r):5.2f}      "
+                             for (t, m), r in ratios.items()))
 
 
 def chart(ours: dict, ref: dict, steps: int, out: str | None = None) -> None:
