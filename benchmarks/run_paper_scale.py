@@ -92,6 +92,46 @@ def _command(mu: float, work: Path, every_s: float, threads: int | None) -> list
     return cmd
 
 
+def seed_from_settled(mu: float, work: Path, settled_dir: Path, cmd: list[str],
+                      setup_wall_s: float | None = None) -> bool:
+    """Start WORK/paper_muMU from the settled pile that bench_heat_mesh_paper.py cached
+    (SETTLED_DIR/settled_muMU.npz): its checkpoint at the start of the melt, as the run's
+    own setup would make it (the settling does not use the heat mesh or the threads:
+    :func:`dirtcone.model.dem.simulation.reseat_settled`, tested bit for bit in
+    tests/test_dem_resume.py). Nothing is done when the run has a checkpoint or a summary
+    already, or there is no cached pile; True when seeded."""
+    import numpy as np
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_heat_mesh_paper import bench_config
+
+    from dirtcone.model.dem.simulation import reseat_settled
+    from dirtcone.pipeline.sim_checkpoint import CHECKPOINT_NAME, write_checkpoint
+    from dirtcone.pipeline.simulate_job import load_simulation_config, resolve_config
+
+    out = work / f"paper_mu{mu:g}"
+    src = settled_dir / f"settled_mu{mu:g}.npz"
+    if (out / CHECKPOINT_NAME).exists() or (out / "summary.json").exists() or not src.exists():
+        return False
+    toml = work / f"paper_mu{mu:g}.toml"
+    # the configuration the run's command resolves (a config file, or --preset --mu)
+    cfg = (load_simulation_config(toml) if str(toml) in cmd
+           else resolve_config(preset_name="paper", mu=mu))
+    with np.load(src) as z:
+        state = dict(z)
+    loop = reseat_settled(state, bench_config(mu), cfg)
+    if setup_wall_s is not None:
+        loop.s["setup_wall_s"] = loop.s["wall_s"] = setup_wall_s
+    out.mkdir(parents=True, exist_ok=True)
+    write_checkpoint(out / CHECKPOINT_NAME, loop.state(), cfg)
+    (out / "seeded_from.txt").write_text(
+        f"the settled pile of {src} (benchmarks/bench_heat_mesh_paper.py --mu {mu:g}), "
+        f"measured again on this run's heat mesh; the run's own setup makes the same "
+        f"grains (reseat_settled)\n")
+    print(f"mu = {mu:g}: seeded from {src}", flush=True)
+    return True
+
+
 def store(mu: float, work: Path, cmd: list[str]) -> Path:
     """The finished run's small files into docs/simulations/paper_muMU/."""
     src, dst = work / f"paper_mu{mu:g}", REPO / "docs" / "simulations" / f"paper_mu{mu:g}"
@@ -99,7 +139,10 @@ def store(mu: float, work: Path, cmd: list[str]) -> Path:
     for name in ("summary.json", "profiles.png"):
         shutil.copy2(src / name, dst / name)
     k = reduce_sim_nc(src / "sim.nc", dst / "sim.nc")
-    (dst / "command.txt").write_text(" ".join(cmd) + f"\n(sim.nc: every {k}-th output)\n")
+    seeded = src / "seeded_from.txt"
+    note = f"(setup: {seeded.read_text().strip()})\n" if seeded.exists() else ""
+    (dst / "command.txt").write_text(" ".join(cmd) + f"\n(sim.nc: every {k}-th output)\n"
+                                     + note)
     return dst
 
 
@@ -113,6 +156,12 @@ def main(argv=None) -> int:
     ap.add_argument("--project-only", action="store_true")
     ap.add_argument("--particle-steps-per-s", type=float,
                     default=DEFAULT_PARTICLE_STEPS_PER_S)
+    ap.add_argument("--settled", default=None,
+                    help="a folder of settled piles cached by bench_heat_mesh_paper.py "
+                         "(settled_muMU.npz): a run without a checkpoint starts from it "
+                         "(the same grains as its own setup) instead of settling again")
+    ap.add_argument("--settled-setup-wall-s", type=float, default=None,
+                    help="--settled: the wall time its setup took (for summary.json)")
     args = ap.parse_args(argv)
     mus = [float(v) for v in args.mu.split(",") if v]
     for mu in mus:
@@ -127,6 +176,10 @@ def main(argv=None) -> int:
     work.mkdir(parents=True, exist_ok=True)
     cmds = {mu: _command(mu, work, args.checkpoint_every_s,
                          None if args.sequential else 1) for mu in mus}
+    if args.settled:
+        for mu in mus:
+            seed_from_settled(mu, work, Path(args.settled), cmds[mu],
+                              args.settled_setup_wall_s)
     t0 = time.perf_counter()
     if args.sequential:
         codes = {mu: subprocess.call(cmds[mu], cwd=REPO) for mu in mus}

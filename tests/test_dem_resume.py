@@ -175,3 +175,22 @@ def test_a_run_stopped_by_max_wall_s_keeps_its_checkpoint_and_resumes_to_the_end
     assert done["n_steps"] == ref.n_steps
     # resumed when finished: nothing is run, the summary is the finished run's
     assert run_simulation_job(cfg, out, resume=True)["wall_s"] == done["wall_s"]
+
+
+def test_a_settled_pile_carried_to_another_heat_mesh_is_that_meshs_own_setup():
+    """The pile's building and settling do not use the heat mesh: a pile settled under one
+    mesh, measured again on another (sim.reseat_settled), is that mesh's own setup, bit
+    for bit; a configuration that differs in what the settling uses is refused."""
+    import dataclasses
+
+    fine = _cfg()
+    coarse = dataclasses.replace(fine, thermal=dataclasses.replace(
+        fine.thermal, column_spacing_over_r=2.0, n_layers=4))
+    loop_fine, _ = sim._setup(fine, None, None, None)
+    loop_coarse, _ = sim._setup(coarse, None, None, None)
+    moved = sim.reseat_settled(loop_fine.state(), fine, coarse)
+    assert _same_state(moved.state(), loop_coarse.state()) == []
+    assert loop_fine.state()["loop.x_m"].size != moved.state()["loop.x_m"].size
+    other = dataclasses.replace(fine, contact=dataclasses.replace(fine.contact, mu=0.3))
+    with pytest.raises(sim.ModelDomainError, match=r"contact\.mu"):
+        sim.reseat_settled(loop_fine.state(), fine, other)

@@ -391,14 +391,35 @@ def _setup(cfg: SimulationConfig, build: BuildFn | None, progress: ProgressFn | 
     system, width, steps_box = (build or build_cone_system)(cfg)
     system.check_time_step(run.dt_s, force=run.force_dt)
     xg = grid_for(width, cfg.thermal.column_spacing_over_r * r)
-    res = SimulationResult(config=cfg, x_m=xg, n_grains=system.n)
-    loop = MeltLoop(cfg, system, width, res)
     # -- settling of the cut pile: ice still
     t0 = time.perf_counter()
     settled = _settle(system, cfg, run.settle_max_steps // 2, should_stop=should_stop)
-    loop.s["kernel_s"] = time.perf_counter() - t0
+    kernel_s = time.perf_counter() - t0
     if settled < 0:
         return None, xg
+    loop = settled_loop(cfg, system, width, settled=settled, steps_box=steps_box,
+                        kernel_s=kernel_s, progress=progress)
+    return loop, xg
+
+
+#: the configuration keys that do not enter the building and settling of the pile (the
+#: heat mesh is first used by the melt; the threads do not change the
+#: trajectory): a settled pile may be carried over between configurations that differ
+#: only in these (:func:`reseat_settled`)
+SETTLE_FREE_KEYS = frozenset({"thermal.column_spacing_over_r", "thermal.n_layers",
+                              "run.n_threads"})
+
+
+def settled_loop(cfg: SimulationConfig, system: GrainSystem, width_m: float, *,
+                 settled: int, steps_box: int, kernel_s: float,
+                 progress: ProgressFn | None = None) -> MeltLoop:
+    """The melt loop of a settled pile: the pile measured on ``cfg``'s heat mesh (a
+    warning if its sides avalanched) and its first output recorded."""
+    r = cfg.grains.mean_radius_m
+    xg = grid_for(width_m, cfg.thermal.column_spacing_over_r * r)
+    res = SimulationResult(config=cfg, x_m=xg, n_grains=system.n)
+    loop = MeltLoop(cfg, system, width_m, res)
+    loop.s["kernel_s"] = kernel_s
     y_ice, y_top = loop.profiles()
     res.theta0_deg = pile_side_angle_deg(xg, y_ice, y_top)
     res.e_t0_measured_m = float((y_top - y_ice).max())
@@ -420,7 +441,49 @@ def _setup(cfg: SimulationConfig, build: BuildFn | None, progress: ProgressFn | 
     loop.s["settled"] = settled
     loop.s["steps_settle"] = settled + steps_box
     loop.start(y_ice)
-    return loop, xg
+    return loop
+
+
+def reseat_settled(state: Mapping[str, np.ndarray], cfg_from: SimulationConfig,
+                   cfg_to: SimulationConfig) -> MeltLoop:
+    """The melt loop of ``cfg_to`` at the start of its melt, from the state of a loop of
+    ``cfg_from`` at the start of its melt (:meth:`MeltLoop.state` right after the setup).
+
+    The two configurations may differ only in :data:`SETTLE_FREE_KEYS` (otherwise a
+    :class:`ModelDomainError` names the keys): the settled grains are then those that
+    ``cfg_to``'s own setup makes, and only the measurements on the heat mesh (theta0,
+    e_t0, R0, the first output) are made again, on ``cfg_to``'s mesh.
+    """
+    from dirtcone.config import to_mapping
+
+    def flat(m, prefix=""):
+        out = {}
+        for k, v in m.items():
+            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {prefix + k: v})
+        return out
+
+    a, b = flat(to_mapping(cfg_from)), flat(to_mapping(cfg_to))
+    differ = sorted(k for k in set(a) | set(b)
+                    if k not in SETTLE_FREE_KEYS and a.get(k) != b.get(k))
+    if differ:
+        raise ModelDomainError(f"a settled pile cannot be carried over: the configurations "
+                               f"differ in {', '.join(differ[:4])} (only "
+                               f"{', '.join(sorted(SETTLE_FREE_KEYS))} may)")
+    old = MeltLoop.from_state(cfg_from, state)
+    if old.update != 0:
+        raise ModelDomainError("a settled pile cannot be carried over from a loop that has "
+                               f"already melted ({old.update} heat updates)")
+    sys_state = old.system.get_state()
+    asm = Assembly(sys_state["x"], sys_state["y"], sys_state["r"], sys_state["mobile"],
+                   sys_state["dim_a"], sys_state["dim_b"])
+    system = _make_system(cfg_to, asm, old.width_m)
+    system.set_state(sys_state)
+    s = old.s
+    loop = settled_loop(cfg_to, system, old.width_m, settled=int(s["settled"]),
+                        steps_box=int(s["steps_settle"] - s["settled"]),
+                        kernel_s=s["kernel_s"])
+    loop.s["setup_wall_s"] = s["setup_wall_s"]
+    return loop
 
 
 def run_cone(cfg: SimulationConfig, *, progress: ProgressFn | None = None,
