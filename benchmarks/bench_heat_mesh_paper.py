@@ -16,6 +16,9 @@ scatter; the melt's geometry is the finest mesh's.
 
     nice python benchmarks/bench_heat_mesh_paper.py [--mu 0.6] [--updates 14]
         [--meshes 0.5/8,1/8,1/6,2/8,2/4] [--work /work/dem_runs/heat_mesh]
+
+``--drive C/N`` melts the cached pile with that mesh driving instead (each mesh then
+meshes the ice its own melt shaped), printing its closure at every update.
 """
 
 from __future__ import annotations
@@ -80,7 +83,15 @@ def main(argv=None) -> int:
     ap.add_argument("--meshes", default="0.5/8,1/8,1/6,2/8,2/4")
     ap.add_argument("--work", default="/work/dem_runs/heat_mesh")
     ap.add_argument("--json", default=None, help="where the rows go (default: --work)")
+    ap.add_argument("--drive", default=None,
+                    help="C/N: instead, melt the cached settled pile with this mesh driving "
+                         "(its own closure at every update: a coarse mesh's melt shapes "
+                         "the ice it then meshes)")
+    ap.add_argument("--interval-steps", type=int, default=None,
+                    help="--drive: DEM steps per heat update (default: the preset's)")
     args = ap.parse_args(argv)
+    if args.drive:
+        return drive(args)
     from dirtcone.model.dem.simulation import MeltLoop, _setup
 
     meshes = [(float(c), int(n)) for c, n in (m.split("/") for m in args.meshes.split(","))]
@@ -137,6 +148,40 @@ def main(argv=None) -> int:
     dst = Path(args.json) if args.json else work / f"heat_mesh_mu{args.mu:g}.json"
     dst.write_text(json.dumps(out, indent=1))
     print(f"rows: {dst}")
+    return 0
+
+
+def drive(args) -> int:
+    """``--drive C/N``: the melt driven by that mesh from the cached settled pile, its own
+    energy closure and heat time at every update."""
+    from dirtcone.model.dem.simulation import reseat_settled
+
+    c, n = args.drive.split("/")
+    cfg = _mesh_cfg(bench_config(args.mu), float(c), int(n))
+    if args.interval_steps:
+        cfg = dataclasses.replace(cfg, thermal=dataclasses.replace(
+            cfg.thermal, update_every_steps=args.interval_steps))
+    cache = Path(args.work) / f"settled_mu{args.mu:g}.npz"
+    with np.load(cache) as z:
+        loop = reseat_settled(dict(z), bench_config(args.mu), cfg)
+    print(f"mesh {args.drive} driving, heat every {cfg.thermal.update_every_steps} steps, "
+          f"from {cache}; load {os.getloadavg()}", flush=True)
+    rows = []
+    for u in range(args.updates):
+        h0, t0 = loop.s["heat_s"], time.perf_counter()
+        loop.step()
+        rows.append({"z_ice_m": loop.s["z_ice_m"], "closure": loop.s["closure"],
+                     "heat_s": loop.s["heat_s"] - h0, "update_s": time.perf_counter() - t0})
+        print(f"update {u + 1}: z_ice = {loop.s['z_ice_m'] * 1e3:.2f} mm, closure "
+              f"{100 * loop.s['closure']:+.2f} %, heat solve {rows[-1]['heat_s']:.3f} s of "
+              f"{rows[-1]['update_s']:.1f} s", flush=True)
+    worst = max(abs(r["closure"]) for r in rows)
+    print(f"mesh {args.drive} driving: max |closure| {100 * worst:.2f} % over {len(rows)} "
+          f"updates; load {os.getloadavg()}")
+    dst = (Path(args.json) if args.json else Path(args.work)
+           / f"drive_{c}x{n}_every{cfg.thermal.update_every_steps}_mu{args.mu:g}.json")
+    dst.write_text(json.dumps({"mu": args.mu, "mesh": args.drive, "rows": rows,
+                               "max_abs_closure": worst}, indent=1))
     return 0
 
 

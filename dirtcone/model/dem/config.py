@@ -254,17 +254,22 @@ def with_speedups(cfg: SimulationConfig, *, v_ice_speedup: float = 1.0,
 #: seed 2 against 1: theta -0.04 deg, H -1.6 %, e_t -2.2 %). The contact stiffness stays
 #: Table S-I's: x 0.1 moved theta by -0.8 deg and A by -0.10 alone, and took the
 #: combination past 3 % of H.
-#: The heat mesh was re-chosen at paper scale (80 <r>, benchmarks/bench_heat_mesh_paper.py,
-#: docs/simulator.md): the 10 <r> pile's choice, a column every 2 <r> x 4 layers, let the
-#: energy closure of a paper-scale run reach 18 % within 3.5 mm of melt; Table S-I's mesh
-#: (0.5 <r> x 8 layers) closes within 0.03 % on the same pile, and its heat solve is a
-#: small share of an update's DEM work there (measured under load: docs/simulator.md).
+#: The heat interval and mesh were re-chosen at paper scale (80 <r>, mu = 0.6, the same
+#: settled pile, benchmarks/bench_heat_mesh_paper.py; docs/simulator.md, the heat at paper
+#: scale): with the heat every 16667 steps (1 <r> of bare-ice melt per update) the energy
+#: closure left 0.1 % at z_ice = 1.25-1.5 mm and reached 13-41 % on every mesh from 0.5
+#: <r> x 8 to 2 <r> x 4 (a grain-scale zigzag of the ice line that each update's melt
+#: overshoots); every 5000 steps it did so from 0.8 mm; every 1667 steps (0.1 <r> per
+#: update, Table S-I's melt per update) it stayed within 0.06 % (0.5 x 8, to 1.75 mm) and
+#: 0.14 % (2 x 4). The mesh is 2 <r> x 4 layers, the cheapest of those: its solve took
+#: 0.6 % of an update's wall time against 2.8 % for Table S-I's 0.5 x 8 (under load 5-9).
 PAPER_SPEEDUPS: dict[str, float] = {
     "v_ice_speedup": 30.0,          # v_ice = 0.03 m/s; heat interval 50000 / 30 steps
-    "heat_interval_factor": 10.0,   # ... x 10: 16667 steps, 1 <r> of bare-ice melt
+    "heat_interval_factor": 1.0,    # ... 1667 steps, 0.1 <r> of bare-ice melt (x 10 on
+                                    # the 10 <r> pile: unstable at 80 <r>, see above)
     "skin_over_r": 1.2,             # Verlet skin (Table S-I has none: 0.4 before)
-    "column_spacing_over_r": 0.5,   # heat mesh: Table S-I's, a column every 0.5 <r> ...
-    "n_layers": 8,                  # ... and 8 layers (2 <r> x 4 on the 10 <r> pile)
+    "column_spacing_over_r": 2.0,   # heat mesh: a column every 2 <r> (Table S-I 0.5) ...
+    "n_layers": 4,                  # ... and 4 layers (Table S-I 8)
 }
 
 

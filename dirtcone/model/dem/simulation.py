@@ -403,11 +403,11 @@ def _setup(cfg: SimulationConfig, build: BuildFn | None, progress: ProgressFn | 
 
 
 #: the configuration keys that do not enter the building and settling of the pile (the
-#: heat mesh is first used by the melt; the threads do not change the
+#: heat mesh and interval are first used by the melt; the threads do not change the
 #: trajectory): a settled pile may be carried over between configurations that differ
 #: only in these (:func:`reseat_settled`)
 SETTLE_FREE_KEYS = frozenset({"thermal.column_spacing_over_r", "thermal.n_layers",
-                              "run.n_threads"})
+                              "thermal.update_every_steps", "run.n_threads"})
 
 
 def settled_loop(cfg: SimulationConfig, system: GrainSystem, width_m: float, *,
