@@ -260,16 +260,18 @@ def with_speedups(cfg: SimulationConfig, *, v_ice_speedup: float = 1.0,
 #: closure left 0.1 % at z_ice = 1.25-1.5 mm and reached 13-41 % on every mesh from 0.5
 #: <r> x 8 to 2 <r> x 4 (a grain-scale zigzag of the ice line that each update's melt
 #: overshoots); every 5000 steps it did so from 0.8 mm; every 1667 steps (0.1 <r> per
-#: update, Table S-I's melt per update) it stayed within 0.06 % (0.5 x 8, to 1.75 mm) and
-#: 0.14 % (2 x 4). The mesh is 2 <r> x 4 layers, the cheapest of those: its solve took
-#: 0.6 % of an update's wall time against 2.8 % for Table S-I's 0.5 x 8 (under load 5-9).
+#: update, Table S-I's melt per update) it stayed within 0.06 % on Table S-I's 0.5 <r> x 8
+#: mesh (to 1.75 mm, flat), while on 2 <r> x 4 it drifted from -0.09 % to -0.30 % by 2.1
+#: mm. The mesh is Table S-I's: 2 x 4 is cheaper (its solve 0.6 % of an update's wall
+#: time against 2.8 %, under load 5-9) but its drift would leave no margin over a 100 mm
+#: run.
 PAPER_SPEEDUPS: dict[str, float] = {
     "v_ice_speedup": 30.0,          # v_ice = 0.03 m/s; heat interval 50000 / 30 steps
     "heat_interval_factor": 1.0,    # ... 1667 steps, 0.1 <r> of bare-ice melt (x 10 on
                                     # the 10 <r> pile: unstable at 80 <r>, see above)
     "skin_over_r": 1.2,             # Verlet skin (Table S-I has none: 0.4 before)
-    "column_spacing_over_r": 2.0,   # heat mesh: a column every 2 <r> (Table S-I 0.5) ...
-    "n_layers": 4,                  # ... and 4 layers (Table S-I 8)
+    "column_spacing_over_r": 0.5,   # heat mesh: Table S-I's, a column every 0.5 <r> ...
+    "n_layers": 8,                  # ... and 8 layers (2 <r> x 4 on the 10 <r> pile)
 }
 
 
