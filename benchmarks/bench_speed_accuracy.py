@@ -26,6 +26,13 @@ combination run and checked; docs/figures/dem_paper_speedups_pareto.png and .jso
 
     nice python benchmarks/bench_speed_accuracy.py --paper [--pile-r 12] [--z-delta 1]
         [--jobs 2] [--mu 0.6]
+
+The chart's choice for the heat (interval x 10, mesh 2 <r> x 4) was made on a 10 <r> pile
+and did not hold at the paper's 80 <r>: there the energy closure diverged (13-50 %) on
+every mesh with the heat every 16667 or 5000 steps, so the ``paper`` preset now updates
+the heat every 1667 steps on Table S-I's 0.5 <r> x 8 mesh, re-chosen on the paper's own
+pile by benchmarks/bench_heat_mesh_paper.py (docs/simulator.md, the heat at paper scale).
+The chart (docs/figures/dem_paper_speedups_pareto.png) says so in its footnote.
 """
 
 from __future__ import annotations
@@ -309,7 +316,10 @@ def _paper_chart(rows, ref, args) -> None:
     fig.suptitle(f"paper preset's speed-ups, pile e_t0 = {args.pile_r:g} <r>, z_ice = "
                  f"{args.z_delta:g} delta, mu = {args.mu} (red: the tolerance; seed 2 = "
                  f"the realisation scatter)")
-    fig.tight_layout()
+    fig.text(0.01, 0.01, "the heat interval and mesh chosen here (x 10, 2 <r> x 4) were "
+             "re-chosen at the paper's 80 <r> (closure diverged): every 1667 steps, "
+             "0.5 <r> x 8 (bench_heat_mesh_paper.py)", fontsize=7, color="0.3")
+    fig.tight_layout(rect=(0, 0.04, 1, 1))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out, dpi=100)
     print(f"chart written to {args.out}")
@@ -422,7 +432,10 @@ def main(argv=None) -> int:
         ax.legend(fontsize=8)
     fig.suptitle(f"demo preset, mu = {args.mu}, errors relative to the finest setting "
                  f"(z_ice = {args.z_ice * 1e3:.0f} mm)")
-    fig.tight_layout()
+    fig.text(0.01, 0.01, "the heat interval and mesh chosen here (x 10, 2 <r> x 4) were "
+             "re-chosen at the paper's 80 <r> (closure diverged): every 1667 steps, "
+             "0.5 <r> x 8 (bench_heat_mesh_paper.py)", fontsize=7, color="0.3")
+    fig.tight_layout(rect=(0, 0.04, 1, 1))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out, dpi=100)
     print(f"chart written to {args.out}")
