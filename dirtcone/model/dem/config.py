@@ -279,8 +279,9 @@ def paper_preset(mu: float = 0.6, *, table_s1: bool = False) -> SimulationConfig
     """The friction study's pile (e_t0 = delta = 80 <r>, R0 = 2 delta) with Table S-I's
     values and the speed-ups :data:`PAPER_SPEEDUPS` (``table_s1``: without them).
 
-    With the speed-ups: 6.7e6 melt steps of ~4900 grains, projected 0.5 h on one thread
-    at 1.94e7 particle-steps/s (benchmarks/run_paper_scale.py --project-only).
+    With the speed-ups: 6.7e6 melt steps of ~4900 grains, projected 0.5 h of DEM work on
+    one idle thread at 1.94e7 particle-steps/s (benchmarks/run_paper_scale.py
+    --project-only), plus 4000 heat updates (every 1667 steps, 0.5 <r> x 8 mesh).
     Table S-I alone: at v_ice = 1e-3 m/s and dt = 5e-7 s, z_ice = 0.1 m needs 2e8 steps
     of ~4900 grains: measured 2e7 particle-steps/s on a shared core, i.e. ~14 h for the
     whole run on one thread (``summary.json`` gives ``projected_full_run_wall_s`` of a
