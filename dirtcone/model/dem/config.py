@@ -261,10 +261,10 @@ def with_speedups(cfg: SimulationConfig, *, v_ice_speedup: float = 1.0,
 #: <r> x 8 to 2 <r> x 4 (a grain-scale zigzag of the ice line that each update's melt
 #: overshoots); every 5000 steps it did so from 0.8 mm; every 1667 steps (0.1 <r> per
 #: update, Table S-I's melt per update) it stayed within 0.06 % on Table S-I's 0.5 <r> x 8
-#: mesh (to 1.75 mm, flat), while on 2 <r> x 4 it drifted from -0.09 % to -0.30 % by 2.1
-#: mm. The mesh is Table S-I's: 2 x 4 is cheaper (its solve 0.6 % of an update's wall
-#: time against 2.8 %, under load 5-9) but its drift would leave no margin over a 100 mm
-#: run.
+#: mesh (to 1.75 mm, flat), and within 0.30 % on 2 <r> x 4 (to 3.5 mm, wandering between
+#: -0.06 and -0.30 %). The mesh is Table S-I's: 2 x 4 is cheaper (its solve 0.6 % of an
+#: update's wall time against 2.8 %, under load 5-9), but the flat closure was preferred
+#: for a 100 mm run that could not be redone in the session.
 PAPER_SPEEDUPS: dict[str, float] = {
     "v_ice_speedup": 30.0,          # v_ice = 0.03 m/s; heat interval 50000 / 30 steps
     "heat_interval_factor": 1.0,    # ... 1667 steps, 0.1 <r> of bare-ice melt (x 10 on
