@@ -254,12 +254,24 @@ def with_speedups(cfg: SimulationConfig, *, v_ice_speedup: float = 1.0,
 #: seed 2 against 1: theta -0.04 deg, H -1.6 %, e_t -2.2 %). The contact stiffness stays
 #: Table S-I's: x 0.1 moved theta by -0.8 deg and A by -0.10 alone, and took the
 #: combination past 3 % of H.
+#: The heat interval and mesh were re-chosen at paper scale (80 <r>, mu = 0.6, the same
+#: settled pile, benchmarks/bench_heat_mesh_paper.py; docs/simulator.md, the heat at paper
+#: scale): with the heat every 16667 steps (1 <r> of bare-ice melt per update) the energy
+#: closure left 0.1 % at z_ice = 1.25-1.5 mm and reached 13-41 % on every mesh from 0.5
+#: <r> x 8 to 2 <r> x 4 (a grain-scale zigzag of the ice line that each update's melt
+#: overshoots); every 5000 steps it did so from 0.8 mm; every 1667 steps (0.1 <r> per
+#: update, Table S-I's melt per update) it stayed within 0.06 % on Table S-I's 0.5 <r> x 8
+#: mesh (to 1.75 mm, flat), and within 0.30 % on 2 <r> x 4 (to 3.5 mm, wandering between
+#: -0.06 and -0.30 %). The mesh is Table S-I's: 2 x 4 is cheaper (its solve 0.6 % of an
+#: update's wall time against 2.8 %, under load 5-9), but the flat closure was preferred
+#: for a 100 mm run that could not be redone in the session.
 PAPER_SPEEDUPS: dict[str, float] = {
     "v_ice_speedup": 30.0,          # v_ice = 0.03 m/s; heat interval 50000 / 30 steps
-    "heat_interval_factor": 10.0,   # ... x 10: 16667 steps, 1 <r> of bare-ice melt
+    "heat_interval_factor": 1.0,    # ... 1667 steps, 0.1 <r> of bare-ice melt (x 10 on
+                                    # the 10 <r> pile: unstable at 80 <r>, see above)
     "skin_over_r": 1.2,             # Verlet skin (Table S-I has none: 0.4 before)
-    "column_spacing_over_r": 2.0,   # heat mesh: a column every 2 <r> (0.5 before) ...
-    "n_layers": 4,                  # ... and 4 layers (8 before)
+    "column_spacing_over_r": 0.5,   # heat mesh: Table S-I's, a column every 0.5 <r> ...
+    "n_layers": 8,                  # ... and 8 layers (2 <r> x 4 on the 10 <r> pile)
 }
 
 
@@ -267,8 +279,9 @@ def paper_preset(mu: float = 0.6, *, table_s1: bool = False) -> SimulationConfig
     """The friction study's pile (e_t0 = delta = 80 <r>, R0 = 2 delta) with Table S-I's
     values and the speed-ups :data:`PAPER_SPEEDUPS` (``table_s1``: without them).
 
-    With the speed-ups: 6.7e6 melt steps of ~4900 grains, projected 0.5 h on one thread
-    at 1.94e7 particle-steps/s (benchmarks/run_paper_scale.py --project-only).
+    With the speed-ups: 6.7e6 melt steps of ~4900 grains, projected 0.5 h of DEM work on
+    one idle thread at 1.94e7 particle-steps/s (benchmarks/run_paper_scale.py
+    --project-only), plus 4000 heat updates (every 1667 steps, 0.5 <r> x 8 mesh).
     Table S-I alone: at v_ice = 1e-3 m/s and dt = 5e-7 s, z_ice = 0.1 m needs 2e8 steps
     of ~4900 grains: measured 2e7 particle-steps/s on a shared core, i.e. ~14 h for the
     whole run on one thread (``summary.json`` gives ``projected_full_run_wall_s`` of a
