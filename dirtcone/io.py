@@ -24,6 +24,73 @@ from typing import IO, Any
 NETCDF_LOCK = threading.RLock()
 
 
+#: The first bytes of a netCDF file: classic (CDF-1), 64-bit offset (CDF-2) and 64-bit data
+#: (CDF-5) formats, and the HDF5 signature of netCDF-4 (at byte 0, 512, 1024, 2048, ...: an
+#: HDF5 file may carry a user block before its superblock).
+NETCDF3_SIGNATURES = (b"CDF\x01", b"CDF\x02", b"CDF\x05")
+HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+
+
+def netcdf_kind(data: bytes) -> str | None:
+    """``"netCDF-3"`` or ``"netCDF-4/HDF5"`` from a file's signature, or ``None`` (not
+    netCDF). Cheap: it looks at a few 8-byte slices, never parses the file."""
+    if data[:4] in NETCDF3_SIGNATURES:
+        return "netCDF-3"
+    offset = 0
+    while offset + len(HDF5_SIGNATURE) <= len(data):
+        if data[offset:offset + len(HDF5_SIGNATURE)] == HDF5_SIGNATURE:
+            return "netCDF-4/HDF5"
+        offset = 512 if offset == 0 else 2 * offset
+    return None
+
+
+@contextlib.contextmanager
+def open_netcdf(path: str | os.PathLike, what: str = "the netCDF file",
+                **open_kwargs) -> Iterator[Any]:
+    """Open a netCDF file to read as an :class:`xarray.Dataset` (closed on exit), under
+    :data:`NETCDF_LOCK`, from a copy of its bytes in memory, not from the path.
+
+    Why not the path: when netCDF-C fails to open a damaged netCDF-4 file it leaves the
+    HDF5 file open (its file id, descriptor and metadata cache are never released), and
+    HDF5 matches every later open of the same file (device and inode, whatever the path)
+    to that stale open. If the file's bytes changed in between (the file rewritten in
+    place: a user who repairs it and retries in the same Python, or the fuzz test), the
+    next open parses the new bytes with the old cached metadata and can spin forever in C
+    (seen: 13 min of CPU; docs/reliability.md). An open from memory is a fresh HDF5 file
+    image each time, so no open can meet an earlier one; it is as fast (a station log is a
+    few MB; the reader loads its variables anyway). A file without a netCDF signature is
+    refused before netCDF-C sees it, and a failed open is an
+    :class:`~dirtcone.errors.InputDataError` naming the file and what to do.
+    ``open_kwargs`` go to :func:`xarray.open_dataset` (``decode_times=False``, ...).
+    """
+    import netCDF4
+    import xarray as xr
+
+    from dirtcone.errors import InputDataError
+
+    path = Path(path)
+    data = path.read_bytes()
+    kind = netcdf_kind(data)
+    if kind is None:
+        raise InputDataError(
+            f"{what} is not a netCDF file: it starts neither with 'CDF' (netCDF-3) nor "
+            f"with the HDF5 signature (netCDF-4){' (it is empty)' if not data else ''}; "
+            f"give the netCDF file, or the format of the file (toa5, csv)", path=path)
+    with NETCDF_LOCK:
+        try:
+            nc = netCDF4.Dataset(str(path), mode="r", memory=data)
+        except OSError as exc:
+            reason = exc.strerror or str(exc)
+            raise InputDataError(
+                f"{what} has a {kind} signature but cannot be opened ({reason}): it is "
+                f"damaged or truncated; copy or download it again", path=path) from None
+        try:
+            with xr.open_dataset(xr.backends.NetCDF4DataStore(nc), **open_kwargs) as ds:
+                yield ds
+        finally:
+            if nc.isopen():
+                nc.close()
+
 def _umask_mode() -> int:
     """The mode a plainly created file would get (0o666 less the umask)."""
     mask = os.umask(0)

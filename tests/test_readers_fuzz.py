@@ -115,15 +115,9 @@ def _fuzz(fmt: str, n: int):
     return run
 
 
-#: netCDF is left out for now: with this seed, after some earlier cases in the same
-#: process, one case never returns from netCDF4.Dataset (netCDF-C/HDF5 spinning in C, found
-#: 2026-12-18; the same file opened in a fresh process fails in 50 ms with a clear error).
-#: A hang cannot be a test that runs in CI; issue #16 stays open until the reader is guarded
-#: (docs/reliability.md, "known hang").
-NETCDF_HANG = ("netCDF-C can spin forever inside netCDF4.Dataset on a fuzzed file after "
-               "earlier fuzzed opens in the same process (issue #16, docs/reliability.md)")
-FORMATS = ["toa5", "csv", pytest.param("netcdf", marks=pytest.mark.skip(reason=NETCDF_HANG)),
-           "frame"]
+#: every reader, netCDF included: its hang (a damaged netCDF-4 file rewritten in place after
+#: a failed open, docs/reliability.md) is gone since dirtcone.io.open_netcdf opens from memory
+FORMATS = ["toa5", "csv", "netcdf", "frame"]
 
 
 @pytest.fixture
@@ -154,6 +148,79 @@ def test_many_fuzzed_inputs_never_crash_a_reader(seeds, case_dir, fmt):
     """The issue's 10,000 cases per reader (``DIRTCONE_FUZZ_CASES`` to change it; the
     time: docs/reliability.md)."""
     _fuzz(fmt, int(os.environ.get("DIRTCONE_FUZZ_CASES", "10000")))(seeds, case_dir)
+
+
+# ------------------------------------------------------------------ the netCDF hang (issue 16)
+
+#: Two draws of the fast netCDF fuzz (seed 16, cases 10 and 11): after the first failed to
+#: open from its path, the second, written over it in place, spun forever in netCDF-C/HDF5
+#: (netCDF4 1.7.5, netCDF-C 4.10.1, HDF5 2.2.0): the failed open left HDF5's file open,
+#: and the second open met that stale file by its inode (docs/reliability.md).
+HANG_PAIR = [("mix", 52532), ("truncate", 1757443)]
+
+
+def _open_in_turn(path: Path, payloads: list[bytes], results) -> None:
+    """In a forked child: write each payload over ``path`` in place and read it; report
+    the outcome of each and the descriptors left open on ``path``."""
+    out = []
+    for payload in payloads:
+        with open(path, "r+b" if path.exists() else "wb") as fh:     # same inode
+            fh.truncate(0)
+            fh.write(payload)
+        try:
+            ds = read_station(path, format="netcdf", columns={"time": "TIMESTAMP",
+                                                              "air_temperature": "Tair_Avg"})
+            out.append(("ok", int(ds.sizes["time"])))
+        except DirtconeError as exc:
+            out.append(("error", str(exc)))
+        except Exception as exc:                      # noqa: BLE001 (reported, fails the test)
+            out.append(("traceback", repr(exc)))
+    fd_dir = Path("/proc/self/fd")
+    held = sum(1 for fd in fd_dir.iterdir() if os.path.realpath(fd) == str(path.resolve())
+               ) if fd_dir.is_dir() else 0
+    results.put((out, held))
+
+
+@pytest.mark.shared
+def test_a_damaged_netcdf_rewritten_in_place_after_a_failed_open_cannot_hang(seeds, tmp_path):
+    """The pair that hung, then the repaired file, all at one path in one process: each
+    open returns within seconds (a forked child, killed after 60 s), the damaged ones with
+    a clear error naming the file, the repaired one with its data, and no descriptor is
+    left open on the file."""
+    import multiprocessing
+
+    payloads = [mutate(seeds["netcdf"], kind, random.Random(case)) for kind, case in HANG_PAIR]
+    payloads.append(seeds["netcdf"])
+    path = tmp_path / "station.nc"
+    ctx = multiprocessing.get_context("fork")
+    results = ctx.Queue()
+    child = ctx.Process(target=_open_in_turn, args=(path, payloads, results))
+    child.start()
+    try:
+        out, held = results.get(timeout=60)
+    except Exception:                                 # noqa: BLE001
+        out, held = None, None
+    finally:
+        child.join(5)
+        if child.is_alive():
+            child.kill()
+            child.join()
+    assert out is not None, "a netCDF open hung (no answer in 60 s)"
+    assert [kind for kind, _ in out] == ["error", "error", "ok"], out
+    for _, message in out[:2]:
+        assert str(path) in message and ("damaged" in message or "not a netCDF" in message)
+    assert out[2][1] == 12
+    assert held == 0
+
+
+def test_a_file_without_a_netcdf_signature_is_refused_before_netcdf_c_reads_it(tmp_path):
+    path = tmp_path / "station.nc"
+    path.write_text("TIMESTAMP,Tair_Avg\n2019-06-01 00:00,1.5\n")
+    with pytest.raises(DirtconeError, match="is not a netCDF file.*give the netCDF file"):
+        read_station(path, format="netcdf")
+    path.write_bytes(b"CDF\x01" + b"\xff" * 40)      # a netCDF-3 signature, bad header
+    with pytest.raises(DirtconeError, match="netCDF-3 signature but cannot be opened"):
+        read_station(path, format="netcdf")
 
 
 # ----------------------------------------------------------------------------- special files

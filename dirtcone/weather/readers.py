@@ -27,7 +27,7 @@ import xarray as xr
 
 from dirtcone.config import nearest_key
 from dirtcone.errors import InputDataError, InputNotFoundError
-from dirtcone.io import reading, sha256_file
+from dirtcone.io import open_netcdf, reading, sha256_file
 from dirtcone.weather.vocabulary import (
     QUANTITIES,
     UnknownUnitError,
@@ -220,19 +220,11 @@ def read_netcdf(path: str | os.PathLike, *, columns: Mapping[str, str] | None = 
     Times are decoded by xarray from their CF ``units``; they are taken as UTC (CF's
     convention) unless ``timezone`` says otherwise.
     """
-    from dirtcone.io import NETCDF_LOCK
-
-    with NETCDF_LOCK:                    # netCDF-C is not thread-safe (dirtcone.io)
-        return _read_netcdf(Path(path), columns=columns, units=units, timezone=timezone)
-
-
-def _read_netcdf(path: Path, *, columns, units, timezone) -> xr.Dataset:
+    path = Path(path)
     _check_file(path, "netCDF station file")
-    try:
-        src = xr.open_dataset(path)
-    except (OSError, ValueError) as exc:
-        raise InputDataError(f"cannot open as netCDF: {exc}", path=path) from None
-    with src:
+    # opened from memory under dirtcone's netCDF lock: a damaged file gives a clear error
+    # and cannot leave netCDF-C in a state that hangs a later open (dirtcone.io.open_netcdf)
+    with open_netcdf(path, "the netCDF station file", decode_times=False) as src:
         if columns is None:
             columns = {"time": "time"}
             for name, var in src.variables.items():
@@ -249,8 +241,8 @@ def _read_netcdf(path: Path, *, columns, units, timezone) -> xr.Dataset:
             raise InputDataError(f"variable not in the file{did} (variables: "
                                  f"{', '.join(names)})", path=path, column=missing[0])
         tname = columns["time"]
-        times = src[tname].values
-        if not np.issubdtype(times.dtype, np.datetime64):
+        times = _decode_netcdf_times(src.variables[tname])
+        if times is None or not np.issubdtype(times.dtype, np.datetime64):
             raise InputDataError("the time variable could not be decoded as dates (it needs "
                                  "CF units such as 'minutes since 2019-06-01 00:00')",
                                  path=path, column=tname)
@@ -270,6 +262,19 @@ def _read_netcdf(path: Path, *, columns, units, timezone) -> xr.Dataset:
     ds.attrs.update(meta)
     ds.attrs["source_format"] = "netcdf"
     return ds
+
+
+def _decode_netcdf_times(var: xr.Variable) -> np.ndarray | None:
+    """A time variable (read with ``decode_times=False``) decoded from its CF ``units`` to
+    ``datetime64``, or ``None`` where it cannot be (no or bad units, dates numpy cannot
+    hold): never cftime objects, never xarray's fallback warning."""
+    coder = getattr(getattr(xr, "coders", None), "CFDatetimeCoder", None)
+    decode = ({"decode_times": coder(use_cftime=False)} if coder is not None
+              else {"use_cftime": False})
+    try:
+        return xr.decode_cf(xr.Dataset({"t": var.copy()}), **decode)["t"].values
+    except (ValueError, OverflowError, TypeError):
+        return None
 
 
 def _require_columns(path: Path, columns: Mapping[str, str], names: list[str],
