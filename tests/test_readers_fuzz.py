@@ -96,22 +96,34 @@ def _discover(folder: Path) -> None:
         pass
 
 
-def _fuzz(fmt: str, n: int):
+#: Cases per hypothesis draw in the slow variant: hypothesis' own work per example (about
+#: 1.5-2 ms: its database, its coverage of the draw) is paid once for a batch of cases,
+#: each case still a fresh mutation of its own seed (docs/reliability.md, "Figures").
+BATCH = 10
+
+
+def _fuzz(fmt: str, n: int, batch: int = 1):
+    """``n`` cases of ``fmt``: ``n // batch`` hypothesis draws (seed 16) of a mutation
+    kind and a seed, each draw reading ``batch`` files (the first of the drawn kind, the
+    others of kinds and seeds that follow from the drawn seed)."""
     @seed(16)
-    @settings(max_examples=n, deadline=None, database=None,
+    @settings(max_examples=-(-n // batch), deadline=None, database=None,
               suppress_health_check=list(HealthCheck))
     @given(kind=st.sampled_from(KINDS), case=st.integers(0, 2**63))
     def run(seeds, tmp_path, kind, case):
-        payload = mutate(seeds[fmt], kind, random.Random(case))
-        if fmt == "frame":
-            folder = tmp_path / "frames"
-            folder.mkdir(exist_ok=True)
-            (folder / "IMG_20190607_060000.jpg").write_bytes(payload)
-            _discover(folder)
-        else:
-            path = tmp_path / {"toa5": "s.dat", "csv": "s.csv", "netcdf": "s.nc"}[fmt]
-            path.write_bytes(payload)
-            _read_station(path, fmt)
+        rng = random.Random(case)
+        for i in range(batch):
+            payload = mutate(seeds[fmt], kind if i == 0 else rng.choice(KINDS),
+                             random.Random(case if i == 0 else rng.getrandbits(63)))
+            if fmt == "frame":
+                folder = tmp_path / "frames"
+                folder.mkdir(exist_ok=True)
+                (folder / "IMG_20190607_060000.jpg").write_bytes(payload)
+                _discover(folder)
+            else:
+                path = tmp_path / {"toa5": "s.dat", "csv": "s.csv", "netcdf": "s.nc"}[fmt]
+                path.write_bytes(payload)
+                _read_station(path, fmt)
     return run
 
 
@@ -145,9 +157,9 @@ def test_fuzzed_inputs_never_crash_a_reader(seeds, case_dir, fmt):
 @pytest.mark.shared
 @pytest.mark.parametrize("fmt", FORMATS)
 def test_many_fuzzed_inputs_never_crash_a_reader(seeds, case_dir, fmt):
-    """The issue's 10,000 cases per reader (``DIRTCONE_FUZZ_CASES`` to change it; the
-    time: docs/reliability.md)."""
-    _fuzz(fmt, int(os.environ.get("DIRTCONE_FUZZ_CASES", "10000")))(seeds, case_dir)
+    """The issue's 10,000 cases per reader (``DIRTCONE_FUZZ_CASES`` to change it), in
+    draws of :data:`BATCH` cases (the time: docs/reliability.md)."""
+    _fuzz(fmt, int(os.environ.get("DIRTCONE_FUZZ_CASES", "10000")), BATCH)(seeds, case_dir)
 
 
 # ------------------------------------------------------------------ the netCDF hang (issue 16)
