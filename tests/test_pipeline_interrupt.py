@@ -239,17 +239,132 @@ def _content(out: Path) -> dict[str, object]:
 #: The stages of the 6-frame site, in a run's order.
 _ORDER = ("weather[demo]", "track[demo]", "melt[demo]", "cone[demo/cone-1]",
           "cone[demo/cone-2]", "cones[demo]", "report[demo]")
-#: Where a run is killed: (phase, the stages that must be finished (done or current) in
-#: the run's log, the stage whose reference duration bounds the random delay after that,
-#: the fraction of it, and a cap [s]: the load of the machine changes a stage's time
-#: between the reference run and the killed one). Tracking: after the tracker's first
-#: log line.
-_PHASES = (("tracking", (), "track", 0.4, 3.0),
+_CONES = ("cone-1", "cone-2")
+#: Where a run is killed: (phase, what must be reached first, the stage whose reference
+#: duration bounds the random delay after that, the fraction of it, and a cap [s]: the
+#: machine's load changes a stage's time between the reference run and the killed one).
+#: "tracking": the tracker's first log line; "melt fit": weather and tracking finished;
+#: "between cones": one cone's work file written in this run (or current) and another
+#: cone not (the cone stages' log lines come only when the cone group ends, so the log
+#: cannot show it); "report": the cones' summary finished.
+_PHASES = (("tracking", "silhouette", "track", 0.4, 3.0),
            ("melt fit", ("weather[demo]", "track[demo]"), "melt", 0.9, 1.0),
-           ("between cones", ("cone[demo/cone-1]",), None, 0.0, 0.0),
+           ("between cones", "one cone", None, 0.0, 0.0),
            ("report", ("cones[demo]",), "report", 0.5, 3.0))
 #: One chain's kills, by phase: ten, each a new run (a phase killed twice is restarted)
 _CHAIN = (0, 0, 0, 1, 1, 2, 2, 3, 3, 3)
+
+#: A process that imports what a run imports once, then forks each run (the CLI's own
+#: main, in a new session, stderr to a file): a run then costs its work, not the ~5 s of
+#: CPU of a fresh Python importing the stack. It reads one JSON job a line: {"preload":
+#: file of module names} or {"argv": [...], "stderr": path, "modules": path or null};
+#: for a run it answers {"pid": N}, then {"code": exit code (-N: killed by signal N)}.
+_ZYGOTE = r"""
+import json, os, signal, sys, traceback
+import dirtcone.cli
+print(json.dumps({"ready": True}), flush=True)
+for line in sys.stdin:
+    job = json.loads(line)
+    if "preload" in job:
+        for name in json.loads(open(job["preload"]).read()):
+            try:
+                __import__(name)
+            except Exception:
+                pass
+        print(json.dumps({"ready": True}), flush=True)
+        continue
+    pid = os.fork()
+    if pid == 0:
+        code = 1
+        try:
+            os.setsid()
+            signal.signal(signal.SIGINT, signal.SIG_DFL)
+            err = os.open(job["stderr"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+            os.dup2(err, 2)
+            os.dup2(os.open(os.devnull, os.O_RDWR), 1)
+            os.dup2(os.open(os.devnull, os.O_RDONLY), 0)
+            code = dirtcone.cli.main(job["argv"])
+            if job.get("modules"):
+                with open(job["modules"], "w") as fh:
+                    json.dump(sorted(m for m in sys.modules if not m.startswith("__")), fh)
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else 1
+        except BaseException:
+            traceback.print_exc()
+        finally:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(code)
+    print(json.dumps({"pid": pid}), flush=True)
+    _, status = os.waitpid(pid, 0)
+    print(json.dumps({"code": os.waitstatus_to_exitcode(status)}), flush=True)
+"""
+
+
+class _Zygote:
+    """The test's side of :data:`_ZYGOTE`."""
+
+    def __init__(self):
+        self.proc = subprocess.Popen([sys.executable, "-c", _ZYGOTE], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, env=ENV)
+        self._buf = b""
+        self._answer(120)
+
+    def _read(self, timeout_s: float) -> bool:
+        import select
+
+        if not select.select([self.proc.stdout], [], [], timeout_s)[0]:
+            return False
+        chunk = os.read(self.proc.stdout.fileno(), 65536)
+        assert chunk, "the run process ended"
+        self._buf += chunk
+        return True
+
+    def has_answer(self) -> bool:
+        return b"\n" in self._buf or (self._read(0) and b"\n" in self._buf)
+
+    def _answer(self, timeout_s: float) -> dict:
+        deadline = time.monotonic() + timeout_s
+        while b"\n" not in self._buf:
+            assert self._read(max(0.0, deadline - time.monotonic())), \
+                "the run process did not answer"
+        line, self._buf = self._buf.split(b"\n", 1)
+        return json.loads(line)
+
+    def _send(self, job: dict) -> None:
+        self.proc.stdin.write((json.dumps(job) + "\n").encode())
+        self.proc.stdin.flush()
+
+    def preload(self, modules: Path) -> None:
+        self._send({"preload": str(modules)})
+        self._answer(120)
+
+    def start(self, site: Path, out: Path, *extra: str, modules: Path | None = None):
+        err = out.parent / f"{out.name}.stderr.{time.monotonic_ns()}"
+        argv = ["run", str(site), "--out", str(out), "--quiet", *extra]
+        self._send({"argv": argv, "stderr": str(err), "modules": modules and str(modules)})
+        return _ForkedRun(self, self._answer(60)["pid"], err)
+
+    def close(self) -> None:
+        self.proc.stdin.close()
+        self.proc.wait(30)
+
+
+class _ForkedRun:
+    """One run forked by the zygote: ``pid``, ``poll()`` and ``communicate()`` as a Popen."""
+
+    def __init__(self, zygote: _Zygote, pid: int, err: Path):
+        self.zygote, self.pid, self.err, self.returncode = zygote, pid, err, None
+
+    def poll(self) -> int | None:
+        if self.returncode is None and self.zygote.has_answer():
+            self.returncode = self.zygote._answer(1)["code"]
+        return self.returncode
+
+    def communicate(self, timeout: float) -> tuple[str, str]:
+        if self.returncode is None:
+            self.returncode = self.zygote._answer(timeout)["code"]
+        return "", self.err.read_text()
 
 
 def _run_log(out: Path, before: set[Path]) -> str:
@@ -265,29 +380,51 @@ def _finished(log: str) -> set[str]:
             for x in log.splitlines() if " done in " in x or " is current" in x}
 
 
-def _kill_in(site: Path, out: Path, phase: tuple, delay_s: float, sig, workers) -> str:
-    """Start a --resume run into OUT, kill it ``delay_s`` after its log shows ``phase``
-    reached; return the stage it was in (the first unfinished one; "" when it ended
-    before the kill)."""
+def _cones_done(out: Path, log: str, since_ns: int) -> set[str]:
+    """The cones finished as a run goes on: current in its log, or their work file
+    written since the run started (the cone stages log only when the group ends)."""
+    work = out / ".dirtcone" / "cones"
+    fresh = {c for c in _CONES if (work / f"{c}.json").is_file()
+             and (work / f"{c}.json").stat().st_mtime_ns >= since_ns}
+    return fresh | {c for c in _CONES if f"cone[demo/{c}]" in _finished(log)}
+
+
+def _stage_at(out: Path, log: str, since_ns: int) -> str:
+    """The phase a run is in now: the first unfinished stage of its log, "between
+    cones" where one cone is finished and another is not."""
+    done = _finished(log)
+    if {"melt[demo]"} <= done and "cones[demo]" not in done:
+        n = len(_cones_done(out, log, since_ns))
+        if 0 < n < len(_CONES):
+            return "between cones"
+    return next((s for s in _ORDER if s not in done), "report[demo]")
+
+
+def _kill_in(zygote: _Zygote, site: Path, out: Path, phase: tuple, delay_s: float, sig,
+             workers) -> str:
+    """Start a --resume run into OUT, kill it ``delay_s`` after ``phase`` is reached;
+    return where it was then (:func:`_stage_at`; "" when it ended before the kill)."""
     after = phase[1]
     before = set((out / "logs").glob("run-*.log")) if (out / "logs").is_dir() else set()
-    proc = _start(site, out, *workers, "--resume")
+    since_ns = time.time_ns()
+    proc = zygote.start(site, out, *workers, "--resume")
     deadline = time.time() + 300
 
     def reached(log: str) -> bool:
-        if not after:                 # tracking: the tracker logged, or it is finished
+        if after == "silhouette":     # tracking: the tracker logged, or it is finished
             return "silhouette" in log or "track[demo]" in _finished(log)
+        if after == "one cone":
+            return (bool(_cones_done(out, log, since_ns)) or "cones[demo]" in _finished(log))
         return set(after) <= _finished(log)
 
     while proc.poll() is None and not reached(_run_log(out, before)):
         assert time.time() < deadline, f"{phase[0]} not reached in the log"
-        time.sleep(0.02)
+        time.sleep(0.005)
     time.sleep(delay_s)
     kids = {k for k in _children(proc.pid) if _alive(k)}
     landed = ""
     if proc.poll() is None:
-        done = _finished(_run_log(out, before))
-        landed = next((s for s in _ORDER if s not in done), "report[demo]")
+        landed = _stage_at(out, _run_log(out, before), since_ns)
         os.kill(proc.pid, sig)
     _, err = proc.communicate(timeout=120)
     assert "Traceback" not in err, err
@@ -295,58 +432,63 @@ def _kill_in(site: Path, out: Path, phase: tuple, delay_s: float, sig, workers) 
     return landed
 
 
+#: where each phase's kill must land at least once (:func:`_stage_at`)
+_LANDS = {"tracking": {"track[demo]"}, "melt fit": {"melt[demo]"},
+          "between cones": {"between cones"}, "report": {"report[demo]"}}
+
+
 @pytest.mark.slow
 def test_a_run_killed_at_random_points_resumes_to_the_uninterrupted_outputs(small_site,
                                                                               tmp_path):
     """Issue 16 item 3: 20 kills (``DIRTCONE_KILL_POINTS``) on a 6-frame site, in two
     chains of ten runs, each run a --resume of the last, killed a random time into a
-    phase (bounded by that stage's duration in the uninterrupted run), in the run's
-    order: three times in tracking, twice in the melt fit, twice between the cones, three
-    times in the report; by SIGKILL or SIGTERM in turn, the first chain serial, the next
-    with 2 workers; then resumed to the end. Every output equals the uninterrupted run's,
-    less timing and provenance; no worker outlives its run by 5 s, no temporary file
-    stays."""
+    phase, in the run's order: three times in tracking, twice in the melt fit, twice
+    between the cones, three times in the report; by SIGKILL or SIGTERM in turn, the
+    first chain serial, the next with 2 workers; then resumed to the end. Every output
+    equals the uninterrupted run's, less timing and provenance; each phase was hit by a
+    kill; no worker outlives its run by 5 s, no temporary file stays. The runs are the
+    CLI's main forked from one process that imported the stack once (:data:`_ZYGOTE`)."""
     site = small_site
-    ref = tmp_path / "ref"
-    first = subprocess.run([sys.executable, "-m", "dirtcone.cli", "run", str(site), "--out",
-                            str(ref), "--quiet"], env=ENV, capture_output=True, text=True,
-                           timeout=600)
-    assert first.returncode == 0, first.stderr
-    stage_s = json.loads((ref / "provenance.json").read_text())["timings_s"]["demo"]
-    reference = _content(ref)
-    rng = random.Random(16)
-    n_points = int(os.environ.get("DIRTCONE_KILL_POINTS", "20"))
-    landed = []
-    for chain in range(-(-n_points // len(_CHAIN))):
-        out = tmp_path / f"chain{chain}"
-        workers = ("--workers", "2") if chain % 2 == 1 else ()
-        for k, i in enumerate(_CHAIN[:n_points - chain * len(_CHAIN)]):
-            phase = _PHASES[i]
-            sig = (signal.SIGKILL, signal.SIGTERM)[(chain + k) % 2]
-            bound = min(phase[3] * stage_s[phase[2]], phase[4]) if phase[2] else 0.0
-            where = _kill_in(site, out, phase, rng.uniform(0.0, bound), sig, workers)
-            landed.append((phase[0], where))
-        done = subprocess.run([sys.executable, "-m", "dirtcone.cli", "run", str(site),
-                               "--out", str(out), "--resume", "--quiet"], env=ENV,
-                              capture_output=True, text=True, timeout=600)
-        assert done.returncode == 0, done.stderr
-        assert not [p for p in out.rglob("*") if is_temp_file(p)]
-        got = _content(out)
-        assert got.keys() == reference.keys(), chain
-        for key in reference:
-            assert got[key] == reference[key], f"chain {chain}: {key} differs ({landed})"
-        shutil.rmtree(out)
-    # the kills fell into live runs: in tracking and in the report, and those meant for
-    # the melt fit after its inputs were finished (the melt fit lasts about a second: a
-    # kill meant for it may fall into a cone; one meant "between cones" was seen to
-    # fall into the report)
+    zygote = _Zygote()
+    try:
+        ref = tmp_path / "ref"
+        modules = tmp_path / "modules.json"
+        first = zygote.start(site, ref, modules=modules)
+        _, err = first.communicate(timeout=600)
+        assert first.returncode == 0, err
+        zygote.preload(modules)          # what a run imports, once for the other 21 runs
+        stage_s = json.loads((ref / "provenance.json").read_text())["timings_s"]["demo"]
+        reference = _content(ref)
+        rng = random.Random(16)
+        n_points = int(os.environ.get("DIRTCONE_KILL_POINTS", "20"))
+        landed = []
+        for chain in range(-(-n_points // len(_CHAIN))):
+            out = tmp_path / f"chain{chain}"
+            workers = ("--workers", "2") if chain % 2 == 1 else ()
+            for k, i in enumerate(_CHAIN[:n_points - chain * len(_CHAIN)]):
+                phase = _PHASES[i]
+                sig = (signal.SIGKILL, signal.SIGTERM)[(chain + k) % 2]
+                bound = min(phase[3] * stage_s[phase[2]], phase[4]) if phase[2] else 0.0
+                where = _kill_in(zygote, site, out, phase, rng.uniform(0.0, bound), sig,
+                                 workers)
+                landed.append((phase[0], where))
+            done = zygote.start(site, out, "--resume")
+            _, err = done.communicate(timeout=600)
+            assert done.returncode == 0, err
+            assert not [p for p in out.rglob("*") if is_temp_file(p)]
+            got = _content(out)
+            assert got.keys() == reference.keys(), chain
+            for key in reference:
+                assert got[key] == reference[key], f"chain {chain}: {key} differs ({landed})"
+            shutil.rmtree(out)
+    finally:
+        zygote.close()
+    # every kill fell into a live run, and each phase the issue names was hit
     assert len(landed) == n_points
-    hit = {where for _, where in landed}
-    assert sum(1 for _, where in landed if where) >= 0.8 * n_points, landed
+    assert all(where for _, where in landed), landed
     if n_points >= len(_CHAIN):
-        assert {"track[demo]", "report[demo]"} <= hit, landed
-        melt = [where for phase, where in landed if phase == "melt fit"]
-        assert all(w in ("", *_ORDER[2:]) for w in melt), landed
+        for phase, lands in _LANDS.items():
+            assert any(where in lands for p, where in landed if p == phase), (phase, landed)
 
 
 def test_an_interrupted_rerun_leaves_no_result_of_the_old_inputs(done, tmp_path,

@@ -185,7 +185,7 @@ def _open_in_turn(path: Path, payloads: list[bytes], results) -> None:
             out.append(("ok", int(ds.sizes["time"])))
         except DirtconeError as exc:
             out.append(("error", str(exc)))
-        except Exception as exc:                      # noqa: BLE001 (reported, fails the test)
+        except Exception as exc:                      # reported: fails the test
             out.append(("traceback", repr(exc)))
     fd_dir = Path("/proc/self/fd")
     held = sum(1 for fd in fd_dir.iterdir() if os.path.realpath(fd) == str(path.resolve())
@@ -210,7 +210,7 @@ def test_a_damaged_netcdf_rewritten_in_place_after_a_failed_open_cannot_hang(see
     child.start()
     try:
         out, held = results.get(timeout=60)
-    except Exception:                                 # noqa: BLE001
+    except Exception:                                 # no answer: a hang
         out, held = None, None
     finally:
         child.join(5)
@@ -228,10 +228,10 @@ def test_a_damaged_netcdf_rewritten_in_place_after_a_failed_open_cannot_hang(see
 def test_a_file_without_a_netcdf_signature_is_refused_before_netcdf_c_reads_it(tmp_path):
     path = tmp_path / "station.nc"
     path.write_text("TIMESTAMP,Tair_Avg\n2019-06-01 00:00,1.5\n")
-    with pytest.raises(DirtconeError, match="is not a netCDF file.*give the netCDF file"):
+    with pytest.raises(DirtconeError, match=r"is not a netCDF file.*give the netCDF file"):
         read_station(path, format="netcdf")
     path.write_bytes(b"CDF\x01" + b"\xff" * 40)      # a netCDF-3 signature, bad header
-    with pytest.raises(DirtconeError, match="netCDF-3 signature but cannot be opened"):
+    with pytest.raises(DirtconeError, match=r"netCDF-3 signature but cannot be opened"):
         read_station(path, format="netcdf")
 
 
