@@ -100,6 +100,20 @@ def _on_sigterm(signum, frame) -> None:
     raise _WorkerStop()
 
 
+def _stop_again(hook):
+    """A worker's ``unraisablehook``: a SIGTERM that lands while Python runs a weakref
+    callback, a finaliser or an at-fork hook raises :class:`_WorkerStop` where Python can
+    only print it ("Exception ignored in ...", a traceback) and go on. It is not printed;
+    the signal is sent again 10 ms later, so that it stops the task at a normal point (as
+    the CLI does for the run itself). Anything else goes to ``hook``."""
+    def unraisable(info) -> None:
+        if isinstance(info.exc_value, _WorkerStop):
+            threading.Timer(0.01, os.kill, (os.getpid(), signal.SIGTERM)).start()
+            return
+        hook(info)
+    return unraisable
+
+
 def _set_parent_death_signal() -> None:
     if not sys.platform.startswith("linux"):
         return
@@ -127,6 +141,7 @@ def _worker_init(parent_pid: int) -> None:
     """Run in each pool worker when it starts; see the comment above."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _on_sigterm)
+    sys.unraisablehook = _stop_again(sys.unraisablehook)
     # forked while the parent held SIGTERM/SIGINT (_signals_held): unblocked only now, so
     # that a pending one meets the worker's handlers, not the parent's
     if hasattr(signal, "pthread_sigmask"):

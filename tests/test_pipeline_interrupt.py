@@ -575,3 +575,25 @@ def test_the_lock_takes_its_windows_branch_where_there_is_no_fcntl(tmp_path):
     got = subprocess.run([sys.executable, "-c", second, str(lock)], env=ENV,
                          capture_output=True, text=True, timeout=60)
     assert got.stdout.strip() == "acquired", got
+
+
+def test_a_worker_stop_in_a_finaliser_is_not_printed_but_sent_again(monkeypatch):
+    """A SIGTERM landing in a weakref callback of a worker raised _WorkerStop where Python
+    can only print it ("Exception ignored in ... Traceback", seen in the kill test with 2
+    workers): the worker's hook swallows it and sends SIGTERM again; anything else is
+    passed on."""
+    import types
+
+    from dirtcone import executors
+
+    sent, passed = [], []
+    monkeypatch.setattr(executors.os, "kill", lambda pid, sig: sent.append((pid, sig)))
+    hook = executors._stop_again(passed.append)
+    hook(types.SimpleNamespace(exc_value=executors._WorkerStop()))
+    other = types.SimpleNamespace(exc_value=ValueError("x"))
+    hook(other)
+    deadline = time.time() + 5
+    while not sent and time.time() < deadline:
+        time.sleep(0.01)
+    assert sent == [(os.getpid(), signal.SIGTERM)]
+    assert passed == [other]
