@@ -484,6 +484,7 @@ def test_a_run_killed_at_random_points_resumes_to_the_uninterrupted_outputs(smal
     finally:
         zygote.close()
     # every kill fell into a live run, and each phase the issue names was hit
+    print("kills (meant for, landed in):", landed)          # shown with -rP
     assert len(landed) == n_points
     assert all(where for _, where in landed), landed
     if n_points >= len(_CHAIN):
