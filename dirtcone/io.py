@@ -44,28 +44,39 @@ def netcdf_kind(data: bytes) -> str | None:
     return None
 
 
+#: seconds a netCDF file may take to be read (in a child process, see :func:`open_netcdf`)
+#: before it is refused as one that makes netCDF-C loop; a station log takes milliseconds
+NETCDF_READ_LIMIT_S = 60.0
+
+
 @contextlib.contextmanager
 def open_netcdf(path: str | os.PathLike, what: str = "the netCDF file",
                 **open_kwargs) -> Iterator[Any]:
-    """Open a netCDF file to read as an :class:`xarray.Dataset` (closed on exit), under
-    :data:`NETCDF_LOCK`, from a copy of its bytes in memory, not from the path.
+    """Read a netCDF file whole as an :class:`xarray.Dataset` (loaded into memory), from a
+    copy of its bytes, in a forked child process with a time limit.
 
-    Why not the path: when netCDF-C fails to open a damaged netCDF-4 file it leaves the
-    HDF5 file open (its file id, descriptor and metadata cache are never released), and
-    HDF5 matches every later open of the same file (device and inode, whatever the path)
-    to that stale open. If the file's bytes changed in between (the file rewritten in
-    place: a user who repairs it and retries in the same Python, or the fuzz test), the
-    next open parses the new bytes with the old cached metadata and can spin forever in C
-    (seen: 13 min of CPU; docs/reliability.md). An open from memory is a fresh HDF5 file
-    image each time, so no open can meet an earlier one; it is as fast (a station log is a
-    few MB; the reader loads its variables anyway). A file without a netCDF signature is
-    refused before netCDF-C sees it, and a failed open is an
-    :class:`~dirtcone.errors.InputDataError` naming the file and what to do.
-    ``open_kwargs`` go to :func:`xarray.open_dataset` (``decode_times=False``, ...).
+    Why: netCDF-C and HDF5 can spin forever on some damaged files, and a failed open can
+    leave the process's netCDF-C in a state that hangs a later open (docs/reliability.md,
+    "The netCDF hang"):
+
+    - when netCDF-C fails to open a damaged netCDF-4 file it leaves the HDF5 file open,
+      and HDF5 matches every later open of the same file (device and inode) to that stale
+      open: a file rewritten in place after a failed open (a user who repairs it and
+      retries in the same Python) is then parsed with the old cached metadata and can
+      loop. An open from memory (``netCDF4.Dataset(memory=...)``) is a fresh file image
+      each time, so no open meets an earlier one;
+    - some damaged files loop in one open, from memory or not (one in the fuzz test:
+      140 kB of NUL bytes inserted into a netCDF-4 file). No parse dirtcone could do
+      first would foresee them, so the file is read in a child (``os.fork``: no imports,
+      milliseconds), which sends the loaded dataset back; a child that has not finished
+      within :data:`NETCDF_READ_LIMIT_S` is killed and the file refused. Whatever
+      netCDF-C leaks on a failed open dies with the child.
+
+    A file without a netCDF signature is refused before netCDF-C sees it. Every failure is
+    an :class:`~dirtcone.errors.InputDataError` naming the file and what to do.
+    ``open_kwargs`` go to :func:`xarray.open_dataset` (``decode_times=False``, ...). Where
+    there is no ``fork`` (Windows) the file is read in this process, without the limit.
     """
-    import netCDF4
-    import xarray as xr
-
     from dirtcone.errors import InputDataError
 
     path = Path(path)
@@ -77,19 +88,96 @@ def open_netcdf(path: str | os.PathLike, what: str = "the netCDF file",
             f"with the HDF5 signature (netCDF-4){' (it is empty)' if not data else ''}; "
             f"give the netCDF file, or the format of the file (toa5, csv)", path=path)
     with NETCDF_LOCK:
+        if hasattr(os, "fork"):
+            outcome = _load_netcdf_in_child(path, data, kind, what, open_kwargs)
+        else:                                                      # pragma: no cover
+            outcome = _load_netcdf(path, data, kind, what, open_kwargs)
+    if outcome[0] == "error":
+        raise InputDataError(outcome[1], path=path)
+    yield outcome[1]
+
+
+def _load_netcdf(path: Path, data: bytes, kind: str, what: str, open_kwargs: dict) -> tuple:
+    """("ok", the loaded dataset) or ("error", message) (the message without the path)."""
+    import netCDF4
+    import xarray as xr
+
+    try:
+        nc = netCDF4.Dataset(str(path), mode="r", memory=data)
+    except OSError as exc:
+        return ("error", f"{what} has a {kind} signature but cannot be opened "
+                         f"({exc.strerror or exc}): it is damaged or truncated; copy or "
+                         f"download it again")
+    try:
+        with xr.open_dataset(xr.backends.NetCDF4DataStore(nc), **open_kwargs) as ds:
+            return ("ok", ds.load())
+    except Exception as exc:            # bytes no check foresaw: still a clear error
+        text = str(exc).splitlines()[0][:300] if str(exc) else ""
+        return ("error", f"{what} cannot be read ({type(exc).__name__}: {text}): it is "
+                         f"damaged; copy or download it again")
+    finally:
+        if nc.isopen():
+            nc.close()
+
+
+def _load_netcdf_in_child(path: Path, data: bytes, kind: str, what: str,
+                          open_kwargs: dict) -> tuple:
+    import pickle
+    import select
+    import signal
+    import time
+
+    import netCDF4  # noqa: F401  (imported here, not in the child: no import lock there)
+    import xarray  # noqa: F401
+
+    read_fd, write_fd = os.pipe()
+    pid = os.fork()
+    if pid == 0:                                   # the child: read, send, exit
         try:
-            nc = netCDF4.Dataset(str(path), mode="r", memory=data)
-        except OSError as exc:
-            reason = exc.strerror or str(exc)
-            raise InputDataError(
-                f"{what} has a {kind} signature but cannot be opened ({reason}): it is "
-                f"damaged or truncated; copy or download it again", path=path) from None
-        try:
-            with xr.open_dataset(xr.backends.NetCDF4DataStore(nc), **open_kwargs) as ds:
-                yield ds
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            signal.signal(signal.SIGINT, signal.SIG_IGN)     # the parent stops it
+            os.close(read_fd)
+            try:
+                outcome = _load_netcdf(path, data, kind, what, open_kwargs)
+                payload = pickle.dumps(outcome, protocol=pickle.HIGHEST_PROTOCOL)
+            except BaseException as exc:          # sent to the parent
+                payload = pickle.dumps(("error", f"{what} cannot be read "
+                                                 f"({type(exc).__name__}): it is damaged; "
+                                                 f"copy or download it again"))
+            view = memoryview(payload)
+            while view:
+                view = view[os.write(write_fd, view):]
         finally:
-            if nc.isopen():
-                nc.close()
+            os._exit(0)
+    os.close(write_fd)
+    chunks, done = [], False
+    deadline = time.monotonic() + NETCDF_READ_LIMIT_S
+    try:
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([read_fd], [], [], left)[0]:
+                break
+            chunk = os.read(read_fd, 1 << 20)
+            if not chunk:
+                done = True
+                break
+            chunks.append(chunk)
+    finally:
+        os.close(read_fd)
+        if not done:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+    if not done:
+        return ("error", f"{what} has a {kind} signature but netCDF-C did not finish "
+                         f"reading it in {NETCDF_READ_LIMIT_S:g} s (a damaged file can make "
+                         f"the library loop forever): copy or download it again")
+    try:
+        return pickle.loads(b"".join(chunks))
+    except Exception:                              # the child died before it sent it all
+        return ("error", f"{what} has a {kind} signature but reading it stopped the "
+                         f"netCDF library (a crash): it is damaged; copy or download it "
+                         f"again")
 
 def _umask_mode() -> int:
     """The mode a plainly created file would get (0o666 less the umask)."""

@@ -243,11 +243,12 @@ _CONES = ("cone-1", "cone-2")
 #: Where a run is killed: (phase, what must be reached first, the stage whose reference
 #: duration bounds the random delay after that, the fraction of it, and a cap [s]: the
 #: machine's load changes a stage's time between the reference run and the killed one).
-#: "tracking": the tracker's first log line; "melt fit": weather and tracking finished;
+#: "tracking": the weather stage finished (the tracker runs next; with workers its own
+#: log lines stay in the workers); "melt fit": weather and tracking finished;
 #: "between cones": one cone's work file written in this run (or current) and another
 #: cone not (the cone stages' log lines come only when the cone group ends, so the log
 #: cannot show it); "report": the cones' summary finished.
-_PHASES = (("tracking", "silhouette", "track", 0.4, 3.0),
+_PHASES = (("tracking", ("weather[demo]",), "track", 0.3, 2.0),
            ("melt fit", ("weather[demo]", "track[demo]"), "melt", 0.9, 1.0),
            ("between cones", "one cone", None, 0.0, 0.0),
            ("report", ("cones[demo]",), "report", 0.5, 3.0))
@@ -411,8 +412,6 @@ def _kill_in(zygote: _Zygote, site: Path, out: Path, phase: tuple, delay_s: floa
     deadline = time.time() + 300
 
     def reached(log: str) -> bool:
-        if after == "silhouette":     # tracking: the tracker logged, or it is finished
-            return "silhouette" in log or "track[demo]" in _finished(log)
         if after == "one cone":
             return (bool(_cones_done(out, log, since_ns)) or "cones[demo]" in _finished(log))
         return set(after) <= _finished(log)
@@ -487,9 +486,10 @@ def test_a_run_killed_at_random_points_resumes_to_the_uninterrupted_outputs(smal
     print("kills (meant for, landed in):", landed)          # shown with -rP
     assert len(landed) == n_points
     assert all(where for _, where in landed), landed
-    if n_points >= len(_CHAIN):
+    for chain in range(n_points // len(_CHAIN)):     # each full chain, serial and workers
+        mine = landed[chain * len(_CHAIN):(chain + 1) * len(_CHAIN)]
         for phase, lands in _LANDS.items():
-            assert any(where in lands for p, where in landed if p == phase), (phase, landed)
+            assert any(where in lands for p, where in mine if p == phase), (phase, landed)
 
 
 def test_an_interrupted_rerun_leaves_no_result_of_the_old_inputs(done, tmp_path,

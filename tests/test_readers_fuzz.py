@@ -10,6 +10,7 @@ import os
 import random
 import shutil
 import socket
+import time
 from pathlib import Path
 
 import pytest
@@ -147,6 +148,15 @@ def case_dir(tmp_path):
         yield tmp_path
 
 
+@pytest.fixture(autouse=True)
+def _netcdf_limit(monkeypatch):
+    """A netCDF case that makes the library loop costs the read's time limit: 10 s here,
+    not the product's 60 (a case reads in milliseconds)."""
+    import dirtcone.io
+
+    monkeypatch.setattr(dirtcone.io, "NETCDF_READ_LIMIT_S", 10.0)
+
+
 @pytest.mark.shared
 @pytest.mark.parametrize("fmt", FORMATS)
 def test_fuzzed_inputs_never_crash_a_reader(seeds, case_dir, fmt):
@@ -223,6 +233,41 @@ def test_a_damaged_netcdf_rewritten_in_place_after_a_failed_open_cannot_hang(see
         assert str(path) in message and ("damaged" in message or "not a netCDF" in message)
     assert out[2][1] == 12
     assert held == 0
+
+
+@pytest.mark.shared
+def test_a_netcdf_file_that_makes_the_library_loop_is_refused_within_the_limit(
+        seeds, tmp_path, monkeypatch):
+    """A case of the slow fuzz: 140 kB of NUL bytes inserted at byte 2088 of the netCDF
+    seed; netCDF4.Dataset never returns on it, from its path or from memory, even in a
+    fresh process (netCDF-C 4.10.1, HDF5 2.2.0). The read runs in a child with a time
+    limit: a clear error naming the file within the limit (or at once, with a library
+    that does not loop on it)."""
+    import dirtcone.io
+
+    monkeypatch.setattr(dirtcone.io, "NETCDF_READ_LIMIT_S", 3.0)
+    nc = seeds["netcdf"]
+    path = tmp_path / "station.nc"
+    path.write_bytes(nc[:2088] + b"\x00" * 140_000 + nc[2088:])
+    start = time.monotonic()
+    with pytest.raises(DirtconeError, match=str(path)):
+        read_station(path, format="netcdf", columns={"time": "TIMESTAMP"})
+    assert time.monotonic() - start < 30
+
+
+def test_a_netcdf_read_that_does_not_end_is_stopped_and_refused(tmp_path, monkeypatch):
+    """The time limit itself, whatever the library does: a read that never ends (a stand-in
+    in the child) is killed after the limit and named."""
+    import dirtcone.io
+
+    monkeypatch.setattr(dirtcone.io, "NETCDF_READ_LIMIT_S", 1.0)
+    monkeypatch.setattr(dirtcone.io, "_load_netcdf", lambda *a: time.sleep(3600))
+    path = tmp_path / "station.nc"
+    path.write_bytes(b"CDF\x01" + bytes(40))
+    start = time.monotonic()
+    with pytest.raises(DirtconeError, match=r"did not finish reading it in 1 s .*loop"):
+        read_station(path, format="netcdf")
+    assert time.monotonic() - start < 20
 
 
 def test_a_file_without_a_netcdf_signature_is_refused_before_netcdf_c_reads_it(tmp_path):
