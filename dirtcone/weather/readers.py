@@ -222,8 +222,8 @@ def read_netcdf(path: str | os.PathLike, *, columns: Mapping[str, str] | None = 
     """
     path = Path(path)
     _check_file(path, "netCDF station file")
-    # opened from memory under dirtcone's netCDF lock: a damaged file gives a clear error
-    # and cannot leave netCDF-C in a state that hangs a later open (dirtcone.io.open_netcdf)
+    # read from memory in a child with a time limit (dirtcone.io.open_netcdf): a damaged
+    # file gives a clear error and can neither hang this read nor a later one
     with open_netcdf(path, "the netCDF station file", decode_times=False) as src:
         if columns is None:
             columns = {"time": "time"}
