@@ -120,6 +120,20 @@ def _load_netcdf(path: Path, data: bytes, kind: str, what: str, open_kwargs: dic
             nc.close()
 
 
+def _die_with_parent() -> None:
+    """Linux: this process gets SIGKILL when its parent dies (``PR_SET_PDEATHSIG``)."""
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, 9, 0, 0, 0)   # PR_SET_PDEATHSIG, SIGKILL
+    except (OSError, AttributeError):
+        pass
+
+
 def _load_netcdf_in_child(path: Path, data: bytes, kind: str, what: str,
                           open_kwargs: dict) -> tuple:
     import pickle
@@ -136,6 +150,7 @@ def _load_netcdf_in_child(path: Path, data: bytes, kind: str, what: str,
         try:
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
             signal.signal(signal.SIGINT, signal.SIG_IGN)     # the parent stops it
+            _die_with_parent()                 # a looping child must not outlive a killed run
             os.close(read_fd)
             try:
                 outcome = _load_netcdf(path, data, kind, what, open_kwargs)
