@@ -290,6 +290,22 @@ def test_a_toa5_field_over_128_kB_is_read(tmp_path, shared_dir):
     assert ds.sizes["time"] == 16
 
 
+def test_a_unit_of_140_kB_is_refused_at_once(tmp_path, shared_dir):
+    """A case of the slow fuzz: 140,000 'x' inside the units line's 'm/s' of Wspeed; pint's
+    unit parser ran for minutes on it (found at 6 min of CPU). Refused naming the line."""
+    lines = (shared_dir / HEF).read_bytes().splitlines(keepends=True)[:20]
+    units = lines[2].split(b",")
+    at = lines[1].split(b",").index(b'"Wspeed"')
+    units[at] = b'"m/' + b"x" * 140_000 + b's"'
+    lines[2] = b",".join(units)
+    (tmp_path / "s.dat").write_bytes(b"".join(lines))
+    start = time.monotonic()
+    with pytest.raises(DirtconeError, match=r"line 3, column 'Wspeed': the header's unit for "
+                                            r"wind_speed is 140003 characters long"):
+        read_station(tmp_path / "s.dat", format="toa5", columns=COLUMNS, units={})
+    assert time.monotonic() - start < 20
+
+
 def _specials(tmp_path: Path, suffix: str = "") -> dict[str, Path]:
     loop = tmp_path / f"loop{suffix}"
     loop.symlink_to(loop)

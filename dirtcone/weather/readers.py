@@ -467,6 +467,11 @@ def _to_dataset(path: Path, frame: pd.DataFrame, columns: Mapping[str, str],
     return ds
 
 
+#: the longest unit string read (pint's preprocessing of a 140 kB one ran for minutes,
+#: found by the reader fuzz; the longest real spelling is ~20 characters)
+MAX_UNIT_CHARS = 64
+
+
 def _resolve_unit(path: Path, cf: str, column: str, file_unit: str, declared: str,
                   units_line: int | None) -> str:
     """The unit a column is converted from: the header's, or the declared one.
@@ -476,6 +481,13 @@ def _resolve_unit(path: Path, cf: str, column: str, file_unit: str, declared: st
     parseable but different is an error, as is no readable unit at all.
     """
     where = {"path": path, "column": column}
+    for unit, source in ((file_unit, "the header's"), (declared, "[weather.units]")):
+        if unit and len(unit) > MAX_UNIT_CHARS:     # pint's parser is slow past all bound
+            raise InputDataError(f"{source} unit for {cf} is {len(unit)} characters long "
+                                 f"(a unit is a few: {QUANTITIES[cf].units!r}): a damaged "
+                                 f"units line? fix it, or declare [weather.units] {cf}",
+                                 line=units_line if source != "[weather.units]" else None,
+                                 **where)
     if not file_unit and not declared:
         raise InputDataError(f"no unit for {cf}: the file does not say; declare it in the site "
                              f"file, e.g. [weather.units] {cf} = "
