@@ -75,7 +75,9 @@ def open_netcdf(path: str | os.PathLike, what: str = "the netCDF file",
     A file without a netCDF signature is refused before netCDF-C sees it. Every failure is
     an :class:`~dirtcone.errors.InputDataError` naming the file and what to do.
     ``open_kwargs`` go to :func:`xarray.open_dataset` (``decode_times=False``, ...). Where
-    there is no ``fork`` (Windows) the file is read in this process, without the limit.
+    there is no ``fork`` (Windows), or where other threads run (a fork beside them can
+    block the child on a lock one of them held), the file is read in this process, from
+    memory, without the limit.
     """
     from dirtcone.errors import InputDataError
 
@@ -88,7 +90,9 @@ def open_netcdf(path: str | os.PathLike, what: str = "the netCDF file",
             f"with the HDF5 signature (netCDF-4){' (it is empty)' if not data else ''}; "
             f"give the netCDF file, or the format of the file (toa5, csv)", path=path)
     with NETCDF_LOCK:
-        if hasattr(os, "fork"):
+        # a fork beside other threads can leave the child blocked on a lock one of them
+        # held (seen in tests/test_netcdf_threads.py): there, the read is in-process
+        if hasattr(os, "fork") and threading.active_count() == 1:
             outcome = _load_netcdf_in_child(path, data, kind, what, open_kwargs)
         else:                                                      # pragma: no cover
             outcome = _load_netcdf(path, data, kind, what, open_kwargs)
