@@ -10,6 +10,7 @@ import os
 import random
 import shutil
 import socket
+import time
 from pathlib import Path
 
 import pytest
@@ -96,34 +97,40 @@ def _discover(folder: Path) -> None:
         pass
 
 
-def _fuzz(fmt: str, n: int):
+#: Cases per hypothesis draw in the slow variant: hypothesis' own work per example (about
+#: 1.5-2 ms: its database, its coverage of the draw) is paid once for a batch of cases,
+#: each case still a fresh mutation of its own seed (docs/reliability.md, "Figures").
+BATCH = 10
+
+
+def _fuzz(fmt: str, n: int, batch: int = 1):
+    """``n`` cases of ``fmt``: ``n // batch`` hypothesis draws (seed 16) of a mutation
+    kind and a seed, each draw reading ``batch`` files (the first of the drawn kind, the
+    others of kinds and seeds that follow from the drawn seed)."""
     @seed(16)
-    @settings(max_examples=n, deadline=None, database=None,
+    @settings(max_examples=-(-n // batch), deadline=None, database=None,
               suppress_health_check=list(HealthCheck))
     @given(kind=st.sampled_from(KINDS), case=st.integers(0, 2**63))
     def run(seeds, tmp_path, kind, case):
-        payload = mutate(seeds[fmt], kind, random.Random(case))
-        if fmt == "frame":
-            folder = tmp_path / "frames"
-            folder.mkdir(exist_ok=True)
-            (folder / "IMG_20190607_060000.jpg").write_bytes(payload)
-            _discover(folder)
-        else:
-            path = tmp_path / {"toa5": "s.dat", "csv": "s.csv", "netcdf": "s.nc"}[fmt]
-            path.write_bytes(payload)
-            _read_station(path, fmt)
+        rng = random.Random(case)
+        for i in range(batch):
+            payload = mutate(seeds[fmt], kind if i == 0 else rng.choice(KINDS),
+                             random.Random(case if i == 0 else rng.getrandbits(63)))
+            if fmt == "frame":
+                folder = tmp_path / "frames"
+                folder.mkdir(exist_ok=True)
+                (folder / "IMG_20190607_060000.jpg").write_bytes(payload)
+                _discover(folder)
+            else:
+                path = tmp_path / {"toa5": "s.dat", "csv": "s.csv", "netcdf": "s.nc"}[fmt]
+                path.write_bytes(payload)
+                _read_station(path, fmt)
     return run
 
 
-#: netCDF is left out for now: with this seed, after some earlier cases in the same
-#: process, one case never returns from netCDF4.Dataset (netCDF-C/HDF5 spinning in C, found
-#: 2026-12-18; the same file opened in a fresh process fails in 50 ms with a clear error).
-#: A hang cannot be a test that runs in CI; issue #16 stays open until the reader is guarded
-#: (docs/reliability.md, "known hang").
-NETCDF_HANG = ("netCDF-C can spin forever inside netCDF4.Dataset on a fuzzed file after "
-               "earlier fuzzed opens in the same process (issue #16, docs/reliability.md)")
-FORMATS = ["toa5", "csv", pytest.param("netcdf", marks=pytest.mark.skip(reason=NETCDF_HANG)),
-           "frame"]
+#: every reader, netCDF included: its hang (a damaged netCDF-4 file rewritten in place after
+#: a failed open, docs/reliability.md) is gone since dirtcone.io.open_netcdf opens from memory
+FORMATS = ["toa5", "csv", "netcdf", "frame"]
 
 
 @pytest.fixture
@@ -141,6 +148,15 @@ def case_dir(tmp_path):
         yield tmp_path
 
 
+@pytest.fixture(autouse=True)
+def _netcdf_limit(monkeypatch):
+    """A netCDF case that makes the library loop costs the read's time limit: 10 s here,
+    not the product's 60 (a case reads in milliseconds)."""
+    import dirtcone.io
+
+    monkeypatch.setattr(dirtcone.io, "NETCDF_READ_LIMIT_S", 10.0)
+
+
 @pytest.mark.shared
 @pytest.mark.parametrize("fmt", FORMATS)
 def test_fuzzed_inputs_never_crash_a_reader(seeds, case_dir, fmt):
@@ -151,9 +167,117 @@ def test_fuzzed_inputs_never_crash_a_reader(seeds, case_dir, fmt):
 @pytest.mark.shared
 @pytest.mark.parametrize("fmt", FORMATS)
 def test_many_fuzzed_inputs_never_crash_a_reader(seeds, case_dir, fmt):
-    """The issue's 10,000 cases per reader (``DIRTCONE_FUZZ_CASES`` to change it; the
-    time: docs/reliability.md)."""
-    _fuzz(fmt, int(os.environ.get("DIRTCONE_FUZZ_CASES", "10000")))(seeds, case_dir)
+    """The issue's 10,000 cases per reader (``DIRTCONE_FUZZ_CASES`` to change it), in
+    draws of :data:`BATCH` cases (the time: docs/reliability.md)."""
+    _fuzz(fmt, int(os.environ.get("DIRTCONE_FUZZ_CASES", "10000")), BATCH)(seeds, case_dir)
+
+
+# ------------------------------------------------------------------ the netCDF hang (issue 16)
+
+#: Two draws of the fast netCDF fuzz (seed 16, cases 10 and 11): after the first failed to
+#: open from its path, the second, written over it in place, spun forever in netCDF-C/HDF5
+#: (netCDF4 1.7.5, netCDF-C 4.10.1, HDF5 2.2.0): the failed open left HDF5's file open,
+#: and the second open met that stale file by its inode (docs/reliability.md).
+HANG_PAIR = [("mix", 52532), ("truncate", 1757443)]
+
+
+def _open_in_turn(path: Path, payloads: list[bytes], results) -> None:
+    """In a forked child: write each payload over ``path`` in place and read it; report
+    the outcome of each and the descriptors left open on ``path``."""
+    out = []
+    for payload in payloads:
+        with open(path, "r+b" if path.exists() else "wb") as fh:     # same inode
+            fh.truncate(0)
+            fh.write(payload)
+        try:
+            ds = read_station(path, format="netcdf", columns={"time": "TIMESTAMP",
+                                                              "air_temperature": "Tair_Avg"})
+            out.append(("ok", int(ds.sizes["time"])))
+        except DirtconeError as exc:
+            out.append(("error", str(exc)))
+        except Exception as exc:                      # reported: fails the test
+            out.append(("traceback", repr(exc)))
+    fd_dir = Path("/proc/self/fd")
+    held = sum(1 for fd in fd_dir.iterdir() if os.path.realpath(fd) == str(path.resolve())
+               ) if fd_dir.is_dir() else 0
+    results.put((out, held))
+
+
+@pytest.mark.shared
+def test_a_damaged_netcdf_rewritten_in_place_after_a_failed_open_cannot_hang(seeds, tmp_path):
+    """The pair that hung, then the repaired file, all at one path in one process: each
+    open returns within seconds (a forked child, killed after 60 s), the damaged ones with
+    a clear error naming the file, the repaired one with its data, and no descriptor is
+    left open on the file."""
+    import multiprocessing
+
+    payloads = [mutate(seeds["netcdf"], kind, random.Random(case)) for kind, case in HANG_PAIR]
+    payloads.append(seeds["netcdf"])
+    path = tmp_path / "station.nc"
+    ctx = multiprocessing.get_context("fork")
+    results = ctx.Queue()
+    child = ctx.Process(target=_open_in_turn, args=(path, payloads, results))
+    child.start()
+    try:
+        out, held = results.get(timeout=60)
+    except Exception:                                 # no answer: a hang
+        out, held = None, None
+    finally:
+        child.join(5)
+        if child.is_alive():
+            child.kill()
+            child.join()
+    assert out is not None, "a netCDF open hung (no answer in 60 s)"
+    assert [kind for kind, _ in out] == ["error", "error", "ok"], out
+    for _, message in out[:2]:
+        assert str(path) in message and ("damaged" in message or "not a netCDF" in message)
+    assert out[2][1] == 12
+    assert held == 0
+
+
+@pytest.mark.shared
+def test_a_netcdf_file_that_makes_the_library_loop_is_refused_within_the_limit(
+        seeds, tmp_path, monkeypatch):
+    """A case of the slow fuzz: 140 kB of NUL bytes inserted at byte 2088 of the netCDF
+    seed; netCDF4.Dataset never returns on it, from its path or from memory, even in a
+    fresh process (netCDF-C 4.10.1, HDF5 2.2.0). The read runs in a child with a time
+    limit: a clear error naming the file within the limit (or at once, with a library
+    that does not loop on it)."""
+    import dirtcone.io
+
+    monkeypatch.setattr(dirtcone.io, "NETCDF_READ_LIMIT_S", 3.0)
+    nc = seeds["netcdf"]
+    path = tmp_path / "station.nc"
+    path.write_bytes(nc[:2088] + b"\x00" * 140_000 + nc[2088:])
+    start = time.monotonic()
+    with pytest.raises(DirtconeError, match=str(path)):
+        read_station(path, format="netcdf", columns={"time": "TIMESTAMP"})
+    assert time.monotonic() - start < 30
+
+
+def test_a_netcdf_read_that_does_not_end_is_stopped_and_refused(tmp_path, monkeypatch):
+    """The time limit itself, whatever the library does: a read that never ends (a stand-in
+    in the child) is killed after the limit and named."""
+    import dirtcone.io
+
+    monkeypatch.setattr(dirtcone.io, "NETCDF_READ_LIMIT_S", 1.0)
+    monkeypatch.setattr(dirtcone.io, "_load_netcdf", lambda *a: time.sleep(3600))
+    path = tmp_path / "station.nc"
+    path.write_bytes(b"CDF\x01" + bytes(40))
+    start = time.monotonic()
+    with pytest.raises(DirtconeError, match=r"did not finish reading it in 1 s .*loop"):
+        read_station(path, format="netcdf")
+    assert time.monotonic() - start < 20
+
+
+def test_a_file_without_a_netcdf_signature_is_refused_before_netcdf_c_reads_it(tmp_path):
+    path = tmp_path / "station.nc"
+    path.write_text("TIMESTAMP,Tair_Avg\n2019-06-01 00:00,1.5\n")
+    with pytest.raises(DirtconeError, match=r"is not a netCDF file.*give the netCDF file"):
+        read_station(path, format="netcdf")
+    path.write_bytes(b"CDF\x01" + b"\xff" * 40)      # a netCDF-3 signature, bad header
+    with pytest.raises(DirtconeError, match=r"netCDF-3 signature but cannot be opened"):
+        read_station(path, format="netcdf")
 
 
 # ----------------------------------------------------------------------------- special files
@@ -164,6 +288,22 @@ def test_a_toa5_field_over_128_kB_is_read(tmp_path, shared_dir):
     (tmp_path / "s.dat").write_bytes(b"".join(lines))
     ds = read_station(tmp_path / "s.dat", format="toa5", columns=COLUMNS, units={})
     assert ds.sizes["time"] == 16
+
+
+def test_a_unit_of_140_kB_is_refused_at_once(tmp_path, shared_dir):
+    """A case of the slow fuzz: 140,000 'x' inside the units line's 'm/s' of Wspeed; pint's
+    unit parser ran for minutes on it (found at 6 min of CPU). Refused naming the line."""
+    lines = (shared_dir / HEF).read_bytes().splitlines(keepends=True)[:20]
+    units = lines[2].split(b",")
+    at = lines[1].split(b",").index(b'"Wspeed"')
+    units[at] = b'"m/' + b"x" * 140_000 + b's"'
+    lines[2] = b",".join(units)
+    (tmp_path / "s.dat").write_bytes(b"".join(lines))
+    start = time.monotonic()
+    with pytest.raises(DirtconeError, match=r"line 3, column 'Wspeed': the header's unit for "
+                                            r"wind_speed is 140003 characters long"):
+        read_station(tmp_path / "s.dat", format="toa5", columns=COLUMNS, units={})
+    assert time.monotonic() - start < 20
 
 
 def _specials(tmp_path: Path, suffix: str = "") -> dict[str, Path]:

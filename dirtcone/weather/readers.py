@@ -27,7 +27,7 @@ import xarray as xr
 
 from dirtcone.config import nearest_key
 from dirtcone.errors import InputDataError, InputNotFoundError
-from dirtcone.io import reading, sha256_file
+from dirtcone.io import open_netcdf, reading, sha256_file
 from dirtcone.weather.vocabulary import (
     QUANTITIES,
     UnknownUnitError,
@@ -220,19 +220,11 @@ def read_netcdf(path: str | os.PathLike, *, columns: Mapping[str, str] | None = 
     Times are decoded by xarray from their CF ``units``; they are taken as UTC (CF's
     convention) unless ``timezone`` says otherwise.
     """
-    from dirtcone.io import NETCDF_LOCK
-
-    with NETCDF_LOCK:                    # netCDF-C is not thread-safe (dirtcone.io)
-        return _read_netcdf(Path(path), columns=columns, units=units, timezone=timezone)
-
-
-def _read_netcdf(path: Path, *, columns, units, timezone) -> xr.Dataset:
+    path = Path(path)
     _check_file(path, "netCDF station file")
-    try:
-        src = xr.open_dataset(path)
-    except (OSError, ValueError) as exc:
-        raise InputDataError(f"cannot open as netCDF: {exc}", path=path) from None
-    with src:
+    # read from memory in a child with a time limit (dirtcone.io.open_netcdf): a damaged
+    # file gives a clear error and can neither hang this read nor a later one
+    with open_netcdf(path, "the netCDF station file", decode_times=False) as src:
         if columns is None:
             columns = {"time": "time"}
             for name, var in src.variables.items():
@@ -249,8 +241,8 @@ def _read_netcdf(path: Path, *, columns, units, timezone) -> xr.Dataset:
             raise InputDataError(f"variable not in the file{did} (variables: "
                                  f"{', '.join(names)})", path=path, column=missing[0])
         tname = columns["time"]
-        times = src[tname].values
-        if not np.issubdtype(times.dtype, np.datetime64):
+        times = _decode_netcdf_times(src.variables[tname])
+        if times is None or not np.issubdtype(times.dtype, np.datetime64):
             raise InputDataError("the time variable could not be decoded as dates (it needs "
                                  "CF units such as 'minutes since 2019-06-01 00:00')",
                                  path=path, column=tname)
@@ -270,6 +262,19 @@ def _read_netcdf(path: Path, *, columns, units, timezone) -> xr.Dataset:
     ds.attrs.update(meta)
     ds.attrs["source_format"] = "netcdf"
     return ds
+
+
+def _decode_netcdf_times(var: xr.Variable) -> np.ndarray | None:
+    """A time variable (read with ``decode_times=False``) decoded from its CF ``units`` to
+    ``datetime64``, or ``None`` where it cannot be (no or bad units, dates numpy cannot
+    hold): never cftime objects, never xarray's fallback warning."""
+    coder = getattr(getattr(xr, "coders", None), "CFDatetimeCoder", None)
+    decode = ({"decode_times": coder(use_cftime=False)} if coder is not None
+              else {"use_cftime": False})
+    try:
+        return xr.decode_cf(xr.Dataset({"t": var.copy()}), **decode)["t"].values
+    except (ValueError, OverflowError, TypeError):
+        return None
 
 
 def _require_columns(path: Path, columns: Mapping[str, str], names: list[str],
@@ -462,6 +467,11 @@ def _to_dataset(path: Path, frame: pd.DataFrame, columns: Mapping[str, str],
     return ds
 
 
+#: the longest unit string read (pint's preprocessing of a 140 kB one ran for minutes,
+#: found by the reader fuzz; the longest real spelling is ~20 characters)
+MAX_UNIT_CHARS = 64
+
+
 def _resolve_unit(path: Path, cf: str, column: str, file_unit: str, declared: str,
                   units_line: int | None) -> str:
     """The unit a column is converted from: the header's, or the declared one.
@@ -471,6 +481,13 @@ def _resolve_unit(path: Path, cf: str, column: str, file_unit: str, declared: st
     parseable but different is an error, as is no readable unit at all.
     """
     where = {"path": path, "column": column}
+    for unit, source in ((file_unit, "the header's"), (declared, "[weather.units]")):
+        if unit and len(unit) > MAX_UNIT_CHARS:     # pint's parser is slow past all bound
+            raise InputDataError(f"{source} unit for {cf} is {len(unit)} characters long "
+                                 f"(a unit is a few: {QUANTITIES[cf].units!r}): a damaged "
+                                 f"units line? fix it, or declare [weather.units] {cf}",
+                                 line=units_line if source != "[weather.units]" else None,
+                                 **where)
     if not file_unit and not declared:
         raise InputDataError(f"no unit for {cf}: the file does not say; declare it in the site "
                              f"file, e.g. [weather.units] {cf} = "
