@@ -29,6 +29,7 @@ from dirtcone.config import nearest_key
 from dirtcone.errors import InputDataError, InputNotFoundError
 from dirtcone.io import open_netcdf, reading, sha256_file
 from dirtcone.weather.vocabulary import (
+    MAX_UNIT_CHARS,
     QUANTITIES,
     UnknownUnitError,
     convert_to_canonical,
@@ -467,9 +468,6 @@ def _to_dataset(path: Path, frame: pd.DataFrame, columns: Mapping[str, str],
     return ds
 
 
-#: the longest unit string read (pint's preprocessing of a 140 kB one ran for minutes,
-#: found by the reader fuzz; the longest real spelling is ~20 characters)
-MAX_UNIT_CHARS = 64
 
 
 def _resolve_unit(path: Path, cf: str, column: str, file_unit: str, declared: str,

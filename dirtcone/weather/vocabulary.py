@@ -102,9 +102,11 @@ def _registry():
     return pint.UnitRegistry(autoconvert_offset_to_baseunit=True)
 
 
-#: The longest unit spelling read: a longer header field is no unit (pint's parser is
-#: superlinear in the length: 2, 4 and 8 kB took 0.5, 1.4 and 7 s, loaded).
-MAX_UNIT_CHARS = 80
+#: The longest unit spelling read: a longer header field is no unit, and the readers refuse
+#: it naming the line (pint's parser is superlinear in the length: 2, 4 and 8 kB took 0.5,
+#: 1.4 and 7 s, loaded; a 140 kB field drawn by the reader fuzz ran for minutes). The longest
+#: real spelling seen is about 20 characters.
+MAX_UNIT_CHARS = 64
 
 
 @functools.lru_cache(maxsize=512)
