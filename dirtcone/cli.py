@@ -142,9 +142,12 @@ def main(argv: list[str] | None = None) -> int:
         return exc.code if isinstance(exc.code, int) else 2
     args.command_line = shlex.join(["dirtcone", *argv])
     level = logging.DEBUG if args.verbose else logging.WARNING
-    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    # -v is dirtcone's own debug output: the root logger stays at WARNING, so that numba's
+    # compiler (tens of MB of DEBUG lines on a first compile), dask and matplotlib stay quiet
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     for handler in logging.getLogger().handlers:   # the console; log files take INFO
         handler.setLevel(level)
+    logging.getLogger("dirtcone").setLevel(logging.DEBUG if args.verbose else logging.NOTSET)
     if not getattr(args, "func", None):
         parser.print_help()
         return 1

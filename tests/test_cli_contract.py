@@ -116,3 +116,18 @@ def test_ctrl_c_suggests_resume_only_to_a_command_that_has_it(tmp_path, monkeypa
     assert "interrupted; what was written is kept" in err and "--resume" not in err
     assert main(["sweep", str(tmp_path / "s.toml"), "--out", str(tmp_path / "s")]) == 130
     assert "interrupted; rerun with --resume" in capsys.readouterr().err
+
+
+def test_verbose_is_dirtcones_debug_output_not_the_libraries(tmp_path):
+    """`-v` opens dirtcone's DEBUG lines, not numba's compiler log (tens of MB of
+    `numba.core.ssa` lines on a first compile, seen in a paper-scale run's log) nor
+    other libraries'; a later call without `-v` is quiet again."""
+    import logging
+
+    missing = str(tmp_path / "missing.toml")
+    assert main(["-v", "simulate", missing, "--out", str(tmp_path / "o")]) == 2
+    assert logging.getLogger("dirtcone.model.dem").isEnabledFor(logging.DEBUG)
+    for library in ("numba.core.ssa", "matplotlib", "distributed"):
+        assert not logging.getLogger(library).isEnabledFor(logging.INFO), library
+    assert main(["simulate", missing, "--out", str(tmp_path / "o")]) == 2
+    assert not logging.getLogger("dirtcone.model.dem").isEnabledFor(logging.DEBUG)
