@@ -127,7 +127,7 @@ def test_verbose_is_dirtcones_debug_output_not_the_libraries(tmp_path):
     missing = str(tmp_path / "missing.toml")
     assert main(["-v", "simulate", missing, "--out", str(tmp_path / "o")]) == 2
     assert logging.getLogger("dirtcone.model.dem").isEnabledFor(logging.DEBUG)
-    for library in ("numba.core.ssa", "matplotlib", "distributed"):
+    for library in ("numba.core.ssa", "numba", "matplotlib", "PIL"):
         assert not logging.getLogger(library).isEnabledFor(logging.INFO), library
     assert main(["simulate", missing, "--out", str(tmp_path / "o")]) == 2
     assert not logging.getLogger("dirtcone.model.dem").isEnabledFor(logging.DEBUG)
