@@ -36,6 +36,7 @@ from dirtcone.commands import (
     weather,
 )
 from dirtcone.errors import DirtconeError, Terminated
+from dirtcone.executors import signal_main_thread
 
 #: the subcommands, in the order ``dirtcone --help`` lists them: imported here (not by
 #: name) so that the entry point is visible to import graphs and checkers; each defers its
@@ -204,10 +205,10 @@ def _interrupt_again(hook):
     at a normal point. Anything else goes to ``hook``."""
     def unraisable(info) -> None:
         if isinstance(info.exc_value, KeyboardInterrupt):
-            import os
-
             signum = signal.SIGTERM if isinstance(info.exc_value, Terminated) else signal.SIGINT
-            threading.Timer(0.01, os.kill, (os.getpid(), signum)).start()
+            # (to the main thread: Python runs handlers there, and a signal sent to the
+            # process could be taken by a thread, leaving the main thread waiting)
+            threading.Timer(0.01, signal_main_thread, (signum,)).start()
             return
         hook(info)
     return unraisable

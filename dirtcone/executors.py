@@ -88,6 +88,7 @@ PARENT_POLL_S = 0.5
 PARENT_DEATH_GRACE_S = 2.5
 
 _busy = False            # this worker process runs a task (process-local, set by _in_worker)
+_stopping = False        # this worker was asked to stop while busy (its exit timer runs)
 
 
 class _WorkerStop(BaseException):
@@ -95,9 +96,46 @@ class _WorkerStop(BaseException):
 
 
 def _on_sigterm(signum, frame) -> None:
+    """An idle worker exits at once; a busy one unwinds its task, and whatever stops the
+    unwinding (a long native call, an exception handler in a library that swallows the
+    stop, a second signal landing in a cleanup) it is ended PARENT_DEATH_GRACE_S later by
+    a timer thread, so a worker never outlives a stop request (seen once in about a
+    hundred runs: a worker that went back to waiting for work after its SIGTERM)."""
+    global _stopping
     if not _busy:
         os._exit(128 + signal.SIGTERM)
+    if not _stopping:
+        _stopping = True
+        _start_quiet_thread(_exit_after, (PARENT_DEATH_GRACE_S,), "dirtcone-stop-timer")
     raise _WorkerStop()
+
+
+def _exit_after(seconds: float) -> None:
+    time.sleep(seconds)
+    os._exit(128 + signal.SIGTERM)
+
+
+def _start_quiet_thread(target, args: tuple, name: str) -> None:
+    """Start a daemon thread that never takes SIGTERM or SIGINT: a signal sent to the
+    process then reaches the main thread, the only one where Python runs its handler (one
+    taken by another thread leaves a main thread blocked in a lock or a pipe waiting)."""
+    thread = threading.Thread(target=target, args=args, daemon=True, name=name)
+    if hasattr(signal, "pthread_sigmask"):
+        saved = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD_SIGNALS)
+        try:
+            thread.start()                     # the new thread inherits the blocked mask
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, saved)
+    else:                                                    # pragma: no cover
+        thread.start()
+
+
+def signal_main_thread(signum: int) -> None:
+    """Send ``signum`` to this process's main thread (where its Python handler runs)."""
+    if hasattr(signal, "pthread_kill"):
+        signal.pthread_kill(threading.main_thread().ident, signum)
+    else:                                                    # pragma: no cover
+        os.kill(os.getpid(), signum)
 
 
 def _stop_again(hook):
@@ -108,10 +146,15 @@ def _stop_again(hook):
     the CLI does for the run itself). Anything else goes to ``hook``."""
     def unraisable(info) -> None:
         if isinstance(info.exc_value, _WorkerStop):
-            threading.Timer(0.01, os.kill, (os.getpid(), signal.SIGTERM)).start()
+            _start_quiet_thread(_resend_after, (0.01, signal.SIGTERM), "dirtcone-resend")
             return
         hook(info)
     return unraisable
+
+
+def _resend_after(seconds: float, signum: int) -> None:
+    time.sleep(seconds)
+    signal_main_thread(signum)
 
 
 def _set_parent_death_signal() -> None:
@@ -132,7 +175,8 @@ def _watch_parent(parent_pid: int) -> None:
         time.sleep(PARENT_POLL_S)
         if os.getppid() != parent_pid:
             break
-    os.kill(os.getpid(), signal.SIGTERM)
+    if not _stopping:                      # (not when PR_SET_PDEATHSIG's SIGTERM came first)
+        signal_main_thread(signal.SIGTERM)
     time.sleep(PARENT_DEATH_GRACE_S)
     os._exit(128 + signal.SIGTERM)
 
@@ -142,26 +186,26 @@ def _worker_init(parent_pid: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _on_sigterm)
     sys.unraisablehook = _stop_again(sys.unraisablehook)
+    _set_parent_death_signal()
+    _start_quiet_thread(_watch_parent, (parent_pid,), "dirtcone-parent-watch")
     # forked while the parent held SIGTERM/SIGINT (_signals_held): unblocked only now, so
     # that a pending one meets the worker's handlers, not the parent's
     if hasattr(signal, "pthread_sigmask"):
         signal.pthread_sigmask(signal.SIG_UNBLOCK, _HELD_SIGNALS)
-    _set_parent_death_signal()
-    threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True,
-                     name="dirtcone-parent-watch").start()
     if os.getppid() != parent_pid:         # the parent died before prctl took effect
         os._exit(128 + signal.SIGTERM)
 
 
 def _in_worker(fn: Callable[..., Any], args: tuple, kwargs: dict) -> Any:
     global _busy
-    _busy = True
     try:
-        return fn(*args, **kwargs)
-    except _WorkerStop:
+        _busy = True
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            _busy = False
+    except _WorkerStop:        # (also one raised in the finally above, before _busy is reset)
         os._exit(128 + signal.SIGTERM)
-    finally:
-        _busy = False
 
 
 class GuardedProcessPool(ProcessPoolExecutor):
@@ -196,9 +240,12 @@ def _signals_held() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, saved)
 
 
-def stop_workers(pool: ProcessPoolExecutor, timeout_s: float = 10.0) -> None:
+def stop_workers(pool: ProcessPoolExecutor, timeout_s: float = PARENT_DEATH_GRACE_S + 1.0
+                 ) -> None:
     """Cancel what has not started and stop the workers: SIGTERM (a busy worker unwinds
-    its task, removing its temporary files), then SIGKILL after ``timeout_s``."""
+    its task, removing its temporary files, and ends itself within PARENT_DEATH_GRACE_S),
+    then SIGKILL after ``timeout_s``. A worker ended before its unwinding finished can
+    leave temporary files: the caller removes them (the run does, and the next run would)."""
     procs = list((getattr(pool, "_processes", None) or {}).values())
     pool.shutdown(wait=False, cancel_futures=True)
     for p in procs:

@@ -588,7 +588,7 @@ def test_a_worker_stop_in_a_finaliser_is_not_printed_but_sent_again(monkeypatch)
     from dirtcone import executors
 
     sent, passed = [], []
-    monkeypatch.setattr(executors.os, "kill", lambda pid, sig: sent.append((pid, sig)))
+    monkeypatch.setattr(executors, "signal_main_thread", sent.append)
     hook = executors._stop_again(passed.append)
     hook(types.SimpleNamespace(exc_value=executors._WorkerStop()))
     other = types.SimpleNamespace(exc_value=ValueError("x"))
@@ -596,5 +596,61 @@ def test_a_worker_stop_in_a_finaliser_is_not_printed_but_sent_again(monkeypatch)
     deadline = time.time() + 5
     while not sent and time.time() < deadline:
         time.sleep(0.01)
-    assert sent == [(os.getpid(), signal.SIGTERM)]
+    assert sent == [signal.SIGTERM]
     assert passed == [other]
+
+
+def _task_swallowing_the_stop(seconds: float) -> str:
+    """A task whose library swallows every exception, the worker's stop included."""
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        try:
+            time.sleep(0.05)
+        except BaseException:      # (what a careless library does)
+            pass
+    return "finished"
+
+
+def _signal_masks() -> dict[int, int]:
+    """The blocked-signal mask of each thread of this process but the main one."""
+    masks = {}
+    for task in Path("/proc/self/task").iterdir():
+        if int(task.name) == os.getpid():
+            continue
+        for line in (task / "status").read_text().splitlines():
+            if line.startswith("SigBlk:"):
+                masks[int(task.name)] = int(line.split()[1], 16)
+    return masks
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
+def test_a_worker_that_swallows_its_stop_is_ended_all_the_same():
+    """A SIGTERM to a busy worker raises in its task; a task that swallows that (a library
+    with a bare except) is ended by the worker's timer, PARENT_DEATH_GRACE_S later, instead
+    of running on (a worker seen back at waiting for work, and alive, after its SIGTERM)."""
+    from dirtcone import executors
+
+    with executors.make_executor(workers=2) as ex:
+        masks = ex.submit(_signal_masks).result(timeout=60)
+        fut = ex.submit(_task_swallowing_the_stop, 60.0)
+        time.sleep(1.0)
+        procs = list(ex._processes.values())
+        t0 = time.monotonic()
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            p.join(30)
+        took = time.monotonic() - t0
+        assert not any(p.is_alive() for p in procs)
+        assert took < executors.PARENT_DEATH_GRACE_S + 1.5, took
+        assert all(p.exitcode in (128 + signal.SIGTERM, -signal.SIGTERM) for p in procs), \
+            [p.exitcode for p in procs]
+        from concurrent.futures.process import BrokenProcessPool
+
+        with pytest.raises(BrokenProcessPool):
+            fut.result(timeout=30)          # the pool is broken: its workers are gone
+    # the worker's own threads never take SIGTERM or SIGINT (a signal taken by one leaves
+    # the main thread, the only one where Python runs the handler, waiting)
+    assert masks, "the worker has its parent-watch thread"
+    bits = (1 << (signal.SIGTERM - 1)) | (1 << (signal.SIGINT - 1))
+    assert all(m & bits == bits for m in masks.values()), masks

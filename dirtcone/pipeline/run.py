@@ -128,15 +128,21 @@ def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLik
         lock.release()
 
 
+def _remove_unfinished(out_dir: Path, out_of: dict[str, Path]) -> list[Path]:
+    """Remove the temporary files of unfinished writes in DIR (the lock is held)."""
+    removed = remove_temp_files([*out_of.values(), *(o / d for o in out_of.values()
+                                                     for d in ("qa", "simulation"))])
+    removed += remove_temp_files([out_dir / ".dirtcone", out_dir / "logs"], recursive=True)
+    removed += remove_temp_files([out_dir])
+    return removed
+
+
 def _run_locked(sites: list[SiteFile], out_dir: Path, out_of: dict[str, Path], *,
                 workers: int | None, scheduler: str | None, resume: bool, quiet: bool,
                 force: bool, t_start: float, command: str | None = None) -> RunResult:
     """The run proper, while this process holds DIR's lock."""
     # what a killed run was writing (nobody else writes here while the lock is held)
-    removed = remove_temp_files([*out_of.values(), *(o / d for o in out_of.values()
-                                                     for d in ("qa", "simulation"))])
-    removed += remove_temp_files([out_dir / ".dirtcone", out_dir / "logs"], recursive=True)
-    removed += remove_temp_files([out_dir])
+    removed = _remove_unfinished(out_dir, out_of)
     previous = refuse_other_sites(out_dir, sites, force)
     for o in out_of.values():
         try:
@@ -237,6 +243,12 @@ def _run_locked(sites: list[SiteFile], out_dir: Path, out_of: dict[str, Path], *
                   "rerun with --resume", how, len(result.results))
         retire_downstream(nodes, retire_interrupted, lambda node, exc: log.warning(
             "%s: earlier outputs not moved aside: %s", node.label, exc))
+        # a worker ended before its task had unwound can leave a temporary file behind
+        # (the workers have stopped: the executor is closed)
+        left = _remove_unfinished(out_dir, out_of)
+        if left:
+            log.info("removed %d unfinished file(s) of the stopped tasks: %s", len(left),
+                     ", ".join(str(p.relative_to(out_dir)) for p in left))
         raise
     except BaseException as exc:
         error = f"{type(exc).__name__}: {exc}"
