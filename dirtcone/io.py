@@ -7,6 +7,7 @@ interrupted run leaves either the old file or the new one, never a partial file.
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import hashlib
 import json
@@ -44,7 +45,7 @@ def netcdf_kind(data: bytes) -> str | None:
     return None
 
 
-#: seconds a netCDF file may take to be read (in a child process, see :func:`open_netcdf`)
+#: seconds a netCDF file may take to be read (in a helper process, see :func:`open_netcdf`)
 #: before it is refused as one that makes netCDF-C loop; a station log takes milliseconds
 NETCDF_READ_LIMIT_S = 60.0
 
@@ -53,7 +54,7 @@ NETCDF_READ_LIMIT_S = 60.0
 def open_netcdf(path: str | os.PathLike, what: str = "the netCDF file",
                 **open_kwargs) -> Iterator[Any]:
     """Read a netCDF file whole as an :class:`xarray.Dataset` (loaded into memory), from a
-    copy of its bytes, in a forked child process with a time limit.
+    copy of its bytes, in a child process with a time limit.
 
     Why: netCDF-C and HDF5 can spin forever on some damaged files, and a failed open can
     leave the process's netCDF-C in a state that hangs a later open (docs/reliability.md,
@@ -67,17 +68,24 @@ def open_netcdf(path: str | os.PathLike, what: str = "the netCDF file",
       each time, so no open meets an earlier one;
     - some damaged files loop in one open, from memory or not (one in the fuzz test:
       140 kB of NUL bytes inserted into a netCDF-4 file). No parse dirtcone could do
-      first would foresee them, so the file is read in a child (``os.fork``: no imports,
-      milliseconds), which sends the loaded dataset back; a child that has not finished
-      within :data:`NETCDF_READ_LIMIT_S` is killed and the file refused. Whatever
-      netCDF-C leaks on a failed open dies with the child.
+      first would foresee them, so the file is read in another process, which sends the
+      loaded dataset back, and one that has not answered within
+      :data:`NETCDF_READ_LIMIT_S` is killed and the file refused.
+
+    That process is a small helper (:mod:`dirtcone._netcdf_reader`), started on this
+    process's first netCDF read (about a second: it imports netCDF4 and xarray) and kept
+    for the next ones (a read then costs milliseconds). It is started, not forked, so it
+    works beside other threads (a Dask worker, a progress bar's monitor: a fork there can
+    leave the child blocked on a lock one of them held); it is replaced when it crashed,
+    when it was killed for the limit and after :data:`NETCDF_HELPER_FAILED_READS` failed
+    reads (what netCDF-C leaks on a failed open stays bounded), and each read names its
+    in-memory file uniquely. The read's warnings are issued again here.
 
     A file without a netCDF signature is refused before netCDF-C sees it. Every failure is
     an :class:`~dirtcone.errors.InputDataError` naming the file and what to do.
     ``open_kwargs`` go to :func:`xarray.open_dataset` (``decode_times=False``, ...). Where
-    there is no ``fork`` (Windows), or where other threads run (a fork beside them can
-    block the child on a lock one of them held), the file is read in this process, from
-    memory, without the limit.
+    the helper cannot start, the file is read in this process, without the limit, and a
+    warning is logged.
     """
     from dirtcone.errors import InputDataError
 
@@ -90,24 +98,21 @@ def open_netcdf(path: str | os.PathLike, what: str = "the netCDF file",
             f"with the HDF5 signature (netCDF-4){' (it is empty)' if not data else ''}; "
             f"give the netCDF file, or the format of the file (toa5, csv)", path=path)
     with NETCDF_LOCK:
-        # a fork beside other threads can leave the child blocked on a lock one of them
-        # held (seen in tests/test_netcdf_threads.py): there, the read is in-process
-        if hasattr(os, "fork") and threading.active_count() == 1:
-            outcome = _load_netcdf_in_child(path, data, kind, what, open_kwargs)
-        else:                                                      # pragma: no cover
-            outcome = _load_netcdf(path, data, kind, what, open_kwargs)
+        outcome = _load_netcdf_in_helper(path, data, kind, what, open_kwargs)
     if outcome[0] == "error":
         raise InputDataError(outcome[1], path=path)
     yield outcome[1]
 
 
-def _load_netcdf(path: Path, data: bytes, kind: str, what: str, open_kwargs: dict) -> tuple:
-    """("ok", the loaded dataset) or ("error", message) (the message without the path)."""
+def _load_netcdf(path: Path, data: bytes, kind: str, what: str, open_kwargs: dict, *,
+                 label: str | None = None) -> tuple:
+    """("ok", the loaded dataset) or ("error", message) (the message without the path).
+    ``label``: the in-memory file's name in netCDF-C (default: the path)."""
     import netCDF4
     import xarray as xr
 
     try:
-        nc = netCDF4.Dataset(str(path), mode="r", memory=data)
+        nc = netCDF4.Dataset(label or str(path), mode="r", memory=data)
     except OSError as exc:
         return ("error", f"{what} has a {kind} signature but cannot be opened "
                          f"({exc.strerror or exc}): it is damaged or truncated; copy or "
@@ -124,79 +129,132 @@ def _load_netcdf(path: Path, data: bytes, kind: str, what: str, open_kwargs: dic
             nc.close()
 
 
-def _die_with_parent() -> None:
-    """Linux: this process gets SIGKILL when its parent dies (``PR_SET_PDEATHSIG``)."""
-    import sys
+#: seconds the netCDF reading helper may take to start (it imports netCDF4 and xarray)
+NETCDF_HELPER_START_S = 120.0
+#: failed reads after which the helper is replaced (netCDF-C leaks some memory on each)
+NETCDF_HELPER_FAILED_READS = 200
 
-    if not sys.platform.startswith("linux"):
-        return
-    try:
-        import ctypes
-
-        ctypes.CDLL(None, use_errno=True).prctl(1, 9, 0, 0, 0)   # PR_SET_PDEATHSIG, SIGKILL
-    except (OSError, AttributeError):
-        pass
+_helper_lock = threading.Lock()
+#: this process's netCDF reading helper (a process resource, like a pool's workers: started
+#: on the first read, replaced when it died or belongs to the parent of a forked process)
+_helper: _NetcdfHelper | None = None
 
 
-def _load_netcdf_in_child(path: Path, data: bytes, kind: str, what: str,
-                          open_kwargs: dict) -> tuple:
-    import pickle
-    import select
-    import signal
-    import time
+class _NetcdfHelper:
+    """The parent's end of :mod:`dirtcone._netcdf_reader`: one helper process, its pipes."""
 
-    import netCDF4  # noqa: F401  (imported here, not in the child: no import lock there)
-    import xarray  # noqa: F401
+    def __init__(self):
+        import subprocess
+        import sys
 
-    read_fd, write_fd = os.pipe()
-    pid = os.fork()
-    if pid == 0:                                   # the child: read, send, exit
+        root = str(Path(__file__).resolve().parents[1])      # the same dirtcone
+        code = (f"import sys; sys.path.insert(0, {root!r}); "
+                f"from dirtcone._netcdf_reader import serve; serve()")
+        self.owner = os.getpid()
+        self.failed_reads = 0
+        self.proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, bufsize=0)
+        if self._wait_readable(NETCDF_HELPER_START_S) and self.proc.stdout.read(1) == b"R":
+            return
+        self.close()
+        raise OSError("the netCDF reading helper process did not start")
+
+    def usable(self) -> bool:
+        return self.owner == os.getpid() and self.proc.poll() is None
+
+    def _wait_readable(self, seconds: float) -> bool:
+        import select
+
+        return bool(select.select([self.proc.stdout], [], [], max(0.0, seconds))[0])
+
+    def read(self, request: tuple, wait_s: float) -> tuple | str | None:
+        """The helper's reply to ``request``; ``"timeout"`` when it gave none within
+        ``wait_s`` (it is then killed); None when it died."""
+        import pickle
+
+        from dirtcone import _netcdf_reader as nr
+
         try:
-            signal.signal(signal.SIGTERM, signal.SIG_DFL)
-            signal.signal(signal.SIGINT, signal.SIG_IGN)     # the parent stops it
-            _die_with_parent()                 # a looping child must not outlive a killed run
-            os.close(read_fd)
-            try:
-                outcome = _load_netcdf(path, data, kind, what, open_kwargs)
-                payload = pickle.dumps(outcome, protocol=pickle.HIGHEST_PROTOCOL)
-            except BaseException as exc:          # sent to the parent
-                payload = pickle.dumps(("error", f"{what} cannot be read "
-                                                 f"({type(exc).__name__}): it is damaged; "
-                                                 f"copy or download it again"))
-            view = memoryview(payload)
-            while view:
-                view = view[os.write(write_fd, view):]
-        finally:
-            os._exit(0)
-    os.close(write_fd)
-    chunks, done = [], False
-    deadline = time.monotonic() + NETCDF_READ_LIMIT_S
-    try:
-        while True:
-            left = deadline - time.monotonic()
-            if left <= 0 or not select.select([read_fd], [], [], left)[0]:
-                break
-            chunk = os.read(read_fd, 1 << 20)
-            if not chunk:
-                done = True
-                break
-            chunks.append(chunk)
-    finally:
-        os.close(read_fd)
-        if not done:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(pid, signal.SIGKILL)
-        os.waitpid(pid, 0)
-    if not done:
-        return ("error", f"{what} has a {kind} signature but netCDF-C did not finish "
-                         f"reading it in {NETCDF_READ_LIMIT_S:g} s (a damaged file can make "
-                         f"the library loop forever): copy or download it again")
-    try:
-        return pickle.loads(b"".join(chunks))
-    except Exception:                              # the child died before it sent it all
-        return ("error", f"{what} has a {kind} signature but reading it stopped the "
-                         f"netCDF library (a crash): it is damaged; copy or download it "
+            nr.send_message(self.proc.stdin.fileno(), pickle.dumps(
+                request, protocol=pickle.HIGHEST_PROTOCOL))
+            if not self._wait_readable(wait_s):
+                self.close()
+                return "timeout"
+            fd = self.proc.stdout.fileno()
+            header = nr.read_exactly(fd, nr.HEADER.size)
+            body = None if header is None else nr.read_exactly(fd, nr.HEADER.unpack(header)[0])
+        except OSError:                                    # it died (a broken pipe)
+            body = None
+        if body is None:
+            self.close()
+            return None
+        return pickle.loads(body)
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError):
+            self.proc.stdin.close()
+        with contextlib.suppress(OSError):
+            self.proc.kill()
+        with contextlib.suppress(OSError):
+            self.proc.wait(5)
+        with contextlib.suppress(OSError):
+            self.proc.stdout.close()
+
+
+def _close_helper() -> None:
+    global _helper
+    with _helper_lock:
+        if _helper is not None and _helper.owner == os.getpid():
+            _helper.close()
+        _helper = None
+
+
+atexit.register(_close_helper)
+
+
+def _load_netcdf_in_helper(path: Path, data: bytes, kind: str, what: str,
+                           open_kwargs: dict) -> tuple:
+    """("ok", dataset) or ("error", message), read by the helper process (started or
+    replaced here as needed); its warnings are issued again in this process. Where the
+    helper cannot start, the file is read in this process, without the time limit."""
+    import logging
+    import warnings
+
+    global _helper
+    request = (str(path), data, kind, what, open_kwargs)
+    reply = None
+    for _ in range(2):                # a helper that died since the last read: a new one
+        with _helper_lock:
+            if _helper is None or not _helper.usable():
+                try:
+                    _helper = _NetcdfHelper()
+                except OSError as exc:
+                    logging.getLogger(__name__).warning(
+                        "%s is read without a time limit (%s)", path, exc)
+                    _helper = None
+                    return _load_netcdf(path, data, kind, what, open_kwargs)
+            helper = _helper
+        reply = helper.read(request, NETCDF_READ_LIMIT_S)
+        if reply == "timeout":
+            break
+        if reply is not None:
+            outcome, caught = reply
+            if outcome[0] == "error":
+                helper.failed_reads += 1
+                if helper.failed_reads >= NETCDF_HELPER_FAILED_READS:
+                    with _helper_lock:          # what netCDF-C leaked stays bounded
+                        helper.close()
+            for category, message in caught:
+                warnings.warn(message, category, stacklevel=4)
+            return outcome
+    if reply is None:                 # died twice: a crash of the library, most likely
+        return ("error", f"{what} has a {kind} signature but reading it stopped the netCDF "
+                         f"reading process (a crash): it is damaged; copy or download it "
                          f"again")
+    return ("error", f"{what} has a {kind} signature but netCDF-C did not finish reading "
+                     f"it in {NETCDF_READ_LIMIT_S:g} s (a damaged file can make the library "
+                     f"loop forever): copy or download it again")
+
 
 def _umask_mode() -> int:
     """The mode a plainly created file would get (0o666 less the umask)."""

@@ -256,18 +256,75 @@ def test_a_netcdf_file_that_makes_the_library_loop_is_refused_within_the_limit(
 
 
 def test_a_netcdf_read_that_does_not_end_is_stopped_and_refused(tmp_path, monkeypatch):
-    """The time limit itself, whatever the library does: a read that never ends (a stand-in
-    in the child) is killed after the limit and named."""
+    """The time limit itself, whatever the library does: a read that has not answered
+    within the limit (here 0 s: no read can) is refused and named, its reading process is
+    killed, and the next read gets a new one."""
+    import numpy as np
+    import xarray as xr
+
     import dirtcone.io
 
-    monkeypatch.setattr(dirtcone.io, "NETCDF_READ_LIMIT_S", 1.0)
-    monkeypatch.setattr(dirtcone.io, "_load_netcdf", lambda *a: time.sleep(3600))
     path = tmp_path / "station.nc"
-    path.write_bytes(b"CDF\x01" + bytes(40))
-    start = time.monotonic()
-    with pytest.raises(DirtconeError, match=r"did not finish reading it in 1 s .*loop"):
+    xr.Dataset({"air_temperature": ("time", np.array([1.5, 2.0]), {"units": "degC"})},
+               coords={"time": np.array(["2019-06-07T00:00", "2019-06-07T00:10"],
+                                        dtype="datetime64[ns]")}).to_netcdf(path)
+    assert read_station(path, format="netcdf").sizes["time"] == 2     # the helper is up
+    first = dirtcone.io._helper.proc
+    monkeypatch.setattr(dirtcone.io, "NETCDF_READ_LIMIT_S", 0.0)
+    with pytest.raises(DirtconeError, match=rf"{path}.*did not finish reading it in 0 s "
+                                            rf".*loop forever"):
         read_station(path, format="netcdf")
-    assert time.monotonic() - start < 20
+    assert first.poll() is not None                                  # killed
+    monkeypatch.setattr(dirtcone.io, "NETCDF_READ_LIMIT_S", 60.0)
+    assert read_station(path, format="netcdf").sizes["time"] == 2
+    assert dirtcone.io._helper.proc.pid != first.pid
+
+
+def test_a_netcdf_read_beside_other_threads_keeps_its_time_limit(seeds, tmp_path, monkeypatch):
+    """With other threads running (a progress bar's monitor, a Dask worker), the file that
+    makes the library loop is refused within the limit as well (the read was in-process,
+    without a limit, there, before the reading helper process)."""
+    import threading
+
+    import dirtcone.io
+
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait, daemon=True)
+    other.start()
+    try:
+        assert threading.active_count() > 1
+        monkeypatch.setattr(dirtcone.io, "NETCDF_READ_LIMIT_S", 3.0)
+        nc = seeds["netcdf"]
+        path = tmp_path / "station.nc"
+        path.write_bytes(nc[:2088] + b"\x00" * 140_000 + nc[2088:])
+        start = time.monotonic()
+        with pytest.raises(DirtconeError, match=str(path)):
+            read_station(path, format="netcdf", columns={"time": "TIMESTAMP"})
+        assert time.monotonic() - start < 30
+    finally:
+        stop.set()
+
+
+def test_a_crashed_reading_process_is_replaced(tmp_path):
+    """The helper killed between two reads (out of memory, a user's kill): the next read
+    starts a new one and succeeds."""
+    import signal
+
+    import numpy as np
+    import xarray as xr
+
+    import dirtcone.io
+
+    path = tmp_path / "station.nc"
+    xr.Dataset({"air_temperature": ("time", np.array([1.5]), {"units": "degC"})},
+               coords={"time": np.array(["2019-06-07T00:00"], dtype="datetime64[ns]")}
+               ).to_netcdf(path)
+    read_station(path, format="netcdf")
+    first = dirtcone.io._helper.proc
+    os.kill(first.pid, signal.SIGKILL)
+    first.wait(10)
+    assert read_station(path, format="netcdf").sizes["time"] == 1
+    assert dirtcone.io._helper.proc.pid != first.pid
 
 
 def test_a_file_without_a_netcdf_signature_is_refused_before_netcdf_c_reads_it(tmp_path):
