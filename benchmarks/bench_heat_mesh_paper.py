@@ -15,7 +15,7 @@ per update, and the heat time over the update's DEM time, and writes them to
 scatter; the melt's geometry is the finest mesh's.
 
     nice python benchmarks/bench_heat_mesh_paper.py [--mu 0.6] [--updates 14]
-        [--meshes 0.5/8,1/8,1/6,2/8,2/4] [--work /work/dem_runs/heat_mesh]
+        [--meshes 0.5/8,1/8,1/6,2/8,2/4] [--work runs/heat_mesh]
 
 ``--drive C/N`` melts the cached pile with that mesh driving instead (each mesh then
 meshes the ice its own melt shaped), printing its closure at every update.
@@ -81,7 +81,10 @@ def main(argv=None) -> int:
     ap.add_argument("--mu", type=float, default=0.6)
     ap.add_argument("--updates", type=int, default=14)
     ap.add_argument("--meshes", default="0.5/8,1/8,1/6,2/8,2/4")
-    ap.add_argument("--work", default="/work/dem_runs/heat_mesh")
+    ap.add_argument("--work", default=str(Path(__file__).resolve().parents[1] / "runs" /
+                                          "heat_mesh"),
+                    help="where the settled pile and the rows go (default: REPO/runs/"
+                         "heat_mesh, ignored by git)")
     ap.add_argument("--json", default=None, help="where the rows go (default: --work)")
     ap.add_argument("--drive", default=None,
                     help="C/N: instead, melt the cached settled pile with this mesh driving "
