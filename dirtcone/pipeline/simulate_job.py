@@ -121,7 +121,8 @@ def check_simulation_size(cfg: SimulationConfig, *, max_grains: int = MAX_GRAINS
                           f"domain_width_over_R0), or raise the limit with {raise_with[0]}")
     if est["heat_nodes"] > max_heat_nodes:
         raise ConfigError(f"{prefix}thermal.n_layers = {cfg.thermal.n_layers}: about "
-                          f"{est['heat_nodes']:.3g} heat-mesh nodes ({cost}); at most "
+                          f"{est['heat_nodes']:.3g} heat-mesh nodes (about "
+                          f"{est['memory_bytes'] / 2**30:.3g} GiB of memory); at most "
                           f"{max_heat_nodes}: fewer layers (8 is the default), or raise "
                           f"the limit with {raise_with[1]}")
     return est
