@@ -223,7 +223,7 @@ def read_netcdf(path: str | os.PathLike, *, columns: Mapping[str, str] | None = 
     """
     path = Path(path)
     _check_file(path, "netCDF station file")
-    # read from memory in a child with a time limit (dirtcone.io.open_netcdf): a damaged
+    # read from memory in a helper process with a time limit (dirtcone.io.open_netcdf): a damaged
     # file gives a clear error and can neither hang this read nor a later one
     with open_netcdf(path, "the netCDF station file", decode_times=False) as src:
         if columns is None:
