@@ -136,7 +136,7 @@ NETCDF_HELPER_FAILED_READS = 200
 
 _helper_lock = threading.Lock()
 #: this process's netCDF reading helper (a process resource, like a pool's workers: started
-#: on the first read, replaced when it died or belongs to the parent of a forked process)
+#: on the first read, replaced when it died; a forked child forgets its parent's)
 _helper: _NetcdfHelper | None = None
 
 
@@ -209,7 +209,24 @@ def _close_helper() -> None:
         _helper = None
 
 
+def _forget_helper_in_child() -> None:
+    """After a fork, in the child: the parent's helper is not the child's. Its pipes are
+    closed here (so that the helper sees its parent's exit as soon as the parent exits,
+    not when the last forked worker does) and the child starts its own on its first read;
+    the lock is new (a thread of the parent may have held it at the fork)."""
+    global _helper, _helper_lock
+    _helper_lock = threading.Lock()
+    inherited, _helper = _helper, None
+    if inherited is not None:
+        for pipe in (inherited.proc.stdin, inherited.proc.stdout):
+            with contextlib.suppress(OSError):
+                pipe.close()
+        inherited.proc.returncode = 0          # not this process's child: never waited for
+
+
 atexit.register(_close_helper)
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_helper_in_child)
 
 
 def _load_netcdf_in_helper(path: Path, data: bytes, kind: str, what: str,

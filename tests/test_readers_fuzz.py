@@ -305,6 +305,42 @@ def test_a_netcdf_read_beside_other_threads_keeps_its_time_limit(seeds, tmp_path
         stop.set()
 
 
+def _read_in_fork(path: Path, results) -> None:
+    import dirtcone.io
+
+    results.put((dirtcone.io._helper is None, int(read_station(path, format="netcdf")
+                                                  .sizes["time"]),
+                 dirtcone.io._helper.proc.pid))
+
+
+def test_a_forked_process_reads_with_a_helper_of_its_own(tmp_path):
+    """A pool worker forked after its parent's first netCDF read neither uses nor holds
+    the parent's helper: it starts its own (the parent's sees its parent's exit at once)."""
+    import multiprocessing
+
+    import numpy as np
+    import xarray as xr
+
+    import dirtcone.io
+
+    path = tmp_path / "station.nc"
+    xr.Dataset({"air_temperature": ("time", np.array([1.5, 2.5, 3.5]), {"units": "degC"})},
+               coords={"time": np.array(["2019-06-07T00:00", "2019-06-07T00:10",
+                                         "2019-06-07T00:20"], dtype="datetime64[ns]")}
+               ).to_netcdf(path)
+    read_station(path, format="netcdf")
+    parents = dirtcone.io._helper.proc.pid
+    ctx = multiprocessing.get_context("fork")
+    results = ctx.Queue()
+    child = ctx.Process(target=_read_in_fork, args=(path, results))
+    child.start()
+    forgot, n, helper = results.get(timeout=120)
+    child.join(30)
+    assert forgot and n == 3 and helper != parents
+    assert dirtcone.io._helper.proc.pid == parents and dirtcone.io._helper.usable()
+    assert read_station(path, format="netcdf").sizes["time"] == 3
+
+
 def test_a_crashed_reading_process_is_replaced(tmp_path):
     """The helper killed between two reads (out of memory, a user's kill): the next read
     starts a new one and succeeds."""
