@@ -236,23 +236,35 @@ def test_a_damaged_netcdf_rewritten_in_place_after_a_failed_open_cannot_hang(see
 
 
 @pytest.mark.shared
+@pytest.mark.parametrize("beside", ["alone", "another thread"])
 def test_a_netcdf_file_that_makes_the_library_loop_is_refused_within_the_limit(
-        seeds, tmp_path, monkeypatch):
+        seeds, tmp_path, monkeypatch, beside):
     """A case of the slow fuzz: 140 kB of NUL bytes inserted at byte 2088 of the netCDF
     seed; netCDF4.Dataset never returns on it, from its path or from memory, even in a
-    fresh process (netCDF-C 4.10.1, HDF5 2.2.0). The read runs in a child with a time
-    limit: a clear error naming the file within the limit (or at once, with a library
-    that does not loop on it)."""
+    fresh process (netCDF-C 4.10.1, HDF5 2.2.0). The read runs in a helper process with a
+    time limit: a clear error naming the file within the limit (or at once, with a
+    library that does not loop on it). Also with another thread running (a progress
+    bar's monitor, a Dask worker): there the read was in-process, without a limit, before
+    the helper process (a fork beside threads can block the child)."""
+    import threading
+
     import dirtcone.io
 
-    monkeypatch.setattr(dirtcone.io, "NETCDF_READ_LIMIT_S", 3.0)
-    nc = seeds["netcdf"]
-    path = tmp_path / "station.nc"
-    path.write_bytes(nc[:2088] + b"\x00" * 140_000 + nc[2088:])
-    start = time.monotonic()
-    with pytest.raises(DirtconeError, match=str(path)):
-        read_station(path, format="netcdf", columns={"time": "TIMESTAMP"})
-    assert time.monotonic() - start < 30
+    stop = threading.Event()
+    if beside == "another thread":
+        threading.Thread(target=stop.wait, daemon=True).start()
+        assert threading.active_count() > 1
+    try:
+        monkeypatch.setattr(dirtcone.io, "NETCDF_READ_LIMIT_S", 3.0)
+        nc = seeds["netcdf"]
+        path = tmp_path / "station.nc"
+        path.write_bytes(nc[:2088] + b"\x00" * 140_000 + nc[2088:])
+        start = time.monotonic()
+        with pytest.raises(DirtconeError, match=str(path)):
+            read_station(path, format="netcdf", columns={"time": "TIMESTAMP"})
+        assert time.monotonic() - start < 30
+    finally:
+        stop.set()
 
 
 def test_a_netcdf_read_that_does_not_end_is_stopped_and_refused(tmp_path, monkeypatch):
@@ -278,31 +290,6 @@ def test_a_netcdf_read_that_does_not_end_is_stopped_and_refused(tmp_path, monkey
     monkeypatch.setattr(dirtcone.io, "NETCDF_READ_LIMIT_S", 60.0)
     assert read_station(path, format="netcdf").sizes["time"] == 2
     assert dirtcone.io._helper.proc.pid != first.pid
-
-
-def test_a_netcdf_read_beside_other_threads_keeps_its_time_limit(seeds, tmp_path, monkeypatch):
-    """With other threads running (a progress bar's monitor, a Dask worker), the file that
-    makes the library loop is refused within the limit as well (the read was in-process,
-    without a limit, there, before the reading helper process)."""
-    import threading
-
-    import dirtcone.io
-
-    stop = threading.Event()
-    other = threading.Thread(target=stop.wait, daemon=True)
-    other.start()
-    try:
-        assert threading.active_count() > 1
-        monkeypatch.setattr(dirtcone.io, "NETCDF_READ_LIMIT_S", 3.0)
-        nc = seeds["netcdf"]
-        path = tmp_path / "station.nc"
-        path.write_bytes(nc[:2088] + b"\x00" * 140_000 + nc[2088:])
-        start = time.monotonic()
-        with pytest.raises(DirtconeError, match=str(path)):
-            read_station(path, format="netcdf", columns={"time": "TIMESTAMP"})
-        assert time.monotonic() - start < 30
-    finally:
-        stop.set()
 
 
 def _read_in_fork(path: Path, results) -> None:
