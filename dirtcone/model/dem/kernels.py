@@ -592,7 +592,7 @@ def compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, tn, tk, hx,
                  update_history, scatter, fx, fy, tq)
     _assemble(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, tn, tk, cfx, cfy, ctor,
               ctouch, whx, why, dim_a, dim_of, dbuf, fx, fy, tq, dt, update_history,
-              np.int64(FORCES_ONLY), fx, fx, fx, fx, fx, 0.0, scatter)
+              FORCES_ONLY, fx, fx, fx, fx, fx, 0.0, scatter)
 
 
 @njit(cache=True, error_model="numpy", fastmath=True, parallel=True)
@@ -674,11 +674,7 @@ def run_steps(n_steps, dt, x, y, vx, vy, w, phi, r, m, inertia, mobile, partner,
     if recompute:
         compute_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, tn, tk, hx, hy, cfx,
                        cfy, ctor, ctouch, whx, why, dim_a, dim_b, dim_ca, dim_cb, dim_damp,
-                       dim_of, dbuf, fx, fy, tq, dt, np.bool_(False), scatter)
-    # (the flags and the stage above and below go in as np.bool_ / np.int64, not as
-    # literals: numba compiles a callee once more for each literal it is called with, and
-    # _pair_forces and _assemble are the longest compiles; one signature each halves
-    # their share of the first run's compile, results unchanged)
+                       dim_of, dbuf, fx, fy, tq, dt, False, scatter)
     hdt = 0.5 * dt
     kick_v = np.empty(n)
     kick_w = np.empty(n)
@@ -698,7 +694,7 @@ def run_steps(n_steps, dt, x, y, vx, vy, w, phi, r, m, inertia, mobile, partner,
             info[0] += 1.0
         _pair_forces(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, hx, hy, cfx, cfy,
                      ctor, ctouch, dim_a, dim_b, dim_ca, dim_cb, dim_damp, dim_of, dbuf, dt,
-                     np.bool_(True), scatter, fx, fy, tq)
+                     True, scatter, fx, fy, tq)
         check = (step + 1) % check_every == 0 or step == n_steps - 1
         # the next step's opening kick and drift go with this one's closing kick, unless
         # the kinetic energy is checked in between or this is the last step
@@ -706,8 +702,8 @@ def run_steps(n_steps, dt, x, y, vx, vy, w, phi, r, m, inertia, mobile, partner,
         if not check:
             stage = KICK_DRIFT
         moved = _assemble(x, y, vx, vy, w, phi, r, m, mobile, par, nbr, nn, tn, tk, cfx, cfy,
-                          ctor, ctouch, whx, why, dim_a, dim_of, dbuf, fx, fy, tq, dt,
-                          np.bool_(True), stage, kick_v, kick_w, fixed_vy, x_ref, y_ref, half_skin_sq,
+                          ctor, ctouch, whx, why, dim_a, dim_of, dbuf, fx, fy, tq, dt, True,
+                          stage, kick_v, kick_w, fixed_vy, x_ref, y_ref, half_skin_sq,
                           scatter)
         if check:
             moved = -1
