@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import csv
-import html
 import json
 import re
 import shutil
@@ -15,7 +14,7 @@ import pandas as pd
 import pytest
 
 from dirtcone.cli import main
-from dirtcone.errors import ConfigError, DirtconeWarning, InputNotFoundError
+from dirtcone.errors import ConfigError, InputNotFoundError
 from dirtcone.pipeline.run import run_sites
 from dirtcone.pipeline.site import load_site_file
 
@@ -392,26 +391,6 @@ def _pick_and_resume(site: Path, out: Path) -> None:
     px_per_m = (0.5 * (row.left_y_px + row.right_y_px) - row.top_y_px) / row.H_m
     # the frame is nearly the reference's pose: 3 px in its pixels are ~3 px there
     assert new.H_m == pytest.approx(row.H_m + 3.0 / px_per_m, abs=0.3 / px_per_m)
-
-
-def test_weather_covering_part_of_the_frames_fits_the_overlap(field_run, tmp_path):
-    """(moved from test_pipeline_safety.py: on the 14-frame field run, its tracking
-    cached, instead of a run of its own)"""
-    with _edited_field_run(field_run, tmp_path) as (site, out):
-        station = site.parent / "station.dat"
-        lines = station.read_text().splitlines(keepends=True)
-        keep = [line for line in lines if not line.startswith('"2019-')
-                or line[1:17] < "2019-06-07 10:00"]
-        station.write_text("".join(keep))
-        with pytest.warns(DirtconeWarning, match="covers only part of the tracked period"):
-            result = run_sites([site], out, resume=True, quiet=True)
-        assert result.ok, result.failed
-        assert {r.stage: r.status for r in result.results}["weather"] == "done"
-        fit = json.loads((out / "melt_fit.json").read_text())
-        note = fit["warnings"][0]
-        assert re.search(r"leaves out \d+ frames \(2019-06-07 1\d:00 to 2019-06-07 15:00 UTC",
-                         note)
-        assert "covers only part" in html.unescape((out / "report.html").read_text())
 
 
 @pytest.mark.slow

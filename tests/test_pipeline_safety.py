@@ -9,6 +9,7 @@ import html
 import json
 import logging
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -21,7 +22,7 @@ from test_pipeline_bad_input import _no_partial_files
 from test_pipeline_run import make_field_site
 
 from dirtcone.cli import main
-from dirtcone.errors import ConfigError
+from dirtcone.errors import ConfigError, DirtconeWarning
 from dirtcone.pipeline.run import run_sites
 from dirtcone.pipeline.stages import stage_cones
 
@@ -213,6 +214,22 @@ def test_no_progress_bars_when_stderr_is_not_a_terminal(tmp_path, capsys):
     # and the run's log handler is gone, the logger's level restored
     root = logging.getLogger("dirtcone")
     assert not any(isinstance(h, logging.FileHandler) for h in root.handlers)
+
+
+def test_weather_covering_part_of_the_frames_fits_the_overlap(tmp_path):
+    site = make_field_site(tmp_path / "p", name="p", n_frames=14)
+    station = tmp_path / "p" / "station.dat"
+    lines = station.read_text().splitlines(keepends=True)
+    keep = [line for line in lines if not line.startswith('"2019-')
+            or line[1:17] < "2019-06-07 10:00"]
+    station.write_text("".join(keep))
+    with pytest.warns(DirtconeWarning, match="covers only part of the tracked period"):
+        result = run_sites([site], tmp_path / "out", quiet=True)
+    assert result.ok, result.failed
+    fit = json.loads((tmp_path / "out" / "melt_fit.json").read_text())
+    note = fit["warnings"][0]
+    assert re.search(r"leaves out \d+ frames \(2019-06-07 1\d:00 to 2019-06-07 15:00 UTC", note)
+    assert "covers only part" in _report(tmp_path / "out")
 
 
 def test_melt_error_names_the_tracks_line_of_the_frame(tmp_path):
