@@ -68,6 +68,31 @@ def test_exif_times_in_the_configured_zone(tmp_path):
     assert any(line.startswith("c.jpg: no_timestamp") for line in frames.report())
 
 
+def test_a_frame_with_damaged_exif_is_named_with_the_reason_and_no_raw_warning(tmp_path):
+    """An EXIF tag whose stated size runs past the EXIF block (a frame damaged on the
+    card): Pillow warns and skips it; dirtcone gives the frame no_timestamp with that
+    reason, and no raw Python warning escapes (the slow frame fuzz printed 88)."""
+    import struct
+    import warnings
+
+    img = _textured()
+    _save(tmp_path / "b.jpg", img, "2019:06:07 06:00:00")
+    exif = Image.Exif()
+    exif[270] = "x" * 100                               # ImageDescription, big-endian
+    blob = exif.tobytes()
+    at = blob.find(struct.pack(">HH", 270, 2))
+    assert blob[6:8] == b"MM" and at > 0
+    blob = blob[:at + 4] + struct.pack(">I", 0xFFFFF) + blob[at + 8:]   # its count
+    Image.fromarray(img).save(tmp_path / "c.jpg", "JPEG", exif=blob)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")                  # any warning fails the test
+        frames = discover_frames(tmp_path, timestamp="exif")
+    assert [f.name for f in frames.frames] == ["b.jpg"]
+    (name, why), = [(p.name, why) for p, why in frames.unusable]
+    assert name == "c.jpg" and why.startswith("no_timestamp")
+    assert "c.jpg: its EXIF is damaged (Tag data larger than file" in why
+
+
 def test_no_frame_with_a_time_is_an_error(tmp_path):
     _save(tmp_path / "c.jpg", _textured())
     with pytest.raises(InputDataError, match=r"no_timestamp.*c\.jpg.*no EXIF DateTimeOriginal"):

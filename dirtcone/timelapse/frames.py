@@ -68,18 +68,30 @@ class FrameUnusable(Exception):
 
 def exif_datetime_original(path: str | os.PathLike) -> dt.datetime | None:
     """EXIF DateTimeOriginal (tag 36867, else DateTime 306) as a naive datetime, or None
-    when the image has none. Raises :class:`FrameUnusable` when it is not an image."""
+    when the image has none. Raises :class:`FrameUnusable` when it is not an image, and
+    (``no_timestamp``) when its EXIF is too damaged to give the time: Pillow's warnings on
+    damaged tags ("Tag data larger than file", "Truncated File Read") become that flag's
+    reason instead of raw Python warnings."""
+    import warnings
+
     from PIL import Image, UnidentifiedImageError
 
     try:
-        with Image.open(path) as img:
-            exif = img.getexif()
-            value = exif.get_ifd(0x8769).get(36867) or exif.get(306)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            with Image.open(path) as img:
+                exif = img.getexif()
+                value = exif.get_ifd(0x8769).get(36867) or exif.get(306)
     except (OSError, SyntaxError, ValueError, UnidentifiedImageError) as exc:
         # Flags carry the file's name, not where the folder happens to be.
         detail = str(exc).replace(str(path), Path(path).name)
         raise FrameUnusable("unreadable", f"{Path(path).name}: not an image ({detail})"
                             ) from None
+    if not value and caught:
+        raise FrameUnusable("no_timestamp", f"{Path(path).name}: its EXIF is damaged "
+                            f"({caught[0].message}), no DateTimeOriginal read from it; "
+                            f"set [camera] timestamp to a strptime pattern of the file "
+                            f"names (e.g. 'IMG_%Y%m%d_%H%M%S') if they hold the time")
     if not value:
         return None
     try:
