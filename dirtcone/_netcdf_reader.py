@@ -63,10 +63,10 @@ def _warning_records(caught) -> list[tuple[type, str]]:
     return out
 
 
-def read_request(request: tuple, label: str) -> tuple:
-    """Read one request in this process: ``(outcome, warnings)``. ``label``: the name the
-    in-memory file gets in netCDF-C and HDF5, unique to each read of this process, so that
-    no read can meet what an earlier failed open left behind."""
+def read_request(request: tuple, label: str) -> bytes:
+    """Read one request in this process: the pickled ``(outcome, warnings)``. ``label``:
+    the name the in-memory file gets in netCDF-C and HDF5, unique to each read of this
+    process, so that no read can meet what an earlier failed open left behind."""
     from dirtcone.io import _load_netcdf
 
     path, data, kind, what, open_kwargs = request
@@ -74,12 +74,11 @@ def read_request(request: tuple, label: str) -> tuple:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             outcome = _load_netcdf(Path(path), data, kind, what, open_kwargs, label=label)
-        reply = (outcome, _warning_records(caught))
-        pickle.dumps(reply, protocol=pickle.HIGHEST_PROTOCOL)      # (it can be sent)
-        return reply
-    except Exception as exc:                         # sent back as a clear error
-        return (("error", f"{what} cannot be read ({type(exc).__name__}): it is damaged; "
-                          f"copy or download it again"), [])
+        return pickle.dumps((outcome, _warning_records(caught)),
+                            protocol=pickle.HIGHEST_PROTOCOL)
+    except Exception as exc:             # (a dataset pickle cannot send, too): a clear error
+        return pickle.dumps((("error", f"{what} cannot be read ({type(exc).__name__}): it "
+                                       f"is damaged; copy or download it again"), []))
 
 
 def serve() -> None:
@@ -110,6 +109,6 @@ def serve() -> None:
         count += 1
         reply = read_request(pickle.loads(body), f"<memory {os.getpid()}-{count}>")
         try:
-            send_message(out_fd, pickle.dumps(reply, protocol=pickle.HIGHEST_PROTOCOL))
+            send_message(out_fd, reply)
         except BrokenPipeError:
             return
