@@ -255,6 +255,17 @@ def stop_workers(pool: ProcessPoolExecutor, timeout_s: float = PARENT_DEATH_GRAC
     for p in procs:
         with contextlib.suppress(OSError, ValueError, AttributeError):
             p.join(max(0.0, deadline - time.monotonic()))
-            if p.is_alive():
+            if not has_exited(p):
                 p.kill()
                 p.join(1.0)
+
+
+def has_exited(process) -> bool:
+    """Whether a pool worker has exited, told by its sentinel (a pipe its exit closes).
+
+    Not ``Process.is_alive()``: the pool's own manager thread also reaps its workers
+    (``waitpid``), and a ``join``/``is_alive`` in another thread that loses that race gets
+    ECHILD and reads a dead worker as alive until the manager stores its exit code."""
+    from multiprocessing.connection import wait
+
+    return process.exitcode is not None or bool(wait([process.sentinel], 0))

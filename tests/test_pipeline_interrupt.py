@@ -641,8 +641,13 @@ def test_a_worker_that_swallows_its_stop_is_ended_all_the_same():
         for p in procs:
             p.join(30)
         took = time.monotonic() - t0
-        assert not any(p.is_alive() for p in procs)
+        # (not is_alive(): the pool's manager thread reaps its workers too, and a join that
+        # loses that race reads a dead worker as alive until the manager stores its code)
+        assert all(executors.has_exited(p) for p in procs)
         assert took < executors.PARENT_DEATH_GRACE_S + 1.5, took
+        deadline = time.monotonic() + 10
+        while any(p.exitcode is None for p in procs) and time.monotonic() < deadline:
+            time.sleep(0.01)
         assert all(p.exitcode in (128 + signal.SIGTERM, -signal.SIGTERM) for p in procs), \
             [p.exitcode for p in procs]
         from concurrent.futures.process import BrokenProcessPool
