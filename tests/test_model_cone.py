@@ -391,3 +391,28 @@ def test_vanishing_cone_holds_the_flat_layer():
     # continuous at the vanishing point
     just = cone_curve(p, np.array([s.z_vanish_m * (1 - 1e-9)]))
     assert just.H_m[0] == pytest.approx(s.e_t_vanish_m, rel=1e-6)
+
+
+def test_z_within_steady_at_2_percent_for_a_growing_2d_cone():
+    """The z_ice beyond which H stays within 2 % of H_inf, on a growing 2D cone like the
+    paper-scale DEM runs' (e_t0 = delta, theta 25 deg): H crosses 0.98 H_inf there, stays
+    inside the band after it, and is outside just before; 5 % gives z_settle_m; no
+    steady state gives None."""
+    from dirtcone.model.cone import z_within_steady_m
+
+    p = ConeParameters(geometry="2d", R0_m=0.04, e_t0_m=0.02, theta0_deg=33.0,
+                       theta_deg=25.0, A=0.64, delta_m=0.02)
+    s = cone_state(p)
+    assert s.outcome == "grows"
+    z2 = z_within_steady_m(p, 0.02)
+    assert z_within_steady_m(p, 0.05, s) == pytest.approx(s.z_settle_m, rel=1e-12)
+    assert z2 > s.z_settle_m > s.z1_m
+    c = cone_curve(p, np.array([0.99 * z2, z2]))
+    assert c.H_m[1] == pytest.approx(0.98 * s.H_inf_m, rel=1e-9)
+    assert c.H_m[0] < 0.98 * s.H_inf_m
+    dense = cone_curve(p, np.linspace(z2, 5 * z2, 2001))
+    assert np.all(np.abs(dense.H_m / s.H_inf_m - 1) <= 0.02 + 1e-12)
+    flat = ConeParameters(**{**FIELD_CONE2, "e_t0_m": 0.002, "alpha_dirt": 0.05})
+    assert z_within_steady_m(flat, 0.02) is None            # no cone: no steady state
+    with pytest.raises(ModelDomainError, match="fraction"):
+        z_within_steady_m(p, 1.5)

@@ -566,6 +566,22 @@ def _cone_regime_ode(p, st, z, *, solver="DOP853", rtol=1e-10):
     return h, geo.e_t_of_h(geom, h, k)
 
 
+def z_within_steady_m(p: ConeParameters, fraction: float,
+                      state: ConeState | None = None) -> float | None:
+    """z_ice [m] beyond which the model's H stays within ``fraction`` of its steady H_inf.
+
+    H_inf = h_inf + e_t,inf with e_t,inf = delta (K - 1) / A (Eq. 5/8 at dh/dz_ice = 0,
+    the paper's steady state, Sec. III C); ``fraction`` 0.05 gives
+    :attr:`ConeState.z_settle_m`. None when the cone has no steady state (no cone, or one
+    that shrinks away)."""
+    if not (0.0 < fraction < 1.0):
+        raise ModelDomainError(f"fraction must be between 0 and 1, got {fraction}")
+    st = cone_state(p) if state is None else state
+    if st.H_inf_m is None or st.e_t_inf_m is None or st.z1_m is None:
+        return None
+    return _z_within(p, st, fraction)
+
+
 def _z_first_reach(p: ConeParameters, st: ConeState, fraction: float) -> float:
     """z_ice where H first reaches ``fraction`` H_inf (the contract's z95 for 0.95).
 
