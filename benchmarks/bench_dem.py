@@ -11,17 +11,26 @@ particle-steps per second, the ratios dirtcone/LAMMPS on the same number of core
 the medians over the rounds), and the final centre-of-mass height and (translational)
 kinetic energy of every run.
 
+Each dirtcone run is a child process of its own, so that its OpenMP threads are gone
+when LAMMPS runs: with ``OMP_WAIT_POLICY=active`` an idle OpenMP thread spins on, and
+in-process it took a core from the LAMMPS run that followed (``mpirun -np 2`` ran at half
+its rate beside it). ``--policies passive,active`` runs dirtcone under each wait policy
+(``DIRTCONE_OMP_WAIT_POLICY``) in the same rounds.
+
     python benchmarks/bench_dem.py [--steps 100000] [--threads 1,2] [--rounds 1]
                                    [--lammps serial,mpi2,omp2] [--skip-lammps]
+                                   [--policies passive]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 import shutil
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -103,12 +112,30 @@ def run_dirtcone(steps: int, n_threads: int = 1) -> dict:
             "cores": n_threads}
 
 
+def run_dirtcone_child(steps: int, n_threads: int, policy: str) -> dict:
+    """:func:`run_dirtcone` in a child process under OpenMP wait policy ``policy``."""
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    env["DIRTCONE_OMP_WAIT_POLICY"] = policy
+    done = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--child",
+                           str(steps), str(n_threads)], env=env, capture_output=True,
+                          text=True, check=False)
+    if done.returncode != 0:
+        raise RuntimeError(f"the dirtcone child failed (exit {done.returncode}): "
+                           f"{done.stderr.strip()[-500:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
 def _load() -> str:
     one, five, fifteen = os.getloadavg()
     return f"load {one:.2f} {five:.2f} {fifteen:.2f}"
 
 
 def main(argv=None) -> int:
+    if argv is None:
+        argv = sys.argv[1:]
+    if argv[:1] == ["--child"]:          # one dirtcone run, its result as a JSON line
+        print(json.dumps(run_dirtcone(int(argv[1]), int(argv[2]))))
+        return 0
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=100000)
     parser.add_argument("--threads", default="1,2",
@@ -118,6 +145,9 @@ def main(argv=None) -> int:
     parser.add_argument("--rounds", type=int, default=1,
                         help="alternate all runs this many times (medians are compared)")
     parser.add_argument("--skip-lammps", action="store_true")
+    parser.add_argument("--policies", default="passive",
+                        help="dirtcone's OpenMP wait policies, comma-separated, of passive, "
+                             "active (default passive, dirtcone's own default)")
     parser.add_argument("--out", help="write the chart here (default: a temporary folder; "
                                       "docs/figures/dem_lammps_pile.png is the docs' copy)")
     parser.add_argument("--sensitivity", action="store_true",
@@ -129,17 +159,20 @@ def main(argv=None) -> int:
     for m in modes:
         if m not in LAMMPS_MODES:
             parser.error(f"unknown LAMMPS mode {m!r}; choose from {sorted(LAMMPS_MODES)}")
-    print(f"{os.cpu_count()} CPUs; {_load()} at the start; OMP_WAIT_POLICY "
-          f"{os.environ.get('OMP_WAIT_POLICY', 'unset')} (dirtcone's default: PASSIVE, "
-          f"DIRTCONE_OMP_WAIT_POLICY to change it)")
-    ours: dict[int, list] = {t: [] for t in threads}
+    policies = [p.strip().lower() for p in args.policies.split(",") if p.strip()]
+    for p in policies:
+        if p not in ("passive", "active"):
+            parser.error(f"unknown wait policy {p!r}; choose passive or active")
+    print(f"{os.cpu_count()} CPUs; {_load()} at the start; dirtcone's OpenMP wait "
+          f"policies {', '.join(policies)} (each run a child process)")
+    ours: dict[tuple[int, str], list] = {(t, p): [] for t in threads for p in policies}
     refs: dict[str, list] = {m: [] for m in modes}
     for rnd in range(args.rounds):
-        for t in threads:
+        for t, p in ours:
             load = _load()
-            r = run_dirtcone(args.steps, t)
-            ours[t].append(r)
-            print(f"round {rnd + 1}  dirtcone {t} thread{'s' if t > 1 else ' '}: "
+            r = run_dirtcone_child(args.steps, t, p)
+            ours[(t, p)].append(r)
+            print(f"round {rnd + 1}  dirtcone {t} thread{'s' if t > 1 else ' '} {p:7s}: "
                   f"{r['particle_steps_per_s']:.3e} particle-steps/s ({r['loop_s']:.2f} s; "
                   f"{load}); final KE_trans {r['ke_J']:.5e} J, com_y {r['com_y_m']:.6e} m")
         for m in modes:
@@ -151,16 +184,18 @@ def main(argv=None) -> int:
             print(f"round {rnd + 1}  LAMMPS {m:6s}    : {r['particle_steps_per_s']:.3e} "
                   f"particle-steps/s (Loop time {r['loop_s']:.2f} s on {r['procs']} procs; "
                   f"{load}); final KE_trans {r['ke_J']:.5e} J, com_y {r['com_y_m']:.6e} m")
-    med = {t: float(np.median([r["particle_steps_per_s"] for r in v])) for t, v in ours.items()}
+    med = {k: float(np.median([r["particle_steps_per_s"] for r in v])) for k, v in ours.items()}
     paired_table(ours, refs)
-    first = ours[threads[0]][0]
+    key0 = next(iter(ours))
+    first = ours[key0][0]
     for step, ke, com in first["thermo"]:
         print(f"  dirtcone step {step:7d}  KE_trans {ke:.5e} J  com_y {com:.6e} m")
-    for t in threads[1:]:
+    for (t, p), v in list(ours.items())[1:]:
         same = all(np.array_equal(np.asarray(r["thermo"]), np.asarray(first["thermo"]))
-                   for r in ours[t])
-        print(f"dirtcone {t} threads: thermo output {'identical' if same else 'DIFFERENT'} "
-              f"to {threads[0]} thread(s) at every step")
+                   for r in v)
+        print(f"dirtcone {t} threads {p}: thermo output "
+              f"{'identical' if same else 'DIFFERENT'} to {key0[0]} thread(s) {key0[1]} at "
+              f"every step")
     for m, v in refs.items():
         if not v:
             continue
@@ -169,10 +204,12 @@ def main(argv=None) -> int:
             print(f"  LAMMPS {m:6s} step {step:7d}  KE_trans {ke:.5e} J  com_y {com:.6e} m")
         rate = float(np.median([r["particle_steps_per_s"] for r in v]))
         cores = ref["cores"]
-        if cores in med:
+        for (t, p), ours_rate in med.items():
+            if t != cores:
+                continue
             target = "; target >= 2" if cores == 2 else ""
-            print(f"throughput ratio dirtcone {cores} thread(s) / LAMMPS {m} ({cores} "
-                  f"core(s)): {med[cores] / rate:.2f} (medians over {len(v)} round(s)"
+            print(f"throughput ratio dirtcone {cores} thread(s) {p} / LAMMPS {m} ({cores} "
+                  f"core(s)): {ours_rate / rate:.2f} (medians over {len(v)} round(s)"
                   f"{target})")
         dcom = (first["com_y_m"] - ref["com_y_m"]) / ref["com_y_m"]
         dke = (first["ke_J"] - ref["ke_J"]) / ref["ke_J"] if ref["ke_J"] else np.nan
@@ -194,33 +231,32 @@ def main(argv=None) -> int:
     return 0
 
 
-#: the pairs of the side-by-side table: (dirtcone threads, LAMMPS mode), same cores
-PAIRS = ((1, "serial"), (2, "mpi2"), (2, "omp2"))
-
-
-def paired_table(ours: dict[int, list], refs: dict[str, list]) -> None:
+def paired_table(ours: dict[tuple[int, str], list], refs: dict[str, list]) -> None:
     """dirtcone against LAMMPS on the same cores, round by round: each round ran every
     side one after the other, so a ratio within a round compares runs made under nearly
-    the same load; then the median of the per-round ratios."""
-    pairs = [(t, m) for t, m in PAIRS if ours.get(t) and refs.get(m)]
+    the same load; then the median of the per-round ratios. ``ours`` is keyed by
+    (threads, wait policy); each is paired with every LAMMPS mode on as many cores."""
+    pairs = [(k, m) for k in ours for m in refs
+             if ours[k] and refs[m] and LAMMPS_MODES[m][2] == k[0]]
     if not pairs:
         return
     print("side by side, particle-steps/s (ratio = dirtcone / LAMMPS, same round):")
-    print("round " + "".join(f"| dirtcone {t}T   LAMMPS {m:6s}  ratio " for t, m in pairs))
-    ratios: dict[tuple[int, str], list[float]] = {p: [] for p in pairs}
+    print("round " + "".join(f"| dirtcone {t}T {p[:3]}  LAMMPS {m:6s}  ratio "
+                             for (t, p), m in pairs))
+    ratios: dict = {pm: [] for pm in pairs}
     for i in range(max(len(v) for v in ours.values())):
         cells = []
-        for t, m in pairs:
-            if i < len(ours[t]) and i < len(refs[m]):
-                a = ours[t][i]["particle_steps_per_s"]
+        for k, m in pairs:
+            if i < len(ours[k]) and i < len(refs[m]):
+                a = ours[k][i]["particle_steps_per_s"]
                 b = refs[m][i]["particle_steps_per_s"]
-                ratios[(t, m)].append(a / b)
-                cells.append(f"|  {a:9.3e}   {b:9.3e}    {a / b:5.2f} ")
+                ratios[(k, m)].append(a / b)
+                cells.append(f"|  {a:9.3e}      {b:9.3e}    {a / b:5.2f} ")
             else:
-                cells.append("|" + " " * 37)
+                cells.append("|" + " " * 40)
         print(f"{i + 1:5d} " + "".join(cells))
-    print("median" + "".join(f"|  ratio {t} thread(s) / {m}: {np.median(r):5.2f}      "
-                             for (t, m), r in ratios.items()))
+    print("median" + "".join(f"|  ratio {t}T {p[:3]} / {m}: {np.median(r):5.2f}           "
+                             for ((t, p), m), r in ratios.items()))
 
 
 def chart(ours: dict, ref: dict, steps: int, out: str | None = None) -> None:
