@@ -17,7 +17,7 @@ tan theta) against the periodic domain's width, and the wall time of such a melt
 run's own throughput and at ``--particle-steps-per-s``.
 
     python benchmarks/paper_scale_table.py [--runs docs/simulations] [--json OUT]
-        [--particle-steps-per-s 6e6]
+        [--particle-steps-per-s 6.3e6]
 """
 
 from __future__ import annotations
@@ -150,7 +150,7 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", default=str(REPO / "docs" / "simulations"))
     ap.add_argument("--json", default=None)
-    ap.add_argument("--particle-steps-per-s", type=float, default=6.0e6,
+    ap.add_argument("--particle-steps-per-s", type=float, default=6.3e6,
                     help="a throughput for the projected wall time (default: the paper "
                          "pile's one-thread kernel on an idle machine, docs/simulator.md)")
     args = ap.parse_args(argv)

@@ -16,15 +16,22 @@ the command that made them (command.txt).
         [--checkpoint-every-s 600] [--sequential] [--project-only]
 
 ``--project-only`` prints the projected wall time of each run and exits: the particle
-steps of the preset (grains x steps, the setup's included) at a measured throughput
-(``--particle-steps-per-s``; the default is this session's measurement, see
-docs/simulator.md, paper-scale runs).
+steps of the preset (grains x steps, the setup's included) at a throughput
+(``--particle-steps-per-s``; the default is the paper pile's measured one-thread rate,
+see docs/simulator.md, paper-scale runs). With ``--settled DIR --measure-updates N`` the
+throughput is measured instead, on the settled piles themselves: N heat updates of each
+(after one to warm up), on 1 and on 2 threads, the heat solves included, each printed;
+the projection then uses the measured one-thread rate.
+
+    python benchmarks/run_paper_scale.py --project-only --settled runs/heat_mesh \
+        --measure-updates 5
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import shutil
 import subprocess
 import sys
@@ -32,10 +39,12 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-#: the measured one-thread throughput the projection uses by default (docs/simulator.md,
-#: paper-scale runs: the 4000-disk LAMMPS pile on one thread, idle-machine figure of
-#: bench_dem.py before the scatter change x the scatter's measured gain)
-DEFAULT_PARTICLE_STEPS_PER_S = 1.94e7
+#: the throughput the projection uses by default: the paper pile's (mu = 0.6, 4895 grains)
+#: melt on one thread of an idle machine, heat solves included, measured with
+#: ``--measure-updates`` (docs/simulator.md, paper-scale runs). The 4000-disk LAMMPS pile
+#: runs ~2.5x faster per particle-step (no dimers, a 0.1 d skin): the 1.94e7 of that
+#: pile, used here before, projected 0.5 h where a run took more than 1.6 h idle.
+DEFAULT_PARTICLE_STEPS_PER_S = 6.3e6
 MAX_SIM_NC_BYTES = 5 * 2**20
 
 
@@ -73,6 +82,35 @@ def reduce_sim_nc(src: Path, dst: Path, limit: int = MAX_SIM_NC_BYTES) -> int:
         if dst.stat().st_size < limit:
             return k
     raise RuntimeError(f"{dst}: not under {limit} bytes even with one output")
+
+
+def measure_throughput(mu: float, settled_dir: Path, n_updates: int,
+                       threads: int) -> dict[str, float]:
+    """Particle-steps/s of the paper preset's melt on the settled pile SETTLED_DIR/
+    settled_muMU.npz over ``n_updates`` heat updates (after one to warm up), ``threads``
+    threads: the whole update (DEM steps and heat solve) and the kernel alone."""
+    import dataclasses
+
+    import numpy as np
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_heat_mesh_paper import bench_config
+
+    from dirtcone.model.dem.simulation import reseat_settled
+
+    cfg = bench_config(mu)
+    to = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, n_threads=threads))
+    with np.load(settled_dir / f"settled_mu{mu:g}.npz") as z:
+        loop = reseat_settled(dict(z), cfg, to)
+    loop.step()
+    k0, t0 = loop.s["kernel_s"], time.perf_counter()
+    for _ in range(n_updates):
+        loop.step()
+    wall = time.perf_counter() - t0
+    work = loop.system.n * n_updates * to.thermal.update_every_steps
+    return {"n_grains": loop.system.n, "threads": threads, "wall_s": wall,
+            "particle_steps_per_s": work / wall,
+            "kernel_particle_steps_per_s": work / (loop.s["kernel_s"] - k0)}
 
 
 def _command(mu: float, work: Path, every_s: float, threads: int | None) -> list[str]:
@@ -162,9 +200,24 @@ def main(argv=None) -> int:
                          "(the same grains as its own setup) instead of settling again")
     ap.add_argument("--settled-setup-wall-s", type=float, default=None,
                     help="--settled: the wall time its setup took (for summary.json)")
+    ap.add_argument("--measure-updates", type=int, default=0,
+                    help="with --project-only and --settled: measure the throughput on "
+                         "the settled piles over this many heat updates (1 and 2 threads)")
     args = ap.parse_args(argv)
     mus = [float(v) for v in args.mu.split(",") if v]
+    if args.measure_updates and not (args.project_only and args.settled):
+        ap.error("--measure-updates needs --project-only and --settled")
     for mu in mus:
+        if args.measure_updates:
+            print(f"mu = {mu:g}: load {os.getloadavg()[0]:.2f}", flush=True)
+            for threads in (1, 2, 1, 2):
+                m = measure_throughput(mu, Path(args.settled), args.measure_updates, threads)
+                print(f"  {threads} thread(s): {m['particle_steps_per_s']:.3g} particle-steps/s"
+                      f" ({m['kernel_particle_steps_per_s']:.3g} in the kernel alone; "
+                      f"{m['wall_s']:.1f} s for {args.measure_updates} updates of "
+                      f"{m['n_grains']} grains)", flush=True)
+                if threads == 1:
+                    args.particle_steps_per_s = m["particle_steps_per_s"]
         p = projected_wall_s(mu, args.particle_steps_per_s)
         print(f"mu = {mu:g}: ~{p['n_grains']:.0f} grains, {p['melt_steps']:.3g} melt steps "
               f"(+ <= {p['steps'] - p['melt_steps']:.3g} settling): projected "
