@@ -42,8 +42,9 @@ REPO = Path(__file__).resolve().parents[1]
 #: the throughput the projection uses by default: the paper pile's (mu = 0.6, 4895 grains)
 #: melt on one thread of an idle machine, heat solves included, measured with
 #: ``--measure-updates`` (docs/simulator.md, paper-scale runs). The 4000-disk LAMMPS pile
-#: runs ~2.5x faster per particle-step (no dimers, a 0.1 d skin): the 1.94e7 of that
-#: pile, used here before, projected 0.5 h where a run took more than 1.6 h idle.
+#: (single disks, falling and settling) runs 2.5-3x faster per particle-step (which
+#: difference costs what was not measured): its 1.94e7, used here before, projected 0.5 h
+#: of melt where the measured rate gives 1.3-1.5 h.
 DEFAULT_PARTICLE_STEPS_PER_S = 6.3e6
 MAX_SIM_NC_BYTES = 5 * 2**20
 
