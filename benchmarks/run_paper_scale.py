@@ -41,10 +41,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 #: the throughput the projection uses by default: the paper pile's (mu = 0.6, 4895 grains)
 #: melt on one thread of an idle machine, heat solves included, measured with
-#: ``--measure-updates`` (docs/simulator.md, paper-scale runs). The 4000-disk LAMMPS pile
-#: (single disks, falling and settling) runs 2.5-3x faster per particle-step (which
-#: difference costs what was not measured): its 1.94e7, used here before, projected 0.5 h
-#: of melt where the measured rate gives 1.3-1.5 h.
+#: ``--measure-updates`` (docs/simulator.md, paper-scale runs). The 1.94e7 used here
+#: before (an earlier version's rate on this pile, and the 4000-disk LAMMPS pile's)
+#: projected 0.5 h of melt where today's measured rate gives 1.3-1.5 h.
 DEFAULT_PARTICLE_STEPS_PER_S = 6.3e6
 MAX_SIM_NC_BYTES = 5 * 2**20
 
