@@ -154,8 +154,13 @@ class _NetcdfHelper:
         self.failed_reads = 0
         self.proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, bufsize=0)
-        if self._wait_readable(NETCDF_HELPER_START_S) and self.proc.stdout.read(1) == b"R":
-            return
+        try:            # (select on a pipe raises OSError where it is not supported)
+            if (self._wait_readable(NETCDF_HELPER_START_S)
+                    and self.proc.stdout.read(1) == b"R"):
+                return
+        except OSError:
+            self.close()
+            raise
         self.close()
         raise OSError("the netCDF reading helper process did not start")
 

@@ -422,3 +422,39 @@ def test_frames_that_are_links_loops_or_sockets_are_listed_as_unusable(tmp_path,
     loop.symlink_to(loop)
     with pytest.raises(DirtconeError, match="the frames folder is a symbolic link loop"):
         discover_frames(loop)
+
+
+def test_where_the_helper_cannot_start_the_file_is_read_here_and_nothing_is_left(
+        tmp_path, monkeypatch, caplog):
+    """A platform where waiting on the helper's pipe fails (``select`` on pipes raises
+    OSError on Windows): the helper it started is ended, not left behind, and the file is
+    read in this process, with a warning that it had no time limit."""
+    import subprocess
+
+    import numpy as np
+    import xarray as xr
+
+    import dirtcone.io
+
+    path = tmp_path / "station.nc"
+    xr.Dataset({"air_temperature": ("time", np.array([1.5, 2.5]), {"units": "degC"})},
+               coords={"time": np.array(["2019-06-07T00:00", "2019-06-07T01:00"],
+                                        dtype="datetime64[ns]")}).to_netcdf(path)
+    started = []
+    real_popen = subprocess.Popen
+
+    def popen(*args, **kwargs):
+        started.append(real_popen(*args, **kwargs))
+        return started[-1]
+
+    def no_select(self, seconds):
+        raise OSError("select() on a pipe is not supported here")
+
+    dirtcone.io._close_helper()
+    monkeypatch.setattr(subprocess, "Popen", popen)
+    monkeypatch.setattr(dirtcone.io._NetcdfHelper, "_wait_readable", no_select)
+    with caplog.at_level("WARNING", logger="dirtcone.io"):
+        assert read_station(path, format="netcdf").sizes["time"] == 2
+    assert "without a time limit" in caplog.text
+    assert started and all(p.poll() is not None for p in started), "a helper was left"
+    assert dirtcone.io._helper is None
