@@ -38,13 +38,16 @@ import sys
 import time
 from pathlib import Path
 
+from dirtcone.pipeline.simulate_job import PAPER_PILE_PARTICLE_STEPS_PER_S
+
 REPO = Path(__file__).resolve().parents[1]
 #: the throughput the projection uses by default: the paper pile's (mu = 0.6, 4895 grains)
 #: melt on one thread of an idle machine, heat solves included, measured with
-#: ``--measure-updates`` (docs/simulator.md, paper-scale runs). The 1.94e7 used here
-#: before (an earlier version's rate on this pile, and the 4000-disk LAMMPS pile's)
-#: projected 0.5 h of melt where today's measured rate gives 1.3-1.5 h.
-DEFAULT_PARTICLE_STEPS_PER_S = 6.3e6
+#: ``--measure-updates`` (docs/simulator.md, paper-scale runs; the simulate command's size
+#: refusal estimates with it too). The 1.94e7 used here before (an earlier version's rate
+#: on this pile, and the 4000-disk LAMMPS pile's) projected 0.5 h of melt where today's
+#: measured rate gives 1.3-1.5 h.
+DEFAULT_PARTICLE_STEPS_PER_S = PAPER_PILE_PARTICLE_STEPS_PER_S
 MAX_SIM_NC_BYTES = 5 * 2**20
 
 

@@ -83,10 +83,11 @@ def config_from_table(table: Mapping[str, Any], *, where: str = "") -> Simulatio
 MAX_GRAINS = 200_000
 MAX_HEAT_NODES = 5_000_000
 #: rough costs for the estimate in the refusal (the engine's arrays, neighbour lists and
-#: the heat solve's sparse matrix; the paper preset's measured 2e7 particle-steps/s)
+#: the heat solve's sparse matrix; the paper pile's 6.3e6 particle-steps/s on one idle
+#: thread, benchmarks/run_paper_scale.py --measure-updates, docs/simulator.md)
 _BYTES_PER_GRAIN = 2_000
 _BYTES_PER_HEAT_NODE = 200
-_PARTICLE_STEPS_PER_S = 2e7
+PAPER_PILE_PARTICLE_STEPS_PER_S = 6.3e6
 
 
 def simulation_size(cfg: SimulationConfig) -> dict[str, float]:
@@ -103,7 +104,7 @@ def simulation_size(cfg: SimulationConfig) -> dict[str, float]:
     nodes = width / th.column_spacing_over_r * (th.n_layers + 1)
     return {"n_grains": n_grains, "heat_nodes": nodes,
             "memory_bytes": n_grains * _BYTES_PER_GRAIN + nodes * _BYTES_PER_HEAT_NODE,
-            "settle_s": n_grains * cfg.run.settle_max_steps / _PARTICLE_STEPS_PER_S}
+            "settle_s": n_grains * cfg.run.settle_max_steps / PAPER_PILE_PARTICLE_STEPS_PER_S}
 
 
 def check_simulation_size(cfg: SimulationConfig, *, max_grains: int = MAX_GRAINS,
@@ -113,16 +114,15 @@ def check_simulation_size(cfg: SimulationConfig, *, max_grains: int = MAX_GRAINS
     """Refuse, with the estimate (:func:`simulation_size`), a simulation over the limits."""
     est = simulation_size(cfg)
     prefix = f"{where}: " if where else ""
-    cost = (f"about {est['memory_bytes'] / 2**30:.3g} GiB of memory and "
-            f"{est['settle_s'] / 3600:.3g} h to settle the pile")
+    memory = f"about {est['memory_bytes'] / 2**30:.3g} GiB of memory"
+    cost = f"{memory} and {est['settle_s'] / 3600:.3g} h to settle the pile"
     if est["n_grains"] > max_grains:
         raise ConfigError(f"{prefix}pile: about {est['n_grains']:.3g} grains ({cost}); at most "
                           f"{max_grains}: a smaller pile (pile.e_t0_over_r, R0_over_r, "
                           f"domain_width_over_R0), or raise the limit with {raise_with[0]}")
     if est["heat_nodes"] > max_heat_nodes:
         raise ConfigError(f"{prefix}thermal.n_layers = {cfg.thermal.n_layers}: about "
-                          f"{est['heat_nodes']:.3g} heat-mesh nodes (about "
-                          f"{est['memory_bytes'] / 2**30:.3g} GiB of memory); at most "
+                          f"{est['heat_nodes']:.3g} heat-mesh nodes ({memory}); at most "
                           f"{max_heat_nodes}: fewer layers (8 is the default), or raise "
                           f"the limit with {raise_with[1]}")
     return est
