@@ -342,23 +342,19 @@ def test_an_interrupted_run_resumes_where_it_stopped(tmp_path, monkeypatch):
 
 def test_a_task_per_cone_editing_one_cone_reruns_only_it(field_run, tmp_path):
     with _edited_field_run(field_run, tmp_path) as (site, out):     # a complete first run
-        _edit_one_cone_and_resume(site, out)
-
-
-def _edit_one_cone_and_resume(site: Path, out: Path) -> None:
-    summary = json.loads((out / "cones_summary.json").read_text())["cones"]
-    text = site.read_text()
-    i = text.rindex("V0_m3 = 0.007")                          # cone-2's pile
-    site.write_text(text[:i] + "V0_m3 = 0.0075" + text[i + len("V0_m3 = 0.007"):])
-    again = run_sites([site], out, resume=True, quiet=True)
-    status = {f"{r.stage}[{r.entity}]": r.status for r in again.results}
-    assert status["cone[demo/cone-1]"] == "cached" and status["cone[demo/cone-2]"] == "done"
-    assert status["cones[demo]"] == "done" and status["melt[demo]"] == "cached"
-    assert status["track[demo]"] == "cached" and status["weather[demo]"] == "cached"
-    new = json.loads((out / "cones_summary.json").read_text())["cones"]
-    assert new["cone-1"] == summary["cone-1"]
-    assert new["cone-2"]["params"]["V0_m3"] == 0.0075
-    assert summary["cone-2"]["params"]["V0_m3"] == 0.007
+        summary = json.loads((out / "cones_summary.json").read_text())["cones"]
+        text = site.read_text()
+        i = text.rindex("V0_m3 = 0.007")                          # cone-2's pile
+        site.write_text(text[:i] + "V0_m3 = 0.0075" + text[i + len("V0_m3 = 0.007"):])
+        again = run_sites([site], out, resume=True, quiet=True)
+        status = {f"{r.stage}[{r.entity}]": r.status for r in again.results}
+        assert status["cone[demo/cone-1]"] == "cached" and status["cone[demo/cone-2]"] == "done"
+        assert status["cones[demo]"] == "done" and status["melt[demo]"] == "cached"
+        assert status["track[demo]"] == "cached" and status["weather[demo]"] == "cached"
+        new = json.loads((out / "cones_summary.json").read_text())["cones"]
+        assert new["cone-1"] == summary["cone-1"]
+        assert new["cone-2"]["params"]["V0_m3"] == 0.0075
+        assert summary["cone-2"]["params"]["V0_m3"] == 0.007
 
 
 def _tracks(out: Path):
@@ -368,29 +364,26 @@ def _tracks(out: Path):
 def test_site_file_picks_override_the_tracker_and_a_change_reruns_it(field_run, tmp_path):
     """(moved from test_pipeline_picks.py: on the field run, not a first run of its own)"""
     with _edited_field_run(field_run, tmp_path) as (site, out):
-        _pick_and_resume(site, out)
-
-
-def _pick_and_resume(site: Path, out: Path) -> None:
-    tracked = _tracks(out)
-    row = tracked[(tracked.cone == "cone-1") & tracked.H_m.notna()].iloc[-1]
-    frame = row.frame
-    # one pick, 3 px above the tracked top (in the frame's own pixels, from the export)
-    export = pd.read_csv(out / "picks_export.csv", comment="#")
-    top = export[(export.frame == frame) & (export.cone == "cone-1") &
-                 (export.point == "top")].iloc[0]
-    (site.parent / "picks.csv").write_text(
-        f"frame,cone,point,x_px,y_px\n{frame},cone-1,top,{top.x_px},{top.y_px - 3.0}\n")
-    site.write_text(site.read_text().replace("[camera]\n", '[camera]\npicks = "picks.csv"\n', 1))
-    again = run_sites([site], out, resume=True, quiet=True)
-    status = {r.stage: r.status for r in again.results}
-    assert status["track"] == "done"              # the picks are an input of the stage
-    picked = _tracks(out)
-    new = picked[(picked.frame == frame) & (picked.cone == "cone-1")].iloc[0]
-    assert "manual" in new.flag
-    px_per_m = (0.5 * (row.left_y_px + row.right_y_px) - row.top_y_px) / row.H_m
-    # the frame is nearly the reference's pose: 3 px in its pixels are ~3 px there
-    assert new.H_m == pytest.approx(row.H_m + 3.0 / px_per_m, abs=0.3 / px_per_m)
+        tracked = _tracks(out)
+        row = tracked[(tracked.cone == "cone-1") & tracked.H_m.notna()].iloc[-1]
+        frame = row.frame
+        # one pick, 3 px above the tracked top (in the frame's own pixels, from the export)
+        export = pd.read_csv(out / "picks_export.csv", comment="#")
+        top = export[(export.frame == frame) & (export.cone == "cone-1") &
+                     (export.point == "top")].iloc[0]
+        (site.parent / "picks.csv").write_text(
+            f"frame,cone,point,x_px,y_px\n{frame},cone-1,top,{top.x_px},{top.y_px - 3.0}\n")
+        site.write_text(site.read_text().replace("[camera]\n",
+                                                 '[camera]\npicks = "picks.csv"\n', 1))
+        again = run_sites([site], out, resume=True, quiet=True)
+        status = {r.stage: r.status for r in again.results}
+        assert status["track"] == "done"              # the picks are an input of the stage
+        picked = _tracks(out)
+        new = picked[(picked.frame == frame) & (picked.cone == "cone-1")].iloc[0]
+        assert "manual" in new.flag
+        px_per_m = (0.5 * (row.left_y_px + row.right_y_px) - row.top_y_px) / row.H_m
+        # the frame is nearly the reference's pose: 3 px in its pixels are ~3 px there
+        assert new.H_m == pytest.approx(row.H_m + 3.0 / px_per_m, abs=0.3 / px_per_m)
 
 
 @pytest.mark.slow
