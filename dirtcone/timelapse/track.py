@@ -44,6 +44,7 @@ import numpy as np
 
 from dirtcone.config import require
 from dirtcone.timelapse.apex import SilhouetteOptions, measure_silhouette, window_box
+from dirtcone.timelapse.outline import OutlineOptions, measure_outline, seed_outline
 from dirtcone.timelapse.stabilize import apply_matrix, subpixel_peak, warp_window
 
 log = logging.getLogger(__name__)
@@ -78,6 +79,12 @@ class TrackingOptions:
     silhouette: str = "auto"
     silhouette_options: SilhouetteOptions = dataclasses.field(
         default_factory=SilhouetteOptions)
+    #: ``silhouette = "outline"``: the top from the outline as measured
+    #: (:mod:`dirtcone.timelapse.outline`: the pile segmented from its background in
+    #: each frame, the paper's outline fitted to it), the base points from their templates
+    outline_options: OutlineOptions = dataclasses.field(default_factory=OutlineOptions)
+    max_top_jump_fraction: float = 0.15  # "outline": a top this far (x H) + 3 px from
+    #                                      the last one, moved with the base, is refused
     max_silhouette_offset: float = 0.25  # "auto": reference outline vs site points / width
     silhouette_base_px: float = 64.0  # wider cones are measured in a reduced window
     max_edge_width_ratio: float = 1.8  # outline edges wider than this x the reference's
@@ -86,8 +93,8 @@ class TrackingOptions:
     #                                    silhouette fails (flagged, see cone_row_flag)
 
     def __post_init__(self):
-        require(self.silhouette in ("auto", "on", "off"), "silhouette",
-                "must be 'auto', 'on' or 'off'")
+        require(self.silhouette in ("auto", "on", "off", "outline"), "silhouette",
+                "must be 'auto', 'on', 'off' or 'outline'")
         require(self.top_fallback in ("none", "template"), "top_fallback",
                 "must be 'none' or 'template'")
         require(self.max_edge_width_ratio > 1, "max_edge_width_ratio", "must be above 1")
@@ -377,7 +384,29 @@ class ConeTracker:
         self.silhouette_note = "off"
         self.plateau_px = None        # the flat top's width where last seen [reference px]
         self.edge_width_px = math.nan  # the reference outline's edge width [window px]
-        if options.silhouette != "off" and set(_POINTS) <= set(points):
+        self.use_outline = options.silhouette == "outline" and set(_POINTS) <= set(points)
+        self.sharp = False            # "outline": the pile was seen sharp (it only sharpens)
+        self.outline_note = ""
+        if self.use_outline:
+            out = self._outline(reference, np.eye(3), self.reference_points, seed=True)
+            if out is not None and out.ok:
+                self.reference_points = {**self.reference_points, "top": out.top}
+                self.plateau_px = out.plateau_px
+                self.outline_note = "on"
+            else:
+                why = "its window leaves the frame" if out is None else out.flag
+                self.outline_note = (f"not measurable on the reference frame ({why}); every "
+                                     f"frame still tries it")
+                log.warning("cone %s: its outline cannot be told from the background on "
+                            "the reference frame (%s); look at the cone on the page of "
+                            "`dirtcone pick` and check its three points; every frame "
+                            "still tries it", name, why)
+        ref = self.reference_points
+        #: the top's offset from the base's middle [reference px]: the next frame's
+        #: top is expected there (an axisymmetric pile's top stays over its base)
+        self.top_offset_px = ref["top"][0] - 0.5 * (ref["left_base"][0]
+                                                    + ref["right_base"][0])
+        if options.silhouette not in ("off", "outline") and set(_POINTS) <= set(points):
             sil = self._measure(reference, np.eye(3), self.reference_points)
             if sil is not None and sil.ok:
                 offset = max(math.hypot(sil_xy[0] - points[p][0], sil_xy[1] - points[p][1])
@@ -409,6 +438,78 @@ class ConeTracker:
         self.template_base_y = math.nan
         self.template_reference_base_y = 0.5 * (points["left_base"][1]
                                                 + points["right_base"][1])
+
+    def _outline(self, frame, matrix, expected: dict, *, seed: bool = False):
+        """The outline measured in the stabilised window around ``expected`` [reference
+        px] (:mod:`dirtcone.timelapse.outline`), its points in reference px; None when the
+        window leaves the frame."""
+        oo = self.options.outline_options
+        top, left, right = (expected[p] for p in _POINTS)
+        width = abs(right[0] - left[0])
+        height = 0.5 * (left[1] + right[1]) - top[1]
+        margin = max(oo.min_margin_px, oo.margin_fraction * max(width, height))
+        x0 = math.floor(min(left[0], top[0]) - margin)
+        y0 = math.floor(top[1] - margin)
+        x1 = math.ceil(max(right[0], top[0]) + margin)
+        y1 = math.ceil(max(left[1], right[1]) + 0.3 * margin)
+        if _window_leaves_frame(frame.shape, matrix, x0, y0, x1 - x0, y1 - y0):
+            return None
+        win = warp_window(frame, matrix, x0, y0, x1 - x0, y1 - y0)
+        local = [(expected[p][0] - x0, expected[p][1] - y0) for p in _POINTS]
+        if seed:
+            out = seed_outline(win, *local, oo)
+        else:
+            out = measure_outline(win, *local, oo, plateau_px=self.plateau_px or 0.0,
+                                  sharp=self.sharp)
+        if not out.ok:
+            return out
+        shift = lambda xy: (xy[0] + x0, xy[1] + y0)  # noqa: E731
+        return dataclasses.replace(out, top=shift(out.top), left_base=shift(out.left_base),
+                                   right_base=shift(out.right_base))
+
+    def _update_outline(self, frame, matrix) -> dict[str, PointResult]:
+        """"outline": the base points from their templates, the top from the outline in
+        a window around where it was last seen, moved with the base."""
+        nan = math.nan
+        results = {p: self.points[p].update(frame, matrix) for p in ("left_base", "right_base")}
+        bases = [results[p] for p in ("left_base", "right_base")]
+        if not all(r.ok for r in bases):
+            why = "outline: no base line (" + ", ".join(
+                f"{p}: {r.flag}" for p, r in results.items() if not r.ok) + ")"
+            return {"top": PointResult(nan, nan, nan, nan, nan, why), **results}
+        base_y = 0.5 * (bases[0].y_px + bases[1].y_px)
+        last_base = 0.5 * (self.last["left_base"][1] + self.last["right_base"][1])
+        mid_x = 0.5 * (bases[0].x_px + bases[1].x_px)
+        expected = {"top": (mid_x + self.top_offset_px,
+                            self.last["top"][1] + base_y - last_base),
+                    "left_base": (bases[0].x_px, bases[0].y_px),
+                    "right_base": (bases[1].x_px, bases[1].y_px)}
+        out = self._outline(frame, matrix, expected)
+        if out is None or not out.ok:
+            why = "near_image_edge (the window leaves the frame)" if out is None else out.flag
+            return {"top": PointResult(nan, nan, nan, nan, nan, f"outline: {why}"), **results}
+        height = base_y - expected["top"][1]
+        jump = abs(out.top[1] - expected["top"][1])
+        limit = self.options.max_top_jump_fraction * max(height, 0.0) + 3.0
+        if jump > limit:
+            return {"top": PointResult(nan, nan, nan, nan, nan,
+                                       f"outline: jump (the top {jump:.1f} px from where "
+                                       f"it was last seen, moved with the base; at most "
+                                       f"{limit:.1f})"), **results}
+        width = abs(expected["right_base"][0] - expected["left_base"][0])
+        grown = out.plateau_px - 1.1 * (self.plateau_px or 0.0) - 2.0
+        if self.plateau_px is not None and grown > 0:  # a pile only sharpens
+            return {"top": PointResult(nan, nan, nan, nan, nan,
+                                       f"outline: plateau_grew (its flat top "
+                                       f"{out.plateau_px:.1f} px wide, {self.plateau_px:.1f} "
+                                       f"before)"), **results}
+        self.plateau_px = min(out.plateau_px, self.plateau_px or math.inf)
+        self.sharp = self.sharp or out.plateau_px < max(2.0, 0.05 * width)
+        self.last = {"top": out.top, "left_base": expected["left_base"],
+                     "right_base": expected["right_base"]}
+        #: the top's own 1-sigma along the image's y [reference px] on the last frame
+        self.top_sigma_px = out.top_sigma_px
+        return {"top": PointResult(*out.top, nan, nan, nan), **results}
 
     def _measure(self, frame, matrix, expected: dict):
         """The silhouette in the stabilised window around ``expected`` points [reference
@@ -464,6 +565,10 @@ class ConeTracker:
         return guide
 
     def update(self, frame: np.ndarray, matrix: np.ndarray) -> dict[str, PointResult]:
+        self.top_sigma_px = math.nan
+        if self.use_outline:
+            out = self._update_outline(frame, matrix)
+            return {p: out[p] for p in self.points}
         if not self.use_silhouette:
             return {p: t.update(frame, matrix) for p, t in self.points.items()}
         fallback = self.options.top_fallback == "template"
