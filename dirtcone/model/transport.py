@@ -246,7 +246,8 @@ def run_axisymmetric(p: TransportParameters, *, dx_m: float = PUBLISHED_DX_M,
                      dt_day: float = PUBLISHED_DT_DAY, outer_radius_m: float | None = None,
                      record_dt_day: float = 0.5, t_max_day: float = 2000.0,
                      cfl: float = 0.5, slope_cap: float = 0.995,
-                     s0_m=None, h0_m=None, keep_profiles: bool = False) -> TransportRun:
+                     s0_m=None, h0_m=None, keep_profiles: bool = False,
+                     t_end_day: float | None = None) -> TransportRun:
     """Run the transport model on rings r in [0, outer_radius_m] until the apex debris is 1 cm.
 
     Parameters
@@ -256,12 +257,14 @@ def run_axisymmetric(p: TransportParameters, *, dx_m: float = PUBLISHED_DX_M,
     dt_day : The outer step: the stop rule and the records are checked at multiples of it
         (the explicit sub-steps inside it are as small as stability needs). [day]
     outer_radius_m : The domain (a zero-flux wall; the run refuses to go on once debris
-        reaches its outer 10 %). Default 2.5 m + 3 R + 2 d. [m]
+        reaches its outer 10 %, 1 mm above what was there at the start). Default 2.5 m + 3 R + 2 d. [m]
     record_dt_day : Spacing of the recorded series (a multiple of ``dt_day``). [day]
     cfl : Fraction of the explicit stability limit dr^2/(2 D_eff) used per sub-step.
     slope_cap : The limiter: |grad z|/S_c is capped at this value in the flux.
     s0_m, h0_m : Optional initial ice surface and debris on the cell centres (default: the
         reference's flush pit). [m]
+    t_end_day : Run to this time instead of stopping at the stop rule (the duration is
+        still the first time the apex debris reached 1 cm; NaN if it did not). [day]
     """
     if not (0 < slope_cap < 1):
         raise TransportError(f"slope_cap: must lie in (0, 1), got {slope_cap}")
@@ -291,6 +294,7 @@ def run_axisymmetric(p: TransportParameters, *, dx_m: float = PUBLISHED_DX_M,
                              f"{record_dt_day} and {dt_day}")
     rec = {k: [] for k in ("t", "H", "e", "w", "th", "ice", "V")}
     wall = int(0.9 * n)
+    h_wall0 = h[wall:].copy()
 
     def record(t):
         z = s + h
@@ -313,7 +317,8 @@ def run_axisymmetric(p: TransportParameters, *, dx_m: float = PUBLISHED_DX_M,
     duration = math.nan
     stopped = False
     k = 0
-    while t < t_max_day:
+    t_stop = t_max_day if t_end_day is None else float(t_end_day) + dt_day
+    while t < t_stop:
         ns, rm, nc = _axi_advance(s, h, r_f, area, p.D_m2_per_day, p.h_c_m, p.S_c,
                                   p.b_0_m_per_day, dt_day, cfl, slope_cap, dx_m)
         steps += ns
@@ -321,21 +326,25 @@ def run_axisymmetric(p: TransportParameters, *, dx_m: float = PUBLISHED_DX_M,
         rmax = max(rmax, rm)
         k += 1
         t = k * dt_day
-        if np.any(h[wall:] > WIDTH_DEBRIS_M):
+        if np.any(h[wall:] > h_wall0 + WIDTH_DEBRIS_M):
             raise ModelDomainError(f"outer_radius_m: debris reached the outer 10 % of the "
                                    f"domain ({L} m) at t = {t:.2f} day; give a larger one")
         e = float(h[0])
-        if e <= STOP_DEBRIS_M:
+        if e <= STOP_DEBRIS_M and not stopped:
             duration = t_prev + (e_prev - STOP_DEBRIS_M) / (e_prev - e) * (t - t_prev) \
                 if e_prev > e else t
             stopped = True
+            if t_end_day is None:
+                record(t)
+                break
+        if t_end_day is not None and t >= t_end_day * (1 - 1e-12):
             record(t)
             break
         if k % n_sub == 0:
             record(t)
         e_prev, t_prev = e, t
     if not stopped:
-        duration = t
+        duration = t if t_end_day is None else math.nan
     arr = {k_: np.asarray(v, dtype=float) for k_, v in rec.items()}
     return TransportRun(p, arr["t"], p.b_0_m_per_day * arr["t"], arr["H"], arr["e"],
                         arr["w"], arr["th"], arr["ice"], arr["V"], float(duration), stopped,
@@ -378,7 +387,7 @@ def _priority_flood(s):
 
 
 @numba.njit(cache=True)
-def _raster_advance(s, h, s_fill, D, hc, Sc, b0, t_span, cfl, slope_cap, dx):
+def _raster_advance(s, h, s_fill, D, hc, Sc, b0, t_span, cfl, slope_cap, dx, full_gradient):
     """Advance a raster by t_span days (D4 links, zero flux at the border); s_fill fixed."""
     ny, nx = s.shape
     Fx = np.zeros((ny, nx + 1))      # flux through the face left of (j, i), m/day * dx
@@ -399,12 +408,26 @@ def _raster_advance(s, h, s_fill, D, hc, Sc, b0, t_span, cfl, slope_cap, dx):
                     za = s[j, i] + h[j, i]
                     zb = s[j2, i2] + h[j2, i2]
                     S = (zb - za) / dx
+                    St = 0.0
+                    if full_gradient:
+                        # the slope across the link: mean of the two cells' central
+                        # differences (one-sided at the border)
+                        if axis == 0:
+                            jm, jp = max(j - 1, 0), min(j + 1, ny - 1)
+                            St = 0.5 * ((s[jp, i] + h[jp, i] - s[jm, i] - h[jm, i])
+                                        + (s[jp, i2] + h[jp, i2] - s[jm, i2] - h[jm, i2])) \
+                                / ((jp - jm) * dx)
+                        else:
+                            im, ip = max(i - 1, 0), min(i + 1, nx - 1)
+                            St = 0.5 * ((s[j, ip] + h[j, ip] - s[j, im] - h[j, im])
+                                        + (s[j2, ip] + h[j2, ip] - s[j2, im] - h[j2, im])) \
+                                / ((ip - im) * dx)
                     if za > zb:
                         he = za - s_fill[j, i]
                     else:
                         he = zb - s_fill[j2, i2]
                     fac = 1.0 - math.exp(-he / hc) if he > 0.0 else 0.0
-                    r = abs(S) / Sc
+                    r = math.sqrt(S * S + St * St) / Sc
                     if r > rmax:
                         rmax = r
                     if r >= slope_cap:
@@ -456,14 +479,19 @@ def _raster_advance(s, h, s_fill, D, hc, Sc, b0, t_span, cfl, slope_cap, dx):
 def run_raster(p: TransportParameters, *, dx_m: float = PUBLISHED_DX_M,
                dt_day: float = PUBLISHED_DT_DAY, half_width_m: float | None = None,
                record_dt_day: float = 0.5, t_max_day: float = 2000.0, cfl: float = 0.5,
-               slope_cap: float = 0.995) -> TransportRun:
+               slope_cap: float = 0.995, slope: str = "link") -> TransportRun:
     """The same model on a square raster (a check of :func:`run_axisymmetric`; slow).
 
     The pit is centred on a node; cells with centre distance < R are pit. The filled ice
-    surface (priority flood) is updated once per ``dt_day``; |grad z| is the slope of each
-    D4 link. Width: the extent along x, through the centre row, of cells with h > 1 mm
+    surface (priority flood) is updated once per ``dt_day``. ``slope``: "link" takes for
+    |grad z| in the flux's denominator the slope along each D4 link (the component; the
+    usual raster discretisation), "gradient" the magnitude of the whole gradient at the
+    link (its component across the link from the neighbouring cells' central
+    differences), as the continuous equation and the axisymmetric form have it. Width: the extent along x, through the centre row, of cells with h > 1 mm
     (count x dx).
     """
+    if slope not in ("link", "gradient"):
+        raise TransportError(f"slope: 'link' or 'gradient', got {slope!r}")
     L = (_default_outer_radius_m(p) if half_width_m is None else float(half_width_m))
     m = int(round(L / dx_m))
     x = np.arange(-m, m + 1) * dx_m
@@ -497,7 +525,8 @@ def run_raster(p: TransportParameters, *, dx_m: float = PUBLISHED_DX_M,
     while t < t_max_day:
         fill = _priority_flood(s)
         ns, rm, nc = _raster_advance(s, h, fill, p.D_m2_per_day, p.h_c_m, p.S_c,
-                                     p.b_0_m_per_day, dt_day, cfl, slope_cap, dx_m)
+                                     p.b_0_m_per_day, dt_day, cfl, slope_cap, dx_m,
+                                     slope == "gradient")
         steps += ns
         capped += nc
         rmax = max(rmax, rm)
