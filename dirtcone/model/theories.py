@@ -179,7 +179,7 @@ def fit_transport(p: TransportParameters, z_ice_m, H_m, *,
     r = sol.fun
     dof = max(z.size - len(names), 1)
     s2 = float(np.dot(r, r) / dof)
-    J = sol.jac * np.exp(sol.x)[None, :]        # d r / d value (from d r / d log value)
+    J = sol.jac / np.exp(sol.x)[None, :]        # d r / d value = (d r / d log value) / value
     warnings = []
     try:
         cov = s2 * np.linalg.inv(J.T @ J)
