@@ -11,4 +11,8 @@
 - :mod:`~dirtcone.model.analysis`: one cone's analysis (fit, curve, propagation, band).
 - :mod:`~dirtcone.model.pile_heat`: the 2D/1D heat check of a pile (why 1D conduction).
 - :mod:`~dirtcone.model.dem`: the 2D DEM-thermal simulator (numba).
+- :mod:`~dirtcone.model.transport`: the competing debris-transport theory (Strickland &
+  Covington 2024), axisymmetric (numba) and raster.
+- :mod:`~dirtcone.model.theories`: one result type for both theories, and the transport
+  model's fit; :mod:`~dirtcone.model.theory_tests`: the tests T1-T4 that tell them apart.
 """
