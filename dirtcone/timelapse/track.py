@@ -83,8 +83,9 @@ class TrackingOptions:
     #: (:mod:`dirtcone.timelapse.outline`: the pile segmented from its background in
     #: each frame, the paper's outline fitted to it), the base points from their templates
     outline_options: OutlineOptions = dataclasses.field(default_factory=OutlineOptions)
-    max_top_jump_fraction: float = 0.15  # "outline": a top this far (x H) + 3 px from
-    #                                      the last one, moved with the base, is refused
+    max_top_jump_fraction: float = math.inf  # "outline": a top this far (x H) + 3 px from
+    #   the last one, moved with the base, is refused (off: 0.15 locked onto a wrong top
+    #   on the independent scene, 14 of 66 frames against 46)
     max_silhouette_offset: float = 0.25  # "auto": reference outline vs site points / width
     silhouette_base_px: float = 64.0  # wider cones are measured in a reduced window
     max_edge_width_ratio: float = 1.8  # outline edges wider than this x the reference's
