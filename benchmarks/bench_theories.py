@@ -229,7 +229,7 @@ def cmd_cross(args) -> int:
     """The paper's model fitted (theta) to the transport model's 0.5 m series, and back."""
     from dirtcone.model.cone import ConeParameters
     from dirtcone.model.fitting import fit_theta
-    from dirtcone.model.theories import fit_transport, paper_result, transport_H_of_z
+    from dirtcone.model.theories import fit_transport, paper_result
 
     ref = load_reference()
     s = ref["series_pit_depth_05m"]

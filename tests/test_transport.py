@@ -45,7 +45,7 @@ def _gaussian_run(dx, t_end=2.0, D=0.01):
     """Linear diffusion of a low bump on a thick, fully mobile layer (h >> h_c, S << S_c,
     negligible melt): dh/dt = D lap h, whose 2D Gaussian solution is exact."""
     L = 1.5
-    n = int(round(L / dx))
+    n = round(L / dx)
     r_c = (np.arange(n) + 0.5) * dx
     sig2_0 = 0.1 ** 2
     amp = 0.01
@@ -90,7 +90,7 @@ def test_raster_conserves_volume_and_melts_exactly_without_transport():
 def test_slopes_near_the_critical_slope_stay_stable_and_the_limiter_is_reported():
     # a steep ridge of debris on flat ice, its flanks at 0.95 S_c
     dx, L = 0.01, 1.0
-    n = int(round(L / dx))
+    n = round(L / dx)
     r_c = (np.arange(n) + 0.5) * dx
     Sc = 1.0
     h0 = np.clip(0.3 - 0.95 * Sc * np.abs(r_c - 0.3), 0.0, None)

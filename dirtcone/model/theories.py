@@ -118,7 +118,7 @@ def transport_H_of_z(p: TransportParameters, z_ice_m, *, dx_m: float = 0.025,
     """The transport model's H at the given z_ice (run past the stop rule to max z). [m]"""
     z = np.asarray(z_ice_m, dtype=float)
     t_end = float(np.max(z)) / p.b_0_m_per_day
-    n = max(1, int(round(0.1 / dt_day)))
+    n = max(1, round(0.1 / dt_day))
     r = run_axisymmetric(p, dx_m=dx_m, dt_day=dt_day, record_dt_day=n * dt_day,
                          t_end_day=t_end)
     return np.interp(z, r.z_ice_m, r.H_m)

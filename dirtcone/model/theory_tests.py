@@ -95,7 +95,8 @@ def t1_melt_rate_collapse(z1_m, H1_m, z2_m, H2_m, *, sigma_H_m: float,
 def t2_angle_vs_melt_rate(melt_rate_m_per_day, theta_deg, *, sigma_theta_deg=None,
                           alpha: float = 0.05) -> TheoryTest:
     """T2: does the cone angle change with the melt rate (cones of one material)?"""
-    from scipy.stats import norm, t as student
+    from scipy.stats import norm
+    from scipy.stats import t as student
 
     v = _arr(melt_rate_m_per_day, "melt_rate_m_per_day")
     th = _arr(theta_deg, "theta_deg")
@@ -129,7 +130,7 @@ def t3_end_state(z_ice_m, e_t_m, *, sigma_e_m: float, tail: float = 0.25,
 
     z, e = _arr(z_ice_m, "z_ice_m"), _arr(e_t_m, "e_t_m")
     n = z.size
-    k = max(3, int(math.ceil(tail * n)))
+    k = max(3, math.ceil(tail * n))
     if n < k or not sigma_e_m > 0:
         raise ModelDomainError("T3 needs >= 3 points in its tail and sigma_e_m > 0")
     zt, et = z[-k:], e[-k:]

@@ -271,7 +271,7 @@ def run_axisymmetric(p: TransportParameters, *, dx_m: float = PUBLISHED_DX_M,
     if not (dx_m > 0 and dt_day > 0):
         raise TransportError(f"dx_m, dt_day: must be > 0, got {dx_m}, {dt_day}")
     L = _default_outer_radius_m(p) if outer_radius_m is None else float(outer_radius_m)
-    n = int(round(L / dx_m))
+    n = round(L / dx_m)
     r_f = np.arange(n + 1) * dx_m
     r_c = 0.5 * (r_f[1:] + r_f[:-1])
     area = math.pi * (r_f[1:] ** 2 - r_f[:-1] ** 2)
@@ -288,7 +288,7 @@ def run_axisymmetric(p: TransportParameters, *, dx_m: float = PUBLISHED_DX_M,
         if np.any(h < 0):
             raise TransportError("h0_m: debris thickness must be >= 0")
     _check_initial_slope(s + h, dx_m, p.S_c, "rings")
-    n_sub = int(round(record_dt_day / dt_day))
+    n_sub = round(record_dt_day / dt_day)
     if n_sub < 1 or not math.isclose(n_sub * dt_day, record_dt_day, rel_tol=1e-9):
         raise TransportError(f"record_dt_day: must be a multiple of dt_day, got "
                              f"{record_dt_day} and {dt_day}")
@@ -493,13 +493,13 @@ def run_raster(p: TransportParameters, *, dx_m: float = PUBLISHED_DX_M,
     if slope not in ("link", "gradient"):
         raise TransportError(f"slope: 'link' or 'gradient', got {slope!r}")
     L = (_default_outer_radius_m(p) if half_width_m is None else float(half_width_m))
-    m = int(round(L / dx_m))
+    m = round(L / dx_m)
     x = np.arange(-m, m + 1) * dx_m
     X, Y = np.meshgrid(x, x)
     inside = np.hypot(X, Y) < p.pit_radius_m
     s = np.where(inside, -p.pit_depth_m, 0.0)
     h = np.where(inside, p.pit_depth_m, 0.0)
-    n_sub = int(round(record_dt_day / dt_day))
+    n_sub = round(record_dt_day / dt_day)
     rec = {k: [] for k in ("t", "H", "e", "w", "th", "ice", "V")}
     c = m
 
