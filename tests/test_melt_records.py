@@ -21,14 +21,21 @@ class _Fit:
         return self.h, self.h_se
 
 
-def _forcing(days, rng=None, spread=0.0):
-    """Hourly forcing: the same daily cycle, each day scaled by a random factor."""
+def _forcing(days, rng=None, spread=0.0, correlation=0.0):
+    """Hourly forcing: the same daily cycle, each day's shortwave and temperature scaled by
+    random factors of their own (1 + spread * N(0, 1)), correlated by ``correlation``
+    across the two; without ``rng`` every day is the same."""
     n = 24 * days
     hour = np.arange(n) % 24
     day = np.arange(n) // 24
-    factor = np.ones(days) if rng is None else 1.0 + spread * rng.standard_normal(days)
-    sw = np.clip(800.0 * np.sin(np.pi * (hour - 5) / 14), 0, None) * factor[day]
-    T = (4.0 + 3.0 * np.sin(np.pi * (hour - 8) / 12)) * factor[day]
+    if rng is None:
+        f_sw = f_T = np.ones(days)
+    else:
+        a, b = rng.standard_normal((2, days))
+        f_sw = 1.0 + spread * a
+        f_T = 1.0 + spread * (correlation * a + math.sqrt(1.0 - correlation ** 2) * b)
+    sw = np.clip(800.0 * np.sin(np.pi * (hour - 5) / 14), 0, None) * f_sw[day]
+    T = (4.0 + 3.0 * np.sin(np.pi * (hour - 8) / 12)) * f_T[day]
     return MeltForcing(edges_s=np.arange(n + 1) * 3600.0, shortwave_W_m2=sw,
                        air_temperature_C=T)
 
@@ -43,19 +50,32 @@ def test_phi_tilde_with_identical_days_carries_only_the_h_eff_error():
     assert est.n_days == 6
 
 
-def test_phi_tilde_station_part_matches_a_bootstrap_over_days():
+#: bootstrap draws: the Monte Carlo error of their standard deviation is 1/sqrt(2 N)
+BOOTSTRAP_DRAWS = 20_000
+
+
+# independent days of shortwave and temperature, and days where the two go together
+# (there the covariance term and its sign matter: dropping it changes the answer by 40 %,
+# flipping its sign by 70 %)
+@pytest.mark.parametrize("correlation", [0.0, 0.5])
+def test_phi_tilde_station_part_matches_a_bootstrap_over_days(correlation):
     rng = np.random.default_rng(5)
     days = 30
-    f = _forcing(days, rng, spread=0.25)
+    f = _forcing(days, rng, spread=0.25, correlation=correlation)
     est = mean_phi_tilde_with_stderr(_Fit(15.0, 0.0), f, 0.0, days * 86400.0)
-    # the bootstrap: resample whole days, recompute <Phi~> from their means
+    # the bootstrap: resample whole days, recompute <Phi~> = <SW> / (h <T>) (T_ice = 0 C)
     sw_d = f.shortwave_W_m2.reshape(days, 24).mean(axis=1)
     T_d = f.air_temperature_C.reshape(days, 24).mean(axis=1)
-    draws = []
-    for _ in range(3000):
-        k = rng.integers(0, days, days)
-        draws.append(sw_d[k].mean() / (15.0 * T_d[k].mean()))
-    assert est.contributions["station"] == pytest.approx(float(np.std(draws)), rel=0.12)
+    k = rng.integers(0, days, (BOOTSTRAP_DRAWS, days))
+    draws = sw_d[k].mean(axis=1) / (15.0 * T_d[k].mean(axis=1))
+    # a bootstrap's variance is the sample's over D (ddof 0), the estimate's over D - 1
+    boot = float(np.std(draws)) * math.sqrt(days / (days - 1))
+    # the tolerance: 4 x the bootstrap's Monte Carlo error, plus the first-order
+    # propagation's own error, of the order of the means' squared relative spread
+    cv2 = (np.std(sw_d) / sw_d.mean()) ** 2 / days + (np.std(T_d) / T_d.mean()) ** 2 / days
+    rel = 4.0 / math.sqrt(2.0 * BOOTSTRAP_DRAWS) + 2.0 * cv2
+    assert boot > 1e-3 * est.value                   # a real spread, not round-off
+    assert est.contributions["station"] == pytest.approx(boot, rel=rel)
     assert est.stderr == pytest.approx(est.contributions["station"])
 
 
