@@ -36,7 +36,6 @@ def test_a_second_holder_of_the_lock_is_refused_at_once_naming_the_first(tmp_pat
     with FolderLock(lock, what="--out X"):
         holder = json.loads(lock.read_text())
         assert holder["pid"] == os.getpid() and holder["host"]
-        t0 = time.monotonic()
         with pytest.raises(FolderInUseError, match=rf"--out X is in use by another dirtcone "
                                                    rf"run \(pid {os.getpid()} on "):
             FolderLock(lock, what="--out X").acquire()
@@ -46,8 +45,9 @@ def test_a_second_holder_of_the_lock_is_refused_at_once_naming_the_first(tmp_pat
                 "except Exception as e:\n    print(type(e).__name__, e); sys.exit(3)\n")
         other = subprocess.run([sys.executable, "-c", code, str(lock)], env=ENV,
                                capture_output=True, text=True, timeout=60)
+        # "at once": refused, not waited on (a wait would outlast the run's 60 s guard;
+        # no wall-clock bound, which a loaded machine can break)
         assert other.returncode == 3 and "FolderInUseError" in other.stdout
-        assert time.monotonic() - t0 < 30
     FolderLock(lock, what="--out X").acquire().release()      # free again
 
 
@@ -593,22 +593,34 @@ def test_a_worker_stop_in_a_finaliser_is_not_printed_but_sent_again(monkeypatch)
     hook(types.SimpleNamespace(exc_value=executors._WorkerStop()))
     other = types.SimpleNamespace(exc_value=ValueError("x"))
     hook(other)
-    deadline = time.time() + 5
+    deadline = time.time() + 120                  # a hang guard: it is sent in ms
     while not sent and time.time() < deadline:
         time.sleep(0.01)
     assert sent == [signal.SIGTERM]
     assert passed == [other]
 
 
-def _task_swallowing_the_stop(seconds: float) -> str:
-    """A task whose library swallows every exception, the worker's stop included."""
+def _task_swallowing_the_stop(seconds: float, log: str) -> str:
+    """A task whose library swallows every exception, the worker's stop included; it
+    writes "started" to ``log`` when it runs and "swallowed" each time it swallows."""
+    with open(log, "a") as fh:
+        fh.write("started\n")
     deadline = time.monotonic() + seconds
     while time.monotonic() < deadline:
         try:
             time.sleep(0.05)
         except BaseException:      # (what a careless library does)
-            pass
+            with open(log, "a") as fh:
+                fh.write("swallowed\n")
     return "finished"
+
+
+def _wait_for_line(log: Path, line: str, *, hang_s: float = 120.0) -> None:
+    """Wait until ``log`` has ``line`` (``hang_s``: a guard against a hang, not a timing)."""
+    deadline = time.monotonic() + hang_s
+    while not (log.exists() and line in log.read_text().split()):
+        assert time.monotonic() < deadline, f"no {line!r} in {log} after {hang_s} s"
+        time.sleep(0.01)
 
 
 def _signal_masks() -> dict[int, int]:
@@ -624,27 +636,29 @@ def _signal_masks() -> dict[int, int]:
 
 
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
-def test_a_worker_that_swallows_its_stop_is_ended_all_the_same():
+def test_a_worker_that_swallows_its_stop_is_ended_all_the_same(tmp_path):
     """A SIGTERM to a busy worker raises in its task; a task that swallows that (a library
     with a bare except) is ended by the worker's timer, PARENT_DEATH_GRACE_S later, instead
-    of running on (a worker seen back at waiting for work, and alive, after its SIGTERM)."""
+    of running on (a worker seen back at waiting for work, and alive, after its SIGTERM).
+    What is checked does not depend on the machine's load: the stop is sent once the task
+    runs, the task swallowed it, and the worker ended long before the task would have
+    (its 600 s against the join's 60 s)."""
     from dirtcone import executors
 
+    log = tmp_path / "task.log"
     with executors.make_executor(workers=2) as ex:
         masks = ex.submit(_signal_masks).result(timeout=60)
-        fut = ex.submit(_task_swallowing_the_stop, 60.0)
-        time.sleep(1.0)
+        fut = ex.submit(_task_swallowing_the_stop, 600.0, str(log))
+        _wait_for_line(log, "started")
         procs = list(ex._processes.values())
-        t0 = time.monotonic()
         for p in procs:
             p.terminate()
         for p in procs:
-            p.join(30)
-        took = time.monotonic() - t0
+            p.join(60)
         # (not is_alive(): the pool's manager thread reaps its workers too, and a join that
         # loses that race reads a dead worker as alive until the manager stores its code)
         assert all(executors.has_exited(p) for p in procs)
-        assert took < executors.PARENT_DEATH_GRACE_S + 1.5, took
+        assert "swallowed" in log.read_text().split()       # the stop reached the task
         deadline = time.monotonic() + 10
         while any(p.exitcode is None for p in procs) and time.monotonic() < deadline:
             time.sleep(0.01)

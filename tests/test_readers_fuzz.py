@@ -259,18 +259,53 @@ def test_a_netcdf_file_that_makes_the_library_loop_is_refused_within_the_limit(
         nc = seeds["netcdf"]
         path = tmp_path / "station.nc"
         path.write_bytes(nc[:2088] + b"\x00" * 140_000 + nc[2088:])
+        good = tmp_path / "good.nc"                 # the helper started before the clock
+        good.write_bytes(nc)
+        read_station(good, format="netcdf", columns={"time": "TIMESTAMP"})
         start = time.monotonic()
         with pytest.raises(DirtconeError, match=str(path)):
             read_station(path, format="netcdf", columns={"time": "TIMESTAMP"})
-        assert time.monotonic() - start < 30
+        # a hang guard, not a timing: the read costs the 3 s limit at most, 40 x less
+        assert time.monotonic() - start < 120
     finally:
         stop.set()
 
 
+#: a reading helper that says it is ready, takes every request and never answers one: a
+#: read that does not end, on any machine at any load. It ends when its input closes, or
+#: after NEVER_ANSWERS_LIFE_S (then the parent reads its end as a crash: a time limit that
+#: does not work fails the test instead of hanging it)
+NEVER_ANSWERS_LIFE_S = 300.0
+_NEVER_ANSWERS = ("import os, select, sys, time\n"
+                  "end = time.monotonic() + float(sys.argv[1])\n"
+                  "os.write(1, b'R')\n"
+                  "while (time.monotonic() < end\n"
+                  "       and select.select([0], [], [], max(0.0, end - time.monotonic()))[0]\n"
+                  "       and os.read(0, 1 << 16)):\n"
+                  "    pass\n")
+
+
+def _never_answering_helper():
+    """A :class:`dirtcone.io._NetcdfHelper` whose process is :data:`_NEVER_ANSWERS`."""
+    import subprocess
+    import sys
+
+    from dirtcone.io import _NetcdfHelper
+
+    helper = object.__new__(_NetcdfHelper)
+    helper.owner, helper.failed_reads = os.getpid(), 0
+    helper.proc = subprocess.Popen([sys.executable, "-c", _NEVER_ANSWERS,
+                                    str(NEVER_ANSWERS_LIFE_S)],
+                                   stdin=subprocess.PIPE, stdout=subprocess.PIPE, bufsize=0)
+    assert helper.proc.stdout.read(1) == b"R"
+    return helper
+
+
 def test_a_netcdf_read_that_does_not_end_is_stopped_and_refused(tmp_path, monkeypatch):
     """The time limit itself, whatever the library does: a read that has not answered
-    within the limit (here 0 s: no read can) is refused and named, its reading process is
-    killed, and the next read gets a new one."""
+    within the limit is refused and named, its reading process is killed, and the next
+    read gets a new one. The read that does not end is a helper that never answers (a
+    real read within a 0 s limit could answer first on a loaded machine: a race)."""
     import numpy as np
     import xarray as xr
 
@@ -281,15 +316,18 @@ def test_a_netcdf_read_that_does_not_end_is_stopped_and_refused(tmp_path, monkey
                coords={"time": np.array(["2019-06-07T00:00", "2019-06-07T00:10"],
                                         dtype="datetime64[ns]")}).to_netcdf(path)
     assert read_station(path, format="netcdf").sizes["time"] == 2     # the helper is up
-    first = dirtcone.io._helper.proc
-    monkeypatch.setattr(dirtcone.io, "NETCDF_READ_LIMIT_S", 0.0)
-    with pytest.raises(DirtconeError, match=rf"{path}.*did not finish reading it in 0 s "
+    first = dirtcone.io._helper
+    first.close()
+    never = _never_answering_helper()
+    monkeypatch.setattr(dirtcone.io, "_NetcdfHelper", lambda: never)
+    monkeypatch.setattr(dirtcone.io, "NETCDF_READ_LIMIT_S", 0.5)
+    with pytest.raises(DirtconeError, match=rf"{path}.*did not finish reading it in 0.5 s "
                                             rf".*loop forever"):
         read_station(path, format="netcdf")
-    assert first.poll() is not None                                  # killed
-    monkeypatch.setattr(dirtcone.io, "NETCDF_READ_LIMIT_S", 60.0)
+    assert dirtcone.io._helper is never and never.proc.poll() is not None   # killed
+    monkeypatch.undo()
     assert read_station(path, format="netcdf").sizes["time"] == 2
-    assert dirtcone.io._helper.proc.pid != first.pid
+    assert dirtcone.io._helper.proc.pid not in (first.proc.pid, never.proc.pid)
 
 
 def _read_in_fork(path: Path, results) -> None:
@@ -370,7 +408,7 @@ def test_a_toa5_field_over_128_kB_is_read(tmp_path, shared_dir):
     assert ds.sizes["time"] == 16
 
 
-def test_a_unit_of_140_kB_is_refused_at_once(tmp_path, shared_dir):
+def test_a_unit_of_140_kB_is_refused_at_once(tmp_path, shared_dir, monkeypatch):
     """A case of the slow fuzz: 140,000 'x' inside the units line's 'm/s' of Wspeed; pint's
     unit parser ran for minutes on it (found at 6 min of CPU). Refused naming the line."""
     lines = (shared_dir / HEF).read_bytes().splitlines(keepends=True)[:20]
@@ -379,11 +417,26 @@ def test_a_unit_of_140_kB_is_refused_at_once(tmp_path, shared_dir):
     units[at] = b'"m/' + b"x" * 140_000 + b's"'
     lines[2] = b",".join(units)
     (tmp_path / "s.dat").write_bytes(b"".join(lines))
-    start = time.monotonic()
+    # "at once": pint's parser (minutes on it) never sees a spelling over MAX_UNIT_CHARS
+    # (what it is given is recorded, not timed: a timing flakes on a loaded machine)
+    from dirtcone.weather import vocabulary
+
+    seen, registry = [], vocabulary._registry()
+
+    class _Spy:
+        def parse_units(self, text):
+            seen.append(len(text))
+            return registry.parse_units(text)
+
+        def __getattr__(self, name):
+            return getattr(registry, name)
+
+    monkeypatch.setattr(vocabulary, "_registry", _Spy)
+    vocabulary.parse_unit.cache_clear()
     with pytest.raises(DirtconeError, match=r"line 3, column 'Wspeed': the header's unit for "
                                             r"wind_speed is 140003 characters long"):
         read_station(tmp_path / "s.dat", format="toa5", columns=COLUMNS, units={})
-    assert time.monotonic() - start < 20
+    assert max(seen, default=0) <= vocabulary.MAX_UNIT_CHARS
 
 
 def _specials(tmp_path: Path, suffix: str = "") -> dict[str, Path]:
