@@ -29,18 +29,18 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def _camera_clock_warning(site_path, site) -> str | None:
+def _camera_clock_check(site_path, site):
     """The frames' brightness peak against solar noon, with the site file's [site]
-    longitude_deg (None without one)."""
+    longitude_deg (a :class:`~dirtcone.pipeline.timezone_check.ClockCheck`)."""
     from dirtcone.config import load_toml
-    from dirtcone.pipeline.timezone_check import camera_timezone_warning
+    from dirtcone.pipeline.timezone_check import ClockCheck, camera_clock_check
     from dirtcone.timelapse.process import _discover
 
     lon = load_toml(site_path).get("site", {}).get("longitude_deg")
     if lon is None:
-        return None
-    return camera_timezone_warning(_discover(site).frames, longitude_deg=lon,
-                                   declared_zone=site.camera.timezone)
+        return ClockCheck()
+    return camera_clock_check(_discover(site).frames, longitude_deg=lon,
+                              declared_zone=site.camera.timezone)
 
 
 def run(args) -> int:
@@ -66,9 +66,11 @@ def run(args) -> int:
         tracking_warnings,
     )
 
-    tz = _camera_clock_warning(args.site, site)
-    if tz:
-        log.warning("%s", tz)
+    clock = _camera_clock_check(args.site, site)
+    if clock.warning:
+        log.warning("%s", clock.warning)
+    if clock.note:
+        say(args, clock.note)
     stab = pd.read_csv(paths["stabilization"], comment="#")
     tracks = pd.read_csv(paths["tracks"], comment="#")
     for w in frame_warnings(stab) + tracking_warnings(summarize_tracks(tracks)):

@@ -33,6 +33,8 @@ class SetupFacts:
     n_static_patches: int
     picture: Path | None
     warnings: list[str] = field(default_factory=list)
+    #: what could not be checked, and why (daily frames: the camera clock)
+    notes: list[str] = field(default_factory=list)
 
     def line(self) -> str:
         scale = f"scale {self.px_per_m:.1f} px/m; " if self.px_per_m else ""
@@ -129,7 +131,7 @@ def check_setup(tl_site, picture: str | os.PathLike | None, *,
                 longitude_deg: float | None = None) -> SetupFacts:
     """Find the frames and the reference, check the points lie inside it, draw the setup
     picture (when ``picture`` is given), and check the camera clock against the sun."""
-    from dirtcone.pipeline.timezone_check import camera_timezone_warning
+    from dirtcone.pipeline.timezone_check import camera_clock_check
     from dirtcone.timelapse.process import Context, _discover, check_points_inside
 
     frames = _discover(tl_site)
@@ -139,10 +141,10 @@ def check_setup(tl_site, picture: str | os.PathLike | None, *,
     drawn = draw_setup(tl_site, ctx, picture) if picture is not None else None
     times = [f.time for f in frames.frames]
     warnings = []
-    tz = camera_timezone_warning(frames.frames, longitude_deg=longitude_deg,
-                                 declared_zone=tl_site.camera.timezone)
-    if tz:
-        warnings.append(tz)
+    clock = camera_clock_check(frames.frames, longitude_deg=longitude_deg,
+                               declared_zone=tl_site.camera.timezone)
+    if clock.warning:
+        warnings.append(clock.warning)
     scale = tl_site.camera.scale
     return SetupFacts(
         n_frames=len(frames.frames),
@@ -152,7 +154,7 @@ def check_setup(tl_site, picture: str | os.PathLike | None, *,
         size_px=(int(ctx.reference.shape[1]), int(ctx.reference.shape[0])),
         px_per_m=None if scale is None else scale.px_per_m,
         n_static_patches=len(getattr(ctx.stabilizer, "patches", [])),
-        picture=drawn, warnings=warnings)
+        picture=drawn, warnings=warnings, notes=[clock.note] if clock.note else [])
 
 
 @dataclass
@@ -194,6 +196,7 @@ def check_sites(site_paths, out_dir: str | os.PathLike) -> list[SiteCheck]:
                                 longitude_deg=lon)
             picture = facts.picture
             lines.append("camera: " + facts.line())
+            lines += [f"camera: {note}" for note in facts.notes]
             warnings += facts.warnings
             wsite = weather_site(s)
             ds = load_weather(wsite)
