@@ -389,6 +389,8 @@ def test_the_page_at_a_phone_width_puts_the_panel_below_the_image(frame, tmp_pat
     finally:
         driver.quit()
     assert 350 <= inner <= 390, inner
-    assert view[2] >= inner - 2 and view[3] >= 300                   # the image: all width
+    # the image: all the width, and the height the frame's shape asks (300 / 400; CSS vw
+    # counts the scroll bar)
+    assert view[2] >= inner - 2 and view[3] == pytest.approx(view[2] * 300 / 400, rel=0.06)
     assert side[1] >= view[1] + view[3] - 1 and side[2] >= inner - 2  # the panel below
     assert np.allclose(tomllib.loads(tables)["cones"][0]["top_px"], [200, 100], atol=1.0)
