@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import shutil
 import tomllib
+from pathlib import Path
 
 import cv2
 import numpy as np

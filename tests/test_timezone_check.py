@@ -29,9 +29,9 @@ def _frames(tmp_path, times_utc, grey):
     from PIL import Image
 
     frames = []
-    for i, (t, g) in enumerate(zip(times_utc, grey)):
+    for i, (t, g) in enumerate(zip(times_utc, grey, strict=True)):
         path = tmp_path / f"f{i:04d}.jpg"
-        Image.new("L", (64, 48), int(round(g))).save(path)
+        Image.new("L", (64, 48), round(g)).save(path)
         frames.append(types.SimpleNamespace(path=path, time=t))
     return frames
 
