@@ -53,7 +53,13 @@ def build_parser() -> argparse.ArgumentParser:
         description="Dirt cones on glaciers: tracking, melt fits, cone model, simulation.",
     )
     parser.add_argument("--version", action="version", version=f"dirtcone {__version__}")
-    parser.add_argument("-v", "--verbose", action="store_true", help="log more detail")
+    # -v and -q go before or after the command: the command's own copies default to
+    # SUPPRESS, so that one not given after the command keeps the value given before it
+    parser.add_argument("-v", "--verbose", action="store_true",
+                        help="log more detail (before or after COMMAND)")
+    parser.add_argument("-q", "--quiet", action="store_true",
+                        help="print nothing on success and draw no progress bar (before or "
+                             "after COMMAND)")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for module in COMMANDS:
         module.register(subparsers)
@@ -61,8 +67,11 @@ def build_parser() -> argparse.ArgumentParser:
         if not any("--quiet" in a.option_strings for a in sub._actions):
             sub.add_argument("-q", "--quiet", action="store_true",
                              help="print nothing on success and draw no progress bar")
-        if not sub.epilog:
-            sub.epilog = "dirtcone -v COMMAND ... logs more detail."
+        sub.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,
+                         help="log more detail")
+        for action in sub._actions:
+            if action.dest == "quiet":
+                action.default = argparse.SUPPRESS
         _checked_option_types(sub)
     return parser
 

@@ -66,6 +66,36 @@ def test_help_imports_neither_opencv_nor_pandas_nor_the_tracker():
     assert heavy == "", f"--help imported {heavy}"
 
 
+@pytest.mark.parametrize("where", ["before", "after"])
+def test_quiet_and_verbose_go_before_or_after_the_command(tmp_path, capsys, where):
+    from dirtcone.cli import build_parser
+
+    args = [*CONE, "--out", str(tmp_path / "c.csv")]
+    argv = ["-q", *args] if where == "before" else [*args, "-q"]
+    assert main(argv) == 0
+    assert capsys.readouterr().out == ""
+    parser = build_parser()
+    for argv in (["-v", "-q", *args], [*args, "-v", "-q"], ["-v", *args, "-q"]):
+        parsed = parser.parse_args(argv)
+        assert parsed.verbose is True and parsed.quiet is True, argv
+    parsed = parser.parse_args(args)
+    assert parsed.verbose is False and parsed.quiet is False
+
+
+def test_help_names_units_and_defaults(capsys):
+    assert main(["fit-cone", "--help"]) == 0
+    text = capsys.readouterr().out
+    assert "--R0 M " in text and "--e0 M " in text and "--theta DEG" in text
+    assert "R0 R0" not in text and "E0" not in text
+    assert main(["run", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "(default dirtcone-out)" in text and "SITE.toml site file(s)" in text
+    for command in ("stabilize", "track"):
+        assert main([command, "--help"]) == 0
+        assert f"usage: dirtcone {command} [-h] --out DIR" in " ".join(
+            capsys.readouterr().out.split())
+
+
 @pytest.mark.parametrize("argv", [["weather", "--help"], ["run", "--help"]])
 def test_a_commands_help_exits_cleanly(argv, capsys):
     assert main(argv) == 0

@@ -24,12 +24,19 @@ def register(subparsers) -> None:
                    help="the parameter to adjust")
     p.add_argument("--params", metavar="FILE.toml")
     p.add_argument("--cone", metavar="NAME")
+    # the metavars (units) and help of `dirtcone cone`'s same options
+    cone = subparsers.choices.get("cone")
+    same = {a.dest: a for a in (cone._actions if cone is not None else [])}
     for opt, key in OPTIONS.items():
+        like = same.get(opt)
         if opt == "geometry":
-            p.add_argument("--geometry", choices=["2d", "3d"])
+            p.add_argument("--geometry", choices=["2d", "3d"],
+                           help=like.help if like is not None else None)
         else:
             p.add_argument("--" + opt.replace("_", "-"), dest=opt,
-                           type=int if key == "n_points" else float)
+                           type=int if key == "n_points" else float,
+                           metavar=like.metavar if like is not None else None,
+                           help=like.help if like is not None else None)
     p.add_argument("--out", required=True, metavar="FIT.json")
     p.add_argument("--plot", metavar="FILE.png")
     p.set_defaults(func=run)

@@ -12,8 +12,11 @@ def register(subparsers) -> None:
                     "melt fit; each cone's model with f fitted to its tracked H(z_ice); the "
                     "HTML report. Outputs go to --out (one sub-folder per site when several "
                     "are given).")
-    p.add_argument("sites", nargs="+", metavar="SITE.toml")
-    p.add_argument("--out", default="dirtcone-out", metavar="DIR")
+    p.add_argument("sites", nargs="+", metavar="SITE.toml",
+                   help="site file(s): [site], [weather], [camera], [[cones]], [model] "
+                        "(docs/pipeline.md; dirtcone pick FRAME.jpg writes one)")
+    p.add_argument("--out", default="dirtcone-out", metavar="DIR",
+                   help="output folder (default dirtcone-out)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--workers", type=int, metavar="N", help="processes on this machine")
     g.add_argument("--scheduler", metavar="ADDRESS",

@@ -25,11 +25,11 @@ def register(subparsers) -> None:
     p.add_argument("config", nargs="?", help="simulation CONFIG.toml")
     p.add_argument("--preset", choices=("paper", "demo", "lammps-pile"),
                    help="a built-in configuration instead of a file")
-    p.add_argument("--mu", type=float, help="inter-grain friction coefficient")
+    p.add_argument("--mu", type=float, metavar="X", help="inter-grain friction coefficient")
     p.add_argument("--seed", type=int, help="random seed of the pile")
     p.add_argument("--force-dt", action="store_true", default=None,
                    help="run even if dt exceeds the stability guard")
-    p.add_argument("--max-wall-s", type=float,
+    p.add_argument("--max-wall-s", type=float, metavar="S",
                    help="stop the melt phase once the total wall time passes this many "
                         "seconds (setup included; the setup is not interrupted)")
     p.add_argument("--max-grains", type=int, default=None, metavar="N",

@@ -15,8 +15,9 @@ def register(subparsers) -> None:
         "stabilize", help="register a camera's frames to its reference frame",
         description="Writes DIR/stabilization.csv (one 3x3 frame-to-reference matrix, "
                     "model, residual and inlier count per frame) and DIR/qa/.")
-    p.add_argument("site", help="site file with [camera] ([camera.scale] and [[cones]] optional)")
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("site", metavar="SITE.toml",
+                   help="site file with [camera] ([camera.scale] and [[cones]] optional)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--workers", type=int, default=None, help="process-pool workers")
     p.add_argument("--scheduler", default=None, help="Dask scheduler address")
     p.set_defaults(func=run)

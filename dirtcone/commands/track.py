@@ -17,8 +17,9 @@ def register(subparsers) -> None:
         description="Writes DIR/stabilization.csv, DIR/tracks.csv (points in reference-"
                     "frame pixels, H_m, z_ice_m, quality, flag), DIR/point_quality.csv, "
                     "DIR/picks_export.csv and DIR/qa/.")
-    p.add_argument("site", help="site file with [camera], [camera.scale] and [[cones]]")
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("site", metavar="SITE.toml",
+                   help="site file with [camera], [camera.scale] and [[cones]]")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--picks", default=None,
                    help="CSV of manual picks (frame,cone,point,x_px,y_px in the frame's "
                         "own pixels)")
