@@ -275,8 +275,9 @@ def test_cone_params_takes_a_site_file(repo_dir, tmp_path, capsys):
     assert "--melt-fit FIT.json" in capsys.readouterr().err
 
 
-def _on_a_terminal(argv: list[str], columns: int = 100) -> bytes:
-    """What ``argv`` writes on a pseudo-terminal of 24 x ``columns`` (stdout and stderr)."""
+def _on_a_terminal(argv: list[str], columns: int = 100, env: dict | None = None) -> bytes:
+    """What ``argv`` writes on a pseudo-terminal of 24 x ``columns`` (stdout and stderr),
+    with ``env`` added to the environment."""
     import fcntl
     import os
     import pty
@@ -285,7 +286,7 @@ def _on_a_terminal(argv: list[str], columns: int = 100) -> bytes:
 
     pid, fd = pty.fork()
     if pid == 0:                                    # the child: on the terminal
-        os.execvpe(argv[0], argv, {**os.environ, "PYTHONPATH": str(REPO)})
+        os.execvpe(argv[0], argv, {**os.environ, "PYTHONPATH": str(REPO), **(env or {})})
     fcntl.ioctl(fd, termios.TIOCSWINSZ, struct.pack("HHHH", 24, columns, 0, 0))
     out = b""
     while True:
@@ -311,18 +312,21 @@ def test_the_progress_bar_on_a_real_terminal_is_one_updating_line_and_pipes_stay
 
     argv = [sys.executable, "-m", "dirtcone.cli", "synth-scene", "--frames", "8",
             "--size", "320x240"]
-    raw = _on_a_terminal([*argv, "--out", str(tmp_path / "tty")], columns=100)
+    # tqdm redraws at most every 0.1 s by default: how many states a fast run draws
+    # depends on the machine's speed (2 on an idle one); with these (tqdm's own settings
+    # from the environment) every frame redraws the bar, at any load
+    raw = _on_a_terminal([*argv, "--out", str(tmp_path / "tty")], columns=100,
+                         env={"TQDM_MININTERVAL": "0", "TQDM_MINITERS": "1"})
     text = raw.decode("utf-8")
     summary = f"wrote {tmp_path / 'tty' / 'site.toml'}: 8 frames of 320x240 px"
     assert summary in text, text
     before = text[:text.index(summary)]
     assert "\n" not in before                      # the bar never took a second line
     states = [s for s in before.split("\r") if s.strip()]
-    assert len(states) >= 3 and all(s.startswith("frames:") for s in states), states
-    # the count only goes up (tqdm redraws at most every 0.1 s, so under load the last
-    # drawn state may be 7/8 before the bar is cleared: the final redraw is not asserted)
+    assert all(s.startswith("frames:") for s in states), states
+    # one state per frame, the count going up: 0/8 to 8/8
     counts = [int(m.group(1)) for m in map(re.compile(r"\| *(\d+)/8 ").search, states) if m]
-    assert len(counts) >= 2 and counts == sorted(counts) and counts[-1] >= 1, states
+    assert counts == list(range(9)), states
     assert all(len(s) <= 100 for s in before.split("\r"))     # within the terminal
     assert before.split("\r")[-1].strip() == ""    # cleared before the summary
     piped = subprocess.run([*argv, "--out", str(tmp_path / "pipe")], capture_output=True,
