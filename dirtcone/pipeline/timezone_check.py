@@ -209,7 +209,7 @@ def camera_clock_check(frames, *, longitude_deg: float | None,
     hours = distinct_hours(times)
     if hours < MIN_DISTINCT_HOURS:
         return ClockCheck(note=(
-            f"camera clock not checked: not enough frames per day to check the camera "
+            f"clock not checked: not enough frames per day to check the camera "
             f"clock (the frames are at {hours} distinct hour{'s' if hours != 1 else ''} of "
             f"the day; the daily cycle of brightness needs {MIN_DISTINCT_HOURS} or more)"))
     if times.size < 8:
