@@ -64,6 +64,10 @@ def _deep_merge(base: Mapping, override: Mapping) -> dict:
 
 
 def _preset_mapping(name: str, where: str) -> dict:
+    if not isinstance(name, str):
+        raise ConfigError(f"{where}: preset must be a preset's name (text), got "
+                          f"{type(name).__name__} {name!r}; choose one of "
+                          f"{', '.join(sorted(PRESETS))}")
     if name not in PRESETS:
         raise ConfigError(f"{where}: unknown preset {name!r}; choose one of "
                           f"{', '.join(sorted(PRESETS))}")
