@@ -84,7 +84,9 @@ def test_the_top_does_not_depend_on_a_gain_and_offset_of_the_light():
     a = measure_outline(img, *args, sharp=True)
     b = measure_outline(0.3 * img + 10.0, *args, sharp=True)  # dusk
     assert a.ok and b.ok
-    assert abs(a.top[1] - b.top[1]) < 0.05
+    # the features are standardised on the window, the energies' logs floored
+    # relative to their median: a gain and an offset leave the fit as it was
+    assert abs(a.top[1] - b.top[1]) < 0.01
 
 
 def test_a_pile_like_its_background_is_refused_with_its_reason():

@@ -68,6 +68,9 @@ class OutlineOptions:
     em_iterations: int = 0            # re-trainings of the classes on their own posterior
     min_separability: float = 1.5     # Fisher's d' of the two classes
     foot_fraction: float = 0.15       # boundary points this close to the base are left out
+    top_band_fraction: float = 0.55   # a cone's top fitted to the outline's upper part
+    min_plateau_px: float = 2.0       # a flat top narrower than this, or than
+    flat_top_fraction: float = 0.15   # this x the base's width, is a cone's top
     min_columns: int = 5              # per flank
     max_top_sigma_fraction: float = 0.08  # the top's sigma over the cone's height
     search_fraction: float = 0.35     # boundary search above the expected top / height
@@ -136,7 +139,12 @@ def features(window: np.ndarray, o: OutlineOptions) -> np.ndarray:
     t = o.texture_sigma_px
     e_fine = np.sqrt(cv2.GaussianBlur(fine * fine, (0, 0), t))
     e_coarse = np.sqrt(cv2.GaussianBlur(coarse * coarse, (0, 0), t))
-    return np.dstack([g1, mean, np.log1p(e_fine), np.log1p(e_coarse), *chroma]
+    # the log of the energies, floored at a hundredth of their median: a gain of the
+    # grey levels then shifts the feature by a constant (removed by the standardisation)
+    def log_energy(e):
+        return np.log(e + 0.01 * float(np.median(e)) + 1e-9)
+
+    return np.dstack([g1, mean, log_energy(e_fine), log_energy(e_coarse), *chroma]
                      ).astype(np.float32)
 
 
@@ -568,7 +576,18 @@ def _measure_once(window, top, left, right, o, plateau_px, sharp=False) -> Outli
     if len(u) < 2 * o.min_columns:
         return _failed(f"no_outline ({len(u)} columns with a pile edge)", sep)
     try:
-        params, top_sigma, scatter, _corr = fit_shape(u, y, params, sharp)
+        if not sharp:  # a flat top: its level, from the whole outline
+            params, top_sigma, scatter, _corr = fit_shape(u, y, params, False)
+            wide = top_of(params)[2] > max(o.min_plateau_px, o.flat_top_fraction * width)
+        if sharp or not wide:
+            # a cone: its top from the outline's upper part (a pile in transition has
+            # flanks that steepen towards the cone growing out of its flat top, so
+            # lines through the whole flank meet below the top)
+            top_now = float(np.min(_model(params, u)))
+            upper = y < top_now + o.top_band_fraction * (_base_y(u, left, right) - top_now)
+            if upper.sum() >= 2 * o.min_columns:
+                u, y = u[upper], y[upper]
+            params, top_sigma, scatter, _corr = fit_shape(u, y, params, True)
     except (ValueError, np.linalg.LinAlgError) as exc:
         return _failed(f"shape_fit ({exc})", sep)
     a_l, b_l, a_r, b_r, y_p = params
@@ -576,11 +595,22 @@ def _measure_once(window, top, left, right, o, plateau_px, sharp=False) -> Outli
         return _failed(f"shape_fit (flank slopes {b_l:.2f}, {b_r:.2f}: not a pile)", sep)
     tu, ty, plateau = top_of(params)
     res = _model(params, u) - y
-    n_left = int(((u < tu) & (np.abs(res) < 3 * scatter + 0.5)).sum())
-    n_right = int(((u > tu) & (np.abs(res) < 3 * scatter + 0.5)).sum())
-    if min(n_left, n_right) < o.min_columns:
-        return _failed(f"flank_fit (left {n_left}, right {n_right} columns; at least "
-                       f"{o.min_columns})", sep)
+    good = np.abs(res) < 3 * scatter + 0.5
+    if plateau > 0:  # a flat top: its level needs the top's columns, and a few on
+        #              each flank (else it is not told from a level edge inside the pile)
+        ul, ur = tu - 0.5 * plateau, tu + 0.5 * plateau
+        n_top = int((good & (u >= ul) & (u <= ur)).sum())
+        n_left = int((good & (u < ul)).sum())
+        n_right = int((good & (u > ur)).sum())
+        if n_top < 2 * o.min_columns or min(n_left, n_right) < 2:
+            return _failed(f"flat_top_fit (top {n_top}, left {n_left}, right {n_right} "
+                           f"columns; at least {2 * o.min_columns} on the top, 2 on each flank)", sep)
+    else:
+        n_left = int((good & (u < tu)).sum())
+        n_right = int((good & (u > tu)).sum())
+        if min(n_left, n_right) < o.min_columns:
+            return _failed(f"flank_fit (left {n_left}, right {n_right} columns; at least "
+                           f"{o.min_columns})", sep)
     # base points: where the flank lines meet the base line
     def meet(a, b):
         (x0, y0), (x1, y1) = left, right

@@ -387,6 +387,7 @@ class ConeTracker:
         self.edge_width_px = math.nan  # the reference outline's edge width [window px]
         self.use_outline = options.silhouette == "outline" and set(_POINTS) <= set(points)
         self.sharp = False            # "outline": the pile was seen sharp (it only sharpens)
+        self._sharp_seen = 0          # ... on so many frames in a row
         self.outline_note = ""
         if self.use_outline:
             out = self._outline(reference, np.eye(3), self.reference_points, seed=True)
@@ -440,7 +441,8 @@ class ConeTracker:
         self.template_reference_base_y = 0.5 * (points["left_base"][1]
                                                 + points["right_base"][1])
 
-    def _outline(self, frame, matrix, expected: dict, *, seed: bool = False):
+    def _outline(self, frame, matrix, expected: dict, *, seed: bool = False,
+                 plateau_px: float | None = None, sharp: bool | None = None):
         """The outline measured in the stabilised window around ``expected`` [reference
         px] (:mod:`dirtcone.timelapse.outline`), its points in reference px; None when the
         window leaves the frame."""
@@ -460,8 +462,10 @@ class ConeTracker:
         if seed:
             out = seed_outline(win, *local, oo)
         else:
-            out = measure_outline(win, *local, oo, plateau_px=self.plateau_px or 0.0,
-                                  sharp=self.sharp)
+            out = measure_outline(
+                win, *local, oo,
+                plateau_px=(self.plateau_px or 0.0) if plateau_px is None else plateau_px,
+                sharp=self.sharp if sharp is None else sharp)
         if not out.ok:
             return out
         shift = lambda xy: (xy[0] + x0, xy[1] + y0)  # noqa: E731
@@ -497,15 +501,10 @@ class ConeTracker:
                                        f"outline: jump (the top {jump:.1f} px from where "
                                        f"it was last seen, moved with the base; at most "
                                        f"{limit:.1f})"), **results}
-        width = abs(expected["right_base"][0] - expected["left_base"][0])
-        grown = out.plateau_px - 1.1 * (self.plateau_px or 0.0) - 2.0
-        if self.plateau_px is not None and grown > 0:  # a pile only sharpens
-            return {"top": PointResult(nan, nan, nan, nan, nan,
-                                       f"outline: plateau_grew (its flat top "
-                                       f"{out.plateau_px:.1f} px wide, {self.plateau_px:.1f} "
-                                       f"before)"), **results}
-        self.plateau_px = min(out.plateau_px, self.plateau_px or math.inf)
-        self.sharp = self.sharp or out.plateau_px < max(2.0, 0.05 * width)
+        self.plateau_px = out.plateau_px
+        # a pile only sharpens: seen sharp on two frames in a row, it stays sharp
+        self._sharp_seen = (self._sharp_seen + 1) if out.plateau_px <= 0 else 0
+        self.sharp = self.sharp or self._sharp_seen >= 2
         self.last = {"top": out.top, "left_base": expected["left_base"],
                      "right_base": expected["right_base"]}
         #: the top's own 1-sigma along the image's y [reference px] on the last frame
