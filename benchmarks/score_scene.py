@@ -28,7 +28,13 @@ import pandas as pd
 
 
 def read_truth(scene: Path) -> pd.DataFrame:
+    """The scene's truth with the columns ``cone``, ``H_m``, ``z_ice_rel_m`` and ``flag``
+    (the project's own renderer writes ``cone_flag`` and ``z_ice_m``, relative to the
+    reference frame)."""
     truth = pd.read_csv(scene / "truth.csv", comment="#")
+    if "cone_flag" in truth.columns:
+        truth = truth.rename(columns={"z_ice_m": "z_ice_rel_m"})
+        truth["flag"] = truth["cone_flag"]
     if "cone" not in truth.columns:
         import tomllib
 

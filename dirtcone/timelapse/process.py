@@ -67,7 +67,10 @@ STABILIZATION_COLUMNS = ("time", "frame", "model", *MATRIX_COLUMNS, "residual_px
 Z_ICE_MEANING = "bare-ice lowering since the reference frame, positive downward [m]"
 TRACK_COLUMNS = ("time", "frame", "cone", "top_x_px", "top_y_px", "left_x_px", "left_y_px",
                  "right_x_px", "right_y_px", "H_m", "z_ice_m", "quality", "flag",
-                 "H_sigma_m", "z_ice_sigma_m", "scale_method")
+                 "H_sigma_m", "z_ice_sigma_m", "scale_method", "H_smooth_m",
+                 "H_smooth_sigma_m", "z_ice_smooth_m", "z_ice_smooth_sigma_m", "smooth_flag")
+#: The columns that :func:`add_smoothed` appends (the series smoothed over time).
+SMOOTH_COLUMNS = TRACK_COLUMNS[-5:]
 SCALE_CHECK_COLUMNS = ("time", "frame", "p0_x_px", "p0_y_px", "p1_x_px", "p1_y_px",
                        "near_field_shift_m", "flag")
 POINT_QUALITY_COLUMNS = ("time", "frame", "cone", "point", "x_px", "y_px", "peak",
@@ -445,6 +448,7 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
             track_rows, {c.name: scales.by_cone[c.name].local_scale(
                 c.left_base_px, c.right_base_px)[0] for c in site.cones}, ref_name,
             reference_offset_px=offsets)
+        add_smoothed(track_rows, [c.name for c in site.cones])
         log.info("base-point repeatability from the series [px]: %s; the reference "
                  "frame's base offset (outline against base templates) [px]: %s",
                  {c: round(v, 4) for c, v in repeatability.items()},
@@ -555,7 +559,7 @@ def _write_pick_reports(out: Path, record, manual: Picks, used_picks: set,
 
 
 #: Columns of a tracks.csv row (see TRACK_COLUMNS) that add_base_repeatability reads.
-_LEFT_Y, _RIGHT_Y, _Z, _FLAG, _H_SIGMA, _Z_SIGMA = 6, 8, 10, 12, 13, 14
+_LEFT_Y, _RIGHT_Y, _H, _Z, _FLAG, _H_SIGMA, _Z_SIGMA = 6, 8, 9, 10, 12, 13, 14
 
 
 def base_repeatability_px(times_s, base_y_px) -> float:
@@ -668,6 +672,47 @@ def add_base_repeatability(rows: list[list], px_per_m: dict[str, float], ref_nam
                 if math.isfinite(v) and not (col == _Z_SIGMA and r[1] == ref_name):
                     r[col] = f"{math.sqrt(v * v + add):.5f}"
     return out
+
+
+def add_smoothed(rows: list[list], cones) -> None:
+    """Append to each tracks.csv row (lists of strings, in place) the cone's H and z_ice
+    smoothed over time (:func:`dirtcone.timelapse.smooth.smooth_series`) with their
+    1-sigma, and ``smooth_flag``: ``ok``, or for each quantity ``smoothed`` (the frame
+    gave no value: the estimate is the smoother's from the frames around it) or
+    ``outlier`` (the frame's value, kept in H_m / z_ice_m, disagrees with its neighbours
+    beyond 4 sigma and was left out), e.g. ``H: smoothed; z_ice: outlier``. Frames
+    without a time get NaN."""
+    import datetime as dt
+
+    from dirtcone.timelapse.smooth import smooth_series
+
+    width = len(TRACK_COLUMNS) - len(SMOOTH_COLUMNS)
+    for r in rows:
+        del r[width:]
+        r.extend(["nan"] * 4 + [""])
+    for cone in cones:
+        mine = [r for r in rows if r[2] == cone and r[0]]
+        if not mine:
+            continue
+        t = np.array([dt.datetime.fromisoformat(r[0]).timestamp() for r in mine])
+        order = np.argsort(t, kind="stable")
+        mine = [mine[i] for i in order]
+        t = t[order]
+        notes = [[] for _ in mine]
+        for col, sig, name, at in ((_H, _H_SIGMA, "H", width), (_Z, _Z_SIGMA, "z_ice",
+                                                                 width + 2)):
+            y = np.array([float(r[col]) for r in mine])
+            s = np.array([float(r[sig]) for r in mine])
+            res = smooth_series(t, y, s)
+            for i, r in enumerate(mine):
+                if np.isfinite(res.value[i]):
+                    r[at], r[at + 1] = f"{res.value[i]:.5f}", f"{res.sigma[i]:.5f}"
+                    if not np.isfinite(y[i]):
+                        notes[i].append(f"{name}: smoothed")
+                if res.outlier[i]:
+                    notes[i].append(f"{name}: outlier")
+        for r, note in zip(mine, notes, strict=True):
+            r[-1] = "; ".join(note) if note else "ok"
 
 
 def _unused_picks(manual: Picks, used: set, frame_flags: dict[str, str],

@@ -76,7 +76,8 @@ def plot_stabilization(csv_path: str | os.PathLike, png_path: str | os.PathLike)
 
 
 def plot_tracks(csv_path: str | os.PathLike, png_path: str | os.PathLike) -> None:
-    """H(t) and z_ice(t) per cone."""
+    """H(t) and z_ice(t) per cone: each frame's value, and the smoothed series with its
+    2-sigma band (where tracks.csv has it)."""
     from dirtcone.plotting import figures
 
     plt = figures()   # (no pyplot: the backend is left alone)
@@ -84,8 +85,14 @@ def plot_tracks(csv_path: str | os.PathLike, png_path: str | os.PathLike) -> Non
     df = pd.read_csv(csv_path, comment="#", parse_dates=["time"]).dropna(subset=["time"])
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
     for cone, g in df.groupby("cone"):
-        a1.plot(g["time"], 100 * g["H_m"], "o-", ms=3, label=str(cone))
-        a2.plot(g["time"], 100 * g["z_ice_m"], "o-", ms=3, label=str(cone))
+        for ax, col in ((a1, "H"), (a2, "z_ice")):
+            line, = ax.plot(g["time"], 100 * g[f"{col}_m"], "o", ms=3, label=str(cone))
+            if f"{col}_smooth_m" in g:  # the series smoothed over time, with 2 sigma
+                m, s = 100 * g[f"{col}_smooth_m"], 100 * g[f"{col}_smooth_sigma_m"]
+                ax.plot(g["time"], m, "-", lw=1, color=line.get_color())
+                ax.fill_between(g["time"], m - 2 * s, m + 2 * s, color=line.get_color(),
+                                alpha=0.2, lw=0)
+    a1.set_title("dots: each frame; line and band: smoothed over time, 2 sigma", fontsize=8)
     a1.set_ylabel("H [cm]")
     a2.set_ylabel("z_ice: lowering since ref. [cm]")
     a1.legend(fontsize=8)
