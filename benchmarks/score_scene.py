@@ -84,12 +84,15 @@ def score(truth: pd.DataFrame, tracks: pd.DataFrame) -> dict[str, dict]:
             s = j["H_sigma_m"].to_numpy(float)
             row["H_cov1"] = _coverage(err[g], s[g], 1.0)
             row["H_cov2"] = _coverage(err[g], s[g], 2.0)
-        if "H_frame_sigma_m" in j:
-            # the frame-to-frame part: errors less their series mean, against the
-            # per-frame sigma
-            s = j["H_frame_sigma_m"].to_numpy(float)
+        if "H_scale_sigma_m" in j:
+            # the frame-to-frame part: the errors less their series mean (the scale's
+            # error is one draw per series), against the sigma less the scale's part
+            s = j["H_sigma_m"].to_numpy(float)
+            sc = j["H_scale_sigma_m"].to_numpy(float)
+            frame_sigma = np.sqrt(np.maximum(s**2 - np.nan_to_num(sc) ** 2, 0.0))
             dev = err - np.nanmean(err[g & got_h]) if e.size else err
-            row["H_frame_cov1"] = _coverage(dev[g], s[g], 1.0)
+            row["H_frame_cov1"] = _coverage(dev[g], frame_sigma[g], 1.0)
+            row["H_scale_sigma_m"] = float(np.nanmedian(sc[g])) if g.any() else math.nan
         if "H_smooth_m" in j:
             hs = j["H_smooth_m"].to_numpy(float)
             es = hs - j["H_m_t"].to_numpy(float)

@@ -75,8 +75,9 @@ def test_tracks_rows_get_the_smoothed_columns_and_flags():
     for ti, yi, si in zip(t, y, s, strict=True):
         time = dt.datetime.fromtimestamp(1.56e9 + ti, dt.UTC).isoformat()
         rows.append([time, f"f{ti:.0f}.jpg", "c", *["1.0"] * 6, f"{yi:.5f}", "0.01000",
-                     "0.9", "ok", f"{si:.5f}", "0.00100", "single"])
-    rows.append(["", "broken.jpg", "c", *["nan"] * 9, "unreadable", "nan", "nan", "single"])
+                     "0.9", "ok", f"{si:.5f}", "0.00100", "single", "0.00050"])
+    rows.append(["", "broken.jpg", "c", *["nan"] * 9, "unreadable", "nan", "nan", "single",
+                 "nan"])
     add_smoothed(rows, ["c"])
     assert all(len(r) == len(TRACK_COLUMNS) for r in rows)
     at = {c: TRACK_COLUMNS.index(c) for c in SMOOTH_COLUMNS}

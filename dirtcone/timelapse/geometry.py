@@ -741,6 +741,9 @@ class Measurement:
     z_ice_m: float
     H_sigma_m: float
     z_ice_sigma_m: float
+    #: the part of ``H_sigma_m`` that the scale's parameters give: one draw for the
+    #: whole series of a cone (a systematic error), not a frame-to-frame scatter
+    H_scale_sigma_m: float = math.nan
 
 
 def propagate(scale: ConeScale, pts, point_sigma_px, *, stab_sigma_px: float = 0.0,
@@ -804,9 +807,13 @@ def propagate(scale: ConeScale, pts, point_sigma_px, *, stab_sigma_px: float = 0
             jac_par = jacobian(func, scale.values, par_steps)
             if cache is not None:
                 cache["par"] = (row[0].copy(), jac_par)
-        c = c + jac_par @ scale.cov @ jac_par.T
+        c_scale = jac_par @ scale.cov @ jac_par.T
+        c = c + c_scale
+    else:
+        c_scale = np.zeros((2, 2))
+    h_scale = float(math.sqrt(c_scale[0, 0])) if c_scale[0, 0] >= 0 else math.nan
     h_sigma = float(math.sqrt(c[0, 0])) if c[0, 0] >= 0 else math.nan
     z_sigma = float(math.sqrt(c[1, 1])) if c[1, 1] >= 0 and stab_known else math.nan
     if top_missing:
-        h, h_sigma = math.nan, math.nan
-    return Measurement(float(h), float(z), h_sigma, z_sigma)
+        h, h_sigma, h_scale = math.nan, math.nan, math.nan
+    return Measurement(float(h), float(z), h_sigma, z_sigma, h_scale)

@@ -67,7 +67,7 @@ STABILIZATION_COLUMNS = ("time", "frame", "model", *MATRIX_COLUMNS, "residual_px
 Z_ICE_MEANING = "bare-ice lowering since the reference frame, positive downward [m]"
 TRACK_COLUMNS = ("time", "frame", "cone", "top_x_px", "top_y_px", "left_x_px", "left_y_px",
                  "right_x_px", "right_y_px", "H_m", "z_ice_m", "quality", "flag",
-                 "H_sigma_m", "z_ice_sigma_m", "scale_method", "H_smooth_m",
+                 "H_sigma_m", "z_ice_sigma_m", "scale_method", "H_scale_sigma_m", "H_smooth_m",
                  "H_smooth_sigma_m", "z_ice_smooth_m", "z_ice_smooth_sigma_m", "smooth_flag")
 #: The columns that :func:`add_smoothed` appends (the series smoothed over time).
 SMOOTH_COLUMNS = TRACK_COLUMNS[-5:]
@@ -409,7 +409,7 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
                 if not reg.ok:
                     track_rows.append([frame.time.isoformat(), frame.name, cone.name,
                                       *["nan"] * 9, reg.flag, "nan", "nan",
-                                      scales.by_cone[cone.name].method])
+                                      scales.by_cone[cone.name].method, "nan"])
                     continue
                 row, xy = _track_cone(
                     tracker=trackers[cone.name], gray=gray, reg=reg, frame_name=frame.name,
@@ -440,7 +440,8 @@ def run_track(site: TimelapseSite, out_dir: str | os.PathLike, *,
         w_stab.writerows(_unusable_stabilization_rows(frames))
         for path, why in frames.unusable:
             track_rows.extend(["", path.name, cone.name, *["nan"] * 9, why, "nan", "nan",
-                               scales.by_cone[cone.name].method] for cone in site.cones)
+                               scales.by_cone[cone.name].method, "nan"]
+                              for cone in site.cones)
         ref_time = ctx.reference_frame.time.timestamp()
         offsets = {c: reference_offset_px([t for t, _ in v], [g for _, g in v], ref_time)
                    for c, v in template_gap.items()}
@@ -512,7 +513,8 @@ def _track_cone(*, tracker: ConeTracker, gray, reg, frame_name: str, time_iso: s
     m = measure_row(scale, top, left, right, ref_pts["left_base"],
                     ref_pts["right_base"], residual_px=reg.residual_px,
                     fb_errors_px=[results[p].fb_error_px for p in POINT_NAMES],
-                    static_points_px=static_px, cache=cache)
+                    static_points_px=static_px, cache=cache,
+                    point_sigmas_px=(tracker.top_sigma_px, math.nan, math.nan))
     h = float(height_m(top[1], left[1], right[1], single_px_per_m))
     z = float(ice_lowering_m(left[1], right[1], ref_base_y,
                              single_px_per_m))
@@ -526,7 +528,8 @@ def _track_cone(*, tracker: ConeTracker, gray, reg, frame_name: str, time_iso: s
     row = ([time_iso, frame_name, cone_name,
                       *[f"{v:.4f}" for v in (*top, *left, *right)],
                       f"{h:.5f}", f"{z:.5f}", f"{quality:.4f}", flag,
-                      f"{h_sigma:.5f}", f"{z_sigma:.5f}", scale.method])
+                      f"{h_sigma:.5f}", f"{z_sigma:.5f}", scale.method,
+                      f"{m.H_scale_sigma_m:.5f}"])
     frame_xy = apply_matrix(np.linalg.inv(reg.matrix),
                             np.array([xy[p] for p in POINT_NAMES]))
     write_picks_rows(w_picks, frame_name, cone_name,

@@ -330,16 +330,21 @@ def assumption_note(scales: ConeScales) -> str | None:
 
 def measure_row(scale: geometry.ConeScale, top_px, left_px, right_px, ref_left_px,
                 ref_right_px, *, fb_errors_px=(math.nan,) * 3, residual_px: float = 0.0,
-                static_points_px=None, cache: dict | None = None) -> geometry.Measurement:
+                static_points_px=None, cache: dict | None = None,
+                point_sigmas_px=(math.nan,) * 3) -> geometry.Measurement:
     """One cone's H, z_ice and their errors on one frame, from its tracked points
     [reference px], their forward-backward errors (top, left, right) [px] (the points'
     precision, :func:`~dirtcone.timelapse.geometry.point_sigma_px`), the frame's
     stabilisation residual [px] with the static points it was measured on
     (:func:`~dirtcone.timelapse.geometry.stabilization_sigma_px`, at the cone's base),
     and the scale's own uncertainty. The reference points get the default precision.
+    ``point_sigmas_px`` (top, left, right) [px]: a point's own precision where its
+    method measures one (the outline's top), used instead of its forward-backward error.
     (The track job passes the stabiliser's patch centres as ``static_points_px``, and
     one ``cache`` dict per cone: see :func:`~dirtcone.timelapse.geometry.propagate`.)"""
-    sig_pt = [geometry.point_sigma_px(e) for e in fb_errors_px]
+    sig_pt = [max(geometry.DEFAULT_POINT_SIGMA_PX, own) if math.isfinite(own)
+              else geometry.point_sigma_px(e)
+              for e, own in zip(fb_errors_px, point_sigmas_px, strict=True)]
     sig_ref = geometry.DEFAULT_POINT_SIGMA_PX
     at = 0.5 * (np.asarray(left_px, float) + np.asarray(right_px, float))
     stab = (geometry.stabilization_sigma_px(residual_px, static_points_px=static_points_px,
