@@ -156,11 +156,17 @@ class ConeConfig:
         require(self.px_per_m is None or (self.scale is None and self.distance_m is None),
                 "px_per_m", "give one scale source for a cone: px_per_m, or scale / "
                 "distance_m (the camera model), not both")
-        require(self.top_px[1] < min(self.left_base_px[1], self.right_base_px[1]), "top_px",
-                f"the top must lie above both base points (smaller y), got top y = "
-                f"{self.top_px[1]}, base y = {self.left_base_px[1]}, {self.right_base_px[1]}")
         require(self.left_base_px[0] < self.right_base_px[0], "left_base_px",
                 "the left base point must lie left of the right base point (smaller x)")
+        # the base line may slope (perspective, a sloping glacier, a camera with roll):
+        # the top must lie above it where the top is
+        (x0, y0), (x1, y1) = self.left_base_px, self.right_base_px
+        base_at_top = y0 + (y1 - y0) * (self.top_px[0] - x0) / (x1 - x0)
+        require(self.top_px[1] < base_at_top, "top_px",
+                f"the top must lie above the base line (smaller y than the line through "
+                f"the two base points at the top's x), got top y = {self.top_px[1]}, the "
+                f"base line there at y = {base_at_top:.2f} (base y = {self.left_base_px[1]}, "
+                f"{self.right_base_px[1]})")
 
     def points(self) -> dict[str, Point]:
         return {"top": self.top_px, "left_base": self.left_base_px,
