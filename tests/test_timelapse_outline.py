@@ -47,8 +47,8 @@ def _scene(seed: int, *, top_y: float, plateau_px: float, pile_grey: float = 95.
 
 @pytest.mark.parametrize("plateau_px", [0.0, 40.0])
 def test_the_top_comes_out_where_it_was_drawn_within_its_own_error_bar(plateau_px):
-    """Eight piles 60 px high (measured: 15 of 16 measured, errors -0.94 to +0.18 px,
-    median |error| 0.25 px). A frame that fails says why (its flag); none may be far
+    """Eight piles 60 px high (measured: 15 of 16 measured, errors -1.07 to +0.41 px,
+    median |error| 0.30 px). A frame that fails says why (its flag); none may be far
     off."""
     top_y, base_y = 60.3, 120.0
     errors, sigmas = [], []
