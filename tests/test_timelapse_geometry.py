@@ -528,3 +528,50 @@ def test_pose_with_a_rod_or_a_distance_is_exact_and_tighter():
         assert h == pytest.approx(1.5, abs=1e-6) and z == pytest.approx(0.3, abs=1e-6)
     sigmas = [g.propagate(s, row, 0.1).H_sigma_m for s in (with_rod, with_distance, on_ice)]
     assert sigmas[0] < sigmas[2] and sigmas[1] < sigmas[2]
+
+
+def _near_gcps(camera):
+    """Stakes' feet and tops 2.5-4 m in front of the camera (local m): there 1 cm of
+    survey error is about 10 px."""
+    xs = [-1.0, 1.0, -0.5, 0.8, -1.2, 0.4, 0.2, -0.3]
+    ys = [2.5, 2.8, 3.2, 3.5, 3.8, 4.0, 3.0, 3.6]
+    zs = [0.0, 0.8, 0.0, 0.8, 0.0, 0.8, 0.4, 0.2]
+    local = np.column_stack([xs, ys, zs])
+    return camera.project(local), local
+
+
+def test_a_correct_pose_with_centimetre_survey_noise_at_three_metres_is_kept():
+    """The pose is judged against the points' own precisions (chi-square), not a fixed
+    number of pixels: 1 cm of survey noise at 3 m puts points some px off a correct
+    pose (the former 3 px limit refused it); a point with swapped coordinates is still
+    refused, named."""
+    cam = _camera(tilt_deg=20.0)
+    img, local = _near_gcps(cam)
+    rng = np.random.default_rng(4)
+    refused, rms = 0, []
+    for _ in range(200):
+        surveyed = local + rng.normal(0, 0.01, local.shape)
+        picked = img + rng.normal(0, 0.5, img.shape)
+        try:
+            pose = g.fit_pose(picked, surveyed, focal_px=FOCAL, principal_px=CENTRE,
+                              size_px=SIZE, sigma_px=0.5, sigma_m=0.01, distortion=False)
+            rms.append(pose.rms_residual_px)
+        except ConfigError:
+            refused += 1
+    assert max(rms) > 3.0          # the old fixed limit would have refused these
+    assert refused <= 2            # the test's false-refusal rate is 0.1 %
+    bad = local.copy()
+    bad[3] = bad[3][[1, 0, 2]]     # x and y swapped
+    with pytest.raises(ConfigError, match=r"chi-square .* point 4"):
+        g.fit_pose(img, bad, focal_px=FOCAL, principal_px=CENTRE, size_px=SIZE,
+                   sigma_px=0.5, sigma_m=0.01, distortion=False)
+
+
+def test_max_residual_px_still_caps_the_residual_where_given():
+    cam = _camera(tilt_deg=20.0)
+    img, local = _near_gcps(cam)
+    rng = np.random.default_rng(5)
+    surveyed = local + rng.normal(0, 0.01, local.shape)
+    with pytest.raises(ConfigError, match=r"max_residual_px = 0\.1"):
+        g.fit_pose(img, surveyed, focal_px=FOCAL, principal_px=CENTRE, size_px=SIZE,
+                   sigma_px=0.5, sigma_m=0.01, distortion=False, max_residual_px=0.1)

@@ -46,7 +46,7 @@ from collections.abc import Callable, Sequence
 
 import cv2
 import numpy as np
-from scipy import optimize
+from scipy import optimize, stats
 
 from dirtcone.errors import ConfigError
 
@@ -335,9 +335,14 @@ def _gcp_residuals(p, img, loc, focal_px, principal_px, sigma_px, fit_k):
     return np.nan_to_num(r.ravel(), nan=1e6)
 
 
+#: The false-refusal rate of the pose's chi-square test (a correct pose with correctly
+#: stated point precisions is refused this often).
+POSE_TEST_ALPHA = 1e-3
+
+
 def fit_pose(image_px, local_m, *, focal_px: float, principal_px: tuple[float, float],
              size_px: tuple[int, int] | None = None, sigma_px: float = 0.5,
-             sigma_m: float = 0.0, max_residual_px: float = 3.0,
+             sigma_m: float = 0.0, max_residual_px: float | None = None,
              distortion: bool | None = None, where: str = "[camera.gcp]",
              names: Sequence[str] | None = None) -> PoseFit:
     """The camera's pose from ground-control points: image ``image_px`` (N, 2) [px] and
@@ -350,8 +355,10 @@ def fit_pose(image_px, local_m, *, focal_px: float, principal_px: tuple[float, f
     precision and the survey's, seen at the point's depth Z_i). The covariance of the
     parameters is ``(J^T J)^-1`` times ``max(1, chi^2 / dof)`` (scaled up when the
     residuals show the stated precisions are optimistic). Refused (ConfigError) when the
-    points are degenerate (:func:`check_gcps`) or the RMS residual exceeds
-    ``max_residual_px``.
+    points are degenerate (:func:`check_gcps`), when the residuals' chi-square against
+    the points' sigmas exceeds its ``1 - POSE_TEST_ALPHA`` quantile (the points do not
+    fit one pose within their stated precisions), or, where ``max_residual_px`` is
+    given, when the RMS residual exceeds it [px].
     """
     check_gcps(image_px, local_m, size_px=size_px, where=where, names=names)
     img = np.asarray(image_px, float).reshape(-1, 2)
@@ -381,16 +388,48 @@ def fit_pose(image_px, local_m, *, focal_px: float, principal_px: tuple[float, f
                                   *(p[6:8] if fit_k else (0.0, 0.0)))
     res = cam.project(loc) - img
     rms = float(np.sqrt(np.mean(np.sum(res ** 2, axis=1))))
-    if not rms <= max_residual_px:
-        worst = int(np.nanargmax(np.sum(res ** 2, axis=1)))
-        raise ConfigError(
-            f"{where}: the camera pose's reprojection residual is {rms:.2f} px RMS, over "
-            f"max_residual_px = {max_residual_px} (worst: point {worst + 1}"
-            f"{f' ({names[worst]!r})' if names else ''}, {np.hypot(*res[worst]):.1f} px): "
-            f"check that point's pixels and coordinates, or its units")
-    jac = fit.jac
     dof = 2 * n - len(p)
     chi2 = float(np.sum(fit.fun ** 2))
+    norm = np.hypot(*(res / sigma_i[:, None]).T)  # each point's residual over its sigma
+    worst = int(np.nanargmax(norm))
+    label = f"point {worst + 1}{f' ({names[worst]!r})' if names else ''}"
+    # the residuals judged against the points' own precisions: refused when chi^2 is
+    # beyond its 99.9 % quantile for the fit's degrees of freedom (a correct pose with
+    # 1 cm of survey noise at 3 m is some px off, and passes; a wrong point does not)
+    limit = float(stats.chi2.ppf(1 - POSE_TEST_ALPHA, dof)) if dof > 0 else math.inf
+    if not chi2 <= limit and n > 4:
+        # one wrong point drags the fit and may not be the worst residual itself: name
+        # the point whose leaving-out lowers the chi-square most
+        best = math.inf
+        for i in range(n):
+            keep = np.arange(n) != i
+            ok_i, rv, tv = cv2.solvePnP(loc[keep].reshape(-1, 1, 3),
+                                        img[keep].reshape(-1, 1, 2), k_mat, None,
+                                        flags=cv2.SOLVEPNP_SQPNP)
+            if not ok_i:
+                continue
+            start = np.concatenate([rv.ravel(), tv.ravel(), p[6:8] if fit_k else []])
+            f_i = optimize.least_squares(
+                _gcp_residuals, start, method="lm", x_scale="jac",
+                args=(img[keep], loc[keep], focal_px, principal_px, sigma_i[keep], fit_k))
+            c_i = float(np.sum(f_i.fun ** 2))
+            if c_i < best:
+                best, worst = c_i, i
+        label = f"point {worst + 1}{f' ({names[worst]!r})' if names else ''}"
+    if not chi2 <= limit:
+        raise ConfigError(
+            f"{where}: the camera pose does not fit the points within their precisions "
+            f"(chi-square {chi2:.1f} for {dof} degrees of freedom, at most {limit:.1f}; "
+            f"reprojection residual {rms:.2f} px RMS; the point that fits worst: {label}, "
+            f"{np.hypot(*res[worst]):.1f} px, {norm[worst]:.1f} sigma): check that point's "
+            f"pixels and coordinates, or its units, or the stated sigma_px and sigma_m")
+    if max_residual_px is not None and not rms <= max_residual_px:
+        raise ConfigError(
+            f"{where}: the camera pose's reprojection residual is {rms:.2f} px RMS, over "
+            f"max_residual_px = {max_residual_px} (worst: {label}, "
+            f"{np.hypot(*res[worst]):.1f} px): check that point's pixels and coordinates, "
+            f"or its units")
+    jac = fit.jac
     inflate = max(1.0, chi2 / dof) if dof > 0 else 1.0
     try:
         cov_p = np.linalg.inv(jac.T @ jac) * inflate

@@ -83,14 +83,15 @@ class GcpPoint:
 @dataclasses.dataclass(frozen=True)
 class GcpConfig:
     """``[camera.gcp]``: the points, the picks' precision ``sigma_px`` [px], the survey's
-    ``sigma_m`` [m] (1 sigma), the largest accepted RMS reprojection residual
-    ``max_residual_px`` [px], and ``distortion`` ("auto": k1, k2 fitted from 6 points
-    on; "on", "off")."""
+    ``sigma_m`` [m] (1 sigma), and ``distortion`` ("auto": k1, k2 fitted from 6 points
+    on; "on", "off"). The pose is judged by a chi-square test of its residuals against
+    these precisions; ``max_residual_px`` [px], where given, also caps the RMS
+    reprojection residual."""
 
     points: tuple[GcpPoint, ...]
     sigma_px: float = 0.5
     sigma_m: float = 0.01
-    max_residual_px: float = 3.0
+    max_residual_px: float | None = None
     distortion: str = "auto"
 
     def __post_init__(self):
@@ -98,7 +99,8 @@ class GcpConfig:
                 f"must be 'auto', 'on' or 'off', got {self.distortion!r}")
         require(self.sigma_px > 0 and self.sigma_m >= 0, "sigma_px",
                 "sigma_px must be positive and sigma_m not negative")
-        require(self.max_residual_px > 0, "max_residual_px", "must be positive")
+        require(self.max_residual_px is None or self.max_residual_px > 0, "max_residual_px",
+                "must be positive")
         geometry.check_gcps(self.image_px, self.local_m, where="points", names=self.names)
         require(self.distortion != "on" or len(self.points) >= 6, "distortion",
                 f"'on' needs at least 6 points, got {len(self.points)}")
