@@ -118,3 +118,28 @@ def test_processing_options_come_from_the_site_file(tmp_path, caplog):
             run_track(load_timelapse_site(tmp_path / "demo" / "site.toml"), tmp_path / mode)
         notes = [r.getMessage() for r in caplog.records if "silhouette" in r.getMessage()]
         assert (not notes) if mode == "off" else any("silhouette on" in n for n in notes), notes
+
+
+def _second_cone(dx: float) -> str:
+    return (f'\n[[cones]]\nname = "cone-2"\ntop_px = [{2300.0 + dx}, 1800.0]\n'
+            f'left_base_px = [{2150.0 + dx}, 2000.0]\nright_base_px = [{2450.0 + dx}, 2000.0]\n')
+
+
+def test_cones_whose_windows_overlap_are_refused_naming_both(tmp_path):
+    # the windows are each cone's points grown by half its base width (150 px here):
+    # 300 px wide cones need 600 px between their middles
+    with pytest.raises(ConfigError, match=r"'cone-1' and 'cone-2' are too close"):
+        load_timelapse_site(_write(tmp_path, SITE + _second_cone(550.0)))
+    site = load_timelapse_site(_write(tmp_path, SITE + _second_cone(650.0)))
+    assert [c.name for c in site.cones] == ["cone-1", "cone-2"]
+
+
+def test_a_sloping_base_line_is_accepted_with_the_top_above_it(tmp_path):
+    # perspective or roll: the base slopes; the top lies below the right base point but
+    # above the base line where it stands
+    text = SITE.replace('right_base_px = [2450.0, 2000.0]', 'right_base_px = [2450.0, 1750.0]')
+    site = load_timelapse_site(_write(tmp_path, text))
+    assert site.cones[0].right_base_px == (2450.0, 1750.0)
+    with pytest.raises(ConfigError, match="above the base line"):
+        load_timelapse_site(_write(tmp_path, text.replace('top_px = [2300.0, 1800.0]',
+                                                          'top_px = [2300.0, 1900.0]')))

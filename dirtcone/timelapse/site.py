@@ -16,6 +16,8 @@ import math
 import os
 from pathlib import Path
 
+import numpy as np
+
 from dirtcone.config import check_timezone, from_mapping, load_toml, require
 from dirtcone.errors import ConfigError, InputNotFoundError
 from dirtcone.timelapse.options import ProcessOptions
@@ -247,8 +249,36 @@ def timelapse_site_from_mapping(data, *, base_dir: str | os.PathLike = ".",
     if duplicated:
         raise ConfigError(f"{where} [[cones]]: cone names must be unique, repeated: "
                           f"{', '.join(duplicated)}")
+    check_windows_apart(cones, where=f"{where} [[cones]]")
     site = TimelapseSite(camera=camera, cones=cones, base_dir=Path(base_dir),
                          source=None if source is None else Path(source))
     if not site.frames_dir.is_dir():
         raise InputNotFoundError(f"{where} [camera] frames folder", site.frames_dir)
     return site
+
+
+def measuring_window(cone: ConeConfig) -> tuple[float, float, float, float]:
+    """The part of the reference frame [px] (x0, y0, x1, y1) where a cone is measured: its
+    three points' box grown by half its base width on every side (the outline's and the
+    silhouette's windows lie within it on the reference frame)."""
+    pts = np.array([cone.top_px, cone.left_base_px, cone.right_base_px], float)
+    grow = 0.5 * abs(cone.right_base_px[0] - cone.left_base_px[0])
+    (x0, y0), (x1, y1) = pts.min(axis=0) - grow, pts.max(axis=0) + grow
+    return float(x0), float(y0), float(x1), float(y1)
+
+
+def check_windows_apart(cones, *, where: str = "[[cones]]") -> None:
+    """Refuse cones whose measuring windows (:func:`measuring_window`) overlap: each
+    cone would see the other's pile in its own window, and neither outline could be
+    told apart; the message names both."""
+    boxes = [(c.name, measuring_window(c)) for c in cones]
+    for i, (a, (ax0, ay0, ax1, ay1)) in enumerate(boxes):
+        for b, (bx0, by0, bx1, by1) in boxes[i + 1:]:
+            if ax0 < bx1 and bx0 < ax1 and ay0 < by1 and by0 < ay1:
+                raise ConfigError(
+                    f"{where}: the cones {a!r} and {b!r} are too close to be measured "
+                    f"apart: their windows (each cone's points grown by half its base "
+                    f"width) overlap on the reference frame ({a!r}: x {ax0:.0f}-{ax1:.0f}, "
+                    f"y {ay0:.0f}-{ay1:.0f} px; {b!r}: x {bx0:.0f}-{bx1:.0f}, y "
+                    f"{by0:.0f}-{by1:.0f} px); check their points, or track one of them "
+                    f"from another camera")
