@@ -71,6 +71,17 @@ class DirtconeWarning(UserWarning):
     """Warnings issued by dirtcone (the test suite turns them into errors)."""
 
 
+class OutputWriteError(DirtconeError, OSError):
+    """An output could not be written (a full disk, a read-only folder): names the file."""
+
+    def __init__(self, message: str, *, path=None):
+        super().__init__(message)
+        self.path = None if path is None else str(path)
+
+    def __str__(self) -> str:
+        return self.args[0] if self.args else ""
+
+
 class FolderInUseError(DirtconeError, RuntimeError):
     """An output folder is in use by another dirtcone run (its lock is held)."""
 

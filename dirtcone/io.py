@@ -293,8 +293,11 @@ def atomic_write(path: str | os.PathLike, mode: str = "w", **open_kwargs) -> Ite
     and ``path`` is left as it was.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:
+        raise_write_error(exc, path)
     try:
         with os.fdopen(fd, mode, **open_kwargs) as fh:
             yield fh
@@ -302,6 +305,12 @@ def atomic_write(path: str | os.PathLike, mode: str = "w", **open_kwargs) -> Ite
             os.fsync(fh.fileno())
         os.chmod(tmp, _umask_mode())      # mkstemp makes 0600; outputs are plain files
         os.replace(tmp, path)
+    except OSError as exc:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        if exc.errno in _NO_SPACE:        # a full disk: a clear error naming the file
+            raise_write_error(exc, path)
+        raise
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
@@ -316,15 +325,24 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     The temporary name keeps the target's suffix, so writers that dispatch on it work.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}",
-                               dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}",
+                                   dir=path.parent)
+    except OSError as exc:
+        raise_write_error(exc, path)
     os.close(fd)
     tmp_path = Path(tmp)
     try:
         yield tmp_path
         os.chmod(tmp_path, _umask_mode())
         os.replace(tmp_path, path)
+    except OSError as exc:
+        with contextlib.suppress(FileNotFoundError):
+            tmp_path.unlink()
+        if exc.errno in _NO_SPACE:
+            raise_write_error(exc, path)
+        raise
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             tmp_path.unlink()
@@ -633,15 +651,18 @@ def _pid_alive(pid: int) -> bool | None:
 
 
 class FolderLock:
-    """An exclusive lock on an output folder for one run: an OS lock on ``path``
-    (``fcntl.flock`` on POSIX, ``msvcrt.locking`` on Windows: the OS frees it when its
-    holder dies, however it dies), with the holder's pid, host and start time in the file
-    for the message a second run gets.
+    """An exclusive lock on an output folder for one run: an OS lock (``fcntl.flock`` on
+    POSIX, ``msvcrt.locking`` on Windows: the OS frees it when its holder dies, however it
+    dies) on ``PATH.held``, an empty file never written, and the holder's pid, host and
+    start time in ``path`` for the message a second run gets.
 
-    :meth:`acquire` raises :class:`~dirtcone.errors.FolderInUseError` at once when another
-    process holds the lock. A lock file whose holder is gone (a killed run: the file names a
-    pid, the lock is free) is taken over with a warning. The file is kept (emptied) on
-    :meth:`release`, so that two runs never lock two different files of one name.
+    The holder record is written atomically (a temporary file, then a rename): it is whole
+    or absent, never empty or cut (a full disk is a clear error naming it, and the lock is
+    not taken). :meth:`acquire` raises :class:`~dirtcone.errors.FolderInUseError` at once
+    when another process holds the lock. A record whose holder is gone (a killed run: the
+    file names a pid, the lock is free) is taken over with a warning. The record is removed
+    on :meth:`release`; ``PATH.held`` is kept, so that two runs never lock two different
+    files of one name.
     """
 
     def __init__(self, path: str | os.PathLike, *, what: str):
@@ -649,11 +670,17 @@ class FolderLock:
         self.what = what
         self._fd: int | None = None
 
+    @property
+    def held_path(self) -> Path:
+        """The file the OS lock is taken on (empty)."""
+        return self.path.with_name(self.path.name + ".held")
+
     def _holder(self) -> dict:
         try:
-            return json.loads(Path(self.path).read_text() or "{}")
+            record = json.loads(Path(self.path).read_text() or "{}")
         except (OSError, ValueError):
             return {}
+        return record if isinstance(record, dict) else {}
 
     def acquire(self) -> FolderLock:
         import datetime as dt
@@ -663,9 +690,12 @@ class FolderLock:
 
         from dirtcone.errors import DirtconeWarning, FolderInUseError
 
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0)
-                     | getattr(os, "O_BINARY", 0), 0o644)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.held_path, os.O_RDWR | os.O_CREAT
+                         | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_BINARY", 0), 0o644)
+        except OSError as exc:
+            raise_write_error(exc, self.held_path)
         if not _try_lock(fd):
             os.close(fd)
             h = self._holder()
@@ -691,12 +721,14 @@ class FolderLock:
                        f"are removed, its finished stages kept for --resume)")
             logging.getLogger("dirtcone").warning("%s", message)
             warnings.warn(message, DirtconeWarning, stacklevel=2)
-        record = json.dumps({"pid": os.getpid(), "host": host, "started_utc": dt.datetime.now(
-            dt.UTC).isoformat(timespec="seconds")})
-        os.ftruncate(fd, 0)
-        os.lseek(fd, 0, os.SEEK_SET)
-        os.write(fd, record.encode() + b"\n")
-        os.fsync(fd)
+        record = {"pid": os.getpid(), "host": host, "started_utc": dt.datetime.now(
+            dt.UTC).isoformat(timespec="seconds")}
+        try:
+            write_json(self.path, record)
+        except BaseException:
+            _unlock(fd)
+            os.close(fd)
+            raise
         self._fd = fd
         return self
 
@@ -704,7 +736,8 @@ class FolderLock:
         if self._fd is None:
             return
         try:
-            os.ftruncate(self._fd, 0)
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(self.path)
             _unlock(self._fd)
         finally:
             os.close(self._fd)
@@ -715,6 +748,64 @@ class FolderLock:
 
     def __exit__(self, *exc) -> None:
         self.release()
+
+
+def out_lock(out: str | os.PathLike, *, folder: bool = True,
+             option: str = "--out") -> FolderLock:
+    """The lock of a command's output: ``DIR/.dirtcone/lock`` for a folder (every command
+    that writes one: run, simulate, sweep, track), ``.NAME.lock`` beside a file
+    (weather's aws.nc, fit-melt's fit.json). Not yet acquired."""
+    out = Path(out)
+    if folder:
+        return FolderLock(out / ".dirtcone" / "lock", what=f"{option} {out}")
+    return FolderLock(out.with_name(f".{out.name}.lock"), what=f"{option} {out}")
+
+
+@contextlib.contextmanager
+def locked_output(out: str | os.PathLike, *, folder: bool = True,
+                  option: str = "--out") -> Iterator[FolderLock]:
+    """Hold the lock of a command's output (:func:`out_lock`) while the block runs: a second
+    command writing the same output is refused at once, naming the first. A folder that
+    did not exist and holds nothing but the lock afterwards is removed again."""
+    out = Path(out)
+    created = folder and not os.path.lexists(out)
+    lock = out_lock(out, folder=folder, option=option)
+    lock.acquire()
+    try:
+        yield lock
+    finally:
+        lock.release()
+        if created:
+            with contextlib.suppress(OSError):
+                work = lock.path.parent
+                if [p.name for p in work.iterdir()] == [lock.held_path.name]:
+                    lock.held_path.unlink()
+                    work.rmdir()
+                    out.rmdir()
+
+
+#: the errno values of a full disk or quota
+_NO_SPACE = {28, 122}       # ENOSPC, EDQUOT (Linux)
+
+
+def raise_write_error(exc: OSError, path: str | os.PathLike) -> None:
+    """Raise the :class:`~dirtcone.errors.OutputWriteError` of an OSError met writing
+    ``path``: a full disk, a read-only folder or a permission, naming the file."""
+    import errno
+
+    from dirtcone.errors import OutputWriteError
+
+    if exc.errno in _NO_SPACE or exc.errno == getattr(errno, "EDQUOT", 122):
+        why = "no space left on the device (or the quota is used up)"
+        advice = "free some space, or give an --out on another disk"
+    elif exc.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
+        why = f"cannot write there ({exc.strerror})"
+        advice = "give an --out you can write"
+    else:
+        why = f"writing failed ({exc.strerror or exc})"
+        advice = "check the disk and the folder"
+    raise OutputWriteError(f"{path}: {why}: {advice}; what was written before is kept "
+                           f"(rerun with --resume)", path=path) from None
 
 
 #: the temporary files of :func:`atomic_write`, :func:`atomic_path` and :class:`OutputSet`:

@@ -37,11 +37,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from dirtcone.io import locked_output
     from dirtcone.pipeline.melt_job import run_fit_melt
 
-    result = run_fit_melt(args.site, args.ablation, out=args.out, model=args.model,
-                          plot=args.plot, bootstrap=args.bootstrap, seed=args.seed,
-                          max_bootstrap=args.max_bootstrap, command=command_line(args))
+    with locked_output(args.out, folder=False):     # one command at a time per file
+        result = run_fit_melt(args.site, args.ablation, out=args.out, model=args.model,
+                              plot=args.plot, bootstrap=args.bootstrap, seed=args.seed,
+                              max_bootstrap=args.max_bootstrap, command=command_line(args))
     say(args, fit_summary_line(result, args.out, args.plot))
     for w in result["warnings"]:
         log.warning("%s", w)

@@ -94,13 +94,17 @@ def run(args: argparse.Namespace) -> int:
     cfg = resolve_config(args.config, preset_name=args.preset, mu=args.mu, seed=args.seed,
                          force_dt=args.force_dt)
     compile_notice(args)
+    from dirtcone.io import locked_output
+
     bar = _Bar() if show_progress(args) else None
     try:
-        summary = run_simulation_job(cfg, args.out, command=command_line(args),
-                                     inputs=[args.config] if args.config else (),
-                                     max_wall_s=args.max_wall_s, progress=bar,
-                                     resume=args.resume,
-                                     checkpoint_every_s=args.checkpoint_every_s, **limits)
+        with locked_output(args.out):      # one command at a time per DIR
+            summary = run_simulation_job(cfg, args.out, command=command_line(args),
+                                         inputs=[args.config] if args.config else (),
+                                         max_wall_s=args.max_wall_s, progress=bar,
+                                         resume=args.resume,
+                                         checkpoint_every_s=args.checkpoint_every_s,
+                                         **limits)
     finally:
         if bar is not None:
             bar.close()

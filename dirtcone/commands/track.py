@@ -54,9 +54,12 @@ def run(args) -> int:
         raise ConfigError(f"the picks file {picks} is the picks_export.csv this run writes: "
                           f"copy it next to the site file, correct the copy and name that")
     mode = args.picks_mode or site.camera.picks_mode
-    paths = run_track(site, args.out, picks=picks, picks_mode=mode,
-                      command=command_line(args),
-                      progress=show_progress(args))
+    from dirtcone.io import locked_output
+
+    with locked_output(args.out):          # one command at a time per DIR
+        paths = run_track(site, args.out, picks=picks, picks_mode=mode,
+                          command=command_line(args),
+                          progress=show_progress(args))
     import pandas as pd
 
     from dirtcone.pipeline.tracking_summary import (

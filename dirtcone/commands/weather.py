@@ -36,7 +36,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.plot:
         check_plot_path(args.plot)
-    path = write_weather(args.site, args.out, command=command_line(args))
+    from dirtcone.io import locked_output
+
+    with locked_output(args.out, folder=False):     # one command at a time per file
+        path = write_weather(args.site, args.out, command=command_line(args))
     with NETCDF_LOCK, xr.open_dataset(path) as ds:
         ds = ds.load()
     notes = json.loads(ds.attrs.get("site_correction", "{}")).get("warnings", [])

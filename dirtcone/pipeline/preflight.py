@@ -148,9 +148,28 @@ def previous_record(out_dir: Path) -> dict | None:
     return read_json_if_present(out_dir / "provenance.json")
 
 
-def _site_set(record: dict) -> dict[str, str]:
-    return {name: str(Path(s.get("site_file", "")).resolve())
+def _site_set(record: dict, out_dir: Path) -> dict[str, str]:
+    """The site files of a record, resolved: against DIR for a record whose paths are
+    relative to it, else (an older record) against the working directory."""
+    base = out_dir if record.get("paths") == "relative to --out" else Path()
+    return {name: str((base / s.get("site_file", "")).resolve())
             for name, s in record.get("sites", {}).items()}
+
+
+def check_own_folders(out_of: dict[str, Path], out_dir: Path) -> None:
+    """ConfigError when a folder the run writes in DIR (qa/, simulation/, logs/,
+    .dirtcone/ and its cache/, stale/, cones/) is a link that leads out of DIR: nothing
+    is written or moved outside --out."""
+    from dirtcone.io import check_inside
+
+    _, dirs = _written()
+    folders = [out_dir / d for d in registry.RUN_OUTPUT_DIRS]
+    folders += [out_dir / ".dirtcone" / d for d in ("cache", "stale", "cones")]
+    for o in out_of.values():
+        folders += [o, *(o / d for d in dirs), o / ".dirtcone" / "cones"]
+    for folder in dict.fromkeys(folders):
+        if os.path.lexists(folder):
+            check_inside(folder, out_dir, what=f"the folder {folder.name}/ of the run")
 
 
 def refuse_other_sites(out_dir: Path, sites: Sequence[SiteFile], force: bool) -> dict | None:
@@ -160,7 +179,7 @@ def refuse_other_sites(out_dir: Path, sites: Sequence[SiteFile], force: bool) ->
     if prev is None:
         return None
     now = {s.name: str(s.path.resolve()) for s in sites}
-    before = _site_set(prev)
+    before = _site_set(prev, out_dir)
     if before == now:
         return prev
     if not force:

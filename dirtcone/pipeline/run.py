@@ -45,8 +45,8 @@ from dirtcone import __version__
 from dirtcone.errors import ConfigError, DirtconeError, Terminated
 from dirtcone.executors import make_executor
 from dirtcone.io import (
-    FolderLock,
     check_inside,
+    out_lock,
     remove_temp_files,
     sha256_file,
     unique_file_names,
@@ -57,6 +57,7 @@ from dirtcone.pipeline.graph import Node, retire_downstream, run_graph, site_nod
 from dirtcone.pipeline.graph import make_task as _make_task
 from dirtcone.pipeline.preflight import (
     check_out_dir,
+    check_own_folders,
     check_run_options,
     load_sites,
     refuse_other_sites,
@@ -113,12 +114,13 @@ def run_sites(site_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLik
             check_inside(registry.CONE_WORK.at(out_of[s.name], cone), out_dir,
                          what=f"the work file of cone {cone!r}")
     refuse_overwriting_inputs(sites, out_of, out_dir)
+    check_own_folders(out_of, out_dir)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ConfigError(f"--out {out_dir}: cannot create it ({exc.strerror}): give "
                           f"another folder") from None
-    lock = FolderLock(out_dir / ".dirtcone" / "lock", what=f"--out {out_dir}")
+    lock = out_lock(out_dir)
     lock.acquire()           # one run per DIR: a second one is refused at once
     try:
         return _run_locked(sites, out_dir, out_of, workers=workers, scheduler=scheduler,
@@ -212,18 +214,19 @@ def _run_locked(sites: list[SiteFile], out_dir: Path, out_of: dict[str, Path], *
                 warned[node.site.name].append(str(w))
 
     def retire_interrupted(node: Node) -> None:
-        retire(make_task(node), cache_dir, stale_dir)
+        retire(make_task(node), cache_dir, stale_dir, out_dir)
         log.info("%s not run (interrupted) after a stage it reads ran: its earlier outputs "
                  "moved aside", node.label)
 
     def retire_skipped(node: Node) -> None:
-        retire(make_task(node), cache_dir, stale_dir)
+        retire(make_task(node), cache_dir, stale_dir, out_dir)
         log.info("%s skipped: an earlier stage failed", node.label)
 
     bar = None
     try:
         with make_executor(workers=workers, scheduler=scheduler) as ex:
-            runner = TaskRunner(ex, cache_dir=cache_dir, resume=resume, stale_dir=stale_dir)
+            runner = TaskRunner(ex, cache_dir=cache_dir, resume=resume, stale_dir=stale_dir,
+                                root=out_dir)
             if on_terminal and not show_progress and len(nodes) >= 2:
                 from tqdm import tqdm
 
@@ -303,10 +306,13 @@ def _write_provenance(out_dir, sites, result, timings, cached, wall_s, previous,
             resolved[s.name] = {"error": str(exc)}
     write_json(out_dir / "provenance.json", {
         "software": "dirtcone", "version": __version__, "created_utc": now,
-        "sites": {s.name: {"site_file": str(s.path), "kind": s.kind,
+        # (paths relative to DIR: a copied or moved DIR still names the same files)
+        "paths": "relative to --out",
+        "sites": {s.name: {"site_file": _from_out(s.path, out_dir), "kind": s.kind,
                            "config": _plain_config(s.data),
                            "resolved_config": resolved[s.name],
-                           "output": str(result.sites[s.name])} for s in sites},
+                           "output": _from_out(result.sites[s.name], out_dir)}
+                  for s in sites},
         "inputs_sha256": inputs,
         "stages": stages,
         "seeds": {s.name: {"melt_bootstrap": s.melt.seed, "band": 0} for s in sites},
@@ -316,6 +322,11 @@ def _write_provenance(out_dir, sites, result, timings, cached, wall_s, previous,
         "failed": result.failed, "interrupted": result.interrupted, "error": error,
         "last_run": last_run,
     })
+
+
+def _from_out(path: Path, out_dir: Path) -> str:
+    """``path`` relative to DIR (POSIX form), as the provenance records it."""
+    return Path(os.path.relpath(os.path.abspath(path), os.path.abspath(out_dir))).as_posix()
 
 
 def _manifest_exists(out_dir: Path, stage: str, entity: str) -> bool:

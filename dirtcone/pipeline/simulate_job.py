@@ -618,8 +618,6 @@ def run_sweep(sweep_path: str | os.PathLike, out_dir: str | os.PathLike, *,
     and the runs not yet started are not started. Every run has a record in sweep.json:
     its summary keys, its error, or why it was not run.
     """
-    from dirtcone.executors import make_executor
-    from dirtcone.pipeline.tasks import DirtconeTaskError, Task, run_tasks
 
     base, spec = load_sweep(sweep_path)
     runs = sweep_configs(base, spec)
@@ -628,8 +626,20 @@ def run_sweep(sweep_path: str | os.PathLike, out_dir: str | os.PathLike, *,
         # the same cores wait for each other at every step)
         runs = [(name, dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, n_threads=1))
                  if cfg.run.n_threads == 0 else cfg) for name, cfg in runs]
+    from dirtcone.io import locked_output
+
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    with locked_output(out):        # held by the parent for the whole sweep
+        return _run_sweep_locked(runs, spec, base, out, sweep_path, workers=workers,
+                                 scheduler=scheduler, command=command, resume=resume)
+
+
+def _run_sweep_locked(runs, spec, base, out: Path, sweep_path, *, workers, scheduler,
+                      command, resume) -> list[dict[str, Any]]:
+    from dirtcone.executors import make_executor
+    from dirtcone.pipeline.tasks import DirtconeTaskError, Task, run_tasks
+
     tasks = [Task("simulate", name, _sweep_task,
                   {"name": name, "cfg": cfg, "out_dir": str(out),
                    "max_wall_s": spec.max_wall_s},
@@ -645,7 +655,7 @@ def run_sweep(sweep_path: str | os.PathLike, out_dir: str | os.PathLike, *,
             done = run_tasks(tasks, ex, cache_dir=out / ".dirtcone" / "cache",
                              resume=resume, stop_on_error=spec.stop_on_error,
                              stale_dir=out / ".dirtcone" / "stale", window=window,
-                             description="sweep")
+                             description="sweep", root=out)
             by_name = {r.entity: r for r in done}
             aligned = [by_name.get(t.entity) for t in tasks]
         except DirtconeTaskError as exc:

@@ -69,12 +69,17 @@ class Task:
         """SHA-256 of each input file that exists."""
         return {str(p): sha256_file(p) for p in self.inputs if Path(p).is_file()}
 
-    def key(self, digests: Mapping[str, str] | None = None) -> str:
+    def key(self, digests: Mapping[str, str] | None = None,
+            root: str | os.PathLike | None = None) -> str:
+        """The hash of what decides the task's result. With ``root`` (the run's --out),
+        every path inside it enters as ``<out>/REL``: a copied or moved output folder has
+        the same keys, so ``--resume`` there finds its tasks current."""
+        digests = self.input_digests() if digests is None else digests
         return sha256_json({
             "stage": self.stage, "entity": self.entity, "version": __version__,
             "func": f"{self.func.__module__}.{self.func.__qualname__}",
-            "kwargs": _plain(self.kwargs),
-            "inputs": dict(self.input_digests() if digests is None else digests),
+            "kwargs": _plain(self.kwargs, root),
+            "inputs": {_in_root(k, root): v for k, v in digests.items()},
         })
 
 
@@ -90,17 +95,72 @@ class TaskResult:
     key: str | None = None
 
 
-def _plain(obj: Any) -> Any:
+def _plain(obj: Any, root: str | os.PathLike | None = None) -> Any:
     from dirtcone.config import to_mapping
 
     obj = to_mapping(obj)
     if isinstance(obj, Mapping):
-        return {str(k): _plain(v) for k, v in obj.items()}
+        return {str(k): _plain(v, root) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
+        return [_plain(v, root) for v in obj]
     if isinstance(obj, os.PathLike):
-        return str(obj)
+        obj = str(obj)
+    if isinstance(obj, str) and root is not None:
+        return _in_root(obj, root)
     return obj
+
+
+def _in_root(text: str, root: str | os.PathLike | None) -> str:
+    """``text`` with a leading ``root`` (as given, or absolute) replaced by ``<out>``."""
+    if root is None:
+        return str(text)
+    text = str(text)
+    for prefix in dict.fromkeys([str(Path(root)), os.path.abspath(root)]):
+        if text == prefix:
+            return "<out>"
+        if text.startswith(prefix + os.sep):
+            return "<out>/" + Path(text[len(prefix) + 1:]).as_posix()
+    return text
+
+
+#: the manifests' format: output paths relative to the folder they lie in (--out). A
+#: manifest without it (paths relative to the working directory of the run that wrote it)
+#: is never current and its outputs are never moved: they may be anyone's files.
+MANIFEST_PATHS = "relative to --out"
+
+
+def relative_to_root(path: str | os.PathLike, root: str | os.PathLike) -> str | None:
+    """``path`` relative to ``root`` (POSIX form) when it lies inside it, links of its
+    folders followed (the file itself may be a link: it is the link that is ours); None
+    when it does not."""
+    real_root = os.path.realpath(root)
+    path = Path(path)
+    parent = os.path.realpath(path.parent if str(path.parent) else ".")
+    real = os.path.join(parent, path.name)
+    if real == real_root or not real.startswith(real_root.rstrip(os.sep) + os.sep):
+        return None
+    return Path(os.path.relpath(real, real_root)).as_posix()
+
+
+def _manifest_outputs(manifest: Mapping, root: str | os.PathLike | None) -> dict | None:
+    """The manifest's outputs as {path: digest}, or None when one of them is not a file of
+    ``root`` (an absolute path, ``..``, a link out of it) or the manifest is of the old
+    format: such a manifest is not trusted."""
+    outputs = manifest.get("outputs", {})
+    if root is None:
+        return {Path(k): v for k, v in outputs.items()}
+    if manifest.get("paths") != MANIFEST_PATHS:
+        return None
+    out = {}
+    for rel, digest in outputs.items():
+        parts = Path(rel).parts
+        if Path(rel).is_absolute() or ".." in parts or not parts:
+            return None
+        path = Path(root) / rel
+        if relative_to_root(path, root) is None:
+            return None
+        out[path] = digest
+    return out
 
 
 def manifest_path(cache_dir: Path, stage: str, entity: str) -> Path:
@@ -116,39 +176,58 @@ def _manifest_path(cache_dir: Path, task: Task) -> Path:
 
 
 def _read_manifest(cache_dir: Path, task: Task) -> dict | None:
-    return read_json_if_present(_manifest_path(cache_dir, task))
+    manifest = read_json_if_present(_manifest_path(cache_dir, task))
+    return manifest if isinstance(manifest, dict) else None
 
 
-def _is_current(task: Task, key: str, cache_dir: Path) -> tuple[bool, dict | None]:
+def _is_current(task: Task, key: str, cache_dir: Path,
+                root: str | os.PathLike | None = None) -> tuple[bool, dict | None]:
     manifest = _read_manifest(cache_dir, task)
     if manifest is None or manifest.get("key") != key:
         return False, None
-    for out, digest in manifest.get("outputs", {}).items():
-        if not Path(out).is_file() or sha256_file(out) != digest:
+    outputs = _manifest_outputs(manifest, root)
+    if outputs is None:
+        return False, None
+    for out, digest in outputs.items():
+        if not out.is_file() or sha256_file(out) != digest:
             return False, None
     return True, manifest
 
 
 def retire(task: Task, cache_dir: str | os.PathLike,
-           stale_dir: str | os.PathLike | None = None) -> list[Path]:
+           stale_dir: str | os.PathLike | None = None,
+           root: str | os.PathLike | None = None) -> list[Path]:
     """Move the outputs of the task's previous run (its declared outputs and those its
     manifest lists) to ``stale_dir``/STAGE-ENTITY/ (or delete them when ``stale_dir`` is
     None) and remove its manifest: nothing of an earlier run is left to look current.
-    Returns the files moved."""
+    Returns the files moved.
+
+    With ``root`` (the run's --out) only files inside it are touched (a path that leaves
+    it, through ``..``, an absolute path or a linked folder, is left alone, and a
+    manifest of the old format lists nothing), and ``stale_dir`` must resolve inside it."""
+    from dirtcone.io import check_inside
+
     cache_dir = Path(cache_dir)
     manifest = _read_manifest(cache_dir, task) or {}
-    paths = {Path(p) for p in task.outputs} | {Path(p) for p in manifest.get("outputs", {})}
+    listed = _manifest_outputs(manifest, root) or {}
+    paths = {Path(p) for p in task.outputs} | set(listed)
     moved = []
     target = None
     if stale_dir is not None:
         target = Path(stale_dir) / _manifest_path(Path(), task).stem
+        if root is not None:
+            check_inside(stale_dir, root, what="the folder of earlier outputs")
     for p in sorted(paths):
+        rel = None if root is None else relative_to_root(p, root)
+        if root is not None and rel is None:
+            log.warning("%s: %s lies outside --out %s: left alone", task.label, p, root)
+            continue
         if not p.is_file():
             continue
         if target is None:
             p.unlink()
         else:
-            dest = target / p.parent.name / p.name
+            dest = target / (rel if rel is not None else Path(p.parent.name) / p.name)
             dest.parent.mkdir(parents=True, exist_ok=True)
             os.replace(p, dest)
         moved.append(p)
@@ -213,25 +292,29 @@ class TaskRunner:
     (the manifest written, the worker's log records logged here)."""
 
     def __init__(self, executor: Executor, *, cache_dir: str | os.PathLike,
-                 resume: bool = True, stale_dir: str | os.PathLike | None = None):
+                 resume: bool = True, stale_dir: str | os.PathLike | None = None,
+                 root: str | os.PathLike | None = None):
         self.executor = executor
         self.cache_dir = Path(cache_dir)
         self.cache_dir.mkdir(parents=True, exist_ok=True)
         self.resume = resume
         self.stale_dir = stale_dir
+        #: the output folder the tasks write in (--out): the manifests' paths are relative
+        #: to it, and nothing outside it is moved
+        self.root = root
         self._started: dict[Any, tuple[Task, dict[str, str], str]] = {}
 
     def start(self, task: Task):
         digests = task.input_digests()
-        key = task.key(digests)
+        key = task.key(digests, self.root)
         if self.resume:
-            current, manifest = _is_current(task, key, self.cache_dir)
+            current, manifest = _is_current(task, key, self.cache_dir, self.root)
             if current:
                 log.info("%s is current: skipped", task.label)
                 return TaskResult(task.stage, task.entity, "cached",
                                   float(manifest.get("seconds", 0.0)), manifest.get("value"),
                                   None, manifest.get("inputs_sha256", digests), key)
-        retire(task, self.cache_dir, self.stale_dir)
+        retire(task, self.cache_dir, self.stale_dir, self.root)
         fut = self.executor.submit(_call, task.func, {**task.kwargs, **task.options},
                                    os.getpid())
         self._started[fut] = (task, digests, key)
@@ -248,11 +331,25 @@ class TaskRunner:
             write_json(_manifest_path(self.cache_dir, task), {
                 "key": key, "stage": task.stage, "entity": task.entity,
                 "seconds": seconds, "value": value, "inputs_sha256": digests,
-                "outputs": {str(p): sha256_file(p) for p in _outputs_of(task, value)}})
+                **self._manifest_outputs(task, value)})
             log.info("%s done in %.2f s", task.label, seconds)
         else:
             log.error("%s failed: %s", task.label, error)
         return result
+
+    def _manifest_outputs(self, task: Task, value: Any) -> dict:
+        paths = _outputs_of(task, value)
+        if self.root is None:
+            return {"outputs": {str(p): sha256_file(p) for p in paths}}
+        outputs = {}
+        for p in paths:
+            rel = relative_to_root(p, self.root)
+            if rel is None:
+                log.warning("%s: output %s lies outside --out %s: not recorded", task.label,
+                            p, self.root)
+                continue
+            outputs[rel] = sha256_file(p)
+        return {"paths": MANIFEST_PATHS, "outputs": outputs}
 
     def cancel(self) -> None:
         for fut in list(self._started):
@@ -262,7 +359,8 @@ class TaskRunner:
 def run_tasks(tasks: Iterable[Task], executor: Executor, *, cache_dir: str | os.PathLike,
               resume: bool = True, stop_on_error: bool = False, progress: bool | None = None,
               description: str = "tasks", stale_dir: str | os.PathLike | None = None,
-              window: int | None = None) -> list[TaskResult]:
+              window: int | None = None,
+              root: str | os.PathLike | None = None) -> list[TaskResult]:
     """Run tasks through ``executor``; see the module docstring. Results keep task order.
 
     ``progress``: a bar on stderr (None: when stderr is a terminal; never for fewer than two
@@ -275,7 +373,8 @@ def run_tasks(tasks: Iterable[Task], executor: Executor, *, cache_dir: str | os.
     tasks = list(tasks)
     if window is not None and window < 1:
         raise ValueError(f"window must be at least 1, got {window}")
-    runner = TaskRunner(executor, cache_dir=cache_dir, resume=resume, stale_dir=stale_dir)
+    runner = TaskRunner(executor, cache_dir=cache_dir, resume=resume, stale_dir=stale_dir,
+                        root=root)
     results: list[TaskResult | None] = [None] * len(tasks)
     futures: dict[Any, int] = {}
     show = (sys.stderr.isatty() if progress is None else progress) and len(tasks) >= 2
