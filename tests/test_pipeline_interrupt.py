@@ -76,11 +76,14 @@ def done(tmp_path_factory):
 
 def test_a_run_into_a_locked_dir_is_refused_and_changes_nothing(done):
     site, out = done
-    before = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.name != "lock"}
+    # (files only: the holder's record, written whole and removed, changes .dirtcone/)
+    before = {p: p.stat().st_mtime_ns for p in out.rglob("*")
+              if p.name != "lock" and p.is_file()}
     with FolderLock(out / ".dirtcone" / "lock", what="first run"):
         with pytest.raises(FolderInUseError, match=r"is in use by another dirtcone run"):
             run_sites([site], out, quiet=True, resume=True)
-    assert {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.name != "lock"} == before
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("*")
+            if p.name != "lock" and p.is_file()} == before
 
 
 def test_the_temporary_files_of_a_killed_run_are_removed_by_the_next(done, tmp_path):
