@@ -368,9 +368,9 @@ def test_focal_length_from_exif(tmp_path):
      r"no FocalPlaneXResolution: add \[camera\] sensor_width_mm"),
     (f"focal_px = {FOCAL}", "distance_m = 8.0", {}, r"add \[camera\] tilt_deg"),
     (f"focal_px = {FOCAL}\ntilt_deg = 20.0", "distance_m = 0.0", {},
-     "distance_m: must be positive"),
+     "distance_m: must lie between 0.5 and 100 m"),
     (f"focal_px = {FOCAL}\ntilt_deg = 20.0", "distance_m = -3.0", {},
-     "distance_m: must be positive"),
+     "distance_m: must lie between 0.5 and 100 m"),
     (f"focal_px = {FOCAL}\ntilt_deg = 20.0", "distance_m = 5.0", {},
      r"two scale sources disagree: its scale \(rod\) .* distance_m gives"),
 ])
@@ -453,7 +453,7 @@ def test_tracks_carry_error_bars_that_cover_the_truth(rendered):
 
 @pytest.mark.parametrize(("extra", "message"), [
     ("distance_m = 6.0", "add [camera] tilt_deg"),
-    ("distance_m = -1.0", "distance_m: must be positive"),
+    ("distance_m = -1.0", "distance_m: must lie between 0.5 and 100 m"),
 ])
 def test_bad_scale_keys_exit_2_and_write_nothing(rendered, tmp_path, capsys, extra, message):
     from dirtcone.cli import main as cli_main

@@ -48,6 +48,43 @@ Point = tuple[float, float]
 #: Two scale sources of a cone disagree when their H on the reference frame differs by
 #: more than this many combined standard errors (3: a 0.3 % chance for consistent ones).
 AGREEMENT_SIGMAS = 3.0
+#: the horizontal field of view a time-lapse camera's focal length may give [deg]: from a
+#: long telephoto to a fisheye's edge
+FIELD_OF_VIEW_RANGE_DEG = (1.0, 150.0)
+#: how far a rod's image may lean from the image's vertical (beyond the camera's roll)
+MAX_ROD_LEAN_DEG = 30.0
+#: the cone heights accepted on the reference frame [m]: a scale that gives less or more
+#: is wrong (a distance in mm, a focal length off by 1000)
+H_RANGE_M = (0.005, 20.0)
+
+
+def check_focal_px(focal_px: float, width_px: int, source: str) -> None:
+    """ConfigError naming ``source`` unless the focal length [px] gives a horizontal field
+    of view 2 atan(w / 2f) within :data:`FIELD_OF_VIEW_RANGE_DEG` for an image ``width_px``
+    wide."""
+    lo, hi = FIELD_OF_VIEW_RANGE_DEG
+    fov = math.degrees(2 * math.atan2(width_px / 2, focal_px)) if focal_px > 0 else 180.0
+    if not (math.isfinite(fov) and lo <= fov <= hi):
+        f_lo = width_px / (2 * math.tan(math.radians(hi / 2)))
+        f_hi = width_px / (2 * math.tan(math.radians(lo / 2)))
+        raise ConfigError(f"{source} = {focal_px:g} px gives a field of view of {fov:.3g} deg "
+                          f"for the {width_px} px wide frames, outside {lo:g}-{hi:g} deg: "
+                          f"give the focal length in pixels ({f_lo:.0f} to {f_hi:.0f} px "
+                          f"here; focal length [mm] x width [px] / sensor width [mm])")
+
+
+def check_rod_direction(points_px, roll_deg: float, what: str) -> None:
+    """ConfigError naming ``what`` when a rod's two points do not lie roughly along the
+    image's vertical (:data:`MAX_ROD_LEAN_DEG` beyond the camera's roll): a rod lying down,
+    or two mis-clicked points, gives no height scale."""
+    (x0, y0), (x1, y1) = points_px
+    lean = math.degrees(math.atan2(abs(x1 - x0), abs(y1 - y0)))
+    limit = MAX_ROD_LEAN_DEG + abs(roll_deg)
+    if not lean <= limit:
+        raise ConfigError(f"{what}: the rod's points [{x0:g}, {y0:g}] and [{x1:g}, {y1:g}] "
+                          f"lean {lean:.0f} deg from the image's vertical (at most "
+                          f"{limit:g} deg): a scale rod stands upright; give its foot and "
+                          f"its top")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -213,6 +250,7 @@ def cone_scales(site: TimelapseSite, size_px: tuple[int, int],
             else:
                 focal = focal_px_from_exif(reference_path, size_px[0],
                                            sensor_width_mm=cam.sensor_width_mm)
+            check_focal_px(focal[0], size_px[0], f"{where} {focal[1]}")
         return focal
 
     pose = None
@@ -233,6 +271,8 @@ def cone_scales(site: TimelapseSite, size_px: tuple[int, int],
         candidates: list[tuple[str, geometry.ConeScale]] = []
         if cone.scale is not None:
             _inside(f"{label} scale.points_px", cone.scale.points_px, size_px)
+            check_rod_direction(cone.scale.points_px, cam.roll_deg,
+                                f"{label} scale.points_px")
             camera = None
             if pose is None and cam.tilt_deg is not None:  # the rod: the ice level
                 try:
@@ -282,11 +322,21 @@ def cone_scales(site: TimelapseSite, size_px: tuple[int, int],
             if not (math.isfinite(m.H_m) and m.H_m > 0):
                 raise ConfigError(f"{label}: the {key} scale gives no positive H on the "
                                   f"reference frame ({m.H_m:.3g} m): check its keys")
+            lo, hi = H_RANGE_M
+            if not lo <= m.H_m <= hi:
+                raise ConfigError(f"{label}: {_source(key)} gives H = {m.H_m:.4g} m on the "
+                                  f"reference frame, outside {lo:g}-{hi:g} m: check its "
+                                  f"keys (metres, pixels) and the cone's points")
+            if not (math.isfinite(m.H_sigma_m) and m.H_sigma_m >= 0):
+                # (a NaN sigma defeats every comparison: it is refused, never passed)
+                raise ConfigError(f"{label}: {_source(key)} gives H = {m.H_m:.3f} m with no "
+                                  f"finite error ({m.H_sigma_m}): its points or keys are "
+                                  f"degenerate (two points level, a zero length); check them")
             results.append((key, scale, m))
         for i, (k1, _, m1) in enumerate(results):
             for k2, _, m2 in results[i + 1:]:
                 sigma = math.hypot(m1.H_sigma_m, m2.H_sigma_m)
-                if abs(m1.H_m - m2.H_m) > AGREEMENT_SIGMAS * sigma:
+                if not (abs(m1.H_m - m2.H_m) <= AGREEMENT_SIGMAS * sigma):
                     raise ConfigError(
                         f"{label}: two scale sources disagree: {_source(k1)} gives H = "
                         f"{m1.H_m:.3f} +- {m1.H_sigma_m:.3f} m on the reference frame, "

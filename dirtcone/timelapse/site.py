@@ -23,6 +23,11 @@ from dirtcone.timelapse.scales import ConeScaleObject, GcpConfig
 
 Point = tuple[float, float]
 
+#: the distances from the lens to a cone accepted [m]
+DISTANCE_RANGE_M = (0.5, 100.0)
+#: the largest camera tilt accepted [deg, either way from the horizontal]
+MAX_TILT_DEG = 60.0
+
 #: Names of the three tracked points of a cone, in the order the CSV files use.
 POINT_NAMES: tuple[str, ...] = ("top", "left_base", "right_base")
 
@@ -118,8 +123,10 @@ class CameraConfig:
         for key in ("focal_px", "sensor_width_mm"):
             value = getattr(self, key)
             require(value is None or value > 0, key, f"must be positive, got {value}")
-        require(self.tilt_deg is None or -90 < self.tilt_deg < 90, "tilt_deg",
-                f"must lie between -90 and 90 degrees, got {self.tilt_deg}")
+        require(self.tilt_deg is None or abs(self.tilt_deg) <= MAX_TILT_DEG, "tilt_deg",
+                f"must lie between -{MAX_TILT_DEG:g} and {MAX_TILT_DEG:g} degrees (below "
+                f"the horizontal; a camera that looks steeper than that sees no cone's "
+                f"profile), got {self.tilt_deg}")
         require(min(self.focal_sigma_fraction, self.tilt_sigma_deg, self.roll_sigma_deg) >= 0,
                 "focal_sigma_fraction", "the sigmas must not be negative")
 
@@ -145,9 +152,14 @@ class ConeConfig:
     px_per_m: float | None = None
 
     def __post_init__(self):
-        require(self.distance_m is None or self.distance_m > 0, "distance_m",
-                f"must be positive (the distance from the lens to the cone's base), got "
-                f"{self.distance_m}")
+        lo, hi = DISTANCE_RANGE_M
+        require(self.distance_m is None or lo <= self.distance_m <= hi, "distance_m",
+                f"must lie between {lo:g} and {hi:g} m (the distance from the lens to the "
+                f"cone's base, in metres; a time-lapse camera sees a dirt cone from a few "
+                f"metres), got {self.distance_m}")
+        require(self.distance_m is None or self.distance_sigma_m <= self.distance_m / 2,
+                "distance_sigma_m", f"must be at most half of distance_m "
+                f"({self.distance_m} m; a 1-sigma in metres), got {self.distance_sigma_m}")
         require(self.distance_sigma_m >= 0 and self.ground_z_sigma_m >= 0, "distance_sigma_m",
                 "distance_sigma_m and ground_z_sigma_m must not be negative")
         require(bool(self.name.strip()), "name", "must not be empty")
