@@ -20,6 +20,10 @@ from dirtcone.pipeline.site import SiteFile
 from dirtcone.pipeline.stages import Stage
 from dirtcone.pipeline.tasks import Task, TaskResult, TaskRunner
 
+#: the [melt] keys of the station's own ablation sensor (the weather stage reads them)
+SENSOR_KEYS = ("ablation_column", "ablation_sensor", "reset_threshold_m",
+               "max_reset_gap_hours")
+
 
 def declared_stages() -> tuple[Stage, ...]:
     """The stages of a run (read when the run starts, so that a stage added to
@@ -102,6 +106,11 @@ def stage_config(site: SiteFile, stage: Stage, cone: str | None = None) -> dict:
             out["cones"] = data.get("cones", [])
         elif name == "cones:tracked":
             out["cones"] = site.timelapse_tables()["cones"]
+        elif name == "melt:sensor":       # the station's ablation sensor, read into aws.nc
+            melt = data.get("melt", {})
+            sensor = {k: melt[k] for k in SENSOR_KEYS if k in melt}
+            if sensor:
+                out["melt"] = sensor
         elif name == "cones:this":
             out["cones"] = [c for c in data.get("cones", []) if c.get("name") == cone]
         elif name in data:

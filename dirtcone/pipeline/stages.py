@@ -412,7 +412,8 @@ def _has_cones(site: SiteFile) -> bool:
 #: every stage, in the order their tasks are started when several are ready
 STAGES: tuple[Stage, ...] = (
     # the station log first (seconds): a bad one fails the site before hours of tracking
-    Stage("weather", stage_weather, kinds=("field",), tables=("site", "weather"),
+    Stage("weather", stage_weather, kinds=("field",),
+          tables=("site", "weather", "melt:sensor"),
           writes=(registry.AWS,), site_inputs=lambda s: [weather_site(s).weather_file],
           options=("command",)),
     Stage("track", stage_track, after=("weather",), kinds=("field",),
