@@ -29,16 +29,87 @@ from dirtcone.errors import ConfigError, InputNotFoundError
 T = TypeVar("T")
 
 
+#: the largest configuration file read [bytes] (a site of 100 cones is about 30 kB)
+MAX_TOML_BYTES = 4_000_000
+#: the deepest nesting of arrays and inline tables accepted
+MAX_TOML_DEPTH = 32
+
+
+def _toml_text(path: Path, data: bytes) -> str:
+    """The file's bytes as text: UTF-8 (a UTF-8 byte-order mark is dropped); UTF-16 and
+    bytes that are not UTF-8 are a ConfigError naming the line, the column and the byte."""
+    if data.startswith((b"\xff\xfe", b"\xfe\xff")):
+        raise ConfigError(f"{path}: saved as UTF-16 (it starts with a UTF-16 byte-order "
+                          f"mark): save it as UTF-8 (TOML files are UTF-8)")
+    if data.startswith(b"\xef\xbb\xbf"):
+        data = data[3:]
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        before = data[:exc.start]
+        line = before.count(b"\n") + 1
+        column = exc.start - (before.rfind(b"\n") + 1) + 1
+        byte = data[exc.start]
+        guess = bytes([byte]).decode("cp1252", errors="replace")
+        raise ConfigError(f"{path}, line {line}, column {column}: byte 0x{byte:02x} is not "
+                          f"UTF-8 (in Latin-1 / Windows-1252 it is {guess!r}): save the "
+                          f"file as UTF-8 (TOML files are UTF-8)") from None
+
+
+def _nesting_depth(text: str) -> int:
+    """The deepest nesting of [ and { outside strings and comments (an upper bound good
+    enough to refuse a file before the recursive parser sees it)."""
+    depth = most = 0
+    quote = None
+    i, n = 0, len(text)
+    while i < n:
+        c = text[i]
+        if quote is not None:
+            if c == "\\" and quote == '"':
+                i += 2
+                continue
+            if c == quote:
+                quote = None
+        elif c in "\"'":
+            quote = c
+        elif c == "#":
+            j = text.find("\n", i)
+            i = n if j < 0 else j
+            continue
+        elif c in "[{":
+            depth += 1
+            most = max(most, depth)
+        elif c in "]}":
+            depth = max(0, depth - 1)
+        i += 1
+    return most
+
+
 def load_toml(path: str | os.PathLike) -> dict[str, Any]:
-    """Parse a TOML file; errors name the file and (for syntax errors) the line."""
+    """Parse a TOML file; errors name the file and (for syntax errors) the line. A file
+    over :data:`MAX_TOML_BYTES`, not UTF-8, or nested deeper than
+    :data:`MAX_TOML_DEPTH` is refused with a ConfigError saying which."""
     path = Path(path)
     if not path.is_file():
         raise InputNotFoundError("configuration file", path)
     try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
+        size = path.stat().st_size
+        if size > MAX_TOML_BYTES:
+            raise ConfigError(f"{path}: {size / 1e6:.1f} MB, over the "
+                              f"{MAX_TOML_BYTES / 1e6:g} MB a configuration file may have "
+                              f"(is it the right file?)")
+        text = _toml_text(path, path.read_bytes())
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot be read ({exc.strerror})") from None
+    if _nesting_depth(text) > MAX_TOML_DEPTH:
+        raise ConfigError(f"{path}: arrays or inline tables nested more than "
+                          f"{MAX_TOML_DEPTH} deep: not a configuration dirtcone reads")
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    except (RecursionError, MemoryError):
+        raise ConfigError(f"{path}: nested too deeply or too large to parse") from None
 
 
 def require(condition: bool, key: str, message: str) -> None:

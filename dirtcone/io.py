@@ -90,6 +90,7 @@ def open_netcdf(path: str | os.PathLike, what: str = "the netCDF file",
     from dirtcone.errors import InputDataError
 
     path = Path(path)
+    check_input_size(path, what)
     data = path.read_bytes()
     kind = netcdf_kind(data)
     if kind is None:
@@ -121,7 +122,7 @@ def _load_netcdf(path: Path, data: bytes, kind: str, what: str, open_kwargs: dic
         with xr.open_dataset(xr.backends.NetCDF4DataStore(nc), **open_kwargs) as ds:
             return ("ok", ds.load())
     except Exception as exc:            # bytes no check foresaw: still a clear error
-        text = str(exc).splitlines()[0][:300] if str(exc) else ""
+        text = str(exc).splitlines()[0][:QUOTE_CHARS] if str(exc) else ""
         return ("error", f"{what} cannot be read ({type(exc).__name__}: {text}): it is "
                          f"damaged; copy or download it again")
     finally:
@@ -874,6 +875,55 @@ def unreadable_reason(path: str | os.PathLike, *, folder: bool = False) -> str |
 #: the longest field a CSV or TOA5 reader accepts (the csv module's default is 128 kB)
 CSV_FIELD_LIMIT = 2**31 - 1
 
+#: the largest input data file (station log, netCDF) read [MB], raisable by the
+#: environment variable named: ten years of 10-min station data are about 50 MB, and a
+#: file read whole takes about three times its size in memory
+MAX_INPUT_MB_ENV, MAX_INPUT_MB = "DIRTCONE_MAX_INPUT_MB", 512.0
+#: the most characters of an input's text an error message quotes
+QUOTE_CHARS = 200
+
+
+def max_input_bytes() -> float:
+    """:data:`MAX_INPUT_MB` in bytes, or the value of :data:`MAX_INPUT_MB_ENV`."""
+    import math
+
+    try:
+        mb = float(os.environ.get(MAX_INPUT_MB_ENV, MAX_INPUT_MB))
+    except ValueError:
+        mb = MAX_INPUT_MB
+    return (mb if math.isfinite(mb) and mb > 0 else MAX_INPUT_MB) * 1e6
+
+
+def check_input_size(path: str | os.PathLike, what: str) -> None:
+    """InputDataError when the file ``path`` is larger than :func:`max_input_bytes`
+    (apparent size: a sparse file counts whole), before any byte is read."""
+    from dirtcone.errors import InputDataError
+
+    size = os.path.getsize(path)
+    limit = max_input_bytes()
+    if size > limit:
+        raise InputDataError(f"{what} is {size / 1e6:.0f} MB, over the {limit / 1e6:g} MB an "
+                             f"input file may have (is it the right file?); set "
+                             f"{MAX_INPUT_MB_ENV} to a larger number of MB to read it",
+                             path=path)
+
+
+def bounded_text(text: str, limit: int = QUOTE_CHARS) -> str:
+    """``text`` with every quoted run ('...' or "...") longer than ``limit`` characters cut
+    to ``limit`` (and the count of those left out), and the whole cut to a few of them:
+    a message never echoes a file's whole line."""
+    import re
+
+    def cut(m) -> str:
+        q, body = m.group(1), m.group(2)
+        return f"{q}{body[:limit]}{q}... ({len(body) - limit} more characters)"
+
+    text = re.sub(r"(['\"])([^'\"\n]{" + str(limit + 1) + r",})\1", cut, text)
+    most = 4 * limit + 400
+    if len(text) > most:
+        text = text[:most] + f"... ({len(text) - most} more characters)"
+    return text
+
 
 @contextlib.contextmanager
 def reading(path: str | os.PathLike, what: str) -> Iterator[None]:
@@ -890,16 +940,19 @@ def reading(path: str | os.PathLike, what: str) -> Iterator[None]:
         raise InputNotFoundError(what, path)
     if why is not None:
         raise InputDataError(f"{what} {why}: give a regular file", path=path)
+    check_input_size(path, what)
     if csv.field_size_limit() < CSV_FIELD_LIMIT:     # lines of any length (TOA5 headers)
         csv.field_size_limit(CSV_FIELD_LIMIT)
     try:
         yield
-    except DirtconeError:
+    except DirtconeError as exc:
+        if exc.args and isinstance(exc.args[0], str) and len(exc.args[0]) > QUOTE_CHARS:
+            exc.args = (bounded_text(exc.args[0]), *exc.args[1:])
         raise
     except MemoryError:
         raise InputDataError(f"{what} is too large to read into memory", path=path) from None
     except Exception as exc:          # bytes no reader check foresaw: still a clear error
-        text = str(exc).splitlines()[0][:300] if str(exc) else ""
+        text = str(exc).splitlines()[0][:QUOTE_CHARS] if str(exc) else ""
         raise InputDataError(f"{what} cannot be read ({type(exc).__name__}: {text}): check "
                              f"that it is the file and format the site file names",
                              path=path) from None

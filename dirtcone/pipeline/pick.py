@@ -54,7 +54,16 @@ def _image_payload(path: Path) -> tuple[str, str, int, int]:
     """(mime type, base64 data, width, height) of a frame as the browser will show it."""
     import cv2
 
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    from dirtcone.timelapse.frames import FrameUnusable, check_frame_size
+
+    try:
+        check_frame_size(path)
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    except FrameUnusable as exc:
+        raise InputDataError(f"cannot be shown: {exc}", path=path) from None
+    except cv2.error as exc:
+        text = str(exc).strip().splitlines()[-1][:200] if str(exc).strip() else ""
+        raise InputDataError(f"not an image that can be decoded ({text})", path=path) from None
     if img is None:
         raise InputDataError("not an image that can be decoded", path=path)
     h, w = img.shape[:2]
@@ -191,7 +200,14 @@ def pick_page(source: str | os.PathLike, page_dir: str | os.PathLike | None = No
     mask, scale_points, scale_length, cones = [], [], 1.0, []
     skeleton = None
     if source.suffix.lower() in IMAGE_SUFFIXES:
+        from dirtcone.timelapse.frames import FrameUnusable, check_frame_size
+
         frame = source
+        if frame.is_file():
+            try:                    # (a damaged header: before anything decodes it)
+                check_frame_size(frame)
+            except FrameUnusable as exc:
+                raise InputDataError(f"cannot be shown: {exc}", path=frame) from None
         skeleton = skeleton_parts(frame, Path(page_dir or "."))
     elif source.suffix.lower() == ".toml":
         from dirtcone.timelapse.site import load_timelapse_site

@@ -2,7 +2,7 @@
 
 A frame that cannot be used is never an exception in the middle of a run: it gets a
 ``flag`` that says why (``dark``, ``over_exposed``, ``blurred``, ``low_contrast``,
-``unreadable``, ``truncated``, ``size_changed``) and is skipped by what follows.
+``unreadable``, ``truncated``, ``too_large``, ``size_changed``) and is skipped by what follows.
 """
 
 from __future__ import annotations
@@ -58,6 +58,60 @@ class FrameList:
         return lines
 
 
+#: the largest frame accepted: file size [MB] and pixels [megapixels], each raisable by
+#: the environment variable named (a frame larger than this is a damaged header, or a
+#: "decompression bomb", far more likely than a camera's image)
+MAX_FRAME_MB_ENV, MAX_FRAME_MB = "DIRTCONE_MAX_FRAME_MB", 200.0
+MAX_FRAME_MPIX_ENV, MAX_FRAME_MPIX = "DIRTCONE_MAX_FRAME_MPIX", 150.0
+#: the years a frame's time may lie in; outside, its clock (or EXIF) is wrong
+FRAME_YEARS = (1900, 2200)
+
+
+def _limit(env: str, default: float) -> float:
+    try:
+        value = float(os.environ.get(env, default))
+    except ValueError:
+        return default
+    return value if math.isfinite(value) and value > 0 else default
+
+
+def check_frame_size(path: str | os.PathLike) -> tuple[int, int] | None:
+    """The frame's (width, height) from its header when it is within the limits
+    (:data:`MAX_FRAME_MB`, :data:`MAX_FRAME_MPIX`; None when the header gives no size);
+    else :class:`FrameUnusable` (``too_large``) naming the limit and its override. Reads
+    the header only."""
+    import warnings
+
+    from PIL import Image
+
+    path = Path(path)
+    mb = os.path.getsize(path) / 1e6
+    limit_mb = _limit(MAX_FRAME_MB_ENV, MAX_FRAME_MB)
+    if mb > limit_mb:
+        raise FrameUnusable("too_large", f"{path.name}: {mb:.0f} MB, over the "
+                            f"{limit_mb:g} MB a frame may have (set {MAX_FRAME_MB_ENV} to "
+                            f"raise it)")
+    limit_mpix = _limit(MAX_FRAME_MPIX_ENV, MAX_FRAME_MPIX)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            saved = Image.MAX_IMAGE_PIXELS
+            Image.MAX_IMAGE_PIXELS = None        # the size is judged here, not by Pillow
+            try:
+                with Image.open(path) as img:
+                    w, h = img.size
+            finally:
+                Image.MAX_IMAGE_PIXELS = saved
+    except Exception:           # not an image Pillow reads: left to the decoder's check
+        return None
+    if w * h / 1e6 > limit_mpix:
+        raise FrameUnusable("too_large", f"{path.name}: its header claims {w}x{h} px "
+                            f"({w * h / 1e6:.0f} megapixels), over the {limit_mpix:g} a "
+                            f"frame may have (a damaged header? set {MAX_FRAME_MPIX_ENV} "
+                            f"to raise it)")
+    return w, h
+
+
 class FrameUnusable(Exception):
     """Raised by :func:`read_gray` for a file that cannot be used; ``flag`` says why."""
 
@@ -76,13 +130,15 @@ def exif_datetime_original(path: str | os.PathLike) -> dt.datetime | None:
 
     from PIL import Image, UnidentifiedImageError
 
+    check_frame_size(path)
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             with Image.open(path) as img:
                 exif = img.getexif()
                 value = exif.get_ifd(0x8769).get(36867) or exif.get(306)
-    except (OSError, SyntaxError, ValueError, UnidentifiedImageError) as exc:
+    except (OSError, SyntaxError, ValueError, UnidentifiedImageError,
+            Image.DecompressionBombError) as exc:
         # Flags carry the file's name, not where the folder happens to be.
         detail = str(exc).replace(str(path), Path(path).name)
         raise FrameUnusable("unreadable", f"{Path(path).name}: not an image ({detail})"
@@ -122,6 +178,11 @@ def frame_time(path: Path, timestamp: str, tz: zoneinfo.ZoneInfo) -> dt.datetime
                                 f"[camera] timestamp pattern {timestamp!r} ({exc}); rename "
                                 "the file, move it out of the frames folder or fix the "
                                 "pattern") from None
+    lo, hi = FRAME_YEARS
+    if not lo <= local.year <= hi:
+        raise FrameUnusable("no_timestamp", f"{path.name}: its time {local.isoformat()} "
+                            f"lies outside the years {lo}-{hi} (a camera clock not set?); "
+                            f"correct the time or move the file out of the frames folder")
     if local.tzinfo is None:
         local = local.replace(tzinfo=tz)
     return local.astimezone(dt.UTC)
@@ -215,10 +276,16 @@ def read_gray(path: str | os.PathLike) -> np.ndarray:
     """
     path = Path(path)
     img = None
+    check_frame_size(path)
     if path.suffix.lower() in (".jpg", ".jpeg"):
         img = _decode_jpeg_gray(path)
     if img is None:
-        img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE | cv2.IMREAD_IGNORE_ORIENTATION)
+        try:
+            img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE | cv2.IMREAD_IGNORE_ORIENTATION)
+        except cv2.error as exc:          # (OpenCV's own size limit, a damaged header)
+            text = str(exc).strip().splitlines()[-1][:200] if str(exc).strip() else ""
+            raise FrameUnusable("unreadable", f"{path.name}: OpenCV cannot decode this "
+                                f"file ({text})") from None
     if img is None:
         raise FrameUnusable("unreadable", f"{path.name}: OpenCV cannot decode this file")
     if img.dtype != np.uint8:
