@@ -87,8 +87,17 @@ def edited(base: Path, dest: Path, *subs: tuple[str, str], append: str = "") -> 
     return dest / "site.toml"
 
 
-def report(case: str, rc, message: str) -> None:
-    print(f"| {case} | {rc} | {message.replace('|', '/')} |", flush=True)
+def classify(rc, message: str) -> str:
+    """The review's class of a case from its exit code and message: TB (a traceback), OK
+    (exit 0), CE (a clear error: exit != 0, one line)."""
+    if rc == "TRACEBACK" or "Traceback" in message:
+        return "TB"
+    return "OK" if rc == 0 else "CE"
+
+
+def report(case: str, rc, message: str, cls: str | None = None) -> None:
+    cls = cls or ("-" if rc == "-" else classify(rc, message))
+    print(f"| {case} | {rc} | {cls} | {message.replace('|', '/')} |", flush=True)
 
 
 def load_cases(W: Path, base: Path) -> None:
@@ -301,14 +310,189 @@ def run_cases(W: Path, base: Path) -> None:
     report("a frame with EXIF 1970 (run)", rc, f"{fits}; note: {notes[0][:90] if notes else None}")
 
 
+def _tree(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file() and "logs" not in p.parts}
+
+
+def _in(folder: Path, argv: list[str]) -> tuple[int, str]:
+    """The CLI run from ``folder`` (its working directory)."""
+    old = os.getcwd()
+    os.chdir(folder)
+    try:
+        return cli(*argv)
+    finally:
+        os.chdir(old)
+
+
+def new_cases(W: Path, base: Path) -> None:
+    """The cases of the second review fixed on branch reliability (findings 1-9, 11, 12)."""
+    from PIL import Image
+
+    from dirtcone.io import locked_output
+
+    # 1. a finished DIR, relative --out, as on the command line
+    proj = W / "own"
+    shutil.copytree(base.parent, proj / "site")
+    rc, msg = _in(proj, ["run", "site/site.toml", "--out", "out", "--quiet"])
+    report("own: a finished run (reference)", rc, msg)
+    before = _tree(proj / "out")
+    shutil.copytree(proj / "out", proj / "out_copy")
+    rc, msg = _in(proj, ["run", "site/site.toml", "--out", "out_copy", "--resume", "--quiet"])
+    same = _tree(proj / "out") == before
+    report("1. --resume in a copied DIR: the original untouched", rc,
+           f"original untouched: {same}", "OK" if same and rc == 0 else "DL")
+    # 2. another working directory, --force, files of the cwd that look like outputs
+    decoy = W / "decoy"
+    (decoy / "out").mkdir(parents=True)
+    for name in ("aws.nc", "tracks.csv"):
+        (decoy / "out" / name).write_text("precious")
+    rc, msg = _in(decoy, ["run", "../own/site/site.toml", "--out", "../own/out", "--resume",
+                          "--force", "--quiet"])
+    kept = all((decoy / "out" / n).read_text() == "precious" for n in ("aws.nc", "tracks.csv"))
+    report("2. a run from another cwd with --force: its files untouched", rc,
+           f"cwd files untouched: {kept}; {msg}", "OK" if kept and rc == 0 else "WO")
+    # 14. a linked qa/ out of DIR
+    victim = W / "victim_qa"
+    victim.mkdir()
+    shutil.copytree(proj / "out", proj / "out_sym")
+    shutil.rmtree(proj / "out_sym" / "qa")
+    (proj / "out_sym" / "qa").symlink_to(victim)
+    rc, msg = _in(proj, ["run", "site/site.toml", "--out", "out_sym", "--resume", "--quiet"])
+    report("14. qa/ a link out of DIR", rc, msg,
+           "WO" if any(victim.iterdir()) else classify(rc, msg))
+    # 3. one lock for every command that writes
+    sweep = W / "sw.toml"
+    sweep.write_text('preset = "demo"\n[sweep]\nmu = [0.3, 0.6]\n')
+    for name, out, folder, argv in (
+            ("simulate", W / "lk_sim", True, ["simulate", "--preset", "demo"]),
+            ("sweep", W / "lk_sweep", True, ["sweep", str(sweep)]),
+            ("track", W / "lk_track", True, ["track", str(base)]),
+            ("weather", W / "lk_w.nc", False, ["weather", str(base)]),
+            ("fit-melt", W / "lk_fit.json", False,
+             ["fit-melt", str(AWS / "site.toml"), "--ablation", str(AWS / "ablation.csv")])):
+        with locked_output(out, folder=folder):
+            rc, msg = cli(*argv, "--out", str(out))
+        report(f"3. `{name}` while another command holds its --out", rc, msg)
+    # 4, 5, 11. scale plausibility
+    cone1 = "[cones.model]\nR0_m = 0.24"
+    for i, (case, camera, extra) in enumerate((
+            ("distance_m = 0.01", "", "distance_m = 0.01\n"),
+            ("distance_m = 1e6", "", "distance_m = 1e6\n"),
+            ("distance_sigma_m = 1e6", "", "distance_m = 4.0\ndistance_sigma_m = 1e6\n"),
+            ("[camera] tilt_deg = -80", "tilt_deg = -80.0\nfocal_px = 880.0\n",
+             "distance_m = 4.0\n"),
+            ("[camera] focal_px = 1e9", "tilt_deg = 6.0\nfocal_px = 1e9\n",
+             "distance_m = 4.0\n"),
+            ("a level rod (two points at one y)", "tilt_deg = 6.0\nfocal_px = 880.0\n",
+             "scale = { points_px = [[100.0, 540.0], [300.0, 540.0]], length_m = 0.5 }\n"))):
+        site = edited(base, W / f"pl{i}", ('timezone = "Europe/Paris"\n',
+                                           'timezone = "Europe/Paris"\n' + camera),
+                      (cone1, extra + cone1))
+        rc, msg = cli("run", str(site), "--out", str(W / f"pl{i}" / "out"), "--quiet")
+        report(f"4. cone-1 {case}", rc, msg)
+    # 4. a third cone whose scale is 10x off: named and left out of the melt fit
+    text = base.read_text()
+    second = text.index("[[cones]]", text.index("[[cones]]") + 1)
+    block = text[second:text.index("[model]")]
+    third = block.replace('name = "cone-2"', 'name = "cone-3"').replace(
+        "[cones.model]", f"px_per_m = {229.06 / 1.5 / 10:.3f}\n[cones.model]")
+    site = edited(base, W / "outlier", ("[model]", third + "[model]"))
+    rc, msg = cli("run", str(site), "--out", str(W / "outlier" / "out"), "--quiet")
+    fit = json.loads((W / "outlier" / "out" / "melt_fit.json").read_text()) \
+        if (W / "outlier" / "out" / "melt_fit.json").is_file() else {}
+    named = "cone_outlier" in json.dumps(fit) or "cone_outlier" in msg
+    report("4. cone-3 with px_per_m 10x off (3 cones)", rc,
+           f"cone_outlier named: {named}; {msg}", "OK" if named else "SG")
+    # 6. [melt] ablation_column in run
+    site = edited(base, W / "abl", ('[weather.units]\n',
+                                    '[weather.units]\ndistance_to_surface = "m"\n'),
+                  ("[melt]\n", '[melt]\nablation_column = "SR50_Avg"\n'
+                                'ablation_sensor = "stake"\n'))
+    import numpy as np
+    import pandas as pd
+
+    st = W / "abl" / "station.dat"
+    truth = pd.read_csv(AWS / "ablation.csv", comment="#")
+    tt = pd.to_datetime(truth["time"]).dt.tz_localize(None).astype("int64")
+    rows = []
+    for i, line in enumerate(st.read_text().splitlines()):
+        if i in (1, 2, 3):
+            line += (',"SR50_Avg"', ',"m"', ',"Avg"')[i - 1]
+        elif i > 3:
+            t = pd.Timestamp(line.split(",")[0].strip('"')).value
+            line += f",{1.5 + float(np.interp(t, tt, truth['z_ice_m'])):.4f}"
+        rows.append(line)
+    st.write_text("\n".join(rows) + "\n")
+    report("6. [melt] ablation_column in run", *cli("run", str(site), "--out",
+                                                    str(W / "abl" / "out"), "--quiet"))
+    site = edited(base, W / "abl2", ("[melt]\n", '[melt]\nablation_column = "NOPE"\n'))
+    t0 = time.perf_counter()
+    rc, msg = cli("run", str(site), "--out", str(W / "abl2" / "out"), "--quiet")
+    tracked = (W / "abl2" / "out" / "tracks.csv").exists()
+    report(f"6. [melt] ablation_column not in the log ({time.perf_counter() - t0:.1f} s"
+           f"{', tracked' if tracked else ''})", rc, msg, "ML" if tracked else None)
+    # 7. sizes and long lines
+    for i, (case, fmt, make) in enumerate((
+            ("station log: 1 GiB of NUL (sparse)", "toa5", lambda p: os.truncate(p, 1 << 30)),
+            ("netCDF: 1 GiB sparse", "netcdf", lambda p: os.truncate(p, 1 << 30)),
+            ("station log: first line of 100 kB NUL", "toa5",
+             lambda p: p.write_bytes(b"\x00" * 100_000 + b"\n1,2\n")))):
+        site = edited(base, W / f"sz{i}", ('format = "toa5"', f'format = "{fmt}"'))
+        st = W / f"sz{i}" / "station.dat"
+        st.write_bytes(b"")
+        make(st)
+        t0 = time.perf_counter()
+        rc, msg = cli("weather", str(site), "--out", str(W / f"sz{i}" / "w.nc"))
+        report(f"7. {case} ({time.perf_counter() - t0:.1f} s, message {len(msg)} chars)",
+               rc, msg[:200])
+    # 8. bad frames
+    src = sorted((base.parent / "frames").iterdir())
+    for i, case in enumerate(("EXIF 9999:12:31", "SOF header 60000x60000")):
+        site = edited(base, W / f"fr{i}")
+        frames = W / f"fr{i}" / "frames"
+        if i == 0:
+            img = Image.open(src[1])
+            exif = img.getexif()
+            exif[306] = exif.get_ifd(0x8769)[36867] = "9999:12:31 23:59:59"
+            img.save(frames / "IMG_x.jpg", exif=exif, quality=95)
+        else:
+            data = bytearray(src[1].read_bytes())
+            j = next(j for j in range(len(data) - 1)
+                     if data[j] == 0xFF and data[j + 1] in (0xC0, 0xC1, 0xC2))
+            data[j + 5:j + 9] = (60000).to_bytes(2, "big") * 2
+            (frames / "IMG_bomb.jpg").write_bytes(bytes(data))
+        rc, msg = cli("run", str(site), "--out", str(W / f"fr{i}" / "out"), "--quiet")
+        stab = W / f"fr{i}" / "out" / "stabilization.csv"
+        flag = [x for x in stab.read_text().splitlines()
+                if "IMG_x" in x or "IMG_bomb" in x] if stab.is_file() else []
+        report(f"8. a frame with {case} (run)", rc,
+               f"{msg or 'ok'}; its row: {flag[0][:120] if flag else None}")
+        if i == 1:
+            report("8. `pick` on the 60000x60000 frame",
+                   *cli("pick", str(frames / "IMG_bomb.jpg"), "--out", str(W / "p.html")))
+    # 12. site files
+    for i, (case, data) in enumerate((
+            ("Latin-1 byte in a cone name", base.read_bytes().replace(
+                b'name = "cone-1"', 'name = "c\xf4ne"'.encode("latin-1"))),
+            ("saved as UTF-16", base.read_text().encode("utf-16")),
+            ("y = [[[...]]] 100 000 deep", b"y = " + b"[" * 100_000 + b"]" * 100_000 + b"\n"),
+            ("UTF-8 BOM", b"\xef\xbb\xbf" + base.read_bytes()))):
+        site = edited(base, W / f"enc{i}")
+        site.write_bytes(data)
+        report(f"12. site file: {case} (run --check)",
+               *cli("run", str(site), "--out", str(W / f"enc{i}" / "out"), "--check"))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
     W = Path(tempfile.mkdtemp(prefix="dirtcone-review-"))
     base = make_site(W / "base")
-    print("| case | exit code | message (first line) |\n|---|---|---|")
+    print("| case | exit code | class | message (first line) |\n|---|---|---|---|")
     load_cases(W, base)
+    new_cases(W, base)
     if not args.quick:
         run_cases(W, base)
     shutil.rmtree(W)

@@ -13,6 +13,7 @@ import itertools
 import logging
 import math
 import os
+import threading
 import zoneinfo
 from pathlib import Path
 
@@ -67,6 +68,9 @@ MAX_FRAME_MPIX_ENV, MAX_FRAME_MPIX = "DIRTCONE_MAX_FRAME_MPIX", 150.0
 FRAME_YEARS = (1900, 2200)
 
 
+_PIL_LIMIT_LOCK = threading.Lock()
+
+
 def _limit(env: str, default: float) -> float:
     try:
         value = float(os.environ.get(env, default))
@@ -93,10 +97,12 @@ def check_frame_size(path: str | os.PathLike) -> tuple[int, int] | None:
                             f"raise it)")
     limit_mpix = _limit(MAX_FRAME_MPIX_ENV, MAX_FRAME_MPIX)
     try:
-        with warnings.catch_warnings():
+        # the size is judged here, not by Pillow's own limit (a global: changed and put
+        # back under a lock, so that threads reading frames never leave it off)
+        with _PIL_LIMIT_LOCK, warnings.catch_warnings():
             warnings.simplefilter("ignore")
             saved = Image.MAX_IMAGE_PIXELS
-            Image.MAX_IMAGE_PIXELS = None        # the size is judged here, not by Pillow
+            Image.MAX_IMAGE_PIXELS = None
             try:
                 with Image.open(path) as img:
                     w, h = img.size
