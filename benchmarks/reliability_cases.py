@@ -4,13 +4,15 @@ first line of the message, for docs/reliability.md.
 
     PYTHONPATH=. python benchmarks/reliability_cases.py [--quick]
 
-``--quick`` leaves out the cases that need a full run (concurrency, kills, the 1970 frame).
+``--quick`` leaves out the cases that need a full run (concurrency, kills, the 1970 frame);
+``--new`` runs only the second review's cases (findings 1-9, 11, 12, 14).
 Each case makes its inputs in a scratch folder; nothing outside it is written.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import io
 import json
 import os
@@ -482,18 +484,44 @@ def new_cases(W: Path, base: Path) -> None:
         site.write_bytes(data)
         report(f"12. site file: {case} (run --check)",
                *cli("run", str(site), "--out", str(W / f"enc{i}" / "out"), "--check"))
+    # 9. a full disk (a tmpfs of 3 MiB: needs root)
+    full = W / "full"
+    full.mkdir()
+    mounted = os.name == "posix" and os.geteuid() == 0 and subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(full)],
+        capture_output=True).returncode == 0
+    if not mounted:
+        report("9. a full disk", "-", "not run (mounting a tmpfs needs root)")
+        return
+    try:
+        rc, msg = cli("run", str(base), "--out", str(full / "out"), "--quiet")
+        report("9. --out on a 3 MiB tmpfs (fills during the run)", rc, msg)
+        shutil.rmtree(full / "out")
+        with open(full / "fill", "wb") as fh:
+            with contextlib.suppress(OSError):
+                while True:
+                    fh.write(b"\0" * (1 << 16))
+        rc, msg = cli("run", str(base), "--out", str(full / "out"), "--quiet")
+        lock = full / "out" / ".dirtcone" / "lock"
+        report("9. --out on a full tmpfs (the lock cannot be written)", rc,
+               f"{msg}; lock record: {'absent' if not lock.exists() else lock.stat().st_size}")
+    finally:
+        subprocess.run(["umount", str(full)], capture_output=True)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--new", action="store_true",
+                    help="only the second review's cases (fixed on branch reliability)")
     args = ap.parse_args()
     W = Path(tempfile.mkdtemp(prefix="dirtcone-review-"))
     base = make_site(W / "base")
     print("| case | exit code | class | message (first line) |\n|---|---|---|---|")
-    load_cases(W, base)
+    if not args.new:
+        load_cases(W, base)
     new_cases(W, base)
-    if not args.quick:
+    if not args.quick and not args.new:
         run_cases(W, base)
     shutil.rmtree(W)
 

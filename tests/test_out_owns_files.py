@@ -149,3 +149,12 @@ def test_a_key_does_not_depend_on_where_out_lies(tmp_path):
     assert ta.key({}, a) == tb.key({}, b)
     assert ta.key({}) != tb.key({})
     assert TaskRunner  # (the runner passes its root to the key)
+
+
+def test_a_folder_moved_to_another_depth_still_resumes(done, tmp_path):
+    _, site, out = done
+    deep = tmp_path / "a" / "b" / "deep"
+    shutil.copytree(out, deep)
+    result = run_sites([site], deep, quiet=True, resume=True)
+    assert result.ok, result.failed
+    assert {r.status for r in result.results if r.stage != "report"} == {"cached"}

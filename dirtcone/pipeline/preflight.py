@@ -180,7 +180,9 @@ def refuse_other_sites(out_dir: Path, sites: Sequence[SiteFile], force: bool) ->
         return None
     now = {s.name: str(s.path.resolve()) for s in sites}
     before = _site_set(prev, out_dir)
-    if before == now:
+    # (a DIR copied to another depth: its site files by their absolute paths)
+    absolute = {name: s.get("site_file_absolute") for name, s in prev.get("sites", {}).items()}
+    if before == now or absolute == now:
         return prev
     if not force:
         listed = ", ".join(f"{k} ({v})" for k, v in sorted(before.items())) or "none"

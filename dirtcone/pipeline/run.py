@@ -308,7 +308,8 @@ def _write_provenance(out_dir, sites, result, timings, cached, wall_s, previous,
         "software": "dirtcone", "version": __version__, "created_utc": now,
         # (paths relative to DIR: a copied or moved DIR still names the same files)
         "paths": "relative to --out",
-        "sites": {s.name: {"site_file": _from_out(s.path, out_dir), "kind": s.kind,
+        "sites": {s.name: {"site_file": _from_out(s.path, out_dir),
+                           "site_file_absolute": str(s.path.resolve()), "kind": s.kind,
                            "config": _plain_config(s.data),
                            "resolved_config": resolved[s.name],
                            "output": _from_out(result.sites[s.name], out_dir)}

@@ -75,11 +75,15 @@ class Task:
         every path inside it enters as ``<out>/REL``: a copied or moved output folder has
         the same keys, so ``--resume`` there finds its tasks current."""
         digests = self.input_digests() if digests is None else digests
+        kwargs = dict(self.kwargs)
+        if root is not None and isinstance(kwargs.get("site_path"), (str, os.PathLike)):
+            # (however the site file was spelt on the command line)
+            kwargs["site_path"] = os.path.abspath(kwargs["site_path"])
         return sha256_json({
             "stage": self.stage, "entity": self.entity, "version": __version__,
             "func": f"{self.func.__module__}.{self.func.__qualname__}",
-            "kwargs": _plain(self.kwargs, root),
-            "inputs": {_in_root(k, root): v for k, v in digests.items()},
+            "kwargs": _plain(kwargs, root),
+            "inputs": {_input_name(k, root): v for k, v in digests.items()},
         })
 
 
@@ -121,6 +125,14 @@ def _in_root(text: str, root: str | os.PathLike | None) -> str:
         if text.startswith(prefix + os.sep):
             return "<out>/" + Path(text[len(prefix) + 1:]).as_posix()
     return text
+
+
+def _input_name(path: str, root: str | os.PathLike | None) -> str:
+    """An input's name in a key: ``<out>/REL`` inside ``root``, else its absolute path."""
+    if root is None:
+        return str(path)
+    named = _in_root(path, root)
+    return named if named.startswith("<out>") else _in_root(os.path.abspath(path), root)
 
 
 #: the manifests' format: output paths relative to the folder they lie in (--out). A
