@@ -26,11 +26,14 @@ not look like a sharp cone's). Where the cone is a dark pile on brighter ice (th
 field's debris cones), :class:`ConeTracker` measures all three points from the
 silhouette in a window of the stabilised frame around where the cone was last seen: the
 top where the two fitted flank lines meet, the base points where they meet the base
-line. ``silhouette="auto"`` (the default) uses it for a cone whose silhouette is clean on
+line. ``silhouette="auto"`` uses it for a cone whose silhouette is clean on
 the reference frame and close to the site file's points, else templates alone (logged);
 ``"on"`` always, ``"off"`` never. With it, a frame whose silhouette is not clean gives a
 NaN top with the reason (``silhouette: ...``), never the template's top, and the base
-points fall back to their templates (so z_ice may still be known).
+points fall back to their templates (so z_ice may still be known). ``"outline"`` (the
+default) does the same, and where the silhouette is not clean (on the reference frame or
+on one frame) takes the top from the outline as measured (:mod:`dirtcone.timelapse.outline`:
+the pile segmented from its background in that frame) instead of leaving it NaN.
 """
 
 from __future__ import annotations
@@ -76,7 +79,12 @@ class TrackingOptions:
     fb_ecc_eps: float = 1e-4      # the same for the forward-backward check's ECC
     max_shape_change: float = 0.35
     refresh_stretch: float = 0.12
-    silhouette: str = "auto"
+    #: "outline" (the default): as "auto" where the reference frame's silhouette is clean
+    #: (the clean dark step, on the frames where it is clean), and the outline as
+    #: measured for the top everywhere else (:mod:`dirtcone.timelapse.outline`): the same
+    #: values as "auto" on the project's own scenes, H on 55 of 66 frames at 0.73 cm RMSE
+    #: against 16 at 4.1 cm on ../shared's independent scene (docs/timelapse.md)
+    silhouette: str = "outline"
     silhouette_options: SilhouetteOptions = dataclasses.field(
         default_factory=SilhouetteOptions)
     #: ``silhouette = "outline"``: the top from the outline as measured
@@ -386,6 +394,7 @@ class ConeTracker:
         self.plateau_px = None        # the flat top's width where last seen [reference px]
         self.edge_width_px = math.nan  # the reference outline's edge width [window px]
         self.use_outline = options.silhouette == "outline" and set(_POINTS) <= set(points)
+        self.top_method = ""          # "outline": which method gave the last top
         self.sharp = False            # "outline": the pile was seen sharp (it only sharpens)
         self._sharp_seen = 0          # ... on so many frames in a row
         self.outline_note = ""
@@ -408,7 +417,7 @@ class ConeTracker:
         #: top is expected there (an axisymmetric pile's top stays over its base)
         self.top_offset_px = ref["top"][0] - 0.5 * (ref["left_base"][0]
                                                     + ref["right_base"][0])
-        if options.silhouette not in ("off", "outline") and set(_POINTS) <= set(points):
+        if options.silhouette != "off" and set(_POINTS) <= set(points):
             sil = self._measure(reference, np.eye(3), self.reference_points)
             if sil is not None and sil.ok:
                 offset = max(math.hypot(sil_xy[0] - points[p][0], sil_xy[1] - points[p][1])
@@ -473,10 +482,32 @@ class ConeTracker:
                                    right_base=shift(out.right_base))
 
     def _update_outline(self, frame, matrix) -> dict[str, PointResult]:
-        """"outline": the base points from their templates, the top from the outline in
-        a window around where it was last seen, moved with the base."""
-        nan = math.nan
+        """"outline": where the reference frame's silhouette is clean, the silhouette's
+        three points (as ``"auto"``) on the frames where it is clean; elsewhere, and on
+        the frames where it is not, the base points from their templates and the top
+        from the outline as measured (:meth:`_outline_top`)."""
+        if self.use_silhouette:
+            res = self._update_silhouette(frame, matrix)
+            if res["top"].ok:
+                self.top_method = "silhouette"
+                return res
+            if res["top"].flag.startswith("silhouette: local_blur"):
+                return res  # a drop on the lens over this cone: every point flagged
+            bases = {p: res[p] for p in ("left_base", "right_base")}  # their templates
+            out = self._outline_top(frame, matrix, bases)
+            if not out["top"].ok:
+                why = res["top"].flag
+                out["top"] = dataclasses.replace(
+                    out["top"], flag=f"{out['top'].flag} (and {why})")
+            return out
         results = {p: self.points[p].update(frame, matrix) for p in ("left_base", "right_base")}
+        return self._outline_top(frame, matrix, results)
+
+    def _outline_top(self, frame, matrix, results) -> dict[str, PointResult]:
+        """The top from the outline as measured, in a window around where it was last
+        seen moved with the base, given the base points ``results``."""
+        nan = math.nan
+        self.top_method = "outline"
         bases = [results[p] for p in ("left_base", "right_base")]
         if not all(r.ok for r in bases):
             why = "outline: no base line (" + ", ".join(
@@ -571,7 +602,11 @@ class ConeTracker:
             return {p: out[p] for p in self.points}
         if not self.use_silhouette:
             return {p: t.update(frame, matrix) for p, t in self.points.items()}
-        fallback = self.options.top_fallback == "template"
+        return self._update_silhouette(frame, matrix)
+
+    def _update_silhouette(self, frame: np.ndarray, matrix: np.ndarray
+                           ) -> dict[str, PointResult]:
+        fallback = self.options.top_fallback == "template" and not self.use_outline
         results = {p: t.update(frame, matrix) for p, t in self.points.items()
                    if p != "top" or fallback}
         bases = [results[p] for p in ("left_base", "right_base")]
