@@ -143,3 +143,28 @@ def test_the_outline_mode_on_the_independent_scene(tmp_path):
     assert abs(r["H_bias_m"]) <= 0.005
     assert r["bad_recall"] >= 0.8
     assert r["z_rmse_m"] <= 0.003
+
+
+def test_the_default_gives_auto_s_values_where_auto_s_silhouette_is_clean(tmp_path):
+    """On the project's own demo scene every cone's reference silhouette is clean: the
+    default ("outline") must then give exactly what "auto" gives, frame by frame."""
+    import pandas as pd
+
+    from dirtcone.timelapse.process import run_track
+    from dirtcone.timelapse.site import load_timelapse_site
+    from dirtcone.timelapse.track import TrackingOptions
+
+    assert TrackingOptions().silhouette == "outline"
+    site = load_timelapse_site(Path(__file__).resolve().parents[1] / "sample_data"
+                               / "timelapse_demo" / "site.toml")
+    po = site.camera.processing
+    tracks = {}
+    for mode in ("auto", "outline"):
+        options = dataclasses.replace(po, tracking=dataclasses.replace(po.tracking,
+                                                                       silhouette=mode))
+        paths = run_track(site, tmp_path / mode, options=options)
+        tracks[mode] = pd.read_csv(paths["tracks"], comment="#")
+    a, o = tracks["auto"], tracks["outline"]
+    assert a["H_m"].notna().sum() >= 8
+    np.testing.assert_array_equal(a["H_m"].to_numpy(), o["H_m"].to_numpy())
+    np.testing.assert_array_equal(a["z_ice_m"].to_numpy(), o["z_ice_m"].to_numpy())
