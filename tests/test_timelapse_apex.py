@@ -238,7 +238,7 @@ def test_auto_mode_falls_back_to_templates_without_a_silhouette():
     img = cv2.GaussianBlur(rng.uniform(0, 255, (240, 320)).astype(np.float32), (0, 0), 1.5)
     img = cv2.normalize(img, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
     points = {"top": (160.0, 100.0), "left_base": (130.0, 140.0), "right_base": (190.0, 140.0)}
-    tracker = ConeTracker("c", img, points)
+    tracker = ConeTracker("c", img, points, TrackingOptions(silhouette="auto"))
     assert not tracker.use_silhouette and "off" in tracker.silhouette_note
     res = tracker.update(img, np.eye(3))
     assert res["top"].ok and res["top"].x_px == pytest.approx(160.0, abs=0.05)

@@ -31,9 +31,9 @@ the reference frame and close to the site file's points, else templates alone (l
 ``"on"`` always, ``"off"`` never. With it, a frame whose silhouette is not clean gives a
 NaN top with the reason (``silhouette: ...``), never the template's top, and the base
 points fall back to their templates (so z_ice may still be known). ``"outline"`` (the
-default) does the same, and where the silhouette is not clean (on the reference frame or
-on one frame) takes the top from the outline as measured (:mod:`dirtcone.timelapse.outline`:
-the pile segmented from its background in that frame) instead of leaving it NaN.
+default) does the same, and for a cone whose silhouette is not clean on the reference
+frame takes the top from the outline as measured (:mod:`dirtcone.timelapse.outline`:
+the pile segmented from its background in each frame) instead of from templates.
 """
 
 from __future__ import annotations
@@ -80,10 +80,11 @@ class TrackingOptions:
     max_shape_change: float = 0.35
     refresh_stretch: float = 0.12
     #: "outline" (the default): as "auto" where the reference frame's silhouette is clean
-    #: (the clean dark step, on the frames where it is clean), and the outline as
-    #: measured for the top everywhere else (:mod:`dirtcone.timelapse.outline`): the same
-    #: values as "auto" on the project's own scenes, H on 55 of 66 frames at 0.73 cm RMSE
-    #: against 16 at 4.1 cm on ../shared's independent scene (docs/timelapse.md)
+    #: (the clean dark step; a frame where it is not clean flagged), and the outline as
+    #: measured for the top, tried on every frame, where it is not
+    #: (:mod:`dirtcone.timelapse.outline`): the same values as "auto" on the project's
+    #: own scenes, H on 55 of 66 frames at 0.73 cm RMSE against 16 at 4.1 cm on
+    #: ../shared's independent scene (docs/timelapse.md)
     silhouette: str = "outline"
     silhouette_options: SilhouetteOptions = dataclasses.field(
         default_factory=SilhouetteOptions)
@@ -482,24 +483,15 @@ class ConeTracker:
                                    right_base=shift(out.right_base))
 
     def _update_outline(self, frame, matrix) -> dict[str, PointResult]:
-        """"outline": where the reference frame's silhouette is clean, the silhouette's
-        three points (as ``"auto"``) on the frames where it is clean; elsewhere, and on
-        the frames where it is not, the base points from their templates and the top
-        from the outline as measured (:meth:`_outline_top`)."""
+        """"outline": where the reference frame's silhouette is clean, as ``"auto"`` (the
+        silhouette's three points, and a frame where it is not clean flagged); elsewhere
+        the base points from their templates and the top from the outline as measured
+        (:meth:`_outline_top`), tried on every frame."""
         if self.use_silhouette:
-            res = self._update_silhouette(frame, matrix)
-            if res["top"].ok:
-                self.top_method = "silhouette"
-                return res
-            if res["top"].flag.startswith("silhouette: local_blur"):
-                return res  # a drop on the lens over this cone: every point flagged
-            bases = {p: res[p] for p in ("left_base", "right_base")}  # their templates
-            out = self._outline_top(frame, matrix, bases)
-            if not out["top"].ok:
-                why = res["top"].flag
-                out["top"] = dataclasses.replace(
-                    out["top"], flag=f"{out['top'].flag} (and {why})")
-            return out
+            # a frame whose clean step fails (a person, fog, snow over the pile, a drop)
+            # keeps its flag: the outline there would measure what hides the pile
+            self.top_method = "silhouette"
+            return self._update_silhouette(frame, matrix)
         results = {p: self.points[p].update(frame, matrix) for p in ("left_base", "right_base")}
         return self._outline_top(frame, matrix, results)
 
