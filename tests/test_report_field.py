@@ -4,6 +4,7 @@ verdicts against a synthetic site's truth, a run without cone models, and run --
 from __future__ import annotations
 
 import json
+import math
 import re
 
 import numpy as np
@@ -62,6 +63,31 @@ def test_truth_section_covers_every_recovered_quantity(tmp_path, repo_dir):
              f"frames"]
     assert h[2] == "4.0 mm" and h[3] == "0.50 px" and h[4] == "agrees"
     assert truth["f"] == 1.4
+    # no correlation in the file: no joint row (it needs the covariance)
+    assert not any(k.endswith("jointly") for k in rows)
+
+
+def test_truth_verdict_is_joint_on_a_ridge(tmp_path, repo_dir):
+    """Issue #23: each parameter 'agrees' alone (-0.7 and -0.1 sigma) while the pair, on
+    a ridge of correlation +0.992, is 4.6 sigma (sqrt d2) from the truth: the joint row
+    says 'differs'."""
+    from dirtcone.pipeline.field_report import _truth_section
+    from dirtcone.pipeline.melt_job import MeltFitRecord
+    from dirtcone.pipeline.site import load_site_file
+
+    site = load_site_file(repo_dir / "sample_data" / "mer_de_glace" / "site.toml")
+    sa, sh, r = 0.007, 0.23, 0.992
+    melt = {"params": {"alpha_ice": {"value": 0.32 - 0.7 * sa, "stderr": sa},
+                       "h_eff_W_m2K": {"value": 14.8 - 0.1 * sh, "stderr": sh}},
+            "correlation": {"names": ["alpha_ice", "h_eff_W_m2K"],
+                            "matrix": [[1.0, r], [r, 1.0]]}}
+    sec = _truth_section(site, tmp_path, MeltFitRecord(melt), {}, None)
+    rows = {row[0]: row for row in sec.tables[0].rows}
+    assert rows["alpha_ice"][4] == "agrees" and rows["h_eff (W m-2 K-1)"][4] == "agrees"
+    joint = rows["alpha_ice and h_eff (W m-2 K-1) jointly"]
+    d2 = (0.49 - 2 * r * 0.07 + 0.01) / (1 - r * r)
+    assert f"d2 = {d2:.1f}" in joint[3] and joint[4] == "differs"
+    assert 4.5 < math.sqrt(d2) < 5.0        # the issue: 4.6 on the rounded sigmas
 
 
 def test_H_inf_uncertainty_against_a_finite_difference():

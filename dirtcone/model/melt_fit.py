@@ -93,6 +93,25 @@ class MeltFit:
     wind_range_m_s: tuple[float, float] | None = None
     #: rho of the AR(1) likelihood (per median observation step), where it was used.
     ar1_rho: float | None = None
+    #: The MCMC posterior (:class:`MeltPosterior`) where the quadratic test chose it.
+    posterior: MeltPosterior | None = None
+    #: Why the posterior was or was not sampled (:func:`needs_posterior`).
+    posterior_test: str = ""
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """The covariance of ``values`` (from ``stderr`` and ``correlation``)."""
+        return _cov_from(self.stderr, self.correlation)
+
+    def joint_deviation(self, reference: dict[str, float]) -> JointDeviation | None:
+        """The joint (Mahalanobis) distance of the fitted parameters from ``reference``
+        (name -> value; the parameters both have), with the fit's covariance."""
+        names = [n for n in self.param_names if n in reference]
+        if not names:
+            return None
+        idx = [self.param_names.index(n) for n in names]
+        return joint_deviation(self.values[idx], self.covariance[np.ix_(idx, idx)],
+                               [reference[n] for n in names], names=names)
 
     @property
     def physical(self) -> bool:
@@ -120,6 +139,60 @@ class MeltFit:
         cov = _cov_from(self.stderr, self.correlation)
         return (float(self.values[i0] + self.values[i0 + 1] * u_mean),
                 float(math.sqrt(max(g @ cov @ g, 0.0))))
+
+
+@dataclass(frozen=True)
+class JointDeviation:
+    """The Mahalanobis distance of an estimate from a reference point (a truth, a
+    measurement): d2 = (x - x_ref)^T C^-1 (x - x_ref), chi-square with ``dof`` degrees of
+    freedom for a correct Gaussian C. ``p_value`` = P(chi2_dof > d2); ``sigma_equivalent``
+    the one-parameter deviation as improbable (|z| with P(|N(0,1)| > z) = p)."""
+
+    names: tuple[str, ...]
+    d2: float
+    dof: int
+    p_value: float
+    sigma_equivalent: float
+
+    @property
+    def sqrt_d2(self) -> float:
+        return math.sqrt(self.d2)
+
+    @property
+    def verdict(self) -> str:
+        """The one-parameter verdict's levels carried over by probability: "agrees" within
+        the 2-sigma region (p >= 0.0455), "marginal" to the 3-sigma one (p >= 0.0027),
+        else "differs"."""
+        return ("agrees" if self.p_value >= _P_2SIGMA else
+                "marginal" if self.p_value >= _P_3SIGMA else "differs")
+
+    def text(self) -> str:
+        return (f"d2 = {self.d2:.1f} over {self.dof} parameters (sqrt(d2) = "
+                f"{self.sqrt_d2:.1f}, p = {self.p_value:.2g}: as improbable as "
+                f"{self.sigma_equivalent:.1f} sigma in one)")
+
+
+#: two-sided tail probabilities of 2 and 3 sigma in one parameter
+_P_2SIGMA = math.erfc(2 / math.sqrt(2))
+_P_3SIGMA = math.erfc(3 / math.sqrt(2))
+
+
+def joint_deviation(values, cov, reference, *, names=()) -> JointDeviation:
+    """Mahalanobis distance d2 = (x - x_ref)^T C^-1 (x - x_ref) of ``values`` from
+    ``reference`` with covariance ``cov``, its chi-square tail probability and the
+    equivalent one-parameter sigma (:class:`JointDeviation`). A singular ``cov`` uses
+    its pseudo-inverse (the unconstrained directions do not count)."""
+    from scipy.stats import chi2, norm
+
+    x = np.atleast_1d(np.asarray(values, float)) - np.atleast_1d(np.asarray(reference,
+                                                                            float))
+    c = np.atleast_2d(np.asarray(cov, float))
+    if c.shape != (x.size, x.size):
+        raise ModelDomainError(f"cov must be {x.size} x {x.size}, got {c.shape}")
+    d2 = float(x @ np.linalg.pinv(c, hermitian=True) @ x)
+    p = float(chi2.sf(d2, x.size))
+    return JointDeviation(tuple(names), d2, int(x.size), p,
+                          float(norm.isf(p / 2)) if p > 0 else math.inf)
 
 
 def _cov_from(stderr, corr):
@@ -185,7 +258,8 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
              T_ice_C: float = T_ICE_C, L_fus_J_m3: float = L_FUS_J_M3,
              cv_groups: np.ndarray | None = None, bootstrap: int = 200,
              block_length: int | None = None, seed: int = 0,
-             uncertainty: str = "auto", z_sigma_m=None) -> MeltFit:
+             uncertainty: str = "auto", z_sigma_m=None, posterior: str = "auto"
+             ) -> MeltFit:
     """Least-squares fit of a melt model to observed ice-surface heights (-z_ice(t)).
 
     Fitted: the model's parameters and the nuisance z0 (the datum of the heights).
@@ -214,6 +288,14 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
     R(rho) + w D], s^2 still profiled). The weights are relative, so equal sigmas give
     the unweighted fit exactly. ``rmse_m`` stays the plain RMSE in metres; AIC and BIC use
     the weighted residuals.
+
+    ``posterior``: ``auto`` samples the posterior by MCMC (:func:`_sample_posterior`,
+    emcee; flat priors inside the physical bounds, the likelihood of the fit's noise
+    model) where :func:`needs_posterior` finds the quadratic (covariance) form wrong: a
+    parameter within 2 sigma of a bound, or a likelihood whose drop 2 sigma along the
+    ridge differs from the quadratic one by more than 25 %. There the reported stderr and
+    correlation are the posterior's (the values stay the maximum-likelihood ones).
+    ``never`` / ``always`` skip or force it.
 
     Warnings (in ``MeltFit.warnings``): parameters that cannot be separated
     (|correlation| > 0.9999 or a singular Jacobian; also issued as a
@@ -315,8 +397,11 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
                                  f"or use a simpler model")
                 elif abs(r) > _POORLY_SEPARATED_CORR:
                     notes.append(f"{model.name}: {names[i - 1]} and {names[j - 1]} are poorly "
-                                 f"separated (correlation {r:+.3f}): their values trade off "
-                                 f"and their standard errors are correspondingly large")
+                                 f"separated (correlation {r:+.3f}): they lie on a ridge, "
+                                 f"each standard error is the marginal one, and a pair of "
+                                 f"values within 1 sigma of each can still lie far outside "
+                                 f"their joint region: compare them jointly (the Mahalanobis "
+                                 f"distance with the covariance, joint_deviation)")
     at_bound = []
     for k, name in enumerate(names, start=1):
         span = hi[k] - lo[k]
@@ -337,6 +422,7 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
     for msg in ident:
         warnings.warn(msg, DirtconeWarning, stacklevel=2)
 
+    whiten = prob.weigh
     rho1 = lag1(resid_w)
     if block_length is None:
         block_length = _block_length_of(resid_w)
@@ -353,7 +439,8 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
     if (uncertainty == "ar1" or (uncertainty == "auto" and autocorrelated)) and not singular:
         ar1 = _ar1_fit(prob, p_hat, lo, hi, z, t)
         if ar1 is not None:
-            p_hat, ar1_rho, white_share, cov_ar1 = ar1
+            p_hat, ar1_rho, white_share, cov_ar1, whiten, s2 = ar1
+            cov_int = cov_ar1
             cov_ar1 = to_public @ cov_ar1 @ to_public.T
             se = np.sqrt(np.clip(np.diag(cov_ar1), 0, None))
             corr = correlation(cov_ar1, n_par)
@@ -366,6 +453,21 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
                       f"rho = {ar1_rho:.3f} per {float(np.median(np.diff(t))):g} s, white "
                       f"share {white_share:g}, profiled)")
     p_pub = to_public @ p_hat
+    post, post_test = None, "not tested"
+    if posterior not in ("auto", "never", "always"):
+        raise ModelDomainError(f"posterior must be auto, never or always, got {posterior!r}")
+    if posterior != "never" and not singular:
+        run, post_test = needs_posterior(prob, p_hat, lo, hi, z, whiten, s2, cov_int)
+        if run or posterior == "always":
+            post = _sample_posterior(prob, p_hat, lo, hi, z, whiten, s2, cov_int, to_public,
+                                     names, seed=seed, reason=post_test)
+            se = se.copy()
+            se[1:] = post.stderr
+            full = np.eye(n_par)
+            full[1:, 1:] = post.correlation
+            corr = full
+            method += (f"; MCMC posterior (emcee, {post.n_samples} samples; "
+                       f"{post_test})")
 
     ll_term = n * math.log(rss_w / n) if rss_w > 0 else -np.inf
     aic = ll_term + 2 * n_par
@@ -388,7 +490,8 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
         residual_lag1_autocorrelation=rho1, block_length=block_length, T_mean_C=T_mean,
         fitted_m=z_fit, residuals_m=resid, cv_rmse_m=cv_rmse, cv_rmse_se_m=cv_se,
         cv_days=cv_days, warnings=tuple(ident + notes), at_bound=tuple(at_bound),
-        wind_range_m_s=wind_range, ar1_rho=ar1_rho)
+        wind_range_m_s=wind_range, ar1_rho=ar1_rho, posterior=post,
+        posterior_test=post_test)
 
 
 def _solve(prob: _Problem, p0, lo, hi, z, rows):
@@ -535,10 +638,126 @@ def _ar1_fit(prob: _Problem, p_start, lo, hi, z, t, rho_max: float = 0.98):
         if -found.fun > best_ll:
             rho = float(found.x)
     _, p, rss, jw = gls(rho, w)
-    cov, singular = covariance(jw, rss / max(n - n_par, 1))
+    s2 = rss / max(n - n_par, 1)
+    cov, singular = covariance(jw, s2)
     if singular:
         return None
-    return p, rho, w, cov
+    return p, rho, w, cov, whitener(rho, w)[0], s2
+
+
+@dataclass(frozen=True)
+class MeltPosterior:
+    """An MCMC sample of the posterior of a melt fit's parameters (z0 marginalised)."""
+
+    names: tuple[str, ...]
+    median: np.ndarray
+    p16: np.ndarray
+    p84: np.ndarray
+    mean: np.ndarray
+    stderr: np.ndarray
+    correlation: np.ndarray
+    n_samples: int
+    acceptance: float
+    autocorr_steps: float | None
+    reason: str
+    samples: np.ndarray = dataclasses.field(repr=False)
+
+    @property
+    def covariance(self) -> np.ndarray:
+        return _cov_from(self.stderr, self.correlation)
+
+    def summary(self) -> dict:
+        return {"reason": self.reason, "n_samples": self.n_samples,
+                "acceptance": self.acceptance, "autocorr_steps": self.autocorr_steps,
+                "params": {n: {"median": float(self.median[i]), "p16": float(self.p16[i]),
+                               "p84": float(self.p84[i]), "mean": float(self.mean[i]),
+                               "stderr": float(self.stderr[i])}
+                           for i, n in enumerate(self.names)},
+                "correlation": self.correlation.tolist(),
+                "prior": "flat inside the physical bounds; z0 flat",
+                "likelihood": "Gaussian with the fit's noise model (AR(1)+white or white, "
+                              "its variance fixed at the fit's)"}
+
+
+def _chi2(prob, p, z, whiten, s2):
+    zp, _ = prob.predict(p)
+    r = whiten(z - zp)
+    return float(r @ r) / s2
+
+
+def needs_posterior(prob, p_hat, lo, hi, z, whiten, s2, cov_int) -> tuple[bool, str]:
+    """Whether the covariance (quadratic) description of the likelihood fails, so that the
+    posterior must be sampled. Two checks: (1) a parameter within 2 marginal sigma of a
+    physical bound (the Gaussian region leaves the allowed box); (2) along the
+    covariance's longest axis (the ridge) the chi-square 2 sigma out on either side rises
+    by 4 for a quadratic likelihood: a rise off by more than 25 % (a curved or kinked
+    ridge: the melt threshold max(Q, 0)) fails. Returns (run, the test's text)."""
+    se = np.sqrt(np.clip(np.diag(cov_int), 0, None))
+    k = np.arange(1, p_hat.size)
+    near = [int(i) for i in k if (np.isfinite(lo[i]) and p_hat[i] - lo[i] < 2 * se[i]) or
+            (np.isfinite(hi[i]) and hi[i] - p_hat[i] < 2 * se[i])]
+    if near:
+        return True, (f"bound test: parameter(s) {near} within 2 sigma of a physical bound "
+                      f"(index in z0, params)")
+    vals, vecs = np.linalg.eigh(cov_int)
+    axis = vecs[:, -1] * math.sqrt(max(vals[-1], 0.0))
+    base = _chi2(prob, p_hat, z, whiten, s2)
+    rises = []
+    for sign in (1.0, -1.0):
+        p = p_hat + 2.0 * sign * axis
+        if np.any(p <= lo) or np.any(p >= hi):
+            return True, "bound test: the 2-sigma ridge leaves the physical bounds"
+        rises.append(_chi2(prob, p, z, whiten, s2) - base)
+    off = max(abs(r - 4.0) / 4.0 for r in rises)
+    if off > 0.25:
+        return True, (f"ridge test: chi-square rises {rises[0]:.2f} and {rises[1]:.2f} 2 "
+                      f"sigma along the ridge (4 if quadratic): off by {off:.0%} > 25 %")
+    return False, (f"quadratic: chi-square rises {rises[0]:.2f} and {rises[1]:.2f} 2 sigma "
+                   f"along the ridge (4 expected), no bound within 2 sigma")
+
+
+def _sample_posterior(prob, p_hat, lo, hi, z, whiten, s2, cov_int, to_public, names, *,
+                      seed=0, n_walkers=None, n_steps=1500, burn=500, reason=""
+                      ) -> MeltPosterior:
+    """emcee's affine-invariant ensemble sampler on log L = -chi2 / 2 (the whitened
+    residuals over the fit's s^2), flat priors inside the physical bounds. Walkers start
+    in a small Gaussian ball (0.1 sigma of the covariance) around the optimum, moved
+    inside the bounds. Reported over the public parameters (h0, beta for the wind
+    model)."""
+    import emcee
+
+    ndim = p_hat.size
+    n_walkers = n_walkers or max(4 * ndim, 16)
+    rng = np.random.default_rng(seed)
+
+    def log_prob(p):
+        if np.any(p < lo) or np.any(p > hi):
+            return -np.inf
+        return -0.5 * _chi2(prob, p, z, whiten, s2)
+
+    vals, vecs = np.linalg.eigh(cov_int)
+    sd = vecs * np.sqrt(np.clip(vals, 0, None))
+    start = p_hat + 0.1 * rng.standard_normal((n_walkers, ndim)) @ sd.T
+    span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+    start = np.clip(start, lo + 1e-6 * span, hi - 1e-6 * span)
+    sampler = emcee.EnsembleSampler(n_walkers, ndim, log_prob)
+    sampler.random_state = np.random.RandomState(int(rng.integers(2**31))).get_state()
+    sampler.run_mcmc(start, n_steps, progress=False)
+    chain = sampler.get_chain(discard=burn, flat=True) @ to_public.T
+    try:
+        tau = float(np.max(sampler.get_autocorr_time(discard=burn, quiet=True)))
+    except Exception:  # emcee's estimate can fail on short chains
+        tau = None
+    x = chain[:, 1:]
+    cov = np.atleast_2d(np.cov(x.T))
+    sd_x = np.sqrt(np.diag(cov))
+    corr = cov / np.outer(sd_x, sd_x)
+    p16, med, p84 = np.percentile(x, [15.865, 50, 84.135], axis=0)
+    return MeltPosterior(names=tuple(names), median=med, p16=p16, p84=p84,
+                         mean=x.mean(axis=0), stderr=sd_x, correlation=corr,
+                         n_samples=int(x.shape[0]),
+                         acceptance=float(np.mean(sampler.acceptance_fraction)),
+                         autocorr_steps=tau, reason=reason, samples=x[::10].copy())
 
 
 def _block_bootstrap(prob, p_hat, lo, hi, z_fit, resid, n_boot, block, seed,
@@ -596,11 +815,41 @@ def albedo_check(fit: MeltFit, albedo: float, albedo_se: float, *,
     z = (a - albedo) / se
     if abs(z) <= n_sigma:
         return None
+    ridge = ridge_at_albedo(fit, albedo)
+    ridge_text = ""
+    if ridge is not None:
+        name, h_c, h_c_se, lower = ridge
+        ridge_text = (f"; along the fit's ridge (correlation "
+                      f"{fit.correlation[0, 1]:+.3f}) alpha_ice = {albedo:.3f} puts {name} at "
+                      f"{h_c:.3g} +- {h_c_se:.2g}"
+                      + (f", below its physical bound {lower:g}: this model has no term that "
+                         f"reconciles the two (a negative energy term such as a net longwave "
+                         f"deficit is missing; compare +offset or the energy balance)"
+                         if h_c < lower else ""))
     return (f"{fit.model.name}: the fitted alpha_ice = {a:.3f} +- {a_se:.3f} differs from the "
             f"albedo the station measures ({albedo:.3f} +- {albedo_se:.3f}, its up/down "
-            f"shortwave) by {z:+.1f} sigma: either the surface under the station's sensor is "
+            f"shortwave) by {z:+.1f} sigma (d2 = {z * z:.1f}, one parameter: the marginal "
+            f"distance){ridge_text}: either the surface under the station's sensor is "
             f"not the site's ice, or the fit trades alpha_ice against h_eff (compare the "
             f"+measured-albedo fit)")
+
+
+def ridge_at_albedo(fit: MeltFit, albedo: float) -> tuple[str, float, float, float] | None:
+    """Where the fit's Gaussian ridge puts the exchange coefficient when alpha_ice is set
+    to ``albedo``: the conditional mean h + C_ah / C_aa (albedo - alpha) and its
+    conditional sigma sqrt(C_hh - C_ah^2 / C_aa) (h_eff, or h0 for the wind model).
+    Returns (name, value, sigma, the name's lower bound) or None without alpha_ice."""
+    if "alpha_ice" not in fit.param_names:
+        return None
+    ia = fit.param_names.index("alpha_ice")
+    name = "h_eff_W_m2K" if "h_eff_W_m2K" in fit.param_names else "h0_W_m2K"
+    ih = fit.param_names.index(name)
+    c = fit.covariance
+    if not (c[ia, ia] > 0 and math.isfinite(c[ia, ia])):
+        return None
+    h_c = float(fit.values[ih] + c[ih, ia] / c[ia, ia] * (albedo - fit.values[ia]))
+    var = float(c[ih, ih] - c[ih, ia] ** 2 / c[ia, ia])
+    return name, h_c, math.sqrt(max(var, 0.0)), _BOUNDS[name][0]
 
 
 def replace(fit: MeltFit, **changes) -> MeltFit:

@@ -335,10 +335,22 @@ def _truth_section(site: SiteFile, out: Path, melt, cones, stab_px_per_m) -> Sec
         dev, ver = verdict(rec, true, sig, rel_tol=rel_tol)
         rows.append([label, pm(true, None, unit, scale), pm(rec, sig, unit, scale), dev, ver])
 
+    melt_truth = {}
     for key in ("alpha_ice", "h_eff_W_m2K", "h0_W_m2K", "beta_J_m3K"):
         true = truth.get(key, tm.get(key))
         if key in p and true is not None:
             add(_LABELS.get(key, key), p[key].value, p[key].stderr, true)
+            melt_truth[key] = true
+    joint = None if melt is None else melt.joint_deviation(melt_truth)
+    if joint is not None:
+        # the parameters lie on a ridge: each may "agree" alone while the pair is far
+        # outside the joint region, so the joint distance is the melt fit's verdict
+        rows.append([" and ".join(_LABELS.get(k, k) for k in joint.names) + " jointly",
+                     ", ".join(f"{melt_truth[k]:.4g}" for k in joint.names),
+                     ", ".join(pm(p[k].value, p[k].stderr) for k in joint.names),
+                     f"d2 = {joint.d2:.1f} (sqrt {joint.sqrt_d2:.1f}; p = "
+                     f"{joint.p_value:.2g}, {joint.sigma_equivalent:.1f} sigma)",
+                     joint.verdict])
     if melt and truth.get("phi_tilde") is not None and melt.phi_tilde_mean is not None:
         add("<Phi~>", melt.phi_tilde_mean.value, melt.phi_tilde_mean.stderr,
             truth["phi_tilde"])
@@ -382,7 +394,10 @@ def _truth_section(site: SiteFile, out: Path, melt, cones, stab_px_per_m) -> Sec
     return Section("Compared with the truth", tables=[Table(
         ["quantity", "truth", "recovered", "recovered - truth", "verdict"], rows,
         caption="Synthetic site: recovered against the truth it was rendered from. Verdict: "
-                "within 2 sigma agrees, 2-3 sigma marginal, beyond differs; a value without "
+                "within 2 sigma agrees, 2-3 sigma marginal, beyond differs; the melt "
+                "parameters together by their joint (Mahalanobis) distance d2 with the fit's "
+                "covariance, at the same probabilities (p >= 0.046 agrees, >= 0.0027 "
+                "marginal): this, not the rows alone, is the melt fit's verdict; a value without "
                 "a standard error: within 3 % agrees, 3-9 % marginal; tracking errors: "
                 "within 1 px agrees, 1-2 px marginal. The standard errors cover the scatter "
                 "of the data (inflated for correlated residuals), not a systematic bias of "

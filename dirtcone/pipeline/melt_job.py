@@ -175,6 +175,39 @@ class MeltFitRecord:
     def correlation(self) -> Mapping:
         return self.document.get("correlation") or {}
 
+    def covariance(self, names) -> np.ndarray | None:
+        """The covariance of the parameters ``names`` (from ``covariance``, or from
+        ``correlation`` and the stderrs of an older file); None where one is missing."""
+        cov = self.document.get("covariance") or {}
+        if cov.get("names") and cov.get("matrix") is not None:
+            all_names, m = list(cov["names"]), np.asarray(cov["matrix"], float)
+        else:
+            corr = self.correlation
+            if not corr.get("names") or corr.get("matrix") is None:
+                return None
+            all_names = list(corr["names"])
+            se = [self.params[n].stderr for n in all_names]
+            if any(s is None for s in se):
+                return None
+            m = np.asarray(corr["matrix"], float) * np.outer(se, se)
+        if any(n not in all_names for n in names):
+            return None
+        idx = [all_names.index(n) for n in names]
+        return m[np.ix_(idx, idx)]
+
+    def joint_deviation(self, reference: Mapping[str, float]):
+        """The joint (Mahalanobis) distance of the fitted parameters from ``reference``
+        (:func:`dirtcone.model.melt_fit.joint_deviation`; the names both have, at least
+        two), or None."""
+        from dirtcone.model.melt_fit import joint_deviation
+
+        names = [n for n in self.params if reference.get(n) is not None]
+        cov = self.covariance(names) if len(names) >= 2 else None
+        if cov is None:
+            return None
+        return joint_deviation([self.params[n].value for n in names], cov,
+                               [reference[n] for n in names], names=names)
+
     @property
     def series(self) -> Mapping | None:
         return self.document.get("series")
@@ -307,6 +340,12 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
         "stderr_method": chosen.stderr_method,
         "correlation": {"names": list(chosen.param_names),
                         "matrix": chosen.correlation.tolist()},
+        "covariance": {"names": list(chosen.param_names),
+                       "matrix": chosen.covariance.tolist(),
+                       "use": "joint (Mahalanobis) distances: d2 = dx^T C^-1 dx, chi-square "
+                              "with as many degrees of freedom as parameters compared"},
+        "posterior_test": chosen.posterior_test,
+        "posterior": None if chosen.posterior is None else chosen.posterior.summary(),
         "rmse_m": chosen.rmse_m,
         "cv_rmse_m": chosen.cv_rmse_m,
         "cv_rmse_se_m": chosen.cv_rmse_se_m,
