@@ -129,7 +129,7 @@ def bench_uncertainty(n_seeds: int, sizes: tuple[int, ...]) -> None:
     rng = np.random.default_rng(5)
     draws = [z_true + noise(rng) for _ in range(n_seeds)]
     for label, b in methods:
-        ses, covered = [], np.zeros(2)
+        ses, covered, d2s = [], np.zeros(2), []
         t0 = time.perf_counter()
         for k, z in enumerate(draws):
             fit = fit_melt("time-T", forcing, t, z, bootstrap=max(b, 0), seed=k,
@@ -137,13 +137,16 @@ def bench_uncertainty(n_seeds: int, sizes: tuple[int, ...]) -> None:
                            "ar1" if b < 0 else "bootstrap")
             ses.append(fit.stderr)
             covered += np.abs(fit.values - truth.params()) < fit.stderr
+            d2s.append(fit.joint_deviation(dict(zip(fit.param_names, truth.params(),
+                                                    strict=True))).d2)
         cost = (time.perf_counter() - t0) / n_seeds
         ses = np.array(ses)
         rel_err = np.sqrt(np.mean((ses / sd_true - 1.0) ** 2, axis=0))
         rows.append((label, b, cost, rel_err, covered / n_seeds))
         print(f"  {label:18s} {cost * 1e3:8.1f} ms/fit   rms rel. error of stderr: alpha "
               f"{rel_err[0]:.2f}, h_eff {rel_err[1]:.2f}   1-sigma coverage: "
-              f"{covered[0] / n_seeds:.2f}, {covered[1] / n_seeds:.2f}")
+              f"{covered[0] / n_seeds:.2f}, {covered[1] / n_seeds:.2f}   joint (d2 <= 1, "
+              f"<= 4): {np.mean(np.array(d2s) <= 1):.2f}, {np.mean(np.array(d2s) <= 4):.2f}")
 
     import matplotlib
 
@@ -213,7 +216,9 @@ def bench_field_cases(n_seeds: int, n_ingredient_seeds: int = 5) -> None:
                 t0 = time.perf_counter()
                 f = fit_field_case(case, tmp, seed=seed, inputs=inputs, **kw)
                 cost[m] += time.perf_counter() - t0
-                res[m].append((f.values, f.stderr, f.correlation[0, 1]))
+                res[m].append((f.values, f.stderr, f.correlation[0, 1],
+                               f.joint_deviation(dict(zip(f.param_names, tv,
+                                                          strict=True))).d2))
     print(f"coverage over {n_seeds} full field cases (station 600 m above, 90-min gap, "
           f"sensor noise and night offsets, frames on the hour 04-20 UTC, AR(1) tracking "
           f"error 4 mm / 3 h + white 2 mm):")
@@ -225,8 +230,11 @@ def bench_field_cases(n_seeds: int, n_ingredient_seeds: int = 5) -> None:
         se = np.array([r[1] for r in res[m]])
         z = np.abs(v - tv) / se
         c1, c2 = (z < 1).mean(axis=0), (z < 2).mean(axis=0)
+        d2 = np.array([r[3] for r in res[m]])
         print(f"  {m:24s} {c1[0]:6.2f} {c1[1]:6.2f}   {c2[0]:6.2f} {c2[1]:6.2f}   "
-              f"{se[:, 0].mean():.4f} {se[:, 1].mean():6.3f} {cost[m] / n_seeds * 1e3:8.0f}")
+              f"{se[:, 0].mean():.4f} {se[:, 1].mean():6.3f} {cost[m] / n_seeds * 1e3:8.0f}"
+              f"   joint (d2 <= 1, <= 4): {(d2 <= 1).mean():.2f}, {(d2 <= 4).mean():.2f} "
+              f"(targets 0.39, 0.86)")
     print(f"  (writing, reading, checking and correcting each case's log: "
           f"{chain / n_seeds * 1e3:.0f} ms per case)")
     v = np.array([r[0] for r in res["AR(1)+white likelihood"]])

@@ -148,8 +148,19 @@ def read_ablation(path: str | os.PathLike, *, timezone: str = "UTC") -> Ablation
                              path=path, line=first)
     _check_height_steps(path, t, z, lines)
     _check_lowering_rises(path, t, z, header_line)
+    sigma = None
+    if "z_ice_sigma_m" in frame.columns:
+        sigma = pd.to_numeric(frame["z_ice_sigma_m"].str.strip(), errors="coerce"
+                              ).to_numpy(dtype=float)
+        bad = np.flatnonzero(~(np.isfinite(sigma) & (sigma > 0)))
+        if bad.size:
+            i = int(bad[0])
+            raise InputDataError(f"not a positive number: {frame['z_ice_sigma_m'].iloc[i]!r} "
+                                 f"(the 1-sigma of z_ice in metres; drop the column to fit "
+                                 f"unweighted)", path=path, line=int(lines[i]),
+                                 column="z_ice_sigma_m")
     return Ablation(path=path, times=t, z_ice_m=z, lines=lines,
-                    naive_timezone=timezone if naive.any() else None)
+                    naive_timezone=timezone if naive.any() else None, z_ice_sigma_m=sigma)
 
 
 #: the fastest an ice surface changes: 1 m per day (the paper's ~5 cm/day), and the noise
@@ -422,12 +433,25 @@ def write_ablation_csv(tracks_csv: str | os.PathLike, out: str | os.PathLike, *,
     n = cones_per_time(tracks_csv)
     record = provenance(inputs=[tracks_csv], command=command, extra={
         "what": "z_ice: bare-ice lowering since the reference frame, mean over the cones "
-                "of tracks.csv's z_ice_m (good rows only), metres, positive downward"})
+                "of tracks.csv's z_ice_m (good rows only), metres, positive downward",
+        "z_ice_sigma_m": "1-sigma of that mean, sqrt(sum sigma_i^2) / n over the cones' "
+                         "z_ice_sigma_m (fit-melt weighs the points by it); absent when a "
+                         "row of tracks.csv lacks one"})
     with atomic_write(out, "w", encoding="utf-8", newline="") as fh:
         for line in csv_header_lines(record):
             fh.write(line + "\n")
-        fh.write("time,z_ice_m,n_cones\n")
-        for t, z, k in zip(np.asarray(ablation.times, dtype="datetime64[s]"),
-                           ablation.z_ice_m, n, strict=True):
-            fh.write(f"{t}Z,{z:.5f},{k}\n")
+        sig = ablation.z_ice_sigma_m
+        fh.write("time,z_ice_m,n_cones" + (",z_ice_sigma_m" if sig is not None else "") + "\n")
+        # full precision: fit-melt on this file gives the fit of tracks.csv itself
+        for i, (t, z, k) in enumerate(zip(np.asarray(ablation.times, dtype="datetime64[ns]"),
+                                          ablation.z_ice_m, n, strict=True)):
+            fh.write(f"{_iso_utc(t)},{float(z)!r},{k}"
+                     + (f",{float(sig[i])!r}" if sig is not None else "")
+                     + "\n")
     return Path(out), ablation
+
+
+def _iso_utc(t: np.datetime64) -> str:
+    """ISO 8601 with Z, to the second unless the time has a fraction of one."""
+    whole = t.astype("datetime64[s]")
+    return f"{whole if whole == t else t}Z"
