@@ -186,7 +186,8 @@ INGREDIENTS = {
 }
 
 
-def bench_field_cases(n_seeds: int, n_ingredient_seeds: int = 5) -> None:
+def bench_field_cases(n_seeds: int, n_ingredient_seeds: int = 5, *,
+                      ingredients: bool = True) -> None:
     """Which ingredient of a realistic field case biases the fit, and the coverage of
     each uncertainty method over ``n_seeds`` full cases (truth: constant-T, alpha_ice =
     0.32, h_eff = 14.8)."""
@@ -195,15 +196,17 @@ def bench_field_cases(n_seeds: int, n_ingredient_seeds: int = 5) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         print(f"field cases, constant-T truth alpha_ice = {tv[0]}, h_eff = {tv[1]}: recovered "
               f"values per ingredient (mean and sd over {n_ingredient_seeds} seeds)")
-        for label, ing in INGREDIENTS.items():
+        for label, ing in (INGREDIENTS if ingredients else {}).items():
             v = np.array([fit_field_case(field_case(s, truth=truth, ingredients=ing), tmp,
                                          uncertainty="covariance").values
                           for s in range(n_ingredient_seeds)])
             print(f"  {label:34s} alpha {v[:, 0].mean():.4f} +- {v[:, 0].std():.4f}   "
                   f"h_eff {v[:, 1].mean():6.3f} +- {v[:, 1].std():.3f}")
-        methods = {"covariance": {"uncertainty": "covariance"},
-                   "block bootstrap B=100": {"uncertainty": "bootstrap", "bootstrap": 100},
-                   "AR(1)+white likelihood": {"uncertainty": "ar1"}}
+        methods = {"covariance": {"uncertainty": "covariance", "posterior": "never"},
+                   "block bootstrap B=100": {"uncertainty": "bootstrap", "bootstrap": 100,
+                                             "posterior": "never"},
+                   "AR(1)+white likelihood": {"uncertainty": "ar1", "posterior": "never"},
+                   "AR(1) + MCMC posterior": {"uncertainty": "ar1", "posterior": "auto"}}
         res = {m: [] for m in methods}
         cost = dict.fromkeys(methods, 0.0)
         chain = 0.0
@@ -285,7 +288,8 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="fewer draws and sizes")
     parser.add_argument("--seeds", type=int, default=None,
                         help="field cases for the coverage table (default 100; --quick 20)")
-    parser.add_argument("--only", choices=("year", "uncertainty", "field"), default=None)
+    parser.add_argument("--only", choices=("year", "uncertainty", "field", "coverage"),
+                        default=None, help="coverage: the field cases' coverage table only")
     args = parser.parse_args()
     if args.only in (None, "year"):
         with tempfile.TemporaryDirectory() as tmp:
@@ -295,8 +299,9 @@ def main() -> None:
             bench_uncertainty(10, (20, 50))
         else:
             bench_uncertainty(40, (20, 50, 100, 200))
-    if args.only in (None, "field"):
-        bench_field_cases(args.seeds or (20 if args.quick else 100))
+    if args.only in (None, "field", "coverage"):
+        bench_field_cases(args.seeds or (20 if args.quick else 100),
+                          ingredients=args.only != "coverage")
     out = plot_melt_ratio(FIGURES / "melt_ratio_vs_thickness.png")
     print(f"wrote {out}")
 

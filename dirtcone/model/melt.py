@@ -115,6 +115,8 @@ class MeltModel:
     wind: bool = False
     offset: bool = False
     measured_albedo: bool = False
+    #: Pellicciotti et al. (2005): no melt while T_air <= THRESHOLD_C (time-T only)
+    threshold: bool = False
 
     def __post_init__(self):
         if self.temperature not in ("constant", "time"):
@@ -122,11 +124,15 @@ class MeltModel:
                                    f"{self.temperature!r}")
         if self.wind and self.temperature != "time":
             raise ModelDomainError("the wind model uses the time-dependent temperature")
+        if self.threshold and (self.temperature != "time" or self.wind):
+            raise ModelDomainError("+threshold applies to time-T (a constant temperature "
+                                   "is always above or always below it)")
 
     @property
     def name(self) -> str:
         base = "wind" if self.wind else f"{self.temperature}-T"
-        return base + ("+offset" if self.offset else "") + (
+        return base + ("+threshold" if self.threshold else "") + (
+            "+offset" if self.offset else "") + (
             "+measured-albedo" if self.measured_albedo else "")
 
     @property
@@ -138,16 +144,23 @@ class MeltModel:
         return tuple(names)
 
     @property
-    def complexity(self) -> tuple[int, int]:
-        """Sort key for 'simplest': number of parameters, then constant < time < wind."""
-        rank = 2 if self.wind else (1 if self.temperature == "time" else 0)
-        return (len(self.param_names), rank)
+    def complexity(self) -> tuple[int, int, int]:
+        """Sort key for 'simplest': number of parameters, then constant < time <
+        time+threshold < wind, an empirical offset last at the same count."""
+        rank = 3 if self.wind else (2 if self.threshold else
+                                    1 if self.temperature == "time" else 0)
+        return (len(self.param_names), int(self.offset), rank)
 
 
 #: The models that ``auto`` compares, simplest first. The ``+measured-albedo`` ones (alpha_ice
 #: fixed by the station's own up/down shortwave) are tried where that is measured.
 AUTO_CANDIDATES = ("constant-T", "time-T", "wind", "constant-T+measured-albedo",
-                   "time-T+measured-albedo", "wind+measured-albedo")
+                   "time-T+measured-albedo", "wind+measured-albedo", "time-T+threshold",
+                   "time-T+threshold+measured-albedo", "time-T+offset",
+                   "time-T+offset+measured-albedo")
+#: The threshold temperature of Pellicciotti et al. (2005)'s enhanced temperature index:
+#: no melt at or below it. [°C]
+THRESHOLD_C = 1.0
 MODEL_NAMES = ("constant-T", "time-T", "wind")
 
 
@@ -155,14 +168,15 @@ def parse_model(name: str) -> MeltModel:
     """``constant-T``, ``time-T`` or ``wind``, optionally ``+offset``, ``+measured-albedo``."""
     parts = [p.strip() for p in name.split("+")]
     base, extras = parts[0], set(parts[1:])
-    unknown = extras - {"offset", "measured-albedo"}
+    unknown = extras - {"offset", "measured-albedo", "threshold"}
     if base not in MODEL_NAMES or unknown:
         raise ModelDomainError(f"unknown melt model {name!r}: use one of "
                                f"{', '.join(MODEL_NAMES)} (or auto), optionally with "
-                               f"'+offset' and/or '+measured-albedo'")
+                               f"'+offset', '+threshold' (time-T) and/or '+measured-albedo'")
     return MeltModel(temperature="constant" if base == "constant-T" else "time",
                      wind=base == "wind", offset="offset" in extras,
-                     measured_albedo="measured-albedo" in extras)
+                     measured_albedo="measured-albedo" in extras,
+                     threshold="threshold" in extras)
 
 
 def _absorbed_and_partials(model: MeltModel, forcing: MeltForcing, T_mean_C: float,
@@ -206,7 +220,13 @@ def _absorbed_and_partials(model: MeltModel, forcing: MeltForcing, T_mean_C: flo
     if model.offset:
         q = q + params[i]
         cols.append(np.ones_like(phi))
-    return q, np.column_stack(cols)
+    jac = np.column_stack(cols)
+    if model.threshold:
+        # Pellicciotti et al. (2005): no melt while T_air <= T_T
+        warm = T > THRESHOLD_C
+        q = np.where(warm, q, 0.0)
+        jac = jac * warm[:, None]
+    return q, jac
 
 
 def net_flux_W_m2(model: MeltModel, forcing: MeltForcing, params: Sequence[float], *,
@@ -292,13 +312,44 @@ def temperature_factor(fit: MeltFit, forcing: MeltForcing, t0_s: float, t1_s: fl
     return tf, float(tf / h * h_se) if h != 0 else float("nan")
 
 
+def non_solar_flux(fit: MeltFit, forcing: MeltForcing, t0_s: float, t1_s: float,
+                   T_ice_C: float = T_ICE_C) -> tuple[float, float, float]:
+    """The cone model's non-solar flux onto bare ice, D = <h_eff> (<T_air> - T_ice) + O,
+    its 1-sigma from the fit's covariance, and the offset O. [W m-2]
+
+    This is the mapping of every melt model onto the paper's two terms: O is the fitted
+    ``offset_W_m2`` (0 without one), an albedo-independent flux like the sensible one,
+    so the cone model sees it as an air temperature raised by O / <h_eff>: <Phi~> =
+    <Phi> / D. Gradient of D: (<T_air> - T_ice) for h_eff (and <u> (<T_air> - T_ice)
+    for beta), 1 for the offset."""
+    T_mean = forcing.mean(forcing.air_temperature_C, t0_s, t1_s)
+    dT = T_mean - T_ice_C
+    h, _ = fit.mean_h_eff_W_m2K(forcing, t0_s, t1_s)
+    names = fit.param_names
+    g = np.zeros(len(names))
+    if "h_eff_W_m2K" in names:
+        g[names.index("h_eff_W_m2K")] = dT
+    if "h0_W_m2K" in names:
+        g[names.index("h0_W_m2K")] = dT
+        g[names.index("beta_J_m3K")] = dT * forcing.mean(forcing.wind_speed_m_s, t0_s, t1_s)
+    offset = 0.0
+    if "offset_W_m2" in names:
+        offset = float(fit.values[names.index("offset_W_m2")])
+        g[names.index("offset_W_m2")] = 1.0
+    var = float(g @ fit.covariance @ g)
+    return float(h * dT + offset), math.sqrt(max(var, 0.0)), offset
+
+
 def mean_phi_tilde(fit: MeltFit, forcing: MeltForcing, t0_s: float, t1_s: float,
                    T_ice_C: float = T_ICE_C) -> float:
-    """<Phi~> = <Phi> / (<h_eff> (<T_air> - T_ice)) over [t0, t1] (below Eq. 7). [-]"""
-    h, _ = fit.mean_h_eff_W_m2K(forcing, t0_s, t1_s)
+    """<Phi~> = <Phi> / (<h_eff> (<T_air> - T_ice) + O) over [t0, t1] (below Eq. 7; O the
+    fitted offset, :func:`non_solar_flux`). [-]"""
+    d, _, _ = non_solar_flux(fit, forcing, t0_s, t1_s, T_ice_C)
     phi_mean = forcing.mean(forcing.shortwave_W_m2, t0_s, t1_s)
-    T_mean = forcing.mean(forcing.air_temperature_C, t0_s, t1_s)
-    return float(phi_tilde(phi_mean, h, T_mean, T_ice_C))
+    if d <= 0:
+        raise ModelDomainError(f"the non-solar flux <h_eff> (<T_air> - T_ice) + offset = "
+                               f"{d:.3g} W m-2 is not positive: <Phi~> is undefined")
+    return float(phi_mean / d)
 
 
 @dataclass(frozen=True)
@@ -332,8 +383,18 @@ def mean_phi_tilde_with_stderr(fit: MeltFit, forcing: MeltForcing, t0_s: float,
     h, h_se = fit.mean_h_eff_W_m2K(forcing, t0_s, t1_s)
     phi_mean = forcing.mean(forcing.shortwave_W_m2, t0_s, t1_s)
     T_mean = forcing.mean(forcing.air_temperature_C, t0_s, t1_s)
-    value = float(phi_tilde(phi_mean, h, T_mean, T_ice_C))
     dT = T_mean - T_ice_C
+    if "offset_W_m2" in fit.param_names:
+        # the offset folds into the non-solar flux D = h dT + O (non_solar_flux)
+        d, d_se, _ = non_solar_flux(fit, forcing, t0_s, t1_s, T_ice_C)
+        if d <= 0:
+            raise ModelDomainError(f"the non-solar flux <h_eff> (<T_air> - T_ice) + offset "
+                                   f"= {d:.3g} W m-2 is not positive: <Phi~> is undefined")
+        value = float(phi_mean / d)
+        h = d / dT            # the station part below: D as h_eff' dT
+        h_se = d_se / dT
+    else:
+        value = float(phi_tilde(phi_mean, h, T_mean, T_ice_C))
     c_h = abs(value) * h_se / h if h > 0 and math.isfinite(h_se) else math.inf
     daily = []
     d0 = t0_s

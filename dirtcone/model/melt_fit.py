@@ -258,7 +258,7 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
              T_ice_C: float = T_ICE_C, L_fus_J_m3: float = L_FUS_J_M3,
              cv_groups: np.ndarray | None = None, bootstrap: int = 200,
              block_length: int | None = None, seed: int = 0,
-             uncertainty: str = "auto", z_sigma_m=None, posterior: str = "auto"
+             uncertainty: str = "auto", z_sigma_m=None, posterior: str = "never"
              ) -> MeltFit:
     """Least-squares fit of a melt model to observed ice-surface heights (-z_ice(t)).
 
@@ -289,7 +289,8 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
     the unweighted fit exactly. ``rmse_m`` stays the plain RMSE in metres; AIC and BIC use
     the weighted residuals.
 
-    ``posterior``: ``auto`` samples the posterior by MCMC (:func:`_sample_posterior`,
+    ``posterior`` (default ``never``; ``fit-melt`` and ``run`` fit the chosen model with
+    ``auto``): ``auto`` samples the posterior by MCMC (:func:`_sample_posterior`,
     emcee; flat priors inside the physical bounds, the likelihood of the fit's noise
     model) where :func:`needs_posterior` finds the quadratic (covariance) form wrong: a
     parameter within 2 sigma of a bound, or a likelihood whose drop 2 sigma along the
@@ -457,10 +458,13 @@ def fit_melt(model: MeltModel | str, forcing: MeltForcing, t_obs_s, z_obs_m, *,
     if posterior not in ("auto", "never", "always"):
         raise ModelDomainError(f"posterior must be auto, never or always, got {posterior!r}")
     if posterior != "never" and not singular:
-        run, post_test = needs_posterior(prob, p_hat, lo, hi, z, whiten, s2, cov_int)
+        run, post_test = needs_posterior(prob, p_hat, lo, hi, z, whiten, s2, cov_int,
+                                         noise_sampled=ar1_rho is not None)
         if run or posterior == "always":
             post = _sample_posterior(prob, p_hat, lo, hi, z, whiten, s2, cov_int, to_public,
-                                     names, seed=seed, reason=post_test)
+                                     names, seed=seed, reason=post_test,
+                                     noise=None if ar1_rho is None else
+                                     (t, ar1_rho, white_share))
             se = se.copy()
             se[1:] = post.stderr
             full = np.eye(n_par)
@@ -685,15 +689,23 @@ def _chi2(prob, p, z, whiten, s2):
     return float(r @ r) / s2
 
 
-def needs_posterior(prob, p_hat, lo, hi, z, whiten, s2, cov_int) -> tuple[bool, str]:
+def needs_posterior(prob, p_hat, lo, hi, z, whiten, s2, cov_int, *,
+                    noise_sampled: bool = False) -> tuple[bool, str]:
     """Whether the covariance (quadratic) description of the likelihood fails, so that the
     posterior must be sampled. Two checks: (1) a parameter within 2 marginal sigma of a
     physical bound (the Gaussian region leaves the allowed box); (2) along the
     covariance's longest axis (the ridge) the chi-square 2 sigma out on either side rises
     by 4 for a quadratic likelihood: a rise off by more than 25 % (a curved or kinked
-    ridge: the melt threshold max(Q, 0)) fails. Returns (run, the test's text)."""
+    ridge: the melt threshold max(Q, 0)) fails; (3) with the AR(1)-plus-white noise model
+    (``noise_sampled``), a ridge (|correlation| > 0.99): its short axis rests on the
+    noise parameters, fixed at their best values in the profile, which the posterior
+    samples (with white noise and a quadratic chi-square the covariance is already the
+    posterior). Returns (run, the test's text)."""
     se = np.sqrt(np.clip(np.diag(cov_int), 0, None))
     k = np.arange(1, p_hat.size)
+    corr = correlation(cov_int, p_hat.size)[1:, 1:]
+    off_diag = np.abs(corr - np.eye(corr.shape[0]))
+    ridge = float(off_diag.max()) if off_diag.size else 0.0
     near = [int(i) for i in k if (np.isfinite(lo[i]) and p_hat[i] - lo[i] < 2 * se[i]) or
             (np.isfinite(hi[i]) and hi[i] - p_hat[i] < 2 * se[i])]
     if near:
@@ -710,44 +722,94 @@ def needs_posterior(prob, p_hat, lo, hi, z, whiten, s2, cov_int) -> tuple[bool, 
         rises.append(_chi2(prob, p, z, whiten, s2) - base)
     off = max(abs(r - 4.0) / 4.0 for r in rises)
     if off > 0.25:
-        return True, (f"ridge test: chi-square rises {rises[0]:.2f} and {rises[1]:.2f} 2 "
-                      f"sigma along the ridge (4 if quadratic): off by {off:.0%} > 25 %")
+        return True, (f"curvature test: chi-square rises {rises[0]:.2f} and {rises[1]:.2f} "
+                      f"2 sigma along the ridge (4 if quadratic): off by {off:.0%} > 25 %")
+    if ridge > _POORLY_SEPARATED_CORR and noise_sampled:
+        return True, (f"ridge test: |correlation| {ridge:.3f} > {_POORLY_SEPARATED_CORR} "
+                      f"(the short axis of the region rests on the noise model's "
+                      f"parameters, which the posterior samples)")
     return False, (f"quadratic: chi-square rises {rises[0]:.2f} and {rises[1]:.2f} 2 sigma "
-                   f"along the ridge (4 expected), no bound within 2 sigma")
+                   f"along the ridge (4 expected), |correlation| {ridge:.3f} <= "
+                   f"{_POORLY_SEPARATED_CORR}, no bound within 2 sigma")
+
+
+def _ar1_log_like_parts(prob, t, rho, w):
+    """(whitener, sum ln sd_i) of the AR(1)-plus-white noise model (:func:`_ar1_fit`)."""
+    dt = np.diff(t)
+    phi = rho ** (dt / float(np.median(dt)))
+    white = np.full(t.size, w) if prob.d is None else w * prob.d
+    gain, sd = kalman_gains(phi, 1.0 - w, white)
+
+    def wh(x):
+        x = np.asarray(x, float)
+        return kalman_whiten(x[:, None], phi, gain, sd)[:, 0]
+
+    return wh, float(np.log(sd).sum())
 
 
 def _sample_posterior(prob, p_hat, lo, hi, z, whiten, s2, cov_int, to_public, names, *,
-                      seed=0, n_walkers=None, n_steps=1500, burn=500, reason=""
-                      ) -> MeltPosterior:
-    """emcee's affine-invariant ensemble sampler on log L = -chi2 / 2 (the whitened
-    residuals over the fit's s^2), flat priors inside the physical bounds. Walkers start
-    in a small Gaussian ball (0.1 sigma of the covariance) around the optimum, moved
-    inside the bounds. Reported over the public parameters (h0, beta for the wind
-    model)."""
+                      seed=0, n_walkers=None, n_steps=1500, burn=500, reason="",
+                      noise=None) -> MeltPosterior:
+    """emcee's affine-invariant ensemble sampler, flat priors inside the physical bounds.
+
+    Without ``noise``: log L = -chi2 / 2 (the whitened residuals over the fit's s^2).
+    With ``noise`` = (t, rho, w) (the fit used the AR(1)-plus-white likelihood) the noise
+    parameters are sampled too (rho in [0, 0.995], w in [0.001, 0.95], flat) and the
+    scale s is integrated out under its 1/s prior: log p = -n/2 ln RSS_w - sum ln sd_i,
+    so the intervals carry the uncertainty of the noise model (the profile at the best
+    rho does not). Walkers start in a small ball (0.1 sigma) around the optimum, inside
+    the bounds. Reported over the public parameters (h0, beta for the wind model)."""
     import emcee
 
-    ndim = p_hat.size
-    n_walkers = n_walkers or max(4 * ndim, 16)
     rng = np.random.default_rng(seed)
-
-    def log_prob(p):
-        if np.any(p < lo) or np.any(p > hi):
-            return -np.inf
-        return -0.5 * _chi2(prob, p, z, whiten, s2)
-
+    n_p = p_hat.size
     vals, vecs = np.linalg.eigh(cov_int)
     sd = vecs * np.sqrt(np.clip(vals, 0, None))
-    start = p_hat + 0.1 * rng.standard_normal((n_walkers, ndim)) @ sd.T
-    span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
-    start = np.clip(start, lo + 1e-6 * span, hi - 1e-6 * span)
+    if noise is None:
+        lo_x, hi_x, x0, sd_x = lo, hi, p_hat, sd
+
+        def log_prob(x):
+            if np.any(x < lo_x) or np.any(x > hi_x):
+                return -np.inf
+            return -0.5 * _chi2(prob, x, z, whiten, s2)
+    else:
+        t, rho0, w0 = noise
+        lo_x = np.concatenate((lo, [0.0, 1e-3]))
+        hi_x = np.concatenate((hi, [0.995, 0.95]))
+        x0 = np.concatenate((p_hat, [min(rho0, 0.99), min(max(w0, 0.01), 0.9)]))
+        sd_x = np.zeros((n_p + 2, n_p + 2))
+        sd_x[:n_p, :n_p] = sd
+        sd_x[n_p, n_p] = sd_x[n_p + 1, n_p + 1] = 0.02
+        n = z.size
+
+        def log_prob(x):
+            if np.any(x < lo_x) or np.any(x > hi_x):
+                return -np.inf
+            wh, log_det = _ar1_log_like_parts(prob, t, x[n_p], x[n_p + 1])
+            zp, _ = prob.predict(x[:n_p])
+            r = wh(z - zp)
+            return -0.5 * n * math.log(float(r @ r)) - log_det
+
+    ndim = x0.size
+    n_walkers = n_walkers or max(4 * ndim, 16)
+    start = x0 + 0.1 * rng.standard_normal((n_walkers, ndim)) @ sd_x.T
+    span = np.where(np.isfinite(hi_x - lo_x), hi_x - lo_x, 1.0)
+    start = np.clip(start, lo_x + 1e-6 * span, hi_x - 1e-6 * span)
     sampler = emcee.EnsembleSampler(n_walkers, ndim, log_prob)
     sampler.random_state = np.random.RandomState(int(rng.integers(2**31))).get_state()
     sampler.run_mcmc(start, n_steps, progress=False)
-    chain = sampler.get_chain(discard=burn, flat=True) @ to_public.T
+    chain = sampler.get_chain(discard=burn, flat=True)[:, :n_p] @ to_public.T
+    import logging
+
+    emcee_log = logging.getLogger("emcee")
+    level = emcee_log.level
+    emcee_log.setLevel(logging.ERROR)     # its "chain shorter than 50 tau" note
     try:
         tau = float(np.max(sampler.get_autocorr_time(discard=burn, quiet=True)))
     except Exception:  # emcee's estimate can fail on short chains
         tau = None
+    finally:
+        emcee_log.setLevel(level)
     x = chain[:, 1:]
     cov = np.atleast_2d(np.cov(x.T))
     sd_x = np.sqrt(np.diag(cov))

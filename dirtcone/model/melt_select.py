@@ -24,7 +24,7 @@ class MeltSelection:
 
 def select_melt_model(forcing: MeltForcing, t_obs_s, z_obs_m, cv_groups, *,
                       candidates: Sequence[str] = AUTO_CANDIDATES, bootstrap: int = 200,
-                      seed: int = 0, **kwargs) -> MeltSelection:
+                      seed: int = 0, posterior: str = "never", **kwargs) -> MeltSelection:
     """``auto``: the simplest model whose cross-validated RMSE is within one standard error
     of the best (the one-standard-error rule): no more model than the data support.
 
@@ -123,6 +123,6 @@ def select_melt_model(forcing: MeltForcing, t_obs_s, z_obs_m, cv_groups, *,
         reason += (f"; skipped {', '.join(no_up)} (no upwelling shortwave: no measured "
                    f"albedo)")
     chosen = fit_melt(pick.model, forcing, t_obs_s, z_obs_m, cv_groups=cv_groups,
-                      bootstrap=bootstrap, seed=seed, **kwargs)
+                      bootstrap=bootstrap, seed=seed, posterior=posterior, **kwargs)
     cands = tuple(chosen if f.model == pick.model else f for f in fits)
     return MeltSelection(chosen=chosen, candidates=cands, reason=reason)

@@ -271,6 +271,32 @@ def _finite(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
+def cone_mapping(fit: MeltFit, forcing: MeltForcing, t0: float, t1: float) -> dict:
+    """How the chosen melt model's parameters become the cone model's inputs (alpha_ice,
+    h_eff -> delta = lambda / h_eff, <Phi~>), stated with the numbers
+    (:func:`dirtcone.model.melt.non_solar_flux`)."""
+    from dirtcone.model.melt import non_solar_flux
+
+    d, d_se, offset = non_solar_flux(fit, forcing, t0, t1)
+    h, h_se = fit.mean_h_eff_W_m2K(forcing, t0, t1)
+    alpha = ("fitted alpha_ice" if "alpha_ice" in fit.param_names
+             else "the station's measured effective albedo")
+    rules = [f"alpha_ice: {alpha}",
+             "h_eff: <h_eff> over the period (h0 + beta <u> for the wind model); delta = "
+             "lambda / h_eff",
+             "<Phi~> = <Phi> / D, D = <h_eff> (<T_air> - T_ice) + offset (the non-solar flux "
+             "onto bare ice)"]
+    if fit.model.offset:
+        rules.append(f"the offset {offset:+.3g} W m-2 is albedo-independent, like the "
+                     f"sensible flux: the cone model sees it as <T_air> raised by offset / "
+                     f"<h_eff> = {offset / h:+.3g} K" if h else "offset with h_eff = 0")
+    if fit.model.threshold:
+        rules.append("+threshold: the cone model has no threshold; its inputs are those of "
+                     "time-T with these parameters")
+    return {"h_eff_W_m2K": h, "h_eff_stderr_W_m2K": h_se, "offset_W_m2": offset,
+            "non_solar_flux_W_m2": d, "non_solar_flux_stderr_W_m2": d_se, "rules": rules}
+
+
 def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
                     bootstrap: int = 200, seed: int = 0, max_fill_gap_minutes: float = 120.0,
                     ) -> tuple[dict, dict]:
@@ -298,14 +324,15 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
                                      path=ablation.path, column="time")
             try:
                 sel = select_melt_model(forcing, t, heights, groups,
-                                        bootstrap=bootstrap, seed=seed, **weights)
+                                        bootstrap=bootstrap, seed=seed, posterior="auto",
+                                        **weights)
             except ModelDomainError as exc:
                 raise InputDataError(f"--model auto: {exc}", path=ablation.path) from None
             chosen, candidates, reason = sel.chosen, sel.candidates, sel.reason
         else:
             spec = parse_model(model)
             chosen = fit_melt(spec, forcing, t, heights, cv_groups=groups,
-                              bootstrap=bootstrap, seed=seed, **weights)
+                              bootstrap=bootstrap, seed=seed, posterior="auto", **weights)
             candidates, reason = (chosen,), f"{spec.name} was asked for (--model)"
     caught = [str(w.message) for w in rec if issubclass(w.category, DirtconeWarning)]
     t0, t1 = float(t[0]), float(t[-1])
@@ -375,6 +402,7 @@ def fit_melt_series(ds: xr.Dataset, ablation: Ablation, *, model: str = "auto",
         "warnings": all_warnings,
         "candidates": [fit_summary(f) for f in candidates],
     }
+    result["cone_mapping"] = cone_mapping(chosen, forcing, t0, t1)
     if albedo is not None:
         result["measured_albedo"] = {
             "value": albedo[0], "stderr": albedo[1], "days": albedo[2],
@@ -509,11 +537,11 @@ def field_case_inputs(case, folder: str | os.PathLike, *, lapse_rate_K_per_km: f
 
 def fit_field_case(case, folder: str | os.PathLike, *, model: str = "constant-T",
                    uncertainty: str = "auto", bootstrap: int = 200, seed: int = 0,
-                   inputs: tuple | None = None) -> MeltFit:
+                   inputs: tuple | None = None, posterior: str = "auto") -> MeltFit:
     """Fit a synthetic field case through the real chain (:func:`field_case_inputs`;
     ``inputs``: its result, to fit one case several ways)."""
     forcing, t, heights = inputs or field_case_inputs(case, folder)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DirtconeWarning)
         return fit_melt(model, forcing, t, heights, uncertainty=uncertainty,
-                        bootstrap=bootstrap, seed=seed)
+                        bootstrap=bootstrap, seed=seed, posterior=posterior)

@@ -62,16 +62,21 @@ def read_station(path: str | os.PathLike, *, format: str = "toa5",
                  columns: Mapping[str, str] | None = None,
                  units: Mapping[str, str] | None = None,
                  timezone: str = "UTC", time_label: str = "end",
-                 time_format: str | None = None) -> xr.Dataset:
+                 time_format: str | None = None,
+                 station_config: str | os.PathLike | None = None) -> xr.Dataset:
     """Read a station log in ``format`` (``toa5``, ``csv`` or ``netcdf``); see module doc.
 
     ``time_format`` (strftime codes, e.g. ``%m/%d/%y %I:%M:%S %p`` for a HOBOware export)
     parses timestamps that are not ISO 8601 (csv only).
     """
-    readers = {"toa5": read_toa5, "csv": read_csv, "netcdf": read_netcdf}
+    readers = {"toa5": read_toa5, "csv": read_csv, "netcdf": read_netcdf,
+               "promice": read_promice_tx}
     if format not in readers:
-        raise InputDataError(f"unknown format {format!r} (use toa5, csv or netcdf)", path=path)
+        raise InputDataError(f"unknown format {format!r} (use toa5, csv, netcdf or promice)",
+                             path=path)
     extra = {"time_format": time_format} if format == "csv" else {}
+    if format == "promice":
+        extra = {"station_config": station_config}
     with reading(path, "the station log"):    # any bytes: a clear error, no traceback
         ds = readers[format](path, columns=columns, units=units, timezone=timezone, **extra)
     _check_air_temperature_plausible(ds, path)
@@ -539,3 +544,148 @@ def _check_not_kelvin(path: Path, values: np.ndarray, column: str, unit: str,
                              f"kelvin, but the unit is {unit!r}; declare the unit \"K\" "
                              f"([weather.units] air_temperature = \"K\")", path=path,
                              line=line, column=column)
+
+
+#: PROMICE (GEUS) variable names -> CF standard names (pypromice's variable table)
+PROMICE_NAMES = {
+    "p_u": "air_pressure", "t_u": "air_temperature", "rh_u": "relative_humidity",
+    "wspd_u": "wind_speed", "wdir_u": "wind_from_direction",
+    "dsr": "surface_downwelling_shortwave_flux_in_air",
+    "usr": "surface_upwelling_shortwave_flux_in_air",
+    "dlr": "surface_downwelling_longwave_flux_in_air",
+    "ulr": "surface_upwelling_longwave_flux_in_air",
+}
+#: The Stefan-Boltzmann constant as pypromice uses it. [W m-2 K-4]
+_SIGMA_PROMICE = 5.67e-8
+
+
+def read_promice_tx(path: str | os.PathLike, *, columns: Mapping[str, str] | None = None,
+                    units: Mapping[str, str] | None = None, timezone: str = "UTC",
+                    station_config: str | os.PathLike | None = None) -> xr.Dataset:
+    """Read a PROMICE station's transmitted (TX) hourly file, with its ``station_config.toml``.
+
+    The file is comma-separated without a header; its columns are named by the config's
+    ``columns`` (``SKIP_*`` are not variables). Rows have different lengths (the hourly
+    message; every 6 h or daily a longer one with the sonic rangers, ice temperatures,
+    GPS...); missing trailing fields and the config's ``nodata`` codes are NaN, and fields
+    beyond the named ones are ignored. The logger's engineering values are converted as
+    pypromice's L0 to L1 step does: shortwave = value * 10 / ``dsr_eng_coef`` (``usr``);
+    longwave = value * 10 / ``dlr_eng_coef`` + sigma (t_rad + 273.15)^4 (``ulr``; the
+    thermopile's signal plus the radiometer's own emission); pressure in hPa, temperature
+    in °C, humidity in %, wind in m s-1 as sent. ``columns`` may add PROMICE names under CF
+    keys (e.g. ``distance_to_surface = "z_stake"``: the stake's sonic ranger, raw metres;
+    the sound-speed correction is applied where the weather is loaded). Times are UTC; an
+    hourly average is stamped at the end of its hour (the CR1000X logger), so
+    ``time_label = "end"`` (the default).
+
+    Parameters
+    ----------
+    path : The transmitted file.
+    columns : Extra CF name -> PROMICE name (the radiation, temperature, humidity,
+        pressure and wind are always read).
+    units : Ignored beyond checking (the units are fixed by the format).
+    timezone : Must be UTC (PROMICE times are).
+    station_config : The station's ``station_config.toml`` (default: beside ``path``).
+    """
+    import tomllib
+
+    path = Path(path)
+    _check_file(path, "PROMICE transmitted file")
+    cfg_path = Path(station_config) if station_config else path.parent / "station_config.toml"
+    if not cfg_path.is_file():
+        raise InputDataError(f"no station_config.toml at {cfg_path}: a PROMICE file needs its "
+                             f"station's configuration (column names, radiometer "
+                             f"coefficients); give [weather] station_config", path=path)
+    try:
+        cfg = tomllib.loads(cfg_path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise InputDataError(f"cannot read {cfg_path.name}: {exc}", path=cfg_path) from None
+    table = next((v for v in cfg.values() if isinstance(v, dict) and "columns" in v), cfg)
+    names = table.get("columns") or cfg.get("columns")
+    if not names:
+        raise InputDataError("the station config has no 'columns' list", path=cfg_path)
+    coef = {k: float(table[k]) for k in ("dsr_eng_coef", "usr_eng_coef", "dlr_eng_coef",
+                                         "ulr_eng_coef") if k in table}
+    nodata = [str(v) for v in cfg.get("nodata", table.get("nodata", ["-999", "NAN"]))]
+    if timezone != "UTC":
+        raise InputDataError(f"PROMICE times are UTC; [weather] timezone is {timezone!r}",
+                             path=path)
+    wanted = dict(PROMICE_NAMES)
+    for cf, name in (columns or {}).items():
+        if cf != "time":
+            wanted[name] = cf
+    missing = [n for n in [*wanted, "t_rad"] if n not in names]
+    if missing:
+        raise InputDataError(f"the station config's columns lack {', '.join(missing)}",
+                             path=cfg_path)
+    width = len(names)
+    rows, lines = [], []
+    with open(path, encoding="utf-8", errors="replace") as fh:
+        for number, text in enumerate(fh, start=1):
+            text = text.strip()
+            if not text:
+                continue
+            fields = text.split(",")[:width]
+            if len(fields) < 13:
+                raise InputDataError(f"a row of {len(fields)} fields: the hourly message has "
+                                     f"13 (a cut-off transmission?)", path=path, line=number)
+            rows.append(fields + [""] * (width - len(fields)))
+            lines.append(number)
+    if not rows:
+        raise InputDataError("the file has no rows", path=path, line=1)
+    frame = pd.DataFrame(rows, columns=names)
+    t_text = frame["time"].str.strip()
+    times = pd.to_datetime(t_text, format="%Y-%m-%d %H:%M:%S", errors="coerce")
+    bad = np.flatnonzero(times.isna().to_numpy())
+    if bad.size:
+        i = int(bad[0])
+        raise InputDataError(f"unparseable timestamp {t_text.iloc[i]!r} (expected "
+                             f"YYYY-MM-DD HH:MM:SS, UTC)", path=path, line=lines[i],
+                             column="time")
+
+    def num(name):
+        raw = frame[name].str.strip().replace(dict.fromkeys(nodata, ""))
+        values = pd.to_numeric(raw, errors="coerce")
+        text_bad = values.isna().to_numpy() & (raw != "").to_numpy()
+        if text_bad.any():
+            i = int(np.flatnonzero(text_bad)[0])
+            raise InputDataError(f"not a number: {raw.iloc[i]!r}", path=path, line=lines[i],
+                                 column=name)
+        return values.to_numpy(dtype=float)
+
+    emission = _SIGMA_PROMICE * (num("t_rad") + 273.15) ** 4
+    data_vars = {}
+    for name, cf in wanted.items():
+        x = num(name)
+        how = "as transmitted"
+        if name in ("dsr", "usr") and f"{name}_eng_coef" in coef:
+            x = x * 10.0 / coef[f"{name}_eng_coef"]
+            how = f"value * 10 / {name}_eng_coef ({coef[f'{name}_eng_coef']:g})"
+        elif name in ("dlr", "ulr") and f"{name}_eng_coef" in coef:
+            x = x * 10.0 / coef[f"{name}_eng_coef"] + emission
+            how = (f"value * 10 / {name}_eng_coef ({coef[f'{name}_eng_coef']:g}) + "
+                   f"5.67e-8 (t_rad + 273.15)^4")
+        q = QUANTITIES[cf]
+        data_vars[cf] = ("time", x, {"standard_name": cf, "long_name": q.long_name,
+                                     "units": q.units, "source_column": name,
+                                     "source_units": q.units, "source_conversion": how})
+    order = np.argsort(times.to_numpy(), kind="stable")
+    t = times.to_numpy().astype("datetime64[ns]")[order]
+    dup = np.flatnonzero(np.diff(t.astype(np.int64)) == 0)
+    keep = np.ones(t.size, bool)
+    keep[dup + 1] = False                       # a repeated transmission: the first copy
+    ds = xr.Dataset({k: (d, v[order][keep], a) for k, (d, v, a) in data_vars.items()},
+                    coords={"time": ("time", t[keep], {"standard_name": "time",
+                                                       "long_name": "time (UTC)",
+                                                       "source_column": "time"}),
+                            "source_line": ("time", np.asarray(lines)[order][keep]
+                                            .astype(np.int64),
+                                            {"long_name": "line of the row in the source "
+                                                          "file (1-based)"})})
+    ds.attrs.update({"source_file": str(path), "source_sha256": sha256_file(path),
+                     "source_timezone": "UTC", "Conventions": "CF-1.10",
+                     "source_format": "promice-tx",
+                     "source_station_config": str(cfg_path),
+                     "source_station_id": str(cfg.get("station_id", "")),
+                     "source_logger_model": str(cfg.get("logger_type", ""))})
+    return ds

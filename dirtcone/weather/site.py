@@ -19,7 +19,7 @@ from dirtcone.config import check_timezone, from_mapping, load_toml, refuse_unkn
 from dirtcone.errors import ConfigError
 from dirtcone.weather.vocabulary import QUANTITIES, unit_conversion
 
-FORMATS = ("toa5", "csv", "netcdf")
+FORMATS = ("toa5", "csv", "netcdf", "promice")
 
 
 def _empty() -> Mapping[str, str]:
@@ -101,7 +101,8 @@ class WeatherConfig:
     Attributes
     ----------
     file : The station log (relative to the site file's folder).
-    format : ``toa5`` (Campbell), ``csv`` (with ``columns``) or ``netcdf`` (CF).
+    format : ``toa5`` (Campbell), ``csv`` (with ``columns``), ``netcdf`` (CF) or
+        ``promice`` (a PROMICE station's transmitted file, with ``station_config``).
     station_altitude_m : Altitude of the station's temperature sensor. [m a.s.l.]
     timezone : Time zone of the file's timestamps (IANA name); outputs are in UTC. Loggers
         keep one fixed offset all year (usually winter time), so use a fixed-offset zone
@@ -132,6 +133,9 @@ class WeatherConfig:
     time_label: str = "end"
     time_format: str | None = None
     qc: QCConfig = dataclasses.field(default_factory=QCConfig)
+    #: ``promice`` only: the station's ``station_config.toml`` (column names, radiometer
+    #: coefficients; default: beside the file), relative to the site file's folder
+    station_config: Path | None = None
 
     def __post_init__(self):
         require(self.format in FORMATS, "format",
@@ -227,6 +231,15 @@ class Site:
     def weather_file(self) -> Path:
         """The station log's path, resolved against the site file's folder."""
         f = self.weather.file
+        return f if f.is_absolute() else (self.path.parent / f)
+
+    @property
+    def station_config(self) -> Path | None:
+        """``[weather] station_config`` (promice), resolved like the file."""
+        f = self.weather.station_config
+        if f is None:
+            return None
+        f = Path(f)
         return f if f.is_absolute() else (self.path.parent / f)
 
 

@@ -34,12 +34,14 @@ def load_weather(site: Site | str | os.PathLike) -> xr.Dataset:
             from dirtcone.weather.readers import toa5_default_columns
 
             columns = toa5_default_columns(site.weather_file)
+        if columns is None and w.format == "promice":
+            columns = {}
         if columns is not None:
             columns[DISTANCE_TO_SURFACE] = site.sensor.ablation_column
     raw = read_station(site.weather_file, format=w.format,
                        columns=columns,
                        units=dict(w.units), timezone=w.timezone, time_label=w.time_label,
-                       time_format=w.time_format)
+                       time_format=w.time_format, station_config=site.station_config)
     if "source_site_correction" in raw.attrs:
         raise InputDataError("this file is the output of `dirtcone weather` (already checked "
                              "and corrected to a site): correcting it again would apply the "
