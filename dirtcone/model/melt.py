@@ -67,6 +67,10 @@ class MeltForcing:
     air_temperature_C: np.ndarray
     wind_speed_m_s: np.ndarray | None = None
     upwelling_shortwave_W_m2: np.ndarray | None = None
+    #: measured net longwave LW_in - LW_out (n), or None [W m-2]
+    net_longwave_W_m2: np.ndarray | None = None
+    #: bulk sensible + latent flux onto the ice (n; :mod:`~dirtcone.model.melt_seb`) [W m-2]
+    turbulent_W_m2: np.ndarray | None = None
 
     def __post_init__(self):
         edges = np.asarray(self.edges_s, dtype=float)
@@ -76,7 +80,7 @@ class MeltForcing:
             raise ModelDomainError("MeltForcing.edges_s must increase strictly (n + 1 >= 2 "
                                    "values)")
         for name in ("shortwave_W_m2", "air_temperature_C", "wind_speed_m_s",
-                     "upwelling_shortwave_W_m2"):
+                     "upwelling_shortwave_W_m2", "net_longwave_W_m2", "turbulent_W_m2"):
             value = getattr(self, name)
             if value is None:
                 continue
@@ -117,6 +121,8 @@ class MeltModel:
     measured_albedo: bool = False
     #: Pellicciotti et al. (2005): no melt while T_air <= THRESHOLD_C (time-T only)
     threshold: bool = False
+    #: ``seb``: the surface energy balance (measured longwave, bulk turbulent fluxes)
+    energy_balance: bool = False
 
     def __post_init__(self):
         if self.temperature not in ("constant", "time"):
@@ -130,6 +136,8 @@ class MeltModel:
 
     @property
     def name(self) -> str:
+        if self.energy_balance:
+            return "seb" + ("+measured-albedo" if self.measured_albedo else "")
         base = "wind" if self.wind else f"{self.temperature}-T"
         return base + ("+threshold" if self.threshold else "") + (
             "+offset" if self.offset else "") + (
@@ -138,6 +146,8 @@ class MeltModel:
     @property
     def param_names(self) -> tuple[str, ...]:
         names = [] if self.measured_albedo else ["alpha_ice"]
+        if self.energy_balance:
+            return (*names, "turbulent_factor")
         names += ["h0_W_m2K", "beta_J_m3K"] if self.wind else ["h_eff_W_m2K"]
         if self.offset:
             names.append("offset_W_m2")
@@ -147,8 +157,8 @@ class MeltModel:
     def complexity(self) -> tuple[int, int, int]:
         """Sort key for 'simplest': number of parameters, then constant < time <
         time+threshold < wind, an empirical offset last at the same count."""
-        rank = 3 if self.wind else (2 if self.threshold else
-                                    1 if self.temperature == "time" else 0)
+        rank = 4 if self.energy_balance else 3 if self.wind else (
+            2 if self.threshold else 1 if self.temperature == "time" else 0)
         return (len(self.param_names), int(self.offset), rank)
 
 
@@ -157,7 +167,7 @@ class MeltModel:
 AUTO_CANDIDATES = ("constant-T", "time-T", "wind", "constant-T+measured-albedo",
                    "time-T+measured-albedo", "wind+measured-albedo", "time-T+threshold",
                    "time-T+threshold+measured-albedo", "time-T+offset",
-                   "time-T+offset+measured-albedo")
+                   "time-T+offset+measured-albedo", "seb", "seb+measured-albedo")
 #: The threshold temperature of Pellicciotti et al. (2005)'s enhanced temperature index:
 #: no melt at or below it. [°C]
 THRESHOLD_C = 1.0
@@ -168,6 +178,12 @@ def parse_model(name: str) -> MeltModel:
     """``constant-T``, ``time-T`` or ``wind``, optionally ``+offset``, ``+measured-albedo``."""
     parts = [p.strip() for p in name.split("+")]
     base, extras = parts[0], set(parts[1:])
+    if base == "seb":
+        if extras - {"measured-albedo"}:
+            raise ModelDomainError(f"unknown melt model {name!r}: seb takes only "
+                                   f"'+measured-albedo'")
+        return MeltModel(temperature="time", energy_balance=True,
+                         measured_albedo="measured-albedo" in extras)
     unknown = extras - {"offset", "measured-albedo", "threshold"}
     if base not in MODEL_NAMES or unknown:
         raise ModelDomainError(f"unknown melt model {name!r}: use one of "
@@ -204,6 +220,13 @@ def _absorbed_and_partials(model: MeltModel, forcing: MeltForcing, T_mean_C: flo
         i += 1
         q = (1.0 - alpha) * phi
         cols.append(-phi)
+    if model.energy_balance:
+        if forcing.turbulent_W_m2 is None or forcing.net_longwave_W_m2 is None:
+            raise ModelDomainError("the seb model needs the measured longwave in and out, "
+                                   "humidity, pressure and wind (the turbulent fluxes)")
+        q = q + forcing.net_longwave_W_m2 + params[i] * forcing.turbulent_W_m2
+        cols.append(forcing.turbulent_W_m2)
+        return q, np.column_stack(cols)
     if model.wind:
         if forcing.wind_speed_m_s is None:
             raise ModelDomainError("the wind model needs wind_speed in the forcing")
@@ -327,6 +350,14 @@ def non_solar_flux(fit: MeltFit, forcing: MeltForcing, t0_s: float, t1_s: float,
     h, _ = fit.mean_h_eff_W_m2K(forcing, t0_s, t1_s)
     names = fit.param_names
     g = np.zeros(len(names))
+    if fit.model.energy_balance:
+        # the measured net longwave is the offset; c <H + LE> = h_eff' dT
+        lw = forcing.mean(forcing.net_longwave_W_m2, t0_s, t1_s)
+        turb = forcing.mean(forcing.turbulent_W_m2, t0_s, t1_s)
+        k = names.index("turbulent_factor")
+        g[k] = turb
+        var = float(g @ fit.covariance @ g)
+        return float(fit.values[k] * turb + lw), math.sqrt(max(var, 0.0)), float(lw)
     if "h_eff_W_m2K" in names:
         g[names.index("h_eff_W_m2K")] = dT
     if "h0_W_m2K" in names:

@@ -48,9 +48,10 @@ _POORLY_SEPARATED_CORR = 0.99
 #: leaves room for the latent flux and rough ice. h_eff of the paper is 14.8 W m-2 K-1; a
 #: value above 100 would mean a turbulent flux no glacier surface sees.
 _BOUNDS = {"alpha_ice": (0.0, 1.0), "h_eff_W_m2K": (0.0, 100.0), "h0_W_m2K": (0.0, 100.0),
-           "beta_J_m3K": (0.0, 30.0), "offset_W_m2": (-500.0, 500.0)}
+           "beta_J_m3K": (0.0, 30.0), "offset_W_m2": (-500.0, 500.0),
+           "turbulent_factor": (0.0, 5.0)}
 _START = {"alpha_ice": 0.4, "h_eff_W_m2K": 10.0, "h0_W_m2K": 5.0, "beta_J_m3K": 1.0,
-          "offset_W_m2": 0.0}
+          "offset_W_m2": 0.0, "turbulent_factor": 1.0}
 
 
 
@@ -129,7 +130,14 @@ class MeltFit:
 
     def mean_h_eff_W_m2K(self, forcing: MeltForcing, t0_s: float, t1_s: float
                          ) -> tuple[float, float]:
-        """<h_eff> over [t0, t1] and its standard error (h0 + beta <u> for the wind model)."""
+        """<h_eff> over [t0, t1] and its standard error (h0 + beta <u> for the wind model;
+        for seb the turbulent exchange per degree, c sum(H + LE) / sum(T_air - T_ice))."""
+        if self.model.energy_balance:
+            c, c_se = self.param("turbulent_factor")
+            turb = forcing.mean(forcing.turbulent_W_m2, t0_s, t1_s)
+            dT = forcing.mean(forcing.air_temperature_C, t0_s, t1_s) - T_ICE_C
+            ratio = turb / dT if dT else float("nan")
+            return float(c * ratio), float(abs(c_se * ratio))
         if not self.model.wind:
             return self.param("h_eff_W_m2K")
         i0 = self.param_names.index("h0_W_m2K")

@@ -46,6 +46,9 @@ def select_melt_model(forcing: MeltForcing, t_obs_s, z_obs_m, cv_groups, *,
         if model.measured_albedo and forcing.upwelling_shortwave_W_m2 is None:
             no_up.append(name)
             continue
+        if model.energy_balance and forcing.turbulent_W_m2 is None:
+            skipped.append(name)
+            continue
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", DirtconeWarning)
             fits.append(fit_melt(model, forcing, t_obs_s, z_obs_m, cv_groups=cv_groups,
@@ -118,7 +121,8 @@ def select_melt_model(forcing: MeltForcing, t_obs_s, z_obs_m, cv_groups, *,
     if unscored:
         reason += f"; excluded {', '.join(unscored)} (too few days to cross-validate)"
     if skipped:
-        reason += f"; skipped {', '.join(skipped)} (no wind speed in the forcing)"
+        reason += (f"; skipped {', '.join(skipped)} (no wind speed in the forcing, or for "
+                   f"seb no longwave, humidity or pressure)")
     if no_up:
         reason += (f"; skipped {', '.join(no_up)} (no upwelling shortwave: no measured "
                    f"albedo)")

@@ -245,6 +245,16 @@ def ablation_from_sensor(ds: xr.Dataset, sensor) -> tuple[Ablation, list[str]]:
     t, x = mid[ok], d[ok].copy()
     t_h = (t - t[0]).astype(np.int64) / 3600e9
     notes = []
+    if sensor.ablation_sensor == "depth":
+        # a depth below the surface shrinks as the ice lowers: z_ice grows with -D
+        x = -x
+        spikes = _spikes(t_h, x, half_window_h=12.0, limit_m=DEPTH_SPIKE_M)
+        if spikes.any():
+            notes.append(f"ablation sensor: {int(spikes.sum())} reading(s) more than "
+                         f"{DEPTH_SPIKE_M:g} m from the median of their 24 h neighbourhood "
+                         f"dropped as spikes (first at line {int(lines[ok][spikes][0])})")
+            keep = ~spikes
+            t, x, t_h, ok = t[keep], x[keep], t_h[keep], ok[keep]
     jumps = np.flatnonzero(np.abs(np.diff(x)) > sensor.reset_threshold_m)
     for j in jumps:
         after = j + 1
@@ -279,6 +289,22 @@ def ablation_from_sensor(ds: xr.Dataset, sensor) -> tuple[Ablation, list[str]]:
                    lines=lines[ok].astype(int))
     return abl, notes
 
+
+
+#: a pressure transducer's reading this far from its neighbours' median is a spike [m]
+DEPTH_SPIKE_M = 0.1
+
+
+def _spikes(t_h: np.ndarray, x: np.ndarray, *, half_window_h: float, limit_m: float
+            ) -> np.ndarray:
+    """Readings further than ``limit_m`` from the median of those within ``half_window_h``
+    hours (itself included)."""
+    out = np.zeros(x.size, bool)
+    lo = np.searchsorted(t_h, t_h - half_window_h, side="left")
+    hi = np.searchsorted(t_h, t_h + half_window_h, side="right")
+    for i in range(x.size):
+        out[i] = abs(x[i] - float(np.median(x[lo[i]:hi[i]]))) > limit_m
+    return out
 
 
 def _header(path: Path) -> list[str]:

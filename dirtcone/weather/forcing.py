@@ -19,6 +19,8 @@ from dirtcone.weather.qc import qc_summary
 
 SW_IN = "surface_downwelling_shortwave_flux_in_air"
 SW_OUT = "surface_upwelling_shortwave_flux_in_air"
+LW_IN = "surface_downwelling_longwave_flux_in_air"
+LW_OUT = "surface_upwelling_longwave_flux_in_air"
 
 
 def forcing_from_weather(ds: xr.Dataset, ablation: Ablation, *,
@@ -81,7 +83,8 @@ def forcing_from_weather(ds: xr.Dataset, ablation: Ablation, *,
     arrays: dict[str, np.ndarray | None] = {}
     max_gap = int(max_fill_gap_minutes * 60 // step_s)
     needed = ("air_temperature", SW_IN)
-    for name in ("air_temperature", SW_IN, "wind_speed", SW_OUT):
+    for name in ("air_temperature", SW_IN, "wind_speed", SW_OUT, LW_IN, LW_OUT,
+                 "relative_humidity", "air_pressure"):
         if name not in ds:
             if name in needed:
                 raise InputDataError(f"the weather has no {name}: map it in [weather.columns]",
@@ -121,11 +124,22 @@ def forcing_from_weather(ds: xr.Dataset, ablation: Ablation, *,
         arrays[name] = x
     origin = starts[sel[0]]
     edges = np.concatenate(((starts[sel] - origin), [ends[sel[-1]] - origin]))
+    net_lw = turb = None
+    seb_inputs = (LW_IN, LW_OUT, "relative_humidity", "air_pressure", "wind_speed")
+    if all(arrays.get(k) is not None for k in seb_inputs):
+        from dirtcone.model.melt_seb import surface_temperature_C, turbulent_flux_W_m2
+
+        net_lw = arrays[LW_IN] - arrays[LW_OUT]
+        H, LE = turbulent_flux_W_m2(arrays["air_temperature"], arrays["relative_humidity"],
+                                    arrays["air_pressure"], arrays["wind_speed"],
+                                    surface_temperature_C(arrays[LW_OUT]))
+        turb = H + LE
     forcing = MeltForcing(edges_s=edges.astype("timedelta64[ns]").astype(np.int64) / 1e9,
                           shortwave_W_m2=arrays[SW_IN],
                           air_temperature_C=arrays["air_temperature"],
                           wind_speed_m_s=arrays["wind_speed"],
-                          upwelling_shortwave_W_m2=arrays[SW_OUT])
+                          upwelling_shortwave_W_m2=arrays[SW_OUT],
+                          net_longwave_W_m2=net_lw, turbulent_W_m2=turb)
     return forcing, origin, notes
 
 

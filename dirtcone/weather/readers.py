@@ -661,6 +661,18 @@ def read_promice_tx(path: str | os.PathLike, *, columns: Mapping[str, str] | Non
         if name in ("dsr", "usr") and f"{name}_eng_coef" in coef:
             x = x * 10.0 / coef[f"{name}_eng_coef"]
             how = f"value * 10 / {name}_eng_coef ({coef[f'{name}_eng_coef']:g})"
+        elif name == "z_pt" and all(k in table for k in ("pt_z_coef", "pt_z_factor",
+                                                          "pt_z_p_coef", "pt_antifreeze")):
+            # pypromice's getPressDepth: the antifreeze column's density, the air pressure
+            rho_af = {50: 1092.0, 100: 1145.0}.get(int(table["pt_antifreeze"]))
+            if rho_af is None:
+                raise InputDataError(f"pt_antifreeze = {table['pt_antifreeze']}: only 50 or "
+                                     f"100 % are known", path=cfg_path)
+            x = (x * float(table["pt_z_coef"]) * float(table["pt_z_factor"]) * 998.0 / rho_af
+                 + 100.0 * (float(table["pt_z_p_coef"]) - num("p_u")) / (rho_af * 9.81))
+            how = ("z_pt * pt_z_coef * pt_z_factor * 998 / rho_af + 100 (pt_z_p_coef - p_u) "
+                   f"/ (rho_af g), rho_af = {rho_af:g} (the pressure transducer's depth "
+                   f"below the surface)")
         elif name in ("dlr", "ulr") and f"{name}_eng_coef" in coef:
             x = x * 10.0 / coef[f"{name}_eng_coef"] + emission
             how = (f"value * 10 / {name}_eng_coef ({coef[f'{name}_eng_coef']:g}) + "

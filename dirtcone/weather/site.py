@@ -176,7 +176,7 @@ class WeatherConfig:
                     "a csv station file needs columns.time (the timestamp column)")
 
 
-SENSORS = ("sonic", "stake")
+SENSORS = ("sonic", "stake", "depth")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -190,7 +190,10 @@ class AblationSensorConfig:
         ``[weather.units] distance_to_surface``).
     ablation_sensor : ``sonic`` (a sonic ranger such as the SR50: corrected for the speed
         of sound with the station's air temperature) or ``stake`` (an ablation stake's
-        exposed length, or a draw-wire: no correction).
+        exposed length, or a draw-wire: no correction) or ``depth`` (a pressure
+        transducer drilled into the ice: its depth below the surface, which shrinks as the
+        ice lowers; readings more than 0.1 m from the median of their 24 h neighbourhood
+        are dropped as spikes).
     reset_threshold_m : A jump between consecutive readings larger than this (in either
         direction) is a maintenance reset (the sensor or stake re-set), joined so that the
         lowering continues; far above the melt of one logging interval. [m]
