@@ -38,6 +38,7 @@ def select_melt_model(forcing: MeltForcing, t_obs_s, z_obs_m, cv_groups, *,
     fits = []
     skipped = []
     no_up = []
+    no_seb = []
     for name in candidates:
         model = parse_model(name)
         if model.wind and forcing.wind_speed_m_s is None:
@@ -47,7 +48,7 @@ def select_melt_model(forcing: MeltForcing, t_obs_s, z_obs_m, cv_groups, *,
             no_up.append(name)
             continue
         if model.energy_balance and forcing.turbulent_W_m2 is None:
-            skipped.append(name)
+            no_seb.append(name)
             continue
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", DirtconeWarning)
@@ -121,8 +122,10 @@ def select_melt_model(forcing: MeltForcing, t_obs_s, z_obs_m, cv_groups, *,
     if unscored:
         reason += f"; excluded {', '.join(unscored)} (too few days to cross-validate)"
     if skipped:
-        reason += (f"; skipped {', '.join(skipped)} (no wind speed in the forcing, or for "
-                   f"seb no longwave, humidity or pressure)")
+        reason += f"; skipped {', '.join(skipped)} (no wind speed in the forcing)"
+    if no_seb:
+        reason += (f"; skipped {', '.join(no_seb)} (the energy balance needs the measured "
+                   f"longwave in and out, humidity, pressure and wind)")
     if no_up:
         reason += (f"; skipped {', '.join(no_up)} (no upwelling shortwave: no measured "
                    f"albedo)")
