@@ -158,8 +158,12 @@ def test_auto_without_wind_skips_the_wind_model(demo, tmp_path):
     site.write_text(site.read_text().replace('wind_speed = "Wspeed"\n', ""))
     fit = run_fit_melt(site, demo / "ablation.csv", out=tmp_path / "f.json", bootstrap=0)
     assert [c["model"] for c in fit["candidates"]] == [
-        "constant-T", "time-T", "constant-T+measured-albedo", "time-T+measured-albedo"]
+        "constant-T", "time-T", "constant-T+measured-albedo", "time-T+measured-albedo",
+        "time-T+threshold", "time-T+threshold+measured-albedo", "time-T+offset",
+        "time-T+offset+measured-albedo"]
     assert "skipped wind, wind+measured-albedo (no wind speed in the forcing)" in \
+        fit["selection_reason"]
+    assert "skipped seb, seb+measured-albedo (the energy balance needs" in \
         fit["selection_reason"]
 
 

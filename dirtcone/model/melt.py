@@ -371,12 +371,22 @@ def non_solar_flux(fit: MeltFit, forcing: MeltForcing, t0_s: float, t1_s: float,
     return float(h * dT + offset), math.sqrt(max(var, 0.0)), offset
 
 
+def _has_offset(fit) -> bool:
+    """Whether the fit has an albedo-independent flux O (an offset, or seb's longwave)."""
+    model = getattr(fit, "model", None)
+    return bool(getattr(model, "offset", False) or getattr(model, "energy_balance", False))
+
+
 def mean_phi_tilde(fit: MeltFit, forcing: MeltForcing, t0_s: float, t1_s: float,
                    T_ice_C: float = T_ICE_C) -> float:
     """<Phi~> = <Phi> / (<h_eff> (<T_air> - T_ice) + O) over [t0, t1] (below Eq. 7; O the
     fitted offset, :func:`non_solar_flux`). [-]"""
-    d, _, _ = non_solar_flux(fit, forcing, t0_s, t1_s, T_ice_C)
     phi_mean = forcing.mean(forcing.shortwave_W_m2, t0_s, t1_s)
+    if not _has_offset(fit):
+        h, _ = fit.mean_h_eff_W_m2K(forcing, t0_s, t1_s)
+        T_mean = forcing.mean(forcing.air_temperature_C, t0_s, t1_s)
+        return float(phi_tilde(phi_mean, h, T_mean, T_ice_C))
+    d, _, _ = non_solar_flux(fit, forcing, t0_s, t1_s, T_ice_C)
     if d <= 0:
         raise ModelDomainError(f"the non-solar flux <h_eff> (<T_air> - T_ice) + offset = "
                                f"{d:.3g} W m-2 is not positive: <Phi~> is undefined")
@@ -415,8 +425,8 @@ def mean_phi_tilde_with_stderr(fit: MeltFit, forcing: MeltForcing, t0_s: float,
     phi_mean = forcing.mean(forcing.shortwave_W_m2, t0_s, t1_s)
     T_mean = forcing.mean(forcing.air_temperature_C, t0_s, t1_s)
     dT = T_mean - T_ice_C
-    if "offset_W_m2" in fit.param_names:
-        # the offset folds into the non-solar flux D = h dT + O (non_solar_flux)
+    if _has_offset(fit):
+        # the offset (seb: the net longwave) folds into the non-solar flux D = h dT + O
         d, d_se, _ = non_solar_flux(fit, forcing, t0_s, t1_s, T_ice_C)
         if d <= 0:
             raise ModelDomainError(f"the non-solar flux <h_eff> (<T_air> - T_ice) + offset "
