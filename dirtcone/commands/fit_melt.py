@@ -13,9 +13,11 @@ log = logging.getLogger(__name__)
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "fit-melt", help="fit a melt model to an observed ice-surface lowering",
-        description="Fit an enhanced temperature-index melt model (constant-T, time-T, wind; "
-                    "or auto: the simplest within one standard error of the best "
-                    "leave-one-day-out CV error) to z_ice(t), with the site's weather.")
+        description="Fit a melt model (the enhanced temperature index: constant-T, time-T, "
+                    "wind, time-T+threshold, time-T+offset; seb, the surface energy balance, "
+                    "where the station measures longwave, humidity and pressure; or auto: "
+                    "the simplest within one standard error of the best leave-one-day-out "
+                    "CV error among the physical fits) to z_ice(t), with the site's weather.")
     p.add_argument("site", metavar="SITE.toml", help="site file with [site] and [weather]")
     p.add_argument("--ablation", default=None, metavar="OBS.csv",
                    help="observed z_ice (bare-ice lowering, positive downward): CSV with "
@@ -23,8 +25,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "cones' mean, good rows only); optional where the site file names "
                         "the station's ablation sensor ([melt] ablation_column)")
     p.add_argument("--model", default="auto",
-                   help="constant-T | time-T | wind | auto (default), optionally with "
-                        "+offset and/or +measured-albedo")
+                   help="constant-T | time-T | wind | seb | auto (default), optionally "
+                        "with +offset, +threshold (time-T) and/or +measured-albedo")
     p.add_argument("--out", required=True, metavar="fit.json", help="output JSON")
     p.add_argument("--plot", default=None, metavar="FILE.png", help="also plot the fit")
     p.add_argument("--bootstrap", type=int, default=200,
