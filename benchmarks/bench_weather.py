@@ -129,7 +129,7 @@ def bench_uncertainty(n_seeds: int, sizes: tuple[int, ...]) -> None:
     rng = np.random.default_rng(5)
     draws = [z_true + noise(rng) for _ in range(n_seeds)]
     for label, b in methods:
-        ses, covered = [], np.zeros(2)
+        ses, covered, d2s = [], np.zeros(2), []
         t0 = time.perf_counter()
         for k, z in enumerate(draws):
             fit = fit_melt("time-T", forcing, t, z, bootstrap=max(b, 0), seed=k,
@@ -137,13 +137,16 @@ def bench_uncertainty(n_seeds: int, sizes: tuple[int, ...]) -> None:
                            "ar1" if b < 0 else "bootstrap")
             ses.append(fit.stderr)
             covered += np.abs(fit.values - truth.params()) < fit.stderr
+            d2s.append(fit.joint_deviation(dict(zip(fit.param_names, truth.params(),
+                                                    strict=True))).d2)
         cost = (time.perf_counter() - t0) / n_seeds
         ses = np.array(ses)
         rel_err = np.sqrt(np.mean((ses / sd_true - 1.0) ** 2, axis=0))
         rows.append((label, b, cost, rel_err, covered / n_seeds))
         print(f"  {label:18s} {cost * 1e3:8.1f} ms/fit   rms rel. error of stderr: alpha "
               f"{rel_err[0]:.2f}, h_eff {rel_err[1]:.2f}   1-sigma coverage: "
-              f"{covered[0] / n_seeds:.2f}, {covered[1] / n_seeds:.2f}")
+              f"{covered[0] / n_seeds:.2f}, {covered[1] / n_seeds:.2f}   joint (d2 <= 1, "
+              f"<= 4): {np.mean(np.array(d2s) <= 1):.2f}, {np.mean(np.array(d2s) <= 4):.2f}")
 
     import matplotlib
 
@@ -183,7 +186,8 @@ INGREDIENTS = {
 }
 
 
-def bench_field_cases(n_seeds: int, n_ingredient_seeds: int = 5) -> None:
+def bench_field_cases(n_seeds: int, n_ingredient_seeds: int = 5, *,
+                      ingredients: bool = True) -> None:
     """Which ingredient of a realistic field case biases the fit, and the coverage of
     each uncertainty method over ``n_seeds`` full cases (truth: constant-T, alpha_ice =
     0.32, h_eff = 14.8)."""
@@ -192,15 +196,17 @@ def bench_field_cases(n_seeds: int, n_ingredient_seeds: int = 5) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         print(f"field cases, constant-T truth alpha_ice = {tv[0]}, h_eff = {tv[1]}: recovered "
               f"values per ingredient (mean and sd over {n_ingredient_seeds} seeds)")
-        for label, ing in INGREDIENTS.items():
+        for label, ing in (INGREDIENTS if ingredients else {}).items():
             v = np.array([fit_field_case(field_case(s, truth=truth, ingredients=ing), tmp,
                                          uncertainty="covariance").values
                           for s in range(n_ingredient_seeds)])
             print(f"  {label:34s} alpha {v[:, 0].mean():.4f} +- {v[:, 0].std():.4f}   "
                   f"h_eff {v[:, 1].mean():6.3f} +- {v[:, 1].std():.3f}")
-        methods = {"covariance": {"uncertainty": "covariance"},
-                   "block bootstrap B=100": {"uncertainty": "bootstrap", "bootstrap": 100},
-                   "AR(1)+white likelihood": {"uncertainty": "ar1"}}
+        methods = {"covariance": {"uncertainty": "covariance", "posterior": "never"},
+                   "block bootstrap B=100": {"uncertainty": "bootstrap", "bootstrap": 100,
+                                             "posterior": "never"},
+                   "AR(1)+white likelihood": {"uncertainty": "ar1", "posterior": "never"},
+                   "AR(1) + MCMC posterior": {"uncertainty": "ar1", "posterior": "auto"}}
         res = {m: [] for m in methods}
         cost = dict.fromkeys(methods, 0.0)
         chain = 0.0
@@ -213,7 +219,9 @@ def bench_field_cases(n_seeds: int, n_ingredient_seeds: int = 5) -> None:
                 t0 = time.perf_counter()
                 f = fit_field_case(case, tmp, seed=seed, inputs=inputs, **kw)
                 cost[m] += time.perf_counter() - t0
-                res[m].append((f.values, f.stderr, f.correlation[0, 1]))
+                res[m].append((f.values, f.stderr, f.correlation[0, 1],
+                               f.joint_deviation(dict(zip(f.param_names, tv,
+                                                          strict=True))).d2))
     print(f"coverage over {n_seeds} full field cases (station 600 m above, 90-min gap, "
           f"sensor noise and night offsets, frames on the hour 04-20 UTC, AR(1) tracking "
           f"error 4 mm / 3 h + white 2 mm):")
@@ -225,8 +233,11 @@ def bench_field_cases(n_seeds: int, n_ingredient_seeds: int = 5) -> None:
         se = np.array([r[1] for r in res[m]])
         z = np.abs(v - tv) / se
         c1, c2 = (z < 1).mean(axis=0), (z < 2).mean(axis=0)
+        d2 = np.array([r[3] for r in res[m]])
         print(f"  {m:24s} {c1[0]:6.2f} {c1[1]:6.2f}   {c2[0]:6.2f} {c2[1]:6.2f}   "
-              f"{se[:, 0].mean():.4f} {se[:, 1].mean():6.3f} {cost[m] / n_seeds * 1e3:8.0f}")
+              f"{se[:, 0].mean():.4f} {se[:, 1].mean():6.3f} {cost[m] / n_seeds * 1e3:8.0f}"
+              f"   joint (d2 <= 1, <= 4): {(d2 <= 1).mean():.2f}, {(d2 <= 4).mean():.2f} "
+              f"(targets 0.39, 0.86)")
     print(f"  (writing, reading, checking and correcting each case's log: "
           f"{chain / n_seeds * 1e3:.0f} ms per case)")
     v = np.array([r[0] for r in res["AR(1)+white likelihood"]])
@@ -277,7 +288,8 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="fewer draws and sizes")
     parser.add_argument("--seeds", type=int, default=None,
                         help="field cases for the coverage table (default 100; --quick 20)")
-    parser.add_argument("--only", choices=("year", "uncertainty", "field"), default=None)
+    parser.add_argument("--only", choices=("year", "uncertainty", "field", "coverage"),
+                        default=None, help="coverage: the field cases' coverage table only")
     args = parser.parse_args()
     if args.only in (None, "year"):
         with tempfile.TemporaryDirectory() as tmp:
@@ -287,8 +299,9 @@ def main() -> None:
             bench_uncertainty(10, (20, 50))
         else:
             bench_uncertainty(40, (20, 50, 100, 200))
-    if args.only in (None, "field"):
-        bench_field_cases(args.seeds or (20 if args.quick else 100))
+    if args.only in (None, "field", "coverage"):
+        bench_field_cases(args.seeds or (20 if args.quick else 100),
+                          ingredients=args.only != "coverage")
     out = plot_melt_ratio(FIGURES / "melt_ratio_vs_thickness.png")
     print(f"wrote {out}")
 

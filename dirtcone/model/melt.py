@@ -67,6 +67,10 @@ class MeltForcing:
     air_temperature_C: np.ndarray
     wind_speed_m_s: np.ndarray | None = None
     upwelling_shortwave_W_m2: np.ndarray | None = None
+    #: measured net longwave LW_in - LW_out (n), or None [W m-2]
+    net_longwave_W_m2: np.ndarray | None = None
+    #: bulk sensible + latent flux onto the ice (n; :mod:`~dirtcone.model.melt_seb`) [W m-2]
+    turbulent_W_m2: np.ndarray | None = None
 
     def __post_init__(self):
         edges = np.asarray(self.edges_s, dtype=float)
@@ -76,7 +80,7 @@ class MeltForcing:
             raise ModelDomainError("MeltForcing.edges_s must increase strictly (n + 1 >= 2 "
                                    "values)")
         for name in ("shortwave_W_m2", "air_temperature_C", "wind_speed_m_s",
-                     "upwelling_shortwave_W_m2"):
+                     "upwelling_shortwave_W_m2", "net_longwave_W_m2", "turbulent_W_m2"):
             value = getattr(self, name)
             if value is None:
                 continue
@@ -115,6 +119,10 @@ class MeltModel:
     wind: bool = False
     offset: bool = False
     measured_albedo: bool = False
+    #: Pellicciotti et al. (2005): no melt while T_air <= THRESHOLD_C (time-T only)
+    threshold: bool = False
+    #: ``seb``: the surface energy balance (measured longwave, bulk turbulent fluxes)
+    energy_balance: bool = False
 
     def __post_init__(self):
         if self.temperature not in ("constant", "time"):
@@ -122,32 +130,47 @@ class MeltModel:
                                    f"{self.temperature!r}")
         if self.wind and self.temperature != "time":
             raise ModelDomainError("the wind model uses the time-dependent temperature")
+        if self.threshold and (self.temperature != "time" or self.wind):
+            raise ModelDomainError("+threshold applies to time-T (a constant temperature "
+                                   "is always above or always below it)")
 
     @property
     def name(self) -> str:
+        if self.energy_balance:
+            return "seb" + ("+measured-albedo" if self.measured_albedo else "")
         base = "wind" if self.wind else f"{self.temperature}-T"
-        return base + ("+offset" if self.offset else "") + (
+        return base + ("+threshold" if self.threshold else "") + (
+            "+offset" if self.offset else "") + (
             "+measured-albedo" if self.measured_albedo else "")
 
     @property
     def param_names(self) -> tuple[str, ...]:
         names = [] if self.measured_albedo else ["alpha_ice"]
+        if self.energy_balance:
+            return (*names, "turbulent_factor")
         names += ["h0_W_m2K", "beta_J_m3K"] if self.wind else ["h_eff_W_m2K"]
         if self.offset:
             names.append("offset_W_m2")
         return tuple(names)
 
     @property
-    def complexity(self) -> tuple[int, int]:
-        """Sort key for 'simplest': number of parameters, then constant < time < wind."""
-        rank = 2 if self.wind else (1 if self.temperature == "time" else 0)
-        return (len(self.param_names), rank)
+    def complexity(self) -> tuple[int, int, int]:
+        """Sort key for 'simplest': number of parameters, then constant < time <
+        time+threshold < wind, an empirical offset last at the same count."""
+        rank = 4 if self.energy_balance else 3 if self.wind else (
+            2 if self.threshold else 1 if self.temperature == "time" else 0)
+        return (len(self.param_names), int(self.offset), rank)
 
 
 #: The models that ``auto`` compares, simplest first. The ``+measured-albedo`` ones (alpha_ice
 #: fixed by the station's own up/down shortwave) are tried where that is measured.
 AUTO_CANDIDATES = ("constant-T", "time-T", "wind", "constant-T+measured-albedo",
-                   "time-T+measured-albedo", "wind+measured-albedo")
+                   "time-T+measured-albedo", "wind+measured-albedo", "time-T+threshold",
+                   "time-T+threshold+measured-albedo", "time-T+offset",
+                   "time-T+offset+measured-albedo", "seb", "seb+measured-albedo")
+#: The threshold temperature of Pellicciotti et al. (2005)'s enhanced temperature index:
+#: no melt at or below it. [°C]
+THRESHOLD_C = 1.0
 MODEL_NAMES = ("constant-T", "time-T", "wind")
 
 
@@ -155,14 +178,21 @@ def parse_model(name: str) -> MeltModel:
     """``constant-T``, ``time-T`` or ``wind``, optionally ``+offset``, ``+measured-albedo``."""
     parts = [p.strip() for p in name.split("+")]
     base, extras = parts[0], set(parts[1:])
-    unknown = extras - {"offset", "measured-albedo"}
+    if base == "seb":
+        if extras - {"measured-albedo"}:
+            raise ModelDomainError(f"unknown melt model {name!r}: seb takes only "
+                                   f"'+measured-albedo'")
+        return MeltModel(temperature="time", energy_balance=True,
+                         measured_albedo="measured-albedo" in extras)
+    unknown = extras - {"offset", "measured-albedo", "threshold"}
     if base not in MODEL_NAMES or unknown:
         raise ModelDomainError(f"unknown melt model {name!r}: use one of "
                                f"{', '.join(MODEL_NAMES)} (or auto), optionally with "
-                               f"'+offset' and/or '+measured-albedo'")
+                               f"'+offset', '+threshold' (time-T) and/or '+measured-albedo'")
     return MeltModel(temperature="constant" if base == "constant-T" else "time",
                      wind=base == "wind", offset="offset" in extras,
-                     measured_albedo="measured-albedo" in extras)
+                     measured_albedo="measured-albedo" in extras,
+                     threshold="threshold" in extras)
 
 
 def _absorbed_and_partials(model: MeltModel, forcing: MeltForcing, T_mean_C: float,
@@ -190,6 +220,13 @@ def _absorbed_and_partials(model: MeltModel, forcing: MeltForcing, T_mean_C: flo
         i += 1
         q = (1.0 - alpha) * phi
         cols.append(-phi)
+    if model.energy_balance:
+        if forcing.turbulent_W_m2 is None or forcing.net_longwave_W_m2 is None:
+            raise ModelDomainError("the seb model needs the measured longwave in and out, "
+                                   "humidity, pressure and wind (the turbulent fluxes)")
+        q = q + forcing.net_longwave_W_m2 + params[i] * forcing.turbulent_W_m2
+        cols.append(forcing.turbulent_W_m2)
+        return q, np.column_stack(cols)
     if model.wind:
         if forcing.wind_speed_m_s is None:
             raise ModelDomainError("the wind model needs wind_speed in the forcing")
@@ -206,7 +243,13 @@ def _absorbed_and_partials(model: MeltModel, forcing: MeltForcing, T_mean_C: flo
     if model.offset:
         q = q + params[i]
         cols.append(np.ones_like(phi))
-    return q, np.column_stack(cols)
+    jac = np.column_stack(cols)
+    if model.threshold:
+        # Pellicciotti et al. (2005): no melt while T_air <= T_T
+        warm = T > THRESHOLD_C
+        q = np.where(warm, q, 0.0)
+        jac = jac * warm[:, None]
+    return q, jac
 
 
 def net_flux_W_m2(model: MeltModel, forcing: MeltForcing, params: Sequence[float], *,
@@ -292,13 +335,62 @@ def temperature_factor(fit: MeltFit, forcing: MeltForcing, t0_s: float, t1_s: fl
     return tf, float(tf / h * h_se) if h != 0 else float("nan")
 
 
+def non_solar_flux(fit: MeltFit, forcing: MeltForcing, t0_s: float, t1_s: float,
+                   T_ice_C: float = T_ICE_C) -> tuple[float, float, float]:
+    """The cone model's non-solar flux onto bare ice, D = <h_eff> (<T_air> - T_ice) + O,
+    its 1-sigma from the fit's covariance, and the offset O. [W m-2]
+
+    This is the mapping of every melt model onto the paper's two terms: O is the fitted
+    ``offset_W_m2`` (0 without one), an albedo-independent flux like the sensible one,
+    so the cone model sees it as an air temperature raised by O / <h_eff>: <Phi~> =
+    <Phi> / D. Gradient of D: (<T_air> - T_ice) for h_eff (and <u> (<T_air> - T_ice)
+    for beta), 1 for the offset."""
+    T_mean = forcing.mean(forcing.air_temperature_C, t0_s, t1_s)
+    dT = T_mean - T_ice_C
+    h, _ = fit.mean_h_eff_W_m2K(forcing, t0_s, t1_s)
+    names = fit.param_names
+    g = np.zeros(len(names))
+    if fit.model.energy_balance:
+        # the measured net longwave is the offset; c <H + LE> = h_eff' dT
+        lw = forcing.mean(forcing.net_longwave_W_m2, t0_s, t1_s)
+        turb = forcing.mean(forcing.turbulent_W_m2, t0_s, t1_s)
+        k = names.index("turbulent_factor")
+        g[k] = turb
+        var = float(g @ fit.covariance @ g)
+        return float(fit.values[k] * turb + lw), math.sqrt(max(var, 0.0)), float(lw)
+    if "h_eff_W_m2K" in names:
+        g[names.index("h_eff_W_m2K")] = dT
+    if "h0_W_m2K" in names:
+        g[names.index("h0_W_m2K")] = dT
+        g[names.index("beta_J_m3K")] = dT * forcing.mean(forcing.wind_speed_m_s, t0_s, t1_s)
+    offset = 0.0
+    if "offset_W_m2" in names:
+        offset = float(fit.values[names.index("offset_W_m2")])
+        g[names.index("offset_W_m2")] = 1.0
+    var = float(g @ fit.covariance @ g)
+    return float(h * dT + offset), math.sqrt(max(var, 0.0)), offset
+
+
+def _has_offset(fit) -> bool:
+    """Whether the fit has an albedo-independent flux O (an offset, or seb's longwave)."""
+    model = getattr(fit, "model", None)
+    return bool(getattr(model, "offset", False) or getattr(model, "energy_balance", False))
+
+
 def mean_phi_tilde(fit: MeltFit, forcing: MeltForcing, t0_s: float, t1_s: float,
                    T_ice_C: float = T_ICE_C) -> float:
-    """<Phi~> = <Phi> / (<h_eff> (<T_air> - T_ice)) over [t0, t1] (below Eq. 7). [-]"""
-    h, _ = fit.mean_h_eff_W_m2K(forcing, t0_s, t1_s)
+    """<Phi~> = <Phi> / (<h_eff> (<T_air> - T_ice) + O) over [t0, t1] (below Eq. 7; O the
+    fitted offset, :func:`non_solar_flux`). [-]"""
     phi_mean = forcing.mean(forcing.shortwave_W_m2, t0_s, t1_s)
-    T_mean = forcing.mean(forcing.air_temperature_C, t0_s, t1_s)
-    return float(phi_tilde(phi_mean, h, T_mean, T_ice_C))
+    if not _has_offset(fit):
+        h, _ = fit.mean_h_eff_W_m2K(forcing, t0_s, t1_s)
+        T_mean = forcing.mean(forcing.air_temperature_C, t0_s, t1_s)
+        return float(phi_tilde(phi_mean, h, T_mean, T_ice_C))
+    d, _, _ = non_solar_flux(fit, forcing, t0_s, t1_s, T_ice_C)
+    if d <= 0:
+        raise ModelDomainError(f"the non-solar flux <h_eff> (<T_air> - T_ice) + offset = "
+                               f"{d:.3g} W m-2 is not positive: <Phi~> is undefined")
+    return float(phi_mean / d)
 
 
 @dataclass(frozen=True)
@@ -332,8 +424,18 @@ def mean_phi_tilde_with_stderr(fit: MeltFit, forcing: MeltForcing, t0_s: float,
     h, h_se = fit.mean_h_eff_W_m2K(forcing, t0_s, t1_s)
     phi_mean = forcing.mean(forcing.shortwave_W_m2, t0_s, t1_s)
     T_mean = forcing.mean(forcing.air_temperature_C, t0_s, t1_s)
-    value = float(phi_tilde(phi_mean, h, T_mean, T_ice_C))
     dT = T_mean - T_ice_C
+    if _has_offset(fit):
+        # the offset (seb: the net longwave) folds into the non-solar flux D = h dT + O
+        d, d_se, _ = non_solar_flux(fit, forcing, t0_s, t1_s, T_ice_C)
+        if d <= 0:
+            raise ModelDomainError(f"the non-solar flux <h_eff> (<T_air> - T_ice) + offset "
+                                   f"= {d:.3g} W m-2 is not positive: <Phi~> is undefined")
+        value = float(phi_mean / d)
+        h = d / dT            # the station part below: D as h_eff' dT
+        h_se = d_se / dT
+    else:
+        value = float(phi_tilde(phi_mean, h, T_mean, T_ice_C))
     c_h = abs(value) * h_se / h if h > 0 and math.isfinite(h_se) else math.inf
     daily = []
     d0 = t0_s

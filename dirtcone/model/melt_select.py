@@ -24,7 +24,7 @@ class MeltSelection:
 
 def select_melt_model(forcing: MeltForcing, t_obs_s, z_obs_m, cv_groups, *,
                       candidates: Sequence[str] = AUTO_CANDIDATES, bootstrap: int = 200,
-                      seed: int = 0, **kwargs) -> MeltSelection:
+                      seed: int = 0, posterior: str = "never", **kwargs) -> MeltSelection:
     """``auto``: the simplest model whose cross-validated RMSE is within one standard error
     of the best (the one-standard-error rule): no more model than the data support.
 
@@ -38,6 +38,7 @@ def select_melt_model(forcing: MeltForcing, t_obs_s, z_obs_m, cv_groups, *,
     fits = []
     skipped = []
     no_up = []
+    no_seb = []
     for name in candidates:
         model = parse_model(name)
         if model.wind and forcing.wind_speed_m_s is None:
@@ -45,6 +46,9 @@ def select_melt_model(forcing: MeltForcing, t_obs_s, z_obs_m, cv_groups, *,
             continue
         if model.measured_albedo and forcing.upwelling_shortwave_W_m2 is None:
             no_up.append(name)
+            continue
+        if model.energy_balance and forcing.turbulent_W_m2 is None:
+            no_seb.append(name)
             continue
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", DirtconeWarning)
@@ -119,10 +123,13 @@ def select_melt_model(forcing: MeltForcing, t_obs_s, z_obs_m, cv_groups, *,
         reason += f"; excluded {', '.join(unscored)} (too few days to cross-validate)"
     if skipped:
         reason += f"; skipped {', '.join(skipped)} (no wind speed in the forcing)"
+    if no_seb:
+        reason += (f"; skipped {', '.join(no_seb)} (the energy balance needs the measured "
+                   f"longwave in and out, humidity, pressure and wind)")
     if no_up:
         reason += (f"; skipped {', '.join(no_up)} (no upwelling shortwave: no measured "
                    f"albedo)")
     chosen = fit_melt(pick.model, forcing, t_obs_s, z_obs_m, cv_groups=cv_groups,
-                      bootstrap=bootstrap, seed=seed, **kwargs)
+                      bootstrap=bootstrap, seed=seed, posterior=posterior, **kwargs)
     cands = tuple(chosen if f.model == pick.model else f for f in fits)
     return MeltSelection(chosen=chosen, candidates=cands, reason=reason)

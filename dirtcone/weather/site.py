@@ -19,7 +19,7 @@ from dirtcone.config import check_timezone, from_mapping, load_toml, refuse_unkn
 from dirtcone.errors import ConfigError
 from dirtcone.weather.vocabulary import QUANTITIES, unit_conversion
 
-FORMATS = ("toa5", "csv", "netcdf")
+FORMATS = ("toa5", "csv", "netcdf", "promice")
 
 
 def _empty() -> Mapping[str, str]:
@@ -101,7 +101,8 @@ class WeatherConfig:
     Attributes
     ----------
     file : The station log (relative to the site file's folder).
-    format : ``toa5`` (Campbell), ``csv`` (with ``columns``) or ``netcdf`` (CF).
+    format : ``toa5`` (Campbell), ``csv`` (with ``columns``), ``netcdf`` (CF) or
+        ``promice`` (a PROMICE station's transmitted file, with ``station_config``).
     station_altitude_m : Altitude of the station's temperature sensor. [m a.s.l.]
     timezone : Time zone of the file's timestamps (IANA name); outputs are in UTC. Loggers
         keep one fixed offset all year (usually winter time), so use a fixed-offset zone
@@ -132,6 +133,9 @@ class WeatherConfig:
     time_label: str = "end"
     time_format: str | None = None
     qc: QCConfig = dataclasses.field(default_factory=QCConfig)
+    #: ``promice`` only: the station's ``station_config.toml`` (column names, radiometer
+    #: coefficients; default: beside the file), relative to the site file's folder
+    station_config: Path | None = None
 
     def __post_init__(self):
         require(self.format in FORMATS, "format",
@@ -172,7 +176,7 @@ class WeatherConfig:
                     "a csv station file needs columns.time (the timestamp column)")
 
 
-SENSORS = ("sonic", "stake")
+SENSORS = ("sonic", "stake", "depth")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -186,7 +190,10 @@ class AblationSensorConfig:
         ``[weather.units] distance_to_surface``).
     ablation_sensor : ``sonic`` (a sonic ranger such as the SR50: corrected for the speed
         of sound with the station's air temperature) or ``stake`` (an ablation stake's
-        exposed length, or a draw-wire: no correction).
+        exposed length, or a draw-wire: no correction) or ``depth`` (a pressure
+        transducer drilled into the ice: its depth below the surface, which shrinks as the
+        ice lowers; readings more than 0.1 m from the median of their 24 h neighbourhood
+        are dropped as spikes).
     reset_threshold_m : A jump between consecutive readings larger than this (in either
         direction) is a maintenance reset (the sensor or stake re-set), joined so that the
         lowering continues; far above the melt of one logging interval. [m]
@@ -227,6 +234,15 @@ class Site:
     def weather_file(self) -> Path:
         """The station log's path, resolved against the site file's folder."""
         f = self.weather.file
+        return f if f.is_absolute() else (self.path.parent / f)
+
+    @property
+    def station_config(self) -> Path | None:
+        """``[weather] station_config`` (promice), resolved like the file."""
+        f = self.weather.station_config
+        if f is None:
+            return None
+        f = Path(f)
         return f if f.is_absolute() else (self.path.parent / f)
 
 
