@@ -801,7 +801,15 @@ def _sample_posterior(prob, p_hat, lo, hi, z, whiten, s2, cov_int, to_public, na
     ndim = x0.size
     n_walkers = n_walkers or max(4 * ndim, 16)
     start = x0 + 0.1 * rng.standard_normal((n_walkers, ndim)) @ sd_x.T
+    # a small spread of its own along every axis (a ridge's covariance is nearly
+    # singular, and emcee refuses walkers that span fewer dimensions than there are)
+    scale = np.maximum(np.sqrt(np.sum(sd_x**2, axis=1)), 1e-3 * np.abs(x0) + 1e-6)
+    start = start + 1e-2 * scale * rng.standard_normal((n_walkers, ndim))
     span = np.where(np.isfinite(hi_x - lo_x), hi_x - lo_x, 1.0)
+    # walkers drawn beyond a bound (a fit at its bound) are mirrored into the interior,
+    # not clipped onto the bound, which would collapse them onto one plane
+    start = np.where(start < lo_x, 2 * lo_x - start, start)
+    start = np.where(start > hi_x, 2 * hi_x - start, start)
     start = np.clip(start, lo_x + 1e-6 * span, hi_x - 1e-6 * span)
     sampler = emcee.EnsembleSampler(n_walkers, ndim, log_prob)
     sampler.random_state = np.random.RandomState(int(rng.integers(2**31))).get_state()
