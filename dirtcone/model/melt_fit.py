@@ -811,9 +811,26 @@ def _sample_posterior(prob, p_hat, lo, hi, z, whiten, s2, cov_int, to_public, na
     start = np.where(start < lo_x, 2 * lo_x - start, start)
     start = np.where(start > hi_x, 2 * hi_x - start, start)
     start = np.clip(start, lo_x + 1e-6 * span, hi_x - 1e-6 * span)
-    sampler = emcee.EnsembleSampler(n_walkers, ndim, log_prob)
+    # emcee prints a traceback for any exception raised in the likelihood (its wrapper's
+    # bare except), an interrupt (SIGTERM, Ctrl-C) of the run included: the likelihood
+    # catches it, the walkers' remaining calls of that step return at once, and it is
+    # raised again after the step, as it was
+    raised: list[BaseException] = []
+
+    def guarded(x):
+        if raised:
+            return -np.inf
+        try:
+            return log_prob(x)
+        except BaseException as exc:  # re-raised after the step
+            raised.append(exc)
+            return -np.inf
+
+    sampler = emcee.EnsembleSampler(n_walkers, ndim, guarded)
     sampler.random_state = np.random.RandomState(int(rng.integers(2**31))).get_state()
-    sampler.run_mcmc(start, n_steps, progress=False)
+    for _ in sampler.sample(start, iterations=n_steps, progress=False):
+        if raised:
+            raise raised[0]
     chain = sampler.get_chain(discard=burn, flat=True)[:, :n_p] @ to_public.T
     import logging
 
